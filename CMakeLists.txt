@@ -1,0 +1,42 @@
+cmake_minimum_required(VERSION 3.25)
+project(astrocal VERSION 0.1.0 LANGUAGES CXX
+        DESCRIPTION "Calibration of the star unit against the IMU of strapdown astro-inertial navigation systems")
+
+option(ASTROCAL_BUILD_TESTS "Build the GoogleTest suites" ON)
+option(ASTROCAL_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
+option(ASTROCAL_WARNINGS_AS_ERRORS "Treat compiler warnings as errors" OFF)
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake)
+include(AstrocalHelpers)
+
+find_package(Eigen3 3.4 REQUIRED CONFIG)
+find_package(Ceres REQUIRED CONFIG)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(ERFA REQUIRED IMPORTED_TARGET erfa)
+find_package(simdjson REQUIRED CONFIG)
+find_package(nlohmann_json 3.10 REQUIRED CONFIG)
+find_package(ZLIB REQUIRED)
+find_package(CLI11 REQUIRED CONFIG)
+find_package(fmt REQUIRED CONFIG)
+
+add_subdirectory(core)
+add_subdirectory(session)
+add_subdirectory(client)
+
+if(ASTROCAL_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED CONFIG)
+  add_subdirectory(tests)
+endif()
+if(ASTROCAL_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED CONFIG)
+  add_subdirectory(bench)
+endif()

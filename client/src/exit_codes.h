@@ -1,0 +1,13 @@
+// Exit codes of the astrocal command line; stations' scripts depend on them (README "Exit codes").
+#pragma once
+
+namespace astrocal::cli {
+
+constexpr int kExitOk = 0;
+constexpr int kExitFailure = 1;            // anything else (internal error, cannot write output)
+constexpr int kExitConditionFailed = 2;    // the two-distinct-axes condition fails: no calibration
+constexpr int kExitBadInput = 3;           // unreadable, malformed or insufficient session data
+constexpr int kExitServerUnreachable = 4;  // (server commands)
+constexpr int kExitNotConverged = 5;       // the estimator hit its iteration cap: no calibration
+
+}  // namespace astrocal::cli

@@ -1,0 +1,22 @@
+// astrocal — the operator's command line.
+#include <CLI/CLI.hpp>
+#include <iostream>
+
+#include "exit_codes.h"
+#include "solve_command.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
+  app.set_version_flag("--version", "astrocal 0.1.0");
+  app.require_subcommand(1);
+  int exit_code = astrocal::cli::kExitOk;
+  astrocal::cli::AddSolveCommand(app, exit_code);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int code = app.exit(e);
+    // Usage errors are bad input for scripts (exit 3); --help and --version are success.
+    return code == 0 ? 0 : astrocal::cli::kExitBadInput;
+  }
+  return exit_code;
+}

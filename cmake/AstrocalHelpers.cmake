@@ -1,0 +1,23 @@
+# Project-wide helpers. Warnings are set per target, never globally (DESIGN habit 10).
+
+function(astrocal_set_warnings target)
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
+                                           -Wold-style-cast -Wcast-align -Woverloaded-virtual)
+  if(ASTROCAL_WARNINGS_AS_ERRORS)
+    target_compile_options(${target} PRIVATE -Werror)
+  endif()
+endfunction()
+
+# astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l])
+# One GoogleTest executable registered with CTest; the test data folder is passed in
+# ASTROCAL_TEST_DATA_DIR and the built CLI in ASTROCAL_CLI.
+function(astrocal_add_test)
+  cmake_parse_arguments(T "" "NAME" "SOURCES;LIBS;LABELS" ${ARGN})
+  add_executable(${T_NAME} ${T_SOURCES})
+  target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  target_compile_definitions(${T_NAME} PRIVATE
+    ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
+  astrocal_set_warnings(${T_NAME})
+  include(GoogleTest)
+  gtest_discover_tests(${T_NAME} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS "${T_LABELS}")
+endfunction()

@@ -1,0 +1,14 @@
+# astrocal::core — the math of SPEC.md. Links Eigen, Ceres and ERFA only: no files, no protobuf, no clocks.
+add_library(astrocal_core
+  src/status.cpp
+  src/so3.cpp
+  src/gyro.cpp
+  src/star_attitude.cpp
+  src/increment.cpp
+  src/condition.cpp
+  src/estimator.cpp
+  src/calibration.cpp)
+add_library(astrocal::core ALIAS astrocal_core)
+target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_link_libraries(astrocal_core PUBLIC Eigen3::Eigen Ceres::ceres PRIVATE PkgConfig::ERFA)
+astrocal_set_warnings(astrocal_core)

@@ -1,0 +1,144 @@
+// A session's calibration, built one packet at a time (SPEC §4–§9).
+//
+// IncrementalCalibration is what a session job holds: adding an epoch solves its star attitude (§5); adding
+// IMU samples runs the streaming integrator (§4), and every interval they close becomes an increment (§5.5)
+// that updates the §6 condition at once. Memory holds the per-epoch and per-increment results the
+// estimators need, never the raw IMU stream. Solve() runs the estimator (§7) and derives P_clb, P_mfa (§8)
+// and the validation figures (§9).
+#pragma once
+
+#include <Eigen/Dense>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/condition.h"
+#include "astrocal/core/estimator.h"
+#include "astrocal/core/gyro.h"
+#include "astrocal/core/increment.h"
+#include "astrocal/core/session_data.h"
+#include "astrocal/core/star_attitude.h"
+#include "astrocal/core/status.h"
+
+namespace astrocal {
+
+struct CalibrationOptions {
+  StarUnitOptions star_unit;
+  ConditionOptions condition;
+  GaussNewtonOptions gauss_newton;
+  int min_stars_per_epoch = 2;         // epochs with fewer are dropped and reported (§5.3)
+  double max_sample_increment_rad = 0.1;  // |ρ_k| above this is not a gyro sample (≈ 1100 °/s at 200 Hz)
+  Status Validate() const;
+};
+
+// Checks of a device description, with SPEC §12 field names in the messages.
+Status ValidateDevice(const DeviceDescription& device);
+// Checks of one epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known
+// cameras, positive σ. Messages read "epoch 14: star 3: \"b\" is not a unit vector (|b| = 0.71)"; stars are
+// counted from 0 as in the record's array.
+Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& epoch);
+
+// SPEC §8: P_clb = J(β) P_β J(β)ᵀ (MF).
+Matrix3d CalibrationCovariance(const Vector3d& beta_rad, const Matrix3d& P_beta_rad2);
+// SPEC §8 (8): P_mfa = C P_avu Cᵀ + P_clb (MF).
+Matrix3d MfAttitudeCovariance(const Matrix3d& C_vf_to_mf, const Matrix3d& P_avu_rad2, const Matrix3d& P_clb_rad2);
+
+// SPEC §9, Fig. 2a: per increment, before calibration.
+struct IncrementCheck {
+  int64_t to_epoch_n = 0;
+  double t_s = 0.0;
+  double phi_difference_rad = 0.0;  // φ_avu − φ_imu
+  double sigma_sum_rad = 0.0;       // σ_Σ = √(σ_imu² + σ_avu²)
+};
+
+// SPEC §9, Fig. 3: dead reckoning from the first epoch of a chain of consecutive increments.
+struct DeadReckoningPoint {
+  int64_t epoch_n = 0;
+  double t_s = 0.0;
+  Vector3d theta_difference_rad = Vector3d::Zero();  // vee-log(C̃ᵀ C_mf_to_gcrs) in MF
+  Vector3d sigma_rad = Vector3d::Zero();             // 1σ per component
+};
+
+struct ValidationFigures {
+  std::vector<IncrementCheck> before_calibration;
+  int increments_beyond_3sigma_before = 0;
+  Vector3d residual_mean_rad = Vector3d::Zero();  // Fig. 2b: final residuals per MF axis
+  Vector3d residual_rms_rad = Vector3d::Zero();
+  std::vector<DeadReckoningPoint> dead_reckoning;
+  Vector3d fraction_inside_3sigma = Vector3d::Zero();  // per component
+  double fraction_inside_3sigma_all = 0.0;             // all components of all points
+};
+
+// Everything SPEC §11 asks a stored calibration to hold.
+struct Calibration {
+  std::string serial;
+  BetaEstimate estimate;
+  Matrix3d P_clb_rad2 = Matrix3d::Zero();
+  std::vector<EpochAttitude> epochs;
+  std::vector<Matrix3d> P_mfa_rad2;  // per epoch, same order
+  std::vector<Increment> increments; // used, same order as estimate.residuals_rad
+  std::vector<RejectedIncrement> rejected;
+  std::vector<DroppedEpoch> dropped_epochs;
+  ConditionReport condition;
+  ValidationFigures validation;
+};
+
+// SPEC §9 figures for an estimate.
+ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::span<const Increment> increments,
+                                    const BetaEstimate& estimate, const Matrix3d& P_clb_rad2);
+
+class IncrementalCalibration {
+ public:
+  // The device must pass ValidateDevice and the options Validate (checked by Create).
+  static Result<IncrementalCalibration> Create(DeviceDescription device, CalibrationOptions options = {});
+
+
+  // Validates the epoch, solves its attitude and announces it to the integrator. An epoch with too few stars
+  // is dropped and recorded (Ok); invalid data or an out-of-order epoch is InvalidArgument and changes nothing.
+  Status AddEpoch(const EpochMeasurement& epoch);
+  // Consecutive samples from first_k. Invalid samples (NaN, |ρ| too large) or indices going back are
+  // InvalidArgument and change nothing; a jump forward is a gap that rejects the increments across it.
+  Status AddImu(int64_t first_k, std::span<const Vector3d> rho_rad);
+
+  const DeviceDescription& device() const { return device_; }
+  const CalibrationOptions& options() const { return options_; }
+  const std::vector<EpochAttitude>& epochs() const { return epochs_; }
+  const std::vector<Increment>& increments() const { return increments_; }
+  const std::vector<RejectedIncrement>& rejected() const { return rejected_; }
+  const std::vector<DroppedEpoch>& dropped_epochs() const { return dropped_; }
+  const ConditionReport& condition() const { return condition_; }
+  size_t pending_epochs() const { return integrator_.pending_epochs(); }
+  int64_t samples_integrated() const { return samples_; }
+
+  // Runs the estimator on the increments so far. FailedPrecondition (with the missing axis in the message)
+  // when the §6 condition fails; InvalidArgument for too few increments; NotConverged from the estimator.
+  Result<Calibration> Solve() const;
+  // Solve with another start or options (warm start in a live session).
+  Result<Calibration> Solve(const GaussNewtonOptions& gauss_newton) const;
+
+ private:
+  IncrementalCalibration(DeviceDescription device, CalibrationOptions options);
+  void TakeIntervals(std::vector<ImuInterval>& closed);
+
+  DeviceDescription device_;
+  CalibrationOptions options_;
+  StarUnit star_unit_;
+  GyroIntegrator integrator_;
+  ConditionTracker tracker_;
+  ConditionReport condition_;
+  std::vector<EpochAttitude> epochs_;
+  std::vector<Increment> increments_;
+  std::vector<RejectedIncrement> rejected_;
+  std::vector<DroppedEpoch> dropped_;
+  int64_t samples_ = 0;
+  int64_t last_epoch_n_ = 0;
+  bool has_epoch_ = false;
+  std::vector<ImuInterval> scratch_;
+};
+
+// Feeds a whole in-memory session in time order: every epoch before the IMU sample that closes it
+// (SPEC §12). Used by `astrocal solve` and by tests; the server feeds packets as they arrive instead.
+Status ReplaySession(std::span<const EpochMeasurement> epochs, std::span<const ImuBlock> imu,
+                     IncrementalCalibration& calibration);
+
+}  // namespace astrocal

@@ -1,0 +1,52 @@
+// Estimating β (SPEC §7). The paper's Gauss–Newton (§7.2) with the residual-based P_β (§7.3).
+#pragma once
+
+#include <Eigen/Dense>
+#include <optional>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/increment.h"
+#include "astrocal/core/status.h"
+
+namespace astrocal {
+
+// SPEC §7.1: F = A_imuᵀ·C·A_avu·Cᵀ, f = ½[F₃₂ − F₂₃, F₁₃ − F₃₁, F₂₁ − F₁₂].
+Vector3d IncrementResidual(const Matrix3d& A_imu, const Matrix3d& A_avu, const Matrix3d& C_vf_to_mf);
+
+struct GaussNewtonOptions {
+  double step_rad = 1e-7;          // forward-difference step dx of §7.2
+  double tolerance_rad = 1e-10;    // stop when |Δβ| falls below this
+  int max_iterations = 50;         // more is NotConverged, never a result
+  std::optional<Vector3d> beta0_rad;  // start; the paper's rough start β₀ = 0 when absent
+  Status Validate() const;
+};
+
+enum class Termination { kConverged, kNoConvergence, kSingular };
+const char* TerminationName(Termination t);
+
+// What the solver did (DESIGN habit 3: a summary, not a bool).
+struct EstimatorSummary {
+  Termination termination = Termination::kNoConvergence;
+  int iterations = 0;
+  std::vector<double> cost_per_iteration;  // e(β_j) = f_Σᵀ f_Σ (rad²), j = 0 … iterations
+  double last_step_rad = 0.0;
+  std::string message;  // why it stopped, in words
+};
+
+struct BetaEstimate {
+  std::string estimator;  // "paper"
+  Vector3d beta_rad = Vector3d::Zero();
+  Matrix3d C_vf_to_mf = Matrix3d::Identity();
+  Matrix3d P_beta_rad2 = Matrix3d::Zero();
+  Vector3d residual_sigma_rad = Vector3d::Zero();  // σ_x, σ_y, σ_z of §7.3
+  std::vector<Vector3d> residuals_rad;            // f_n(β̂) per increment, MF
+  EstimatorSummary summary;
+};
+
+// SPEC §7.2–§7.3 exactly: equal weights, forward-difference Jacobian, Gauss–Newton from β₀.
+// NotConverged when the iteration cap is hit; InvalidArgument for fewer than 2 increments.
+Result<BetaEstimate> EstimatePaper(std::span<const Increment> increments, const GaussNewtonOptions& options);
+
+}  // namespace astrocal

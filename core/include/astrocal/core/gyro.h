@@ -1,0 +1,83 @@
+// Gyro error model (SPEC §3) and the IMU attitude increment between asynchronous epochs (SPEC §4).
+//
+// GyroIntegrator is a streaming integrator: it keeps O(1) state (the running quaternion since the last
+// epoch, its covariance E, the previous sample) and never the raw stream, so a session's memory does not
+// grow with the samples already integrated. Epoch times are announced before the samples that close their
+// interval (SPEC §12: a live stream sends an epoch before the IMU samples that close it).
+#pragma once
+
+#include <Eigen/Dense>
+#include <cstdint>
+#include <deque>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/session_data.h"
+#include "astrocal/core/status.h"
+
+namespace astrocal {
+
+using Eigen::Vector4d;
+
+// Diagonal of Q_k, SPEC §3: σ_kG² ρ_x² + σ_φG²(ρ_y² + ρ_z²), … + (σ_bG T)² + σ_wG² T on each axis.
+Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho_rad);
+
+// φ_k(τ) of SPEC §4.1 for the fraction s = τ/T ∈ [0, 1]:
+// s·(ρ_k + ρ_(k−1))/2 + s²·Δρ_k/2 + s³·(ρ_(k−1) × ρ_k)/12.
+Vector3d RateModelRotationVector(const Vector3d& rho_prev_rad, const Vector3d& rho_rad, double fraction);
+
+// One interval between two consecutive announced epochs, as the integrator closes it.
+struct ImuInterval {
+  int from_epoch = 0;  // ordinals of the announced epochs (0, 1, 2, … in announcement order)
+  int to_epoch = 0;
+  Vector4d q = Vector4d(1, 0, 0, 0);     // q(t_En) of SPEC §4.2 (Hamilton [q0..q3])
+  Matrix3d A_imu = Matrix3d::Identity(); // C from MF(t_En) to MF(t_E(n−1))
+  Matrix3d E_imu_rad2 = Matrix3d::Zero();// E_K of SPEC §4.3, in MF at t_En
+  int64_t first_sample = 0;              // i0
+  int64_t last_sample = 0;               // K
+  bool usable = true;                    // false: a gap or missing data; see reason
+  std::string reason;                    // why it is unusable, naming sample indices
+};
+
+class GyroIntegrator {
+ public:
+  explicit GyroIntegrator(const ImuSpec& imu) : imu_(imu) {}
+
+  // Announces the next epoch time. Epoch times must increase, and an epoch must come before the IMU
+  // sample that closes its interval (the first sample with t_Ik > t_En).
+  Status AddEpochTime(double t_s);
+
+  // Consumes consecutive samples ρ_k, k = first_k …; appends every interval they close to *closed.
+  // Sample indices must increase; a jump is a gap: the intervals across it are closed as unusable.
+  Status AddSamples(int64_t first_k, const Vector3d* rho_rad, size_t count, std::vector<ImuInterval>* closed);
+
+  // Announced epochs whose closing sample has not arrived yet.
+  size_t pending_epochs() const { return pending_.size(); }
+  bool has_samples() const { return has_last_; }
+  int64_t last_sample() const { return last_k_; }
+  const ImuSpec& spec() const { return imu_; }
+
+ private:
+  void ReachEpoch(double t_s, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch, int64_t closing_sample,
+                  std::vector<ImuInterval>* closed);
+
+  ImuSpec imu_;
+  std::deque<double> pending_;  // announced, not yet reached, epoch times
+  int announced_ = 0;           // epochs announced so far
+  int reached_ = 0;             // epochs reached (their closing sample consumed)
+  double last_epoch_time_s_ = -1e300;
+
+  bool has_last_ = false;
+  int64_t last_k_ = -1;
+  Vector3d last_rho_ = Vector3d::Zero();
+
+  // The open interval, from the last reached epoch to t_I(last_k_).
+  Vector4d q_run_ = Vector4d(1, 0, 0, 0);
+  Matrix3d E_run_ = Matrix3d::Zero();
+  int64_t open_first_sample_ = 0;
+  bool open_usable_ = true;
+  std::string open_reason_;
+  int steps_since_normalize_ = 0;
+};
+
+}  // namespace astrocal

@@ -1,0 +1,75 @@
+// SO(3) helpers and the conventions of SPEC §1, stated once here and pinned by tests/core/so3_test.cpp.
+//
+//  * C_x1_to_x2 maps coordinates from frame X1 to frame X2: r_x2 = C_x1_to_x2 * r_x1 (SPEC writes C_X1^X2).
+//  * Skew([a]) b = a × b; Vee(Skew(a)) = a = [S32, S13, S21].
+//  * Exp(theta) is the rotation by |theta| about theta/|theta| (Rodrigues); Log is its inverse with
+//    |result| in [0, π].
+//  * Quaternions are Hamilton, stored [q0, q1, q2, q3] with q0 scalar (Eigen::Vector4d, NOT Eigen::Quaterniond,
+//    whose storage order differs); the quaternion of Exp(theta) is [cos(|θ|/2), sin(|θ|/2) θ/|θ|], and
+//    QuatToMatrix(q ∘ p) = QuatToMatrix(q) * QuatToMatrix(p).
+//  * Error conventions [SPEC §1 choice]: star attitude Ĉ = C·Exp(θ_avu) (right, VF); increments Â = A·Exp(ε)
+//    (right, frame at the later instant); calibration Ĉ_vf_to_mf = Exp(θ_clb)·C_vf_to_mf (left, MF).
+//  * β = [ψ, ϑ, γ] (yaw, pitch, roll): C_vf_to_mf(β) = Rz(ψ)·Rx(ϑ)·Ry(γ) with active elementary rotations.
+#pragma once
+
+#include <Eigen/Dense>
+
+namespace astrocal::so3 {
+
+using Eigen::Matrix3d;
+using Eigen::Vector3d;
+using Eigen::Vector4d;
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kDegToRad = kPi / 180.0;
+constexpr double kRadToDeg = 180.0 / kPi;
+constexpr double kArcsecToRad = kPi / (180.0 * 3600.0);
+constexpr double kRadToArcsec = 1.0 / kArcsecToRad;
+
+Matrix3d Skew(const Vector3d& a);
+Vector3d Vee(const Matrix3d& skew);
+
+// Rodrigues' formula; uses the Taylor series below |θ| = 1e-4 rad so that tiny rotations keep full precision.
+Matrix3d Exp(const Vector3d& theta_rad);
+// Inverse of Exp, robust near 0 (series) and near π (axis from the symmetric part). Input must be a rotation.
+Vector3d Log(const Matrix3d& C);
+
+// Rotation angle in [0, π] of C, computed without arccos loss near 0 (atan2 of |vee| against the trace).
+double RotationAngle(const Matrix3d& C);
+// Angle between two rotations, |Log(Aᵀ B)| (DESIGN habit 7: compare rotations by angle).
+double AngleBetween(const Matrix3d& A, const Matrix3d& B);
+
+// Axis e and angle φ of a rotation (SPEC §6); the axis is the eigenvector for eigenvalue 1 with the
+// direction that makes φ ∈ [0, π]. For φ = 0 the axis is undefined and [0, 0, 1] is returned.
+struct AxisAngle {
+  Vector3d axis;
+  double angle_rad;
+};
+AxisAngle ToAxisAngle(const Matrix3d& C);
+
+// Hamilton quaternions [q0, q1, q2, q3].
+Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p);
+Vector4d QuatConjugate(const Vector4d& q);
+Vector4d QuatExp(const Vector3d& theta_rad);
+Matrix3d QuatToMatrix(const Vector4d& q);
+Vector4d MatrixToQuat(const Matrix3d& C);  // q0 ≥ 0
+
+// Elementary active rotations of SPEC §1.
+Matrix3d Rx(double angle_rad);
+Matrix3d Ry(double angle_rad);
+Matrix3d Rz(double angle_rad);
+
+// C_vf_to_mf(β) = Rz(ψ)·Rx(ϑ)·Ry(γ) (SPEC §1).
+Matrix3d EulerToMatrix(const Vector3d& beta_rad);
+// Inverse of EulerToMatrix with ϑ ∈ [−π/2, π/2]; ψ, γ ∈ (−π, π].
+Vector3d MatrixToEuler(const Matrix3d& C);
+// J(β) of SPEC §8: θ_clb = J(β)·δβ for C(β + δβ) ≈ Exp(θ_clb)·C(β); columns [e_z, Rz(ψ)e_x, Rz(ψ)Rx(ϑ)e_y].
+Matrix3d EulerJacobian(const Vector3d& beta_rad);
+
+// ENU angles of VF [SPEC §1 choice]: C_vf_to_enu = Rz(−heading)·Rx(pitch)·Ry(roll).
+Matrix3d EnuAnglesToMatrix(const Vector3d& heading_pitch_roll_rad);
+
+// Projects a nearly orthonormal matrix to the nearest rotation (SVD).
+Matrix3d Orthonormalize(const Matrix3d& C);
+
+}  // namespace astrocal::so3

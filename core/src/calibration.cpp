@@ -1,0 +1,328 @@
+// SPEC §4–§9 put together for one session; see calibration.h.
+#include "astrocal/core/calibration.h"
+
+#include <Eigen/Eigenvalues>
+#include <cmath>
+#include <sstream>
+
+#include "astrocal/core/so3.h"
+
+namespace astrocal {
+
+namespace {
+
+bool Finite(const Vector3d& v) { return v.allFinite(); }
+
+std::string Fmt(double x, int precision = 6) {
+  std::ostringstream os;
+  os.precision(precision);
+  os << x;
+  return os.str();
+}
+
+}  // namespace
+
+Status CalibrationOptions::Validate() const {
+  if (Status s = condition.Validate(); !s.ok()) return s;
+  if (Status s = gauss_newton.Validate(); !s.ok()) return s;
+  if (min_stars_per_epoch < 2) return InvalidArgument("min_stars_per_epoch must be at least 2");
+  if (!(max_sample_increment_rad > 0.0)) return InvalidArgument("max_sample_increment_rad must be positive");
+  return Status::Ok();
+}
+
+Status ValidateDevice(const DeviceDescription& d) {
+  const ImuSpec& imu = d.imu;
+  if (d.serial.empty()) return InvalidArgument("header: \"serial\" is empty");
+  if (!(std::isfinite(imu.period_s) && imu.period_s > 0.0 && imu.period_s <= 1.0))
+    return InvalidArgument("header: \"imu.period_s\" must be in (0, 1] s, got " + Fmt(imu.period_s));
+  if (!std::isfinite(imu.t_imu0_s)) return InvalidArgument("header: \"imu.t_imu0_s\" is not finite");
+  const double specs[] = {imu.sigma_misalignment_rad, imu.sigma_scale_factor, imu.arw_rad_per_sqrt_s,
+                          imu.sigma_bias_rad_per_s};
+  const char* names[] = {"imu.sigma_misalignment_arcsec", "imu.sigma_scale_factor", "imu.arw_deg_per_sqrt_h",
+                         "imu.sigma_bias_deg_per_h"};
+  for (int i = 0; i < 4; ++i) {
+    if (!(std::isfinite(specs[i]) && specs[i] >= 0.0))
+      return InvalidArgument(std::string("header: \"") + names[i] + "\" must be finite and not negative");
+  }
+  if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))
+    return InvalidArgument("header: \"site.latitude_deg\" must be in [−90, 90]");
+  if (!std::isfinite(d.site.longitude_rad)) return InvalidArgument("header: \"site.longitude_deg\" is not finite");
+  if (!(std::isfinite(d.site.height_m) && d.site.height_m > -500.0 && d.site.height_m < 11000.0))
+    return InvalidArgument("header: \"site.height_m\" must be in (−500, 11000) m, got " + Fmt(d.site.height_m));
+  if (d.site.refractive_index &&
+      !(std::isfinite(*d.site.refractive_index) && *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
+    return InvalidArgument("header: \"site.refractive_index\" must be in [1, 1.001), got " +
+                           Fmt(*d.site.refractive_index, 9));
+  if (d.cameras.empty()) return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
+  for (size_t i = 0; i < d.cameras.size(); ++i) {
+    const CameraSpec& c = d.cameras[i];
+    const std::string where = "header: camera " + std::to_string(i) + " (id " + std::to_string(c.id) + "): ";
+    for (size_t j = 0; j < i; ++j)
+      if (d.cameras[j].id == c.id) return InvalidArgument(where + "\"id\" is used twice");
+    if (!Finite(c.alpha_rad)) return InvalidArgument(where + "\"alpha_deg\" is not finite");
+    if (i == 0 && c.alpha_rad.norm() > 1e-12)
+      return InvalidArgument(where + "the first camera is VF (SPEC §5.1): its \"alpha_deg\" must be [0, 0, 0]");
+    if (!c.P_alpha_rad2.allFinite() || (c.P_alpha_rad2 - c.P_alpha_rad2.transpose()).norm() > 1e-9 * (1.0 + c.P_alpha_rad2.norm()))
+      return InvalidArgument(where + "\"alpha_cov_arcsec2\" must be a finite symmetric 3×3 matrix");
+    Eigen::SelfAdjointEigenSolver<Matrix3d> eig(c.P_alpha_rad2);
+    if (eig.eigenvalues()[0] < -1e-9 * (1.0 + c.P_alpha_rad2.norm()))
+      return InvalidArgument(where + "\"alpha_cov_arcsec2\" is not positive semidefinite");
+    if (!(std::isfinite(c.sigma_star_rad) && c.sigma_star_rad > 0.0 && c.sigma_star_rad < 0.01))
+      return InvalidArgument(where + "\"sigma_star_arcsec\" must be in (0, 2000)");
+  }
+  return Status::Ok();
+}
+
+Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e) {
+  const std::string where = "epoch " + std::to_string(e.n) + ": ";
+  if (!std::isfinite(e.t_s)) return InvalidArgument(where + "\"t_s\" is not finite");
+  if (e.enu_rad && !Finite(*e.enu_rad)) return InvalidArgument(where + "\"enu_deg\" is not finite");
+  for (size_t j = 0; j < e.stars.size(); ++j) {
+    const StarObservation& s = e.stars[j];
+    const std::string at = where + "star " + std::to_string(j) + ": ";
+    if (s.camera_index < 0 || s.camera_index >= static_cast<int>(d.cameras.size()))
+      return InvalidArgument(at + "\"camera\" is not a camera of the header");
+    if (!Finite(s.b_cf)) return InvalidArgument(at + "\"b\" is not finite");
+    if (!Finite(s.r_gcrs)) return InvalidArgument(at + "\"r\" is not finite");
+    if (std::abs(s.b_cf.norm() - 1.0) > 1e-6)
+      return InvalidArgument(at + "\"b\" is not a unit vector (|b| = " + Fmt(s.b_cf.norm(), 9) + ")");
+    if (std::abs(s.r_gcrs.norm() - 1.0) > 1e-6)
+      return InvalidArgument(at + "\"r\" is not a unit vector (|r| = " + Fmt(s.r_gcrs.norm(), 9) + ")");
+    if (!(std::isfinite(s.sigma_rad) && s.sigma_rad > 0.0 && s.sigma_rad < 0.01))
+      return InvalidArgument(at + "\"sigma_arcsec\" must be in (0, 2000)");
+  }
+  return Status::Ok();
+}
+
+Matrix3d CalibrationCovariance(const Vector3d& beta, const Matrix3d& P_beta) {
+  const Matrix3d J = so3::EulerJacobian(beta);
+  const Matrix3d P = J * P_beta * J.transpose();
+  return 0.5 * (P + P.transpose());
+}
+
+Matrix3d MfAttitudeCovariance(const Matrix3d& C, const Matrix3d& P_avu, const Matrix3d& P_clb) {
+  const Matrix3d P = C * P_avu * C.transpose() + P_clb;
+  return 0.5 * (P + P.transpose());
+}
+
+ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::span<const Increment> inc,
+                                    const BetaEstimate& est, const Matrix3d& P_clb) {
+  ValidationFigures v;
+  for (const Increment& n : inc) {
+    IncrementCheck c;
+    c.to_epoch_n = n.to_epoch_n;
+    c.t_s = epochs[n.to_epoch].t_s;
+    c.phi_difference_rad = n.phi_avu_rad - n.phi_imu_rad;
+    c.sigma_sum_rad = std::hypot(n.sigma_imu_rad, n.sigma_avu_rad);
+    if (std::abs(c.phi_difference_rad) > 3.0 * c.sigma_sum_rad) ++v.increments_beyond_3sigma_before;
+    v.before_calibration.push_back(c);
+  }
+  if (!est.residuals_rad.empty()) {
+    for (const Vector3d& f : est.residuals_rad) {
+      v.residual_mean_rad += f;
+      v.residual_rms_rad += f.cwiseAbs2();
+    }
+    const double m = static_cast<double>(est.residuals_rad.size());
+    v.residual_mean_rad /= m;
+    v.residual_rms_rad = (v.residual_rms_rad / m).cwiseSqrt();
+  }
+
+  // Fig. 3: C̃(t_En) = C_mf_to_gcrs(t_E1)·A_imu(1→n); a rejected increment ends a chain, the next starts anew.
+  const Matrix3d& C = est.C_vf_to_mf;
+  Matrix3d C_prop = Matrix3d::Identity(), A_chain = Matrix3d::Identity();
+  Matrix3d G = Matrix3d::Zero(), P_mfa_first = Matrix3d::Zero();
+  int chain_end = -1;
+  Eigen::Vector3i inside = Eigen::Vector3i::Zero();
+  int points = 0;
+  for (const Increment& n : inc) {
+    if (n.from_epoch != chain_end) {
+      const EpochAttitude& e0 = epochs[n.from_epoch];
+      C_prop = e0.C_vf_to_gcrs * C.transpose();
+      A_chain.setIdentity();
+      G.setZero();
+      P_mfa_first = MfAttitudeCovariance(C, e0.P_avu_rad2, P_clb);
+    }
+    const EpochAttitude& e = epochs[n.to_epoch];
+    C_prop = C_prop * n.A_imu;
+    A_chain = A_chain * n.A_imu;
+    G = n.A_imu.transpose() * G * n.A_imu + n.E_imu_rad2;
+    chain_end = n.to_epoch;
+    const Matrix3d C_mf_to_gcrs = e.C_vf_to_gcrs * C.transpose();
+    DeadReckoningPoint p;
+    p.epoch_n = e.n;
+    p.t_s = e.t_s;
+    p.theta_difference_rad = so3::Log(C_prop.transpose() * C_mf_to_gcrs);
+    const Matrix3d P = G + MfAttitudeCovariance(C, e.P_avu_rad2, P_clb) +
+                       A_chain.transpose() * P_mfa_first * A_chain;
+    p.sigma_rad = P.diagonal().cwiseMax(0.0).cwiseSqrt();
+    for (int i = 0; i < 3; ++i)
+      if (std::abs(p.theta_difference_rad[i]) <= 3.0 * p.sigma_rad[i]) ++inside[i];
+    ++points;
+    v.dead_reckoning.push_back(p);
+  }
+  if (points > 0) {
+    v.fraction_inside_3sigma = inside.cast<double>() / points;
+    v.fraction_inside_3sigma_all = inside.sum() / (3.0 * points);
+  }
+  return v;
+}
+
+IncrementalCalibration::IncrementalCalibration(DeviceDescription device, CalibrationOptions options)
+    : device_(std::move(device)),
+      options_(options),
+      star_unit_(device_, options_.star_unit),
+      integrator_(device_.imu),
+      tracker_(options_.condition),
+      condition_(tracker_.Report()) {}
+
+Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription device, CalibrationOptions options) {
+  if (Status s = ValidateDevice(device); !s.ok()) return s;
+  if (Status s = options.Validate(); !s.ok()) return s;
+  return IncrementalCalibration(std::move(device), options);
+}
+
+Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
+  if (Status s = ValidateEpoch(device_, epoch); !s.ok()) return s;
+  if (has_epoch_ && epoch.n <= last_epoch_n_) {
+    return InvalidArgument("epoch " + std::to_string(epoch.n) + ": \"n\" does not follow the previous epoch " +
+                           std::to_string(last_epoch_n_) + ": epochs must come in increasing order");
+  }
+  const auto drop = [&](std::string reason) {
+    dropped_.push_back({epoch.n, epoch.t_s, std::move(reason)});
+    has_epoch_ = true;
+    last_epoch_n_ = epoch.n;
+    return Status::Ok();
+  };
+  if (static_cast<int>(epoch.stars.size()) < options_.min_stars_per_epoch) {
+    // Time order is still checked so that a dropped epoch cannot hide a stream out of order.
+    if (!epochs_.empty() && epoch.t_s <= epochs_.back().t_s)
+      return InvalidArgument("epoch " + std::to_string(epoch.n) + ": \"t_s\" goes back in time");
+    return drop("only " + std::to_string(epoch.stars.size()) + " star(s); at least " +
+                std::to_string(options_.min_stars_per_epoch) + " are needed");
+  }
+  Result<EpochAttitude> attitude = star_unit_.Solve(epoch);
+  if (!attitude.ok()) return drop(attitude.status().message());
+  if (Status s = integrator_.AddEpochTime(epoch.t_s); !s.ok())
+    return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + s.message());
+  epochs_.push_back(std::move(attitude).value());
+  has_epoch_ = true;
+  last_epoch_n_ = epoch.n;
+  return Status::Ok();
+}
+
+Status IncrementalCalibration::AddImu(int64_t first_k, std::span<const Vector3d> rho) {
+  if (integrator_.has_samples() && first_k <= integrator_.last_sample()) {
+    return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " does not follow the last sample k=" +
+                           std::to_string(integrator_.last_sample()) + ": indices must increase");
+  }
+  if (first_k < 0) return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " is negative");
+  for (size_t i = 0; i < rho.size(); ++i) {
+    const int64_t k = first_k + static_cast<int64_t>(i);
+    if (!rho[i].allFinite()) return InvalidArgument("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
+    if (rho[i].norm() > options_.max_sample_increment_rad)
+      return InvalidArgument("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + Fmt(rho[i].norm()) +
+                             " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) + " rad)");
+  }
+  scratch_.clear();
+  if (Status s = integrator_.AddSamples(first_k, rho.data(), rho.size(), &scratch_); !s.ok()) return s;
+  samples_ += static_cast<int64_t>(rho.size());
+  TakeIntervals(scratch_);
+  return Status::Ok();
+}
+
+void IncrementalCalibration::TakeIntervals(std::vector<ImuInterval>& closed) {
+  if (closed.empty()) return;
+  for (ImuInterval& iv : closed) {
+    const EpochAttitude& a = epochs_[iv.from_epoch];
+    const EpochAttitude& b = epochs_[iv.to_epoch];
+    if (!iv.usable) {
+      rejected_.push_back({a.n, b.n, "increment " + std::to_string(a.n) + "→" + std::to_string(b.n) + ": " + iv.reason});
+      continue;
+    }
+    Increment inc;
+    inc.from_epoch_n = a.n;
+    inc.to_epoch_n = b.n;
+    inc.from_epoch = iv.from_epoch;
+    inc.to_epoch = iv.to_epoch;
+    inc.A_imu = iv.A_imu;
+    inc.E_imu_rad2 = iv.E_imu_rad2;
+    inc.A_avu = StarIncrement(a.C_vf_to_gcrs, b.C_vf_to_gcrs);
+    inc.P_eps_avu_rad2 = StarIncrementCovariance(inc.A_avu, a.P_avu_rad2, b.P_avu_rad2);
+    const so3::AxisAngle imu_axis = so3::ToAxisAngle(inc.A_imu);
+    const so3::AxisAngle avu_axis = so3::ToAxisAngle(inc.A_avu);
+    inc.phi_imu_rad = imu_axis.angle_rad;
+    inc.phi_avu_rad = avu_axis.angle_rad;
+    inc.axis_mf = imu_axis.axis;
+    inc.axis_vf = avu_axis.axis;
+    inc.sigma_imu_rad = std::sqrt(std::max(inc.E_imu_rad2.trace(), 0.0));
+    inc.sigma_avu_rad = std::sqrt(std::max(inc.P_eps_avu_rad2.trace(), 0.0));
+    inc.first_sample = iv.first_sample;
+    inc.last_sample = iv.last_sample;
+    tracker_.Add(inc);
+    increments_.push_back(std::move(inc));
+  }
+  condition_ = tracker_.Report();
+}
+
+Result<Calibration> IncrementalCalibration::Solve() const { return Solve(options_.gauss_newton); }
+
+Result<Calibration> IncrementalCalibration::Solve(const GaussNewtonOptions& gn) const {
+  if (increments_.size() < 2) {
+    return InvalidArgument("too few increments: " + std::to_string(increments_.size()) + " usable (" +
+                           std::to_string(rejected_.size()) + " rejected) from " + std::to_string(epochs_.size()) +
+                           " usable epochs; at least 2 are needed");
+  }
+  if (!condition_.holds) return FailedPrecondition("the two-distinct-axes condition fails: " + condition_.advice);
+  Result<BetaEstimate> est = EstimatePaper(increments_, gn);
+  if (!est.ok()) return est.status();
+  Calibration cal;
+  cal.serial = device_.serial;
+  cal.estimate = std::move(est).value();
+  cal.P_clb_rad2 = CalibrationCovariance(cal.estimate.beta_rad, cal.estimate.P_beta_rad2);
+  cal.epochs = epochs_;
+  for (const EpochAttitude& e : epochs_)
+    cal.P_mfa_rad2.push_back(MfAttitudeCovariance(cal.estimate.C_vf_to_mf, e.P_avu_rad2, cal.P_clb_rad2));
+  cal.increments = increments_;
+  cal.rejected = rejected_;
+  cal.dropped_epochs = dropped_;
+  cal.condition = condition_;
+  cal.validation = ComputeValidation(epochs_, increments_, cal.estimate, cal.P_clb_rad2);
+  return cal;
+}
+
+Status ReplaySession(std::span<const EpochMeasurement> epochs, std::span<const ImuBlock> imu,
+                     IncrementalCalibration& cal) {
+  const ImuSpec& spec = cal.device().imu;
+  size_t next_epoch = 0;
+  for (const ImuBlock& block : imu) {
+    size_t i = 0;
+    const size_t count = block.rho_rad.size();
+    while (i < count) {
+      // Announce every epoch that sample i could close, then feed samples up to the next epoch's closer.
+      const int64_t k = block.first_k + static_cast<int64_t>(i);
+      while (next_epoch < epochs.size() && epochs[next_epoch].t_s < spec.SampleTime(k)) {
+        if (Status s = cal.AddEpoch(epochs[next_epoch]); !s.ok()) return s;
+        ++next_epoch;
+      }
+      size_t end = count;
+      if (next_epoch < epochs.size()) {
+        // First sample whose time exceeds the next epoch time.
+        const double t_e = epochs[next_epoch].t_s;
+        const double steps = std::floor((t_e - spec.t_imu0_s) / spec.period_s) + 1.0;
+        int64_t k_close = static_cast<int64_t>(std::max(steps, 0.0));
+        // Settle rounding at the boundary with the same comparison the integrator makes.
+        while (k_close > k && spec.SampleTime(k_close - 1) > t_e) --k_close;
+        while (spec.SampleTime(k_close) <= t_e) ++k_close;
+        if (k_close > k) end = std::min<size_t>(count, static_cast<size_t>(k_close - block.first_k));
+        else end = i + 1;
+      }
+      if (Status s = cal.AddImu(k, std::span<const Vector3d>(block.rho_rad.data() + i, end - i)); !s.ok()) return s;
+      i = end;
+    }
+  }
+  for (; next_epoch < epochs.size(); ++next_epoch)
+    if (Status s = cal.AddEpoch(epochs[next_epoch]); !s.ok()) return s;
+  return Status::Ok();
+}
+
+}  // namespace astrocal

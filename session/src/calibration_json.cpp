@@ -1,0 +1,102 @@
+#include "astrocal/session/calibration_json.h"
+
+#include "astrocal/core/so3.h"
+
+namespace astrocal::session {
+
+using json = nlohmann::ordered_json;
+using so3::kRadToArcsec;
+using so3::kRadToDeg;
+
+namespace {
+json Vec(const Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); }
+json Mat(const Matrix3d& m) { return json::array({Vec(m.row(0)), Vec(m.row(1)), Vec(m.row(2))}); }
+}  // namespace
+
+json ConditionToJson(const ConditionReport& c) {
+  json bundles = json::array();
+  for (const AxisBundle& b : c.bundles) {
+    bundles.push_back({{"axis_vf", Vec(b.axis_vf)},
+                       {"axis_mf", Vec(b.axis_mf)},
+                       {"increments", b.increments},
+                       {"total_angle_deg", b.total_angle_rad * kRadToDeg},
+                       {"largest_angle_deg", b.largest_angle_rad * kRadToDeg}});
+  }
+  json sigma = nullptr;
+  if (c.rank_holds) sigma = Vec(c.predicted_sigma_mf_rad * kRadToArcsec);
+  return {{"holds", c.holds},
+          {"discrete_holds", c.discrete_holds},
+          {"rank_holds", c.rank_holds},
+          {"min_eigenvalue", c.min_eigenvalue},
+          {"eigenvalues", Vec(c.eigenvalues)},
+          {"worst_axis_mf", Vec(c.worst_axis_mf)},
+          {"worst_axis_vf", Vec(c.worst_axis_vf)},
+          {"predicted_sigma_mf_arcsec", sigma},
+          {"increments", c.increments},
+          {"significant_increments", c.significant_increments},
+          {"largest_bundle_separation_deg", c.largest_bundle_separation_rad * kRadToDeg},
+          {"bundles", bundles},
+          {"advice", c.advice}};
+}
+
+json IncrementsToJson(std::span<const Increment> used, std::span<const RejectedIncrement> rejected,
+                      std::span<const DroppedEpoch> dropped) {
+  json rej = json::array();
+  for (const RejectedIncrement& r : rejected)
+    rej.push_back({{"from_epoch", r.from_epoch_n}, {"to_epoch", r.to_epoch_n}, {"reason", r.reason}});
+  json drop = json::array();
+  for (const DroppedEpoch& d : dropped) drop.push_back({{"epoch", d.n}, {"t_s", d.t_s}, {"reason", d.reason}});
+  return {{"used", used.size()}, {"rejected", rejected.size()}, {"rejected_list", rej}, {"dropped_epochs", drop}};
+}
+
+json CalibrationToJson(const Calibration& cal) {
+  const BetaEstimate& est = cal.estimate;
+  const ValidationFigures& v = cal.validation;
+  json summary = {{"termination", TerminationName(est.summary.termination)},
+                  {"iterations", est.summary.iterations},
+                  {"cost_per_iteration_rad2", est.summary.cost_per_iteration},
+                  {"last_step_rad", est.summary.last_step_rad},
+                  {"message", est.summary.message}};
+  json before = json::array();
+  for (const IncrementCheck& c : v.before_calibration)
+    before.push_back({{"to_epoch", c.to_epoch_n},
+                      {"t_s", c.t_s},
+                      {"phi_difference_arcsec", c.phi_difference_rad * kRadToArcsec},
+                      {"sigma_sum_arcsec", c.sigma_sum_rad * kRadToArcsec}});
+  json residuals = json::array();
+  for (size_t n = 0; n < est.residuals_rad.size(); ++n)
+    residuals.push_back({{"to_epoch", cal.increments[n].to_epoch_n}, {"f_arcsec", Vec(est.residuals_rad[n] * kRadToArcsec)}});
+  json dr = json::array();
+  for (const DeadReckoningPoint& p : v.dead_reckoning)
+    dr.push_back({{"epoch", p.epoch_n},
+                  {"t_s", p.t_s},
+                  {"theta_difference_arcsec", Vec(p.theta_difference_rad * kRadToArcsec)},
+                  {"sigma_arcsec", Vec(p.sigma_rad * kRadToArcsec)}});
+  json validation = {{"before_calibration", before},
+                     {"increments_beyond_3sigma_before", v.increments_beyond_3sigma_before},
+                     {"residual_mean_arcsec", Vec(v.residual_mean_rad * kRadToArcsec)},
+                     {"residual_rms_arcsec", Vec(v.residual_rms_rad * kRadToArcsec)},
+                     {"residuals", residuals},
+                     {"dead_reckoning", dr},
+                     {"dead_reckoning_fraction_inside_3sigma", Vec(v.fraction_inside_3sigma)},
+                     {"dead_reckoning_fraction_inside_3sigma_all", v.fraction_inside_3sigma_all}};
+  json p_mfa = json::array();
+  for (const Matrix3d& P : cal.P_mfa_rad2) p_mfa.push_back(Mat(P));
+  const Vector3d sigma_rad = est.P_beta_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  return {{"serial", cal.serial},
+          {"estimator", est.estimator},
+          {"beta_deg", Vec(est.beta_rad * kRadToDeg)},
+          {"beta_rad", Vec(est.beta_rad)},
+          {"sigma_beta_arcsec", Vec(sigma_rad * kRadToArcsec)},
+          {"P_beta_rad2", Mat(est.P_beta_rad2)},
+          {"P_clb_rad2", Mat(cal.P_clb_rad2)},
+          {"C_vf_mf", Mat(est.C_vf_to_mf)},
+          {"residual_sigma_arcsec", Vec(est.residual_sigma_rad * kRadToArcsec)},
+          {"P_mfa_rad2", p_mfa},
+          {"condition", ConditionToJson(cal.condition)},
+          {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},
+          {"summary", summary},
+          {"validation", validation}};
+}
+
+}  // namespace astrocal::session
