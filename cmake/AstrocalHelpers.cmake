@@ -2,7 +2,10 @@
 
 function(astrocal_set_warnings target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
-                                           -Wold-style-cast -Wcast-align -Woverloaded-virtual)
+                                           -Wold-style-cast -Wcast-align -Woverloaded-virtual
+                                           # GCC 12 reports std::string concatenation at -O3 as overlapping
+                                           # memcpy (a false positive, GCC bug 105329).
+                                           $<$<CXX_COMPILER_ID:GNU>:-Wno-restrict>)
   if(ASTROCAL_WARNINGS_AS_ERRORS)
     target_compile_options(${target} PRIVATE -Werror)
   endif()

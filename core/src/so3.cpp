@@ -170,6 +170,11 @@ Matrix3d EnuAnglesToMatrix(const Vector3d& hpr_rad) {
   return Rz(-hpr_rad[0]) * Rx(hpr_rad[1]) * Ry(hpr_rad[2]);
 }
 
+Vector3d MatrixToEnuAngles(const Matrix3d& C) {
+  const Vector3d e = MatrixToEuler(C);  // C = Rz(ψ)Rx(ϑ)Ry(γ) with ψ = −heading
+  return {-e[0], e[1], e[2]};
+}
+
 Matrix3d Orthonormalize(const Matrix3d& C) {
   Eigen::JacobiSVD<Matrix3d> svd(C, Eigen::ComputeFullU | Eigen::ComputeFullV);
   Matrix3d D = Matrix3d::Identity();

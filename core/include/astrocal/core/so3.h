@@ -69,6 +69,9 @@ Matrix3d EulerJacobian(const Vector3d& beta_rad);
 // ENU angles of VF [SPEC §1 choice]: C_vf_to_enu = Rz(−heading)·Rx(pitch)·Ry(roll).
 Matrix3d EnuAnglesToMatrix(const Vector3d& heading_pitch_roll_rad);
 
+// Inverse of EnuAnglesToMatrix: [heading, pitch, roll] with pitch ∈ [−π/2, π/2].
+Vector3d MatrixToEnuAngles(const Matrix3d& C_vf_to_enu);
+
 // Projects a nearly orthonormal matrix to the nearest rotation (SVD).
 Matrix3d Orthonormalize(const Matrix3d& C);
 

@@ -1,0 +1,158 @@
+// `astrocal solve` as a station's script runs it: JSON keys, exit codes and messages are a contract.
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "astrocal/session/session_file.h"
+#include "synthetic_session.h"
+
+namespace astrocal {
+namespace {
+
+namespace fs = std::filesystem;
+
+struct CliRun {
+  int exit_code;
+  std::string out, err;
+};
+
+std::string Slurp(const fs::path& p) {
+  std::ifstream in(p, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), {}};
+}
+
+fs::path TempDir() {
+  static const fs::path dir = [] {
+    fs::path d = fs::temp_directory_path() / ("astrocal_cli_test_" + std::to_string(::getpid()));
+    fs::create_directories(d);
+    return d;
+  }();
+  return dir;
+}
+
+CliRun Astrocal(const std::string& args) {
+  const fs::path out = TempDir() / "stdout", err = TempDir() / "stderr";
+  const std::string cmd = std::string(ASTROCAL_CLI) + " " + args + " >" + out.string() + " 2>" + err.string() + " </dev/null";
+  const int status = std::system(cmd.c_str());
+  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, Slurp(out), Slurp(err)};
+}
+
+const std::string kGolden = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/";
+
+TEST(SolveCli, GoldenPaperAsJson) {
+  const CliRun r = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --star-weights equal");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  for (const char* key : {"serial", "estimator", "beta_deg", "sigma_beta_arcsec", "P_beta_rad2", "P_clb_rad2",
+                          "condition", "increments", "summary"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_EQ(j["serial"], "GOLD-0002");
+  EXPECT_EQ(j["estimator"], "paper");
+  EXPECT_NEAR(j["beta_deg"][0].get<double>(), 31.996801111683304, 0.01 / 3600);
+  EXPECT_NEAR(j["beta_deg"][1].get<double>(), -6.999415578944591, 0.01 / 3600);
+  EXPECT_NEAR(j["beta_deg"][2].get<double>(), 11.999890581646165, 0.01 / 3600);
+  EXPECT_NEAR(j["sigma_beta_arcsec"][0].get<double>(), 3.517, 0.035);
+  EXPECT_EQ(j["P_beta_rad2"].size(), 3u);
+  EXPECT_EQ(j["P_clb_rad2"][2].size(), 3u);
+  EXPECT_TRUE(j["condition"]["holds"].get<bool>());
+  EXPECT_NEAR(j["condition"]["min_eigenvalue"].get<double>(), 0.18554, 1e-5);
+  EXPECT_EQ(j["condition"]["worst_axis_mf"].size(), 3u);
+  EXPECT_EQ(j["condition"]["bundles"].size(), 3u);
+  EXPECT_EQ(j["increments"]["used"], 72);
+  EXPECT_EQ(j["increments"]["rejected"], 0);
+  EXPECT_EQ(j["summary"]["iterations"], 6);
+  EXPECT_EQ(j["summary"]["termination"], "converged");
+}
+
+TEST(SolveCli, TextOutputShowsBetaSigmaAndCondition) {
+  const CliRun r = Astrocal("solve " + kGolden + "noiseless.jsonl.gz");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  // 19.99999999930986° by the independent implementation: printed to 1e-9°.
+  EXPECT_NE(r.out.find("ψ (yaw)   = +19.999999999°"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("ϑ (pitch) = -15.000000002°"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("condition  holds"), std::string::npos);
+  EXPECT_NE(r.out.find("dead reckoning inside ±3σ"), std::string::npos);
+}
+
+TEST(SolveCli, SingleAxisExitsTwoWithoutBetaAndNamesTheMissingAxis) {
+  const CliRun r = Astrocal("solve " + kGolden + "single-axis.jsonl.gz --json");
+  EXPECT_EQ(r.exit_code, 2);
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_FALSE(j.contains("beta_deg"));
+  EXPECT_FALSE(j["condition"]["holds"].get<bool>());
+  EXPECT_NE(j["condition"]["advice"].get<std::string>().find("missing axis"), std::string::npos);
+  EXPECT_NE(r.err.find("missing axis"), std::string::npos);
+  const CliRun text = Astrocal("solve " + kGolden + "single-axis.jsonl.gz");
+  EXPECT_EQ(text.exit_code, 2);
+  EXPECT_EQ(text.out.find("β of VF"), std::string::npos);
+}
+
+session::SessionFile Synthetic() {
+  testing::SyntheticOptions o;
+  o.stars_per_camera = 5;
+  return testing::SyntheticStation(o).Generate().file;
+}
+
+std::string Write(const session::SessionFile& s, const std::string& name) {
+  const std::string path = (TempDir() / name).string();
+  EXPECT_TRUE(session::WriteSessionFile(s, path).ok());
+  return path;
+}
+
+TEST(SolveCli, BadInputExitsThreeWithTheLine) {
+  const std::string good = Write(Synthetic(), "good.jsonl");
+  EXPECT_EQ(Astrocal("solve " + good).exit_code, 0);
+  // A non-unit vector on some line.
+  std::string text = Slurp(good);
+  const size_t at = text.find("\"b\":[");
+  text.replace(at, 5, "\"b\":[0.5,");
+  const std::string bad = (TempDir() / "bad.jsonl").string();
+  std::ofstream(bad) << text;
+  const CliRun r = Astrocal("solve " + bad);
+  EXPECT_EQ(r.exit_code, 3);
+  EXPECT_NE(r.err.find("line "), std::string::npos) << r.err;
+  // Missing and truncated files, unknown estimator.
+  EXPECT_EQ(Astrocal("solve " + (TempDir() / "none.jsonl").string()).exit_code, 3);
+  const std::string cut = (TempDir() / "cut.jsonl").string();
+  std::ofstream(cut) << Slurp(good).substr(0, 200000);
+  const CliRun t = Astrocal("solve " + cut);
+  EXPECT_EQ(t.exit_code, 3);
+  EXPECT_NE(t.err.find("line"), std::string::npos);
+  EXPECT_EQ(Astrocal("solve " + good + " --estimator magic").exit_code, 3);
+  EXPECT_EQ(Astrocal("solve").exit_code, 3);
+}
+
+TEST(SolveCli, GapInsideAnIntervalIsBadInputUnlessAllowed) {
+  session::SessionFile s = Synthetic();
+  // Remove samples 30000..30009 (t ≈ 150 s), inside the interval of two epochs.
+  ImuBlock tail;
+  tail.first_k = 30010;
+  tail.rho_rad.assign(s.imu[0].rho_rad.begin() + 30010, s.imu[0].rho_rad.end());
+  s.imu[0].rho_rad.resize(30000);
+  s.imu.push_back(tail);
+  const std::string path = Write(s, "gap.jsonl.gz");
+  const CliRun r = Astrocal("solve " + path);
+  EXPECT_EQ(r.exit_code, 3);
+  EXPECT_NE(r.err.find("k=30000..30009"), std::string::npos) << r.err;
+  const CliRun allowed = Astrocal("solve " + path + " --allow-gaps --json");
+  ASSERT_EQ(allowed.exit_code, 0) << allowed.err;
+  const auto j = nlohmann::json::parse(allowed.out);
+  EXPECT_EQ(j["increments"]["rejected"], 1);
+  EXPECT_NE(j["increments"]["rejected_list"][0]["reason"].get<std::string>().find("k=30000..30009"), std::string::npos);
+}
+
+TEST(SolveCli, TooFewIncrementsAndDroppedEpochs) {
+  session::SessionFile s = Synthetic();
+  s.epochs.resize(2);
+  s.epochs[1].stars.resize(1);  // dropped: one star
+  const CliRun r = Astrocal("solve " + Write(s, "few.jsonl"));
+  EXPECT_EQ(r.exit_code, 3);
+  EXPECT_NE(r.err.find("too few increments"), std::string::npos) << r.err;
+  EXPECT_NE(r.out.find("dropped epoch 2"), std::string::npos) << r.out;
+}
+
+}  // namespace
+}  // namespace astrocal

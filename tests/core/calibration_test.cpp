@@ -1,0 +1,191 @@
+// The whole offline method on synthetic sessions with known truth (SPEC §4–§9), and the incremental API.
+#include "astrocal/core/calibration.h"
+
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "astrocal/core/so3.h"
+#include "synthetic_session.h"
+
+namespace astrocal {
+namespace {
+
+using so3::kArcsecToRad;
+using so3::kDegToRad;
+
+Result<Calibration> SolveSynthetic(const session::SessionFile& f, CalibrationOptions options = {}) {
+  auto cal = IncrementalCalibration::Create(f.device, options);
+  if (!cal.ok()) return cal.status();
+  if (Status s = ReplaySession(f.epochs, f.imu, *cal); !s.ok()) return s;
+  return cal->Solve();
+}
+
+TEST(Calibration, NoiselessSessionsRecoverBetaToOneNanoradian) {
+  for (const Vector3d& beta_deg : {Vector3d(30, -30, 30), Vector3d(-12, 25, -30), Vector3d(0.5, 0.2, -0.1)}) {
+    for (double n : {1.0, 1.000272}) {
+      testing::SyntheticOptions o;
+      o.beta_rad = beta_deg * kDegToRad;
+      o.refractive_index = n;
+      const auto session = testing::SyntheticStation(o).Generate();
+      const auto cal = SolveSynthetic(session.file);
+      ASSERT_TRUE(cal.ok()) << cal.status().ToString();
+      EXPECT_LT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-9)
+          << beta_deg.transpose() << " n = " << n;
+      EXPECT_TRUE(cal->condition.holds);
+      EXPECT_EQ(cal->increments.size(), session.file.epochs.size() - 1);
+    }
+  }
+}
+
+TEST(Calibration, RefractionLeftInWouldBiasTheResult) {
+  // The same refracted session solved without §5.2 is off by arcseconds: the correction matters.
+  testing::SyntheticOptions o;
+  o.refractive_index = 1.000272;
+  const auto session = testing::SyntheticStation(o).Generate();
+  CalibrationOptions no_refraction;
+  no_refraction.star_unit.correct_refraction = false;
+  const auto cal = SolveSynthetic(session.file, no_refraction);
+  ASSERT_TRUE(cal.ok());
+  EXPECT_GT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
+}
+
+TEST(Calibration, CalibrationCovarianceMatchesSampledBetaErrors) {
+  // P_clb = J P_β Jᵀ (§8): sample δβ ~ N(0, P_β) and compare with θ_clb = Log(C(β + δβ) C(β)ᵀ).
+  const Vector3d beta(0.5, -0.3, 0.8);
+  Matrix3d P_beta;
+  P_beta << 4, 1, 0.5, 1, 3, -0.2, 0.5, -0.2, 2;
+  P_beta *= 1e-10;
+  const Matrix3d P_clb = CalibrationCovariance(beta, P_beta);
+  std::mt19937_64 rng(9);
+  std::normal_distribution<double> n01(0, 1);
+  const Eigen::LLT<Matrix3d> llt(P_beta);
+  Matrix3d sum = Matrix3d::Zero();
+  const int runs = 20000;
+  for (int i = 0; i < runs; ++i) {
+    const Vector3d d = llt.matrixL() * Vector3d(n01(rng), n01(rng), n01(rng));
+    const Vector3d theta = so3::Log(so3::EulerToMatrix(beta + d) * so3::EulerToMatrix(beta).transpose());
+    sum += theta * theta.transpose();
+  }
+  const Matrix3d sample = sum / runs;
+  EXPECT_LT((sample - P_clb).norm() / P_clb.norm(), 0.03);
+  // P_mfa = C P_avu Cᵀ + P_clb (8).
+  const Matrix3d C = so3::EulerToMatrix(beta);
+  const Matrix3d P_avu = Vector3d(1e-11, 2e-11, 9e-11).asDiagonal();
+  EXPECT_LT((MfAttitudeCovariance(C, P_avu, P_clb) - (C * P_avu * C.transpose() + P_clb)).norm(), 1e-25);
+}
+
+TEST(Calibration, NoisySessionIsConsistentWithItsCovariance) {
+  // White star and gyro noise only: the paper's σ is of the right size (errors inside 4σ over a few seeds)
+  // and the validation figures behave (dead reckoning mostly inside ±3σ, small residual mean).
+  int inside = 0, total = 0;
+  for (unsigned seed = 1; seed <= 4; ++seed) {
+    testing::SyntheticOptions o;
+    o.seed = seed;
+    o.star_sigma_rad = 2.0 * kArcsecToRad;
+    o.gyro_white_rad = 0.0012 * kDegToRad / 60.0 * std::sqrt(0.005);
+    o.refractive_index = 1.000272;
+    const auto session = testing::SyntheticStation(o).Generate();
+    const auto cal = SolveSynthetic(session.file);
+    ASSERT_TRUE(cal.ok()) << cal.status().ToString();
+    const Vector3d err = cal->estimate.beta_rad - o.beta_rad;
+    for (int i = 0; i < 3; ++i) {
+      const double s = std::sqrt(cal->estimate.P_beta_rad2(i, i));
+      EXPECT_LT(std::abs(err[i]), 4.0 * s) << "seed " << seed << " angle " << i;
+      EXPECT_GT(s, 0.01 * kArcsecToRad);
+      EXPECT_LT(s, 30 * kArcsecToRad);
+      inside += std::abs(err[i]) <= 3.0 * s;
+      ++total;
+    }
+    EXPECT_GT(cal->validation.fraction_inside_3sigma_all, 0.85);
+    EXPECT_EQ(cal->validation.dead_reckoning.size(), cal->increments.size());
+    EXPECT_EQ(cal->P_mfa_rad2.size(), cal->epochs.size());
+    EXPECT_EQ(cal->estimate.residuals_rad.size(), cal->increments.size());
+  }
+  EXPECT_GE(inside, total - 2);
+}
+
+TEST(IncrementalCalibration, ConditionGrowsLiveAndPacketSizeDoesNotMatter) {
+  testing::SyntheticOptions o;
+  const auto session = testing::SyntheticStation(o).Generate();
+  const session::SessionFile& f = session.file;
+  auto whole = IncrementalCalibration::Create(f.device);
+  ASSERT_TRUE(whole.ok());
+  ASSERT_TRUE(ReplaySession(f.epochs, f.imu, *whole).ok());
+
+  // The same session as a station would send it: each epoch, then IMU packets of random size.
+  auto live = IncrementalCalibration::Create(f.device);
+  ASSERT_TRUE(live.ok());
+  std::mt19937_64 rng(3);
+  std::uniform_int_distribution<int> packet(1, 700);
+  const ImuBlock& imu = f.imu[0];
+  size_t next_epoch = 0, i = 0;
+  bool held_before_second_axis = true;
+  while (i < imu.rho_rad.size()) {
+    const int64_t k = imu.first_k + static_cast<int64_t>(i);
+    while (next_epoch < f.epochs.size() && f.epochs[next_epoch].t_s < f.device.imu.SampleTime(k + 700))
+      ASSERT_TRUE(live->AddEpoch(f.epochs[next_epoch++]).ok());
+    const size_t count = std::min<size_t>(packet(rng), imu.rho_rad.size() - i);
+    ASSERT_TRUE(live->AddImu(k, std::span(imu.rho_rad).subspan(i, count)).ok());
+    i += count;
+    // Before the second turn ends (t < 160 s) all turns are about one axis: the condition must fail.
+    if (f.device.imu.SampleTime(k) < 150.0 && live->condition().holds) held_before_second_axis = false;
+  }
+  EXPECT_TRUE(held_before_second_axis);
+  EXPECT_TRUE(live->condition().holds);
+  ASSERT_EQ(live->increments().size(), whole->increments().size());
+  for (size_t n = 0; n < whole->increments().size(); ++n) {
+    EXPECT_LT(so3::AngleBetween(live->increments()[n].A_imu, whole->increments()[n].A_imu), 1e-15);
+    EXPECT_LT((live->increments()[n].E_imu_rad2 - whole->increments()[n].E_imu_rad2).norm(), 1e-25);
+  }
+  EXPECT_EQ(live->samples_integrated(), f.sample_count());
+}
+
+TEST(IncrementalCalibration, EpochWithTooFewStarsIsDroppedAndBridged) {
+  testing::SyntheticOptions o;
+  auto session = testing::SyntheticStation(o).Generate();
+  session.file.epochs[5].stars.resize(1);
+  const auto cal = SolveSynthetic(session.file);
+  ASSERT_TRUE(cal.ok());
+  ASSERT_EQ(cal->dropped_epochs.size(), 1u);
+  EXPECT_EQ(cal->dropped_epochs[0].n, session.file.epochs[5].n);
+  EXPECT_NE(cal->dropped_epochs[0].reason.find("1 star"), std::string::npos);
+  EXPECT_EQ(cal->increments.size(), session.file.epochs.size() - 2);  // 5 → 7 is one increment
+  EXPECT_LT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-9);
+}
+
+TEST(IncrementalCalibration, BadPacketsAreRefusedAndChangeNothing) {
+  testing::SyntheticOptions o;
+  const auto session = testing::SyntheticStation(o).Generate();
+  auto cal = IncrementalCalibration::Create(session.file.device);
+  ASSERT_TRUE(cal.ok());
+  EpochMeasurement e = session.file.epochs[0];
+  e.stars[3].b_cf *= 0.71;
+  const Status s = cal->AddEpoch(e);
+  EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("epoch 1: star 3: \"b\" is not a unit vector (|b| = 0.71"), std::string::npos)
+      << s.message();
+  EXPECT_TRUE(cal->epochs().empty());
+  std::vector<Vector3d> rho = {Vector3d(0, 0, 0), Vector3d(0, std::nan(""), 0)};
+  const Status nan = cal->AddImu(0, rho);
+  EXPECT_NE(nan.message().find("k=1"), std::string::npos);
+  EXPECT_EQ(cal->samples_integrated(), 0);
+  // Too few increments, then a device that makes no sense.
+  EXPECT_EQ(cal->Solve().status().code(), StatusCode::kInvalidArgument);
+  DeviceDescription bad = session.file.device;
+  bad.imu.period_s = 0;
+  EXPECT_NE(IncrementalCalibration::Create(bad).status().message().find("imu.period_s"), std::string::npos);
+}
+
+TEST(IncrementalCalibration, SingleAxisSessionIsRefusedWithTheMissingAxis) {
+  testing::SyntheticOptions o;
+  o.turns = {{60.0, 20.0, Vector3d::UnitZ(), 0.25}, {200.0, 20.0, Vector3d::UnitZ(), -0.2},
+             {340.0, 20.0, Vector3d::UnitZ(), 0.3}};
+  const auto session = testing::SyntheticStation(o).Generate();
+  const auto cal = SolveSynthetic(session.file);
+  EXPECT_EQ(cal.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(cal.status().message().find("missing axis"), std::string::npos) << cal.status().message();
+}
+
+}  // namespace
+}  // namespace astrocal

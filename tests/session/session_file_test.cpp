@@ -1,0 +1,213 @@
+// SPEC §12 reader and writer: exact round trips, gzip, and a clear message naming line, record and field for
+// every kind of bad input.
+#include "astrocal/session/session_file.h"
+
+#include <gtest/gtest.h>
+#include <zlib.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+
+#include "astrocal/core/so3.h"
+#include "synthetic_session.h"
+
+namespace astrocal::session {
+namespace {
+
+std::string TempPath(const std::string& name) {
+  return (std::filesystem::temp_directory_path() / ("astrocal_test_" + std::to_string(::getpid()) + "_" + name)).string();
+}
+
+SessionFile SmallSession() {
+  testing::SyntheticOptions o;
+  o.duration_s = 130.0;
+  o.turns = {{30.0, 10.0, Vector3d::UnitZ(), 0.2}, {70.0, 10.0, Vector3d::UnitX(), 0.2}};
+  o.stars_per_camera = 4;
+  o.star_sigma_rad = 1e-5;
+  return testing::SyntheticStation(o).Generate().file;
+}
+
+TEST(SessionFile, RoundTripIsExact) {
+  const SessionFile s = SmallSession();
+  const std::string text = FormatSession(s);
+  const auto back = ParseSession(text);
+  ASSERT_TRUE(back.ok()) << back.status().message();
+  // Unit-free numbers come back bit for bit; numbers converted from interface units (deg, arcsec) to within
+  // one rounding of the conversion.
+  ASSERT_EQ(back->epochs.size(), s.epochs.size());
+  ASSERT_EQ(back->imu.size(), 1u);
+  EXPECT_TRUE(back->imu[0].rho_rad == s.imu[0].rho_rad);
+  for (size_t n = 0; n < s.epochs.size(); ++n) {
+    EXPECT_EQ(back->epochs[n].t_s, s.epochs[n].t_s);
+    ASSERT_EQ(back->epochs[n].stars.size(), s.epochs[n].stars.size());
+    for (size_t j = 0; j < s.epochs[n].stars.size(); ++j) {
+      EXPECT_EQ(back->epochs[n].stars[j].b_cf, s.epochs[n].stars[j].b_cf);
+      EXPECT_EQ(back->epochs[n].stars[j].r_gcrs, s.epochs[n].stars[j].r_gcrs);
+      EXPECT_NEAR(back->epochs[n].stars[j].sigma_rad / s.epochs[n].stars[j].sigma_rad, 1.0, 1e-15);
+    }
+    EXPECT_LT((*back->epochs[n].enu_rad - *s.epochs[n].enu_rad).norm(), 1e-15);
+  }
+  EXPECT_LT((back->device.cameras[1].alpha_rad - s.device.cameras[1].alpha_rad).norm(), 1e-16);
+  EXPECT_NEAR(back->device.imu.arw_rad_per_sqrt_s / s.device.imu.arw_rad_per_sqrt_s, 1.0, 1e-15);
+  EXPECT_EQ(back->device.imu.t_imu0_s, s.device.imu.t_imu0_s);
+  ASSERT_TRUE(back->truth.has_value());
+  EXPECT_LT((*back->truth->beta_rad - *s.truth->beta_rad).norm(), 1e-15);
+}
+
+TEST(SessionFile, StreamOrderPutsEachEpochBeforeTheSampleThatClosesIt) {
+  const SessionFile s = SmallSession();
+  const std::string text = FormatSession(s);
+  const std::string header = text.substr(0, text.find('\n') + 1);
+  // Walk the records after the header: when an epoch appears, no sample past its time may have come before.
+  double last_sample_time = -1e9;
+  size_t pos = header.size();
+  int epochs = 0;
+  while (pos < text.size()) {
+    const size_t nl = text.find('\n', pos);
+    const std::string line = text.substr(pos, nl - pos);
+    pos = nl + 1;
+    if (line.find("\"type\":\"end\"") != std::string::npos) break;
+    const auto one = ParseSession(header + line + "\n{\"type\":\"end\"}\n");
+    ASSERT_TRUE(one.ok()) << one.status().message();
+    if (!one->epochs.empty()) {
+      EXPECT_LE(last_sample_time, one->epochs[0].t_s);
+      ++epochs;
+    }
+    for (const ImuBlock& b : one->imu)
+      last_sample_time = s.device.imu.SampleTime(b.first_k + static_cast<int64_t>(b.rho_rad.size()) - 1);
+  }
+  EXPECT_EQ(epochs, static_cast<int>(s.epochs.size()));
+}
+
+TEST(SessionFile, GzipRoundTripAndSameBytesForSameSession) {
+  const SessionFile s = SmallSession();
+  const std::string a = TempPath("a.jsonl.gz"), b = TempPath("b.jsonl.gz"), plain = TempPath("c.jsonl");
+  ASSERT_TRUE(WriteSessionFile(s, a).ok());
+  ASSERT_TRUE(WriteSessionFile(s, b).ok());
+  ASSERT_TRUE(WriteSessionFile(s, plain).ok());
+  std::ifstream fa(a, std::ios::binary), fb(b, std::ios::binary);
+  const std::string ba((std::istreambuf_iterator<char>(fa)), {}), bb((std::istreambuf_iterator<char>(fb)), {});
+  EXPECT_TRUE(ba == bb);
+  EXPECT_EQ(static_cast<unsigned char>(ba[0]), 0x1f);  // gzip magic
+  const auto ra = ReadSessionFile(a), rp = ReadSessionFile(plain);
+  ASSERT_TRUE(ra.ok()) << ra.status().message();
+  ASSERT_TRUE(rp.ok()) << rp.status().message();
+  EXPECT_TRUE(FormatSession(*ra) == FormatSession(*rp));
+  std::filesystem::remove(a);
+  std::filesystem::remove(b);
+  std::filesystem::remove(plain);
+}
+
+TEST(SessionFile, TruncatedGzipIsReportedNotCrashed) {
+  const SessionFile s = SmallSession();
+  const std::string path = TempPath("trunc.jsonl.gz");
+  ASSERT_TRUE(WriteSessionFile(s, path).ok());
+  std::filesystem::resize_file(path, std::filesystem::file_size(path) / 2);
+  const auto r = ReadSessionFile(path);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(r.status().message().find(path), std::string::npos);
+  std::filesystem::remove(path);
+  EXPECT_NE(ReadSessionFile(TempPath("does-not-exist")).status().message().find("cannot open"), std::string::npos);
+}
+
+// A minimal valid session as text, for editing one field at a time.
+const char* kHeader =
+    R"({"type":"header","format":"astrocal-session","version":1,"serial":"HX-0001","t0_utc":"2026-02-10T19:00:00Z",)"
+    R"("site":{"latitude_deg":55.7,"longitude_deg":37.6,"height_m":200.0},)"
+    R"("imu":{"period_s":0.005,"t_imu0_s":0.0028,"sigma_misalignment_arcsec":3.0,"sigma_scale_factor":1e-5,)"
+    R"("arw_deg_per_sqrt_h":0.0012,"sigma_bias_deg_per_h":0.007},)"
+    R"("cameras":[{"id":1,"alpha_deg":[0,0,0],"alpha_cov_arcsec2":[[0,0,0],[0,0,0],[0,0,0]],"sigma_star_arcsec":2.0},)"
+    R"({"id":2,"alpha_deg":[3,9,0.5],"alpha_cov_arcsec2":[[2.25,0,0],[0,2.25,0],[0,0,2.25]],"sigma_star_arcsec":2.0}]})";
+const char* kEpoch1 =
+    R"({"type":"epoch","n":1,"t_s":3.1,"stars":[{"camera":1,"b":[0,0,1],"r":[0,1,0]},{"camera":2,"b":[0.6,0,0.8],"r":[0,0.8,0.6]}]})";
+const char* kImu = R"({"type":"imu","k":0,"rho_rad":[[1e-7,0,0],[1e-7,0,0]]})";
+
+std::string Doc(std::initializer_list<std::string> lines) {
+  std::string out;
+  for (const auto& l : lines) out += l + "\n";
+  return out;
+}
+
+void ExpectError(const std::string& text, const std::string& fragment) {
+  const auto r = ParseSession(text);
+  ASSERT_FALSE(r.ok()) << "accepted: " << text.substr(0, 200);
+  EXPECT_EQ(r.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(r.status().message().find(fragment), std::string::npos)
+      << "message: " << r.status().message() << "\nexpected to contain: " << fragment;
+}
+
+std::string Replace(std::string s, const std::string& from, const std::string& to) {
+  const size_t p = s.find(from);
+  EXPECT_NE(p, std::string::npos) << from;
+  return s.replace(p, from.size(), to);
+}
+
+TEST(SessionFile, MinimalSessionParses) {
+  const auto r = ParseSession(Doc({kHeader, kImu, kEpoch1, "{\"type\":\"end\"}"}));
+  ASSERT_TRUE(r.ok()) << r.status().message();
+  EXPECT_EQ(r->device.cameras.size(), 2u);
+  EXPECT_EQ(r->epochs[0].stars[1].camera_index, 1);
+  EXPECT_DOUBLE_EQ(r->epochs[0].stars[0].sigma_rad, 2.0 * so3::kArcsecToRad);  // camera default
+}
+
+TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
+  const std::string end = "{\"type\":\"end\"}";
+  ExpectError(Doc({kImu, kHeader, end}), "line 1: the first record must be the header, got \"imu\"");
+  ExpectError(Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", ""), end}), "line 1: header: \"serial\" is missing");
+  ExpectError(Doc({Replace(kHeader, "\"period_s\":0.005", "\"period_s\":-1"), end}), "\"imu.period_s\" must be in");
+  ExpectError(Doc({Replace(kHeader, "\"height_m\":200.0", "\"height_m\":\"high\""), end}),
+              "header: site: \"height_m\" must be a number");
+  ExpectError(Doc({Replace(kHeader, "2026-02-10T19:00:00Z", "yesterday"), end}), "\"t0_utc\" is not valid");
+  ExpectError(Doc({Replace(kHeader, "\"version\":1", "\"version\":2"), end}), "this reader knows version 1");
+  ExpectError(Doc({Replace(kHeader, "\"alpha_deg\":[0,0,0]", "\"alpha_deg\":[0,1,0]"), end}),
+              "the first camera is VF");
+  ExpectError(Doc({kHeader, kImu, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,0.71]"), end}),
+              "line 3: epoch 1: star 0: \"b\" is not a unit vector (|b| = 0.71)");
+  ExpectError(Doc({kHeader, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,NaN]"), end}), "line 2: not valid JSON");
+  ExpectError(Doc({kHeader, Replace(kEpoch1, "\"camera\":2", "\"camera\":7"), end}),
+              "line 2: epoch 1: star 1: \"camera\" 7 is not a camera of the header");
+  ExpectError(Doc({kHeader, Replace(kEpoch1, "\"r\":[0,1,0]", "\"r\":[0,1]"), end}),
+              "epoch 1: star 0: \"r\" must be an array of 3 numbers");
+  ExpectError(Doc({kHeader, kEpoch1, Replace(kEpoch1, "\"t_s\":3.1", "\"t_s\":2.0"), end}),
+              "line 3: epoch 1: \"n\" does not follow epoch 1 (line 2): epochs out of order");
+  ExpectError(Doc({kHeader, kEpoch1, Replace(Replace(kEpoch1, "\"n\":1", "\"n\":2"), "\"t_s\":3.1", "\"t_s\":2.0"), end}),
+              "line 3: epoch 2: \"t_s\" = 2 s is not after epoch 1 at 3.1 s (line 2)");
+  ExpectError(Doc({kHeader, kImu, kImu, end}), "line 3: imu k=0: sample indices go back: the previous record ended at k=1");
+  ExpectError(Doc({kHeader, Replace(kImu, "[1e-7,0,0]]", "[1e-7,0]]"), end}),
+              "line 2: imu k=0: sample k=1: \"rho_rad\" must be an array of 3 numbers");
+  ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":-5"), end}), "line 2: imu: \"k\" must not be negative");
+  ExpectError(Doc({kHeader, "{\"type\":\"calibration\"}", end}), "line 2: unknown record type \"calibration\"");
+  ExpectError(Doc({kHeader, kImu}), "no \"end\" record: the file is truncated");
+  ExpectError(Doc({kHeader, kImu, end, kImu}), "line 4: a record follows the \"end\" record");
+  ExpectError(Doc({kHeader}) + "{\"type\":\"imu\",\"k\":0,\"rho_rad\":[[1e-7,0,0],[1e-7",
+              "line 2: the last line is cut off or not valid JSON");
+  ExpectError("", "no header record");
+  ExpectError(Doc({kHeader, "[1,2,3]", end}), "line 2: a record must be a JSON object");
+}
+
+TEST(SessionFile, GapsBetweenRecordsAreKeptAsData) {
+  const auto r = ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":10"), "{\"type\":\"end\"}"}));
+  ASSERT_TRUE(r.ok());
+  ASSERT_EQ(r->imu.size(), 2u);
+  EXPECT_EQ(r->imu[1].first_k, 10);
+  // Consecutive records merge into one block.
+  const auto m = ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":2"), "{\"type\":\"end\"}"}));
+  ASSERT_TRUE(m.ok());
+  ASSERT_EQ(m->imu.size(), 1u);
+  EXPECT_EQ(m->imu[0].rho_rad.size(), 4u);
+}
+
+TEST(SessionFile, UtcInstants) {
+  const auto t = ParseUtc("2026-02-10T19:00:00.25Z");
+  ASSERT_TRUE(t.ok());
+  EXPECT_EQ(t->hour, 19);
+  EXPECT_DOUBLE_EQ(t->second, 0.25);
+  EXPECT_EQ(FormatUtc(*ParseUtc("2026-02-10T19:00:00Z")), "2026-02-10T19:00:00Z");
+  EXPECT_FALSE(ParseUtc("2026-13-10T19:00:00Z").ok());
+  EXPECT_FALSE(ParseUtc("2026-02-10 19:00:00").ok());
+}
+
+}  // namespace
+}  // namespace astrocal::session
