@@ -68,39 +68,6 @@ AxisAngle ToAxisAngle(const Matrix3d& C) {
   return {theta / angle, angle};
 }
 
-Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p) {
-  return {q[0] * p[0] - q[1] * p[1] - q[2] * p[2] - q[3] * p[3],
-          q[0] * p[1] + q[1] * p[0] + q[2] * p[3] - q[3] * p[2],
-          q[0] * p[2] - q[1] * p[3] + q[2] * p[0] + q[3] * p[1],
-          q[0] * p[3] + q[1] * p[2] - q[2] * p[1] + q[3] * p[0]};
-}
-
-Vector4d QuatConjugate(const Vector4d& q) { return {q[0], -q[1], -q[2], -q[3]}; }
-
-Vector4d QuatExp(const Vector3d& theta_rad) {
-  const double x2 = theta_rad.squaredNorm();
-  double c, s;  // cos(|θ|/2) and sin(|θ|/2)/|θ|
-  if (x2 < 1e-4) {
-    // Series to the x⁶ term; the first term left out is below 1e-19 for |θ| < 1e-2.
-    c = 1.0 - x2 / 8.0 + x2 * x2 / 384.0 - x2 * x2 * x2 / 46080.0;
-    s = 0.5 - x2 / 48.0 + x2 * x2 / 3840.0 - x2 * x2 * x2 / 645120.0;
-  } else {
-    const double x = std::sqrt(x2);
-    c = std::cos(0.5 * x);
-    s = std::sin(0.5 * x) / x;
-  }
-  return {c, s * theta_rad.x(), s * theta_rad.y(), s * theta_rad.z()};
-}
-
-Matrix3d QuatToMatrix(const Vector4d& q) {
-  const double w = q[0], x = q[1], y = q[2], z = q[3];
-  Matrix3d C;
-  C << 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),  //
-      2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),   //
-      2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y);
-  return C;
-}
-
 Vector4d MatrixToQuat(const Matrix3d& C) {
   // Shepperd: pick the largest of 4q0², 4q1², 4q2², 4q3² for the division.
   const double tr = C.trace();

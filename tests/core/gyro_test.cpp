@@ -93,8 +93,9 @@ TEST(GyroIntegrator, EpochsInsideOneSampleAndOnASampleTime) {
   }
 }
 
-TEST(GyroIntegrator, CovarianceRecursionEqualsAccumulationInTheStartFrame) {
-  // A second formula for §4.3: E_K = A_Kᵀ (Σ_k A_k Q_k A_kᵀ) A_K with A_k = Δ_(i0+1)⋯Δ_k.
+TEST(GyroIntegrator, CovarianceEqualsTheRecursionOfSpec43) {
+  // The integrator accumulates in the frame of the first step; here the recursion exactly as SPEC §4.3 writes
+  // it: E_(i0) = 0, E_k = Δ_kᵀ E_(k−1) Δ_k + Q_k.
   testing::SyntheticOptions o;
   o.turns = {{0.0, 2.0, Vector3d(1, 2, 3).normalized(), 0.5}};
   const testing::SyntheticStation station(o);
@@ -109,21 +110,21 @@ TEST(GyroIntegrator, CovarianceRecursionEqualsAccumulationInTheStartFrame) {
   ASSERT_TRUE(integrator.AddEpochTime(ta).ok());
   ASSERT_TRUE(integrator.AddEpochTime(2.0025).ok());
   std::vector<ImuInterval> closed;
-  Matrix3d A = Matrix3d::Identity(), G = Matrix3d::Zero();
+  Matrix3d E = Matrix3d::Zero();
   Vector3d rho_prev;
   for (int64_t k = 0; k <= 401; ++k) {
     const double t = imu.SampleTime(k);
     const Vector3d rho = station.IntegratedRate(t - imu.period_s, t);
     ASSERT_TRUE(integrator.AddSamples(k, &rho, 1, &closed).ok());
     if (k >= 1) {
-      A = A * so3::Exp(RateModelRotationVector(rho_prev, rho, 1.0));
-      G += A * GyroSampleVarianceDiagonal(imu, rho).asDiagonal() * A.transpose();
+      const Matrix3d Delta = so3::Exp(RateModelRotationVector(rho_prev, rho, 1.0));
+      E = Delta.transpose() * E * Delta;
+      E.diagonal() += GyroSampleVarianceDiagonal(imu, rho);
     }
     rho_prev = rho;
   }
   ASSERT_EQ(closed.size(), 1u);
-  const Matrix3d E_second = A.transpose() * G * A;
-  EXPECT_LT((closed[0].E_imu_rad2 - E_second).norm(), 1e-9 * E_second.norm());
+  EXPECT_LT((closed[0].E_imu_rad2 - E).norm(), 1e-9 * E.norm());
 }
 
 TEST(GyroIntegrator, CovarianceMatchesMonteCarloOfTheSameModel) {

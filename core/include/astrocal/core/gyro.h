@@ -39,9 +39,14 @@ struct ImuInterval {
   std::string reason;                    // why it is unusable, naming sample indices
 };
 
+// The covariance recursion of §4.3, E_k = Δ_kᵀ E_(k−1) Δ_k + Q_k, is carried in the frame of the interval's
+// start epoch: with B_k the rotation from the epoch to t_Ik (the running quaternion, which the increment
+// needs anyway), E_k = B_kᵀ G_k B_k and G_k = G_(k−1) + B_k Q_k B_kᵀ. It is the same number
+// (tests/core/gyro_test.cpp checks it against the recursion as written) at a fraction of the cost per
+// sample, because Q_k = c·I + d·diag(ρ_k²) and B(c·I)Bᵀ = c·I.
 class GyroIntegrator {
  public:
-  explicit GyroIntegrator(const ImuSpec& imu) : imu_(imu) {}
+  explicit GyroIntegrator(const ImuSpec& imu);
 
   // Announces the next epoch time. Epoch times must increase, and an epoch must come before the IMU
   // sample that closes its interval (the first sample with t_Ik > t_En).
@@ -72,8 +77,9 @@ class GyroIntegrator {
   Vector3d last_rho_ = Vector3d::Zero();
 
   // The open interval, from the last reached epoch to t_I(last_k_).
-  Vector4d q_run_ = Vector4d(1, 0, 0, 0);
-  Matrix3d E_run_ = Matrix3d::Zero();
+  Vector4d q_run_ = Vector4d(1, 0, 0, 0);  // from the last epoch to t_I(last_k_)
+  Matrix3d G_run_ = Matrix3d::Zero();      // Σ B_k Q_k B_kᵀ since the last epoch
+  double sigma_phi2_ = 0.0, sigma_k2_ = 0.0, white_var_ = 0.0;  // terms of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;
   std::string open_reason_;

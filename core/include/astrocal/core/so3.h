@@ -13,6 +13,7 @@
 #pragma once
 
 #include <Eigen/Dense>
+#include <cmath>
 
 namespace astrocal::so3 {
 
@@ -48,11 +49,43 @@ struct AxisAngle {
 AxisAngle ToAxisAngle(const Matrix3d& C);
 
 // Hamilton quaternions [q0, q1, q2, q3].
-Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p);
-Vector4d QuatConjugate(const Vector4d& q);
-Vector4d QuatExp(const Vector3d& theta_rad);
-Matrix3d QuatToMatrix(const Vector4d& q);
 Vector4d MatrixToQuat(const Matrix3d& C);  // q0 ≥ 0
+
+// The small quaternion functions are inline: the gyro integrator calls them per sample.
+inline Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p) {
+  return {q[0] * p[0] - q[1] * p[1] - q[2] * p[2] - q[3] * p[3],
+          q[0] * p[1] + q[1] * p[0] + q[2] * p[3] - q[3] * p[2],
+          q[0] * p[2] - q[1] * p[3] + q[2] * p[0] + q[3] * p[1],
+          q[0] * p[3] + q[1] * p[2] - q[2] * p[1] + q[3] * p[0]};
+}
+
+inline Vector4d QuatConjugate(const Vector4d& q) { return {q[0], -q[1], -q[2], -q[3]}; }
+
+inline Vector4d QuatExp(const Vector3d& theta_rad) {
+  const double x2 = theta_rad.squaredNorm();
+  double c, s;  // cos(|θ|/2) and sin(|θ|/2)/|θ|
+  if (x2 < 1e-4) {
+    // Series to the x⁶ term (Horner, multiplications only); the first term left out is below 1e-19 for
+    // |θ| < 1e-2.
+    c = 1.0 + x2 * (-1.0 / 8.0 + x2 * (1.0 / 384.0 - x2 * (1.0 / 46080.0)));
+    s = 0.5 + x2 * (-1.0 / 48.0 + x2 * (1.0 / 3840.0 - x2 * (1.0 / 645120.0)));
+  } else {
+    const double x = std::sqrt(x2);
+    c = std::cos(0.5 * x);
+    s = std::sin(0.5 * x) / x;
+  }
+  return {c, s * theta_rad.x(), s * theta_rad.y(), s * theta_rad.z()};
+}
+
+inline Matrix3d QuatToMatrix(const Vector4d& q) {
+  const double w = q[0], x = q[1], y = q[2], z = q[3];
+  Matrix3d C;
+  C << 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),  //
+      2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),   //
+      2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y);
+  return C;
+}
+
 
 // Elementary active rotations of SPEC §1.
 Matrix3d Rx(double angle_rad);

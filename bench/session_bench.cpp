@@ -1,0 +1,66 @@
+// Reading session files and the whole offline solve (file → β) on the golden `paper` session
+// (73 epochs, 432 614 samples, 32 MB of JSON Lines, 12 MB gzip).
+#include <benchmark/benchmark.h>
+
+#include <filesystem>
+
+#include "astrocal/core/calibration.h"
+#include "astrocal/session/session_file.h"
+
+namespace astrocal {
+namespace {
+
+const std::string kGz = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/paper.jsonl.gz";
+
+const std::string& PlainCopy() {
+  static const std::string path = [] {
+    const std::string p = (std::filesystem::temp_directory_path() / "astrocal_bench_paper.jsonl").string();
+    auto s = session::ReadSessionFile(kGz);
+    if (!s.ok() || !session::WriteSessionFile(*s, p).ok()) return std::string();
+    return p;
+  }();
+  return path;
+}
+
+void BM_ReadSession(benchmark::State& state, bool gzip) {
+  const std::string path = gzip ? kGz : PlainCopy();
+  const auto bytes = std::filesystem::file_size(path);
+  for (auto _ : state) {
+    auto s = session::ReadSessionFile(path);
+    if (!s.ok()) state.SkipWithError(s.status().message().c_str());
+    benchmark::DoNotOptimize(s);
+  }
+  state.SetBytesProcessed(static_cast<int64_t>(state.iterations() * bytes));
+}
+BENCHMARK_CAPTURE(BM_ReadSession, plain_32MB, false)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_ReadSession, gzip_12MB, true)->Unit(benchmark::kMillisecond);
+
+// Everything `astrocal solve` does: read, integrate, star attitudes, condition, Gauss–Newton, §8–§9.
+void BM_FileToBeta(benchmark::State& state, bool gzip) {
+  const std::string path = gzip ? kGz : PlainCopy();
+  for (auto _ : state) {
+    auto s = session::ReadSessionFile(path);
+    auto cal = IncrementalCalibration::Create(s->device);
+    if (!ReplaySession(s->epochs, s->imu, *cal).ok()) state.SkipWithError("replay failed");
+    auto result = cal->Solve();
+    if (!result.ok()) state.SkipWithError(result.status().message().c_str());
+    benchmark::DoNotOptimize(result);
+  }
+}
+BENCHMARK_CAPTURE(BM_FileToBeta, plain, false)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_FileToBeta, gzip, true)->Unit(benchmark::kMillisecond);
+
+// The solve alone, from a session already in memory.
+void BM_ReplayAndSolve(benchmark::State& state) {
+  auto s = session::ReadSessionFile(kGz);
+  for (auto _ : state) {
+    auto cal = IncrementalCalibration::Create(s->device);
+    if (!ReplaySession(s->epochs, s->imu, *cal).ok()) state.SkipWithError("replay failed");
+    auto result = cal->Solve();
+    benchmark::DoNotOptimize(result);
+  }
+}
+BENCHMARK(BM_ReplayAndSolve)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace astrocal
