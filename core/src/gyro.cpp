@@ -89,24 +89,6 @@ void GyroIntegrator::ReachEpoch(double /*t_s*/, const Vector4d& q_to_epoch, cons
   steps_since_normalize_ = 0;
 }
 
-namespace {
-
-// G += c·I + B·diag(w)·Bᵀ, both triangles (§4.3 in the epoch frame; see gyro.h).
-inline void AccumulateSampleCovariance(const Matrix3d& B, const Vector3d& w, double c, Matrix3d& G) {
-  for (int r = 0; r < 3; ++r) {
-    for (int col = r; col < 3; ++col) {
-      const double v = B(r, 0) * B(col, 0) * w[0] + B(r, 1) * B(col, 1) * w[1] + B(r, 2) * B(col, 2) * w[2];
-      G(r, col) += v;
-      if (col != r) G(col, r) += v;
-    }
-  }
-  G(0, 0) += c;
-  G(1, 1) += c;
-  G(2, 2) += c;
-}
-
-}  // namespace
-
 Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t count,
                                   std::vector<ImuInterval>* closed) {
   if (count == 0) return Status::Ok();
@@ -139,58 +121,103 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     }
   }
 
-  // The hot loop keeps its state in locals; the rate model's ρ_(k−1) is ρ_k after a gap or at the start.
+  // The hot loop keeps its state in scalar locals (Eigen's 3- and 4-vectors cost shuffles here: this loop
+  // runs once per sample, 200 times a second per unit); the rate model's ρ_(k−1) is ρ_k after a gap or at
+  // the start.
   Vector3d rho_prev = (has_last_ && !gap) ? last_rho_ : rho[0];
-  Vector4d q = q_run_;  // rotation from the last epoch to t_I(k−1)
-  Matrix3d G = G_run_;  // Σ B_k Q_k B_kᵀ in the frame of the last epoch
+  double q0 = q_run_[0], q1 = q_run_[1], q2 = q_run_[2], q3 = q_run_[3];  // last epoch → t_I(k−1)
+  double g00 = G_run_(0, 0), g01 = G_run_(0, 1), g02 = G_run_(0, 2), g11 = G_run_(1, 1), g12 = G_run_(1, 2),
+         g22 = G_run_(2, 2);  // Σ B_k Q_k B_kᵀ in the frame of the last epoch (symmetric)
   double next_epoch = pending_.empty() ? kInf : pending_.front();
   bool open = reached_ > 0;
   const double d = sigma_k2_ - sigma_phi2_;
+  const double sigma_phi2 = sigma_phi2_, white = white_var_;
   constexpr double kTwelfth = 1.0 / 12.0;
+  double px = rho_prev.x(), py = rho_prev.y(), pz = rho_prev.z();
+  int steps = steps_since_normalize_;
   for (size_t i = 0; i < count; ++i) {
     const int64_t k = first_k + static_cast<int64_t>(i);
-    const Vector3d& rho_k = rho[i];
+    const double rx = rho[i].x(), ry = rho[i].y(), rz = rho[i].z();
     const double t_end = imu_.SampleTime(k);
     if (!open) {
       if (!(next_epoch < t_end)) {  // before the first epoch: nothing to integrate
-        rho_prev = rho_k;
+        px = rx, py = ry, pz = rz;
         continue;
       }
       open = true;
     }
-    // §4.1: φ_k(T) = ρ_k + (ρ_(k−1) × ρ_k)/12, and the step's rotation.
-    const Vector4d r_full = so3::QuatExp(rho_k + kTwelfth * rho_prev.cross(rho_k));
-    Vector4d q_next = so3::QuatMultiply(q, r_full);
-    Matrix3d B = so3::QuatToMatrix(q_next);
-    const Vector3d rho2 = rho_k.cwiseProduct(rho_k);
-    const double c = sigma_phi2_ * rho2.sum() + white_var_;
-    const Vector3d w = d * rho2;
-    AccumulateSampleCovariance(B, w, c, G);
+    // §4.1: φ_k(T) = ρ_k + (ρ_(k−1) × ρ_k)/12, and the step's rotation r = exp(φ) (so3::QuatExp's series).
+    const double fx = rx + kTwelfth * (py * rz - pz * ry);
+    const double fy = ry + kTwelfth * (pz * rx - px * rz);
+    const double fz = rz + kTwelfth * (px * ry - py * rx);
+    const double x2 = fx * fx + fy * fy + fz * fz;
+    double c0, sh;
+    if (x2 < 1e-4) [[likely]] {
+      c0 = 1.0 + x2 * (-1.0 / 8.0 + x2 * (1.0 / 384.0 - x2 * (1.0 / 46080.0)));
+      sh = 0.5 + x2 * (-1.0 / 48.0 + x2 * (1.0 / 3840.0 - x2 * (1.0 / 645120.0)));
+    } else {
+      const double x = std::sqrt(x2);
+      c0 = std::cos(0.5 * x);
+      sh = std::sin(0.5 * x) / x;
+    }
+    const double r0 = c0, r1 = sh * fx, r2 = sh * fy, r3 = sh * fz;
+    // q_next = q ∘ r (Hamilton).
+    double n0 = q0 * r0 - q1 * r1 - q2 * r2 - q3 * r3;
+    double n1 = q0 * r1 + q1 * r0 + q2 * r3 - q3 * r2;
+    double n2 = q0 * r2 - q1 * r3 + q2 * r0 + q3 * r1;
+    double n3 = q0 * r3 + q1 * r2 - q2 * r1 + q3 * r0;
+    // §3 Q_k = c·I + d·diag(ρ²); G += c·I + B·diag(d·ρ²)·Bᵀ with B the matrix of q_next.
+    const double wx = d * rx * rx, wy = d * ry * ry, wz = d * rz * rz;
+    const double c = sigma_phi2 * (rx * rx + ry * ry + rz * rz) + white;
+    const auto accumulate = [&](double a0, double a1, double a2, double a3) {
+      const double b00 = 1 - 2 * (a2 * a2 + a3 * a3), b01 = 2 * (a1 * a2 - a0 * a3), b02 = 2 * (a1 * a3 + a0 * a2);
+      const double b10 = 2 * (a1 * a2 + a0 * a3), b11 = 1 - 2 * (a1 * a1 + a3 * a3), b12 = 2 * (a2 * a3 - a0 * a1);
+      const double b20 = 2 * (a1 * a3 - a0 * a2), b21 = 2 * (a2 * a3 + a0 * a1), b22 = 1 - 2 * (a1 * a1 + a2 * a2);
+      g00 += c + b00 * b00 * wx + b01 * b01 * wy + b02 * b02 * wz;
+      g11 += c + b10 * b10 * wx + b11 * b11 * wy + b12 * b12 * wz;
+      g22 += c + b20 * b20 * wx + b21 * b21 * wy + b22 * b22 * wz;
+      g01 += b00 * b10 * wx + b01 * b11 * wy + b02 * b12 * wz;
+      g02 += b00 * b20 * wx + b01 * b21 * wy + b02 * b22 * wz;
+      g12 += b10 * b20 * wx + b11 * b21 * wy + b12 * b22 * wz;
+    };
+    accumulate(n0, n1, n2, n3);
 
     if (next_epoch < t_end) [[unlikely]] {
       const double t_start = t_end - T;
+      const Vector3d rho_prev_v(px, py, pz), rho_k(rx, ry, rz);
+      const Vector4d r_full(r0, r1, r2, r3);
       while (next_epoch < t_end) {
         const double tau_b = next_epoch - t_start;
-        const Vector4d r_b = so3::QuatExp(RateModelRotationVector(rho_prev, rho_k, tau_b * inv_T));
-        const Vector4d q_epoch = so3::QuatMultiply(q, r_b);  // §4.2: q(t_En) = q(t_I(K−1)) ∘ r_K(τ_b)
-        const Matrix3d E = B.transpose() * G * B;            // E_K = B_Kᵀ G_K B_K
+        const Vector4d r_b = so3::QuatExp(RateModelRotationVector(rho_prev_v, rho_k, tau_b * inv_T));
+        // §4.2: q(t_En) = q(t_I(K−1)) ∘ r_K(τ_b); §4.3: E_K = B_Kᵀ G_K B_K.
+        const Vector4d q_epoch = so3::QuatMultiply(Vector4d(q0, q1, q2, q3), r_b);
+        const Matrix3d B = so3::QuatToMatrix(Vector4d(n0, n1, n2, n3));
+        Matrix3d G;
+        G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
+        const Matrix3d E = B.transpose() * G * B;
         ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), k, closed);
         // The next interval: q(t_I(i0+1)) = r(τ_a)* ∘ r(T), and E_(i0+1) = Q_K.
-        q = so3::QuatConjugate(r_b);
-        q_next = so3::QuatMultiply(q, r_full);
-        B = so3::QuatToMatrix(q_next);
-        G.setZero();
-        AccumulateSampleCovariance(B, w, c, G);
+        const Vector4d q_start = so3::QuatConjugate(r_b);
+        q0 = q_start[0], q1 = q_start[1], q2 = q_start[2], q3 = q_start[3];
+        const Vector4d q_next = so3::QuatMultiply(q_start, r_full);
+        n0 = q_next[0], n1 = q_next[1], n2 = q_next[2], n3 = q_next[3];
+        g00 = g01 = g02 = g11 = g12 = g22 = 0.0;
+        accumulate(n0, n1, n2, n3);
         next_epoch = pending_.empty() ? kInf : pending_.front();
       }
     }
-    q = q_next;
-    if (++steps_since_normalize_ >= 64) {
-      q.normalize();
-      steps_since_normalize_ = 0;
+    q0 = n0, q1 = n1, q2 = n2, q3 = n3;
+    if (++steps >= 64) {
+      const double inv = 1.0 / std::sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3);
+      q0 *= inv, q1 *= inv, q2 *= inv, q3 *= inv;
+      steps = 0;
     }
-    rho_prev = rho_k;
+    px = rx, py = ry, pz = rz;
   }
+  steps_since_normalize_ = steps;
+  const Vector4d q(q0, q1, q2, q3);
+  Matrix3d G;
+  G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
   q_run_ = q;
   G_run_ = G;
   has_last_ = true;
