@@ -47,13 +47,14 @@ void BM_GyroIntegrationWithCovariance(benchmark::State& state) {
     for (size_t i = 0; i < count; i += chunk) {
       benchmark::DoNotOptimize(integrator.AddEpochTime(imu.SampleTime(static_cast<int64_t>(i)) + 0.001).ok());
       benchmark::DoNotOptimize(
-          integrator.AddSamples(static_cast<int64_t>(i), rho.data() + i, std::min(chunk, count - i), &closed).ok());
+          integrator.AddSamples(static_cast<int64_t>(i), rho.data() + i, std::min(chunk, count - i), &closed)
+              .ok());
     }
     benchmark::DoNotOptimize(closed.data());
   }
   state.SetItemsProcessed(static_cast<int64_t>(state.iterations() * count));
-  state.counters["samples_per_s"] = benchmark::Counter(static_cast<double>(state.iterations() * count),
-                                                       benchmark::Counter::kIsRate);
+  state.counters["samples_per_s"] =
+      benchmark::Counter(static_cast<double>(state.iterations() * count), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_GyroIntegrationWithCovariance)->Unit(benchmark::kMillisecond);
 

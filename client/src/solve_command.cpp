@@ -39,20 +39,31 @@ std::string Dms(double deg) {
   int d = static_cast<int>(a);
   int m = static_cast<int>((a - d) * 60.0);
   double s = ((a - d) * 60.0 - m) * 60.0;
-  if (s >= 59.995) { s = 0.0; if (++m == 60) { m = 0; ++d; } }
+  if (s >= 59.995) {
+    s = 0.0;
+    if (++m == 60) {
+      m = 0;
+      ++d;
+    }
+  }
   return fmt::format("{}{}° {:02d}′ {:05.2f}″", deg < 0 ? "−" : "", d, m, s);
 }
 
-std::string Axis(const Vector3d& v) { return fmt::format("[{:+.3f}, {:+.3f}, {:+.3f}]", v.x(), v.y(), v.z()); }
+std::string Axis(const Vector3d& v) {
+  return fmt::format("[{:+.3f}, {:+.3f}, {:+.3f}]", v.x(), v.y(), v.z());
+}
 
 void PrintCondition(const ConditionReport& c) {
   std::cout << fmt::format("condition  {}\n", c.holds ? "holds" : "FAILS");
-  std::cout << fmt::format("  Σ HᵀH eigenvalues {:.5f} {:.5f} {:.5f}; worst axis MF {} VF {}\n", c.eigenvalues[0],
-                           c.eigenvalues[1], c.eigenvalues[2], Axis(c.worst_axis_mf), Axis(c.worst_axis_vf));
+  std::cout << fmt::format("  Σ HᵀH eigenvalues {:.5f} {:.5f} {:.5f}; worst axis MF {} VF {}\n",
+                           c.eigenvalues[0], c.eigenvalues[1], c.eigenvalues[2], Axis(c.worst_axis_mf),
+                           Axis(c.worst_axis_vf));
   if (c.rank_holds)
-    std::cout << fmt::format("  predicted σ per MF axis {:.2f} {:.2f} {:.2f}″\n", c.predicted_sigma_mf_rad[0] * kRadToArcsec,
-                             c.predicted_sigma_mf_rad[1] * kRadToArcsec, c.predicted_sigma_mf_rad[2] * kRadToArcsec);
-  std::cout << fmt::format("  {} increments of ≥ φ_min in {} axis bundle(s):\n", c.significant_increments, c.bundles.size());
+    std::cout << fmt::format(
+        "  predicted σ per MF axis {:.2f} {:.2f} {:.2f}″\n", c.predicted_sigma_mf_rad[0] * kRadToArcsec,
+        c.predicted_sigma_mf_rad[1] * kRadToArcsec, c.predicted_sigma_mf_rad[2] * kRadToArcsec);
+  std::cout << fmt::format("  {} increments of ≥ φ_min in {} axis bundle(s):\n", c.significant_increments,
+                           c.bundles.size());
   for (size_t i = 0; i < c.bundles.size(); ++i) {
     const AxisBundle& b = c.bundles[i];
     std::cout << fmt::format("    #{} VF {} MF {}: {} increment(s), {:.1f}° in all\n", i + 1, Axis(b.axis_vf),
@@ -62,8 +73,9 @@ void PrintCondition(const ConditionReport& c) {
 }
 
 void PrintIncrements(const IncrementalCalibration& cal) {
-  std::cout << fmt::format("increments {} used, {} rejected; epochs {} usable, {} dropped\n", cal.increments().size(),
-                           cal.rejected().size(), cal.epochs().size(), cal.dropped_epochs().size());
+  std::cout << fmt::format("increments {} used, {} rejected; epochs {} usable, {} dropped\n",
+                           cal.increments().size(), cal.rejected().size(), cal.epochs().size(),
+                           cal.dropped_epochs().size());
   for (const RejectedIncrement& r : cal.rejected()) std::cout << "  rejected " << r.reason << "\n";
   for (const DroppedEpoch& d : cal.dropped_epochs())
     std::cout << fmt::format("  dropped epoch {} (t = {:.3f} s): {}\n", d.n, d.t_s, d.reason);
@@ -72,9 +84,10 @@ void PrintIncrements(const IncrementalCalibration& cal) {
 void PrintCalibration(const Calibration& cal, const session::SessionFile& file, double solve_time_s) {
   const BetaEstimate& e = cal.estimate;
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
-  std::cout << fmt::format("estimator  {}: {} in {} iterations, cost {:.4g} → {:.4g} rad², {:.3f} s\n", e.estimator,
-                           TerminationName(e.summary.termination), e.summary.iterations,
-                           e.summary.cost_per_iteration.front(), e.summary.cost_per_iteration.back(), solve_time_s);
+  std::cout << fmt::format("estimator  {}: {} in {} iterations, cost {:.4g} → {:.4g} rad², {:.3f} s\n",
+                           e.estimator, TerminationName(e.summary.termination), e.summary.iterations,
+                           e.summary.cost_per_iteration.front(), e.summary.cost_per_iteration.back(),
+                           solve_time_s);
   std::cout << "β of VF relative to MF, C_vf_to_mf = Rz(ψ)·Rx(ϑ)·Ry(γ):\n";
   for (int i = 0; i < 3; ++i) {
     const double deg = e.beta_rad[i] * kRadToDeg;
@@ -82,17 +95,21 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
                              std::sqrt(e.P_beta_rad2(i, i)) * kRadToArcsec);
   }
   const Vector3d s_clb = cal.P_clb_rad2.diagonal().cwiseSqrt() * kRadToArcsec;
-  std::cout << fmt::format("  σ of θ_clb per MF axis {:.3f} {:.3f} {:.3f}″ (P_clb, SPEC §8)\n", s_clb[0], s_clb[1], s_clb[2]);
+  std::cout << fmt::format("  σ of θ_clb per MF axis {:.3f} {:.3f} {:.3f}″ (P_clb, SPEC §8)\n", s_clb[0],
+                           s_clb[1], s_clb[2]);
   const ValidationFigures& v = cal.validation;
   std::cout << fmt::format(
-      "validation φ_avu − φ_imu beyond 3σ_Σ: {} of {}; residual RMS per MF axis {:.2f} {:.2f} {:.2f}″ (mean {:+.2f} "
+      "validation φ_avu − φ_imu beyond 3σ_Σ: {} of {}; residual RMS per MF axis {:.2f} {:.2f} {:.2f}″ (mean "
+      "{:+.2f} "
       "{:+.2f} {:+.2f}″)\n",
       v.increments_beyond_3sigma_before, v.before_calibration.size(), v.residual_rms_rad[0] * kRadToArcsec,
-      v.residual_rms_rad[1] * kRadToArcsec, v.residual_rms_rad[2] * kRadToArcsec, v.residual_mean_rad[0] * kRadToArcsec,
-      v.residual_mean_rad[1] * kRadToArcsec, v.residual_mean_rad[2] * kRadToArcsec);
-  std::cout << fmt::format("           dead reckoning inside ±3σ: {:.1f} % (x {:.1f}, y {:.1f}, z {:.1f} %)\n",
-                           100 * v.fraction_inside_3sigma_all, 100 * v.fraction_inside_3sigma[0],
-                           100 * v.fraction_inside_3sigma[1], 100 * v.fraction_inside_3sigma[2]);
+      v.residual_rms_rad[1] * kRadToArcsec, v.residual_rms_rad[2] * kRadToArcsec,
+      v.residual_mean_rad[0] * kRadToArcsec, v.residual_mean_rad[1] * kRadToArcsec,
+      v.residual_mean_rad[2] * kRadToArcsec);
+  std::cout << fmt::format(
+      "           dead reckoning inside ±3σ: {:.1f} % (x {:.1f}, y {:.1f}, z {:.1f} %)\n",
+      100 * v.fraction_inside_3sigma_all, 100 * v.fraction_inside_3sigma[0],
+      100 * v.fraction_inside_3sigma[1], 100 * v.fraction_inside_3sigma[2]);
   if (file.truth && file.truth->beta_rad) {
     const Vector3d err = (e.beta_rad - *file.truth->beta_rad) * kRadToArcsec;
     std::cout << fmt::format("simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″\n", err[0], err[1], err[2]);
@@ -116,7 +133,8 @@ int RunSolve(const SolveArgs& args) {
   options.gauss_newton.tolerance_rad = args.tolerance_rad;
   options.gauss_newton.max_iterations = args.max_iterations;
   options.star_unit.correct_refraction = !args.no_refraction;
-  options.star_unit.weighting = args.star_weights == "equal" ? StarWeighting::kEqual : StarWeighting::kInverseVariance;
+  options.star_unit.weighting =
+      args.star_weights == "equal" ? StarWeighting::kEqual : StarWeighting::kInverseVariance;
   if (!args.beta0_deg.empty()) {
     options.gauss_newton.beta0_rad =
         Vector3d(args.beta0_deg[0], args.beta0_deg[1], args.beta0_deg[2]) * so3::kDegToRad;
@@ -138,7 +156,8 @@ int RunSolve(const SolveArgs& args) {
     }
   }
   Result<Calibration> result = cal->Solve();
-  const double solve_time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
+  const double solve_time_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   const ConditionReport& condition = cal->condition();
 
   if (args.json) {
@@ -149,9 +168,11 @@ int RunSolve(const SolveArgs& args) {
     } else {
       out = {{"serial", file->device.serial},
              {"estimator", args.estimator},
-             {"error", {{"code", StatusCodeName(result.status().code())}, {"message", result.status().message()}}},
+             {"error",
+              {{"code", StatusCodeName(result.status().code())}, {"message", result.status().message()}}},
              {"condition", session::ConditionToJson(condition)},
-             {"increments", session::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
+             {"increments",
+              session::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
     }
     if (file->truth && file->truth->beta_rad && result.ok()) {
       const Vector3d err = (result->estimate.beta_rad - *file->truth->beta_rad) * kRadToArcsec;
@@ -159,9 +180,10 @@ int RunSolve(const SolveArgs& args) {
     }
     std::cout << out.dump(2) << "\n";
   } else {
-    std::cout << fmt::format("session    {} · {} epochs · {} IMU samples · {:.1f} min\n", file->device.serial,
-                             file->epochs.size(), file->sample_count(),
-                             file->epochs.empty() ? 0.0 : (file->epochs.back().t_s - file->epochs.front().t_s) / 60.0);
+    std::cout << fmt::format(
+        "session    {} · {} epochs · {} IMU samples · {:.1f} min\n", file->device.serial, file->epochs.size(),
+        file->sample_count(),
+        file->epochs.empty() ? 0.0 : (file->epochs.back().t_s - file->epochs.front().t_s) / 60.0);
     PrintCondition(condition);
     PrintIncrements(*cal);
     if (result.ok()) PrintCalibration(*result, *file, solve_time_s);
@@ -169,10 +191,14 @@ int RunSolve(const SolveArgs& args) {
   if (!result.ok()) {
     std::cerr << "astrocal solve: " << args.file << ": " << result.status().message() << "\n";
     switch (result.status().code()) {
-      case StatusCode::kFailedPrecondition: return kExitConditionFailed;
-      case StatusCode::kNotConverged: return kExitNotConverged;
-      case StatusCode::kInvalidArgument: return kExitBadInput;
-      default: return kExitFailure;
+      case StatusCode::kFailedPrecondition:
+        return kExitConditionFailed;
+      case StatusCode::kNotConverged:
+        return kExitNotConverged;
+      case StatusCode::kInvalidArgument:
+        return kExitBadInput;
+      default:
+        return kExitFailure;
     }
   }
   return kExitOk;
@@ -182,7 +208,8 @@ int RunSolve(const SolveArgs& args) {
 
 void AddSolveCommand(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<SolveArgs>();
-  CLI::App* cmd = app.add_subcommand("solve", "Calibrate one session file offline (SPEC §4–§9) and print β, σ_β, P_clb");
+  CLI::App* cmd =
+      app.add_subcommand("solve", "Calibrate one session file offline (SPEC §4–§9) and print β, σ_β, P_clb");
   cmd->add_option("FILE", args->file, "session file (SPEC §12 JSON Lines, plain or .gz)")->required();
   cmd->add_flag("--json", args->json, "print one JSON object instead of text");
   cmd->add_option("--estimator", args->estimator, "estimator: paper (SPEC §7.2–§7.3)")->capture_default_str();
@@ -191,16 +218,21 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--beta0-deg", args->beta0_deg, "start of Gauss–Newton ψ ϑ γ in degrees (default 0 0 0)")
       ->expected(3);
   cmd->add_option("--phi-min-deg", args->phi_min_deg, "smallest rotation counted by the §6 condition")
-      ->capture_default_str()->check(CLI::Range(0.01, 90.0));
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 90.0));
   cmd->add_option("--delta-min-deg", args->delta_min_deg, "smallest angle between two axis bundles (§6)")
-      ->capture_default_str()->check(CLI::Range(0.1, 90.0));
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 90.0));
   cmd->add_option("--tolerance-rad", args->tolerance_rad, "Gauss–Newton stops when |Δβ| is below this")
-      ->capture_default_str()->check(CLI::Range(1e-16, 1e-3));
+      ->capture_default_str()
+      ->check(CLI::Range(1e-16, 1e-3));
   cmd->add_option("--max-iterations", args->max_iterations, "Gauss–Newton iteration cap")
-      ->capture_default_str()->check(CLI::Range(1, 10000));
+      ->capture_default_str()
+      ->check(CLI::Range(1, 10000));
   cmd->add_option("--star-weights", args->star_weights,
                   "weights of Wahba's problem: sigma (w = σ⁻², SPEC §5.3) or equal (every star alike)")
-      ->capture_default_str()->check(CLI::IsMember({"sigma", "equal"}));
+      ->capture_default_str()
+      ->check(CLI::IsMember({"sigma", "equal"}));
   cmd->add_flag("--no-refraction", args->no_refraction, "do not remove refraction (vacuum sessions only)");
   cmd->callback([args, &exit_code] { exit_code = RunSolve(*args); });
 }

@@ -11,7 +11,9 @@ namespace astrocal {
 
 namespace {
 
-bool Finite(const Vector3d& v) { return v.allFinite(); }
+bool Finite(const Vector3d& v) {
+  return v.allFinite();
+}
 
 std::string Fmt(double x, int precision = 6) {
   std::ostringstream os;
@@ -46,14 +48,17 @@ Status ValidateDevice(const DeviceDescription& d) {
   }
   if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))
     return InvalidArgument("header: \"site.latitude_deg\" must be in [−90, 90]");
-  if (!std::isfinite(d.site.longitude_rad)) return InvalidArgument("header: \"site.longitude_deg\" is not finite");
+  if (!std::isfinite(d.site.longitude_rad))
+    return InvalidArgument("header: \"site.longitude_deg\" is not finite");
   if (!(std::isfinite(d.site.height_m) && d.site.height_m > -500.0 && d.site.height_m < 11000.0))
-    return InvalidArgument("header: \"site.height_m\" must be in (−500, 11000) m, got " + Fmt(d.site.height_m));
-  if (d.site.refractive_index &&
-      !(std::isfinite(*d.site.refractive_index) && *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
+    return InvalidArgument("header: \"site.height_m\" must be in (−500, 11000) m, got " +
+                           Fmt(d.site.height_m));
+  if (d.site.refractive_index && !(std::isfinite(*d.site.refractive_index) &&
+                                   *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
     return InvalidArgument("header: \"site.refractive_index\" must be in [1, 1.001), got " +
                            Fmt(*d.site.refractive_index, 9));
-  if (d.cameras.empty()) return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
+  if (d.cameras.empty())
+    return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
   for (size_t i = 0; i < d.cameras.size(); ++i) {
     const CameraSpec& c = d.cameras[i];
     const std::string where = "header: camera " + std::to_string(i) + " (id " + std::to_string(c.id) + "): ";
@@ -61,8 +66,10 @@ Status ValidateDevice(const DeviceDescription& d) {
       if (d.cameras[j].id == c.id) return InvalidArgument(where + "\"id\" is used twice");
     if (!Finite(c.alpha_rad)) return InvalidArgument(where + "\"alpha_deg\" is not finite");
     if (i == 0 && c.alpha_rad.norm() > 1e-12)
-      return InvalidArgument(where + "the first camera is VF (SPEC §5.1): its \"alpha_deg\" must be [0, 0, 0]");
-    if (!c.P_alpha_rad2.allFinite() || (c.P_alpha_rad2 - c.P_alpha_rad2.transpose()).norm() > 1e-9 * (1.0 + c.P_alpha_rad2.norm()))
+      return InvalidArgument(where +
+                             "the first camera is VF (SPEC §5.1): its \"alpha_deg\" must be [0, 0, 0]");
+    if (!c.P_alpha_rad2.allFinite() ||
+        (c.P_alpha_rad2 - c.P_alpha_rad2.transpose()).norm() > 1e-9 * (1.0 + c.P_alpha_rad2.norm()))
       return InvalidArgument(where + "\"alpha_cov_arcsec2\" must be a finite symmetric 3×3 matrix");
     Eigen::SelfAdjointEigenSolver<Matrix3d> eig(c.P_alpha_rad2);
     if (eig.eigenvalues()[0] < -1e-9 * (1.0 + c.P_alpha_rad2.norm()))
@@ -152,8 +159,8 @@ ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::
     p.epoch_n = e.n;
     p.t_s = e.t_s;
     p.theta_difference_rad = so3::Log(C_prop.transpose() * C_mf_to_gcrs);
-    const Matrix3d P = G + MfAttitudeCovariance(C, e.P_avu_rad2, P_clb) +
-                       A_chain.transpose() * P_mfa_first * A_chain;
+    const Matrix3d P =
+        G + MfAttitudeCovariance(C, e.P_avu_rad2, P_clb) + A_chain.transpose() * P_mfa_first * A_chain;
     p.sigma_rad = P.diagonal().cwiseMax(0.0).cwiseSqrt();
     for (int i = 0; i < 3; ++i)
       if (std::abs(p.theta_difference_rad[i]) <= 3.0 * p.sigma_rad[i]) ++inside[i];
@@ -175,7 +182,8 @@ IncrementalCalibration::IncrementalCalibration(DeviceDescription device, Calibra
       tracker_(options_.condition),
       condition_(tracker_.Report()) {}
 
-Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription device, CalibrationOptions options) {
+Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription device,
+                                                              CalibrationOptions options) {
   if (Status s = ValidateDevice(device); !s.ok()) return s;
   if (Status s = options.Validate(); !s.ok()) return s;
   return IncrementalCalibration(std::move(device), options);
@@ -184,8 +192,9 @@ Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription 
 Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
   if (Status s = ValidateEpoch(device_, epoch); !s.ok()) return s;
   if (has_epoch_ && epoch.n <= last_epoch_n_) {
-    return InvalidArgument("epoch " + std::to_string(epoch.n) + ": \"n\" does not follow the previous epoch " +
-                           std::to_string(last_epoch_n_) + ": epochs must come in increasing order");
+    return InvalidArgument("epoch " + std::to_string(epoch.n) +
+                           ": \"n\" does not follow the previous epoch " + std::to_string(last_epoch_n_) +
+                           ": epochs must come in increasing order");
   }
   const auto drop = [&](std::string reason) {
     dropped_.push_back({epoch.n, epoch.t_s, std::move(reason)});
@@ -212,16 +221,19 @@ Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
 
 Status IncrementalCalibration::AddImu(int64_t first_k, std::span<const Vector3d> rho) {
   if (integrator_.has_samples() && first_k <= integrator_.last_sample()) {
-    return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " does not follow the last sample k=" +
-                           std::to_string(integrator_.last_sample()) + ": indices must increase");
+    return InvalidArgument("IMU sample index k=" + std::to_string(first_k) +
+                           " does not follow the last sample k=" + std::to_string(integrator_.last_sample()) +
+                           ": indices must increase");
   }
   if (first_k < 0) return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " is negative");
   for (size_t i = 0; i < rho.size(); ++i) {
     const int64_t k = first_k + static_cast<int64_t>(i);
-    if (!rho[i].allFinite()) return InvalidArgument("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
+    if (!rho[i].allFinite())
+      return InvalidArgument("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
     if (rho[i].norm() > options_.max_sample_increment_rad)
       return InvalidArgument("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + Fmt(rho[i].norm()) +
-                             " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) + " rad)");
+                             " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) +
+                             " rad)");
   }
   scratch_.clear();
   if (Status s = integrator_.AddSamples(first_k, rho.data(), rho.size(), &scratch_); !s.ok()) return s;
@@ -236,7 +248,8 @@ void IncrementalCalibration::TakeIntervals(std::vector<ImuInterval>& closed) {
     const EpochAttitude& a = epochs_[iv.from_epoch];
     const EpochAttitude& b = epochs_[iv.to_epoch];
     if (!iv.usable) {
-      rejected_.push_back({a.n, b.n, "increment " + std::to_string(a.n) + "→" + std::to_string(b.n) + ": " + iv.reason});
+      rejected_.push_back(
+          {a.n, b.n, "increment " + std::to_string(a.n) + "→" + std::to_string(b.n) + ": " + iv.reason});
       continue;
     }
     Increment inc;
@@ -264,15 +277,18 @@ void IncrementalCalibration::TakeIntervals(std::vector<ImuInterval>& closed) {
   condition_ = tracker_.Report();
 }
 
-Result<Calibration> IncrementalCalibration::Solve() const { return Solve(options_.gauss_newton); }
+Result<Calibration> IncrementalCalibration::Solve() const {
+  return Solve(options_.gauss_newton);
+}
 
 Result<Calibration> IncrementalCalibration::Solve(const GaussNewtonOptions& gn) const {
   if (increments_.size() < 2) {
     return InvalidArgument("too few increments: " + std::to_string(increments_.size()) + " usable (" +
-                           std::to_string(rejected_.size()) + " rejected) from " + std::to_string(epochs_.size()) +
-                           " usable epochs; at least 2 are needed");
+                           std::to_string(rejected_.size()) + " rejected) from " +
+                           std::to_string(epochs_.size()) + " usable epochs; at least 2 are needed");
   }
-  if (!condition_.holds) return FailedPrecondition("the two-distinct-axes condition fails: " + condition_.advice);
+  if (!condition_.holds)
+    return FailedPrecondition("the two-distinct-axes condition fails: " + condition_.advice);
   Result<BetaEstimate> est = EstimatePaper(increments_, gn);
   if (!est.ok()) return est.status();
   Calibration cal;
@@ -313,10 +329,13 @@ Status ReplaySession(std::span<const EpochMeasurement> epochs, std::span<const I
         // Settle rounding at the boundary with the same comparison the integrator makes.
         while (k_close > k && spec.SampleTime(k_close - 1) > t_e) --k_close;
         while (spec.SampleTime(k_close) <= t_e) ++k_close;
-        if (k_close > k) end = std::min<size_t>(count, static_cast<size_t>(k_close - block.first_k));
-        else end = i + 1;
+        if (k_close > k)
+          end = std::min<size_t>(count, static_cast<size_t>(k_close - block.first_k));
+        else
+          end = i + 1;
       }
-      if (Status s = cal.AddImu(k, std::span<const Vector3d>(block.rho_rad.data() + i, end - i)); !s.ok()) return s;
+      if (Status s = cal.AddImu(k, std::span<const Vector3d>(block.rho_rad.data() + i, end - i)); !s.ok())
+        return s;
       i = end;
     }
   }

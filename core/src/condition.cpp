@@ -30,8 +30,8 @@ void ConditionTracker::Add(const Increment& inc) {
   const Matrix3d H_vf = inc.A_avu.transpose() - Matrix3d::Identity();
   info_mf_ += H_mf.transpose() * H_mf;
   info_vf_ += H_vf.transpose() * H_vf;
-  const double s2 = std::max((inc.sigma_imu_rad * inc.sigma_imu_rad + inc.sigma_avu_rad * inc.sigma_avu_rad) / 3.0,
-                             1e-30);
+  const double s2 =
+      std::max((inc.sigma_imu_rad * inc.sigma_imu_rad + inc.sigma_avu_rad * inc.sigma_avu_rad) / 3.0, 1e-30);
   info_weighted_mf_ += H_mf.transpose() * H_mf / s2;
 
   if (inc.phi_avu_rad < options_.phi_min_rad) return;
@@ -97,7 +97,8 @@ ConditionReport ConditionTracker::Report() const {
       r.largest_bundle_separation_rad = std::max(
           r.largest_bundle_separation_rad, AngleBetweenAxes(r.bundles[i].axis_vf, r.bundles[j].axis_vf));
   r.discrete_holds = r.bundles.size() >= 2 && r.largest_bundle_separation_rad >= options_.delta_min_rad;
-  r.rank_holds = r.eigenvalues[2] > 0.0 && r.eigenvalues[0] >= options_.min_eigenvalue_ratio * r.eigenvalues[2];
+  r.rank_holds =
+      r.eigenvalues[2] > 0.0 && r.eigenvalues[0] >= options_.min_eigenvalue_ratio * r.eigenvalues[2];
   r.holds = r.discrete_holds && r.rank_holds;
   if (r.rank_holds) {
     const Matrix3d cov = info_weighted_mf_.inverse();
@@ -123,7 +124,8 @@ ConditionReport ConditionTracker::Report() const {
   } else {
     os << "missing axis: the rotations are about distinct axes but the information about MF "
        << FormatAxis(r.worst_axis_mf) << " (VF " << FormatAxis(r.worst_axis_vf)
-       << ") is still weak (smallest/largest eigenvalue " << r.eigenvalues[0] / std::max(r.eigenvalues[2], 1e-300)
+       << ") is still weak (smallest/largest eigenvalue "
+       << r.eigenvalues[0] / std::max(r.eigenvalues[2], 1e-300)
        << "); turn the unit about an axis perpendicular to it";
   }
   r.advice = os.str();

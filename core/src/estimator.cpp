@@ -18,16 +18,20 @@ Vector3d IncrementResidual(const Matrix3d& A_imu, const Matrix3d& A_avu, const M
 Status GaussNewtonOptions::Validate() const {
   if (!(step_rad > 0.0 && step_rad < 1e-2)) return InvalidArgument("step_rad must be in (0, 1e-2)");
   if (!(tolerance_rad > 0.0)) return InvalidArgument("tolerance_rad must be positive");
-  if (max_iterations < 1 || max_iterations > 10000) return InvalidArgument("max_iterations must be in [1, 10000]");
+  if (max_iterations < 1 || max_iterations > 10000)
+    return InvalidArgument("max_iterations must be in [1, 10000]");
   if (beta0_rad && !beta0_rad->allFinite()) return InvalidArgument("beta0 must be finite");
   return Status::Ok();
 }
 
 const char* TerminationName(Termination t) {
   switch (t) {
-    case Termination::kConverged: return "converged";
-    case Termination::kNoConvergence: return "no_convergence";
-    case Termination::kSingular: return "singular";
+    case Termination::kConverged:
+      return "converged";
+    case Termination::kNoConvergence:
+      return "no_convergence";
+    case Termination::kSingular:
+      return "singular";
   }
   return "unknown";
 }
@@ -38,7 +42,8 @@ namespace {
 Eigen::VectorXd StackedResiduals(std::span<const Increment> inc, const Vector3d& beta) {
   const Matrix3d C = so3::EulerToMatrix(beta);
   Eigen::VectorXd f(3 * inc.size());
-  for (size_t n = 0; n < inc.size(); ++n) f.segment<3>(3 * n) = IncrementResidual(inc[n].A_imu, inc[n].A_avu, C);
+  for (size_t n = 0; n < inc.size(); ++n)
+    f.segment<3>(3 * n) = IncrementResidual(inc[n].A_imu, inc[n].A_avu, C);
   return f;
 }
 

@@ -22,7 +22,8 @@ Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho) {
 
 Vector3d RateModelRotationVector(const Vector3d& rho_prev, const Vector3d& rho, double s) {
   constexpr double kTwelfth = 1.0 / 12.0;
-  return (0.5 * s) * (rho + rho_prev) + (0.5 * s * s) * (rho - rho_prev) + (s * s * s * kTwelfth) * rho_prev.cross(rho);
+  return (0.5 * s) * (rho + rho_prev) + (0.5 * s * s) * (rho - rho_prev) +
+         (s * s * s * kTwelfth) * rho_prev.cross(rho);
 }
 
 namespace {
@@ -56,7 +57,8 @@ Status GyroIntegrator::AddEpochTime(double t_s) {
   if (has_last_ && t_s < imu_.SampleTime(last_k_)) {
     std::ostringstream os;
     os.precision(12);
-    os << "epoch at " << t_s << " s arrived after IMU sample k=" << last_k_ << " (t=" << imu_.SampleTime(last_k_)
+    os << "epoch at " << t_s << " s arrived after IMU sample k=" << last_k_
+       << " (t=" << imu_.SampleTime(last_k_)
        << " s) that closes its interval; send each epoch before the IMU samples past its time";
     return InvalidArgument(os.str());
   }
@@ -108,8 +110,9 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     // Nothing is known between t_I(last) and the start of sample first_k: every epoch in there, and the
     // interval open across it, cannot be integrated.
     const double t_start = imu_.SampleTime(first_k) - T;
-    const std::string reason = has_last_ ? GapReason(last_k_ + 1, first_k - 1)
-                                         : "the epoch lies before the first IMU sample k=" + std::to_string(first_k);
+    const std::string reason =
+        has_last_ ? GapReason(last_k_ + 1, first_k - 1)
+                  : "the epoch lies before the first IMU sample k=" + std::to_string(first_k);
     if (reached_ > 0 && has_last_) {
       open_usable_ = false;
       open_reason_ = reason;
@@ -170,9 +173,12 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     const double wx = d * rx * rx, wy = d * ry * ry, wz = d * rz * rz;
     const double c = sigma_phi2 * (rx * rx + ry * ry + rz * rz) + white;
     const auto accumulate = [&](double a0, double a1, double a2, double a3) {
-      const double b00 = 1 - 2 * (a2 * a2 + a3 * a3), b01 = 2 * (a1 * a2 - a0 * a3), b02 = 2 * (a1 * a3 + a0 * a2);
-      const double b10 = 2 * (a1 * a2 + a0 * a3), b11 = 1 - 2 * (a1 * a1 + a3 * a3), b12 = 2 * (a2 * a3 - a0 * a1);
-      const double b20 = 2 * (a1 * a3 - a0 * a2), b21 = 2 * (a2 * a3 + a0 * a1), b22 = 1 - 2 * (a1 * a1 + a2 * a2);
+      const double b00 = 1 - 2 * (a2 * a2 + a3 * a3), b01 = 2 * (a1 * a2 - a0 * a3),
+                   b02 = 2 * (a1 * a3 + a0 * a2);
+      const double b10 = 2 * (a1 * a2 + a0 * a3), b11 = 1 - 2 * (a1 * a1 + a3 * a3),
+                   b12 = 2 * (a2 * a3 - a0 * a1);
+      const double b20 = 2 * (a1 * a3 - a0 * a2), b21 = 2 * (a2 * a3 + a0 * a1),
+                   b22 = 1 - 2 * (a1 * a1 + a2 * a2);
       g00 += c + b00 * b00 * wx + b01 * b01 * wy + b02 * b02 * wz;
       g11 += c + b10 * b10 * wx + b11 * b11 * wy + b12 * b12 * wz;
       g22 += c + b20 * b20 * wx + b21 * b21 * wy + b22 * b22 * wz;

@@ -15,7 +15,9 @@ Matrix3d Skew(const Vector3d& a) {
   return s;
 }
 
-Vector3d Vee(const Matrix3d& s) { return {s(2, 1), s(0, 2), s(1, 0)}; }
+Vector3d Vee(const Matrix3d& s) {
+  return {s(2, 1), s(0, 2), s(1, 0)};
+}
 
 Matrix3d Exp(const Vector3d& theta_rad) {
   const double angle2 = theta_rad.squaredNorm();
@@ -59,7 +61,9 @@ Vector3d Log(const Matrix3d& C) {
   return angle * e;
 }
 
-double AngleBetween(const Matrix3d& A, const Matrix3d& B) { return RotationAngle(A.transpose() * B); }
+double AngleBetween(const Matrix3d& A, const Matrix3d& B) {
+  return RotationAngle(A.transpose() * B);
+}
 
 AxisAngle ToAxisAngle(const Matrix3d& C) {
   const Vector3d theta = Log(C);
@@ -117,7 +121,8 @@ Matrix3d EulerToMatrix(const Vector3d& beta_rad) {
 }
 
 Vector3d MatrixToEuler(const Matrix3d& C) {
-  // C = Rz(ψ)Rx(ϑ)Ry(γ):  C21 = sin ϑ;  C01 = −sin ψ cos ϑ, C11 = cos ψ cos ϑ;  C20 = −cos ϑ sin γ, C22 = cos ϑ cos γ.
+  // C = Rz(ψ)Rx(ϑ)Ry(γ):  C21 = sin ϑ;  C01 = −sin ψ cos ϑ, C11 = cos ψ cos ϑ;  C20 = −cos ϑ sin γ, C22 = cos
+  // ϑ cos γ.
   const double pitch = std::asin(std::clamp(C(2, 1), -1.0, 1.0));
   const double yaw = std::atan2(-C(0, 1), C(1, 1));
   const double roll = std::atan2(-C(2, 0), C(2, 2));

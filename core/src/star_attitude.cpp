@@ -48,7 +48,8 @@ Vector3d UpInGcrs(const Site& site, const UtcInstant& t0, double t_s) {
 
 Result<Matrix3d> SolveWahba(std::span<const Vector3d> b, std::span<const Vector3d> r,
                             std::span<const double> w) {
-  if (b.size() < 2) return InvalidArgument("Wahba's problem needs at least 2 stars, got " + std::to_string(b.size()));
+  if (b.size() < 2)
+    return InvalidArgument("Wahba's problem needs at least 2 stars, got " + std::to_string(b.size()));
   double max_cross = 0.0;
   for (size_t j = 1; j < b.size(); ++j) max_cross = std::max(max_cross, b[j].cross(b[0]).norm());
   if (max_cross < 1e-9) return InvalidArgument("all stars are parallel: the attitude is not determined");
@@ -64,9 +65,12 @@ Result<Matrix3d> SolveWahba(std::span<const Vector3d> b, std::span<const Vector3
 
 const char* VerticalSourceName(VerticalSource source) {
   switch (source) {
-    case VerticalSource::kNone: return "none";
-    case VerticalSource::kEnuAngles: return "enu_deg";
-    case VerticalSource::kEarthOrientation: return "earth_orientation";
+    case VerticalSource::kNone:
+      return "none";
+    case VerticalSource::kEnuAngles:
+      return "enu_deg";
+    case VerticalSource::kEarthOrientation:
+      return "earth_orientation";
   }
   return "unknown";
 }
@@ -74,7 +78,8 @@ const char* VerticalSourceName(VerticalSource source) {
 StarUnit::StarUnit(const DeviceDescription& device, const StarUnitOptions& options)
     : device_(device), options_(options) {
   for (const CameraSpec& cam : device.cameras) C_cf_to_vf_.push_back(so3::EulerToMatrix(cam.alpha_rad));
-  refractive_index_ = device.site.refractive_index.value_or(StandardAtmosphereRefractiveIndex(device.site.height_m));
+  refractive_index_ =
+      device.site.refractive_index.value_or(StandardAtmosphereRefractiveIndex(device.site.height_m));
 }
 
 Matrix3d StarUnit::AttitudeCovariance(std::span<const Vector3d> b, std::span<const int> cam,
@@ -143,7 +148,8 @@ Result<EpochAttitude> StarUnit::Solve(const EpochMeasurement& epoch) const {
       b_vf[j] = corrected;
     }
     wahba = SolveWahba(b_vf, r, weights);
-    if (!wahba.ok()) return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + wahba.status().message());
+    if (!wahba.ok())
+      return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + wahba.status().message());
   }
   out.C_vf_to_gcrs = wahba.value();
   out.P_avu_rad2 = AttitudeCovariance(b_vf, cam, sigma, weights);

@@ -9,8 +9,12 @@ using so3::kRadToArcsec;
 using so3::kRadToDeg;
 
 namespace {
-json Vec(const Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); }
-json Mat(const Matrix3d& m) { return json::array({Vec(m.row(0)), Vec(m.row(1)), Vec(m.row(2))}); }
+json Vec(const Vector3d& v) {
+  return json::array({v.x(), v.y(), v.z()});
+}
+json Mat(const Matrix3d& m) {
+  return json::array({Vec(m.row(0)), Vec(m.row(1)), Vec(m.row(2))});
+}
 }  // namespace
 
 json ConditionToJson(const ConditionReport& c) {
@@ -45,8 +49,10 @@ json IncrementsToJson(std::span<const Increment> used, std::span<const RejectedI
   for (const RejectedIncrement& r : rejected)
     rej.push_back({{"from_epoch", r.from_epoch_n}, {"to_epoch", r.to_epoch_n}, {"reason", r.reason}});
   json drop = json::array();
-  for (const DroppedEpoch& d : dropped) drop.push_back({{"epoch", d.n}, {"t_s", d.t_s}, {"reason", d.reason}});
-  return {{"used", used.size()}, {"rejected", rejected.size()}, {"rejected_list", rej}, {"dropped_epochs", drop}};
+  for (const DroppedEpoch& d : dropped)
+    drop.push_back({{"epoch", d.n}, {"t_s", d.t_s}, {"reason", d.reason}});
+  return {
+      {"used", used.size()}, {"rejected", rejected.size()}, {"rejected_list", rej}, {"dropped_epochs", drop}};
 }
 
 json CalibrationToJson(const Calibration& cal) {
@@ -65,7 +71,8 @@ json CalibrationToJson(const Calibration& cal) {
                       {"sigma_sum_arcsec", c.sigma_sum_rad * kRadToArcsec}});
   json residuals = json::array();
   for (size_t n = 0; n < est.residuals_rad.size(); ++n)
-    residuals.push_back({{"to_epoch", cal.increments[n].to_epoch_n}, {"f_arcsec", Vec(est.residuals_rad[n] * kRadToArcsec)}});
+    residuals.push_back(
+        {{"to_epoch", cal.increments[n].to_epoch_n}, {"f_arcsec", Vec(est.residuals_rad[n] * kRadToArcsec)}});
   json dr = json::array();
   for (const DeadReckoningPoint& p : v.dead_reckoning)
     dr.push_back({{"epoch", p.epoch_n},

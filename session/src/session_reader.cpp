@@ -34,8 +34,8 @@ Result<UtcInstant> ParseUtc(std::string_view s) {
       static_cast<size_t>(consumed) + 1 != text.size() || text.back() != 'Z') {
     return InvalidArgument("\"" + text + "\" is not a UTC instant of the form YYYY-MM-DDTHH:MM:SSZ");
   }
-  if (t.year < 1960 || t.year > 2200 || t.month < 1 || t.month > 12 || t.day < 1 || t.day > 31 || t.hour > 23 ||
-      t.minute > 59 || !(t.second >= 0.0 && t.second < 61.0)) {
+  if (t.year < 1960 || t.year > 2200 || t.month < 1 || t.month > 12 || t.day < 1 || t.day > 31 ||
+      t.hour > 23 || t.minute > 59 || !(t.second >= 0.0 && t.second < 61.0)) {
     return InvalidArgument("\"" + text + "\" is not a valid UTC instant (field out of range)");
   }
   return t;
@@ -52,7 +52,8 @@ std::string FormatUtc(const UtcInstant& t) {
 
 namespace {
 
-// Field access with messages that name the field; `where` is the record context ("header", "epoch 14: star 3").
+// Field access with messages that name the field; `where` is the record context ("header", "epoch 14: star
+// 3").
 class Fields {
  public:
   Fields(object obj, std::string where) : obj_(obj), where_(std::move(where)) {}
@@ -128,8 +129,8 @@ class Fields {
   std::string where_;
 };
 
-#define ASTROCAL_RETURN_IF_ERROR(expr)        \
-  do {                                        \
+#define ASTROCAL_RETURN_IF_ERROR(expr)                       \
+  do {                                                       \
     if (::astrocal::Status _s = (expr); !_s.ok()) return _s; \
   } while (0)
 
@@ -215,7 +216,8 @@ Status ParseEpoch(object obj, const DeviceDescription& d, EpochMeasurement* e, c
   array stars;
   ASTROCAL_RETURN_IF_ERROR(ef.Array("stars", &stars));
   if (stars.size() > limits.max_stars_per_epoch)
-    return ef.Error("stars", fmt::format("has {} stars; the limit is {}", stars.size(), limits.max_stars_per_epoch));
+    return ef.Error("stars",
+                    fmt::format("has {} stars; the limit is {}", stars.size(), limits.max_stars_per_epoch));
   e->stars.reserve(stars.size());
   int j = 0;
   for (element se : stars) {
@@ -229,7 +231,8 @@ Status ParseEpoch(object obj, const DeviceDescription& d, EpochMeasurement* e, c
     star.camera_index = -1;
     for (size_t c = 0; c < d.cameras.size(); ++c)
       if (d.cameras[c].id == camera_id) star.camera_index = static_cast<int>(c);
-    if (star.camera_index < 0) return s.Error("camera", fmt::format("{} is not a camera of the header", camera_id));
+    if (star.camera_index < 0)
+      return s.Error("camera", fmt::format("{} is not a camera of the header", camera_id));
     ASTROCAL_RETURN_IF_ERROR(s.Vec3("b", &star.b_cf));
     ASTROCAL_RETURN_IF_ERROR(s.Vec3("r", &star.r_gcrs));
     if (s.Has("sigma_arcsec")) {
@@ -254,7 +257,8 @@ Status ParseImu(object obj, ImuBlock* block, const ReadLimits& limits) {
   const Fields fk(obj, fmt::format("imu k={}", block->first_k));
   ASTROCAL_RETURN_IF_ERROR(fk.Array("rho_rad", &rows));
   if (rows.size() > limits.max_samples_per_record)
-    return fk.Error("rho_rad", fmt::format("has {} samples; the limit is {}", rows.size(), limits.max_samples_per_record));
+    return fk.Error("rho_rad", fmt::format("has {} samples; the limit is {}", rows.size(),
+                                           limits.max_samples_per_record));
   block->rho_rad.resize(rows.size());
   size_t i = 0;
   for (element row : rows) {
@@ -266,10 +270,12 @@ Status ParseImu(object obj, ImuBlock* block, const ReadLimits& limits) {
       for (element x : a) ok = ok && !x.get_double().get(v[c++]);
     }
     const int64_t k = block->first_k + static_cast<int64_t>(i);
-    if (!ok) return InvalidArgument(fmt::format("imu k={}: sample k={}: \"rho_rad\" must be an array of 3 numbers",
-                                                block->first_k, k));
+    if (!ok)
+      return InvalidArgument(
+          fmt::format("imu k={}: sample k={}: \"rho_rad\" must be an array of 3 numbers", block->first_k, k));
     if (!v.allFinite())
-      return InvalidArgument(fmt::format("imu k={}: sample k={}: \"rho_rad\" is not finite", block->first_k, k));
+      return InvalidArgument(
+          fmt::format("imu k={}: sample k={}: \"rho_rad\" is not finite", block->first_k, k));
     ++i;
   }
   return Status::Ok();
@@ -305,14 +311,15 @@ Result<SessionFile> ParseSession(std::string_view text_in, const ReadLimits& lim
     pos = end + 1;
     if (raw.find_first_not_of(" \t\r") == std::string_view::npos) continue;  // blank lines are allowed
     if (raw.size() > limits.max_line_bytes)
-      return at(InvalidArgument(fmt::format("the line has {} bytes; the limit is {}", raw.size(), limits.max_line_bytes)));
+      return at(InvalidArgument(
+          fmt::format("the line has {} bytes; the limit is {}", raw.size(), limits.max_line_bytes)));
     if (have_end) return at(InvalidArgument("a record follows the \"end\" record"));
     element doc;
     if (auto err = parser.parse(data + start, raw.size(), false).get(doc); err) {
       const bool at_eof = nl == nullptr;
-      return at(InvalidArgument(fmt::format("{} ({}){}", at_eof ? "the last line is cut off or not valid JSON" : "not valid JSON",
-                                            simdjson::error_message(err),
-                                            " — NaN and Infinity are not JSON numbers")));
+      return at(InvalidArgument(
+          fmt::format("{} ({}){}", at_eof ? "the last line is cut off or not valid JSON" : "not valid JSON",
+                      simdjson::error_message(err), " — NaN and Infinity are not JSON numbers")));
     }
     object obj;
     if (doc.get_object().get(obj)) return at(InvalidArgument("a record must be a JSON object"));
@@ -333,8 +340,9 @@ Result<SessionFile> ParseSession(std::string_view text_in, const ReadLimits& lim
         const ImuBlock& last = out.imu.back();
         const int64_t next = last.first_k + static_cast<int64_t>(last.rho_rad.size());
         if (block.first_k < next) {
-          return at(InvalidArgument(fmt::format(
-              "imu k={}: sample indices go back: the previous record ended at k={}", block.first_k, next - 1)));
+          return at(InvalidArgument(
+              fmt::format("imu k={}: sample indices go back: the previous record ended at k={}",
+                          block.first_k, next - 1)));
         }
         if (block.first_k == next) {
           ImuBlock& merged = out.imu.back();
@@ -349,12 +357,13 @@ Result<SessionFile> ParseSession(std::string_view text_in, const ReadLimits& lim
       if (!out.epochs.empty()) {
         const EpochMeasurement& prev = out.epochs.back();
         if (e.n <= prev.n)
-          return at(InvalidArgument(fmt::format("epoch {}: \"n\" does not follow epoch {} (line {}): epochs out of order",
-                                                e.n, prev.n, last_epoch_line)));
+          return at(InvalidArgument(
+              fmt::format("epoch {}: \"n\" does not follow epoch {} (line {}): epochs out of order", e.n,
+                          prev.n, last_epoch_line)));
         if (e.t_s <= prev.t_s)
           return at(InvalidArgument(fmt::format(
-              "epoch {}: \"t_s\" = {} s is not after epoch {} at {} s (line {}): epochs out of order", e.n, e.t_s,
-              prev.n, prev.t_s, last_epoch_line)));
+              "epoch {}: \"t_s\" = {} s is not after epoch {} at {} s (line {}): epochs out of order", e.n,
+              e.t_s, prev.n, prev.t_s, last_epoch_line)));
       }
       last_epoch_line = line;
       out.epochs.push_back(std::move(e));
@@ -378,13 +387,15 @@ Result<SessionFile> ParseSession(std::string_view text_in, const ReadLimits& lim
     } else if (type == "header") {
       return at(InvalidArgument("a second header record"));
     } else {
-      return at(InvalidArgument(fmt::format("unknown record type \"{}\" (known: header, imu, epoch, truth, end)", type)));
+      return at(InvalidArgument(
+          fmt::format("unknown record type \"{}\" (known: header, imu, epoch, truth, end)", type)));
     }
   }
   out.lines = line;
   if (!have_header) return InvalidArgument("the session is empty: no header record");
   if (!have_end)
-    return InvalidArgument(fmt::format("line {}: the session has no \"end\" record: the file is truncated", line));
+    return InvalidArgument(
+        fmt::format("line {}: the session has no \"end\" record: the file is truncated", line));
   return out;
 }
 
@@ -399,7 +410,8 @@ Result<SessionFile> ReadSessionFile(const std::string& path, const ReadLimits& l
   while (true) {
     const size_t old = text.size();
     if (old > limits.max_file_bytes)
-      return InvalidArgument(fmt::format("{}: the session is larger than {} bytes", path, limits.max_file_bytes));
+      return InvalidArgument(
+          fmt::format("{}: the session is larger than {} bytes", path, limits.max_file_bytes));
     text.resize(old + kChunk);
     const int got = gzread(gz, text.data() + old, static_cast<unsigned>(kChunk));
     if (got < 0) {

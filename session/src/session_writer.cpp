@@ -19,7 +19,9 @@ using so3::kArcsecToRad;
 using so3::kRadToDeg;
 
 // {} formats a double with the shortest text that reads back to the same value.
-void AppendVec3(std::string& out, const Vector3d& v) { fmt::format_to(std::back_inserter(out), "[{},{},{}]", v.x(), v.y(), v.z()); }
+void AppendVec3(std::string& out, const Vector3d& v) {
+  fmt::format_to(std::back_inserter(out), "[{},{},{}]", v.x(), v.y(), v.z());
+}
 
 void AppendMat3(std::string& out, const Matrix3d& m) {
   out += '[';
@@ -47,17 +49,21 @@ std::string JsonString(std::string_view s) {
 
 void AppendHeader(std::string& out, const DeviceDescription& d) {
   const double arcsec2 = kArcsecToRad * kArcsecToRad;
+  fmt::format_to(
+      std::back_inserter(out),
+      "{{\"type\":\"header\",\"format\":\"astrocal-session\",\"version\":1,\"serial\":{},\"t0_utc\":\"{}\","
+      "\"site\":{{\"latitude_deg\":{},\"longitude_deg\":{},\"height_m\":{}",
+      JsonString(d.serial), FormatUtc(d.t0_utc), d.site.latitude_rad * kRadToDeg,
+      d.site.longitude_rad * kRadToDeg, d.site.height_m);
+  if (d.site.refractive_index)
+    fmt::format_to(std::back_inserter(out), ",\"refractive_index\":{}", *d.site.refractive_index);
   fmt::format_to(std::back_inserter(out),
-                 "{{\"type\":\"header\",\"format\":\"astrocal-session\",\"version\":1,\"serial\":{},\"t0_utc\":\"{}\","
-                 "\"site\":{{\"latitude_deg\":{},\"longitude_deg\":{},\"height_m\":{}",
-                 JsonString(d.serial), FormatUtc(d.t0_utc), d.site.latitude_rad * kRadToDeg,
-                 d.site.longitude_rad * kRadToDeg, d.site.height_m);
-  if (d.site.refractive_index) fmt::format_to(std::back_inserter(out), ",\"refractive_index\":{}", *d.site.refractive_index);
-  fmt::format_to(std::back_inserter(out),
-                 "}},\"imu\":{{\"period_s\":{},\"t_imu0_s\":{},\"sigma_misalignment_arcsec\":{},\"sigma_scale_factor\":{},"
+                 "}},\"imu\":{{\"period_s\":{},\"t_imu0_s\":{},\"sigma_misalignment_arcsec\":{},\"sigma_"
+                 "scale_factor\":{},"
                  "\"arw_deg_per_sqrt_h\":{},\"sigma_bias_deg_per_h\":{}}},\"cameras\":[",
-                 d.imu.period_s, d.imu.t_imu0_s, d.imu.sigma_misalignment_rad / kArcsecToRad, d.imu.sigma_scale_factor,
-                 d.imu.arw_rad_per_sqrt_s * kRadToDeg * 60.0, d.imu.sigma_bias_rad_per_s * kRadToDeg * 3600.0);
+                 d.imu.period_s, d.imu.t_imu0_s, d.imu.sigma_misalignment_rad / kArcsecToRad,
+                 d.imu.sigma_scale_factor, d.imu.arw_rad_per_sqrt_s * kRadToDeg * 60.0,
+                 d.imu.sigma_bias_rad_per_s * kRadToDeg * 3600.0);
   for (size_t i = 0; i < d.cameras.size(); ++i) {
     const CameraSpec& c = d.cameras[i];
     if (i) out += ',';
@@ -144,7 +150,8 @@ Status WriteSessionFile(const SessionFile& s, const std::string& path, int sampl
   if (gzip) {
     // Header without a time stamp or name (gzopen writes neither), so equal sessions give equal bytes.
     gzFile gz = gzopen(path.c_str(), "wb6");
-    if (gz == nullptr) return InvalidArgument(fmt::format("{}: cannot create the file: {}", path, std::strerror(errno)));
+    if (gz == nullptr)
+      return InvalidArgument(fmt::format("{}: cannot create the file: {}", path, std::strerror(errno)));
     size_t done = 0;
     while (done < text.size()) {
       const unsigned chunk = static_cast<unsigned>(std::min<size_t>(text.size() - done, 1u << 30));
@@ -160,9 +167,11 @@ Status WriteSessionFile(const SessionFile& s, const std::string& path, int sampl
     return Status::Ok();
   }
   std::FILE* f = std::fopen(path.c_str(), "wb");
-  if (f == nullptr) return InvalidArgument(fmt::format("{}: cannot create the file: {}", path, std::strerror(errno)));
+  if (f == nullptr)
+    return InvalidArgument(fmt::format("{}: cannot create the file: {}", path, std::strerror(errno)));
   const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
-  if (std::fclose(f) != 0 || !ok) return InvalidArgument(fmt::format("{}: write failed: {}", path, std::strerror(errno)));
+  if (std::fclose(f) != 0 || !ok)
+    return InvalidArgument(fmt::format("{}: write failed: {}", path, std::strerror(errno)));
   return Status::Ok();
 }
 

@@ -35,7 +35,8 @@ fs::path TempDir() {
 
 CliRun Astrocal(const std::string& args) {
   const fs::path out = TempDir() / "stdout", err = TempDir() / "stderr";
-  const std::string cmd = std::string(ASTROCAL_CLI) + " " + args + " >" + out.string() + " 2>" + err.string() + " </dev/null";
+  const std::string cmd =
+      std::string(ASTROCAL_CLI) + " " + args + " >" + out.string() + " 2>" + err.string() + " </dev/null";
   const int status = std::system(cmd.c_str());
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, Slurp(out), Slurp(err)};
 }
@@ -141,7 +142,8 @@ TEST(SolveCli, GapInsideAnIntervalIsBadInputUnlessAllowed) {
   ASSERT_EQ(allowed.exit_code, 0) << allowed.err;
   const auto j = nlohmann::json::parse(allowed.out);
   EXPECT_EQ(j["increments"]["rejected"], 1);
-  EXPECT_NE(j["increments"]["rejected_list"][0]["reason"].get<std::string>().find("k=30000..30009"), std::string::npos);
+  EXPECT_NE(j["increments"]["rejected_list"][0]["reason"].get<std::string>().find("k=30000..30009"),
+            std::string::npos);
 }
 
 TEST(SolveCli, TooFewIncrementsAndDroppedEpochs) {

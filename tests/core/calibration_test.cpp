@@ -179,7 +179,8 @@ TEST(IncrementalCalibration, BadPacketsAreRefusedAndChangeNothing) {
 
 TEST(IncrementalCalibration, SingleAxisSessionIsRefusedWithTheMissingAxis) {
   testing::SyntheticOptions o;
-  o.turns = {{60.0, 20.0, Vector3d::UnitZ(), 0.25}, {200.0, 20.0, Vector3d::UnitZ(), -0.2},
+  o.turns = {{60.0, 20.0, Vector3d::UnitZ(), 0.25},
+             {200.0, 20.0, Vector3d::UnitZ(), -0.2},
              {340.0, 20.0, Vector3d::UnitZ(), 0.3}};
   const auto session = testing::SyntheticStation(o).Generate();
   const auto cal = SolveSynthetic(session.file);

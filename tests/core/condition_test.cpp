@@ -11,7 +11,8 @@ namespace {
 using so3::kDegToRad;
 
 // An increment about axis_vf by angle, seen by an IMU related by C_vf_to_mf.
-Increment MakeIncrement(const Matrix3d& C, const Vector3d& axis_vf, double angle_rad, double sigma_rad = 1e-5) {
+Increment MakeIncrement(const Matrix3d& C, const Vector3d& axis_vf, double angle_rad,
+                        double sigma_rad = 1e-5) {
   Increment inc;
   inc.A_avu = so3::Exp(axis_vf.normalized() * angle_rad);
   inc.A_imu = C * inc.A_avu * C.transpose();
@@ -30,13 +31,16 @@ const Matrix3d kC = so3::EulerToMatrix(Vector3d(0.5, -0.2, 0.3));
 TEST(Condition, InformationMatrixHasTheClosedFormOfSpec6) {
   ConditionTracker tracker;
   Matrix3d expected = Matrix3d::Zero();
-  const std::vector<std::pair<Vector3d, double>> turns = {
-      {Vector3d(0, 0, 1), 0.2}, {Vector3d(1, 0, 0), 0.25}, {Vector3d(1, 1, 0.2), -0.1}, {Vector3d(0, 1, 0), 1e-4}};
+  const std::vector<std::pair<Vector3d, double>> turns = {{Vector3d(0, 0, 1), 0.2},
+                                                          {Vector3d(1, 0, 0), 0.25},
+                                                          {Vector3d(1, 1, 0.2), -0.1},
+                                                          {Vector3d(0, 1, 0), 1e-4}};
   for (const auto& [axis, angle] : turns) {
     const Increment inc = MakeIncrement(kC, axis, angle);
     tracker.Add(inc);
     // Σ 2(1 − cos φ)(I − e eᵀ), with e the MF axis.
-    expected += 2 * (1 - std::cos(inc.phi_imu_rad)) * (Matrix3d::Identity() - inc.axis_mf * inc.axis_mf.transpose());
+    expected +=
+        2 * (1 - std::cos(inc.phi_imu_rad)) * (Matrix3d::Identity() - inc.axis_mf * inc.axis_mf.transpose());
   }
   const ConditionReport r = tracker.Report();
   EXPECT_LT((r.information_mf - expected).norm(), 1e-15);

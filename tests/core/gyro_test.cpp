@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
 #include <random>
 
 #include "astrocal/core/so3.h"
@@ -24,7 +25,8 @@ TEST(GyroModel, SampleVarianceByHand) {
   const Vector3d rho(1e-3, -2e-3, 0.5e-3);
   const double white = (4e-7 * 0.01) * (4e-7 * 0.01) + 1e-12 * 0.01;
   const double sk2 = 9e-10, sp2 = 4e-10;
-  const Vector3d expected(sk2 * 1e-6 + sp2 * (4e-6 + 0.25e-6) + white, sk2 * 4e-6 + sp2 * (1e-6 + 0.25e-6) + white,
+  const Vector3d expected(sk2 * 1e-6 + sp2 * (4e-6 + 0.25e-6) + white,
+                          sk2 * 4e-6 + sp2 * (1e-6 + 0.25e-6) + white,
                           sk2 * 0.25e-6 + sp2 * (1e-6 + 4e-6) + white);
   EXPECT_LT((GyroSampleVarianceDiagonal(imu, rho) - expected).norm(), 1e-24);
 }
@@ -45,7 +47,8 @@ std::vector<ImuInterval> Integrate(const testing::SyntheticStation& station, con
   size_t next = 0;
   for (int64_t k = 0; imu.SampleTime(k) <= t_end; ++k) {
     const double t = imu.SampleTime(k);
-    while (next < epochs.size() && epochs[next] < t) EXPECT_TRUE(integrator.AddEpochTime(epochs[next++]).ok());
+    while (next < epochs.size() && epochs[next] < t)
+      EXPECT_TRUE(integrator.AddEpochTime(epochs[next++]).ok());
     const Vector3d rho = station.IntegratedRate(t - imu.period_s, t);
     EXPECT_TRUE(integrator.AddSamples(k, &rho, 1, &closed).ok());
   }
@@ -66,6 +69,8 @@ TEST(GyroIntegrator, MatchesExactRotationOverThirtySecondsWithFifteenDegreeTurn)
   const Matrix3d A_true = station.C_mf_to_gcrs(ta).transpose() * station.C_mf_to_gcrs(tb);
   EXPECT_NEAR(so3::RotationAngle(A_true), 15.0 * so3::kDegToRad, 0.01);  // the turn plus Earth rotation
   EXPECT_LE(so3::AngleBetween(closed[0].A_imu, A_true), 1e-9);
+  std::printf("increment error over 30 s with a 15 deg turn: %.3g rad\n",
+              so3::AngleBetween(closed[0].A_imu, A_true));
   // i0 and K of §4.2: t_I(i0) ≤ t_a < t_I(i0+1), t_I(K−1) ≤ t_b < t_I(K).
   EXPECT_LE(imu.SampleTime(closed[0].first_sample), ta);
   EXPECT_GT(imu.SampleTime(closed[0].first_sample + 1), ta);
@@ -85,8 +90,7 @@ TEST(GyroIntegrator, EpochsInsideOneSampleAndOnASampleTime) {
   const auto closed = Integrate(station, imu, epochs, 2.0);
   ASSERT_EQ(closed.size(), 3u);
   for (size_t i = 0; i < closed.size(); ++i) {
-    const Matrix3d A_true =
-        station.C_mf_to_gcrs(epochs[i]).transpose() * station.C_mf_to_gcrs(epochs[i + 1]);
+    const Matrix3d A_true = station.C_mf_to_gcrs(epochs[i]).transpose() * station.C_mf_to_gcrs(epochs[i + 1]);
     // Mid-turn the rate is not linear; the rate model of §4.1 then errs by ≈ ω̈T³/12 at each fractional end
     // (here ω̈ ≈ 0.05 rad/s³, so a few 1e-10 rad).
     EXPECT_LE(so3::AngleBetween(closed[i].A_imu, A_true), 1e-9) << i;
@@ -161,7 +165,8 @@ TEST(GyroIntegrator, CovarianceMatchesMonteCarloOfTheSameModel) {
         for (int j = 0; j < 3; ++j)
           M(i, j) = n01(rng) * (i == j ? imu.sigma_scale_factor : imu.sigma_misalignment_rad);
       const Vector3d b = imu.sigma_bias_rad_per_s * imu.period_s * Vector3d(n01(rng), n01(rng), n01(rng));
-      const Vector3d w = imu.arw_rad_per_sqrt_s * std::sqrt(imu.period_s) * Vector3d(n01(rng), n01(rng), n01(rng));
+      const Vector3d w =
+          imu.arw_rad_per_sqrt_s * std::sqrt(imu.period_s) * Vector3d(n01(rng), n01(rng), n01(rng));
       const Vector3d rho = truth[k] + M * truth[k] + b + w;
       ASSERT_TRUE(integrator.AddSamples(static_cast<int64_t>(k), &rho, 1, &closed).ok());
     }

@@ -129,7 +129,8 @@ TEST(So3, EulerJacobianMatchesNumericalLeftPerturbation) {
     bm[i] -= h;
     // θ_clb with C(β + δ) = Exp(θ) C(β): central difference of Log(C(β±h) C(β)ᵀ).
     const Vector3d col = (Log(EulerToMatrix(bp) * EulerToMatrix(beta).transpose()) -
-                          Log(EulerToMatrix(bm) * EulerToMatrix(beta).transpose())) / (2 * h);
+                          Log(EulerToMatrix(bm) * EulerToMatrix(beta).transpose())) /
+                         (2 * h);
     EXPECT_LT((col - J.col(i)).norm(), 1e-8) << i;
   }
 }

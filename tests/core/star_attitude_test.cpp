@@ -38,7 +38,8 @@ TEST(Refraction, StandardAtmosphere) {
   EXPECT_LT(StandardAtmosphereRefractiveIndex(3000.0), StandardAtmosphereRefractiveIndex(200.0));
 }
 
-std::vector<Vector3d> RandomDirectionsNear(const Vector3d& axis, int count, double half_angle, std::mt19937_64& rng) {
+std::vector<Vector3d> RandomDirectionsNear(const Vector3d& axis, int count, double half_angle,
+                                           std::mt19937_64& rng) {
   std::uniform_real_distribution<double> u(0, 1);
   const Matrix3d frame = so3::Orthonormalize(
       (Matrix3d() << axis.unitOrthogonal(), axis.cross(axis.unitOrthogonal()), axis).finished());
@@ -80,7 +81,8 @@ TEST(Wahba, RefusesOneStarAndParallelStars) {
 DeviceDescription ThreeCameraUnit(double sigma_alpha_arcsec) {
   DeviceDescription d;
   d.serial = "T";
-  const Vector3d alphas[3] = {Vector3d::Zero(), Vector3d(3, 9, 0.5) * kDegToRad, Vector3d(-2, 0.4, -9) * kDegToRad};
+  const Vector3d alphas[3] = {Vector3d::Zero(), Vector3d(3, 9, 0.5) * kDegToRad,
+                              Vector3d(-2, 0.4, -9) * kDegToRad};
   for (int i = 0; i < 3; ++i) {
     CameraSpec c;
     c.id = i + 1;
@@ -141,14 +143,17 @@ void CheckCovarianceByMonteCarlo(StarWeighting weighting) {
   for (int i = 0; i < 3; ++i) EXPECT_NEAR(sample(i, i) / P(i, i), 1.0, 0.08) << "axis " << i;
   for (int i = 0; i < 3; ++i)
     for (int j = i + 1; j < 3; ++j)
-      EXPECT_NEAR(sample(i, j) / std::sqrt(sample(i, i) * sample(j, j)), P(i, j) / std::sqrt(P(i, i) * P(j, j)), 0.06);
+      EXPECT_NEAR(sample(i, j) / std::sqrt(sample(i, i) * sample(j, j)),
+                  P(i, j) / std::sqrt(P(i, i) * P(j, j)), 0.06);
 }
 
 TEST(StarAttitudeCovariance, MatchesMonteCarloWithInverseVarianceWeights) {
   CheckCovarianceByMonteCarlo(StarWeighting::kInverseVariance);
 }
 
-TEST(StarAttitudeCovariance, MatchesMonteCarloWithEqualWeights) { CheckCovarianceByMonteCarlo(StarWeighting::kEqual); }
+TEST(StarAttitudeCovariance, MatchesMonteCarloWithEqualWeights) {
+  CheckCovarianceByMonteCarlo(StarWeighting::kEqual);
+}
 
 TEST(StarAttitudeCovariance, ReducesToTheFisherInverseWithoutCameraErrors) {
   const DeviceDescription device = ThreeCameraUnit(0.0);

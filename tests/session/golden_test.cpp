@@ -115,7 +115,8 @@ TEST(Golden, VerticalFromEarthOrientationMatchesTheVerticalFromEnuAngles) {
   ASSERT_TRUE(enu.calibration.ok());
   EXPECT_EQ(erfa.calibration->epochs[0].vertical, VerticalSource::kEarthOrientation);
   EXPECT_EQ(enu.calibration->epochs[0].vertical, VerticalSource::kEnuAngles);
-  const Vector3d d = (erfa.calibration->estimate.beta_rad - enu.calibration->estimate.beta_rad) / kArcsecToRad;
+  const Vector3d d =
+      (erfa.calibration->estimate.beta_rad - enu.calibration->estimate.beta_rad) / kArcsecToRad;
   EXPECT_LT(d.cwiseAbs().maxCoeff(), 0.01) << d.transpose();
   // And refraction is not negligible here: leaving it in moves β by more than that.
   CalibrationOptions none;
@@ -123,7 +124,9 @@ TEST(Golden, VerticalFromEarthOrientationMatchesTheVerticalFromEnuAngles) {
   const Solved raw = Solve(Golden("paper"), none);
   ASSERT_TRUE(raw.calibration.ok());
   EXPECT_GT(((raw.calibration->estimate.beta_rad - enu.calibration->estimate.beta_rad) / kArcsecToRad)
-                .cwiseAbs().maxCoeff(), 0.1);
+                .cwiseAbs()
+                .maxCoeff(),
+            0.1);
 }
 
 TEST(Golden, SingleAxisFailsTheCondition) {

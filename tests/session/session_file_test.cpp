@@ -16,7 +16,9 @@ namespace astrocal::session {
 namespace {
 
 std::string TempPath(const std::string& name) {
-  return (std::filesystem::temp_directory_path() / ("astrocal_test_" + std::to_string(::getpid()) + "_" + name)).string();
+  return (std::filesystem::temp_directory_path() /
+          ("astrocal_test_" + std::to_string(::getpid()) + "_" + name))
+      .string();
 }
 
 SessionFile SmallSession() {
@@ -87,7 +89,8 @@ TEST(SessionFile, GzipRoundTripAndSameBytesForSameSession) {
   ASSERT_TRUE(WriteSessionFile(s, b).ok());
   ASSERT_TRUE(WriteSessionFile(s, plain).ok());
   std::ifstream fa(a, std::ios::binary), fb(b, std::ios::binary);
-  const std::string ba((std::istreambuf_iterator<char>(fa)), {}), bb((std::istreambuf_iterator<char>(fb)), {});
+  const std::string ba((std::istreambuf_iterator<char>(fa)), {}),
+      bb((std::istreambuf_iterator<char>(fb)), {});
   EXPECT_TRUE(ba == bb);
   EXPECT_EQ(static_cast<unsigned char>(ba[0]), 0x1f);  // gzip magic
   const auto ra = ReadSessionFile(a), rp = ReadSessionFile(plain);
@@ -109,7 +112,8 @@ TEST(SessionFile, TruncatedGzipIsReportedNotCrashed) {
   EXPECT_EQ(r.status().code(), StatusCode::kInvalidArgument);
   EXPECT_NE(r.status().message().find(path), std::string::npos);
   std::filesystem::remove(path);
-  EXPECT_NE(ReadSessionFile(TempPath("does-not-exist")).status().message().find("cannot open"), std::string::npos);
+  EXPECT_NE(ReadSessionFile(TempPath("does-not-exist")).status().message().find("cannot open"),
+            std::string::npos);
 }
 
 // A minimal valid session as text, for editing one field at a time.
@@ -155,8 +159,10 @@ TEST(SessionFile, MinimalSessionParses) {
 TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
   const std::string end = "{\"type\":\"end\"}";
   ExpectError(Doc({kImu, kHeader, end}), "line 1: the first record must be the header, got \"imu\"");
-  ExpectError(Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", ""), end}), "line 1: header: \"serial\" is missing");
-  ExpectError(Doc({Replace(kHeader, "\"period_s\":0.005", "\"period_s\":-1"), end}), "\"imu.period_s\" must be in");
+  ExpectError(Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", ""), end}),
+              "line 1: header: \"serial\" is missing");
+  ExpectError(Doc({Replace(kHeader, "\"period_s\":0.005", "\"period_s\":-1"), end}),
+              "\"imu.period_s\" must be in");
   ExpectError(Doc({Replace(kHeader, "\"height_m\":200.0", "\"height_m\":\"high\""), end}),
               "header: site: \"height_m\" must be a number");
   ExpectError(Doc({Replace(kHeader, "2026-02-10T19:00:00Z", "yesterday"), end}), "\"t0_utc\" is not valid");
@@ -165,20 +171,25 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
               "the first camera is VF");
   ExpectError(Doc({kHeader, kImu, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,0.71]"), end}),
               "line 3: epoch 1: star 0: \"b\" is not a unit vector (|b| = 0.71)");
-  ExpectError(Doc({kHeader, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,NaN]"), end}), "line 2: not valid JSON");
+  ExpectError(Doc({kHeader, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,NaN]"), end}),
+              "line 2: not valid JSON");
   ExpectError(Doc({kHeader, Replace(kEpoch1, "\"camera\":2", "\"camera\":7"), end}),
               "line 2: epoch 1: star 1: \"camera\" 7 is not a camera of the header");
   ExpectError(Doc({kHeader, Replace(kEpoch1, "\"r\":[0,1,0]", "\"r\":[0,1]"), end}),
               "epoch 1: star 0: \"r\" must be an array of 3 numbers");
   ExpectError(Doc({kHeader, kEpoch1, Replace(kEpoch1, "\"t_s\":3.1", "\"t_s\":2.0"), end}),
               "line 3: epoch 1: \"n\" does not follow epoch 1 (line 2): epochs out of order");
-  ExpectError(Doc({kHeader, kEpoch1, Replace(Replace(kEpoch1, "\"n\":1", "\"n\":2"), "\"t_s\":3.1", "\"t_s\":2.0"), end}),
+  ExpectError(Doc({kHeader, kEpoch1,
+                   Replace(Replace(kEpoch1, "\"n\":1", "\"n\":2"), "\"t_s\":3.1", "\"t_s\":2.0"), end}),
               "line 3: epoch 2: \"t_s\" = 2 s is not after epoch 1 at 3.1 s (line 2)");
-  ExpectError(Doc({kHeader, kImu, kImu, end}), "line 3: imu k=0: sample indices go back: the previous record ended at k=1");
+  ExpectError(Doc({kHeader, kImu, kImu, end}),
+              "line 3: imu k=0: sample indices go back: the previous record ended at k=1");
   ExpectError(Doc({kHeader, Replace(kImu, "[1e-7,0,0]]", "[1e-7,0]]"), end}),
               "line 2: imu k=0: sample k=1: \"rho_rad\" must be an array of 3 numbers");
-  ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":-5"), end}), "line 2: imu: \"k\" must not be negative");
-  ExpectError(Doc({kHeader, "{\"type\":\"calibration\"}", end}), "line 2: unknown record type \"calibration\"");
+  ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":-5"), end}),
+              "line 2: imu: \"k\" must not be negative");
+  ExpectError(Doc({kHeader, "{\"type\":\"calibration\"}", end}),
+              "line 2: unknown record type \"calibration\"");
   ExpectError(Doc({kHeader, kImu}), "no \"end\" record: the file is truncated");
   ExpectError(Doc({kHeader, kImu, end, kImu}), "line 4: a record follows the \"end\" record");
   ExpectError(Doc({kHeader}) + "{\"type\":\"imu\",\"k\":0,\"rho_rad\":[[1e-7,0,0],[1e-7",
@@ -188,12 +199,14 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
 }
 
 TEST(SessionFile, GapsBetweenRecordsAreKeptAsData) {
-  const auto r = ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":10"), "{\"type\":\"end\"}"}));
+  const auto r =
+      ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":10"), "{\"type\":\"end\"}"}));
   ASSERT_TRUE(r.ok());
   ASSERT_EQ(r->imu.size(), 2u);
   EXPECT_EQ(r->imu[1].first_k, 10);
   // Consecutive records merge into one block.
-  const auto m = ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":2"), "{\"type\":\"end\"}"}));
+  const auto m =
+      ParseSession(Doc({kHeader, kImu, Replace(kImu, "\"k\":0", "\"k\":2"), "{\"type\":\"end\"}"}));
   ASSERT_TRUE(m.ok());
   ASSERT_EQ(m->imu.size(), 1u);
   EXPECT_EQ(m->imu[0].rho_rad.size(), 4u);

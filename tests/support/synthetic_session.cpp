@@ -38,8 +38,12 @@ SyntheticStation::SyntheticStation(SyntheticOptions options) : options_(std::mov
 
 namespace {
 // Raised-cosine profile: fraction of the turn done at u ∈ [0, 1] and its derivative.
-double Profile(double u) { return u <= 0 ? 0.0 : u >= 1 ? 1.0 : 0.5 * (1.0 - std::cos(so3::kPi * u)); }
-double ProfileRate(double u) { return (u <= 0 || u >= 1) ? 0.0 : 0.5 * so3::kPi * std::sin(so3::kPi * u); }
+double Profile(double u) {
+  return u <= 0 ? 0.0 : u >= 1 ? 1.0 : 0.5 * (1.0 - std::cos(so3::kPi * u));
+}
+double ProfileRate(double u) {
+  return (u <= 0 || u >= 1) ? 0.0 : 0.5 * so3::kPi * std::sin(so3::kPi * u);
+}
 }  // namespace
 
 Matrix3d SyntheticStation::Stand(double t) const {
@@ -68,7 +72,8 @@ Vector3d SyntheticStation::omega_mf(double t) const {
 }
 
 Vector3d SyntheticStation::IntegratedRate(double t0, double t1) const {
-  static const double x[5] = {-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831, 0.9061798459386640};
+  static const double x[5] = {-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831,
+                              0.9061798459386640};
   static const double w[5] = {0.2369268850561891, 0.4786286704993665, 0.5688888888888889, 0.4786286704993665,
                               0.2369268850561891};
   // The rate's derivative jumps where a turn starts and ends: split there so each piece is smooth.
@@ -147,7 +152,8 @@ SyntheticSession SyntheticStation::Generate() const {
         // Uniform in a cone of 4° half angle about the camera's boresight.
         const double rho_dist = 4.0 * so3::kDegToRad * std::sqrt(uniform(rng));
         const double az = 2.0 * so3::kPi * uniform(rng);
-        const Vector3d b_true_cf(std::sin(rho_dist) * std::cos(az), std::sin(rho_dist) * std::sin(az), std::cos(rho_dist));
+        const Vector3d b_true_cf(std::sin(rho_dist) * std::cos(az), std::sin(rho_dist) * std::sin(az),
+                                 std::cos(rho_dist));
         StarObservation s;
         s.camera_index = i;
         s.r_gcrs = C_vf_gcrs * C_cf_vf * b_true_cf;
@@ -166,8 +172,8 @@ SyntheticSession SyntheticStation::Generate() const {
   }
   const Vector3d beta_deg = o.beta_rad * so3::kRadToDeg;
   char json[160];
-  std::snprintf(json, sizeof json, "{\"type\":\"truth\",\"beta_deg\":[%.17g,%.17g,%.17g]}", beta_deg[0], beta_deg[1],
-                beta_deg[2]);
+  std::snprintf(json, sizeof json, "{\"type\":\"truth\",\"beta_deg\":[%.17g,%.17g,%.17g]}", beta_deg[0],
+                beta_deg[1], beta_deg[2]);
   out.file.truth = session::SessionTruth{o.beta_rad, out.C_vf_to_mf, json};
   return out;
 }

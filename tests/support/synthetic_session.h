@@ -28,9 +28,9 @@ struct SyntheticOptions {
   std::vector<double> epoch_times_s;  // empty: every 20 s from 1.7 s
   std::vector<Turn> turns;            // empty: the default two-axis schedule
   int stars_per_camera = 15;
-  double star_sigma_rad = 0.0;        // noise added to b (0: noiseless)
-  double gyro_white_rad = 0.0;        // σ of white noise added per sample (0: noiseless)
-  double refractive_index = 1.0;      // 1: vacuum
+  double star_sigma_rad = 0.0;    // noise added to b (0: noiseless)
+  double gyro_white_rad = 0.0;    // σ of white noise added per sample (0: noiseless)
+  double refractive_index = 1.0;  // 1: vacuum
   bool with_enu = true;
   unsigned seed = 1;
 };

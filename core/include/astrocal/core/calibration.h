@@ -26,7 +26,7 @@ struct CalibrationOptions {
   StarUnitOptions star_unit;
   ConditionOptions condition;
   GaussNewtonOptions gauss_newton;
-  int min_stars_per_epoch = 2;         // epochs with fewer are dropped and reported (§5.3)
+  int min_stars_per_epoch = 2;            // epochs with fewer are dropped and reported (§5.3)
   double max_sample_increment_rad = 0.1;  // |ρ_k| above this is not a gyro sample (≈ 1100 °/s at 200 Hz)
   Status Validate() const;
 };
@@ -41,7 +41,8 @@ Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& ep
 // SPEC §8: P_clb = J(β) P_β J(β)ᵀ (MF).
 Matrix3d CalibrationCovariance(const Vector3d& beta_rad, const Matrix3d& P_beta_rad2);
 // SPEC §8 (8): P_mfa = C P_avu Cᵀ + P_clb (MF).
-Matrix3d MfAttitudeCovariance(const Matrix3d& C_vf_to_mf, const Matrix3d& P_avu_rad2, const Matrix3d& P_clb_rad2);
+Matrix3d MfAttitudeCovariance(const Matrix3d& C_vf_to_mf, const Matrix3d& P_avu_rad2,
+                              const Matrix3d& P_clb_rad2);
 
 // SPEC §9, Fig. 2a: per increment, before calibration.
 struct IncrementCheck {
@@ -75,8 +76,8 @@ struct Calibration {
   BetaEstimate estimate;
   Matrix3d P_clb_rad2 = Matrix3d::Zero();
   std::vector<EpochAttitude> epochs;
-  std::vector<Matrix3d> P_mfa_rad2;  // per epoch, same order
-  std::vector<Increment> increments; // used, same order as estimate.residuals_rad
+  std::vector<Matrix3d> P_mfa_rad2;   // per epoch, same order
+  std::vector<Increment> increments;  // used, same order as estimate.residuals_rad
   std::vector<RejectedIncrement> rejected;
   std::vector<DroppedEpoch> dropped_epochs;
   ConditionReport condition;
@@ -84,17 +85,18 @@ struct Calibration {
 };
 
 // SPEC §9 figures for an estimate.
-ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::span<const Increment> increments,
-                                    const BetaEstimate& estimate, const Matrix3d& P_clb_rad2);
+ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs,
+                                    std::span<const Increment> increments, const BetaEstimate& estimate,
+                                    const Matrix3d& P_clb_rad2);
 
 class IncrementalCalibration {
  public:
   // The device must pass ValidateDevice and the options Validate (checked by Create).
   static Result<IncrementalCalibration> Create(DeviceDescription device, CalibrationOptions options = {});
 
-
   // Validates the epoch, solves its attitude and announces it to the integrator. An epoch with too few stars
-  // is dropped and recorded (Ok); invalid data or an out-of-order epoch is InvalidArgument and changes nothing.
+  // is dropped and recorded (Ok); invalid data or an out-of-order epoch is InvalidArgument and changes
+  // nothing.
   Status AddEpoch(const EpochMeasurement& epoch);
   // Consecutive samples from first_k. Invalid samples (NaN, |ρ| too large) or indices going back are
   // InvalidArgument and change nothing; a jump forward is a gap that rejects the increments across it.

@@ -36,11 +36,11 @@ struct AxisBundle {
 };
 
 struct ConditionReport {
-  bool holds = false;           // discrete_holds && rank_holds
+  bool holds = false;  // discrete_holds && rank_holds
   bool discrete_holds = false;
   bool rank_holds = false;
-  int increments = 0;           // increments counted
-  int significant_increments = 0;  // with φ ≥ φ_min
+  int increments = 0;                                   // increments counted
+  int significant_increments = 0;                       // with φ ≥ φ_min
   Matrix3d information_mf = Matrix3d::Zero();           // Σ HₙᵀHₙ (unweighted)
   Matrix3d information_weighted_mf = Matrix3d::Zero();  // Σ HₙᵀHₙ / s_n² (rad⁻²)
   Vector3d eigenvalues = Vector3d::Zero();              // of information_mf, ascending

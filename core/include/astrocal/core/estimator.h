@@ -16,9 +16,9 @@ namespace astrocal {
 Vector3d IncrementResidual(const Matrix3d& A_imu, const Matrix3d& A_avu, const Matrix3d& C_vf_to_mf);
 
 struct GaussNewtonOptions {
-  double step_rad = 1e-7;          // forward-difference step dx of §7.2
-  double tolerance_rad = 1e-10;    // stop when |Δβ| falls below this
-  int max_iterations = 50;         // more is NotConverged, never a result
+  double step_rad = 1e-7;             // forward-difference step dx of §7.2
+  double tolerance_rad = 1e-10;       // stop when |Δβ| falls below this
+  int max_iterations = 50;            // more is NotConverged, never a result
   std::optional<Vector3d> beta0_rad;  // start; the paper's rough start β₀ = 0 when absent
   Status Validate() const;
 };
@@ -41,7 +41,7 @@ struct BetaEstimate {
   Matrix3d C_vf_to_mf = Matrix3d::Identity();
   Matrix3d P_beta_rad2 = Matrix3d::Zero();
   Vector3d residual_sigma_rad = Vector3d::Zero();  // σ_x, σ_y, σ_z of §7.3
-  std::vector<Vector3d> residuals_rad;            // f_n(β̂) per increment, MF
+  std::vector<Vector3d> residuals_rad;             // f_n(β̂) per increment, MF
   EstimatorSummary summary;
 };
 

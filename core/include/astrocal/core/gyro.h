@@ -30,13 +30,13 @@ Vector3d RateModelRotationVector(const Vector3d& rho_prev_rad, const Vector3d& r
 struct ImuInterval {
   int from_epoch = 0;  // ordinals of the announced epochs (0, 1, 2, … in announcement order)
   int to_epoch = 0;
-  Vector4d q = Vector4d(1, 0, 0, 0);     // q(t_En) of SPEC §4.2 (Hamilton [q0..q3])
-  Matrix3d A_imu = Matrix3d::Identity(); // C from MF(t_En) to MF(t_E(n−1))
-  Matrix3d E_imu_rad2 = Matrix3d::Zero();// E_K of SPEC §4.3, in MF at t_En
-  int64_t first_sample = 0;              // i0
-  int64_t last_sample = 0;               // K
-  bool usable = true;                    // false: a gap or missing data; see reason
-  std::string reason;                    // why it is unusable, naming sample indices
+  Vector4d q = Vector4d(1, 0, 0, 0);       // q(t_En) of SPEC §4.2 (Hamilton [q0..q3])
+  Matrix3d A_imu = Matrix3d::Identity();   // C from MF(t_En) to MF(t_E(n−1))
+  Matrix3d E_imu_rad2 = Matrix3d::Zero();  // E_K of SPEC §4.3, in MF at t_En
+  int64_t first_sample = 0;                // i0
+  int64_t last_sample = 0;                 // K
+  bool usable = true;                      // false: a gap or missing data; see reason
+  std::string reason;                      // why it is unusable, naming sample indices
 };
 
 // The covariance recursion of §4.3, E_k = Δ_kᵀ E_(k−1) Δ_k + Q_k, is carried in the frame of the interval's
@@ -77,8 +77,8 @@ class GyroIntegrator {
   Vector3d last_rho_ = Vector3d::Zero();
 
   // The open interval, from the last reached epoch to t_I(last_k_).
-  Vector4d q_run_ = Vector4d(1, 0, 0, 0);  // from the last epoch to t_I(last_k_)
-  Matrix3d G_run_ = Matrix3d::Zero();      // Σ B_k Q_k B_kᵀ since the last epoch
+  Vector4d q_run_ = Vector4d(1, 0, 0, 0);                       // from the last epoch to t_I(last_k_)
+  Matrix3d G_run_ = Matrix3d::Zero();                           // Σ B_k Q_k B_kᵀ since the last epoch
   double sigma_phi2_ = 0.0, sigma_k2_ = 0.0, white_var_ = 0.0;  // terms of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;

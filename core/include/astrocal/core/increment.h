@@ -13,19 +13,19 @@ namespace astrocal {
 struct Increment {
   int64_t from_epoch_n = 0;  // epoch numbers as the station sent them
   int64_t to_epoch_n = 0;
-  int from_epoch = 0;        // indices into the list of usable epochs
+  int from_epoch = 0;  // indices into the list of usable epochs
   int to_epoch = 0;
-  Matrix3d A_imu = Matrix3d::Identity();        // MF(t_En) → MF(t_E(n−1)), §4.2
-  Matrix3d E_imu_rad2 = Matrix3d::Zero();       // §4.3
-  Matrix3d A_avu = Matrix3d::Identity();        // VF(t_En) → VF(t_E(n−1)), §5.5
-  Matrix3d P_eps_avu_rad2 = Matrix3d::Zero();   // §5.5
-  double phi_imu_rad = 0.0;                     // rotation angles (§6, §9)
+  Matrix3d A_imu = Matrix3d::Identity();       // MF(t_En) → MF(t_E(n−1)), §4.2
+  Matrix3d E_imu_rad2 = Matrix3d::Zero();      // §4.3
+  Matrix3d A_avu = Matrix3d::Identity();       // VF(t_En) → VF(t_E(n−1)), §5.5
+  Matrix3d P_eps_avu_rad2 = Matrix3d::Zero();  // §5.5
+  double phi_imu_rad = 0.0;                    // rotation angles (§6, §9)
   double phi_avu_rad = 0.0;
-  double sigma_imu_rad = 0.0;                   // √tr E_imu (§4.3)
-  double sigma_avu_rad = 0.0;                   // √tr P_εavu (§5.5)
-  Vector3d axis_mf = Vector3d::UnitZ();         // axis of A_imu in MF
-  Vector3d axis_vf = Vector3d::UnitZ();         // axis of A_avu in VF
-  int64_t first_sample = 0;                     // i0 … K of §4.2
+  double sigma_imu_rad = 0.0;            // √tr E_imu (§4.3)
+  double sigma_avu_rad = 0.0;            // √tr P_εavu (§5.5)
+  Vector3d axis_mf = Vector3d::UnitZ();  // axis of A_imu in MF
+  Vector3d axis_vf = Vector3d::UnitZ();  // axis of A_avu in VF
+  int64_t first_sample = 0;              // i0 … K of §4.2
   int64_t last_sample = 0;
 };
 

@@ -28,21 +28,21 @@ struct Site {
 
 // The gyro error specification of SPEC §3.
 struct ImuSpec {
-  double period_s = 0.005;               // T_IMU
-  double t_imu0_s = 0.0;                 // time stamp of sample k = 0
-  double sigma_misalignment_rad = 0.0;   // σ_φG
-  double sigma_scale_factor = 0.0;       // σ_kG (dimensionless)
-  double arw_rad_per_sqrt_s = 0.0;       // σ_wG
-  double sigma_bias_rad_per_s = 0.0;     // σ_bG
+  double period_s = 0.005;              // T_IMU
+  double t_imu0_s = 0.0;                // time stamp of sample k = 0
+  double sigma_misalignment_rad = 0.0;  // σ_φG
+  double sigma_scale_factor = 0.0;      // σ_kG (dimensionless)
+  double arw_rad_per_sqrt_s = 0.0;      // σ_wG
+  double sigma_bias_rad_per_s = 0.0;    // σ_bG
 
   double SampleTime(int64_t k) const { return t_imu0_s + static_cast<double>(k) * period_s; }
 };
 
 struct CameraSpec {
-  int id = 1;                           // as named in the session; camera index 0 is VF (α = 0)
+  int id = 1;                             // as named in the session; camera index 0 is VF (α = 0)
   Vector3d alpha_rad = Vector3d::Zero();  // α_i of CF_i relative to VF, β convention (§1, §5.1)
   Matrix3d P_alpha_rad2 = Matrix3d::Zero();
-  double sigma_star_rad = 0.0;           // one-axis σ of one star direction
+  double sigma_star_rad = 0.0;  // one-axis σ of one star direction
 };
 
 struct DeviceDescription {
@@ -54,16 +54,16 @@ struct DeviceDescription {
 };
 
 struct StarObservation {
-  int camera_index = 0;                    // index into DeviceDescription::cameras (not the id)
-  Vector3d b_cf = Vector3d::UnitZ();       // measured unit vector in CF_i, through the atmosphere
-  Vector3d r_gcrs = Vector3d::UnitZ();     // catalogue unit vector in GCRS
-  double sigma_rad = 0.0;                  // one-axis σ of this star's direction
-  int64_t hip = 0;                         // catalogue number, 0 when unknown
+  int camera_index = 0;                 // index into DeviceDescription::cameras (not the id)
+  Vector3d b_cf = Vector3d::UnitZ();    // measured unit vector in CF_i, through the atmosphere
+  Vector3d r_gcrs = Vector3d::UnitZ();  // catalogue unit vector in GCRS
+  double sigma_rad = 0.0;               // one-axis σ of this star's direction
+  int64_t hip = 0;                      // catalogue number, 0 when unknown
 };
 
 struct EpochMeasurement {
-  int64_t n = 0;    // epoch number as sent by the station
-  double t_s = 0.0; // session time
+  int64_t n = 0;                    // epoch number as sent by the station
+  double t_s = 0.0;                 // session time
   std::optional<Vector3d> enu_rad;  // heading, pitch, roll of VF in ENU (§1 choice), when known
   std::vector<StarObservation> stars;
 };

@@ -4,7 +4,8 @@
 //  * Skew([a]) b = a × b; Vee(Skew(a)) = a = [S32, S13, S21].
 //  * Exp(theta) is the rotation by |theta| about theta/|theta| (Rodrigues); Log is its inverse with
 //    |result| in [0, π].
-//  * Quaternions are Hamilton, stored [q0, q1, q2, q3] with q0 scalar (Eigen::Vector4d, NOT Eigen::Quaterniond,
+//  * Quaternions are Hamilton, stored [q0, q1, q2, q3] with q0 scalar (Eigen::Vector4d, NOT
+//  Eigen::Quaterniond,
 //    whose storage order differs); the quaternion of Exp(theta) is [cos(|θ|/2), sin(|θ|/2) θ/|θ|], and
 //    QuatToMatrix(q ∘ p) = QuatToMatrix(q) * QuatToMatrix(p).
 //  * Error conventions [SPEC §1 choice]: star attitude Ĉ = C·Exp(θ_avu) (right, VF); increments Â = A·Exp(ε)
@@ -59,7 +60,9 @@ inline Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p) {
           q[0] * p[3] + q[1] * p[2] - q[2] * p[1] + q[3] * p[0]};
 }
 
-inline Vector4d QuatConjugate(const Vector4d& q) { return {q[0], -q[1], -q[2], -q[3]}; }
+inline Vector4d QuatConjugate(const Vector4d& q) {
+  return {q[0], -q[1], -q[2], -q[3]};
+}
 
 inline Vector4d QuatExp(const Vector3d& theta_rad) {
   const double x2 = theta_rad.squaredNorm();
@@ -85,7 +88,6 @@ inline Matrix3d QuatToMatrix(const Vector4d& q) {
       2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y);
   return C;
 }
-
 
 // Elementary active rotations of SPEC §1.
 Matrix3d Rx(double angle_rad);

@@ -50,7 +50,7 @@ struct EpochAttitude {
   Matrix3d P_avu_rad2 = Matrix3d::Zero();  // covariance of θ_avu (right error, VF)
   int star_count = 0;
   VerticalSource vertical = VerticalSource::kNone;
-  double max_refraction_rad = 0.0;         // largest correction applied to one star
+  double max_refraction_rad = 0.0;  // largest correction applied to one star
 };
 
 // The star unit of one device: its cameras' frames, refraction settings; solves epochs.

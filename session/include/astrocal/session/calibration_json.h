@@ -9,8 +9,9 @@
 namespace astrocal::session {
 
 nlohmann::ordered_json ConditionToJson(const ConditionReport& condition);
-nlohmann::ordered_json IncrementsToJson(std::span<const Increment> used, std::span<const RejectedIncrement> rejected,
-                                std::span<const DroppedEpoch> dropped);
+nlohmann::ordered_json IncrementsToJson(std::span<const Increment> used,
+                                        std::span<const RejectedIncrement> rejected,
+                                        std::span<const DroppedEpoch> dropped);
 nlohmann::ordered_json CalibrationToJson(const Calibration& calibration);
 
 }  // namespace astrocal::session

@@ -37,7 +37,7 @@ struct SessionFile {
 };
 
 struct ReadLimits {
-  size_t max_file_bytes = size_t{4} << 30;   // uncompressed; a larger file is refused, not read
+  size_t max_file_bytes = size_t{4} << 30;  // uncompressed; a larger file is refused, not read
   size_t max_line_bytes = size_t{64} << 20;
   size_t max_stars_per_epoch = 100000;
   size_t max_samples_per_record = 10'000'000;
