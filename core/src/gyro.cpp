@@ -149,36 +149,23 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
       }
       open = true;
     }
-    // §4.1: φ_k(T) = ρ_k + (ρ_(k−1) × ρ_k)/12, and the step's rotation r = exp(φ) (so3::QuatExp's series).
+    // §4.1: φ_k(T) = ρ_k + (ρ_(k−1) × ρ_k)/12, and the step's rotation r = exp(φ) as so3::QuatExp makes it.
     const double fx = rx + kTwelfth * (py * rz - pz * ry);
     const double fy = ry + kTwelfth * (pz * rx - px * rz);
     const double fz = rz + kTwelfth * (px * ry - py * rx);
-    const double x2 = fx * fx + fy * fy + fz * fz;
     double c0, sh;
-    if (x2 < 1e-4) [[likely]] {
-      c0 = 1.0 + x2 * (-1.0 / 8.0 + x2 * (1.0 / 384.0 - x2 * (1.0 / 46080.0)));
-      sh = 0.5 + x2 * (-1.0 / 48.0 + x2 * (1.0 / 3840.0 - x2 * (1.0 / 645120.0)));
-    } else {
-      const double x = std::sqrt(x2);
-      c0 = std::cos(0.5 * x);
-      sh = std::sin(0.5 * x) / x;
-    }
+    so3::HalfAngleCoefficients(fx * fx + fy * fy + fz * fz, c0, sh);
     const double r0 = c0, r1 = sh * fx, r2 = sh * fy, r3 = sh * fz;
     // q_next = q ∘ r (Hamilton).
-    double n0 = q0 * r0 - q1 * r1 - q2 * r2 - q3 * r3;
-    double n1 = q0 * r1 + q1 * r0 + q2 * r3 - q3 * r2;
-    double n2 = q0 * r2 - q1 * r3 + q2 * r0 + q3 * r1;
-    double n3 = q0 * r3 + q1 * r2 - q2 * r1 + q3 * r0;
+    const Vector4d q_step = so3::QuatMultiply(Vector4d(q0, q1, q2, q3), Vector4d(r0, r1, r2, r3));
+    double n0 = q_step[0], n1 = q_step[1], n2 = q_step[2], n3 = q_step[3];
     // §3 Q_k = c·I + d·diag(ρ²); G += c·I + B·diag(d·ρ²)·Bᵀ with B the matrix of q_next.
     const double wx = d * rx * rx, wy = d * ry * ry, wz = d * rz * rz;
     const double c = sigma_phi2 * (rx * rx + ry * ry + rz * rz) + white;
     const auto accumulate = [&](double a0, double a1, double a2, double a3) {
-      const double b00 = 1 - 2 * (a2 * a2 + a3 * a3), b01 = 2 * (a1 * a2 - a0 * a3),
-                   b02 = 2 * (a1 * a3 + a0 * a2);
-      const double b10 = 2 * (a1 * a2 + a0 * a3), b11 = 1 - 2 * (a1 * a1 + a3 * a3),
-                   b12 = 2 * (a2 * a3 - a0 * a1);
-      const double b20 = 2 * (a1 * a3 - a0 * a2), b21 = 2 * (a2 * a3 + a0 * a1),
-                   b22 = 1 - 2 * (a1 * a1 + a2 * a2);
+      const Matrix3d B = so3::QuatToMatrix(Vector4d(a0, a1, a2, a3));
+      const double b00 = B(0, 0), b01 = B(0, 1), b02 = B(0, 2), b10 = B(1, 0), b11 = B(1, 1), b12 = B(1, 2),
+                   b20 = B(2, 0), b21 = B(2, 1), b22 = B(2, 2);
       g00 += c + b00 * b00 * wx + b01 * b01 * wy + b02 * b02 * wz;
       g11 += c + b10 * b10 * wx + b11 * b11 * wy + b12 * b12 * wz;
       g22 += c + b20 * b20 * wx + b21 * b21 * wy + b22 * b22 * wz;

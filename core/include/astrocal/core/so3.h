@@ -64,19 +64,22 @@ inline Vector4d QuatConjugate(const Vector4d& q) {
   return {q[0], -q[1], -q[2], -q[3]};
 }
 
-inline Vector4d QuatExp(const Vector3d& theta_rad) {
-  const double x2 = theta_rad.squaredNorm();
-  double c, s;  // cos(|θ|/2) and sin(|θ|/2)/|θ|
-  if (x2 < 1e-4) {
-    // Series to the x⁶ term (Horner, multiplications only); the first term left out is below 1e-19 for
-    // |θ| < 1e-2.
-    c = 1.0 + x2 * (-1.0 / 8.0 + x2 * (1.0 / 384.0 - x2 * (1.0 / 46080.0)));
-    s = 0.5 + x2 * (-1.0 / 48.0 + x2 * (1.0 / 3840.0 - x2 * (1.0 / 645120.0)));
+// cos(|θ|/2) and sin(|θ|/2)/|θ| from |θ|², the two numbers of QuatExp. Below |θ| = 1e-2 rad a series to
+// the |θ|⁶ term (multiplications only; the first term left out is below 1e-19), trigonometry above.
+inline void HalfAngleCoefficients(double angle2, double& cos_half, double& sin_half_over_angle) {
+  if (angle2 < 1e-4) [[likely]] {
+    cos_half = 1.0 + angle2 * (-1.0 / 8.0 + angle2 * (1.0 / 384.0 - angle2 * (1.0 / 46080.0)));
+    sin_half_over_angle = 0.5 + angle2 * (-1.0 / 48.0 + angle2 * (1.0 / 3840.0 - angle2 * (1.0 / 645120.0)));
   } else {
-    const double x = std::sqrt(x2);
-    c = std::cos(0.5 * x);
-    s = std::sin(0.5 * x) / x;
+    const double x = std::sqrt(angle2);
+    cos_half = std::cos(0.5 * x);
+    sin_half_over_angle = std::sin(0.5 * x) / x;
   }
+}
+
+inline Vector4d QuatExp(const Vector3d& theta_rad) {
+  double c, s;
+  HalfAngleCoefficients(theta_rad.squaredNorm(), c, s);
   return {c, s * theta_rad.x(), s * theta_rad.y(), s * theta_rad.z()};
 }
 
