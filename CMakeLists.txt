@@ -26,8 +26,10 @@ find_package(nlohmann_json 3.10 REQUIRED CONFIG)
 find_package(ZLIB REQUIRED)
 find_package(CLI11 REQUIRED CONFIG)
 find_package(fmt REQUIRED CONFIG)
+find_package(Threads REQUIRED)
 
 add_subdirectory(core)
+add_subdirectory(sim)
 add_subdirectory(session)
 add_subdirectory(client)
 

@@ -17,3 +17,7 @@ astrocal_add_test(NAME cli_test LABELS cli
   LIBS astrocal::session astrocal_test_support)
 target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(cli_test astrocal)
+
+astrocal_add_test(NAME sim_test LABELS sim
+  SOURCES sim/station_test.cpp
+  LIBS astrocal::sim astrocal::session astrocal_cli_lib)

@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "exit_codes.h"
+#include "simulate_command.h"
 #include "solve_command.h"
 
 int main(int argc, char** argv) {
@@ -11,6 +12,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   int exit_code = astrocal::cli::kExitOk;
   astrocal::cli::AddSolveCommand(app, exit_code);
+  astrocal::cli::AddSimulateCommand(app, exit_code);
+  astrocal::cli::AddMonteCarloCommand(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

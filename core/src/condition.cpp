@@ -36,8 +36,10 @@ void ConditionTracker::Add(const Increment& inc) {
 
   if (inc.phi_avu_rad < options_.phi_min_rad) return;
   ++significant_;
+  // An increment joins the nearest bundle whose mean axis is within δ_min/2, so that two bundles δ_min apart
+  // (the paper's azimuth turns at tilts 0° and 10°) stay apart whatever the order of the turns.
   BundleSum* best = nullptr;
-  double best_angle = options_.delta_min_rad;
+  double best_angle = 0.5 * options_.delta_min_rad;
   for (BundleSum& b : bundles_) {
     const double angle = AngleBetweenAxes(b.sum_vf.normalized(), inc.axis_vf);
     if (angle < best_angle) {
@@ -90,6 +92,12 @@ ConditionReport ConditionTracker::Report() const {
     out.increments = b.increments;
     out.total_angle_rad = b.total_angle_rad;
     out.largest_angle_rad = b.largest_angle_rad;
+    Eigen::Index i = 0;
+    out.axis_vf.cwiseAbs().maxCoeff(&i);
+    if (out.axis_vf[i] < 0) {  // axes are lines: show the sign with the largest component positive
+      out.axis_vf = -out.axis_vf;
+      out.axis_mf = -out.axis_mf;
+    }
     r.bundles.push_back(out);
   }
   for (size_t i = 0; i < r.bundles.size(); ++i)

@@ -149,7 +149,8 @@ Status WriteSessionFile(const SessionFile& s, const std::string& path, int sampl
   const bool gzip = path.size() > 3 && path.compare(path.size() - 3, 3, ".gz") == 0;
   if (gzip) {
     // Header without a time stamp or name (gzopen writes neither), so equal sessions give equal bytes.
-    gzFile gz = gzopen(path.c_str(), "wb6");
+    // Level 1: a paper-size session compresses to 14 MB in ≈ 1 s (level 6: 12.4 MB in ≈ 3 s).
+    gzFile gz = gzopen(path.c_str(), "wb1");
     if (gz == nullptr)
       return InvalidArgument(fmt::format("{}: cannot create the file: {}", path, std::strerror(errno)));
     size_t done = 0;

@@ -5,8 +5,9 @@
 // both have the same eigenvalues (A_imu = C A_avu Cᵀ), and their worst eigenvectors are the worst axis in MF
 // and in VF, so neither needs β. The predicted σ per MF axis comes from N_w = Σ HₙᵀHₙ / s_n² with
 // s_n² = (σ_imu,n² + σ_avu,n²)/3, the per-axis variance of the residual (SPEC §7.1).
-// Discrete form: increments with φ ≥ φ_min are grouped into bundles of VF axes within δ_min (axes as
-// lines, e ≡ −e); the condition needs two bundles at least δ_min apart.
+// Discrete form: increments with φ ≥ φ_min are grouped into bundles of VF axes (an increment joins the nearest
+// bundle whose mean axis is within δ_min/2; axes as lines, e ≡ −e); the condition needs two bundles at least
+// δ_min apart.
 #pragma once
 
 #include <Eigen/Dense>

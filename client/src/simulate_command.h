@@ -1,0 +1,12 @@
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+namespace astrocal::cli {
+
+// `astrocal simulate --scenario S --seed N -o FILE ...`: a session from the station simulator.
+void AddSimulateCommand(CLI::App& app, int& exit_code);
+// `astrocal montecarlo --runs N --scenario S [--estimator E]... [--json]`: many seeded sessions, solved.
+void AddMonteCarloCommand(CLI::App& app, int& exit_code);
+
+}  // namespace astrocal::cli

@@ -1,0 +1,183 @@
+// The project's physics model of a calibration station (issue 3): a site on the rotating Earth (ERFA), a
+// 2-axis stand with a schedule of static segments and smooth turns, a star unit of I cameras looking at the
+// real sky through the atmosphere, and a strapdown IMU with the error model of SPEC §3. No I/O here: the
+// result is core data (device, epochs, IMU blocks) plus the truth; `astrocal simulate` writes it to a file.
+//
+// Frames: ENU of the site; TABLE, the stand's table: C_table_to_enu = Rz(azimuth)·Rx(tilt) (azimuth about Up,
+// then tilt about the table's horizontal x axis); the unit's MF is mounted on the table with C_mf_to_table
+// (identity by default); VF relative to MF is β (SPEC §1).
+#pragma once
+
+#include <Eigen/Dense>
+#include <cstdint>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/session_data.h"
+#include "astrocal/core/status.h"
+#include "astrocal/sim/catalog.h"
+
+namespace astrocal::sim {
+
+using Eigen::Matrix3d;
+
+// A deterministic normal generator: the same seed gives the same numbers on every platform (the standard
+// fixes mt19937_64 but not normal_distribution).
+class Random {
+ public:
+  explicit Random(uint64_t seed) : engine_(seed) {}
+  double Uniform();  // [0, 1)
+  double Normal();   // N(0, 1), Box–Muller
+  Vector3d Normal3() { return {Normal(), Normal(), Normal()}; }
+  uint64_t Next() { return engine_(); }
+
+ private:
+  std::mt19937_64 engine_;
+  bool has_spare_ = false;
+  double spare_ = 0.0;
+};
+
+// The site on the rotating Earth. Earth orientation from ERFA at t0 (IAU 2006/2000A, UT1 = UTC, no polar
+// motion: C_gcrs_to_itrs = R3(ERA)·C_gcrs_to_cirs); over a session the Earth then turns at the constant ERA
+// rate about the CIP (the change of precession–nutation in an hour is below 1e-9 rad).
+class SiteModel {
+ public:
+  SiteModel(const Site& site, const UtcInstant& t0_utc);
+  Matrix3d C_enu_to_gcrs(double t_s) const;
+  // Earth rotation rate in ENU (constant).
+  const Vector3d& earth_rate_enu() const { return earth_rate_enu_; }
+  Vector3d up_gcrs(double t_s) const { return C_enu_to_gcrs(t_s).col(2); }
+
+ private:
+  Matrix3d C_cirs_to_gcrs_;
+  Matrix3d C_enu_to_itrs_;
+  double era0_rad_ = 0.0;
+  Vector3d earth_rate_enu_;
+};
+
+constexpr double kEarthRotationRateRadPerS = 2.0 * 3.14159265358979323846 * 1.00273781191135448 / 86400.0;
+
+// One segment of the stand's schedule: a hold, or a smooth turn (raised-cosine angle profile) of one axis.
+struct StandSegment {
+  enum class Kind { kHold, kAzimuthTurn, kTiltTurn } kind = Kind::kHold;
+  double duration_s = 0.0;
+  double amplitude_rad = 0.0;  // turns only
+  int epochs = 0;              // holds: how many epochs the star unit takes in it
+};
+
+// The stand's angles as functions of time.
+class StandSchedule {
+ public:
+  StandSchedule(std::vector<StandSegment> segments, double azimuth0_rad, double tilt0_rad);
+  double duration_s() const { return duration_s_; }
+  // Azimuth and tilt and their rates at t.
+  void Angles(double t_s, double* azimuth_rad, double* tilt_rad, double* azimuth_rate,
+              double* tilt_rate) const;
+  // Times inside a turn where the rate's derivative jumps (a turn's start and end): quadrature splits there.
+  const std::vector<double>& kinks_s() const { return kinks_s_; }
+  const std::vector<StandSegment>& segments() const { return segments_; }
+  const std::vector<double>& segment_starts_s() const { return starts_s_; }
+
+ private:
+  std::vector<StandSegment> segments_;
+  std::vector<double> starts_s_;
+  std::vector<double> azimuth_before_, tilt_before_;
+  std::vector<double> kinks_s_;
+  double duration_s_ = 0.0;
+};
+
+enum class Scenario { kPaper, kSingleAxis, kStatic };
+Result<Scenario> ParseScenario(const std::string& name);
+const char* ScenarioName(Scenario s);
+// Built-in schedules: `paper` (13 holds, 12 turns of 10–15°, 73 epochs, three axis bundles, ≈ 36 min),
+// `single-axis` (azimuth turns only), `static` (Earth rotation only).
+std::vector<StandSegment> ScenarioSegments(Scenario s);
+
+struct CameraModel {
+  Vector3d alpha_rad = Vector3d::Zero();  // true angles of CF_i relative to VF (β convention)
+  double sigma_alpha_arcsec = 1.5;        // stage-one error σ per axis (P_α = σ² I); camera 0 has none
+  double half_field_rad = 4.5 * 3.14159265358979323846 / 180.0;
+  double magnitude_limit = 6.8;
+  double sigma_star_arcsec = 2.0;  // for the brightest stars
+};
+
+struct SimulationOptions {
+  Scenario scenario = Scenario::kPaper;
+  uint64_t seed = 1;
+  std::string serial = "SIM-0001";
+  Vector3d beta_rad = Vector3d(32.0, -7.0, 12.0) * 3.14159265358979323846 / 180.0;
+  Site site{55.7 * 3.14159265358979323846 / 180.0, 37.6 * 3.14159265358979323846 / 180.0, 200.0,
+            std::nullopt};
+  UtcInstant t0_utc{2026, 2, 10, 19, 0, 0.0};
+  std::vector<CameraModel> cameras = DefaultCameras();
+  ImuSpec imu = DefaultImu();
+  // Mounting of the unit on the table; by default the star unit's VF is aligned with the table (VF z up at
+  // tilt 0), i.e. C_mf_to_table = C_vf_to_mf(β)ᵀ, as on the golden sessions.
+  std::optional<Matrix3d> C_mf_to_table;
+  double min_elevation_rad = 15.0 * 3.14159265358979323846 / 180.0;  // stars lower are not seen
+  double epoch_spacing_s = 30.0;
+  bool star_sigma_grows_with_magnitude = true;
+  bool with_enu = true;
+  // Error switches (all on by default; --noiseless turns every one off).
+  bool gyro_white_noise = true;
+  bool gyro_bias = true;
+  bool gyro_scale_and_misalignment = true;
+  bool star_noise = true;
+  bool camera_alpha_errors = true;
+  bool refraction = true;
+
+  static std::vector<CameraModel> DefaultCameras();
+  static ImuSpec DefaultImu();
+  void SetNoiseless();
+  Status Validate() const;
+};
+
+struct EpochTruth {
+  int64_t n = 0;
+  double t_s = 0.0;
+  Matrix3d C_vf_to_gcrs;
+  int star_count = 0;
+};
+
+struct SimulationTruth {
+  Vector3d beta_rad;
+  Matrix3d C_vf_to_mf;
+  std::vector<Vector3d> alpha_true_rad;
+  Matrix3d M_G;     // gyro scale/misalignment (SPEC §3)
+  Vector3d db_rad;  // bias per sample
+  std::vector<EpochTruth> epochs;
+  std::vector<double> turn_times_s;
+};
+
+struct SimulatedSession {
+  DeviceDescription device;
+  std::vector<EpochMeasurement> epochs;
+  std::vector<ImuBlock> imu;
+  SimulationTruth truth;
+};
+
+// The station: its models, and exact values of the unit's motion for tests.
+class Station {
+ public:
+  static Result<Station> Create(const SimulationOptions& options);
+  Result<SimulatedSession> Simulate(const SkyIndex& sky) const;
+
+  Matrix3d C_mf_to_gcrs(double t_s) const;
+  Vector3d omega_mf(double t_s) const;                      // body rate, rad/s
+  Vector3d IntegratedRate(double t0_s, double t1_s) const;  // exact ∫ω dt (Gauss–Legendre, split at kinks)
+  const StandSchedule& schedule() const { return schedule_; }
+  const SiteModel& site() const { return site_; }
+  const SimulationOptions& options() const { return options_; }
+  std::vector<double> EpochTimes(Random& rng) const;
+
+ private:
+  Station(const SimulationOptions& options, StandSchedule schedule);
+  SimulationOptions options_;
+  StandSchedule schedule_;
+  SiteModel site_;
+  Matrix3d C_mf_to_table_;
+};
+
+}  // namespace astrocal::sim
