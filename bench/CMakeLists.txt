@@ -1,5 +1,5 @@
 # Google Benchmark programs. Run: build/release/bench/astrocal_bench [--benchmark_filter=...]
-add_executable(astrocal_bench core_bench.cpp session_bench.cpp)
-target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::session benchmark::benchmark_main ZLIB::ZLIB)
+add_executable(astrocal_bench core_bench.cpp session_bench.cpp sim_bench.cpp)
+target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::session astrocal::sim astrocal_cli_lib benchmark::benchmark_main ZLIB::ZLIB)
 target_compile_definitions(astrocal_bench PRIVATE ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
 astrocal_set_warnings(astrocal_bench)

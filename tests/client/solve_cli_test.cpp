@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
@@ -154,6 +155,61 @@ TEST(SolveCli, TooFewIncrementsAndDroppedEpochs) {
   EXPECT_EQ(r.exit_code, 3);
   EXPECT_NE(r.err.find("too few increments"), std::string::npos) << r.err;
   EXPECT_NE(r.out.find("dropped epoch 2"), std::string::npos) << r.out;
+}
+
+}  // namespace
+}  // namespace astrocal
+
+namespace astrocal {
+namespace {
+
+TEST(SimulateCli, WritesASessionThatSolvesAndPrintsOneLine) {
+  const std::string path = (TempDir() / "sim.jsonl.gz").string();
+  const CliRun r = Astrocal("simulate --scenario paper --seed 3 --noiseless --beta-deg 10 -20 30 -o " + path);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_NE(r.out.find("73 epochs"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("stars per epoch"), std::string::npos);
+  EXPECT_EQ(std::count(r.out.begin(), r.out.end(), '\n'), 1);
+  const CliRun s = Astrocal("solve " + path + " --json");
+  ASSERT_EQ(s.exit_code, 0) << s.err;
+  const auto j = nlohmann::json::parse(s.out);
+  EXPECT_NEAR(j["beta_deg"][0].get<double>(), 10.0, 1e-9);
+  EXPECT_NEAR(j["beta_deg"][1].get<double>(), -20.0, 1e-9);
+  EXPECT_NEAR(j["beta_deg"][2].get<double>(), 30.0, 1e-9);
+  ASSERT_TRUE(j.contains("truth_error_arcsec"));
+  EXPECT_LT(std::abs(j["truth_error_arcsec"][0].get<double>()), 1e-4);
+  // Same arguments, same bytes.
+  const std::string again = (TempDir() / "sim2.jsonl.gz").string();
+  ASSERT_EQ(Astrocal("simulate --scenario paper --seed 3 --noiseless --beta-deg 10 -20 30 -o " + again).exit_code, 0);
+  EXPECT_TRUE(Slurp(path) == Slurp(again));
+}
+
+TEST(SimulateCli, SingleAxisSessionIsRefusedBySolve) {
+  const std::string path = (TempDir() / "single.jsonl").string();
+  ASSERT_EQ(Astrocal("simulate --scenario single-axis --seed 1 --no-enu -o " + path).exit_code, 0);
+  const CliRun s = Astrocal("solve " + path);
+  EXPECT_EQ(s.exit_code, 2);
+  EXPECT_NE(s.err.find("missing axis"), std::string::npos);
+  EXPECT_EQ(Astrocal("simulate --scenario spiral -o " + path).exit_code, 3);
+}
+
+TEST(MonteCarloCli, ReportsErrorStatisticsAsJson) {
+  const CliRun r = Astrocal("montecarlo --runs 4 --scenario paper --seed 11 --json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["runs"], 4);
+  EXPECT_EQ(j["solved"], 4);
+  const auto& e = j["estimators"][0];
+  EXPECT_EQ(e["estimator"], "paper");
+  for (const char* key : {"mean_error_arcsec", "rms_error_arcsec", "mean_sigma_arcsec", "fraction_inside_3sigma"})
+    EXPECT_EQ(e[key].size(), 3u) << key;
+  EXPECT_GT(e["mean_nees"].get<double>(), 0.0);
+  const double lo = e["nees_band_95"][0], hi = e["nees_band_95"][1];
+  // χ²(12)/4 quantiles: 4.404/4 and 23.337/4 (tables); Wilson–Hilferty is within 1 % of them.
+  EXPECT_NEAR(lo, 4.404 / 4, 0.02);
+  EXPECT_NEAR(hi, 23.337 / 4, 0.05);
+  // Every run failing (static) is exit 2.
+  EXPECT_EQ(Astrocal("montecarlo --runs 2 --scenario static").exit_code, 2);
 }
 
 }  // namespace
