@@ -2,8 +2,10 @@
 #include "astrocal/core/condition.h"
 
 #include <Eigen/Eigenvalues>
+#include <Eigen/Cholesky>
 #include <Eigen/LU>
 #include <cmath>
+#include <limits>
 #include <iomanip>
 #include <sstream>
 
@@ -24,15 +26,23 @@ double AngleBetweenAxes(const Vector3d& a, const Vector3d& b) {
   return std::atan2(a.cross(b).norm(), std::abs(a.dot(b)));
 }
 
+Vector3d PredictedBetaSigmaRad(const ConditionReport& r, const Vector3d& beta_rad) {
+  if (!r.rank_holds) return Vector3d::Constant(std::numeric_limits<double>::infinity());
+  const Matrix3d J_inv = so3::EulerJacobian(beta_rad).inverse();
+  const Matrix3d C = so3::EulerToMatrix(beta_rad);
+  const Matrix3d P = J_inv * C * r.information_weighted_vf.inverse() * C.transpose() * J_inv.transpose();
+  return P.diagonal().cwiseMax(0.0).cwiseSqrt();
+}
+
 void ConditionTracker::Add(const Increment& inc) {
   ++increments_;
   const Matrix3d H_mf = inc.A_imu.transpose() - Matrix3d::Identity();
   const Matrix3d H_vf = inc.A_avu.transpose() - Matrix3d::Identity();
   info_mf_ += H_mf.transpose() * H_mf;
   info_vf_ += H_vf.transpose() * H_vf;
-  const double s2 =
-      std::max((inc.sigma_imu_rad * inc.sigma_imu_rad + inc.sigma_avu_rad * inc.sigma_avu_rad) / 3.0, 1e-30);
-  info_weighted_mf_ += H_mf.transpose() * H_mf / s2;
+  Matrix3d cov = inc.P_eps_avu_rad2 + inc.E_imu_rad2;
+  cov.diagonal().array() += 1e-30;  // noiseless sessions
+  info_weighted_vf_ += H_vf.transpose() * cov.ldlt().solve(H_vf);
 
   if (inc.phi_avu_rad < options_.phi_min_rad) return;
   ++significant_;
@@ -72,7 +82,7 @@ ConditionReport ConditionTracker::Report() const {
   r.increments = increments_;
   r.significant_increments = significant_;
   r.information_mf = info_mf_;
-  r.information_weighted_mf = info_weighted_mf_;
+  r.information_weighted_vf = info_weighted_vf_;
   Eigen::SelfAdjointEigenSolver<Matrix3d> eig_mf(info_mf_);
   Eigen::SelfAdjointEigenSolver<Matrix3d> eig_vf(info_vf_);
   r.eigenvalues = eig_mf.eigenvalues();
@@ -109,8 +119,7 @@ ConditionReport ConditionTracker::Report() const {
       r.eigenvalues[2] > 0.0 && r.eigenvalues[0] >= options_.min_eigenvalue_ratio * r.eigenvalues[2];
   r.holds = r.discrete_holds && r.rank_holds;
   if (r.rank_holds) {
-    const Matrix3d cov = info_weighted_mf_.inverse();
-    r.predicted_sigma_mf_rad = cov.diagonal().cwiseMax(0.0).cwiseSqrt();
+    r.predicted_sigma_vf_rad = info_weighted_vf_.inverse().diagonal().cwiseMax(0.0).cwiseSqrt();
   }
 
   const double phi_min_deg = options_.phi_min_rad * so3::kRadToDeg;

@@ -27,7 +27,7 @@ json ConditionToJson(const ConditionReport& c) {
                        {"largest_angle_deg", b.largest_angle_rad * kRadToDeg}});
   }
   json sigma = nullptr;
-  if (c.rank_holds) sigma = Vec(c.predicted_sigma_mf_rad * kRadToArcsec);
+  if (c.rank_holds) sigma = Vec(c.predicted_sigma_vf_rad * kRadToArcsec);
   return {{"holds", c.holds},
           {"discrete_holds", c.discrete_holds},
           {"rank_holds", c.rank_holds},
@@ -35,7 +35,7 @@ json ConditionToJson(const ConditionReport& c) {
           {"eigenvalues", Vec(c.eigenvalues)},
           {"worst_axis_mf", Vec(c.worst_axis_mf)},
           {"worst_axis_vf", Vec(c.worst_axis_vf)},
-          {"predicted_sigma_mf_arcsec", sigma},
+          {"predicted_sigma_vf_arcsec", sigma},
           {"increments", c.increments},
           {"significant_increments", c.significant_increments},
           {"largest_bundle_separation_deg", c.largest_bundle_separation_rad * kRadToDeg},
@@ -100,7 +100,12 @@ json CalibrationToJson(const Calibration& cal) {
           {"C_vf_mf", Mat(est.C_vf_to_mf)},
           {"residual_sigma_arcsec", Vec(est.residual_sigma_rad * kRadToArcsec)},
           {"P_mfa_rad2", p_mfa},
-          {"condition", ConditionToJson(cal.condition)},
+          {"condition", [&] {
+             json c = ConditionToJson(cal.condition);
+             if (cal.condition.rank_holds)
+               c["predicted_sigma_beta_arcsec"] = Vec(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
+             return c;
+           }()},
           {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},
           {"summary", summary},
           {"validation", validation}};

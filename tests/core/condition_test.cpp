@@ -3,6 +3,8 @@
 
 #include <gtest/gtest.h>
 
+#include <random>
+
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
@@ -100,14 +102,31 @@ TEST(Condition, PredictedSigmaIsTheInverseOfTheWeightedInformation) {
   Matrix3d info = Matrix3d::Zero();
   for (const auto& [axis, angle, sigma] : std::vector<std::tuple<Vector3d, double, double>>{
            {Vector3d(0, 0, 1), 0.2, 1e-5}, {Vector3d(1, 0, 0), 0.25, 2e-5}, {Vector3d(0, 1, 0), 0.3, 3e-5}}) {
-    const Increment inc = MakeIncrement(kC, axis, angle, sigma);
+    Increment inc = MakeIncrement(kC, axis, angle, sigma);
+    inc.P_eps_avu_rad2 = Vector3d(1, 2, 9).asDiagonal() * sigma * sigma;  // boresight worst, as for a star unit
+    inc.E_imu_rad2 = 0.1 * sigma * sigma * Matrix3d::Identity();
     tracker.Add(inc);
-    const Matrix3d H = inc.A_imu.transpose() - Matrix3d::Identity();
-    info += H.transpose() * H / (2 * sigma * sigma / 3);  // s² = (σ_imu² + σ_avu²)/3
+    const Matrix3d H = inc.A_avu.transpose() - Matrix3d::Identity();
+    info += H.transpose() * (inc.P_eps_avu_rad2 + inc.E_imu_rad2).inverse() * H;
   }
   const ConditionReport r = tracker.Report();
   const Vector3d expected = info.inverse().diagonal().cwiseSqrt();
-  EXPECT_LT((r.predicted_sigma_mf_rad - expected).norm(), 1e-9 * expected.norm());
+  EXPECT_LT((r.predicted_sigma_vf_rad - expected).norm(), 1e-9 * expected.norm());
+  // Per angle of β: θ_vf ~ N(0, N_w⁻¹) is θ_clb = C θ_vf in MF; map to δβ through C(β + δβ) = Exp(θ_clb) C(β).
+  const Vector3d beta = so3::MatrixToEuler(kC);
+  const Vector3d sigma_beta = PredictedBetaSigmaRad(r, beta);
+  const Eigen::LLT<Matrix3d> llt(info.inverse());
+  std::mt19937_64 rng(4);
+  std::normal_distribution<double> n01(0, 1);
+  Vector3d sum = Vector3d::Zero();
+  const int runs = 20000;
+  for (int i = 0; i < runs; ++i) {
+    const Vector3d theta = kC * (llt.matrixL() * Vector3d(n01(rng), n01(rng), n01(rng)));
+    const Vector3d d = so3::MatrixToEuler(so3::Exp(theta) * kC) - beta;
+    sum += d.cwiseAbs2();
+  }
+  const Vector3d sampled = (sum / runs).cwiseSqrt();
+  for (int i = 0; i < 3; ++i) EXPECT_NEAR(sampled[i] / sigma_beta[i], 1.0, 0.03) << i;
 }
 
 }  // namespace

@@ -3,8 +3,10 @@
 // Quantitative form: N_mf = Σ HₙᵀHₙ with Hₙ = A_imu,nᵀ − I (information about a left rotation error of
 // C_vf_to_mf, MF), and the same built from the star increments in VF, N_vf = Σ (A_avu,nᵀ − I)ᵀ(A_avu,nᵀ − I);
 // both have the same eigenvalues (A_imu = C A_avu Cᵀ), and their worst eigenvectors are the worst axis in MF
-// and in VF, so neither needs β. The predicted σ per MF axis comes from N_w = Σ HₙᵀHₙ / s_n² with
-// s_n² = (σ_imu,n² + σ_avu,n²)/3, the per-axis variance of the residual (SPEC §7.1).
+// and in VF, so neither needs β. The predicted σ comes from the weighted information in VF,
+// N_w = Σ (A_avu,nᵀ − I)ᵀ W_n (A_avu,nᵀ − I) with W_n = (P_εavu,n + E_imu,n)⁻¹ (SPEC §7.1's Cov(f_n) seen in VF,
+// taking E_imu, which is nearly isotropic, as it is): the σ a weighted estimator would reach (§7.4), per VF
+// axis and, at a given β, per angle. Neighbouring increments share an epoch (§5.5); that is ignored here.
 // Discrete form: increments with φ ≥ φ_min are grouped into bundles of VF axes (an increment joins the nearest
 // bundle whose mean axis is within δ_min/2; axes as lines, e ≡ −e); the condition needs two bundles at least
 // δ_min apart.
@@ -43,12 +45,12 @@ struct ConditionReport {
   int increments = 0;                                   // increments counted
   int significant_increments = 0;                       // with φ ≥ φ_min
   Matrix3d information_mf = Matrix3d::Zero();           // Σ HₙᵀHₙ (unweighted)
-  Matrix3d information_weighted_mf = Matrix3d::Zero();  // Σ HₙᵀHₙ / s_n² (rad⁻²)
+  Matrix3d information_weighted_vf = Matrix3d::Zero();  // N_w (rad⁻²), VF
   Vector3d eigenvalues = Vector3d::Zero();              // of information_mf, ascending
   double min_eigenvalue = 0.0;
   Vector3d worst_axis_mf = Vector3d::UnitZ();
   Vector3d worst_axis_vf = Vector3d::UnitZ();
-  Vector3d predicted_sigma_mf_rad = Vector3d::Constant(std::numeric_limits<double>::infinity());
+  Vector3d predicted_sigma_vf_rad = Vector3d::Constant(std::numeric_limits<double>::infinity());
   std::vector<AxisBundle> bundles;
   double largest_bundle_separation_rad = 0.0;
   std::string advice;  // in words: what is missing and what to do, or that the condition holds
@@ -74,9 +76,14 @@ class ConditionTracker {
   int significant_ = 0;
   Matrix3d info_mf_ = Matrix3d::Zero();
   Matrix3d info_vf_ = Matrix3d::Zero();
-  Matrix3d info_weighted_mf_ = Matrix3d::Zero();
+  Matrix3d info_weighted_vf_ = Matrix3d::Zero();
   std::vector<BundleSum> bundles_;
 };
+
+// Predicted σ of each angle of β (SPEC §6): the rotation error in VF has P = N_w⁻¹, in MF C P Cᵀ, and
+// δβ = J(β)⁻¹θ_clb (§8), so P_β = J⁻¹ C N_w⁻¹ Cᵀ J⁻ᵀ at the given β (the current estimate). Infinite while the
+// rank condition fails.
+Vector3d PredictedBetaSigmaRad(const ConditionReport& report, const Vector3d& beta_rad);
 
 // Angle between two axes taken as lines (e ≡ −e), in [0, π/2].
 double AngleBetweenAxes(const Vector3d& a, const Vector3d& b);
