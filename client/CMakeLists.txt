@@ -1,8 +1,9 @@
 # The `astrocal` command line (CLI11). Its commands live in a library so tests can use the same adapters.
-add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp src/simulated_file.cpp)
+add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp src/simulated_file.cpp
+            src/server_commands.cpp src/stream_packets.cpp)
 target_include_directories(astrocal_cli_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::session astrocal::sim CLI11::CLI11 fmt::fmt
-                      Threads::Threads)
+target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::session astrocal::sim astrocal::proto
+                      astrocal::proto_adapter gRPC::grpc++ CLI11::CLI11 fmt::fmt Threads::Threads)
 astrocal_set_warnings(astrocal_cli_lib)
 
 add_executable(astrocal src/main.cpp)

@@ -9,10 +9,14 @@ BUILD_PACKAGES=(
   libeigen3-dev libceres-dev liberfa-dev
   libcli11-dev nlohmann-json3-dev libsimdjson-dev zlib1g-dev
   libspdlog-dev libfmt-dev
+  libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
+  libsqlite3-dev libcpp-httplib-dev
   libgtest-dev libgmock-dev libbenchmark-dev
+  curl python3-grpcio python3-protobuf
 )
 RUNTIME_PACKAGES=(
   libceres3 liberfa1 libsimdjson14 zlib1g libspdlog1.10 libfmt9
+  libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11
 )
 
 packages=("${BUILD_PACKAGES[@]}")

@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "exit_codes.h"
+#include "server_commands.h"
 #include "simulate_command.h"
 #include "solve_command.h"
 
@@ -14,6 +15,8 @@ int main(int argc, char** argv) {
   astrocal::cli::AddSolveCommand(app, exit_code);
   astrocal::cli::AddSimulateCommand(app, exit_code);
   astrocal::cli::AddMonteCarloCommand(app, exit_code);
+  astrocal::cli::AddStreamCommand(app, exit_code);
+  astrocal::cli::AddGetCommand(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

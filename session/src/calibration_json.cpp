@@ -111,4 +111,37 @@ json CalibrationToJson(const Calibration& cal) {
           {"validation", validation}};
 }
 
+json CalibrationArtefactsToJson(const Calibration& cal) {
+  json epochs = json::array();
+  for (size_t n = 0; n < cal.epochs.size(); ++n) {
+    const EpochAttitude& e = cal.epochs[n];
+    epochs.push_back({{"n", e.n},
+                      {"t_s", e.t_s},
+                      {"stars", e.star_count},
+                      {"vertical", VerticalSourceName(e.vertical)},
+                      {"C_vf_gcrs", Mat(e.C_vf_to_gcrs)},
+                      {"P_avu_rad2", Mat(e.P_avu_rad2)},
+                      {"P_mfa_rad2", Mat(cal.P_mfa_rad2[n])}});
+  }
+  json increments = json::array();
+  for (size_t n = 0; n < cal.increments.size(); ++n) {
+    const Increment& i = cal.increments[n];
+    increments.push_back({{"from_epoch", i.from_epoch_n},
+                          {"to_epoch", i.to_epoch_n},
+                          {"first_sample", i.first_sample},
+                          {"last_sample", i.last_sample},
+                          {"A_imu", Mat(i.A_imu)},
+                          {"E_imu_rad2", Mat(i.E_imu_rad2)},
+                          {"A_avu", Mat(i.A_avu)},
+                          {"P_eps_avu_rad2", Mat(i.P_eps_avu_rad2)},
+                          {"phi_imu_rad", i.phi_imu_rad},
+                          {"phi_avu_rad", i.phi_avu_rad},
+                          {"axis_mf", Vec(i.axis_mf)},
+                          {"axis_vf", Vec(i.axis_vf)},
+                          {"f_rad", Vec(cal.estimate.residuals_rad[n])},
+                          {"outlier", false}});
+  }
+  return {{"epochs", epochs}, {"increments", increments}};
+}
+
 }  // namespace astrocal::session

@@ -8,6 +8,7 @@
 #pragma once
 
 #include <Eigen/Dense>
+#include <optional>
 #include <span>
 #include <string>
 #include <vector>
@@ -111,6 +112,10 @@ class IncrementalCalibration {
   const ConditionReport& condition() const { return condition_; }
   size_t pending_epochs() const { return integrator_.pending_epochs(); }
   int64_t samples_integrated() const { return samples_; }
+  // Index of the last IMU sample consumed, when there is one.
+  std::optional<int64_t> last_sample_index() const {
+    return integrator_.has_samples() ? std::optional<int64_t>(integrator_.last_sample()) : std::nullopt;
+  }
 
   // Runs the estimator on the increments so far. FailedPrecondition (with the missing axis in the message)
   // when the §6 condition fails; InvalidArgument for too few increments; NotConverged from the estimator.

@@ -13,5 +13,8 @@ nlohmann::ordered_json IncrementsToJson(std::span<const Increment> used,
                                         std::span<const RejectedIncrement> rejected,
                                         std::span<const DroppedEpoch> dropped);
 nlohmann::ordered_json CalibrationToJson(const Calibration& calibration);
+// SPEC §11's artefacts: per epoch C_vf_gcrs, P_avu_rad2, P_mfa_rad2; per increment A_imu, E_imu_rad2, A_avu,
+// P_eps_avu_rad2, φ, axes, the final residual f and the outlier flag.
+nlohmann::ordered_json CalibrationArtefactsToJson(const Calibration& calibration);
 
 }  // namespace astrocal::session

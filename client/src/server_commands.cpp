@@ -1,0 +1,192 @@
+#include "server_commands.h"
+
+#include <fmt/format.h>
+#include <grpcpp/grpcpp.h>
+
+#include <chrono>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/session/session_file.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "exit_codes.h"
+#include "stream_packets.h"
+
+namespace astrocal::cli {
+
+namespace {
+
+int ExitFor(const grpc::Status& s) {
+  switch (s.error_code()) {
+    case grpc::StatusCode::OK: return kExitOk;
+    case grpc::StatusCode::FAILED_PRECONDITION: return kExitConditionFailed;
+    case grpc::StatusCode::INVALID_ARGUMENT:
+    case grpc::StatusCode::NOT_FOUND:
+    case grpc::StatusCode::ALREADY_EXISTS:
+    case grpc::StatusCode::RESOURCE_EXHAUSTED: return kExitBadInput;
+    case grpc::StatusCode::UNAVAILABLE:
+    case grpc::StatusCode::DEADLINE_EXCEEDED: return kExitServerUnreachable;
+    default: return kExitFailure;
+  }
+}
+
+std::shared_ptr<grpc::Channel> Connect(const std::string& server, std::string* error) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(64 << 20);
+  auto channel = grpc::CreateCustomChannel(server, grpc::InsecureChannelCredentials(), args);
+  if (!channel->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(5))) {
+    *error = "cannot reach the server at " + server + " (is astrocal-server running there?)";
+    return nullptr;
+  }
+  return channel;
+}
+
+void PrintCalibration(const v1::Calibration& c, bool json) {
+  if (json) {
+    std::cout << nlohmann::json::parse(c.calibration_json()).dump(2) << "\n";
+    return;
+  }
+  std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(), c.version(),
+                           c.created_utc(), c.session_id(), c.estimator(), c.estimator_version());
+  const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
+  for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
+    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″\n", names[i], c.beta_deg(i), c.sigma_beta_arcsec(i));
+}
+
+struct StreamArgs {
+  std::string file, server = "127.0.0.1:50051", key;
+  bool json = false;
+  int samples_per_packet = 2000;
+  int retries = 5;
+};
+
+int RunStream(const StreamArgs& args) {
+  auto file = session::ReadSessionFile(args.file);
+  if (!file.ok()) {
+    std::cerr << "astrocal stream: " << file.status().message() << "\n";
+    return kExitBadInput;
+  }
+  const std::vector<v1::IngestRequest> packets = BuildPackets(*file, args.samples_per_packet);
+  const std::string key = args.key.empty() ? DefaultSessionKey(*file) : args.key;
+  v1::OpenSessionRequest open;
+  *open.mutable_header() = adapter::ToProto(file->device);
+  open.set_session_key(key);
+
+  std::string session_id;
+  for (int attempt = 0;; ++attempt) {
+    std::string error;
+    auto channel = Connect(args.server, &error);
+    if (!channel) {
+      if (attempt >= args.retries) {
+        std::cerr << "astrocal stream: " << error << "\n";
+        return kExitServerUnreachable;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(200 << std::min(attempt, 4)));
+      continue;
+    }
+    auto stub = v1::CalibrationService::NewStub(channel);
+    grpc::ClientContext octx;
+    v1::OpenSessionResponse opened;
+    grpc::Status st = stub->OpenSession(&octx, open, &opened);
+    if (!st.ok()) {
+      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt < args.retries) continue;
+      std::cerr << "astrocal stream: OpenSession: " << st.error_message() << "\n";
+      return ExitFor(st);
+    }
+    session_id = opened.session_id();
+    int64_t acked = opened.last_acknowledged_sequence();
+    if (opened.state() == "OPEN" && acked < static_cast<int64_t>(packets.size())) {
+      grpc::ClientContext ictx;
+      auto stream = stub->Ingest(&ictx);
+      v1::IngestResponse ack;
+      for (size_t i = static_cast<size_t>(acked); i < packets.size(); ++i) {
+        v1::IngestRequest p = packets[i];
+        p.set_session_id(session_id);
+        if (!stream->Write(p) || !stream->Read(&ack)) break;
+        acked = ack.acknowledged_sequence();
+      }
+      stream->WritesDone();
+      st = stream->Finish();
+      if (!st.ok() || acked < static_cast<int64_t>(packets.size())) {
+        if ((st.ok() || st.error_code() == grpc::StatusCode::UNAVAILABLE) && attempt < args.retries) {
+          std::cerr << fmt::format("astrocal stream: connection lost after packet {}; resuming\n", acked);
+          continue;
+        }
+        std::cerr << "astrocal stream: Ingest: " << st.error_message() << "\n";
+        return ExitFor(st);
+      }
+      if (!args.json)
+        std::cerr << fmt::format("astrocal stream: {} packets acknowledged ({} epochs, {} samples)\n", acked,
+                                 ack.progress().epochs(), ack.progress().samples());
+    }
+    grpc::ClientContext fctx;
+    v1::FinishSessionRequest fin;
+    fin.set_session_id(session_id);
+    v1::Calibration cal;
+    st = stub->FinishSession(&fctx, fin, &cal);
+    if (!st.ok()) {
+      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt < args.retries) continue;
+      std::cerr << "astrocal stream: " << st.error_message() << "\n";
+      return ExitFor(st);
+    }
+    PrintCalibration(cal, args.json);
+    return kExitOk;
+  }
+}
+
+struct GetArgs {
+  std::string serial, server = "127.0.0.1:50051";
+  int version = 0;
+  bool json = false;
+};
+
+int RunGet(const GetArgs& args) {
+  std::string error;
+  auto channel = Connect(args.server, &error);
+  if (!channel) {
+    std::cerr << "astrocal get: " << error << "\n";
+    return kExitServerUnreachable;
+  }
+  auto stub = v1::CalibrationService::NewStub(channel);
+  grpc::ClientContext ctx;
+  v1::GetCalibrationRequest req;
+  req.set_serial(args.serial);
+  req.set_version(args.version);
+  v1::Calibration cal;
+  const grpc::Status st = stub->GetCalibration(&ctx, req, &cal);
+  if (!st.ok()) {
+    std::cerr << "astrocal get: " << st.error_message() << "\n";
+    return ExitFor(st);
+  }
+  PrintCalibration(cal, args.json);
+  return kExitOk;
+}
+
+}  // namespace
+
+void AddStreamCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<StreamArgs>();
+  CLI::App* cmd = app.add_subcommand("stream", "Stream a session file to astrocal-server, finish it, print the calibration");
+  cmd->add_option("FILE", args->file, "session file (SPEC §12)")->required();
+  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  cmd->add_flag("--json", args->json, "print the stored calibration as JSON (the keys of solve --json)");
+  cmd->add_option("--key", args->key, "session key (default: serial and a hash of the file)");
+  cmd->add_option("--samples-per-packet", args->samples_per_packet, "IMU samples per packet")
+      ->capture_default_str()->check(CLI::Range(1, 1000000));
+  cmd->add_option("--retries", args->retries, "reconnections before giving up")->capture_default_str();
+  cmd->callback([args, &exit_code] { exit_code = RunStream(*args); });
+}
+
+void AddGetCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<GetArgs>();
+  CLI::App* cmd = app.add_subcommand("get", "Fetch a stored calibration by unit serial");
+  cmd->add_option("SERIAL", args->serial, "unit serial")->required();
+  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  cmd->add_option("--version", args->version, "version (default: the latest)");
+  cmd->add_flag("--json", args->json, "print the calibration as JSON");
+  cmd->callback([args, &exit_code] { exit_code = RunGet(*args); });
+}
+
+}  // namespace astrocal::cli

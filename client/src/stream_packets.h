@@ -1,0 +1,17 @@
+// A session file as the packets a station sends (issue 4): in time order, each epoch in the packet before the
+// IMU sample that closes its interval, at most samples_per_packet samples a packet, sequence numbers 1, 2, …
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "astrocal/session/session_file.h"
+#include "astrocal/v1/calibration.pb.h"
+
+namespace astrocal::cli {
+
+std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& file, int samples_per_packet);
+// "<serial>-<16 hex digits of a hash of the session's content>": the same file gives the same key.
+std::string DefaultSessionKey(const session::SessionFile& file);
+
+}  // namespace astrocal::cli

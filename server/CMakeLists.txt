@@ -1,0 +1,13 @@
+# astrocal-server: the service. Its session layer, storage and gateways form a library so tests can use them.
+add_library(astrocal_server_lib STATIC
+  src/sqlite_storage.cpp src/session_manager.cpp src/metrics.cpp src/grpc_service.cpp src/rest_gateway.cpp)
+target_include_directories(astrocal_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::session astrocal::proto
+                      astrocal::proto_adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
+                      Threads::Threads)
+astrocal_set_warnings(astrocal_server_lib)
+
+add_executable(astrocal-server src/main.cpp)
+target_link_libraries(astrocal-server PRIVATE astrocal_server_lib gRPC::grpc++_reflection CLI11::CLI11)
+astrocal_set_warnings(astrocal-server)
+install(TARGETS astrocal-server RUNTIME DESTINATION bin)

@@ -1,0 +1,43 @@
+// Prometheus text metrics (GET /metrics): active sessions, samples and epochs ingested, ack latency, solves
+// and their duration, errors by kind.
+#pragma once
+
+#include <array>
+#include <atomic>
+#include <map>
+#include <mutex>
+#include <string>
+
+namespace astrocal::server {
+
+class Histogram {
+ public:
+  static constexpr std::array<double, 12> kBounds = {0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025,
+                                                     0.05,   0.1,   0.25,   0.5,   1.0,  5.0};
+  void Observe(double seconds);
+  std::string Render(const std::string& name, const std::string& help) const;
+
+ private:
+  mutable std::mutex mutex_;
+  std::array<uint64_t, kBounds.size()> counts_{};
+  uint64_t count_ = 0;
+  double sum_ = 0.0;
+};
+
+struct Metrics {
+  std::atomic<int64_t> open_sessions{0};
+  std::atomic<int64_t> samples_ingested{0};
+  std::atomic<int64_t> epochs_ingested{0};
+  std::atomic<int64_t> packets_acknowledged{0};
+  std::atomic<int64_t> solves{0};
+  Histogram ack_latency_s;
+  Histogram solve_duration_s;
+  void CountError(const std::string& kind);
+  std::string Render() const;
+
+ private:
+  mutable std::mutex errors_mutex_;
+  std::map<std::string, uint64_t> errors_;
+};
+
+}  // namespace astrocal::server
