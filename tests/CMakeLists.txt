@@ -21,3 +21,9 @@ add_dependencies(cli_test astrocal)
 astrocal_add_test(NAME sim_test LABELS sim
   SOURCES sim/station_test.cpp
   LIBS astrocal::sim astrocal::session astrocal_cli_lib)
+
+astrocal_add_test(NAME server_test LABELS server
+  SOURCES server/server_test.cpp
+  LIBS astrocal_cli_lib astrocal::proto_adapter PkgConfig::HTTPLIB gRPC::grpc++)
+target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>")
+add_dependencies(server_test astrocal-server)

@@ -20,15 +20,20 @@ namespace {
 
 int ExitFor(const grpc::Status& s) {
   switch (s.error_code()) {
-    case grpc::StatusCode::OK: return kExitOk;
-    case grpc::StatusCode::FAILED_PRECONDITION: return kExitConditionFailed;
+    case grpc::StatusCode::OK:
+      return kExitOk;
+    case grpc::StatusCode::FAILED_PRECONDITION:
+      return kExitConditionFailed;
     case grpc::StatusCode::INVALID_ARGUMENT:
     case grpc::StatusCode::NOT_FOUND:
     case grpc::StatusCode::ALREADY_EXISTS:
-    case grpc::StatusCode::RESOURCE_EXHAUSTED: return kExitBadInput;
+    case grpc::StatusCode::RESOURCE_EXHAUSTED:
+      return kExitBadInput;
     case grpc::StatusCode::UNAVAILABLE:
-    case grpc::StatusCode::DEADLINE_EXCEEDED: return kExitServerUnreachable;
-    default: return kExitFailure;
+    case grpc::StatusCode::DEADLINE_EXCEEDED:
+      return kExitServerUnreachable;
+    default:
+      return kExitFailure;
   }
 }
 
@@ -48,11 +53,13 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
     std::cout << nlohmann::json::parse(c.calibration_json()).dump(2) << "\n";
     return;
   }
-  std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(), c.version(),
-                           c.created_utc(), c.session_id(), c.estimator(), c.estimator_version());
+  std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(),
+                           c.version(), c.created_utc(), c.session_id(), c.estimator(),
+                           c.estimator_version());
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
   for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
-    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″\n", names[i], c.beta_deg(i), c.sigma_beta_arcsec(i));
+    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″\n", names[i], c.beta_deg(i),
+                             c.sigma_beta_arcsec(i));
 }
 
 struct StreamArgs {
@@ -168,13 +175,15 @@ int RunGet(const GetArgs& args) {
 
 void AddStreamCommand(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<StreamArgs>();
-  CLI::App* cmd = app.add_subcommand("stream", "Stream a session file to astrocal-server, finish it, print the calibration");
+  CLI::App* cmd = app.add_subcommand(
+      "stream", "Stream a session file to astrocal-server, finish it, print the calibration");
   cmd->add_option("FILE", args->file, "session file (SPEC §12)")->required();
   cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
   cmd->add_flag("--json", args->json, "print the stored calibration as JSON (the keys of solve --json)");
   cmd->add_option("--key", args->key, "session key (default: serial and a hash of the file)");
   cmd->add_option("--samples-per-packet", args->samples_per_packet, "IMU samples per packet")
-      ->capture_default_str()->check(CLI::Range(1, 1000000));
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000000));
   cmd->add_option("--retries", args->retries, "reconnections before giving up")->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunStream(*args); });
 }

@@ -60,7 +60,8 @@ void PrintCondition(const ConditionReport& c) {
                            Axis(c.worst_axis_vf));
   if (c.rank_holds)
     std::cout << fmt::format("  predicted σ per VF axis (weighted information) {:.2f} {:.2f} {:.2f}″\n",
-                             c.predicted_sigma_vf_rad[0] * kRadToArcsec, c.predicted_sigma_vf_rad[1] * kRadToArcsec,
+                             c.predicted_sigma_vf_rad[0] * kRadToArcsec,
+                             c.predicted_sigma_vf_rad[1] * kRadToArcsec,
                              c.predicted_sigma_vf_rad[2] * kRadToArcsec);
   std::cout << fmt::format("  {} increments of ≥ φ_min in {} axis bundle(s):\n", c.significant_increments,
                            c.bundles.size());
@@ -95,8 +96,8 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
                              std::sqrt(e.P_beta_rad2(i, i)) * kRadToArcsec);
   }
   const Vector3d predicted = PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec;
-  std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n", predicted[0],
-                           predicted[1], predicted[2]);
+  std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n",
+                           predicted[0], predicted[1], predicted[2]);
   const Vector3d s_clb = cal.P_clb_rad2.diagonal().cwiseSqrt() * kRadToArcsec;
   std::cout << fmt::format("  σ of θ_clb per MF axis {:.3f} {:.3f} {:.3f}″ (P_clb, SPEC §8)\n", s_clb[0],
                            s_clb[1], s_clb[2]);

@@ -36,7 +36,8 @@ std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int s
     }
   }
   flush();
-  while (next_epoch < f.epochs.size()) *current.add_epochs() = adapter::ToProto(f.epochs[next_epoch++], f.device);
+  while (next_epoch < f.epochs.size())
+    *current.add_epochs() = adapter::ToProto(f.epochs[next_epoch++], f.device);
   flush();
   return out;
 }

@@ -16,7 +16,8 @@ namespace {
 
 template <typename Repeated>
 Status Vec3(const Repeated& values, const std::string& field, Vector3d* out) {
-  if (values.size() != 3) return InvalidArgument(field + " must have 3 numbers, got " + std::to_string(values.size()));
+  if (values.size() != 3)
+    return InvalidArgument(field + " must have 3 numbers, got " + std::to_string(values.size()));
   for (int i = 0; i < 3; ++i) (*out)[i] = values[i];
   if (!out->allFinite()) return InvalidArgument(field + " is not finite");
   return Status::Ok();
@@ -28,7 +29,9 @@ void SetVec3(const Vector3d& v, Repeated* out) {
   for (int i = 0; i < 3; ++i) out->Add(v[i]);
 }
 
-bool Finite(double x) { return std::isfinite(x); }
+bool Finite(double x) {
+  return std::isfinite(x);
+}
 
 }  // namespace
 
@@ -41,31 +44,29 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
   if (!h.has_site()) return InvalidArgument("header.site is missing");
   if (!h.has_imu()) return InvalidArgument("header.imu is missing");
   const v1::Site& s = h.site();
-  if (!Finite(s.latitude_deg()) || !Finite(s.longitude_deg()) || !Finite(s.height_m()))
+  if (!Finite(s.latitude_rad()) || !Finite(s.longitude_rad()) || !Finite(s.height_m()))
     return InvalidArgument("header.site: a value is not finite");
-  d.site.latitude_rad = s.latitude_deg() * kDegToRad;
-  d.site.longitude_rad = s.longitude_deg() * kDegToRad;
+  d.site.latitude_rad = s.latitude_rad();
+  d.site.longitude_rad = s.longitude_rad();
   d.site.height_m = s.height_m();
   if (s.has_refractive_index()) d.site.refractive_index = s.refractive_index();
   const v1::ImuSpec& imu = h.imu();
   d.imu.period_s = imu.period_s();
   d.imu.t_imu0_s = imu.t_imu0_s();
-  d.imu.sigma_misalignment_rad = imu.sigma_misalignment_arcsec() * kArcsecToRad;
+  d.imu.sigma_misalignment_rad = imu.sigma_misalignment_rad();
   d.imu.sigma_scale_factor = imu.sigma_scale_factor();
-  d.imu.arw_rad_per_sqrt_s = imu.arw_deg_per_sqrt_h() * kDegToRad / 60.0;
-  d.imu.sigma_bias_rad_per_s = imu.sigma_bias_deg_per_h() * kDegToRad / 3600.0;
+  d.imu.arw_rad_per_sqrt_s = imu.arw_rad_per_sqrt_s();
+  d.imu.sigma_bias_rad_per_s = imu.sigma_bias_rad_per_s();
   for (int i = 0; i < h.cameras_size(); ++i) {
     const v1::Camera& c = h.cameras(i);
     const std::string where = "header.cameras[" + std::to_string(i) + "]";
     CameraSpec cam;
     cam.id = c.id();
-    Vector3d alpha_deg;
-    if (Status st = Vec3(c.alpha_deg(), where + ".alpha_deg", &alpha_deg); !st.ok()) return st;
-    cam.alpha_rad = alpha_deg * kDegToRad;
-    if (c.alpha_cov_arcsec2_size() != 9)
-      return InvalidArgument(where + ".alpha_cov_arcsec2 must have 9 numbers (3×3 row by row)");
-    for (int k = 0; k < 9; ++k) cam.P_alpha_rad2(k / 3, k % 3) = c.alpha_cov_arcsec2(k) * kArcsecToRad * kArcsecToRad;
-    cam.sigma_star_rad = c.sigma_star_arcsec() * kArcsecToRad;
+    if (Status st = Vec3(c.alpha_rad(), where + ".alpha_rad", &cam.alpha_rad); !st.ok()) return st;
+    if (c.alpha_cov_rad2_size() != 9)
+      return InvalidArgument(where + ".alpha_cov_rad2 must have 9 numbers (3×3 row by row)");
+    for (int k = 0; k < 9; ++k) cam.P_alpha_rad2(k / 3, k % 3) = c.alpha_cov_rad2(k);
+    cam.sigma_star_rad = c.sigma_star_rad();
     d.cameras.push_back(cam);
   }
   if (Status st = ValidateDevice(d); !st.ok()) return st;
@@ -76,36 +77,37 @@ v1::SessionHeader ToProto(const DeviceDescription& d) {
   v1::SessionHeader h;
   h.set_serial(d.serial);
   h.set_t0_utc(session::FormatUtc(d.t0_utc));
-  h.mutable_site()->set_latitude_deg(d.site.latitude_rad * kRadToDeg);
-  h.mutable_site()->set_longitude_deg(d.site.longitude_rad * kRadToDeg);
+  h.mutable_site()->set_latitude_rad(d.site.latitude_rad);
+  h.mutable_site()->set_longitude_rad(d.site.longitude_rad);
   h.mutable_site()->set_height_m(d.site.height_m);
   if (d.site.refractive_index) h.mutable_site()->set_refractive_index(*d.site.refractive_index);
   v1::ImuSpec* imu = h.mutable_imu();
   imu->set_period_s(d.imu.period_s);
   imu->set_t_imu0_s(d.imu.t_imu0_s);
-  imu->set_sigma_misalignment_arcsec(d.imu.sigma_misalignment_rad * kRadToArcsec);
+  imu->set_sigma_misalignment_rad(d.imu.sigma_misalignment_rad);
   imu->set_sigma_scale_factor(d.imu.sigma_scale_factor);
-  imu->set_arw_deg_per_sqrt_h(d.imu.arw_rad_per_sqrt_s * kRadToDeg * 60.0);
-  imu->set_sigma_bias_deg_per_h(d.imu.sigma_bias_rad_per_s * kRadToDeg * 3600.0);
+  imu->set_arw_rad_per_sqrt_s(d.imu.arw_rad_per_sqrt_s);
+  imu->set_sigma_bias_rad_per_s(d.imu.sigma_bias_rad_per_s);
   for (const CameraSpec& c : d.cameras) {
     v1::Camera* pc = h.add_cameras();
     pc->set_id(c.id);
-    SetVec3(c.alpha_rad * kRadToDeg, pc->mutable_alpha_deg());
-    for (int k = 0; k < 9; ++k) pc->add_alpha_cov_arcsec2(c.P_alpha_rad2(k / 3, k % 3) / (kArcsecToRad * kArcsecToRad));
-    pc->set_sigma_star_arcsec(c.sigma_star_rad * kRadToArcsec);
+    SetVec3(c.alpha_rad, pc->mutable_alpha_rad());
+    for (int k = 0; k < 9; ++k) pc->add_alpha_cov_rad2(c.P_alpha_rad2(k / 3, k % 3));
+    pc->set_sigma_star_rad(c.sigma_star_rad);
   }
   return h;
 }
 
-Result<EpochMeasurement> FromProto(const v1::Epoch& pe, const DeviceDescription& d, const std::string& where) {
+Result<EpochMeasurement> FromProto(const v1::Epoch& pe, const DeviceDescription& d,
+                                   const std::string& where) {
   EpochMeasurement e;
   e.n = pe.n();
   e.t_s = pe.t_s();
   const std::string at = where + " (epoch " + std::to_string(e.n) + ")";
-  if (pe.enu_deg_size() != 0) {
-    Vector3d enu_deg;
-    if (Status s = Vec3(pe.enu_deg(), at + ".enu_deg", &enu_deg); !s.ok()) return s;
-    e.enu_rad = enu_deg * kDegToRad;
+  if (pe.enu_rad_size() != 0) {
+    Vector3d enu;
+    if (Status s = Vec3(pe.enu_rad(), at + ".enu_rad", &enu); !s.ok()) return s;
+    e.enu_rad = enu;
   }
   for (int j = 0; j < pe.stars_size(); ++j) {
     const v1::Star& ps = pe.stars(j);
@@ -115,10 +117,11 @@ Result<EpochMeasurement> FromProto(const v1::Epoch& pe, const DeviceDescription&
     for (size_t c = 0; c < d.cameras.size(); ++c)
       if (d.cameras[c].id == ps.camera()) s.camera_index = static_cast<int>(c);
     if (s.camera_index < 0)
-      return InvalidArgument(sw + ".camera: " + std::to_string(ps.camera()) + " is not a camera of the header");
+      return InvalidArgument(sw + ".camera: " + std::to_string(ps.camera()) +
+                             " is not a camera of the header");
     if (Status st = Vec3(ps.b(), sw + ".b", &s.b_cf); !st.ok()) return st;
     if (Status st = Vec3(ps.r(), sw + ".r", &s.r_gcrs); !st.ok()) return st;
-    s.sigma_rad = ps.has_sigma_arcsec() ? ps.sigma_arcsec() * kArcsecToRad : d.cameras[s.camera_index].sigma_star_rad;
+    s.sigma_rad = ps.has_sigma_rad() ? ps.sigma_rad() : d.cameras[s.camera_index].sigma_star_rad;
     s.hip = ps.hip();
     e.stars.push_back(s);
   }
@@ -130,13 +133,13 @@ v1::Epoch ToProto(const EpochMeasurement& e, const DeviceDescription& d) {
   v1::Epoch pe;
   pe.set_n(e.n);
   pe.set_t_s(e.t_s);
-  if (e.enu_rad) SetVec3(*e.enu_rad * kRadToDeg, pe.mutable_enu_deg());
+  if (e.enu_rad) SetVec3(*e.enu_rad, pe.mutable_enu_rad());
   for (const StarObservation& s : e.stars) {
     v1::Star* ps = pe.add_stars();
     ps->set_camera(d.cameras[s.camera_index].id);
     SetVec3(s.b_cf, ps->mutable_b());
     SetVec3(s.r_gcrs, ps->mutable_r());
-    ps->set_sigma_arcsec(s.sigma_rad * kRadToArcsec);
+    ps->set_sigma_rad(s.sigma_rad);
     ps->set_hip(s.hip);
   }
   return pe;
@@ -179,7 +182,8 @@ void ToProto(const ConditionReport& c, v1::Condition* out) {
   }
   out->set_advice(c.advice);
   out->clear_predicted_sigma_vf_arcsec();
-  if (c.rank_holds) SetVec3(c.predicted_sigma_vf_rad * kRadToArcsec, out->mutable_predicted_sigma_vf_arcsec());
+  if (c.rank_holds)
+    SetVec3(c.predicted_sigma_vf_rad * kRadToArcsec, out->mutable_predicted_sigma_vf_arcsec());
 }
 
 }  // namespace astrocal::adapter

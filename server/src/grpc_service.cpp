@@ -4,13 +4,20 @@ namespace astrocal::server {
 
 grpc::Status ToGrpc(const Outcome& o) {
   switch (o.code) {
-    case Code::kOk: return grpc::Status::OK;
-    case Code::kInvalidArgument: return {grpc::StatusCode::INVALID_ARGUMENT, o.message};
-    case Code::kFailedPrecondition: return {grpc::StatusCode::FAILED_PRECONDITION, o.message};
-    case Code::kNotFound: return {grpc::StatusCode::NOT_FOUND, o.message};
-    case Code::kAlreadyExists: return {grpc::StatusCode::ALREADY_EXISTS, o.message};
-    case Code::kResourceExhausted: return {grpc::StatusCode::RESOURCE_EXHAUSTED, o.message};
-    case Code::kInternal: return {grpc::StatusCode::INTERNAL, o.message};
+    case Code::kOk:
+      return grpc::Status::OK;
+    case Code::kInvalidArgument:
+      return {grpc::StatusCode::INVALID_ARGUMENT, o.message};
+    case Code::kFailedPrecondition:
+      return {grpc::StatusCode::FAILED_PRECONDITION, o.message};
+    case Code::kNotFound:
+      return {grpc::StatusCode::NOT_FOUND, o.message};
+    case Code::kAlreadyExists:
+      return {grpc::StatusCode::ALREADY_EXISTS, o.message};
+    case Code::kResourceExhausted:
+      return {grpc::StatusCode::RESOURCE_EXHAUSTED, o.message};
+    case Code::kInternal:
+      return {grpc::StatusCode::INTERNAL, o.message};
   }
   return {grpc::StatusCode::UNKNOWN, o.message};
 }
@@ -26,8 +33,8 @@ grpc::Status CalibrationServiceImpl::OpenSession(grpc::ServerContext*, const v1:
   return Reply(manager_.Open(*req), out);
 }
 
-grpc::Status CalibrationServiceImpl::Ingest(grpc::ServerContext* ctx,
-                                            grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
+grpc::Status CalibrationServiceImpl::Ingest(
+    grpc::ServerContext* ctx, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
   v1::IngestRequest req;
   while (!ctx->IsCancelled() && stream->Read(&req)) {
     auto a = manager_.Ingest(req);
@@ -43,7 +50,8 @@ grpc::Status CalibrationServiceImpl::FinishSession(grpc::ServerContext*, const v
   return Reply(manager_.Finish(req->session_id()), out);
 }
 
-grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx, const v1::WatchSessionRequest* req,
+grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
+                                                  const v1::WatchSessionRequest* req,
                                                   grpc::ServerWriter<v1::Progress>* writer) {
   uint64_t seen = 0;
   while (!ctx->IsCancelled()) {
@@ -61,12 +69,14 @@ grpc::Status CalibrationServiceImpl::GetSession(grpc::ServerContext*, const v1::
   return Reply(manager_.Get(req->session_id()), out);
 }
 
-grpc::Status CalibrationServiceImpl::GetCalibration(grpc::ServerContext*, const v1::GetCalibrationRequest* req,
+grpc::Status CalibrationServiceImpl::GetCalibration(grpc::ServerContext*,
+                                                    const v1::GetCalibrationRequest* req,
                                                     v1::Calibration* out) {
   return Reply(manager_.GetCalibration(req->serial(), req->version()), out);
 }
 
-grpc::Status CalibrationServiceImpl::ListCalibrations(grpc::ServerContext*, const v1::ListCalibrationsRequest* req,
+grpc::Status CalibrationServiceImpl::ListCalibrations(grpc::ServerContext*,
+                                                      const v1::ListCalibrationsRequest* req,
                                                       v1::ListCalibrationsResponse* out) {
   return Reply(manager_.ListCalibrations(req->serial()), out);
 }

@@ -14,16 +14,21 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
  public:
   explicit CalibrationServiceImpl(SessionManager& manager) : manager_(manager) {}
 
-  grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*, v1::OpenSessionResponse*) override;
-  grpc::Status Ingest(grpc::ServerContext*, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>*) override;
-  grpc::Status FinishSession(grpc::ServerContext*, const v1::FinishSessionRequest*, v1::Calibration*) override;
+  grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*,
+                           v1::OpenSessionResponse*) override;
+  grpc::Status Ingest(grpc::ServerContext*,
+                      grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>*) override;
+  grpc::Status FinishSession(grpc::ServerContext*, const v1::FinishSessionRequest*,
+                             v1::Calibration*) override;
   grpc::Status WatchSession(grpc::ServerContext*, const v1::WatchSessionRequest*,
                             grpc::ServerWriter<v1::Progress>*) override;
   grpc::Status GetSession(grpc::ServerContext*, const v1::GetSessionRequest*, v1::Progress*) override;
-  grpc::Status GetCalibration(grpc::ServerContext*, const v1::GetCalibrationRequest*, v1::Calibration*) override;
+  grpc::Status GetCalibration(grpc::ServerContext*, const v1::GetCalibrationRequest*,
+                              v1::Calibration*) override;
   grpc::Status ListCalibrations(grpc::ServerContext*, const v1::ListCalibrationsRequest*,
                                 v1::ListCalibrationsResponse*) override;
-  grpc::Status ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest*, v1::ListSessionsResponse*) override;
+  grpc::Status ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest*,
+                            v1::ListSessionsResponse*) override;
 
  private:
   SessionManager& manager_;

@@ -49,18 +49,27 @@ bool ReadConfig(const std::string& path, std::string* grpc_listen, std::string* 
   try {
     for (auto it = j.begin(); it != j.end(); ++it) {
       const std::string& k = it.key();
-      if (k == "grpc_listen") *grpc_listen = it->get<std::string>();
-      else if (k == "http_listen") *http_listen = it->get<std::string>();
-      else if (k == "db") *db = it->get<std::string>();
+      if (k == "grpc_listen")
+        *grpc_listen = it->get<std::string>();
+      else if (k == "http_listen")
+        *http_listen = it->get<std::string>();
+      else if (k == "db")
+        *db = it->get<std::string>();
       else if (k == "limits") {
         for (auto l = it->begin(); l != it->end(); ++l) {
           const std::string& n = l.key();
-          if (n == "max_message_bytes") limits->max_message_bytes = l->get<int>();
-          else if (n == "max_samples_per_packet") limits->max_samples_per_packet = l->get<int>();
-          else if (n == "max_epochs_per_packet") limits->max_epochs_per_packet = l->get<int>();
-          else if (n == "max_stars_per_epoch") limits->max_stars_per_epoch = l->get<int>();
-          else if (n == "max_open_sessions") limits->max_open_sessions = l->get<int>();
-          else if (n == "estimate_refresh_s") limits->estimate_refresh_s = l->get<double>();
+          if (n == "max_message_bytes")
+            limits->max_message_bytes = l->get<int>();
+          else if (n == "max_samples_per_packet")
+            limits->max_samples_per_packet = l->get<int>();
+          else if (n == "max_epochs_per_packet")
+            limits->max_epochs_per_packet = l->get<int>();
+          else if (n == "max_stars_per_epoch")
+            limits->max_stars_per_epoch = l->get<int>();
+          else if (n == "max_open_sessions")
+            limits->max_open_sessions = l->get<int>();
+          else if (n == "estimate_refresh_s")
+            limits->estimate_refresh_s = l->get<double>();
           else {
             *error = path + ": unknown key limits." + n;
             return false;
@@ -87,8 +96,10 @@ int main(int argc, char** argv) {
   std::string grpc_listen = "127.0.0.1:50051", http_listen = "127.0.0.1:8080", db = "./astrocal.db", config;
   std::string log_level = "info";
   app.add_option("--config", config, "JSON config file (see deploy/astrocal-server.json); flags override it");
-  app.add_option("--grpc-listen", grpc_listen, "gRPC address HOST:PORT (port 0: any free port)")->capture_default_str();
-  app.add_option("--http-listen", http_listen, "REST address HOST:PORT (port 0: any free port)")->capture_default_str();
+  app.add_option("--grpc-listen", grpc_listen, "gRPC address HOST:PORT (port 0: any free port)")
+      ->capture_default_str();
+  app.add_option("--http-listen", http_listen, "REST address HOST:PORT (port 0: any free port)")
+      ->capture_default_str();
   app.add_option("--db", db, "SQLite database file (created when missing)")->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")->capture_default_str();
   app.set_version_flag("--version", "astrocal-server 0.1.0");
@@ -158,7 +169,8 @@ int main(int argc, char** argv) {
 
   httplib::Server http;
   astrocal::server::InstallRoutes(http, manager, metrics);
-  const int bound = http_port == 0 ? http.bind_to_any_port(http_host) : (http.bind_to_port(http_host, http_port) ? http_port : -1);
+  const int bound = http_port == 0 ? http.bind_to_any_port(http_host)
+                                   : (http.bind_to_port(http_host, http_port) ? http_port : -1);
   if (bound <= 0) {
     spdlog::error("cannot listen for REST on {} (in use, or not an address of this machine)", http_listen);
     rpc_server->Shutdown();
@@ -166,8 +178,8 @@ int main(int argc, char** argv) {
   }
   std::thread http_thread([&] { http.listen_after_bind(); });
   const std::string grpc_host = grpc_listen.substr(0, grpc_listen.rfind(':'));
-  std::cout << "astrocal-server: listening grpc=" << grpc_host << ":" << grpc_port << " http=" << http_host << ":"
-            << bound << " db=" << db << std::endl;
+  std::cout << "astrocal-server: listening grpc=" << grpc_host << ":" << grpc_port << " http=" << http_host
+            << ":" << bound << " db=" << db << std::endl;
   spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}", grpc_host, grpc_port, http_host, bound, db);
 
   int sig = 0;

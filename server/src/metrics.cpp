@@ -15,8 +15,10 @@ void Histogram::Observe(double s) {
 std::string Histogram::Render(const std::string& name, const std::string& help) const {
   std::lock_guard<std::mutex> lock(mutex_);
   std::string out = fmt::format("# HELP {} {}\n# TYPE {} histogram\n", name, help, name);
-  for (size_t i = 0; i < kBounds.size(); ++i) out += fmt::format("{}_bucket{{le=\"{}\"}} {}\n", name, kBounds[i], counts_[i]);
-  out += fmt::format("{}_bucket{{le=\"+Inf\"}} {}\n{}_sum {}\n{}_count {}\n", name, count_, name, sum_, name, count_);
+  for (size_t i = 0; i < kBounds.size(); ++i)
+    out += fmt::format("{}_bucket{{le=\"{}\"}} {}\n", name, kBounds[i], counts_[i]);
+  out += fmt::format("{}_bucket{{le=\"+Inf\"}} {}\n{}_sum {}\n{}_count {}\n", name, count_, name, sum_, name,
+                     count_);
   return out;
 }
 
@@ -33,13 +35,16 @@ std::string Metrics::Render() const {
   gauge("astrocal_open_sessions", "gauge", "Sessions open in this server", open_sessions.load());
   gauge("astrocal_samples_ingested_total", "counter", "IMU samples acknowledged", samples_ingested.load());
   gauge("astrocal_epochs_ingested_total", "counter", "Star epochs acknowledged", epochs_ingested.load());
-  gauge("astrocal_packets_acknowledged_total", "counter", "Ingest packets acknowledged", packets_acknowledged.load());
+  gauge("astrocal_packets_acknowledged_total", "counter", "Ingest packets acknowledged",
+        packets_acknowledged.load());
   gauge("astrocal_solves_total", "counter", "Final solves stored as calibrations", solves.load());
-  out += ack_latency_s.Render("astrocal_ack_latency_seconds", "Time from a packet's arrival to its acknowledgement");
+  out += ack_latency_s.Render("astrocal_ack_latency_seconds",
+                              "Time from a packet's arrival to its acknowledgement");
   out += solve_duration_s.Render("astrocal_solve_duration_seconds", "Duration of final solves");
   std::lock_guard<std::mutex> lock(errors_mutex_);
   out += "# HELP astrocal_errors_total Requests refused, by status\n# TYPE astrocal_errors_total counter\n";
-  for (const auto& [kind, n] : errors_) out += fmt::format("astrocal_errors_total{{code=\"{}\"}} {}\n", kind, n);
+  for (const auto& [kind, n] : errors_)
+    out += fmt::format("astrocal_errors_total{{code=\"{}\"}} {}\n", kind, n);
   return out;
 }
 

@@ -13,7 +13,8 @@ using google::protobuf::util::JsonPrintOptions;
 
 void SendError(httplib::Response& res, const Outcome& o) {
   res.status = HttpStatus(o.code);
-  res.set_content(nlohmann::json({{"error", {{"code", CodeName(o.code)}, {"message", o.message}}}}).dump(), "application/json");
+  res.set_content(nlohmann::json({{"error", {{"code", CodeName(o.code)}, {"message", o.message}}}}).dump(),
+                  "application/json");
 }
 
 template <typename M>
@@ -40,8 +41,8 @@ void Send(httplib::Response& res, const Answer<M>& a) {
   res.set_content(out, "application/json");
 }
 
-// A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial, version,
-// created_utc and session_id.
+// A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial,
+// version, created_utc and session_id.
 void SendCalibration(httplib::Response& res, const Answer<v1::Calibration>& a) {
   if (!a.outcome.ok()) return SendError(res, a.outcome);
   res.set_content(a.value.calibration_json(), "application/json");
@@ -51,13 +52,20 @@ void SendCalibration(httplib::Response& res, const Answer<v1::Calibration>& a) {
 
 int HttpStatus(Code code) {
   switch (code) {
-    case Code::kOk: return 200;
-    case Code::kInvalidArgument: return 400;
-    case Code::kFailedPrecondition: return 412;
-    case Code::kNotFound: return 404;
-    case Code::kAlreadyExists: return 409;
-    case Code::kResourceExhausted: return 413;
-    case Code::kInternal: return 500;
+    case Code::kOk:
+      return 200;
+    case Code::kInvalidArgument:
+      return 400;
+    case Code::kFailedPrecondition:
+      return 412;
+    case Code::kNotFound:
+      return 404;
+    case Code::kAlreadyExists:
+      return 409;
+    case Code::kResourceExhausted:
+      return 413;
+    case Code::kInternal:
+      return 500;
   }
   return 500;
 }
@@ -80,9 +88,10 @@ void InstallRoutes(httplib::Server& http, SessionManager& m, Metrics& metrics) {
   http.Get(R"(/v1/sessions/([^/:]+))",
            [&](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
   http.Get("/v1/sessions", [&](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions/(\d+))", [&](const httplib::Request& req, httplib::Response& res) {
-    SendCalibration(res, m.GetCalibration(req.matches[1], std::stoi(req.matches[2])));
-  });
+  http.Get(R"(/v1/calibrations/([^/]+)/versions/(\d+))",
+           [&](const httplib::Request& req, httplib::Response& res) {
+             SendCalibration(res, m.GetCalibration(req.matches[1], std::stoi(req.matches[2])));
+           });
   http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&](const httplib::Request& req, httplib::Response& res) {
     Send(res, m.ListCalibrations(req.matches[1]));
   });

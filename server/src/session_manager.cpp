@@ -20,7 +20,9 @@ namespace {
 
 constexpr const char* kEstimatorVersion = "astrocal 0.1.0";
 
-Outcome Fail(Code code, std::string message) { return {code, std::move(message)}; }
+Outcome Fail(Code code, std::string message) {
+  return {code, std::move(message)};
+}
 
 std::string NewSessionId() {
   static std::mutex mutex;
@@ -47,13 +49,20 @@ void AddVec(const Vector3d& v, Repeated* out) {
 
 const char* CodeName(Code c) {
   switch (c) {
-    case Code::kOk: return "OK";
-    case Code::kInvalidArgument: return "INVALID_ARGUMENT";
-    case Code::kFailedPrecondition: return "FAILED_PRECONDITION";
-    case Code::kNotFound: return "NOT_FOUND";
-    case Code::kAlreadyExists: return "ALREADY_EXISTS";
-    case Code::kResourceExhausted: return "RESOURCE_EXHAUSTED";
-    case Code::kInternal: return "INTERNAL";
+    case Code::kOk:
+      return "OK";
+    case Code::kInvalidArgument:
+      return "INVALID_ARGUMENT";
+    case Code::kFailedPrecondition:
+      return "FAILED_PRECONDITION";
+    case Code::kNotFound:
+      return "NOT_FOUND";
+    case Code::kAlreadyExists:
+      return "ALREADY_EXISTS";
+    case Code::kResourceExhausted:
+      return "RESOURCE_EXHAUSTED";
+    case Code::kInternal:
+      return "INTERNAL";
   }
   return "UNKNOWN";
 }
@@ -71,7 +80,9 @@ Status Limits::Validate() const {
 SessionManager::SessionManager(Storage& storage, Limits limits, Metrics& metrics)
     : storage_(storage), limits_(limits), metrics_(metrics) {}
 
-SessionManager::~SessionManager() { Shutdown(); }
+SessionManager::~SessionManager() {
+  Shutdown();
+}
 
 void SessionManager::Shutdown() {
   shutting_down_ = true;
@@ -85,26 +96,31 @@ std::shared_ptr<SessionManager::Session> SessionManager::Find(const std::string&
   return it == sessions_.end() ? nullptr : it->second;
 }
 
-Outcome SessionManager::ApplyPacket(Session& s, const v1::IngestRequest& p, IncrementalCalibration& job) const {
+Outcome SessionManager::ApplyPacket(Session& s, const v1::IngestRequest& p,
+                                    IncrementalCalibration& job) const {
   for (int i = 0; i < p.epochs_size(); ++i) {
     const std::string where = fmt::format("epochs[{}]", i);
     auto epoch = adapter::FromProto(p.epochs(i), s.device, where);
     if (!epoch.ok()) return Fail(Code::kInvalidArgument, epoch.status().message());
-    if (Status st = job.AddEpoch(*epoch); !st.ok()) return Fail(Code::kInvalidArgument, where + ": " + st.message());
+    if (Status st = job.AddEpoch(*epoch); !st.ok())
+      return Fail(Code::kInvalidArgument, where + ": " + st.message());
   }
   if (p.has_imu() && p.imu().rho_rad_size() > 0) {
     auto block = adapter::FromProto(p.imu());
     if (!block.ok()) return Fail(Code::kInvalidArgument, block.status().message());
     if (const auto last = job.last_sample_index()) {
       if (block->first_k <= *last)
-        return Fail(Code::kInvalidArgument, fmt::format("imu.first_k = {}: sample indices go back (the last sample is "
-                                                        "k={}); send k={} next",
-                                                        block->first_k, *last, *last + 1));
-      if (block->first_k != *last + 1 && !job.epochs().empty())
         return Fail(Code::kInvalidArgument,
-                    fmt::format("imu.first_k = {}: samples k={}..{} are missing inside an epoch interval; a gap there "
-                                "is refused: send them",
-                                block->first_k, *last + 1, block->first_k - 1));
+                    fmt::format("imu.first_k = {}: sample indices go back (the last sample is "
+                                "k={}); send k={} next",
+                                block->first_k, *last, *last + 1));
+      if (block->first_k != *last + 1 && !job.epochs().empty())
+        return Fail(
+            Code::kInvalidArgument,
+            fmt::format(
+                "imu.first_k = {}: samples k={}..{} are missing inside an epoch interval; a gap there "
+                "is refused: send them",
+                block->first_k, *last + 1, block->first_k - 1));
     }
     if (Status st = job.AddImu(block->first_k, block->rho_rad); !st.ok())
       return Fail(Code::kInvalidArgument, "imu: " + st.message());
@@ -115,7 +131,8 @@ Outcome SessionManager::ApplyPacket(Session& s, const v1::IngestRequest& p, Incr
 void SessionManager::RefreshEstimate(Session& s, bool force) {
   const auto now = std::chrono::steady_clock::now();
   if (!s.job->condition().holds || s.job->increments().size() < 2) return;
-  if (!force && std::chrono::duration<double>(now - s.last_refresh).count() < limits_.estimate_refresh_s) return;
+  if (!force && std::chrono::duration<double>(now - s.last_refresh).count() < limits_.estimate_refresh_s)
+    return;
   GaussNewtonOptions gn = s.job->options().gauss_newton;
   if (s.estimate_beta_rad) gn.beta0_rad = *s.estimate_beta_rad;  // warm start
   auto est = EstimatePaper(s.job->increments(), gn);
@@ -154,9 +171,11 @@ Status SessionManager::Recover() {
     auto s = std::make_shared<Session>();
     s->record = r;
     v1::SessionHeader header;
-    if (!header.ParseFromString(r.header)) return Status(StatusCode::kInternal, "session " + r.id + ": stored header unreadable");
+    if (!header.ParseFromString(r.header))
+      return Status(StatusCode::kInternal, "session " + r.id + ": stored header unreadable");
     auto device = adapter::FromProto(header);
-    if (!device.ok()) return Status(StatusCode::kInternal, "session " + r.id + ": " + device.status().message());
+    if (!device.ok())
+      return Status(StatusCode::kInternal, "session " + r.id + ": " + device.status().message());
     s->device = *device;
     if (r.state == kStateOpen) {
       auto job = IncrementalCalibration::Create(s->device);
@@ -165,13 +184,15 @@ Status SessionManager::Recover() {
       int64_t packets = 0;
       const Status st = storage_.ForEachPacket(r.id, [&](int64_t seq, const std::string& payload) {
         v1::IngestRequest p;
-        if (!p.ParseFromString(payload)) return Status(StatusCode::kInternal, fmt::format("packet {} unreadable", seq));
+        if (!p.ParseFromString(payload))
+          return Status(StatusCode::kInternal, fmt::format("packet {} unreadable", seq));
         const Outcome o = ApplyPacket(*s, p, *s->job);
         if (!o.ok()) return Status(StatusCode::kInternal, fmt::format("packet {}: {}", seq, o.message));
         ++packets;
         return Status::Ok();
       });
-      if (!st.ok()) return Status(StatusCode::kInternal, "session " + r.id + ": replay failed: " + st.message());
+      if (!st.ok())
+        return Status(StatusCode::kInternal, "session " + r.id + ": replay failed: " + st.message());
       RefreshEstimate(*s, true);
       metrics_.open_sessions++;
       spdlog::info("session {} ({}): recovered, {} packets replayed, last ack {}", r.id, r.serial, packets,
@@ -186,7 +207,8 @@ Status SessionManager::Recover() {
 Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionRequest& req) {
   Answer<v1::OpenSessionResponse> a;
   if (req.session_key().empty()) {
-    a.outcome = Fail(Code::kInvalidArgument, "session_key is empty: choose one per session and reuse it on retries");
+    a.outcome =
+        Fail(Code::kInvalidArgument, "session_key is empty: choose one per session and reuse it on retries");
     return a;
   }
   auto device = adapter::FromProto(req.header());
@@ -211,9 +233,10 @@ Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
     if (existing.ok())
       for (const auto& r : *existing) known = known || r.session_key == req.session_key();
     if (!known) {
-      a.outcome = Fail(Code::kResourceExhausted,
-                       fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish one first",
-                                   limits_.max_open_sessions));
+      a.outcome =
+          Fail(Code::kResourceExhausted,
+               fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish one first",
+                           limits_.max_open_sessions));
       return a;
     }
   }
@@ -224,9 +247,10 @@ Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
     return a;
   }
   if (!created && record->header != proposed.header) {
-    a.outcome = Fail(Code::kAlreadyExists, fmt::format("session_key \"{}\" belongs to session {} with another header; "
-                                                       "use a new key for a new session",
-                                                       req.session_key(), record->id));
+    a.outcome = Fail(Code::kAlreadyExists,
+                     fmt::format("session_key \"{}\" belongs to session {} with another header; "
+                                 "use a new key for a new session",
+                                 req.session_key(), record->id));
     return a;
   }
   if (created) {
@@ -278,27 +302,30 @@ Answer<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   }
   if (p.sequence() != s->record.last_sequence + 1)
     return fail(Fail(Code::kFailedPrecondition,
-                     fmt::format("sequence {} does not follow the last acknowledged {}: send {} next", p.sequence(),
-                                 s->record.last_sequence, s->record.last_sequence + 1)));
+                     fmt::format("sequence {} does not follow the last acknowledged {}: send {} next",
+                                 p.sequence(), s->record.last_sequence, s->record.last_sequence + 1)));
   if (p.epochs_size() > limits_.max_epochs_per_packet)
-    return fail(Fail(Code::kResourceExhausted, fmt::format("{} epochs in one packet; the limit is {}", p.epochs_size(),
-                                                           limits_.max_epochs_per_packet)));
+    return fail(Fail(Code::kResourceExhausted, fmt::format("{} epochs in one packet; the limit is {}",
+                                                           p.epochs_size(), limits_.max_epochs_per_packet)));
   for (int i = 0; i < p.epochs_size(); ++i)
     if (p.epochs(i).stars_size() > limits_.max_stars_per_epoch)
-      return fail(Fail(Code::kResourceExhausted, fmt::format("epochs[{}] has {} stars; the limit is {}", i,
-                                                             p.epochs(i).stars_size(), limits_.max_stars_per_epoch)));
+      return fail(
+          Fail(Code::kResourceExhausted, fmt::format("epochs[{}] has {} stars; the limit is {}", i,
+                                                     p.epochs(i).stars_size(), limits_.max_stars_per_epoch)));
   if (p.imu().rho_rad_size() / 3 > limits_.max_samples_per_packet)
-    return fail(Fail(Code::kResourceExhausted, fmt::format("{} IMU samples in one packet; the limit is {}",
-                                                           p.imu().rho_rad_size() / 3, limits_.max_samples_per_packet)));
+    return fail(Fail(Code::kResourceExhausted,
+                     fmt::format("{} IMU samples in one packet; the limit is {}", p.imu().rho_rad_size() / 3,
+                                 limits_.max_samples_per_packet)));
 
   auto job = std::make_unique<IncrementalCalibration>(*s->job);
   if (Outcome o = ApplyPacket(*s, p, *job); !o.ok()) return fail(std::move(o));
   std::string payload;
   p.SerializeToString(&payload);
   if (Status st = storage_.AppendPacket(s->record.id, p.sequence(), payload); !st.ok())
-    return fail(Fail(Code::kInternal, fmt::format("packet {} could not be stored ({}); it is not acknowledged: send "
-                                                  "it again",
-                                                  p.sequence(), st.message())));
+    return fail(
+        Fail(Code::kInternal, fmt::format("packet {} could not be stored ({}); it is not acknowledged: send "
+                                          "it again",
+                                          p.sequence(), st.message())));
   s->job = std::move(job);
   s->record.last_sequence = p.sequence();
   ++s->version;
@@ -314,7 +341,8 @@ Answer<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   *a.value.mutable_progress() = ProgressOf(*s);
   lock.unlock();
   s->changed.notify_all();
-  metrics_.ack_latency_s.Observe(std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count());
+  metrics_.ack_latency_s.Observe(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count());
   return a;
 }
 
@@ -364,7 +392,8 @@ Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (!cal.ok()) {
     metrics_.CountError("FAILED_PRECONDITION");
-    spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial, cal.status().message());
+    spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,
+                 cal.status().message());
     a.outcome = Fail(Code::kFailedPrecondition,
                      cal.status().message() + " — nothing was stored; the session stays open for more data");
     return a;
@@ -377,8 +406,11 @@ Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
   r.session_id = id;
   r.estimator = cal->estimate.estimator;
   r.estimator_version = kEstimatorVersion;
-  nlohmann::ordered_json full = {{"serial", r.serial}, {"version", nullptr},       {"created_utc", r.created_utc},
-                                 {"session_id", id},   {"estimator_version", r.estimator_version}};
+  nlohmann::ordered_json full = {{"serial", r.serial},
+                                 {"version", nullptr},
+                                 {"created_utc", r.created_utc},
+                                 {"session_id", id},
+                                 {"estimator_version", r.estimator_version}};
   for (auto it = doc.begin(); it != doc.end(); ++it)
     if (it.key() != "serial") full[it.key()] = it.value();
   full["artefacts"] = session::CalibrationArtefactsToJson(*cal);
@@ -398,8 +430,8 @@ Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
   metrics_.open_sessions--;
   metrics_.solve_duration_s.Observe(seconds);
   const Vector3d beta_deg = cal->estimate.beta_rad * kRadToDeg;
-  spdlog::info("session {} ({}): calibrated as version {}: β = ({:.6f}, {:.6f}, {:.6f})°", id, r.serial, r.version,
-               beta_deg[0], beta_deg[1], beta_deg[2]);
+  spdlog::info("session {} ({}): calibrated as version {}: β = ({:.6f}, {:.6f}, {:.6f})°", id, r.serial,
+               r.version, beta_deg[0], beta_deg[1], beta_deg[2]);
   lock.unlock();
   s->changed.notify_all();
   return ToCalibration(r, true);
@@ -431,8 +463,8 @@ Answer<v1::ListSessionsResponse> SessionManager::List() {
   return a;
 }
 
-Outcome SessionManager::WaitForProgress(const std::string& id, uint64_t* seen, std::chrono::milliseconds timeout,
-                                        v1::Progress* progress) {
+Outcome SessionManager::WaitForProgress(const std::string& id, uint64_t* seen,
+                                        std::chrono::milliseconds timeout, v1::Progress* progress) {
   auto s = Find(id);
   if (!s) return Fail(Code::kNotFound, "no session \"" + id + "\"");
   std::unique_lock<std::mutex> lock(s->mutex);
@@ -442,11 +474,13 @@ Outcome SessionManager::WaitForProgress(const std::string& id, uint64_t* seen, s
   return {};
 }
 
-Answer<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version, bool with_document) {
+Answer<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version,
+                                                       bool with_document) {
   auto r = storage_.GetCalibration(serial, version);
   if (!r.ok()) {
     Answer<v1::Calibration> a;
-    a.outcome = Fail(r.status().code() == StatusCode::kNotFound ? Code::kNotFound : Code::kInternal, r.status().message());
+    a.outcome = Fail(r.status().code() == StatusCode::kNotFound ? Code::kNotFound : Code::kInternal,
+                     r.status().message());
     return a;
   }
   return ToCalibration(*r, with_document);

@@ -2,8 +2,8 @@
 // handlers, one logic). Each session has its own lock and job; sessions of different units never wait on one
 // another except for the shared writer thread's commit.
 //
-// A packet is applied to a copy of the session's job first, so a bad packet changes nothing (neither the job nor
-// storage); then it is committed; then the copy becomes the job and the packet is acknowledged.
+// A packet is applied to a copy of the session's job first, so a bad packet changes nothing (neither the job
+// nor storage); then it is committed; then the copy becomes the job and the packet is acknowledged.
 #pragma once
 
 #include <atomic>
@@ -33,7 +33,15 @@ struct Limits {
 };
 
 // A status with the gRPC code it maps to (the REST gateway maps the same codes to HTTP).
-enum class Code { kOk, kInvalidArgument, kFailedPrecondition, kNotFound, kAlreadyExists, kResourceExhausted, kInternal };
+enum class Code {
+  kOk,
+  kInvalidArgument,
+  kFailedPrecondition,
+  kNotFound,
+  kAlreadyExists,
+  kResourceExhausted,
+  kInternal
+};
 struct Outcome {
   Code code = Code::kOk;
   std::string message;
@@ -59,9 +67,10 @@ class SessionManager {
   Answer<v1::Calibration> Finish(const std::string& session_id);
   Answer<v1::Progress> Get(const std::string& session_id);
   Answer<v1::ListSessionsResponse> List();
-  // Blocks until the session's progress is newer than *seen_version (or timeout, or shutdown); fills *progress.
-  Outcome WaitForProgress(const std::string& session_id, uint64_t* seen_version, std::chrono::milliseconds timeout,
-                          v1::Progress* progress);
+  // Blocks until the session's progress is newer than *seen_version (or timeout, or shutdown); fills
+  // *progress.
+  Outcome WaitForProgress(const std::string& session_id, uint64_t* seen_version,
+                          std::chrono::milliseconds timeout, v1::Progress* progress);
   Answer<v1::Calibration> GetCalibration(const std::string& serial, int version, bool with_document = true);
   Answer<v1::ListCalibrationsResponse> ListCalibrations(const std::string& serial);
   // Wakes watchers so that they return (on shutdown).

@@ -72,7 +72,8 @@ std::string NowUtc() {
   return buf;
 }
 
-const char* kSessionColumns = "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc";
+const char* kSessionColumns =
+    "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc";
 
 // Schema migrations: index i takes the database from user_version i to i + 1.
 const char* kMigrations[] = {
@@ -104,13 +105,14 @@ const char* kMigrations[] = {
 };
 
 Status OpenConnection(const std::string& path, sqlite3** db) {
-  if (sqlite3_open_v2(path.c_str(), db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr) !=
-      SQLITE_OK) {
+  if (sqlite3_open_v2(path.c_str(), db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
+                      nullptr) != SQLITE_OK) {
     return Status(StatusCode::kInternal, "cannot open the database " + path + ": " + sqlite3_errmsg(*db) +
                                              " (check the --db path and its folder's permissions)");
   }
   sqlite3_busy_timeout(*db, 5000);
-  if (Status s = Exec(*db, "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;"); !s.ok())
+  if (Status s = Exec(*db, "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;");
+      !s.ok())
     return s;
   return Status::Ok();
 }
@@ -125,7 +127,8 @@ sqlite3_stmt* SqliteStorage::Connection::Prepare(const std::string& sql) {
     return it->second;
   }
   sqlite3_stmt* st = nullptr;
-  if (sqlite3_prepare_v3(db, sql.c_str(), -1, SQLITE_PREPARE_PERSISTENT, &st, nullptr) != SQLITE_OK) return nullptr;
+  if (sqlite3_prepare_v3(db, sql.c_str(), -1, SQLITE_PREPARE_PERSISTENT, &st, nullptr) != SQLITE_OK)
+    return nullptr;
   statements.emplace(sql, st);
   return st;
 }
@@ -145,13 +148,14 @@ Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& pa
     if (st && sqlite3_step(st) == SQLITE_ROW) version = sqlite3_column_int(st, 0);
   }
   if (version > kSchemaVersion) {
-    return Status(StatusCode::kFailedPrecondition,
-                  "the database " + path + " has schema version " + std::to_string(version) +
-                      ", newer than this astrocal-server knows (" + std::to_string(kSchemaVersion) + "): upgrade it");
+    return Status(StatusCode::kFailedPrecondition, "the database " + path + " has schema version " +
+                                                       std::to_string(version) +
+                                                       ", newer than this astrocal-server knows (" +
+                                                       std::to_string(kSchemaVersion) + "): upgrade it");
   }
   for (int v = version; v < kSchemaVersion; ++v) {
-    const std::string sql = std::string("BEGIN IMMEDIATE;") + kMigrations[v] + "PRAGMA user_version=" +
-                            std::to_string(v + 1) + "; COMMIT;";
+    const std::string sql = std::string("BEGIN IMMEDIATE;") + kMigrations[v] +
+                            "PRAGMA user_version=" + std::to_string(v + 1) + "; COMMIT;";
     if (Status st = Exec(s->writer_.db, sql.c_str()); !st.ok()) {
       (void)Exec(s->writer_.db, "ROLLBACK");
       return st;
@@ -204,7 +208,8 @@ void SqliteStorage::WriterLoop() {
     Status commit = begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
     if (!commit.ok()) {
       (void)Exec(writer_.db, "ROLLBACK");
-      spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(), commit.message());
+      spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(),
+                    commit.message());
     }
     for (size_t i = 0; i < batch.size(); ++i) batch[i]->done.set_value(commit.ok() ? results[i] : commit);
   }
@@ -214,7 +219,8 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
   SessionRecord out;
   bool made = false;
   const Status s = Write([&](Connection& c) {
-    sqlite3_stmt* find = c.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
+    sqlite3_stmt* find =
+        c.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
     if (!find) return SqlError(c.db, "prepare");
     BindText(find, 1, proposed.session_key);
     if (sqlite3_step(find) == SQLITE_ROW) {
@@ -222,7 +228,8 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
       return Status::Ok();
     }
     sqlite3_stmt* ins = c.Prepare(
-        "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, updated_utc) "
+        "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, "
+        "updated_utc) "
         "VALUES (?, ?, ?, ?, ?, 0, ?, ?)");
     if (!ins) return SqlError(c.db, "prepare");
     const std::string now = NowUtc();
@@ -273,7 +280,8 @@ Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
     if (sqlite3_step(max) != SQLITE_ROW) return SqlError(c.db, "next version");
     version = sqlite3_column_int(max, 0) + 1;
     sqlite3_stmt* ins = c.Prepare(
-        "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, document) "
+        "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
+        "document) "
         "VALUES (?, ?, ?, ?, ?, ?, ?)");
     if (!ins) return SqlError(c.db, "prepare");
     BindText(ins, 1, r.serial);
@@ -303,7 +311,8 @@ Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
 
 Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
   std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st = reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE id = ?");
+  sqlite3_stmt* st =
+      reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE id = ?");
   if (!st) return SqlError(reader_.db, "prepare");
   BindText(st, 1, id);
   if (sqlite3_step(st) != SQLITE_ROW) return Status(StatusCode::kNotFound, "no session " + id);
@@ -312,7 +321,8 @@ Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
 
 Result<std::vector<SessionRecord>> SqliteStorage::ListSessions() {
   std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st = reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions ORDER BY created_utc, id");
+  sqlite3_stmt* st =
+      reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions ORDER BY created_utc, id");
   if (!st) return SqlError(reader_.db, "prepare");
   std::vector<SessionRecord> out;
   while (sqlite3_step(st) == SQLITE_ROW) out.push_back(ReadSession(st));
@@ -322,7 +332,8 @@ Result<std::vector<SessionRecord>> SqliteStorage::ListSessions() {
 Status SqliteStorage::ForEachPacket(const std::string& id,
                                     const std::function<Status(int64_t, const std::string&)>& visit) {
   std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st = reader_.Prepare("SELECT sequence, payload FROM packets WHERE session_id = ? ORDER BY sequence");
+  sqlite3_stmt* st =
+      reader_.Prepare("SELECT sequence, payload FROM packets WHERE session_id = ? ORDER BY sequence");
   if (!st) return SqlError(reader_.db, "prepare");
   BindText(st, 1, id);
   int rc;
@@ -334,18 +345,19 @@ Status SqliteStorage::ForEachPacket(const std::string& id,
 
 Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& serial, int version) {
   std::lock_guard<std::mutex> lock(reader_mutex_);
-  const char* sql = version > 0
-                        ? "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
-                          "FROM calibrations WHERE serial = ? AND version = ?"
-                        : "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
-                          "FROM calibrations WHERE serial = ? ORDER BY version DESC LIMIT 1";
+  const char* sql =
+      version > 0 ? "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
+                    "FROM calibrations WHERE serial = ? AND version = ?"
+                  : "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
+                    "FROM calibrations WHERE serial = ? ORDER BY version DESC LIMIT 1";
   sqlite3_stmt* st = reader_.Prepare(sql);
   if (!st) return SqlError(reader_.db, "prepare");
   BindText(st, 1, serial);
   if (version > 0) sqlite3_bind_int(st, 2, version);
   if (sqlite3_step(st) != SQLITE_ROW)
-    return Status(StatusCode::kNotFound, version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
-                                                     : "no calibration is stored for serial " + serial);
+    return Status(StatusCode::kNotFound,
+                  version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
+                              : "no calibration is stored for serial " + serial);
   return ReadCalibration(st, true);
 }
 

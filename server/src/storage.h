@@ -19,7 +19,7 @@ struct SessionRecord {
   std::string id;
   std::string session_key;
   std::string serial;
-  std::string header;        // serialized v1::SessionHeader
+  std::string header;  // serialized v1::SessionHeader
   std::string state = kStateOpen;
   int64_t last_sequence = 0;  // highest committed packet
   std::string created_utc;
@@ -42,15 +42,17 @@ class Storage {
   // Creates the session, or returns the one already stored under proposed.session_key (*created = false).
   virtual Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) = 0;
   // Stores one packet and advances the session's last_sequence in one transaction; returns after the commit.
-  virtual Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload) = 0;
+  virtual Status AppendPacket(const std::string& session_id, int64_t sequence,
+                              const std::string& payload) = 0;
   // Stores a new version of the serial's calibration and marks the session CALIBRATED, in one transaction;
   // the version is assigned here (1, 2, …) and returned.
   virtual Result<int> StoreCalibration(CalibrationRecord record) = 0;
   virtual Result<SessionRecord> GetSession(const std::string& session_id) = 0;
   virtual Result<std::vector<SessionRecord>> ListSessions() = 0;
   // Calls visit for every packet of the session in sequence order; stops at the first error it returns.
-  virtual Status ForEachPacket(const std::string& session_id,
-                               const std::function<Status(int64_t sequence, const std::string& payload)>& visit) = 0;
+  virtual Status ForEachPacket(
+      const std::string& session_id,
+      const std::function<Status(int64_t sequence, const std::string& payload)>& visit) = 0;
   // version 0 is the latest.
   virtual Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) = 0;
   virtual Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) = 0;

@@ -14,7 +14,8 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& header);
 v1::SessionHeader ToProto(const DeviceDescription& device);
 
 // Epoch → EpochMeasurement; `where` prefixes messages ("epochs[2]"). Camera ids are mapped to indices.
-Result<EpochMeasurement> FromProto(const v1::Epoch& epoch, const DeviceDescription& device, const std::string& where);
+Result<EpochMeasurement> FromProto(const v1::Epoch& epoch, const DeviceDescription& device,
+                                   const std::string& where);
 v1::Epoch ToProto(const EpochMeasurement& epoch, const DeviceDescription& device);
 
 // ImuBatch → consecutive samples; refuses a flat array whose length is not a multiple of 3.

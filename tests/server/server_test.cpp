@@ -1,0 +1,479 @@
+// astrocal-server end to end (issue 4): a real server process on 127.0.0.1 with free ports and a temporary
+// database, stations streamed over gRPC and REST, drops, kills and restarts, bad input, 8 units at once.
+#include <fcntl.h>
+#include <google/protobuf/util/json_util.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "astrocal/core/calibration.h"
+#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "simulated_file.h"
+#include "stream_packets.h"
+// clang-format off
+#include <httplib.h>
+// clang-format on
+
+namespace astrocal {
+namespace {
+
+namespace fs = std::filesystem;
+
+fs::path TempDir() {
+  static const fs::path dir = [] {
+    fs::path d = fs::temp_directory_path() / ("astrocal_server_test_" + std::to_string(::getpid()));
+    fs::create_directories(d);
+    return d;
+  }();
+  return dir;
+}
+
+// One astrocal-server process; stops itself (SIGTERM, then SIGKILL) when destroyed.
+class ServerProcess {
+ public:
+  explicit ServerProcess(const std::string& db, const std::string& config = "") {
+    int out[2];
+    if (pipe(out) != 0) return;
+    pid_ = fork();
+    if (pid_ == 0) {
+      dup2(out[1], 1);
+      const int devnull = open("/dev/null", O_WRONLY);
+      dup2(devnull, 2);
+      close(out[0]);
+      std::vector<std::string> args = {
+          ASTROCAL_SERVER, "--grpc-listen", "127.0.0.1:0", "--http-listen", "127.0.0.1:0", "--db", db,
+          "--log-level",   "warn"};
+      if (!config.empty()) args.insert(args.end(), {"--config", config});
+      std::vector<char*> argv;
+      for (auto& a : args) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      execv(argv[0], argv.data());
+      _exit(127);
+    }
+    close(out[1]);
+    // The first line names the ports: "astrocal-server: listening grpc=H:P http=H:P db=…".
+    std::string line;
+    pollfd p{out[0], POLLIN, 0};
+    char c;
+    while (line.find('\n') == std::string::npos && poll(&p, 1, 20000) > 0 && read(out[0], &c, 1) == 1)
+      line += c;
+    close(out[0]);
+    const size_t g = line.find("grpc="), h = line.find("http=");
+    if (g == std::string::npos || h == std::string::npos) return;
+    grpc_address_ = line.substr(g + 5, line.find(' ', g) - g - 5);
+    const std::string http = line.substr(h + 5, line.find(' ', h) - h - 5);
+    http_port_ = std::stoi(http.substr(http.rfind(':') + 1));
+  }
+  ~ServerProcess() { Stop(SIGTERM); }
+  ServerProcess(const ServerProcess&) = delete;
+  ServerProcess& operator=(const ServerProcess&) = delete;
+
+  bool ok() const { return !grpc_address_.empty(); }
+  const std::string& grpc_address() const { return grpc_address_; }
+  int http_port() const { return http_port_; }
+  std::unique_ptr<v1::CalibrationService::Stub> Stub() const {
+    return v1::CalibrationService::NewStub(
+        grpc::CreateChannel(grpc_address_, grpc::InsecureChannelCredentials()));
+  }
+  // SIGTERM drains and stops; SIGKILL is a crash.
+  void Stop(int signal) {
+    if (pid_ <= 0) return;
+    kill(pid_, signal);
+    for (int i = 0; i < 200; ++i) {
+      if (waitpid(pid_, nullptr, WNOHANG) == pid_) {
+        pid_ = -1;
+        return;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    kill(pid_, SIGKILL);
+    waitpid(pid_, nullptr, 0);
+    pid_ = -1;
+  }
+
+ private:
+  pid_t pid_ = -1;
+  std::string grpc_address_;
+  int http_port_ = 0;
+};
+
+struct Station {
+  session::SessionFile file;
+  std::vector<v1::IngestRequest> packets;
+  Vector3d offline_beta_rad;
+};
+
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
+                    int samples_per_packet = 2000) {
+  sim::SimulationOptions o;
+  o.scenario = scenario;
+  o.seed = seed;
+  o.serial = serial;
+  auto station = sim::Station::Create(o);
+  auto simulated = station->Simulate(cli::BuiltInSky());
+  Station s{cli::ToSessionFile(*simulated, o), {}, Vector3d::Zero()};
+  s.packets = cli::BuildPackets(s.file, samples_per_packet);
+  auto cal = IncrementalCalibration::Create(s.file.device);
+  EXPECT_TRUE(ReplaySession(s.file.epochs, s.file.imu, *cal).ok());
+  if (auto r = cal->Solve(); r.ok()) s.offline_beta_rad = r->estimate.beta_rad;
+  return s;
+}
+
+v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key) {
+  v1::OpenSessionRequest r;
+  *r.mutable_header() = adapter::ToProto(s.file.device);
+  r.set_session_key(key);
+  return r;
+}
+
+// Streams packets [from, to) on one Ingest stream; returns the stream's status and the last ack.
+grpc::Status Send(v1::CalibrationService::Stub& stub, const std::string& id,
+                  const std::vector<v1::IngestRequest>& packets, size_t from, size_t to, int64_t* acked) {
+  grpc::ClientContext ctx;
+  auto stream = stub.Ingest(&ctx);
+  v1::IngestResponse ack;
+  for (size_t i = from; i < to; ++i) {
+    v1::IngestRequest p = packets[i];
+    p.set_session_id(id);
+    if (!stream->Write(p) || !stream->Read(&ack)) break;
+    *acked = ack.acknowledged_sequence();
+  }
+  stream->WritesDone();
+  return stream->Finish();
+}
+
+grpc::Status SendOne(v1::CalibrationService::Stub& stub, v1::IngestRequest p, const std::string& id) {
+  p.set_session_id(id);
+  int64_t acked = 0;
+  return Send(stub, id, {p}, 0, 1, &acked);
+}
+
+Vector3d BetaRadOf(const std::string& document) {
+  const auto j = nlohmann::json::parse(document);
+  return Vector3d(j["beta_rad"][0], j["beta_rad"][1], j["beta_rad"][2]);
+}
+
+std::string OpenSession(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,
+                        v1::OpenSessionResponse* out = nullptr) {
+  grpc::ClientContext ctx;
+  v1::OpenSessionResponse r;
+  const grpc::Status st = stub.OpenSession(&ctx, req, &r);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  if (out) *out = r;
+  return r.session_id();
+}
+
+grpc::Status Finish(v1::CalibrationService::Stub& stub, const std::string& id, v1::Calibration* cal) {
+  grpc::ClientContext ctx;
+  v1::FinishSessionRequest req;
+  req.set_session_id(id);
+  return stub.FinishSession(&ctx, req, cal);
+}
+
+v1::Progress GetProgress(v1::CalibrationService::Stub& stub, const std::string& id) {
+  grpc::ClientContext ctx;
+  v1::GetSessionRequest req;
+  req.set_session_id(id);
+  v1::Progress p;
+  EXPECT_TRUE(stub.GetSession(&ctx, req, &p).ok());
+  return p;
+}
+
+TEST(Server, StreamedPaperSessionEqualsTheOfflineSolve) {
+  ServerProcess server((TempDir() / "grpc.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 1, "UNIT-GRPC");
+  auto stub = server.Stub();
+  v1::OpenSessionResponse opened;
+  const std::string id = OpenSession(*stub, OpenRequest(s, "grpc-1"), &opened);
+  EXPECT_TRUE(opened.created());
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, s.packets.size(), &acked).ok());
+  EXPECT_EQ(acked, static_cast<int64_t>(s.packets.size()));
+  const v1::Progress p = GetProgress(*stub, id);
+  EXPECT_EQ(p.samples(), s.file.sample_count());
+  EXPECT_EQ(p.epochs(), 73);
+  EXPECT_TRUE(p.condition().holds());
+  EXPECT_EQ(p.condition().bundles_size(), 3);
+  ASSERT_EQ(p.estimate().beta_deg_size(), 3);  // the live estimate
+  v1::Calibration cal;
+  const grpc::Status st = Finish(*stub, id, &cal);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(cal.version(), 1);
+  EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  // Fetched by serial, and a second session of the same unit is version 2.
+  grpc::ClientContext gctx;
+  v1::GetCalibrationRequest get;
+  get.set_serial("UNIT-GRPC");
+  v1::Calibration fetched;
+  ASSERT_TRUE(stub->GetCalibration(&gctx, get, &fetched).ok());
+  EXPECT_EQ(fetched.calibration_json(), cal.calibration_json());
+  const std::string id2 = OpenSession(*stub, OpenRequest(s, "grpc-2"));
+  ASSERT_TRUE(Send(*stub, id2, s.packets, 0, s.packets.size(), &acked).ok());
+  v1::Calibration cal2;
+  ASSERT_TRUE(Finish(*stub, id2, &cal2).ok());
+  EXPECT_EQ(cal2.version(), 2);
+  // The document holds SPEC §11's artefacts.
+  const auto doc = nlohmann::json::parse(cal.calibration_json());
+  EXPECT_EQ(doc["artefacts"]["epochs"].size(), 73u);
+  EXPECT_EQ(doc["artefacts"]["increments"].size(), 72u);
+  EXPECT_TRUE(doc["artefacts"]["epochs"][0].contains("P_mfa_rad2"));
+  EXPECT_TRUE(doc["artefacts"]["increments"][0].contains("E_imu_rad2"));
+}
+
+TEST(Server, RestGivesTheSameCalibrationWithTheKeysOfSolveJson) {
+  ServerProcess server((TempDir() / "rest.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 2, "UNIT-REST", 20000);
+  httplib::Client http("127.0.0.1", server.http_port());
+  http.set_read_timeout(30, 0);
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  std::string body;
+  ASSERT_TRUE(google::protobuf::util::MessageToJsonString(OpenRequest(s, "rest-1"), &body, options).ok());
+  auto res = http.Post("/v1/sessions", body, "application/json");
+  ASSERT_TRUE(res);
+  ASSERT_EQ(res->status, 200) << res->body;
+  const std::string id = nlohmann::json::parse(res->body)["session_id"];
+  for (const v1::IngestRequest& p : s.packets) {
+    body.clear();
+    ASSERT_TRUE(google::protobuf::util::MessageToJsonString(p, &body, options).ok());
+    res = http.Post("/v1/sessions/" + id + ":ingest", body, "application/json");
+    ASSERT_TRUE(res);
+    ASSERT_EQ(res->status, 200) << res->body;
+    EXPECT_EQ(nlohmann::json::parse(res->body)["acknowledged_sequence"].get<std::string>(),
+              std::to_string(p.sequence()));
+  }
+  res = http.Post("/v1/sessions/" + id + ":finish", "", "application/json");
+  ASSERT_TRUE(res);
+  ASSERT_EQ(res->status, 200) << res->body;
+  EXPECT_LT((BetaRadOf(res->body) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  const auto doc = nlohmann::json::parse(http.Get("/v1/calibrations/UNIT-REST")->body);
+  for (const char* key : {"serial", "version", "created_utc", "estimator", "beta_deg", "sigma_beta_arcsec",
+                          "P_beta_rad2", "P_clb_rad2", "condition", "increments", "summary"})
+    EXPECT_TRUE(doc.contains(key)) << key;
+  EXPECT_EQ(doc["P_beta_rad2"].size(), 3u);
+  EXPECT_TRUE(doc["condition"]["holds"].get<bool>());
+  EXPECT_EQ(http.Get("/v1/calibrations/UNIT-REST/versions/1")->body,
+            http.Get("/v1/calibrations/UNIT-REST")->body);
+  EXPECT_EQ(http.Get("/v1/calibrations/UNIT-REST/versions/7")->status, 404);
+  EXPECT_EQ(http.Get("/v1/calibrations/NOBODY")->status, 404);
+  const auto session = nlohmann::json::parse(http.Get("/v1/sessions/" + id)->body);
+  EXPECT_EQ(session["state"], "CALIBRATED");
+  EXPECT_EQ(http.Get("/v1/sessions/s-unknown")->status, 404);
+  EXPECT_EQ(http.Get("/healthz")->status, 200);
+  const std::string metrics = http.Get("/metrics")->body;
+  EXPECT_NE(metrics.find("astrocal_samples_ingested_total " + std::to_string(s.file.sample_count())),
+            std::string::npos);
+  EXPECT_NE(metrics.find("astrocal_ack_latency_seconds_count"), std::string::npos);
+  // Bad JSON is a 400 that says what is wrong.
+  res = http.Post("/v1/sessions", "{\"header\": 5}", "application/json");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 400);
+  EXPECT_NE(res->body.find("INVALID_ARGUMENT"), std::string::npos);
+}
+
+TEST(Server, ADroppedStreamResumesFromTheLastAck) {
+  ServerProcess server((TempDir() / "resume.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 3, "UNIT-RESUME");
+  auto stub = server.Stub();
+  const v1::OpenSessionRequest open = OpenRequest(s, "resume-1");
+  const std::string id = OpenSession(*stub, open);
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, 100, &acked).ok());
+  ASSERT_EQ(acked, 100);
+  // The station reconnects: same key, same session, resume after 100; repeats of 99 and 100 change nothing.
+  v1::OpenSessionResponse again;
+  EXPECT_EQ(OpenSession(*stub, open, &again), id);
+  EXPECT_FALSE(again.created());
+  EXPECT_EQ(again.last_acknowledged_sequence(), 100);
+  const v1::Progress before = GetProgress(*stub, id);
+  ASSERT_TRUE(Send(*stub, id, s.packets, 98, 100, &acked).ok());
+  EXPECT_EQ(acked, 100);
+  EXPECT_EQ(GetProgress(*stub, id).samples(), before.samples());
+  ASSERT_TRUE(Send(*stub, id, s.packets, 100, s.packets.size(), &acked).ok());
+  v1::Calibration cal;
+  ASSERT_TRUE(Finish(*stub, id, &cal).ok());
+  EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  // A retried finish answers with the same calibration.
+  v1::Calibration retried;
+  ASSERT_TRUE(Finish(*stub, id, &retried).ok());
+  EXPECT_EQ(retried.version(), cal.version());
+}
+
+TEST(Server, AKilledServerRestartsWithoutLosingAcknowledgedData) {
+  const std::string db = (TempDir() / "kill.db").string();
+  const Station s = MakeStation(sim::Scenario::kPaper, 4, "UNIT-KILL");
+  std::string id;
+  int64_t acked = 0, samples_acked = 0;
+  {
+    ServerProcess server(db);
+    ASSERT_TRUE(server.ok());
+    auto stub = server.Stub();
+    id = OpenSession(*stub, OpenRequest(s, "kill-1"));
+    ASSERT_TRUE(Send(*stub, id, s.packets, 0, 120, &acked).ok());
+    samples_acked = GetProgress(*stub, id).samples();
+    server.Stop(SIGKILL);  // no chance to flush anything
+  }
+  ServerProcess server(db);
+  ASSERT_TRUE(server.ok());
+  auto stub = server.Stub();
+  v1::OpenSessionResponse reopened;
+  EXPECT_EQ(OpenSession(*stub, OpenRequest(s, "kill-1"), &reopened), id);
+  EXPECT_EQ(reopened.last_acknowledged_sequence(), acked);
+  EXPECT_EQ(GetProgress(*stub, id).samples(), samples_acked);
+  ASSERT_TRUE(Send(*stub, id, s.packets, static_cast<size_t>(acked), s.packets.size(), &acked).ok());
+  v1::Calibration cal;
+  ASSERT_TRUE(Finish(*stub, id, &cal).ok());
+  EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+TEST(Server, SingleAxisSessionIsRefusedAndNothingIsStored) {
+  ServerProcess server((TempDir() / "single.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kSingleAxis, 5, "UNIT-SINGLE");
+  auto stub = server.Stub();
+  const std::string id = OpenSession(*stub, OpenRequest(s, "single-1"));
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, s.packets.size(), &acked).ok());
+  EXPECT_FALSE(GetProgress(*stub, id).condition().holds());
+  EXPECT_NE(GetProgress(*stub, id).condition().advice().find("missing axis"), std::string::npos);
+  v1::Calibration cal;
+  const grpc::Status st = Finish(*stub, id, &cal);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(st.error_message().find("missing axis"), std::string::npos) << st.error_message();
+  grpc::ClientContext ctx;
+  v1::ListCalibrationsRequest list;
+  list.set_serial("UNIT-SINGLE");
+  v1::ListCalibrationsResponse none;
+  ASSERT_TRUE(stub->ListCalibrations(&ctx, list, &none).ok());
+  EXPECT_EQ(none.calibrations_size(), 0);
+  EXPECT_EQ(GetProgress(*stub, id).state(), "OPEN");  // more data may still come
+}
+
+TEST(Server, BadInputGetsItsStatusAndLeavesStorageAsItWas) {
+  const std::string config = (TempDir() / "small.json").string();
+  std::ofstream(config) << R"({"limits": {"max_message_bytes": 1000000, "max_samples_per_packet": 5000}})";
+  ServerProcess server((TempDir() / "bad.db").string(), config);
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 6, "UNIT-BAD");
+  auto stub = server.Stub();
+  const std::string id = OpenSession(*stub, OpenRequest(s, "bad-1"));
+  // Up to the packet before the second epoch's.
+  size_t j = 1;
+  while (s.packets[j].epochs_size() == 0) ++j;
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, j, &acked).ok());
+  const v1::Progress before = GetProgress(*stub, id);
+  const v1::IngestRequest good = s.packets[j];
+  ASSERT_GT(good.imu().rho_rad_size(), 30);
+  struct Case {
+    const char* what;
+    std::function<void(v1::IngestRequest&)> spoil;
+    grpc::StatusCode code;
+    const char* fragment;
+  };
+  const std::vector<Case> cases = {
+      {"NaN sample", [](v1::IngestRequest& p) { p.mutable_imu()->set_rho_rad(7, std::nan("")); },
+       grpc::StatusCode::INVALID_ARGUMENT, "not finite"},
+      {"non-unit b", [](v1::IngestRequest& p) { p.mutable_epochs(0)->mutable_stars(2)->set_b(2, 0.5); },
+       grpc::StatusCode::INVALID_ARGUMENT, "star 2: \"b\" is not a unit vector"},
+      {"unknown camera", [](v1::IngestRequest& p) { p.mutable_epochs(0)->mutable_stars(1)->set_camera(9); },
+       grpc::StatusCode::INVALID_ARGUMENT, "stars[1].camera: 9 is not a camera"},
+      {"epoch time back", [](v1::IngestRequest& p) { p.mutable_epochs(0)->set_t_s(0.1); },
+       grpc::StatusCode::INVALID_ARGUMENT, "epochs[0]"},
+      {"indices back", [&](v1::IngestRequest& p) { p.mutable_imu()->set_first_k(p.imu().first_k() - 5); },
+       grpc::StatusCode::INVALID_ARGUMENT, "go back"},
+      {"gap in interval", [&](v1::IngestRequest& p) { p.mutable_imu()->set_first_k(p.imu().first_k() + 10); },
+       grpc::StatusCode::INVALID_ARGUMENT, "missing inside an epoch interval"},
+      {"sequence gap", [](v1::IngestRequest& p) { p.set_sequence(p.sequence() + 1); },
+       grpc::StatusCode::FAILED_PRECONDITION, "next"},
+      {"too many samples",
+       [](v1::IngestRequest& p) {
+         for (int i = 0; i < 3 * 5001; ++i) p.mutable_imu()->add_rho_rad(0.0);
+       },
+       grpc::StatusCode::RESOURCE_EXHAUSTED, "limit"},
+      {"oversize message",
+       [](v1::IngestRequest& p) {
+         for (int i = 0; i < 3 * 60000; ++i) p.mutable_imu()->add_rho_rad(0.0);
+       },
+       grpc::StatusCode::RESOURCE_EXHAUSTED, ""},
+  };
+  for (const Case& c : cases) {
+    v1::IngestRequest bad = good;
+    c.spoil(bad);
+    const grpc::Status st = SendOne(*stub, bad, id);
+    EXPECT_EQ(st.error_code(), c.code) << c.what << ": " << st.error_message();
+    EXPECT_NE(st.error_message().find(c.fragment), std::string::npos) << c.what << ": " << st.error_message();
+    const v1::Progress now = GetProgress(*stub, id);
+    EXPECT_EQ(now.last_acknowledged_sequence(), before.last_acknowledged_sequence()) << c.what;
+    EXPECT_EQ(now.samples(), before.samples()) << c.what;
+    EXPECT_EQ(now.epochs(), before.epochs()) << c.what;
+  }
+  // An unknown session.
+  EXPECT_EQ(SendOne(*stub, good, "s-nobody").error_code(), grpc::StatusCode::NOT_FOUND);
+  // The good packet still goes in, and the session calibrates as if nothing had happened.
+  ASSERT_TRUE(Send(*stub, id, s.packets, j, s.packets.size(), &acked).ok());
+  v1::Calibration cal;
+  ASSERT_TRUE(Finish(*stub, id, &cal).ok());
+  EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  // A finished session takes no more data; a key reused with another header is refused.
+  v1::IngestRequest more = s.packets.back();
+  more.set_sequence(static_cast<int64_t>(s.packets.size()) + 1);
+  EXPECT_EQ(SendOne(*stub, more, id).error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  v1::OpenSessionRequest other = OpenRequest(s, "bad-1");
+  other.mutable_header()->set_serial("UNIT-OTHER");
+  grpc::ClientContext ctx;
+  v1::OpenSessionResponse r;
+  EXPECT_EQ(stub->OpenSession(&ctx, other, &r).error_code(), grpc::StatusCode::ALREADY_EXISTS);
+  // A header that makes no sense.
+  v1::OpenSessionRequest absurd = OpenRequest(s, "bad-2");
+  absurd.mutable_header()->mutable_imu()->set_period_s(-1);
+  grpc::ClientContext ctx2;
+  const grpc::Status st = stub->OpenSession(&ctx2, absurd, &r);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("imu.period_s"), std::string::npos);
+}
+
+TEST(Server, EightUnitsAtOnce) {
+  ServerProcess server((TempDir() / "eight.db").string());
+  ASSERT_TRUE(server.ok());
+  std::vector<Station> stations;
+  for (int u = 0; u < 8; ++u)
+    stations.push_back(
+        MakeStation(sim::Scenario::kPaper, 100 + static_cast<uint64_t>(u), "UNIT-" + std::to_string(u)));
+  std::vector<Vector3d> stored(8, Vector3d::Constant(1e9));
+  std::vector<std::thread> threads;
+  for (int u = 0; u < 8; ++u) {
+    threads.emplace_back([&, u] {
+      auto stub = server.Stub();
+      const Station& s = stations[static_cast<size_t>(u)];
+      const std::string id = OpenSession(*stub, OpenRequest(s, "eight-" + std::to_string(u)));
+      int64_t acked = 0;
+      if (!Send(*stub, id, s.packets, 0, s.packets.size(), &acked).ok()) return;
+      v1::Calibration cal;
+      if (Finish(*stub, id, &cal).ok()) stored[static_cast<size_t>(u)] = BetaRadOf(cal.calibration_json());
+    });
+  }
+  for (auto& t : threads) t.join();
+  for (int u = 0; u < 8; ++u)
+    EXPECT_LT((stored[static_cast<size_t>(u)] - stations[static_cast<size_t>(u)].offline_beta_rad)
+                  .cwiseAbs()
+                  .maxCoeff(),
+              1e-12)
+        << "unit " << u;
+}
+
+}  // namespace
+}  // namespace astrocal
