@@ -11,6 +11,9 @@ FROM debian:12 AS runtime
 COPY deploy/install-deps.sh /usr/local/share/astrocal/install-deps.sh
 RUN /usr/local/share/astrocal/install-deps.sh --runtime-only && rm -rf /var/lib/apt/lists/*
 COPY --from=build /src/build/release/client/astrocal /usr/local/bin/astrocal
-WORKDIR /data
-ENTRYPOINT ["astrocal"]
-CMD ["--help"]
+COPY --from=build /src/build/release/server/astrocal-server /usr/local/bin/astrocal-server
+COPY deploy/astrocal-server.json /etc/astrocal-server.json
+VOLUME /var/lib/astrocal
+EXPOSE 50051 8080
+ENTRYPOINT ["astrocal-server", "--config", "/etc/astrocal-server.json", "--db", "/var/lib/astrocal/astrocal.db", \
+            "--grpc-listen", "0.0.0.0:50051", "--http-listen", "0.0.0.0:8080"]

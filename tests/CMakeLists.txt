@@ -25,5 +25,6 @@ astrocal_add_test(NAME sim_test LABELS sim
 astrocal_add_test(NAME server_test LABELS server
   SOURCES server/server_test.cpp
   LIBS astrocal_cli_lib astrocal::proto_adapter PkgConfig::HTTPLIB gRPC::grpc++)
-target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>")
-add_dependencies(server_test astrocal-server)
+target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
+                                               ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
+add_dependencies(server_test astrocal-server astrocal)

@@ -3,6 +3,9 @@
 #include <fmt/format.h>
 #include <grpcpp/grpcpp.h>
 
+#include <unistd.h>
+
+#include <algorithm>
 #include <chrono>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -37,11 +40,12 @@ int ExitFor(const grpc::Status& s) {
   }
 }
 
-std::shared_ptr<grpc::Channel> Connect(const std::string& server, std::string* error) {
+std::shared_ptr<grpc::Channel> Connect(const std::string& server, double timeout_s, std::string* error) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(64 << 20);
   auto channel = grpc::CreateCustomChannel(server, grpc::InsecureChannelCredentials(), args);
-  if (!channel->WaitForConnected(std::chrono::system_clock::now() + std::chrono::seconds(5))) {
+  if (!channel->WaitForConnected(std::chrono::system_clock::now() +
+                                 std::chrono::milliseconds(static_cast<int64_t>(timeout_s * 1000)))) {
     *error = "cannot reach the server at " + server + " (is astrocal-server running there?)";
     return nullptr;
   }
@@ -67,6 +71,7 @@ struct StreamArgs {
   bool json = false;
   int samples_per_packet = 2000;
   int retries = 5;
+  double connect_timeout_s = 5.0;
 };
 
 int RunStream(const StreamArgs& args) {
@@ -84,7 +89,7 @@ int RunStream(const StreamArgs& args) {
   std::string session_id;
   for (int attempt = 0;; ++attempt) {
     std::string error;
-    auto channel = Connect(args.server, &error);
+    auto channel = Connect(args.server, args.connect_timeout_s, &error);
     if (!channel) {
       if (attempt >= args.retries) {
         std::cerr << "astrocal stream: " << error << "\n";
@@ -108,12 +113,26 @@ int RunStream(const StreamArgs& args) {
       grpc::ClientContext ictx;
       auto stream = stub->Ingest(&ictx);
       v1::IngestResponse ack;
+      const bool tty = ::isatty(2) != 0;
+      const size_t step = std::max<size_t>(1, packets.size() / 10);
       for (size_t i = static_cast<size_t>(acked); i < packets.size(); ++i) {
         v1::IngestRequest p = packets[i];
         p.set_session_id(session_id);
         if (!stream->Write(p) || !stream->Read(&ack)) break;
         acked = ack.acknowledged_sequence();
+        if (!args.json && (tty || (i + 1) % step == 0 || i + 1 == packets.size())) {
+          const v1::Progress& pr = ack.progress();
+          std::string beta;
+          if (pr.estimate().beta_deg_size() == 3)
+            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})°", pr.estimate().beta_deg(0), pr.estimate().beta_deg(1),
+                               pr.estimate().beta_deg(2));
+          std::cerr << fmt::format("{}packet {}/{}: {} epochs, {} samples, {} increments, condition {}{}{}",
+                                   tty ? "\r" : "", acked, packets.size(), pr.epochs(), pr.samples(),
+                                   pr.increments_used(), pr.condition().holds() ? "holds" : "not yet", beta,
+                                   tty ? "   " : "\n");
+        }
       }
+      if (tty && !args.json) std::cerr << "\n";
       stream->WritesDone();
       st = stream->Finish();
       if (!st.ok() || acked < static_cast<int64_t>(packets.size())) {
@@ -147,11 +166,12 @@ struct GetArgs {
   std::string serial, server = "127.0.0.1:50051";
   int version = 0;
   bool json = false;
+  double connect_timeout_s = 5.0;
 };
 
 int RunGet(const GetArgs& args) {
   std::string error;
-  auto channel = Connect(args.server, &error);
+  auto channel = Connect(args.server, args.connect_timeout_s, &error);
   if (!channel) {
     std::cerr << "astrocal get: " << error << "\n";
     return kExitServerUnreachable;
@@ -185,6 +205,7 @@ void AddStreamCommand(CLI::App& app, int& exit_code) {
       ->capture_default_str()
       ->check(CLI::Range(1, 1000000));
   cmd->add_option("--retries", args->retries, "reconnections before giving up")->capture_default_str();
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunStream(*args); });
 }
 
@@ -195,6 +216,7 @@ void AddGetCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
   cmd->add_option("--version", args->version, "version (default: the latest)");
   cmd->add_flag("--json", args->json, "print the calibration as JSON");
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunGet(*args); });
 }
 

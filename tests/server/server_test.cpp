@@ -446,6 +446,40 @@ TEST(Server, BadInputGetsItsStatusAndLeavesStorageAsItWas) {
   EXPECT_NE(st.error_message().find("imu.period_s"), std::string::npos);
 }
 
+int RunCli(const std::string& args, std::string* out) {
+  const std::string path = (TempDir() / "cli.out").string();
+  const int status = std::system((std::string(ASTROCAL_CLI) + " " + args + " >" + path + " 2>&1 </dev/null").c_str());
+  std::ifstream in(path);
+  *out = std::string(std::istreambuf_iterator<char>(in), {});
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
+  ServerProcess server((TempDir() / "cli.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 9, "UNIT-CLI");
+  const std::string file = (TempDir() / "cli.jsonl.gz").string();
+  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  std::string out;
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
+  const auto doc = nlohmann::json::parse(out);
+  EXPECT_LT((BetaRadOf(out) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  EXPECT_EQ(doc["version"], 1);
+  // Streaming the same file again is the same session (same key): it answers with the stored calibration.
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
+  EXPECT_EQ(nlohmann::json::parse(out)["version"], 1);
+  ASSERT_EQ(RunCli("get UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
+  const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
+  const std::string single_file = (TempDir() / "single.jsonl").string();
+  ASSERT_TRUE(session::WriteSessionFile(single.file, single_file).ok());
+  EXPECT_EQ(RunCli("stream " + single_file + " --server " + server.grpc_address(), &out), 2);
+  EXPECT_NE(out.find("missing axis"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("get UNIT-CLI --server 127.0.0.1:1 --connect-timeout-s 0.5", &out), 4);
+  EXPECT_EQ(RunCli("stream " + file + " --server 127.0.0.1:1 --retries 0 --connect-timeout-s 0.5", &out), 4);
+}
+
 TEST(Server, EightUnitsAtOnce) {
   ServerProcess server((TempDir() / "eight.db").string());
   ASSERT_TRUE(server.ok());
