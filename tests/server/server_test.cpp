@@ -446,9 +446,59 @@ TEST(Server, BadInputGetsItsStatusAndLeavesStorageAsItWas) {
   EXPECT_NE(st.error_message().find("imu.period_s"), std::string::npos);
 }
 
+TEST(Server, WatchersSeeTheProgressLiveUntilTheSessionEnds) {
+  ServerProcess server((TempDir() / "watch.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 8, "UNIT-WATCH");
+  auto stub = server.Stub();
+  const std::string id = OpenSession(*stub, OpenRequest(s, "watch-1"));
+  struct Seen {
+    int events = 0;
+    bool saw_not_holding = false, saw_holding = false;
+    std::string last_state;
+  };
+  std::vector<Seen> seen(2);
+  std::vector<std::thread> watchers;
+  for (int w = 0; w < 2; ++w) {
+    watchers.emplace_back([&, w] {
+      auto wstub = server.Stub();
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+      v1::WatchSessionRequest req;
+      req.set_session_id(id);
+      auto reader = wstub->WatchSession(&ctx, req);
+      v1::Progress p;
+      while (reader->Read(&p)) {
+        Seen& me = seen[static_cast<size_t>(w)];
+        ++me.events;
+        (p.condition().holds() ? me.saw_holding : me.saw_not_holding) = true;
+        me.last_state = p.state();
+      }
+      reader->Finish();
+    });
+  }
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  int64_t acked = 0;
+  // Slowly enough that the watchers see the condition change.
+  for (size_t i = 0; i < s.packets.size(); i += 16) {
+    ASSERT_TRUE(Send(*stub, id, s.packets, i, std::min(s.packets.size(), i + 16), &acked).ok());
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  v1::Calibration cal;
+  ASSERT_TRUE(Finish(*stub, id, &cal).ok());
+  for (auto& t : watchers) t.join();
+  for (const Seen& me : seen) {
+    EXPECT_GE(me.events, 3);
+    EXPECT_TRUE(me.saw_not_holding);
+    EXPECT_TRUE(me.saw_holding);
+    EXPECT_EQ(me.last_state, "CALIBRATED");  // the watch ends with the session
+  }
+}
+
 int RunCli(const std::string& args, std::string* out) {
   const std::string path = (TempDir() / "cli.out").string();
-  const int status = std::system((std::string(ASTROCAL_CLI) + " " + args + " >" + path + " 2>&1 </dev/null").c_str());
+  const int status =
+      std::system((std::string(ASTROCAL_CLI) + " " + args + " >" + path + " 2>&1 </dev/null").c_str());
   std::ifstream in(path);
   *out = std::string(std::istreambuf_iterator<char>(in), {});
   return WIFEXITED(status) ? WEXITSTATUS(status) : -1;

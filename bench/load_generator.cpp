@@ -1,0 +1,102 @@
+// Load generator for astrocal-server: N stations stream simulated `paper` sessions at once over gRPC, as fast
+// as the server acknowledges, and finish them. Prints packets/s, samples/s and the round-trip time of a
+// packet's acknowledgement (client side) as percentiles. Bounded: N sessions, then it stops.
+// Usage: astrocal_load --server HOST:PORT [--stations 8] [--samples-per-packet 2000]
+#include <grpcpp/grpcpp.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <mutex>
+#include <thread>
+
+#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "simulated_file.h"
+#include "stream_packets.h"
+
+int main(int argc, char** argv) {
+  CLI::App app{"astrocal_load — a bounded load of simulated stations for astrocal-server"};
+  std::string server = "127.0.0.1:50051";
+  int stations = 8, samples_per_packet = 2000;
+  app.add_option("--server", server)->capture_default_str();
+  app.add_option("--stations", stations)->capture_default_str()->check(CLI::Range(1, 256));
+  app.add_option("--samples-per-packet", samples_per_packet)
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  CLI11_PARSE(app, argc, argv);
+
+  using namespace astrocal;
+  std::vector<std::vector<v1::IngestRequest>> packets(static_cast<size_t>(stations));
+  std::vector<v1::OpenSessionRequest> opens(static_cast<size_t>(stations));
+  const auto run_id = std::chrono::steady_clock::now().time_since_epoch().count();
+  for (int u = 0; u < stations; ++u) {
+    sim::SimulationOptions o;
+    o.seed = 1000 + static_cast<uint64_t>(u);
+    o.serial = "LOAD-" + std::to_string(u);
+    auto station = sim::Station::Create(o);
+    auto s = station->Simulate(cli::BuiltInSky());
+    const session::SessionFile f = cli::ToSessionFile(*s, o);
+    packets[static_cast<size_t>(u)] = cli::BuildPackets(f, samples_per_packet);
+    *opens[static_cast<size_t>(u)].mutable_header() = adapter::ToProto(f.device);
+    opens[static_cast<size_t>(u)].set_session_key("load-" + std::to_string(run_id) + "-" + std::to_string(u));
+  }
+  std::mutex mutex;
+  std::vector<double> latencies;
+  int64_t total_packets = 0, total_samples = 0, failures = 0;
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<std::thread> threads;
+  for (int u = 0; u < stations; ++u) {
+    threads.emplace_back([&, u] {
+      auto stub =
+          v1::CalibrationService::NewStub(grpc::CreateChannel(server, grpc::InsecureChannelCredentials()));
+      grpc::ClientContext octx;
+      v1::OpenSessionResponse opened;
+      if (!stub->OpenSession(&octx, opens[static_cast<size_t>(u)], &opened).ok()) {
+        std::lock_guard<std::mutex> lock(mutex);
+        ++failures;
+        return;
+      }
+      std::vector<double> mine;
+      int64_t samples = 0;
+      grpc::ClientContext ictx;
+      auto stream = stub->Ingest(&ictx);
+      v1::IngestResponse ack;
+      for (v1::IngestRequest p : packets[static_cast<size_t>(u)]) {
+        p.set_session_id(opened.session_id());
+        const auto t0 = std::chrono::steady_clock::now();
+        if (!stream->Write(p) || !stream->Read(&ack)) break;
+        mine.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+        samples += p.imu().rho_rad_size() / 3;
+      }
+      stream->WritesDone();
+      const bool ok = stream->Finish().ok();
+      grpc::ClientContext fctx;
+      v1::FinishSessionRequest fin;
+      fin.set_session_id(opened.session_id());
+      v1::Calibration cal;
+      const bool finished = stub->FinishSession(&fctx, fin, &cal).ok();
+      std::lock_guard<std::mutex> lock(mutex);
+      latencies.insert(latencies.end(), mine.begin(), mine.end());
+      total_packets += static_cast<int64_t>(mine.size());
+      total_samples += samples;
+      if (!ok || !finished) ++failures;
+    });
+  }
+  for (auto& t : threads) t.join();
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::sort(latencies.begin(), latencies.end());
+  const auto pct = [&](double q) {
+    return latencies.empty()
+               ? 0.0
+               : 1e3 * latencies[std::min(latencies.size() - 1, static_cast<size_t>(q * latencies.size()))];
+  };
+  std::printf(
+      "%d stations, %lld packets of %d samples, %lld samples in %.2f s: %.0f packets/s, %.2f M samples/s\n",
+      stations, static_cast<long long>(total_packets), samples_per_packet,
+      static_cast<long long>(total_samples), seconds, total_packets / seconds, total_samples / seconds / 1e6);
+  std::printf("ack round trip: p50 %.2f ms, p90 %.2f ms, p99 %.2f ms, max %.2f ms; %lld failed session(s)\n",
+              pct(0.5), pct(0.9), pct(0.99), pct(1.0), static_cast<long long>(failures));
+  return failures == 0 ? 0 : 1;
+}
