@@ -6,6 +6,7 @@
 #include "server_commands.h"
 #include "simulate_command.h"
 #include "solve_command.h"
+#include "watch_command.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
@@ -17,6 +18,8 @@ int main(int argc, char** argv) {
   astrocal::cli::AddMonteCarloCommand(app, exit_code);
   astrocal::cli::AddStreamCommand(app, exit_code);
   astrocal::cli::AddGetCommand(app, exit_code);
+  astrocal::cli::AddWatchCommand(app, exit_code);
+  astrocal::cli::AddListCommand(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

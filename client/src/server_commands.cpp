@@ -2,7 +2,6 @@
 
 #include <fmt/format.h>
 #include <grpcpp/grpcpp.h>
-
 #include <unistd.h>
 
 #include <algorithm>
@@ -15,42 +14,12 @@
 #include "astrocal/session/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
+#include "grpc_client.h"
 #include "stream_packets.h"
 
 namespace astrocal::cli {
 
 namespace {
-
-int ExitFor(const grpc::Status& s) {
-  switch (s.error_code()) {
-    case grpc::StatusCode::OK:
-      return kExitOk;
-    case grpc::StatusCode::FAILED_PRECONDITION:
-      return kExitConditionFailed;
-    case grpc::StatusCode::INVALID_ARGUMENT:
-    case grpc::StatusCode::NOT_FOUND:
-    case grpc::StatusCode::ALREADY_EXISTS:
-    case grpc::StatusCode::RESOURCE_EXHAUSTED:
-      return kExitBadInput;
-    case grpc::StatusCode::UNAVAILABLE:
-    case grpc::StatusCode::DEADLINE_EXCEEDED:
-      return kExitServerUnreachable;
-    default:
-      return kExitFailure;
-  }
-}
-
-std::shared_ptr<grpc::Channel> Connect(const std::string& server, double timeout_s, std::string* error) {
-  grpc::ChannelArguments args;
-  args.SetMaxReceiveMessageSize(64 << 20);
-  auto channel = grpc::CreateCustomChannel(server, grpc::InsecureChannelCredentials(), args);
-  if (!channel->WaitForConnected(std::chrono::system_clock::now() +
-                                 std::chrono::milliseconds(static_cast<int64_t>(timeout_s * 1000)))) {
-    *error = "cannot reach the server at " + server + " (is astrocal-server running there?)";
-    return nullptr;
-  }
-  return channel;
-}
 
 void PrintCalibration(const v1::Calibration& c, bool json) {
   if (json) {
@@ -72,6 +41,7 @@ struct StreamArgs {
   int samples_per_packet = 2000;
   int retries = 5;
   double connect_timeout_s = 5.0;
+  double rate = 0.0;  // 0: as fast as the server acknowledges
 };
 
 int RunStream(const StreamArgs& args) {
@@ -115,17 +85,25 @@ int RunStream(const StreamArgs& args) {
       v1::IngestResponse ack;
       const bool tty = ::isatty(2) != 0;
       const size_t step = std::max<size_t>(1, packets.size() / 10);
+      const auto wall_start = std::chrono::steady_clock::now();
+      const double t_first = PacketTime(file->device, packets[static_cast<size_t>(acked)]);
       for (size_t i = static_cast<size_t>(acked); i < packets.size(); ++i) {
         v1::IngestRequest p = packets[i];
         p.set_session_id(session_id);
+        if (args.rate >
+            0.0) {  // R× real time: a packet leaves when the session's clock reaches its last datum
+          const double due_s = (PacketTime(file->device, p) - t_first) / args.rate;
+          std::this_thread::sleep_until(wall_start +
+                                        std::chrono::microseconds(static_cast<int64_t>(due_s * 1e6)));
+        }
         if (!stream->Write(p) || !stream->Read(&ack)) break;
         acked = ack.acknowledged_sequence();
         if (!args.json && (tty || (i + 1) % step == 0 || i + 1 == packets.size())) {
           const v1::Progress& pr = ack.progress();
           std::string beta;
           if (pr.estimate().beta_deg_size() == 3)
-            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})°", pr.estimate().beta_deg(0), pr.estimate().beta_deg(1),
-                               pr.estimate().beta_deg(2));
+            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})°", pr.estimate().beta_deg(0),
+                               pr.estimate().beta_deg(1), pr.estimate().beta_deg(2));
           std::cerr << fmt::format("{}packet {}/{}: {} epochs, {} samples, {} increments, condition {}{}{}",
                                    tty ? "\r" : "", acked, packets.size(), pr.epochs(), pr.samples(),
                                    pr.increments_used(), pr.condition().holds() ? "holds" : "not yet", beta,
@@ -205,7 +183,10 @@ void AddStreamCommand(CLI::App& app, int& exit_code) {
       ->capture_default_str()
       ->check(CLI::Range(1, 1000000));
   cmd->add_option("--retries", args->retries, "reconnections before giving up")->capture_default_str();
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")->capture_default_str();
+  cmd->add_option("--rate", args->rate, "stream at R× real time (default: as fast as possible)")
+      ->check(CLI::Range(0.0, 1e6));
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
+      ->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunStream(*args); });
 }
 
@@ -216,7 +197,8 @@ void AddGetCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
   cmd->add_option("--version", args->version, "version (default: the latest)");
   cmd->add_flag("--json", args->json, "print the calibration as JSON");
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")->capture_default_str();
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
+      ->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunGet(*args); });
 }
 

@@ -42,6 +42,12 @@ std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int s
   return out;
 }
 
+double PacketTime(const DeviceDescription& device, const v1::IngestRequest& p) {
+  if (p.imu().rho_rad_size() >= 3)
+    return device.imu.SampleTime(p.imu().first_k() + p.imu().rho_rad_size() / 3 - 1);
+  return p.epochs_size() > 0 ? p.epochs(p.epochs_size() - 1).t_s() : 0.0;
+}
+
 std::string DefaultSessionKey(const session::SessionFile& f) {
   // FNV-1a over the numbers that make the session.
   uint64_t h = 1469598103934665603ull;

@@ -11,6 +11,8 @@
 namespace astrocal::cli {
 
 std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& file, int samples_per_packet);
+// The session time of a packet's last datum (its last IMU sample, or its last epoch).
+double PacketTime(const DeviceDescription& device, const v1::IngestRequest& packet);
 // "<serial>-<16 hex digits of a hash of the session's content>": the same file gives the same key.
 std::string DefaultSessionKey(const session::SessionFile& file);
 

@@ -9,6 +9,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -495,10 +496,11 @@ TEST(Server, WatchersSeeTheProgressLiveUntilTheSessionEnds) {
   }
 }
 
-int RunCli(const std::string& args, std::string* out) {
-  const std::string path = (TempDir() / "cli.out").string();
-  const int status =
-      std::system((std::string(ASTROCAL_CLI) + " " + args + " >" + path + " 2>&1 </dev/null").c_str());
+int RunCli(const std::string& args, std::string* out, const std::string& prefix = "") {
+  static std::atomic<int> calls{0};
+  const std::string path = (TempDir() / ("cli" + std::to_string(calls++) + ".out")).string();
+  const int status = std::system(
+      (prefix + std::string(ASTROCAL_CLI) + " " + args + " >" + path + " 2>&1 </dev/null").c_str());
   std::ifstream in(path);
   *out = std::string(std::istreambuf_iterator<char>(in), {});
   return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
@@ -526,8 +528,43 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   ASSERT_TRUE(session::WriteSessionFile(single.file, single_file).ok());
   EXPECT_EQ(RunCli("stream " + single_file + " --server " + server.grpc_address(), &out), 2);
   EXPECT_NE(out.find("missing axis"), std::string::npos) << out;
+  ASSERT_EQ(RunCli("list UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI version   1"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("list UNIT-NONE --server " + server.grpc_address(), &out), 3);
+  ASSERT_EQ(RunCli("list --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI"), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-CLI --server 127.0.0.1:1 --connect-timeout-s 0.5", &out), 4);
   EXPECT_EQ(RunCli("stream " + file + " --server 127.0.0.1:1 --retries 0 --connect-timeout-s 0.5", &out), 4);
+}
+
+TEST(Server, WatchCommandPrintsOneLinePerEventWhenPiped) {
+  ServerProcess server((TempDir() / "watchcli.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 12, "UNIT-WATCHCLI");
+  const std::string file = (TempDir() / "watchcli.jsonl").string();
+  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  // Open the session as `astrocal stream` will (same header from the file, same key), so the watcher finds
+  // it.
+  auto from_file = session::ReadSessionFile(file);
+  ASSERT_TRUE(from_file.ok());
+  Station read_back{*from_file, {}, Vector3d::Zero()};
+  auto stub = server.Stub();
+  OpenSession(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*from_file)));
+  std::string watched;
+  // Bounded: the watch ends with the session, or after 60 s whatever happens.
+  std::thread watcher([&] {
+    RunCli("watch --serial UNIT-WATCHCLI --server " + server.grpc_address(), &watched, "timeout 60 ");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  std::string out;
+  const int streamed = RunCli("stream " + file + " --server " + server.grpc_address() + " --rate 2000", &out);
+  watcher.join();
+  ASSERT_EQ(streamed, 0) << out;
+  EXPECT_NE(watched.find("holds=no"), std::string::npos) << watched.substr(0, 2000);
+  EXPECT_NE(watched.find("holds=yes"), std::string::npos);
+  EXPECT_NE(watched.find("state=CALIBRATED"), std::string::npos);
+  EXPECT_NE(watched.find("beta_deg=["), std::string::npos);
+  EXPECT_GT(std::count(watched.begin(), watched.end(), '\n'), 5);
 }
 
 TEST(Server, EightUnitsAtOnce) {

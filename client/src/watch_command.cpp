@@ -1,0 +1,196 @@
+#include "watch_command.h"
+
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <ctime>
+#include <iostream>
+
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "exit_codes.h"
+#include "grpc_client.h"
+
+namespace astrocal::cli {
+
+namespace {
+
+std::string Axis(const google::protobuf::RepeatedField<double>& v) {
+  return v.size() == 3 ? fmt::format("[{:+.3f}, {:+.3f}, {:+.3f}]", v[0], v[1], v[2]) : "[]";
+}
+
+std::string Clock() {
+  const std::time_t t = std::time(nullptr);
+  std::tm tm{};
+  localtime_r(&t, &tm);
+  char buf[16];
+  std::strftime(buf, sizeof buf, "%H:%M:%S", &tm);
+  return buf;
+}
+
+// The whole view, for a terminal (redrawn in place).
+std::string View(const v1::Progress& p) {
+  const v1::Condition& c = p.condition();
+  std::string out = fmt::format("session {} ({}) {} · packet {} · {} epochs ({} dropped) · {} samples\n",
+                                p.session_id(), p.serial(), p.state(), p.last_acknowledged_sequence(),
+                                p.epochs(), p.epochs_dropped(), p.samples());
+  out += fmt::format("increments {} used, {} rejected\n", p.increments_used(), p.increments_rejected());
+  out += fmt::format("two-distinct-axes condition: {}\n", c.holds() ? "HOLDS" : "not yet");
+  for (int i = 0; i < c.bundles_size(); ++i)
+    out += fmt::format("  bundle {}: VF {} · {} increment(s), {:.1f}°\n", i + 1, Axis(c.bundles(i).axis_vf()),
+                       c.bundles(i).increments(), c.bundles(i).total_angle_deg());
+  if (c.eigenvalues_size() == 3)
+    out +=
+        fmt::format("  smallest eigenvalue {:.5f} (of {:.5f}); worst axis MF {} VF {}\n", c.min_eigenvalue(),
+                    c.eigenvalues(2), Axis(c.worst_axis_mf()), Axis(c.worst_axis_vf()));
+  out += "  " + c.advice() + "\n";
+  if (p.estimate().beta_deg_size() == 3)
+    out += fmt::format("β ≈ ({:+.6f}, {:+.6f}, {:+.6f})°   σ ({:.2f}, {:.2f}, {:.2f})″ ({})\n",
+                       p.estimate().beta_deg(0), p.estimate().beta_deg(1), p.estimate().beta_deg(2),
+                       p.estimate().sigma_beta_arcsec(0), p.estimate().sigma_beta_arcsec(1),
+                       p.estimate().sigma_beta_arcsec(2), p.estimate().estimator());
+  return out;
+}
+
+// One line per event, for a pipe or a log.
+std::string Line(const v1::Progress& p) {
+  const v1::Condition& c = p.condition();
+  std::string beta;
+  if (p.estimate().beta_deg_size() == 3)
+    beta = fmt::format(" beta_deg=[{:.6f},{:.6f},{:.6f}] sigma_arcsec=[{:.2f},{:.2f},{:.2f}]",
+                       p.estimate().beta_deg(0), p.estimate().beta_deg(1), p.estimate().beta_deg(2),
+                       p.estimate().sigma_beta_arcsec(0), p.estimate().sigma_beta_arcsec(1),
+                       p.estimate().sigma_beta_arcsec(2));
+  return fmt::format(
+      "{} {} {} state={} packet={} epochs={} samples={} increments={} rejected={} bundles={} holds={} "
+      "min_eigenvalue={:.5f} worst_axis_vf={}{}\n",
+      Clock(), p.session_id(), p.serial(), p.state(), p.last_acknowledged_sequence(), p.epochs(), p.samples(),
+      p.increments_used(), p.increments_rejected(), c.bundles_size(), c.holds() ? "yes" : "no",
+      c.min_eigenvalue(), Axis(c.worst_axis_vf()), beta);
+}
+
+struct WatchArgs {
+  std::string session_id, serial, server = "127.0.0.1:50051";
+  double connect_timeout_s = 5.0;
+};
+
+int RunWatch(const WatchArgs& args) {
+  std::string error;
+  auto channel = Connect(args.server, args.connect_timeout_s, &error);
+  if (!channel) {
+    std::cerr << "astrocal watch: " << error << "\n";
+    return kExitServerUnreachable;
+  }
+  auto stub = v1::CalibrationService::NewStub(channel);
+  std::string id = args.session_id;
+  if (id.empty()) {
+    grpc::ClientContext ctx;
+    v1::ListSessionsResponse list;
+    const grpc::Status st = stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list);
+    if (!st.ok()) {
+      std::cerr << "astrocal watch: " << st.error_message() << "\n";
+      return ExitFor(st);
+    }
+    for (const v1::Progress& p : list.sessions())
+      if (p.serial() == args.serial && (id.empty() || p.state() == "OPEN")) id = p.session_id();
+    if (id.empty()) {
+      std::cerr << "astrocal watch: no session of serial " << args.serial << " on " << args.server << "\n";
+      return kExitBadInput;
+    }
+  }
+  grpc::ClientContext ctx;
+  v1::WatchSessionRequest req;
+  req.set_session_id(id);
+  auto reader = stub->WatchSession(&ctx, req);
+  const bool tty = ::isatty(1) != 0;
+  v1::Progress p;
+  while (reader->Read(&p)) {
+    if (tty) {
+      std::cout << "\x1b[H\x1b[2J" << View(p) << std::flush;
+    } else {
+      std::cout << Line(p) << std::flush;
+    }
+  }
+  const grpc::Status st = reader->Finish();
+  if (!st.ok()) {
+    std::cerr << "astrocal watch: " << st.error_message() << "\n";
+    return ExitFor(st);
+  }
+  return kExitOk;
+}
+
+struct ListArgs {
+  std::string serial, server = "127.0.0.1:50051";
+  double connect_timeout_s = 5.0;
+};
+
+int RunList(const ListArgs& args) {
+  std::string error;
+  auto channel = Connect(args.server, args.connect_timeout_s, &error);
+  if (!channel) {
+    std::cerr << "astrocal list: " << error << "\n";
+    return kExitServerUnreachable;
+  }
+  auto stub = v1::CalibrationService::NewStub(channel);
+  grpc::ClientContext ctx;
+  if (args.serial.empty()) {
+    v1::ListSessionsResponse list;
+    const grpc::Status st = stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list);
+    if (!st.ok()) {
+      std::cerr << "astrocal list: " << st.error_message() << "\n";
+      return ExitFor(st);
+    }
+    for (const v1::Progress& p : list.sessions())
+      std::cout << fmt::format("{}  {:<14} {:<10} packet {:>6}  {:>3} epochs  condition {}\n", p.session_id(),
+                               p.serial(), p.state(), p.last_acknowledged_sequence(), p.epochs(),
+                               p.condition().holds() ? "holds" : "not yet");
+    return kExitOk;
+  }
+  v1::ListCalibrationsRequest req;
+  req.set_serial(args.serial);
+  v1::ListCalibrationsResponse list;
+  const grpc::Status st = stub->ListCalibrations(&ctx, req, &list);
+  if (!st.ok()) {
+    std::cerr << "astrocal list: " << st.error_message() << "\n";
+    return ExitFor(st);
+  }
+  if (list.calibrations_size() == 0) {
+    std::cerr << "astrocal list: no calibration is stored for serial " << args.serial << "\n";
+    return kExitBadInput;
+  }
+  for (const v1::Calibration& c : list.calibrations())
+    std::cout << fmt::format("{} version {:>3}  {}  session {}  {} ({})\n", c.serial(), c.version(),
+                             c.created_utc(), c.session_id(), c.estimator(), c.estimator_version());
+  return kExitOk;
+}
+
+}  // namespace
+
+void AddWatchCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<WatchArgs>();
+  CLI::App* cmd =
+      app.add_subcommand("watch", "Watch a session live: axis bundles, the missing axis, β and σ");
+  cmd->add_option("SESSION_ID", args->session_id, "session to watch");
+  cmd->add_option("--serial", args->serial, "watch the open session of this unit instead");
+  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
+      ->capture_default_str();
+  cmd->callback([args, cmd, &exit_code] {
+    if (args->session_id.empty() == args->serial.empty())
+      throw CLI::ValidationError("watch", "give either SESSION_ID or --serial");
+    exit_code = RunWatch(*args);
+    (void)cmd;
+  });
+}
+
+void AddListCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<ListArgs>();
+  CLI::App* cmd =
+      app.add_subcommand("list", "List a serial's calibration versions, or (no serial) the sessions");
+  cmd->add_option("SERIAL", args->serial, "unit serial");
+  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
+      ->capture_default_str();
+  cmd->callback([args, &exit_code] { exit_code = RunList(*args); });
+}
+
+}  // namespace astrocal::cli
