@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/session/calibration_json.h"
 
 namespace astrocal::cli {
 

@@ -31,15 +31,6 @@ std::string NewSessionId() {
   return fmt::format("s-{:016x}", rng());
 }
 
-std::string NowUtc() {
-  const std::time_t t = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
 template <typename Repeated>
 void AddVec(const Vector3d& v, Repeated* out) {
   for (int i = 0; i < 3; ++i) out->Add(v[i]);

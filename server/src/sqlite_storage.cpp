@@ -62,16 +62,6 @@ CalibrationRecord ReadCalibration(sqlite3_stmt* st, bool with_document) {
   return r;
 }
 
-std::string NowUtc() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t t = std::chrono::system_clock::to_time_t(now);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
 const char* kSessionColumns =
     "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc";
 
@@ -118,6 +108,16 @@ Status OpenConnection(const std::string& path, sqlite3** db) {
 }
 
 }  // namespace
+
+std::string NowUtc() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t t = std::chrono::system_clock::to_time_t(now);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char buf[32];
+  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return buf;
+}
 
 sqlite3_stmt* SqliteStorage::Connection::Prepare(const std::string& sql) {
   auto it = statements.find(sql);

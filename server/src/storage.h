@@ -15,6 +15,9 @@ namespace astrocal::server {
 inline constexpr const char* kStateOpen = "OPEN";
 inline constexpr const char* kStateCalibrated = "CALIBRATED";
 
+// The current UTC time as "YYYY-MM-DDTHH:MM:SSZ" (the service's time stamps; the core has no clocks).
+std::string NowUtc();
+
 struct SessionRecord {
   std::string id;
   std::string session_key;

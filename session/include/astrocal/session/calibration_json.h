@@ -8,6 +8,10 @@
 
 namespace astrocal::session {
 
+// [x, y, z] and [[row], [row], [row]].
+nlohmann::ordered_json JsonVector(const Vector3d& v);
+nlohmann::ordered_json JsonMatrix(const Matrix3d& m);
+
 nlohmann::ordered_json ConditionToJson(const ConditionReport& condition);
 nlohmann::ordered_json IncrementsToJson(std::span<const Increment> used,
                                         std::span<const RejectedIncrement> rejected,
