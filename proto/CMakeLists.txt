@@ -16,3 +16,18 @@ add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS})
 add_library(astrocal::proto ALIAS astrocal_proto)
 target_include_directories(astrocal_proto SYSTEM PUBLIC ${ASTROCAL_PROTO_OUT})
 target_link_libraries(astrocal_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
+
+# Python stubs for station scripts (client/examples/station.py): build/<preset>/proto/python/astrocal/v1/.
+find_program(ASTROCAL_GRPC_PYTHON_PLUGIN grpc_python_plugin)
+if(ASTROCAL_GRPC_PYTHON_PLUGIN)
+  set(ASTROCAL_PY_OUT ${CMAKE_CURRENT_BINARY_DIR}/python)
+  file(MAKE_DIRECTORY ${ASTROCAL_PY_OUT}/astrocal/v1)
+  add_custom_command(
+    OUTPUT ${ASTROCAL_PY_OUT}/astrocal/v1/calibration_pb2.py ${ASTROCAL_PY_OUT}/astrocal/v1/calibration_pb2_grpc.py
+    COMMAND protobuf::protoc --proto_path=${CMAKE_CURRENT_SOURCE_DIR} --python_out=${ASTROCAL_PY_OUT}
+            --grpc_out=${ASTROCAL_PY_OUT} --plugin=protoc-gen-grpc=${ASTROCAL_GRPC_PYTHON_PLUGIN} ${ASTROCAL_PROTO}
+    COMMAND ${CMAKE_COMMAND} -E touch ${ASTROCAL_PY_OUT}/astrocal/__init__.py ${ASTROCAL_PY_OUT}/astrocal/v1/__init__.py
+    DEPENDS ${ASTROCAL_PROTO}
+    COMMENT "Generating Python stubs from calibration.proto")
+  add_custom_target(astrocal_python_stubs ALL DEPENDS ${ASTROCAL_PY_OUT}/astrocal/v1/calibration_pb2_grpc.py)
+endif()

@@ -26,5 +26,7 @@ astrocal_add_test(NAME server_test LABELS server
   SOURCES server/server_test.cpp
   LIBS astrocal_cli_lib astrocal::proto_adapter PkgConfig::HTTPLIB gRPC::grpc++)
 target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
-                                               ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
-add_dependencies(server_test astrocal-server astrocal)
+                                               ASTROCAL_CLI="$<TARGET_FILE:astrocal>"
+                                               ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                               ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
+add_dependencies(server_test astrocal-server astrocal astrocal_python_stubs)

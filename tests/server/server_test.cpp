@@ -567,6 +567,33 @@ TEST(Server, WatchCommandPrintsOneLinePerEventWhenPiped) {
   EXPECT_GT(std::count(watched.begin(), watched.end(), '\n'), 5);
 }
 
+TEST(Server, ThePythonStationExampleStreamsASession) {
+  // client/examples/station.py with Debian's python3-grpcio and python3-protobuf (installed by
+  // install-deps.sh).
+  ServerProcess server((TempDir() / "python.db").string());
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 13, "UNIT-PY");
+  const std::string file = (TempDir() / "python.jsonl.gz").string();
+  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  // The offline solve of the file as written (the file's deg/arcsec are what the script reads).
+  auto written = session::ReadSessionFile(file);
+  ASSERT_TRUE(written.ok());
+  auto cal = IncrementalCalibration::Create(written->device);
+  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
+  const auto offline = cal->Solve();
+  ASSERT_TRUE(offline.ok());
+  const std::string out_path = (TempDir() / "python.out").string();
+  const std::string cmd = std::string("/usr/bin/python3 ") + ASTROCAL_SOURCE_DIR +
+                          "/client/examples/station.py --stubs " + ASTROCAL_PY_STUBS + " --server " +
+                          server.grpc_address() + " " + file + " >" + out_path + " 2>&1 </dev/null";
+  const int status = std::system(cmd.c_str());
+  std::ifstream in(out_path);
+  const std::string out((std::istreambuf_iterator<char>(in)), {});
+  ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << out;
+  const std::string json = out.substr(out.find('{'));
+  EXPECT_LT((BetaRadOf(json) - offline->estimate.beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+}
+
 TEST(Server, EightUnitsAtOnce) {
   ServerProcess server((TempDir() / "eight.db").string());
   ASSERT_TRUE(server.ok());

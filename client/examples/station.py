@@ -1,0 +1,157 @@
+#!/usr/bin/python3
+"""A station script: streams a calibration session file (SPEC §12 JSON Lines, plain or .gz) to astrocal-server
+over gRPC, finishes the session and prints the stored calibration.
+
+Debian 12 packages: python3-grpcio, python3-protobuf (run with /usr/bin/python3). The Python stubs are generated
+by the build (build/release/proto/python); point --stubs at that folder.
+
+    /usr/bin/python3 client/examples/station.py --stubs build/release/proto/python \
+        --server 127.0.0.1:50051 session.jsonl.gz
+
+Exit codes follow `astrocal stream`: 0 stored, 2 condition failed, 3 bad input, 4 server unreachable.
+"""
+import argparse
+import gzip
+import hashlib
+import json
+import math
+import sys
+
+DEG = math.pi / 180.0                 # as the C++ reader converts (x * kDegToRad)
+ARCSEC = math.pi / (180.0 * 3600.0)
+
+
+def read_session(path):
+    """The header, the epochs (time order) and the IMU samples {k: (x, y, z)} of a session file."""
+    opener = gzip.open if open(path, "rb").read(2) == b"\x1f\x8b" else open
+    header, epochs, samples = None, [], {}
+    with opener(path, "rt", encoding="utf-8") as f:
+        for line_no, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            record = json.loads(line)
+            kind = record.get("type")
+            if kind == "header":
+                header = record
+            elif kind == "epoch":
+                epochs.append(record)
+            elif kind == "imu":
+                for i, rho in enumerate(record["rho_rad"]):
+                    samples[record["k"] + i] = rho
+            elif kind in ("truth", "end"):
+                continue
+            else:
+                raise ValueError(f"line {line_no}: unknown record type {kind!r}")
+    if header is None:
+        raise ValueError("no header record")
+    return header, epochs, samples
+
+
+def to_proto_header(pb, h):
+    """SPEC §12 interface units → the service's SI units."""
+    site, imu = h["site"], h["imu"]
+    out = pb.SessionHeader(serial=h["serial"], t0_utc=h["t0_utc"])
+    out.site.latitude_rad = site["latitude_deg"] * DEG
+    out.site.longitude_rad = site["longitude_deg"] * DEG
+    out.site.height_m = site["height_m"]
+    if "refractive_index" in site:
+        out.site.refractive_index = site["refractive_index"]
+    out.imu.period_s = imu["period_s"]
+    out.imu.t_imu0_s = imu["t_imu0_s"]
+    out.imu.sigma_misalignment_rad = imu["sigma_misalignment_arcsec"] * ARCSEC
+    out.imu.sigma_scale_factor = imu["sigma_scale_factor"]
+    out.imu.arw_rad_per_sqrt_s = imu["arw_deg_per_sqrt_h"] * DEG / 60.0
+    out.imu.sigma_bias_rad_per_s = imu["sigma_bias_deg_per_h"] * DEG / 3600.0
+    for c in h["cameras"]:
+        cam = out.cameras.add(id=c["id"], sigma_star_rad=c["sigma_star_arcsec"] * ARCSEC)
+        cam.alpha_rad.extend(a * DEG for a in c["alpha_deg"])
+        cam.alpha_cov_rad2.extend(v * (ARCSEC * ARCSEC) for row in c["alpha_cov_arcsec2"] for v in row)
+    return out
+
+
+def to_proto_epoch(pb, e, cameras):
+    out = pb.Epoch(n=e["n"], t_s=e["t_s"])
+    if "enu_deg" in e:
+        out.enu_rad.extend(a * DEG for a in e["enu_deg"])
+    for s in e["stars"]:
+        sigma = s.get("sigma_arcsec", cameras[s["camera"]]["sigma_star_arcsec"])
+        star = out.stars.add(camera=s["camera"], sigma_rad=sigma * ARCSEC, hip=s.get("hip", 0))
+        star.b.extend(s["b"])
+        star.r.extend(s["r"])
+    return out
+
+
+def packets(pb, header, epochs, samples, per_packet):
+    """Packets in time order: each epoch goes before the IMU sample that closes its interval (SPEC §12)."""
+    period, t0 = header["imu"]["period_s"], header["imu"]["t_imu0_s"]
+    cameras = {c["id"]: c for c in header["cameras"]}
+    current, count, e, prev_k = pb.IngestRequest(), 0, 0, None
+    for k in sorted(samples):
+        t = t0 + k * period
+        if (e < len(epochs) and epochs[e]["t_s"] < t) or count >= per_packet or (prev_k is not None and k != prev_k + 1):
+            if count or len(current.epochs):
+                yield current
+            current, count = pb.IngestRequest(), 0
+            while e < len(epochs) and epochs[e]["t_s"] < t:
+                current.epochs.append(to_proto_epoch(pb, epochs[e], cameras))
+                e += 1
+        if count == 0:
+            current.imu.first_k = k
+        current.imu.rho_rad.extend(samples[k])
+        count += 1
+        prev_k = k
+    while e < len(epochs):
+        current.epochs.append(to_proto_epoch(pb, epochs[e], cameras))
+        e += 1
+    if count or len(current.epochs):
+        yield current
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("file")
+    parser.add_argument("--server", default="127.0.0.1:50051")
+    parser.add_argument("--stubs", required=True, help="folder with astrocal/v1/calibration_pb2*.py")
+    parser.add_argument("--samples-per-packet", type=int, default=2000)
+    args = parser.parse_args()
+    sys.path.insert(0, args.stubs)
+    import grpc  # noqa: E402
+    from astrocal.v1 import calibration_pb2 as pb, calibration_pb2_grpc as rpc  # noqa: E402
+
+    try:
+        header, epochs, samples = read_session(args.file)
+    except (OSError, ValueError, KeyError) as error:
+        print(f"station.py: {args.file}: {error}", file=sys.stderr)
+        return 3
+    channel = grpc.insecure_channel(args.server)
+    try:
+        grpc.channel_ready_future(channel).result(timeout=5)
+    except grpc.FutureTimeoutError:
+        print(f"station.py: cannot reach the server at {args.server}", file=sys.stderr)
+        return 4
+    stub = rpc.CalibrationServiceStub(channel)
+    key = header["serial"] + "-py-" + hashlib.sha256(open(args.file, "rb").read()).hexdigest()[:16]
+    opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key))
+    all_packets = list(packets(pb, header, epochs, samples, args.samples_per_packet))
+    for seq, p in enumerate(all_packets, 1):
+        p.sequence, p.session_id = seq, opened.session_id
+
+    def pending():
+        yield from all_packets[opened.last_acknowledged_sequence:]
+
+    try:
+        acked = opened.last_acknowledged_sequence
+        for ack in stub.Ingest(pending()):
+            acked = ack.acknowledged_sequence
+        print(f"station.py: {acked} packets acknowledged", file=sys.stderr)
+        cal = stub.FinishSession(pb.FinishSessionRequest(session_id=opened.session_id))
+    except grpc.RpcError as error:
+        print(f"station.py: {error.code().name}: {error.details()}", file=sys.stderr)
+        return {grpc.StatusCode.FAILED_PRECONDITION: 2, grpc.StatusCode.INVALID_ARGUMENT: 3,
+                grpc.StatusCode.UNAVAILABLE: 4}.get(error.code(), 1)
+    print(cal.calibration_json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
