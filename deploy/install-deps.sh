@@ -13,6 +13,7 @@ BUILD_PACKAGES=(
   libsqlite3-dev libcpp-httplib-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   curl python3-grpcio python3-protobuf
+  chromium fonts-dejavu-core
 )
 RUNTIME_PACKAGES=(
   libceres3 liberfa1 libsimdjson14 zlib1g libspdlog1.10 libfmt9

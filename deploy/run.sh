@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job: installs what is missing, builds, starts astrocal-server on its embedded SQLite database,
-# simulates a 36-minute `paper` calibration session, streams it to the server as a station would, and prints
-# the calibration stored for the unit's serial. The server listens on 127.0.0.1 only and is stopped at the end.
+# simulates a 36-minute `paper` calibration session, streams it to the server as a station would, prints the
+# calibration stored for the unit's serial and writes its report (build/demo/report.html). The server listens on 127.0.0.1 only and is stopped at the end.
 # Usage: deploy/run.sh [SESSION_FILE]   (default: a simulated `paper` session)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -41,5 +41,7 @@ echo "== astrocal stream $session"
 if [[ -n "$serial" ]]; then
   echo "== astrocal get $serial (the stored calibration, by serial)"
   "$bin/client/astrocal" get "$serial" --server "$grpc"
+  echo "== astrocal report $serial (the paper's figures)"
+  "$bin/client/astrocal" report "$serial" --server "$grpc" -o "$work/report.html"
   echo "== REST: curl http://$http/v1/calibrations/$serial"
 fi

@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "exit_codes.h"
+#include "report_command.h"
 #include "server_commands.h"
 #include "simulate_command.h"
 #include "solve_command.h"
@@ -20,6 +21,7 @@ int main(int argc, char** argv) {
   astrocal::cli::AddGetCommand(app, exit_code);
   astrocal::cli::AddWatchCommand(app, exit_code);
   astrocal::cli::AddListCommand(app, exit_code);
+  astrocal::cli::AddReportCommand(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

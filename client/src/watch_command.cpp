@@ -48,6 +48,7 @@ std::string View(const v1::Progress& p) {
                        p.estimate().beta_deg(0), p.estimate().beta_deg(1), p.estimate().beta_deg(2),
                        p.estimate().sigma_beta_arcsec(0), p.estimate().sigma_beta_arcsec(1),
                        p.estimate().sigma_beta_arcsec(2), p.estimate().estimator());
+  for (const std::string& why : p.rejected()) out += "  rejected: " + why + "\n";
   return out;
 }
 

@@ -146,6 +146,11 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
     p.set_increments_used(static_cast<int>(s.job->increments().size()));
     p.set_increments_rejected(static_cast<int>(s.job->rejected().size()));
     adapter::ToProto(s.job->condition(), p.mutable_condition());
+    std::vector<std::string> why;
+    for (const RejectedIncrement& r : s.job->rejected()) why.push_back(r.reason);
+    for (const DroppedEpoch& d : s.job->dropped_epochs())
+      why.push_back(fmt::format("epoch {} dropped: {}", d.n, d.reason));
+    for (size_t i = why.size() > 10 ? why.size() - 10 : 0; i < why.size(); ++i) p.add_rejected(why[i]);
   }
   if (s.estimate_beta_rad) {
     AddVec(*s.estimate_beta_rad * kRadToDeg, p.mutable_estimate()->mutable_beta_deg());

@@ -1,0 +1,94 @@
+#include "report_command.h"
+
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+
+#include "astrocal/core/calibration.h"
+#include "astrocal/session/calibration_json.h"
+#include "astrocal/session/session_file.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "exit_codes.h"
+#include "grpc_client.h"
+#include "report.h"
+
+namespace astrocal::cli {
+
+namespace {
+
+struct ReportArgs {
+  std::string source, server, output = "report.html";
+  int version = 0;
+};
+
+int RunReport(const ReportArgs& args) {
+  nlohmann::json doc;
+  if (std::filesystem::exists(args.source)) {
+    auto file = session::ReadSessionFile(args.source);
+    if (!file.ok()) {
+      std::cerr << "astrocal report: " << file.status().message() << "\n";
+      return kExitBadInput;
+    }
+    auto cal = IncrementalCalibration::Create(file->device);
+    Status st = cal.ok() ? ReplaySession(file->epochs, file->imu, *cal) : cal.status();
+    if (!st.ok()) {
+      std::cerr << "astrocal report: " << args.source << ": " << st.message() << "\n";
+      return kExitBadInput;
+    }
+    auto result = cal->Solve();
+    if (!result.ok()) {
+      std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
+      return result.status().code() == StatusCode::kFailedPrecondition ? kExitConditionFailed : kExitBadInput;
+    }
+    nlohmann::ordered_json d = session::CalibrationToJson(*result);
+    d["artefacts"] = session::CalibrationArtefactsToJson(*result);
+    doc = nlohmann::json::parse(d.dump());
+  } else if (!args.server.empty()) {
+    std::string error;
+    auto channel = Connect(args.server, 5.0, &error);
+    if (!channel) {
+      std::cerr << "astrocal report: " << error << "\n";
+      return kExitServerUnreachable;
+    }
+    auto stub = v1::CalibrationService::NewStub(channel);
+    grpc::ClientContext ctx;
+    v1::GetCalibrationRequest req;
+    req.set_serial(args.source);
+    req.set_version(args.version);
+    v1::Calibration cal;
+    const grpc::Status st = stub->GetCalibration(&ctx, req, &cal);
+    if (!st.ok()) {
+      std::cerr << "astrocal report: " << st.error_message() << "\n";
+      return ExitFor(st);
+    }
+    doc = nlohmann::json::parse(cal.calibration_json());
+  } else {
+    std::cerr << "astrocal report: " << args.source
+              << " is not a file; to report a stored calibration by serial, give --server\n";
+    return kExitBadInput;
+  }
+  std::ofstream out(args.output, std::ios::binary);
+  out << RenderReportHtml(doc);
+  if (!out) {
+    std::cerr << "astrocal report: cannot write " << args.output << "\n";
+    return kExitFailure;
+  }
+  std::cout << "report written to " << std::filesystem::absolute(args.output).string() << "\n";
+  return kExitOk;
+}
+
+}  // namespace
+
+void AddReportCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<ReportArgs>();
+  CLI::App* cmd =
+      app.add_subcommand("report", "Write an HTML report with the paper's figures (one self-contained page)");
+  cmd->add_option("SOURCE", args->source, "session file (solved offline), or a unit serial with --server")
+      ->required();
+  cmd->add_option("--server", args->server, "gRPC address of astrocal-server, for a serial");
+  cmd->add_option("--version", args->version, "calibration version (default: the latest)");
+  cmd->add_option("-o,--output", args->output, "HTML file to write")->capture_default_str();
+  cmd->callback([args, &exit_code] { exit_code = RunReport(*args); });
+}
+
+}  // namespace astrocal::cli
