@@ -34,6 +34,16 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
     std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″\n", names[i], c.beta_deg(i),
                              c.sigma_beta_arcsec(i));
+  const double to_arcsec2 = std::pow(180.0 * 3600.0 / 3.14159265358979323846, 2);
+  const auto matrix = [&](const char* name, const google::protobuf::RepeatedField<double>& m) {
+    if (m.size() != 9) return;
+    std::cout << "  " << name << " (arcsec²):\n";
+    for (int r = 0; r < 3; ++r)
+      std::cout << fmt::format("    {:+12.4f} {:+12.4f} {:+12.4f}\n", m[3 * r] * to_arcsec2,
+                               m[3 * r + 1] * to_arcsec2, m[3 * r + 2] * to_arcsec2);
+  };
+  matrix("P_beta", c.p_beta_rad2());
+  matrix("P_clb, MF", c.p_clb_rad2());
 }
 
 struct StreamArgs {

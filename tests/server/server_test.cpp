@@ -650,6 +650,22 @@ TEST(Server, TheReportHasThePapersFiguresAndRendersInChromium) {
     EXPECT_NE(rendered.find(std::string("id=\"") + id + "\""), std::string::npos) << id;
 }
 
+TEST(Server, ProgressSaysWhyAnEpochWasDropped) {
+  ServerProcess server((TempDir() / "dropped.db").string());
+  ASSERT_TRUE(server.ok());
+  Station s = MakeStation(sim::Scenario::kPaper, 15, "UNIT-DROP");
+  s.file.epochs[3].stars.resize(1);
+  s.packets = cli::BuildPackets(s.file, 2000);
+  auto stub = server.Stub();
+  const std::string id = OpenSession(*stub, OpenRequest(s, "drop-1"));
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, s.packets.size(), &acked).ok());
+  const v1::Progress p = GetProgress(*stub, id);
+  EXPECT_EQ(p.epochs_dropped(), 1);
+  ASSERT_EQ(p.rejected_size(), 1);
+  EXPECT_NE(p.rejected(0).find("epoch 4 dropped: only 1 star"), std::string::npos) << p.rejected(0);
+}
+
 TEST(Server, EightUnitsAtOnce) {
   ServerProcess server((TempDir() / "eight.db").string());
   ASSERT_TRUE(server.ok());
