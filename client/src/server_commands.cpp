@@ -113,8 +113,10 @@ int RunStream(const StreamArgs& args) {
           const v1::Progress& pr = ack.progress();
           std::string beta;
           if (pr.estimate().beta_deg_size() == 3)
-            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})°", pr.estimate().beta_deg(0),
-                               pr.estimate().beta_deg(1), pr.estimate().beta_deg(2));
+            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})° σ ({:.1f}, {:.1f}, {:.1f})″",
+                               pr.estimate().beta_deg(0), pr.estimate().beta_deg(1),
+                               pr.estimate().beta_deg(2), pr.estimate().sigma_beta_arcsec(0),
+                               pr.estimate().sigma_beta_arcsec(1), pr.estimate().sigma_beta_arcsec(2));
           std::cerr << fmt::format("{}packet {}/{}: {} epochs, {} samples, {} increments, condition {}{}{}",
                                    tty ? "\r" : "", acked, packets.size(), pr.epochs(), pr.samples(),
                                    pr.increments_used(), pr.condition().holds() ? "holds" : "not yet", beta,

@@ -1,11 +1,14 @@
 // astrocal-server end to end (issue 4): a real server process on 127.0.0.1 with free ports and a temporary
 // database, stations streamed over gRPC and REST, drops, kills and restarts, bad input, 8 units at once.
+#include <arpa/inet.h>
 #include <fcntl.h>
 #include <google/protobuf/util/json_util.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
+#include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -42,7 +45,7 @@ fs::path TempDir() {
 // One astrocal-server process; stops itself (SIGTERM, then SIGKILL) when destroyed.
 class ServerProcess {
  public:
-  explicit ServerProcess(const std::string& db, const std::string& config = "") {
+  explicit ServerProcess(const std::string& db, const std::string& config = "", int grpc_port = 0) {
     int out[2];
     if (pipe(out) != 0) return;
     pid_ = fork();
@@ -51,9 +54,15 @@ class ServerProcess {
       const int devnull = open("/dev/null", O_WRONLY);
       dup2(devnull, 2);
       close(out[0]);
-      std::vector<std::string> args = {
-          ASTROCAL_SERVER, "--grpc-listen", "127.0.0.1:0", "--http-listen", "127.0.0.1:0", "--db", db,
-          "--log-level",   "warn"};
+      std::vector<std::string> args = {ASTROCAL_SERVER,
+                                       "--grpc-listen",
+                                       "127.0.0.1:" + std::to_string(grpc_port),
+                                       "--http-listen",
+                                       "127.0.0.1:0",
+                                       "--db",
+                                       db,
+                                       "--log-level",
+                                       "warn"};
       if (!config.empty()) args.insert(args.end(), {"--config", config});
       std::vector<char*> argv;
       for (auto& a : args) argv.push_back(a.data());
@@ -664,6 +673,49 @@ TEST(Server, ProgressSaysWhyAnEpochWasDropped) {
   EXPECT_EQ(p.epochs_dropped(), 1);
   ASSERT_EQ(p.rejected_size(), 1);
   EXPECT_NE(p.rejected(0).find("epoch 4 dropped: only 1 star"), std::string::npos) << p.rejected(0);
+}
+
+TEST(Server, StreamReconnectsAndResumesWhenTheServerRestarts) {
+  // A free port, fixed for both server lives.
+  int port = 0;
+  {
+    const int fd = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT_EQ(bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr), 0);
+    socklen_t len = sizeof addr;
+    getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+    port = ntohs(addr.sin_port);
+    close(fd);
+  }
+  const std::string db = (TempDir() / "reconnect.db").string();
+  const Station s = MakeStation(sim::Scenario::kPaper, 16, "UNIT-RECONNECT");
+  const std::string file = (TempDir() / "reconnect.jsonl.gz").string();
+  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  auto written = session::ReadSessionFile(file);
+  ASSERT_TRUE(written.ok());
+  auto cal = IncrementalCalibration::Create(written->device);
+  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
+  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  auto first = std::make_unique<ServerProcess>(db, "", port);
+  ASSERT_TRUE(first->ok());
+  std::string out;
+  int code = -1;
+  // 36 minutes at 600× real time: ≈ 3.6 s of streaming; the server dies after 1 s and is back 1 s later.
+  std::thread station([&] {
+    code = RunCli("stream " + file + " --server 127.0.0.1:" + std::to_string(port) + " --rate 600 --json",
+                  &out, "timeout 90 ");
+  });
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  first->Stop(SIGKILL);
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  ServerProcess second(db, "", port);
+  station.join();
+  ASSERT_TRUE(second.ok());
+  ASSERT_EQ(code, 0) << out;
+  EXPECT_NE(out.find("resuming"), std::string::npos) << out.substr(0, 1000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
 }
 
 TEST(Server, EightUnitsAtOnce) {
