@@ -28,6 +28,11 @@ int main(int argc, char** argv) {
     const int code = app.exit(e);
     // Usage errors are bad input for scripts (exit 3); --help and --version are success.
     return code == 0 ? 0 : astrocal::cli::kExitBadInput;
+  } catch (const std::exception& e) {
+    // A programmer's error, not the data's: say so instead of aborting.
+    std::cerr << "astrocal: internal error: " << e.what()
+              << " (please report it with the command that caused it)\n";
+    return astrocal::cli::kExitFailure;
   }
   return exit_code;
 }

@@ -152,6 +152,8 @@ Result<ImuBlock> FromProto(const v1::ImuBatch& batch) {
     return InvalidArgument("imu.rho_rad has " + std::to_string(batch.rho_rad_size()) +
                            " numbers: it must hold 3 per sample");
   if (b.first_k < 0) return InvalidArgument("imu.first_k must not be negative");
+  if (b.first_k > (int64_t{1} << 50))
+    return InvalidArgument("imu.first_k is too large to be a sample index (above 2^50)");
   b.rho_rad.resize(static_cast<size_t>(batch.rho_rad_size() / 3));
   for (size_t i = 0; i < b.rho_rad.size(); ++i) {
     const int o = static_cast<int>(3 * i);

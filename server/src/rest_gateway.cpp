@@ -2,6 +2,7 @@
 
 #include <google/protobuf/util/json_util.h>
 
+#include <charconv>
 #include <nlohmann/json.hpp>
 
 namespace astrocal::server {
@@ -88,10 +89,16 @@ void InstallRoutes(httplib::Server& http, SessionManager& m, Metrics& metrics) {
   http.Get(R"(/v1/sessions/([^/:]+))",
            [&](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
   http.Get("/v1/sessions", [&](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions/(\d+))",
-           [&](const httplib::Request& req, httplib::Response& res) {
-             SendCalibration(res, m.GetCalibration(req.matches[1], std::stoi(req.matches[2])));
-           });
+  http.Get(
+      R"(/v1/calibrations/([^/]+)/versions/(\d+))", [&](const httplib::Request& req, httplib::Response& res) {
+        int version = 0;
+        const std::string text = req.matches[2];
+        const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
+        if (ec != std::errc() || end != text.data() + text.size() || version < 1)
+          return SendError(
+              res, {Code::kInvalidArgument, "version \"" + text + "\" is not a version number (1, 2, …)"});
+        SendCalibration(res, m.GetCalibration(req.matches[1], version));
+      });
   http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&](const httplib::Request& req, httplib::Response& res) {
     Send(res, m.ListCalibrations(req.matches[1]));
   });

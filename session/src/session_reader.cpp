@@ -253,6 +253,8 @@ Status ParseImu(object obj, ImuBlock* block, const ReadLimits& limits) {
   const Fields f(obj, "imu");
   ASTROCAL_RETURN_IF_ERROR(f.Integer("k", &block->first_k));
   if (block->first_k < 0) return f.Error("k", "must not be negative");
+  if (block->first_k > (int64_t{1} << 50))
+    return f.Error("k", "is too large to be a sample index (above 2^50)");
   array rows;
   const Fields fk(obj, fmt::format("imu k={}", block->first_k));
   ASTROCAL_RETURN_IF_ERROR(fk.Array("rho_rad", &rows));

@@ -277,6 +277,7 @@ TEST(Server, RestGivesTheSameCalibrationWithTheKeysOfSolveJson) {
   EXPECT_EQ(http.Get("/v1/calibrations/UNIT-REST/versions/1")->body,
             http.Get("/v1/calibrations/UNIT-REST")->body);
   EXPECT_EQ(http.Get("/v1/calibrations/UNIT-REST/versions/7")->status, 404);
+  EXPECT_EQ(http.Get("/v1/calibrations/UNIT-REST/versions/99999999999999999999")->status, 400);
   EXPECT_EQ(http.Get("/v1/calibrations/NOBODY")->status, 404);
   const auto session = nlohmann::json::parse(http.Get("/v1/sessions/" + id)->body);
   EXPECT_EQ(session["state"], "CALIBRATED");
