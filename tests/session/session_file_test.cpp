@@ -188,6 +188,8 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
               "line 2: imu k=0: sample k=1: \"rho_rad\" must be an array of 3 numbers");
   ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":-5"), end}),
               "line 2: imu: \"k\" must not be negative");
+  ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":9223372036854775807"), end}),
+              "too large to be a sample index");
   ExpectError(Doc({kHeader, "{\"type\":\"calibration\"}", end}),
               "line 2: unknown record type \"calibration\"");
   ExpectError(Doc({kHeader, kImu}), "no \"end\" record: the file is truncated");
