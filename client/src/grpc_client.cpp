@@ -1,6 +1,7 @@
 #include "grpc_client.h"
 
 #include <chrono>
+#include <iostream>
 
 #include "exit_codes.h"
 
@@ -35,6 +36,27 @@ std::shared_ptr<grpc::Channel> Connect(const std::string& server, double timeout
     return nullptr;
   }
   return channel;
+}
+
+int FetchCalibration(const std::string& command, const std::string& server, double timeout_s,
+                     const std::string& serial, int version, v1::Calibration* out) {
+  std::string error;
+  auto channel = Connect(server, timeout_s, &error);
+  if (!channel) {
+    std::cerr << "astrocal " << command << ": " << error << "\n";
+    return kExitServerUnreachable;
+  }
+  auto stub = v1::CalibrationService::NewStub(channel);
+  grpc::ClientContext ctx;
+  v1::GetCalibrationRequest req;
+  req.set_serial(serial);
+  req.set_version(version);
+  const grpc::Status st = stub->GetCalibration(&ctx, req, out);
+  if (!st.ok()) {
+    std::cerr << "astrocal " << command << ": " << st.error_message() << "\n";
+    return ExitFor(st);
+  }
+  return kExitOk;
 }
 
 }  // namespace astrocal::cli

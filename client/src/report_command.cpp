@@ -44,23 +44,10 @@ int RunReport(const ReportArgs& args) {
     d["artefacts"] = session::CalibrationArtefactsToJson(*result);
     doc = nlohmann::json::parse(d.dump());
   } else if (!args.server.empty()) {
-    std::string error;
-    auto channel = Connect(args.server, 5.0, &error);
-    if (!channel) {
-      std::cerr << "astrocal report: " << error << "\n";
-      return kExitServerUnreachable;
-    }
-    auto stub = v1::CalibrationService::NewStub(channel);
-    grpc::ClientContext ctx;
-    v1::GetCalibrationRequest req;
-    req.set_serial(args.source);
-    req.set_version(args.version);
     v1::Calibration cal;
-    const grpc::Status st = stub->GetCalibration(&ctx, req, &cal);
-    if (!st.ok()) {
-      std::cerr << "astrocal report: " << st.error_message() << "\n";
-      return ExitFor(st);
-    }
+    if (const int code = FetchCalibration("report", args.server, 5.0, args.source, args.version, &cal);
+        code != kExitOk)
+      return code;
     doc = nlohmann::json::parse(cal.calibration_json());
   } else {
     std::cerr << "astrocal report: " << args.source

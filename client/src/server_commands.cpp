@@ -161,25 +161,11 @@ struct GetArgs {
 };
 
 int RunGet(const GetArgs& args) {
-  std::string error;
-  auto channel = Connect(args.server, args.connect_timeout_s, &error);
-  if (!channel) {
-    std::cerr << "astrocal get: " << error << "\n";
-    return kExitServerUnreachable;
-  }
-  auto stub = v1::CalibrationService::NewStub(channel);
-  grpc::ClientContext ctx;
-  v1::GetCalibrationRequest req;
-  req.set_serial(args.serial);
-  req.set_version(args.version);
   v1::Calibration cal;
-  const grpc::Status st = stub->GetCalibration(&ctx, req, &cal);
-  if (!st.ok()) {
-    std::cerr << "astrocal get: " << st.error_message() << "\n";
-    return ExitFor(st);
-  }
-  PrintCalibration(cal, args.json);
-  return kExitOk;
+  const int code =
+      FetchCalibration("get", args.server, args.connect_timeout_s, args.serial, args.version, &cal);
+  if (code == kExitOk) PrintCalibration(cal, args.json);
+  return code;
 }
 
 }  // namespace
