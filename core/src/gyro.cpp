@@ -9,15 +9,20 @@
 
 namespace astrocal {
 
-Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho) {
-  const double sk2 = imu.sigma_scale_factor * imu.sigma_scale_factor;
-  const double sp2 = imu.sigma_misalignment_rad * imu.sigma_misalignment_rad;
+GyroVarianceTerms GyroVarianceTerms::From(const ImuSpec& imu) {
+  GyroVarianceTerms t;
+  t.sigma_phi2 = imu.sigma_misalignment_rad * imu.sigma_misalignment_rad;
+  t.sigma_k2 = imu.sigma_scale_factor * imu.sigma_scale_factor;
   const double bias = imu.sigma_bias_rad_per_s * imu.period_s;
-  const double white = bias * bias + imu.arw_rad_per_sqrt_s * imu.arw_rad_per_sqrt_s * imu.period_s;
+  t.white = bias * bias + imu.arw_rad_per_sqrt_s * imu.arw_rad_per_sqrt_s * imu.period_s;
+  return t;
+}
+
+Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho) {
+  const GyroVarianceTerms t = GyroVarianceTerms::From(imu);
   const Vector3d r2 = rho.cwiseProduct(rho);
-  const double sum = r2.sum();
-  // σ_k² ρ_i² + σ_φ² (|ρ|² − ρ_i²)
-  return (sk2 - sp2) * r2 + Vector3d::Constant(sp2 * sum + white);
+  // σ_k² ρ_i² + σ_φ² (|ρ|² − ρ_i²) + white
+  return (t.sigma_k2 - t.sigma_phi2) * r2 + Vector3d::Constant(t.sigma_phi2 * r2.sum() + t.white);
 }
 
 Vector3d RateModelRotationVector(const Vector3d& rho_prev, const Vector3d& rho, double s) {
@@ -38,12 +43,7 @@ std::string GapReason(int64_t first_missing, int64_t last_missing) {
 }
 }  // namespace
 
-GyroIntegrator::GyroIntegrator(const ImuSpec& imu) : imu_(imu) {
-  sigma_phi2_ = imu.sigma_misalignment_rad * imu.sigma_misalignment_rad;
-  sigma_k2_ = imu.sigma_scale_factor * imu.sigma_scale_factor;
-  const double bias = imu.sigma_bias_rad_per_s * imu.period_s;
-  white_var_ = bias * bias + imu.arw_rad_per_sqrt_s * imu.arw_rad_per_sqrt_s * imu.period_s;
-}
+GyroIntegrator::GyroIntegrator(const ImuSpec& imu) : imu_(imu), q_terms_(GyroVarianceTerms::From(imu)) {}
 
 Status GyroIntegrator::AddEpochTime(double t_s) {
   if (!std::isfinite(t_s)) return InvalidArgument("epoch time is not finite");
@@ -133,8 +133,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
          g22 = G_run_(2, 2);  // Σ B_k Q_k B_kᵀ in the frame of the last epoch (symmetric)
   double next_epoch = pending_.empty() ? kInf : pending_.front();
   bool open = reached_ > 0;
-  const double d = sigma_k2_ - sigma_phi2_;
-  const double sigma_phi2 = sigma_phi2_, white = white_var_;
+  const double d = q_terms_.sigma_k2 - q_terms_.sigma_phi2;
+  const double sigma_phi2 = q_terms_.sigma_phi2, white = q_terms_.white;
   constexpr double kTwelfth = 1.0 / 12.0;
   double px = rho_prev.x(), py = rho_prev.y(), pz = rho_prev.z();
   int steps = steps_since_normalize_;

@@ -417,9 +417,7 @@ Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
     return a;
   }
   r.version = *version;
-  const std::string marker = "\"version\":null";
-  if (const size_t at = r.document.find(marker); at != std::string::npos)
-    r.document.replace(at, marker.size(), "\"version\":" + std::to_string(r.version));
+  r.document = WithVersion(std::move(r.document), r.version);
   s->record.state = kStateCalibrated;
   ++s->version;
   metrics_.solves++;

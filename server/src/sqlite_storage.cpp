@@ -119,6 +119,13 @@ std::string NowUtc() {
   return buf;
 }
 
+std::string WithVersion(std::string document, int version) {
+  const std::string marker = "\"version\":null";
+  if (const size_t at = document.find(marker); at != std::string::npos)
+    document.replace(at, marker.size(), "\"version\":" + std::to_string(version));
+  return document;
+}
+
 sqlite3_stmt* SqliteStorage::Connection::Prepare(const std::string& sql) {
   auto it = statements.find(sql);
   if (it != statements.end()) {
@@ -290,11 +297,7 @@ Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
     BindText(ins, 4, r.session_id);
     BindText(ins, 5, r.estimator);
     BindText(ins, 6, r.estimator_version);
-    // The document names its own version.
-    const std::string marker = "\"version\":null";
-    std::string doc = r.document;
-    if (const size_t at = doc.find(marker); at != std::string::npos)
-      doc.replace(at, marker.size(), "\"version\":" + std::to_string(version));
+    const std::string doc = WithVersion(r.document, version);  // the document names its own version
     BindText(ins, 7, doc);
     if (sqlite3_step(ins) != SQLITE_DONE) return SqlError(c.db, "insert calibration");
     sqlite3_stmt* up = c.Prepare("UPDATE sessions SET state = ?, updated_utc = ? WHERE id = ?");

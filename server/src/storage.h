@@ -18,6 +18,9 @@ inline constexpr const char* kStateCalibrated = "CALIBRATED";
 // The current UTC time as "YYYY-MM-DDTHH:MM:SSZ" (the service's time stamps; the core has no clocks).
 std::string NowUtc();
 
+// A calibration document is written with "version":null; the storage assigns the version and puts it there.
+std::string WithVersion(std::string document, int version);
+
 struct SessionRecord {
   std::string id;
   std::string session_key;

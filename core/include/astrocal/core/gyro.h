@@ -19,6 +19,16 @@ namespace astrocal {
 
 using Eigen::Vector4d;
 
+// The constants of Q_k (SPEC §3): Q_k = diag(σ_kG² ρ_i² + σ_φG²(|ρ|² − ρ_i²)) + white·I, white = (σ_bG T)² +
+// σ_wG² T. The one place they are derived; GyroSampleVarianceDiagonal and the integrator's hot loop both use
+// it.
+struct GyroVarianceTerms {
+  double sigma_phi2 = 0.0;  // σ_φG²
+  double sigma_k2 = 0.0;    // σ_kG²
+  double white = 0.0;       // (σ_bG T)² + σ_wG² T
+  static GyroVarianceTerms From(const ImuSpec& imu);
+};
+
 // Diagonal of Q_k, SPEC §3: σ_kG² ρ_x² + σ_φG²(ρ_y² + ρ_z²), … + (σ_bG T)² + σ_wG² T on each axis.
 Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho_rad);
 
@@ -77,9 +87,9 @@ class GyroIntegrator {
   Vector3d last_rho_ = Vector3d::Zero();
 
   // The open interval, from the last reached epoch to t_I(last_k_).
-  Vector4d q_run_ = Vector4d(1, 0, 0, 0);                       // from the last epoch to t_I(last_k_)
-  Matrix3d G_run_ = Matrix3d::Zero();                           // Σ B_k Q_k B_kᵀ since the last epoch
-  double sigma_phi2_ = 0.0, sigma_k2_ = 0.0, white_var_ = 0.0;  // terms of Q_k (§3)
+  Vector4d q_run_ = Vector4d(1, 0, 0, 0);  // from the last epoch to t_I(last_k_)
+  Matrix3d G_run_ = Matrix3d::Zero();      // Σ B_k Q_k B_kᵀ since the last epoch
+  GyroVarianceTerms q_terms_;              // of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;
   std::string open_reason_;
