@@ -259,6 +259,8 @@ void IncrementalCalibration::TakeIntervals(std::vector<ImuInterval>& closed) {
     inc.to_epoch = iv.to_epoch;
     inc.A_imu = iv.A_imu;
     inc.E_imu_rad2 = iv.E_imu_rad2;
+    inc.E_white_rad2 = iv.E_white_rad2;
+    inc.S_imu = iv.S_imu;
     inc.A_avu = StarIncrement(a.C_vf_to_gcrs, b.C_vf_to_gcrs);
     inc.P_eps_avu_rad2 = StarIncrementCovariance(inc.A_avu, a.P_avu_rad2, b.P_avu_rad2);
     const so3::AxisAngle imu_axis = so3::ToAxisAngle(inc.A_imu);

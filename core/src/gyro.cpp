@@ -18,6 +18,39 @@ GyroVarianceTerms GyroVarianceTerms::From(const ImuSpec& imu) {
   return t;
 }
 
+int GyroMatrixIndex(int row, int col) {
+  if (row == col) return 6 + row;
+  // φ_xy, φ_xz, φ_yx, φ_yz, φ_zx, φ_zy: two per row, in column order.
+  return 2 * row + (col > row ? col - 1 : col);
+}
+
+Matrix3d GyroMatrixFromConstants(const GyroConstants& m) {
+  Matrix3d M;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) M(i, j) = m[GyroMatrixIndex(i, j)];
+  return M;
+}
+
+Vector3d GyroBiasFromConstants(const GyroConstants& m) {
+  return m.tail<3>();
+}
+
+GyroConstants GyroConstantsFrom(const Matrix3d& M_G, const Vector3d& bias) {
+  GyroConstants m;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) m[GyroMatrixIndex(i, j)] = M_G(i, j);
+  m.tail<3>() = bias;
+  return m;
+}
+
+GyroConstants GyroConstantsVariance(const ImuSpec& imu) {
+  GyroConstants v;
+  v.head<6>().setConstant(imu.sigma_misalignment_rad * imu.sigma_misalignment_rad);
+  v.segment<3>(6).setConstant(imu.sigma_scale_factor * imu.sigma_scale_factor);
+  v.tail<3>().setConstant(imu.sigma_bias_rad_per_s * imu.sigma_bias_rad_per_s);
+  return v;
+}
+
 Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho) {
   const GyroVarianceTerms t = GyroVarianceTerms::From(imu);
   const Vector3d r2 = rho.cwiseProduct(rho);
@@ -69,7 +102,8 @@ Status GyroIntegrator::AddEpochTime(double t_s) {
 }
 
 void GyroIntegrator::ReachEpoch(double /*t_s*/, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch,
-                                int64_t closing_sample, std::vector<ImuInterval>* closed) {
+                                const GyroSensitivity& S_at_epoch, int64_t closing_sample,
+                                std::vector<ImuInterval>* closed) {
   if (reached_ > 0) {
     ImuInterval iv;
     iv.from_epoch = reached_ - 1;
@@ -77,6 +111,9 @@ void GyroIntegrator::ReachEpoch(double /*t_s*/, const Vector4d& q_to_epoch, cons
     iv.q = q_to_epoch.normalized();
     iv.A_imu = so3::QuatToMatrix(iv.q);
     iv.E_imu_rad2 = E_at_epoch;
+    iv.S_imu = S_at_epoch;
+    const double arw2 = imu_.arw_rad_per_sqrt_s * imu_.arw_rad_per_sqrt_s * imu_.period_s;
+    iv.E_white_rad2 = (arw2 * static_cast<double>(closing_sample - open_first_sample_)) * Matrix3d::Identity();
     iv.first_sample = open_first_sample_;
     iv.last_sample = closing_sample;
     iv.usable = open_usable_;
@@ -118,7 +155,7 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
       open_reason_ = reason;
     }
     while (!pending_.empty() && pending_.front() < t_start) {
-      ReachEpoch(pending_.front(), q_run_, Matrix3d::Zero(), first_k, closed);
+      ReachEpoch(pending_.front(), q_run_, Matrix3d::Zero(), GyroSensitivity::Zero(), first_k, closed);
       open_usable_ = false;
       open_reason_ = reason;
     }
@@ -138,6 +175,9 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
   constexpr double kTwelfth = 1.0 / 12.0;
   double px = rho_prev.x(), py = rho_prev.y(), pz = rho_prev.z();
   int steps = steps_since_normalize_;
+  // Σ B_k[:, i]·ρ_kj and Σ B_k[:, i] (see sens_run_): 36 multiply-adds a sample for the §13 sensitivity.
+  alignas(16) double sn[36];
+  for (int j = 0; j < 36; ++j) sn[j] = sens_run_[j];
   for (size_t i = 0; i < count; ++i) {
     const int64_t k = first_k + static_cast<int64_t>(i);
     const double rx = rho[i].x(), ry = rho[i].y(), rz = rho[i].z();
@@ -172,6 +212,20 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
       g01 += b00 * b10 * wx + b01 * b11 * wy + b02 * b12 * wz;
       g02 += b00 * b20 * wx + b01 * b21 * wy + b02 * b22 * wz;
       g12 += b10 * b20 * wx + b11 * b21 * wy + b12 * b22 * wz;
+      const double col[3][3] = {{b00, b10, b20}, {b01, b11, b21}, {b02, b12, b22}};
+      const double rr[3] = {rx, ry, rz};
+      for (int ci = 0; ci < 3; ++ci) {
+        for (int j = 0; j < 3; ++j) {
+          double* out = sn + (ci * 3 + j) * 3;
+          out[0] += col[ci][0] * rr[j];
+          out[1] += col[ci][1] * rr[j];
+          out[2] += col[ci][2] * rr[j];
+        }
+        double* out = sn + 27 + ci * 3;
+        out[0] += col[ci][0];
+        out[1] += col[ci][1];
+        out[2] += col[ci][2];
+      }
     };
     accumulate(n0, n1, n2, n3);
 
@@ -188,13 +242,21 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
         Matrix3d G;
         G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
         const Matrix3d E = B.transpose() * G * B;
-        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), k, closed);
+        // §13: S_K = B_Kᵀ Σ B_k ∂δρ_k/∂m.
+        GyroSensitivity S_epoch_frame;
+        for (int ci = 0; ci < 3; ++ci) {
+          for (int j = 0; j < 3; ++j)
+            S_epoch_frame.col(GyroMatrixIndex(ci, j)) = Eigen::Map<const Vector3d>(sn + (ci * 3 + j) * 3);
+          S_epoch_frame.col(9 + ci) = T * Eigen::Map<const Vector3d>(sn + 27 + ci * 3);
+        }
+        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), B.transpose() * S_epoch_frame, k, closed);
         // The next interval: q(t_I(i0+1)) = r(τ_a)* ∘ r(T), and E_(i0+1) = Q_K.
         const Vector4d q_start = so3::QuatConjugate(r_b);
         q0 = q_start[0], q1 = q_start[1], q2 = q_start[2], q3 = q_start[3];
         const Vector4d q_next = so3::QuatMultiply(q_start, r_full);
         n0 = q_next[0], n1 = q_next[1], n2 = q_next[2], n3 = q_next[3];
         g00 = g01 = g02 = g11 = g12 = g22 = 0.0;
+        for (double& v : sn) v = 0.0;
         accumulate(n0, n1, n2, n3);
         next_epoch = pending_.empty() ? kInf : pending_.front();
       }
@@ -213,6 +275,7 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
   G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
   q_run_ = q;
   G_run_ = G;
+  for (int j = 0; j < 36; ++j) sens_run_[j] = sn[j];
   has_last_ = true;
   last_k_ = first_k + static_cast<int64_t>(count) - 1;
   last_rho_ = rho[count - 1];

@@ -82,8 +82,10 @@ StarUnit::StarUnit(const DeviceDescription& device, const StarUnitOptions& optio
       device.site.refractive_index.value_or(StandardAtmosphereRefractiveIndex(device.site.height_m));
 }
 
-Matrix3d StarUnit::AttitudeCovariance(std::span<const Vector3d> b, std::span<const int> cam,
-                                      std::span<const double> sigma, std::span<const double> w) const {
+StarUnit::CovarianceParts StarUnit::AttitudeCovarianceParts(std::span<const Vector3d> b,
+                                                            std::span<const int> cam,
+                                                            std::span<const double> sigma,
+                                                            std::span<const double> w) const {
   const size_t num_cameras = C_cf_to_vf_.size();
   std::vector<Matrix3d> W(num_cameras, Matrix3d::Zero());
   Matrix3d noise = Matrix3d::Zero();
@@ -93,14 +95,21 @@ Matrix3d StarUnit::AttitudeCovariance(std::span<const Vector3d> b, std::span<con
     noise += (w[j] * w[j] * sigma[j] * sigma[j]) * projector;
   }
   Matrix3d F = Matrix3d::Zero();
-  Matrix3d systematic = Matrix3d::Zero();
-  for (size_t i = 0; i < num_cameras; ++i) {
-    F += W[i];
-    const Matrix3d& C = C_cf_to_vf_[i];
-    systematic += W[i] * C * device_.cameras[i].P_alpha_rad2 * C.transpose() * W[i];
-  }
+  for (size_t i = 0; i < num_cameras; ++i) F += W[i];
   const Matrix3d K = F.ldlt().solve(Matrix3d::Identity());
-  const Matrix3d P = K * (noise + systematic) * K;
+  CovarianceParts parts;
+  parts.P_white = K * noise * K;
+  parts.P_white = 0.5 * (parts.P_white + parts.P_white.transpose());
+  for (size_t i = 0; i < num_cameras; ++i) parts.D_camera.push_back(-K * W[i] * C_cf_to_vf_[i]);
+  return parts;
+}
+
+Matrix3d StarUnit::AttitudeCovariance(std::span<const Vector3d> b, std::span<const int> cam,
+                                      std::span<const double> sigma, std::span<const double> w) const {
+  const CovarianceParts parts = AttitudeCovarianceParts(b, cam, sigma, w);
+  Matrix3d P = parts.P_white;
+  for (size_t i = 0; i < parts.D_camera.size(); ++i)
+    P += parts.D_camera[i] * device_.cameras[i].P_alpha_rad2 * parts.D_camera[i].transpose();
   return 0.5 * (P + P.transpose());
 }
 
@@ -152,7 +161,13 @@ Result<EpochAttitude> StarUnit::Solve(const EpochMeasurement& epoch) const {
       return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + wahba.status().message());
   }
   out.C_vf_to_gcrs = wahba.value();
-  out.P_avu_rad2 = AttitudeCovariance(b_vf, cam, sigma, weights);
+  CovarianceParts parts = AttitudeCovarianceParts(b_vf, cam, sigma, weights);
+  out.P_avu_rad2 = parts.P_white;
+  for (size_t i = 0; i < parts.D_camera.size(); ++i)
+    out.P_avu_rad2 += parts.D_camera[i] * device_.cameras[i].P_alpha_rad2 * parts.D_camera[i].transpose();
+  out.P_avu_rad2 = 0.5 * (out.P_avu_rad2 + out.P_avu_rad2.transpose());
+  out.P_avu_white_rad2 = parts.P_white;
+  out.D_camera = std::move(parts.D_camera);
   return out;
 }
 

@@ -131,6 +131,76 @@ TEST(GyroIntegrator, CovarianceEqualsTheRecursionOfSpec43) {
   EXPECT_LT((closed[0].E_imu_rad2 - E).norm(), 1e-9 * E.norm());
 }
 
+TEST(GyroModel, ConstantsIndexingRoundTrips) {
+  Matrix3d M;
+  M << 1, 2, 3, 4, 5, 6, 7, 8, 9;
+  const GyroConstants m = GyroConstantsFrom(M, Vector3d(10, 11, 12));
+  // φ_xy, φ_xz, φ_yx, φ_yz, φ_zx, φ_zy, k_x, k_y, k_z, b_x, b_y, b_z
+  GyroConstants expected;
+  expected << 2, 3, 4, 6, 7, 8, 1, 5, 9, 10, 11, 12;
+  EXPECT_EQ(m, expected);
+  EXPECT_EQ(GyroMatrixFromConstants(m), M);
+  EXPECT_EQ(GyroBiasFromConstants(m), Vector3d(10, 11, 12));
+}
+
+// SPEC §13: the sensitivity S carried through the integration against the increment actually formed from
+// samples with the constants applied, ε = Log(A_trueᵀ Â) (the §1 error convention Â = A·exp([ε×])).
+TEST(GyroIntegrator, SensitivityToTheConstantsMatchesPerturbedSamples) {
+  testing::SyntheticOptions o;
+  o.turns = {{10.0, 10.0, Vector3d(0.3, -0.4, 0.866).normalized(), 15.0 * so3::kDegToRad}};
+  const testing::SyntheticStation station(o);
+  ImuSpec imu;
+  imu.period_s = 0.005;
+  imu.t_imu0_s = 0.0023;
+  const double ta = 3.14159, tb = ta + 30.0;
+  const auto integrate = [&](const GyroConstants& m) {
+    const Matrix3d M = GyroMatrixFromConstants(m);
+    const Vector3d bias_per_sample = GyroBiasFromConstants(m) * imu.period_s;
+    GyroIntegrator integrator(imu);
+    std::vector<ImuInterval> closed;
+    std::vector<double> epochs = {ta, tb};
+    size_t next = 0;
+    for (int64_t k = 0; imu.SampleTime(k) <= tb + 1.0; ++k) {
+      const double t = imu.SampleTime(k);
+      while (next < epochs.size() && epochs[next] < t) EXPECT_TRUE(integrator.AddEpochTime(epochs[next++]).ok());
+      const Vector3d rho_true = station.IntegratedRate(t - imu.period_s, t);
+      const Vector3d rho = rho_true + M * rho_true + bias_per_sample;
+      EXPECT_TRUE(integrator.AddSamples(k, &rho, 1, &closed).ok());
+    }
+    EXPECT_EQ(closed.size(), 1u);
+    return closed.at(0);
+  };
+  const ImuInterval exact = integrate(GyroConstants::Zero());
+  // A bias of 1 rad/s turns the increment by ≈ the interval's 30 s about each axis.
+  EXPECT_NEAR(exact.S_imu.rightCols<3>().norm(), 30.0 * std::sqrt(3.0), 0.5);
+  for (int c = 0; c < kGyroConstants; ++c) {
+    GyroConstants m = GyroConstants::Zero();
+    m[c] = c < 9 ? 2e-5 : 1e-6;  // 4″ of misalignment or scale, 0.2 °/h of bias
+    const ImuInterval perturbed = integrate(m);
+    const Vector3d eps = so3::Log(exact.A_imu.transpose() * perturbed.A_imu);
+    const Vector3d predicted = perturbed.S_imu * m;
+    // The fractional sample at each end is neglected (as §4.3 does for E): ≤ 1 sample of 6000, and the
+    // substitution ρ̄ ≈ ρ is second order.
+    EXPECT_LT((eps - predicted).norm(), 5e-4 * eps.norm() + 1e-12) << "constant " << c;
+    EXPECT_GT(eps.norm(), 1e-10) << "constant " << c;
+  }
+  // The white part: ARW only, σ_wG² T per sample.
+  ImuSpec noisy = imu;
+  noisy.arw_rad_per_sqrt_s = 2e-6;
+  GyroIntegrator integrator(noisy);
+  std::vector<ImuInterval> closed;
+  ASSERT_TRUE(integrator.AddEpochTime(ta).ok());
+  ASSERT_TRUE(integrator.AddEpochTime(tb).ok());
+  for (int64_t k = 0; noisy.SampleTime(k) <= tb + 1.0; ++k) {
+    const Vector3d rho = station.IntegratedRate(noisy.SampleTime(k) - noisy.period_s, noisy.SampleTime(k));
+    ASSERT_TRUE(integrator.AddSamples(k, &rho, 1, &closed).ok());
+  }
+  ASSERT_EQ(closed.size(), 1u);
+  const double samples = static_cast<double>(closed[0].last_sample - closed[0].first_sample);
+  EXPECT_NEAR(closed[0].E_white_rad2(0, 0), 4e-12 * 0.005 * samples, 1e-20);
+  EXPECT_NEAR(closed[0].E_white_rad2.trace(), closed[0].E_imu_rad2.trace(), 1e-6 * closed[0].E_imu_rad2.trace());
+}
+
 TEST(GyroIntegrator, CovarianceMatchesMonteCarloOfTheSameModel) {
   // The recursion treats every term of (1) as independent per sample; sample them so and compare.
   testing::SyntheticOptions o;

@@ -8,6 +8,7 @@
 
 #include <Eigen/Dense>
 #include <cstdint>
+#include <array>
 #include <deque>
 #include <string>
 #include <vector>
@@ -29,6 +30,21 @@ struct GyroVarianceTerms {
   static GyroVarianceTerms From(const ImuSpec& imu);
 };
 
+// The 12 constant gyro errors of SPEC §3 (1) and §13, in the order of the sensitivity columns:
+// m = [φ_xy, φ_xz, φ_yx, φ_yz, φ_zx, φ_zy, k_x, k_y, k_z, b_x, b_y, b_z], where M_G = [[k_x, φ_xy, φ_xz],
+// [φ_yx, k_y, φ_yz], [φ_zx, φ_zy, k_z]] and δb_G = b·T_IMU (b in rad/s, so δρ_k = M_G ρ̄_k + b·T + w_k).
+inline constexpr int kGyroConstants = 12;
+using GyroSensitivity = Eigen::Matrix<double, 3, kGyroConstants>;
+using GyroConstants = Eigen::Matrix<double, kGyroConstants, 1>;
+// Index in m of the element (row, col) of M_G.
+int GyroMatrixIndex(int row, int col);
+// M_G and b (rad/s) from m, and back.
+Matrix3d GyroMatrixFromConstants(const GyroConstants& m);
+Vector3d GyroBiasFromConstants(const GyroConstants& m);
+GyroConstants GyroConstantsFrom(const Matrix3d& M_G, const Vector3d& bias_rad_per_s);
+// The prior of m from the specification: diag(σ_φG² ×6, σ_kG² ×3, σ_bG² ×3).
+GyroConstants GyroConstantsVariance(const ImuSpec& imu);
+
 // Diagonal of Q_k, SPEC §3: σ_kG² ρ_x² + σ_φG²(ρ_y² + ρ_z²), … + (σ_bG T)² + σ_wG² T on each axis.
 Vector3d GyroSampleVarianceDiagonal(const ImuSpec& imu, const Vector3d& rho_rad);
 
@@ -45,6 +61,13 @@ struct ImuInterval {
   Matrix3d E_imu_rad2 = Matrix3d::Zero();  // E_K of SPEC §4.3, in MF at t_En
   int64_t first_sample = 0;                // i0
   int64_t last_sample = 0;                 // K
+  // SPEC §13: ∂ε_imu/∂m, the sensitivity of the increment's error (MF at t_En, §1) to the 12 constants,
+  // S_K = Δ_Kᵀ S_(K−1) + ∂δρ_K/∂m, S_(i0) = 0 (same samples as E_K; the fractional ends are neglected as
+  // in §4.3).
+  GyroSensitivity S_imu = GyroSensitivity::Zero();
+  // The part of E_K that is white from sample to sample (angle random walk only): σ_wG² T·(K − i0)·I.
+  // With the constants carried by S_imu this is the increment's random covariance (SPEC §3 [beyond]).
+  Matrix3d E_white_rad2 = Matrix3d::Zero();
   bool usable = true;                      // false: a gap or missing data; see reason
   std::string reason;                      // why it is unusable, naming sample indices
 };
@@ -73,8 +96,8 @@ class GyroIntegrator {
   const ImuSpec& spec() const { return imu_; }
 
  private:
-  void ReachEpoch(double t_s, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch, int64_t closing_sample,
-                  std::vector<ImuInterval>* closed);
+  void ReachEpoch(double t_s, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch,
+                  const GyroSensitivity& S_at_epoch, int64_t closing_sample, std::vector<ImuInterval>* closed);
 
   ImuSpec imu_;
   std::deque<double> pending_;  // announced, not yet reached, epoch times
@@ -89,6 +112,9 @@ class GyroIntegrator {
   // The open interval, from the last reached epoch to t_I(last_k_).
   Vector4d q_run_ = Vector4d(1, 0, 0, 0);  // from the last epoch to t_I(last_k_)
   Matrix3d G_run_ = Matrix3d::Zero();      // Σ B_k Q_k B_kᵀ since the last epoch
+  // Σ B_k ∂δρ_k/∂m since the last epoch (the epoch frame), as 36 sums: for each column i of B_k and
+  // each component j of ρ_k, Σ B_k[:, i]·ρ_kj (27), then Σ B_k[:, i] (9; times T for the biases).
+  std::array<double, 36> sens_run_{};
   GyroVarianceTerms q_terms_;              // of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;

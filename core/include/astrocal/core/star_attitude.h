@@ -48,6 +48,11 @@ struct EpochAttitude {
   double t_s = 0.0;
   Matrix3d C_vf_to_gcrs = Matrix3d::Identity();
   Matrix3d P_avu_rad2 = Matrix3d::Zero();  // covariance of θ_avu (right error, VF)
+  // The fluctuation part of P_avu alone (star noise, independent from epoch to epoch); P_avu minus it is
+  // the cameras' stage-one term, which is the same error at every epoch (SPEC §13).
+  Matrix3d P_avu_white_rad2 = Matrix3d::Zero();
+  // ∂θ_avu/∂δα_i per camera (SPEC §5.4): −K Wᵢ C_CFᵢ^VF, δα_i the camera's misalignment in CF_i.
+  std::vector<Matrix3d> D_camera;
   int star_count = 0;
   VerticalSource vertical = VerticalSource::kNone;
   double max_refraction_rad = 0.0;  // largest correction applied to one star
@@ -67,6 +72,15 @@ class StarUnit {
   // Wᵢ = Σ_(j ∈ camera i) w_j (I − b_j b_jᵀ). With w_j = σ_j⁻² this is SPEC's K + K(ΣWᵢC_iPαᵢC_iᵀWᵢ)K.
   Matrix3d AttitudeCovariance(std::span<const Vector3d> b_vf, std::span<const int> camera_index,
                               std::span<const double> sigma_rad, std::span<const double> weights) const;
+  // The same pieces apart: the fluctuation covariance and the per-camera sensitivities D_i = −K Wᵢ C_i,
+  // so that P_avu = P_white + Σᵢ D_i P_αᵢ D_iᵀ.
+  struct CovarianceParts {
+    Matrix3d P_white = Matrix3d::Zero();
+    std::vector<Matrix3d> D_camera;
+  };
+  CovarianceParts AttitudeCovarianceParts(std::span<const Vector3d> b_vf, std::span<const int> camera_index,
+                                          std::span<const double> sigma_rad,
+                                          std::span<const double> weights) const;
 
   const Matrix3d& C_cf_to_vf(int camera_index) const { return C_cf_to_vf_[camera_index]; }
   double refractive_index() const { return refractive_index_; }
