@@ -7,6 +7,7 @@ add_library(astrocal_core
   src/increment.cpp
   src/condition.cpp
   src/estimator.cpp
+  src/estimators.cpp
   src/calibration.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)

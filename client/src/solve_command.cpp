@@ -23,7 +23,7 @@ using so3::kRadToDeg;
 struct SolveArgs {
   std::string file;
   bool json = false;
-  std::string estimator = "paper";
+  std::string estimator = EstimatorKindName(kDefaultEstimator);
   bool allow_gaps = false;
   std::vector<double> beta0_deg;
   double phi_min_deg = 0.5;
@@ -95,6 +95,34 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
     std::cout << fmt::format("  {} = {:+.9f}°  ({})   σ = {:.3f}″\n", names[i], deg, Dms(deg),
                              std::sqrt(e.P_beta_rad2(i, i)) * kRadToArcsec);
   }
+  const auto sig = [](const Matrix3d& P) { return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt() * kRadToArcsec); };
+  const Vector3d st = sig(e.P_beta_total_rad2), sc = sig(e.P_beta_camera_rad2), sg = sig(e.P_beta_gyro_rad2);
+  std::cout << fmt::format("  σ total (SPEC §13) {:.3f} {:.3f} {:.3f}″ — cameras' stage one {:.3f} {:.3f} {:.3f}″, "
+                           "gyro constants {:.3f} {:.3f} {:.3f}″ (when not co-estimated)\n",
+                           st[0], st[1], st[2], sc[0], sc[1], sc[2], sg[0], sg[1], sg[2]);
+  if (!e.outliers.empty()) {
+    std::cout << fmt::format("  {} outlying increment(s):", e.outliers.size());
+    for (int n : e.outliers)
+      std::cout << fmt::format(" {}→{}", cal.increments[static_cast<size_t>(n)].from_epoch_n,
+                               cal.increments[static_cast<size_t>(n)].to_epoch_n);
+    std::cout << "\n";
+  }
+  if (cal.paper && e.estimator != "paper") {
+    const Vector3d sp = sig(cal.paper->P_beta_rad2), spt = sig(cal.paper->P_beta_total_rad2);
+    const Vector3d bp = cal.paper->beta_rad * kRadToDeg;
+    std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ {:.3f} {:.3f} {:.3f}″, total "
+                             "{:.3f} {:.3f} {:.3f}″\n",
+                             bp[0], bp[1], bp[2], sp[0], sp[1], sp[2], spt[0], spt[1], spt[2]);
+  } else if (!cal.paper && !cal.paper_status.empty()) {
+    std::cout << "  paper's estimate: none (" << cal.paper_status << ")\n";
+  }
+  if (cal.cramer_rao) {
+    const Vector3d cu = cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec;
+    const Vector3d ck = cal.cramer_rao->sigma_known_rad() * kRadToArcsec;
+    std::cout << fmt::format("  Cramér–Rao bound {:.3f} {:.3f} {:.3f}″ (systematics known exactly: {:.3f} {:.3f} "
+                             "{:.3f}″)\n",
+                             cu[0], cu[1], cu[2], ck[0], ck[1], ck[2]);
+  }
   const Vector3d predicted = PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec;
   std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n",
                            predicted[0], predicted[1], predicted[2]);
@@ -116,13 +144,18 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
       100 * v.fraction_inside_3sigma[1], 100 * v.fraction_inside_3sigma[2]);
   if (file.truth && file.truth->beta_rad) {
     const Vector3d err = (e.beta_rad - *file.truth->beta_rad) * kRadToArcsec;
-    std::cout << fmt::format("simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″\n", err[0], err[1], err[2]);
+    const Vector3d d = e.beta_rad - *file.truth->beta_rad;
+    const double nees = d.dot(e.P_beta_total_rad2.ldlt().solve(d));
+    std::cout << fmt::format("simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″, NEES with the total {:.2f}\n",
+                             err[0], err[1], err[2], nees);
   }
 }
 
 int RunSolve(const SolveArgs& args) {
-  if (args.estimator != "paper") {
-    std::cerr << "astrocal solve: estimator \"" << args.estimator << "\" is not available; known: paper\n";
+  const std::optional<EstimatorKind> kind = ParseEstimatorKind(args.estimator);
+  if (!kind) {
+    std::cerr << "astrocal solve: estimator \"" << args.estimator
+              << "\" is not known; choose paper, weighted, robust or batch\n";
     return kExitBadInput;
   }
   const auto t_start = std::chrono::steady_clock::now();
@@ -134,13 +167,14 @@ int RunSolve(const SolveArgs& args) {
   CalibrationOptions options;
   options.condition.phi_min_rad = args.phi_min_deg * so3::kDegToRad;
   options.condition.delta_min_rad = args.delta_min_deg * so3::kDegToRad;
-  options.gauss_newton.tolerance_rad = args.tolerance_rad;
-  options.gauss_newton.max_iterations = args.max_iterations;
+  options.estimator.kind = *kind;
+  options.estimator.gauss_newton.tolerance_rad = args.tolerance_rad;
+  options.estimator.gauss_newton.max_iterations = args.max_iterations;
   options.star_unit.correct_refraction = !args.no_refraction;
   options.star_unit.weighting =
       args.star_weights == "equal" ? StarWeighting::kEqual : StarWeighting::kInverseVariance;
   if (!args.beta0_deg.empty()) {
-    options.gauss_newton.beta0_rad =
+    options.estimator.gauss_newton.beta0_rad =
         Vector3d(args.beta0_deg[0], args.beta0_deg[1], args.beta0_deg[2]) * so3::kDegToRad;
   }
   Result<IncrementalCalibration> cal = IncrementalCalibration::Create(file->device, options);
@@ -216,7 +250,11 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
       app.add_subcommand("solve", "Calibrate one session file offline (SPEC §4–§9) and print β, σ_β, P_clb");
   cmd->add_option("FILE", args->file, "session file (SPEC §12 JSON Lines, plain or .gz)")->required();
   cmd->add_flag("--json", args->json, "print one JSON object instead of text");
-  cmd->add_option("--estimator", args->estimator, "estimator: paper (SPEC §7.2–§7.3)")->capture_default_str();
+  cmd->add_option("--estimator", args->estimator,
+                  "estimator: paper (SPEC §7.2–§7.3), weighted, robust or batch (§7.4); the paper's is always "
+                  "computed beside the chosen one")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
   cmd->add_flag("--allow-gaps", args->allow_gaps,
                 "drop increments whose interval has an IMU gap instead of refusing the session");
   cmd->add_option("--beta0-deg", args->beta0_deg, "start of Gauss–Newton ψ ϑ γ in degrees (default 0 0 0)")

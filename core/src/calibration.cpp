@@ -26,7 +26,7 @@ std::string Fmt(double x, int precision = 6) {
 
 Status CalibrationOptions::Validate() const {
   if (Status s = condition.Validate(); !s.ok()) return s;
-  if (Status s = gauss_newton.Validate(); !s.ok()) return s;
+  if (Status s = estimator.Validate(); !s.ok()) return s;
   if (min_stars_per_epoch < 2) return InvalidArgument("min_stars_per_epoch must be at least 2");
   if (!(max_sample_increment_rad > 0.0)) return InvalidArgument("max_sample_increment_rad must be positive");
   return Status::Ok();
@@ -280,10 +280,10 @@ void IncrementalCalibration::TakeIntervals(std::vector<ImuInterval>& closed) {
 }
 
 Result<Calibration> IncrementalCalibration::Solve() const {
-  return Solve(options_.gauss_newton);
+  return Solve(options_.estimator);
 }
 
-Result<Calibration> IncrementalCalibration::Solve(const GaussNewtonOptions& gn) const {
+Result<Calibration> IncrementalCalibration::Solve(const EstimatorOptions& options) const {
   if (increments_.size() < 2) {
     return InvalidArgument("too few increments: " + std::to_string(increments_.size()) + " usable (" +
                            std::to_string(rejected_.size()) + " rejected) from " +
@@ -291,12 +291,29 @@ Result<Calibration> IncrementalCalibration::Solve(const GaussNewtonOptions& gn) 
   }
   if (!condition_.holds)
     return FailedPrecondition("the two-distinct-axes condition fails: " + condition_.advice);
-  Result<BetaEstimate> est = EstimatePaper(increments_, gn);
-  if (!est.ok()) return est.status();
+  const SessionView view{&device_, epochs_, increments_};
   Calibration cal;
   cal.serial = device_.serial;
-  cal.estimate = std::move(est).value();
-  cal.P_clb_rad2 = CalibrationCovariance(cal.estimate.beta_rad, cal.estimate.P_beta_rad2);
+  // The paper's estimate is always computed (§7.4: reported beside the better one).
+  EstimatorOptions paper_options = options;
+  paper_options.kind = EstimatorKind::kPaper;
+  Result<BetaEstimate> paper = Estimate(view, paper_options);
+  if (paper.ok()) {
+    cal.paper = paper.value();
+  } else {
+    cal.paper_status = paper.status().message();
+  }
+  if (options.kind == EstimatorKind::kPaper) {
+    if (!paper.ok()) return paper.status();
+    cal.estimate = std::move(paper).value();
+  } else {
+    Result<BetaEstimate> est = Estimate(view, options);
+    if (!est.ok()) return est.status();
+    cal.estimate = std::move(est).value();
+  }
+  if (Result<CramerRaoBound> crb = ComputeCramerRao(view, cal.estimate.C_vf_to_mf); crb.ok())
+    cal.cramer_rao = crb.value();
+  cal.P_clb_rad2 = CalibrationCovariance(cal.estimate.beta_rad, cal.estimate.P_beta_total_rad2);
   cal.epochs = epochs_;
   for (const EpochAttitude& e : epochs_)
     cal.P_mfa_rad2.push_back(MfAttitudeCovariance(cal.estimate.C_vf_to_mf, e.P_avu_rad2, cal.P_clb_rad2));

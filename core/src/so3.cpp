@@ -154,4 +154,17 @@ Matrix3d Orthonormalize(const Matrix3d& C) {
   return svd.matrixU() * D * svd.matrixV().transpose();
 }
 
+Matrix3d LeftJacobianInverse(const Vector3d& phi) {
+  const double a2 = phi.squaredNorm();
+  const Matrix3d K = Skew(phi);
+  double c;
+  if (a2 < 1e-6) {
+    c = 1.0 / 12.0 + a2 / 720.0;  // series of the coefficient near 0
+  } else {
+    const double a = std::sqrt(a2);
+    c = 1.0 / a2 - (1.0 + std::cos(a)) / (2.0 * a * std::sin(a));
+  }
+  return Matrix3d::Identity() - 0.5 * K + c * K * K;
+}
+
 }  // namespace astrocal::so3

@@ -168,6 +168,14 @@ Result<EpochAttitude> StarUnit::Solve(const EpochMeasurement& epoch) const {
   out.P_avu_rad2 = 0.5 * (out.P_avu_rad2 + out.P_avu_rad2.transpose());
   out.P_avu_white_rad2 = parts.P_white;
   out.D_camera = std::move(parts.D_camera);
+  out.W_camera.assign(C_cf_to_vf_.size(), Matrix3d::Zero());
+  out.g_camera.assign(C_cf_to_vf_.size(), Vector3d::Zero());
+  for (size_t j = 0; j < m; ++j) {
+    const double w = 1.0 / (sigma[j] * sigma[j]);
+    const Vector3d v = out.C_vf_to_gcrs.transpose() * r[j];
+    out.W_camera[cam[j]] += w * (Matrix3d::Identity() - b_vf[j] * b_vf[j].transpose());
+    out.g_camera[cam[j]] += w * v.cross(b_vf[j]);
+  }
   return out;
 }
 

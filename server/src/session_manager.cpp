@@ -124,7 +124,7 @@ void SessionManager::RefreshEstimate(Session& s, bool force) {
   if (!s.job->condition().holds || s.job->increments().size() < 2) return;
   if (!force && std::chrono::duration<double>(now - s.last_refresh).count() < limits_.estimate_refresh_s)
     return;
-  GaussNewtonOptions gn = s.job->options().gauss_newton;
+  GaussNewtonOptions gn = s.job->options().estimator.gauss_newton;
   if (s.estimate_beta_rad) gn.beta0_rad = *s.estimate_beta_rad;  // warm start
   auto est = EstimatePaper(s.job->increments(), gn);
   s.last_refresh = now;

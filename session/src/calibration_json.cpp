@@ -1,5 +1,7 @@
 #include "astrocal/session/calibration_json.h"
 
+#include <algorithm>
+
 #include "astrocal/core/so3.h"
 
 namespace astrocal::session {
@@ -15,7 +17,24 @@ json Vec(const Vector3d& v) {
 json Mat(const Matrix3d& m) {
   return json::array({Vec(m.row(0)), Vec(m.row(1)), Vec(m.row(2))});
 }
+Vector3d Sigma(const Matrix3d& P) {
+  return P.diagonal().cwiseMax(0.0).cwiseSqrt();
+}
+bool IsOutlier(const BetaEstimate& est, size_t n) {
+  return std::find(est.outliers.begin(), est.outliers.end(), static_cast<int>(n)) != est.outliers.end();
+}
 }  // namespace
+
+json EstimateToJson(const BetaEstimate& est) {
+  return {{"estimator", est.estimator},
+          {"beta_deg", Vec(est.beta_rad * kRadToDeg)},
+          {"sigma_beta_arcsec", Vec(Sigma(est.P_beta_rad2) * kRadToArcsec)},
+          {"sigma_beta_total_arcsec", Vec(Sigma(est.P_beta_total_rad2) * kRadToArcsec)},
+          {"P_beta_rad2", Mat(est.P_beta_rad2)},
+          {"P_beta_total_rad2", Mat(est.P_beta_total_rad2)},
+          {"termination", TerminationName(est.summary.termination)},
+          {"iterations", est.summary.iterations}};
+}
 
 json ConditionToJson(const ConditionReport& c) {
   json bundles = json::array();
@@ -89,13 +108,51 @@ json CalibrationToJson(const Calibration& cal) {
                      {"dead_reckoning_fraction_inside_3sigma_all", v.fraction_inside_3sigma_all}};
   json p_mfa = json::array();
   for (const Matrix3d& P : cal.P_mfa_rad2) p_mfa.push_back(Mat(P));
-  const Vector3d sigma_rad = est.P_beta_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  const Vector3d sigma_rad = Sigma(est.P_beta_rad2);
+  json outliers = json::array();
+  for (int n : est.outliers)
+    outliers.push_back({{"from_epoch", cal.increments[static_cast<size_t>(n)].from_epoch_n},
+                        {"to_epoch", cal.increments[static_cast<size_t>(n)].to_epoch_n},
+                        {"f_arcsec", Vec(est.residuals_rad[static_cast<size_t>(n)] * kRadToArcsec)}});
+  json systematics = {{"P_beta_camera_rad2", Mat(est.P_beta_camera_rad2)},
+                      {"P_beta_gyro_rad2", Mat(est.P_beta_gyro_rad2)},
+                      {"sigma_beta_camera_arcsec", Vec(Sigma(est.P_beta_camera_rad2) * kRadToArcsec)},
+                      {"sigma_beta_gyro_arcsec", Vec(Sigma(est.P_beta_gyro_rad2) * kRadToArcsec)}};
+  if (est.gyro_constants.size() == 12) {
+    json m = json::array();
+    for (int i = 0; i < 12; ++i) m.push_back(est.gyro_constants[i]);
+    systematics["gyro_constants"] = m;  // φ_xy φ_xz φ_yx φ_yz φ_zx φ_zy (rad), k_x k_y k_z, b_x b_y b_z (rad/s)
+  }
+  if (!est.camera_errors_rad.empty()) {
+    json c = json::array();
+    for (const Vector3d& a : est.camera_errors_rad) c.push_back(Vec(a * kRadToArcsec));
+    systematics["camera_errors_arcsec"] = c;
+  }
+  json paper = nullptr;
+  if (cal.paper) {
+    paper = EstimateToJson(*cal.paper);
+  } else if (!cal.paper_status.empty()) {
+    paper = {{"estimator", "paper"}, {"error", cal.paper_status}};
+  }
+  json crb = nullptr;
+  if (cal.cramer_rao) {
+    crb = {{"sigma_unknown_systematics_arcsec", Vec(cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec)},
+           {"sigma_known_systematics_arcsec", Vec(cal.cramer_rao->sigma_known_rad() * kRadToArcsec)},
+           {"P_beta_unknown_rad2", Mat(cal.cramer_rao->P_beta_unknown_rad2)},
+           {"P_beta_known_rad2", Mat(cal.cramer_rao->P_beta_known_rad2)}};
+  }
   return {{"serial", cal.serial},
           {"estimator", est.estimator},
           {"beta_deg", Vec(est.beta_rad * kRadToDeg)},
           {"beta_rad", Vec(est.beta_rad)},
           {"sigma_beta_arcsec", Vec(sigma_rad * kRadToArcsec)},
           {"P_beta_rad2", Mat(est.P_beta_rad2)},
+          {"sigma_beta_total_arcsec", Vec(Sigma(est.P_beta_total_rad2) * kRadToArcsec)},
+          {"P_beta_total_rad2", Mat(est.P_beta_total_rad2)},
+          {"systematics", systematics},
+          {"outliers", outliers},
+          {"paper", paper},
+          {"cramer_rao", crb},
           {"P_clb_rad2", Mat(cal.P_clb_rad2)},
           {"C_vf_mf", Mat(est.C_vf_to_mf)},
           {"residual_sigma_arcsec", Vec(est.residual_sigma_rad * kRadToArcsec)},
@@ -139,7 +196,7 @@ json CalibrationArtefactsToJson(const Calibration& cal) {
                           {"axis_mf", Vec(i.axis_mf)},
                           {"axis_vf", Vec(i.axis_vf)},
                           {"f_rad", Vec(cal.estimate.residuals_rad[n])},
-                          {"outlier", false}});
+                          {"outlier", IsOutlier(cal.estimate, n)}});
   }
   return {{"epochs", epochs}, {"increments", increments}};
 }

@@ -15,6 +15,7 @@
 
 #include "astrocal/core/condition.h"
 #include "astrocal/core/estimator.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/gyro.h"
 #include "astrocal/core/increment.h"
 #include "astrocal/core/session_data.h"
@@ -26,7 +27,7 @@ namespace astrocal {
 struct CalibrationOptions {
   StarUnitOptions star_unit;
   ConditionOptions condition;
-  GaussNewtonOptions gauss_newton;
+  EstimatorOptions estimator;             // which estimator gives β (the paper's is always computed too)
   int min_stars_per_epoch = 2;            // epochs with fewer are dropped and reported (§5.3)
   double max_sample_increment_rad = 0.1;  // |ρ_k| above this is not a gyro sample (≈ 1100 °/s at 200 Hz)
   Status Validate() const;
@@ -39,7 +40,8 @@ Status ValidateDevice(const DeviceDescription& device);
 // counted from 0 as in the record's array.
 Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& epoch);
 
-// SPEC §8: P_clb = J(β) P_β J(β)ᵀ (MF).
+// SPEC §8: P_clb = J(β) P_β J(β)ᵀ (MF). The calibration uses the total P_β of §13, so that the
+// navigation filter is told the honest error.
 Matrix3d CalibrationCovariance(const Vector3d& beta_rad, const Matrix3d& P_beta_rad2);
 // SPEC §8 (8): P_mfa = C P_avu Cᵀ + P_clb (MF).
 Matrix3d MfAttitudeCovariance(const Matrix3d& C_vf_to_mf, const Matrix3d& P_avu_rad2,
@@ -74,7 +76,10 @@ struct ValidationFigures {
 // Everything SPEC §11 asks a stored calibration to hold.
 struct Calibration {
   std::string serial;
-  BetaEstimate estimate;
+  BetaEstimate estimate;                // of the chosen estimator (CalibrationOptions::estimator.kind)
+  std::optional<BetaEstimate> paper;    // the paper's (§7.2–§7.3), always computed beside it
+  std::string paper_status;             // why the paper's estimate is missing, when it is
+  std::optional<CramerRaoBound> cramer_rao;  // of the session at the estimate
   Matrix3d P_clb_rad2 = Matrix3d::Zero();
   std::vector<EpochAttitude> epochs;
   std::vector<Matrix3d> P_mfa_rad2;   // per epoch, same order
@@ -120,8 +125,8 @@ class IncrementalCalibration {
   // Runs the estimator on the increments so far. FailedPrecondition (with the missing axis in the message)
   // when the §6 condition fails; InvalidArgument for too few increments; NotConverged from the estimator.
   Result<Calibration> Solve() const;
-  // Solve with another start or options (warm start in a live session).
-  Result<Calibration> Solve(const GaussNewtonOptions& gauss_newton) const;
+  // Solve with other estimator options.
+  Result<Calibration> Solve(const EstimatorOptions& estimator) const;
 
  private:
   IncrementalCalibration(DeviceDescription device, CalibrationOptions options);

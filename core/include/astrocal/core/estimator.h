@@ -36,10 +36,18 @@ struct EstimatorSummary {
 };
 
 struct BetaEstimate {
-  std::string estimator;  // "paper"
+  std::string estimator;  // "paper", "weighted", "robust", "batch" (estimators.h)
   Vector3d beta_rad = Vector3d::Zero();
   Matrix3d C_vf_to_mf = Matrix3d::Identity();
-  Matrix3d P_beta_rad2 = Matrix3d::Zero();
+  Matrix3d P_beta_rad2 = Matrix3d::Zero();  // the estimator's own covariance (paper: §7.3)
+  // SPEC §13: P_β,total = P_β + G_α P_α G_αᵀ + G_M P_M G_Mᵀ (estimators.h computes it; an estimator that
+  // co-estimates some constants has them in P_β already and leaves them out of the systematic parts).
+  Matrix3d P_beta_total_rad2 = Matrix3d::Zero();
+  Matrix3d P_beta_camera_rad2 = Matrix3d::Zero();  // the cameras' stage-one part of the total
+  Matrix3d P_beta_gyro_rad2 = Matrix3d::Zero();    // the 12 gyro constants' part of the total
+  std::vector<int> outliers;                       // indices into the increments flagged as outlying
+  Eigen::VectorXd gyro_constants;                  // co-estimated m (gyro.h order), empty when not
+  std::vector<Vector3d> camera_errors_rad;         // co-estimated δα per camera (CF_i), empty when not
   Vector3d residual_sigma_rad = Vector3d::Zero();  // σ_x, σ_y, σ_z of §7.3
   std::vector<Vector3d> residuals_rad;             // f_n(β̂) per increment, MF
   EstimatorSummary summary;

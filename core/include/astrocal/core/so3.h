@@ -113,4 +113,8 @@ Vector3d MatrixToEnuAngles(const Matrix3d& C_vf_to_enu);
 // Projects a nearly orthonormal matrix to the nearest rotation (SVD).
 Matrix3d Orthonormalize(const Matrix3d& C);
 
+// Inverse of the left Jacobian of SO(3): Log(Exp(v)·Exp(φ)) ≈ φ + J_l(φ)⁻¹ v for small v.
+// J_l⁻¹(φ) = I − ½[φ×] + (1/|φ|² − (1 + cos|φ|)/(2|φ| sin|φ|))·[φ×]².
+Matrix3d LeftJacobianInverse(const Vector3d& phi_rad);
+
 }  // namespace astrocal::so3

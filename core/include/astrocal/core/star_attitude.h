@@ -53,6 +53,12 @@ struct EpochAttitude {
   Matrix3d P_avu_white_rad2 = Matrix3d::Zero();
   // ∂θ_avu/∂δα_i per camera (SPEC §5.4): −K Wᵢ C_CFᵢ^VF, δα_i the camera's misalignment in CF_i.
   std::vector<Matrix3d> D_camera;
+  // What each camera's own stars say (the linearised per-star model at C_vf_to_gcrs, σ⁻² weights): with
+  // Ĉ = C_true·Exp([φ×]) and δθ_i = C_CFᵢ^VF δα_i, g_i = Σ_(j∈i) σ_j⁻² (Ĉᵀ r_j) × b_j ≈ W_i (φ + δθ_i),
+  // W_i = Σ_(j∈i) σ_j⁻² (I − b_j b_jᵀ). The combined attitude keeps only Σ W_i; the batch estimator uses
+  // these per camera, so that the cameras' relative misalignments are seen in the stars themselves.
+  std::vector<Matrix3d> W_camera;
+  std::vector<Vector3d> g_camera;
   int star_count = 0;
   VerticalSource vertical = VerticalSource::kNone;
   double max_refraction_rad = 0.0;  // largest correction applied to one star
