@@ -13,6 +13,7 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
+#include "astrocal/sim/monte_carlo.h"
 #include "astrocal/sim/station.h"
 #include "exit_codes.h"
 #include "simulated_file.h"
@@ -36,11 +37,14 @@ struct SimArgs {
   bool no_star_noise = false, no_camera_errors = false, no_refraction = false;
   double sigma_star_arcsec = 2.0;
   double sigma_alpha_arcsec = 1.5;
+  double magnitude_limit = 6.8;
+  int outlier_epochs = 0;
+  double outlier_arcsec = 30.0;
 
   void Add(CLI::App* cmd) {
-    cmd->add_option("--scenario", scenario, "paper | single-axis | static")
+    cmd->add_option("--scenario", scenario, "paper | single-axis | static | short")
         ->capture_default_str()
-        ->check(CLI::IsMember({"paper", "single-axis", "static"}));
+        ->check(CLI::IsMember({"paper", "single-axis", "static", "short"}));
     cmd->add_option("--beta-deg", beta_deg, "true β = ψ ϑ γ in degrees")->expected(3)->capture_default_str();
     cmd->add_flag("--noiseless", noiseless, "turn every error off (gyro, star noise, camera α errors)");
     cmd->add_flag("--no-enu", no_enu, "leave enu_deg out of the epochs (the vertical then comes from ERFA)");
@@ -58,6 +62,16 @@ struct SimArgs {
     cmd->add_option("--sigma-alpha-arcsec", sigma_alpha_arcsec, "stage-one σ of cameras 2.. per axis")
         ->capture_default_str()
         ->check(CLI::Range(0.0, 100.0));
+    cmd->add_option("--magnitude-limit", magnitude_limit, "faintest star the cameras see (V)")
+        ->capture_default_str()
+        ->check(CLI::Range(2.0, 8.0));
+    cmd->add_option("--outlier-epochs", outlier_epochs,
+                    "epochs with a time-sync fault: all their stars turned by --outlier-arcsec")
+        ->capture_default_str()
+        ->check(CLI::Range(0, 1000));
+    cmd->add_option("--outlier-arcsec", outlier_arcsec, "size of a time-sync fault")
+        ->capture_default_str()
+        ->check(CLI::Range(0.0, 3600.0));
   }
 
   Result<sim::SimulationOptions> Options() const {
@@ -72,7 +86,10 @@ struct SimArgs {
     for (size_t i = 0; i < o.cameras.size(); ++i) {
       o.cameras[i].sigma_star_arcsec = sigma_star_arcsec;
       if (i > 0) o.cameras[i].sigma_alpha_arcsec = sigma_alpha_arcsec;
+      o.cameras[i].magnitude_limit = magnitude_limit;
     }
+    o.outlier_epochs = outlier_epochs;
+    o.outlier_arcsec = outlier_arcsec;
     if (noiseless) o.SetNoiseless();
     if (no_gyro_noise) o.gyro_white_noise = false;
     if (no_gyro_bias) o.gyro_bias = false;
@@ -122,48 +139,42 @@ int RunSimulate(const SimArgs& args, const std::string& output) {
   return kExitOk;
 }
 
-// Wilson–Hilferty: the p-quantile of χ²(k), accurate to < 0.5 % for k ≥ 30.
-double ChiSquareQuantile(double k, double z) {
-  const double a = 2.0 / (9.0 * k);
-  return k * std::pow(1.0 - a + z * std::sqrt(a), 3);
-}
-
-struct RunResult {
-  bool ok = false;
-  std::string error;
-  Vector3d error_rad = Vector3d::Zero();
-  Vector3d sigma_rad = Vector3d::Zero();
-  double nees = 0.0;
-};
-
 struct McArgs {
   SimArgs sim;
   int runs = 100;
-  std::vector<std::string> estimators = {"paper"};
+  std::vector<std::string> estimators = {"paper", "weighted", "robust", "batch"};
   int threads = 0;
   bool json = false;
 };
 
+std::vector<double> Arcsec(const Vector3d& v) {
+  return {v[0] * kRadToArcsec, v[1] * kRadToArcsec, v[2] * kRadToArcsec};
+}
+
 int RunMonteCarlo(const McArgs& args) {
+  sim::MonteCarloOptions mc;
+  mc.estimators.clear();
   for (const std::string& e : args.estimators) {
-    if (e != "paper") {
-      std::cerr << "astrocal montecarlo: estimator \"" << e << "\" is not available; known: paper\n";
+    const std::optional<EstimatorKind> kind = ParseEstimatorKind(e);
+    if (!kind) {
+      std::cerr << "astrocal montecarlo: estimator \"" << e
+                << "\" is not known; choose paper, weighted, robust or batch\n";
       return kExitBadInput;
     }
+    mc.estimators.push_back(*kind);
   }
   auto base = args.sim.Options();
   if (!base.ok()) {
     std::cerr << "astrocal montecarlo: " << base.status().message() << "\n";
     return kExitBadInput;
   }
-  const sim::SkyIndex& sky = BuiltInSky();
-  const int threads = args.threads > 0 ? args.threads : std::max(1u, std::thread::hardware_concurrency());
-  std::vector<RunResult> results(static_cast<size_t>(args.runs));
-  std::atomic<int> next{0}, done{0};
+  mc.base = *base;
+  mc.runs = args.runs;
+  mc.threads = args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   std::mutex print_mutex;
   const bool tty = ::isatty(2) != 0;
   const auto start = std::chrono::steady_clock::now();
-  const auto progress = [&](int finished) {
+  mc.progress = [&](int finished) {
     std::lock_guard<std::mutex> lock(print_mutex);
     const int width = 30;
     const int filled = width * finished / std::max(1, args.runs);
@@ -171,112 +182,81 @@ int RunMonteCarlo(const McArgs& args) {
     const std::string bar =
         std::string(static_cast<size_t>(filled), '#') + std::string(static_cast<size_t>(width - filled), '.');
     if (tty) {
-      std::cerr << fmt::format("\r[{}] {}/{} runs, {:.0f} s", bar, finished, args.runs, elapsed)
-                << std::flush;
+      std::cerr << fmt::format("\r[{}] {}/{} runs, {:.0f} s", bar, finished, args.runs, elapsed) << std::flush;
       if (finished == args.runs) std::cerr << "\n";
     } else if (finished == args.runs || finished % std::max(1, args.runs / 10) == 0) {
       std::cerr << fmt::format("montecarlo: {}/{} runs, {:.0f} s\n", finished, args.runs, elapsed);
     }
   };
-  const auto worker = [&] {
-    for (int r = next++; r < args.runs; r = next++) {
-      sim::SimulationOptions o = *base;
-      o.seed = base->seed + static_cast<uint64_t>(r);
-      RunResult& out = results[static_cast<size_t>(r)];
-      auto station = sim::Station::Create(o);
-      auto s = station.ok() ? station->Simulate(sky) : Result<sim::SimulatedSession>(station.status());
-      if (!s.ok()) {
-        out.error = s.status().message();
-      } else {
-        auto cal = IncrementalCalibration::Create(s->device);
-        Status st = cal.ok() ? ReplaySession(s->epochs, s->imu, *cal) : cal.status();
-        if (st.ok()) {
-          auto result = cal->Solve();
-          if (result.ok()) {
-            out.ok = true;
-            out.error_rad = result->estimate.beta_rad - s->truth.beta_rad;
-            const Matrix3d& P = result->estimate.P_beta_rad2;
-            out.sigma_rad = P.diagonal().cwiseSqrt();
-            out.nees = out.error_rad.dot(P.ldlt().solve(out.error_rad));
-          } else {
-            out.error = result.status().message();
-          }
-        } else {
-          out.error = st.message();
-        }
-      }
-      progress(++done);
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
-  for (auto& t : pool) t.join();
+  const sim::MonteCarloReport report = sim::RunMonteCarlo(mc, BuiltInSky());
 
-  // Statistics over the runs that gave a calibration.
-  int n = 0;
-  Vector3d mean = Vector3d::Zero(), sq = Vector3d::Zero(), sigma = Vector3d::Zero(),
-           inside = Vector3d::Zero();
-  double nees = 0.0;
-  std::vector<std::string> failures;
-  for (const RunResult& r : results) {
-    if (!r.ok) {
-      failures.push_back(r.error);
-      continue;
-    }
-    ++n;
-    mean += r.error_rad;
-    sq += r.error_rad.cwiseAbs2();
-    sigma += r.sigma_rad;
-    nees += r.nees;
-    for (int i = 0; i < 3; ++i) inside[i] += std::abs(r.error_rad[i]) <= 3.0 * r.sigma_rad[i] ? 1.0 : 0.0;
-  }
+  int solved = 0;
+  for (const sim::EstimatorStatistics& st : report.estimators) solved = std::max(solved, st.solved);
   nlohmann::ordered_json out = {{"scenario", args.sim.scenario},
                                 {"runs", args.runs},
-                                {"solved", n},
-                                {"failed", failures.size()},
-                                {"first_seed", base->seed}};
-  if (n > 0) {
-    mean /= n;
-    const Vector3d rms = (sq / n).cwiseSqrt();
-    sigma /= n;
-    inside /= n;
-    nees /= n;
-    const double lo = ChiSquareQuantile(3.0 * n, -1.959964) / n,
-                 hi = ChiSquareQuantile(3.0 * n, 1.959964) / n;
-    const auto arcsec = [](const Vector3d& v) {
-      return std::vector<double>{v[0] * kRadToArcsec, v[1] * kRadToArcsec, v[2] * kRadToArcsec};
-    };
-    out["estimators"] = nlohmann::ordered_json::array();
-    for (const std::string& e : args.estimators) {
-      out["estimators"].push_back({{"estimator", e},
-                                   {"mean_error_arcsec", arcsec(mean)},
-                                   {"rms_error_arcsec", arcsec(rms)},
-                                   {"mean_sigma_arcsec", arcsec(sigma)},
-                                   {"mean_nees", nees},
-                                   {"nees_band_95", {lo, hi}},
-                                   {"nees_inside_band", nees >= lo && nees <= hi},
-                                   {"fraction_inside_3sigma", {inside[0], inside[1], inside[2]}}});
-      if (!args.json) {
-        std::cout << fmt::format("{} runs of `{}` ({} solved), estimator {}:\n", args.runs, args.sim.scenario,
-                                 n, e);
-        std::cout << fmt::format("  angle        mean err    RMS err    mean σ   inside 3σ\n");
-        const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
-        for (int i = 0; i < 3; ++i)
-          std::cout << fmt::format("  {}  {:+8.3f}″  {:8.3f}″  {:8.3f}″   {:5.1f} %\n", names[i],
-                                   mean[i] * kRadToArcsec, rms[i] * kRadToArcsec, sigma[i] * kRadToArcsec,
-                                   100 * inside[i]);
-        std::cout << fmt::format("  mean NEES {:.2f}, χ² 95 % band for {} runs [{:.2f}, {:.2f}]: {}\n", nees,
-                                 n, lo, hi, nees >= lo && nees <= hi ? "consistent" : "NOT consistent");
-      }
+                                {"solved", solved},
+                                {"failed", args.runs - solved},
+                                {"first_seed", base->seed},
+                                {"elapsed_s", report.elapsed_s},
+                                {"bound_sigma_arcsec", Arcsec(report.bound_sigma_rad)},
+                                {"bound_known_sigma_arcsec", Arcsec(report.bound_known_sigma_rad)},
+                                {"estimators", nlohmann::ordered_json::array()}};
+  if (!args.json)
+    std::cout << fmt::format("{} runs of `{}` (seeds {}…), {:.0f} s; Cramér–Rao bound σ {:.3f} {:.3f} {:.3f}″ "
+                             "(systematics known: {:.3f} {:.3f} {:.3f}″)\n",
+                             args.runs, args.sim.scenario, base->seed, report.elapsed_s,
+                             report.bound_sigma_rad[0] * kRadToArcsec, report.bound_sigma_rad[1] * kRadToArcsec,
+                             report.bound_sigma_rad[2] * kRadToArcsec, report.bound_known_sigma_rad[0] * kRadToArcsec,
+                             report.bound_known_sigma_rad[1] * kRadToArcsec,
+                             report.bound_known_sigma_rad[2] * kRadToArcsec);
+  std::vector<std::string> failures;
+  for (const sim::EstimatorStatistics& st : report.estimators) {
+    const char* name = EstimatorKindName(st.kind);
+    for (const std::string& f : st.failures) failures.push_back(std::string(name) + ": " + f);
+    nlohmann::ordered_json e = {{"estimator", name}, {"solved", st.solved}};
+    if (st.solved > 0) {
+      e["mean_error_arcsec"] = Arcsec(st.mean_error_rad);
+      e["rms_error_arcsec"] = Arcsec(st.rms_error_rad);
+      e["mean_sigma_arcsec"] = Arcsec(st.mean_sigma_rad);
+      e["mean_sigma_total_arcsec"] = Arcsec(st.mean_sigma_total_rad);
+      e["mean_nees"] = st.mean_nees;
+      e["mean_nees_total"] = st.mean_nees_total;
+      e["nees_band_95"] = {st.nees_band_lo, st.nees_band_hi};
+      e["nees_inside_band"] = st.mean_nees >= st.nees_band_lo && st.mean_nees <= st.nees_band_hi;
+      e["nees_total_inside_band"] = st.NeesTotalInsideBand();
+      e["fraction_inside_3sigma"] = {st.inside_3sigma[0], st.inside_3sigma[1], st.inside_3sigma[2]};
+      e["fraction_inside_3sigma_total"] = {st.inside_3sigma_total[0], st.inside_3sigma_total[1],
+                                           st.inside_3sigma_total[2]};
+      e["rms_over_bound"] = {st.rms_over_bound[0], st.rms_over_bound[1], st.rms_over_bound[2]};
+      e["outliers_per_run"] = st.outliers_found;
+      e["faulty_epochs_found"] = st.outliers_true_found;
     }
+    out["estimators"].push_back(e);
+    if (args.json) continue;
+    std::cout << fmt::format("estimator {} ({} solved):\n", name, st.solved);
+    if (st.solved == 0) continue;
+    std::cout << "  angle        mean err    RMS err   mean σ  mean σ_total  inside 3σ_total  RMS/bound\n";
+    const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
+    for (int i = 0; i < 3; ++i)
+      std::cout << fmt::format("  {}  {:+8.3f}″  {:8.3f}″ {:7.3f}″  {:9.3f}″      {:6.1f} %        {:5.2f}\n", names[i],
+                               st.mean_error_rad[i] * kRadToArcsec, st.rms_error_rad[i] * kRadToArcsec,
+                               st.mean_sigma_rad[i] * kRadToArcsec, st.mean_sigma_total_rad[i] * kRadToArcsec,
+                               100 * st.inside_3sigma_total[i], st.rms_over_bound[i]);
+    std::cout << fmt::format("  mean NEES {:.2f} with its own P_β, {:.2f} with P_β,total; χ² 95 % band for {} runs "
+                             "[{:.2f}, {:.2f}]: total {}\n",
+                             st.mean_nees, st.mean_nees_total, st.solved, st.nees_band_lo, st.nees_band_hi,
+                             st.NeesTotalInsideBand() ? "consistent" : "NOT consistent");
+    if (st.outliers_found > 0 || st.outliers_true_found > 0)
+      std::cout << fmt::format("  outlying increments flagged per run {:.2f}; faulty epochs found {:.0f} %\n",
+                               st.outliers_found, 100 * st.outliers_true_found);
   }
   if (!failures.empty()) {
     out["failures"] = failures;
     if (!args.json)
-      std::cout << fmt::format("  {} run(s) gave no calibration; first: {}\n", failures.size(), failures[0]);
+      std::cout << fmt::format("  {} estimate(s) failed; first: {}\n", failures.size(), failures[0]);
   }
   if (args.json) std::cout << out.dump(2) << "\n";
-  return n > 0 ? kExitOk : kExitConditionFailed;
+  return solved > 0 ? kExitOk : kExitConditionFailed;
 }
 
 }  // namespace
@@ -303,7 +283,9 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
       ->check(CLI::Range(1, 100000));
   cmd->add_option("--seed", args->sim.seed, "seed of the first run; run r uses seed + r")
       ->capture_default_str();
-  cmd->add_option("--estimator", args->estimators, "estimator(s) to run: paper")->capture_default_str();
+  cmd->add_option("--estimator", args->estimators, "estimator(s) to run on the same sessions: paper weighted robust batch")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
   cmd->add_option("--threads", args->threads, "worker threads (default: all cores)")
       ->check(CLI::Range(0, 256));
   cmd->add_flag("--json", args->json, "print one JSON object");

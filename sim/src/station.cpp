@@ -111,7 +111,8 @@ Result<Scenario> ParseScenario(const std::string& name) {
   if (name == "paper") return Scenario::kPaper;
   if (name == "single-axis") return Scenario::kSingleAxis;
   if (name == "static") return Scenario::kStatic;
-  return InvalidArgument("unknown scenario \"" + name + "\" (known: paper, single-axis, static)");
+  if (name == "short") return Scenario::kShort;
+  return InvalidArgument("unknown scenario \"" + name + "\" (known: paper, single-axis, static, short)");
 }
 
 const char* ScenarioName(Scenario s) {
@@ -122,12 +123,35 @@ const char* ScenarioName(Scenario s) {
       return "single-axis";
     case Scenario::kStatic:
       return "static";
+    case Scenario::kShort:
+      return "short";
   }
   return "unknown";
 }
 
 std::vector<StandSegment> ScenarioSegments(Scenario scenario) {
   using K = StandSegment::Kind;
+  if (scenario == Scenario::kShort) {
+    // Azimuth at tilt 0, tilt, azimuth at tilt 10°, back: the paper's three bundles twice, 3 epochs a hold.
+    const std::pair<K, double> turns[6] = {{K::kAzimuthTurn, 15}, {K::kTiltTurn, 10}, {K::kAzimuthTurn, -15},
+                                           {K::kTiltTurn, -10},   {K::kAzimuthTurn, 15}, {K::kTiltTurn, 10}};
+    std::vector<StandSegment> out;
+    for (int h = 0; h < 7; ++h) {
+      StandSegment hold;
+      hold.kind = K::kHold;
+      hold.epochs = 3;
+      hold.duration_s = 30.0 * (hold.epochs - 1) + 15.0;
+      out.push_back(hold);
+      if (h < 6) {
+        StandSegment turn;
+        turn.duration_s = 15.0;
+        turn.kind = turns[h].first;
+        turn.amplitude_rad = turns[h].second * kDegToRad;
+        out.push_back(turn);
+      }
+    }
+    return out;
+  }
   // 13 holds (8 of 6 epochs, 5 of 5: 73 epochs) and 12 turns of 15 s between them.
   const int epochs_per_hold[13] = {6, 5, 6, 5, 6, 6, 5, 6, 5, 6, 6, 5, 6};
   std::vector<std::pair<K, double>> turns;
@@ -142,6 +166,7 @@ std::vector<StandSegment> ScenarioSegments(Scenario scenario) {
       for (int i = 0; i < 12; ++i) turns.push_back({K::kAzimuthTurn, i % 2 ? -15.0 : 15.0});
       break;
     case Scenario::kStatic:
+    case Scenario::kShort:
       break;
   }
   std::vector<StandSegment> out;
@@ -284,13 +309,18 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
   d.site.refractive_index = n_air;
   d.imu = o.imu;
   d.imu.t_imu0_s = rng.Uniform() * o.imu.period_s;
+  // The header describes the unit as simulated: an error switched off is declared absent, so that the
+  // estimators' error budgets (SPEC §13) are those of the session.
+  if (!o.gyro_scale_and_misalignment) d.imu.sigma_misalignment_rad = d.imu.sigma_scale_factor = 0.0;
+  if (!o.gyro_bias) d.imu.sigma_bias_rad_per_s = 0.0;
+  if (!o.gyro_white_noise) d.imu.arw_rad_per_sqrt_s = 0.0;
   std::vector<Matrix3d> C_cf_vf_true;
   for (size_t i = 0; i < o.cameras.size(); ++i) {
     const CameraModel& cm = o.cameras[i];
     CameraSpec c;
     c.id = static_cast<int>(i) + 1;
     const double s_alpha = cm.sigma_alpha_arcsec * kArcsecToRad;
-    c.P_alpha_rad2 = (i == 0 ? 0.0 : s_alpha * s_alpha) * Matrix3d::Identity();
+    c.P_alpha_rad2 = (i == 0 || !o.camera_alpha_errors ? 0.0 : s_alpha * s_alpha) * Matrix3d::Identity();
     const Matrix3d C_true = so3::EulerToMatrix(cm.alpha_rad);
     C_cf_vf_true.push_back(C_true);
     truth.alpha_true_rad.push_back(cm.alpha_rad);
@@ -314,6 +344,19 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
 
   // Epochs: stars in every camera's field, refracted, with noise.
   const std::vector<double> times = EpochTimes(rng);
+  // Time-sync faults (a separate stream: the rest of the session is the same with or without them).
+  std::vector<Matrix3d> fault(times.size(), Matrix3d::Identity());
+  if (o.outlier_epochs > 0 && times.size() > 2) {
+    Random faults(o.seed ^ 0x5eed0f7a17ULL);
+    for (int f = 0, guard = 0; f < o.outlier_epochs && guard < 1000; ++guard) {
+      const size_t e = 1 + static_cast<size_t>(faults.Uniform() * static_cast<double>(times.size() - 2));
+      if (!fault[e].isIdentity()) continue;
+      fault[e] = so3::Exp(o.outlier_arcsec * kArcsecToRad * faults.Normal3().normalized());
+      truth.outlier_epochs.push_back(static_cast<int64_t>(e) + 1);
+      ++f;
+    }
+    std::sort(truth.outlier_epochs.begin(), truth.outlier_epochs.end());
+  }
   int64_t n = 1;
   std::vector<const CatalogStar*> found;
   for (double t : times) {
@@ -338,7 +381,7 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
         Vector3d b_vf = C_vf_gcrs.transpose() * star->r_gcrs;
         if (o.refraction)
           b_vf = RemoveRefraction(b_vf, up_vf, 1.0 / n_air);  // apparent = refracted (§5.2 inverse)
-        Vector3d b_cf = C_cf_vf_true[i].transpose() * b_vf;
+        Vector3d b_cf = C_cf_vf_true[i].transpose() * fault[static_cast<size_t>(e.n - 1)] * b_vf;
         double sigma_arcsec = cm.sigma_star_arcsec;
         if (o.star_sigma_grows_with_magnitude)
           sigma_arcsec *= std::sqrt(1.0 + std::pow(10.0, 0.4 * (star->vmag - (cm.magnitude_limit - 1.0))));

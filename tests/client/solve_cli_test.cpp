@@ -45,7 +45,7 @@ CliRun Astrocal(const std::string& args) {
 const std::string kGolden = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/";
 
 TEST(SolveCli, GoldenPaperAsJson) {
-  const CliRun r = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --star-weights equal");
+  const CliRun r = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --star-weights equal --estimator paper");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const auto j = nlohmann::json::parse(r.out);
   for (const char* key : {"serial", "estimator", "beta_deg", "sigma_beta_arcsec", "P_beta_rad2", "P_clb_rad2",
@@ -67,10 +67,38 @@ TEST(SolveCli, GoldenPaperAsJson) {
   EXPECT_EQ(j["increments"]["rejected"], 0);
   EXPECT_EQ(j["summary"]["iterations"], 6);
   EXPECT_EQ(j["summary"]["termination"], "converged");
+  // Issue 6's keys: the total covariance of SPEC §13 beside the paper's P_β.
+  ASSERT_EQ(j["P_beta_total_rad2"].size(), 3u);
+  ASSERT_EQ(j["sigma_beta_total_arcsec"].size(), 3u);
+  for (int i = 0; i < 3; ++i)
+    EXPECT_GT(j["sigma_beta_total_arcsec"][i].get<double>(), j["sigma_beta_arcsec"][i].get<double>());
+}
+
+TEST(SolveCli, DefaultEstimatorIsTheBatchWithThePaperBesideIt) {
+  const CliRun r = Astrocal("solve " + kGolden + "paper.jsonl.gz --json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["estimator"], "batch");
+  EXPECT_EQ(j["paper"]["estimator"], "paper");
+  EXPECT_NEAR(j["paper"]["beta_deg"][0].get<double>(), 31.9967, 0.001);
+  // The batch's σ is its total (the systematics are in its state) and it equals the Cramér–Rao bound.
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(j["sigma_beta_total_arcsec"][i].get<double>(), j["sigma_beta_arcsec"][i].get<double>(), 1e-9);
+    EXPECT_NEAR(j["sigma_beta_total_arcsec"][i].get<double>(),
+                j["cramer_rao"]["sigma_unknown_systematics_arcsec"][i].get<double>(), 0.05);
+  }
+  EXPECT_EQ(j["systematics"]["gyro_constants"].size(), 12u);
+  EXPECT_EQ(j["systematics"]["camera_errors_arcsec"].size(), 3u);
+  EXPECT_TRUE(j["outliers"].empty());
+  for (const char* e : {"paper", "weighted", "robust", "batch"}) {
+    const CliRun each = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --estimator " + e);
+    ASSERT_EQ(each.exit_code, 0) << e << ": " << each.err;
+    EXPECT_EQ(nlohmann::json::parse(each.out)["estimator"], e);
+  }
 }
 
 TEST(SolveCli, TextOutputShowsBetaSigmaAndCondition) {
-  const CliRun r = Astrocal("solve " + kGolden + "noiseless.jsonl.gz");
+  const CliRun r = Astrocal("solve " + kGolden + "noiseless.jsonl.gz --estimator paper");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   // 19.99999999930986° by the independent implementation: printed to 1e-9°.
   EXPECT_NE(r.out.find("ψ (yaw)   = +19.999999999°"), std::string::npos) << r.out;

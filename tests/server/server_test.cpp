@@ -525,7 +525,9 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   std::string out;
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
   const auto doc = nlohmann::json::parse(out);
-  EXPECT_LT((BetaRadOf(out) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  // Through a file the inputs pass decimal text (SPEC §12's deg and arcsec): the batch then converges to
+  // the same β within its parameter tolerance (a few 1e-12 rad), not bit for bit.
+  EXPECT_LT((BetaRadOf(out) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-10);
   EXPECT_EQ(doc["version"], 1);
   // Streaming the same file again is the same session (same key): it answers with the stored calibration.
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;

@@ -40,7 +40,14 @@ struct Solved {
   ConditionReport condition;
 };
 
-Solved Solve(const session::SessionFile& f, CalibrationOptions options = {}) {
+// The independent implementation's figures are those of the paper's estimator (SPEC §7.2–§7.3).
+CalibrationOptions PaperOptions() {
+  CalibrationOptions o;
+  o.estimator.kind = EstimatorKind::kPaper;
+  return o;
+}
+
+Solved Solve(const session::SessionFile& f, CalibrationOptions options = PaperOptions()) {
   auto cal = IncrementalCalibration::Create(f.device, options);
   EXPECT_TRUE(cal.ok());
   const Status s = ReplaySession(f.epochs, f.imu, *cal);
@@ -62,7 +69,7 @@ TEST(Golden, NoiselessRecoversTruthToAMilliArcsecond) {
 TEST(Golden, PaperAgreesWithTheIndependentImplementation) {
   // The independent implementation solves Wahba with every star weighted alike (found by reproducing its
   // figures: with σ⁻² weights β moves by < 1″ and σ by ≈ 12 %); with equal weights we agree to 1e-8″.
-  CalibrationOptions options;
+  CalibrationOptions options = PaperOptions();
   options.star_unit.weighting = StarWeighting::kEqual;
   const Solved s = Solve(Golden("paper"), options);
   ASSERT_TRUE(s.calibration.ok()) << s.calibration.status().message();
@@ -92,7 +99,7 @@ TEST(Golden, PaperAgreesWithTheIndependentImplementation) {
 }
 
 TEST(Golden, PaperWithInverseVarianceWeightsIsCloseAndTighter) {
-  CalibrationOptions equal;
+  CalibrationOptions equal = PaperOptions();
   equal.star_unit.weighting = StarWeighting::kEqual;
   const Solved w = Solve(Golden("paper"));
   const Solved q = Solve(Golden("paper"), equal);
@@ -127,6 +134,63 @@ TEST(Golden, VerticalFromEarthOrientationMatchesTheVerticalFromEnuAngles) {
                 .cwiseAbs()
                 .maxCoeff(),
             0.1);
+}
+
+// Issue 6: the Cramér–Rao bound of `paper` from the joint linearised model, against the independent
+// computation quoted with the golden sessions: ≈ (3.2, 3.1, 2.8)″ with the systematics unknown, and
+// (1.5, 1.0, 1.0)″ if they were known exactly.
+TEST(Golden, CramerRaoBoundAgreesWithTheIndependentComputation) {
+  const Solved s = Solve(Golden("paper"), CalibrationOptions{});
+  ASSERT_TRUE(s.calibration.ok()) << s.calibration.status().message();
+  ASSERT_TRUE(s.calibration->cramer_rao.has_value());
+  const Vector3d unknown = s.calibration->cramer_rao->sigma_unknown_rad() / kArcsecToRad;
+  const Vector3d known = s.calibration->cramer_rao->sigma_known_rad() / kArcsecToRad;
+  const Vector3d unknown_independent(3.2, 3.1, 2.8), known_independent(1.5, 1.0, 1.0);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(unknown[i] / unknown_independent[i], 1.0, 0.1) << i << ": " << unknown.transpose();
+    EXPECT_NEAR(known[i] / known_independent[i], 1.0, 0.1) << i << ": " << known.transpose();
+  }
+}
+
+// The default estimator (batch) and its total covariance on `paper`; and the paper's estimate, whose
+// residual-based P_β does not cover its error while the §13 total does.
+TEST(Golden, TotalCovarianceCoversTheTrueErrorOfPaper) {
+  const Solved s = Solve(Golden("paper"), CalibrationOptions{});
+  ASSERT_TRUE(s.calibration.ok()) << s.calibration.status().message();
+  const Vector3d truth = TruthBetaRad("paper");
+  const BetaEstimate& batch = s.calibration->estimate;
+  EXPECT_EQ(batch.estimator, "batch");
+  const auto nees = [&](const BetaEstimate& e, const Matrix3d& P) {
+    const Vector3d d = e.beta_rad - truth;
+    return d.dot(P.ldlt().solve(d));
+  };
+  constexpr double kChi2_3_99 = 11.34;
+  const Vector3d err = (batch.beta_rad - truth) / kArcsecToRad;
+  const Vector3d sigma = batch.P_beta_total_rad2.diagonal().cwiseSqrt() / kArcsecToRad;
+  for (int i = 0; i < 3; ++i) EXPECT_LT(std::abs(err[i]), 3.0 * sigma[i]) << err.transpose();
+  EXPECT_LT(nees(batch, batch.P_beta_total_rad2), kChi2_3_99);
+  // The batch is at the bound: its own covariance equals the Cramér–Rao bound at the estimate.
+  const Matrix3d& crb = s.calibration->cramer_rao->P_beta_unknown_rad2;
+  EXPECT_LT((batch.P_beta_total_rad2 - crb).norm(), 0.01 * crb.norm());
+  ASSERT_TRUE(s.calibration->paper.has_value());
+  const BetaEstimate& paper = *s.calibration->paper;
+  EXPECT_GT(nees(paper, paper.P_beta_rad2), kChi2_3_99);
+  EXPECT_LT(nees(paper, paper.P_beta_total_rad2), kChi2_3_99);
+  // The batch is closer to the truth than the paper's estimate here (|err| 4.3″ against 12″).
+  EXPECT_LT((batch.beta_rad - truth).norm(), 0.5 * (paper.beta_rad - truth).norm());
+}
+
+TEST(Golden, EveryEstimatorRecoversNoiselessTruthFromItsOwnStart) {
+  for (EstimatorKind kind : {EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch}) {
+    CalibrationOptions options;
+    options.estimator.kind = kind;
+    const Solved s = Solve(Golden("noiseless"), options);
+    ASSERT_TRUE(s.calibration.ok()) << EstimatorKindName(kind) << ": " << s.calibration.status().message();
+    const Vector3d err = s.calibration->estimate.beta_rad - TruthBetaRad("noiseless");
+    EXPECT_LT(err.cwiseAbs().maxCoeff(), 0.001 * kArcsecToRad)
+        << EstimatorKindName(kind) << ": " << err.transpose() / kArcsecToRad;
+    EXPECT_TRUE(s.calibration->estimate.outliers.empty()) << EstimatorKindName(kind);
+  }
 }
 
 TEST(Golden, SingleAxisFailsTheCondition) {

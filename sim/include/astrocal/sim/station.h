@@ -88,11 +88,12 @@ class StandSchedule {
   double duration_s_ = 0.0;
 };
 
-enum class Scenario { kPaper, kSingleAxis, kStatic };
+enum class Scenario { kPaper, kSingleAxis, kStatic, kShort };
 Result<Scenario> ParseScenario(const std::string& name);
 const char* ScenarioName(Scenario s);
 // Built-in schedules: `paper` (13 holds, 12 turns of 10–15°, 73 epochs, three axis bundles, ≈ 36 min),
-// `single-axis` (azimuth turns only), `static` (Earth rotation only).
+// `single-axis` (azimuth turns only), `static` (Earth rotation only), `short` (7 holds of 3 epochs and 6
+// turns giving the paper's three bundles, ≈ 10 min: for Monte Carlo small enough for CI).
 std::vector<StandSegment> ScenarioSegments(Scenario s);
 
 struct CameraModel {
@@ -127,6 +128,11 @@ struct SimulationOptions {
   bool star_noise = true;
   bool camera_alpha_errors = true;
   bool refraction = true;
+  // Time-sync faults: this many epochs (never the first or the last) have all their stars turned together
+  // by outlier_arcsec about a random axis, as the paper's outlying increments (its Fig. 2). Drawn from a
+  // separate stream, so the rest of the session does not change with them.
+  int outlier_epochs = 0;
+  double outlier_arcsec = 30.0;
 
   static std::vector<CameraModel> DefaultCameras();
   static ImuSpec DefaultImu();
@@ -149,6 +155,7 @@ struct SimulationTruth {
   Vector3d db_rad;  // bias per sample
   std::vector<EpochTruth> epochs;
   std::vector<double> turn_times_s;
+  std::vector<int64_t> outlier_epochs;  // epoch numbers with a time-sync fault
 };
 
 struct SimulatedSession {

@@ -1,0 +1,60 @@
+// Monte Carlo of seeded simulated sessions: every estimator on the same sessions, its error against the
+// truth, its own and its total covariance (SPEC §13), NEES with the χ² band, 3σ coverage, and the ratio of
+// its RMS error to the Cramér–Rao bound of each session (computed at the truth). Used by
+// `astrocal montecarlo`, by docs/ACCURACY.md's script and, with a short scenario, by the tests.
+#pragma once
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/calibration.h"
+#include "astrocal/sim/catalog.h"
+#include "astrocal/sim/station.h"
+
+namespace astrocal::sim {
+
+struct MonteCarloOptions {
+  SimulationOptions base;  // run r uses seed base.seed + r
+  int runs = 100;
+  std::vector<EstimatorKind> estimators = {EstimatorKind::kPaper, EstimatorKind::kWeighted,
+                                           EstimatorKind::kRobust, EstimatorKind::kBatch};
+  CalibrationOptions calibration;  // everything but the estimator's kind
+  int threads = 1;
+  std::function<void(int finished)> progress;  // called after every run (from any worker thread)
+};
+
+struct EstimatorStatistics {
+  EstimatorKind kind = EstimatorKind::kPaper;
+  int solved = 0;
+  std::vector<std::string> failures;  // one message per run that gave no β
+  Vector3d mean_error_rad = Vector3d::Zero();
+  Vector3d rms_error_rad = Vector3d::Zero();
+  Vector3d mean_sigma_rad = Vector3d::Zero();        // of its own P_β
+  Vector3d mean_sigma_total_rad = Vector3d::Zero();  // of P_β,total
+  double mean_nees = 0.0;                            // with its own P_β
+  double mean_nees_total = 0.0;                      // with P_β,total
+  Vector3d inside_3sigma = Vector3d::Zero();         // fraction of runs with |error| ≤ 3σ (own P_β), per angle
+  Vector3d inside_3sigma_total = Vector3d::Zero();   // the same with σ_total
+  Vector3d rms_over_bound = Vector3d::Zero();        // RMS error / √(mean CRB variance), per angle
+  double outliers_found = 0.0;                       // mean count of flagged increments per run
+  double outliers_true_found = 0.0;                  // fraction of faulty epochs with a flagged increment
+  double nees_band_lo = 0.0, nees_band_hi = 0.0;     // 95 % band of the mean NEES over `solved` runs
+  bool NeesTotalInsideBand() const { return mean_nees_total >= nees_band_lo && mean_nees_total <= nees_band_hi; }
+};
+
+struct MonteCarloReport {
+  int runs = 0;
+  std::vector<EstimatorStatistics> estimators;
+  Vector3d bound_sigma_rad = Vector3d::Zero();        // √(mean CRB variance), systematics unknown
+  Vector3d bound_known_sigma_rad = Vector3d::Zero();  // the same with the systematics known
+  int bound_runs = 0;
+  double elapsed_s = 0.0;
+};
+
+// The p-quantile of χ²(k) by Wilson–Hilferty (< 0.5 % error for k ≥ 30) for the standard normal quantile z.
+double ChiSquareQuantile(double k, double z);
+
+MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex& sky);
+
+}  // namespace astrocal::sim

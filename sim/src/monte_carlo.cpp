@@ -1,0 +1,175 @@
+// See monte_carlo.h.
+#include "astrocal/sim/monte_carlo.h"
+
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <set>
+#include <thread>
+
+namespace astrocal::sim {
+
+double ChiSquareQuantile(double k, double z) {
+  const double a = 2.0 / (9.0 * k);
+  return k * std::pow(1.0 - a + z * std::sqrt(a), 3);
+}
+
+namespace {
+
+struct EstimateOfRun {
+  bool ok = false;
+  std::string error;
+  Vector3d error_rad = Vector3d::Zero();
+  Matrix3d P = Matrix3d::Zero(), P_total = Matrix3d::Zero();
+  int outliers = 0;
+  int faults_found = 0;
+};
+
+struct Run {
+  std::vector<EstimateOfRun> estimates;
+  bool has_bound = false;
+  Matrix3d bound = Matrix3d::Zero(), bound_known = Matrix3d::Zero();
+  int faults = 0;
+};
+
+double Nees(const Vector3d& e, const Matrix3d& P) {
+  Eigen::LDLT<Matrix3d> ldlt(P);
+  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 0.0)) return std::nan("");
+  return e.dot(ldlt.solve(e));
+}
+
+void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run& run) {
+  run.estimates.resize(options.estimators.size());
+  const auto fail_all = [&](const std::string& why) {
+    for (EstimateOfRun& e : run.estimates) e.error = why;
+  };
+  SimulationOptions o = options.base;
+  o.seed = options.base.seed + static_cast<uint64_t>(r);
+  auto station = Station::Create(o);
+  if (!station.ok()) return fail_all(station.status().message());
+  auto s = station->Simulate(sky);
+  if (!s.ok()) return fail_all(s.status().message());
+  auto cal = IncrementalCalibration::Create(s->device, options.calibration);
+  if (!cal.ok()) return fail_all(cal.status().message());
+  if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return fail_all(st.message());
+  if (!cal->condition().holds) return fail_all("the two-distinct-axes condition fails: " + cal->condition().advice);
+  const SessionView view{&cal->device(), cal->epochs(), cal->increments()};
+  if (auto crb = ComputeCramerRao(view, s->truth.C_vf_to_mf); crb.ok()) {
+    run.has_bound = true;
+    run.bound = crb->P_beta_unknown_rad2;
+    run.bound_known = crb->P_beta_known_rad2;
+  }
+  const std::set<int64_t> faulty(s->truth.outlier_epochs.begin(), s->truth.outlier_epochs.end());
+  run.faults = static_cast<int>(faulty.size());
+  for (size_t k = 0; k < options.estimators.size(); ++k) {
+    EstimatorOptions eo = options.calibration.estimator;
+    eo.kind = options.estimators[k];
+    auto est = Estimate(view, eo);
+    EstimateOfRun& out = run.estimates[k];
+    if (!est.ok()) {
+      out.error = est.status().message();
+      continue;
+    }
+    out.ok = true;
+    out.error_rad = est->beta_rad - s->truth.beta_rad;
+    out.P = est->P_beta_rad2;
+    out.P_total = est->P_beta_total_rad2;
+    out.outliers = static_cast<int>(est->outliers.size());
+    std::set<int64_t> found;
+    for (int n : est->outliers) {
+      const Increment& inc = cal->increments()[static_cast<size_t>(n)];
+      for (int64_t epoch : {inc.from_epoch_n, inc.to_epoch_n})
+        if (faulty.count(epoch)) found.insert(epoch);
+    }
+    out.faults_found = static_cast<int>(found.size());
+  }
+}
+
+}  // namespace
+
+MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex& sky) {
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<Run> runs(static_cast<size_t>(std::max(options.runs, 0)));
+  std::atomic<int> next{0}, done{0};
+  const auto worker = [&] {
+    for (int r = next++; r < options.runs; r = next++) {
+      SolveRun(options, sky, r, runs[static_cast<size_t>(r)]);
+      const int finished = ++done;
+      if (options.progress) options.progress(finished);
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < std::max(options.threads, 1); ++t) pool.emplace_back(worker);
+  worker();
+  for (std::thread& t : pool) t.join();
+
+  MonteCarloReport report;
+  report.runs = options.runs;
+  Vector3d bound_var = Vector3d::Zero(), known_var = Vector3d::Zero();
+  for (const Run& run : runs) {
+    if (!run.has_bound) continue;
+    ++report.bound_runs;
+    bound_var += run.bound.diagonal();
+    known_var += run.bound_known.diagonal();
+  }
+  if (report.bound_runs > 0) {
+    report.bound_sigma_rad = (bound_var / report.bound_runs).cwiseSqrt();
+    report.bound_known_sigma_rad = (known_var / report.bound_runs).cwiseSqrt();
+  }
+  for (size_t k = 0; k < options.estimators.size(); ++k) {
+    EstimatorStatistics st;
+    st.kind = options.estimators[k];
+    Vector3d sq = Vector3d::Zero();
+    int faults = 0, faults_found = 0, nees_count = 0, nees_total_count = 0;
+    for (const Run& run : runs) {
+      const EstimateOfRun& e = run.estimates[k];
+      if (!e.ok) {
+        st.failures.push_back(e.error);
+        continue;
+      }
+      ++st.solved;
+      st.mean_error_rad += e.error_rad;
+      sq += e.error_rad.cwiseAbs2();
+      st.mean_sigma_rad += e.P.diagonal().cwiseMax(0.0).cwiseSqrt();
+      const Vector3d sigma_total = e.P_total.diagonal().cwiseMax(0.0).cwiseSqrt();
+      st.mean_sigma_total_rad += sigma_total;
+      if (const double v = Nees(e.error_rad, e.P); std::isfinite(v)) {
+        st.mean_nees += v;
+        ++nees_count;
+      }
+      if (const double v = Nees(e.error_rad, e.P_total); std::isfinite(v)) {
+        st.mean_nees_total += v;
+        ++nees_total_count;
+      }
+      const Vector3d sigma_own = e.P.diagonal().cwiseMax(0.0).cwiseSqrt();
+      for (int i = 0; i < 3; ++i) {
+        st.inside_3sigma[i] += std::abs(e.error_rad[i]) <= 3.0 * sigma_own[i] ? 1.0 : 0.0;
+        st.inside_3sigma_total[i] += std::abs(e.error_rad[i]) <= 3.0 * sigma_total[i] ? 1.0 : 0.0;
+      }
+      st.outliers_found += e.outliers;
+      faults += run.faults;
+      faults_found += e.faults_found;
+    }
+    if (st.solved > 0) {
+      const double n = st.solved;
+      st.mean_error_rad /= n;
+      st.rms_error_rad = (sq / n).cwiseSqrt();
+      st.mean_sigma_rad /= n;
+      st.mean_sigma_total_rad /= n;
+      st.inside_3sigma /= n;
+      st.inside_3sigma_total /= n;
+      st.outliers_found /= n;
+      st.mean_nees = nees_count > 0 ? st.mean_nees / nees_count : std::nan("");
+      st.mean_nees_total = nees_total_count > 0 ? st.mean_nees_total / nees_total_count : std::nan("");
+      st.outliers_true_found = faults > 0 ? static_cast<double>(faults_found) / faults : 0.0;
+      st.nees_band_lo = ChiSquareQuantile(3.0 * n, -1.959964) / n;
+      st.nees_band_hi = ChiSquareQuantile(3.0 * n, 1.959964) / n;
+      if (report.bound_runs > 0) st.rms_over_bound = st.rms_error_rad.cwiseQuotient(report.bound_sigma_rad);
+    }
+    report.estimators.push_back(std::move(st));
+  }
+  report.elapsed_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return report;
+}
+
+}  // namespace astrocal::sim
