@@ -341,6 +341,12 @@ std::map<int, int> EpochStates(std::span<const Increment> inc) {
   return states;
 }
 
+// χ²_k at 0.999 by Wilson–Hilferty (z = 3.0902), within 1 % for k ≥ 3.
+double ChiSquareQuantile999(int k) {
+  const double a = 2.0 / (9.0 * std::max(k, 1));
+  return std::max(k, 1) * std::pow(1.0 - a + 3.0902 * std::sqrt(a), 3);
+}
+
 constexpr double kGyroWhiteFloorRad2 = 1e-20;  // (1e-10 rad)²: keeps a noiseless gyro's weight finite
 
 // The joint linearised model of the batch estimator, dense: states [δC (3), δX_n (3 each), m (active gyro
@@ -716,13 +722,22 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
   ceres::Problem problem(po);
   LeftRotationManifold manifold;
+  struct StarBlock {
+    int epoch;
+    ceres::ResidualBlockId id;
+    double threshold;  // χ²_k(0.999) of its k rows
+  };
+  std::vector<StarBlock> star_blocks;
   for (const auto& [epoch, s] : states) {
     const EpochAttitude& e = view.epochs[static_cast<size_t>(epoch)];
     std::vector<double*> blocks = {qX[static_cast<size_t>(s)].data(), qC.data()};
     if (!est.cameras.empty()) blocks.push_back(alpha.data());
-    problem.AddResidualBlock(
-        new StarCost(e.C_vf_to_gcrs, EpochCameraRows(d, e, est.cameras), static_cast<int>(est.cameras.size())),
-        nullptr, blocks);
+    std::vector<CameraRows> rows = EpochCameraRows(d, e, est.cameras);
+    const double threshold = ChiSquareQuantile999(RowCount(rows));
+    ceres::LossFunction* loss = options.batch_robust ? new ceres::HuberLoss(std::sqrt(threshold)) : nullptr;
+    const ceres::ResidualBlockId id = problem.AddResidualBlock(
+        new StarCost(e.C_vf_to_gcrs, std::move(rows), static_cast<int>(est.cameras.size())), loss, blocks);
+    star_blocks.push_back({epoch, id, threshold});
   }
   for (const Increment& inc : view.increments) {
     MatrixXd S(3, est.gyro.size());
@@ -757,6 +772,21 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
 
   BetaEstimate out;
   out.estimator = "batch";
+  // Faulty epochs: star residuals beyond χ²_k(0.999) at the solution; the increments touching them.
+  std::vector<int> faulty_epochs;
+  for (const StarBlock& b : star_blocks) {
+    double cost = 0.0;
+    problem.EvaluateResidualBlock(b.id, false, &cost, nullptr, nullptr);  // ½|r|², without the loss
+    if (2.0 * cost > b.threshold) faulty_epochs.push_back(b.epoch);
+  }
+  for (size_t n = 0; n < view.increments.size(); ++n) {
+    const Increment& inc = view.increments[n];
+    for (int f : faulty_epochs)
+      if (inc.from_epoch == f || inc.to_epoch == f) {
+        out.outliers.push_back(static_cast<int>(n));
+        break;
+      }
+  }
   out.C_vf_to_mf = so3::QuatToMatrix(qC.normalized());
   out.beta_rad = so3::MatrixToEuler(out.C_vf_to_mf);
   FillSummary(summary, out.summary);

@@ -7,6 +7,8 @@
 #include <set>
 #include <thread>
 
+#include "astrocal/core/so3.h"
+
 namespace astrocal::sim {
 
 double ChiSquareQuantile(double k, double z) {
@@ -71,7 +73,10 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
       continue;
     }
     out.ok = true;
-    out.error_rad = est->beta_rad - s->truth.beta_rad;
+    // The error as a rotation, carried to the Euler angles at the truth (θ_clb = J δβ, §8): Euler triples
+    // that differ by 2π or by the (ψ+π, π−ϑ, γ+π) ambiguity are the same rotation.
+    const Vector3d theta = so3::Log(est->C_vf_to_mf * s->truth.C_vf_to_mf.transpose());
+    out.error_rad = so3::EulerJacobian(s->truth.beta_rad).inverse() * theta;
     out.P = est->P_beta_rad2;
     out.P_total = est->P_beta_total_rad2;
     out.outliers = static_cast<int>(est->outliers.size());
