@@ -6,6 +6,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/SVD>
+#include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
@@ -559,7 +560,9 @@ Result<Matrix3d> HandEyeRotation(std::span<const Increment> inc) {
   }
   Eigen::JacobiSVD<MatrixXd> svd(M, Eigen::ComputeFullV);
   const Vector4d s = svd.singularValues();
-  if (!(s[2] > 1e-12 * s[0]))
+  // One axis only leaves a two-dimensional null space: the two smallest singular values are then alike
+  // (both rounding or both noise), while two axes separate them.
+  if (!(s[2] > 1e-12 * s[0]) || !(s[2] > 3.0 * s[3]))
     return FailedPrecondition("the increments turn about one axis only: the hand-eye equations do not fix C_VF^MF");
   return so3::QuatToMatrix(Vector4d(svd.matrixV().col(3)).normalized());
 }
@@ -641,9 +644,13 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   Vector4d q = so3::MatrixToQuat(C0);
   ceres::Solver::Summary summary;
   const char* name = robust ? "robust" : "weighted";
-  // W_n depends on C: solve, re-weight at the solution, solve again.
-  for (int pass = 0; pass < 2; ++pass) {
-    const Matrix3d C = so3::QuatToMatrix(q);
+  // W_n depends on C: solve, re-weight at the solution, solve again. The robust estimator does both with a
+  // Cauchy loss, then flags the increments beyond χ²₃(0.999) and solves once more without them.
+  std::vector<bool> keep(N, true);
+  std::vector<int> flagged;
+  const int passes = robust ? 3 : 2;
+  for (int pass = 0; pass < passes; ++pass) {
+    const Matrix3d C = so3::QuatToMatrix(q.normalized());
     for (size_t n = 0; n < N; ++n) {
       const Increment& inc = view.increments[n];
       const Matrix3d R = C * inc.P_eps_avu_rad2 * C.transpose() + inc.E_imu_rad2 +
@@ -652,14 +659,28 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
       W[n] = 0.5 * (W[n] + W[n].transpose());
       Lt[n] = WhiteningFromInformation(W[n]);
     }
+    if (robust && pass == 2) {
+      for (size_t n = 0; n < N; ++n) {
+        const Increment& inc = view.increments[n];
+        if ((Lt[n] * IncrementResidual(inc.A_imu, inc.A_avu, C)).squaredNorm() > options.outlier_chi2) {
+          keep[n] = false;
+          flagged.push_back(static_cast<int>(n));
+        }
+      }
+      if (static_cast<int>(N) - static_cast<int>(flagged.size()) < 2)
+        return FailedPrecondition(std::string(name) + ": " + std::to_string(flagged.size()) + " of " +
+                                  std::to_string(N) + " increments are outlying: too few are left to give β");
+    }
     ceres::Problem::Options po;
     po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
     ceres::Problem problem(po);
     LeftRotationManifold manifold;
     for (size_t n = 0; n < N; ++n) {
+      if (!keep[n]) continue;
       const Increment& inc = view.increments[n];
       problem.AddResidualBlock(new IncrementCost(inc.A_imu, inc.A_avu, Lt[n]),
-                               robust ? new ceres::CauchyLoss(options.robust_scale) : nullptr, q.data());
+                               robust && pass < 2 ? new ceres::CauchyLoss(options.robust_scale) : nullptr,
+                               q.data());
     }
     problem.SetManifold(q.data(), &manifold);
     ceres::Solve(SolverOptions(options.max_iterations), &problem, &summary);
@@ -669,17 +690,14 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   out.estimator = name;
   out.C_vf_to_mf = so3::QuatToMatrix(q.normalized());
   out.beta_rad = so3::MatrixToEuler(out.C_vf_to_mf);
+  out.outliers = flagged;
   FillSummary(summary, out.summary);
   FillResiduals(view.increments, out);
-  // Effective weights: the robust loss scales W_n by ρ'(s_n) = 1/(1 + s_n/c²) at the solution.
+  // The increments left out have no weight in the normal equations or the budget.
   std::vector<Matrix3d> W_eff = W;
   Matrix3d A = Matrix3d::Zero();
   for (size_t n = 0; n < N; ++n) {
-    const double s = (Lt[n] * out.residuals_rad[n]).squaredNorm();
-    if (robust) {
-      W_eff[n] *= 1.0 / (1.0 + s / (options.robust_scale * options.robust_scale));
-      if (s > options.outlier_chi2) out.outliers.push_back(static_cast<int>(n));
-    }
+    if (!keep[n]) W_eff[n].setZero();
     const Matrix3d H = IncrementResidualJacobian(view.increments[n].A_imu, view.increments[n].A_avu, out.C_vf_to_mf);
     A += H.transpose() * W_eff[n] * H;
   }
@@ -772,12 +790,23 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
 
   BetaEstimate out;
   out.estimator = "batch";
-  // Faulty epochs: star residuals beyond χ²_k(0.999) at the solution; the increments touching them.
+  // Faulty epochs: star residuals beyond χ²_k(0.999) at the (Huber) solution. Their stars are then left
+  // out and the graph solved again: the Huber loss bounds a fault's pull, leaving it out removes it (their
+  // attitudes stay in the graph, carried by the gyro between their neighbours).
   std::vector<int> faulty_epochs;
-  for (const StarBlock& b : star_blocks) {
-    double cost = 0.0;
-    problem.EvaluateResidualBlock(b.id, false, &cost, nullptr, nullptr);  // ½|r|², without the loss
-    if (2.0 * cost > b.threshold) faulty_epochs.push_back(b.epoch);
+  if (options.batch_robust) {
+    for (const StarBlock& b : star_blocks) {
+      double cost = 0.0;
+      problem.EvaluateResidualBlock(b.id, false, &cost, nullptr, nullptr);  // ½|r|², without the loss
+      if (2.0 * cost > b.threshold) faulty_epochs.push_back(b.epoch);
+    }
+    if (!faulty_epochs.empty()) {
+      for (const StarBlock& b : star_blocks)
+        if (std::find(faulty_epochs.begin(), faulty_epochs.end(), b.epoch) != faulty_epochs.end())
+          problem.RemoveResidualBlock(b.id);
+      ceres::Solve(SolverOptions(options.max_iterations), &problem, &summary);
+      if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure("batch", summary);
+    }
   }
   for (size_t n = 0; n < view.increments.size(); ++n) {
     const Increment& inc = view.increments[n];
