@@ -55,6 +55,14 @@ bool ReadConfig(const std::string& path, std::string* grpc_listen, std::string* 
         *http_listen = it->get<std::string>();
       else if (k == "db")
         *db = it->get<std::string>();
+      else if (k == "estimator") {
+        const auto kind = astrocal::ParseEstimatorKind(it->get<std::string>());
+        if (!kind) {
+          *error = path + ": \"estimator\" must be paper, weighted, robust or batch";
+          return false;
+        }
+        limits->estimator = *kind;
+      }
       else if (k == "limits") {
         for (auto l = it->begin(); l != it->end(); ++l) {
           const std::string& n = l.key();
@@ -95,6 +103,7 @@ int main(int argc, char** argv) {
   CLI::App app{"astrocal-server — calibration service for astro-inertial navigation units (gRPC and REST)"};
   std::string grpc_listen = "127.0.0.1:50051", http_listen = "127.0.0.1:8080", db = "./astrocal.db", config;
   std::string log_level = "info";
+  std::string estimator;
   app.add_option("--config", config, "JSON config file (see deploy/astrocal-server.json); flags override it");
   app.add_option("--grpc-listen", grpc_listen, "gRPC address HOST:PORT (port 0: any free port)")
       ->capture_default_str();
@@ -102,6 +111,10 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--db", db, "SQLite database file (created when missing)")->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")->capture_default_str();
+  app.add_option("--estimator", estimator,
+                 "estimator of the stored calibrations: paper, weighted, robust or batch (default batch; the "
+                 "paper's is always stored beside it)")
+      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
   app.set_version_flag("--version", "astrocal-server 0.1.0");
   // Parse once for --config, then apply the config, then the flags again so they win.
   try {
@@ -121,6 +134,7 @@ int main(int argc, char** argv) {
     if (app.count("--http-listen") == 0) http_listen = ch;
     if (app.count("--db") == 0) db = cd;
   }
+  if (!estimator.empty()) limits.estimator = *astrocal::ParseEstimatorKind(estimator);
   spdlog::set_default_logger(spdlog::stderr_color_mt("astrocal"));
   spdlog::set_level(spdlog::level::from_str(log_level));
   if (astrocal::Status s = limits.Validate(); !s.ok()) {
@@ -180,7 +194,8 @@ int main(int argc, char** argv) {
   const std::string grpc_host = grpc_listen.substr(0, grpc_listen.rfind(':'));
   std::cout << "astrocal-server: listening grpc=" << grpc_host << ":" << grpc_port << " http=" << http_host
             << ":" << bound << " db=" << db << std::endl;
-  spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}", grpc_host, grpc_port, http_host, bound, db);
+  spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}, estimator {}", grpc_host, grpc_port, http_host, bound,
+               db, astrocal::EstimatorKindName(limits.estimator));
 
   int sig = 0;
   sigwait(&signals, &sig);

@@ -174,7 +174,7 @@ Status SessionManager::Recover() {
       return Status(StatusCode::kInternal, "session " + r.id + ": " + device.status().message());
     s->device = *device;
     if (r.state == kStateOpen) {
-      auto job = IncrementalCalibration::Create(s->device);
+      auto job = IncrementalCalibration::Create(s->device, JobOptions());
       if (!job.ok()) return job.status();
       s->job = std::make_unique<IncrementalCalibration>(std::move(job).value());
       int64_t packets = 0;
@@ -212,7 +212,7 @@ Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
     a.outcome = Fail(Code::kInvalidArgument, device.status().message());
     return a;
   }
-  auto job = IncrementalCalibration::Create(*device);
+  auto job = IncrementalCalibration::Create(*device, JobOptions());
   if (!job.ok()) {
     a.outcome = Fail(Code::kInvalidArgument, job.status().message());
     return a;

@@ -29,6 +29,9 @@ struct Limits {
   int max_stars_per_epoch = 2000;
   int max_open_sessions = 256;
   double estimate_refresh_s = 1.0;  // the live estimate is refreshed at most this often per session
+  // The estimator of the stored calibration (the paper's is always computed and stored beside it). A
+  // setting rather than a limit, kept here because it comes from the same config.
+  EstimatorKind estimator = kDefaultEstimator;
   Status Validate() const;
 };
 
@@ -95,6 +98,12 @@ class SessionManager {
   void RefreshEstimate(Session& s, bool force);
   v1::Progress ProgressOf(const Session& s) const;
   Answer<v1::Calibration> ToCalibration(const CalibrationRecord& r, bool with_document);
+  // The calibration options of every session job (the configured estimator).
+  CalibrationOptions JobOptions() const {
+    CalibrationOptions o;
+    o.estimator.kind = limits_.estimator;
+    return o;
+  }
 
   Storage& storage_;
   Limits limits_;

@@ -221,6 +221,16 @@ TEST(Server, StreamedPaperSessionEqualsTheOfflineSolve) {
   ASSERT_TRUE(st.ok()) << st.error_message();
   EXPECT_EQ(cal.version(), 1);
   EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
+  {
+    // Issue 6: the default estimator, its total covariance, and the paper's estimate stored beside it.
+    const auto doc = nlohmann::json::parse(cal.calibration_json());
+    EXPECT_EQ(doc["estimator"], "batch");
+    EXPECT_EQ(cal.estimator(), "batch");
+    EXPECT_EQ(doc["P_beta_total_rad2"].size(), 3u);
+    EXPECT_EQ(doc["paper"]["estimator"], "paper");
+    EXPECT_EQ(doc["paper"]["P_beta_total_rad2"].size(), 3u);
+    EXPECT_EQ(doc["cramer_rao"]["sigma_unknown_systematics_arcsec"].size(), 3u);
+  }
   // Fetched by serial, and a second session of the same unit is version 2.
   grpc::ClientContext gctx;
   v1::GetCalibrationRequest get;
@@ -371,6 +381,27 @@ TEST(Server, SingleAxisSessionIsRefusedAndNothingIsStored) {
   ASSERT_TRUE(stub->ListCalibrations(&ctx, list, &none).ok());
   EXPECT_EQ(none.calibrations_size(), 0);
   EXPECT_EQ(GetProgress(*stub, id).state(), "OPEN");  // more data may still come
+}
+
+TEST(Server, TheConfiguredEstimatorGivesTheStoredCalibration) {
+  const std::string config = (TempDir() / "weighted.json").string();
+  std::ofstream(config) << R"({"estimator": "weighted"})";
+  ServerProcess server((TempDir() / "weighted.db").string(), config);
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kShort, 3, "UNIT-WLS");
+  auto stub = server.Stub();
+  const std::string id = OpenSession(*stub, OpenRequest(s, "wls-1"));
+  int64_t acked = 0;
+  ASSERT_TRUE(Send(*stub, id, s.packets, 0, s.packets.size(), &acked).ok());
+  v1::Calibration cal;
+  ASSERT_TRUE(Finish(*stub, id, &cal).ok());
+  EXPECT_EQ(cal.estimator(), "weighted");
+  EXPECT_EQ(nlohmann::json::parse(cal.calibration_json())["paper"]["estimator"], "paper");
+  // An estimator the server does not know stops it at start, with the key named.
+  const std::string bad = (TempDir() / "magic.json").string();
+  std::ofstream(bad) << R"({"estimator": "magic"})";
+  ServerProcess refused((TempDir() / "magic.db").string(), bad);
+  EXPECT_FALSE(refused.ok());
 }
 
 TEST(Server, BadInputGetsItsStatusAndLeavesStorageAsItWas) {
