@@ -145,6 +145,7 @@ struct McArgs {
   std::vector<std::string> estimators = {"paper", "weighted", "robust", "batch"};
   int threads = 0;
   bool json = false;
+  bool markdown = false;
 };
 
 std::vector<double> Arcsec(const Vector3d& v) {
@@ -201,7 +202,8 @@ int RunMonteCarlo(const McArgs& args) {
                                 {"bound_sigma_arcsec", Arcsec(report.bound_sigma_rad)},
                                 {"bound_known_sigma_arcsec", Arcsec(report.bound_known_sigma_rad)},
                                 {"estimators", nlohmann::ordered_json::array()}};
-  if (!args.json)
+  const bool text = !args.json && !args.markdown;
+  if (text)
     std::cout << fmt::format("{} runs of `{}` (seeds {}…), {:.0f} s; Cramér–Rao bound σ {:.3f} {:.3f} {:.3f}″ "
                              "(systematics known: {:.3f} {:.3f} {:.3f}″)\n",
                              args.runs, args.sim.scenario, base->seed, report.elapsed_s,
@@ -232,7 +234,7 @@ int RunMonteCarlo(const McArgs& args) {
       e["faulty_epochs_found"] = st.outliers_true_found;
     }
     out["estimators"].push_back(e);
-    if (args.json) continue;
+    if (!text) continue;
     std::cout << fmt::format("estimator {} ({} solved):\n", name, st.solved);
     if (st.solved == 0) continue;
     std::cout << "  angle        mean err    RMS err   mean σ  mean σ_total  inside 3σ_total  RMS/bound\n";
@@ -252,10 +254,41 @@ int RunMonteCarlo(const McArgs& args) {
   }
   if (!failures.empty()) {
     out["failures"] = failures;
-    if (!args.json)
-      std::cout << fmt::format("  {} estimate(s) failed; first: {}\n", failures.size(), failures[0]);
+    if (text) std::cout << fmt::format("  {} estimate(s) failed; first: {}\n", failures.size(), failures[0]);
   }
   if (args.json) std::cout << out.dump(2) << "\n";
+  if (args.markdown) {
+    const auto tri = [](const Vector3d& v, double scale, const char* f) {
+      return fmt::format(fmt::runtime(std::string(f) + " / " + f + " / " + f), v[0] * scale, v[1] * scale,
+                         v[2] * scale);
+    };
+    std::cout << fmt::format("Cramér–Rao bound σ (ψ / ϑ / γ): {} ″ (systematics known exactly: {} ″); {} runs, "
+                             "{:.0f} s.\n\n",
+                             tri(report.bound_sigma_rad, kRadToArcsec, "{:.2f}"),
+                             tri(report.bound_known_sigma_rad, kRadToArcsec, "{:.2f}"), args.runs, report.elapsed_s);
+    std::cout << "| estimator | solved | RMS error ψ / ϑ / γ (″) | mean σ_total (″) | mean σ own (″) | NEES total | "
+                 "NEES own | inside ±3σ_total | RMS / bound |\n";
+    std::cout << "|---|---|---|---|---|---|---|---|---|\n";
+    for (const sim::EstimatorStatistics& st : report.estimators) {
+      if (st.solved == 0) {
+        std::cout << fmt::format("| {} | 0 | | | | | | | |\n", EstimatorKindName(st.kind));
+        continue;
+      }
+      std::cout << fmt::format("| {} | {} | {} | {} | {} | {:.2f}{} | {:.2f} | {} % | {} |\n", EstimatorKindName(st.kind),
+                               st.solved, tri(st.rms_error_rad, kRadToArcsec, "{:.2f}"),
+                               tri(st.mean_sigma_total_rad, kRadToArcsec, "{:.2f}"),
+                               tri(st.mean_sigma_rad, kRadToArcsec, "{:.2f}"), st.mean_nees_total,
+                               st.NeesTotalInsideBand() ? "" : " ✗", st.mean_nees,
+                               tri(st.inside_3sigma_total, 100.0, "{:.0f}"), tri(st.rms_over_bound, 1.0, "{:.2f}"));
+    }
+    const sim::EstimatorStatistics& any = report.estimators.front();
+    std::cout << fmt::format("\nχ² 95 % band of the mean NEES over {} runs: [{:.2f}, {:.2f}] (✗: outside).\n", any.solved,
+                             any.nees_band_lo, any.nees_band_hi);
+    for (const sim::EstimatorStatistics& st : report.estimators)
+      if (st.outliers_found > 0.0 || st.outliers_true_found > 0.0)
+        std::cout << fmt::format("{}: {:.2f} increments flagged per run; faulty epochs found {:.0f} %.\n",
+                                 EstimatorKindName(st.kind), st.outliers_found, 100 * st.outliers_true_found);
+  }
   return solved > 0 ? kExitOk : kExitConditionFailed;
 }
 
@@ -289,6 +322,7 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--threads", args->threads, "worker threads (default: all cores)")
       ->check(CLI::Range(0, 256));
   cmd->add_flag("--json", args->json, "print one JSON object");
+  cmd->add_flag("--markdown", args->markdown, "print the table of docs/ACCURACY.md instead of text");
   cmd->callback([args, &exit_code] { exit_code = RunMonteCarlo(*args); });
 }
 

@@ -1,0 +1,72 @@
+#!/usr/bin/env bash
+# Writes docs/ACCURACY.md: every estimator on the same 200 simulated sessions in three scenarios (issue 6).
+# Usage: deploy/accuracy.sh [runs]   (default 200; about 4 minutes on 2 cores)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+runs="${1:-200}"
+if [[ ! -x build/release/client/astrocal ]]; then deploy/build.sh release; fi
+cli=build/release/client/astrocal
+out=docs/ACCURACY.md
+machine="$(nproc) × $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), $(free -g | awk '/Mem:/ {print $2}') GiB, $(. /etc/os-release && echo "$PRETTY_NAME")"
+commit="$(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
+
+scenario() {  # title, description, montecarlo arguments…
+  local title="$1" description="$2"
+  shift 2
+  echo "## $title"
+  echo
+  echo "$description"
+  echo
+  echo "\`astrocal montecarlo --runs $runs $*\`"
+  echo
+  "$cli" montecarlo --runs "$runs" "$@" --markdown 2>/dev/null
+  echo
+}
+
+{
+  cat <<HEAD
+# Accuracy of the estimators (Monte Carlo)
+
+Made by \`deploy/accuracy.sh $runs\` at commit $commit on $machine. Every estimator runs on the same
+$runs seeded sessions of each scenario (seeds 1…$runs, or 1001… for the hard one); the truth is the
+simulator's. Columns: RMS of the error per Euler angle (the error taken as a rotation, so Euler ambiguities
+do not count); the mean σ of the estimator's total covariance P_β,total (SPEC §13) and of its own P_β (the
+paper's: residual-based, §7.3; weighted: (HᵀWH)⁻¹; batch: the Ceres covariance with the systematics in its
+state, so both are the same); the mean NEES δβᵀP⁻¹δβ with each, which an honest covariance keeps inside
+the χ² 95 % band given under each table; the fraction of runs inside ±3σ_total per angle; and the RMS error
+over the Cramér–Rao bound of the session (the joint linearised model at the truth, with the 12 gyro constants
+and the cameras' stage-one errors unknown with their priors; computed per session, averaged as variances).
+
+The estimators (SPEC §7.2–§7.4, core/include/astrocal/core/estimators.h): \`paper\` is the paper's
+Gauss–Newton from β₀ = 0 with equal weights; \`weighted\` minimises Σ fᵀWf with W = (C P_εavu Cᵀ + E_imu)⁻¹
+on the rotation manifold from the hand-eye start; \`robust\` adds a Cauchy loss and leaves out the increments
+beyond χ²₃(0.999); \`batch\` is the factor graph over every epoch with the gyro constants and the cameras'
+stage-one errors co-estimated, the star attitudes per camera, and faulty epochs left out. The default of the
+CLI and the service is \`batch\`.
+
+HEAD
+  scenario "1. The paper's scenario, every error on" \
+    "73 epochs, 12 turns, three axis bundles (≈ 36 min); star noise 2″, cameras' stage-one errors 1.5″, the paper's IMU with white noise, bias, scale and misalignment (SPEC §3, §10)." \
+    --scenario paper --seed 1
+  scenario "2. The same scenario, white noise only" \
+    "As 1, with no gyro bias, scale or misalignment and exact camera angles (the header says so); star noise and the gyro's white noise remain." \
+    --scenario paper --seed 1 --no-gyro-bias --no-gyro-scale-misalignment --no-camera-errors
+  scenario "3. Hard: large β, fewer and noisier stars, time-sync faults" \
+    "As 1 with β = (140, −50, 100)°, stars to V = 6.2 only, σ = 4″ per bright star, and 3 epochs per session whose stars are all turned by 40″ (a time-sync fault, the paper's Fig. 2 outliers)." \
+    --scenario paper --seed 1001 --beta-deg 140 -50 100 --magnitude-limit 6.2 --sigma-star-arcsec 4 --outlier-epochs 3 --outlier-arcsec 40
+  cat <<'FOOT'
+## Reading the tables against issue 6's goals
+
+- *Honest*: the default (`batch`) must keep its mean NEES with P_β,total inside the band in every scenario,
+  and its RMS error at most 1.1 × the bound (the RMS / bound column).
+- *White noise only, RMS ≤ 0.5 × the paper's method*: compare table 2's rows. Per angle this cannot hold
+  where half the paper's RMS is below the Cramér–Rao bound itself (ψ and ϑ on this trajectory: no unbiased
+  estimator can do it); taken over the three angles together (the RMS of the error vector) it is the goal.
+- The paper's own P_β (NEES own) is what SPEC §13 warns about: several times too small once the systematics are
+  on, and too large with white noise only (neighbouring increments share an epoch and their errors partly
+  cancel). Its total is honest with every error on.
+- `weighted` and `robust` coincide when no increment is flagged.
+FOOT
+} >"$out.tmp"
+mv "$out.tmp" "$out"
+echo "wrote $out"
