@@ -5,6 +5,7 @@
 #include <filesystem>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/so3.h"
 #include "astrocal/session/session_file.h"
 
 namespace astrocal {
@@ -61,6 +62,41 @@ void BM_ReplayAndSolve(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_ReplayAndSolve)->Unit(benchmark::kMillisecond);
+
+// One estimator on the 72 increments of the session, already replayed (issue 6).
+const IncrementalCalibration& ReplayedPaper() {
+  static const IncrementalCalibration cal = [] {
+    auto s = session::ReadSessionFile(kGz);
+    auto c = IncrementalCalibration::Create(s->device);
+    (void)ReplaySession(s->epochs, s->imu, *c);
+    return std::move(c).value();
+  }();
+  return cal;
+}
+
+void BM_Estimator(benchmark::State& state, EstimatorKind kind) {
+  const IncrementalCalibration& cal = ReplayedPaper();
+  const SessionView view{&cal.device(), cal.epochs(), cal.increments()};
+  EstimatorOptions o;
+  o.kind = kind;
+  for (auto _ : state) {
+    auto est = Estimate(view, o);
+    if (!est.ok()) state.SkipWithError(est.status().message().c_str());
+    benchmark::DoNotOptimize(est);
+  }
+}
+BENCHMARK_CAPTURE(BM_Estimator, paper, EstimatorKind::kPaper)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Estimator, weighted, EstimatorKind::kWeighted)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Estimator, robust, EstimatorKind::kRobust)->Unit(benchmark::kMillisecond);
+BENCHMARK_CAPTURE(BM_Estimator, batch, EstimatorKind::kBatch)->Unit(benchmark::kMillisecond);
+
+void BM_CramerRaoBound(benchmark::State& state) {
+  const IncrementalCalibration& cal = ReplayedPaper();
+  const SessionView view{&cal.device(), cal.epochs(), cal.increments()};
+  const Matrix3d C = so3::EulerToMatrix(Vector3d(32, -7, 12) * so3::kDegToRad);
+  for (auto _ : state) benchmark::DoNotOptimize(ComputeCramerRao(view, C));
+}
+BENCHMARK(BM_CramerRaoBound)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 }  // namespace astrocal

@@ -492,9 +492,11 @@ void FillSummary(const ceres::Solver::Summary& s, EstimatorSummary& out) {
   out.message = s.message;
 }
 
-ceres::Solver::Options SolverOptions(int max_iterations) {
+// Dense QR for the one-block problems; the batch graph (a chain of epochs tied to a few global blocks) is
+// sparse: normal equations by sparse Cholesky (SuiteSparse, as Debian's Ceres is built).
+ceres::Solver::Options SolverOptions(int max_iterations, bool sparse = false) {
   ceres::Solver::Options o;
-  o.linear_solver_type = ceres::DENSE_QR;
+  o.linear_solver_type = sparse ? ceres::SPARSE_NORMAL_CHOLESKY : ceres::DENSE_QR;
   o.max_num_iterations = max_iterations;
   o.function_tolerance = 1e-14;
   o.gradient_tolerance = 1e-14;
@@ -785,7 +787,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   for (Vector4d& q : qX) problem.SetManifold(q.data(), &manifold);
 
   ceres::Solver::Summary summary;
-  ceres::Solve(SolverOptions(options.max_iterations), &problem, &summary);
+  ceres::Solve(SolverOptions(options.max_iterations, true), &problem, &summary);
   if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure("batch", summary);
 
   BetaEstimate out;
@@ -804,7 +806,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
       for (const StarBlock& b : star_blocks)
         if (std::find(faulty_epochs.begin(), faulty_epochs.end(), b.epoch) != faulty_epochs.end())
           problem.RemoveResidualBlock(b.id);
-      ceres::Solve(SolverOptions(options.max_iterations), &problem, &summary);
+      ceres::Solve(SolverOptions(options.max_iterations, true), &problem, &summary);
       if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure("batch", summary);
     }
   }
@@ -831,7 +833,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   }
 
   ceres::Covariance::Options co;
-  co.algorithm_type = ceres::DENSE_SVD;
+  co.algorithm_type = ceres::SPARSE_QR;
   co.num_threads = 1;
   ceres::Covariance covariance(co);
   std::vector<std::pair<const double*, const double*>> blocks = {{qC.data(), qC.data()}};
