@@ -11,7 +11,7 @@
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
-  app.set_version_flag("--version", "astrocal 0.1.0");
+  app.set_version_flag("--version", "astrocal 0.2.0");
   app.require_subcommand(1);
   int exit_code = astrocal::cli::kExitOk;
   astrocal::cli::AddSolveCommand(app, exit_code);

@@ -32,8 +32,16 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
                            c.estimator_version());
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
   for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
-    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″\n", names[i], c.beta_deg(i),
-                             c.sigma_beta_arcsec(i));
+    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″{}\n", names[i], c.beta_deg(i),
+                             c.sigma_beta_arcsec(i),
+                             i < c.sigma_beta_total_arcsec_size()
+                                 ? fmt::format("   σ total (SPEC §13) = {:.3f}″", c.sigma_beta_total_arcsec(i))
+                                 : std::string());
+  if (c.paper_beta_deg_size() == 3 && c.paper_sigma_beta_total_arcsec_size() == 3)
+    std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ total {:.3f} {:.3f} {:.3f}″\n",
+                             c.paper_beta_deg(0), c.paper_beta_deg(1), c.paper_beta_deg(2),
+                             c.paper_sigma_beta_total_arcsec(0), c.paper_sigma_beta_total_arcsec(1),
+                             c.paper_sigma_beta_total_arcsec(2));
   const double to_arcsec2 = std::pow(180.0 * 3600.0 / 3.14159265358979323846, 2);
   const auto matrix = [&](const char* name, const google::protobuf::RepeatedField<double>& m) {
     if (m.size() != 9) return;
@@ -43,6 +51,7 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
                                m[3 * r + 1] * to_arcsec2, m[3 * r + 2] * to_arcsec2);
   };
   matrix("P_beta", c.p_beta_rad2());
+  matrix("P_beta_total (SPEC §13)", c.p_beta_total_rad2());
   matrix("P_clb, MF", c.p_clb_rad2());
 }
 

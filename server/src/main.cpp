@@ -115,7 +115,7 @@ int main(int argc, char** argv) {
                  "estimator of the stored calibrations: paper, weighted, robust or batch (default batch; the "
                  "paper's is always stored beside it)")
       ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
-  app.set_version_flag("--version", "astrocal-server 0.1.0");
+  app.set_version_flag("--version", "astrocal-server 0.2.0");
   // Parse once for --config, then apply the config, then the flags again so they win.
   try {
     app.parse(argc, argv);

@@ -18,7 +18,7 @@ using so3::kRadToDeg;
 
 namespace {
 
-constexpr const char* kEstimatorVersion = "astrocal 0.1.0";
+constexpr const char* kEstimatorVersion = "astrocal 0.2.0";
 
 Outcome Fail(Code code, std::string message) {
   return {code, std::move(message)};
@@ -360,6 +360,16 @@ Answer<v1::Calibration> SessionManager::ToCalibration(const CalibrationRecord& r
         for (const auto& x : row) c.add_p_beta_rad2(x.get<double>());
       for (const auto& row : j["P_clb_rad2"])
         for (const auto& x : row) c.add_p_clb_rad2(x.get<double>());
+      // Documents stored before the total covariance existed have none of these keys.
+      if (j.contains("sigma_beta_total_arcsec"))
+        for (const auto& x : j["sigma_beta_total_arcsec"]) c.add_sigma_beta_total_arcsec(x.get<double>());
+      if (j.contains("P_beta_total_rad2"))
+        for (const auto& row : j["P_beta_total_rad2"])
+          for (const auto& x : row) c.add_p_beta_total_rad2(x.get<double>());
+      if (j.contains("paper") && j["paper"].is_object() && j["paper"].contains("beta_deg")) {
+        for (const auto& x : j["paper"]["beta_deg"]) c.add_paper_beta_deg(x.get<double>());
+        for (const auto& x : j["paper"]["sigma_beta_total_arcsec"]) c.add_paper_sigma_beta_total_arcsec(x.get<double>());
+      }
     }
     if (with_document) c.set_calibration_json(r.document);
   }

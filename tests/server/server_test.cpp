@@ -565,6 +565,8 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_EQ(nlohmann::json::parse(out)["version"], 1);
   ASSERT_EQ(RunCli("get UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
   EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
+  EXPECT_NE(out.find("σ total (SPEC §13)"), std::string::npos) << out;
+  EXPECT_NE(out.find("paper's estimate"), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
   const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
   const std::string single_file = (TempDir() / "single.jsonl").string();
