@@ -219,12 +219,34 @@ std::string RenderReportHtml(const json& c) {
                       c.contains("created_utc") ? ", " + Escape(c["created_utc"].get<std::string>()) : "");
   html +=
       "<h2>β of VF relative to MF (C_vf_to_mf = Rz(ψ)·Rx(ϑ)·Ry(γ))</h2><table><tr><th>angle</th><th>β, "
-      "deg</th><th>σ (paper's P_β), arcsec</th></tr>";
+      "deg</th><th>σ (estimator's P_β), arcsec</th><th>σ total (SPEC §13), arcsec</th><th>paper's β, "
+      "deg</th><th>paper's σ total, arcsec</th><th>Cramér–Rao σ, arcsec</th></tr>";
   const char* names[3] = {"ψ (yaw)", "ϑ (pitch)", "γ (roll)"};
-  for (int i = 0; i < 3; ++i)
-    html += fmt::format("<tr><td>{}</td><td>{:+.9f}</td><td>{:.3f}</td></tr>", names[i],
-                        beta[i].get<double>(), sigma[i].get<double>());
+  // Keys added by issue 6 may be missing from documents stored before it.
+  const auto at = [&](const json& obj, const char* key, int i) -> std::string {
+    if (!obj.is_object() || !obj.contains(key) || !obj[key].is_array() || obj[key].size() <= static_cast<size_t>(i))
+      return "—";
+    return fmt::format("{:.3f}", obj[key][static_cast<size_t>(i)].get<double>());
+  };
+  const json none = json::object();
+  const json& paper = c.contains("paper") && c["paper"].is_object() ? c["paper"] : none;
+  const json& crb = c.contains("cramer_rao") && c["cramer_rao"].is_object() ? c["cramer_rao"] : none;
+  for (int i = 0; i < 3; ++i) {
+    const std::string paper_beta =
+        paper.contains("beta_deg") ? fmt::format("{:+.6f}", paper["beta_deg"][static_cast<size_t>(i)].get<double>())
+                                   : std::string("—");
+    html += fmt::format("<tr><td>{}</td><td>{:+.9f}</td><td>{:.3f}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                        names[i], beta[i].get<double>(), sigma[i].get<double>(), at(c, "sigma_beta_total_arcsec", i),
+                        paper_beta, at(paper, "sigma_beta_total_arcsec", i),
+                        at(crb, "sigma_unknown_systematics_arcsec", i));
+  }
   html += "</table>";
+  if (c.contains("outliers") && c["outliers"].is_array() && !c["outliers"].empty()) {
+    html += "<p>Outlying increments (left out):";
+    for (const json& o : c["outliers"])
+      html += fmt::format(" {}→{}", o["from_epoch"].get<int64_t>(), o["to_epoch"].get<int64_t>());
+    html += "</p>";
+  }
   html += "<h2>P_β (arcsec²)</h2>" + Matrix(c["P_beta_rad2"], rad2_to_arcsec2, "{:.4f}");
   html += "<h2>P_clb (arcsec², MF)</h2>" + Matrix(c["P_clb_rad2"], rad2_to_arcsec2, "{:.4f}");
   const json& cond = c["condition"];
