@@ -128,6 +128,101 @@ void GyroIntegrator::ReachEpoch(double /*t_s*/, const Vector4d& q_to_epoch, cons
   steps_since_normalize_ = 0;
 }
 
+namespace {
+
+constexpr int kChunk = GyroChunk::kSize;
+
+using Chunk = GyroChunk;
+
+// The open interval's sums in the epoch frame (GyroIntegrator::sums_): G = Σ B_k Q_k B_kᵀ (g00 g01 g02 g11
+// g12 g22, its isotropic part Σ c apart) and the §13 sensitivity sums.
+constexpr int kSums = 6 + 1 + 36;
+Matrix3d SumsG(const double* v) {
+  const double c = v[6];
+  Matrix3d G;
+  G << v[0] + c, v[1], v[2], v[1], v[3] + c, v[4], v[2], v[4], v[5] + c;
+  return G;
+}
+
+GyroSensitivity SumsSensitivity(const double* v, double T) {
+  GyroSensitivity S;
+  const double* sn = v + 7;
+  for (int ci = 0; ci < 3; ++ci) {
+    for (int j = 0; j < 3; ++j)
+      S.col(GyroMatrixIndex(ci, j)) = Eigen::Map<const Vector3d>(sn + (ci * 3 + j) * 3);
+    S.col(9 + ci) = T * Eigen::Map<const Vector3d>(sn + 27 + ci * 3);
+  }
+  return S;
+}
+
+// Pass B: per sample, B = matrix of q (so3::QuatToMatrix's formula), G += c·I + B·diag(d·ρ²)·Bᵀ with
+// c = σ_φG²|ρ|² + white (§3, §4.3), and Σ B[:, i]·ρ_j, Σ B[:, i] (§13). Compiled twice: for x86-64-v3
+// (AVX2 + FMA, 4 samples a vector) where the processor has it, and the baseline (SSE2).
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(ASTROCAL_BASELINE_ONLY)
+__attribute__((target_clones("arch=x86-64-v3", "default")))
+#endif
+void AccumulateChunk(const Chunk& ch, int count, double d, double sigma_phi2, double white, double* out) {
+  // B_k's nine entries (b[3r + c] = B(r, c)) and d·ρ² per sample, then one vectorised sum per output:
+  // short loops over arrays that stay in L1 vectorise better than one loop with 43 accumulators.
+  alignas(64) double b[9][kChunk], wsq[3][kChunk], iso[kChunk];
+#pragma omp simd
+  for (int i = 0; i < count; ++i) {
+    const double w = ch.q0[i], x = ch.q1[i], y = ch.q2[i], z = ch.q3[i];
+    const double rx = ch.rx[i], ry = ch.ry[i], rz = ch.rz[i];
+    b[0][i] = 1 - 2 * (y * y + z * z), b[1][i] = 2 * (x * y - w * z), b[2][i] = 2 * (x * z + w * y);
+    b[3][i] = 2 * (x * y + w * z), b[4][i] = 1 - 2 * (x * x + z * z), b[5][i] = 2 * (y * z - w * x);
+    b[6][i] = 2 * (x * z - w * y), b[7][i] = 2 * (y * z + w * x), b[8][i] = 1 - 2 * (x * x + y * y);
+    wsq[0][i] = d * rx * rx, wsq[1][i] = d * ry * ry, wsq[2][i] = d * rz * rz;
+    iso[i] = sigma_phi2 * (rx * rx + ry * ry + rz * rz) + white;
+  }
+  // G (upper triangle, row-major order g00 g01 g02 g11 g12 g22): Σ_c B(r, c)·B(s, c)·d·ρ_c².
+  const int rows[6][2] = {{0, 0}, {0, 1}, {0, 2}, {1, 1}, {1, 2}, {2, 2}};
+  for (int e = 0; e < 6; ++e) {
+    const double* br = b[3 * rows[e][0]];
+    const double* bs = b[3 * rows[e][1]];
+    double acc = 0.0;
+#pragma omp simd reduction(+ : acc)
+    for (int i = 0; i < count; ++i)
+      acc += br[i] * bs[i] * wsq[0][i] + br[kChunk + i] * bs[kChunk + i] * wsq[1][i] +
+             br[2 * kChunk + i] * bs[2 * kChunk + i] * wsq[2][i];
+    out[e] += acc;
+  }
+  {
+    double acc = 0.0;
+#pragma omp simd reduction(+ : acc)
+    for (int i = 0; i < count; ++i) acc += iso[i];
+    out[6] += acc;
+  }
+  // §13: column ci of B times ρ_j at 7 + (ci·3 + j)·3 + r; column ci alone at 7 + 27 + ci·3 + r.
+  for (int ci = 0; ci < 3; ++ci) {
+    for (int r = 0; r < 3; ++r) {
+      const double* brc = b[3 * r + ci];
+      double ax = 0.0, ay = 0.0, az = 0.0, a1 = 0.0;
+#pragma omp simd reduction(+ : ax, ay, az, a1)
+      for (int i = 0; i < count; ++i) {
+        ax += brc[i] * ch.rx[i];
+        ay += brc[i] * ch.ry[i];
+        az += brc[i] * ch.rz[i];
+        a1 += brc[i];
+      }
+      out[7 + (ci * 3 + 0) * 3 + r] += ax;
+      out[7 + (ci * 3 + 1) * 3 + r] += ay;
+      out[7 + (ci * 3 + 2) * 3 + r] += az;
+      out[7 + 27 + ci * 3 + r] += a1;
+    }
+  }
+}
+
+}  // namespace
+
+void GyroIntegrator::FlushChunk() {
+  if (chunk_count_ > 0)
+    AccumulateChunk(chunk_, chunk_count_, q_terms_.sigma_k2 - q_terms_.sigma_phi2, q_terms_.sigma_phi2,
+                    q_terms_.white, sums_.data());
+  chunk_count_ = 0;
+}
+
 Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t count,
                                   std::vector<ImuInterval>* closed) {
   if (count == 0) return Status::Ok();
@@ -144,6 +239,7 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
   // Samples within one call are consecutive, so only its first sample can follow a gap.
   const bool gap = has_last_ && first_k != last_k_ + 1;
   if (gap || !has_last_) {
+    FlushChunk();  // a gap is a chunk end (data-determined, like an epoch)
     // Nothing is known between t_I(last) and the start of sample first_k: every epoch in there, and the
     // interval open across it, cannot be integrated.
     const double t_start = imu_.SampleTime(first_k) - T;
@@ -161,27 +257,34 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     }
   }
 
-  // The hot loop keeps its state in scalar locals (Eigen's 3- and 4-vectors cost shuffles here: this loop
-  // runs once per sample, 200 times a second per unit); the rate model's ρ_(k−1) is ρ_k after a gap or at
-  // the start.
+  // Two passes over chunks of up to kChunk samples. Pass A is the sequential part — the rate
+  // model's rotation of each step and the running quaternion B_k; it stores B_k's quaternion and ρ_k per
+  // sample. Pass B is what is independent from sample to sample given those — B·diag(d·ρ²)·Bᵀ and c of
+  // §4.3's G update, and the 36 sensitivity sums of §13 — and runs vectorised across the chunk
+  // (AccumulateChunk). A chunk ends at the sample that closes an epoch, whose sums must be complete there.
   Vector3d rho_prev = (has_last_ && !gap) ? last_rho_ : rho[0];
   double q0 = q_run_[0], q1 = q_run_[1], q2 = q_run_[2], q3 = q_run_[3];  // last epoch → t_I(k−1)
-  double g00 = G_run_(0, 0), g01 = G_run_(0, 1), g02 = G_run_(0, 2), g11 = G_run_(1, 1), g12 = G_run_(1, 2),
-         g22 = G_run_(2, 2);  // Σ B_k Q_k B_kᵀ in the frame of the last epoch (symmetric)
+  Chunk& chunk = chunk_;
+  // Locals the compiler need not reload after each store into the chunk (no aliasing with them).
+  double* __restrict cq0 = chunk.q0;
+  double* __restrict cq1 = chunk.q1;
+  double* __restrict cq2 = chunk.q2;
+  double* __restrict cq3 = chunk.q3;
+  double* __restrict crx = chunk.rx;
+  double* __restrict cry = chunk.ry;
+  double* __restrict crz = chunk.rz;
+  const ImuSpec spec = imu_;
   double next_epoch = pending_.empty() ? kInf : pending_.front();
   bool open = reached_ > 0;
-  const double d = q_terms_.sigma_k2 - q_terms_.sigma_phi2;
-  const double sigma_phi2 = q_terms_.sigma_phi2, white = q_terms_.white;
   constexpr double kTwelfth = 1.0 / 12.0;
   double px = rho_prev.x(), py = rho_prev.y(), pz = rho_prev.z();
   int steps = steps_since_normalize_;
-  // Σ B_k[:, i]·ρ_kj and Σ B_k[:, i] (see sens_run_): 36 multiply-adds a sample for the §13 sensitivity.
-  alignas(16) double sn[36];
-  for (int j = 0; j < 36; ++j) sn[j] = sens_run_[j];
+  int m = chunk_count_;
   for (size_t i = 0; i < count; ++i) {
+    // Pass A.
     const int64_t k = first_k + static_cast<int64_t>(i);
     const double rx = rho[i].x(), ry = rho[i].y(), rz = rho[i].z();
-    const double t_end = imu_.SampleTime(k);
+    const double t_end = spec.SampleTime(k);
     if (!open) {
       if (!(next_epoch < t_end)) {  // before the first epoch: nothing to integrate
         px = rx, py = ry, pz = rz;
@@ -195,71 +298,53 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     const double fz = rz + kTwelfth * (px * ry - py * rx);
     double c0, sh;
     so3::HalfAngleCoefficients(fx * fx + fy * fy + fz * fz, c0, sh);
-    const double r0 = c0, r1 = sh * fx, r2 = sh * fy, r3 = sh * fz;
+    const double r1 = sh * fx, r2 = sh * fy, r3 = sh * fz;
     // q_next = q ∘ r (Hamilton).
-    const Vector4d q_step = so3::QuatMultiply(Vector4d(q0, q1, q2, q3), Vector4d(r0, r1, r2, r3));
-    double n0 = q_step[0], n1 = q_step[1], n2 = q_step[2], n3 = q_step[3];
-    // §3 Q_k = c·I + d·diag(ρ²); G += c·I + B·diag(d·ρ²)·Bᵀ with B the matrix of q_next.
-    const double wx = d * rx * rx, wy = d * ry * ry, wz = d * rz * rz;
-    const double c = sigma_phi2 * (rx * rx + ry * ry + rz * rz) + white;
-    const auto accumulate = [&](double a0, double a1, double a2, double a3) {
-      const Matrix3d B = so3::QuatToMatrix(Vector4d(a0, a1, a2, a3));
-      const double b00 = B(0, 0), b01 = B(0, 1), b02 = B(0, 2), b10 = B(1, 0), b11 = B(1, 1), b12 = B(1, 2),
-                   b20 = B(2, 0), b21 = B(2, 1), b22 = B(2, 2);
-      g00 += c + b00 * b00 * wx + b01 * b01 * wy + b02 * b02 * wz;
-      g11 += c + b10 * b10 * wx + b11 * b11 * wy + b12 * b12 * wz;
-      g22 += c + b20 * b20 * wx + b21 * b21 * wy + b22 * b22 * wz;
-      g01 += b00 * b10 * wx + b01 * b11 * wy + b02 * b12 * wz;
-      g02 += b00 * b20 * wx + b01 * b21 * wy + b02 * b22 * wz;
-      g12 += b10 * b20 * wx + b11 * b21 * wy + b12 * b22 * wz;
-      const double col[3][3] = {{b00, b10, b20}, {b01, b11, b21}, {b02, b12, b22}};
-      const double rr[3] = {rx, ry, rz};
-      for (int ci = 0; ci < 3; ++ci) {
-        for (int j = 0; j < 3; ++j) {
-          double* out = sn + (ci * 3 + j) * 3;
-          out[0] += col[ci][0] * rr[j];
-          out[1] += col[ci][1] * rr[j];
-          out[2] += col[ci][2] * rr[j];
-        }
-        double* out = sn + 27 + ci * 3;
-        out[0] += col[ci][0];
-        out[1] += col[ci][1];
-        out[2] += col[ci][2];
-      }
-    };
-    accumulate(n0, n1, n2, n3);
-
+    const double n0 = q0 * c0 - q1 * r1 - q2 * r2 - q3 * r3;
+    const double n1 = q0 * r1 + q1 * c0 + q2 * r3 - q3 * r2;
+    const double n2 = q0 * r2 - q1 * r3 + q2 * c0 + q3 * r1;
+    const double n3 = q0 * r3 + q1 * r2 - q2 * r1 + q3 * c0;
+    cq0[m] = n0, cq1[m] = n1, cq2[m] = n2, cq3[m] = n3;
+    crx[m] = rx, cry[m] = ry, crz[m] = rz;
+    ++m;
     if (next_epoch < t_end) [[unlikely]] {
+      // Sample K closes one or more epochs: the sums must be complete up to it (pass B now).
+      chunk_count_ = m;
+      FlushChunk();
+      m = 0;
       const double t_start = t_end - T;
       const Vector3d rho_prev_v(px, py, pz), rho_k(rx, ry, rz);
-      const Vector4d r_full(r0, r1, r2, r3);
+      const Vector4d r_full(c0, r1, r2, r3);
+      Vector4d q_prev(q0, q1, q2, q3);  // q(t_I(K−1)) from the epoch being closed
+      Vector4d q_next(n0, n1, n2, n3);  // q(t_I(K))
       while (next_epoch < t_end) {
         const double tau_b = next_epoch - t_start;
         const Vector4d r_b = so3::QuatExp(RateModelRotationVector(rho_prev_v, rho_k, tau_b * inv_T));
-        // §4.2: q(t_En) = q(t_I(K−1)) ∘ r_K(τ_b); §4.3: E_K = B_Kᵀ G_K B_K.
-        const Vector4d q_epoch = so3::QuatMultiply(Vector4d(q0, q1, q2, q3), r_b);
-        const Matrix3d B = so3::QuatToMatrix(Vector4d(n0, n1, n2, n3));
-        Matrix3d G;
-        G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
-        const Matrix3d E = B.transpose() * G * B;
-        // §13: S_K = B_Kᵀ Σ B_k ∂δρ_k/∂m.
-        GyroSensitivity S_epoch_frame;
-        for (int ci = 0; ci < 3; ++ci) {
-          for (int j = 0; j < 3; ++j)
-            S_epoch_frame.col(GyroMatrixIndex(ci, j)) = Eigen::Map<const Vector3d>(sn + (ci * 3 + j) * 3);
-          S_epoch_frame.col(9 + ci) = T * Eigen::Map<const Vector3d>(sn + 27 + ci * 3);
-        }
-        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), B.transpose() * S_epoch_frame, k, closed);
+        // §4.2: q(t_En) = q(t_I(K−1)) ∘ r_K(τ_b); §4.3: E_K = B_Kᵀ G_K B_K; §13: S_K = B_Kᵀ Σ B_k ∂δρ_k/∂m.
+        const Vector4d q_epoch = so3::QuatMultiply(q_prev, r_b);
+        const Matrix3d B = so3::QuatToMatrix(q_next);
+        const Matrix3d E = B.transpose() * SumsG(sums_.data()) * B;
+        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), B.transpose() * SumsSensitivity(sums_.data(), T),
+                   k, closed);
         // The next interval: q(t_I(i0+1)) = r(τ_a)* ∘ r(T), and E_(i0+1) = Q_K.
-        const Vector4d q_start = so3::QuatConjugate(r_b);
-        q0 = q_start[0], q1 = q_start[1], q2 = q_start[2], q3 = q_start[3];
-        const Vector4d q_next = so3::QuatMultiply(q_start, r_full);
-        n0 = q_next[0], n1 = q_next[1], n2 = q_next[2], n3 = q_next[3];
-        g00 = g01 = g02 = g11 = g12 = g22 = 0.0;
-        for (double& v : sn) v = 0.0;
-        accumulate(n0, n1, n2, n3);
+        q_prev = so3::QuatConjugate(r_b);
+        q_next = so3::QuatMultiply(q_prev, r_full);
+        sums_.fill(0.0);
+        cq0[0] = q_next[0], cq1[0] = q_next[1], cq2[0] = q_next[2], cq3[0] = q_next[3];
+        crx[0] = rx, cry[0] = ry, crz[0] = rz;
+        chunk_count_ = 1;
+        FlushChunk();
         next_epoch = pending_.empty() ? kInf : pending_.front();
       }
+      q0 = q_next[0], q1 = q_next[1], q2 = q_next[2], q3 = q_next[3];
+      steps = 0;
+      px = rx, py = ry, pz = rz;
+      continue;
+    }
+    if (m == kChunk) {
+      chunk_count_ = m;
+      FlushChunk();
+      m = 0;
     }
     q0 = n0, q1 = n1, q2 = n2, q3 = n3;
     if (++steps >= 64) {
@@ -269,13 +354,9 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     }
     px = rx, py = ry, pz = rz;
   }
+  chunk_count_ = m;
   steps_since_normalize_ = steps;
-  const Vector4d q(q0, q1, q2, q3);
-  Matrix3d G;
-  G << g00, g01, g02, g01, g11, g12, g02, g12, g22;
-  q_run_ = q;
-  G_run_ = G;
-  for (int j = 0; j < 36; ++j) sens_run_[j] = sn[j];
+  q_run_ = Vector4d(q0, q1, q2, q3);
   has_last_ = true;
   last_k_ = first_k + static_cast<int64_t>(count) - 1;
   last_rho_ = rho[count - 1];

@@ -77,6 +77,14 @@ struct ImuInterval {
 // needs anyway), E_k = B_kᵀ G_k B_k and G_k = G_(k−1) + B_k Q_k B_kᵀ. It is the same number
 // (tests/core/gyro_test.cpp checks it against the recursion as written) at a fraction of the cost per
 // sample, because Q_k = c·I + d·diag(ρ_k²) and B(c·I)Bᵀ = c·I.
+// The integrator's samples integrated but not yet summed (structure of arrays, so that the per-sample sums
+// vectorise; see gyro.cpp).
+struct GyroChunk {
+  static constexpr int kSize = 256;
+  alignas(64) double q0[kSize], q1[kSize], q2[kSize], q3[kSize];  // B_k as a quaternion
+  alignas(64) double rx[kSize], ry[kSize], rz[kSize];              // ρ_k
+};
+
 class GyroIntegrator {
  public:
   explicit GyroIntegrator(const ImuSpec& imu);
@@ -96,6 +104,7 @@ class GyroIntegrator {
   const ImuSpec& spec() const { return imu_; }
 
  private:
+  void FlushChunk();
   void ReachEpoch(double t_s, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch,
                   const GyroSensitivity& S_at_epoch, int64_t closing_sample, std::vector<ImuInterval>* closed);
 
@@ -111,10 +120,14 @@ class GyroIntegrator {
 
   // The open interval, from the last reached epoch to t_I(last_k_).
   Vector4d q_run_ = Vector4d(1, 0, 0, 0);  // from the last epoch to t_I(last_k_)
-  Matrix3d G_run_ = Matrix3d::Zero();      // Σ B_k Q_k B_kᵀ since the last epoch
-  // Σ B_k ∂δρ_k/∂m since the last epoch (the epoch frame), as 36 sums: for each column i of B_k and
-  // each component j of ρ_k, Σ B_k[:, i]·ρ_kj (27), then Σ B_k[:, i] (9; times T for the biases).
-  std::array<double, 36> sens_run_{};
+  // The open interval's sums in the epoch frame (gyro.cpp's ChunkSums layout): Σ B_k·diag(d·ρ_k²)·B_kᵀ (6),
+  // Σ c_k (1) — together G = Σ B_k Q_k B_kᵀ — and the §13 sums Σ B_k[:, i]·ρ_kj (27) and Σ B_k[:, i] (9).
+  std::array<double, 43> sums_{};
+  // Samples integrated but not yet summed: the per-sample sums run vectorised over chunks whose ends depend
+  // only on the data (epochs, gaps, every kChunk samples), never on how the samples were split into calls,
+  // so a streamed session sums exactly as its file does.
+  GyroChunk chunk_{};
+  int chunk_count_ = 0;
   GyroVarianceTerms q_terms_;              // of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;
