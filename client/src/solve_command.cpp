@@ -32,6 +32,7 @@ struct SolveArgs {
   int max_iterations = 50;
   bool no_refraction = false;
   std::string star_weights = "sigma";
+  bool batch_fixed_gyro = false, batch_fixed_cameras = false, batch_not_robust = false;
 };
 
 std::string Dms(double deg) {
@@ -168,6 +169,9 @@ int RunSolve(const SolveArgs& args) {
   options.condition.phi_min_rad = args.phi_min_deg * so3::kDegToRad;
   options.condition.delta_min_rad = args.delta_min_deg * so3::kDegToRad;
   options.estimator.kind = *kind;
+  options.estimator.batch_gyro_constants = !args.batch_fixed_gyro;
+  options.estimator.batch_camera_errors = !args.batch_fixed_cameras;
+  options.estimator.batch_robust = !args.batch_not_robust;
   options.estimator.gauss_newton.tolerance_rad = args.tolerance_rad;
   options.estimator.gauss_newton.max_iterations = args.max_iterations;
   options.star_unit.correct_refraction = !args.no_refraction;
@@ -276,6 +280,12 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
       ->capture_default_str()
       ->check(CLI::IsMember({"sigma", "equal"}));
   cmd->add_flag("--no-refraction", args->no_refraction, "do not remove refraction (vacuum sessions only)");
+  cmd->add_flag("--batch-fixed-gyro", args->batch_fixed_gyro,
+                "batch: do not co-estimate the 12 gyro constants (their effect then goes to the total covariance)");
+  cmd->add_flag("--batch-fixed-cameras", args->batch_fixed_cameras,
+                "batch: do not co-estimate the cameras' stage-one errors (likewise)");
+  cmd->add_flag("--batch-not-robust", args->batch_not_robust,
+                "batch: no Huber loss, no faulty epochs left out");
   cmd->callback([args, &exit_code] { exit_code = RunSolve(*args); });
 }
 

@@ -180,6 +180,26 @@ TEST(Golden, TotalCovarianceCoversTheTrueErrorOfPaper) {
   EXPECT_LT((batch.beta_rad - truth).norm(), 0.5 * (paper.beta_rad - truth).norm());
 }
 
+// The batch with its constants not co-estimated: their effect goes to the total through the linearised model,
+// which must then still cover the error, and cannot be tighter than the bound with them unknown.
+TEST(Golden, BatchWithoutCoEstimationCarriesTheSystematicsInItsTotal) {
+  CalibrationOptions options;
+  options.estimator.batch_gyro_constants = false;
+  options.estimator.batch_camera_errors = false;
+  const Solved s = Solve(Golden("paper"), options);
+  ASSERT_TRUE(s.calibration.ok()) << s.calibration.status().message();
+  const BetaEstimate& e = s.calibration->estimate;
+  EXPECT_TRUE(e.gyro_constants.size() == 0 && e.camera_errors_rad.empty());
+  EXPECT_GT(e.P_beta_gyro_rad2.trace(), 0.0);
+  EXPECT_GT(e.P_beta_camera_rad2.trace(), 0.0);
+  EXPECT_LT((e.P_beta_total_rad2 - (e.P_beta_rad2 + e.P_beta_gyro_rad2 + e.P_beta_camera_rad2)).norm(),
+            1e-9 * e.P_beta_total_rad2.norm());
+  const Matrix3d& crb = s.calibration->cramer_rao->P_beta_unknown_rad2;
+  for (int i = 0; i < 3; ++i) EXPECT_GE(e.P_beta_total_rad2(i, i), 0.99 * crb(i, i)) << i;
+  const Vector3d d = e.beta_rad - TruthBetaRad("paper");
+  EXPECT_LT(d.dot(e.P_beta_total_rad2.ldlt().solve(d)), 11.34);
+}
+
 TEST(Golden, EveryEstimatorRecoversNoiselessTruthFromItsOwnStart) {
   for (EstimatorKind kind : {EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch}) {
     CalibrationOptions options;
