@@ -121,11 +121,16 @@ int RunStream(const StreamArgs& args) {
         if (!args.json && (tty || (i + 1) % step == 0 || i + 1 == packets.size())) {
           const v1::Progress& pr = ack.progress();
           std::string beta;
-          if (pr.estimate().beta_deg_size() == 3)
-            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})° σ ({:.1f}, {:.1f}, {:.1f})″",
-                               pr.estimate().beta_deg(0), pr.estimate().beta_deg(1),
-                               pr.estimate().beta_deg(2), pr.estimate().sigma_beta_arcsec(0),
-                               pr.estimate().sigma_beta_arcsec(1), pr.estimate().sigma_beta_arcsec(2));
+          if (pr.estimate().beta_deg_size() == 3) {
+            // The live estimate is the paper's; its total σ (SPEC §13) is the one to read when present.
+            const auto& e = pr.estimate();
+            const bool total = e.sigma_beta_total_arcsec_size() == 3;
+            beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})° σ{} ({:.1f}, {:.1f}, {:.1f})″", e.beta_deg(0),
+                               e.beta_deg(1), e.beta_deg(2), total ? " total" : "",
+                               total ? e.sigma_beta_total_arcsec(0) : e.sigma_beta_arcsec(0),
+                               total ? e.sigma_beta_total_arcsec(1) : e.sigma_beta_arcsec(1),
+                               total ? e.sigma_beta_total_arcsec(2) : e.sigma_beta_arcsec(2));
+          }
           std::cerr << fmt::format("{}packet {}/{}: {} epochs, {} samples, {} increments, condition {}{}{}",
                                    tty ? "\r" : "", acked, packets.size(), pr.epochs(), pr.samples(),
                                    pr.increments_used(), pr.condition().holds() ? "holds" : "not yet", beta,

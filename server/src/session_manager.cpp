@@ -129,8 +129,11 @@ void SessionManager::RefreshEstimate(Session& s, bool force) {
   auto est = EstimatePaper(s.job->increments(), gn);
   s.last_refresh = now;
   if (!est.ok()) return;
+  const SessionView view{&s.job->device(), s.job->epochs(), s.job->increments()};
+  AddPaperSystematics(view, *est);
   s.estimate_beta_rad = est->beta_rad;
   s.estimate_sigma_rad = est->P_beta_rad2.diagonal().cwiseSqrt();
+  s.estimate_sigma_total_rad = est->P_beta_total_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
 }
 
 v1::Progress SessionManager::ProgressOf(const Session& s) const {
@@ -155,6 +158,8 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
   if (s.estimate_beta_rad) {
     AddVec(*s.estimate_beta_rad * kRadToDeg, p.mutable_estimate()->mutable_beta_deg());
     AddVec(*s.estimate_sigma_rad * kRadToArcsec, p.mutable_estimate()->mutable_sigma_beta_arcsec());
+    if (s.estimate_sigma_total_rad)
+      AddVec(*s.estimate_sigma_total_rad * kRadToArcsec, p.mutable_estimate()->mutable_sigma_beta_total_arcsec());
     p.mutable_estimate()->set_estimator("paper");
   }
   return p;

@@ -89,6 +89,7 @@ class SessionManager {
     std::unique_ptr<IncrementalCalibration> job;
     std::optional<Vector3d> estimate_beta_rad;
     std::optional<Vector3d> estimate_sigma_rad;
+    std::optional<Vector3d> estimate_sigma_total_rad;  // of the live estimate's P_β,total (SPEC §13)
     std::chrono::steady_clock::time_point last_refresh{};
     uint64_t version = 1;
     bool condition_reported = false;
