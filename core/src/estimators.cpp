@@ -483,6 +483,12 @@ Status CheckSession(const SessionView& view) {
   return Status::Ok();
 }
 
+// The start of the Ceres estimators: the one given, or the hand-eye solution (§7.4).
+Result<Matrix3d> StartRotation(const SessionView& view, const EstimatorOptions& options) {
+  if (options.start_C_vf_to_mf) return so3::Orthonormalize(*options.start_C_vf_to_mf);
+  return HandEyeRotation(view.increments);
+}
+
 void FillSummary(const ceres::Solver::Summary& s, EstimatorSummary& out) {
   out.iterations = static_cast<int>(s.iterations.size()) - 1;
   out.cost_per_iteration.clear();
@@ -633,14 +639,9 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   if (Status s = options.Validate(); !s.ok()) return s;
   if (Status s = CheckSession(view); !s.ok()) return s;
   const auto t_start = std::chrono::steady_clock::now();
-  Matrix3d C0;
-  if (options.start_C_vf_to_mf) {
-    C0 = so3::Orthonormalize(*options.start_C_vf_to_mf);
-  } else {
-    Result<Matrix3d> he = HandEyeRotation(view.increments);
-    if (!he.ok()) return he.status();
-    C0 = he.value();
-  }
+  Result<Matrix3d> start = StartRotation(view, options);
+  if (!start.ok()) return start.status();
+  const Matrix3d C0 = start.value();
   const size_t N = view.increments.size();
   std::vector<Matrix3d> W(N), Lt(N);
   Vector4d q = so3::MatrixToQuat(C0);
@@ -716,14 +717,9 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
 Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptions& options) {
   if (Status s = options.Validate(); !s.ok()) return s;
   if (Status s = CheckSession(view); !s.ok()) return s;
-  Matrix3d C0;
-  if (options.start_C_vf_to_mf) {
-    C0 = so3::Orthonormalize(*options.start_C_vf_to_mf);
-  } else {
-    Result<Matrix3d> he = HandEyeRotation(view.increments);
-    if (!he.ok()) return he.status();
-    C0 = he.value();
-  }
+  Result<Matrix3d> start = StartRotation(view, options);
+  if (!start.ok()) return start.status();
+  const Matrix3d C0 = start.value();
   const DeviceDescription& d = *view.device;
   const Systematics all = ActiveSystematics(d);
   Systematics est = all;
