@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Writes docs/ACCURACY.md: every estimator on the same 200 simulated sessions in three scenarios (issue 6).
-# Usage: deploy/accuracy.sh [runs]   (default 200; about 4 minutes on 2 cores)
+# Usage: deploy/accuracy.sh [runs]   (default 200; about a minute on 2 cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs="${1:-200}"
