@@ -265,15 +265,7 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
   Vector3d rho_prev = (has_last_ && !gap) ? last_rho_ : rho[0];
   double q0 = q_run_[0], q1 = q_run_[1], q2 = q_run_[2], q3 = q_run_[3];  // last epoch → t_I(k−1)
   Chunk& chunk = chunk_;
-  // Locals the compiler need not reload after each store into the chunk (no aliasing with them).
-  double* __restrict cq0 = chunk.q0;
-  double* __restrict cq1 = chunk.q1;
-  double* __restrict cq2 = chunk.q2;
-  double* __restrict cq3 = chunk.q3;
-  double* __restrict crx = chunk.rx;
-  double* __restrict cry = chunk.ry;
-  double* __restrict crz = chunk.rz;
-  const ImuSpec spec = imu_;
+  const ImuSpec spec = imu_;  // a local: stores into the chunk cannot change it
   double next_epoch = pending_.empty() ? kInf : pending_.front();
   bool open = reached_ > 0;
   constexpr double kTwelfth = 1.0 / 12.0;
@@ -304,8 +296,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
     const double n1 = q0 * r1 + q1 * c0 + q2 * r3 - q3 * r2;
     const double n2 = q0 * r2 - q1 * r3 + q2 * c0 + q3 * r1;
     const double n3 = q0 * r3 + q1 * r2 - q2 * r1 + q3 * c0;
-    cq0[m] = n0, cq1[m] = n1, cq2[m] = n2, cq3[m] = n3;
-    crx[m] = rx, cry[m] = ry, crz[m] = rz;
+    chunk.q0[m] = n0, chunk.q1[m] = n1, chunk.q2[m] = n2, chunk.q3[m] = n3;
+    chunk.rx[m] = rx, chunk.ry[m] = ry, chunk.rz[m] = rz;
     ++m;
     if (next_epoch < t_end) [[unlikely]] {
       // Sample K closes one or more epochs: the sums must be complete up to it (pass B now).
@@ -330,8 +322,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
         q_prev = so3::QuatConjugate(r_b);
         q_next = so3::QuatMultiply(q_prev, r_full);
         sums_.fill(0.0);
-        cq0[0] = q_next[0], cq1[0] = q_next[1], cq2[0] = q_next[2], cq3[0] = q_next[3];
-        crx[0] = rx, cry[0] = ry, crz[0] = rz;
+        chunk.q0[0] = q_next[0], chunk.q1[0] = q_next[1], chunk.q2[0] = q_next[2], chunk.q3[0] = q_next[3];
+        chunk.rx[0] = rx, chunk.ry[0] = ry, chunk.rz[0] = rz;
         chunk_count_ = 1;
         FlushChunk();
         next_epoch = pending_.empty() ? kInf : pending_.front();
