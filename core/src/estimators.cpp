@@ -25,6 +25,11 @@ using Eigen::Matrix4d;
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
 
+double ChiSquareQuantile(double k, double z) {
+  const double a = 2.0 / (9.0 * k);
+  return k * std::pow(1.0 - a + z * std::sqrt(a), 3);
+}
+
 const char* EstimatorKindName(EstimatorKind kind) {
   switch (kind) {
     case EstimatorKind::kPaper:
@@ -342,10 +347,9 @@ std::map<int, int> EpochStates(std::span<const Increment> inc) {
   return states;
 }
 
-// χ²_k at 0.999 by Wilson–Hilferty (z = 3.0902), within 1 % for k ≥ 3.
+// χ²_k at 0.999 (z = 3.0902).
 double ChiSquareQuantile999(int k) {
-  const double a = 2.0 / (9.0 * std::max(k, 1));
-  return std::max(k, 1) * std::pow(1.0 - a + 3.0902 * std::sqrt(a), 3);
+  return ChiSquareQuantile(std::max(k, 1), 3.0902);
 }
 
 constexpr double kGyroWhiteFloorRad2 = 1e-20;  // (1e-10 rad)²: keeps a noiseless gyro's weight finite

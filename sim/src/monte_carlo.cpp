@@ -11,11 +11,6 @@
 
 namespace astrocal::sim {
 
-double ChiSquareQuantile(double k, double z) {
-  const double a = 2.0 / (9.0 * k);
-  return k * std::pow(1.0 - a + z * std::sqrt(a), 3);
-}
-
 namespace {
 
 struct EstimateOfRun {

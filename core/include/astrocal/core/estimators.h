@@ -35,6 +35,10 @@
 
 namespace astrocal {
 
+// The p-quantile of χ²(k) by Wilson–Hilferty, z the standard normal quantile of p (< 0.5 % error for k ≥ 30,
+// ≈ 1 % for k ≥ 3). The outlier thresholds here and the NEES bands of the Monte Carlo use it.
+double ChiSquareQuantile(double k, double z);
+
 enum class EstimatorKind { kPaper, kWeighted, kRobust, kBatch };
 const char* EstimatorKindName(EstimatorKind kind);
 // "paper", "weighted", "robust", "batch"; nullopt for anything else.

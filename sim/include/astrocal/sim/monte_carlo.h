@@ -52,9 +52,6 @@ struct MonteCarloReport {
   double elapsed_s = 0.0;
 };
 
-// The p-quantile of χ²(k) by Wilson–Hilferty (< 0.5 % error for k ≥ 30) for the standard normal quantile z.
-double ChiSquareQuantile(double k, double z);
-
 MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex& sky);
 
 }  // namespace astrocal::sim
