@@ -106,7 +106,10 @@ StarUnit::CovarianceParts StarUnit::AttitudeCovarianceParts(std::span<const Vect
 
 Matrix3d StarUnit::AttitudeCovariance(std::span<const Vector3d> b, std::span<const int> cam,
                                       std::span<const double> sigma, std::span<const double> w) const {
-  const CovarianceParts parts = AttitudeCovarianceParts(b, cam, sigma, w);
+  return CombinedCovariance(AttitudeCovarianceParts(b, cam, sigma, w));
+}
+
+Matrix3d StarUnit::CombinedCovariance(const CovarianceParts& parts) const {
   Matrix3d P = parts.P_white;
   for (size_t i = 0; i < parts.D_camera.size(); ++i)
     P += parts.D_camera[i] * device_.cameras[i].P_alpha_rad2 * parts.D_camera[i].transpose();
@@ -162,10 +165,7 @@ Result<EpochAttitude> StarUnit::Solve(const EpochMeasurement& epoch) const {
   }
   out.C_vf_to_gcrs = wahba.value();
   CovarianceParts parts = AttitudeCovarianceParts(b_vf, cam, sigma, weights);
-  out.P_avu_rad2 = parts.P_white;
-  for (size_t i = 0; i < parts.D_camera.size(); ++i)
-    out.P_avu_rad2 += parts.D_camera[i] * device_.cameras[i].P_alpha_rad2 * parts.D_camera[i].transpose();
-  out.P_avu_rad2 = 0.5 * (out.P_avu_rad2 + out.P_avu_rad2.transpose());
+  out.P_avu_rad2 = CombinedCovariance(parts);
   out.P_avu_white_rad2 = parts.P_white;
   out.D_camera = std::move(parts.D_camera);
   out.W_camera.assign(C_cf_to_vf_.size(), Matrix3d::Zero());

@@ -87,6 +87,8 @@ class StarUnit {
   CovarianceParts AttitudeCovarianceParts(std::span<const Vector3d> b_vf, std::span<const int> camera_index,
                                           std::span<const double> sigma_rad,
                                           std::span<const double> weights) const;
+  // P_white + Σᵢ D_i P_αᵢ D_iᵀ with this device's P_α.
+  Matrix3d CombinedCovariance(const CovarianceParts& parts) const;
 
   const Matrix3d& C_cf_to_vf(int camera_index) const { return C_cf_to_vf_[camera_index]; }
   double refractive_index() const { return refractive_index_; }
