@@ -375,27 +375,35 @@ JointModel BuildJointModel(const SessionView& view, const Matrix3d& C, const std
   const int n = jm.off_a + jm.n_a;
   jm.information = MatrixXd::Zero(n, n);
   jm.prior = MatrixXd::Zero(n, n);
+  // A factor touches a few column blocks: add Σ Jᵢᵀ W Jⱼ block by block, not a dense n-column product.
+  using Block = std::pair<int, MatrixXd>;  // first column, the factor's Jacobian columns there
+  const auto add = [&](const std::vector<Block>& blocks, const MatrixXd& W) {
+    for (const Block& bi : blocks) {
+      const MatrixXd WJ = W * bi.second;
+      for (const Block& bj : blocks)
+        jm.information.block(bj.first, bi.first, bj.second.cols(), bi.second.cols()) += bj.second.transpose() * WJ;
+    }
+  };
   for (const auto& [epoch, s] : states) {
     const EpochAttitude& e = view.epochs[static_cast<size_t>(epoch)];
     const StarFactorJacobians f = StarFactor(X[static_cast<size_t>(s)], C, e.C_vf_to_gcrs);
     for (const CameraRows& c : EpochCameraRows(*view.device, e, sys.cameras)) {
-      MatrixXd J = MatrixXd::Zero(c.S.rows(), n);
-      J.leftCols<3>() = c.S * f.d_C;
-      J.middleCols<3>(3 + 3 * s) = c.S * f.d_X;
-      if (c.alpha_slot >= 0) J.middleCols<3>(jm.off_a + 3 * c.alpha_slot) = c.S * c.C_cf_to_vf;
-      jm.information += J.transpose() * J;
+      std::vector<Block> blocks = {{0, c.S * f.d_C}, {3 + 3 * s, c.S * f.d_X}};
+      if (c.alpha_slot >= 0) blocks.push_back({jm.off_a + 3 * c.alpha_slot, c.S * c.C_cf_to_vf});
+      add(blocks, MatrixXd::Identity(c.S.rows(), c.S.rows()));  // the rows are whitened already
     }
   }
   for (const Increment& inc : view.increments) {
     const int a = states.at(inc.from_epoch), b = states.at(inc.to_epoch);
     const GyroFactorJacobians f = GyroFactor(X[static_cast<size_t>(a)], X[static_cast<size_t>(b)], inc.A_imu,
                                              inc.S_imu, Eigen::Matrix<double, 12, 1>::Zero());
-    MatrixXd J = MatrixXd::Zero(3, n);
-    J.middleCols<3>(3 + 3 * a) += f.d_Xa;
-    J.middleCols<3>(3 + 3 * b) += f.d_Xb;
-    for (size_t i = 0; i < sys.gyro.size(); ++i)
-      J.col(jm.off_m + static_cast<int>(i)) = -inc.S_imu.col(sys.gyro[i]);
-    jm.information += J.transpose() * (inc.E_white_rad2 + kGyroWhiteFloorRad2 * Matrix3d::Identity()).inverse() * J;
+    std::vector<Block> blocks = {{3 + 3 * a, f.d_Xa}, {3 + 3 * b, f.d_Xb}};
+    if (jm.n_m > 0) {
+      MatrixXd Jm(3, jm.n_m);
+      for (size_t i = 0; i < sys.gyro.size(); ++i) Jm.col(static_cast<Eigen::Index>(i)) = -inc.S_imu.col(sys.gyro[i]);
+      blocks.push_back({jm.off_m, Jm});
+    }
+    add(blocks, (inc.E_white_rad2 + kGyroWhiteFloorRad2 * Matrix3d::Identity()).inverse());
   }
   for (size_t i = 0; i < sys.gyro.size(); ++i)
     jm.prior(jm.off_m + static_cast<int>(i), jm.off_m + static_cast<int>(i)) = 1.0 / sys.gyro_variance[sys.gyro[i]];
