@@ -873,7 +873,8 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   return out;
 }
 
-Result<BetaEstimate> Estimate(const SessionView& view, const EstimatorOptions& options) {
+namespace {
+Result<BetaEstimate> EstimateOfKind(const SessionView& view, const EstimatorOptions& options) {
   switch (options.kind) {
     case EstimatorKind::kPaper: {
       if (Status s = CheckSession(view); !s.ok()) return s;
@@ -891,6 +892,22 @@ Result<BetaEstimate> Estimate(const SessionView& view, const EstimatorOptions& o
       return EstimateBatch(view, options);
   }
   return InvalidArgument("unknown estimator");
+}
+}  // namespace
+
+Result<BetaEstimate> Estimate(const SessionView& view, const EstimatorOptions& options) {
+  Result<BetaEstimate> est = EstimateOfKind(view, options);
+  if (!est.ok()) return est;
+  // The Euler angles of SPEC §1 are singular at ϑ = ±90° (ψ and γ turn about the same axis): there P_β has no
+  // finite value, and a calibration with an infinite σ must not be stored.
+  if (!(est->P_beta_rad2.allFinite() && est->P_beta_total_rad2.allFinite()) ||
+      std::abs(std::cos(est->beta_rad[1])) < 1e-6) {
+    return FailedPrecondition(std::string(EstimatorKindName(options.kind)) + ": β's pitch ϑ = " +
+                              Fmt(est->beta_rad[1] * so3::kRadToDeg) +
+                              "° is at the ±90° singularity of the Euler angles (SPEC §1): ψ and γ, and P_β, are "
+                              "not defined there; mount the star unit on the IMU in another orientation");
+  }
+  return est;
 }
 
 Result<CramerRaoBound> ComputeCramerRao(const SessionView& view, const Matrix3d& C) {

@@ -189,6 +189,27 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
   EXPECT_GT(est0->P_beta_camera_rad2.trace(), 0.0);
 }
 
+TEST(Estimators, PitchAtNinetyDegreesIsRefusedNotStoredWithInfiniteSigma) {
+  testing::SyntheticOptions o;
+  o.beta_rad = Vector3d(10, 90, 20) * kDegToRad;
+  const auto session = testing::SyntheticStation(o).Generate();
+  const IncrementalCalibration cal = Replay(session.file);
+  const SessionView view{&cal.device(), cal.epochs(), cal.increments()};
+  for (EstimatorKind kind : {EstimatorKind::kWeighted, EstimatorKind::kBatch}) {
+    EstimatorOptions eo;
+    eo.kind = kind;
+    const Result<BetaEstimate> est = Estimate(view, eo);
+    EXPECT_EQ(est.status().code(), StatusCode::kFailedPrecondition) << EstimatorKindName(kind);
+    EXPECT_NE(est.status().message().find("singularity"), std::string::npos) << est.status().message();
+  }
+  // A pitch of 80° is fine.
+  o.beta_rad = Vector3d(10, 80, 20) * kDegToRad;
+  const IncrementalCalibration ok = Replay(testing::SyntheticStation(o).Generate().file);
+  const Result<BetaEstimate> est = Estimate(SessionView{&ok.device(), ok.epochs(), ok.increments()}, EstimatorOptions{});
+  ASSERT_TRUE(est.ok()) << est.status().message();
+  EXPECT_TRUE(est->P_beta_total_rad2.allFinite());
+}
+
 TEST(Estimators, NamesRoundTripAndBadOptionsAreRefused) {
   for (EstimatorKind k : {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust,
                           EstimatorKind::kBatch})
