@@ -11,13 +11,16 @@ function(astrocal_set_warnings target)
   endif()
 endfunction()
 
-# astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l])
+# astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l] [OWN_MAIN])
 # One GoogleTest executable registered with CTest; the test data folder is passed in
-# ASTROCAL_TEST_DATA_DIR and the built CLI in ASTROCAL_CLI.
+# ASTROCAL_TEST_DATA_DIR. OWN_MAIN: the test has its own main (for flags such as --seed).
 function(astrocal_add_test)
-  cmake_parse_arguments(T "" "NAME" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "OWN_MAIN" "NAME" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${T_NAME} ${T_SOURCES})
-  target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gmock)
+  if(NOT T_OWN_MAIN)
+    target_link_libraries(${T_NAME} PRIVATE GTest::gtest_main)
+  endif()
   target_compile_definitions(${T_NAME} PRIVATE
     ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
   astrocal_set_warnings(${T_NAME})

@@ -3,6 +3,8 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include <atomic>
+
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "session_manager.h"
 
@@ -10,9 +12,12 @@ namespace astrocal::server {
 
 grpc::Status ToGrpc(const Outcome& outcome);
 
+// The service listens before the database is open (so that a port in use is found first); until Attach, every
+// call is UNAVAILABLE "starting".
 class CalibrationServiceImpl final : public v1::CalibrationService::Service {
  public:
-  explicit CalibrationServiceImpl(SessionManager& manager) : manager_(manager) {}
+  CalibrationServiceImpl() = default;
+  void Attach(SessionManager& manager) { manager_.store(&manager); }
 
   grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*,
                            v1::OpenSessionResponse*) override;
@@ -31,7 +36,7 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
                             v1::ListSessionsResponse*) override;
 
  private:
-  SessionManager& manager_;
+  std::atomic<SessionManager*> manager_{nullptr};
 };
 
 }  // namespace astrocal::server

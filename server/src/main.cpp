@@ -2,14 +2,21 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <netdb.h>
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <cerrno>
+#include <condition_variable>
+#include <cstring>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <thread>
 
 #include "grpc_service.h"
@@ -20,6 +27,31 @@
 namespace {
 
 using astrocal::server::Limits;
+
+constexpr const char* kServiceName = "astrocal.v1.CalibrationService";
+
+// Why HOST:PORT cannot be listened on, found by trying (exclusively, as the server does).
+std::string WhyCannotListen(const std::string& host, int port) {
+  addrinfo hints{};
+  hints.ai_socktype = SOCK_STREAM;
+  hints.ai_flags = AI_PASSIVE;
+  addrinfo* found = nullptr;
+  const std::string h = host.size() > 2 && host.front() == '[' ? host.substr(1, host.size() - 2) : host;
+  if (getaddrinfo(h.c_str(), std::to_string(port).c_str(), &hints, &found) != 0 || found == nullptr)
+    return "\"" + host + "\" is not a host name or address of this machine";
+  std::string why = "the address is not usable";
+  const int fd = socket(found->ai_family, found->ai_socktype, found->ai_protocol);
+  if (fd >= 0) {
+    if (bind(fd, found->ai_addr, found->ai_addrlen) != 0)
+      why = errno == EADDRINUSE
+                ? "the port is in use (another astrocal-server? `ss -ltnp` names the holder); "
+                  "stop it or choose another port"
+                : std::string(std::strerror(errno));
+    close(fd);
+  }
+  freeaddrinfo(found);
+  return why;
+}
 
 bool SplitHostPort(const std::string& s, std::string* host, int* port) {
   const size_t colon = s.rfind(':');
@@ -62,8 +94,7 @@ bool ReadConfig(const std::string& path, std::string* grpc_listen, std::string* 
           return false;
         }
         limits->estimator = *kind;
-      }
-      else if (k == "limits") {
+      } else if (k == "limits") {
         for (auto l = it->begin(); l != it->end(); ++l) {
           const std::string& n = l.key();
           if (n == "max_message_bytes")
@@ -148,6 +179,9 @@ int main(int argc, char** argv) {
     return 3;
   }
 
+  // A file size limit (ulimit -f) or a full disk is an error of the write that meets it, never the end of the
+  // process: the database then reports it, and the health service says NOT_SERVING.
+  signal(SIGXFSZ, SIG_IGN);
   // SIGTERM and SIGINT are taken by sigwait below; every thread started from here inherits the mask.
   sigset_t signals;
   sigemptyset(&signals);
@@ -155,51 +189,91 @@ int main(int argc, char** argv) {
   sigaddset(&signals, SIGINT);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
 
-  auto storage = astrocal::server::SqliteStorage::Open(db);
-  if (!storage.ok()) {
-    spdlog::error("{}", storage.status().message());
-    return 1;
+  // Listen first, each port exclusively (no SO_REUSEPORT): a port in use stops the start before the database
+  // is touched, and two servers never share a port.
+  httplib::Server http;
+  http.set_socket_options([](socket_t sock) {
+    int yes = 1;
+    setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);  // a restart may take its port back at once
+  });
+  const int bound = http_port == 0 ? http.bind_to_any_port(http_host)
+                                   : (http.bind_to_port(http_host, http_port) ? http_port : -1);
+  if (bound <= 0) {
+    spdlog::error("cannot listen for REST on {}: {}", http_listen, WhyCannotListen(http_host, http_port));
+    return 3;
   }
-  astrocal::server::Metrics metrics;
-  astrocal::server::SessionManager manager(**storage, limits, metrics);
-  if (astrocal::Status s = manager.Recover(); !s.ok()) {
-    spdlog::error("recovering the open sessions failed: {}", s.message());
-    return 1;
-  }
-
-  astrocal::server::CalibrationServiceImpl service(manager);
+  astrocal::server::CalibrationServiceImpl service;
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int grpc_port = 0;
   builder.AddListeningPort(grpc_listen, grpc::InsecureServerCredentials(), &grpc_port);
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.SetMaxReceiveMessageSize(limits.max_message_bytes);
   builder.RegisterService(&service);
   std::unique_ptr<grpc::Server> rpc_server = builder.BuildAndStart();
   if (!rpc_server || grpc_port == 0) {
-    spdlog::error("cannot listen for gRPC on {} (in use, or not an address of this machine)", grpc_listen);
-    return 1;
+    std::string host;
+    int port = 0;
+    spdlog::error("cannot listen for gRPC on {}: {}", grpc_listen,
+                  SplitHostPort(grpc_listen, &host, &port) ? WhyCannotListen(host, port) : "not HOST:PORT");
+    return 3;
   }
+  grpc::HealthCheckServiceInterface* health = rpc_server->GetHealthCheckService();
+  health->SetServingStatus(kServiceName, false);
+  health->SetServingStatus(false);
 
-  httplib::Server http;
-  astrocal::server::InstallRoutes(http, manager, metrics);
-  const int bound = http_port == 0 ? http.bind_to_any_port(http_host)
-                                   : (http.bind_to_port(http_host, http_port) ? http_port : -1);
-  if (bound <= 0) {
-    spdlog::error("cannot listen for REST on {} (in use, or not an address of this machine)", http_listen);
+  auto storage = astrocal::server::SqliteStorage::Open(db);
+  if (!storage.ok()) {
+    spdlog::error("{}", storage.status().message());
+    rpc_server->Shutdown();
+    return 3;
+  }
+  astrocal::server::Metrics metrics;
+  astrocal::server::SessionManager manager(**storage, limits, metrics);
+  if (astrocal::Status s = manager.Recover(); !s.ok()) {
+    spdlog::error("recovering the open sessions failed: {}", s.message());
     rpc_server->Shutdown();
     return 1;
   }
+  service.Attach(manager);
+  astrocal::server::InstallRoutes(http, manager, metrics);
   std::thread http_thread([&] { http.listen_after_bind(); });
+
+  // The health service follows the database: NOT_SERVING while it cannot be written.
+  std::mutex health_mutex;
+  std::condition_variable health_cv;
+  bool stopping = false;
+  std::thread health_thread([&] {
+    std::optional<bool> serving;
+    std::unique_lock<std::mutex> lock(health_mutex);
+    while (!stopping) {
+      const bool writable = manager.Health().writable;
+      if (serving != writable) {
+        health->SetServingStatus(kServiceName, writable);
+        health->SetServingStatus(writable);
+        serving = writable;
+      }
+      health_cv.wait_for(lock, std::chrono::milliseconds(200));
+    }
+  });
+
   const std::string grpc_host = grpc_listen.substr(0, grpc_listen.rfind(':'));
   std::cout << "astrocal-server: listening grpc=" << grpc_host << ":" << grpc_port << " http=" << http_host
             << ":" << bound << " db=" << db << std::endl;
-  spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}, estimator {}", grpc_host, grpc_port, http_host, bound,
-               db, astrocal::EstimatorKindName(limits.estimator));
+  spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}, estimator {}", grpc_host, grpc_port,
+               http_host, bound, db, astrocal::EstimatorKindName(limits.estimator));
 
   int sig = 0;
   sigwait(&signals, &sig);
   spdlog::info("signal {}: draining and stopping", sig);
+  {
+    std::lock_guard<std::mutex> lock(health_mutex);
+    stopping = true;
+  }
+  health_cv.notify_all();
+  health_thread.join();
+  health->SetServingStatus(false);
   manager.Shutdown();
   rpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(10));
   http.stop();

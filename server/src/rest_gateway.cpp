@@ -65,6 +65,8 @@ int HttpStatus(Code code) {
       return 409;
     case Code::kResourceExhausted:
       return 413;
+    case Code::kUnavailable:
+      return 503;
     case Code::kInternal:
       return 500;
   }
@@ -89,24 +91,30 @@ void InstallRoutes(httplib::Server& http, SessionManager& m, Metrics& metrics) {
   http.Get(R"(/v1/sessions/([^/:]+))",
            [&](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
   http.Get("/v1/sessions", [&](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
-  http.Get(
-      R"(/v1/calibrations/([^/]+)/versions/(\d+))", [&](const httplib::Request& req, httplib::Response& res) {
-        int version = 0;
-        const std::string text = req.matches[2];
-        const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
-        if (ec != std::errc() || end != text.data() + text.size() || version < 1)
-          return SendError(
-              res, {Code::kInvalidArgument, "version \"" + text + "\" is not a version number (1, 2, …)"});
-        SendCalibration(res, m.GetCalibration(req.matches[1], version));
-      });
+  http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+))",
+           [&](const httplib::Request& req, httplib::Response& res) {
+             int version = 0;
+             const std::string text = req.matches[2];
+             const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
+             if (ec != std::errc() || end != text.data() + text.size() || version < 1)
+               return SendError(res, {Code::kInvalidArgument,
+                                      "version \"" + text + "\" is not a version number (1, 2, …)"});
+             SendCalibration(res, m.GetCalibration(req.matches[1], version));
+           });
   http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&](const httplib::Request& req, httplib::Response& res) {
     Send(res, m.ListCalibrations(req.matches[1]));
   });
   http.Get(R"(/v1/calibrations/([^/]+))", [&](const httplib::Request& req, httplib::Response& res) {
     SendCalibration(res, m.GetCalibration(req.matches[1], 0));
   });
-  http.Get("/healthz", [](const httplib::Request&, httplib::Response& res) {
-    res.set_content("{\"status\":\"SERVING\"}", "application/json");
+  // The same as the gRPC health service: NOT_SERVING (503) with the reason when the database cannot be
+  // written.
+  http.Get("/healthz", [&](const httplib::Request&, httplib::Response& res) {
+    const StorageHealth h = m.Health();
+    nlohmann::json body = {{"status", h.writable ? "SERVING" : "NOT_SERVING"}};
+    if (!h.writable) body["reason"] = h.reason;
+    res.status = h.writable ? 200 : 503;
+    res.set_content(body.dump(), "application/json");
   });
   http.Get("/metrics", [&](const httplib::Request&, httplib::Response& res) {
     res.set_content(metrics.Render(), "text/plain; version=0.0.4");

@@ -24,6 +24,19 @@ Outcome Fail(Code code, std::string message) {
   return {code, std::move(message)};
 }
 
+// A storage failure as the client is told it: UNAVAILABLE (send it again later) when the database cannot be
+// written, INTERNAL otherwise.
+Code StorageCode(const Status& st) {
+  switch (st.code()) {
+    case StatusCode::kNotFound:
+      return Code::kNotFound;
+    case StatusCode::kUnavailable:
+      return Code::kUnavailable;
+    default:
+      return Code::kInternal;
+  }
+}
+
 std::string NewSessionId() {
   static std::mutex mutex;
   static std::mt19937_64 rng(std::random_device{}());
@@ -52,6 +65,8 @@ const char* CodeName(Code c) {
       return "ALREADY_EXISTS";
     case Code::kResourceExhausted:
       return "RESOURCE_EXHAUSTED";
+    case Code::kUnavailable:
+      return "UNAVAILABLE";
     case Code::kInternal:
       return "INTERNAL";
   }
@@ -159,7 +174,8 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
     AddVec(*s.estimate_beta_rad * kRadToDeg, p.mutable_estimate()->mutable_beta_deg());
     AddVec(*s.estimate_sigma_rad * kRadToArcsec, p.mutable_estimate()->mutable_sigma_beta_arcsec());
     if (s.estimate_sigma_total_rad)
-      AddVec(*s.estimate_sigma_total_rad * kRadToArcsec, p.mutable_estimate()->mutable_sigma_beta_total_arcsec());
+      AddVec(*s.estimate_sigma_total_rad * kRadToArcsec,
+             p.mutable_estimate()->mutable_sigma_beta_total_arcsec());
     p.mutable_estimate()->set_estimator("paper");
   }
   return p;
@@ -244,7 +260,8 @@ Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
   bool created = false;
   auto record = storage_.CreateOrGetSession(proposed, &created);
   if (!record.ok()) {
-    a.outcome = Fail(Code::kInternal, "could not store the session: " + record.status().message());
+    a.outcome =
+        Fail(StorageCode(record.status()), "could not store the session: " + record.status().message());
     return a;
   }
   if (!created && record->header != proposed.header) {
@@ -279,6 +296,15 @@ Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
 Answer<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   const auto t_start = std::chrono::steady_clock::now();
   Answer<v1::IngestResponse> a;
+  if (p.sequence() < 1) {
+    metrics_.CountError(CodeName(Code::kInvalidArgument));
+    a.outcome =
+        Fail(Code::kInvalidArgument,
+             fmt::format("sequence = {}: packets are numbered 1, 2, 3, … per session (proto3 sends an "
+                         "unset sequence as 0)",
+                         p.sequence()));
+    return a;
+  }
   auto s = Find(p.session_id());
   if (!s) {
     a.outcome = Fail(Code::kNotFound, "no session \"" + p.session_id() + "\": open it first (OpenSession)");
@@ -323,10 +349,9 @@ Answer<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   std::string payload;
   p.SerializeToString(&payload);
   if (Status st = storage_.AppendPacket(s->record.id, p.sequence(), payload); !st.ok())
-    return fail(
-        Fail(Code::kInternal, fmt::format("packet {} could not be stored ({}); it is not acknowledged: send "
-                                          "it again",
-                                          p.sequence(), st.message())));
+    return fail(Fail(StorageCode(st), fmt::format("packet {} could not be stored ({}); it is not "
+                                                  "acknowledged: send it again",
+                                                  p.sequence(), st.message())));
   s->job = std::move(job);
   s->record.last_sequence = p.sequence();
   ++s->version;
@@ -373,7 +398,8 @@ Answer<v1::Calibration> SessionManager::ToCalibration(const CalibrationRecord& r
           for (const auto& x : row) c.add_p_beta_total_rad2(x.get<double>());
       if (j.contains("paper") && j["paper"].is_object() && j["paper"].contains("beta_deg")) {
         for (const auto& x : j["paper"]["beta_deg"]) c.add_paper_beta_deg(x.get<double>());
-        for (const auto& x : j["paper"]["sigma_beta_total_arcsec"]) c.add_paper_sigma_beta_total_arcsec(x.get<double>());
+        for (const auto& x : j["paper"]["sigma_beta_total_arcsec"])
+          c.add_paper_sigma_beta_total_arcsec(x.get<double>());
       }
     }
     if (with_document) c.set_calibration_json(r.document);
@@ -428,7 +454,9 @@ Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
   r.document = full.dump();
   auto version = storage_.StoreCalibration(r);
   if (!version.ok()) {
-    a.outcome = Fail(Code::kInternal, "the calibration could not be stored: " + version.status().message());
+    a.outcome = Fail(StorageCode(version.status()), "the calibration could not be stored (" +
+                                                        version.status().message() +
+                                                        "); the session stays open: finish it again");
     return a;
   }
   r.version = *version;
@@ -485,11 +513,16 @@ Outcome SessionManager::WaitForProgress(const std::string& id, uint64_t* seen,
 
 Answer<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version,
                                                        bool with_document) {
+  if (version < 0) {
+    Answer<v1::Calibration> a;
+    a.outcome = Fail(Code::kInvalidArgument,
+                     fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
+    return a;
+  }
   auto r = storage_.GetCalibration(serial, version);
   if (!r.ok()) {
     Answer<v1::Calibration> a;
-    a.outcome = Fail(r.status().code() == StatusCode::kNotFound ? Code::kNotFound : Code::kInternal,
-                     r.status().message());
+    a.outcome = Fail(StorageCode(r.status()), r.status().message());
     return a;
   }
   return ToCalibration(*r, with_document);
@@ -499,7 +532,7 @@ Answer<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const std:
   Answer<v1::ListCalibrationsResponse> a;
   auto list = storage_.ListCalibrations(serial);
   if (!list.ok()) {
-    a.outcome = Fail(Code::kInternal, list.status().message());
+    a.outcome = Fail(StorageCode(list.status()), list.status().message());
     return a;
   }
   for (const CalibrationRecord& r : *list) *a.value.add_calibrations() = ToCalibration(r, false).value;

@@ -43,6 +43,7 @@ enum class Code {
   kNotFound,
   kAlreadyExists,
   kResourceExhausted,
+  kUnavailable,  // the database cannot be written now: not stored, not acknowledged; send it again later
   kInternal
 };
 struct Outcome {
@@ -76,6 +77,8 @@ class SessionManager {
                           std::chrono::milliseconds timeout, v1::Progress* progress);
   Answer<v1::Calibration> GetCalibration(const std::string& serial, int version, bool with_document = true);
   Answer<v1::ListCalibrationsResponse> ListCalibrations(const std::string& serial);
+  // Whether the database can be written (the health service and /healthz).
+  StorageHealth Health() const { return storage_.Health(); }
   // Wakes watchers so that they return (on shutdown).
   void Shutdown();
   const Limits& limits() const { return limits_; }

@@ -1,64 +1,83 @@
 #include "sqlite_storage.h"
 
+#include <fcntl.h>
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <sys/file.h>
+#include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
+#include <cstring>
 #include <ctime>
+#include <fstream>
 
 namespace astrocal::server {
 
 namespace {
 
+// Errors of the database or its disk, as opposed to errors of a statement: the storage is then unwritable
+// (health NOT_SERVING) and the write answered UNAVAILABLE, to be sent again.
+bool IsStorageFault(int code) {
+  switch (code & 0xff) {
+    case SQLITE_FULL:
+    case SQLITE_IOERR:
+    case SQLITE_READONLY:
+    case SQLITE_CANTOPEN:
+    case SQLITE_CORRUPT:
+    case SQLITE_NOTADB:
+    case SQLITE_PERM:
+    case SQLITE_NOLFS:
+    case SQLITE_BUSY:
+    case SQLITE_LOCKED:
+    case SQLITE_NOMEM:
+      return true;
+    default:
+      return false;
+  }
+}
+
 Status SqlError(sqlite3* db, const std::string& what) {
-  return Status(StatusCode::kInternal, what + ": " + (db ? sqlite3_errmsg(db) : "no database"));
+  const int code = db ? sqlite3_extended_errcode(db) : SQLITE_CANTOPEN;
+  std::string message = what + ": " + (db ? sqlite3_errmsg(db) : "no database");
+  if ((code & 0xff) == SQLITE_FULL) message += " (free space on the database's disk)";
+  return Status(IsStorageFault(code) ? StatusCode::kUnavailable : StatusCode::kInternal, message);
 }
 
 Status Exec(sqlite3* db, const char* sql) {
   char* err = nullptr;
   if (sqlite3_exec(db, sql, nullptr, nullptr, &err) != SQLITE_OK) {
-    Status s(StatusCode::kInternal, std::string("SQL failed (") + sql + "): " + (err ? err : "?"));
+    const int code = sqlite3_extended_errcode(db);
+    Status s(IsStorageFault(code) ? StatusCode::kUnavailable : StatusCode::kInternal,
+             std::string("SQL failed (") + sql + "): " + (err ? err : sqlite3_errmsg(db)));
     sqlite3_free(err);
     return s;
   }
   return Status::Ok();
 }
 
-std::string Column(sqlite3_stmt* st, int i) {
-  const auto* p = sqlite3_column_blob(st, i);
-  const int n = sqlite3_column_bytes(st, i);
-  return p ? std::string(static_cast<const char*>(p), static_cast<size_t>(n)) : std::string();
-}
-
-void Bind(sqlite3_stmt* st, int i, const std::string& s) {
-  sqlite3_bind_blob(st, i, s.data(), static_cast<int>(s.size()), SQLITE_TRANSIENT);
-}
-
-void BindText(sqlite3_stmt* st, int i, const std::string& s) {
-  sqlite3_bind_text(st, i, s.data(), static_cast<int>(s.size()), SQLITE_TRANSIENT);
-}
-
-SessionRecord ReadSession(sqlite3_stmt* st) {
+SessionRecord ReadSession(const Statement& st) {
   SessionRecord r;
-  r.id = Column(st, 0);
-  r.session_key = Column(st, 1);
-  r.serial = Column(st, 2);
-  r.header = Column(st, 3);
-  r.state = Column(st, 4);
-  r.last_sequence = sqlite3_column_int64(st, 5);
-  r.created_utc = Column(st, 6);
-  r.updated_utc = Column(st, 7);
+  r.id = st.ColumnText(0);
+  r.session_key = st.ColumnText(1);
+  r.serial = st.ColumnText(2);
+  r.header = st.ColumnText(3);
+  r.state = st.ColumnText(4);
+  r.last_sequence = st.ColumnInt(5);
+  r.created_utc = st.ColumnText(6);
+  r.updated_utc = st.ColumnText(7);
   return r;
 }
 
-CalibrationRecord ReadCalibration(sqlite3_stmt* st, bool with_document) {
+CalibrationRecord ReadCalibration(const Statement& st, bool with_document) {
   CalibrationRecord r;
-  r.serial = Column(st, 0);
-  r.version = sqlite3_column_int(st, 1);
-  r.created_utc = Column(st, 2);
-  r.session_id = Column(st, 3);
-  r.estimator = Column(st, 4);
-  r.estimator_version = Column(st, 5);
-  if (with_document) r.document = Column(st, 6);
+  r.serial = st.ColumnText(0);
+  r.version = static_cast<int>(st.ColumnInt(1));
+  r.created_utc = st.ColumnText(2);
+  r.session_id = st.ColumnText(3);
+  r.estimator = st.ColumnText(4);
+  r.estimator_version = st.ColumnText(5);
+  if (with_document) r.document = st.ColumnText(6);
   return r;
 }
 
@@ -94,16 +113,57 @@ const char* kMigrations[] = {
     )SQL",
 };
 
-Status OpenConnection(const std::string& path, sqlite3** db) {
+Status OpenConnection(const std::string& path, bool reader, sqlite3** db) {
   if (sqlite3_open_v2(path.c_str(), db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
                       nullptr) != SQLITE_OK) {
-    return Status(StatusCode::kInternal, "cannot open the database " + path + ": " + sqlite3_errmsg(*db) +
-                                             " (check the --db path and its folder's permissions)");
+    return Status(StatusCode::kUnavailable, "cannot open the database " + path + ": " + sqlite3_errmsg(*db) +
+                                                " (check the --db path and its folder's permissions)");
   }
   sqlite3_busy_timeout(*db, 5000);
-  if (Status s = Exec(*db, "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;");
-      !s.ok())
-    return s;
+  const char* pragmas = reader ? "PRAGMA foreign_keys=ON; PRAGMA query_only=ON;"
+                               : "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;";
+  if (Status s = Exec(*db, pragmas); !s.ok()) return s;
+  return Status::Ok();
+}
+
+// The name of a process, for the message that says who holds the database.
+std::string ProcessName(long pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/comm");
+  std::string name;
+  std::getline(in, name);
+  return name;
+}
+
+// An exclusive lock on "<db>.lock" for the life of the process (released by the kernel when it ends, also by
+// SIGKILL). The file is never removed: removing it would let two processes lock two different files.
+Status TakeLock(const std::string& path, int* fd_out) {
+  const std::string lock_path = path + ".lock";
+  const int fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  if (fd < 0)
+    return Status(StatusCode::kUnavailable, fmt::format("cannot create the lock file {}: {} (check the --db "
+                                                        "folder's permissions)",
+                                                        lock_path, std::strerror(errno)));
+  if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
+    const int err = errno;
+    char text[32] = {};
+    const ssize_t n = pread(fd, text, sizeof text - 1, 0);
+    ::close(fd);
+    if (err != EWOULDBLOCK)
+      return Status(StatusCode::kUnavailable,
+                    fmt::format("cannot lock {}: {}", lock_path, std::strerror(err)));
+    const long pid = n > 0 ? std::strtol(text, nullptr, 10) : 0;
+    const std::string name = pid > 0 ? ProcessName(pid) : "";
+    return Status(
+        StatusCode::kUnavailable,
+        fmt::format("the database {} is in use by another process ({}{}; lock file {}): stop it, or "
+                    "give this server another --db",
+                    path, pid > 0 ? fmt::format("pid {}", pid) : "pid unknown",
+                    name.empty() ? "" : ", " + name, lock_path));
+  }
+  const std::string pid = std::to_string(::getpid()) + "\n";
+  if (ftruncate(fd, 0) != 0 || pwrite(fd, pid.data(), pid.size(), 0) != static_cast<ssize_t>(pid.size()))
+    spdlog::warn("could not write the pid into {}: {}", lock_path, std::strerror(errno));
+  *fd_out = fd;
   return Status::Ok();
 }
 
@@ -126,18 +186,62 @@ std::string WithVersion(std::string document, int version) {
   return document;
 }
 
-sqlite3_stmt* SqliteStorage::Connection::Prepare(const std::string& sql) {
-  auto it = statements.find(sql);
-  if (it != statements.end()) {
-    sqlite3_reset(it->second);
-    sqlite3_clear_bindings(it->second);
-    return it->second;
+// --- Statement
+// ----------------------------------------------------------------------------------------------
+
+Statement::~Statement() {
+  if (st_) {
+    sqlite3_reset(st_);
+    sqlite3_clear_bindings(st_);
   }
+}
+
+Statement& Statement::Text(int i, const std::string& s) {
+  sqlite3_bind_text(st_, i, s.data(), static_cast<int>(s.size()), SQLITE_TRANSIENT);
+  return *this;
+}
+
+Statement& Statement::Blob(int i, const std::string& s) {
+  sqlite3_bind_blob(st_, i, s.data(), static_cast<int>(s.size()), SQLITE_TRANSIENT);
+  return *this;
+}
+
+Statement& Statement::Int(int i, int64_t v) {
+  sqlite3_bind_int64(st_, i, v);
+  return *this;
+}
+
+int Statement::Step() {
+  return sqlite3_step(st_);
+}
+
+std::string Statement::ColumnText(int i) const {
+  const auto* p = sqlite3_column_blob(st_, i);
+  const int n = sqlite3_column_bytes(st_, i);
+  return p ? std::string(static_cast<const char*>(p), static_cast<size_t>(n)) : std::string();
+}
+
+int64_t Statement::ColumnInt(int i) const {
+  return sqlite3_column_int64(st_, i);
+}
+
+// --- connections
+// --------------------------------------------------------------------------------------------
+
+Statement SqliteStorage::Connection::Prepare(const std::string& sql) {
+  auto it = statements.find(sql);
+  if (it != statements.end()) return Statement(db, it->second);
   sqlite3_stmt* st = nullptr;
   if (sqlite3_prepare_v3(db, sql.c_str(), -1, SQLITE_PREPARE_PERSISTENT, &st, nullptr) != SQLITE_OK)
-    return nullptr;
+    return Statement();
   statements.emplace(sql, st);
-  return st;
+  return Statement(db, st);
+}
+
+int SqliteStorage::Connection::Active() const {
+  int n = 0;
+  for (const auto& [sql, st] : statements) n += sqlite3_stmt_busy(st) ? 1 : 0;
+  return n;
 }
 
 SqliteStorage::Connection::~Connection() {
@@ -145,14 +249,47 @@ SqliteStorage::Connection::~Connection() {
   if (db) sqlite3_close(db);
 }
 
+SqliteStorage::Reader::Reader(SqliteStorage& s) : s_(s) {
+  std::unique_lock<std::mutex> lock(s_.readers_mutex_);
+  s_.readers_cv_.wait(lock, [&] { return !s_.idle_readers_.empty(); });
+  c_ = s_.idle_readers_.back();
+  s_.idle_readers_.pop_back();
+}
+
+SqliteStorage::Reader::~Reader() {
+  // Statements reset themselves; a statement still active here would pin an old snapshot of the database for
+  // every later read on this connection, so it is a bug worth a log line, and it is undone.
+  if (const int active = c_->Active(); active > 0) {
+    spdlog::error("database {}: {} read statement(s) left active; reset (a bug: please report it)", s_.path_,
+                  active);
+    for (auto& [sql, st] : c_->statements) sqlite3_reset(st);
+  }
+  {
+    std::lock_guard<std::mutex> lock(s_.readers_mutex_);
+    s_.idle_readers_.push_back(c_);
+  }
+  s_.readers_cv_.notify_one();
+}
+
+int SqliteStorage::ActiveReadStatements() {
+  std::lock_guard<std::mutex> lock(readers_mutex_);
+  int n = 0;
+  for (const auto& c : readers_) n += c->Active();
+  return n;
+}
+
+// --- opening and the writer
+// ---------------------------------------------------------------------------------
+
 Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& path) {
   std::unique_ptr<SqliteStorage> s(new SqliteStorage(path));
-  if (Status st = OpenConnection(path, &s->writer_.db); !st.ok()) return st;
+  if (Status st = TakeLock(path, &s->lock_fd_); !st.ok()) return st;
+  if (Status st = OpenConnection(path, false, &s->writer_.db); !st.ok()) return st;
   // Migrations, each in its own transaction.
   int version = 0;
   {
-    sqlite3_stmt* st = s->writer_.Prepare("PRAGMA user_version");
-    if (st && sqlite3_step(st) == SQLITE_ROW) version = sqlite3_column_int(st, 0);
+    Statement st = s->writer_.Prepare("PRAGMA user_version");
+    if (st && st.Step() == SQLITE_ROW) version = static_cast<int>(st.ColumnInt(0));
   }
   if (version > kSchemaVersion) {
     return Status(StatusCode::kFailedPrecondition, "the database " + path + " has schema version " +
@@ -169,7 +306,18 @@ Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& pa
     }
     spdlog::info("database {}: schema migrated to version {}", path, v + 1);
   }
-  if (Status st = OpenConnection(path, &s->reader_.db); !st.ok()) return st;
+  if (Status st =
+          Exec(s->writer_.db, fmt::format("PRAGMA journal_size_limit={}", kJournalSizeLimitBytes).c_str());
+      !st.ok())
+    return st;
+  // Our own WAL hook replaces SQLite's automatic checkpoint: the writer thread checkpoints (WriterLoop).
+  sqlite3_wal_hook(s->writer_.db, &SqliteStorage::OnWalCommit, s.get());
+  for (int i = 0; i < kReaders; ++i) {
+    auto c = std::make_unique<Connection>();
+    if (Status st = OpenConnection(path, true, &c->db); !st.ok()) return st;
+    s->idle_readers_.push_back(c.get());
+    s->readers_.push_back(std::move(c));
+  }
   s->writer_thread_ = std::thread([p = s.get()] { p->WriterLoop(); });
   return s;
 }
@@ -181,15 +329,55 @@ SqliteStorage::~SqliteStorage() {
   }
   queue_cv_.notify_all();
   if (writer_thread_.joinable()) writer_thread_.join();
+  readers_.clear();
+  if (lock_fd_ >= 0) ::close(lock_fd_);
 }
 
-Status SqliteStorage::Write(std::function<Status(Connection&)> apply) {
+int SqliteStorage::OnWalCommit(void* self, sqlite3*, const char*, int pages) {
+  static_cast<SqliteStorage*>(self)->wal_pages_ = pages;
+  return SQLITE_OK;
+}
+
+void SqliteStorage::Checkpoint(int mode) {
+  int log_frames = 0, backfilled = 0;
+  // A TRUNCATE checkpoint waits for readers; only briefly, so that waiting writes are not held up.
+  if (mode == SQLITE_CHECKPOINT_TRUNCATE) sqlite3_busy_timeout(writer_.db, 50);
+  const int rc = sqlite3_wal_checkpoint_v2(writer_.db, nullptr, mode, &log_frames, &backfilled);
+  if (mode == SQLITE_CHECKPOINT_TRUNCATE) sqlite3_busy_timeout(writer_.db, 5000);
+  if (rc == SQLITE_OK) {
+    if (mode == SQLITE_CHECKPOINT_TRUNCATE || log_frames == backfilled) wal_pages_ = 0;
+    spdlog::debug("database {}: checkpoint ({}) wrote back {} of {} WAL frames", path_,
+                  mode == SQLITE_CHECKPOINT_TRUNCATE ? "truncate" : "passive", backfilled, log_frames);
+  } else if (rc != SQLITE_BUSY) {
+    spdlog::warn("database {}: checkpoint failed: {}", path_, sqlite3_errmsg(writer_.db));
+  }
+}
+
+void SqliteStorage::SetHealth(bool writable, std::string reason) {
+  std::lock_guard<std::mutex> lock(health_mutex_);
+  if (health_.writable != writable) {
+    if (writable)
+      spdlog::info("database {}: writable again", path_);
+    else
+      spdlog::error("database {}: cannot be written: {}", path_, reason);
+  }
+  health_.writable = writable;
+  health_.reason = std::move(reason);
+}
+
+StorageHealth SqliteStorage::Health() const {
+  std::lock_guard<std::mutex> lock(health_mutex_);
+  return health_;
+}
+
+Status SqliteStorage::Write(std::function<Status(Connection&)> apply, int64_t bytes) {
   auto w = std::make_unique<PendingWrite>();
   w->apply = std::move(apply);
+  w->bytes = bytes;
   std::future<Status> done = w->done.get_future();
   {
     std::lock_guard<std::mutex> lock(queue_mutex_);
-    if (stopping_) return Status(StatusCode::kInternal, "the storage is shutting down");
+    if (stopping_) return Status(StatusCode::kUnavailable, "the storage is shutting down");
     queue_.push_back(std::move(w));
   }
   queue_cv_.notify_one();
@@ -201,15 +389,28 @@ void SqliteStorage::WriterLoop() {
     std::deque<std::unique_ptr<PendingWrite>> batch;
     {
       std::unique_lock<std::mutex> lock(queue_mutex_);
-      queue_cv_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
-      if (queue_.empty()) return;  // stopping, nothing left
-      batch.swap(queue_);
+      const bool woken =
+          queue_cv_.wait_for(lock, kIdleCheckpoint, [&] { return stopping_ || !queue_.empty(); });
+      if (!woken) {  // idle: give the WAL back to the database file
+        lock.unlock();
+        if (wal_pages_ > 0) Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
+        continue;
+      }
+      if (queue_.empty()) break;  // stopping, nothing left
+      int64_t bytes = 0;
+      while (!queue_.empty() && (batch.empty() || bytes + queue_.front()->bytes <= kMaxBatchBytes)) {
+        bytes += queue_.front()->bytes;
+        batch.push_back(std::move(queue_.front()));
+        queue_.pop_front();
+      }
     }
     std::vector<Status> results(batch.size());
     Status begin = Exec(writer_.db, "BEGIN IMMEDIATE");
+    std::string fault;
     for (size_t i = 0; i < batch.size() && begin.ok(); ++i) {
       (void)Exec(writer_.db, "SAVEPOINT w");
       results[i] = batch[i]->apply(writer_);
+      if (results[i].code() == StatusCode::kUnavailable) fault = results[i].message();
       (void)Exec(writer_.db, results[i].ok() ? "RELEASE w" : "ROLLBACK TO w; RELEASE w");
     }
     Status commit = begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
@@ -217,162 +418,183 @@ void SqliteStorage::WriterLoop() {
       (void)Exec(writer_.db, "ROLLBACK");
       spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(),
                     commit.message());
+      if (commit.code() == StatusCode::kUnavailable) fault = commit.message();
     }
+    if (!fault.empty())
+      SetHealth(false, fault);
+    else if (commit.ok())
+      SetHealth(true, "");
     for (size_t i = 0; i < batch.size(); ++i) batch[i]->done.set_value(commit.ok() ? results[i] : commit);
+    if (commit.ok() && wal_pages_ >= kCheckpointPages) Checkpoint(SQLITE_CHECKPOINT_PASSIVE);
   }
+  Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
 }
+
+// --- the operations
+// -----------------------------------------------------------------------------------------
 
 Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& proposed, bool* created) {
   SessionRecord out;
   bool made = false;
-  const Status s = Write([&](Connection& c) {
-    sqlite3_stmt* find =
-        c.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
-    if (!find) return SqlError(c.db, "prepare");
-    BindText(find, 1, proposed.session_key);
-    if (sqlite3_step(find) == SQLITE_ROW) {
-      out = ReadSession(find);
-      return Status::Ok();
-    }
-    sqlite3_stmt* ins = c.Prepare(
-        "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, "
-        "updated_utc) "
-        "VALUES (?, ?, ?, ?, ?, 0, ?, ?)");
-    if (!ins) return SqlError(c.db, "prepare");
-    const std::string now = NowUtc();
-    BindText(ins, 1, proposed.id);
-    BindText(ins, 2, proposed.session_key);
-    BindText(ins, 3, proposed.serial);
-    Bind(ins, 4, proposed.header);
-    BindText(ins, 5, kStateOpen);
-    BindText(ins, 6, now);
-    BindText(ins, 7, now);
-    if (sqlite3_step(ins) != SQLITE_DONE) return SqlError(c.db, "insert session");
-    out = proposed;
-    out.state = kStateOpen;
-    out.last_sequence = 0;
-    out.created_utc = out.updated_utc = now;
-    made = true;
-    return Status::Ok();
-  });
+  const Status s = Write(
+      [&](Connection& c) {
+        {
+          Statement find =
+              c.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
+          if (!find) return SqlError(c.db, "prepare");
+          find.Text(1, proposed.session_key);
+          if (find.Step() == SQLITE_ROW) {
+            out = ReadSession(find);
+            return Status::Ok();
+          }
+        }
+        Statement ins = c.Prepare(
+            "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, "
+            "updated_utc) VALUES (?, ?, ?, ?, ?, 0, ?, ?)");
+        if (!ins) return SqlError(c.db, "prepare");
+        const std::string now = NowUtc();
+        ins.Text(1, proposed.id)
+            .Text(2, proposed.session_key)
+            .Text(3, proposed.serial)
+            .Blob(4, proposed.header)
+            .Text(5, kStateOpen)
+            .Text(6, now)
+            .Text(7, now);
+        if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert session");
+        out = proposed;
+        out.state = kStateOpen;
+        out.last_sequence = 0;
+        out.created_utc = out.updated_utc = now;
+        made = true;
+        return Status::Ok();
+      },
+      static_cast<int64_t>(proposed.header.size()));
   if (!s.ok()) return s;
   *created = made;
   return out;
 }
 
 Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload) {
-  return Write([&](Connection& c) {
-    sqlite3_stmt* ins = c.Prepare("INSERT INTO packets (session_id, sequence, payload) VALUES (?, ?, ?)");
-    if (!ins) return SqlError(c.db, "prepare");
-    BindText(ins, 1, id);
-    sqlite3_bind_int64(ins, 2, sequence);
-    Bind(ins, 3, payload);
-    if (sqlite3_step(ins) != SQLITE_DONE) return SqlError(c.db, "insert packet");
-    sqlite3_stmt* up = c.Prepare("UPDATE sessions SET last_sequence = ?, updated_utc = ? WHERE id = ?");
-    if (!up) return SqlError(c.db, "prepare");
-    sqlite3_bind_int64(up, 1, sequence);
-    BindText(up, 2, NowUtc());
-    BindText(up, 3, id);
-    if (sqlite3_step(up) != SQLITE_DONE) return SqlError(c.db, "update session");
-    return Status::Ok();
-  });
+  return Write(
+      [&](Connection& c) {
+        {
+          Statement ins = c.Prepare("INSERT INTO packets (session_id, sequence, payload) VALUES (?, ?, ?)");
+          if (!ins) return SqlError(c.db, "prepare");
+          ins.Text(1, id).Int(2, sequence).Blob(3, payload);
+          if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert packet");
+        }
+        Statement up = c.Prepare("UPDATE sessions SET last_sequence = ?, updated_utc = ? WHERE id = ?");
+        if (!up) return SqlError(c.db, "prepare");
+        up.Int(1, sequence).Text(2, NowUtc()).Text(3, id);
+        if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
+        return Status::Ok();
+      },
+      static_cast<int64_t>(payload.size()));
 }
 
 Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
   int version = 0;
-  const Status s = Write([&](Connection& c) {
-    sqlite3_stmt* max = c.Prepare("SELECT COALESCE(MAX(version), 0) FROM calibrations WHERE serial = ?");
-    if (!max) return SqlError(c.db, "prepare");
-    BindText(max, 1, r.serial);
-    if (sqlite3_step(max) != SQLITE_ROW) return SqlError(c.db, "next version");
-    version = sqlite3_column_int(max, 0) + 1;
-    sqlite3_stmt* ins = c.Prepare(
-        "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
-        "document) "
-        "VALUES (?, ?, ?, ?, ?, ?, ?)");
-    if (!ins) return SqlError(c.db, "prepare");
-    BindText(ins, 1, r.serial);
-    sqlite3_bind_int(ins, 2, version);
-    BindText(ins, 3, r.created_utc);
-    BindText(ins, 4, r.session_id);
-    BindText(ins, 5, r.estimator);
-    BindText(ins, 6, r.estimator_version);
-    const std::string doc = WithVersion(r.document, version);  // the document names its own version
-    BindText(ins, 7, doc);
-    if (sqlite3_step(ins) != SQLITE_DONE) return SqlError(c.db, "insert calibration");
-    sqlite3_stmt* up = c.Prepare("UPDATE sessions SET state = ?, updated_utc = ? WHERE id = ?");
-    if (!up) return SqlError(c.db, "prepare");
-    BindText(up, 1, kStateCalibrated);
-    BindText(up, 2, NowUtc());
-    BindText(up, 3, r.session_id);
-    if (sqlite3_step(up) != SQLITE_DONE) return SqlError(c.db, "update session");
-    return Status::Ok();
-  });
+  const Status s = Write(
+      [&](Connection& c) {
+        {
+          Statement max = c.Prepare("SELECT COALESCE(MAX(version), 0) FROM calibrations WHERE serial = ?");
+          if (!max) return SqlError(c.db, "prepare");
+          max.Text(1, r.serial);
+          if (max.Step() != SQLITE_ROW) return SqlError(c.db, "next version");
+          version = static_cast<int>(max.ColumnInt(0)) + 1;
+        }
+        {
+          Statement ins = c.Prepare(
+              "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, "
+              "estimator_version, document) VALUES (?, ?, ?, ?, ?, ?, ?)");
+          if (!ins) return SqlError(c.db, "prepare");
+          ins.Text(1, r.serial)
+              .Int(2, version)
+              .Text(3, r.created_utc)
+              .Text(4, r.session_id)
+              .Text(5, r.estimator)
+              .Text(6, r.estimator_version)
+              .Text(7, WithVersion(r.document, version));  // the document names its own version
+          if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert calibration");
+        }
+        Statement up = c.Prepare("UPDATE sessions SET state = ?, updated_utc = ? WHERE id = ?");
+        if (!up) return SqlError(c.db, "prepare");
+        up.Text(1, kStateCalibrated).Text(2, NowUtc()).Text(3, r.session_id);
+        if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
+        return Status::Ok();
+      },
+      static_cast<int64_t>(r.document.size()));
   if (!s.ok()) return s;
   return version;
 }
 
 Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
-  std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st =
-      reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE id = ?");
-  if (!st) return SqlError(reader_.db, "prepare");
-  BindText(st, 1, id);
-  if (sqlite3_step(st) != SQLITE_ROW) return Status(StatusCode::kNotFound, "no session " + id);
-  return ReadSession(st);
+  Reader reader(*this);
+  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE id = ?");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, id);
+  const int rc = st.Step();
+  if (rc == SQLITE_ROW) return ReadSession(st);
+  if (rc == SQLITE_DONE) return Status(StatusCode::kNotFound, "no session " + id);
+  return SqlError(reader->db, "read session");
 }
 
 Result<std::vector<SessionRecord>> SqliteStorage::ListSessions() {
-  std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st =
-      reader_.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions ORDER BY created_utc, id");
-  if (!st) return SqlError(reader_.db, "prepare");
+  Reader reader(*this);
+  Statement st =
+      reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions ORDER BY created_utc, id");
+  if (!st) return SqlError(reader->db, "prepare");
   std::vector<SessionRecord> out;
-  while (sqlite3_step(st) == SQLITE_ROW) out.push_back(ReadSession(st));
+  int rc;
+  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadSession(st));
+  if (rc != SQLITE_DONE) return SqlError(reader->db, "list sessions");
   return out;
 }
 
 Status SqliteStorage::ForEachPacket(const std::string& id,
                                     const std::function<Status(int64_t, const std::string&)>& visit) {
-  std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st =
-      reader_.Prepare("SELECT sequence, payload FROM packets WHERE session_id = ? ORDER BY sequence");
-  if (!st) return SqlError(reader_.db, "prepare");
-  BindText(st, 1, id);
+  Reader reader(*this);
+  Statement st =
+      reader->Prepare("SELECT sequence, payload FROM packets WHERE session_id = ? ORDER BY sequence");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, id);
   int rc;
-  while ((rc = sqlite3_step(st)) == SQLITE_ROW) {
-    if (Status s = visit(sqlite3_column_int64(st, 0), Column(st, 1)); !s.ok()) return s;
+  while ((rc = st.Step()) == SQLITE_ROW) {
+    if (Status s = visit(st.ColumnInt(0), st.ColumnText(1)); !s.ok()) return s;
   }
-  return rc == SQLITE_DONE ? Status::Ok() : SqlError(reader_.db, "read packets");
+  return rc == SQLITE_DONE ? Status::Ok() : SqlError(reader->db, "read packets");
 }
 
 Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& serial, int version) {
-  std::lock_guard<std::mutex> lock(reader_mutex_);
+  Reader reader(*this);
   const char* sql =
       version > 0 ? "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
                     "FROM calibrations WHERE serial = ? AND version = ?"
                   : "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
                     "FROM calibrations WHERE serial = ? ORDER BY version DESC LIMIT 1";
-  sqlite3_stmt* st = reader_.Prepare(sql);
-  if (!st) return SqlError(reader_.db, "prepare");
-  BindText(st, 1, serial);
-  if (version > 0) sqlite3_bind_int(st, 2, version);
-  if (sqlite3_step(st) != SQLITE_ROW)
-    return Status(StatusCode::kNotFound,
-                  version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
-                              : "no calibration is stored for serial " + serial);
-  return ReadCalibration(st, true);
+  Statement st = reader->Prepare(sql);
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, serial);
+  if (version > 0) st.Int(2, version);
+  const int rc = st.Step();
+  if (rc == SQLITE_ROW) return ReadCalibration(st, true);
+  if (rc != SQLITE_DONE) return SqlError(reader->db, "read calibration");
+  return Status(StatusCode::kNotFound,
+                version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
+                            : "no calibration is stored for serial " + serial);
 }
 
 Result<std::vector<CalibrationRecord>> SqliteStorage::ListCalibrations(const std::string& serial) {
-  std::lock_guard<std::mutex> lock(reader_mutex_);
-  sqlite3_stmt* st = reader_.Prepare(
+  Reader reader(*this);
+  Statement st = reader->Prepare(
       "SELECT serial, version, created_utc, session_id, estimator, estimator_version FROM calibrations "
       "WHERE serial = ? ORDER BY version");
-  if (!st) return SqlError(reader_.db, "prepare");
-  BindText(st, 1, serial);
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, serial);
   std::vector<CalibrationRecord> out;
-  while (sqlite3_step(st) == SQLITE_ROW) out.push_back(ReadCalibration(st, false));
+  int rc;
+  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadCalibration(st, false));
+  if (rc != SQLITE_DONE) return SqlError(reader->db, "list calibrations");
   return out;
 }
 

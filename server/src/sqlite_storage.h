@@ -1,10 +1,20 @@
-// SQLite storage: WAL, one writer thread that batches the waiting writes into one transaction (each write in
-// its own SAVEPOINT, so one failure does not undo the others), prepared statements, a versioned schema with
-// migrations (PRAGMA user_version). Reads use their own connection; WAL lets them run beside the writer.
+// SQLite storage (issue 4; what it promises: docs/ROBUSTNESS.md).
+//
+// - WAL, synchronous=FULL: a write returns after its transaction is on disk.
+// - One writer thread batches the waiting writes into one transaction (each in its own SAVEPOINT, so one
+//   failure does not undo the others), at most kMaxBatchBytes of payload a transaction.
+// - Reads use a small pool of their own connections. Every statement is a Statement (below): reset, with its
+//   bindings cleared, when the call that stepped it returns, so no read transaction outlives its request and
+//   every committed write is visible to the next read.
+// - The WAL is bounded: a PASSIVE checkpoint after a commit that leaves kCheckpointPages or more in it, a
+//   TRUNCATE checkpoint when the writer has been idle for kIdleCheckpoint, journal_size_limit for the rest.
+// - One server per database: an exclusive lock (flock) on "<db>.lock", which names the holder's pid.
 #pragma once
 
 #include <sqlite3.h>
 
+#include <atomic>
+#include <chrono>
 #include <condition_variable>
 #include <deque>
 #include <functional>
@@ -13,13 +23,42 @@
 #include <memory>
 #include <mutex>
 #include <thread>
+#include <vector>
 
 #include "storage.h"
 
 namespace astrocal::server {
 
+// A cached prepared statement in use: bind, step, read columns. It is reset and its bindings cleared when it
+// goes out of scope, so it never holds a read transaction past the call that stepped it.
+class Statement {
+ public:
+  Statement() = default;
+  Statement(sqlite3* db, sqlite3_stmt* st) : db_(db), st_(st) {}
+  ~Statement();
+  Statement(Statement&& other) noexcept : db_(other.db_), st_(other.st_) { other.st_ = nullptr; }
+  Statement& operator=(Statement&&) = delete;
+  Statement(const Statement&) = delete;
+  Statement& operator=(const Statement&) = delete;
+
+  explicit operator bool() const { return st_ != nullptr; }
+  Statement& Text(int i, const std::string& s);
+  Statement& Blob(int i, const std::string& s);
+  Statement& Int(int i, int64_t v);
+  // SQLITE_ROW, SQLITE_DONE or an error code.
+  int Step();
+  std::string ColumnText(int i) const;
+  int64_t ColumnInt(int i) const;
+
+ private:
+  sqlite3* db_ = nullptr;
+  sqlite3_stmt* st_ = nullptr;
+};
+
 class SqliteStorage final : public Storage {
  public:
+  // Takes the database's lock, opens (creating and migrating when needed) and starts the writer.
+  // kUnavailable when another process holds the database (the message names its pid).
   static Result<std::unique_ptr<SqliteStorage>> Open(const std::string& path);
   ~SqliteStorage() override;
 
@@ -32,34 +71,67 @@ class SqliteStorage final : public Storage {
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
+  StorageHealth Health() const override;
 
   static constexpr int kSchemaVersion = 1;
+  static constexpr int kReaders = 4;
+  static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
+  static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
+  static constexpr int64_t kMaxBatchBytes = 8ll << 20;
+  static constexpr std::chrono::milliseconds kIdleCheckpoint{500};
+
+  // For tests: statements still active on the read connections (always 0 between calls).
+  int ActiveReadStatements();
 
  private:
   // A connection with its prepared statements.
   struct Connection {
     sqlite3* db = nullptr;
     std::map<std::string, sqlite3_stmt*> statements;
-    sqlite3_stmt* Prepare(const std::string& sql);  // cached; reset and cleared before reuse
+    Statement Prepare(const std::string& sql);  // cached
+    int Active() const;                         // statements stepped and not reset
     ~Connection();
+  };
+  // A read connection borrowed from the pool for one call.
+  class Reader {
+   public:
+    explicit Reader(SqliteStorage& s);
+    ~Reader();
+    Connection& operator*() { return *c_; }
+    Connection* operator->() { return c_; }
+
+   private:
+    SqliteStorage& s_;
+    Connection* c_;
   };
   struct PendingWrite {
     std::function<Status(Connection&)> apply;
+    int64_t bytes = 0;
     std::promise<Status> done;
   };
 
   explicit SqliteStorage(std::string path) : path_(std::move(path)) {}
-  Status Write(std::function<Status(Connection&)> apply);  // runs on the writer thread, returns after COMMIT
+  // Runs on the writer thread; returns after COMMIT.
+  Status Write(std::function<Status(Connection&)> apply, int64_t bytes = 0);
   void WriterLoop();
+  void Checkpoint(int mode);
+  void SetHealth(bool writable, std::string reason);
+  static int OnWalCommit(void* self, sqlite3* db, const char* name, int pages);
 
   std::string path_;
+  int lock_fd_ = -1;
   Connection writer_;
-  Connection reader_;
-  std::mutex reader_mutex_;
+  std::vector<std::unique_ptr<Connection>> readers_;
+  std::vector<Connection*> idle_readers_;
+  std::mutex readers_mutex_;
+  std::condition_variable readers_cv_;
   std::mutex queue_mutex_;
   std::condition_variable queue_cv_;
   std::deque<std::unique_ptr<PendingWrite>> queue_;
   bool stopping_ = false;
+  int wal_pages_ = 0;  // writer thread only
+  mutable std::mutex health_mutex_;
+  StorageHealth health_;
   std::thread writer_thread_;
 };
 

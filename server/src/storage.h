@@ -42,6 +42,12 @@ struct CalibrationRecord {
   std::string document;  // the calibration's JSON (keys of `astrocal solve --json` + serial, version, …)
 };
 
+// Whether the storage can take writes now, and why not (the health service and /healthz report it).
+struct StorageHealth {
+  bool writable = true;
+  std::string reason;  // empty when writable
+};
+
 class Storage {
  public:
   virtual ~Storage() = default;
@@ -62,6 +68,9 @@ class Storage {
   // version 0 is the latest.
   virtual Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) = 0;
   virtual Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) = 0;
+  // Unwritable after a write failed for a reason of the database or its disk (full, read-only, I/O); writable
+  // again after the next write that succeeds. A write that fails so is kUnavailable.
+  virtual StorageHealth Health() const = 0;
 };
 
 }  // namespace astrocal::server

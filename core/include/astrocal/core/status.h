@@ -15,6 +15,9 @@ enum class StatusCode {
   kFailedPrecondition,  // the data are well formed but cannot give an answer (e.g. the §6 condition fails)
   kNotConverged,        // an iterative estimator hit its iteration cap
   kNotFound,
+  kAlreadyExists,      // the thing exists already, with other content (a session key, a packet's sequence)
+  kResourceExhausted,  // over a documented limit
+  kUnavailable,        // a resource (the database) cannot be used now; the same request may succeed later
   kInternal,
 };
 

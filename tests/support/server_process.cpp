@@ -1,0 +1,141 @@
+#include "server_process.h"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <grpcpp/grpcpp.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <signal.h>
+#include <sys/resource.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <fstream>
+#include <thread>
+
+#ifndef ASTROCAL_SERVER
+#error "ASTROCAL_SERVER (the path of the built astrocal-server) must be defined"
+#endif
+
+namespace astrocal::testing {
+
+namespace fs = std::filesystem;
+
+fs::path TestTempDir() {
+  static const fs::path dir = [] {
+    fs::path d = fs::temp_directory_path() / ("astrocal_test_" + std::to_string(::getpid()));
+    fs::create_directories(d);
+    return d;
+  }();
+  return dir;
+}
+
+int FreeLoopbackPort() {
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  if (bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) {
+    close(fd);
+    return 0;
+  }
+  socklen_t len = sizeof addr;
+  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+  close(fd);
+  return ntohs(addr.sin_port);
+}
+
+ServerProcess::ServerProcess(ServerOptions options) : options_(std::move(options)) {
+  static std::atomic<int> count{0};
+  log_path_ = TestTempDir() / ("server" + std::to_string(count++) + ".log");
+  int out[2];
+  if (pipe(out) != 0) return;
+  pid_ = fork();
+  if (pid_ == 0) {
+    dup2(out[1], 1);
+    const int log = open(log_path_.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    dup2(log, 2);
+    close(out[0]);
+    if (options_.file_size_limit_bytes) {
+      rlimit limit{static_cast<rlim_t>(*options_.file_size_limit_bytes),
+                   static_cast<rlim_t>(*options_.file_size_limit_bytes)};
+      setrlimit(RLIMIT_FSIZE, &limit);
+    }
+    std::vector<std::string> args = {ASTROCAL_SERVER,
+                                     "--grpc-listen",
+                                     "127.0.0.1:" + std::to_string(options_.grpc_port),
+                                     "--http-listen",
+                                     "127.0.0.1:" + std::to_string(options_.http_port),
+                                     "--db",
+                                     options_.db,
+                                     "--log-level",
+                                     options_.log_level};
+    if (!options_.config.empty()) args.insert(args.end(), {"--config", options_.config});
+    args.insert(args.end(), options_.extra_args.begin(), options_.extra_args.end());
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    execv(argv[0], argv.data());
+    _exit(127);
+  }
+  close(out[1]);
+  // The first line names the ports: "astrocal-server: listening grpc=H:P http=H:P db=…".
+  std::string line;
+  pollfd p{out[0], POLLIN, 0};
+  char c;
+  const int timeout_ms = static_cast<int>(options_.start_timeout.count() * 1000);
+  while (line.find('\n') == std::string::npos && poll(&p, 1, timeout_ms) > 0 && read(out[0], &c, 1) == 1)
+    line += c;
+  close(out[0]);
+  const size_t g = line.find("grpc="), h = line.find("http=");
+  if (g == std::string::npos || h == std::string::npos) return;
+  grpc_address_ = line.substr(g + 5, line.find(' ', g) - g - 5);
+  const std::string http = line.substr(h + 5, line.find(' ', h) - h - 5);
+  http_port_ = std::stoi(http.substr(http.rfind(':') + 1));
+}
+
+ServerProcess::~ServerProcess() {
+  Stop(SIGTERM);
+}
+
+int ServerProcess::grpc_port() const {
+  return grpc_address_.empty() ? 0 : std::stoi(grpc_address_.substr(grpc_address_.rfind(':') + 1));
+}
+
+std::unique_ptr<v1::CalibrationService::Stub> ServerProcess::Stub() const {
+  return v1::CalibrationService::NewStub(
+      grpc::CreateChannel(grpc_address_, grpc::InsecureChannelCredentials()));
+}
+
+int ServerProcess::WaitForExit(std::chrono::milliseconds timeout) {
+  if (pid_ <= 0) return -1;
+  const auto until = std::chrono::steady_clock::now() + timeout;
+  int status = 0;
+  while (std::chrono::steady_clock::now() < until) {
+    if (waitpid(pid_, &status, WNOHANG) == pid_) {
+      pid_ = -1;
+      return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return -1;
+}
+
+int ServerProcess::Stop(int signal, std::chrono::milliseconds timeout) {
+  if (pid_ <= 0) return -1;
+  kill(pid_, signal);
+  if (const int code = WaitForExit(timeout); pid_ <= 0) return code;
+  kill(pid_, SIGKILL);
+  waitpid(pid_, nullptr, 0);
+  pid_ = -1;
+  return -1;
+}
+
+std::string ServerProcess::Log() const {
+  std::ifstream in(log_path_);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+}  // namespace astrocal::testing
