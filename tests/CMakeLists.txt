@@ -32,14 +32,24 @@ target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:as
 add_dependencies(server_test astrocal-server astrocal astrocal_python_stubs)
 
 # What the service tests share: a real astrocal-server process, small scripted sessions and their oracle.
-add_library(astrocal_server_test_support STATIC support/server_process.cpp support/model_sessions.cpp)
+add_library(astrocal_server_test_support STATIC support/server_process.cpp support/model_sessions.cpp
+            support/service_client.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal_cli_lib
                       astrocal::proto_adapter gRPC::grpc++ fmt::fmt)
-target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>")
+target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
+                                                                ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
+add_dependencies(astrocal_server_test_support astrocal-server astrocal)
 astrocal_set_warnings(astrocal_server_test_support)
 
 astrocal_add_test(NAME service_model_test LABELS server OWN_MAIN
   SOURCES server/service_model_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB)
-add_dependencies(service_model_test astrocal-server)
+
+astrocal_add_test(NAME storage_truth_test LABELS server
+  SOURCES server/storage_truth_test.cpp
+  LIBS astrocal_server_test_support PkgConfig::HTTPLIB SQLite::SQLite3)
+
+astrocal_add_test(NAME storage_test LABELS server
+  SOURCES server/storage_conformance_test.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support)

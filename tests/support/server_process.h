@@ -17,12 +17,13 @@ namespace astrocal::testing {
 
 struct ServerOptions {
   std::string db;
-  std::string config;  // a --config file, when not empty
-  int grpc_port = 0;   // 0: any free port
+  std::string config{};  // a --config file, when not empty
+  int grpc_port = 0;     // 0: any free port
   int http_port = 0;
   std::string log_level = "warn";
-  std::vector<std::string> extra_args;        // appended to the command line
-  std::optional<long> file_size_limit_bytes;  // RLIMIT_FSIZE of the server (a full disk, as far as it knows)
+  std::vector<std::string> extra_args{};  // appended to the command line
+  std::optional<long>
+      file_size_limit_bytes{};  // RLIMIT_FSIZE of the server (a full disk, as far as it knows)
   std::chrono::seconds start_timeout{30};
 };
 
