@@ -53,3 +53,7 @@ astrocal_add_test(NAME storage_truth_test LABELS server
 astrocal_add_test(NAME storage_test LABELS server
   SOURCES server/storage_conformance_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
+
+astrocal_add_test(NAME crash_campaign_test LABELS server OWN_MAIN
+  SOURCES server/crash_campaign_test.cpp
+  LIBS astrocal_server_test_support SQLite::SQLite3)

@@ -6,12 +6,14 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/SVD>
+#include <Eigen/SparseCholesky>
 #include <algorithm>
 #include <array>
 #include <chrono>
 #include <cmath>
 #include <map>
 #include <memory>
+#include <optional>
 #include <sstream>
 
 #include "astrocal/core/gyro.h"
@@ -45,8 +47,8 @@ const char* EstimatorKindName(EstimatorKind kind) {
 }
 
 std::optional<EstimatorKind> ParseEstimatorKind(std::string_view name) {
-  for (EstimatorKind k : {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust,
-                          EstimatorKind::kBatch})
+  for (EstimatorKind k :
+       {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch})
     if (name == EstimatorKindName(k)) return k;
   return std::nullopt;
 }
@@ -59,7 +61,8 @@ Status EstimatorOptions::Validate() const {
     return InvalidArgument("robust_scale must be positive");
   if (!(outlier_chi2 > 0.0 && std::isfinite(outlier_chi2)))
     return InvalidArgument("outlier_chi2 must be positive");
-  if (start_C_vf_to_mf && !start_C_vf_to_mf->allFinite()) return InvalidArgument("start rotation is not finite");
+  if (start_C_vf_to_mf && !start_C_vf_to_mf->allFinite())
+    return InvalidArgument("start rotation is not finite");
   return Status::Ok();
 }
 
@@ -95,7 +98,8 @@ class LeftRotationManifold final : public ceres::Manifold {
   int AmbientSize() const override { return 4; }
   int TangentSize() const override { return 3; }
   bool Plus(const double* x, const double* delta, double* out) const override {
-    Vector4d q = so3::QuatMultiply(so3::QuatExp(Eigen::Map<const Vector3d>(delta)), Eigen::Map<const Vector4d>(x));
+    Vector4d q =
+        so3::QuatMultiply(so3::QuatExp(Eigen::Map<const Vector3d>(delta)), Eigen::Map<const Vector4d>(x));
     Eigen::Map<Vector4d> out_map(out);
     out_map = q.normalized();
     return true;
@@ -107,7 +111,8 @@ class LeftRotationManifold final : public ceres::Manifold {
     return true;
   }
   bool Minus(const double* y, const double* x, double* out) const override {
-    const Vector4d d = so3::QuatMultiply(Eigen::Map<const Vector4d>(y), so3::QuatConjugate(Eigen::Map<const Vector4d>(x)));
+    const Vector4d d =
+        so3::QuatMultiply(Eigen::Map<const Vector4d>(y), so3::QuatConjugate(Eigen::Map<const Vector4d>(x)));
     Eigen::Map<Vector3d> out_map(out);
     out_map = so3::Log(so3::QuatToMatrix(d.normalized()));
     return true;
@@ -138,7 +143,8 @@ void StoreRowMajor(const Eigen::Matrix<double, Rows, Cols>& m, double* out) {
   Eigen::Map<Eigen::Matrix<double, Rows, Cols, Eigen::RowMajor>>(out, m.rows(), m.cols()) = m;
 }
 void StoreRowMajorX(const MatrixXd& m, double* out) {
-  Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(out, m.rows(), m.cols()) = m;
+  Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>(out, m.rows(),
+                                                                                     m.cols()) = m;
 }
 
 // Weighted/robust: one increment, r = Lᵀ f_n(C).
@@ -165,10 +171,10 @@ class IncrementCost final : public ceres::SizedCostFunction<3, 4> {
 // One camera's stars at one epoch, whitened: r_i = S_i (φ + C_i δα_i) − o_i with S_iᵀS_i = W_i and
 // S_iᵀ o_i = g_i (star_attitude.h). A camera with one star gives 2 rows, with more 3.
 struct CameraRows {
-  MatrixXd S;                             // k × 3
-  VectorXd o;                             // k
+  MatrixXd S;  // k × 3
+  VectorXd o;  // k
   Matrix3d C_cf_to_vf = Matrix3d::Identity();
-  int alpha_slot = -1;                    // index of the camera among the co-estimated ones, −1 if none
+  int alpha_slot = -1;  // index of the camera among the co-estimated ones, −1 if none
 };
 
 std::vector<CameraRows> EpochCameraRows(const DeviceDescription& d, const EpochAttitude& e,
@@ -315,9 +321,9 @@ std::string Fmt(double x) {
 
 // The states the batch model can hold beside C and the epochs' attitudes.
 struct Systematics {
-  std::vector<int> gyro;            // indices of m with a positive prior σ
-  std::vector<int> cameras;         // camera indices with a non-zero P_α
-  GyroConstants gyro_variance;      // diag P_M
+  std::vector<int> gyro;        // indices of m with a positive prior σ
+  std::vector<int> cameras;     // camera indices with a non-zero P_α
+  GyroConstants gyro_variance;  // diag P_M
 };
 
 Systematics ActiveSystematics(const DeviceDescription& d) {
@@ -381,7 +387,8 @@ JointModel BuildJointModel(const SessionView& view, const Matrix3d& C, const std
     for (const Block& bi : blocks) {
       const MatrixXd WJ = W * bi.second;
       for (const Block& bj : blocks)
-        jm.information.block(bj.first, bi.first, bj.second.cols(), bi.second.cols()) += bj.second.transpose() * WJ;
+        jm.information.block(bj.first, bi.first, bj.second.cols(), bi.second.cols()) +=
+            bj.second.transpose() * WJ;
     }
   };
   for (const auto& [epoch, s] : states) {
@@ -400,13 +407,15 @@ JointModel BuildJointModel(const SessionView& view, const Matrix3d& C, const std
     std::vector<Block> blocks = {{3 + 3 * a, f.d_Xa}, {3 + 3 * b, f.d_Xb}};
     if (jm.n_m > 0) {
       MatrixXd Jm(3, jm.n_m);
-      for (size_t i = 0; i < sys.gyro.size(); ++i) Jm.col(static_cast<Eigen::Index>(i)) = -inc.S_imu.col(sys.gyro[i]);
+      for (size_t i = 0; i < sys.gyro.size(); ++i)
+        Jm.col(static_cast<Eigen::Index>(i)) = -inc.S_imu.col(sys.gyro[i]);
       blocks.push_back({jm.off_m, Jm});
     }
     add(blocks, (inc.E_white_rad2 + kGyroWhiteFloorRad2 * Matrix3d::Identity()).inverse());
   }
   for (size_t i = 0; i < sys.gyro.size(); ++i)
-    jm.prior(jm.off_m + static_cast<int>(i), jm.off_m + static_cast<int>(i)) = 1.0 / sys.gyro_variance[sys.gyro[i]];
+    jm.prior(jm.off_m + static_cast<int>(i), jm.off_m + static_cast<int>(i)) =
+        1.0 / sys.gyro_variance[sys.gyro[i]];
   for (size_t i = 0; i < sys.cameras.size(); ++i)
     jm.prior.block<3, 3>(jm.off_a + 3 * static_cast<int>(i), jm.off_a + 3 * static_cast<int>(i)) =
         CameraPriorInformation(view.device->cameras[static_cast<size_t>(sys.cameras[i])].P_alpha_rad2);
@@ -427,7 +436,8 @@ std::vector<int> StateIndices(const JointModel& jm, bool with_m, bool with_a) {
 MatrixXd Select(const MatrixXd& M, const std::vector<int>& rows, const std::vector<int>& cols) {
   MatrixXd out(rows.size(), cols.size());
   for (size_t i = 0; i < rows.size(); ++i)
-    for (size_t j = 0; j < cols.size(); ++j) out(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(j)) = M(rows[i], cols[j]);
+    for (size_t j = 0; j < cols.size(); ++j)
+      out(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(j)) = M(rows[i], cols[j]);
   return out;
 }
 
@@ -490,8 +500,8 @@ Status CheckSession(const SessionView& view) {
                            " usable increment(s): the estimator needs at least 2 (3 epochs)");
   for (const Increment& n : view.increments)
     if (n.from_epoch < 0 || n.to_epoch >= static_cast<int>(view.epochs.size()) || n.from_epoch >= n.to_epoch)
-      return InvalidArgument("increment " + std::to_string(n.from_epoch_n) + "→" + std::to_string(n.to_epoch_n) +
-                             " refers to epochs the session does not have");
+      return InvalidArgument("increment " + std::to_string(n.from_epoch_n) + "→" +
+                             std::to_string(n.to_epoch_n) + " refers to epochs the session does not have");
   return Status::Ok();
 }
 
@@ -506,7 +516,8 @@ void FillSummary(const ceres::Solver::Summary& s, EstimatorSummary& out) {
   out.cost_per_iteration.clear();
   for (const ceres::IterationSummary& it : s.iterations) out.cost_per_iteration.push_back(2.0 * it.cost);
   out.last_step_rad = s.iterations.empty() ? 0.0 : s.iterations.back().step_norm;
-  out.termination = s.termination_type == ceres::CONVERGENCE ? Termination::kConverged : Termination::kNoConvergence;
+  out.termination =
+      s.termination_type == ceres::CONVERGENCE ? Termination::kConverged : Termination::kNoConvergence;
   out.message = s.message;
 }
 
@@ -527,7 +538,8 @@ ceres::Solver::Options SolverOptions(int max_iterations, bool sparse = false) {
 
 Status SolverFailure(const char* estimator, const ceres::Solver::Summary& s) {
   std::string msg = std::string("the ") + estimator + " estimator did not converge in " +
-                    std::to_string(s.iterations.size() - 1) + " iterations (" + s.message + "): no β is given";
+                    std::to_string(s.iterations.size() - 1) + " iterations (" + s.message +
+                    "): no β is given";
   return Status(StatusCode::kNotConverged, msg);
 }
 
@@ -576,14 +588,16 @@ Result<Matrix3d> HandEyeRotation(std::span<const Increment> inc) {
     const Vector4d q_imu = so3::MatrixToQuat(inc[n].A_imu);
     const Vector4d q_avu = so3::MatrixToQuat(inc[n].A_avu);
     const double sigma = std::max(std::hypot(inc[n].sigma_imu_rad, inc[n].sigma_avu_rad), 1e-12);
-    M.middleRows<4>(4 * static_cast<Eigen::Index>(n)) = (QuatLeftMatrix(q_imu) - QuatRightMatrix(q_avu)) / sigma;
+    M.middleRows<4>(4 * static_cast<Eigen::Index>(n)) =
+        (QuatLeftMatrix(q_imu) - QuatRightMatrix(q_avu)) / sigma;
   }
   Eigen::JacobiSVD<MatrixXd> svd(M, Eigen::ComputeFullV);
   const Vector4d s = svd.singularValues();
   // One axis only leaves a two-dimensional null space: the two smallest singular values are then alike
   // (both rounding or both noise), while two axes separate them.
   if (!(s[2] > 1e-12 * s[0]) || !(s[2] > 3.0 * s[3]))
-    return FailedPrecondition("the increments turn about one axis only: the hand-eye equations do not fix C_VF^MF");
+    return FailedPrecondition(
+        "the increments turn about one axis only: the hand-eye equations do not fix C_VF^MF");
   return so3::QuatToMatrix(Vector4d(svd.matrixV().col(3)).normalized());
 }
 
@@ -600,7 +614,8 @@ CovarianceBudget IncrementEstimatorBudget(const SessionView& view, const Matrix3
     A += B[n] * H;
   }
   const Matrix3d Ainv = A.inverse();
-  // White: R_nn = C P_εavu,white Cᵀ + E_white; neighbours sharing epoch b: R_n,n+1 = −C P_white,b A_avu,n+1 Cᵀ.
+  // White: R_nn = C P_εavu,white Cᵀ + E_white; neighbours sharing epoch b: R_n,n+1 = −C P_white,b A_avu,n+1
+  // Cᵀ.
   Matrix3d V = Matrix3d::Zero();
   for (size_t n = 0; n < N; ++n) {
     const EpochAttitude& a = view.epochs[static_cast<size_t>(inc[n].from_epoch)];
@@ -713,7 +728,8 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   Matrix3d A = Matrix3d::Zero();
   for (size_t n = 0; n < N; ++n) {
     if (!keep[n]) W_eff[n].setZero();
-    const Matrix3d H = IncrementResidualJacobian(view.increments[n].A_imu, view.increments[n].A_avu, out.C_vf_to_mf);
+    const Matrix3d H =
+        IncrementResidualJacobian(view.increments[n].A_imu, view.increments[n].A_avu, out.C_vf_to_mf);
     A += H.transpose() * W_eff[n] * H;
   }
   out.P_beta_rad2 = ThetaToBetaCovariance(out.beta_rad, A.inverse());
@@ -721,10 +737,48 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   out.P_beta_camera_rad2 = ThetaToBetaCovariance(out.beta_rad, budget.camera);
   out.P_beta_gyro_rad2 = ThetaToBetaCovariance(out.beta_rad, budget.gyro);
   out.P_beta_total_rad2 = ThetaToBetaCovariance(out.beta_rad, budget.Total());
-  const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_start).count();
+  const double ms =
+      std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_start).count();
   out.summary.message = std::string(name) + ": " + out.summary.message + " (" + Fmt(ms) + " ms)";
   return out;
 }
+
+namespace {
+// The covariance of the first parameter block's tangent (3 columns) from the Jacobian at the solution, loss
+// functions applied as in the solve: a sparse LDLT of JᵀJ with the columns in the given order. Deterministic:
+// the same session gives the same bits in every process (ceres::Covariance orders its columns by the blocks'
+// memory addresses, so its last bits change with the heap: a crash campaign found stored P_β differing in the
+// 16th digit between the streamed and the replayed session).
+std::optional<Matrix3d> LeadingTangentCovariance(ceres::Problem& problem, const std::vector<double*>& order) {
+  ceres::Problem::EvaluateOptions eo;
+  eo.parameter_blocks = order;
+  eo.apply_loss_function = true;
+  eo.num_threads = 1;
+  ceres::CRSMatrix crs;
+  double cost = 0.0;
+  if (!problem.Evaluate(eo, &cost, nullptr, nullptr, &crs) || crs.num_cols < 3) return std::nullopt;
+  std::vector<Eigen::Triplet<double>> entries;
+  entries.reserve(crs.values.size());
+  for (int r = 0; r < crs.num_rows; ++r)
+    for (int k = crs.rows[static_cast<size_t>(r)]; k < crs.rows[static_cast<size_t>(r) + 1]; ++k)
+      entries.emplace_back(r, crs.cols[static_cast<size_t>(k)], crs.values[static_cast<size_t>(k)]);
+  Eigen::SparseMatrix<double> J(crs.num_rows, crs.num_cols);
+  J.setFromTriplets(entries.begin(), entries.end());
+  const Eigen::SparseMatrix<double> H = J.transpose() * J;
+  const Eigen::SimplicialLDLT<Eigen::SparseMatrix<double>> ldlt(H);
+  if (ldlt.info() != Eigen::Success) return std::nullopt;
+  // Rank: a pivot many orders below the largest means a direction the session does not determine (the test
+  // of ceres::Covariance's sparse QR, |R_ii| ≥ 1e-14 |R|max, on D = diag(R)²).
+  const VectorXd D = ldlt.vectorD();
+  if (!(D.minCoeff() > 1e-28 * D.maxCoeff())) return std::nullopt;
+  MatrixXd unit = MatrixXd::Zero(crs.num_cols, 3);
+  unit.topRows<3>().setIdentity();
+  const MatrixXd X = ldlt.solve(unit);
+  const Matrix3d P = X.topRows<3>();
+  if (!P.allFinite()) return std::nullopt;
+  return Matrix3d(0.5 * (P + P.transpose()));
+}
+}  // namespace
 
 Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptions& options) {
   if (Status s = options.Validate(); !s.ok()) return s;
@@ -741,7 +795,8 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   const std::map<int, int> states = EpochStates(view.increments);
   std::vector<Vector4d> qX(states.size());
   for (const auto& [epoch, s] : states)
-    qX[static_cast<size_t>(s)] = so3::MatrixToQuat(view.epochs[static_cast<size_t>(epoch)].C_vf_to_gcrs * C0.transpose());
+    qX[static_cast<size_t>(s)] =
+        so3::MatrixToQuat(view.epochs[static_cast<size_t>(epoch)].C_vf_to_gcrs * C0.transpose());
   Vector4d qC = so3::MatrixToQuat(C0);
   VectorXd m = VectorXd::Zero(static_cast<Eigen::Index>(est.gyro.size()));
   VectorXd alpha = VectorXd::Zero(3 * static_cast<Eigen::Index>(est.cameras.size()));
@@ -769,7 +824,8 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   }
   for (const Increment& inc : view.increments) {
     MatrixXd S(3, est.gyro.size());
-    for (size_t i = 0; i < est.gyro.size(); ++i) S.col(static_cast<Eigen::Index>(i)) = inc.S_imu.col(est.gyro[i]);
+    for (size_t i = 0; i < est.gyro.size(); ++i)
+      S.col(static_cast<Eigen::Index>(i)) = inc.S_imu.col(est.gyro[i]);
     const Matrix3d Lt = WhiteningFromCovariance(inc.E_white_rad2, kGyroWhiteFloorRad2);
     std::vector<double*> blocks = {qX[static_cast<size_t>(states.at(inc.from_epoch))].data(),
                                    qX[static_cast<size_t>(states.at(inc.to_epoch))].data()};
@@ -779,13 +835,15 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   if (!est.gyro.empty()) {
     MatrixXd L = MatrixXd::Zero(m.size(), m.size());
     for (size_t i = 0; i < est.gyro.size(); ++i)
-      L(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(i)) = 1.0 / std::sqrt(all.gyro_variance[est.gyro[i]]);
+      L(static_cast<Eigen::Index>(i), static_cast<Eigen::Index>(i)) =
+          1.0 / std::sqrt(all.gyro_variance[est.gyro[i]]);
     problem.AddResidualBlock(new PriorCost(L), nullptr, m.data());
   }
   if (!est.cameras.empty()) {
     MatrixXd L = MatrixXd::Zero(alpha.size(), alpha.size());
     for (size_t i = 0; i < est.cameras.size(); ++i) {
-      const MatrixXd info = CameraPriorInformation(d.cameras[static_cast<size_t>(est.cameras[i])].P_alpha_rad2);
+      const MatrixXd info =
+          CameraPriorInformation(d.cameras[static_cast<size_t>(est.cameras[i])].P_alpha_rad2);
       Eigen::LLT<MatrixXd> llt(info);
       L.block<3, 3>(3 * static_cast<Eigen::Index>(i), 3 * static_cast<Eigen::Index>(i)) = llt.matrixU();
     }
@@ -804,11 +862,19 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   // out and the graph solved again: the Huber loss bounds a fault's pull, leaving it out removes it (their
   // attitudes stay in the graph, carried by the gyro between their neighbours).
   std::vector<int> faulty_epochs;
+  int misfit_epochs = 0;
   if (options.batch_robust) {
     for (const StarBlock& b : star_blocks) {
       double cost = 0.0;
       problem.EvaluateResidualBlock(b.id, false, &cost, nullptr, nullptr);  // ½|r|², without the loss
       if (2.0 * cost > b.threshold) faulty_epochs.push_back(b.epoch);
+    }
+    // Faults are a minority: when most epochs disagree with the gyro, the error model does not fit the
+    // session (refraction left in, a wrong σ): nothing is left out, the Huber solution stands, and the
+    // summary says so.
+    if (2 * faulty_epochs.size() >= star_blocks.size()) {
+      misfit_epochs = static_cast<int>(faulty_epochs.size());
+      faulty_epochs.clear();
     }
     if (!faulty_epochs.empty()) {
       for (const StarBlock& b : star_blocks)
@@ -832,28 +898,25 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   FillResiduals(view.increments, out);
   if (!est.gyro.empty()) {
     out.gyro_constants = VectorXd::Zero(kGyroConstants);
-    for (size_t i = 0; i < est.gyro.size(); ++i) out.gyro_constants[est.gyro[i]] = m[static_cast<Eigen::Index>(i)];
+    for (size_t i = 0; i < est.gyro.size(); ++i)
+      out.gyro_constants[est.gyro[i]] = m[static_cast<Eigen::Index>(i)];
   }
   if (!est.cameras.empty()) {
     out.camera_errors_rad.assign(d.cameras.size(), Vector3d::Zero());
     for (size_t i = 0; i < est.cameras.size(); ++i)
-      out.camera_errors_rad[static_cast<size_t>(est.cameras[i])] = alpha.segment<3>(3 * static_cast<Eigen::Index>(i));
+      out.camera_errors_rad[static_cast<size_t>(est.cameras[i])] =
+          alpha.segment<3>(3 * static_cast<Eigen::Index>(i));
   }
 
-  ceres::Covariance::Options co;
-  co.algorithm_type = ceres::SPARSE_QR;
-  co.num_threads = 1;
-  ceres::Covariance covariance(co);
-  std::vector<std::pair<const double*, const double*>> blocks = {{qC.data(), qC.data()}};
-  if (!covariance.Compute(blocks, &problem))
+  std::vector<double*> order = {qC.data()};
+  for (Vector4d& q : qX) order.push_back(q.data());
+  if (!est.gyro.empty()) order.push_back(m.data());
+  if (!est.cameras.empty()) order.push_back(alpha.data());
+  const std::optional<Matrix3d> P_theta_or = LeadingTangentCovariance(problem, order);
+  if (!P_theta_or)
     return Status(StatusCode::kFailedPrecondition,
                   "batch: the covariance of C_VF^MF cannot be computed (the session does not determine it)");
-  Matrix3d P_theta;
-  {
-    Eigen::Matrix<double, 3, 3, Eigen::RowMajor> P;
-    covariance.GetCovarianceBlockInTangentSpace(qC.data(), qC.data(), P.data());
-    P_theta = P;
-  }
+  const Matrix3d P_theta = *P_theta_or;
   out.P_beta_rad2 = ThetaToBetaCovariance(out.beta_rad, P_theta);
   // Constants not co-estimated stay in the systematic budget: their effect through the linearised model.
   Matrix3d total_theta = P_theta;
@@ -867,9 +930,15 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
     total_theta += mc.gyro + mc.camera;
   }
   out.P_beta_total_rad2 = ThetaToBetaCovariance(out.beta_rad, total_theta);
-  out.summary.message = "batch: " + out.summary.message + " (" + Fmt(summary.total_time_in_seconds * 1e3) + " ms, " +
-                        std::to_string(states.size()) + " epochs, " + std::to_string(m.size()) +
-                        " gyro constants and " + std::to_string(est.cameras.size()) + " cameras co-estimated)";
+  out.summary.message = "batch: " + out.summary.message + " (" + Fmt(summary.total_time_in_seconds * 1e3) +
+                        " ms, " + std::to_string(states.size()) + " epochs, " + std::to_string(m.size()) +
+                        " gyro constants and " + std::to_string(est.cameras.size()) +
+                        " cameras co-estimated)";
+  if (misfit_epochs > 0)
+    out.summary.message +=
+        "; " + std::to_string(misfit_epochs) + " of " + std::to_string(star_blocks.size()) +
+        " epochs' stars disagree with the gyro beyond χ²(0.999): the error model does not fit "
+        "this session (refraction, σ of the stars?); none was left out";
   return out;
 }
 
@@ -902,10 +971,11 @@ Result<BetaEstimate> Estimate(const SessionView& view, const EstimatorOptions& o
   // finite value, and a calibration with an infinite σ must not be stored.
   if (!(est->P_beta_rad2.allFinite() && est->P_beta_total_rad2.allFinite()) ||
       std::abs(std::cos(est->beta_rad[1])) < 1e-6) {
-    return FailedPrecondition(std::string(EstimatorKindName(options.kind)) + ": β's pitch ϑ = " +
-                              Fmt(est->beta_rad[1] * so3::kRadToDeg) +
-                              "° is at the ±90° singularity of the Euler angles (SPEC §1): ψ and γ, and P_β, are "
-                              "not defined there; mount the star unit on the IMU in another orientation");
+    return FailedPrecondition(
+        std::string(EstimatorKindName(options.kind)) +
+        ": β's pitch ϑ = " + Fmt(est->beta_rad[1] * so3::kRadToDeg) +
+        "° is at the ±90° singularity of the Euler angles (SPEC §1): ψ and γ, and P_β, are "
+        "not defined there; mount the star unit on the IMU in another orientation");
   }
   return est;
 }

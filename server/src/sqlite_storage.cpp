@@ -346,6 +346,7 @@ void SqliteStorage::Checkpoint(int mode) {
   if (mode == SQLITE_CHECKPOINT_TRUNCATE) sqlite3_busy_timeout(writer_.db, 5000);
   if (rc == SQLITE_OK) {
     if (mode == SQLITE_CHECKPOINT_TRUNCATE || log_frames == backfilled) wal_pages_ = 0;
+    if (mode == SQLITE_CHECKPOINT_TRUNCATE) wal_file_used_ = false;
     spdlog::debug("database {}: checkpoint ({}) wrote back {} of {} WAL frames", path_,
                   mode == SQLITE_CHECKPOINT_TRUNCATE ? "truncate" : "passive", backfilled, log_frames);
   } else if (rc != SQLITE_BUSY) {
@@ -393,7 +394,7 @@ void SqliteStorage::WriterLoop() {
           queue_cv_.wait_for(lock, kIdleCheckpoint, [&] { return stopping_ || !queue_.empty(); });
       if (!woken) {  // idle: give the WAL back to the database file
         lock.unlock();
-        if (wal_pages_ > 0) Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
+        if (wal_file_used_) Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
         continue;
       }
       if (queue_.empty()) break;  // stopping, nothing left
@@ -420,6 +421,7 @@ void SqliteStorage::WriterLoop() {
                     commit.message());
       if (commit.code() == StatusCode::kUnavailable) fault = commit.message();
     }
+    if (commit.ok()) wal_file_used_ = true;
     if (!fault.empty())
       SetHealth(false, fault);
     else if (commit.ok())

@@ -129,7 +129,8 @@ class SqliteStorage final : public Storage {
   std::condition_variable queue_cv_;
   std::deque<std::unique_ptr<PendingWrite>> queue_;
   bool stopping_ = false;
-  int wal_pages_ = 0;  // writer thread only
+  int wal_pages_ = 0;           // frames in the WAL after the last commit (writer thread only)
+  bool wal_file_used_ = false;  // the WAL file has content a TRUNCATE checkpoint would give back
   mutable std::mutex health_mutex_;
   StorageHealth health_;
   std::thread writer_thread_;

@@ -46,7 +46,7 @@ TEST(Calibration, RefractionLeftInWouldBiasTheResult) {
   CalibrationOptions no_refraction;
   no_refraction.star_unit.correct_refraction = false;
   const auto cal = SolveSynthetic(session.file, no_refraction);
-  ASSERT_TRUE(cal.ok());
+  ASSERT_TRUE(cal.ok()) << cal.status().message();
   EXPECT_GT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
 }
 

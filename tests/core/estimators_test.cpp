@@ -4,6 +4,7 @@
 
 #include <gtest/gtest.h>
 
+#include <optional>
 #include <random>
 
 #include "astrocal/core/calibration.h"
@@ -47,8 +48,9 @@ TEST(Jacobians, IncrementResidualAnalyticMatchesNumericalAwayFromTheSolution) {
     EXPECT_LT((analytic - numerical).norm(), 1e-8) << trial;
     // At the solution it is H_n = A_imuᵀ − I of SPEC §6.
     const Matrix3d A_exact = C * A_avu * C.transpose();
-    EXPECT_LT((IncrementResidualJacobian(A_exact, A_avu, C) - (A_exact.transpose() - Matrix3d::Identity())).norm(),
-              1e-12);
+    EXPECT_LT(
+        (IncrementResidualJacobian(A_exact, A_avu, C) - (A_exact.transpose() - Matrix3d::Identity())).norm(),
+        1e-12);
   }
 }
 
@@ -60,12 +62,14 @@ TEST(Jacobians, BatchFactorsAnalyticMatchNumerical) {
     const Matrix3d C_star = X * C * RandomRotation(rng, trial < 10 ? 1e-4 : 0.03);
     const StarFactorJacobians f = StarFactor(X, C, C_star);
     EXPECT_LT((f.r - so3::Log((X * C).transpose() * C_star)).norm(), 1e-15);
-    EXPECT_LT((f.d_X - NumericalLeftJacobian([&](const Matrix3d& Xp) { return StarFactor(Xp, C, C_star).r; }, X))
-                  .norm(),
-              1e-8);
-    EXPECT_LT((f.d_C - NumericalLeftJacobian([&](const Matrix3d& Cp) { return StarFactor(X, Cp, C_star).r; }, C))
-                  .norm(),
-              1e-8);
+    EXPECT_LT(
+        (f.d_X - NumericalLeftJacobian([&](const Matrix3d& Xp) { return StarFactor(Xp, C, C_star).r; }, X))
+            .norm(),
+        1e-8);
+    EXPECT_LT(
+        (f.d_C - NumericalLeftJacobian([&](const Matrix3d& Cp) { return StarFactor(X, Cp, C_star).r; }, C))
+            .norm(),
+        1e-8);
 
     const Matrix3d X_a = RandomRotation(rng, 2.0);
     const Matrix3d A = RandomRotation(rng, 0.3);
@@ -74,12 +78,12 @@ TEST(Jacobians, BatchFactorsAnalyticMatchNumerical) {
     Eigen::Matrix<double, 12, 1> m = 1e-6 * Eigen::Matrix<double, 12, 1>::Random();
     const GyroFactorJacobians g = GyroFactor(X_a, X_b, A, S, m);
     EXPECT_LT((g.r - (so3::Log(X_b.transpose() * X_a * A) - S * m)).norm(), 1e-15);
-    EXPECT_LT((g.d_Xa - NumericalLeftJacobian([&](const Matrix3d& Xp) { return GyroFactor(Xp, X_b, A, S, m).r; },
-                                              X_a))
+    EXPECT_LT((g.d_Xa -
+               NumericalLeftJacobian([&](const Matrix3d& Xp) { return GyroFactor(Xp, X_b, A, S, m).r; }, X_a))
                   .norm(),
               1e-8);
-    EXPECT_LT((g.d_Xb - NumericalLeftJacobian([&](const Matrix3d& Xp) { return GyroFactor(X_a, Xp, A, S, m).r; },
-                                              X_b))
+    EXPECT_LT((g.d_Xb -
+               NumericalLeftJacobian([&](const Matrix3d& Xp) { return GyroFactor(X_a, Xp, A, S, m).r; }, X_b))
                   .norm(),
               1e-8);
   }
@@ -89,8 +93,8 @@ TEST(So3, LeftJacobianInverseMatchesTheLogOfAProduct) {
   std::mt19937_64 rng(8);
   for (double scale : {1e-7, 1e-3, 0.5, 2.0}) {
     const Vector3d phi = so3::Log(RandomRotation(rng, scale));
-    const Matrix3d numerical = NumericalLeftJacobian(
-        [&](const Matrix3d& R) { return so3::Log(R); }, so3::Exp(phi));
+    const Matrix3d numerical =
+        NumericalLeftJacobian([&](const Matrix3d& R) { return so3::Log(R); }, so3::Exp(phi));
     EXPECT_LT((so3::LeftJacobianInverse(phi) - numerical).norm(), 1e-7) << scale;
   }
 }
@@ -166,7 +170,8 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
     }
   }
   EXPECT_LT((sampled - est0->P_beta_camera_rad2).norm(), 0.02 * est0->P_beta_camera_rad2.norm())
-      << "\n" << sampled / (kArcsecToRad * kArcsecToRad) << "\n"
+      << "\n"
+      << sampled / (kArcsecToRad * kArcsecToRad) << "\n"
       << est0->P_beta_camera_rad2 / (kArcsecToRad * kArcsecToRad);
   // Gyro: each of the 12 constants at its σ applied to every sample (ρ + M ρ + b T).
   const GyroConstants variance = GyroConstantsVariance(file.device.imu);
@@ -183,7 +188,8 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
     sampled_gyro += d * d.transpose();
   }
   EXPECT_LT((sampled_gyro - est0->P_beta_gyro_rad2).norm(), 0.03 * est0->P_beta_gyro_rad2.norm())
-      << "\n" << sampled_gyro / (kArcsecToRad * kArcsecToRad) << "\n"
+      << "\n"
+      << sampled_gyro / (kArcsecToRad * kArcsecToRad) << "\n"
       << est0->P_beta_gyro_rad2 / (kArcsecToRad * kArcsecToRad);
   EXPECT_GT(est0->P_beta_gyro_rad2.trace(), 0.0);
   EXPECT_GT(est0->P_beta_camera_rad2.trace(), 0.0);
@@ -205,14 +211,46 @@ TEST(Estimators, PitchAtNinetyDegreesIsRefusedNotStoredWithInfiniteSigma) {
   // A pitch of 80° is fine.
   o.beta_rad = Vector3d(10, 80, 20) * kDegToRad;
   const IncrementalCalibration ok = Replay(testing::SyntheticStation(o).Generate().file);
-  const Result<BetaEstimate> est = Estimate(SessionView{&ok.device(), ok.epochs(), ok.increments()}, EstimatorOptions{});
+  const Result<BetaEstimate> est =
+      Estimate(SessionView{&ok.device(), ok.epochs(), ok.increments()}, EstimatorOptions{});
   ASSERT_TRUE(est.ok()) << est.status().message();
   EXPECT_TRUE(est->P_beta_total_rad2.allFinite());
 }
 
+TEST(Estimators, TheBatchGivesTheSameBitsEveryTimeWhateverTheHeap) {
+  // A stored calibration must be reproducible from its packets: a crash campaign found P_β differing in the
+  // 16th digit between a streamed session and its replay (ceres::Covariance orders columns by address).
+  testing::SyntheticOptions o;
+  o.star_sigma_rad = 2 * kArcsecToRad;
+  o.gyro_white_rad = 1e-7;
+  const auto session = testing::SyntheticStation(o).Generate();
+  std::optional<BetaEstimate> first;
+  std::vector<std::vector<double>> clutter;
+  for (int run = 0; run < 6; ++run) {
+    clutter.emplace_back(static_cast<size_t>(37 * run + 5), 1.0);  // the heap differs run to run
+    auto cal = IncrementalCalibration::Create(session.file.device);
+    ASSERT_TRUE(cal.ok());
+    ASSERT_TRUE(ReplaySession(session.file.epochs, session.file.imu, *cal).ok());
+    auto result = cal->Solve();
+    ASSERT_TRUE(result.ok()) << result.status().message();
+    ASSERT_EQ(result->estimate.estimator, "batch");
+    if (!first) {
+      first = result->estimate;
+      continue;
+    }
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_EQ(result->estimate.beta_rad[i], first->beta_rad[i]) << run;
+      for (int k = 0; k < 3; ++k) {
+        EXPECT_EQ(result->estimate.P_beta_rad2(i, k), first->P_beta_rad2(i, k)) << run;
+        EXPECT_EQ(result->estimate.P_beta_total_rad2(i, k), first->P_beta_total_rad2(i, k)) << run;
+      }
+    }
+  }
+}
+
 TEST(Estimators, NamesRoundTripAndBadOptionsAreRefused) {
-  for (EstimatorKind k : {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust,
-                          EstimatorKind::kBatch})
+  for (EstimatorKind k :
+       {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch})
     EXPECT_EQ(ParseEstimatorKind(EstimatorKindName(k)), k);
   EXPECT_FALSE(ParseEstimatorKind("magic").has_value());
   EstimatorOptions o;
