@@ -224,7 +224,8 @@ std::string RenderReportHtml(const json& c) {
   const char* names[3] = {"ψ (yaw)", "ϑ (pitch)", "γ (roll)"};
   // Keys added by issue 6 may be missing from documents stored before it.
   const auto at = [&](const json& obj, const char* key, int i) -> std::string {
-    if (!obj.is_object() || !obj.contains(key) || !obj[key].is_array() || obj[key].size() <= static_cast<size_t>(i))
+    if (!obj.is_object() || !obj.contains(key) || !obj[key].is_array() ||
+        obj[key].size() <= static_cast<size_t>(i))
       return "—";
     return fmt::format("{:.3f}", obj[key][static_cast<size_t>(i)].get<double>());
   };
@@ -233,12 +234,13 @@ std::string RenderReportHtml(const json& c) {
   const json& crb = c.contains("cramer_rao") && c["cramer_rao"].is_object() ? c["cramer_rao"] : none;
   for (int i = 0; i < 3; ++i) {
     const std::string paper_beta =
-        paper.contains("beta_deg") ? fmt::format("{:+.6f}", paper["beta_deg"][static_cast<size_t>(i)].get<double>())
-                                   : std::string("—");
-    html += fmt::format("<tr><td>{}</td><td>{:+.9f}</td><td>{:.3f}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                        names[i], beta[i].get<double>(), sigma[i].get<double>(), at(c, "sigma_beta_total_arcsec", i),
-                        paper_beta, at(paper, "sigma_beta_total_arcsec", i),
-                        at(crb, "sigma_unknown_systematics_arcsec", i));
+        paper.contains("beta_deg")
+            ? fmt::format("{:+.6f}", paper["beta_deg"][static_cast<size_t>(i)].get<double>())
+            : std::string("—");
+    html += fmt::format(
+        "<tr><td>{}</td><td>{:+.9f}</td><td>{:.3f}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+        names[i], beta[i].get<double>(), sigma[i].get<double>(), at(c, "sigma_beta_total_arcsec", i),
+        paper_beta, at(paper, "sigma_beta_total_arcsec", i), at(crb, "sigma_unknown_systematics_arcsec", i));
   }
   html += "</table>";
   if (c.contains("outliers") && c["outliers"].is_array() && !c["outliers"].empty()) {

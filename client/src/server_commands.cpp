@@ -32,11 +32,11 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
                            c.estimator_version());
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
   for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
-    std::cout << fmt::format("  {} = {:+.9f}°   σ = {:.3f}″{}\n", names[i], c.beta_deg(i),
-                             c.sigma_beta_arcsec(i),
-                             i < c.sigma_beta_total_arcsec_size()
-                                 ? fmt::format("   σ total (SPEC §13) = {:.3f}″", c.sigma_beta_total_arcsec(i))
-                                 : std::string());
+    std::cout << fmt::format(
+        "  {} = {:+.9f}°   σ = {:.3f}″{}\n", names[i], c.beta_deg(i), c.sigma_beta_arcsec(i),
+        i < c.sigma_beta_total_arcsec_size()
+            ? fmt::format("   σ total (SPEC §13) = {:.3f}″", c.sigma_beta_total_arcsec(i))
+            : std::string());
   if (c.paper_beta_deg_size() == 3 && c.paper_sigma_beta_total_arcsec_size() == 3)
     std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ total {:.3f} {:.3f} {:.3f}″\n",
                              c.paper_beta_deg(0), c.paper_beta_deg(1), c.paper_beta_deg(2),

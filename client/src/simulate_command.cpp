@@ -171,7 +171,8 @@ int RunMonteCarlo(const McArgs& args) {
   }
   mc.base = *base;
   mc.runs = args.runs;
-  mc.threads = args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  mc.threads =
+      args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   std::mutex print_mutex;
   const bool tty = ::isatty(2) != 0;
   const auto start = std::chrono::steady_clock::now();
@@ -183,7 +184,8 @@ int RunMonteCarlo(const McArgs& args) {
     const std::string bar =
         std::string(static_cast<size_t>(filled), '#') + std::string(static_cast<size_t>(width - filled), '.');
     if (tty) {
-      std::cerr << fmt::format("\r[{}] {}/{} runs, {:.0f} s", bar, finished, args.runs, elapsed) << std::flush;
+      std::cerr << fmt::format("\r[{}] {}/{} runs, {:.0f} s", bar, finished, args.runs, elapsed)
+                << std::flush;
       if (finished == args.runs) std::cerr << "\n";
     } else if (finished == args.runs || finished % std::max(1, args.runs / 10) == 0) {
       std::cerr << fmt::format("montecarlo: {}/{} runs, {:.0f} s\n", finished, args.runs, elapsed);
@@ -204,13 +206,13 @@ int RunMonteCarlo(const McArgs& args) {
                                 {"estimators", nlohmann::ordered_json::array()}};
   const bool text = !args.json && !args.markdown;
   if (text)
-    std::cout << fmt::format("{} runs of `{}` (seeds {}…), {:.0f} s; Cramér–Rao bound σ {:.3f} {:.3f} {:.3f}″ "
-                             "(systematics known: {:.3f} {:.3f} {:.3f}″)\n",
-                             args.runs, args.sim.scenario, base->seed, report.elapsed_s,
-                             report.bound_sigma_rad[0] * kRadToArcsec, report.bound_sigma_rad[1] * kRadToArcsec,
-                             report.bound_sigma_rad[2] * kRadToArcsec, report.bound_known_sigma_rad[0] * kRadToArcsec,
-                             report.bound_known_sigma_rad[1] * kRadToArcsec,
-                             report.bound_known_sigma_rad[2] * kRadToArcsec);
+    std::cout << fmt::format(
+        "{} runs of `{}` (seeds {}…), {:.0f} s; Cramér–Rao bound σ {:.3f} {:.3f} {:.3f}″ "
+        "(systematics known: {:.3f} {:.3f} {:.3f}″)\n",
+        args.runs, args.sim.scenario, base->seed, report.elapsed_s, report.bound_sigma_rad[0] * kRadToArcsec,
+        report.bound_sigma_rad[1] * kRadToArcsec, report.bound_sigma_rad[2] * kRadToArcsec,
+        report.bound_known_sigma_rad[0] * kRadToArcsec, report.bound_known_sigma_rad[1] * kRadToArcsec,
+        report.bound_known_sigma_rad[2] * kRadToArcsec);
   std::vector<std::string> failures;
   for (const sim::EstimatorStatistics& st : report.estimators) {
     const char* name = EstimatorKindName(st.kind);
@@ -240,14 +242,16 @@ int RunMonteCarlo(const McArgs& args) {
     std::cout << "  angle        mean err    RMS err   mean σ  mean σ_total  inside 3σ_total  RMS/bound\n";
     const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
     for (int i = 0; i < 3; ++i)
-      std::cout << fmt::format("  {}  {:+8.3f}″  {:8.3f}″ {:7.3f}″  {:9.3f}″      {:6.1f} %        {:5.2f}\n", names[i],
-                               st.mean_error_rad[i] * kRadToArcsec, st.rms_error_rad[i] * kRadToArcsec,
-                               st.mean_sigma_rad[i] * kRadToArcsec, st.mean_sigma_total_rad[i] * kRadToArcsec,
-                               100 * st.inside_3sigma_total[i], st.rms_over_bound[i]);
-    std::cout << fmt::format("  mean NEES {:.2f} with its own P_β, {:.2f} with P_β,total; χ² 95 % band for {} runs "
-                             "[{:.2f}, {:.2f}]: total {}\n",
-                             st.mean_nees, st.mean_nees_total, st.solved, st.nees_band_lo, st.nees_band_hi,
-                             st.NeesTotalInsideBand() ? "consistent" : "NOT consistent");
+      std::cout << fmt::format("  {}  {:+8.3f}″  {:8.3f}″ {:7.3f}″  {:9.3f}″      {:6.1f} %        {:5.2f}\n",
+                               names[i], st.mean_error_rad[i] * kRadToArcsec,
+                               st.rms_error_rad[i] * kRadToArcsec, st.mean_sigma_rad[i] * kRadToArcsec,
+                               st.mean_sigma_total_rad[i] * kRadToArcsec, 100 * st.inside_3sigma_total[i],
+                               st.rms_over_bound[i]);
+    std::cout << fmt::format(
+        "  mean NEES {:.2f} with its own P_β, {:.2f} with P_β,total; χ² 95 % band for {} runs "
+        "[{:.2f}, {:.2f}]: total {}\n",
+        st.mean_nees, st.mean_nees_total, st.solved, st.nees_band_lo, st.nees_band_hi,
+        st.NeesTotalInsideBand() ? "consistent" : "NOT consistent");
     if (st.outliers_found > 0 || st.outliers_true_found > 0)
       std::cout << fmt::format("  outlying increments flagged per run {:.2f}; faulty epochs found {:.0f} %\n",
                                st.outliers_found, 100 * st.outliers_true_found);
@@ -262,11 +266,13 @@ int RunMonteCarlo(const McArgs& args) {
       return fmt::format(fmt::runtime(std::string(f) + " / " + f + " / " + f), v[0] * scale, v[1] * scale,
                          v[2] * scale);
     };
-    std::cout << fmt::format("Cramér–Rao bound σ (ψ / ϑ / γ): {} ″ (systematics known exactly: {} ″); {} runs, "
-                             "{:.0f} s.\n\n",
-                             tri(report.bound_sigma_rad, kRadToArcsec, "{:.2f}"),
-                             tri(report.bound_known_sigma_rad, kRadToArcsec, "{:.2f}"), args.runs, report.elapsed_s);
-    std::cout << "| estimator | solved | RMS error ψ / ϑ / γ (″) | mean σ_total (″) | mean σ own (″) | NEES total | "
+    std::cout << fmt::format(
+        "Cramér–Rao bound σ (ψ / ϑ / γ): {} ″ (systematics known exactly: {} ″); {} runs, "
+        "{:.0f} s.\n\n",
+        tri(report.bound_sigma_rad, kRadToArcsec, "{:.2f}"),
+        tri(report.bound_known_sigma_rad, kRadToArcsec, "{:.2f}"), args.runs, report.elapsed_s);
+    std::cout << "| estimator | solved | RMS error ψ / ϑ / γ (″) | mean σ_total (″) | mean σ own (″) | NEES "
+                 "total | "
                  "NEES own | inside ±3σ_total | RMS / bound |\n";
     std::cout << "|---|---|---|---|---|---|---|---|---|\n";
     for (const sim::EstimatorStatistics& st : report.estimators) {
@@ -274,16 +280,17 @@ int RunMonteCarlo(const McArgs& args) {
         std::cout << fmt::format("| {} | 0 | | | | | | | |\n", EstimatorKindName(st.kind));
         continue;
       }
-      std::cout << fmt::format("| {} | {} | {} | {} | {} | {:.2f}{} | {:.2f} | {} % | {} |\n", EstimatorKindName(st.kind),
-                               st.solved, tri(st.rms_error_rad, kRadToArcsec, "{:.2f}"),
-                               tri(st.mean_sigma_total_rad, kRadToArcsec, "{:.2f}"),
-                               tri(st.mean_sigma_rad, kRadToArcsec, "{:.2f}"), st.mean_nees_total,
-                               st.NeesTotalInsideBand() ? "" : " ✗", st.mean_nees,
-                               tri(st.inside_3sigma_total, 100.0, "{:.0f}"), tri(st.rms_over_bound, 1.0, "{:.2f}"));
+      std::cout << fmt::format(
+          "| {} | {} | {} | {} | {} | {:.2f}{} | {:.2f} | {} % | {} |\n", EstimatorKindName(st.kind),
+          st.solved, tri(st.rms_error_rad, kRadToArcsec, "{:.2f}"),
+          tri(st.mean_sigma_total_rad, kRadToArcsec, "{:.2f}"),
+          tri(st.mean_sigma_rad, kRadToArcsec, "{:.2f}"), st.mean_nees_total,
+          st.NeesTotalInsideBand() ? "" : " ✗", st.mean_nees, tri(st.inside_3sigma_total, 100.0, "{:.0f}"),
+          tri(st.rms_over_bound, 1.0, "{:.2f}"));
     }
     const sim::EstimatorStatistics& any = report.estimators.front();
-    std::cout << fmt::format("\nχ² 95 % band of the mean NEES over {} runs: [{:.2f}, {:.2f}] (✗: outside).\n", any.solved,
-                             any.nees_band_lo, any.nees_band_hi);
+    std::cout << fmt::format("\nχ² 95 % band of the mean NEES over {} runs: [{:.2f}, {:.2f}] (✗: outside).\n",
+                             any.solved, any.nees_band_lo, any.nees_band_hi);
     for (const sim::EstimatorStatistics& st : report.estimators)
       if (st.outliers_found > 0.0 || st.outliers_true_found > 0.0)
         std::cout << fmt::format("{}: {:.2f} increments flagged per run; faulty epochs found {:.0f} %.\n",
@@ -316,7 +323,8 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
       ->check(CLI::Range(1, 100000));
   cmd->add_option("--seed", args->sim.seed, "seed of the first run; run r uses seed + r")
       ->capture_default_str();
-  cmd->add_option("--estimator", args->estimators, "estimator(s) to run on the same sessions: paper weighted robust batch")
+  cmd->add_option("--estimator", args->estimators,
+                  "estimator(s) to run on the same sessions: paper weighted robust batch")
       ->capture_default_str()
       ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
   cmd->add_option("--threads", args->threads, "worker threads (default: all cores)")

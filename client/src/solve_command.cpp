@@ -96,11 +96,14 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
     std::cout << fmt::format("  {} = {:+.9f}°  ({})   σ = {:.3f}″\n", names[i], deg, Dms(deg),
                              std::sqrt(e.P_beta_rad2(i, i)) * kRadToArcsec);
   }
-  const auto sig = [](const Matrix3d& P) { return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt() * kRadToArcsec); };
+  const auto sig = [](const Matrix3d& P) {
+    return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt() * kRadToArcsec);
+  };
   const Vector3d st = sig(e.P_beta_total_rad2), sc = sig(e.P_beta_camera_rad2), sg = sig(e.P_beta_gyro_rad2);
-  std::cout << fmt::format("  σ total (SPEC §13) {:.3f} {:.3f} {:.3f}″ — cameras' stage one {:.3f} {:.3f} {:.3f}″, "
-                           "gyro constants {:.3f} {:.3f} {:.3f}″ (when not co-estimated)\n",
-                           st[0], st[1], st[2], sc[0], sc[1], sc[2], sg[0], sg[1], sg[2]);
+  std::cout << fmt::format(
+      "  σ total (SPEC §13) {:.3f} {:.3f} {:.3f}″ — cameras' stage one {:.3f} {:.3f} {:.3f}″, "
+      "gyro constants {:.3f} {:.3f} {:.3f}″ (when not co-estimated)\n",
+      st[0], st[1], st[2], sc[0], sc[1], sc[2], sg[0], sg[1], sg[2]);
   if (!e.outliers.empty()) {
     std::cout << fmt::format("  {} outlying increment(s):", e.outliers.size());
     for (int n : e.outliers)
@@ -111,18 +114,20 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
   if (cal.paper && e.estimator != "paper") {
     const Vector3d sp = sig(cal.paper->P_beta_rad2), spt = sig(cal.paper->P_beta_total_rad2);
     const Vector3d bp = cal.paper->beta_rad * kRadToDeg;
-    std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ {:.3f} {:.3f} {:.3f}″, total "
-                             "{:.3f} {:.3f} {:.3f}″\n",
-                             bp[0], bp[1], bp[2], sp[0], sp[1], sp[2], spt[0], spt[1], spt[2]);
+    std::cout << fmt::format(
+        "  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ {:.3f} {:.3f} {:.3f}″, total "
+        "{:.3f} {:.3f} {:.3f}″\n",
+        bp[0], bp[1], bp[2], sp[0], sp[1], sp[2], spt[0], spt[1], spt[2]);
   } else if (!cal.paper && !cal.paper_status.empty()) {
     std::cout << "  paper's estimate: none (" << cal.paper_status << ")\n";
   }
   if (cal.cramer_rao) {
     const Vector3d cu = cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec;
     const Vector3d ck = cal.cramer_rao->sigma_known_rad() * kRadToArcsec;
-    std::cout << fmt::format("  Cramér–Rao bound {:.3f} {:.3f} {:.3f}″ (systematics known exactly: {:.3f} {:.3f} "
-                             "{:.3f}″)\n",
-                             cu[0], cu[1], cu[2], ck[0], ck[1], ck[2]);
+    std::cout << fmt::format(
+        "  Cramér–Rao bound {:.3f} {:.3f} {:.3f}″ (systematics known exactly: {:.3f} {:.3f} "
+        "{:.3f}″)\n",
+        cu[0], cu[1], cu[2], ck[0], ck[1], ck[2]);
   }
   const Vector3d predicted = PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec;
   std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n",
@@ -147,8 +152,9 @@ void PrintCalibration(const Calibration& cal, const session::SessionFile& file, 
     const Vector3d err = (e.beta_rad - *file.truth->beta_rad) * kRadToArcsec;
     const Vector3d d = e.beta_rad - *file.truth->beta_rad;
     const double nees = d.dot(e.P_beta_total_rad2.ldlt().solve(d));
-    std::cout << fmt::format("simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″, NEES with the total {:.2f}\n",
-                             err[0], err[1], err[2], nees);
+    std::cout << fmt::format(
+        "simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″, NEES with the total {:.2f}\n", err[0], err[1],
+        err[2], nees);
   }
 }
 
@@ -254,9 +260,10 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
       app.add_subcommand("solve", "Calibrate one session file offline (SPEC §4–§9) and print β, σ_β, P_clb");
   cmd->add_option("FILE", args->file, "session file (SPEC §12 JSON Lines, plain or .gz)")->required();
   cmd->add_flag("--json", args->json, "print one JSON object instead of text");
-  cmd->add_option("--estimator", args->estimator,
-                  "estimator: paper (SPEC §7.2–§7.3), weighted, robust or batch (§7.4); the paper's is always "
-                  "computed beside the chosen one")
+  cmd->add_option(
+         "--estimator", args->estimator,
+         "estimator: paper (SPEC §7.2–§7.3), weighted, robust or batch (§7.4); the paper's is always "
+         "computed beside the chosen one")
       ->capture_default_str()
       ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
   cmd->add_flag("--allow-gaps", args->allow_gaps,
@@ -280,8 +287,9 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
       ->capture_default_str()
       ->check(CLI::IsMember({"sigma", "equal"}));
   cmd->add_flag("--no-refraction", args->no_refraction, "do not remove refraction (vacuum sessions only)");
-  cmd->add_flag("--batch-fixed-gyro", args->batch_fixed_gyro,
-                "batch: do not co-estimate the 12 gyro constants (their effect then goes to the total covariance)");
+  cmd->add_flag(
+      "--batch-fixed-gyro", args->batch_fixed_gyro,
+      "batch: do not co-estimate the 12 gyro constants (their effect then goes to the total covariance)");
   cmd->add_flag("--batch-fixed-cameras", args->batch_fixed_cameras,
                 "batch: do not co-estimate the cameras' stage-one errors (likewise)");
   cmd->add_flag("--batch-not-robust", args->batch_not_robust,

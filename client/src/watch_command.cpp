@@ -44,15 +44,14 @@ std::string View(const v1::Progress& p) {
                     c.eigenvalues(2), Axis(c.worst_axis_mf()), Axis(c.worst_axis_vf()));
   out += "  " + c.advice() + "\n";
   if (p.estimate().beta_deg_size() == 3)
-    out += fmt::format("β ≈ ({:+.6f}, {:+.6f}, {:+.6f})°   σ ({:.2f}, {:.2f}, {:.2f})″ ({}){}\n",
-                       p.estimate().beta_deg(0), p.estimate().beta_deg(1), p.estimate().beta_deg(2),
-                       p.estimate().sigma_beta_arcsec(0), p.estimate().sigma_beta_arcsec(1),
-                       p.estimate().sigma_beta_arcsec(2), p.estimate().estimator(),
-                       p.estimate().sigma_beta_total_arcsec_size() == 3
-                           ? fmt::format(", σ total ({:.2f}, {:.2f}, {:.2f})″", p.estimate().sigma_beta_total_arcsec(0),
-                                         p.estimate().sigma_beta_total_arcsec(1),
-                                         p.estimate().sigma_beta_total_arcsec(2))
-                           : std::string());
+    out += fmt::format(
+        "β ≈ ({:+.6f}, {:+.6f}, {:+.6f})°   σ ({:.2f}, {:.2f}, {:.2f})″ ({}){}\n", p.estimate().beta_deg(0),
+        p.estimate().beta_deg(1), p.estimate().beta_deg(2), p.estimate().sigma_beta_arcsec(0),
+        p.estimate().sigma_beta_arcsec(1), p.estimate().sigma_beta_arcsec(2), p.estimate().estimator(),
+        p.estimate().sigma_beta_total_arcsec_size() == 3
+            ? fmt::format(", σ total ({:.2f}, {:.2f}, {:.2f})″", p.estimate().sigma_beta_total_arcsec(0),
+                          p.estimate().sigma_beta_total_arcsec(1), p.estimate().sigma_beta_total_arcsec(2))
+            : std::string());
   for (const std::string& why : p.rejected()) out += "  rejected: " + why + "\n";
   return out;
 }

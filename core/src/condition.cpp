@@ -1,12 +1,12 @@
 // SPEC §6.
 #include "astrocal/core/condition.h"
 
-#include <Eigen/Eigenvalues>
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <cmath>
-#include <limits>
 #include <iomanip>
+#include <limits>
 #include <sstream>
 
 #include "astrocal/core/so3.h"

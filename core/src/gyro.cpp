@@ -113,7 +113,8 @@ void GyroIntegrator::ReachEpoch(double /*t_s*/, const Vector4d& q_to_epoch, cons
     iv.E_imu_rad2 = E_at_epoch;
     iv.S_imu = S_at_epoch;
     const double arw2 = imu_.arw_rad_per_sqrt_s * imu_.arw_rad_per_sqrt_s * imu_.period_s;
-    iv.E_white_rad2 = (arw2 * static_cast<double>(closing_sample - open_first_sample_)) * Matrix3d::Identity();
+    iv.E_white_rad2 =
+        (arw2 * static_cast<double>(closing_sample - open_first_sample_)) * Matrix3d::Identity();
     iv.first_sample = open_first_sample_;
     iv.last_sample = closing_sample;
     iv.usable = open_usable_;
@@ -316,8 +317,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
         const Vector4d q_epoch = so3::QuatMultiply(q_prev, r_b);
         const Matrix3d B = so3::QuatToMatrix(q_next);
         const Matrix3d E = B.transpose() * SumsG(sums_.data()) * B;
-        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()), B.transpose() * SumsSensitivity(sums_.data(), T),
-                   k, closed);
+        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()),
+                   B.transpose() * SumsSensitivity(sums_.data(), T), k, closed);
         // The next interval: q(t_I(i0+1)) = r(τ_a)* ∘ r(T), and E_(i0+1) = Q_K.
         q_prev = so3::QuatConjugate(r_b);
         q_next = so3::QuatMultiply(q_prev, r_full);

@@ -121,7 +121,8 @@ json CalibrationToJson(const Calibration& cal) {
   if (est.gyro_constants.size() == 12) {
     json m = json::array();
     for (int i = 0; i < 12; ++i) m.push_back(est.gyro_constants[i]);
-    systematics["gyro_constants"] = m;  // φ_xy φ_xz φ_yx φ_yz φ_zx φ_zy (rad), k_x k_y k_z, b_x b_y b_z (rad/s)
+    systematics["gyro_constants"] =
+        m;  // φ_xy φ_xz φ_yx φ_yz φ_zx φ_zy (rad), k_x k_y k_z, b_x b_y b_z (rad/s)
   }
   if (!est.camera_errors_rad.empty()) {
     json c = json::array();
@@ -157,10 +158,12 @@ json CalibrationToJson(const Calibration& cal) {
           {"C_vf_mf", Mat(est.C_vf_to_mf)},
           {"residual_sigma_arcsec", Vec(est.residual_sigma_rad * kRadToArcsec)},
           {"P_mfa_rad2", p_mfa},
-          {"condition", [&] {
+          {"condition",
+           [&] {
              json c = ConditionToJson(cal.condition);
              if (cal.condition.rank_holds)
-               c["predicted_sigma_beta_arcsec"] = Vec(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
+               c["predicted_sigma_beta_arcsec"] =
+                   Vec(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
              return c;
            }()},
           {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},

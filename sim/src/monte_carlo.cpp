@@ -49,7 +49,8 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
   auto cal = IncrementalCalibration::Create(s->device, options.calibration);
   if (!cal.ok()) return fail_all(cal.status().message());
   if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return fail_all(st.message());
-  if (!cal->condition().holds) return fail_all("the two-distinct-axes condition fails: " + cal->condition().advice);
+  if (!cal->condition().holds)
+    return fail_all("the two-distinct-axes condition fails: " + cal->condition().advice);
   const SessionView view{&cal->device(), cal->epochs(), cal->increments()};
   if (auto crb = ComputeCramerRao(view, s->truth.C_vf_to_mf); crb.ok()) {
     run.has_bound = true;

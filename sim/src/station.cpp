@@ -133,8 +133,9 @@ std::vector<StandSegment> ScenarioSegments(Scenario scenario) {
   using K = StandSegment::Kind;
   if (scenario == Scenario::kShort) {
     // Azimuth at tilt 0, tilt, azimuth at tilt 10°, back: the paper's three bundles twice, 3 epochs a hold.
-    const std::pair<K, double> turns[6] = {{K::kAzimuthTurn, 15}, {K::kTiltTurn, 10}, {K::kAzimuthTurn, -15},
-                                           {K::kTiltTurn, -10},   {K::kAzimuthTurn, 15}, {K::kTiltTurn, 10}};
+    const std::pair<K, double> turns[6] = {{K::kAzimuthTurn, 15},  {K::kTiltTurn, 10},
+                                           {K::kAzimuthTurn, -15}, {K::kTiltTurn, -10},
+                                           {K::kAzimuthTurn, 15},  {K::kTiltTurn, 10}};
     std::vector<StandSegment> out;
     for (int h = 0; h < 7; ++h) {
       StandSegment hold;

@@ -45,7 +45,8 @@ CliRun Astrocal(const std::string& args) {
 const std::string kGolden = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/";
 
 TEST(SolveCli, GoldenPaperAsJson) {
-  const CliRun r = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --star-weights equal --estimator paper");
+  const CliRun r =
+      Astrocal("solve " + kGolden + "paper.jsonl.gz --json --star-weights equal --estimator paper");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const auto j = nlohmann::json::parse(r.out);
   for (const char* key : {"serial", "estimator", "beta_deg", "sigma_beta_arcsec", "P_beta_rad2", "P_clb_rad2",
@@ -208,7 +209,9 @@ TEST(SimulateCli, WritesASessionThatSolvesAndPrintsOneLine) {
   EXPECT_LT(std::abs(j["truth_error_arcsec"][0].get<double>()), 1e-4);
   // Same arguments, same bytes.
   const std::string again = (TempDir() / "sim2.jsonl.gz").string();
-  ASSERT_EQ(Astrocal("simulate --scenario paper --seed 3 --noiseless --beta-deg 10 -20 30 -o " + again).exit_code, 0);
+  ASSERT_EQ(
+      Astrocal("simulate --scenario paper --seed 3 --noiseless --beta-deg 10 -20 30 -o " + again).exit_code,
+      0);
   EXPECT_TRUE(Slurp(path) == Slurp(again));
 }
 
@@ -229,7 +232,8 @@ TEST(MonteCarloCli, ReportsErrorStatisticsAsJson) {
   EXPECT_EQ(j["solved"], 4);
   const auto& e = j["estimators"][0];
   EXPECT_EQ(e["estimator"], "paper");
-  for (const char* key : {"mean_error_arcsec", "rms_error_arcsec", "mean_sigma_arcsec", "fraction_inside_3sigma"})
+  for (const char* key :
+       {"mean_error_arcsec", "rms_error_arcsec", "mean_sigma_arcsec", "fraction_inside_3sigma"})
     EXPECT_EQ(e[key].size(), 3u) << key;
   EXPECT_GT(e["mean_nees"].get<double>(), 0.0);
   const double lo = e["nees_band_95"][0], hi = e["nees_band_95"][1];

@@ -103,7 +103,8 @@ TEST(Condition, PredictedSigmaIsTheInverseOfTheWeightedInformation) {
   for (const auto& [axis, angle, sigma] : std::vector<std::tuple<Vector3d, double, double>>{
            {Vector3d(0, 0, 1), 0.2, 1e-5}, {Vector3d(1, 0, 0), 0.25, 2e-5}, {Vector3d(0, 1, 0), 0.3, 3e-5}}) {
     Increment inc = MakeIncrement(kC, axis, angle, sigma);
-    inc.P_eps_avu_rad2 = Vector3d(1, 2, 9).asDiagonal() * sigma * sigma;  // boresight worst, as for a star unit
+    inc.P_eps_avu_rad2 =
+        Vector3d(1, 2, 9).asDiagonal() * sigma * sigma;  // boresight worst, as for a star unit
     inc.E_imu_rad2 = 0.1 * sigma * sigma * Matrix3d::Identity();
     tracker.Add(inc);
     const Matrix3d H = inc.A_avu.transpose() - Matrix3d::Identity();
@@ -112,7 +113,8 @@ TEST(Condition, PredictedSigmaIsTheInverseOfTheWeightedInformation) {
   const ConditionReport r = tracker.Report();
   const Vector3d expected = info.inverse().diagonal().cwiseSqrt();
   EXPECT_LT((r.predicted_sigma_vf_rad - expected).norm(), 1e-9 * expected.norm());
-  // Per angle of β: θ_vf ~ N(0, N_w⁻¹) is θ_clb = C θ_vf in MF; map to δβ through C(β + δβ) = Exp(θ_clb) C(β).
+  // Per angle of β: θ_vf ~ N(0, N_w⁻¹) is θ_clb = C θ_vf in MF; map to δβ through C(β + δβ) = Exp(θ_clb)
+  // C(β).
   const Vector3d beta = so3::MatrixToEuler(kC);
   const Vector3d sigma_beta = PredictedBetaSigmaRad(r, beta);
   const Eigen::LLT<Matrix3d> llt(info.inverse());

@@ -162,7 +162,8 @@ TEST(GyroIntegrator, SensitivityToTheConstantsMatchesPerturbedSamples) {
     size_t next = 0;
     for (int64_t k = 0; imu.SampleTime(k) <= tb + 1.0; ++k) {
       const double t = imu.SampleTime(k);
-      while (next < epochs.size() && epochs[next] < t) EXPECT_TRUE(integrator.AddEpochTime(epochs[next++]).ok());
+      while (next < epochs.size() && epochs[next] < t)
+        EXPECT_TRUE(integrator.AddEpochTime(epochs[next++]).ok());
       const Vector3d rho_true = station.IntegratedRate(t - imu.period_s, t);
       const Vector3d rho = rho_true + M * rho_true + bias_per_sample;
       EXPECT_TRUE(integrator.AddSamples(k, &rho, 1, &closed).ok());
@@ -198,7 +199,8 @@ TEST(GyroIntegrator, SensitivityToTheConstantsMatchesPerturbedSamples) {
   ASSERT_EQ(closed.size(), 1u);
   const double samples = static_cast<double>(closed[0].last_sample - closed[0].first_sample);
   EXPECT_NEAR(closed[0].E_white_rad2(0, 0), 4e-12 * 0.005 * samples, 1e-20);
-  EXPECT_NEAR(closed[0].E_white_rad2.trace(), closed[0].E_imu_rad2.trace(), 1e-6 * closed[0].E_imu_rad2.trace());
+  EXPECT_NEAR(closed[0].E_white_rad2.trace(), closed[0].E_imu_rad2.trace(),
+              1e-6 * closed[0].E_imu_rad2.trace());
 }
 
 TEST(GyroIntegrator, CovarianceMatchesMonteCarloOfTheSameModel) {

@@ -215,9 +215,10 @@ TEST(Server, StreamedPaperSessionEqualsTheOfflineSolve) {
   EXPECT_EQ(p.epochs(), 73);
   EXPECT_TRUE(p.condition().holds());
   EXPECT_EQ(p.condition().bundles_size(), 3);
-  ASSERT_EQ(p.estimate().beta_deg_size(), 3);  // the live estimate
+  ASSERT_EQ(p.estimate().beta_deg_size(), 3);                 // the live estimate
   ASSERT_EQ(p.estimate().sigma_beta_total_arcsec_size(), 3);  // with its total σ (SPEC §13)
-  for (int i = 0; i < 3; ++i) EXPECT_GT(p.estimate().sigma_beta_total_arcsec(i), p.estimate().sigma_beta_arcsec(i));
+  for (int i = 0; i < 3; ++i)
+    EXPECT_GT(p.estimate().sigma_beta_total_arcsec(i), p.estimate().sigma_beta_arcsec(i));
   v1::Calibration cal;
   const grpc::Status st = Finish(*stub, id, &cal);
   ASSERT_TRUE(st.ok()) << st.error_message();

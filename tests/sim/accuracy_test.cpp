@@ -25,14 +25,15 @@ const EstimatorStatistics& Of(const MonteCarloReport& r, EstimatorKind kind) {
 
 void Print(const MonteCarloReport& r) {
   for (const EstimatorStatistics& s : r.estimators)
-    std::printf("%-8s solved %d  RMS %.2f %.2f %.2f″  σ_total %.2f %.2f %.2f″  NEES %.2f (own %.2f) band [%.2f, %.2f]"
-                "  RMS/bound %.2f %.2f %.2f  faults found %.0f %%\n",
-                EstimatorKindName(s.kind), s.solved, s.rms_error_rad[0] / kArcsecToRad,
-                s.rms_error_rad[1] / kArcsecToRad, s.rms_error_rad[2] / kArcsecToRad,
-                s.mean_sigma_total_rad[0] / kArcsecToRad, s.mean_sigma_total_rad[1] / kArcsecToRad,
-                s.mean_sigma_total_rad[2] / kArcsecToRad, s.mean_nees_total, s.mean_nees, s.nees_band_lo,
-                s.nees_band_hi, s.rms_over_bound[0], s.rms_over_bound[1], s.rms_over_bound[2],
-                100 * s.outliers_true_found);
+    std::printf(
+        "%-8s solved %d  RMS %.2f %.2f %.2f″  σ_total %.2f %.2f %.2f″  NEES %.2f (own %.2f) band [%.2f, %.2f]"
+        "  RMS/bound %.2f %.2f %.2f  faults found %.0f %%\n",
+        EstimatorKindName(s.kind), s.solved, s.rms_error_rad[0] / kArcsecToRad,
+        s.rms_error_rad[1] / kArcsecToRad, s.rms_error_rad[2] / kArcsecToRad,
+        s.mean_sigma_total_rad[0] / kArcsecToRad, s.mean_sigma_total_rad[1] / kArcsecToRad,
+        s.mean_sigma_total_rad[2] / kArcsecToRad, s.mean_nees_total, s.mean_nees, s.nees_band_lo,
+        s.nees_band_hi, s.rms_over_bound[0], s.rms_over_bound[1], s.rms_over_bound[2],
+        100 * s.outliers_true_found);
 }
 
 TEST(Accuracy, DefaultEstimatorIsHonestAndAtTheBoundOnAHundredShortSessions) {

@@ -76,9 +76,9 @@ struct ValidationFigures {
 // Everything SPEC §11 asks a stored calibration to hold.
 struct Calibration {
   std::string serial;
-  BetaEstimate estimate;                // of the chosen estimator (CalibrationOptions::estimator.kind)
-  std::optional<BetaEstimate> paper;    // the paper's (§7.2–§7.3), always computed beside it
-  std::string paper_status;             // why the paper's estimate is missing, when it is
+  BetaEstimate estimate;                     // of the chosen estimator (CalibrationOptions::estimator.kind)
+  std::optional<BetaEstimate> paper;         // the paper's (§7.2–§7.3), always computed beside it
+  std::string paper_status;                  // why the paper's estimate is missing, when it is
   std::optional<CramerRaoBound> cramer_rao;  // of the session at the estimate
   Matrix3d P_clb_rad2 = Matrix3d::Zero();
   std::vector<EpochAttitude> epochs;

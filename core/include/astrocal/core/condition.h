@@ -4,12 +4,12 @@
 // C_vf_to_mf, MF), and the same built from the star increments in VF, N_vf = Σ (A_avu,nᵀ − I)ᵀ(A_avu,nᵀ − I);
 // both have the same eigenvalues (A_imu = C A_avu Cᵀ), and their worst eigenvectors are the worst axis in MF
 // and in VF, so neither needs β. The predicted σ comes from the weighted information in VF,
-// N_w = Σ (A_avu,nᵀ − I)ᵀ W_n (A_avu,nᵀ − I) with W_n = (P_εavu,n + E_imu,n)⁻¹ (SPEC §7.1's Cov(f_n) seen in VF,
-// taking E_imu, which is nearly isotropic, as it is): the σ a weighted estimator would reach (§7.4), per VF
-// axis and, at a given β, per angle. Neighbouring increments share an epoch (§5.5); that is ignored here.
-// Discrete form: increments with φ ≥ φ_min are grouped into bundles of VF axes (an increment joins the nearest
-// bundle whose mean axis is within δ_min/2; axes as lines, e ≡ −e); the condition needs two bundles at least
-// δ_min apart.
+// N_w = Σ (A_avu,nᵀ − I)ᵀ W_n (A_avu,nᵀ − I) with W_n = (P_εavu,n + E_imu,n)⁻¹ (SPEC §7.1's Cov(f_n) seen in
+// VF, taking E_imu, which is nearly isotropic, as it is): the σ a weighted estimator would reach (§7.4), per
+// VF axis and, at a given β, per angle. Neighbouring increments share an epoch (§5.5); that is ignored here.
+// Discrete form: increments with φ ≥ φ_min are grouped into bundles of VF axes (an increment joins the
+// nearest bundle whose mean axis is within δ_min/2; axes as lines, e ≡ −e); the condition needs two bundles
+// at least δ_min apart.
 #pragma once
 
 #include <Eigen/Dense>
@@ -81,8 +81,8 @@ class ConditionTracker {
 };
 
 // Predicted σ of each angle of β (SPEC §6): the rotation error in VF has P = N_w⁻¹, in MF C P Cᵀ, and
-// δβ = J(β)⁻¹θ_clb (§8), so P_β = J⁻¹ C N_w⁻¹ Cᵀ J⁻ᵀ at the given β (the current estimate). Infinite while the
-// rank condition fails.
+// δβ = J(β)⁻¹θ_clb (§8), so P_β = J⁻¹ C N_w⁻¹ Cᵀ J⁻ᵀ at the given β (the current estimate). Infinite while
+// the rank condition fails.
 Vector3d PredictedBetaSigmaRad(const ConditionReport& report, const Vector3d& beta_rad);
 
 // Angle between two axes taken as lines (e ≡ −e), in [0, π/2].

@@ -10,7 +10,8 @@
 //             Jacobians; P_β = (HᵀWH)⁻¹.
 //   robust    weighted with a Cauchy loss; increments whose whitened residual is beyond χ²₃(0.999) are
 //             flagged and listed (the outliers the paper saw in its Fig. 2).
-//   batch     one factor graph over every epoch (§7.4), robust to faulty epochs: C_VF^MF, the MF attitude X_n of every epoch, the 12
+//   batch     one factor graph over every epoch (§7.4), robust to faulty epochs: C_VF^MF, the MF attitude X_n
+//   of every epoch, the 12
 //             gyro constants and the cameras' stage-one errors with their priors; factors: the star attitude
 //             of each epoch (covariance: its star noise), the gyro increment between neighbours (its white
 //             noise, the constants through the §13 sensitivity S_n). P_β from ceres::Covariance.
@@ -49,17 +50,18 @@ inline constexpr EstimatorKind kDefaultEstimator = EstimatorKind::kBatch;
 
 struct EstimatorOptions {
   EstimatorKind kind = kDefaultEstimator;
-  GaussNewtonOptions gauss_newton;        // the paper's (§7.2)
-  int max_iterations = 100;               // Ceres iterations of weighted, robust and batch
-  double robust_scale = 3.0;              // Cauchy scale on the whitened residual norm (≈ 1.7σ per axis)
-  double outlier_chi2 = 16.27;            // whitened |f|² beyond χ²₃(0.999) flags an increment
-  bool batch_gyro_constants = true;       // batch: co-estimate the 12 gyro constants (else: in the total)
-  bool batch_camera_errors = true;        // batch: co-estimate the cameras' stage-one errors (else: total)
+  GaussNewtonOptions gauss_newton;   // the paper's (§7.2)
+  int max_iterations = 100;          // Ceres iterations of weighted, robust and batch
+  double robust_scale = 3.0;         // Cauchy scale on the whitened residual norm (≈ 1.7σ per axis)
+  double outlier_chi2 = 16.27;       // whitened |f|² beyond χ²₃(0.999) flags an increment
+  bool batch_gyro_constants = true;  // batch: co-estimate the 12 gyro constants (else: in the total)
+  bool batch_camera_errors = true;   // batch: co-estimate the cameras' stage-one errors (else: total)
   // batch: a Huber loss on each epoch's star residuals, quadratic up to χ²_k(0.999) (k: the epoch's rows),
   // so that a faulty epoch (a time-sync fault, a blurred frame) cannot pull β; such epochs are flagged and
   // the increments that touch them listed as outliers.
   bool batch_robust = true;
-  std::optional<Matrix3d> start_C_vf_to_mf;  // start of weighted/robust/batch; the hand-eye solution if absent
+  std::optional<Matrix3d>
+      start_C_vf_to_mf;  // start of weighted/robust/batch; the hand-eye solution if absent
   Status Validate() const;
 };
 

@@ -7,8 +7,8 @@
 #pragma once
 
 #include <Eigen/Dense>
-#include <cstdint>
 #include <array>
+#include <cstdint>
 #include <deque>
 #include <string>
 #include <vector>
@@ -68,8 +68,8 @@ struct ImuInterval {
   // The part of E_K that is white from sample to sample (angle random walk only): σ_wG² T·(K − i0)·I.
   // With the constants carried by S_imu this is the increment's random covariance (SPEC §3 [beyond]).
   Matrix3d E_white_rad2 = Matrix3d::Zero();
-  bool usable = true;                      // false: a gap or missing data; see reason
-  std::string reason;                      // why it is unusable, naming sample indices
+  bool usable = true;  // false: a gap or missing data; see reason
+  std::string reason;  // why it is unusable, naming sample indices
 };
 
 // The covariance recursion of §4.3, E_k = Δ_kᵀ E_(k−1) Δ_k + Q_k, is carried in the frame of the interval's
@@ -82,7 +82,7 @@ struct ImuInterval {
 struct GyroChunk {
   static constexpr int kSize = 256;
   alignas(64) double q0[kSize], q1[kSize], q2[kSize], q3[kSize];  // B_k as a quaternion
-  alignas(64) double rx[kSize], ry[kSize], rz[kSize];              // ρ_k
+  alignas(64) double rx[kSize], ry[kSize], rz[kSize];             // ρ_k
 };
 
 class GyroIntegrator {
@@ -106,7 +106,8 @@ class GyroIntegrator {
  private:
   void FlushChunk();
   void ReachEpoch(double t_s, const Vector4d& q_to_epoch, const Matrix3d& E_at_epoch,
-                  const GyroSensitivity& S_at_epoch, int64_t closing_sample, std::vector<ImuInterval>* closed);
+                  const GyroSensitivity& S_at_epoch, int64_t closing_sample,
+                  std::vector<ImuInterval>* closed);
 
   ImuSpec imu_;
   std::deque<double> pending_;  // announced, not yet reached, epoch times
@@ -128,7 +129,7 @@ class GyroIntegrator {
   // so a streamed session sums exactly as its file does.
   GyroChunk chunk_{};
   int chunk_count_ = 0;
-  GyroVarianceTerms q_terms_;              // of Q_k (§3)
+  GyroVarianceTerms q_terms_;  // of Q_k (§3)
   int64_t open_first_sample_ = 0;
   bool open_usable_ = true;
   std::string open_reason_;

@@ -15,9 +15,9 @@ struct Increment {
   int64_t to_epoch_n = 0;
   int from_epoch = 0;  // indices into the list of usable epochs
   int to_epoch = 0;
-  Matrix3d A_imu = Matrix3d::Identity();       // MF(t_En) → MF(t_E(n−1)), §4.2
-  Matrix3d E_imu_rad2 = Matrix3d::Zero();      // §4.3
-  Matrix3d E_white_rad2 = Matrix3d::Zero();    // its sample-to-sample white part (ARW only), §3 [beyond]
+  Matrix3d A_imu = Matrix3d::Identity();     // MF(t_En) → MF(t_E(n−1)), §4.2
+  Matrix3d E_imu_rad2 = Matrix3d::Zero();    // §4.3
+  Matrix3d E_white_rad2 = Matrix3d::Zero();  // its sample-to-sample white part (ARW only), §3 [beyond]
   Eigen::Matrix<double, 3, 12> S_imu = Eigen::Matrix<double, 3, 12>::Zero();  // ∂ε_imu/∂m, §13 (gyro.h)
   Matrix3d A_avu = Matrix3d::Identity();       // VF(t_En) → VF(t_E(n−1)), §5.5
   Matrix3d P_eps_avu_rad2 = Matrix3d::Zero();  // §5.5

@@ -34,13 +34,15 @@ struct EstimatorStatistics {
   Vector3d mean_sigma_total_rad = Vector3d::Zero();  // of P_β,total
   double mean_nees = 0.0;                            // with its own P_β
   double mean_nees_total = 0.0;                      // with P_β,total
-  Vector3d inside_3sigma = Vector3d::Zero();         // fraction of runs with |error| ≤ 3σ (own P_β), per angle
-  Vector3d inside_3sigma_total = Vector3d::Zero();   // the same with σ_total
-  Vector3d rms_over_bound = Vector3d::Zero();        // RMS error / √(mean CRB variance), per angle
-  double outliers_found = 0.0;                       // mean count of flagged increments per run
-  double outliers_true_found = 0.0;                  // fraction of faulty epochs with a flagged increment
-  double nees_band_lo = 0.0, nees_band_hi = 0.0;     // 95 % band of the mean NEES over `solved` runs
-  bool NeesTotalInsideBand() const { return mean_nees_total >= nees_band_lo && mean_nees_total <= nees_band_hi; }
+  Vector3d inside_3sigma = Vector3d::Zero();  // fraction of runs with |error| ≤ 3σ (own P_β), per angle
+  Vector3d inside_3sigma_total = Vector3d::Zero();  // the same with σ_total
+  Vector3d rms_over_bound = Vector3d::Zero();       // RMS error / √(mean CRB variance), per angle
+  double outliers_found = 0.0;                      // mean count of flagged increments per run
+  double outliers_true_found = 0.0;                 // fraction of faulty epochs with a flagged increment
+  double nees_band_lo = 0.0, nees_band_hi = 0.0;    // 95 % band of the mean NEES over `solved` runs
+  bool NeesTotalInsideBand() const {
+    return mean_nees_total >= nees_band_lo && mean_nees_total <= nees_band_hi;
+  }
 };
 
 struct MonteCarloReport {
