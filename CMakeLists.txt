@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.25)
-project(astrocal VERSION 0.2.0 LANGUAGES CXX
+project(astrocal VERSION 0.3.0 LANGUAGES CXX
         DESCRIPTION "Calibration of the star unit against the IMU of strapdown astro-inertial navigation systems")
 
 option(ASTROCAL_BUILD_TESTS "Build the GoogleTest suites" ON)

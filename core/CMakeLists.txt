@@ -10,7 +10,9 @@ add_library(astrocal_core
   src/estimators.cpp
   src/calibration.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
-target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)
+target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+                                                ${CMAKE_CURRENT_BINARY_DIR}/include)
 target_link_libraries(astrocal_core PUBLIC Eigen3::Eigen Ceres::ceres PRIVATE PkgConfig::ERFA)
 # The gyro integrator vectorises its per-sample sums with `#pragma omp simd` (no OpenMP runtime).
 set_source_files_properties(src/gyro.cpp PROPERTIES COMPILE_OPTIONS "-fopenmp-simd")

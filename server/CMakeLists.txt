@@ -1,10 +1,14 @@
-# astrocal-server: the service. Its session layer, storage and gateways form a library so tests can use them.
+# astrocal-server: the service. Its session layer, storage and gateways form a library so tests can use them in
+# process.
+find_package(OpenSSL REQUIRED)
 add_library(astrocal_server_lib STATIC
-  src/sqlite_storage.cpp src/session_manager.cpp src/metrics.cpp src/grpc_service.cpp src/rest_gateway.cpp)
+  src/config.cpp src/status_map.cpp src/storage.cpp src/sqlite_storage.cpp src/memory_storage.cpp
+  src/calibration_document.cpp src/session_job.cpp src/session_manager.cpp src/metrics.cpp
+  src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp)
 target_include_directories(astrocal_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::session astrocal::proto
                       astrocal::proto_adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
-                      Threads::Threads)
+                      OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_server_lib)
 
 add_executable(astrocal-server src/main.cpp)

@@ -13,6 +13,8 @@ int ExitFor(const grpc::Status& s) {
       return kExitOk;
     case grpc::StatusCode::FAILED_PRECONDITION:
       return kExitConditionFailed;
+    case grpc::StatusCode::ABORTED:  // the estimator did not converge
+      return kExitNotConverged;
     case grpc::StatusCode::INVALID_ARGUMENT:
     case grpc::StatusCode::NOT_FOUND:
     case grpc::StatusCode::ALREADY_EXISTS:

@@ -2,6 +2,7 @@
 #include <CLI/CLI.hpp>
 #include <iostream>
 
+#include "astrocal/core/version.h"
 #include "exit_codes.h"
 #include "report_command.h"
 #include "server_commands.h"
@@ -11,7 +12,7 @@
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
-  app.set_version_flag("--version", "astrocal 0.2.0");
+  app.set_version_flag("--version", std::string("astrocal ") + astrocal::kVersion);
   app.require_subcommand(1);
   int exit_code = astrocal::cli::kExitOk;
   astrocal::cli::AddSolveCommand(app, exit_code);

@@ -70,18 +70,25 @@ int RunStream(const StreamArgs& args) {
     std::cerr << "astrocal stream: " << file.status().message() << "\n";
     return kExitBadInput;
   }
-  const std::vector<v1::IngestRequest> packets = BuildPackets(*file, args.samples_per_packet);
   const std::string key = args.key.empty() ? DefaultSessionKey(*file) : args.key;
   v1::OpenSessionRequest open;
   *open.mutable_header() = adapter::ToProto(file->device);
   open.set_session_key(key);
+  const int attempts = args.retries + 1;
 
   std::string session_id;
   for (int attempt = 0;; ++attempt) {
+    // Within half a second the operator is told what the command waits for, unless it is already connected.
     std::string error;
-    auto channel = Connect(args.server, args.connect_timeout_s, &error);
+    std::shared_ptr<grpc::Channel> channel;
+    if (attempt == 0) channel = Connect(args.server, std::min(0.5, args.connect_timeout_s), &error);
     if (!channel) {
-      if (attempt >= args.retries) {
+      std::cerr << fmt::format("astrocal stream: connecting to {} (attempt {} of {})\n", args.server,
+                               attempt + 1, attempts);
+      channel = Connect(args.server, args.connect_timeout_s, &error);
+    }
+    if (!channel) {
+      if (attempt + 1 >= attempts) {
         std::cerr << "astrocal stream: " << error << "\n";
         return kExitServerUnreachable;
       }
@@ -93,21 +100,55 @@ int RunStream(const StreamArgs& args) {
     v1::OpenSessionResponse opened;
     grpc::Status st = stub->OpenSession(&octx, open, &opened);
     if (!st.ok()) {
-      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt < args.retries) continue;
+      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt + 1 < attempts) {
+        std::cerr << "astrocal stream: " << st.error_message() << "\n";
+        std::this_thread::sleep_for(std::chrono::milliseconds(200 << std::min(attempt, 4)));
+        continue;
+      }
       std::cerr << "astrocal stream: OpenSession: " << st.error_message() << "\n";
       return ExitFor(st);
     }
     session_id = opened.session_id();
+    // The rest of the file, after the data the server has stored (whatever packet size sent them).
+    ResumePoint from;
+    from.next_sequence = opened.last_acknowledged_sequence() + 1;
+    if (opened.has_last_sample_k()) from.after_sample_k = opened.last_sample_k();
+    if (opened.has_last_epoch_n()) from.after_epoch_n = opened.last_epoch_n();
+    const bool resumable_by_data =
+        opened.last_acknowledged_sequence() == 0 || opened.has_last_sample_k() || opened.has_last_epoch_n();
+    std::vector<v1::IngestRequest> packets;
+    if (resumable_by_data) {
+      packets = BuildPackets(*file, args.samples_per_packet, from);
+    } else {  // a session stored before the server kept where its data end: resume by packet count
+      packets = BuildPackets(*file, args.samples_per_packet);
+      const auto skip =
+          std::min<size_t>(packets.size(), static_cast<size_t>(opened.last_acknowledged_sequence()));
+      packets.erase(packets.begin(), packets.begin() + static_cast<long>(skip));
+    }
+    if (opened.last_acknowledged_sequence() > 0 && opened.state() == v1::OPEN)
+      std::cerr << fmt::format("astrocal stream: resuming session {} after packet {} ({} packets to send)\n",
+                               session_id, opened.last_acknowledged_sequence(), packets.size());
+    if (opened.state() == v1::CANCELLED || opened.state() == v1::ABANDONED) {
+      // ABANDONED is opened again by OpenSession; CANCELLED takes no more data.
+      if (opened.state() == v1::CANCELLED) {
+        std::cerr << fmt::format(
+            "astrocal stream: session {} was cancelled: it takes no more data; stream with "
+            "--key NEW to start a new session\n",
+            session_id);
+        return kExitBadInput;
+      }
+    }
     int64_t acked = opened.last_acknowledged_sequence();
-    if (opened.state() == "OPEN" && acked < static_cast<int64_t>(packets.size())) {
+    const int64_t total = acked + static_cast<int64_t>(packets.size());
+    if (opened.state() == v1::OPEN && !packets.empty()) {
       grpc::ClientContext ictx;
       auto stream = stub->Ingest(&ictx);
       v1::IngestResponse ack;
       const bool tty = ::isatty(2) != 0;
       const size_t step = std::max<size_t>(1, packets.size() / 10);
       const auto wall_start = std::chrono::steady_clock::now();
-      const double t_first = PacketTime(file->device, packets[static_cast<size_t>(acked)]);
-      for (size_t i = static_cast<size_t>(acked); i < packets.size(); ++i) {
+      const double t_first = PacketTime(file->device, packets.front());
+      for (size_t i = 0; i < packets.size(); ++i) {
         v1::IngestRequest p = packets[i];
         p.set_session_id(session_id);
         if (args.rate >
@@ -124,15 +165,15 @@ int RunStream(const StreamArgs& args) {
           if (pr.estimate().beta_deg_size() == 3) {
             // The live estimate is the paper's; its total σ (SPEC §13) is the one to read when present.
             const auto& e = pr.estimate();
-            const bool total = e.sigma_beta_total_arcsec_size() == 3;
+            const bool with_total = e.sigma_beta_total_arcsec_size() == 3;
             beta = fmt::format(", β ≈ ({:.4f}, {:.4f}, {:.4f})° σ{} ({:.1f}, {:.1f}, {:.1f})″", e.beta_deg(0),
-                               e.beta_deg(1), e.beta_deg(2), total ? " total" : "",
-                               total ? e.sigma_beta_total_arcsec(0) : e.sigma_beta_arcsec(0),
-                               total ? e.sigma_beta_total_arcsec(1) : e.sigma_beta_arcsec(1),
-                               total ? e.sigma_beta_total_arcsec(2) : e.sigma_beta_arcsec(2));
+                               e.beta_deg(1), e.beta_deg(2), with_total ? " total" : "",
+                               with_total ? e.sigma_beta_total_arcsec(0) : e.sigma_beta_arcsec(0),
+                               with_total ? e.sigma_beta_total_arcsec(1) : e.sigma_beta_arcsec(1),
+                               with_total ? e.sigma_beta_total_arcsec(2) : e.sigma_beta_arcsec(2));
           }
           std::cerr << fmt::format("{}packet {}/{}: {} epochs, {} samples, {} increments, condition {}{}{}",
-                                   tty ? "\r" : "", acked, packets.size(), pr.epochs(), pr.samples(),
+                                   tty ? "\r" : "", acked, total, pr.epochs(), pr.samples(),
                                    pr.increments_used(), pr.condition().holds() ? "holds" : "not yet", beta,
                                    tty ? "   " : "\n");
         }
@@ -140,8 +181,8 @@ int RunStream(const StreamArgs& args) {
       if (tty && !args.json) std::cerr << "\n";
       stream->WritesDone();
       st = stream->Finish();
-      if (!st.ok() || acked < static_cast<int64_t>(packets.size())) {
-        if ((st.ok() || st.error_code() == grpc::StatusCode::UNAVAILABLE) && attempt < args.retries) {
+      if (!st.ok() || acked < total) {
+        if ((st.ok() || st.error_code() == grpc::StatusCode::UNAVAILABLE) && attempt + 1 < attempts) {
           std::cerr << fmt::format("astrocal stream: connection lost after packet {}; resuming\n", acked);
           continue;
         }
@@ -158,7 +199,7 @@ int RunStream(const StreamArgs& args) {
     v1::Calibration cal;
     st = stub->FinishSession(&fctx, fin, &cal);
     if (!st.ok()) {
-      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt < args.retries) continue;
+      if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt + 1 < attempts) continue;
       std::cerr << "astrocal stream: " << st.error_message() << "\n";
       return ExitFor(st);
     }

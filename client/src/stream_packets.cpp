@@ -8,15 +8,18 @@
 
 namespace astrocal::cli {
 
-std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int samples_per_packet) {
+std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int samples_per_packet,
+                                            const ResumePoint& from) {
   std::vector<v1::IngestRequest> out;
   const ImuSpec& imu = f.device.imu;
   size_t next_epoch = 0;
+  if (from.after_epoch_n)
+    while (next_epoch < f.epochs.size() && f.epochs[next_epoch].n <= *from.after_epoch_n) ++next_epoch;
   v1::IngestRequest current;
   int in_packet = 0;
   const auto flush = [&] {
     if (current.epochs_size() == 0 && current.imu().rho_rad_size() == 0) return;
-    current.set_sequence(static_cast<int64_t>(out.size()) + 1);
+    current.set_sequence(from.next_sequence + static_cast<int64_t>(out.size()));
     out.push_back(std::move(current));
     current = v1::IngestRequest();
     in_packet = 0;
@@ -25,6 +28,7 @@ std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int s
     if (in_packet > 0) flush();  // a new block starts a new packet (its first_k jumps)
     for (size_t i = 0; i < b.rho_rad.size(); ++i) {
       const int64_t k = b.first_k + static_cast<int64_t>(i);
+      if (from.after_sample_k && k <= *from.after_sample_k) continue;  // stored already
       if (next_epoch < f.epochs.size() && f.epochs[next_epoch].t_s < imu.SampleTime(k)) {
         if (in_packet > 0) flush();
         while (next_epoch < f.epochs.size() && f.epochs[next_epoch].t_s < imu.SampleTime(k))

@@ -31,8 +31,8 @@ std::string Clock() {
 std::string View(const v1::Progress& p) {
   const v1::Condition& c = p.condition();
   std::string out = fmt::format("session {} ({}) {} · packet {} · {} epochs ({} dropped) · {} samples\n",
-                                p.session_id(), p.serial(), p.state(), p.last_acknowledged_sequence(),
-                                p.epochs(), p.epochs_dropped(), p.samples());
+                                p.session_id(), p.serial(), v1::SessionState_Name(p.state()),
+                                p.last_acknowledged_sequence(), p.epochs(), p.epochs_dropped(), p.samples());
   out += fmt::format("increments {} used, {} rejected\n", p.increments_used(), p.increments_rejected());
   out += fmt::format("two-distinct-axes condition: {}\n", c.holds() ? "HOLDS" : "not yet");
   for (int i = 0; i < c.bundles_size(); ++i)
@@ -71,9 +71,9 @@ std::string Line(const v1::Progress& p) {
   return fmt::format(
       "{} {} {} state={} packet={} epochs={} samples={} increments={} rejected={} bundles={} holds={} "
       "min_eigenvalue={:.5f} worst_axis_vf={}{}\n",
-      Clock(), p.session_id(), p.serial(), p.state(), p.last_acknowledged_sequence(), p.epochs(), p.samples(),
-      p.increments_used(), p.increments_rejected(), c.bundles_size(), c.holds() ? "yes" : "no",
-      c.min_eigenvalue(), Axis(c.worst_axis_vf()), beta);
+      Clock(), p.session_id(), p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(),
+      p.epochs(), p.samples(), p.increments_used(), p.increments_rejected(), c.bundles_size(),
+      c.holds() ? "yes" : "no", c.min_eigenvalue(), Axis(c.worst_axis_vf()), beta);
 }
 
 struct WatchArgs {
@@ -99,7 +99,7 @@ int RunWatch(const WatchArgs& args) {
       return ExitFor(st);
     }
     for (const v1::Progress& p : list.sessions())
-      if (p.serial() == args.serial && (id.empty() || p.state() == "OPEN")) id = p.session_id();
+      if (p.serial() == args.serial && (id.empty() || p.state() == v1::OPEN)) id = p.session_id();
     if (id.empty()) {
       std::cerr << "astrocal watch: no session of serial " << args.serial << " on " << args.server << "\n";
       return kExitBadInput;
@@ -149,8 +149,8 @@ int RunList(const ListArgs& args) {
     }
     for (const v1::Progress& p : list.sessions())
       std::cout << fmt::format("{}  {:<14} {:<10} packet {:>6}  {:>3} epochs  condition {}\n", p.session_id(),
-                               p.serial(), p.state(), p.last_acknowledged_sequence(), p.epochs(),
-                               p.condition().holds() ? "holds" : "not yet");
+                               p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(),
+                               p.epochs(), p.condition().holds() ? "holds" : "not yet");
     return kExitOk;
   }
   v1::ListCalibrationsRequest req;

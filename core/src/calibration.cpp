@@ -2,8 +2,11 @@
 #include "astrocal/core/calibration.h"
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <sstream>
+#include <unordered_set>
 
 #include "astrocal/core/so3.h"
 
@@ -34,7 +37,15 @@ Status CalibrationOptions::Validate() const {
 
 Status ValidateDevice(const DeviceDescription& d) {
   const ImuSpec& imu = d.imu;
-  if (d.serial.empty()) return InvalidArgument("header: \"serial\" is empty");
+  // A serial names the unit in paths (REST), file names and logs: letters, digits, '.', '_', '-'.
+  const bool serial_ok =
+      !d.serial.empty() && d.serial.size() <= kMaxSerialLength &&
+      std::all_of(d.serial.begin(), d.serial.end(), [](char c) {
+        return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
+      });
+  if (!serial_ok)
+    return InvalidArgument("header: \"serial\" must be 1 to " + std::to_string(kMaxSerialLength) +
+                           " characters of A-Z, a-z, 0-9, '.', '_' and '-'; got " + Quoted(d.serial));
   if (!(std::isfinite(imu.period_s) && imu.period_s > 0.0 && imu.period_s <= 1.0))
     return InvalidArgument("header: \"imu.period_s\" must be in (0, 1] s, got " + Fmt(imu.period_s));
   if (!std::isfinite(imu.t_imu0_s)) return InvalidArgument("header: \"imu.t_imu0_s\" is not finite");
@@ -59,11 +70,14 @@ Status ValidateDevice(const DeviceDescription& d) {
                            Fmt(*d.site.refractive_index, 9));
   if (d.cameras.empty())
     return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
+  if (d.cameras.size() > kMaxCameras)
+    return InvalidArgument("header: " + std::to_string(d.cameras.size()) +
+                           " cameras; a star unit has at most " + std::to_string(kMaxCameras));
+  std::unordered_set<int> ids;
   for (size_t i = 0; i < d.cameras.size(); ++i) {
     const CameraSpec& c = d.cameras[i];
     const std::string where = "header: camera " + std::to_string(i) + " (id " + std::to_string(c.id) + "): ";
-    for (size_t j = 0; j < i; ++j)
-      if (d.cameras[j].id == c.id) return InvalidArgument(where + "\"id\" is used twice");
+    if (!ids.insert(c.id).second) return InvalidArgument(where + "\"id\" is used twice");
     if (!Finite(c.alpha_rad)) return InvalidArgument(where + "\"alpha_deg\" is not finite");
     if (i == 0 && c.alpha_rad.norm() > 1e-12)
       return InvalidArgument(where +

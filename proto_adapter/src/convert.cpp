@@ -188,4 +188,29 @@ void ToProto(const ConditionReport& c, v1::Condition* out) {
     SetVec3(c.predicted_sigma_vf_rad * kRadToArcsec, out->mutable_predicted_sigma_vf_arcsec());
 }
 
+v1::Calibration ToProto(const Calibration& cal) {
+  v1::Calibration c;
+  const BetaEstimate& e = cal.estimate;
+  const auto add3 = [](const Vector3d& v, google::protobuf::RepeatedField<double>* out) {
+    for (int i = 0; i < 3; ++i) out->Add(v[i]);
+  };
+  const auto add9 = [](const Matrix3d& m, google::protobuf::RepeatedField<double>* out) {
+    for (int r = 0; r < 3; ++r)
+      for (int k = 0; k < 3; ++k) out->Add(m(r, k));
+  };
+  const auto sigma = [](const Matrix3d& P) { return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt()); };
+  c.set_estimator(e.estimator);
+  add3(e.beta_rad * kRadToDeg, c.mutable_beta_deg());
+  add3(sigma(e.P_beta_rad2) * kRadToArcsec, c.mutable_sigma_beta_arcsec());
+  add9(e.P_beta_rad2, c.mutable_p_beta_rad2());
+  add9(cal.P_clb_rad2, c.mutable_p_clb_rad2());
+  add3(sigma(e.P_beta_total_rad2) * kRadToArcsec, c.mutable_sigma_beta_total_arcsec());
+  add9(e.P_beta_total_rad2, c.mutable_p_beta_total_rad2());
+  if (cal.paper) {
+    add3(cal.paper->beta_rad * kRadToDeg, c.mutable_paper_beta_deg());
+    add3(sigma(cal.paper->P_beta_total_rad2) * kRadToArcsec, c.mutable_paper_sigma_beta_total_arcsec());
+  }
+  return c;
+}
+
 }  // namespace astrocal::adapter

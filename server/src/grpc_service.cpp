@@ -1,42 +1,53 @@
 #include "grpc_service.h"
 
-namespace astrocal::server {
+#include <grpcpp/support/server_interceptor.h>
 
-grpc::Status ToGrpc(const Outcome& o) {
-  switch (o.code) {
-    case Code::kOk:
-      return grpc::Status::OK;
-    case Code::kInvalidArgument:
-      return {grpc::StatusCode::INVALID_ARGUMENT, o.message};
-    case Code::kFailedPrecondition:
-      return {grpc::StatusCode::FAILED_PRECONDITION, o.message};
-    case Code::kNotFound:
-      return {grpc::StatusCode::NOT_FOUND, o.message};
-    case Code::kAlreadyExists:
-      return {grpc::StatusCode::ALREADY_EXISTS, o.message};
-    case Code::kResourceExhausted:
-      return {grpc::StatusCode::RESOURCE_EXHAUSTED, o.message};
-    case Code::kUnavailable:
-      return {grpc::StatusCode::UNAVAILABLE, o.message};
-    case Code::kInternal:
-      return {grpc::StatusCode::INTERNAL, o.message};
-  }
-  return {grpc::StatusCode::UNKNOWN, o.message};
-}
+#include "status_map.h"
+
+namespace astrocal::server {
 
 namespace {
 
 template <typename T>
-grpc::Status Reply(Answer<T>&& a, T* out) {
-  if (a.outcome.ok()) *out = std::move(a.value);
-  return ToGrpc(a.outcome);
+grpc::Status Reply(Result<T>&& r, T* out) {
+  if (!r.ok()) return ToGrpc(r.status());
+  *out = std::move(r).value();
+  return grpc::Status::OK;
 }
 
 const grpc::Status kStarting(grpc::StatusCode::UNAVAILABLE,
                              "astrocal-server is starting (opening its database and recovering the open "
                              "sessions): try again in a moment");
 
+class StatusMessageInterceptor final : public grpc::experimental::Interceptor {
+ public:
+  explicit StatusMessageInterceptor(std::string method) : method_(std::move(method)) {}
+  void Intercept(grpc::experimental::InterceptorBatchMethods* methods) override {
+    if (methods->QueryInterceptionHookPoint(grpc::experimental::InterceptionHookPoints::PRE_SEND_STATUS)) {
+      const grpc::Status st = methods->GetSendStatus();
+      if (!st.ok() && st.error_message().empty()) {
+        methods->ModifySendStatus(
+            st.error_code() == grpc::StatusCode::INTERNAL
+                ? grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                               "the request to " + method_ +
+                                   " is not a valid protobuf message of its type (a string field that is not "
+                                   "UTF-8, or damaged bytes): nothing was done")
+                : grpc::Status(st.error_code(), "gRPC ended " + method_ + " without a message"));
+      }
+    }
+    methods->Proceed();
+  }
+
+ private:
+  std::string method_;
+};
+
 }  // namespace
+
+grpc::experimental::Interceptor* StatusMessageInterceptorFactory::CreateServerInterceptor(
+    grpc::experimental::ServerRpcInfo* info) {
+  return new StatusMessageInterceptor(info->method() ? info->method() : "?");
+}
 
 grpc::Status CalibrationServiceImpl::OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest* req,
                                                  v1::OpenSessionResponse* out) {
@@ -53,8 +64,8 @@ grpc::Status CalibrationServiceImpl::Ingest(
   while (!ctx->IsCancelled() && stream->Read(&req)) {
     auto a = m->Ingest(req);
     // A refused packet ends the stream with its status; everything acknowledged before it stays.
-    if (!a.outcome.ok()) return ToGrpc(a.outcome);
-    if (!stream->Write(a.value)) break;
+    if (!a.ok()) return ToGrpc(a.status());
+    if (!stream->Write(*a)) break;
   }
   return grpc::Status::OK;
 }
@@ -66,6 +77,13 @@ grpc::Status CalibrationServiceImpl::FinishSession(grpc::ServerContext*, const v
   return Reply(m->Finish(req->session_id()), out);
 }
 
+grpc::Status CalibrationServiceImpl::CancelSession(grpc::ServerContext*, const v1::CancelSessionRequest* req,
+                                                   v1::Progress* out) {
+  SessionManager* m = manager_.load();
+  if (m == nullptr) return kStarting;
+  return Reply(m->Cancel(req->session_id(), req->reason()), out);
+}
+
 grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
                                                   const v1::WatchSessionRequest* req,
                                                   grpc::ServerWriter<v1::Progress>* writer) {
@@ -74,10 +92,13 @@ grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
   uint64_t seen = 0;
   while (!ctx->IsCancelled()) {
     v1::Progress p;
-    const Outcome o = m->WaitForProgress(req->session_id(), &seen, std::chrono::milliseconds(500), &p);
-    if (!o.ok()) return ToGrpc(o);
+    auto r = m->WaitForProgress(req->session_id(), &seen, std::chrono::milliseconds(500), &p);
+    if (!r.ok()) return ToGrpc(r.status());
+    if (*r == SessionManager::WaitResult::kTimeout) continue;  // nothing new: nothing sent
     if (!writer->Write(p)) break;
-    if (p.state() != kStateOpen) break;  // the session has ended: so does the watch
+    if (*r == SessionManager::WaitResult::kStopping)
+      return {grpc::StatusCode::UNAVAILABLE, "astrocal-server is stopping: watch again when it is back"};
+    if (p.state() != v1::OPEN) break;  // the session has ended: so does the watch
   }
   return grpc::Status::OK;
 }

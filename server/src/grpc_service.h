@@ -1,4 +1,4 @@
-// gRPC handlers (DESIGN habit 9: each parses, calls one SessionManager function, maps its outcome).
+// gRPC handlers (DESIGN habit 9: each parses, calls one SessionManager function, maps its status).
 #pragma once
 
 #include <grpcpp/grpcpp.h>
@@ -9,8 +9,6 @@
 #include "session_manager.h"
 
 namespace astrocal::server {
-
-grpc::Status ToGrpc(const Outcome& outcome);
 
 // The service listens before the database is open (so that a port in use is found first); until Attach, every
 // call is UNAVAILABLE "starting".
@@ -25,6 +23,7 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
                       grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>*) override;
   grpc::Status FinishSession(grpc::ServerContext*, const v1::FinishSessionRequest*,
                              v1::Calibration*) override;
+  grpc::Status CancelSession(grpc::ServerContext*, const v1::CancelSessionRequest*, v1::Progress*) override;
   grpc::Status WatchSession(grpc::ServerContext*, const v1::WatchSessionRequest*,
                             grpc::ServerWriter<v1::Progress>*) override;
   grpc::Status GetSession(grpc::ServerContext*, const v1::GetSessionRequest*, v1::Progress*) override;
@@ -37,6 +36,14 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
 
  private:
   std::atomic<SessionManager*> manager_{nullptr};
+};
+
+// Replaces a status gRPC itself makes without a message (a request that is not a valid protobuf message, for
+// example a string field that is not UTF-8: INTERNAL with an empty message) by INVALID_ARGUMENT naming the
+// method and what is wrong. Every other status passes as it is.
+class StatusMessageInterceptorFactory final : public grpc::experimental::ServerInterceptorFactoryInterface {
+ public:
+  grpc::experimental::Interceptor* CreateServerInterceptor(grpc::experimental::ServerRpcInfo* info) override;
 };
 
 }  // namespace astrocal::server

@@ -1,4 +1,9 @@
 // astrocal-server: the long-running calibration service (gRPC and REST, SQLite storage).
+//
+// Start: settings (flags over the config file) → both ports bound, exclusively (a port in use is exit 3
+// before the database is touched) → the database locked and opened (exit 3 when another process holds it) →
+// the open sessions recovered → serving. SIGTERM or SIGINT: the watches end with a final event, gRPC and REST
+// drain, and the server exits 0.
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
@@ -13,12 +18,13 @@
 #include <cerrno>
 #include <condition_variable>
 #include <cstring>
-#include <fstream>
 #include <iostream>
-#include <nlohmann/json.hpp>
 #include <optional>
 #include <thread>
 
+#include "astrocal/core/version.h"
+#include "calibration_document.h"
+#include "config.h"
 #include "grpc_service.h"
 #include "rest_gateway.h"
 #include "session_manager.h"
@@ -26,9 +32,10 @@
 
 namespace {
 
-using astrocal::server::Limits;
+using astrocal::server::ServerConfig;
 
 constexpr const char* kServiceName = "astrocal.v1.CalibrationService";
+constexpr int kExitBadStart = 3;  // a setting, a port or the database stops the start
 
 // Why HOST:PORT cannot be listened on, found by trying (exclusively, as the server does).
 std::string WhyCannotListen(const std::string& host, int port) {
@@ -53,86 +60,13 @@ std::string WhyCannotListen(const std::string& host, int port) {
   return why;
 }
 
-bool SplitHostPort(const std::string& s, std::string* host, int* port) {
-  const size_t colon = s.rfind(':');
-  if (colon == std::string::npos) return false;
-  *host = s.substr(0, colon);
-  try {
-    *port = std::stoi(s.substr(colon + 1));
-  } catch (...) {
-    return false;
-  }
-  return *port >= 0 && *port < 65536 && !host->empty();
-}
-
-// Reads the config file (deploy/astrocal-server.json documents every key). Unknown keys are errors.
-bool ReadConfig(const std::string& path, std::string* grpc_listen, std::string* http_listen, std::string* db,
-                Limits* limits, std::string* error) {
-  std::ifstream in(path);
-  if (!in) {
-    *error = "cannot read the config file " + path;
-    return false;
-  }
-  const auto j = nlohmann::json::parse(in, nullptr, false);
-  if (j.is_discarded() || !j.is_object()) {
-    *error = path + ": not a JSON object";
-    return false;
-  }
-  try {
-    for (auto it = j.begin(); it != j.end(); ++it) {
-      const std::string& k = it.key();
-      if (k == "grpc_listen")
-        *grpc_listen = it->get<std::string>();
-      else if (k == "http_listen")
-        *http_listen = it->get<std::string>();
-      else if (k == "db")
-        *db = it->get<std::string>();
-      else if (k == "estimator") {
-        const auto kind = astrocal::ParseEstimatorKind(it->get<std::string>());
-        if (!kind) {
-          *error = path + ": \"estimator\" must be paper, weighted, robust or batch";
-          return false;
-        }
-        limits->estimator = *kind;
-      } else if (k == "limits") {
-        for (auto l = it->begin(); l != it->end(); ++l) {
-          const std::string& n = l.key();
-          if (n == "max_message_bytes")
-            limits->max_message_bytes = l->get<int>();
-          else if (n == "max_samples_per_packet")
-            limits->max_samples_per_packet = l->get<int>();
-          else if (n == "max_epochs_per_packet")
-            limits->max_epochs_per_packet = l->get<int>();
-          else if (n == "max_stars_per_epoch")
-            limits->max_stars_per_epoch = l->get<int>();
-          else if (n == "max_open_sessions")
-            limits->max_open_sessions = l->get<int>();
-          else if (n == "estimate_refresh_s")
-            limits->estimate_refresh_s = l->get<double>();
-          else {
-            *error = path + ": unknown key limits." + n;
-            return false;
-          }
-        }
-      } else if (k.rfind("_", 0) == 0) {
-        continue;  // comments
-      } else {
-        *error = path + ": unknown key " + k;
-        return false;
-      }
-    }
-  } catch (const std::exception& e) {
-    *error = path + ": a value has the wrong type (" + e.what() + ")";
-    return false;
-  }
-  return true;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal-server — calibration service for astro-inertial navigation units (gRPC and REST)"};
-  std::string grpc_listen = "127.0.0.1:50051", http_listen = "127.0.0.1:8080", db = "./astrocal.db", config;
+  ServerConfig defaults;
+  std::string grpc_listen = defaults.grpc_listen, http_listen = defaults.http_listen, db = defaults.db,
+              config;
   std::string log_level = "info";
   std::string estimator;
   app.add_option("--config", config, "JSON config file (see deploy/astrocal-server.json); flags override it");
@@ -141,42 +75,49 @@ int main(int argc, char** argv) {
   app.add_option("--http-listen", http_listen, "REST address HOST:PORT (port 0: any free port)")
       ->capture_default_str();
   app.add_option("--db", db, "SQLite database file (created when missing)")->capture_default_str();
-  app.add_option("--log-level", log_level, "trace, debug, info, warn, error")->capture_default_str();
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
   app.add_option("--estimator", estimator,
                  "estimator of the stored calibrations: paper, weighted, robust or batch (default batch; the "
                  "paper's is always stored beside it)")
       ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
-  app.set_version_flag("--version", "astrocal-server 0.2.0");
-  // Parse once for --config, then apply the config, then the flags again so they win.
+  app.set_version_flag("--version", std::string("astrocal-server ") + astrocal::kVersion);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 3;
+    return app.exit(e) == 0 ? 0 : kExitBadStart;
   }
-  Limits limits;
-  if (!config.empty()) {
-    std::string error;
-    std::string cg = grpc_listen, ch = http_listen, cd = db;
-    if (!ReadConfig(config, &cg, &ch, &cd, &limits, &error)) {
-      std::cerr << "astrocal-server: " << error << "\n";
-      return 3;
-    }
-    if (app.count("--grpc-listen") == 0) grpc_listen = cg;
-    if (app.count("--http-listen") == 0) http_listen = ch;
-    if (app.count("--db") == 0) db = cd;
-  }
-  if (!estimator.empty()) limits.estimator = *astrocal::ParseEstimatorKind(estimator);
   spdlog::set_default_logger(spdlog::stderr_color_mt("astrocal"));
   spdlog::set_level(spdlog::level::from_str(log_level));
-  if (astrocal::Status s = limits.Validate(); !s.ok()) {
-    spdlog::error("config: {}", s.message());
-    return 3;
+
+  // The config file first, then the flags given, which win.
+  ServerConfig settings;
+  if (!config.empty()) {
+    auto read = astrocal::server::ReadConfigFile(config, settings);
+    if (!read.ok()) {
+      spdlog::error("{}", read.status().message());
+      return kExitBadStart;
+    }
+    settings = *read;
   }
-  std::string http_host;
-  int http_port = 0;
-  if (!SplitHostPort(http_listen, &http_host, &http_port)) {
-    spdlog::error("--http-listen \"{}\" is not HOST:PORT", http_listen);
-    return 3;
+  if (app.count("--grpc-listen")) settings.grpc_listen = grpc_listen;
+  if (app.count("--http-listen")) settings.http_listen = http_listen;
+  if (app.count("--db")) settings.db = db;
+  if (!estimator.empty()) settings.estimator = *astrocal::ParseEstimatorKind(estimator);
+  if (astrocal::Status s = settings.Validate(); !s.ok()) {
+    spdlog::error("config: {}", s.message());
+    return kExitBadStart;
+  }
+  std::string http_host, grpc_host;
+  int http_port = 0, grpc_port_asked = 0;
+  if (!astrocal::server::SplitHostPort(settings.http_listen, &http_host, &http_port)) {
+    spdlog::error("the REST address \"{}\" is not HOST:PORT", settings.http_listen);
+    return kExitBadStart;
+  }
+  if (!astrocal::server::SplitHostPort(settings.grpc_listen, &grpc_host, &grpc_port_asked)) {
+    spdlog::error("the gRPC address \"{}\" is not HOST:PORT", settings.grpc_listen);
+    return kExitBadStart;
   }
 
   // A file size limit (ulimit -f) or a full disk is an error of the write that meets it, never the end of the
@@ -191,7 +132,7 @@ int main(int argc, char** argv) {
 
   // Listen first, each port exclusively (no SO_REUSEPORT): a port in use stops the start before the database
   // is touched, and two servers never share a port.
-  httplib::Server http;
+  astrocal::server::HttpServer http(settings.limits);
   http.set_socket_options([](socket_t sock) {
     int yes = 1;
     setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);  // a restart may take its port back at once
@@ -199,38 +140,40 @@ int main(int argc, char** argv) {
   const int bound = http_port == 0 ? http.bind_to_any_port(http_host)
                                    : (http.bind_to_port(http_host, http_port) ? http_port : -1);
   if (bound <= 0) {
-    spdlog::error("cannot listen for REST on {}: {}", http_listen, WhyCannotListen(http_host, http_port));
-    return 3;
+    spdlog::error("cannot listen for REST on {}: {}", settings.http_listen,
+                  WhyCannotListen(http_host, http_port));
+    return kExitBadStart;
   }
   astrocal::server::CalibrationServiceImpl service;
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int grpc_port = 0;
-  builder.AddListeningPort(grpc_listen, grpc::InsecureServerCredentials(), &grpc_port);
+  builder.AddListeningPort(settings.grpc_listen, grpc::InsecureServerCredentials(), &grpc_port);
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-  builder.SetMaxReceiveMessageSize(limits.max_message_bytes);
+  builder.SetMaxReceiveMessageSize(settings.limits.max_message_bytes);
   builder.RegisterService(&service);
+  std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
+  interceptors.push_back(std::make_unique<astrocal::server::StatusMessageInterceptorFactory>());
+  builder.experimental().SetInterceptorCreators(std::move(interceptors));
   std::unique_ptr<grpc::Server> rpc_server = builder.BuildAndStart();
   if (!rpc_server || grpc_port == 0) {
-    std::string host;
-    int port = 0;
-    spdlog::error("cannot listen for gRPC on {}: {}", grpc_listen,
-                  SplitHostPort(grpc_listen, &host, &port) ? WhyCannotListen(host, port) : "not HOST:PORT");
-    return 3;
+    spdlog::error("cannot listen for gRPC on {}: {}", settings.grpc_listen,
+                  WhyCannotListen(grpc_host, grpc_port_asked));
+    return kExitBadStart;
   }
   grpc::HealthCheckServiceInterface* health = rpc_server->GetHealthCheckService();
   health->SetServingStatus(kServiceName, false);
   health->SetServingStatus(false);
 
-  auto storage = astrocal::server::SqliteStorage::Open(db);
+  auto storage = astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document);
   if (!storage.ok()) {
     spdlog::error("{}", storage.status().message());
     rpc_server->Shutdown();
-    return 3;
+    return kExitBadStart;
   }
   astrocal::server::Metrics metrics;
-  astrocal::server::SessionManager manager(**storage, limits, metrics);
+  astrocal::server::SessionManager manager(**storage, settings, metrics);
   if (astrocal::Status s = manager.Recover(); !s.ok()) {
     spdlog::error("recovering the open sessions failed: {}", s.message());
     rpc_server->Shutdown();
@@ -258,11 +201,12 @@ int main(int argc, char** argv) {
     }
   });
 
-  const std::string grpc_host = grpc_listen.substr(0, grpc_listen.rfind(':'));
-  std::cout << "astrocal-server: listening grpc=" << grpc_host << ":" << grpc_port << " http=" << http_host
-            << ":" << bound << " db=" << db << std::endl;
-  spdlog::info("listening: gRPC {}:{}, REST {}:{}, database {}, estimator {}", grpc_host, grpc_port,
-               http_host, bound, db, astrocal::EstimatorKindName(limits.estimator));
+  const std::string shown_grpc_host = settings.grpc_listen.substr(0, settings.grpc_listen.rfind(':'));
+  std::cout << "astrocal-server: listening grpc=" << shown_grpc_host << ":" << grpc_port
+            << " http=" << http_host << ":" << bound << " db=" << settings.db << std::endl;
+  spdlog::info("astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}", astrocal::kVersion,
+               shown_grpc_host, grpc_port, http_host, bound, settings.db,
+               astrocal::EstimatorKindName(settings.estimator));
 
   int sig = 0;
   sigwait(&signals, &sig);
@@ -274,9 +218,9 @@ int main(int argc, char** argv) {
   health_cv.notify_all();
   health_thread.join();
   health->SetServingStatus(false);
-  manager.Shutdown();
-  rpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  http.stop();
+  manager.Shutdown();  // the watches end now, each with a final event
+  rpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  http.Stop();
   http_thread.join();
   spdlog::info("stopped");
   return 0;

@@ -1,9 +1,13 @@
 #include "rest_gateway.h"
 
+#include <fmt/format.h>
 #include <google/protobuf/util/json_util.h>
 
 #include <charconv>
 #include <nlohmann/json.hpp>
+#include <regex>
+
+#include "status_map.h"
 
 namespace astrocal::server {
 
@@ -12,111 +16,293 @@ namespace {
 using google::protobuf::util::JsonParseOptions;
 using google::protobuf::util::JsonPrintOptions;
 
-void SendError(httplib::Response& res, const Outcome& o) {
-  res.status = HttpStatus(o.code);
-  res.set_content(nlohmann::json({{"error", {{"code", CodeName(o.code)}, {"message", o.message}}}}).dump(),
-                  "application/json");
+void SendError(httplib::Response& res, const Status& st) {
+  res.status = HttpStatus(st.code());
+  res.set_content(ErrorBody(st), "application/json");
+}
+
+void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message) {
+  res.status = http_status;
+  res.set_content(ErrorBody(http_status, code, message), "application/json");
 }
 
 template <typename M>
-bool Parse(const httplib::Request& req, httplib::Response& res, M* message) {
-  JsonParseOptions options;
-  options.ignore_unknown_fields = false;
-  const auto st = google::protobuf::util::JsonStringToMessage(req.body, message, options);
-  if (!st.ok()) {
-    SendError(res, {Code::kInvalidArgument, "the request body is not a valid " + message->GetTypeName() +
-                                                " in JSON: " + std::string(st.message())});
+void Send(httplib::Response& res, const Result<M>& r) {
+  if (!r.ok()) return SendError(res, r.status());
+  JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  options.always_print_primitive_fields = true;
+  std::string out;
+  (void)google::protobuf::util::MessageToJsonString(*r, &out, options);
+  res.set_content(out, "application/json");
+}
+
+// A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial,
+// version, created_utc and session_id.
+void SendCalibration(httplib::Response& res, const Result<v1::Calibration>& r) {
+  if (!r.ok()) return SendError(res, r.status());
+  res.set_content(r->calibration_json(), "application/json");
+}
+
+// The routes, for 405 and for the message of 404.
+struct Route {
+  std::regex path;
+  const char* method;
+  const char* text;
+};
+const std::vector<Route>& Routes() {
+  static const std::vector<Route> routes = {
+      {std::regex(R"(/v1/sessions)"), "POST", "POST /v1/sessions"},
+      {std::regex(R"(/v1/sessions)"), "GET", "GET /v1/sessions"},
+      {std::regex(R"(/v1/sessions/[^/:]+:ingest)"), "POST", "POST /v1/sessions/{id}:ingest"},
+      {std::regex(R"(/v1/sessions/[^/:]+:finish)"), "POST", "POST /v1/sessions/{id}:finish"},
+      {std::regex(R"(/v1/sessions/[^/:]+:cancel)"), "POST", "POST /v1/sessions/{id}:cancel"},
+      {std::regex(R"(/v1/sessions/[^/:]+)"), "GET", "GET /v1/sessions/{id}"},
+      {std::regex(R"(/v1/calibrations/[^/]+)"), "GET", "GET /v1/calibrations/{serial}"},
+      {std::regex(R"(/v1/calibrations/[^/]+/versions)"), "GET", "GET /v1/calibrations/{serial}/versions"},
+      {std::regex(R"(/v1/calibrations/[^/]+/versions/[^/]+)"), "GET",
+       "GET /v1/calibrations/{serial}/versions/{v}"},
+      {std::regex(R"(/healthz)"), "GET", "GET /healthz"},
+      {std::regex(R"(/metrics)"), "GET", "GET /metrics"},
+  };
+  return routes;
+}
+
+// The errors cpp-httplib answers itself (no route, a malformed request, a body too large, a URI too long)
+// get the same JSON body as the routes' own.
+httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::Response& res) {
+  if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;  // a route's own error
+  if (res.status == 404) {
+    std::string allow;
+    for (const Route& r : Routes())
+      if (std::regex_match(req.path, r.path)) allow += (allow.empty() ? "" : ", ") + std::string(r.method);
+    if (!allow.empty()) {
+      res.set_header("Allow", allow);
+      SendError(res, 405, "UNIMPLEMENTED",
+                fmt::format("{} is not a method of {}: use {}", Quoted(req.method, 16), Quoted(req.path, 128),
+                            allow));
+      return httplib::Server::HandlerResponse::Handled;
+    }
+    std::string list;
+    for (const Route& r : Routes()) list += (list.empty() ? "" : ", ") + std::string(r.text);
+    SendError(res, 404, "NOT_FOUND",
+              fmt::format("no route {} {}; the routes are {}", Quoted(req.method, 16), Quoted(req.path, 128),
+                          list));
+    return httplib::Server::HandlerResponse::Handled;
+  }
+  const int status = res.status;
+  std::string message;
+  std::string code = "INVALID_ARGUMENT";
+  switch (status) {
+    case 400:
+      message = "the request is not valid HTTP/1.1 (its request line or a header)";
+      break;
+    case 411:
+      message = "a POST with a body needs Content-Length or Transfer-Encoding: chunked";
+      break;
+    case 413:
+      code = "RESOURCE_EXHAUSTED";
+      message = "the request body is over the limit (limits.max_message_bytes)";
+      break;
+    case 414:
+      message = "the request URI is too long";
+      break;
+    default:
+      code = status >= 500 ? "INTERNAL" : "INVALID_ARGUMENT";
+      message =
+          fmt::format("HTTP {} while answering {} {}", status, Quoted(req.method, 16), Quoted(req.path, 128));
+  }
+  SendError(res, status, code, message);
+  return httplib::Server::HandlerResponse::Handled;
+}
+
+// The body of a POST, read with the limit whatever its transfer encoding; false (and the answer set) when it
+// cannot be taken. A POST without a body is an empty body.
+bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader,
+              size_t limit, std::string* body) {
+  const bool chunked = req.get_header_value("Transfer-Encoding").find("chunked") != std::string::npos;
+  if (!req.has_header("Content-Length") && !chunked) return true;
+  const std::string type = req.get_header_value("Content-Type");
+  const std::string media = type.substr(0, type.find(';'));
+  const bool has_body = chunked || req.get_header_value("Content-Length") != "0";
+  if (has_body && !media.empty() && media != "application/json") {
+    HttpServer::CloseConnectionAfterResponse();
+    SendError(res, 415, "INVALID_ARGUMENT",
+              fmt::format("the body is {}: send JSON with Content-Type: application/json", Quoted(type, 64)));
+    return false;
+  }
+  bool too_big = false;
+  const bool read = reader([&](const char* data, size_t n) {
+    if (body->size() + n > limit) {
+      too_big = true;
+      return false;
+    }
+    body->append(data, n);
+    return true;
+  });
+  if (too_big || res.status == 413) {
+    HttpServer::CloseConnectionAfterResponse();
+    SendError(res, 413, "RESOURCE_EXHAUSTED",
+              fmt::format("the request body is over {} bytes (limits.max_message_bytes)", limit));
+    return false;
+  }
+  if (!read) {
+    HttpServer::CloseConnectionAfterResponse();
+    SendError(res, 400, "INVALID_ARGUMENT",
+              "the request body could not be read (cut off, or malformed chunks)");
+    return false;
+  }
+  if (const size_t bad = FirstInvalidUtf8(*body); bad != std::string::npos) {
+    SendError(res, 400, "INVALID_ARGUMENT",
+              fmt::format("the request body is not valid UTF-8 (byte {}): JSON is UTF-8 text", bad));
     return false;
   }
   return true;
 }
 
 template <typename M>
-void Send(httplib::Response& res, const Answer<M>& a) {
-  if (!a.outcome.ok()) return SendError(res, a.outcome);
-  JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  options.always_print_primitive_fields = true;
-  std::string out;
-  (void)google::protobuf::util::MessageToJsonString(a.value, &out, options);
-  res.set_content(out, "application/json");
+bool ParseJson(const std::string& body, httplib::Response& res, M* message) {
+  if (body.empty()) return true;  // every field at its default
+  JsonParseOptions options;
+  options.ignore_unknown_fields = false;
+  const auto st = google::protobuf::util::JsonStringToMessage(body, message, options);
+  if (!st.ok()) {
+    SendError(res, InvalidArgument("the request body is not a valid " + message->GetTypeName() +
+                                   " in JSON: " + std::string(st.message())));
+    return false;
+  }
+  return true;
 }
 
-// A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial,
-// version, created_utc and session_id.
-void SendCalibration(httplib::Response& res, const Answer<v1::Calibration>& a) {
-  if (!a.outcome.ok()) return SendError(res, a.outcome);
-  res.set_content(a.value.calibration_json(), "application/json");
+// Parses the body into a message whose session_id, when given, must be the path's.
+template <typename M>
+bool ParseForSession(const std::string& body, const std::string& path_id, httplib::Response& res,
+                     M* message) {
+  if (!ParseJson(body, res, message)) return false;
+  if (!message->session_id().empty() && message->session_id() != path_id) {
+    SendError(res,
+              InvalidArgument(fmt::format("session_id {} in the body is not the session of the path ({})",
+                                          Quoted(message->session_id()), Quoted(path_id))));
+    return false;
+  }
+  message->set_session_id(path_id);
+  return true;
 }
 
 }  // namespace
 
-int HttpStatus(Code code) {
-  switch (code) {
-    case Code::kOk:
-      return 200;
-    case Code::kInvalidArgument:
-      return 400;
-    case Code::kFailedPrecondition:
-      return 412;
-    case Code::kNotFound:
-      return 404;
-    case Code::kAlreadyExists:
-      return 409;
-    case Code::kResourceExhausted:
-      return 413;
-    case Code::kUnavailable:
-      return 503;
-    case Code::kInternal:
-      return 500;
+size_t FirstInvalidUtf8(std::string_view s) {
+  size_t i = 0;
+  while (i < s.size()) {
+    const auto c = static_cast<unsigned char>(s[i]);
+    if (c < 0x80) {
+      ++i;
+      continue;
+    }
+    size_t n = 0;  // continuation bytes
+    uint32_t cp = 0;
+    if ((c & 0xe0) == 0xc0) {
+      n = 1;
+      cp = c & 0x1fu;
+    } else if ((c & 0xf0) == 0xe0) {
+      n = 2;
+      cp = c & 0x0fu;
+    } else if ((c & 0xf8) == 0xf0) {
+      n = 3;
+      cp = c & 0x07u;
+    } else {
+      return i;
+    }
+    if (i + n >= s.size()) return i;
+    for (size_t k = 1; k <= n; ++k) {
+      const auto d = static_cast<unsigned char>(s[i + k]);
+      if ((d & 0xc0) != 0x80) return i;
+      cp = (cp << 6) | (d & 0x3fu);
+    }
+    // Overlong forms, surrogates and code points past U+10FFFF are not UTF-8.
+    if ((n == 1 && cp < 0x80) || (n == 2 && cp < 0x800) || (n == 3 && cp < 0x10000) || cp > 0x10ffff ||
+        (cp >= 0xd800 && cp <= 0xdfff))
+      return i;
+    i += n + 1;
   }
-  return 500;
+  return std::string::npos;
 }
 
-void InstallRoutes(httplib::Server& http, SessionManager& m, Metrics& metrics) {
-  http.set_payload_max_length(static_cast<size_t>(m.limits().max_message_bytes));
-  http.Post("/v1/sessions", [&](const httplib::Request& req, httplib::Response& res) {
+void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics) {
+  const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);
+  http.set_error_handler(httplib::Server::HandlerWithResponse(OnError));
+  http.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
+    std::string what = "an unknown exception";
+    try {
+      if (ep) std::rethrow_exception(ep);
+    } catch (const std::exception& e) {
+      what = e.what();
+    } catch (...) {
+    }
+    SendError(res, 500, "INTERNAL",
+              fmt::format("{} {} failed: {} (a bug of astrocal-server: please report it)",
+                          Quoted(req.method, 16), Quoted(req.path, 128), Quoted(what, 200)));
+  });
+
+  http.Post("/v1/sessions", [&m, limit](const httplib::Request& req, httplib::Response& res,
+                                        const httplib::ContentReader& reader) {
+    std::string body;
     v1::OpenSessionRequest r;
-    if (Parse(req, res, &r)) Send(res, m.Open(r));
+    if (ReadBody(req, res, reader, limit, &body) && ParseJson(body, res, &r)) Send(res, m.Open(r));
   });
-  http.Post(R"(/v1/sessions/([^/:]+):ingest)", [&](const httplib::Request& req, httplib::Response& res) {
-    v1::IngestRequest r;
-    if (!Parse(req, res, &r)) return;
-    r.set_session_id(req.matches[1]);
-    Send(res, m.Ingest(r));
-  });
-  http.Post(R"(/v1/sessions/([^/:]+):finish)", [&](const httplib::Request& req, httplib::Response& res) {
-    SendCalibration(res, m.Finish(req.matches[1]));
-  });
+  http.Post(
+      R"(/v1/sessions/([^/:]+):ingest)",
+      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
+        std::string body;
+        v1::IngestRequest r;
+        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
+          Send(res, m.Ingest(r));
+      });
+  http.Post(
+      R"(/v1/sessions/([^/:]+):finish)",
+      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
+        std::string body;
+        v1::FinishSessionRequest r;
+        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
+          SendCalibration(res, m.Finish(r.session_id()));
+      });
+  http.Post(
+      R"(/v1/sessions/([^/:]+):cancel)",
+      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
+        std::string body;
+        v1::CancelSessionRequest r;
+        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
+          Send(res, m.Cancel(r.session_id(), r.reason()));
+      });
   http.Get(R"(/v1/sessions/([^/:]+))",
-           [&](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
-  http.Get("/v1/sessions", [&](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
+           [&m](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
+  http.Get("/v1/sessions", [&m](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
   http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+))",
-           [&](const httplib::Request& req, httplib::Response& res) {
+           [&m](const httplib::Request& req, httplib::Response& res) {
              int version = 0;
              const std::string text = req.matches[2];
              const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
              if (ec != std::errc() || end != text.data() + text.size() || version < 1)
-               return SendError(res, {Code::kInvalidArgument,
-                                      "version \"" + text + "\" is not a version number (1, 2, …)"});
+               return SendError(
+                   res, InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)"));
              SendCalibration(res, m.GetCalibration(req.matches[1], version));
            });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&](const httplib::Request& req, httplib::Response& res) {
+  http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&m](const httplib::Request& req, httplib::Response& res) {
     Send(res, m.ListCalibrations(req.matches[1]));
   });
-  http.Get(R"(/v1/calibrations/([^/]+))", [&](const httplib::Request& req, httplib::Response& res) {
+  http.Get(R"(/v1/calibrations/([^/]+))", [&m](const httplib::Request& req, httplib::Response& res) {
     SendCalibration(res, m.GetCalibration(req.matches[1], 0));
   });
   // The same as the gRPC health service: NOT_SERVING (503) with the reason when the database cannot be
   // written.
-  http.Get("/healthz", [&](const httplib::Request&, httplib::Response& res) {
+  http.Get("/healthz", [&m](const httplib::Request&, httplib::Response& res) {
     const StorageHealth h = m.Health();
     nlohmann::json body = {{"status", h.writable ? "SERVING" : "NOT_SERVING"}};
     if (!h.writable) body["reason"] = h.reason;
     res.status = h.writable ? 200 : 503;
-    res.set_content(body.dump(), "application/json");
+    res.set_content(body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace), "application/json");
   });
-  http.Get("/metrics", [&](const httplib::Request&, httplib::Response& res) {
+  http.Get("/metrics", [&metrics](const httplib::Request&, httplib::Response& res) {
     res.set_content(metrics.Render(), "text/plain; version=0.0.4");
   });
 }

@@ -1,17 +1,19 @@
-// REST on its own port (cpp-httplib): the Protobuf JSON mapping of the same messages, proto field names kept;
-// the routes call the same SessionManager functions as the gRPC handlers.
+// REST on its own port: the Protobuf JSON mapping of the same messages, proto field names kept; the routes
+// call the same SessionManager functions as the gRPC handlers. Every error answers {"error": {"code",
+// "message"}}: the routes' own, and those of the HTTP layer (unknown route 404, wrong method 405 with Allow,
+// a body over limits.max_message_bytes 413 whatever its transfer encoding, a content type that is not JSON
+// 415, a body that is not UTF-8 400, a request too slow 408, too many connections 503).
 #pragma once
 
-// The session layer (and Eigen) first: httplib.h pulls in system headers whose macros break Eigen's.
+#include "http_server.h"
 #include "metrics.h"
 #include "session_manager.h"
-// clang-format off
-#include <httplib.h>
-// clang-format on
 
 namespace astrocal::server {
 
-int HttpStatus(Code code);
-void InstallRoutes(httplib::Server& http, SessionManager& manager, Metrics& metrics);
+void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics);
+
+// The offset of the first byte that is not part of valid UTF-8, or npos.
+size_t FirstInvalidUtf8(std::string_view text);
 
 }  // namespace astrocal::server

@@ -1,41 +1,28 @@
 #include "session_manager.h"
 
 #include <fmt/format.h>
+#include <malloc.h>
 #include <spdlog/spdlog.h>
 
-#include <chrono>
-#include <nlohmann/json.hpp>
+#include <ctime>
 #include <random>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/core/version.h"
 #include "astrocal/proto_adapter/convert.h"
-#include "astrocal/session/calibration_json.h"
+#include "calibration_document.h"
+#include "status_map.h"
 
 namespace astrocal::server {
 
-using so3::kRadToArcsec;
-using so3::kRadToDeg;
-
 namespace {
 
-constexpr const char* kEstimatorVersion = "astrocal 0.2.0";
+using Clock = std::chrono::steady_clock;
 
-Outcome Fail(Code code, std::string message) {
-  return {code, std::move(message)};
-}
-
-// A storage failure as the client is told it: UNAVAILABLE (send it again later) when the database cannot be
-// written, INTERNAL otherwise.
-Code StorageCode(const Status& st) {
-  switch (st.code()) {
-    case StatusCode::kNotFound:
-      return Code::kNotFound;
-    case StatusCode::kUnavailable:
-      return Code::kUnavailable;
-    default:
-      return Code::kInternal;
-  }
-}
+// The live estimate is refreshed when no packet has come for this long (the end of a burst).
+constexpr auto kBurstQuiet = std::chrono::milliseconds(200);
+constexpr size_t kMaxSessionKeyBytes = 128;
+constexpr size_t kMaxReasonBytes = 256;
 
 std::string NewSessionId() {
   static std::mutex mutex;
@@ -44,47 +31,52 @@ std::string NewSessionId() {
   return fmt::format("s-{:016x}", rng());
 }
 
-template <typename Repeated>
-void AddVec(const Vector3d& v, Repeated* out) {
-  for (int i = 0; i < 3; ++i) out->Add(v[i]);
+v1::SessionState StateOf(const std::string& state) {
+  if (state == kStateOpen) return v1::OPEN;
+  if (state == kStateCalibrated) return v1::CALIBRATED;
+  if (state == kStateCancelled) return v1::CANCELLED;
+  if (state == kStateAbandoned) return v1::ABANDONED;
+  return v1::SESSION_STATE_UNSPECIFIED;
+}
+
+bool PrintableAscii(const std::string& s) {
+  for (const char c : s)
+    if (c < 0x20 || c > 0x7e) return false;
+  return true;
+}
+
+// How long ago a stored "YYYY-MM-DDTHH:MM:SSZ" was (0 when it cannot be read).
+Clock::duration AgeOf(const std::string& utc) {
+  std::tm tm{};
+  if (!strptime(utc.c_str(), "%Y-%m-%dT%H:%M:%SZ", &tm)) return Clock::duration::zero();
+  const std::time_t then = timegm(&tm);
+  const std::time_t now = std::time(nullptr);
+  return now > then ? std::chrono::seconds(now - then) : Clock::duration::zero();
+}
+
+// A storage failure as a client is told it: the storage's own code (UNAVAILABLE when the database cannot be
+// written now, NOT_FOUND, INTERNAL) and what to do.
+Status StorageFailure(const Status& st, const std::string& what, const std::string& advice) {
+  return Status(st.code() == StatusCode::kOk ? StatusCode::kInternal : st.code(),
+                what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice));
+}
+
+LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
+  LiveEstimate e;
+  e.estimator = cal.estimate.estimator;
+  e.beta_rad = cal.estimate.beta_rad;
+  e.sigma_rad = cal.estimate.P_beta_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  e.sigma_total_rad = cal.estimate.P_beta_total_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  e.increments = static_cast<int>(cal.increments.size());
+  e.epoch_n = cal.increments.empty() ? 0 : cal.epochs[static_cast<size_t>(cal.increments.back().to_epoch)].n;
+  e.computed_utc = now_utc;
+  return e;
 }
 
 }  // namespace
 
-const char* CodeName(Code c) {
-  switch (c) {
-    case Code::kOk:
-      return "OK";
-    case Code::kInvalidArgument:
-      return "INVALID_ARGUMENT";
-    case Code::kFailedPrecondition:
-      return "FAILED_PRECONDITION";
-    case Code::kNotFound:
-      return "NOT_FOUND";
-    case Code::kAlreadyExists:
-      return "ALREADY_EXISTS";
-    case Code::kResourceExhausted:
-      return "RESOURCE_EXHAUSTED";
-    case Code::kUnavailable:
-      return "UNAVAILABLE";
-    case Code::kInternal:
-      return "INTERNAL";
-  }
-  return "UNKNOWN";
-}
-
-Status Limits::Validate() const {
-  if (max_message_bytes < 1024) return InvalidArgument("limits.max_message_bytes must be at least 1024");
-  if (max_samples_per_packet < 1) return InvalidArgument("limits.max_samples_per_packet must be positive");
-  if (max_epochs_per_packet < 1) return InvalidArgument("limits.max_epochs_per_packet must be positive");
-  if (max_stars_per_epoch < 2) return InvalidArgument("limits.max_stars_per_epoch must be at least 2");
-  if (max_open_sessions < 1) return InvalidArgument("limits.max_open_sessions must be positive");
-  if (!(estimate_refresh_s >= 0.0)) return InvalidArgument("limits.estimate_refresh_s must not be negative");
-  return Status::Ok();
-}
-
-SessionManager::SessionManager(Storage& storage, Limits limits, Metrics& metrics)
-    : storage_(storage), limits_(limits), metrics_(metrics) {}
+SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& metrics)
+    : storage_(storage), config_(std::move(config)), metrics_(metrics) {}
 
 SessionManager::~SessionManager() {
   Shutdown();
@@ -92,8 +84,18 @@ SessionManager::~SessionManager() {
 
 void SessionManager::Shutdown() {
   shutting_down_ = true;
-  std::lock_guard<std::mutex> lock(sessions_mutex_);
-  for (auto& [id, s] : sessions_) s->changed.notify_all();
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_) {
+      std::lock_guard<std::mutex> session_lock(s->mutex);  // no watcher misses the wake-up
+      s->changed.notify_all();
+    }
+  }
+  {
+    std::lock_guard<std::mutex> lock(background_mutex_);
+    background_cv_.notify_all();
+  }
+  if (background_.joinable() && background_.get_id() != std::this_thread::get_id()) background_.join();
 }
 
 std::shared_ptr<SessionManager::Session> SessionManager::Find(const std::string& id) {
@@ -102,441 +104,513 @@ std::shared_ptr<SessionManager::Session> SessionManager::Find(const std::string&
   return it == sessions_.end() ? nullptr : it->second;
 }
 
-Outcome SessionManager::ApplyPacket(Session& s, const v1::IngestRequest& p,
-                                    IncrementalCalibration& job) const {
-  for (int i = 0; i < p.epochs_size(); ++i) {
-    const std::string where = fmt::format("epochs[{}]", i);
-    auto epoch = adapter::FromProto(p.epochs(i), s.device, where);
-    if (!epoch.ok()) return Fail(Code::kInvalidArgument, epoch.status().message());
-    if (Status st = job.AddEpoch(*epoch); !st.ok())
-      return Fail(Code::kInvalidArgument, where + ": " + st.message());
-  }
-  if (p.has_imu() && p.imu().rho_rad_size() > 0) {
-    auto block = adapter::FromProto(p.imu());
-    if (!block.ok()) return Fail(Code::kInvalidArgument, block.status().message());
-    if (const auto last = job.last_sample_index()) {
-      if (block->first_k <= *last)
-        return Fail(Code::kInvalidArgument,
-                    fmt::format("imu.first_k = {}: sample indices go back (the last sample is "
-                                "k={}); send k={} next",
-                                block->first_k, *last, *last + 1));
-      if (block->first_k != *last + 1 && !job.epochs().empty())
-        return Fail(
-            Code::kInvalidArgument,
-            fmt::format(
-                "imu.first_k = {}: samples k={}..{} are missing inside an epoch interval; a gap there "
-                "is refused: send them",
-                block->first_k, *last + 1, block->first_k - 1));
-    }
-    if (Status st = job.AddImu(block->first_k, block->rho_rad); !st.ok())
-      return Fail(Code::kInvalidArgument, "imu: " + st.message());
-  }
-  return {};
+CalibrationOptions SessionManager::JobOptions() const {
+  CalibrationOptions o;
+  o.estimator.kind = config_.estimator;
+  return o;
 }
 
-void SessionManager::RefreshEstimate(Session& s, bool force) {
-  const auto now = std::chrono::steady_clock::now();
-  if (!s.job->condition().holds || s.job->increments().size() < 2) return;
-  if (!force && std::chrono::duration<double>(now - s.last_refresh).count() < limits_.estimate_refresh_s)
-    return;
-  GaussNewtonOptions gn = s.job->options().estimator.gauss_newton;
-  if (s.estimate_beta_rad) gn.beta0_rad = *s.estimate_beta_rad;  // warm start
-  auto est = EstimatePaper(s.job->increments(), gn);
-  s.last_refresh = now;
-  if (!est.ok()) return;
-  const SessionView view{&s.job->device(), s.job->epochs(), s.job->increments()};
-  AddPaperSystematics(view, *est);
-  s.estimate_beta_rad = est->beta_rad;
-  s.estimate_sigma_rad = est->P_beta_rad2.diagonal().cwiseSqrt();
-  s.estimate_sigma_total_rad = est->P_beta_total_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
-}
-
-v1::Progress SessionManager::ProgressOf(const Session& s) const {
-  v1::Progress p;
-  p.set_session_id(s.record.id);
-  p.set_serial(s.record.serial);
-  p.set_state(s.record.state);
-  p.set_last_acknowledged_sequence(s.record.last_sequence);
-  if (s.job) {
-    p.set_epochs(static_cast<int64_t>(s.job->epochs().size()));
-    p.set_epochs_dropped(static_cast<int64_t>(s.job->dropped_epochs().size()));
-    p.set_samples(s.job->samples_integrated());
-    p.set_increments_used(static_cast<int>(s.job->increments().size()));
-    p.set_increments_rejected(static_cast<int>(s.job->rejected().size()));
-    adapter::ToProto(s.job->condition(), p.mutable_condition());
-    std::vector<std::string> why;
-    for (const RejectedIncrement& r : s.job->rejected()) why.push_back(r.reason);
-    for (const DroppedEpoch& d : s.job->dropped_epochs())
-      why.push_back(fmt::format("epoch {} dropped: {}", d.n, d.reason));
-    for (size_t i = why.size() > 10 ? why.size() - 10 : 0; i < why.size(); ++i) p.add_rejected(why[i]);
-  }
-  if (s.estimate_beta_rad) {
-    AddVec(*s.estimate_beta_rad * kRadToDeg, p.mutable_estimate()->mutable_beta_deg());
-    AddVec(*s.estimate_sigma_rad * kRadToArcsec, p.mutable_estimate()->mutable_sigma_beta_arcsec());
-    if (s.estimate_sigma_total_rad)
-      AddVec(*s.estimate_sigma_total_rad * kRadToArcsec,
-             p.mutable_estimate()->mutable_sigma_beta_total_arcsec());
-    p.mutable_estimate()->set_estimator("paper");
-  }
-  return p;
-}
-
-Status SessionManager::Recover() {
-  auto records = storage_.ListSessions();
-  if (!records.ok()) return records.status();
-  for (const SessionRecord& r : *records) {
-    auto s = std::make_shared<Session>();
-    s->record = r;
-    v1::SessionHeader header;
-    if (!header.ParseFromString(r.header))
-      return Status(StatusCode::kInternal, "session " + r.id + ": stored header unreadable");
-    auto device = adapter::FromProto(header);
-    if (!device.ok())
-      return Status(StatusCode::kInternal, "session " + r.id + ": " + device.status().message());
-    s->device = *device;
-    if (r.state == kStateOpen) {
-      auto job = IncrementalCalibration::Create(s->device, JobOptions());
-      if (!job.ok()) return job.status();
-      s->job = std::make_unique<IncrementalCalibration>(std::move(job).value());
-      int64_t packets = 0;
-      const Status st = storage_.ForEachPacket(r.id, [&](int64_t seq, const std::string& payload) {
-        v1::IngestRequest p;
-        if (!p.ParseFromString(payload))
-          return Status(StatusCode::kInternal, fmt::format("packet {} unreadable", seq));
-        const Outcome o = ApplyPacket(*s, p, *s->job);
-        if (!o.ok()) return Status(StatusCode::kInternal, fmt::format("packet {}: {}", seq, o.message));
-        ++packets;
-        return Status::Ok();
-      });
-      if (!st.ok())
-        return Status(StatusCode::kInternal, "session " + r.id + ": replay failed: " + st.message());
-      RefreshEstimate(*s, true);
-      metrics_.open_sessions++;
-      spdlog::info("session {} ({}): recovered, {} packets replayed, last ack {}", r.id, r.serial, packets,
-                   r.last_sequence);
-    }
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    sessions_[r.id] = s;
-  }
-  return Status::Ok();
-}
-
-Answer<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionRequest& req) {
-  Answer<v1::OpenSessionResponse> a;
-  if (req.session_key().empty()) {
-    a.outcome =
-        Fail(Code::kInvalidArgument, "session_key is empty: choose one per session and reuse it on retries");
-    return a;
-  }
-  auto device = adapter::FromProto(req.header());
-  if (!device.ok()) {
-    a.outcome = Fail(Code::kInvalidArgument, device.status().message());
-    return a;
-  }
-  auto job = IncrementalCalibration::Create(*device, JobOptions());
-  if (!job.ok()) {
-    a.outcome = Fail(Code::kInvalidArgument, job.status().message());
-    return a;
-  }
-  SessionRecord proposed;
-  proposed.id = NewSessionId();
-  proposed.session_key = req.session_key();
-  proposed.serial = device->serial;
-  req.header().SerializeToString(&proposed.header);
-  if (metrics_.open_sessions.load() >= limits_.max_open_sessions) {
-    // Only a new session is refused; a retry of a known key is answered below.
-    auto existing = storage_.ListSessions();
-    bool known = false;
-    if (existing.ok())
-      for (const auto& r : *existing) known = known || r.session_key == req.session_key();
-    if (!known) {
-      a.outcome =
-          Fail(Code::kResourceExhausted,
-               fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish one first",
-                           limits_.max_open_sessions));
-      return a;
-    }
-  }
-  bool created = false;
-  auto record = storage_.CreateOrGetSession(proposed, &created);
-  if (!record.ok()) {
-    a.outcome =
-        Fail(StorageCode(record.status()), "could not store the session: " + record.status().message());
-    return a;
-  }
-  if (!created && record->header != proposed.header) {
-    a.outcome = Fail(Code::kAlreadyExists,
-                     fmt::format("session_key \"{}\" belongs to session {} with another header; "
-                                 "use a new key for a new session",
-                                 req.session_key(), record->id));
-    return a;
-  }
-  if (created) {
-    auto s = std::make_shared<Session>();
-    s->record = *record;
-    s->device = *device;
-    s->job = std::make_unique<IncrementalCalibration>(std::move(job).value());
-    {
-      std::lock_guard<std::mutex> lock(sessions_mutex_);
-      sessions_[record->id] = s;
-    }
-    metrics_.open_sessions++;
-    spdlog::info("session {} ({}): opened, key \"{}\"", record->id, record->serial, req.session_key());
-  }
-  a.value.set_session_id(record->id);
-  a.value.set_created(created);
-  if (auto s = Find(record->id)) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    a.value.set_last_acknowledged_sequence(s->record.last_sequence);
-    a.value.set_state(s->record.state);
-  }
-  return a;
-}
-
-Answer<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
-  const auto t_start = std::chrono::steady_clock::now();
-  Answer<v1::IngestResponse> a;
-  if (p.sequence() < 1) {
-    metrics_.CountError(CodeName(Code::kInvalidArgument));
-    a.outcome =
-        Fail(Code::kInvalidArgument,
-             fmt::format("sequence = {}: packets are numbered 1, 2, 3, … per session (proto3 sends an "
-                         "unset sequence as 0)",
-                         p.sequence()));
-    return a;
-  }
-  auto s = Find(p.session_id());
-  if (!s) {
-    a.outcome = Fail(Code::kNotFound, "no session \"" + p.session_id() + "\": open it first (OpenSession)");
-    return a;
-  }
-  std::unique_lock<std::mutex> lock(s->mutex);
-  a.value.set_session_id(s->record.id);
-  const auto fail = [&](Outcome o) {
-    metrics_.CountError(CodeName(o.code));
-    spdlog::warn("session {} ({}): packet {} refused: {}: {}", s->record.id, s->record.serial, p.sequence(),
-                 CodeName(o.code), o.message);
-    a.outcome = std::move(o);
-    return a;
-  };
-  if (s->record.state != kStateOpen)
-    return fail(Fail(Code::kFailedPrecondition,
-                     fmt::format("session {} is {}: it takes no more data", s->record.id, s->record.state)));
-  if (p.sequence() <= s->record.last_sequence) {  // a repeat: acknowledged again, nothing changes
-    a.value.set_acknowledged_sequence(s->record.last_sequence);
-    *a.value.mutable_progress() = ProgressOf(*s);
-    return a;
-  }
-  if (p.sequence() != s->record.last_sequence + 1)
-    return fail(Fail(Code::kFailedPrecondition,
-                     fmt::format("sequence {} does not follow the last acknowledged {}: send {} next",
-                                 p.sequence(), s->record.last_sequence, s->record.last_sequence + 1)));
-  if (p.epochs_size() > limits_.max_epochs_per_packet)
-    return fail(Fail(Code::kResourceExhausted, fmt::format("{} epochs in one packet; the limit is {}",
-                                                           p.epochs_size(), limits_.max_epochs_per_packet)));
-  for (int i = 0; i < p.epochs_size(); ++i)
-    if (p.epochs(i).stars_size() > limits_.max_stars_per_epoch)
-      return fail(
-          Fail(Code::kResourceExhausted, fmt::format("epochs[{}] has {} stars; the limit is {}", i,
-                                                     p.epochs(i).stars_size(), limits_.max_stars_per_epoch)));
-  if (p.imu().rho_rad_size() / 3 > limits_.max_samples_per_packet)
-    return fail(Fail(Code::kResourceExhausted,
-                     fmt::format("{} IMU samples in one packet; the limit is {}", p.imu().rho_rad_size() / 3,
-                                 limits_.max_samples_per_packet)));
-
-  auto job = std::make_unique<IncrementalCalibration>(*s->job);
-  if (Outcome o = ApplyPacket(*s, p, *job); !o.ok()) return fail(std::move(o));
-  std::string payload;
-  p.SerializeToString(&payload);
-  if (Status st = storage_.AppendPacket(s->record.id, p.sequence(), payload); !st.ok())
-    return fail(Fail(StorageCode(st), fmt::format("packet {} could not be stored ({}); it is not "
-                                                  "acknowledged: send it again",
-                                                  p.sequence(), st.message())));
-  s->job = std::move(job);
-  s->record.last_sequence = p.sequence();
-  ++s->version;
-  RefreshEstimate(*s, false);
-  metrics_.packets_acknowledged++;
-  metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
-  metrics_.epochs_ingested += p.epochs_size();
-  if (s->job->condition().holds != s->condition_reported) {
-    s->condition_reported = s->job->condition().holds;
-    spdlog::info("session {} ({}): {}", s->record.id, s->record.serial, s->job->condition().advice);
-  }
-  a.value.set_acknowledged_sequence(p.sequence());
-  *a.value.mutable_progress() = ProgressOf(*s);
-  lock.unlock();
-  s->changed.notify_all();
-  metrics_.ack_latency_s.Observe(
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count());
-  return a;
-}
-
-Answer<v1::Calibration> SessionManager::ToCalibration(const CalibrationRecord& r, bool with_document) {
-  Answer<v1::Calibration> a;
-  v1::Calibration& c = a.value;
-  c.set_serial(r.serial);
-  c.set_version(r.version);
-  c.set_created_utc(r.created_utc);
-  c.set_session_id(r.session_id);
-  c.set_estimator(r.estimator);
-  c.set_estimator_version(r.estimator_version);
-  if (!r.document.empty()) {
-    const auto j = nlohmann::json::parse(r.document, nullptr, false);
-    if (!j.is_discarded()) {
-      for (const auto& x : j["beta_deg"]) c.add_beta_deg(x.get<double>());
-      for (const auto& x : j["sigma_beta_arcsec"]) c.add_sigma_beta_arcsec(x.get<double>());
-      for (const auto& row : j["P_beta_rad2"])
-        for (const auto& x : row) c.add_p_beta_rad2(x.get<double>());
-      for (const auto& row : j["P_clb_rad2"])
-        for (const auto& x : row) c.add_p_clb_rad2(x.get<double>());
-      // Documents stored before the total covariance existed have none of these keys.
-      if (j.contains("sigma_beta_total_arcsec"))
-        for (const auto& x : j["sigma_beta_total_arcsec"]) c.add_sigma_beta_total_arcsec(x.get<double>());
-      if (j.contains("P_beta_total_rad2"))
-        for (const auto& row : j["P_beta_total_rad2"])
-          for (const auto& x : row) c.add_p_beta_total_rad2(x.get<double>());
-      if (j.contains("paper") && j["paper"].is_object() && j["paper"].contains("beta_deg")) {
-        for (const auto& x : j["paper"]["beta_deg"]) c.add_paper_beta_deg(x.get<double>());
-        for (const auto& x : j["paper"]["sigma_beta_total_arcsec"])
-          c.add_paper_sigma_beta_total_arcsec(x.get<double>());
-      }
-    }
-    if (with_document) c.set_calibration_json(r.document);
-  }
-  return a;
-}
-
-Answer<v1::Calibration> SessionManager::Finish(const std::string& id) {
-  Answer<v1::Calibration> a;
-  auto s = Find(id);
-  if (!s) {
-    a.outcome = Fail(Code::kNotFound, "no session \"" + id + "\"");
-    return a;
-  }
-  std::unique_lock<std::mutex> lock(s->mutex);
-  if (s->record.state == kStateCalibrated) {
-    // A retried finish: answer with the calibration this session made.
-    auto list = storage_.ListCalibrations(s->record.serial);
-    if (list.ok())
-      for (const CalibrationRecord& r : *list)
-        if (r.session_id == id) return GetCalibration(r.serial, r.version);
-    a.outcome = Fail(Code::kInternal, "session " + id + " is calibrated but its calibration was not found");
-    return a;
-  }
-  const auto t0 = std::chrono::steady_clock::now();
-  Result<Calibration> cal = s->job->Solve();
-  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  if (!cal.ok()) {
-    metrics_.CountError("FAILED_PRECONDITION");
-    spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,
-                 cal.status().message());
-    a.outcome = Fail(Code::kFailedPrecondition,
-                     cal.status().message() + " — nothing was stored; the session stays open for more data");
-    return a;
-  }
-  nlohmann::ordered_json doc = session::CalibrationToJson(*cal);
-  doc["summary"]["time_s"] = seconds;
-  CalibrationRecord r;
-  r.serial = s->record.serial;
-  r.created_utc = NowUtc();
-  r.session_id = id;
-  r.estimator = cal->estimate.estimator;
-  r.estimator_version = kEstimatorVersion;
-  nlohmann::ordered_json full = {{"serial", r.serial},
-                                 {"version", nullptr},
-                                 {"created_utc", r.created_utc},
-                                 {"session_id", id},
-                                 {"estimator_version", r.estimator_version}};
-  for (auto it = doc.begin(); it != doc.end(); ++it)
-    if (it.key() != "serial") full[it.key()] = it.value();
-  full["artefacts"] = session::CalibrationArtefactsToJson(*cal);
-  r.document = full.dump();
-  auto version = storage_.StoreCalibration(r);
-  if (!version.ok()) {
-    a.outcome = Fail(StorageCode(version.status()), "the calibration could not be stored (" +
-                                                        version.status().message() +
-                                                        "); the session stays open: finish it again");
-    return a;
-  }
-  r.version = *version;
-  r.document = WithVersion(std::move(r.document), r.version);
-  s->record.state = kStateCalibrated;
-  ++s->version;
-  metrics_.solves++;
-  metrics_.open_sessions--;
-  metrics_.solve_duration_s.Observe(seconds);
-  const Vector3d beta_deg = cal->estimate.beta_rad * kRadToDeg;
-  spdlog::info("session {} ({}): calibrated as version {}: β = ({:.6f}, {:.6f}, {:.6f})°", id, r.serial,
-               r.version, beta_deg[0], beta_deg[1], beta_deg[2]);
-  lock.unlock();
-  s->changed.notify_all();
-  return ToCalibration(r, true);
-}
-
-Answer<v1::Progress> SessionManager::Get(const std::string& id) {
-  Answer<v1::Progress> a;
-  auto s = Find(id);
-  if (!s) {
-    a.outcome = Fail(Code::kNotFound, "no session \"" + id + "\"");
-    return a;
-  }
-  std::lock_guard<std::mutex> lock(s->mutex);
-  a.value = ProgressOf(*s);
-  return a;
-}
-
-Answer<v1::ListSessionsResponse> SessionManager::List() {
-  Answer<v1::ListSessionsResponse> a;
+int SessionManager::jobs_in_memory() {
   std::vector<std::shared_ptr<Session>> all;
   {
     std::lock_guard<std::mutex> lock(sessions_mutex_);
     for (auto& [id, s] : sessions_) all.push_back(s);
   }
+  int n = 0;
   for (auto& s : all) {
     std::lock_guard<std::mutex> lock(s->mutex);
-    *a.value.add_sessions() = ProgressOf(*s);
+    n += s->job ? 1 : 0;
   }
-  return a;
+  return n;
 }
 
-Outcome SessionManager::WaitForProgress(const std::string& id, uint64_t* seen,
-                                        std::chrono::milliseconds timeout, v1::Progress* progress) {
+// --- jobs and progress
+// --------------------------------------------------------------------------------------
+
+Status SessionManager::RebuildJob(Session& s) {
+  auto job = SessionJob::Create(s.device, JobOptions());
+  if (!job.ok())
+    return Status(StatusCode::kInternal, fmt::format("session {}: its stored header is refused today ({})",
+                                                     s.record.id, job.status().message()));
+  int64_t packets = 0;
+  const Status st = storage_.ForEachPacket(s.record.id, [&](int64_t sequence, const std::string& payload) {
+    v1::IngestRequest p;
+    if (!p.ParseFromString(payload))
+      return Status(StatusCode::kInternal, fmt::format("stored packet {} is unreadable", sequence));
+    if (sequence != packets + 1)
+      return Status(StatusCode::kInternal,
+                    fmt::format("stored packet {} follows packet {}", sequence, packets));
+    if (Status a = (*job)->ApplyStored(p, DigestOf(StoredPayload(p))); !a.ok())
+      return Status(StatusCode::kInternal, fmt::format("stored packet {}: {}", sequence, a.message()));
+    ++packets;
+    return Status::Ok();
+  });
+  if (!st.ok())
+    return Status(st.code(), fmt::format("session {}: replay failed: {}", s.record.id, st.message()));
+  (*job)->RefreshEstimate(NowUtc());
+  s.job = std::move(job).value();
+  s.record.last_sample_k = s.job->last_sample_k();
+  s.record.last_epoch_n = s.job->last_epoch_n();
+  spdlog::info("session {} ({}): {} packets replayed, last acknowledged {}", s.record.id, s.record.serial,
+               packets, s.record.last_sequence);
+  return Status::Ok();
+}
+
+v1::Progress SessionManager::ProgressOf(const Session& s) const {
+  v1::Progress p;
+  if (s.job)
+    s.job->FillProgress(&p);
+  else
+    p = s.summary;
+  p.set_session_id(s.record.id);
+  p.set_serial(s.record.serial);
+  p.set_state(StateOf(s.record.state));
+  p.set_state_reason(s.record.state_reason);
+  p.set_last_acknowledged_sequence(s.record.last_sequence);
+  return p;
+}
+
+void SessionManager::ReleaseJob(Session& s) {
+  if (s.job) s.job->FillProgress(&s.summary);
+  s.job.reset();
+  malloc_trim(0);  // give the job's memory back to the system, not only to the allocator
+}
+
+Status SessionManager::Leave(Session& s, const std::string& state, const std::string& reason) {
+  v1::Progress final_progress = ProgressOf(s);
+  final_progress.set_state(StateOf(state));
+  final_progress.set_state_reason(reason);
+  if (Status st = storage_.SetSessionState(s.record.id, state, reason, final_progress.SerializeAsString());
+      !st.ok())
+    return st;
+  s.summary = final_progress;
+  s.job.reset();
+  malloc_trim(0);
+  s.record.state = state;
+  s.record.state_reason = reason;
+  ++s.version;
+  return Status::Ok();
+}
+
+// --- start and the background thread
+// ------------------------------------------------------------------------
+
+Status SessionManager::Recover() {
+  auto records = storage_.ListSessions();
+  if (!records.ok()) return records.status();
+  const auto now = Clock::now();
+  const auto abandon_after = std::chrono::duration<double>(config_.limits.abandon_after_s);
+  int replayed = 0, abandoned = 0;
+  for (const SessionRecord& r : *records) {
+    auto s = std::make_shared<Session>();
+    s->record = r;
+    if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
+    v1::SessionHeader header;
+    auto device = header.ParseFromString(r.header) ? adapter::FromProto(header)
+                                                   : Result<DeviceDescription>(InvalidArgument("unreadable"));
+    if (device.ok()) s->device = *device;
+    const auto age = AgeOf(r.updated_utc);
+    s->last_activity = now - age;
+    if (r.state == kStateOpen) {
+      if (!device.ok()) {
+        spdlog::warn("session {} ({}): its stored header is refused today ({}): cancelled", r.id, r.serial,
+                     device.status().message());
+        if (Status st = Leave(*s, kStateCancelled,
+                              "its header is refused by this astrocal-server: " + device.status().message());
+            !st.ok())
+          return st;
+      } else if (age >= abandon_after) {
+        if (Status st = Leave(*s, kStateAbandoned,
+                              fmt::format("no packet for {} s (found when the server started)",
+                                          std::chrono::duration_cast<std::chrono::seconds>(age).count()));
+            !st.ok())
+          return st;
+        ++abandoned;
+      } else {
+        if (Status st = RebuildJob(*s); !st.ok()) return st;
+        ++open_sessions_;
+        ++replayed;
+      }
+    }
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    sessions_[r.id] = s;
+  }
+  metrics_.open_sessions = open_sessions_.load();
+  if (!records->empty())
+    spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned", records->size(), replayed,
+                 abandoned);
+  background_ = std::thread([this] { Background(); });
+  return Status::Ok();
+}
+
+void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
+  if (s.record.state != kStateOpen) return;
+  const double idle_s = std::chrono::duration<double>(now - s.last_activity).count();
+  if (idle_s < config_.limits.abandon_after_s) return;
+  const std::string reason = fmt::format("no packet for {:.0f} s (limits.abandon_after_s = {:g} s)", idle_s,
+                                         config_.limits.abandon_after_s);
+  if (Status st = Leave(s, kStateAbandoned, reason); !st.ok()) {
+    spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.record.id, s.record.serial,
+                 st.message());
+    return;
+  }
+  metrics_.open_sessions = --open_sessions_;
+  spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.record.id,
+               s.record.serial, reason);
+  s.changed.notify_all();
+}
+
+void SessionManager::Background() {
+  while (!shutting_down_) {
+    {
+      std::unique_lock<std::mutex> wait_lock(background_mutex_);
+      background_cv_.wait_for(wait_lock, std::chrono::milliseconds(100),
+                              [&] { return shutting_down_.load(); });
+    }
+    if (shutting_down_) break;
+    std::vector<std::shared_ptr<Session>> all;
+    {
+      std::lock_guard<std::mutex> lock(sessions_mutex_);
+      for (auto& [id, s] : sessions_) all.push_back(s);
+    }
+    const auto now = Clock::now();
+    for (auto& s : all) {
+      std::unique_lock<std::mutex> lock(s->mutex, std::try_to_lock);
+      if (!lock.owns_lock() || s->record.state != kStateOpen) continue;  // busy: next round
+      AbandonIfIdle(*s, now);
+      if (s->job && s->job->estimate_stale() && now - s->last_activity >= kBurstQuiet) {
+        s->job->RefreshEstimate(NowUtc());  // the end of a burst: the estimate of every packet so far
+        ++s->version;
+        s->changed.notify_all();
+      }
+    }
+  }
+}
+
+// --- the operations
+// -----------------------------------------------------------------------------------------
+
+Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionRequest& req) {
+  const std::string& key = req.session_key();
+  if (key.empty())
+    return InvalidArgument("session_key is empty: choose one per session and reuse it on retries");
+  if (key.size() > kMaxSessionKeyBytes || !PrintableAscii(key))
+    return InvalidArgument(fmt::format("session_key {} must be 1 to {} printable ASCII characters",
+                                       Quoted(key), kMaxSessionKeyBytes));
+  auto device = adapter::FromProto(req.header());
+  if (!device.ok()) return device.status();
+  const std::string header = req.header().SerializeAsString();
+  const int limit = config_.limits.max_open_sessions;
+  const auto exhausted = [&] {
+    metrics_.CountError("RESOURCE_EXHAUSTED");
+    return Status(
+        StatusCode::kResourceExhausted,
+        fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish or cancel one, "
+                    "or wait until an idle one is abandoned (limits.abandon_after_s = {:g} s)",
+                    limit, config_.limits.abandon_after_s));
+  };
+
+  std::lock_guard<std::mutex> open_lock(open_mutex_);
+  std::shared_ptr<Session> s;
+  bool created = false;
+  auto known = storage_.FindSessionByKey(key);
+  if (!known.ok() && known.status().code() != StatusCode::kNotFound)
+    return StorageFailure(known.status(), "the session key could not be looked up", "try again");
+  if (known.ok()) {
+    if (known->header != header)
+      return Status(
+          StatusCode::kAlreadyExists,
+          fmt::format("session_key {} belongs to session {} with another header; use a new key for a "
+                      "new session",
+                      Quoted(key), known->id));
+    s = Find(known->id);
+    if (!s) return Status(StatusCode::kInternal, "session " + known->id + " is stored but not loaded");
+    std::lock_guard<std::mutex> lock(s->mutex);
+    if (s->record.state == kStateAbandoned) {  // opened again: the job comes back from storage
+      if (open_sessions_.load() >= limit) return exhausted();
+      if (Status st = RebuildJob(*s); !st.ok()) return st;
+      if (Status st = storage_.SetSessionState(s->record.id, kStateOpen, "", ""); !st.ok()) {
+        s->job.reset();
+        return StorageFailure(st, "the session could not be opened again", "try again");
+      }
+      s->record.state = kStateOpen;
+      s->record.state_reason.clear();
+      s->last_activity = Clock::now();
+      ++s->version;
+      metrics_.open_sessions = ++open_sessions_;
+      spdlog::info("session {} ({}): opened again after it was abandoned; resume after {}", s->record.id,
+                   s->record.serial, s->record.last_sequence);
+    }
+  } else {
+    if (open_sessions_.load() >= limit) return exhausted();
+    auto job = SessionJob::Create(*device, JobOptions());
+    if (!job.ok()) return job.status();
+    SessionRecord proposed;
+    proposed.id = NewSessionId();
+    proposed.session_key = key;
+    proposed.serial = device->serial;
+    proposed.header = header;
+    auto record = storage_.CreateOrGetSession(proposed, &created);
+    if (!record.ok())
+      return StorageFailure(record.status(), "the session could not be stored", "open it again");
+    s = std::make_shared<Session>();
+    s->record = *record;
+    s->device = *device;
+    s->job = std::move(job).value();
+    s->last_activity = Clock::now();
+    {
+      std::lock_guard<std::mutex> lock(sessions_mutex_);
+      sessions_[record->id] = s;
+    }
+    metrics_.open_sessions = ++open_sessions_;
+    spdlog::info("session {} ({}): opened, key {}", record->id, record->serial, Quoted(key));
+  }
+  std::lock_guard<std::mutex> lock(s->mutex);
+  v1::OpenSessionResponse out;
+  out.set_session_id(s->record.id);
+  out.set_created(created);
+  out.set_last_acknowledged_sequence(s->record.last_sequence);
+  out.set_state(StateOf(s->record.state));
+  if (s->record.last_sample_k) out.set_last_sample_k(*s->record.last_sample_k);
+  if (s->record.last_epoch_n) out.set_last_epoch_n(*s->record.last_epoch_n);
+  s->changed.notify_all();
+  return out;
+}
+
+Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
+  const auto t_start = Clock::now();
+  const auto refuse = [&](Status st, const std::string& serial) {
+    metrics_.CountError(GrpcCodeName(st.code()));
+    spdlog::warn("session {} ({}): packet {} refused: {}", Quoted(p.session_id()), serial, p.sequence(),
+                 st.ToString());
+    return st;
+  };
+  if (p.sequence() < 1)
+    return refuse(InvalidArgument(fmt::format("sequence = {}: packets are numbered 1, 2, 3, … per session "
+                                              "(proto3 sends an unset sequence as 0)",
+                                              p.sequence())),
+                  "?");
+  auto s = Find(p.session_id());
+  if (!s)
+    return refuse(Status(StatusCode::kNotFound,
+                         fmt::format("no session {}: open it first (OpenSession)", Quoted(p.session_id()))),
+                  "?");
+  std::unique_lock<std::mutex> lock(s->mutex);
+  const std::string& serial = s->record.serial;
+  const int64_t last = s->record.last_sequence;
+  const std::string& state = s->record.state;
+  if (state == kStateAbandoned)
+    return refuse(FailedPrecondition(fmt::format("session {} was abandoned ({}): open it again with its key "
+                                                 "(OpenSession) and resume after sequence {}",
+                                                 s->record.id, s->record.state_reason, last)),
+                  serial);
+  if (state == kStateCancelled)
+    return refuse(FailedPrecondition(fmt::format("session {} was cancelled ({}): it takes no more data",
+                                                 s->record.id, Quoted(s->record.state_reason, 256))),
+                  serial);
+  if (state != kStateOpen || !s->job)
+    return refuse(
+        FailedPrecondition(fmt::format("session {} is {}: it takes no more data", s->record.id, state)),
+        serial);
+  const std::string payload = StoredPayload(p);
+  const PacketDigest digest = DigestOf(payload);
+  v1::IngestResponse out;
+  out.set_session_id(s->record.id);
+  if (p.sequence() <= last) {  // a repeat: acknowledged again when it is the same packet
+    if (s->job->digest(p.sequence()) != digest)
+      return refuse(Status(StatusCode::kAlreadyExists,
+                           fmt::format("packet {} was acknowledged with other content: a sequence number is "
+                                       "used once; send new data as {}",
+                                       p.sequence(), last + 1)),
+                    serial);
+    out.set_acknowledged_sequence(last);
+    *out.mutable_progress() = ProgressOf(*s);
+    return out;
+  }
+  if (p.sequence() != last + 1)
+    return refuse(
+        FailedPrecondition(fmt::format("sequence {} does not follow the last acknowledged {}: send {} next",
+                                       p.sequence(), last, last + 1)),
+        serial);
+  auto next = s->job->WithPacket(p, digest, config_.limits);
+  if (!next.ok()) return refuse(next.status(), serial);
+  if (Status st = storage_.AppendPacket(s->record.id, p.sequence(), payload, (*next)->last_sample_k(),
+                                        (*next)->last_epoch_n());
+      !st.ok())
+    return refuse(StorageFailure(st, fmt::format("packet {} could not be stored", p.sequence()),
+                                 "it is not acknowledged: send it again"),
+                  serial);
+  s->job = std::move(next).value();
+  s->record.last_sequence = p.sequence();
+  s->record.last_sample_k = s->job->last_sample_k();
+  s->record.last_epoch_n = s->job->last_epoch_n();
+  const auto now = Clock::now();
+  const bool due = !s->job->estimate() || std::chrono::duration<double>(now - s->last_activity).count() >=
+                                              config_.limits.estimate_refresh_s;
+  s->last_activity = now;
+  if (due) s->job->RefreshEstimate(NowUtc());
+  ++s->version;
+  metrics_.packets_acknowledged++;
+  metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
+  metrics_.epochs_ingested += p.epochs_size();
+  const ConditionReport& condition = s->job->calibration().condition();
+  if (condition.holds != s->condition_reported) {
+    s->condition_reported = condition.holds;
+    spdlog::info("session {} ({}): {}", s->record.id, serial, condition.advice);
+  }
+  out.set_acknowledged_sequence(p.sequence());
+  *out.mutable_progress() = ProgressOf(*s);
+  lock.unlock();
+  s->changed.notify_all();
+  metrics_.ack_latency_s.Observe(std::chrono::duration<double>(Clock::now() - t_start).count());
+  return out;
+}
+
+Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
   auto s = Find(id);
-  if (!s) return Fail(Code::kNotFound, "no session \"" + id + "\"");
+  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  std::unique_lock<std::mutex> lock(s->mutex);
+  if (s->record.state == kStateCalibrated) {  // a retried finish: the calibration this session made
+    auto r = storage_.GetCalibrationOfSession(id);
+    if (!r.ok())
+      return StorageFailure(r.status(), "session " + id + " is calibrated but its calibration", "");
+    return ToApi(*r, true);
+  }
+  if (s->record.state == kStateCancelled)
+    return FailedPrecondition(fmt::format("session {} was cancelled ({}): there is nothing to finish", id,
+                                          Quoted(s->record.state_reason, 256)));
+  if (!s->job) {  // an abandoned session may still be finished
+    if (Status st = RebuildJob(*s); !st.ok()) return st;
+  }
+  const auto t0 = Clock::now();
+  Result<Calibration> cal = s->job->Solve();
+  const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  if (!cal.ok()) {
+    metrics_.CountError(GrpcCodeName(cal.status().code()));
+    spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,
+                 cal.status().message());
+    if (s->record.state != kStateOpen) ReleaseJob(*s);
+    return Status(cal.status().code(),
+                  cal.status().message() + " — nothing was stored; the session stays " +
+                      (s->record.state == kStateOpen ? "open for more data" : "as it was"));
+  }
+  const std::string now = NowUtc();
+  CalibrationRecord record =
+      MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion, seconds);
+  v1::Progress final_progress;
+  s->job->FillProgress(&final_progress);
+  final_progress.clear_estimate();
+  ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
+  final_progress.set_state(v1::CALIBRATED);
+  auto version = storage_.StoreCalibration(record, final_progress.SerializeAsString());
+  if (!version.ok())
+    return StorageFailure(version.status(), "the calibration could not be stored",
+                          "nothing was stored and the session stays open: finish it again");
+  record.version = *version;
+  if (s->record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
+  s->record.state = kStateCalibrated;
+  s->record.state_reason.clear();
+  s->summary = final_progress;
+  s->job.reset();
+  malloc_trim(0);
+  ++s->version;
+  metrics_.solves++;
+  metrics_.solve_duration_s.Observe(seconds);
+  const Vector3d beta_deg = cal->estimate.beta_rad * so3::kRadToDeg;
+  spdlog::info("session {} ({}): calibrated as version {}: β = ({:.6f}, {:.6f}, {:.6f})°", id, record.serial,
+               record.version, beta_deg[0], beta_deg[1], beta_deg[2]);
+  lock.unlock();
+  s->changed.notify_all();
+  return ToApi(record, true);
+}
+
+Result<v1::Progress> SessionManager::Cancel(const std::string& id, const std::string& reason) {
+  if (reason.size() > kMaxReasonBytes)
+    return InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes));
+  auto s = Find(id);
+  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  std::unique_lock<std::mutex> lock(s->mutex);
+  if (s->record.state == kStateCalibrated)
+    return FailedPrecondition(
+        fmt::format("session {} is calibrated: a calibration is never withdrawn by "
+                    "cancelling its session",
+                    id));
+  if (s->record.state != kStateCancelled) {
+    const bool was_open = s->record.state == kStateOpen;
+    const std::string why = reason.empty() ? "cancelled by the station" : reason;
+    if (Status st = Leave(*s, kStateCancelled, why); !st.ok())
+      return StorageFailure(st, "the session could not be cancelled", "try again");
+    if (was_open) metrics_.open_sessions = --open_sessions_;
+    spdlog::info("session {} ({}): cancelled: {}", id, s->record.serial, Quoted(why, 256));
+  }
+  v1::Progress p = ProgressOf(*s);
+  lock.unlock();
+  s->changed.notify_all();
+  return p;
+}
+
+Result<v1::Progress> SessionManager::Get(const std::string& id) {
+  auto s = Find(id);
+  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  std::lock_guard<std::mutex> lock(s->mutex);
+  return ProgressOf(*s);
+}
+
+Result<v1::ListSessionsResponse> SessionManager::List() {
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_) all.push_back(s);
+  }
+  std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) {
+    return a->record.created_utc != b->record.created_utc ? a->record.created_utc < b->record.created_utc
+                                                          : a->record.id < b->record.id;
+  });
+  v1::ListSessionsResponse out;
+  for (auto& s : all) {
+    std::lock_guard<std::mutex> lock(s->mutex);
+    *out.add_sessions() = ProgressOf(*s);
+  }
+  return out;
+}
+
+Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const std::string& id, uint64_t* seen,
+                                                                   std::chrono::milliseconds timeout,
+                                                                   v1::Progress* progress) {
+  auto s = Find(id);
+  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
   std::unique_lock<std::mutex> lock(s->mutex);
   s->changed.wait_for(lock, timeout, [&] { return shutting_down_.load() || s->version > *seen; });
-  *seen = s->version;
-  *progress = ProgressOf(*s);
-  return {};
+  if (s->version > *seen) {
+    *seen = s->version;
+    *progress = ProgressOf(*s);
+    return WaitResult::kChanged;
+  }
+  if (shutting_down_) {
+    *progress = ProgressOf(*s);
+    return WaitResult::kStopping;
+  }
+  return WaitResult::kTimeout;
 }
 
-Answer<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version,
-                                                       bool with_document) {
-  if (version < 0) {
-    Answer<v1::Calibration> a;
-    a.outcome = Fail(Code::kInvalidArgument,
-                     fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
-    return a;
-  }
+Result<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version) {
+  if (version < 0)
+    return InvalidArgument(fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
   auto r = storage_.GetCalibration(serial, version);
-  if (!r.ok()) {
-    Answer<v1::Calibration> a;
-    a.outcome = Fail(StorageCode(r.status()), r.status().message());
-    return a;
-  }
-  return ToCalibration(*r, with_document);
+  if (!r.ok()) return r.status();
+  return ToApi(*r, true);
 }
 
-Answer<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const std::string& serial) {
-  Answer<v1::ListCalibrationsResponse> a;
+Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const std::string& serial) {
   auto list = storage_.ListCalibrations(serial);
-  if (!list.ok()) {
-    a.outcome = Fail(StorageCode(list.status()), list.status().message());
-    return a;
+  if (!list.ok()) return list.status();
+  v1::ListCalibrationsResponse out;
+  for (const CalibrationRecord& r : *list) {
+    auto c = ToApi(r, false);
+    if (!c.ok()) return c.status();
+    *out.add_calibrations() = std::move(c).value();
   }
-  for (const CalibrationRecord& r : *list) *a.value.add_calibrations() = ToCalibration(r, false).value;
-  return a;
+  return out;
 }
 
 }  // namespace astrocal::server

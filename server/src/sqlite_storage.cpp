@@ -58,6 +58,10 @@ Status Exec(sqlite3* db, const char* sql) {
 
 SessionRecord ReadSession(const Statement& st) {
   SessionRecord r;
+  r.state_reason = st.ColumnText(8);
+  r.last_sample_k = st.ColumnOptionalInt(9);
+  r.last_epoch_n = st.ColumnOptionalInt(10);
+  r.progress = st.ColumnText(11);
   r.id = st.ColumnText(0);
   r.session_key = st.ColumnText(1);
   r.serial = st.ColumnText(2);
@@ -69,7 +73,7 @@ SessionRecord ReadSession(const Statement& st) {
   return r;
 }
 
-CalibrationRecord ReadCalibration(const Statement& st, bool with_document) {
+CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
   CalibrationRecord r;
   r.serial = st.ColumnText(0);
   r.version = static_cast<int>(st.ColumnInt(1));
@@ -77,12 +81,16 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_document) {
   r.session_id = st.ColumnText(3);
   r.estimator = st.ColumnText(4);
   r.estimator_version = st.ColumnText(5);
-  if (with_document) r.document = st.ColumnText(6);
+  r.summary = st.ColumnText(6);
+  if (with_body) r.body = st.ColumnText(7);
   return r;
 }
 
 const char* kSessionColumns =
-    "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc";
+    "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc, state_reason, "
+    "last_sample_k, last_epoch_n, progress";
+const char* kCalibrationColumns =
+    "serial, version, created_utc, session_id, estimator, estimator_version, summary";
 
 // Schema migrations: index i takes the database from user_version i to i + 1.
 const char* kMigrations[] = {
@@ -110,6 +118,27 @@ const char* kMigrations[] = {
         estimator_version TEXT NOT NULL,
         document TEXT NOT NULL,
         PRIMARY KEY (serial, version));
+    )SQL",
+    // 1 → 2 (issue 11): session states with reasons, where the stored data end, the final progress; a
+    // calibration as its typed summary and its body (the document without its header keys), found by session.
+    // The rows of calibrations_v1 are converted in C++ (ConvertCalibrationsOfSchema1), then that table goes.
+    R"SQL(
+      ALTER TABLE sessions ADD COLUMN state_reason TEXT NOT NULL DEFAULT '';
+      ALTER TABLE sessions ADD COLUMN last_sample_k INTEGER;
+      ALTER TABLE sessions ADD COLUMN last_epoch_n INTEGER;
+      ALTER TABLE sessions ADD COLUMN progress BLOB NOT NULL DEFAULT x'';
+      ALTER TABLE calibrations RENAME TO calibrations_v1;
+      CREATE TABLE calibrations (
+        serial TEXT NOT NULL,
+        version INTEGER NOT NULL,
+        created_utc TEXT NOT NULL,
+        session_id TEXT NOT NULL REFERENCES sessions(id),
+        estimator TEXT NOT NULL,
+        estimator_version TEXT NOT NULL,
+        summary BLOB NOT NULL,
+        body TEXT NOT NULL,
+        PRIMARY KEY (serial, version));
+      CREATE INDEX calibrations_by_session ON calibrations(session_id);
     )SQL",
 };
 
@@ -169,23 +198,6 @@ Status TakeLock(const std::string& path, int* fd_out) {
 
 }  // namespace
 
-std::string NowUtc() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t t = std::chrono::system_clock::to_time_t(now);
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
-}
-
-std::string WithVersion(std::string document, int version) {
-  const std::string marker = "\"version\":null";
-  if (const size_t at = document.find(marker); at != std::string::npos)
-    document.replace(at, marker.size(), "\"version\":" + std::to_string(version));
-  return document;
-}
-
 // --- Statement
 // ----------------------------------------------------------------------------------------------
 
@@ -223,6 +235,19 @@ std::string Statement::ColumnText(int i) const {
 
 int64_t Statement::ColumnInt(int i) const {
   return sqlite3_column_int64(st_, i);
+}
+
+std::optional<int64_t> Statement::ColumnOptionalInt(int i) const {
+  if (sqlite3_column_type(st_, i) == SQLITE_NULL) return std::nullopt;
+  return sqlite3_column_int64(st_, i);
+}
+
+Statement& Statement::OptionalInt(int i, std::optional<int64_t> v) {
+  if (v)
+    sqlite3_bind_int64(st_, i, *v);
+  else
+    sqlite3_bind_null(st_, i);
+  return *this;
 }
 
 // --- connections
@@ -281,31 +306,76 @@ int SqliteStorage::ActiveReadStatements() {
 // --- opening and the writer
 // ---------------------------------------------------------------------------------
 
-Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& path) {
-  std::unique_ptr<SqliteStorage> s(new SqliteStorage(path));
-  if (Status st = TakeLock(path, &s->lock_fd_); !st.ok()) return st;
-  if (Status st = OpenConnection(path, false, &s->writer_.db); !st.ok()) return st;
-  // Migrations, each in its own transaction.
+Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy) {
   int version = 0;
   {
-    Statement st = s->writer_.Prepare("PRAGMA user_version");
+    Statement st = writer_.Prepare("PRAGMA user_version");
     if (st && st.Step() == SQLITE_ROW) version = static_cast<int>(st.ColumnInt(0));
   }
   if (version > kSchemaVersion) {
-    return Status(StatusCode::kFailedPrecondition, "the database " + path + " has schema version " +
-                                                       std::to_string(version) +
-                                                       ", newer than this astrocal-server knows (" +
-                                                       std::to_string(kSchemaVersion) + "): upgrade it");
+    return Status(
+        StatusCode::kFailedPrecondition,
+        fmt::format("the database {} has schema version {}, newer than this astrocal-server knows ({}): "
+                    "upgrade astrocal-server",
+                    path_, version, kSchemaVersion));
   }
+  // Each migration in its own transaction: its SQL, then the rows that need C++.
   for (int v = version; v < kSchemaVersion; ++v) {
-    const std::string sql = std::string("BEGIN IMMEDIATE;") + kMigrations[v] +
-                            "PRAGMA user_version=" + std::to_string(v + 1) + "; COMMIT;";
-    if (Status st = Exec(s->writer_.db, sql.c_str()); !st.ok()) {
-      (void)Exec(s->writer_.db, "ROLLBACK");
-      return st;
+    if (Status st = Exec(writer_.db, "BEGIN IMMEDIATE"); !st.ok()) return st;
+    Status st = Exec(writer_.db, kMigrations[v]);
+    if (st.ok() && v == 1) st = ConvertCalibrationsOfSchema1(convert_legacy);
+    if (st.ok()) st = Exec(writer_.db, fmt::format("PRAGMA user_version={}", v + 1).c_str());
+    if (st.ok()) st = Exec(writer_.db, "COMMIT");
+    if (!st.ok()) {
+      (void)Exec(writer_.db, "ROLLBACK");
+      return Status(st.code(), fmt::format("database {}: migrating to schema {} failed, nothing changed: {}",
+                                           path_, v + 1, st.message()));
     }
-    spdlog::info("database {}: schema migrated to version {}", path, v + 1);
+    spdlog::info("database {}: schema migrated to version {}", path_, v + 1);
   }
+  return Status::Ok();
+}
+
+// Schema 1 stored the whole document; schema 2 its body and summary (made by the converter).
+Status SqliteStorage::ConvertCalibrationsOfSchema1(const LegacyDocumentConverter& convert) {
+  int converted = 0;
+  {
+    Statement read = writer_.Prepare(
+        "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document FROM "
+        "calibrations_v1 ORDER BY serial, version");
+    if (!read) return SqlError(writer_.db, "prepare the migration");
+    int rc;
+    while ((rc = read.Step()) == SQLITE_ROW) {
+      const std::string where =
+          fmt::format("calibration {} version {}", read.ColumnText(0), read.ColumnInt(1));
+      if (!convert)
+        return Status(StatusCode::kInternal, where + ": no converter for the documents of schema 1");
+      std::string body, summary;
+      if (Status c = convert(read.ColumnText(6), &body, &summary); !c.ok())
+        return Status(StatusCode::kInternal, where + ": " + c.message());
+      Statement write = writer_.Prepare(
+          "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
+          "summary, body) VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
+      if (!write) return SqlError(writer_.db, "prepare the migration");
+      write.Text(1, read.ColumnText(0)).Int(2, read.ColumnInt(1)).Text(3, read.ColumnText(2));
+      write.Text(4, read.ColumnText(3)).Text(5, read.ColumnText(4)).Text(6, read.ColumnText(5));
+      write.Blob(7, summary).Text(8, body);
+      if (write.Step() != SQLITE_DONE) return SqlError(writer_.db, where);
+      ++converted;
+    }
+    if (rc != SQLITE_DONE) return SqlError(writer_.db, "read the calibrations of schema 1");
+  }
+  if (Status st = Exec(writer_.db, "DROP TABLE calibrations_v1"); !st.ok()) return st;
+  if (converted > 0) spdlog::info("database {}: {} calibration(s) converted to schema 2", path_, converted);
+  return Status::Ok();
+}
+
+Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& path,
+                                                           LegacyDocumentConverter convert_legacy) {
+  std::unique_ptr<SqliteStorage> s(new SqliteStorage(path));
+  if (Status st = TakeLock(path, &s->lock_fd_); !st.ok()) return st;
+  if (Status st = OpenConnection(path, false, &s->writer_.db); !st.ok()) return st;
+  if (Status st = s->Migrate(convert_legacy); !st.ok()) return st;
   if (Status st =
           Exec(s->writer_.db, fmt::format("PRAGMA journal_size_limit={}", kJournalSizeLimitBytes).c_str());
       !st.ok())
@@ -476,7 +546,21 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
   return out;
 }
 
-Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload) {
+Result<SessionRecord> SqliteStorage::FindSessionByKey(const std::string& key) {
+  Reader reader(*this);
+  Statement st =
+      reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, key);
+  const int rc = st.Step();
+  if (rc == SQLITE_ROW) return ReadSession(st);
+  if (rc == SQLITE_DONE) return Status(StatusCode::kNotFound, "no session has this key");
+  return SqlError(reader->db, "find session");
+}
+
+Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload,
+                                   std::optional<int64_t> last_sample_k,
+                                   std::optional<int64_t> last_epoch_n) {
   return Write(
       [&](Connection& c) {
         {
@@ -485,16 +569,38 @@ Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, cons
           ins.Text(1, id).Int(2, sequence).Blob(3, payload);
           if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert packet");
         }
-        Statement up = c.Prepare("UPDATE sessions SET last_sequence = ?, updated_utc = ? WHERE id = ?");
+        Statement up = c.Prepare(
+            "UPDATE sessions SET last_sequence = ?, last_sample_k = ?, last_epoch_n = ?, updated_utc = ? "
+            "WHERE id = ?");
         if (!up) return SqlError(c.db, "prepare");
-        up.Int(1, sequence).Text(2, NowUtc()).Text(3, id);
+        up.Int(1, sequence)
+            .OptionalInt(2, last_sample_k)
+            .OptionalInt(3, last_epoch_n)
+            .Text(4, NowUtc())
+            .Text(5, id);
         if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
+        if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + id);
         return Status::Ok();
       },
       static_cast<int64_t>(payload.size()));
 }
 
-Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
+Status SqliteStorage::SetSessionState(const std::string& id, const std::string& state,
+                                      const std::string& reason, const std::string& progress) {
+  return Write(
+      [&](Connection& c) {
+        Statement up = c.Prepare(
+            "UPDATE sessions SET state = ?, state_reason = ?, progress = ?, updated_utc = ? WHERE id = ?");
+        if (!up) return SqlError(c.db, "prepare");
+        up.Text(1, state).Text(2, reason).Blob(3, progress).Text(4, NowUtc()).Text(5, id);
+        if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
+        if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + id);
+        return Status::Ok();
+      },
+      static_cast<int64_t>(progress.size()));
+}
+
+Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const std::string& progress) {
   int version = 0;
   const Status s = Write(
       [&](Connection& c) {
@@ -508,7 +614,7 @@ Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
         {
           Statement ins = c.Prepare(
               "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, "
-              "estimator_version, document) VALUES (?, ?, ?, ?, ?, ?, ?)");
+              "estimator_version, summary, body) VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
           if (!ins) return SqlError(c.db, "prepare");
           ins.Text(1, r.serial)
               .Int(2, version)
@@ -516,16 +622,19 @@ Result<int> SqliteStorage::StoreCalibration(CalibrationRecord r) {
               .Text(4, r.session_id)
               .Text(5, r.estimator)
               .Text(6, r.estimator_version)
-              .Text(7, WithVersion(r.document, version));  // the document names its own version
+              .Blob(7, r.summary)
+              .Text(8, r.body);
           if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert calibration");
         }
-        Statement up = c.Prepare("UPDATE sessions SET state = ?, updated_utc = ? WHERE id = ?");
+        Statement up = c.Prepare(
+            "UPDATE sessions SET state = ?, state_reason = '', progress = ?, updated_utc = ? WHERE id = ?");
         if (!up) return SqlError(c.db, "prepare");
-        up.Text(1, kStateCalibrated).Text(2, NowUtc()).Text(3, r.session_id);
+        up.Text(1, kStateCalibrated).Blob(2, progress).Text(3, NowUtc()).Text(4, r.session_id);
         if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
+        if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + r.session_id);
         return Status::Ok();
       },
-      static_cast<int64_t>(r.document.size()));
+      static_cast<int64_t>(r.body.size() + r.summary.size() + progress.size()));
   if (!s.ok()) return s;
   return version;
 }
@@ -543,8 +652,8 @@ Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
 
 Result<std::vector<SessionRecord>> SqliteStorage::ListSessions() {
   Reader reader(*this);
-  Statement st =
-      reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions ORDER BY created_utc, id");
+  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns +
+                                 " FROM sessions ORDER BY created_utc, rowid");
   if (!st) return SqlError(reader->db, "prepare");
   std::vector<SessionRecord> out;
   int rc;
@@ -569,11 +678,9 @@ Status SqliteStorage::ForEachPacket(const std::string& id,
 
 Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& serial, int version) {
   Reader reader(*this);
-  const char* sql =
-      version > 0 ? "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
-                    "FROM calibrations WHERE serial = ? AND version = ?"
-                  : "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document "
-                    "FROM calibrations WHERE serial = ? ORDER BY version DESC LIMIT 1";
+  const std::string sql = std::string("SELECT ") + kCalibrationColumns +
+                          ", body FROM calibrations WHERE serial = ? " +
+                          (version > 0 ? "AND version = ?" : "ORDER BY version DESC LIMIT 1");
   Statement st = reader->Prepare(sql);
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, serial);
@@ -586,11 +693,22 @@ Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& seria
                             : "no calibration is stored for serial " + serial);
 }
 
+Result<CalibrationRecord> SqliteStorage::GetCalibrationOfSession(const std::string& id) {
+  Reader reader(*this);
+  Statement st = reader->Prepare(std::string("SELECT ") + kCalibrationColumns +
+                                 ", body FROM calibrations WHERE session_id = ? ORDER BY version LIMIT 1");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, id);
+  const int rc = st.Step();
+  if (rc == SQLITE_ROW) return ReadCalibration(st, true);
+  if (rc != SQLITE_DONE) return SqlError(reader->db, "read calibration");
+  return Status(StatusCode::kNotFound, "session " + id + " made no calibration");
+}
+
 Result<std::vector<CalibrationRecord>> SqliteStorage::ListCalibrations(const std::string& serial) {
   Reader reader(*this);
-  Statement st = reader->Prepare(
-      "SELECT serial, version, created_utc, session_id, estimator, estimator_version FROM calibrations "
-      "WHERE serial = ? ORDER BY version");
+  Statement st = reader->Prepare(std::string("SELECT ") + kCalibrationColumns +
+                                 " FROM calibrations WHERE serial = ? ORDER BY version");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, serial);
   std::vector<CalibrationRecord> out;

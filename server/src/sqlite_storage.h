@@ -22,6 +22,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <thread>
 #include <vector>
 
@@ -47,8 +48,10 @@ class Statement {
   Statement& Int(int i, int64_t v);
   // SQLITE_ROW, SQLITE_DONE or an error code.
   int Step();
+  Statement& OptionalInt(int i, std::optional<int64_t> v);  // NULL when absent
   std::string ColumnText(int i) const;
   int64_t ColumnInt(int i) const;
+  std::optional<int64_t> ColumnOptionalInt(int i) const;
 
  private:
   sqlite3* db_ = nullptr;
@@ -57,23 +60,34 @@ class Statement {
 
 class SqliteStorage final : public Storage {
  public:
+  // Converts a calibration document stored by schema 1 (the whole document, header keys included) into the
+  // body and summary of schema 2. Given by the layer that knows the document (the storage stores bytes).
+  using LegacyDocumentConverter =
+      std::function<Status(const std::string& document, std::string* body, std::string* summary)>;
+
   // Takes the database's lock, opens (creating and migrating when needed) and starts the writer.
   // kUnavailable when another process holds the database (the message names its pid).
-  static Result<std::unique_ptr<SqliteStorage>> Open(const std::string& path);
+  static Result<std::unique_ptr<SqliteStorage>> Open(const std::string& path,
+                                                     LegacyDocumentConverter convert_legacy = nullptr);
   ~SqliteStorage() override;
 
   Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) override;
-  Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload) override;
-  Result<int> StoreCalibration(CalibrationRecord record) override;
+  Result<SessionRecord> FindSessionByKey(const std::string& session_key) override;
+  Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
+                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n) override;
+  Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
+                         const std::string& progress) override;
+  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<std::vector<SessionRecord>> ListSessions() override;
   Status ForEachPacket(const std::string& session_id,
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
+  Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
@@ -111,6 +125,8 @@ class SqliteStorage final : public Storage {
   };
 
   explicit SqliteStorage(std::string path) : path_(std::move(path)) {}
+  Status Migrate(const LegacyDocumentConverter& convert_legacy);
+  Status ConvertCalibrationsOfSchema1(const LegacyDocumentConverter& convert);
   // Runs on the writer thread; returns after COMMIT.
   Status Write(std::function<Status(Connection&)> apply, int64_t bytes = 0);
   void WriterLoop();

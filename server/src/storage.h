@@ -1,9 +1,10 @@
-// Storage behind an interface (issue 4). SQLite is the embedded default (sqlite_storage.h); a calibration
-// service of a bigger plant could put another database behind the same interface.
+// Storage behind an interface (issue 4). SQLite is the embedded default (sqlite_storage.h); what every
+// backend promises is in docs/ROBUSTNESS.md and tests/server/storage_conformance_test.cpp checks it.
 #pragma once
 
 #include <cstdint>
 #include <functional>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -11,15 +12,14 @@
 
 namespace astrocal::server {
 
-// Session states (DESIGN.md "A session's life").
+// Session states as stored: the names of v1::SessionState.
 inline constexpr const char* kStateOpen = "OPEN";
 inline constexpr const char* kStateCalibrated = "CALIBRATED";
+inline constexpr const char* kStateCancelled = "CANCELLED";
+inline constexpr const char* kStateAbandoned = "ABANDONED";
 
 // The current UTC time as "YYYY-MM-DDTHH:MM:SSZ" (the service's time stamps; the core has no clocks).
 std::string NowUtc();
-
-// A calibration document is written with "version":null; the storage assigns the version and puts it there.
-std::string WithVersion(std::string document, int version);
 
 struct SessionRecord {
   std::string id;
@@ -27,19 +27,25 @@ struct SessionRecord {
   std::string serial;
   std::string header;  // serialized v1::SessionHeader
   std::string state = kStateOpen;
-  int64_t last_sequence = 0;  // highest committed packet
+  std::string state_reason;              // why it was cancelled or abandoned
+  int64_t last_sequence = 0;             // highest committed packet
+  std::optional<int64_t> last_sample_k;  // where the stored data end (absent: no sample stored)
+  std::optional<int64_t> last_epoch_n;
+  std::string progress;  // serialized v1::Progress, kept when the session leaves OPEN (empty before)
   std::string created_utc;
-  std::string updated_utc;
+  std::string updated_utc;  // the last change: a packet, a state
 };
 
 struct CalibrationRecord {
   std::string serial;
-  int version = 0;
+  int version = 0;  // assigned by StoreCalibration in its transaction (1, 2, … per serial)
   std::string created_utc;
   std::string session_id;
   std::string estimator;
   std::string estimator_version;
-  std::string document;  // the calibration's JSON (keys of `astrocal solve --json` + serial, version, …)
+  std::string
+      summary;  // serialized v1::Calibration: β, σ, P_β, P_clb … (the header fields and the document not set)
+  std::string body;  // the document's JSON object without its header keys, rendered once (session/)
 };
 
 // Whether the storage can take writes now, and why not (the health service and /healthz report it).
@@ -53,12 +59,18 @@ class Storage {
   virtual ~Storage() = default;
   // Creates the session, or returns the one already stored under proposed.session_key (*created = false).
   virtual Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) = 0;
-  // Stores one packet and advances the session's last_sequence in one transaction; returns after the commit.
-  virtual Status AppendPacket(const std::string& session_id, int64_t sequence,
-                              const std::string& payload) = 0;
-  // Stores a new version of the serial's calibration and marks the session CALIBRATED, in one transaction;
-  // the version is assigned here (1, 2, …) and returned.
-  virtual Result<int> StoreCalibration(CalibrationRecord record) = 0;
+  // The session stored under a key; kNotFound when there is none.
+  virtual Result<SessionRecord> FindSessionByKey(const std::string& session_key) = 0;
+  // Stores one packet (its payload: the packet without the session id) and advances the session's
+  // last_sequence and data end in one transaction; returns after the commit.
+  virtual Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
+                              std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n) = 0;
+  // A new state (with its reason and the progress it ends with; both may be empty).
+  virtual Status SetSessionState(const std::string& session_id, const std::string& state,
+                                 const std::string& reason, const std::string& progress) = 0;
+  // Stores a new version of the serial's calibration and marks the session CALIBRATED (with its final
+  // progress), in one transaction; the version is assigned there and returned.
+  virtual Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress) = 0;
   virtual Result<SessionRecord> GetSession(const std::string& session_id) = 0;
   virtual Result<std::vector<SessionRecord>> ListSessions() = 0;
   // Calls visit for every packet of the session in sequence order; stops at the first error it returns.
@@ -67,6 +79,9 @@ class Storage {
       const std::function<Status(int64_t sequence, const std::string& payload)>& visit) = 0;
   // version 0 is the latest.
   virtual Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) = 0;
+  // The calibration a session made; kNotFound when it made none.
+  virtual Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) = 0;
+  // Every version of the serial, oldest first, without their bodies.
   virtual Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) = 0;
   // Unwritable after a write failed for a reason of the database or its disk (full, read-only, I/O); writable
   // again after the next write that succeeds. A write that fails so is kUnavailable.

@@ -116,7 +116,7 @@ class Campaign {
                                          s.highest_ack, opened.last_acknowledged_sequence()));
       ++s.resumes;
       int64_t acked = opened.last_acknowledged_sequence();
-      if (opened.state() == "OPEN" && acked < static_cast<int64_t>(script.packets.size())) {
+      if (opened.state() == v1::OPEN && acked < static_cast<int64_t>(script.packets.size())) {
         grpc::ClientContext ctx;
         ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
         auto stream = stub->Ingest(&ctx);
@@ -251,8 +251,9 @@ TEST(CrashCampaign, KilledAtRandomTheServerLosesNothingAcknowledgedAndCalibrates
       EXPECT_EQ(seq, expected) << s.key;
       v1::IngestRequest stored;
       ASSERT_TRUE(stored.ParseFromArray(sqlite3_column_blob(st, 1), sqlite3_column_bytes(st, 1)));
+      // Stored as sent, without the session id (the row's key).
       v1::IngestRequest sent = scripts[s.script].packets[static_cast<size_t>(seq - 1)];
-      sent.set_session_id(s.id);
+      sent.clear_session_id();
       EXPECT_TRUE(google::protobuf::util::MessageDifferencer::Equals(stored, sent))
           << s.key << " packet " << seq;
       ++expected;

@@ -383,7 +383,7 @@ TEST(Server, SingleAxisSessionIsRefusedAndNothingIsStored) {
   v1::ListCalibrationsResponse none;
   ASSERT_TRUE(stub->ListCalibrations(&ctx, list, &none).ok());
   EXPECT_EQ(none.calibrations_size(), 0);
-  EXPECT_EQ(GetProgress(*stub, id).state(), "OPEN");  // more data may still come
+  EXPECT_EQ(GetProgress(*stub, id).state(), v1::OPEN);  // more data may still come
 }
 
 TEST(Server, TheConfiguredEstimatorGivesTheStoredCalibration) {
@@ -517,7 +517,7 @@ TEST(Server, WatchersSeeTheProgressLiveUntilTheSessionEnds) {
         Seen& me = seen[static_cast<size_t>(w)];
         ++me.events;
         (p.condition().holds() ? me.saw_holding : me.saw_not_holding) = true;
-        me.last_state = p.state();
+        me.last_state = v1::SessionState_Name(p.state());
       }
       reader->Finish();
     });
@@ -558,14 +558,14 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
   std::string out;
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
-  const auto doc = nlohmann::json::parse(out);
+  const auto doc = nlohmann::json::parse(out.substr(out.find('{')));
   // Through a file the inputs pass decimal text (SPEC §12's deg and arcsec): the batch then converges to
   // the same β within its parameter tolerance (a few 1e-12 rad), not bit for bit.
   EXPECT_LT((BetaRadOf(out) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-10);
   EXPECT_EQ(doc["version"], 1);
   // Streaming the same file again is the same session (same key): it answers with the stored calibration.
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
-  EXPECT_EQ(nlohmann::json::parse(out)["version"], 1);
+  EXPECT_EQ(nlohmann::json::parse(out.substr(out.find('{')))["version"], 1);
   ASSERT_EQ(RunCli("get UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
   EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
   EXPECT_NE(out.find("σ total (SPEC §13)"), std::string::npos) << out;

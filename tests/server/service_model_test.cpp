@@ -6,6 +6,11 @@
 //
 //   service_model_test [--seed N] [--operations N] [--verbose]   (gtest flags as usual)
 //
+// Since issue 11 the model also has the session lifecycle: cancel (OPEN → CANCELLED, again: the same answer,
+// CALIBRATED: refused), the open-session limit (the server runs with limits.max_open_sessions = 8: a new key
+// over it is RESOURCE_EXHAUSTED, a known key is always answered), a repeat of an acknowledged sequence with
+// other content (ALREADY_EXISTS), and finish failures with the core's own status codes.
+//
 // CI runs the fixed default seed. A failure prints the seed, the operation that went wrong and the shortest
 // failing sequence of operations the shrinker found (each trial on a fresh server and database).
 #include <fmt/format.h>
@@ -17,6 +22,7 @@
 #include <algorithm>
 #include <chrono>
 #include <filesystem>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <set>
@@ -33,6 +39,8 @@ namespace {
 namespace fs = std::filesystem;
 using nlohmann::json;
 
+constexpr int kMaxOpenSessions = 8;  // of 10 slots: the limit is met now and then
+
 struct Flags {
   uint64_t seed = 20261215;
   int operations = 2000;
@@ -40,15 +48,17 @@ struct Flags {
 } g_flags;
 
 enum class Kind {
-  kOpen,             // the slot's current session: created the first time, the same session after
-  kOpenNew,          // the slot's next session (a new key, same unit)
-  kOpenOtherHeader,  // the current key with another serial: ALREADY_EXISTS
-  kIngest,           // the next 1–3 packets
-  kIngestRepeat,     // an acknowledged packet again, same content
-  kIngestGap,        // one packet ahead of the next
-  kIngestInvalid,    // the next packet with a NaN in it
+  kOpen,                 // the slot's current session: created the first time, the same session after
+  kOpenNew,              // the slot's next session (a new key, same unit)
+  kOpenOtherHeader,      // the current key with another serial: ALREADY_EXISTS
+  kIngest,               // the next 1–3 packets
+  kIngestRepeat,         // an acknowledged packet again, same content
+  kIngestRepeatChanged,  // an acknowledged sequence again with other content: ALREADY_EXISTS
+  kIngestGap,            // one packet ahead of the next
+  kIngestInvalid,        // the next packet with a NaN in it
   kIngestSequenceZero,
   kFinish,
+  kCancel,
   kGetLatest,
   kGetVersion,  // 0 … n + 1, and −1 over gRPC
   kListVersions,
@@ -71,6 +81,8 @@ const char* KindName(Kind k) {
       return "ingest";
     case Kind::kIngestRepeat:
       return "ingest-repeat";
+    case Kind::kIngestRepeatChanged:
+      return "ingest-repeat-changed";
     case Kind::kIngestGap:
       return "ingest-gap";
     case Kind::kIngestInvalid:
@@ -79,6 +91,8 @@ const char* KindName(Kind k) {
       return "ingest-sequence-0";
     case Kind::kFinish:
       return "finish";
+    case Kind::kCancel:
+      return "cancel";
     case Kind::kGetLatest:
       return "get-latest";
     case Kind::kGetVersion:
@@ -114,10 +128,12 @@ std::string Describe(const Op& op) {
 
 std::vector<Op> Generate(uint64_t seed, int n, int slots) {
   const std::vector<std::pair<Kind, double>> weights = {{Kind::kOpen, 8},
-                                                        {Kind::kOpenNew, 3},
+                                                        {Kind::kOpenNew, 5},
                                                         {Kind::kOpenOtherHeader, 1},
                                                         {Kind::kIngest, 30},
                                                         {Kind::kIngestRepeat, 4},
+                                                        {Kind::kIngestRepeatChanged, 2},
+                                                        {Kind::kCancel, 1},
                                                         {Kind::kIngestGap, 2},
                                                         {Kind::kIngestInvalid, 3},
                                                         {Kind::kIngestSequenceZero, 1},
@@ -160,6 +176,8 @@ int CodeOfHttp(int status) {
       return grpc::StatusCode::FAILED_PRECONDITION;
     case 413:
       return grpc::StatusCode::RESOURCE_EXHAUSTED;
+    case 422:
+      return grpc::StatusCode::ABORTED;
     case 503:
       return grpc::StatusCode::UNAVAILABLE;
     default:
@@ -183,6 +201,8 @@ const char* CodeText(int code) {
       return "RESOURCE_EXHAUSTED";
     case grpc::StatusCode::UNAVAILABLE:
       return "UNAVAILABLE";
+    case grpc::StatusCode::ABORTED:
+      return "ABORTED";
     default:
       return "INTERNAL";
   }
@@ -197,9 +217,9 @@ struct Reply {
 struct Instance {  // one session (a slot's generation)
   int slot = 0;
   std::string key;
-  std::string id;  // once opened
-  bool calibrated = false;
-  int version = 0;  // of its calibration
+  std::string id;              // once opened
+  std::string state = "OPEN";  // once opened: OPEN, CALIBRATED or CANCELLED
+  int version = 0;             // of its calibration
   int64_t last_sequence = 0;
 };
 struct StoredVersion {
@@ -251,6 +271,10 @@ class Runner {
   bool Start() {
     ServerOptions o;
     o.db = (dir_ / "model.db").string();
+    o.config = (dir_ / "model.json").string();
+    if (!fs::exists(o.config))
+      std::ofstream(o.config) << fmt::format(R"({{"limits": {{"max_open_sessions": {}}}}})",
+                                             kMaxOpenSessions);
     server_ = std::make_unique<ServerProcess>(o);
     if (!server_->ok()) {
       last_log_ = server_->Log();
@@ -340,6 +364,25 @@ class Runner {
     Reply r = FromGrpc(stub_->FinishSession(&ctx, req, &cal));
     if (r.code == 0) *doc = json::parse(cal.calibration_json(), nullptr, false);
     return r;
+  }
+  Reply Cancel(const std::string& id, const std::string& reason, bool rest, v1::Progress* out) {
+    v1::CancelSessionRequest req;
+    req.set_session_id(id);
+    req.set_reason(reason);
+    if (rest) {
+      json body;
+      Reply r =
+          FromHttp(http_->Post("/v1/sessions/" + id + ":cancel", ToJson(req), "application/json"), &body);
+      if (r.code == 0) (void)google::protobuf::util::JsonStringToMessage(body.dump(), out);
+      return r;
+    }
+    grpc::ClientContext ctx;
+    return FromGrpc(stub_->CancelSession(&ctx, req, out));
+  }
+  int OpenCount() const {
+    int n = 0;
+    for (const Instance& i : instances_) n += !i.id.empty() && i.state == "OPEN" ? 1 : 0;
+    return n;
   }
   Reply GetCalibration(const std::string& serial, int version, bool rest, json* doc) {
     if (rest)
@@ -444,12 +487,12 @@ class Runner {
   }
   void CheckProgress(const v1::Progress& p, const Instance& in, const std::string& what) {
     Check(p.session_id() == in.id, what + ": session id " + p.session_id());
-    Check(p.state() == (in.calibrated ? "CALIBRATED" : "OPEN"),
-          fmt::format("{}: state {} instead of {}", what, p.state(), in.calibrated ? "CALIBRATED" : "OPEN"));
+    Check(v1::SessionState_Name(p.state()) == in.state,
+          fmt::format("{}: state {} instead of {}", what, v1::SessionState_Name(p.state()), in.state));
     Check(p.last_acknowledged_sequence() == in.last_sequence,
           fmt::format("{}: last acknowledged {} instead of {}", what, p.last_acknowledged_sequence(),
                       in.last_sequence));
-    if (in.calibrated) return;  // a finished session's counts are those of its calibration
+    if (in.state == "CALIBRATED") return;  // a finished session's counts are those of its calibration
     const PrefixResult& r = oracle_.At(scripts_, static_cast<size_t>(in.slot), in.last_sequence);
     Check(p.epochs() == r.epochs, fmt::format("{}: {} epochs instead of {}", what, p.epochs(), r.epochs));
     Check(p.samples() == r.samples,
@@ -465,12 +508,19 @@ class Runner {
     switch (op.kind) {
       case Kind::kOpen:
       case Kind::kOpenNew: {
-        if (!in || op.kind == Kind::kOpenNew) in = &NewInstance(op.slot);
+        // A slot's next session once its current one has ended (an OPEN one is opened again instead).
+        if (!in || (op.kind == Kind::kOpenNew && !in->id.empty() && in->state != "OPEN"))
+          in = &NewInstance(op.slot);
         v1::OpenSessionRequest req;
         *req.mutable_header() = script.header;
         req.set_session_key(in->key);
         v1::OpenSessionResponse r;
         const Reply reply = Open(req, op.rest, &r);
+        // A new key over the limit of open sessions is refused (nothing stored); a known key is answered.
+        if (in->id.empty() && OpenCount() >= kMaxOpenSessions) {
+          CheckCode(reply, grpc::StatusCode::RESOURCE_EXHAUSTED, what);
+          return;
+        }
         CheckCode(reply, 0, what);
         if (reply.code != 0) return;
         Check(r.created() == in->id.empty(), fmt::format("{}: created = {}", what, r.created()));
@@ -479,7 +529,8 @@ class Runner {
         Check(r.last_acknowledged_sequence() == in->last_sequence,
               fmt::format("{}: last acknowledged {} instead of {}", what, r.last_acknowledged_sequence(),
                           in->last_sequence));
-        Check(r.state() == (in->calibrated ? "CALIBRATED" : "OPEN"), what + ": state " + r.state());
+        Check(v1::SessionState_Name(r.state()) == in->state,
+              what + ": state " + v1::SessionState_Name(r.state()));
         return;
       }
       case Kind::kOpenOtherHeader: {
@@ -493,6 +544,7 @@ class Runner {
       }
       case Kind::kIngest:
       case Kind::kIngestRepeat:
+      case Kind::kIngestRepeatChanged:
       case Kind::kIngestGap:
       case Kind::kIngestInvalid:
       case Kind::kIngestSequenceZero: {
@@ -500,7 +552,8 @@ class Runner {
         std::vector<v1::IngestRequest> send;
         Kind kind = op.kind;
         const int64_t last = in ? in->last_sequence : 0;
-        if (kind == Kind::kIngestRepeat && last == 0) kind = Kind::kIngest;
+        if ((kind == Kind::kIngestRepeat || kind == Kind::kIngestRepeatChanged) && last == 0)
+          kind = Kind::kIngest;
         if (kind == Kind::kIngest && last >= n) kind = Kind::kIngestRepeat;
         if (kind == Kind::kIngestGap && last + 2 > n) kind = Kind::kIngestSequenceZero;
         int expected = 0;
@@ -513,6 +566,16 @@ class Runner {
           case Kind::kIngestRepeat:
             send.push_back(script.packets[static_cast<size_t>(op.pick % static_cast<uint32_t>(last))]);
             break;
+          case Kind::kIngestRepeatChanged: {
+            v1::IngestRequest p = script.packets[static_cast<size_t>(op.pick % static_cast<uint32_t>(last))];
+            if (p.imu().rho_rad_size() > 0)
+              p.mutable_imu()->set_rho_rad(0, p.imu().rho_rad(0) + 1e-9);
+            else
+              p.mutable_epochs(0)->set_t_s(p.epochs(0).t_s() + 1e-6);
+            send.push_back(p);
+            expected = grpc::StatusCode::ALREADY_EXISTS;
+            break;
+          }
           case Kind::kIngestGap:
             send.push_back(script.packets[static_cast<size_t>(last + 1)]);  // sequence last + 2
             expected = grpc::StatusCode::FAILED_PRECONDITION;
@@ -541,7 +604,7 @@ class Runner {
           expected = kind == Kind::kIngestSequenceZero ? grpc::StatusCode::INVALID_ARGUMENT
                                                        : grpc::StatusCode::NOT_FOUND;
           advance = 0;
-        } else if (in->calibrated && kind != Kind::kIngestSequenceZero) {
+        } else if (in->state != "OPEN" && kind != Kind::kIngestSequenceZero) {
           expected = grpc::StatusCode::FAILED_PRECONDITION;
           advance = 0;
         }
@@ -558,7 +621,7 @@ class Runner {
           in->last_sequence += advance;
         } else {
           Check(acks.empty(), what + ": a refused packet was acknowledged");
-          if (kind == Kind::kIngestGap && in && !in->id.empty() && !in->calibrated)
+          if (kind == Kind::kIngestGap && in && !in->id.empty() && in->state == "OPEN")
             Check(reply.message.find(fmt::format("send {} next", last + 1)) != std::string::npos,
                   what + ": the gap message does not name the sequence expected: " + reply.message);
         }
@@ -568,25 +631,39 @@ class Runner {
         json doc;
         const Reply reply = Finish(IdOf(in), op.rest, &doc);
         if (!in || in->id.empty()) return CheckCode(reply, grpc::StatusCode::NOT_FOUND, what);
-        if (in->calibrated) {
+        if (in->state == "CANCELLED") return CheckCode(reply, grpc::StatusCode::FAILED_PRECONDITION, what);
+        if (in->state == "CALIBRATED") {
           CheckCode(reply, 0, what + " (again)");
           if (reply.code == 0) CheckDocument(doc, script.serial, in->version, what + " (again)");
           return;
         }
         const PrefixResult& r = oracle_.At(scripts_, static_cast<size_t>(op.slot), in->last_sequence);
-        if (!r.calibration) {
-          CheckCode(reply, grpc::StatusCode::FAILED_PRECONDITION,
-                    what + " (" + r.solve_status.message() + ")");
+        if (!r.calibration) {  // the core's own status, faithfully
+          const int code =
+              r.solve_status.code() == StatusCode::kInvalidArgument ? grpc::StatusCode::INVALID_ARGUMENT
+              : r.solve_status.code() == StatusCode::kNotConverged  ? grpc::StatusCode::ABORTED
+                                                                    : grpc::StatusCode::FAILED_PRECONDITION;
+          CheckCode(reply, code, what + " (" + r.solve_status.message() + ")");
           return;
         }
         CheckCode(reply, 0, what);
         if (reply.code != 0) return;
         auto& versions = stored_[script.serial];
         versions.push_back({in->id, op.slot, in->last_sequence});
-        in->calibrated = true;
+        in->state = "CALIBRATED";
         in->version = static_cast<int>(versions.size());
         ++stores_;
         CheckDocument(doc, script.serial, in->version, what);
+        return;
+      }
+      case Kind::kCancel: {
+        v1::Progress p;
+        const Reply reply = Cancel(IdOf(in), "model test", op.rest, &p);
+        if (!in || in->id.empty()) return CheckCode(reply, grpc::StatusCode::NOT_FOUND, what);
+        if (in->state == "CALIBRATED") return CheckCode(reply, grpc::StatusCode::FAILED_PRECONDITION, what);
+        CheckCode(reply, 0, what);
+        in->state = "CANCELLED";
+        if (reply.code == 0) CheckProgress(p, *in, what);
         return;
       }
       case Kind::kGetLatest:

@@ -10,6 +10,7 @@
 #include <memory>
 #include <thread>
 
+#include "memory_storage.h"
 #include "server_process.h"
 #include "sqlite_storage.h"
 
@@ -24,7 +25,9 @@ struct Backend {
 };
 
 std::vector<Backend> Backends() {
-  return {{"sqlite", [](const std::string& tag) -> std::unique_ptr<Storage> {
+  return {{"memory",
+           [](const std::string&) -> std::unique_ptr<Storage> { return std::make_unique<MemoryStorage>(); }},
+          {"sqlite", [](const std::string& tag) -> std::unique_ptr<Storage> {
              const fs::path db = testing::TestTempDir() / ("conformance-" + tag + ".db");
              fs::remove(db);
              auto s = SqliteStorage::Open(db.string());
@@ -54,7 +57,8 @@ class StorageConformance : public ::testing::TestWithParam<Backend> {
     r.session_id = session;
     r.estimator = "batch";
     r.estimator_version = "test";
-    r.document = R"({"serial":")" + serial + R"(","version":null,"session_id":")" + session + "\"}";
+    r.summary = "summary of " + session;
+    r.body = R"({"made_by":")" + session + "\"}";
     return r;
   }
 };
@@ -77,8 +81,8 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
   };
   bool created = false;
   ASSERT_TRUE(storage->CreateOrGetSession(Proposed("s-1", "k-1", "UNIT"), &created).ok());
-  ASSERT_TRUE(storage->AppendPacket("s-1", 1, "p1").ok());
-  ASSERT_TRUE(storage->AppendPacket("s-1", 2, "p2").ok());
+  ASSERT_TRUE(storage->AppendPacket("s-1", 1, "p1", 10, 1).ok());
+  ASSERT_TRUE(storage->AppendPacket("s-1", 2, "p2", 20, std::nullopt).ok());
   int version = 0;
   for (const auto& [name, read] : reads) {
     for (int round = 0; round < 2; ++round) {
@@ -86,15 +90,15 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
       read(*storage, "UNIT");
       const std::string session = fmt::format("s-cal-{}", version + 1);
       ASSERT_TRUE(storage->CreateOrGetSession(Proposed(session, session, "UNIT"), &created).ok());
-      auto stored = storage->StoreCalibration(Calibration("UNIT", session));
+      auto stored = storage->StoreCalibration(Calibration("UNIT", session), "final progress");
       ASSERT_TRUE(stored.ok()) << stored.status().message();
       EXPECT_EQ(*stored, ++version);
       auto latest = storage->GetCalibration("UNIT", 0);
       ASSERT_TRUE(latest.ok()) << latest.status().message();
       EXPECT_EQ(latest->version, version);
       EXPECT_EQ(latest->session_id, session);
-      EXPECT_NE(latest->document.find(fmt::format("\"version\":{}", version)), std::string::npos)
-          << latest->document;
+      EXPECT_EQ(latest->body, R"({"made_by":")" + session + "\"}");
+      EXPECT_EQ(latest->summary, "summary of " + session);
       auto list = storage->ListCalibrations("UNIT");
       ASSERT_TRUE(list.ok());
       EXPECT_EQ(list->size(), static_cast<size_t>(version));
@@ -123,9 +127,22 @@ TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {
   EXPECT_FALSE(created);
   EXPECT_EQ(again->id, "s-a");
   for (int64_t q = 1; q <= 5; ++q)
-    ASSERT_TRUE(storage->AppendPacket("s-a", q, fmt::format("payload {}", q)).ok());
-  EXPECT_FALSE(storage->AppendPacket("s-a", 3, "again").ok());  // a sequence is stored once
+    ASSERT_TRUE(storage->AppendPacket("s-a", q, fmt::format("payload {}", q), 100 * q, q).ok());
+  EXPECT_FALSE(storage->AppendPacket("s-a", 3, "again", 1, 1).ok());  // a sequence is stored once
   EXPECT_EQ(storage->GetSession("s-a")->last_sequence, 5);
+  EXPECT_EQ(storage->GetSession("s-a")->last_sample_k, 500);
+  EXPECT_EQ(storage->GetSession("s-a")->last_epoch_n, 5);
+  EXPECT_EQ(storage->FindSessionByKey("key-a")->id, "s-a");
+  EXPECT_EQ(storage->FindSessionByKey("key-none").status().code(), StatusCode::kNotFound);
+  // States, with their reason and final progress.
+  ASSERT_TRUE(storage->SetSessionState("s-a", kStateAbandoned, "idle", "progress bytes").ok());
+  auto abandoned = storage->GetSession("s-a");
+  EXPECT_EQ(abandoned->state, kStateAbandoned);
+  EXPECT_EQ(abandoned->state_reason, "idle");
+  EXPECT_EQ(abandoned->progress, "progress bytes");
+  ASSERT_TRUE(storage->SetSessionState("s-a", kStateOpen, "", "").ok());
+  EXPECT_EQ(storage->GetSession("s-a")->state, kStateOpen);
+  EXPECT_EQ(storage->SetSessionState("s-nobody", kStateCancelled, "", "").code(), StatusCode::kNotFound);
   std::vector<int64_t> seen;
   ASSERT_TRUE(storage
                   ->ForEachPacket("s-a",
@@ -150,13 +167,26 @@ TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {
   std::vector<int> versions(n, 0);
   for (int i = 0; i < n; ++i)
     threads.emplace_back([&, i] {
-      auto v = storage->StoreCalibration(Calibration("U2", fmt::format("s-{}", i)));
+      auto v = storage->StoreCalibration(Calibration("U2", fmt::format("s-{}", i)), "");
       versions[static_cast<size_t>(i)] = v.ok() ? *v : -1;
     });
   for (auto& t : threads) t.join();
   std::sort(versions.begin(), versions.end());
   for (int i = 0; i < n; ++i) EXPECT_EQ(versions[static_cast<size_t>(i)], i + 1);
   EXPECT_EQ(storage->GetCalibration("U2", 0)->version, n);
+  // A session's own calibration, and the list without bodies.
+  auto own = storage->GetCalibrationOfSession("s-3");
+  ASSERT_TRUE(own.ok());
+  EXPECT_EQ(own->session_id, "s-3");
+  EXPECT_EQ(own->body, R"({"made_by":"s-3"})");
+  EXPECT_EQ(storage->GetSession("s-3")->state, kStateCalibrated);
+  EXPECT_EQ(storage->GetCalibrationOfSession("s-a").status().code(), StatusCode::kNotFound);
+  const auto listed = storage->ListCalibrations("U2");
+  ASSERT_TRUE(listed.ok());
+  for (const CalibrationRecord& r : *listed) {
+    EXPECT_TRUE(r.body.empty());
+    EXPECT_EQ(r.summary, "summary of " + r.session_id);
+  }
   EXPECT_TRUE(storage->ListCalibrations("U1")->empty());  // per serial
   EXPECT_TRUE(storage->Health().writable);
 }
@@ -175,6 +205,50 @@ TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {
       << second.status().message();
   first = Status(StatusCode::kInternal, "closed");  // the holder closes: the lock is free
   EXPECT_TRUE(SqliteStorage::Open(db.string()).ok());
+}
+
+TEST(SqliteStorage, ADatabaseOfSchemaOneIsMigratedWithItsCalibrations) {
+  // A database as astrocal 0.2 wrote it: the whole document stored, "version" inside it.
+  const fs::path db = testing::TestTempDir() / "schema1.db";
+  fs::remove(db);
+  sqlite3* raw = nullptr;
+  ASSERT_EQ(sqlite3_open(db.c_str(), &raw), SQLITE_OK);
+  const char* v1 = R"SQL(
+      PRAGMA journal_mode=WAL;
+      CREATE TABLE sessions (id TEXT PRIMARY KEY, session_key TEXT NOT NULL UNIQUE, serial TEXT NOT NULL,
+        header BLOB NOT NULL, state TEXT NOT NULL, last_sequence INTEGER NOT NULL DEFAULT 0,
+        created_utc TEXT NOT NULL, updated_utc TEXT NOT NULL);
+      CREATE TABLE packets (session_id TEXT NOT NULL REFERENCES sessions(id), sequence INTEGER NOT NULL,
+        payload BLOB NOT NULL, PRIMARY KEY (session_id, sequence)) WITHOUT ROWID;
+      CREATE TABLE calibrations (serial TEXT NOT NULL, version INTEGER NOT NULL, created_utc TEXT NOT NULL,
+        session_id TEXT NOT NULL REFERENCES sessions(id), estimator TEXT NOT NULL,
+        estimator_version TEXT NOT NULL, document TEXT NOT NULL, PRIMARY KEY (serial, version));
+      INSERT INTO sessions VALUES ('s-old', 'k-old', 'OLD-1', x'', 'CALIBRATED', 3, '2026-01-01T00:00:00Z',
+        '2026-01-01T00:00:00Z');
+      INSERT INTO calibrations VALUES ('OLD-1', 1, '2026-01-01T00:00:00Z', 's-old', 'batch', 'astrocal 0.2.0',
+        '{"serial":"OLD-1","version":1,"created_utc":"2026-01-01T00:00:00Z","session_id":"s-old","estimator_version":"astrocal 0.2.0","estimator":"batch","beta_deg":[1.5,2.5,3.5],"sigma_beta_arcsec":[3,2,1]}');
+      PRAGMA user_version=1;)SQL";
+  ASSERT_EQ(sqlite3_exec(raw, v1, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(raw);
+  sqlite3_close(raw);
+  // The converter stands for the service's (calibration_document.cpp): it keeps the body, checks the input.
+  auto storage =
+      SqliteStorage::Open(db.string(), [](const std::string& doc, std::string* body, std::string* summary) {
+        EXPECT_NE(doc.find("\"beta_deg\":[1.5,2.5,3.5]"), std::string::npos);
+        *body = R"({"estimator":"batch"})";
+        *summary = "converted";
+        return Status::Ok();
+      });
+  ASSERT_TRUE(storage.ok()) << storage.status().message();
+  auto cal = (*storage)->GetCalibration("OLD-1", 1);
+  ASSERT_TRUE(cal.ok()) << cal.status().message();
+  EXPECT_EQ(cal->session_id, "s-old");
+  EXPECT_EQ(cal->summary, "converted");
+  EXPECT_EQ(cal->body, R"({"estimator":"batch"})");
+  auto session = (*storage)->GetSession("s-old");
+  ASSERT_TRUE(session.ok());
+  EXPECT_EQ(session->last_sequence, 3);
+  EXPECT_FALSE(session->last_sample_k.has_value());  // not known for sessions stored before schema 2
+  EXPECT_EQ((*storage)->GetCalibrationOfSession("s-old")->version, 1);
 }
 
 TEST(SqliteStorage, ANewerSchemaIsRefusedWithAMessage) {

@@ -118,7 +118,7 @@ TEST(StorageTruth, EveryNewCalibrationIsVisibleToTheVeryNextReadOnEveryPath) {
          ASSERT_TRUE(stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok());
          bool found = false;
          for (const auto& p : list.sessions())
-           found = found || (p.session_id() == id && p.state() == "CALIBRATED");
+           found = found || (p.session_id() == id && p.state() == v1::CALIBRATED);
          EXPECT_TRUE(found);
        }},
       {"REST sessions list",
@@ -136,7 +136,7 @@ TEST(StorageTruth, EveryNewCalibrationIsVisibleToTheVeryNextReadOnEveryPath) {
          req.set_session_id(id);
          v1::Progress p;
          ASSERT_TRUE(stub->GetSession(&ctx, req, &p).ok());
-         EXPECT_EQ(p.state(), "CALIBRATED");
+         EXPECT_EQ(p.state(), v1::CALIBRATED);
          EXPECT_EQ(json::parse(http.Get("/v1/sessions/" + id)->body)["state"], "CALIBRATED");
        }},
       {"WatchSession",
@@ -148,7 +148,7 @@ TEST(StorageTruth, EveryNewCalibrationIsVisibleToTheVeryNextReadOnEveryPath) {
          auto reader = stub->WatchSession(&ctx, req);
          v1::Progress p;
          ASSERT_TRUE(reader->Read(&p));
-         EXPECT_EQ(p.state(), "CALIBRATED");
+         EXPECT_EQ(p.state(), v1::CALIBRATED);
          ctx.TryCancel();
          (void)reader->Finish();
        }},

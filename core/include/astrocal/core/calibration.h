@@ -33,7 +33,12 @@ struct CalibrationOptions {
   Status Validate() const;
 };
 
-// Checks of a device description, with SPEC §12 field names in the messages.
+// Bounds of a device description (README "Limits").
+inline constexpr size_t kMaxSerialLength = 64;
+inline constexpr size_t kMaxCameras = 16;
+
+// Checks of a device description, with SPEC §12 field names in the messages: the serial
+// [A-Za-z0-9._-]{1,64}, 1 to 16 cameras with distinct ids, finite values in their ranges.
 Status ValidateDevice(const DeviceDescription& device);
 // Checks of one epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known
 // cameras, positive σ. Messages read "epoch 14: star 3: \"b\" is not a unit vector (|b| = 0.71)"; stars are

@@ -4,6 +4,7 @@
 
 #include <optional>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <variant>
 
@@ -22,6 +23,11 @@ enum class StatusCode {
 };
 
 const char* StatusCodeName(StatusCode code);
+
+// Text from outside (a serial, a key, a reason) as a message or a log line may quote it: in double quotes,
+// control characters, quotes, backslashes and bytes that are not printable ASCII escaped (\n, \xNN), cut
+// after max_bytes with the length named. A quoted text can never forge a log line.
+std::string Quoted(std::string_view text, size_t max_bytes = 64);
 
 class [[nodiscard]] Status {
  public:

@@ -24,4 +24,8 @@ void AppendToProto(int64_t first_k, const Vector3d* rho, size_t count, v1::ImuBa
 
 void ToProto(const ConditionReport& condition, v1::Condition* out);
 
+// The typed summary of a calibration (β, σ, P_β, P_clb, the totals, the paper's estimate, the estimator);
+// the header fields (serial, version, created, session) and the document are the server's to fill.
+v1::Calibration ToProto(const Calibration& calibration);
+
 }  // namespace astrocal::adapter

@@ -1,0 +1,104 @@
+#include "calibration_document.h"
+
+#include <nlohmann/json.hpp>
+
+#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/session/calibration_json.h"
+
+namespace astrocal::server {
+
+namespace {
+
+using nlohmann::ordered_json;
+
+constexpr const char* kHeaderKeys[] = {"serial", "version", "created_utc", "session_id", "estimator_version"};
+
+}  // namespace
+
+CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::string& session_id,
+                                        const std::string& created_utc, const std::string& estimator_version,
+                                        double solve_time_s) {
+  ordered_json body = session::CalibrationToJson(cal);
+  body.erase("serial");  // a header key: the record's
+  body["summary"]["time_s"] = solve_time_s;
+  body["artefacts"] = session::CalibrationArtefactsToJson(cal);
+  CalibrationRecord r;
+  r.serial = cal.serial;
+  r.created_utc = created_utc;
+  r.session_id = session_id;
+  r.estimator = cal.estimate.estimator;
+  r.estimator_version = estimator_version;
+  r.summary = adapter::ToProto(cal).SerializeAsString();
+  r.body = body.dump(-1, ' ', false, ordered_json::error_handler_t::replace);
+  return r;
+}
+
+std::string ComposeDocument(const CalibrationRecord& r) {
+  const ordered_json header = {{"serial", r.serial},
+                               {"version", r.version},
+                               {"created_utc", r.created_utc},
+                               {"session_id", r.session_id},
+                               {"estimator_version", r.estimator_version}};
+  std::string out = header.dump(-1, ' ', false, ordered_json::error_handler_t::replace);
+  // Both are JSON objects: the header without its closing brace, then the body's keys.
+  const size_t open = r.body.find('{');
+  if (open == std::string::npos) return out;
+  const size_t first = r.body.find_first_not_of(" \t\r\n", open + 1);
+  if (first == std::string::npos || r.body[first] == '}') return out;
+  out.pop_back();
+  out += ',';
+  out.append(r.body, open + 1, std::string::npos);
+  return out;
+}
+
+Result<v1::Calibration> ToApi(const CalibrationRecord& r, bool with_document) {
+  v1::Calibration c;
+  if (!c.ParseFromString(r.summary))
+    return Status(StatusCode::kInternal, "calibration " + r.serial + " version " + std::to_string(r.version) +
+                                             ": its stored summary is unreadable (the database is damaged?)");
+  c.set_serial(r.serial);
+  c.set_version(r.version);
+  c.set_created_utc(r.created_utc);
+  c.set_session_id(r.session_id);
+  c.set_estimator(r.estimator);
+  c.set_estimator_version(r.estimator_version);
+  if (with_document) c.set_calibration_json(ComposeDocument(r));
+  return c;
+}
+
+Status ConvertSchema1Document(const std::string& document, std::string* body, std::string* summary) {
+  ordered_json doc = ordered_json::parse(document, nullptr, false);
+  if (doc.is_discarded() || !doc.is_object())
+    return Status(StatusCode::kInternal, "the document is not JSON");
+  v1::Calibration c;
+  // Numbers of a key that may be missing (documents older than a key have none of it).
+  const auto numbers = [](const ordered_json& j, google::protobuf::RepeatedField<double>* out) {
+    if (!j.is_array()) return;
+    for (const auto& x : j) {
+      if (x.is_number()) out->Add(x.get<double>());
+      if (x.is_array())
+        for (const auto& y : x)
+          if (y.is_number()) out->Add(y.get<double>());
+    }
+  };
+  const ordered_json none;
+  const auto key = [&](const ordered_json& j, const char* name) -> const ordered_json& {
+    return j.is_object() && j.contains(name) ? j[name] : none;
+  };
+  if (key(doc, "estimator").is_string()) c.set_estimator(doc["estimator"].get<std::string>());
+  numbers(key(doc, "beta_deg"), c.mutable_beta_deg());
+  numbers(key(doc, "sigma_beta_arcsec"), c.mutable_sigma_beta_arcsec());
+  numbers(key(doc, "P_beta_rad2"), c.mutable_p_beta_rad2());
+  numbers(key(doc, "P_clb_rad2"), c.mutable_p_clb_rad2());
+  numbers(key(doc, "sigma_beta_total_arcsec"), c.mutable_sigma_beta_total_arcsec());
+  numbers(key(doc, "P_beta_total_rad2"), c.mutable_p_beta_total_rad2());
+  const ordered_json& paper = key(doc, "paper");
+  numbers(key(paper, "beta_deg"), c.mutable_paper_beta_deg());
+  numbers(key(paper, "sigma_beta_total_arcsec"), c.mutable_paper_sigma_beta_total_arcsec());
+  for (const char* k : kHeaderKeys) doc.erase(k);
+  *body = doc.dump(-1, ' ', false, ordered_json::error_handler_t::replace);
+  *summary = c.SerializeAsString();
+  return Status::Ok();
+}
+
+}  // namespace astrocal::server

@@ -1,0 +1,92 @@
+#include "config.h"
+
+#include <charconv>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+namespace astrocal::server {
+
+Status Limits::Validate() const {
+  if (max_message_bytes < 1024) return InvalidArgument("limits.max_message_bytes must be at least 1024");
+  if (max_samples_per_packet < 1) return InvalidArgument("limits.max_samples_per_packet must be positive");
+  if (max_epochs_per_packet < 1) return InvalidArgument("limits.max_epochs_per_packet must be positive");
+  if (max_stars_per_epoch < 2) return InvalidArgument("limits.max_stars_per_epoch must be at least 2");
+  if (max_open_sessions < 1) return InvalidArgument("limits.max_open_sessions must be positive");
+  if (!(estimate_refresh_s >= 0.0 && estimate_refresh_s <= 3600.0))
+    return InvalidArgument("limits.estimate_refresh_s must be in [0, 3600]");
+  if (!(abandon_after_s >= 1.0 && abandon_after_s <= 1e7))
+    return InvalidArgument("limits.abandon_after_s must be in [1, 1e7] s");
+  if (max_http_connections < 4 || max_http_connections > 4096)
+    return InvalidArgument("limits.max_http_connections must be in [4, 4096]");
+  if (!(http_request_timeout_s >= 0.5 && http_request_timeout_s <= 600.0))
+    return InvalidArgument("limits.http_request_timeout_s must be in [0.5, 600] s");
+  return Status::Ok();
+}
+
+bool SplitHostPort(const std::string& s, std::string* host, int* port) {
+  const size_t colon = s.rfind(':');
+  if (colon == std::string::npos || colon == 0) return false;
+  *host = s.substr(0, colon);
+  const char* first = s.data() + colon + 1;
+  const char* last = s.data() + s.size();
+  const auto [end, ec] = std::from_chars(first, last, *port);
+  return ec == std::errc() && end == last && first != last && *port >= 0 && *port < 65536;
+}
+
+Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
+  std::ifstream in(path);
+  if (!in) return InvalidArgument("cannot read the config file " + path);
+  const auto j = nlohmann::json::parse(in, nullptr, false);
+  if (j.is_discarded() || !j.is_object()) return InvalidArgument(path + ": not a JSON object");
+  std::string key;
+  try {
+    for (auto it = j.begin(); it != j.end(); ++it) {
+      key = it.key();
+      if (key == "grpc_listen") {
+        c.grpc_listen = it->get<std::string>();
+      } else if (key == "http_listen") {
+        c.http_listen = it->get<std::string>();
+      } else if (key == "db") {
+        c.db = it->get<std::string>();
+      } else if (key == "estimator") {
+        const auto kind = ParseEstimatorKind(it->get<std::string>());
+        if (!kind) return InvalidArgument(path + ": \"estimator\" must be paper, weighted, robust or batch");
+        c.estimator = *kind;
+      } else if (key == "limits") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");
+        for (auto l = it->begin(); l != it->end(); ++l) {
+          key = "limits." + l.key();
+          const std::string& n = l.key();
+          Limits& L = c.limits;
+          if (n == "max_message_bytes")
+            L.max_message_bytes = l->get<int>();
+          else if (n == "max_samples_per_packet")
+            L.max_samples_per_packet = l->get<int>();
+          else if (n == "max_epochs_per_packet")
+            L.max_epochs_per_packet = l->get<int>();
+          else if (n == "max_stars_per_epoch")
+            L.max_stars_per_epoch = l->get<int>();
+          else if (n == "max_open_sessions")
+            L.max_open_sessions = l->get<int>();
+          else if (n == "estimate_refresh_s")
+            L.estimate_refresh_s = l->get<double>();
+          else if (n == "abandon_after_s")
+            L.abandon_after_s = l->get<double>();
+          else if (n == "max_http_connections")
+            L.max_http_connections = l->get<int>();
+          else if (n == "http_request_timeout_s")
+            L.http_request_timeout_s = l->get<double>();
+          else if (n.rfind('_', 0) != 0)
+            return InvalidArgument(path + ": unknown key " + key);
+        }
+      } else if (key.rfind('_', 0) != 0) {  // keys starting with _ are comments
+        return InvalidArgument(path + ": unknown key " + key);
+      }
+    }
+  } catch (const std::exception& e) {
+    return InvalidArgument(path + ": \"" + key + "\" has the wrong type (" + e.what() + ")");
+  }
+  return c;
+}
+
+}  // namespace astrocal::server

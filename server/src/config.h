@@ -1,0 +1,42 @@
+// astrocal-server's settings: the command line and the config file (deploy/astrocal-server.json documents
+// every key). Unknown keys are errors; every limit is explicit and checked before the server starts.
+#pragma once
+
+#include <string>
+
+#include "astrocal/core/estimators.h"
+#include "astrocal/core/status.h"
+
+namespace astrocal::server {
+
+// Explicit limits (README "Limits"; each has a test).
+struct Limits {
+  int max_message_bytes = 16 << 20;     // one gRPC message or REST body, whatever its transfer encoding
+  int max_samples_per_packet = 100000;  // IMU samples in one packet
+  int max_epochs_per_packet = 64;
+  int max_stars_per_epoch = 2000;
+  int max_open_sessions = 256;      // OPEN sessions (cancelled, abandoned and finished ones do not count)
+  double estimate_refresh_s = 1.0;  // the live estimate is refreshed at most this often while packets come
+  double abandon_after_s = 3600.0;  // an OPEN session without a packet this long becomes ABANDONED
+  int max_http_connections = 128;   // REST connections served at once; more are answered 503 at once
+  double http_request_timeout_s = 10.0;  // to send a request's head and body; a slower client is cut off
+  Status Validate() const;
+};
+
+struct ServerConfig {
+  std::string grpc_listen = "127.0.0.1:50051";
+  std::string http_listen = "127.0.0.1:8080";
+  std::string db = "./astrocal.db";
+  EstimatorKind estimator =
+      kDefaultEstimator;  // of the stored calibrations (the paper's is stored beside it)
+  Limits limits;
+  Status Validate() const { return limits.Validate(); }
+};
+
+// Reads a config file over `base`: keys it has replace base's. Errors name the file and the key.
+Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig base);
+
+// "HOST:PORT" → host and port (0 … 65535); false when it is not of that form.
+bool SplitHostPort(const std::string& address, std::string* host, int* port);
+
+}  // namespace astrocal::server

@@ -1,0 +1,212 @@
+#include "http_server.h"
+
+#include <arpa/inet.h>
+#include <fmt/format.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <chrono>
+
+#include "status_map.h"
+
+namespace astrocal::server {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+constexpr auto kIdleKeepAlive = std::chrono::seconds(5);  // between two requests of one connection
+constexpr auto kReadTimeout = std::chrono::seconds(5);    // without a byte while a request comes
+constexpr auto kWriteTimeout = std::chrono::seconds(10);  // without a byte leaving
+constexpr auto kStopPoll = std::chrono::milliseconds(100);
+constexpr int kMaxRequestsPerConnection = 100;
+
+int Millis(Clock::duration d) {
+  return static_cast<int>(
+      std::max<int64_t>(0, std::chrono::duration_cast<std::chrono::milliseconds>(d).count()));
+}
+
+void Address(const sockaddr_storage& a, std::string& ip, int& port) {
+  char text[INET6_ADDRSTRLEN] = {};
+  if (a.ss_family == AF_INET) {
+    const auto* v4 = reinterpret_cast<const sockaddr_in*>(&a);
+    inet_ntop(AF_INET, &v4->sin_addr, text, sizeof text);
+    port = ntohs(v4->sin_port);
+  } else if (a.ss_family == AF_INET6) {
+    const auto* v6 = reinterpret_cast<const sockaddr_in6*>(&a);
+    inet_ntop(AF_INET6, &v6->sin6_addr, text, sizeof text);
+    port = ntohs(v6->sin6_port);
+  }
+  ip = text;
+}
+
+// A connection as cpp-httplib reads and writes it, with a deadline for each request's head and body.
+class DeadlineStream final : public httplib::Stream {
+ public:
+  DeadlineStream(socket_t sock, const std::atomic<bool>& stopping) : sock_(sock), stopping_(stopping) {}
+
+  // Waits for the next request's first byte: false when the connection is idle too long, closed, or the
+  // server stops.
+  bool WaitForRequest() {
+    if (begin_ < end_) return true;  // pipelined
+    const auto until = Clock::now() + kIdleKeepAlive;
+    while (!stopping_) {
+      const auto left = until - Clock::now();
+      if (left <= Clock::duration::zero()) return false;
+      pollfd p{sock_, POLLIN, 0};
+      const int r = poll(&p, 1, std::min(Millis(left), Millis(kStopPoll)));
+      if (r > 0) return (p.revents & POLLIN) != 0;
+      if (r < 0 && errno != EINTR) return false;
+    }
+    return false;
+  }
+  void StartRequest(Clock::duration allowed) {
+    deadline_ = Clock::now() + allowed;
+    expired_ = false;
+    written_ = 0;
+  }
+  // Reads of the handler's response phase (none) and writes are not bound by the request's deadline.
+  bool expired() const { return expired_; }
+  size_t written() const { return written_; }
+
+  bool is_readable() const override {
+    if (begin_ < end_) return true;
+    const auto now = Clock::now();
+    if (now >= deadline_) {
+      expired_ = true;
+      return false;
+    }
+    pollfd p{sock_, POLLIN, 0};
+    int r;
+    do {
+      r = poll(&p, 1, std::min(Millis(deadline_ - now), Millis(kReadTimeout)));
+    } while (r < 0 && errno == EINTR);
+    if (r == 0 && Clock::now() >= deadline_) expired_ = true;
+    return r > 0;
+  }
+  bool is_writable() const override {
+    pollfd p{sock_, POLLOUT, 0};
+    int r;
+    do {
+      r = poll(&p, 1, Millis(kWriteTimeout));
+    } while (r < 0 && errno == EINTR);
+    return r > 0 && (p.revents & POLLOUT) != 0;
+  }
+  ssize_t read(char* ptr, size_t size) override {
+    if (begin_ == end_) {
+      if (!is_readable()) return -1;
+      ssize_t n;
+      do {
+        n = recv(sock_, buffer_, sizeof buffer_, 0);
+      } while (n < 0 && errno == EINTR);
+      if (n <= 0) return n;
+      begin_ = 0;
+      end_ = static_cast<size_t>(n);
+    }
+    const size_t n = std::min(size, end_ - begin_);
+    std::copy(buffer_ + begin_, buffer_ + begin_ + n, ptr);
+    begin_ += n;
+    return static_cast<ssize_t>(n);
+  }
+  ssize_t write(const char* ptr, size_t size) override {
+    if (!is_writable()) return -1;
+    ssize_t n;
+    do {
+      n = send(sock_, ptr, size, MSG_NOSIGNAL);
+    } while (n < 0 && errno == EINTR);
+    if (n > 0) written_ += static_cast<size_t>(n);
+    return n;
+  }
+  void get_remote_ip_and_port(std::string& ip, int& port) const override {
+    sockaddr_storage a{};
+    socklen_t len = sizeof a;
+    if (getpeername(sock_, reinterpret_cast<sockaddr*>(&a), &len) == 0) Address(a, ip, port);
+  }
+  void get_local_ip_and_port(std::string& ip, int& port) const override {
+    sockaddr_storage a{};
+    socklen_t len = sizeof a;
+    if (getsockname(sock_, reinterpret_cast<sockaddr*>(&a), &len) == 0) Address(a, ip, port);
+  }
+  socket_t socket() const override { return sock_; }
+
+ private:
+  socket_t sock_;
+  const std::atomic<bool>& stopping_;
+  Clock::time_point deadline_ = Clock::time_point::max();
+  mutable bool expired_ = false;
+  size_t written_ = 0;
+  char buffer_[4096];
+  size_t begin_ = 0, end_ = 0;
+};
+
+// A whole response written by hand, for the answers given before cpp-httplib reads anything.
+void WriteRaw(DeadlineStream& strm, int status, const char* reason, const std::string& code,
+              const std::string& message) {
+  const std::string body = ErrorBody(status, code, message);
+  const std::string head = fmt::format(
+      "HTTP/1.1 {} {}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n{}\r\n",
+      status, reason, body.size(), status == 503 ? "Retry-After: 1\r\n" : "");
+  (void)strm.write(head.data(), head.size());
+  (void)strm.write(body.data(), body.size());
+}
+
+thread_local bool t_close_after_response = false;
+
+}  // namespace
+
+void HttpServer::CloseConnectionAfterResponse() {
+  t_close_after_response = true;
+}
+
+HttpServer::HttpServer(const Limits& limits) : limits_(limits) {
+  // Workers for every connection allowed, and a few more to answer 503 to those over the limit at once.
+  const size_t workers = static_cast<size_t>(limits_.max_http_connections) + 8;
+  new_task_queue = [workers] { return new httplib::ThreadPool(workers); };
+  set_payload_max_length(static_cast<size_t>(limits_.max_message_bytes));
+}
+
+HttpServer::~HttpServer() {
+  Stop();
+}
+
+void HttpServer::Stop() {
+  stopping_ = true;
+  if (is_running()) stop();
+}
+
+bool HttpServer::process_and_close_socket(socket_t sock) {
+  DeadlineStream strm(sock, stopping_);
+  const int active = ++active_;
+  if (active > limits_.max_http_connections) {
+    strm.StartRequest(std::chrono::seconds(1));
+    WriteRaw(strm, 503, "Service Unavailable", "RESOURCE_EXHAUSTED",
+             fmt::format("{} connections are open, the limit (limits.max_http_connections): try again in a "
+                         "moment",
+                         limits_.max_http_connections));
+  } else {
+    const auto allowed = std::chrono::duration_cast<Clock::duration>(
+        std::chrono::duration<double>(limits_.http_request_timeout_s));
+    for (int count = kMaxRequestsPerConnection; count > 0 && !stopping_; --count) {
+      if (!strm.WaitForRequest()) break;
+      strm.StartRequest(allowed);
+      t_close_after_response = false;
+      bool connection_closed = false;
+      const bool ok = process_request(strm, count == 1 || stopping_, connection_closed, {});
+      if (!ok && strm.expired() && strm.written() == 0)
+        WriteRaw(strm, 408, "Request Timeout", "DEADLINE_EXCEEDED",
+                 fmt::format("the request did not arrive within {:g} s (limits.http_request_timeout_s): send "
+                             "it at once, not byte by byte",
+                             limits_.http_request_timeout_s));
+      if (!ok || connection_closed || t_close_after_response) break;
+    }
+  }
+  --active_;
+  shutdown(sock, SHUT_RDWR);
+  close(sock);
+  return true;
+}
+
+}  // namespace astrocal::server

@@ -1,0 +1,41 @@
+// The REST port's HTTP server: cpp-httplib parses and routes the requests; the connections are ours (issue
+// 11), so that careless and hostile clients cannot take the port from the others:
+// - at most limits.max_http_connections at once; one more is answered 503 at once and closed;
+// - each request's head and body must arrive within limits.http_request_timeout_s of its first byte, however
+//   slowly they trickle (a client one byte every few seconds is answered 408 and cut off);
+// - an idle keep-alive connection is closed after 5 s, and at once when the server stops.
+#pragma once
+
+// The session layer (and Eigen) first: httplib.h pulls in system headers whose macros break Eigen's.
+#include "config.h"
+// clang-format off
+#include <httplib.h>
+// clang-format on
+
+#include <atomic>
+
+namespace astrocal::server {
+
+class HttpServer final : public httplib::Server {
+ public:
+  explicit HttpServer(const Limits& limits);
+  ~HttpServer() override;
+  HttpServer(const HttpServer&) = delete;
+  HttpServer& operator=(const HttpServer&) = delete;
+
+  int active_connections() const { return active_.load(); }
+  // Called by a route that did not read its whole body: the connection closes after the response.
+  static void CloseConnectionAfterResponse();
+  // Stops listening and ends every connection (after the response being written, if any).
+  void Stop();
+
+ private:
+  // Overrides cpp-httplib's own connection loop (a private virtual of httplib::Server).
+  bool process_and_close_socket(socket_t sock) override;
+
+  const Limits limits_;
+  std::atomic<int> active_{0};
+  std::atomic<bool> stopping_{false};
+};
+
+}  // namespace astrocal::server

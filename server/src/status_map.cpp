@@ -1,0 +1,98 @@
+#include "status_map.h"
+
+#include <nlohmann/json.hpp>
+
+namespace astrocal::server {
+
+namespace {
+
+std::string MessageOf(const Status& s) {
+  if (!s.message().empty()) return s.message();
+  return std::string(GrpcCodeName(s.code())) +
+         " without a message (a bug of astrocal-server: please report it)";
+}
+
+}  // namespace
+
+grpc::Status ToGrpc(const Status& s) {
+  switch (s.code()) {
+    case StatusCode::kOk:
+      return grpc::Status::OK;
+    case StatusCode::kInvalidArgument:
+      return {grpc::StatusCode::INVALID_ARGUMENT, MessageOf(s)};
+    case StatusCode::kFailedPrecondition:
+      return {grpc::StatusCode::FAILED_PRECONDITION, MessageOf(s)};
+    case StatusCode::kNotConverged:
+      return {grpc::StatusCode::ABORTED, MessageOf(s)};
+    case StatusCode::kNotFound:
+      return {grpc::StatusCode::NOT_FOUND, MessageOf(s)};
+    case StatusCode::kAlreadyExists:
+      return {grpc::StatusCode::ALREADY_EXISTS, MessageOf(s)};
+    case StatusCode::kResourceExhausted:
+      return {grpc::StatusCode::RESOURCE_EXHAUSTED, MessageOf(s)};
+    case StatusCode::kUnavailable:
+      return {grpc::StatusCode::UNAVAILABLE, MessageOf(s)};
+    case StatusCode::kInternal:
+      return {grpc::StatusCode::INTERNAL, MessageOf(s)};
+  }
+  return {grpc::StatusCode::UNKNOWN, MessageOf(s)};
+}
+
+int HttpStatus(StatusCode code) {
+  switch (code) {
+    case StatusCode::kOk:
+      return 200;
+    case StatusCode::kInvalidArgument:
+      return 400;
+    case StatusCode::kFailedPrecondition:
+      return 412;
+    case StatusCode::kNotConverged:
+      return 422;
+    case StatusCode::kNotFound:
+      return 404;
+    case StatusCode::kAlreadyExists:
+      return 409;
+    case StatusCode::kResourceExhausted:
+      return 413;
+    case StatusCode::kUnavailable:
+      return 503;
+    case StatusCode::kInternal:
+      return 500;
+  }
+  return 500;
+}
+
+const char* GrpcCodeName(StatusCode code) {
+  switch (code) {
+    case StatusCode::kOk:
+      return "OK";
+    case StatusCode::kInvalidArgument:
+      return "INVALID_ARGUMENT";
+    case StatusCode::kFailedPrecondition:
+      return "FAILED_PRECONDITION";
+    case StatusCode::kNotConverged:
+      return "ABORTED";
+    case StatusCode::kNotFound:
+      return "NOT_FOUND";
+    case StatusCode::kAlreadyExists:
+      return "ALREADY_EXISTS";
+    case StatusCode::kResourceExhausted:
+      return "RESOURCE_EXHAUSTED";
+    case StatusCode::kUnavailable:
+      return "UNAVAILABLE";
+    case StatusCode::kInternal:
+      return "INTERNAL";
+  }
+  return "UNKNOWN";
+}
+
+std::string ErrorBody(int, const std::string& code_name, const std::string& message) {
+  const nlohmann::json body = {{"error", {{"code", code_name}, {"message", message}}}};
+  return body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+std::string ErrorBody(const Status& s) {
+  return ErrorBody(HttpStatus(s.code()), GrpcCodeName(s.code()), MessageOf(s));
+}
+
+}  // namespace astrocal::server

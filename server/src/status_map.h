@@ -1,0 +1,26 @@
+// The one place where the project's Status meets gRPC and HTTP (DESIGN habit 3: failures are real status
+// codes, mapped faithfully, each with a message that says what happened and what to do).
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <string>
+
+#include "astrocal/core/status.h"
+
+namespace astrocal::server {
+
+// kOk → OK, kInvalidArgument → INVALID_ARGUMENT, kFailedPrecondition → FAILED_PRECONDITION, kNotConverged →
+// ABORTED, kNotFound → NOT_FOUND, kAlreadyExists → ALREADY_EXISTS, kResourceExhausted → RESOURCE_EXHAUSTED,
+// kUnavailable → UNAVAILABLE, kInternal → INTERNAL. A status without a message gets one.
+grpc::Status ToGrpc(const Status& status);
+// 200, 400, 412, 422, 404, 409, 413, 503, 500 in the same order.
+int HttpStatus(StatusCode code);
+// The gRPC name of a code ("INVALID_ARGUMENT"), for REST bodies and metrics.
+const char* GrpcCodeName(StatusCode code);
+// {"error": {"code": "<gRPC name>", "message": "…"}}: always valid JSON (invalid UTF-8 in the message
+// replaced).
+std::string ErrorBody(const Status& status);
+std::string ErrorBody(int http_status, const std::string& code_name, const std::string& message);
+
+}  // namespace astrocal::server
