@@ -10,14 +10,14 @@ BUILD_PACKAGES=(
   libcli11-dev nlohmann-json3-dev libsimdjson-dev zlib1g-dev
   libspdlog-dev libfmt-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
-  libsqlite3-dev libcpp-httplib-dev
+  libsqlite3-dev libcpp-httplib-dev libssl-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   curl python3-grpcio python3-protobuf
   chromium fonts-dejavu-core
 )
 RUNTIME_PACKAGES=(
   libceres3 liberfa1 libsimdjson14 zlib1g libspdlog1.10 libfmt9
-  libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11
+  libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11 libssl3
 )
 
 packages=("${BUILD_PACKAGES[@]}")

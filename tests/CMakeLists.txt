@@ -57,3 +57,11 @@ astrocal_add_test(NAME storage_test LABELS server
 astrocal_add_test(NAME crash_campaign_test LABELS server OWN_MAIN
   SOURCES server/crash_campaign_test.cpp
   LIBS astrocal_server_test_support SQLite::SQLite3)
+
+astrocal_add_test(NAME session_layer_test LABELS server
+  SOURCES server/session_layer_test.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support)
+
+astrocal_add_test(NAME hostile_clients_test LABELS server
+  SOURCES server/hostile_clients_test.cpp
+  LIBS astrocal_server_test_support PkgConfig::HTTPLIB)

@@ -23,10 +23,18 @@ constexpr auto kReadTimeout = std::chrono::seconds(5);    // without a byte whil
 constexpr auto kWriteTimeout = std::chrono::seconds(10);  // without a byte leaving
 constexpr auto kStopPoll = std::chrono::milliseconds(100);
 constexpr int kMaxRequestsPerConnection = 100;
+constexpr auto kLinger = std::chrono::milliseconds(200);
+constexpr int kListenBacklog = 1024;
 
 int Millis(Clock::duration d) {
   return static_cast<int>(
       std::max<int64_t>(0, std::chrono::duration_cast<std::chrono::milliseconds>(d).count()));
+}
+
+// Rounded up, so that a wait never ends just before the moment it waits for.
+int CeilMillis(Clock::duration d) {
+  const auto ms = std::chrono::ceil<std::chrono::milliseconds>(d).count();
+  return static_cast<int>(std::clamp<int64_t>(ms, 0, 1 << 30));
 }
 
 void Address(const sockaddr_storage& a, std::string& ip, int& port) {
@@ -74,18 +82,20 @@ class DeadlineStream final : public httplib::Stream {
 
   bool is_readable() const override {
     if (begin_ < end_) return true;
-    const auto now = Clock::now();
-    if (now >= deadline_) {
-      expired_ = true;
-      return false;
+    const auto start = Clock::now();
+    for (;;) {
+      const auto now = Clock::now();
+      if (now >= deadline_) {
+        expired_ = true;
+        return false;
+      }
+      if (now - start >= kReadTimeout) return false;
+      pollfd p{sock_, POLLIN, 0};
+      const int r =
+          poll(&p, 1, CeilMillis(std::min<Clock::duration>(deadline_ - now, kReadTimeout - (now - start))));
+      if (r > 0) return true;
+      if (r < 0 && errno != EINTR) return false;
     }
-    pollfd p{sock_, POLLIN, 0};
-    int r;
-    do {
-      r = poll(&p, 1, std::min(Millis(deadline_ - now), Millis(kReadTimeout)));
-    } while (r < 0 && errno == EINTR);
-    if (r == 0 && Clock::now() >= deadline_) expired_ = true;
-    return r > 0;
   }
   bool is_writable() const override {
     pollfd p{sock_, POLLOUT, 0};
@@ -172,6 +182,12 @@ HttpServer::~HttpServer() {
   Stop();
 }
 
+int HttpServer::Bind(const std::string& host, int port) {
+  const int bound = port == 0 ? bind_to_any_port(host) : (bind_to_port(host, port) ? port : -1);
+  if (bound > 0) ::listen(svr_sock_, kListenBacklog);  // Linux takes a new backlog for a listening socket
+  return bound;
+}
+
 void HttpServer::Stop() {
   stopping_ = true;
   if (is_running()) stop();
@@ -179,8 +195,10 @@ void HttpServer::Stop() {
 
 bool HttpServer::process_and_close_socket(socket_t sock) {
   DeadlineStream strm(sock, stopping_);
+  bool linger = false;  // the connection ends on an error: what the client still sends is drained first
   const int active = ++active_;
   if (active > limits_.max_http_connections) {
+    linger = true;
     strm.StartRequest(std::chrono::seconds(1));
     WriteRaw(strm, 503, "Service Unavailable", "RESOURCE_EXHAUSTED",
              fmt::format("{} connections are open, the limit (limits.max_http_connections): try again in a "
@@ -195,6 +213,7 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
       t_close_after_response = false;
       bool connection_closed = false;
       const bool ok = process_request(strm, count == 1 || stopping_, connection_closed, {});
+      if (!ok || t_close_after_response) linger = true;
       if (!ok && strm.expired() && strm.written() == 0)
         WriteRaw(strm, 408, "Request Timeout", "DEADLINE_EXCEEDED",
                  fmt::format("the request did not arrive within {:g} s (limits.http_request_timeout_s): send "
@@ -204,6 +223,21 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
     }
   }
   --active_;
+  if (linger) {
+    // The client may still be sending what was not read (a body refused, a request cut off): closing now
+    // would answer it with a reset, which can destroy the error response before the client reads it. So: the
+    // response is ended (FIN), what comes meanwhile is read and dropped for a moment, then the socket closes.
+    shutdown(sock, SHUT_WR);
+    const auto until = Clock::now() + kLinger;
+    char sink[4096];
+    for (;;) {
+      const auto left = until - Clock::now();
+      if (left <= Clock::duration::zero()) break;
+      pollfd p{sock, POLLIN, 0};
+      if (poll(&p, 1, Millis(left)) <= 0) break;
+      if (recv(sock, sink, sizeof sink, 0) <= 0) break;
+    }
+  }
   shutdown(sock, SHUT_RDWR);
   close(sock);
   return true;

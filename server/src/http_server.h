@@ -23,6 +23,9 @@ class HttpServer final : public httplib::Server {
   HttpServer(const HttpServer&) = delete;
   HttpServer& operator=(const HttpServer&) = delete;
 
+  // Binds HOST:PORT (port 0: any free port) with a listen queue of 1024 (cpp-httplib's own is 5, which makes
+  // a burst of connections wait seconds for SYN retries). The port bound, or -1.
+  int Bind(const std::string& host, int port);
   int active_connections() const { return active_.load(); }
   // Called by a route that did not read its whole body: the connection closes after the response.
   static void CloseConnectionAfterResponse();

@@ -137,8 +137,7 @@ int main(int argc, char** argv) {
     int yes = 1;
     setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);  // a restart may take its port back at once
   });
-  const int bound = http_port == 0 ? http.bind_to_any_port(http_host)
-                                   : (http.bind_to_port(http_host, http_port) ? http_port : -1);
+  const int bound = http.Bind(http_host, http_port);
   if (bound <= 0) {
     spdlog::error("cannot listen for REST on {}: {}", settings.http_listen,
                   WhyCannotListen(http_host, http_port));

@@ -91,6 +91,7 @@ httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::R
     return httplib::Server::HandlerResponse::Handled;
   }
   const int status = res.status;
+  HttpServer::CloseConnectionAfterResponse();  // what follows a malformed request cannot be trusted
   std::string message;
   std::string code = "INVALID_ARGUMENT";
   switch (status) {

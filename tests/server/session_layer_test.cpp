@@ -1,0 +1,316 @@
+// The session layer in process (issue 11, 13), on the in-memory Storage: a session's life (cancel, abandon,
+// open again), the open-session limit, exactly-once with content, the live estimate, memory given back,
+// watchers, and the bounds of a header. The same layer runs behind the real server in the process tests.
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <thread>
+
+#include "astrocal/core/so3.h"
+#include "memory_storage.h"
+#include "model_sessions.h"
+#include "session_manager.h"
+
+namespace astrocal::server {
+namespace {
+
+using testing::MakeScriptedSession;
+using testing::ScriptedSession;
+
+class SessionLayer : public ::testing::Test {
+ protected:
+  SessionLayer() { spdlog::set_level(spdlog::level::warn); }
+  void Start(Limits limits = {}) {
+    ServerConfig config;
+    config.limits = limits;
+    manager_ = std::make_unique<SessionManager>(storage_, config, metrics_);
+    ASSERT_TRUE(manager_->Recover().ok());
+  }
+  std::string Open(const ScriptedSession& s, const std::string& key, StatusCode expected = StatusCode::kOk) {
+    v1::OpenSessionRequest req;
+    *req.mutable_header() = s.header;
+    req.set_session_key(key);
+    auto r = manager_->Open(req);
+    EXPECT_EQ(r.status().code(), expected) << r.status().message();
+    return r.ok() ? r->session_id() : "";
+  }
+  Status Send(const ScriptedSession& s, const std::string& id, size_t from, size_t to) {
+    for (size_t i = from; i < to && i < s.packets.size(); ++i) {
+      v1::IngestRequest p = s.packets[i];
+      p.set_session_id(id);
+      auto r = manager_->Ingest(p);
+      if (!r.ok()) return r.status();
+    }
+    return Status::Ok();
+  }
+  MemoryStorage storage_;
+  Metrics metrics_;
+  std::unique_ptr<SessionManager> manager_;
+};
+
+TEST_F(SessionLayer, ACancelledSessionKeepsItsDataAndTakesNoMore) {
+  Start();
+  const ScriptedSession s = MakeScriptedSession("LIFE-1", "life", true, 1);
+  const std::string id = Open(s, "life-1");
+  ASSERT_TRUE(Send(s, id, 0, 5).ok());
+  auto cancelled = manager_->Cancel(id, "the unit fell off the stand");
+  ASSERT_TRUE(cancelled.ok()) << cancelled.status().message();
+  EXPECT_EQ(cancelled->state(), v1::CANCELLED);
+  EXPECT_EQ(cancelled->state_reason(), "the unit fell off the stand");
+  EXPECT_EQ(cancelled->last_acknowledged_sequence(), 5);
+  EXPECT_GT(cancelled->samples(), 0);  // the progress it ended with
+  // Again: the same answer. More data, a finish: refused, saying why.
+  EXPECT_EQ(manager_->Cancel(id, "again")->state_reason(), "the unit fell off the stand");
+  v1::IngestRequest more = s.packets[5];
+  more.set_session_id(id);
+  auto refused = manager_->Ingest(more);
+  EXPECT_EQ(refused.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(refused.status().message().find("cancelled"), std::string::npos) << refused.status().message();
+  EXPECT_EQ(manager_->Finish(id).status().code(), StatusCode::kFailedPrecondition);
+  // Its packets are still stored; its key answers with its state.
+  int stored = 0;
+  ASSERT_TRUE(storage_
+                  .ForEachPacket(id,
+                                 [&](int64_t, const std::string&) {
+                                   ++stored;
+                                   return Status::Ok();
+                                 })
+                  .ok());
+  EXPECT_EQ(stored, 5);
+  v1::OpenSessionRequest again;
+  *again.mutable_header() = s.header;
+  again.set_session_key("life-1");
+  EXPECT_EQ(manager_->Open(again)->state(), v1::CANCELLED);
+  // A calibrated session is never withdrawn by cancelling it.
+  const std::string id2 = Open(s, "life-2");
+  ASSERT_TRUE(Send(s, id2, 0, s.packets.size()).ok());
+  ASSERT_TRUE(manager_->Finish(id2).ok());
+  EXPECT_EQ(manager_->Cancel(id2, "").status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_EQ(manager_->Cancel("s-nobody", "").status().code(), StatusCode::kNotFound);
+  EXPECT_EQ(manager_->Cancel(id2, std::string(300, 'x')).status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
+  Limits limits;
+  limits.abandon_after_s = 1.0;
+  Start(limits);
+  const ScriptedSession s = MakeScriptedSession("IDLE-1", "idle", true, 2);
+  const std::string id = Open(s, "idle-1");
+  ASSERT_TRUE(Send(s, id, 0, 6).ok());
+  EXPECT_EQ(manager_->jobs_in_memory(), 1);
+  for (int i = 0; i < 40 && manager_->Get(id)->state() != v1::ABANDONED; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  const v1::Progress abandoned = *manager_->Get(id);
+  ASSERT_EQ(abandoned.state(), v1::ABANDONED);
+  EXPECT_NE(abandoned.state_reason().find("no packet for"), std::string::npos) << abandoned.state_reason();
+  EXPECT_EQ(manager_->jobs_in_memory(), 0);  // its job has left memory
+  EXPECT_EQ(storage_.GetSession(id)->state, kStateAbandoned);
+  v1::IngestRequest next = s.packets[6];
+  next.set_session_id(id);
+  auto refused = manager_->Ingest(next);
+  EXPECT_EQ(refused.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(refused.status().message().find("open it again"), std::string::npos)
+      << refused.status().message();
+  // OpenSession with its key: OPEN again, its job rebuilt from storage, resumed where it stopped.
+  v1::OpenSessionRequest req;
+  *req.mutable_header() = s.header;
+  req.set_session_key("idle-1");
+  auto reopened = manager_->Open(req);
+  ASSERT_TRUE(reopened.ok()) << reopened.status().message();
+  EXPECT_EQ(reopened->session_id(), id);
+  EXPECT_FALSE(reopened->created());
+  EXPECT_EQ(reopened->state(), v1::OPEN);
+  EXPECT_EQ(reopened->last_acknowledged_sequence(), 6);
+  ASSERT_TRUE(reopened->has_last_sample_k());
+  ASSERT_TRUE(Send(s, id, 6, s.packets.size()).ok());
+  auto cal = manager_->Finish(id);
+  ASSERT_TRUE(cal.ok()) << cal.status().message();
+  // The same β as the uninterrupted session.
+  testing::Oracle oracle;
+  const std::vector<ScriptedSession> one = {s};
+  const auto& truth = oracle.At(one, 0, static_cast<int64_t>(s.packets.size()));
+  ASSERT_TRUE(truth.calibration);
+  for (int i = 0; i < 3; ++i)
+    EXPECT_DOUBLE_EQ(cal->beta_deg(i), truth.calibration->estimate.beta_rad[i] * so3::kRadToDeg);
+}
+
+TEST_F(SessionLayer, OnlyOpenSessionsCountTowardTheLimitAndAKnownKeyIsAlwaysAnswered) {
+  Limits limits;
+  limits.max_open_sessions = 2;
+  Start(limits);
+  const ScriptedSession s = MakeScriptedSession("LIMIT-1", "limit", true, 3);
+  const std::string a = Open(s, "limit-a");
+  const std::string b = Open(s, "limit-b");
+  Open(s, "limit-c", StatusCode::kResourceExhausted);
+  EXPECT_EQ(Open(s, "limit-a"), a);  // a retry at the limit is answered
+  ASSERT_TRUE(manager_->Cancel(b, "").ok());
+  const std::string c = Open(s, "limit-c");  // a cancelled session frees its place
+  ASSERT_FALSE(c.empty());
+  ASSERT_TRUE(Send(s, a, 0, s.packets.size()).ok());
+  ASSERT_TRUE(manager_->Finish(a).ok());
+  EXPECT_FALSE(Open(s, "limit-d").empty());  // so does a finished one
+  Open(s, "limit-e", StatusCode::kResourceExhausted);
+  EXPECT_EQ(Open(s, "limit-b"), b);  // a cancelled one's key is answered too
+}
+
+TEST_F(SessionLayer, ARepeatIsAcknowledgedOnlyWithTheSameContent) {
+  Start();
+  const ScriptedSession s = MakeScriptedSession("REPEAT-1", "repeat", true, 4);
+  const std::string id = Open(s, "repeat-1");
+  ASSERT_TRUE(Send(s, id, 0, 4).ok());
+  v1::IngestRequest same = s.packets[2];
+  same.set_session_id(id);
+  auto acked = manager_->Ingest(same);
+  ASSERT_TRUE(acked.ok());
+  EXPECT_EQ(acked->acknowledged_sequence(), 4);
+  v1::IngestRequest other = same;
+  other.mutable_imu()->set_rho_rad(5, other.imu().rho_rad(5) * (1 + 1e-12));
+  auto refused = manager_->Ingest(other);
+  EXPECT_EQ(refused.status().code(), StatusCode::kAlreadyExists);
+  EXPECT_NE(refused.status().message().find("packet 3 was acknowledged with other content"),
+            std::string::npos)
+      << refused.status().message();
+  EXPECT_NE(refused.status().message().find("send new data as 5"), std::string::npos);
+  // The same holds after the job was rebuilt from storage (a restart).
+  manager_ = nullptr;
+  Start();
+  EXPECT_EQ(manager_->Ingest(other).status().code(), StatusCode::kAlreadyExists);
+  EXPECT_TRUE(manager_->Ingest(same).ok());
+}
+
+TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOneAfterFinish) {
+  Limits limits;
+  limits.estimate_refresh_s = 3600;  // never by the clock while the test runs: only at a burst's end
+  Start(limits);
+  const ScriptedSession s = MakeScriptedSession("LIVE-1", "live", true, 5);
+  const std::string id = Open(s, "live-1");
+  ASSERT_TRUE(Send(s, id, 0, s.packets.size()).ok());
+  // Right after the last packet the estimate may be from the first increments; after the burst it is from
+  // all.
+  v1::Progress p;
+  for (int i = 0; i < 40; ++i) {
+    p = *manager_->Get(id);
+    if (p.estimate().increments() == p.increments_used()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_EQ(p.estimate().beta_deg_size(), 3);
+  EXPECT_EQ(p.estimate().increments(), p.increments_used());
+  EXPECT_EQ(p.estimate().estimator(), "paper");
+  EXPECT_GT(p.estimate().epoch_n(), 0);
+  EXPECT_EQ(p.estimate().computed_utc().size(), 20u);
+  auto cal = manager_->Finish(id);
+  ASSERT_TRUE(cal.ok());
+  const v1::Progress done = *manager_->Get(id);
+  EXPECT_EQ(done.state(), v1::CALIBRATED);
+  EXPECT_EQ(done.estimate().estimator(), cal->estimator());
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_EQ(done.estimate().beta_deg(i), cal->beta_deg(i));
+    EXPECT_EQ(done.estimate().sigma_beta_total_arcsec(i), cal->sigma_beta_total_arcsec(i));
+  }
+  // A restart reads the same from storage.
+  manager_ = nullptr;
+  Start(limits);
+  const v1::Progress after = *manager_->Get(id);
+  EXPECT_EQ(after.estimate().beta_deg(0), cal->beta_deg(0));
+  EXPECT_EQ(after.increments_used(), done.increments_used());
+}
+
+TEST_F(SessionLayer, WatchersGetAnEventOnlyWhenTheProgressChangedAndAFinalOneAtShutdown) {
+  Start();
+  const ScriptedSession s = MakeScriptedSession("WATCH-1", "watch", true, 6);
+  const std::string id = Open(s, "watch-1");
+  uint64_t seen = 0;
+  v1::Progress p;
+  ASSERT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(10), &p),
+            SessionManager::WaitResult::kChanged);
+  // Nothing new: the wait times out without an event.
+  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(50), &p),
+            SessionManager::WaitResult::kTimeout);
+  ASSERT_TRUE(Send(s, id, 0, 1).ok());
+  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(50), &p),
+            SessionManager::WaitResult::kChanged);
+  EXPECT_EQ(p.last_acknowledged_sequence(), 1);
+  std::thread stopper([&] {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    manager_->Shutdown();
+  });
+  const auto t0 = std::chrono::steady_clock::now();
+  auto r = manager_->WaitForProgress(id, &seen, std::chrono::seconds(20), &p);
+  stopper.join();
+  // Woken by the shutdown, not by the timeout (an event arriving meanwhile is an acceptable answer too).
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(20));
+  EXPECT_NE(*r, SessionManager::WaitResult::kTimeout);
+  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::seconds(20), &p),
+            SessionManager::WaitResult::kStopping);
+}
+
+TEST_F(SessionLayer, AHeaderOutsideItsBoundsIsRefusedQuicklyAndSaysWhichBound) {
+  Start();
+  const ScriptedSession s = MakeScriptedSession("BOUND-1", "bound", true, 7);
+  const auto open = [&](v1::SessionHeader header, const std::string& key) {
+    v1::OpenSessionRequest req;
+    *req.mutable_header() = std::move(header);
+    req.set_session_key(key);
+    return manager_->Open(req);
+  };
+  struct Case {
+    std::string what, serial, key, fragment;
+  };
+  const std::vector<Case> cases = {
+      {"a serial with a slash", "LINE/3", "k1", "\"serial\" must be 1 to 64 characters"},
+      {"a serial with a newline", "UNIT-1\nFAKE LOG LINE", "k2", "UNIT-1\\nFAKE"},
+      {"a serial of 65 characters", std::string(65, 'A'), "k3", "must be 1 to 64"},
+      {"an empty serial", "", "k4", "must be 1 to 64"},
+      {"a 1 MiB serial", std::string(1 << 20, 'B'), "k5", "(1048576 bytes)"},
+      {"a key of 129 bytes", "BOUND-1", std::string(129, 'k'), "1 to 128 printable ASCII"},
+      {"a key with a control character", "BOUND-1", "key\x01", "printable ASCII"},
+      {"an empty key", "BOUND-1", "", "session_key is empty"},
+  };
+  for (const Case& c : cases) {
+    v1::SessionHeader h = s.header;
+    h.set_serial(c.serial);
+    auto r = open(h, c.key);
+    EXPECT_EQ(r.status().code(), StatusCode::kInvalidArgument) << c.what;
+    EXPECT_NE(r.status().message().find(c.fragment), std::string::npos)
+        << c.what << ": " << r.status().message();
+    EXPECT_LT(r.status().message().size(), 400u) << c.what << ": the message quotes too much";
+  }
+  // 60 001 cameras: refused at once by their number (the duplicate check is linear, never reached here).
+  v1::SessionHeader many = s.header;
+  for (int i = 0; i < 60000; ++i) *many.add_cameras() = s.header.cameras(1);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto r = open(many, "many-cameras");
+  EXPECT_EQ(r.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(r.status().message().find("at most 16"), std::string::npos) << r.status().message();
+  // Twice the same camera id.
+  v1::SessionHeader twice = s.header;
+  twice.mutable_cameras(2)->set_id(twice.cameras(1).id());
+  EXPECT_NE(open(twice, "twice").status().message().find("\"id\" is used twice"), std::string::npos);
+  EXPECT_LT(std::chrono::steady_clock::now() - t0,
+            std::chrono::seconds(30));       // a bound on a hang, not a speed
+  EXPECT_EQ(manager_->jobs_in_memory(), 0);  // nothing was opened
+}
+
+TEST_F(SessionLayer, FinishedSessionsLeaveMemoryAndAreStillRead) {
+  Start();
+  const ScriptedSession s = MakeScriptedSession("MEM-1", "mem", true, 8);
+  std::vector<std::string> ids;
+  for (int i = 0; i < 5; ++i) {
+    ids.push_back(Open(s, fmt::format("mem-{}", i)));
+    ASSERT_TRUE(Send(s, ids.back(), 0, s.packets.size()).ok());
+    ASSERT_TRUE(manager_->Finish(ids.back()).ok());
+  }
+  EXPECT_EQ(manager_->jobs_in_memory(), 0);
+  for (const std::string& id : ids) {
+    const v1::Progress p = *manager_->Get(id);
+    EXPECT_EQ(p.state(), v1::CALIBRATED);
+    EXPECT_GT(p.increments_used(), 0);
+    EXPECT_TRUE(p.condition().holds());
+    EXPECT_TRUE(manager_->Finish(id).ok());  // the stored calibration, from storage
+  }
+}
+
+}  // namespace
+}  // namespace astrocal::server
