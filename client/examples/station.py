@@ -132,12 +132,20 @@ def main():
     stub = rpc.CalibrationServiceStub(channel)
     key = header["serial"] + "-py-" + hashlib.sha256(open(args.file, "rb").read()).hexdigest()[:16]
     opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key))
+    if opened.state == pb.CANCELLED:
+        print(f"station.py: session {opened.session_id} was cancelled: it takes no more data", file=sys.stderr)
+        return 3
+    # Resume after what the server has stored (its last sample and epoch), whatever packet size sent it.
+    if opened.HasField("last_sample_k"):
+        samples = {k: v for k, v in samples.items() if k > opened.last_sample_k}
+    if opened.HasField("last_epoch_n"):
+        epochs = [e for e in epochs if e["n"] > opened.last_epoch_n]
     all_packets = list(packets(pb, header, epochs, samples, args.samples_per_packet))
-    for seq, p in enumerate(all_packets, 1):
+    for seq, p in enumerate(all_packets, opened.last_acknowledged_sequence + 1):
         p.sequence, p.session_id = seq, opened.session_id
 
     def pending():
-        yield from all_packets[opened.last_acknowledged_sequence:]
+        yield from all_packets if opened.state == pb.OPEN else []
 
     try:
         acked = opened.last_acknowledged_sequence
@@ -148,7 +156,8 @@ def main():
     except grpc.RpcError as error:
         print(f"station.py: {error.code().name}: {error.details()}", file=sys.stderr)
         return {grpc.StatusCode.FAILED_PRECONDITION: 2, grpc.StatusCode.INVALID_ARGUMENT: 3,
-                grpc.StatusCode.UNAVAILABLE: 4}.get(error.code(), 1)
+                grpc.StatusCode.ALREADY_EXISTS: 3, grpc.StatusCode.RESOURCE_EXHAUSTED: 3,
+                grpc.StatusCode.UNAVAILABLE: 4, grpc.StatusCode.ABORTED: 5}.get(error.code(), 1)
     print(cal.calibration_json)
     return 0
 
