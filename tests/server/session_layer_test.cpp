@@ -136,6 +136,23 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
     EXPECT_DOUBLE_EQ(cal->beta_deg(i), truth.calibration->estimate.beta_rad[i] * so3::kRadToDeg);
 }
 
+TEST_F(SessionLayer, ASessionIdleAcrossARestartIsAbandonedAtStartNotReplayed) {
+  Limits limits;
+  limits.abandon_after_s = 1.0;
+  Start(limits);
+  const ScriptedSession s = MakeScriptedSession("IDLE-2", "idle2", true, 12);
+  const std::string id = Open(s, "idle2-1");
+  ASSERT_TRUE(Send(s, id, 0, 3).ok());
+  manager_ = nullptr;  // the server stops; time passes
+  std::this_thread::sleep_for(std::chrono::milliseconds(2100));
+  Start(limits);
+  const v1::Progress p = *manager_->Get(id);
+  EXPECT_EQ(p.state(), v1::ABANDONED);
+  EXPECT_NE(p.state_reason().find("found when the server started"), std::string::npos) << p.state_reason();
+  EXPECT_EQ(p.last_acknowledged_sequence(), 3);
+  EXPECT_EQ(manager_->jobs_in_memory(), 0);
+}
+
 TEST_F(SessionLayer, OnlyOpenSessionsCountTowardTheLimitAndAKnownKeyIsAlwaysAnswered) {
   Limits limits;
   limits.max_open_sessions = 2;
