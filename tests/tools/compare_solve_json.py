@@ -1,0 +1,60 @@
+#!/usr/bin/env python3
+"""Compares two `astrocal solve --json` outputs: the same keys everywhere, numbers equal to a relative tolerance.
+
+Issue 13's refactoring promise ("no behaviour change"): run the golden sessions through the old and the new
+build and compare. Timing fields (summary.time_s, summary.message with its milliseconds) are left out.
+
+  compare_solve_json.py BEFORE.json AFTER.json [--rtol 1e-12]
+"""
+import argparse
+import json
+import math
+import sys
+
+SKIP = {("summary", "time_s"), ("summary", "message"), ("paper", "summary")}
+
+
+def compare(a, b, path, rtol, problems, worst):
+    if len(path) >= 2 and tuple(path[-2:]) in SKIP:
+        return
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            problems.append(f"{'/'.join(path)}: keys differ: only before {sorted(set(a) - set(b))}, "
+                            f"only after {sorted(set(b) - set(a))}")
+        for k in set(a) & set(b):
+            compare(a[k], b[k], path + [k], rtol, problems, worst)
+    elif isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            problems.append(f"{'/'.join(path)}: {len(a)} items before, {len(b)} after")
+        for i, (x, y) in enumerate(zip(a, b)):
+            compare(x, y, path + [str(i)], rtol, problems, worst)
+    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        scale = max(abs(a), abs(b))
+        diff = abs(a - b)
+        if scale > 0 and math.isfinite(scale):
+            rel = diff / scale
+            if rel > worst[0]:
+                worst[0], worst[1] = rel, "/".join(path)
+            if rel > rtol:
+                problems.append(f"{'/'.join(path)}: {a!r} before, {b!r} after (relative {rel:.2e})")
+    elif a != b:
+        problems.append(f"{'/'.join(path)}: {a!r} before, {b!r} after")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("before")
+    p.add_argument("after")
+    p.add_argument("--rtol", type=float, default=1e-12)
+    args = p.parse_args()
+    a, b = json.load(open(args.before)), json.load(open(args.after))
+    problems, worst = [], [0.0, ""]
+    compare(a, b, [], args.rtol, problems, worst)
+    for line in problems[:40]:
+        print(line)
+    print(f"{args.after}: {len(problems)} differences; largest relative difference {worst[0]:.2e} at {worst[1]}")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
