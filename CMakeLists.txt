@@ -33,11 +33,10 @@ find_package(spdlog REQUIRED CONFIG)
 find_package(SQLite3 REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 
-add_subdirectory(proto)
+# Each folder its own targets with their own dependency rule (docs/DESIGN.md): core (and inside it core/sim and
+# core/format), proto (and inside it proto/adapter), server, client.
 add_subdirectory(core)
-add_subdirectory(sim)
-add_subdirectory(session)
-add_subdirectory(proto_adapter)
+add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(client)
 

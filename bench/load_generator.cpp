@@ -11,7 +11,7 @@
 #include <mutex>
 #include <thread>
 
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "simulated_file.h"
 #include "stream_packets.h"
@@ -37,7 +37,7 @@ int main(int argc, char** argv) {
     o.serial = "LOAD-" + std::to_string(u);
     auto station = sim::Station::Create(o);
     auto s = station->Simulate(cli::BuiltInSky());
-    const session::SessionFile f = cli::ToSessionFile(*s, o);
+    const format::SessionFile f = cli::ToSessionFile(*s, o);
     packets[static_cast<size_t>(u)] = cli::BuildPackets(f, samples_per_packet);
     *opens[static_cast<size_t>(u)].mutable_header() = adapter::ToProto(f.device);
     opens[static_cast<size_t>(u)].set_session_key("load-" + std::to_string(run_id) + "-" + std::to_string(u));

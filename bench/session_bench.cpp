@@ -6,7 +6,7 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
 namespace astrocal {
 namespace {
@@ -16,8 +16,8 @@ const std::string kGz = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/paper.jso
 const std::string& PlainCopy() {
   static const std::string path = [] {
     const std::string p = (std::filesystem::temp_directory_path() / "astrocal_bench_paper.jsonl").string();
-    auto s = session::ReadSessionFile(kGz);
-    if (!s.ok() || !session::WriteSessionFile(*s, p).ok()) return std::string();
+    auto s = format::ReadSessionFile(kGz);
+    if (!s.ok() || !format::WriteSessionFile(*s, p).ok()) return std::string();
     return p;
   }();
   return path;
@@ -27,7 +27,7 @@ void BM_ReadSession(benchmark::State& state, bool gzip) {
   const std::string path = gzip ? kGz : PlainCopy();
   const auto bytes = std::filesystem::file_size(path);
   for (auto _ : state) {
-    auto s = session::ReadSessionFile(path);
+    auto s = format::ReadSessionFile(path);
     if (!s.ok()) state.SkipWithError(s.status().message().c_str());
     benchmark::DoNotOptimize(s);
   }
@@ -40,7 +40,7 @@ BENCHMARK_CAPTURE(BM_ReadSession, gzip_12MB, true)->Unit(benchmark::kMillisecond
 void BM_FileToBeta(benchmark::State& state, bool gzip) {
   const std::string path = gzip ? kGz : PlainCopy();
   for (auto _ : state) {
-    auto s = session::ReadSessionFile(path);
+    auto s = format::ReadSessionFile(path);
     auto cal = IncrementalCalibration::Create(s->device);
     if (!ReplaySession(s->epochs, s->imu, *cal).ok()) state.SkipWithError("replay failed");
     auto result = cal->Solve();
@@ -53,7 +53,7 @@ BENCHMARK_CAPTURE(BM_FileToBeta, gzip, true)->Unit(benchmark::kMillisecond);
 
 // The solve alone, from a session already in memory.
 void BM_ReplayAndSolve(benchmark::State& state) {
-  auto s = session::ReadSessionFile(kGz);
+  auto s = format::ReadSessionFile(kGz);
   for (auto _ : state) {
     auto cal = IncrementalCalibration::Create(s->device);
     if (!ReplaySession(s->epochs, s->imu, *cal).ok()) state.SkipWithError("replay failed");
@@ -66,7 +66,7 @@ BENCHMARK(BM_ReplayAndSolve)->Unit(benchmark::kMillisecond);
 // One estimator on the 72 increments of the session, already replayed (issue 6).
 const IncrementalCalibration& ReplayedPaper() {
   static const IncrementalCalibration cal = [] {
-    auto s = session::ReadSessionFile(kGz);
+    auto s = format::ReadSessionFile(kGz);
     auto c = IncrementalCalibration::Create(s->device);
     (void)ReplaySession(s->epochs, s->imu, *c);
     return std::move(c).value();

@@ -3,7 +3,7 @@
 
 #include <filesystem>
 
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 #include "astrocal/sim/station.h"
 #include "simulated_file.h"
 
@@ -28,7 +28,7 @@ void BM_SimulatePaperToFile(benchmark::State& state, const char* name) {
   for (auto _ : state) {
     auto station = sim::Station::Create(o);
     auto s = station->Simulate(sky);
-    if (!session::WriteSessionFile(cli::ToSessionFile(*s, o), path).ok()) state.SkipWithError("write failed");
+    if (!format::WriteSessionFile(cli::ToSessionFile(*s, o), path).ok()) state.SkipWithError("write failed");
   }
   std::filesystem::remove(path);
 }

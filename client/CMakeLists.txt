@@ -3,8 +3,8 @@ add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.c
             src/server_commands.cpp src/stream_packets.cpp src/grpc_client.cpp src/watch_command.cpp
             src/report.cpp src/report_command.cpp)
 target_include_directories(astrocal_cli_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::session astrocal::sim astrocal::proto
-                      astrocal::proto_adapter gRPC::grpc++ CLI11::CLI11 fmt::fmt Threads::Threads)
+target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::format astrocal::sim astrocal::proto
+                      astrocal::adapter gRPC::grpc++ CLI11::CLI11 fmt::fmt Threads::Threads)
 astrocal_set_warnings(astrocal_cli_lib)
 
 add_executable(astrocal src/main.cpp)

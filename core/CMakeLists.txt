@@ -17,3 +17,8 @@ target_link_libraries(astrocal_core PUBLIC Eigen3::Eigen Ceres::ceres PRIVATE Pk
 # The gyro integrator vectorises its per-sample sums with `#pragma omp simd` (no OpenMP runtime).
 set_source_files_properties(src/gyro.cpp PROPERTIES COMPILE_OPTIONS "-fopenmp-simd")
 astrocal_set_warnings(astrocal_core)
+
+# The station simulator and the session file format: libraries of their own beside the math, each with its own
+# dependency rule (sim: core only; format: core, and the files it reads and writes).
+add_subdirectory(sim)
+add_subdirectory(format)

@@ -31,3 +31,6 @@ if(ASTROCAL_GRPC_PYTHON_PLUGIN)
     COMMENT "Generating Python stubs from calibration.proto")
   add_custom_target(astrocal_python_stubs ALL DEPENDS ${ASTROCAL_PY_OUT}/astrocal/v1/calibration_pb2_grpc.py)
 endif()
+
+# The one place where proto messages and core data meet.
+add_subdirectory(adapter)

@@ -6,8 +6,8 @@ add_library(astrocal_server_lib STATIC
   src/calibration_document.cpp src/session_job.cpp src/session_manager.cpp src/metrics.cpp
   src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp)
 target_include_directories(astrocal_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::session astrocal::proto
-                      astrocal::proto_adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
+target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::format astrocal::proto
+                      astrocal::adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
                       OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_server_lib)
 

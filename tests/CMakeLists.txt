@@ -1,6 +1,6 @@
 add_library(astrocal_test_support STATIC support/synthetic_session.cpp)
 target_include_directories(astrocal_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
-target_link_libraries(astrocal_test_support PUBLIC astrocal::core astrocal::session)
+target_link_libraries(astrocal_test_support PUBLIC astrocal::core astrocal::format)
 astrocal_set_warnings(astrocal_test_support)
 
 astrocal_add_test(NAME core_test LABELS core
@@ -8,23 +8,23 @@ astrocal_add_test(NAME core_test LABELS core
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
-astrocal_add_test(NAME session_test LABELS session
-  SOURCES session/session_file_test.cpp session/golden_test.cpp
-  LIBS astrocal::session astrocal_test_support ZLIB::ZLIB)
+astrocal_add_test(NAME format_test LABELS format
+  SOURCES format/session_file_test.cpp format/golden_test.cpp
+  LIBS astrocal::format astrocal_test_support ZLIB::ZLIB)
 
 astrocal_add_test(NAME cli_test LABELS cli
   SOURCES client/solve_cli_test.cpp
-  LIBS astrocal::session astrocal_test_support)
+  LIBS astrocal::format astrocal_test_support)
 target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(cli_test astrocal)
 
 astrocal_add_test(NAME sim_test LABELS sim
   SOURCES sim/station_test.cpp sim/accuracy_test.cpp
-  LIBS astrocal::sim astrocal::session astrocal_cli_lib)
+  LIBS astrocal::sim astrocal::format astrocal_cli_lib)
 
 astrocal_add_test(NAME server_test LABELS server
   SOURCES server/server_test.cpp
-  LIBS astrocal_cli_lib astrocal::proto_adapter PkgConfig::HTTPLIB gRPC::grpc++)
+  LIBS astrocal_cli_lib astrocal::adapter PkgConfig::HTTPLIB gRPC::grpc++)
 target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                ASTROCAL_CLI="$<TARGET_FILE:astrocal>"
                                                ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
@@ -36,7 +36,7 @@ add_library(astrocal_server_test_support STATIC support/server_process.cpp suppo
             support/service_client.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal_cli_lib
-                      astrocal::proto_adapter gRPC::grpc++ fmt::fmt)
+                      astrocal::adapter gRPC::grpc++ fmt::fmt)
 target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                                 ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(astrocal_server_test_support astrocal-server astrocal)

@@ -5,8 +5,8 @@
 #include <iostream>
 
 #include "astrocal/core/calibration.h"
-#include "astrocal/session/calibration_json.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/calibration_json.h"
+#include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
@@ -24,7 +24,7 @@ struct ReportArgs {
 int RunReport(const ReportArgs& args) {
   nlohmann::json doc;
   if (std::filesystem::exists(args.source)) {
-    auto file = session::ReadSessionFile(args.source);
+    auto file = format::ReadSessionFile(args.source);
     if (!file.ok()) {
       std::cerr << "astrocal report: " << file.status().message() << "\n";
       return kExitBadInput;
@@ -40,8 +40,8 @@ int RunReport(const ReportArgs& args) {
       std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
       return result.status().code() == StatusCode::kFailedPrecondition ? kExitConditionFailed : kExitBadInput;
     }
-    nlohmann::ordered_json d = session::CalibrationToJson(*result);
-    d["artefacts"] = session::CalibrationArtefactsToJson(*result);
+    nlohmann::ordered_json d = format::CalibrationToJson(*result);
+    d["artefacts"] = format::CalibrationArtefactsToJson(*result);
     doc = nlohmann::json::parse(d.dump());
   } else if (!args.server.empty()) {
     v1::Calibration cal;

@@ -11,8 +11,8 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
-#include "astrocal/proto_adapter/convert.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/adapter/convert.h"
+#include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
@@ -65,7 +65,7 @@ struct StreamArgs {
 };
 
 int RunStream(const StreamArgs& args) {
-  auto file = session::ReadSessionFile(args.file);
+  auto file = format::ReadSessionFile(args.file);
   if (!file.ok()) {
     std::cerr << "astrocal stream: " << file.status().message() << "\n";
     return kExitBadInput;

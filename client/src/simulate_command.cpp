@@ -120,8 +120,8 @@ int RunSimulate(const SimArgs& args, const std::string& output) {
     std::cerr << "astrocal simulate: " << simulated.status().message() << "\n";
     return kExitFailure;
   }
-  const session::SessionFile file = ToSessionFile(*simulated, *options);
-  if (Status s = session::WriteSessionFile(file, output); !s.ok()) {
+  const format::SessionFile file = ToSessionFile(*simulated, *options);
+  if (Status s = format::WriteSessionFile(file, output); !s.ok()) {
     std::cerr << "astrocal simulate: " << s.message() << "\n";
     return kExitFailure;
   }

@@ -3,7 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/core/so3.h"
-#include "astrocal/session/calibration_json.h"
+#include "astrocal/format/calibration_json.h"
 
 namespace astrocal::cli {
 
@@ -17,8 +17,8 @@ json Mat(const Matrix3d& m) {
 }
 }  // namespace
 
-session::SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationOptions& o) {
-  session::SessionFile f;
+format::SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationOptions& o) {
+  format::SessionFile f;
   f.device = s.device;
   f.epochs = s.epochs;
   f.imu = s.imu;
@@ -39,7 +39,7 @@ session::SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::Si
                        {"db", Vec(t.db_rad)},
                        {"turn_times", t.turn_times_s},
                        {"epochs", epochs}};
-  f.truth = session::SessionTruth{t.beta_rad, t.C_vf_to_mf, record.dump()};
+  f.truth = format::SessionTruth{t.beta_rad, t.C_vf_to_mf, record.dump()};
   return f;
 }
 

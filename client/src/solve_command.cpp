@@ -8,8 +8,8 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/session/calibration_json.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/calibration_json.h"
+#include "astrocal/format/session_file.h"
 #include "exit_codes.h"
 
 namespace astrocal::cli {
@@ -83,7 +83,7 @@ void PrintIncrements(const IncrementalCalibration& cal) {
     std::cout << fmt::format("  dropped epoch {} (t = {:.3f} s): {}\n", d.n, d.t_s, d.reason);
 }
 
-void PrintCalibration(const Calibration& cal, const session::SessionFile& file, double solve_time_s) {
+void PrintCalibration(const Calibration& cal, const format::SessionFile& file, double solve_time_s) {
   const BetaEstimate& e = cal.estimate;
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
   std::cout << fmt::format("estimator  {}: {} in {} iterations, cost {:.4g} → {:.4g} rad², {:.3f} s\n",
@@ -166,7 +166,7 @@ int RunSolve(const SolveArgs& args) {
     return kExitBadInput;
   }
   const auto t_start = std::chrono::steady_clock::now();
-  Result<session::SessionFile> file = session::ReadSessionFile(args.file);
+  Result<format::SessionFile> file = format::ReadSessionFile(args.file);
   if (!file.ok()) {
     std::cerr << "astrocal solve: " << file.status().message() << "\n";
     return kExitBadInput;
@@ -211,16 +211,16 @@ int RunSolve(const SolveArgs& args) {
   if (args.json) {
     nlohmann::ordered_json out;
     if (result.ok()) {
-      out = session::CalibrationToJson(*result);
+      out = format::CalibrationToJson(*result);
       out["summary"]["time_s"] = solve_time_s;
     } else {
       out = {{"serial", file->device.serial},
              {"estimator", args.estimator},
              {"error",
               {{"code", StatusCodeName(result.status().code())}, {"message", result.status().message()}}},
-             {"condition", session::ConditionToJson(condition)},
+             {"condition", format::ConditionToJson(condition)},
              {"increments",
-              session::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
+              format::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
     }
     if (file->truth && file->truth->beta_rad && result.ok()) {
       const Vector3d err = (result->estimate.beta_rad - *file->truth->beta_rad) * kRadToArcsec;

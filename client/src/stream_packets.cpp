@@ -4,11 +4,11 @@
 
 #include <cstring>
 
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 
 namespace astrocal::cli {
 
-std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& f, int samples_per_packet,
+std::vector<v1::IngestRequest> BuildPackets(const format::SessionFile& f, int samples_per_packet,
                                             const ResumePoint& from) {
   std::vector<v1::IngestRequest> out;
   const ImuSpec& imu = f.device.imu;
@@ -52,7 +52,7 @@ double PacketTime(const DeviceDescription& device, const v1::IngestRequest& p) {
   return p.epochs_size() > 0 ? p.epochs(p.epochs_size() - 1).t_s() : 0.0;
 }
 
-std::string DefaultSessionKey(const session::SessionFile& f) {
+std::string DefaultSessionKey(const format::SessionFile& f) {
   // FNV-1a over the numbers that make the session.
   uint64_t h = 1469598103934665603ull;
   const auto mix = [&](const void* p, size_t n) {

@@ -6,7 +6,7 @@
 #include <string>
 #include <vector>
 
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.pb.h"
 
 namespace astrocal::cli {
@@ -18,11 +18,11 @@ struct ResumePoint {
   int64_t next_sequence = 1;
 };
 
-std::vector<v1::IngestRequest> BuildPackets(const session::SessionFile& file, int samples_per_packet,
+std::vector<v1::IngestRequest> BuildPackets(const format::SessionFile& file, int samples_per_packet,
                                             const ResumePoint& from = {});
 // The session time of a packet's last datum (its last IMU sample, or its last epoch).
 double PacketTime(const DeviceDescription& device, const v1::IngestRequest& packet);
 // "<serial>-<16 hex digits of a hash of the session's content>": the same file gives the same key.
-std::string DefaultSessionKey(const session::SessionFile& file);
+std::string DefaultSessionKey(const format::SessionFile& file);
 
 }  // namespace astrocal::cli

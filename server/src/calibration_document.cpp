@@ -2,8 +2,8 @@
 
 #include <nlohmann/json.hpp>
 
-#include "astrocal/proto_adapter/convert.h"
-#include "astrocal/session/calibration_json.h"
+#include "astrocal/adapter/convert.h"
+#include "astrocal/format/calibration_json.h"
 
 namespace astrocal::server {
 
@@ -18,10 +18,10 @@ constexpr const char* kHeaderKeys[] = {"serial", "version", "created_utc", "sess
 CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
                                         double solve_time_s) {
-  ordered_json body = session::CalibrationToJson(cal);
+  ordered_json body = format::CalibrationToJson(cal);
   body.erase("serial");  // a header key: the record's
   body["summary"]["time_s"] = solve_time_s;
-  body["artefacts"] = session::CalibrationArtefactsToJson(cal);
+  body["artefacts"] = format::CalibrationArtefactsToJson(cal);
   CalibrationRecord r;
   r.serial = cal.serial;
   r.created_utc = created_utc;

@@ -4,7 +4,7 @@
 #include <openssl/evp.h>
 
 #include "astrocal/core/so3.h"
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 
 namespace astrocal::server {
 

@@ -9,7 +9,7 @@
 
 #include "astrocal/core/so3.h"
 #include "astrocal/core/version.h"
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
 #include "status_map.h"
 

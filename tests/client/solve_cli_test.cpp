@@ -7,7 +7,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 #include "synthetic_session.h"
 
 namespace astrocal {
@@ -121,15 +121,15 @@ TEST(SolveCli, SingleAxisExitsTwoWithoutBetaAndNamesTheMissingAxis) {
   EXPECT_EQ(text.out.find("β of VF"), std::string::npos);
 }
 
-session::SessionFile Synthetic() {
+format::SessionFile Synthetic() {
   testing::SyntheticOptions o;
   o.stars_per_camera = 5;
   return testing::SyntheticStation(o).Generate().file;
 }
 
-std::string Write(const session::SessionFile& s, const std::string& name) {
+std::string Write(const format::SessionFile& s, const std::string& name) {
   const std::string path = (TempDir() / name).string();
-  EXPECT_TRUE(session::WriteSessionFile(s, path).ok());
+  EXPECT_TRUE(format::WriteSessionFile(s, path).ok());
   return path;
 }
 
@@ -157,7 +157,7 @@ TEST(SolveCli, BadInputExitsThreeWithTheLine) {
 }
 
 TEST(SolveCli, GapInsideAnIntervalIsBadInputUnlessAllowed) {
-  session::SessionFile s = Synthetic();
+  format::SessionFile s = Synthetic();
   // Remove samples 30000..30009 (t ≈ 150 s), inside the interval of two epochs.
   ImuBlock tail;
   tail.first_k = 30010;
@@ -177,7 +177,7 @@ TEST(SolveCli, GapInsideAnIntervalIsBadInputUnlessAllowed) {
 }
 
 TEST(SolveCli, TooFewIncrementsAndDroppedEpochs) {
-  session::SessionFile s = Synthetic();
+  format::SessionFile s = Synthetic();
   s.epochs.resize(2);
   s.epochs[1].stars.resize(1);  // dropped: one star
   const CliRun r = Astrocal("solve " + Write(s, "few.jsonl"));

@@ -14,7 +14,7 @@ namespace {
 using so3::kArcsecToRad;
 using so3::kDegToRad;
 
-Result<Calibration> SolveSynthetic(const session::SessionFile& f, CalibrationOptions options = {}) {
+Result<Calibration> SolveSynthetic(const format::SessionFile& f, CalibrationOptions options = {}) {
   auto cal = IncrementalCalibration::Create(f.device, options);
   if (!cal.ok()) return cal.status();
   if (Status s = ReplaySession(f.epochs, f.imu, *cal); !s.ok()) return s;
@@ -108,7 +108,7 @@ TEST(Calibration, NoisySessionIsConsistentWithItsCovariance) {
 TEST(IncrementalCalibration, ConditionGrowsLiveAndPacketSizeDoesNotMatter) {
   testing::SyntheticOptions o;
   const auto session = testing::SyntheticStation(o).Generate();
-  const session::SessionFile& f = session.file;
+  const format::SessionFile& f = session.file;
   auto whole = IncrementalCalibration::Create(f.device);
   ASSERT_TRUE(whole.ok());
   ASSERT_TRUE(ReplaySession(f.epochs, f.imu, *whole).ok());

@@ -99,7 +99,7 @@ TEST(So3, LeftJacobianInverseMatchesTheLogOfAProduct) {
   }
 }
 
-IncrementalCalibration Replay(const session::SessionFile& f) {
+IncrementalCalibration Replay(const format::SessionFile& f) {
   auto cal = IncrementalCalibration::Create(f.device);
   EXPECT_TRUE(cal.ok()) << cal.status().message();
   EXPECT_TRUE(ReplaySession(f.epochs, f.imu, *cal).ok());
@@ -140,7 +140,7 @@ TEST(HandEye, AnyBetaConvergesNotOnlySmallOnes) {
 TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants) {
   testing::SyntheticOptions o;
   const auto session = testing::SyntheticStation(o).Generate();
-  session::SessionFile file = session.file;
+  format::SessionFile file = session.file;
   const double sigma_alpha = 2.0 * kArcsecToRad;
   for (size_t i = 1; i < file.device.cameras.size(); ++i)
     file.device.cameras[i].P_alpha_rad2 = sigma_alpha * sigma_alpha * Matrix3d::Identity();
@@ -151,7 +151,7 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
   const Result<BetaEstimate> est0 = Estimate(view, paper);
   ASSERT_TRUE(est0.ok());
 
-  const auto beta_of = [&](const session::SessionFile& f) {
+  const auto beta_of = [&](const format::SessionFile& f) {
     const IncrementalCalibration cal = Replay(f);
     const SessionView v{&cal.device(), cal.epochs(), cal.increments()};
     const Result<BetaEstimate> e = Estimate(v, paper);
@@ -162,7 +162,7 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
   Matrix3d sampled = Matrix3d::Zero();
   for (size_t i = 1; i < file.device.cameras.size(); ++i) {
     for (int axis = 0; axis < 3; ++axis) {
-      session::SessionFile f = file;
+      format::SessionFile f = file;
       const Matrix3d C = so3::EulerToMatrix(f.device.cameras[i].alpha_rad);
       f.device.cameras[i].alpha_rad = so3::MatrixToEuler(C * so3::Exp(sigma_alpha * Vector3d::Unit(axis)));
       const Vector3d d = beta_of(f) - est0->beta_rad;
@@ -181,7 +181,7 @@ TEST(SystematicBudget, MatchesReSolvingWithPerturbedCameraAnglesAndGyroConstants
     m[c] = std::sqrt(variance[c]);
     const Matrix3d M = GyroMatrixFromConstants(m);
     const Vector3d b = GyroBiasFromConstants(m) * file.device.imu.period_s;
-    session::SessionFile f = file;
+    format::SessionFile f = file;
     for (ImuBlock& block : f.imu)
       for (Vector3d& rho : block.rho_rad) rho += M * rho + b;
     const Vector3d d = beta_of(f) - est0->beta_rad;

@@ -19,7 +19,7 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
@@ -384,10 +384,10 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
   o.seed = 77;
   o.serial = "RESUME-SIZE";
   auto station = sim::Station::Create(o);
-  const session::SessionFile file = cli::ToSessionFile(*station->Simulate(cli::BuiltInSky()), o);
+  const format::SessionFile file = cli::ToSessionFile(*station->Simulate(cli::BuiltInSky()), o);
   const std::string path = (TestTempDir() / "resume-size.jsonl").string();
-  ASSERT_TRUE(session::WriteSessionFile(file, path).ok());
-  auto written = session::ReadSessionFile(path);
+  ASSERT_TRUE(format::WriteSessionFile(file, path).ok());
+  auto written = format::ReadSessionFile(path);
   ASSERT_TRUE(written.ok());
   auto cal = IncrementalCalibration::Create(written->device);
   ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());

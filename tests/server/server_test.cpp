@@ -20,7 +20,7 @@
 #include <thread>
 
 #include "astrocal/core/calibration.h"
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "simulated_file.h"
 #include "stream_packets.h"
@@ -118,7 +118,7 @@ class ServerProcess {
 };
 
 struct Station {
-  session::SessionFile file;
+  format::SessionFile file;
   std::vector<v1::IngestRequest> packets;
   Vector3d offline_beta_rad;
 };
@@ -555,7 +555,7 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   ASSERT_TRUE(server.ok());
   const Station s = MakeStation(sim::Scenario::kPaper, 9, "UNIT-CLI");
   const std::string file = (TempDir() / "cli.jsonl.gz").string();
-  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
   std::string out;
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
   const auto doc = nlohmann::json::parse(out.substr(out.find('{')));
@@ -573,7 +573,7 @@ TEST(Server, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
   const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
   const std::string single_file = (TempDir() / "single.jsonl").string();
-  ASSERT_TRUE(session::WriteSessionFile(single.file, single_file).ok());
+  ASSERT_TRUE(format::WriteSessionFile(single.file, single_file).ok());
   EXPECT_EQ(RunCli("stream " + single_file + " --server " + server.grpc_address(), &out), 2);
   EXPECT_NE(out.find("missing axis"), std::string::npos) << out;
   ASSERT_EQ(RunCli("list UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
@@ -590,10 +590,10 @@ TEST(Server, WatchCommandPrintsOneLinePerEventWhenPiped) {
   ASSERT_TRUE(server.ok());
   const Station s = MakeStation(sim::Scenario::kPaper, 12, "UNIT-WATCHCLI");
   const std::string file = (TempDir() / "watchcli.jsonl").string();
-  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
   // Open the session as `astrocal stream` will (same header from the file, same key), so the watcher finds
   // it.
-  auto from_file = session::ReadSessionFile(file);
+  auto from_file = format::ReadSessionFile(file);
   ASSERT_TRUE(from_file.ok());
   Station read_back{*from_file, {}, Vector3d::Zero()};
   auto stub = server.Stub();
@@ -622,9 +622,9 @@ TEST(Server, ThePythonStationExampleStreamsASession) {
   ASSERT_TRUE(server.ok());
   const Station s = MakeStation(sim::Scenario::kPaper, 13, "UNIT-PY");
   const std::string file = (TempDir() / "python.jsonl.gz").string();
-  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
   // The offline solve of the file as written (the file's deg/arcsec are what the script reads).
-  auto written = session::ReadSessionFile(file);
+  auto written = format::ReadSessionFile(file);
   ASSERT_TRUE(written.ok());
   auto cal = IncrementalCalibration::Create(written->device);
   ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
@@ -647,7 +647,7 @@ TEST(Server, TheReportHasThePapersFiguresAndRendersInChromium) {
   ASSERT_TRUE(server.ok());
   const Station s = MakeStation(sim::Scenario::kPaper, 14, "UNIT-REPORT");
   const std::string file = (TempDir() / "report.jsonl.gz").string();
-  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
   std::string out;
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address(), &out), 0) << out;
   const std::string html = (TempDir() / "report.html").string();
@@ -731,8 +731,8 @@ TEST(Server, StreamReconnectsAndResumesWhenTheServerRestarts) {
   const std::string db = (TempDir() / "reconnect.db").string();
   const Station s = MakeStation(sim::Scenario::kPaper, 16, "UNIT-RECONNECT");
   const std::string file = (TempDir() / "reconnect.jsonl.gz").string();
-  ASSERT_TRUE(session::WriteSessionFile(s.file, file).ok());
-  auto written = session::ReadSessionFile(file);
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  auto written = format::ReadSessionFile(file);
   ASSERT_TRUE(written.ok());
   auto cal = IncrementalCalibration::Create(written->device);
   ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());

@@ -12,7 +12,7 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
@@ -230,7 +230,7 @@ TEST(StorageTruth, TheWalStaysBoundedWhileServingAndGoesBackWhenIdle) {
     o.serial = "WAL-" + std::to_string(i % 3);
     auto station = sim::Station::Create(o);
     auto simulated = station->Simulate(cli::BuiltInSky());
-    const session::SessionFile file = cli::ToSessionFile(*simulated, o);
+    const format::SessionFile file = cli::ToSessionFile(*simulated, o);
     const std::vector<v1::IngestRequest> packets = cli::BuildPackets(file, 20000);
     v1::OpenSessionRequest req;
     *req.mutable_header() = adapter::ToProto(file.device);

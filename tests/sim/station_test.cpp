@@ -11,7 +11,7 @@
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/star_attitude.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 #include "simulated_file.h"
 
 namespace astrocal::sim {
@@ -177,14 +177,14 @@ TEST(Station, NoiselessSessionsSolveToANanoradian) {
 TEST(Station, SameSeedSameBytesOtherSeedOtherBytes) {
   SimulationOptions o;
   o.seed = 7;
-  const std::string a = session::FormatSession(cli::ToSessionFile(Simulate(o), o));
-  const std::string b = session::FormatSession(cli::ToSessionFile(Simulate(o), o));
+  const std::string a = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
+  const std::string b = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
   EXPECT_TRUE(a == b);
   o.seed = 8;
-  const std::string c = session::FormatSession(cli::ToSessionFile(Simulate(o), o));
+  const std::string c = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
   EXPECT_FALSE(a == c);
   // And the file reads back with its truth.
-  const auto back = session::ParseSession(a);
+  const auto back = format::ParseSession(a);
   ASSERT_TRUE(back.ok()) << back.status().message();
   ASSERT_TRUE(back->truth.has_value());
   EXPECT_LT((*back->truth->beta_rad - o.beta_rad).norm(), 1e-15);
@@ -192,7 +192,7 @@ TEST(Station, SameSeedSameBytesOtherSeedOtherBytes) {
 
 TEST(Station, CrossCheckWithTheIndependentGoldenGenerator) {
   // Stars per epoch and the paper estimator's σ per angle within a factor of 2 of the golden `paper` session.
-  auto golden = session::ReadSessionFile(std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/paper.jsonl.gz");
+  auto golden = format::ReadSessionFile(std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/paper.jsonl.gz");
   ASSERT_TRUE(golden.ok());
   auto gcal = IncrementalCalibration::Create(golden->device);
   ASSERT_TRUE(ReplaySession(golden->epochs, golden->imu, *gcal).ok());

@@ -2,7 +2,7 @@
 
 #include <fmt/format.h>
 
-#include "astrocal/proto_adapter/convert.h"
+#include "astrocal/adapter/convert.h"
 #include "stream_packets.h"
 #include "synthetic_session.h"
 

@@ -174,7 +174,7 @@ SyntheticSession SyntheticStation::Generate() const {
   char json[160];
   std::snprintf(json, sizeof json, "{\"type\":\"truth\",\"beta_deg\":[%.17g,%.17g,%.17g]}", beta_deg[0],
                 beta_deg[1], beta_deg[2]);
-  out.file.truth = session::SessionTruth{o.beta_rad, out.C_vf_to_mf, json};
+  out.file.truth = format::SessionTruth{o.beta_rad, out.C_vf_to_mf, json};
   return out;
 }
 

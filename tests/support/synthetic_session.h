@@ -8,7 +8,7 @@
 #include <vector>
 
 #include "astrocal/core/session_data.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
 namespace astrocal::testing {
 
@@ -39,7 +39,7 @@ struct SyntheticOptions {
 std::vector<Turn> DefaultTurns();
 
 struct SyntheticSession {
-  session::SessionFile file;
+  format::SessionFile file;
   // Truth, for tests only.
   Matrix3d C_vf_to_mf;
 };

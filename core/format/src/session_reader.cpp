@@ -9,9 +9,9 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 
 using simdjson::dom::array;
 using simdjson::dom::element;
@@ -433,4 +433,4 @@ Result<SessionFile> ReadSessionFile(const std::string& path, const ReadLimits& l
   return parsed;
 }
 
-}  // namespace astrocal::session
+}  // namespace astrocal::format

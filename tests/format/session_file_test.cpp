@@ -1,6 +1,6 @@
 // SPEC §12 reader and writer: exact round trips, gzip, and a clear message naming line, record and field for
 // every kind of bad input.
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
 #include <gtest/gtest.h>
 #include <zlib.h>
@@ -12,7 +12,7 @@
 #include "astrocal/core/so3.h"
 #include "synthetic_session.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 namespace {
 
 std::string TempPath(const std::string& name) {
@@ -225,4 +225,4 @@ TEST(SessionFile, UtcInstants) {
 }
 
 }  // namespace
-}  // namespace astrocal::session
+}  // namespace astrocal::format

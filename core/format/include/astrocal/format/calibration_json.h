@@ -6,7 +6,7 @@
 
 #include "astrocal/core/calibration.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 
 // [x, y, z] and [[row], [row], [row]].
 nlohmann::ordered_json JsonVector(const Vector3d& v);
@@ -24,4 +24,4 @@ nlohmann::ordered_json CalibrationToJson(const Calibration& calibration);
 // P_eps_avu_rad2, φ, axes, the final residual f and the outlier flag.
 nlohmann::ordered_json CalibrationArtefactsToJson(const Calibration& calibration);
 
-}  // namespace astrocal::session
+}  // namespace astrocal::format

@@ -1,10 +1,10 @@
-#include "astrocal/session/calibration_json.h"
+#include "astrocal/format/calibration_json.h"
 
 #include <algorithm>
 
 #include "astrocal/core/so3.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 
 using json = nlohmann::ordered_json;
 using so3::kRadToArcsec;
@@ -204,4 +204,4 @@ json CalibrationArtefactsToJson(const Calibration& cal) {
   return {{"epochs", epochs}, {"increments", increments}};
 }
 
-}  // namespace astrocal::session
+}  // namespace astrocal::format

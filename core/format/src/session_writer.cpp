@@ -9,9 +9,9 @@
 #include <cstring>
 
 #include "astrocal/core/so3.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 
 namespace {
 
@@ -176,4 +176,4 @@ Status WriteSessionFile(const SessionFile& s, const std::string& path, int sampl
   return Status::Ok();
 }
 
-}  // namespace astrocal::session
+}  // namespace astrocal::format

@@ -7,7 +7,7 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/session/session_file.h"
+#include "astrocal/format/session_file.h"
 
 namespace astrocal {
 namespace {
@@ -18,11 +18,11 @@ using so3::kDegToRad;
 const std::string kDir = std::string(ASTROCAL_TEST_DATA_DIR) + "/golden/";
 
 // Each golden file is read once for the whole suite.
-const session::SessionFile& Golden(const std::string& name) {
-  static std::map<std::string, session::SessionFile> cache;
+const format::SessionFile& Golden(const std::string& name) {
+  static std::map<std::string, format::SessionFile> cache;
   auto it = cache.find(name);
   if (it == cache.end()) {
-    auto file = session::ReadSessionFile(kDir + name + ".jsonl.gz");
+    auto file = format::ReadSessionFile(kDir + name + ".jsonl.gz");
     EXPECT_TRUE(file.ok()) << file.status().message();
     it = cache.emplace(name, std::move(file).value()).first;
   }
@@ -47,7 +47,7 @@ CalibrationOptions PaperOptions() {
   return o;
 }
 
-Solved Solve(const session::SessionFile& f, CalibrationOptions options = PaperOptions()) {
+Solved Solve(const format::SessionFile& f, CalibrationOptions options = PaperOptions()) {
   auto cal = IncrementalCalibration::Create(f.device, options);
   EXPECT_TRUE(cal.ok());
   const Status s = ReplaySession(f.epochs, f.imu, *cal);
@@ -113,7 +113,7 @@ TEST(Golden, PaperWithInverseVarianceWeightsIsCloseAndTighter) {
 
 TEST(Golden, VerticalFromEarthOrientationMatchesTheVerticalFromEnuAngles) {
   // Strip enu_deg: the vertical then comes from the site, t0_utc and ERFA (SPEC §5.2 [beyond]).
-  session::SessionFile f = Golden("paper");
+  format::SessionFile f = Golden("paper");
   for (EpochMeasurement& e : f.epochs) e.enu_rad.reset();
   CalibrationOptions options;
   const Solved erfa = Solve(f, options);

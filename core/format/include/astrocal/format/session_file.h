@@ -17,7 +17,7 @@
 #include "astrocal/core/session_data.h"
 #include "astrocal/core/status.h"
 
-namespace astrocal::session {
+namespace astrocal::format {
 
 // What a simulated session knows to be true. Only tests, `montecarlo` and reports look at it.
 struct SessionTruth {
@@ -59,4 +59,4 @@ std::string FormatSession(const SessionFile& session, int samples_per_record = 2
 Result<UtcInstant> ParseUtc(std::string_view text);
 std::string FormatUtc(const UtcInstant& t);
 
-}  // namespace astrocal::session
+}  // namespace astrocal::format

@@ -1,8 +1,0 @@
-# astrocal::session — the session interchange file of SPEC §12 and the calibration's JSON; the one place the
-# format is read and written, used by the client and the server alike.
-add_library(astrocal_session src/session_reader.cpp src/session_writer.cpp src/calibration_json.cpp)
-add_library(astrocal::session ALIAS astrocal_session)
-target_include_directories(astrocal_session PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(astrocal_session PUBLIC astrocal::core nlohmann_json::nlohmann_json
-                      PRIVATE simdjson::simdjson ZLIB::ZLIB fmt::fmt)
-astrocal_set_warnings(astrocal_session)
