@@ -3,8 +3,9 @@
 #include <fmt/format.h>
 #include <openssl/evp.h>
 
-#include "astrocal/core/so3.h"
 #include "astrocal/adapter/convert.h"
+#include "astrocal/core/so3.h"
+#include "storage.h"
 
 namespace astrocal::server {
 
@@ -16,6 +17,14 @@ void AddVec(const Vector3d& v, Repeated* out) {
 }
 
 }  // namespace
+
+v1::SessionState ToProtoState(const std::string& state) {
+  if (state == kStateOpen) return v1::OPEN;
+  if (state == kStateCalibrated) return v1::CALIBRATED;
+  if (state == kStateCancelled) return v1::CANCELLED;
+  if (state == kStateAbandoned) return v1::ABANDONED;
+  return v1::SESSION_STATE_UNSPECIFIED;
+}
 
 std::string StoredPayload(const v1::IngestRequest& packet) {
   v1::IngestRequest copy = packet;

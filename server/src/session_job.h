@@ -16,6 +16,9 @@
 
 namespace astrocal::server {
 
+// The proto's name of a stored state ("OPEN" → v1::OPEN …).
+v1::SessionState ToProtoState(const std::string& stored_state);
+
 // SHA-256 of a packet as stored: its serialization without the session id.
 using PacketDigest = std::array<unsigned char, 32>;
 std::string StoredPayload(const v1::IngestRequest& packet);

@@ -7,9 +7,9 @@
 #include <ctime>
 #include <random>
 
+#include "astrocal/adapter/convert.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/version.h"
-#include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
 #include "status_map.h"
 
@@ -19,8 +19,6 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 
-// The live estimate is refreshed when no packet has come for this long (the end of a burst).
-constexpr auto kBurstQuiet = std::chrono::milliseconds(200);
 constexpr size_t kMaxSessionKeyBytes = 128;
 constexpr size_t kMaxReasonBytes = 256;
 
@@ -31,27 +29,10 @@ std::string NewSessionId() {
   return fmt::format("s-{:016x}", rng());
 }
 
-v1::SessionState StateOf(const std::string& state) {
-  if (state == kStateOpen) return v1::OPEN;
-  if (state == kStateCalibrated) return v1::CALIBRATED;
-  if (state == kStateCancelled) return v1::CANCELLED;
-  if (state == kStateAbandoned) return v1::ABANDONED;
-  return v1::SESSION_STATE_UNSPECIFIED;
-}
-
 bool PrintableAscii(const std::string& s) {
   for (const char c : s)
     if (c < 0x20 || c > 0x7e) return false;
   return true;
-}
-
-// How long ago a stored "YYYY-MM-DDTHH:MM:SSZ" was (0 when it cannot be read).
-Clock::duration AgeOf(const std::string& utc) {
-  std::tm tm{};
-  if (!strptime(utc.c_str(), "%Y-%m-%dT%H:%M:%SZ", &tm)) return Clock::duration::zero();
-  const std::time_t then = timegm(&tm);
-  const std::time_t now = std::time(nullptr);
-  return now > then ? std::chrono::seconds(now - then) : Clock::duration::zero();
 }
 
 // A storage failure as a client is told it: the storage's own code (UNAVAILABLE when the database cannot be
@@ -122,169 +103,6 @@ int SessionManager::jobs_in_memory() {
     n += s->job ? 1 : 0;
   }
   return n;
-}
-
-// --- jobs and progress
-// --------------------------------------------------------------------------------------
-
-Status SessionManager::RebuildJob(Session& s) {
-  auto job = SessionJob::Create(s.device, JobOptions());
-  if (!job.ok())
-    return Status(StatusCode::kInternal, fmt::format("session {}: its stored header is refused today ({})",
-                                                     s.record.id, job.status().message()));
-  int64_t packets = 0;
-  const Status st = storage_.ForEachPacket(s.record.id, [&](int64_t sequence, const std::string& payload) {
-    v1::IngestRequest p;
-    if (!p.ParseFromString(payload))
-      return Status(StatusCode::kInternal, fmt::format("stored packet {} is unreadable", sequence));
-    if (sequence != packets + 1)
-      return Status(StatusCode::kInternal,
-                    fmt::format("stored packet {} follows packet {}", sequence, packets));
-    if (Status a = (*job)->ApplyStored(p, DigestOf(StoredPayload(p))); !a.ok())
-      return Status(StatusCode::kInternal, fmt::format("stored packet {}: {}", sequence, a.message()));
-    ++packets;
-    return Status::Ok();
-  });
-  if (!st.ok())
-    return Status(st.code(), fmt::format("session {}: replay failed: {}", s.record.id, st.message()));
-  (*job)->RefreshEstimate(NowUtc());
-  s.job = std::move(job).value();
-  s.record.last_sample_k = s.job->last_sample_k();
-  s.record.last_epoch_n = s.job->last_epoch_n();
-  spdlog::info("session {} ({}): {} packets replayed, last acknowledged {}", s.record.id, s.record.serial,
-               packets, s.record.last_sequence);
-  return Status::Ok();
-}
-
-v1::Progress SessionManager::ProgressOf(const Session& s) const {
-  v1::Progress p;
-  if (s.job)
-    s.job->FillProgress(&p);
-  else
-    p = s.summary;
-  p.set_session_id(s.record.id);
-  p.set_serial(s.record.serial);
-  p.set_state(StateOf(s.record.state));
-  p.set_state_reason(s.record.state_reason);
-  p.set_last_acknowledged_sequence(s.record.last_sequence);
-  return p;
-}
-
-void SessionManager::ReleaseJob(Session& s) {
-  if (s.job) s.job->FillProgress(&s.summary);
-  s.job.reset();
-  malloc_trim(0);  // give the job's memory back to the system, not only to the allocator
-}
-
-Status SessionManager::Leave(Session& s, const std::string& state, const std::string& reason) {
-  v1::Progress final_progress = ProgressOf(s);
-  final_progress.set_state(StateOf(state));
-  final_progress.set_state_reason(reason);
-  if (Status st = storage_.SetSessionState(s.record.id, state, reason, final_progress.SerializeAsString());
-      !st.ok())
-    return st;
-  s.summary = final_progress;
-  s.job.reset();
-  malloc_trim(0);
-  s.record.state = state;
-  s.record.state_reason = reason;
-  ++s.version;
-  return Status::Ok();
-}
-
-// --- start and the background thread
-// ------------------------------------------------------------------------
-
-Status SessionManager::Recover() {
-  auto records = storage_.ListSessions();
-  if (!records.ok()) return records.status();
-  const auto now = Clock::now();
-  const auto abandon_after = std::chrono::duration<double>(config_.limits.abandon_after_s);
-  int replayed = 0, abandoned = 0;
-  for (const SessionRecord& r : *records) {
-    auto s = std::make_shared<Session>();
-    s->record = r;
-    if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
-    v1::SessionHeader header;
-    auto device = header.ParseFromString(r.header) ? adapter::FromProto(header)
-                                                   : Result<DeviceDescription>(InvalidArgument("unreadable"));
-    if (device.ok()) s->device = *device;
-    const auto age = AgeOf(r.updated_utc);
-    s->last_activity = now - age;
-    if (r.state == kStateOpen) {
-      if (!device.ok()) {
-        spdlog::warn("session {} ({}): its stored header is refused today ({}): cancelled", r.id, r.serial,
-                     device.status().message());
-        if (Status st = Leave(*s, kStateCancelled,
-                              "its header is refused by this astrocal-server: " + device.status().message());
-            !st.ok())
-          return st;
-      } else if (age >= abandon_after) {
-        if (Status st = Leave(*s, kStateAbandoned,
-                              fmt::format("no packet for {} s (found when the server started)",
-                                          std::chrono::duration_cast<std::chrono::seconds>(age).count()));
-            !st.ok())
-          return st;
-        ++abandoned;
-      } else {
-        if (Status st = RebuildJob(*s); !st.ok()) return st;
-        ++open_sessions_;
-        ++replayed;
-      }
-    }
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    sessions_[r.id] = s;
-  }
-  metrics_.open_sessions = open_sessions_.load();
-  if (!records->empty())
-    spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned", records->size(), replayed,
-                 abandoned);
-  background_ = std::thread([this] { Background(); });
-  return Status::Ok();
-}
-
-void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
-  if (s.record.state != kStateOpen) return;
-  const double idle_s = std::chrono::duration<double>(now - s.last_activity).count();
-  if (idle_s < config_.limits.abandon_after_s) return;
-  const std::string reason = fmt::format("no packet for {:.0f} s (limits.abandon_after_s = {:g} s)", idle_s,
-                                         config_.limits.abandon_after_s);
-  if (Status st = Leave(s, kStateAbandoned, reason); !st.ok()) {
-    spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.record.id, s.record.serial,
-                 st.message());
-    return;
-  }
-  metrics_.open_sessions = --open_sessions_;
-  spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.record.id,
-               s.record.serial, reason);
-  s.changed.notify_all();
-}
-
-void SessionManager::Background() {
-  while (!shutting_down_) {
-    {
-      std::unique_lock<std::mutex> wait_lock(background_mutex_);
-      background_cv_.wait_for(wait_lock, std::chrono::milliseconds(100),
-                              [&] { return shutting_down_.load(); });
-    }
-    if (shutting_down_) break;
-    std::vector<std::shared_ptr<Session>> all;
-    {
-      std::lock_guard<std::mutex> lock(sessions_mutex_);
-      for (auto& [id, s] : sessions_) all.push_back(s);
-    }
-    const auto now = Clock::now();
-    for (auto& s : all) {
-      std::unique_lock<std::mutex> lock(s->mutex, std::try_to_lock);
-      if (!lock.owns_lock() || s->record.state != kStateOpen) continue;  // busy: next round
-      AbandonIfIdle(*s, now);
-      if (s->job && s->job->estimate_stale() && now - s->last_activity >= kBurstQuiet) {
-        s->job->RefreshEstimate(NowUtc());  // the end of a burst: the estimate of every packet so far
-        ++s->version;
-        s->changed.notify_all();
-      }
-    }
-  }
 }
 
 // --- the operations
@@ -370,7 +188,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
   out.set_session_id(s->record.id);
   out.set_created(created);
   out.set_last_acknowledged_sequence(s->record.last_sequence);
-  out.set_state(StateOf(s->record.state));
+  out.set_state(ToProtoState(s->record.state));
   if (s->record.last_sample_k) out.set_last_sample_k(*s->record.last_sample_k);
   if (s->record.last_epoch_n) out.set_last_epoch_n(*s->record.last_epoch_n);
   s->changed.notify_all();

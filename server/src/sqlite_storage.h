@@ -26,37 +26,10 @@
 #include <thread>
 #include <vector>
 
+#include "sqlite_support.h"
 #include "storage.h"
 
 namespace astrocal::server {
-
-// A cached prepared statement in use: bind, step, read columns. It is reset and its bindings cleared when it
-// goes out of scope, so it never holds a read transaction past the call that stepped it.
-class Statement {
- public:
-  Statement() = default;
-  Statement(sqlite3* db, sqlite3_stmt* st) : db_(db), st_(st) {}
-  ~Statement();
-  Statement(Statement&& other) noexcept : db_(other.db_), st_(other.st_) { other.st_ = nullptr; }
-  Statement& operator=(Statement&&) = delete;
-  Statement(const Statement&) = delete;
-  Statement& operator=(const Statement&) = delete;
-
-  explicit operator bool() const { return st_ != nullptr; }
-  Statement& Text(int i, const std::string& s);
-  Statement& Blob(int i, const std::string& s);
-  Statement& Int(int i, int64_t v);
-  // SQLITE_ROW, SQLITE_DONE or an error code.
-  int Step();
-  Statement& OptionalInt(int i, std::optional<int64_t> v);  // NULL when absent
-  std::string ColumnText(int i) const;
-  int64_t ColumnInt(int i) const;
-  std::optional<int64_t> ColumnOptionalInt(int i) const;
-
- private:
-  sqlite3* db_ = nullptr;
-  sqlite3_stmt* st_ = nullptr;
-};
 
 class SqliteStorage final : public Storage {
  public:
