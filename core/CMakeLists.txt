@@ -8,6 +8,13 @@ add_library(astrocal_core
   src/condition.cpp
   src/estimator.cpp
   src/estimators.cpp
+  src/rotation_manifold.cpp
+  src/factors.cpp
+  src/cramer_rao.cpp
+  src/systematic_budget.cpp
+  src/hand_eye.cpp
+  src/estimator_weighted.cpp
+  src/estimator_batch.cpp
   src/calibration.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)

@@ -95,6 +95,24 @@ Vector4d MatrixToQuat(const Matrix3d& C) {
   return q.normalized();
 }
 
+Matrix4d QuatLeftMatrix(const Vector4d& p) {
+  Matrix4d L;
+  L << p[0], -p[1], -p[2], -p[3],  //
+      p[1], p[0], -p[3], p[2],     //
+      p[2], p[3], p[0], -p[1],     //
+      p[3], -p[2], p[1], p[0];
+  return L;
+}
+
+Matrix4d QuatRightMatrix(const Vector4d& q) {
+  Matrix4d R;
+  R << q[0], -q[1], -q[2], -q[3],  //
+      q[1], q[0], q[3], -q[2],     //
+      q[2], -q[3], q[0], q[1],     //
+      q[3], q[2], -q[1], q[0];
+  return R;
+}
+
 Matrix3d Rx(double a) {
   const double c = std::cos(a), s = std::sin(a);
   Matrix3d R;

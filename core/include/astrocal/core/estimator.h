@@ -32,7 +32,19 @@ struct EstimatorSummary {
   int iterations = 0;
   std::vector<double> cost_per_iteration;  // e(β_j) = f_Σᵀ f_Σ (rad²), j = 0 … iterations
   double last_step_rad = 0.0;
-  std::string message;  // why it stopped, in words
+  // Why it stopped, in words: the same for the same session in every run (no clock, no time in it).
+  std::string message;
+  // The Ceres estimators (weighted, robust, batch; 0 for the paper's): Ceres' own total_time_in_seconds,
+  // summed over the estimator's solves. A time: never compare it, never store it as a result.
+  double solver_time_s = 0.0;
+  // The batch (SPEC §7.4; 0 for the others): the epochs whose attitudes X_n are in the graph, and the gyro
+  // constants and the cameras co-estimated with β.
+  int epochs = 0;
+  int gyro_constants_estimated = 0;
+  int cameras_estimated = 0;
+  // The batch with its robust loss: when most epochs' stars disagree with the gyro beyond χ²(0.999), the
+  // error model does not fit the session and nothing is left out; this counts those epochs (0 otherwise).
+  int misfit_epochs = 0;
 };
 
 struct BetaEstimate {

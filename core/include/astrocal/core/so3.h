@@ -19,6 +19,7 @@
 namespace astrocal::so3 {
 
 using Eigen::Matrix3d;
+using Eigen::Matrix4d;
 using Eigen::Vector3d;
 using Eigen::Vector4d;
 
@@ -63,6 +64,11 @@ inline Vector4d QuatMultiply(const Vector4d& q, const Vector4d& p) {
 inline Vector4d QuatConjugate(const Vector4d& q) {
   return {q[0], -q[1], -q[2], -q[3]};
 }
+
+// Left product matrix: p ∘ q = QuatLeftMatrix(p) · q (Hamilton, [q0, q1, q2, q3], q0 scalar).
+Matrix4d QuatLeftMatrix(const Vector4d& p);
+// Right product matrix: p ∘ q = QuatRightMatrix(q) · p (Hamilton, [q0, q1, q2, q3], q0 scalar).
+Matrix4d QuatRightMatrix(const Vector4d& q);
 
 // cos(|θ|/2) and sin(|θ|/2)/|θ| from |θ|², the two numbers of QuatExp. Below |θ| = 1e-2 rad a series to
 // the |θ|⁶ term (multiplications only; the first term left out is below 1e-19), trigonometry above.
