@@ -22,18 +22,11 @@ astrocal_add_test(NAME sim_test LABELS sim
   SOURCES sim/station_test.cpp sim/accuracy_test.cpp
   LIBS astrocal::sim astrocal::format astrocal_cli_lib)
 
-astrocal_add_test(NAME server_test LABELS server
-  SOURCES server/server_test.cpp
-  LIBS astrocal_cli_lib astrocal::adapter PkgConfig::HTTPLIB gRPC::grpc++)
-target_compile_definitions(server_test PRIVATE ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
-                                               ASTROCAL_CLI="$<TARGET_FILE:astrocal>"
-                                               ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
-                                               ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
-add_dependencies(server_test astrocal-server astrocal astrocal_python_stubs)
+
 
 # What the service tests share: a real astrocal-server process, small scripted sessions and their oracle.
 add_library(astrocal_server_test_support STATIC support/server_process.cpp support/model_sessions.cpp
-            support/service_client.cpp)
+            support/service_client.cpp support/station_fixture.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal_cli_lib
                       astrocal::adapter gRPC::grpc++ fmt::fmt)
@@ -65,3 +58,16 @@ astrocal_add_test(NAME session_layer_test LABELS server
 astrocal_add_test(NAME hostile_clients_test LABELS server
   SOURCES server/hostile_clients_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB)
+
+# The service's API end to end, by subject (real server processes on loopback).
+astrocal_add_test(NAME server_api_test LABELS server
+  SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
+  LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
+
+# The command line and the Python station against a live server; the report in Chromium.
+astrocal_add_test(NAME client_server_test LABELS client
+  SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp
+  LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
+target_compile_definitions(client_server_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                      ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
+add_dependencies(client_server_test astrocal_python_stubs)

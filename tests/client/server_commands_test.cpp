@@ -1,0 +1,149 @@
+// The command line against a live server: stream, get, list and their exit codes, watch piped, and stream
+// reconnecting across a server restart.
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <google/protobuf/util/json_util.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <signal.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "astrocal/adapter/convert.h"
+#include "astrocal/core/calibration.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "server_process.h"
+#include "service_client.h"
+#include "simulated_file.h"
+#include "station_fixture.h"
+#include "stream_packets.h"
+// clang-format off
+#include <httplib.h>
+// clang-format on
+
+namespace astrocal::testing {
+namespace {
+
+namespace fs = std::filesystem;
+
+TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
+  ServerProcess server({.db = (TestTempDir() / "cli.db").string()});
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 9, "UNIT-CLI");
+  const std::string file = (TestTempDir() / "cli.jsonl.gz").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  std::string out;
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
+  const auto doc = nlohmann::json::parse(out.substr(out.find('{')));
+  // Through a file the inputs pass decimal text (SPEC §12's deg and arcsec): the batch then converges to
+  // the same β within its parameter tolerance (a few 1e-12 rad), not bit for bit.
+  EXPECT_LT((BetaRadOf(out) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-10);
+  EXPECT_EQ(doc["version"], 1);
+  // Streaming the same file again is the same session (same key): it answers with the stored calibration.
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
+  EXPECT_EQ(nlohmann::json::parse(out.substr(out.find('{')))["version"], 1);
+  ASSERT_EQ(RunCli("get UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
+  EXPECT_NE(out.find("σ total (SPEC §13)"), std::string::npos) << out;
+  EXPECT_NE(out.find("paper's estimate"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
+  const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
+  const std::string single_file = (TestTempDir() / "single.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(single.file, single_file).ok());
+  EXPECT_EQ(RunCli("stream " + single_file + " --server " + server.grpc_address(), &out), 2);
+  EXPECT_NE(out.find("missing axis"), std::string::npos) << out;
+  ASSERT_EQ(RunCli("list UNIT-CLI --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI version   1"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("list UNIT-NONE --server " + server.grpc_address(), &out), 3);
+  ASSERT_EQ(RunCli("list --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-CLI"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("get UNIT-CLI --server 127.0.0.1:1 --connect-timeout-s 0.5", &out), 4);
+  EXPECT_EQ(RunCli("stream " + file + " --server 127.0.0.1:1 --retries 0 --connect-timeout-s 0.5", &out), 4);
+}
+
+TEST(ServerCommands, WatchCommandPrintsOneLinePerEventWhenPiped) {
+  ServerProcess server({.db = (TestTempDir() / "watchcli.db").string()});
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 12, "UNIT-WATCHCLI");
+  const std::string file = (TestTempDir() / "watchcli.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  // Open the session as `astrocal stream` will (same header from the file, same key), so the watcher finds
+  // it.
+  auto from_file = format::ReadSessionFile(file);
+  ASSERT_TRUE(from_file.ok());
+  Station read_back{*from_file, {}, Vector3d::Zero()};
+  auto stub = server.Stub();
+  OpenId(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*from_file)));
+  std::string watched;
+  // Bounded: the watch ends with the session, or after 60 s whatever happens.
+  std::thread watcher([&] {
+    RunCli("watch --serial UNIT-WATCHCLI --server " + server.grpc_address(), &watched, "timeout 60 ");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  std::string out;
+  const int streamed = RunCli("stream " + file + " --server " + server.grpc_address() + " --rate 2000", &out);
+  watcher.join();
+  ASSERT_EQ(streamed, 0) << out;
+  EXPECT_NE(watched.find("holds=no"), std::string::npos) << watched.substr(0, 2000);
+  EXPECT_NE(watched.find("holds=yes"), std::string::npos);
+  EXPECT_NE(watched.find("state=CALIBRATED"), std::string::npos);
+  EXPECT_NE(watched.find("beta_deg=["), std::string::npos);
+  EXPECT_GT(std::count(watched.begin(), watched.end(), '\n'), 5);
+}
+
+TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
+  // A free port, fixed for both server lives.
+  int port = 0;
+  {
+    const int fd = socket(AF_INET, SOCK_STREAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    ASSERT_EQ(bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr), 0);
+    socklen_t len = sizeof addr;
+    getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
+    port = ntohs(addr.sin_port);
+    close(fd);
+  }
+  const std::string db = (TestTempDir() / "reconnect.db").string();
+  const Station s = MakeStation(sim::Scenario::kPaper, 16, "UNIT-RECONNECT");
+  const std::string file = (TestTempDir() / "reconnect.jsonl.gz").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  auto written = format::ReadSessionFile(file);
+  ASSERT_TRUE(written.ok());
+  auto cal = IncrementalCalibration::Create(written->device);
+  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
+  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  auto first = std::make_unique<ServerProcess>(ServerOptions{.db = db, .grpc_port = port});
+  ASSERT_TRUE(first->ok());
+  std::string out;
+  int code = -1;
+  // 36 minutes at 600× real time: ≈ 3.6 s of streaming; the server dies after 1 s and is back 1 s later.
+  std::thread station([&] {
+    code = RunCli("stream " + file + " --server 127.0.0.1:" + std::to_string(port) + " --rate 600 --json",
+                  &out, "timeout 90 ");
+  });
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  first->Stop(SIGKILL);
+  std::this_thread::sleep_for(std::chrono::seconds(1));
+  ServerProcess second({.db = db, .grpc_port = port});
+  station.join();
+  ASSERT_TRUE(second.ok());
+  ASSERT_EQ(code, 0) << out;
+  EXPECT_NE(out.find("resuming"), std::string::npos) << out.substr(0, 1000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+
+}  // namespace
+}  // namespace astrocal::testing

@@ -1,0 +1,65 @@
+#include "station_fixture.h"
+
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+
+#include "astrocal/adapter/convert.h"
+#include "service_client.h"
+#include "simulated_file.h"
+#include "stream_packets.h"
+
+namespace astrocal::testing {
+
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet) {
+  sim::SimulationOptions o;
+  o.scenario = scenario;
+  o.seed = seed;
+  o.serial = serial;
+  auto station = sim::Station::Create(o);
+  auto simulated = station->Simulate(cli::BuiltInSky());
+  Station s{cli::ToSessionFile(*simulated, o), {}, Vector3d::Zero()};
+  s.packets = cli::BuildPackets(s.file, samples_per_packet);
+  auto cal = IncrementalCalibration::Create(s.file.device);
+  EXPECT_TRUE(ReplaySession(s.file.epochs, s.file.imu, *cal).ok());
+  if (auto r = cal->Solve(); r.ok()) s.offline_beta_rad = r->estimate.beta_rad;
+  return s;
+}
+
+v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key) {
+  v1::OpenSessionRequest r;
+  *r.mutable_header() = adapter::ToProto(s.file.device);
+  r.set_session_key(key);
+  return r;
+}
+
+std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,
+                   v1::OpenSessionResponse* out) {
+  v1::OpenSessionResponse r;
+  const grpc::Status st = OpenSession(stub, req, &r);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  if (out) *out = r;
+  return r.session_id();
+}
+
+grpc::Status SendOne(v1::CalibrationService::Stub& stub, v1::IngestRequest p, const std::string& id) {
+  p.set_session_id(id);
+  int64_t acked = 0;
+  return SendPackets(stub, id, {p}, 0, 1, &acked);
+}
+
+Vector3d BetaRadOf(const std::string& document) {
+  const auto j = nlohmann::json::parse(document);
+  return Vector3d(j["beta_rad"][0], j["beta_rad"][1], j["beta_rad"][2]);
+}
+
+v1::Progress GetProgress(v1::CalibrationService::Stub& stub, const std::string& id) {
+  grpc::ClientContext ctx;
+  v1::GetSessionRequest req;
+  req.set_session_id(id);
+  v1::Progress p;
+  EXPECT_TRUE(stub.GetSession(&ctx, req, &p).ok());
+  return p;
+}
+
+}  // namespace astrocal::testing

@@ -1,0 +1,32 @@
+// Simulated stations for the server and client tests: a session of the project's simulator as a file, its
+// packets, and the β of the offline solve to compare with (the server computes it bit for bit).
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <string>
+#include <vector>
+
+#include "astrocal/core/calibration.h"
+#include "astrocal/format/session_file.h"
+#include "astrocal/sim/station.h"
+#include "astrocal/v1/calibration.grpc.pb.h"
+
+namespace astrocal::testing {
+
+struct Station {
+  format::SessionFile file;
+  std::vector<v1::IngestRequest> packets;
+  Vector3d offline_beta_rad;
+};
+
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet = 2000);
+v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key);
+// Opens (expecting success); the session id.
+std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,
+                   v1::OpenSessionResponse* out = nullptr);
+grpc::Status SendOne(v1::CalibrationService::Stub& stub, v1::IngestRequest p, const std::string& id);
+Vector3d BetaRadOf(const std::string& document);
+v1::Progress GetProgress(v1::CalibrationService::Stub& stub, const std::string& id);
+
+}  // namespace astrocal::testing
