@@ -72,8 +72,8 @@ ceres::Solver::Options SolverOptions(int max_iterations, bool sparse) {
 
 Status SolverFailure(const char* estimator, const ceres::Solver::Summary& s) {
   std::string msg = std::string("the ") + estimator + " estimator did not converge in " +
-                    std::to_string(s.iterations.size() - 1) + " iterations (" + s.message +
-                    "): no β is given";
+                    std::to_string(s.iterations.empty() ? 0 : s.iterations.size() - 1) + " iterations (" +
+                    s.message + "): no β is given";
   return Status(StatusCode::kNotConverged, msg);
 }
 

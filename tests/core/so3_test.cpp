@@ -88,6 +88,18 @@ TEST(So3, QuaternionConventionIsHamiltonScalarFirst) {
   }
 }
 
+TEST(So3, QuaternionProductMatricesAreTheProduct) {
+  // p ∘ q = L(p) q = R(q) p, for any p, q (Hamilton, scalar first).
+  const Vector4d p = Vector4d(0.3, -0.5, 0.7, 0.2).normalized(),
+                 q = Vector4d(-0.1, 0.4, 0.25, -0.9).normalized();
+  const Vector4d product = so3::QuatMultiply(p, q);
+  EXPECT_LT((so3::QuatLeftMatrix(p) * q - product).norm(), 1e-15);
+  EXPECT_LT((so3::QuatRightMatrix(q) * p - product).norm(), 1e-15);
+  // By hand: i ∘ j = k.
+  EXPECT_LT((so3::QuatLeftMatrix(Vector4d(0, 1, 0, 0)) * Vector4d(0, 0, 1, 0) - Vector4d(0, 0, 0, 1)).norm(),
+            1e-15);
+}
+
 TEST(So3, QuatExpSeriesMatchesTrigonometry) {
   for (double a : {1e-3, 5e-3, 9.9e-3, 1.01e-2}) {
     const Vector3d theta = a * Vector3d(0.6, 0.0, 0.8);

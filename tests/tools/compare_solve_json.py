@@ -2,7 +2,7 @@
 """Compares two `astrocal solve --json` outputs: the same keys everywhere, numbers equal to a relative tolerance.
 
 Issue 13's refactoring promise ("no behaviour change"): run the golden sessions through the old and the new
-build and compare. Timing fields (summary.time_s, summary.message with its milliseconds) are left out.
+build and compare. Timing fields (summary.time_s, and summary.message, which held milliseconds before) are left out.
 
   compare_solve_json.py BEFORE.json AFTER.json [--rtol 1e-12]
 """

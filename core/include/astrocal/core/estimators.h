@@ -11,10 +11,10 @@
 //   robust    weighted with a Cauchy loss; increments whose whitened residual is beyond χ²₃(0.999) are
 //             flagged and listed (the outliers the paper saw in its Fig. 2).
 //   batch     one factor graph over every epoch (§7.4), robust to faulty epochs: C_VF^MF, the MF attitude X_n
-//   of every epoch, the 12
-//             gyro constants and the cameras' stage-one errors with their priors; factors: the star attitude
-//             of each epoch (covariance: its star noise), the gyro increment between neighbours (its white
-//             noise, the constants through the §13 sensitivity S_n). P_β from ceres::Covariance.
+//             of every epoch, the 12 gyro constants and the cameras' stage-one errors with their priors;
+//             factors: the star attitude of each epoch (covariance: its star noise), the gyro increment
+//             between neighbours (its white noise, the constants through the §13 sensitivity S_n). P_β from a
+//             sparse LDLT of JᵀJ in a fixed column order (the same bits in every process).
 //
 // For the estimators that difference epochs (paper, weighted, robust) the total is the first-order error
 // of their own normal equations: the white part with the correlation of neighbouring increments (they share
