@@ -15,7 +15,9 @@ add_library(astrocal_core
   src/hand_eye.cpp
   src/estimator_weighted.cpp
   src/estimator_batch.cpp
-  src/calibration.cpp)
+  src/calibration.cpp
+  src/utc.cpp
+  src/stream_order.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)
 target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include

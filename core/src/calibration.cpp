@@ -9,6 +9,7 @@
 #include <unordered_set>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/core/stream_order.h"
 
 namespace astrocal {
 
@@ -341,40 +342,14 @@ Result<Calibration> IncrementalCalibration::Solve(const EstimatorOptions& option
 
 Status ReplaySession(std::span<const EpochMeasurement> epochs, std::span<const ImuBlock> imu,
                      IncrementalCalibration& cal) {
-  const ImuSpec& spec = cal.device().imu;
-  size_t next_epoch = 0;
-  for (const ImuBlock& block : imu) {
-    size_t i = 0;
-    const size_t count = block.rho_rad.size();
-    while (i < count) {
-      // Announce every epoch that sample i could close, then feed samples up to the next epoch's closer.
-      const int64_t k = block.first_k + static_cast<int64_t>(i);
-      while (next_epoch < epochs.size() && epochs[next_epoch].t_s < spec.SampleTime(k)) {
-        if (Status s = cal.AddEpoch(epochs[next_epoch]); !s.ok()) return s;
-        ++next_epoch;
-      }
-      size_t end = count;
-      if (next_epoch < epochs.size()) {
-        // First sample whose time exceeds the next epoch time.
-        const double t_e = epochs[next_epoch].t_s;
-        const double steps = std::floor((t_e - spec.t_imu0_s) / spec.period_s) + 1.0;
-        int64_t k_close = static_cast<int64_t>(std::max(steps, 0.0));
-        // Settle rounding at the boundary with the same comparison the integrator makes.
-        while (k_close > k && spec.SampleTime(k_close - 1) > t_e) --k_close;
-        while (spec.SampleTime(k_close) <= t_e) ++k_close;
-        if (k_close > k)
-          end = std::min<size_t>(count, static_cast<size_t>(k_close - block.first_k));
-        else
-          end = i + 1;
-      }
-      if (Status s = cal.AddImu(k, std::span<const Vector3d>(block.rho_rad.data() + i, end - i)); !s.ok())
-        return s;
-      i = end;
-    }
-  }
-  for (; next_epoch < epochs.size(); ++next_epoch)
-    if (Status s = cal.AddEpoch(epochs[next_epoch]); !s.ok()) return s;
-  return Status::Ok();
+  StreamVisitor visit;
+  visit.on_epoch = [&](size_t e) { return cal.AddEpoch(epochs[e]); };
+  visit.on_samples = [&](size_t b, size_t first, size_t count) {
+    const ImuBlock& block = imu[b];
+    return cal.AddImu(block.first_k + static_cast<int64_t>(first),
+                      std::span<const Vector3d>(block.rho_rad.data() + first, count));
+  };
+  return ForEachInStreamOrder(epochs, imu, cal.device().imu, visit);
 }
 
 }  // namespace astrocal

@@ -2,5 +2,5 @@
 add_library(astrocal_adapter STATIC src/convert.cpp)
 add_library(astrocal::adapter ALIAS astrocal_adapter)
 target_include_directories(astrocal_adapter PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_link_libraries(astrocal_adapter PUBLIC astrocal::core astrocal::proto PRIVATE astrocal::format)
+target_link_libraries(astrocal_adapter PUBLIC astrocal::core astrocal::proto)
 astrocal_set_warnings(astrocal_adapter)

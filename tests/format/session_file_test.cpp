@@ -1,5 +1,6 @@
 // SPEC §12 reader and writer: exact round trips, gzip, and a clear message naming line, record and field for
 // every kind of bad input.
+#include "astrocal/core/utc.h"
 #include "astrocal/format/session_file.h"
 
 #include <gtest/gtest.h>

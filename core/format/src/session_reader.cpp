@@ -9,6 +9,7 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
+#include "astrocal/core/utc.h"
 #include "astrocal/format/session_file.h"
 
 namespace astrocal::format {
@@ -23,31 +24,6 @@ int64_t SessionFile::sample_count() const {
   int64_t n = 0;
   for (const ImuBlock& b : imu) n += static_cast<int64_t>(b.rho_rad.size());
   return n;
-}
-
-Result<UtcInstant> ParseUtc(std::string_view s) {
-  UtcInstant t;
-  int consumed = 0;
-  const std::string text(s);
-  if (std::sscanf(text.c_str(), "%4d-%2d-%2dT%2d:%2d:%lf%n", &t.year, &t.month, &t.day, &t.hour, &t.minute,
-                  &t.second, &consumed) != 6 ||
-      static_cast<size_t>(consumed) + 1 != text.size() || text.back() != 'Z') {
-    return InvalidArgument("\"" + text + "\" is not a UTC instant of the form YYYY-MM-DDTHH:MM:SSZ");
-  }
-  if (t.year < 1960 || t.year > 2200 || t.month < 1 || t.month > 12 || t.day < 1 || t.day > 31 ||
-      t.hour > 23 || t.minute > 59 || !(t.second >= 0.0 && t.second < 61.0)) {
-    return InvalidArgument("\"" + text + "\" is not a valid UTC instant (field out of range)");
-  }
-  return t;
-}
-
-std::string FormatUtc(const UtcInstant& t) {
-  const double whole = std::floor(t.second);
-  if (t.second == whole)
-    return fmt::format("{:04d}-{:02d}-{:02d}T{:02d}:{:02d}:{:02d}Z", t.year, t.month, t.day, t.hour, t.minute,
-                       static_cast<int>(whole));
-  return fmt::format("{:04d}-{:02d}-{:02d}T{:02d}:{:02d}:{:09.6f}Z", t.year, t.month, t.day, t.hour, t.minute,
-                     t.second);
 }
 
 namespace {

@@ -9,6 +9,8 @@
 #include <cstring>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/core/stream_order.h"
+#include "astrocal/core/utc.h"
 #include "astrocal/format/session_file.h"
 
 namespace astrocal::format {
@@ -113,29 +115,17 @@ std::string FormatSession(const SessionFile& s, int samples_per_record) {
   std::string out;
   out.reserve(static_cast<size_t>(s.sample_count()) * 75 + s.epochs.size() * 4096 + 4096);
   AppendHeader(out, s.device);
-  const ImuSpec& imu = s.device.imu;
-  size_t next_epoch = 0;
-  for (const ImuBlock& b : s.imu) {
-    size_t i = 0;
-    while (i < b.rho_rad.size()) {
-      const int64_t k = b.first_k + static_cast<int64_t>(i);
-      while (next_epoch < s.epochs.size() && s.epochs[next_epoch].t_s < imu.SampleTime(k))
-        AppendEpoch(out, s.device, s.epochs[next_epoch++]);
-      size_t end = std::min(b.rho_rad.size(), i + per_record);
-      if (next_epoch < s.epochs.size()) {
-        // Stop the record before the sample that closes the next epoch.
-        for (size_t j = i + 1; j < end; ++j) {
-          if (s.epochs[next_epoch].t_s < imu.SampleTime(b.first_k + static_cast<int64_t>(j))) {
-            end = j;
-            break;
-          }
-        }
-      }
-      AppendImu(out, k, b.rho_rad.data() + i, end - i);
-      i = end;
-    }
-  }
-  while (next_epoch < s.epochs.size()) AppendEpoch(out, s.device, s.epochs[next_epoch++]);
+  StreamVisitor visit;
+  visit.on_epoch = [&](size_t e) {
+    AppendEpoch(out, s.device, s.epochs[e]);
+    return Status::Ok();
+  };
+  visit.on_samples = [&](size_t b, size_t first, size_t count) {
+    const ImuBlock& block = s.imu[b];
+    AppendImu(out, block.first_k + static_cast<int64_t>(first), block.rho_rad.data() + first, count);
+    return Status::Ok();
+  };
+  (void)ForEachInStreamOrder(s.epochs, s.imu, s.device.imu, visit, per_record);
   if (s.truth) {
     out += s.truth->json;
     out += '\n';

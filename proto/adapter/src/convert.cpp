@@ -3,7 +3,7 @@
 #include <cmath>
 
 #include "astrocal/core/so3.h"
-#include "astrocal/format/session_file.h"
+#include "astrocal/core/utc.h"
 
 namespace astrocal::adapter {
 
@@ -38,7 +38,7 @@ bool Finite(double x) {
 Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
   DeviceDescription d;
   d.serial = h.serial();
-  auto t0 = format::ParseUtc(h.t0_utc());
+  auto t0 = ParseUtc(h.t0_utc());
   if (!t0.ok()) return InvalidArgument("header.t0_utc: " + t0.status().message());
   d.t0_utc = *t0;
   if (!h.has_site()) return InvalidArgument("header.site is missing");
@@ -76,7 +76,7 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
 v1::SessionHeader ToProto(const DeviceDescription& d) {
   v1::SessionHeader h;
   h.set_serial(d.serial);
-  h.set_t0_utc(format::FormatUtc(d.t0_utc));
+  h.set_t0_utc(FormatUtc(d.t0_utc));
   h.mutable_site()->set_latitude_rad(d.site.latitude_rad);
   h.mutable_site()->set_longitude_rad(d.site.longitude_rad);
   h.mutable_site()->set_height_m(d.site.height_m);

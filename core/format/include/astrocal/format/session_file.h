@@ -55,8 +55,4 @@ Result<SessionFile> ParseSession(std::string_view text, const ReadLimits& limits
 Status WriteSessionFile(const SessionFile& session, const std::string& path, int samples_per_record = 200);
 std::string FormatSession(const SessionFile& session, int samples_per_record = 200);
 
-// Parses an ISO-8601 UTC instant "YYYY-MM-DDTHH:MM:SS[.fff]Z"; the message says what is wrong.
-Result<UtcInstant> ParseUtc(std::string_view text);
-std::string FormatUtc(const UtcInstant& t);
-
 }  // namespace astrocal::format
