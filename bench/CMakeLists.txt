@@ -1,10 +1,11 @@
 # Google Benchmark programs. Run: build/release/bench/astrocal_bench [--benchmark_filter=...]
 add_executable(astrocal_bench core_bench.cpp session_bench.cpp sim_bench.cpp)
-target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::format astrocal::sim astrocal_cli_lib benchmark::benchmark_main ZLIB::ZLIB)
+target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::format astrocal::sim benchmark::benchmark_main ZLIB::ZLIB)
 target_compile_definitions(astrocal_bench PRIVATE ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
 astrocal_set_warnings(astrocal_bench)
 
 # The load generator for astrocal-server (run it against a server you started; it stops by itself).
 add_executable(astrocal_load load_generator.cpp)
-target_link_libraries(astrocal_load PRIVATE astrocal_cli_lib astrocal::adapter gRPC::grpc++ CLI11::CLI11)
+target_link_libraries(astrocal_load PRIVATE astrocal_cli_lib astrocal::format astrocal::sim astrocal::adapter gRPC::grpc++
+                      CLI11::CLI11)
 astrocal_set_warnings(astrocal_load)

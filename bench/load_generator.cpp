@@ -12,9 +12,11 @@
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/packets.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
-#include "simulated_file.h"
-#include "stream_packets.h"
+#include "session_key.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal_load — a bounded load of simulated stations for astrocal-server"};
@@ -36,9 +38,9 @@ int main(int argc, char** argv) {
     o.seed = 1000 + static_cast<uint64_t>(u);
     o.serial = "LOAD-" + std::to_string(u);
     auto station = sim::Station::Create(o);
-    auto s = station->Simulate(cli::BuiltInSky());
-    const format::SessionFile f = cli::ToSessionFile(*s, o);
-    packets[static_cast<size_t>(u)] = cli::BuildPackets(f, samples_per_packet);
+    auto s = station->Simulate(sim::BuiltInSky());
+    const format::SessionFile f = format::ToSessionFile(*s, o);
+    packets[static_cast<size_t>(u)] = adapter::BuildPackets(f.device, f.epochs, f.imu, samples_per_packet);
     *opens[static_cast<size_t>(u)].mutable_header() = adapter::ToProto(f.device);
     opens[static_cast<size_t>(u)].set_session_key("load-" + std::to_string(run_id) + "-" + std::to_string(u));
   }

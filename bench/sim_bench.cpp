@@ -4,14 +4,15 @@
 #include <filesystem>
 
 #include "astrocal/format/session_file.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "astrocal/sim/station.h"
-#include "simulated_file.h"
 
 namespace astrocal {
 namespace {
 
 void BM_SimulatePaper(benchmark::State& state) {
-  const sim::SkyIndex& sky = cli::BuiltInSky();
+  const sim::SkyIndex& sky = sim::BuiltInSky();
   sim::SimulationOptions o;
   for (auto _ : state) {
     auto station = sim::Station::Create(o);
@@ -22,13 +23,14 @@ void BM_SimulatePaper(benchmark::State& state) {
 BENCHMARK(BM_SimulatePaper)->Unit(benchmark::kMillisecond);
 
 void BM_SimulatePaperToFile(benchmark::State& state, const char* name) {
-  const sim::SkyIndex& sky = cli::BuiltInSky();
+  const sim::SkyIndex& sky = sim::BuiltInSky();
   sim::SimulationOptions o;
   const std::string path = (std::filesystem::temp_directory_path() / name).string();
   for (auto _ : state) {
     auto station = sim::Station::Create(o);
     auto s = station->Simulate(sky);
-    if (!format::WriteSessionFile(cli::ToSessionFile(*s, o), path).ok()) state.SkipWithError("write failed");
+    if (!format::WriteSessionFile(format::ToSessionFile(*s, o), path).ok())
+      state.SkipWithError("write failed");
   }
   std::filesystem::remove(path);
 }

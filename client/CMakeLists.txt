@@ -1,6 +1,6 @@
 # The `astrocal` command line (CLI11). Its commands live in a library so tests can use the same adapters.
-add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp src/simulated_file.cpp
-            src/server_commands.cpp src/stream_packets.cpp src/grpc_client.cpp src/watch_command.cpp
+add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp
+            src/server_commands.cpp src/session_key.cpp src/grpc_client.cpp src/watch_command.cpp
             src/report.cpp src/report_command.cpp)
 target_include_directories(astrocal_cli_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::format astrocal::sim astrocal::proto

@@ -28,6 +28,6 @@ set_source_files_properties(src/gyro.cpp PROPERTIES COMPILE_OPTIONS "-fopenmp-si
 astrocal_set_warnings(astrocal_core)
 
 # The station simulator and the session file format: libraries of their own beside the math, each with its own
-# dependency rule (sim: core only; format: core, and the files it reads and writes).
+# dependency rule (sim: core only; format: core and sim, and the files it reads and writes).
 add_subdirectory(sim)
 add_subdirectory(format)

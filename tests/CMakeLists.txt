@@ -20,7 +20,7 @@ add_dependencies(cli_test astrocal)
 
 astrocal_add_test(NAME sim_test LABELS sim
   SOURCES sim/station_test.cpp sim/accuracy_test.cpp
-  LIBS astrocal::sim astrocal::format astrocal_cli_lib)
+  LIBS astrocal::sim astrocal::format)
 
 
 

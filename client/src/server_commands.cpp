@@ -12,11 +12,12 @@
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/packets.h"
 #include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
-#include "stream_packets.h"
+#include "session_key.h"
 
 namespace astrocal::cli {
 
@@ -110,7 +111,7 @@ int RunStream(const StreamArgs& args) {
     }
     session_id = opened.session_id();
     // The rest of the file, after the data the server has stored (whatever packet size sent them).
-    ResumePoint from;
+    adapter::ResumePoint from;
     from.next_sequence = opened.last_acknowledged_sequence() + 1;
     if (opened.has_last_sample_k()) from.after_sample_k = opened.last_sample_k();
     if (opened.has_last_epoch_n()) from.after_epoch_n = opened.last_epoch_n();
@@ -118,9 +119,9 @@ int RunStream(const StreamArgs& args) {
         opened.last_acknowledged_sequence() == 0 || opened.has_last_sample_k() || opened.has_last_epoch_n();
     std::vector<v1::IngestRequest> packets;
     if (resumable_by_data) {
-      packets = BuildPackets(*file, args.samples_per_packet, from);
+      packets = adapter::BuildPackets(file->device, file->epochs, file->imu, args.samples_per_packet, from);
     } else {  // a session stored before the server kept where its data end: resume by packet count
-      packets = BuildPackets(*file, args.samples_per_packet);
+      packets = adapter::BuildPackets(file->device, file->epochs, file->imu, args.samples_per_packet);
       const auto skip =
           std::min<size_t>(packets.size(), static_cast<size_t>(opened.last_acknowledged_sequence()));
       packets.erase(packets.begin(), packets.begin() + static_cast<long>(skip));
@@ -147,13 +148,13 @@ int RunStream(const StreamArgs& args) {
       const bool tty = ::isatty(2) != 0;
       const size_t step = std::max<size_t>(1, packets.size() / 10);
       const auto wall_start = std::chrono::steady_clock::now();
-      const double t_first = PacketTime(file->device, packets.front());
+      const double t_first = adapter::PacketTime(file->device, packets.front());
       for (size_t i = 0; i < packets.size(); ++i) {
         v1::IngestRequest p = packets[i];
         p.set_session_id(session_id);
         if (args.rate >
             0.0) {  // R× real time: a packet leaves when the session's clock reaches its last datum
-          const double due_s = (PacketTime(file->device, p) - t_first) / args.rate;
+          const double due_s = (adapter::PacketTime(file->device, p) - t_first) / args.rate;
           std::this_thread::sleep_until(wall_start +
                                         std::chrono::microseconds(static_cast<int64_t>(due_s * 1e6)));
         }

@@ -12,11 +12,13 @@
 #include <thread>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "astrocal/sim/monte_carlo.h"
 #include "astrocal/sim/station.h"
 #include "exit_codes.h"
-#include "simulated_file.h"
 
 namespace astrocal::cli {
 
@@ -115,12 +117,12 @@ int RunSimulate(const SimArgs& args, const std::string& output) {
     std::cerr << "astrocal simulate: " << station.status().message() << "\n";
     return kExitBadInput;
   }
-  auto simulated = station->Simulate(BuiltInSky());
+  auto simulated = station->Simulate(sim::BuiltInSky());
   if (!simulated.ok()) {
     std::cerr << "astrocal simulate: " << simulated.status().message() << "\n";
     return kExitFailure;
   }
-  const format::SessionFile file = ToSessionFile(*simulated, *options);
+  const format::SessionFile file = format::ToSessionFile(*simulated, *options);
   if (Status s = format::WriteSessionFile(file, output); !s.ok()) {
     std::cerr << "astrocal simulate: " << s.message() << "\n";
     return kExitFailure;
@@ -142,7 +144,7 @@ int RunSimulate(const SimArgs& args, const std::string& output) {
 struct McArgs {
   SimArgs sim;
   int runs = 100;
-  std::vector<std::string> estimators = {"paper", "weighted", "robust", "batch"};
+  std::vector<std::string> estimators = EstimatorKindNames();
   int threads = 0;
   bool json = false;
   bool markdown = false;
@@ -158,8 +160,8 @@ int RunMonteCarlo(const McArgs& args) {
   for (const std::string& e : args.estimators) {
     const std::optional<EstimatorKind> kind = ParseEstimatorKind(e);
     if (!kind) {
-      std::cerr << "astrocal montecarlo: estimator \"" << e
-                << "\" is not known; choose paper, weighted, robust or batch\n";
+      std::cerr << "astrocal montecarlo: estimator \"" << e << "\" is not known; choose "
+                << EstimatorKindChoices() << "\n";
       return kExitBadInput;
     }
     mc.estimators.push_back(*kind);
@@ -191,7 +193,7 @@ int RunMonteCarlo(const McArgs& args) {
       std::cerr << fmt::format("montecarlo: {}/{} runs, {:.0f} s\n", finished, args.runs, elapsed);
     }
   };
-  const sim::MonteCarloReport report = sim::RunMonteCarlo(mc, BuiltInSky());
+  const sim::MonteCarloReport report = sim::RunMonteCarlo(mc, sim::BuiltInSky());
 
   int solved = 0;
   for (const sim::EstimatorStatistics& st : report.estimators) solved = std::max(solved, st.solved);
@@ -326,7 +328,7 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--estimator", args->estimators,
                   "estimator(s) to run on the same sessions: paper weighted robust batch")
       ->capture_default_str()
-      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
+      ->check(CLI::IsMember(EstimatorKindNames()));
   cmd->add_option("--threads", args->threads, "worker threads (default: all cores)")
       ->check(CLI::Range(0, 256));
   cmd->add_flag("--json", args->json, "print one JSON object");

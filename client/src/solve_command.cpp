@@ -7,6 +7,9 @@
 #include <iostream>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimator.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
@@ -90,15 +93,13 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
                            e.estimator, TerminationName(e.summary.termination), e.summary.iterations,
                            e.summary.cost_per_iteration.front(), e.summary.cost_per_iteration.back(),
                            solve_time_s);
+  const auto sig = [](const Matrix3d& P) { return Vector3d(SigmaOf(P) * kRadToArcsec); };
   std::cout << "β of VF relative to MF, C_vf_to_mf = Rz(ψ)·Rx(ϑ)·Ry(γ):\n";
+  const Vector3d s = sig(e.P_beta_rad2);
   for (int i = 0; i < 3; ++i) {
     const double deg = e.beta_rad[i] * kRadToDeg;
-    std::cout << fmt::format("  {} = {:+.9f}°  ({})   σ = {:.3f}″\n", names[i], deg, Dms(deg),
-                             std::sqrt(e.P_beta_rad2(i, i)) * kRadToArcsec);
+    std::cout << fmt::format("  {} = {:+.9f}°  ({})   σ = {:.3f}″\n", names[i], deg, Dms(deg), s[i]);
   }
-  const auto sig = [](const Matrix3d& P) {
-    return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt() * kRadToArcsec);
-  };
   const Vector3d st = sig(e.P_beta_total_rad2), sc = sig(e.P_beta_camera_rad2), sg = sig(e.P_beta_gyro_rad2);
   std::cout << fmt::format(
       "  σ total (SPEC §13) {:.3f} {:.3f} {:.3f}″ — cameras' stage one {:.3f} {:.3f} {:.3f}″, "
@@ -111,7 +112,7 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
                                cal.increments[static_cast<size_t>(n)].to_epoch_n);
     std::cout << "\n";
   }
-  if (cal.paper && e.estimator != "paper") {
+  if (cal.paper && e.estimator != EstimatorKindName(EstimatorKind::kPaper)) {
     const Vector3d sp = sig(cal.paper->P_beta_rad2), spt = sig(cal.paper->P_beta_total_rad2);
     const Vector3d bp = cal.paper->beta_rad * kRadToDeg;
     std::cout << fmt::format(
@@ -132,7 +133,7 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
   const Vector3d predicted = PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec;
   std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n",
                            predicted[0], predicted[1], predicted[2]);
-  const Vector3d s_clb = cal.P_clb_rad2.diagonal().cwiseSqrt() * kRadToArcsec;
+  const Vector3d s_clb = SigmaOf(cal.P_clb_rad2) * kRadToArcsec;
   std::cout << fmt::format("  σ of θ_clb per MF axis {:.3f} {:.3f} {:.3f}″ (P_clb, SPEC §8)\n", s_clb[0],
                            s_clb[1], s_clb[2]);
   const ValidationFigures& v = cal.validation;
@@ -149,8 +150,8 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
       100 * v.fraction_inside_3sigma_all, 100 * v.fraction_inside_3sigma[0],
       100 * v.fraction_inside_3sigma[1], 100 * v.fraction_inside_3sigma[2]);
   if (file.truth && file.truth->beta_rad) {
-    const Vector3d err = (e.beta_rad - *file.truth->beta_rad) * kRadToArcsec;
-    const Vector3d d = e.beta_rad - *file.truth->beta_rad;
+    const Vector3d d = BetaErrorRad(e.C_vf_to_mf, *file.truth->beta_rad);
+    const Vector3d err = d * kRadToArcsec;
     const double nees = d.dot(e.P_beta_total_rad2.ldlt().solve(d));
     std::cout << fmt::format(
         "simulated truth: β error {:+.3f} {:+.3f} {:+.3f}″, NEES with the total {:.2f}\n", err[0], err[1],
@@ -161,8 +162,8 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
 int RunSolve(const SolveArgs& args) {
   const std::optional<EstimatorKind> kind = ParseEstimatorKind(args.estimator);
   if (!kind) {
-    std::cerr << "astrocal solve: estimator \"" << args.estimator
-              << "\" is not known; choose paper, weighted, robust or batch\n";
+    std::cerr << "astrocal solve: estimator \"" << args.estimator << "\" is not known; choose "
+              << EstimatorKindChoices() << "\n";
     return kExitBadInput;
   }
   const auto t_start = std::chrono::steady_clock::now();
@@ -187,21 +188,18 @@ int RunSolve(const SolveArgs& args) {
     options.estimator.gauss_newton.beta0_rad =
         Vector3d(args.beta0_deg[0], args.beta0_deg[1], args.beta0_deg[2]) * so3::kDegToRad;
   }
+  options.gaps =
+      args.allow_gaps ? GapPolicy::kRejectIncrements : GapPolicy::kRefuse;  // the server's policy too
   Result<IncrementalCalibration> cal = IncrementalCalibration::Create(file->device, options);
   if (!cal.ok()) {
     std::cerr << "astrocal solve: " << args.file << ": " << cal.status().message() << "\n";
     return kExitBadInput;
   }
   if (Status s = ReplaySession(file->epochs, file->imu, *cal); !s.ok()) {
-    std::cerr << "astrocal solve: " << args.file << ": " << s.message() << "\n";
+    const bool gap = s.message().find("missing inside an epoch interval") != std::string::npos;
+    std::cerr << "astrocal solve: " << args.file << ": " << s.message()
+              << (gap ? " (--allow-gaps drops the increments across such a gap instead)" : "") << "\n";
     return kExitBadInput;
-  }
-  if (!args.allow_gaps) {
-    for (const RejectedIncrement& r : cal->rejected()) {
-      std::cerr << "astrocal solve: " << args.file << ": " << r.reason
-                << " (an IMU gap inside an epoch interval; --allow-gaps drops such increments instead)\n";
-      return kExitBadInput;
-    }
   }
   Result<Calibration> result = cal->Solve();
   const double solve_time_s =
@@ -223,7 +221,9 @@ int RunSolve(const SolveArgs& args) {
               format::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
     }
     if (file->truth && file->truth->beta_rad && result.ok()) {
-      const Vector3d err = (result->estimate.beta_rad - *file->truth->beta_rad) * kRadToArcsec;
+      // An Euler-angle difference, not BetaErrorRad: the numbers of this key are a contract.
+      const Vector3d err =
+          EulerAngleDifferenceRad(result->estimate.beta_rad, *file->truth->beta_rad) * kRadToArcsec;
       out["truth_error_arcsec"] = {err[0], err[1], err[2]};
     }
     std::cout << out.dump(2) << "\n";
@@ -265,7 +265,7 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
          "estimator: paper (SPEC §7.2–§7.3), weighted, robust or batch (§7.4); the paper's is always "
          "computed beside the chosen one")
       ->capture_default_str()
-      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
+      ->check(CLI::IsMember(EstimatorKindNames()));
   cmd->add_flag("--allow-gaps", args->allow_gaps,
                 "drop increments whose interval has an IMU gap instead of refusing the session");
   cmd->add_option("--beta0-deg", args->beta0_deg, "start of Gauss–Newton ψ ϑ γ in degrees (default 0 0 0)")

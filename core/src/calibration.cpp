@@ -36,7 +36,56 @@ Status CalibrationOptions::Validate() const {
   return Status::Ok();
 }
 
-Status ValidateDevice(const DeviceDescription& d) {
+const FieldVocabulary kServiceFields = {"imu.period_s",
+                                        "imu.t_imu0_s",
+                                        "imu.sigma_misalignment_rad",
+                                        "imu.sigma_scale_factor",
+                                        "imu.arw_rad_per_sqrt_s",
+                                        "imu.sigma_bias_rad_per_s",
+                                        "site.latitude_rad",
+                                        "site.longitude_rad",
+                                        "site.height_m",
+                                        "site.refractive_index",
+                                        "alpha_rad",
+                                        "alpha_cov_rad2",
+                                        "sigma_star_rad",
+                                        "enu_rad",
+                                        "sigma_rad",
+                                        1.0,
+                                        " rad",
+                                        1.0,
+                                        " rad"};
+
+const FieldVocabulary kSessionFileFields = {"imu.period_s",
+                                            "imu.t_imu0_s",
+                                            "imu.sigma_misalignment_arcsec",
+                                            "imu.sigma_scale_factor",
+                                            "imu.arw_deg_per_sqrt_h",
+                                            "imu.sigma_bias_deg_per_h",
+                                            "site.latitude_deg",
+                                            "site.longitude_deg",
+                                            "site.height_m",
+                                            "site.refractive_index",
+                                            "alpha_deg",
+                                            "alpha_cov_arcsec2",
+                                            "sigma_star_arcsec",
+                                            "enu_deg",
+                                            "sigma_arcsec",
+                                            so3::kRadToDeg,
+                                            "°",
+                                            so3::kRadToArcsec,
+                                            "″"};
+
+namespace {
+
+// 'field' in double quotes, as the messages cite it.
+std::string Q(const char* field) {
+  return std::string("\"") + field + "\"";
+}
+
+}  // namespace
+
+Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
   const ImuSpec& imu = d.imu;
   // A serial names the unit in paths (REST), file names and logs: letters, digits, '.', '_', '-'.
   const bool serial_ok =
@@ -48,26 +97,27 @@ Status ValidateDevice(const DeviceDescription& d) {
     return InvalidArgument("header: \"serial\" must be 1 to " + std::to_string(kMaxSerialLength) +
                            " characters of A-Z, a-z, 0-9, '.', '_' and '-'; got " + Quoted(d.serial));
   if (!(std::isfinite(imu.period_s) && imu.period_s > 0.0 && imu.period_s <= 1.0))
-    return InvalidArgument("header: \"imu.period_s\" must be in (0, 1] s, got " + Fmt(imu.period_s));
-  if (!std::isfinite(imu.t_imu0_s)) return InvalidArgument("header: \"imu.t_imu0_s\" is not finite");
+    return InvalidArgument("header: " + Q(v.imu_period) + " must be in (0, 1] s, got " + Fmt(imu.period_s));
+  if (!std::isfinite(imu.t_imu0_s)) return InvalidArgument("header: " + Q(v.imu_t0) + " is not finite");
   const double specs[] = {imu.sigma_misalignment_rad, imu.sigma_scale_factor, imu.arw_rad_per_sqrt_s,
                           imu.sigma_bias_rad_per_s};
-  const char* names[] = {"imu.sigma_misalignment_arcsec", "imu.sigma_scale_factor", "imu.arw_deg_per_sqrt_h",
-                         "imu.sigma_bias_deg_per_h"};
+  const char* names[] = {v.sigma_misalignment, v.sigma_scale_factor, v.arw, v.sigma_bias};
   for (int i = 0; i < 4; ++i) {
     if (!(std::isfinite(specs[i]) && specs[i] >= 0.0))
-      return InvalidArgument(std::string("header: \"") + names[i] + "\" must be finite and not negative");
+      return InvalidArgument("header: " + Q(names[i]) + " must be finite and not negative");
   }
+  const double a = v.angle_scale;
   if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))
-    return InvalidArgument("header: \"site.latitude_deg\" must be in [−90, 90]");
+    return InvalidArgument("header: " + Q(v.latitude) + " must be in [" + Fmt(-0.5 * so3::kPi * a) + ", " +
+                           Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit);
   if (!std::isfinite(d.site.longitude_rad))
-    return InvalidArgument("header: \"site.longitude_deg\" is not finite");
+    return InvalidArgument("header: " + Q(v.longitude) + " is not finite");
   if (!(std::isfinite(d.site.height_m) && d.site.height_m > -500.0 && d.site.height_m < 11000.0))
-    return InvalidArgument("header: \"site.height_m\" must be in (−500, 11000) m, got " +
+    return InvalidArgument("header: " + Q(v.height) + " must be in (−500, 11000) m, got " +
                            Fmt(d.site.height_m));
   if (d.site.refractive_index && !(std::isfinite(*d.site.refractive_index) &&
                                    *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
-    return InvalidArgument("header: \"site.refractive_index\" must be in [1, 1.001), got " +
+    return InvalidArgument("header: " + Q(v.refractive_index) + " must be in [1, 1.001), got " +
                            Fmt(*d.site.refractive_index, 9));
   if (d.cameras.empty())
     return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
@@ -79,26 +129,27 @@ Status ValidateDevice(const DeviceDescription& d) {
     const CameraSpec& c = d.cameras[i];
     const std::string where = "header: camera " + std::to_string(i) + " (id " + std::to_string(c.id) + "): ";
     if (!ids.insert(c.id).second) return InvalidArgument(where + "\"id\" is used twice");
-    if (!Finite(c.alpha_rad)) return InvalidArgument(where + "\"alpha_deg\" is not finite");
+    if (!Finite(c.alpha_rad)) return InvalidArgument(where + Q(v.alpha) + " is not finite");
     if (i == 0 && c.alpha_rad.norm() > 1e-12)
-      return InvalidArgument(where +
-                             "the first camera is VF (SPEC §5.1): its \"alpha_deg\" must be [0, 0, 0]");
+      return InvalidArgument(where + "the first camera is VF (SPEC §5.1): its " + Q(v.alpha) +
+                             " must be [0, 0, 0]");
     if (!c.P_alpha_rad2.allFinite() ||
         (c.P_alpha_rad2 - c.P_alpha_rad2.transpose()).norm() > 1e-9 * (1.0 + c.P_alpha_rad2.norm()))
-      return InvalidArgument(where + "\"alpha_cov_arcsec2\" must be a finite symmetric 3×3 matrix");
+      return InvalidArgument(where + Q(v.alpha_cov) + " must be a finite symmetric 3×3 matrix");
     Eigen::SelfAdjointEigenSolver<Matrix3d> eig(c.P_alpha_rad2);
     if (eig.eigenvalues()[0] < -1e-9 * (1.0 + c.P_alpha_rad2.norm()))
-      return InvalidArgument(where + "\"alpha_cov_arcsec2\" is not positive semidefinite");
-    if (!(std::isfinite(c.sigma_star_rad) && c.sigma_star_rad > 0.0 && c.sigma_star_rad < 0.01))
-      return InvalidArgument(where + "\"sigma_star_arcsec\" must be in (0, 2000)");
+      return InvalidArgument(where + Q(v.alpha_cov) + " is not positive semidefinite");
+    if (!(std::isfinite(c.sigma_star_rad) && c.sigma_star_rad > 0.0 && c.sigma_star_rad < kMaxSigmaStarRad))
+      return InvalidArgument(where + Q(v.sigma_star) + " must be in (0, " +
+                             Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit);
   }
   return Status::Ok();
 }
 
-Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e) {
+Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, const FieldVocabulary& v) {
   const std::string where = "epoch " + std::to_string(e.n) + ": ";
   if (!std::isfinite(e.t_s)) return InvalidArgument(where + "\"t_s\" is not finite");
-  if (e.enu_rad && !Finite(*e.enu_rad)) return InvalidArgument(where + "\"enu_deg\" is not finite");
+  if (e.enu_rad && !Finite(*e.enu_rad)) return InvalidArgument(where + Q(v.enu) + " is not finite");
   for (size_t j = 0; j < e.stars.size(); ++j) {
     const StarObservation& s = e.stars[j];
     const std::string at = where + "star " + std::to_string(j) + ": ";
@@ -110,8 +161,9 @@ Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e) {
       return InvalidArgument(at + "\"b\" is not a unit vector (|b| = " + Fmt(s.b_cf.norm(), 9) + ")");
     if (std::abs(s.r_gcrs.norm() - 1.0) > 1e-6)
       return InvalidArgument(at + "\"r\" is not a unit vector (|r| = " + Fmt(s.r_gcrs.norm(), 9) + ")");
-    if (!(std::isfinite(s.sigma_rad) && s.sigma_rad > 0.0 && s.sigma_rad < 0.01))
-      return InvalidArgument(at + "\"sigma_arcsec\" must be in (0, 2000)");
+    if (!(std::isfinite(s.sigma_rad) && s.sigma_rad > 0.0 && s.sigma_rad < kMaxSigmaStarRad))
+      return InvalidArgument(at + Q(v.star_sigma) + " must be in (0, " +
+                             Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit);
   }
   return Status::Ok();
 }
@@ -199,13 +251,11 @@ IncrementalCalibration::IncrementalCalibration(DeviceDescription device, Calibra
 
 Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription device,
                                                               CalibrationOptions options) {
-  if (Status s = ValidateDevice(device); !s.ok()) return s;
   if (Status s = options.Validate(); !s.ok()) return s;
   return IncrementalCalibration(std::move(device), options);
 }
 
 Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
-  if (Status s = ValidateEpoch(device_, epoch); !s.ok()) return s;
   if (has_epoch_ && epoch.n <= last_epoch_n_) {
     return InvalidArgument("epoch " + std::to_string(epoch.n) +
                            ": \"n\" does not follow the previous epoch " + std::to_string(last_epoch_n_) +
@@ -235,12 +285,14 @@ Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
 }
 
 Status IncrementalCalibration::AddImu(int64_t first_k, std::span<const Vector3d> rho) {
-  if (integrator_.has_samples() && first_k <= integrator_.last_sample()) {
-    return InvalidArgument("IMU sample index k=" + std::to_string(first_k) +
-                           " does not follow the last sample k=" + std::to_string(integrator_.last_sample()) +
-                           ": indices must increase");
-  }
   if (first_k < 0) return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " is negative");
+  // Indices going back: the integrator's own check (one message). A jump forward: the gap policy.
+  if (integrator_.has_samples() && first_k > integrator_.last_sample() + 1 && !epochs_.empty() &&
+      options_.gaps == GapPolicy::kRefuse)
+    return InvalidArgument("IMU samples k=" + std::to_string(integrator_.last_sample() + 1) + ".." +
+                           std::to_string(first_k - 1) +
+                           " are missing inside an epoch interval (after epoch " +
+                           std::to_string(last_epoch_n_) + "); a gap there is refused: send them");
   for (size_t i = 0; i < rho.size(); ++i) {
     const int64_t k = first_k + static_cast<int64_t>(i);
     if (!rho[i].allFinite())

@@ -9,9 +9,18 @@
 #include <limits>
 #include <sstream>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
+
+namespace {
+// Added to the diagonal of P_εavu + E_imu before the LDLT of the weighted information, so that a session
+// without noise (a covariance of exactly 0) still gives one. (1e-15 rad)² is below the round-off of any real
+// covariance, so it changes nothing else; unlike the estimators' kGyroWhiteFloorRad2 (1e-20 rad²,
+// estimators_internal.h), a noise floor that is part of their weights.
+constexpr double kZeroCovarianceGuardRad2 = 1e-30;
+}  // namespace
 
 Status ConditionOptions::Validate() const {
   if (!(phi_min_rad > 0.0 && phi_min_rad < so3::kPi)) return InvalidArgument("phi_min must be in (0, 180)°");
@@ -28,10 +37,8 @@ double AngleBetweenAxes(const Vector3d& a, const Vector3d& b) {
 
 Vector3d PredictedBetaSigmaRad(const ConditionReport& r, const Vector3d& beta_rad) {
   if (!r.rank_holds) return Vector3d::Constant(std::numeric_limits<double>::infinity());
-  const Matrix3d J_inv = so3::EulerJacobian(beta_rad).inverse();
   const Matrix3d C = so3::EulerToMatrix(beta_rad);
-  const Matrix3d P = J_inv * C * r.information_weighted_vf.inverse() * C.transpose() * J_inv.transpose();
-  return P.diagonal().cwiseMax(0.0).cwiseSqrt();
+  return SigmaOf(ThetaToBetaCovariance(beta_rad, C * r.information_weighted_vf.inverse() * C.transpose()));
 }
 
 void ConditionTracker::Add(const Increment& inc) {
@@ -41,7 +48,7 @@ void ConditionTracker::Add(const Increment& inc) {
   info_mf_ += H_mf.transpose() * H_mf;
   info_vf_ += H_vf.transpose() * H_vf;
   Matrix3d cov = inc.P_eps_avu_rad2 + inc.E_imu_rad2;
-  cov.diagonal().array() += 1e-30;  // noiseless sessions
+  cov.diagonal().array() += kZeroCovarianceGuardRad2;
   info_weighted_vf_ += H_vf.transpose() * cov.ldlt().solve(H_vf);
 
   if (inc.phi_avu_rad < options_.phi_min_rad) return;
@@ -119,7 +126,7 @@ ConditionReport ConditionTracker::Report() const {
       r.eigenvalues[2] > 0.0 && r.eigenvalues[0] >= options_.min_eigenvalue_ratio * r.eigenvalues[2];
   r.holds = r.discrete_holds && r.rank_holds;
   if (r.rank_holds) {
-    r.predicted_sigma_vf_rad = info_weighted_vf_.inverse().diagonal().cwiseMax(0.0).cwiseSqrt();
+    r.predicted_sigma_vf_rad = SigmaOf(info_weighted_vf_.inverse());
   }
 
   const double phi_min_deg = options_.phi_min_rad * so3::kRadToDeg;

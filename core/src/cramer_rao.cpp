@@ -7,6 +7,7 @@
 #include <utility>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/gyro.h"
 #include "astrocal/core/increment.h"
@@ -54,7 +55,7 @@ Systematics ActiveSystematics(const DeviceDescription& d) {
 }
 
 MatrixXd CameraPriorInformation(const Matrix3d& P_alpha) {
-  const Matrix3d P = 0.5 * (P_alpha + P_alpha.transpose()) + 1e-9 * P_alpha.trace() * Matrix3d::Identity();
+  const Matrix3d P = Symmetrized(P_alpha) + 1e-9 * P_alpha.trace() * Matrix3d::Identity();
   return P.inverse();
 }
 

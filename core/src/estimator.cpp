@@ -6,6 +6,8 @@
 #include <cmath>
 #include <sstream>
 
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
@@ -13,6 +15,15 @@ namespace astrocal {
 Vector3d IncrementResidual(const Matrix3d& A_imu, const Matrix3d& A_avu, const Matrix3d& C) {
   const Matrix3d F = A_imu.transpose() * C * A_avu * C.transpose();
   return 0.5 * Vector3d(F(2, 1) - F(1, 2), F(0, 2) - F(2, 0), F(1, 0) - F(0, 1));
+}
+
+Vector3d BetaErrorRad(const Matrix3d& C_estimated_vf_to_mf, const Vector3d& beta_true_rad) {
+  const Vector3d theta = so3::Log(C_estimated_vf_to_mf * so3::EulerToMatrix(beta_true_rad).transpose());
+  return so3::EulerJacobian(beta_true_rad).inverse() * theta;
+}
+
+Vector3d EulerAngleDifferenceRad(const Vector3d& beta_estimated_rad, const Vector3d& beta_true_rad) {
+  return beta_estimated_rad - beta_true_rad;
 }
 
 Status GaussNewtonOptions::Validate() const {
@@ -56,7 +67,7 @@ Result<BetaEstimate> EstimatePaper(std::span<const Increment> inc, const GaussNe
                            " usable increment(s): the estimator needs at least 2 (3 epochs)");
   }
   BetaEstimate out;
-  out.estimator = "paper";
+  out.estimator = EstimatorKindName(EstimatorKind::kPaper);
   Vector3d beta = options.beta0_rad.value_or(Vector3d::Zero());
   const Eigen::Index rows = static_cast<Eigen::Index>(3 * inc.size());
   Eigen::MatrixXd H(rows, 3);
@@ -126,8 +137,7 @@ Result<BetaEstimate> EstimatePaper(std::span<const Increment> inc, const GaussNe
     const Eigen::Matrix<double, 3, 3> Hn = H.middleRows<3>(3 * static_cast<Eigen::Index>(n));
     HtRH += Hn.transpose() * var.asDiagonal() * Hn;
   }
-  out.P_beta_rad2 = HtH_inv * HtRH * HtH_inv;
-  out.P_beta_rad2 = 0.5 * (out.P_beta_rad2 + out.P_beta_rad2.transpose());
+  out.P_beta_rad2 = Symmetrized(HtH_inv * HtRH * HtH_inv);
   out.beta_rad = beta;
   out.C_vf_to_mf = so3::EulerToMatrix(beta);
   return out;

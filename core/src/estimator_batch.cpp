@@ -16,6 +16,7 @@
 #include <utility>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/gyro.h"
@@ -56,6 +57,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   using internal::Systematics;
   using internal::VectorXd;
   using internal::WhiteningFromCovariance;
+  const char* name = EstimatorKindName(EstimatorKind::kBatch);
   if (Status s = options.Validate(); !s.ok()) return s;
   if (Status s = CheckSession(view); !s.ok()) return s;
   Result<Matrix3d> start = StartRotation(view, options);
@@ -130,10 +132,10 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   ceres::Solver::Summary summary;
   ceres::Solve(SolverOptions(options.max_iterations, true), &problem, &summary);
   double solver_time_s = summary.total_time_in_seconds;  // Ceres' own clock, summed over the solves
-  if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure("batch", summary);
+  if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure(name, summary);
 
   BetaEstimate out;
-  out.estimator = "batch";
+  out.estimator = name;
   // Faulty epochs: star residuals beyond χ²_k(0.999) at the (Huber) solution. Their stars are then left
   // out and the graph solved again: the Huber loss bounds a fault's pull, leaving it out removes it (their
   // attitudes stay in the graph, carried by the gyro between their neighbours).
@@ -158,7 +160,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
           problem.RemoveResidualBlock(b.id);
       ceres::Solve(SolverOptions(options.max_iterations, true), &problem, &summary);
       solver_time_s += summary.total_time_in_seconds;
-      if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure("batch", summary);
+      if (summary.termination_type != ceres::CONVERGENCE) return SolverFailure(name, summary);
     }
   }
   for (size_t n = 0; n < view.increments.size(); ++n) {
@@ -197,7 +199,8 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   const std::optional<Matrix3d> P_theta_or = LeadingTangentCovariance(problem, order);
   if (!P_theta_or)
     return Status(StatusCode::kFailedPrecondition,
-                  "batch: the covariance of C_VF^MF cannot be computed (the session does not determine it)");
+                  std::string(name) +
+                      ": the covariance of C_VF^MF cannot be computed (the session does not determine it)");
   const Matrix3d P_theta = *P_theta_or;
   out.P_beta_rad2 = ThetaToBetaCovariance(out.beta_rad, P_theta);
   // Constants not co-estimated stay in the systematic budget: their effect through the linearised model.
@@ -213,10 +216,10 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   }
   out.P_beta_total_rad2 = ThetaToBetaCovariance(out.beta_rad, total_theta);
   // In words and counts, never a time (the solver's time is summary.solver_time_s).
-  out.summary.message = "batch: " + out.summary.message + " (" + std::to_string(out.summary.epochs) +
-                        " epochs, " + std::to_string(out.summary.gyro_constants_estimated) +
-                        " gyro constants and " + std::to_string(out.summary.cameras_estimated) +
-                        " cameras co-estimated)";
+  out.summary.message = std::string(name) + ": " + out.summary.message + " (" +
+                        std::to_string(out.summary.epochs) + " epochs, " +
+                        std::to_string(out.summary.gyro_constants_estimated) + " gyro constants and " +
+                        std::to_string(out.summary.cameras_estimated) + " cameras co-estimated)";
   if (misfit_epochs > 0)
     out.summary.message +=
         "; " + std::to_string(misfit_epochs) + " of " + std::to_string(star_blocks.size()) +

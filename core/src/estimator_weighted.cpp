@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/increment.h"
@@ -39,7 +40,7 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
   Vector4d q = so3::MatrixToQuat(C0);
   ceres::Solver::Summary summary;
   double solver_time_s = 0.0;  // Ceres' own clock, summed over the passes
-  const char* name = robust ? "robust" : "weighted";
+  const char* name = EstimatorKindName(robust ? EstimatorKind::kRobust : EstimatorKind::kWeighted);
   // W_n depends on C: solve, re-weight at the solution, solve again. The robust estimator does both with a
   // Cauchy loss, then flags the increments beyond χ²₃(0.999) and solves once more without them.
   std::vector<bool> keep(N, true);
@@ -51,8 +52,7 @@ Result<BetaEstimate> EstimateWeighted(const SessionView& view, const EstimatorOp
       const Increment& inc = view.increments[n];
       const Matrix3d R = C * inc.P_eps_avu_rad2 * C.transpose() + inc.E_imu_rad2 +
                          kGyroWhiteFloorRad2 * Matrix3d::Identity();
-      W[n] = R.inverse();
-      W[n] = 0.5 * (W[n] + W[n].transpose());
+      W[n] = Symmetrized(R.inverse());
       Lt[n] = WhiteningFromInformation(W[n]);
     }
     if (robust && pass == 2) {

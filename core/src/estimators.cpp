@@ -13,6 +13,7 @@
 #include <string>
 #include <string_view>
 #include <utility>
+#include <vector>
 
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/increment.h"
@@ -42,10 +43,24 @@ const char* EstimatorKindName(EstimatorKind kind) {
 }
 
 std::optional<EstimatorKind> ParseEstimatorKind(std::string_view name) {
-  for (EstimatorKind k :
-       {EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch})
+  for (EstimatorKind k : kEstimatorKinds)
     if (name == EstimatorKindName(k)) return k;
   return std::nullopt;
+}
+
+std::vector<std::string> EstimatorKindNames() {
+  std::vector<std::string> names;
+  for (EstimatorKind k : kEstimatorKinds) names.emplace_back(EstimatorKindName(k));
+  return names;
+}
+
+std::string EstimatorKindChoices() {
+  std::string out;
+  for (size_t i = 0; i < kEstimatorKinds.size(); ++i) {
+    if (i > 0) out += i + 1 == kEstimatorKinds.size() ? " or " : ", ";
+    out += EstimatorKindName(kEstimatorKinds[i]);
+  }
+  return out;
 }
 
 Status EstimatorOptions::Validate() const {
@@ -85,9 +100,9 @@ Status CheckSession(const SessionView& view) {
   return Status::Ok();
 }
 
-// χ²_k at 0.999 (z = 3.0902).
 double ChiSquareQuantile999(int k) {
-  return ChiSquareQuantile(std::max(k, 1), 3.0902);
+  if (k == 3) return kChiSquare3Quantile999;
+  return ChiSquareQuantile(std::max(k, 1), kNormalQuantile999);
 }
 
 std::string Fmt(double x) {

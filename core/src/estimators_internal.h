@@ -35,7 +35,14 @@ using Matrix43 = Eigen::Matrix<double, 4, 3>;
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
 
-inline constexpr double kGyroWhiteFloorRad2 = 1e-20;  // (1e-10 rad)²: keeps a noiseless gyro's weight finite
+// A floor of (1e-10 rad)² on an increment's noise before it becomes a weight: the weighted and robust
+// estimators' W_n = (C P_εavu Cᵀ + E_imu + floor·I)⁻¹, the batch's gyro factor and the Cramér–Rao model's
+// (E_white + floor·I)⁻¹. It keeps a noiseless gyro's weight finite (≤ 1e20 rad⁻²) and the whitened Ceres
+// problem scaled: a model quantity, part of every such estimate. Not the same thing as the §6 condition's
+// kZeroCovarianceGuardRad2 (1e-30 rad², condition.cpp), a pure guard below the round-off of any real
+// covariance; either in the other's place would move the numbers of real sessions (1e-20 is 1e-9 of a star
+// increment's ≈ 1e-11 rad²).
+inline constexpr double kGyroWhiteFloorRad2 = 1e-20;
 
 // ---- rotation_manifold.cpp ----
 
@@ -198,7 +205,8 @@ Status CheckSession(const SessionView& view);
 // f_n(Ĉ) per increment and σ_x, σ_y, σ_z of §7.3 at the estimate's C_vf_to_mf.
 void FillResiduals(std::span<const Increment> increments, BetaEstimate& out);
 
-// χ²_k at 0.999 (z = 3.0902).
+// χ²_k at 0.999: the exact kChiSquare3Quantile999 for k = 3, Wilson–Hilferty at kNormalQuantile999 otherwise
+// (estimators.h).
 double ChiSquareQuantile999(int k);
 
 // A number in a message, 4 significant digits.

@@ -8,6 +8,7 @@
 #include <utility>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/session_data.h"
@@ -63,12 +64,12 @@ void StoreRowMajorX(const MatrixXd& m, double* out) {
 }  // namespace
 
 Matrix3d WhiteningFromInformation(const Matrix3d& W) {
-  Eigen::LLT<Matrix3d> llt(0.5 * (W + W.transpose()));
+  Eigen::LLT<Matrix3d> llt(Symmetrized(W));
   return llt.matrixU();
 }
 
 Matrix3d WhiteningFromCovariance(const Matrix3d& P, double floor_rad2) {
-  const Matrix3d Pf = 0.5 * (P + P.transpose()) + floor_rad2 * Matrix3d::Identity();
+  const Matrix3d Pf = Symmetrized(P) + floor_rad2 * Matrix3d::Identity();
   return WhiteningFromInformation(Pf.inverse());
 }
 
@@ -76,7 +77,7 @@ std::vector<CameraRows> EpochCameraRows(const DeviceDescription& d, const EpochA
                                         const std::vector<int>& estimated_cameras) {
   std::vector<CameraRows> rows;
   for (size_t i = 0; i < e.W_camera.size(); ++i) {
-    const Matrix3d W = 0.5 * (e.W_camera[i] + e.W_camera[i].transpose());
+    const Matrix3d W = Symmetrized(e.W_camera[i]);
     if (W.trace() <= 0.0) continue;
     Eigen::SelfAdjointEigenSolver<Matrix3d> eig(W);
     const double top = eig.eigenvalues().maxCoeff();

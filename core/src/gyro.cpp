@@ -229,8 +229,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
   if (count == 0) return Status::Ok();
   if (has_last_ && first_k <= last_k_) {
     std::ostringstream os;
-    os << "IMU sample index k=" << first_k << " does not follow the last sample k=" << last_k_
-       << ": indices must increase";
+    os << "IMU sample indices go back: k=" << first_k << " after k=" << last_k_ << "; send k=" << last_k_ + 1
+       << " next";
     return InvalidArgument(os.str());
   }
   const double T = imu_.period_s;

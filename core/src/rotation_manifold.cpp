@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/status.h"
@@ -114,7 +115,7 @@ std::optional<Matrix3d> LeadingTangentCovariance(ceres::Problem& problem, const 
   const MatrixXd X = ldlt.solve(unit);
   const Matrix3d P = X.topRows<3>();
   if (!P.allFinite()) return std::nullopt;
-  return Matrix3d(0.5 * (P + P.transpose()));
+  return Symmetrized(P);
 }
 
 }  // namespace astrocal::internal

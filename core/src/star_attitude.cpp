@@ -9,6 +9,7 @@
 #include <cmath>
 #include <sstream>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
@@ -98,8 +99,7 @@ StarUnit::CovarianceParts StarUnit::AttitudeCovarianceParts(std::span<const Vect
   for (size_t i = 0; i < num_cameras; ++i) F += W[i];
   const Matrix3d K = F.ldlt().solve(Matrix3d::Identity());
   CovarianceParts parts;
-  parts.P_white = K * noise * K;
-  parts.P_white = 0.5 * (parts.P_white + parts.P_white.transpose());
+  parts.P_white = Symmetrized(K * noise * K);
   for (size_t i = 0; i < num_cameras; ++i) parts.D_camera.push_back(-K * W[i] * C_cf_to_vf_[i]);
   return parts;
 }
@@ -113,7 +113,7 @@ Matrix3d StarUnit::CombinedCovariance(const CovarianceParts& parts) const {
   Matrix3d P = parts.P_white;
   for (size_t i = 0; i < parts.D_camera.size(); ++i)
     P += parts.D_camera[i] * device_.cameras[i].P_alpha_rad2 * parts.D_camera[i].transpose();
-  return 0.5 * (P + P.transpose());
+  return Symmetrized(P);
 }
 
 const char* StarWeightingName(StarWeighting w) {

@@ -1,24 +1,18 @@
 // SPEC §13: the total covariance of the estimators that difference epochs (paper, weighted, robust), the
-// first-order error of their normal equations; and P_θ → P_β of §8 (estimators.h).
+// first-order error of their normal equations (estimators.h).
 #include <Eigen/Dense>
 #include <span>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/gyro.h"
 #include "astrocal/core/increment.h"
 #include "astrocal/core/session_data.h"
-#include "astrocal/core/so3.h"
 #include "astrocal/core/star_attitude.h"
 
 namespace astrocal {
-
-Matrix3d ThetaToBetaCovariance(const Vector3d& beta, const Matrix3d& P_theta) {
-  const Matrix3d Jinv = so3::EulerJacobian(beta).inverse();
-  const Matrix3d P = Jinv * P_theta * Jinv.transpose();
-  return 0.5 * (P + P.transpose());
-}
 
 CovarianceBudget IncrementEstimatorBudget(const SessionView& view, const Matrix3d& C,
                                           std::span<const Matrix3d> weights) {
@@ -67,10 +61,9 @@ CovarianceBudget IncrementEstimatorBudget(const SessionView& view, const Matrix3
   for (size_t n = 0; n < N; ++n) g -= B[n] * inc[n].S_imu;
   const Eigen::Matrix<double, 3, 12> G = Ainv * g;
   out.gyro = G * GyroConstantsVariance(d.imu).asDiagonal() * G.transpose();
-  const auto sym = [](Matrix3d& P) { P = 0.5 * (P + P.transpose()); };
-  sym(out.white);
-  sym(out.camera);
-  sym(out.gyro);
+  out.white = Symmetrized(out.white);
+  out.camera = Symmetrized(out.camera);
+  out.gyro = Symmetrized(out.gyro);
   return out;
 }
 

@@ -98,18 +98,6 @@ Status SessionJob::Apply(const v1::IngestRequest& p) {
   if (p.has_imu() && p.imu().rho_rad_size() > 0) {
     auto block = adapter::FromProto(p.imu());
     if (!block.ok()) return block.status();
-    if (const auto last = calibration_.last_sample_index()) {
-      if (block->first_k <= *last)
-        return InvalidArgument(
-            fmt::format("imu.first_k = {}: sample indices go back (the last sample is k={}); "
-                        "send k={} next",
-                        block->first_k, *last, *last + 1));
-      if (block->first_k != *last + 1 && !calibration_.epochs().empty())
-        return InvalidArgument(
-            fmt::format("imu.first_k = {}: samples k={}..{} are missing inside an epoch "
-                        "interval; a gap there is refused: send them",
-                        block->first_k, *last + 1, block->first_k - 1));
-    }
     if (Status st = calibration_.AddImu(block->first_k, block->rho_rad); !st.ok())
       return InvalidArgument("imu: " + st.message());
   }

@@ -23,9 +23,8 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -74,8 +73,8 @@ TEST(Report, TheReportHasThePapersFiguresAndRendersInChromium) {
   const std::string cmd =
       "timeout 120 /usr/bin/chromium --headless --no-sandbox --disable-gpu --disable-quic --no-first-run "
       "--disable-background-networking --disable-component-update --disable-sync --user-data-dir=" +
-      (TestTempDir() / "chromium").string() + " --window-size=900,2600 --screenshot=" + png + " file://" + html +
-      " >/dev/null 2>&1";
+      (TestTempDir() / "chromium").string() + " --window-size=900,2600 --screenshot=" + png + " file://" +
+      html + " >/dev/null 2>&1";
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   ASSERT_TRUE(fs::exists(png));
   EXPECT_GT(fs::file_size(png), 50000u);  // a blank page of that size is a few kB
@@ -90,7 +89,6 @@ TEST(Report, TheReportHasThePapersFiguresAndRendersInChromium) {
   for (const char* id : {"fig1b", "fig2a", "fig2b", "fig3x"})
     EXPECT_NE(rendered.find(std::string("id=\"") + id + "\""), std::string::npos) << id;
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

@@ -24,9 +24,8 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -143,7 +142,6 @@ TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
   EXPECT_NE(out.find("resuming"), std::string::npos) << out.substr(0, 1000);
   EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

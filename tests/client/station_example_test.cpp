@@ -23,9 +23,8 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -61,7 +60,6 @@ TEST(StationExample, ThePythonStationExampleStreamsASession) {
   const std::string json = out.substr(out.find('{'));
   EXPECT_LT((BetaRadOf(json) - offline->estimate.beta_rad).cwiseAbs().maxCoeff(), 1e-12);
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

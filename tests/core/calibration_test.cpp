@@ -5,6 +5,8 @@
 
 #include <random>
 
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimator.h"
 #include "astrocal/core/so3.h"
 #include "synthetic_session.h"
 
@@ -30,7 +32,7 @@ TEST(Calibration, NoiselessSessionsRecoverBetaToOneNanoradian) {
       const auto session = testing::SyntheticStation(o).Generate();
       const auto cal = SolveSynthetic(session.file);
       ASSERT_TRUE(cal.ok()) << cal.status().ToString();
-      EXPECT_LT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-9)
+      EXPECT_LT(BetaErrorRad(cal->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 1e-9)
           << beta_deg.transpose() << " n = " << n;
       EXPECT_TRUE(cal->condition.holds);
       EXPECT_EQ(cal->increments.size(), session.file.epochs.size() - 1);
@@ -47,7 +49,7 @@ TEST(Calibration, RefractionLeftInWouldBiasTheResult) {
   no_refraction.star_unit.correct_refraction = false;
   const auto cal = SolveSynthetic(session.file, no_refraction);
   ASSERT_TRUE(cal.ok()) << cal.status().message();
-  EXPECT_GT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
+  EXPECT_GT(BetaErrorRad(cal->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
 }
 
 TEST(Calibration, CalibrationCovarianceMatchesSampledBetaErrors) {
@@ -88,9 +90,9 @@ TEST(Calibration, NoisySessionIsConsistentWithItsCovariance) {
     const auto session = testing::SyntheticStation(o).Generate();
     const auto cal = SolveSynthetic(session.file);
     ASSERT_TRUE(cal.ok()) << cal.status().ToString();
-    const Vector3d err = cal->estimate.beta_rad - o.beta_rad;
+    const Vector3d err = BetaErrorRad(cal->estimate.C_vf_to_mf, o.beta_rad);
     for (int i = 0; i < 3; ++i) {
-      const double s = std::sqrt(cal->estimate.P_beta_rad2(i, i));
+      const double s = SigmaOf(cal->estimate.P_beta_rad2)[i];
       EXPECT_LT(std::abs(err[i]), 4.0 * s) << "seed " << seed << " angle " << i;
       EXPECT_GT(s, 0.01 * kArcsecToRad);
       EXPECT_LT(s, 30 * kArcsecToRad);
@@ -151,30 +153,74 @@ TEST(IncrementalCalibration, EpochWithTooFewStarsIsDroppedAndBridged) {
   EXPECT_EQ(cal->dropped_epochs[0].n, session.file.epochs[5].n);
   EXPECT_NE(cal->dropped_epochs[0].reason.find("1 star"), std::string::npos);
   EXPECT_EQ(cal->increments.size(), session.file.epochs.size() - 2);  // 5 → 7 is one increment
-  EXPECT_LT((cal->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-9);
+  EXPECT_LT(BetaErrorRad(cal->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 1e-9);
 }
 
-TEST(IncrementalCalibration, BadPacketsAreRefusedAndChangeNothing) {
+TEST(IncrementalCalibration, BadDataAreRefusedAtTheEdgeAndInOrderAndChangeNothing) {
   testing::SyntheticOptions o;
   const auto session = testing::SyntheticStation(o).Generate();
   auto cal = IncrementalCalibration::Create(session.file.device);
   ASSERT_TRUE(cal.ok());
+  // The edge's check of an epoch (the file reader's, the adapter's), in each caller's vocabulary.
   EpochMeasurement e = session.file.epochs[0];
   e.stars[3].b_cf *= 0.71;
-  const Status s = cal->AddEpoch(e);
+  const Status s = ValidateEpoch(session.file.device, e);
   EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
   EXPECT_NE(s.message().find("epoch 1: star 3: \"b\" is not a unit vector (|b| = 0.71"), std::string::npos)
       << s.message();
-  EXPECT_TRUE(cal->epochs().empty());
+  EpochMeasurement noisy = session.file.epochs[0];
+  noisy.stars[0].sigma_rad = 1.0;
+  EXPECT_NE(
+      ValidateEpoch(session.file.device, noisy).message().find("\"sigma_rad\" must be in (0, 0.01) rad"),
+      std::string::npos)
+      << ValidateEpoch(session.file.device, noisy).message();
+  EXPECT_NE(ValidateEpoch(session.file.device, noisy, kSessionFileFields).message().find("\"sigma_arcsec\""),
+            std::string::npos);
+  // The core's own checks: order, and samples that are not gyro increments.
+  ASSERT_TRUE(cal->AddEpoch(session.file.epochs[1]).ok());
+  const Status back = cal->AddEpoch(session.file.epochs[0]);
+  EXPECT_NE(back.message().find("\"n\" does not follow the previous epoch 2"), std::string::npos)
+      << back.message();
+  EXPECT_EQ(cal->epochs().size(), 1u);
   std::vector<Vector3d> rho = {Vector3d(0, 0, 0), Vector3d(0, std::nan(""), 0)};
   const Status nan = cal->AddImu(0, rho);
   EXPECT_NE(nan.message().find("k=1"), std::string::npos);
   EXPECT_EQ(cal->samples_integrated(), 0);
-  // Too few increments, then a device that makes no sense.
+  // Too few increments, then a device that makes no sense: each vocabulary names its own field and unit.
   EXPECT_EQ(cal->Solve().status().code(), StatusCode::kInvalidArgument);
   DeviceDescription bad = session.file.device;
-  bad.imu.period_s = 0;
-  EXPECT_NE(IncrementalCalibration::Create(bad).status().message().find("imu.period_s"), std::string::npos);
+  bad.site.latitude_rad = 2.0;
+  EXPECT_NE(ValidateDevice(bad).message().find("\"site.latitude_rad\" must be in [-1.5708, 1.5708] rad"),
+            std::string::npos)
+      << ValidateDevice(bad).message();
+  EXPECT_NE(
+      ValidateDevice(bad, kSessionFileFields).message().find("\"site.latitude_deg\" must be in [-90, 90]°"),
+      std::string::npos)
+      << ValidateDevice(bad, kSessionFileFields).message();
+}
+
+TEST(IncrementalCalibration, AGapAfterTheFirstEpochIsRefusedOrRejectsItsIncrementsByThePolicy) {
+  testing::SyntheticOptions o;
+  const auto session = testing::SyntheticStation(o).Generate();
+  format::SessionFile gap = session.file;
+  ImuBlock tail;
+  tail.first_k = 30010;
+  tail.rho_rad.assign(gap.imu[0].rho_rad.begin() + 30010, gap.imu[0].rho_rad.end());
+  gap.imu[0].rho_rad.resize(30000);
+  gap.imu.push_back(tail);
+  auto refuse = IncrementalCalibration::Create(gap.device);
+  const Status st = ReplaySession(gap.epochs, gap.imu, *refuse);
+  EXPECT_EQ(st.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(st.message().find("IMU samples k=30000..30009 are missing inside an epoch interval"),
+            std::string::npos)
+      << st.message();
+  CalibrationOptions allow;
+  allow.gaps = GapPolicy::kRejectIncrements;
+  auto reject = IncrementalCalibration::Create(gap.device, allow);
+  ASSERT_TRUE(ReplaySession(gap.epochs, gap.imu, *reject).ok());
+  ASSERT_EQ(reject->rejected().size(), 1u);
+  EXPECT_NE(reject->rejected()[0].reason.find("k=30000..30009"), std::string::npos)
+      << reject->rejected()[0].reason;
 }
 
 TEST(IncrementalCalibration, SingleAxisSessionIsRefusedWithTheMissingAxis) {

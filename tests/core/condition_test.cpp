@@ -5,6 +5,7 @@
 
 #include <random>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
@@ -111,7 +112,7 @@ TEST(Condition, PredictedSigmaIsTheInverseOfTheWeightedInformation) {
     info += H.transpose() * (inc.P_eps_avu_rad2 + inc.E_imu_rad2).inverse() * H;
   }
   const ConditionReport r = tracker.Report();
-  const Vector3d expected = info.inverse().diagonal().cwiseSqrt();
+  const Vector3d expected = SigmaOf(info.inverse());
   EXPECT_LT((r.predicted_sigma_vf_rad - expected).norm(), 1e-9 * expected.norm());
   // Per angle of β: θ_vf ~ N(0, N_w⁻¹) is θ_clb = C θ_vf in MF; map to δβ through C(β + δβ) = Exp(θ_clb)
   // C(β).

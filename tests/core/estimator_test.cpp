@@ -46,7 +46,7 @@ TEST(PaperEstimator, RecoversBetaFromZeroToOneNanoradianForAnglesUpToThirtyDegre
     const auto inc = NoiselessIncrements(so3::EulerToMatrix(beta), rng);
     const auto est = EstimatePaper(inc, {});
     ASSERT_TRUE(est.ok()) << est.status().ToString();
-    EXPECT_LT((est->beta_rad - beta).cwiseAbs().maxCoeff(), 1e-9) << beta.transpose();
+    EXPECT_LT(BetaErrorRad(est->C_vf_to_mf, beta).cwiseAbs().maxCoeff(), 1e-9) << beta.transpose();
     EXPECT_EQ(est->summary.termination, Termination::kConverged);
     EXPECT_EQ(est->summary.cost_per_iteration.size(), static_cast<size_t>(est->summary.iterations) + 1);
     EXPECT_LT(est->summary.cost_per_iteration.back(), 1e-20);
@@ -71,7 +71,7 @@ TEST(PaperEstimator, CovarianceMatchesMonteCarloOfWhiteResiduals) {
     for (auto& n : inc) n.A_imu = n.A_imu * so3::Exp(sigma * Vector3d(n01(rng), n01(rng), n01(rng)));
     const auto est = EstimatePaper(inc, {});
     ASSERT_TRUE(est.ok());
-    const Vector3d d = est->beta_rad - beta;
+    const Vector3d d = BetaErrorRad(est->C_vf_to_mf, beta);
     sum += d * d.transpose();
     P_mean += est->P_beta_rad2 / runs;
   }

@@ -6,6 +6,8 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimator.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/format/session_file.h"
 
@@ -58,7 +60,7 @@ Solved Solve(const format::SessionFile& f, CalibrationOptions options = PaperOpt
 TEST(Golden, NoiselessRecoversTruthToAMilliArcsecond) {
   const Solved s = Solve(Golden("noiseless"));
   ASSERT_TRUE(s.calibration.ok()) << s.calibration.status().message();
-  const Vector3d err = s.calibration->estimate.beta_rad - TruthBetaRad("noiseless");
+  const Vector3d err = BetaErrorRad(s.calibration->estimate.C_vf_to_mf, TruthBetaRad("noiseless"));
   EXPECT_LT(err.cwiseAbs().maxCoeff(), 0.001 * kArcsecToRad) << err.transpose() / kArcsecToRad;
   EXPECT_EQ(s.calibration->estimate.summary.iterations, 6);
   EXPECT_NEAR(s.condition.eigenvalues[0], 0.18547, 1e-5);
@@ -78,7 +80,7 @@ TEST(Golden, PaperAgreesWithTheIndependentImplementation) {
   const Vector3d sigma_independent_arcsec(3.517, 2.625, 4.864);
   for (int i = 0; i < 3; ++i) {
     EXPECT_NEAR(e.beta_rad[i] / kDegToRad * 3600.0, beta_independent_deg[i] * 3600.0, 0.01) << i;
-    EXPECT_NEAR(std::sqrt(e.P_beta_rad2(i, i)) / kArcsecToRad / sigma_independent_arcsec[i], 1.0, 0.01) << i;
+    EXPECT_NEAR(SigmaOf(e.P_beta_rad2)[i] / kArcsecToRad / sigma_independent_arcsec[i], 1.0, 0.01) << i;
   }
   EXPECT_EQ(e.summary.iterations, 6);
   EXPECT_NEAR(s.condition.eigenvalues[0], 0.18554, 1e-5);
@@ -92,7 +94,7 @@ TEST(Golden, PaperAgreesWithTheIndependentImplementation) {
   EXPECT_NEAR(rms[1], 1.06, 0.01);
   EXPECT_NEAR(rms[2], 5.82, 0.01);
   // The true error is several σ of the paper's P_β (SPEC §13): the residual-based σ does not cover it.
-  const Vector3d err = (e.beta_rad - TruthBetaRad("paper")) / kArcsecToRad;
+  const Vector3d err = BetaErrorRad(e.C_vf_to_mf, TruthBetaRad("paper")) / kArcsecToRad;
   EXPECT_NEAR(err[0], -11.5, 0.1);
   EXPECT_NEAR(err[1], 2.1, 0.1);
   EXPECT_NEAR(err[2], -0.4, 0.1);
@@ -161,12 +163,12 @@ TEST(Golden, TotalCovarianceCoversTheTrueErrorOfPaper) {
   const BetaEstimate& batch = s.calibration->estimate;
   EXPECT_EQ(batch.estimator, "batch");
   const auto nees = [&](const BetaEstimate& e, const Matrix3d& P) {
-    const Vector3d d = e.beta_rad - truth;
+    const Vector3d d = BetaErrorRad(e.C_vf_to_mf, truth);
     return d.dot(P.ldlt().solve(d));
   };
   constexpr double kChi2_3_99 = 11.34;
-  const Vector3d err = (batch.beta_rad - truth) / kArcsecToRad;
-  const Vector3d sigma = batch.P_beta_total_rad2.diagonal().cwiseSqrt() / kArcsecToRad;
+  const Vector3d err = BetaErrorRad(batch.C_vf_to_mf, truth) / kArcsecToRad;
+  const Vector3d sigma = SigmaOf(batch.P_beta_total_rad2) / kArcsecToRad;
   for (int i = 0; i < 3; ++i) EXPECT_LT(std::abs(err[i]), 3.0 * sigma[i]) << err.transpose();
   EXPECT_LT(nees(batch, batch.P_beta_total_rad2), kChi2_3_99);
   // The batch is at the bound: its own covariance equals the Cramér–Rao bound at the estimate.
@@ -177,7 +179,7 @@ TEST(Golden, TotalCovarianceCoversTheTrueErrorOfPaper) {
   EXPECT_GT(nees(paper, paper.P_beta_rad2), kChi2_3_99);
   EXPECT_LT(nees(paper, paper.P_beta_total_rad2), kChi2_3_99);
   // The batch is closer to the truth than the paper's estimate here (|err| 4.3″ against 12″).
-  EXPECT_LT((batch.beta_rad - truth).norm(), 0.5 * (paper.beta_rad - truth).norm());
+  EXPECT_LT(BetaErrorRad(batch.C_vf_to_mf, truth).norm(), 0.5 * BetaErrorRad(paper.C_vf_to_mf, truth).norm());
 }
 
 // The batch with its constants not co-estimated: their effect goes to the total through the linearised model,
@@ -196,7 +198,7 @@ TEST(Golden, BatchWithoutCoEstimationCarriesTheSystematicsInItsTotal) {
             1e-9 * e.P_beta_total_rad2.norm());
   const Matrix3d& crb = s.calibration->cramer_rao->P_beta_unknown_rad2;
   for (int i = 0; i < 3; ++i) EXPECT_GE(e.P_beta_total_rad2(i, i), 0.99 * crb(i, i)) << i;
-  const Vector3d d = e.beta_rad - TruthBetaRad("paper");
+  const Vector3d d = BetaErrorRad(e.C_vf_to_mf, TruthBetaRad("paper"));
   EXPECT_LT(d.dot(e.P_beta_total_rad2.ldlt().solve(d)), 11.34);
 }
 
@@ -206,7 +208,7 @@ TEST(Golden, EveryEstimatorRecoversNoiselessTruthFromItsOwnStart) {
     options.estimator.kind = kind;
     const Solved s = Solve(Golden("noiseless"), options);
     ASSERT_TRUE(s.calibration.ok()) << EstimatorKindName(kind) << ": " << s.calibration.status().message();
-    const Vector3d err = s.calibration->estimate.beta_rad - TruthBetaRad("noiseless");
+    const Vector3d err = BetaErrorRad(s.calibration->estimate.C_vf_to_mf, TruthBetaRad("noiseless"));
     EXPECT_LT(err.cwiseAbs().maxCoeff(), 0.001 * kArcsecToRad)
         << EstimatorKindName(kind) << ": " << err.transpose() / kArcsecToRad;
     EXPECT_TRUE(s.calibration->estimate.outliers.empty()) << EstimatorKindName(kind);

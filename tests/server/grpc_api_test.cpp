@@ -20,13 +20,13 @@
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/packets.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -273,7 +273,7 @@ TEST(GrpcApi, ProgressSaysWhyAnEpochWasDropped) {
   ASSERT_TRUE(server.ok());
   Station s = MakeStation(sim::Scenario::kPaper, 15, "UNIT-DROP");
   s.file.epochs[3].stars.resize(1);
-  s.packets = cli::BuildPackets(s.file, 2000);
+  s.packets = adapter::BuildPackets(s.file.device, s.file.epochs, s.file.imu, 2000);
   auto stub = server.Stub();
   const std::string id = OpenId(*stub, OpenRequest(s, "drop-1"));
   int64_t acked = 0;
@@ -312,7 +312,6 @@ TEST(GrpcApi, EightUnitsAtOnce) {
               1e-12)
         << "unit " << u;
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

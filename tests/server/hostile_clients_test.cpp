@@ -20,11 +20,12 @@
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
-#include "stream_packets.h"
+#include "session_key.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -384,7 +385,7 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
   o.seed = 77;
   o.serial = "RESUME-SIZE";
   auto station = sim::Station::Create(o);
-  const format::SessionFile file = cli::ToSessionFile(*station->Simulate(cli::BuiltInSky()), o);
+  const format::SessionFile file = format::ToSessionFile(*station->Simulate(sim::BuiltInSky()), o);
   const std::string path = (TestTempDir() / "resume-size.jsonl").string();
   ASSERT_TRUE(format::WriteSessionFile(file, path).ok());
   auto written = format::ReadSessionFile(path);

@@ -23,9 +23,8 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -87,7 +86,6 @@ TEST(RestApi, RestGivesTheSameCalibrationWithTheKeysOfSolveJson) {
   EXPECT_EQ(res->status, 400);
   EXPECT_NE(res->body.find("INVALID_ARGUMENT"), std::string::npos);
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

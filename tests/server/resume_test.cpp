@@ -23,9 +23,8 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
+#include "session_key.h"
 #include "station_fixture.h"
-#include "stream_packets.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -90,7 +89,6 @@ TEST(Resume, AKilledServerRestartsWithoutLosingAcknowledgedData) {
   ASSERT_TRUE(Finish(*stub, id, &cal).ok());
   EXPECT_LT((BetaRadOf(cal.calibration_json()) - s.offline_beta_rad).cwiseAbs().maxCoeff(), 1e-12);
 }
-
 
 }  // namespace
 }  // namespace astrocal::testing

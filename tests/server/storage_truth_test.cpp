@@ -13,11 +13,13 @@
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/packets.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "simulated_file.h"
-#include "stream_packets.h"
+#include "session_key.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -229,9 +231,10 @@ TEST(StorageTruth, TheWalStaysBoundedWhileServingAndGoesBackWhenIdle) {
     o.seed = 700 + static_cast<uint64_t>(i);
     o.serial = "WAL-" + std::to_string(i % 3);
     auto station = sim::Station::Create(o);
-    auto simulated = station->Simulate(cli::BuiltInSky());
-    const format::SessionFile file = cli::ToSessionFile(*simulated, o);
-    const std::vector<v1::IngestRequest> packets = cli::BuildPackets(file, 20000);
+    auto simulated = station->Simulate(sim::BuiltInSky());
+    const format::SessionFile file = format::ToSessionFile(*simulated, o);
+    const std::vector<v1::IngestRequest> packets =
+        adapter::BuildPackets(file.device, file.epochs, file.imu, 20000);
     v1::OpenSessionRequest req;
     *req.mutable_header() = adapter::ToProto(file.device);
     req.set_session_key(fmt::format("wal-{}", i));

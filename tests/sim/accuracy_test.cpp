@@ -7,8 +7,8 @@
 #include <cstdio>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/sim/catalog.h"
 #include "astrocal/sim/monte_carlo.h"
-#include "simulated_file.h"
 
 namespace astrocal::sim {
 namespace {
@@ -43,7 +43,7 @@ TEST(Accuracy, DefaultEstimatorIsHonestAndAtTheBoundOnAHundredShortSessions) {
   mc.runs = 100;
   mc.threads = 2;
   mc.estimators = {EstimatorKind::kPaper, kDefaultEstimator};
-  const MonteCarloReport r = RunMonteCarlo(mc, cli::BuiltInSky());
+  const MonteCarloReport r = RunMonteCarlo(mc, BuiltInSky());
   Print(r);
   const EstimatorStatistics& best = Of(r, kDefaultEstimator);
   EXPECT_EQ(best.solved, 100) << (best.failures.empty() ? "" : best.failures[0]);
@@ -68,7 +68,7 @@ TEST(Accuracy, TimeSyncFaultsAreFoundAndDoNotPullBeta) {
   mc.runs = 20;
   mc.threads = 2;
   mc.estimators = {EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch};
-  const MonteCarloReport r = RunMonteCarlo(mc, cli::BuiltInSky());
+  const MonteCarloReport r = RunMonteCarlo(mc, BuiltInSky());
   Print(r);
   const EstimatorStatistics& weighted = Of(r, EstimatorKind::kWeighted);
   const EstimatorStatistics& robust = Of(r, EstimatorKind::kRobust);

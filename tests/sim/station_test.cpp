@@ -9,10 +9,13 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimator.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/star_attitude.h"
 #include "astrocal/format/session_file.h"
-#include "simulated_file.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 
 namespace astrocal::sim {
 namespace {
@@ -21,7 +24,7 @@ using so3::kArcsecToRad;
 using so3::kDegToRad;
 
 const SkyIndex& Sky() {
-  return cli::BuiltInSky();
+  return BuiltInSky();
 }
 
 SimulatedSession Simulate(const SimulationOptions& o) {
@@ -129,7 +132,7 @@ TEST(Station, PaperScenarioHasTheShapeOfThePapersExperiment) {
   ASSERT_TRUE(solved.calibration.ok()) << solved.calibration.status().message();
   // Every error on: the paper's σ is of the paper's order (a few arcseconds at worst).
   for (int i = 0; i < 3; ++i) {
-    const double sigma = std::sqrt(solved.calibration->estimate.P_beta_rad2(i, i)) / kArcsecToRad;
+    const double sigma = SigmaOf(solved.calibration->estimate.P_beta_rad2)[i] / kArcsecToRad;
     EXPECT_GT(sigma, 0.3);
     EXPECT_LT(sigma, 10.0);
   }
@@ -162,7 +165,7 @@ TEST(Station, NoiselessSessionsSolveToANanoradian) {
     o.beta_rad = beta_deg * kDegToRad;
     const Solved solved = Solve(Simulate(o));
     ASSERT_TRUE(solved.calibration.ok()) << solved.calibration.status().message();
-    EXPECT_LT((solved.calibration->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-9)
+    EXPECT_LT(BetaErrorRad(solved.calibration->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 1e-9)
         << beta_deg.transpose();
   }
   // Without enu_deg the vertical comes from ERFA; refraction is then removed to ≈ 1e-8 rad.
@@ -171,17 +174,17 @@ TEST(Station, NoiselessSessionsSolveToANanoradian) {
   o.with_enu = false;
   const Solved solved = Solve(Simulate(o));
   ASSERT_TRUE(solved.calibration.ok());
-  EXPECT_LT((solved.calibration->estimate.beta_rad - o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
+  EXPECT_LT(BetaErrorRad(solved.calibration->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 1e-7);
 }
 
 TEST(Station, SameSeedSameBytesOtherSeedOtherBytes) {
   SimulationOptions o;
   o.seed = 7;
-  const std::string a = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
-  const std::string b = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
+  const std::string a = format::FormatSession(format::ToSessionFile(Simulate(o), o));
+  const std::string b = format::FormatSession(format::ToSessionFile(Simulate(o), o));
   EXPECT_TRUE(a == b);
   o.seed = 8;
-  const std::string c = format::FormatSession(cli::ToSessionFile(Simulate(o), o));
+  const std::string c = format::FormatSession(format::ToSessionFile(Simulate(o), o));
   EXPECT_FALSE(a == c);
   // And the file reads back with its truth.
   const auto back = format::ParseSession(a);

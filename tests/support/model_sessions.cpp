@@ -3,7 +3,8 @@
 #include <fmt/format.h>
 
 #include "astrocal/adapter/convert.h"
-#include "stream_packets.h"
+#include "astrocal/adapter/packets.h"
+#include "session_key.h"
 #include "synthetic_session.h"
 
 namespace astrocal::testing {
@@ -36,7 +37,7 @@ ScriptedSession MakeScriptedSession(const std::string& serial, const std::string
   s.two_axis = two_axis;
   s.device = made.file.device;
   s.header = adapter::ToProto(s.device);
-  s.packets = cli::BuildPackets(made.file, samples_per_packet);
+  s.packets = adapter::BuildPackets(made.file.device, made.file.epochs, made.file.imu, samples_per_packet);
   return s;
 }
 

@@ -5,21 +5,24 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/packets.h"
+#include "astrocal/format/simulated_session.h"
+#include "astrocal/sim/catalog.h"
 #include "service_client.h"
-#include "simulated_file.h"
-#include "stream_packets.h"
+#include "session_key.h"
 
 namespace astrocal::testing {
 
-Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet) {
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
+                    int samples_per_packet) {
   sim::SimulationOptions o;
   o.scenario = scenario;
   o.seed = seed;
   o.serial = serial;
   auto station = sim::Station::Create(o);
-  auto simulated = station->Simulate(cli::BuiltInSky());
-  Station s{cli::ToSessionFile(*simulated, o), {}, Vector3d::Zero()};
-  s.packets = cli::BuildPackets(s.file, samples_per_packet);
+  auto simulated = station->Simulate(sim::BuiltInSky());
+  Station s{format::ToSessionFile(*simulated, o), {}, Vector3d::Zero()};
+  s.packets = adapter::BuildPackets(s.file.device, s.file.epochs, s.file.imu, samples_per_packet);
   auto cal = IncrementalCalibration::Create(s.file.device);
   EXPECT_TRUE(ReplaySession(s.file.epochs, s.file.imu, *cal).ok());
   if (auto r = cal->Solve(); r.ok()) s.offline_beta_rad = r->estimate.beta_rad;

@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal::format {
@@ -10,16 +12,15 @@ using json = nlohmann::ordered_json;
 using so3::kRadToArcsec;
 using so3::kRadToDeg;
 
-namespace {
-json Vec(const Vector3d& v) {
+json JsonVector(const Vector3d& v) {
   return json::array({v.x(), v.y(), v.z()});
 }
-json Mat(const Matrix3d& m) {
-  return json::array({Vec(m.row(0)), Vec(m.row(1)), Vec(m.row(2))});
+
+json JsonMatrix(const Matrix3d& m) {
+  return json::array({JsonVector(m.row(0)), JsonVector(m.row(1)), JsonVector(m.row(2))});
 }
-Vector3d Sigma(const Matrix3d& P) {
-  return P.diagonal().cwiseMax(0.0).cwiseSqrt();
-}
+
+namespace {
 bool IsOutlier(const BetaEstimate& est, size_t n) {
   return std::find(est.outliers.begin(), est.outliers.end(), static_cast<int>(n)) != est.outliers.end();
 }
@@ -27,11 +28,11 @@ bool IsOutlier(const BetaEstimate& est, size_t n) {
 
 json EstimateToJson(const BetaEstimate& est) {
   return {{"estimator", est.estimator},
-          {"beta_deg", Vec(est.beta_rad * kRadToDeg)},
-          {"sigma_beta_arcsec", Vec(Sigma(est.P_beta_rad2) * kRadToArcsec)},
-          {"sigma_beta_total_arcsec", Vec(Sigma(est.P_beta_total_rad2) * kRadToArcsec)},
-          {"P_beta_rad2", Mat(est.P_beta_rad2)},
-          {"P_beta_total_rad2", Mat(est.P_beta_total_rad2)},
+          {"beta_deg", JsonVector(est.beta_rad * kRadToDeg)},
+          {"sigma_beta_arcsec", JsonVector(SigmaOf(est.P_beta_rad2) * kRadToArcsec)},
+          {"sigma_beta_total_arcsec", JsonVector(SigmaOf(est.P_beta_total_rad2) * kRadToArcsec)},
+          {"P_beta_rad2", JsonMatrix(est.P_beta_rad2)},
+          {"P_beta_total_rad2", JsonMatrix(est.P_beta_total_rad2)},
           {"termination", TerminationName(est.summary.termination)},
           {"iterations", est.summary.iterations}};
 }
@@ -39,21 +40,21 @@ json EstimateToJson(const BetaEstimate& est) {
 json ConditionToJson(const ConditionReport& c) {
   json bundles = json::array();
   for (const AxisBundle& b : c.bundles) {
-    bundles.push_back({{"axis_vf", Vec(b.axis_vf)},
-                       {"axis_mf", Vec(b.axis_mf)},
+    bundles.push_back({{"axis_vf", JsonVector(b.axis_vf)},
+                       {"axis_mf", JsonVector(b.axis_mf)},
                        {"increments", b.increments},
                        {"total_angle_deg", b.total_angle_rad * kRadToDeg},
                        {"largest_angle_deg", b.largest_angle_rad * kRadToDeg}});
   }
   json sigma = nullptr;
-  if (c.rank_holds) sigma = Vec(c.predicted_sigma_vf_rad * kRadToArcsec);
+  if (c.rank_holds) sigma = JsonVector(c.predicted_sigma_vf_rad * kRadToArcsec);
   return {{"holds", c.holds},
           {"discrete_holds", c.discrete_holds},
           {"rank_holds", c.rank_holds},
           {"min_eigenvalue", c.min_eigenvalue},
-          {"eigenvalues", Vec(c.eigenvalues)},
-          {"worst_axis_mf", Vec(c.worst_axis_mf)},
-          {"worst_axis_vf", Vec(c.worst_axis_vf)},
+          {"eigenvalues", JsonVector(c.eigenvalues)},
+          {"worst_axis_mf", JsonVector(c.worst_axis_mf)},
+          {"worst_axis_vf", JsonVector(c.worst_axis_vf)},
           {"predicted_sigma_vf_arcsec", sigma},
           {"increments", c.increments},
           {"significant_increments", c.significant_increments},
@@ -90,34 +91,35 @@ json CalibrationToJson(const Calibration& cal) {
                       {"sigma_sum_arcsec", c.sigma_sum_rad * kRadToArcsec}});
   json residuals = json::array();
   for (size_t n = 0; n < est.residuals_rad.size(); ++n)
-    residuals.push_back(
-        {{"to_epoch", cal.increments[n].to_epoch_n}, {"f_arcsec", Vec(est.residuals_rad[n] * kRadToArcsec)}});
+    residuals.push_back({{"to_epoch", cal.increments[n].to_epoch_n},
+                         {"f_arcsec", JsonVector(est.residuals_rad[n] * kRadToArcsec)}});
   json dr = json::array();
   for (const DeadReckoningPoint& p : v.dead_reckoning)
     dr.push_back({{"epoch", p.epoch_n},
                   {"t_s", p.t_s},
-                  {"theta_difference_arcsec", Vec(p.theta_difference_rad * kRadToArcsec)},
-                  {"sigma_arcsec", Vec(p.sigma_rad * kRadToArcsec)}});
+                  {"theta_difference_arcsec", JsonVector(p.theta_difference_rad * kRadToArcsec)},
+                  {"sigma_arcsec", JsonVector(p.sigma_rad * kRadToArcsec)}});
   json validation = {{"before_calibration", before},
                      {"increments_beyond_3sigma_before", v.increments_beyond_3sigma_before},
-                     {"residual_mean_arcsec", Vec(v.residual_mean_rad * kRadToArcsec)},
-                     {"residual_rms_arcsec", Vec(v.residual_rms_rad * kRadToArcsec)},
+                     {"residual_mean_arcsec", JsonVector(v.residual_mean_rad * kRadToArcsec)},
+                     {"residual_rms_arcsec", JsonVector(v.residual_rms_rad * kRadToArcsec)},
                      {"residuals", residuals},
                      {"dead_reckoning", dr},
-                     {"dead_reckoning_fraction_inside_3sigma", Vec(v.fraction_inside_3sigma)},
+                     {"dead_reckoning_fraction_inside_3sigma", JsonVector(v.fraction_inside_3sigma)},
                      {"dead_reckoning_fraction_inside_3sigma_all", v.fraction_inside_3sigma_all}};
   json p_mfa = json::array();
-  for (const Matrix3d& P : cal.P_mfa_rad2) p_mfa.push_back(Mat(P));
-  const Vector3d sigma_rad = Sigma(est.P_beta_rad2);
+  for (const Matrix3d& P : cal.P_mfa_rad2) p_mfa.push_back(JsonMatrix(P));
+  const Vector3d sigma_rad = SigmaOf(est.P_beta_rad2);
   json outliers = json::array();
   for (int n : est.outliers)
     outliers.push_back({{"from_epoch", cal.increments[static_cast<size_t>(n)].from_epoch_n},
                         {"to_epoch", cal.increments[static_cast<size_t>(n)].to_epoch_n},
-                        {"f_arcsec", Vec(est.residuals_rad[static_cast<size_t>(n)] * kRadToArcsec)}});
-  json systematics = {{"P_beta_camera_rad2", Mat(est.P_beta_camera_rad2)},
-                      {"P_beta_gyro_rad2", Mat(est.P_beta_gyro_rad2)},
-                      {"sigma_beta_camera_arcsec", Vec(Sigma(est.P_beta_camera_rad2) * kRadToArcsec)},
-                      {"sigma_beta_gyro_arcsec", Vec(Sigma(est.P_beta_gyro_rad2) * kRadToArcsec)}};
+                        {"f_arcsec", JsonVector(est.residuals_rad[static_cast<size_t>(n)] * kRadToArcsec)}});
+  json systematics = {
+      {"P_beta_camera_rad2", JsonMatrix(est.P_beta_camera_rad2)},
+      {"P_beta_gyro_rad2", JsonMatrix(est.P_beta_gyro_rad2)},
+      {"sigma_beta_camera_arcsec", JsonVector(SigmaOf(est.P_beta_camera_rad2) * kRadToArcsec)},
+      {"sigma_beta_gyro_arcsec", JsonVector(SigmaOf(est.P_beta_gyro_rad2) * kRadToArcsec)}};
   if (est.gyro_constants.size() == 12) {
     json m = json::array();
     for (int i = 0; i < 12; ++i) m.push_back(est.gyro_constants[i]);
@@ -126,44 +128,45 @@ json CalibrationToJson(const Calibration& cal) {
   }
   if (!est.camera_errors_rad.empty()) {
     json c = json::array();
-    for (const Vector3d& a : est.camera_errors_rad) c.push_back(Vec(a * kRadToArcsec));
+    for (const Vector3d& a : est.camera_errors_rad) c.push_back(JsonVector(a * kRadToArcsec));
     systematics["camera_errors_arcsec"] = c;
   }
   json paper = nullptr;
   if (cal.paper) {
     paper = EstimateToJson(*cal.paper);
   } else if (!cal.paper_status.empty()) {
-    paper = {{"estimator", "paper"}, {"error", cal.paper_status}};
+    paper = {{"estimator", EstimatorKindName(EstimatorKind::kPaper)}, {"error", cal.paper_status}};
   }
   json crb = nullptr;
   if (cal.cramer_rao) {
-    crb = {{"sigma_unknown_systematics_arcsec", Vec(cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec)},
-           {"sigma_known_systematics_arcsec", Vec(cal.cramer_rao->sigma_known_rad() * kRadToArcsec)},
-           {"P_beta_unknown_rad2", Mat(cal.cramer_rao->P_beta_unknown_rad2)},
-           {"P_beta_known_rad2", Mat(cal.cramer_rao->P_beta_known_rad2)}};
+    crb = {
+        {"sigma_unknown_systematics_arcsec", JsonVector(cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec)},
+        {"sigma_known_systematics_arcsec", JsonVector(cal.cramer_rao->sigma_known_rad() * kRadToArcsec)},
+        {"P_beta_unknown_rad2", JsonMatrix(cal.cramer_rao->P_beta_unknown_rad2)},
+        {"P_beta_known_rad2", JsonMatrix(cal.cramer_rao->P_beta_known_rad2)}};
   }
   return {{"serial", cal.serial},
           {"estimator", est.estimator},
-          {"beta_deg", Vec(est.beta_rad * kRadToDeg)},
-          {"beta_rad", Vec(est.beta_rad)},
-          {"sigma_beta_arcsec", Vec(sigma_rad * kRadToArcsec)},
-          {"P_beta_rad2", Mat(est.P_beta_rad2)},
-          {"sigma_beta_total_arcsec", Vec(Sigma(est.P_beta_total_rad2) * kRadToArcsec)},
-          {"P_beta_total_rad2", Mat(est.P_beta_total_rad2)},
+          {"beta_deg", JsonVector(est.beta_rad * kRadToDeg)},
+          {"beta_rad", JsonVector(est.beta_rad)},
+          {"sigma_beta_arcsec", JsonVector(sigma_rad * kRadToArcsec)},
+          {"P_beta_rad2", JsonMatrix(est.P_beta_rad2)},
+          {"sigma_beta_total_arcsec", JsonVector(SigmaOf(est.P_beta_total_rad2) * kRadToArcsec)},
+          {"P_beta_total_rad2", JsonMatrix(est.P_beta_total_rad2)},
           {"systematics", systematics},
           {"outliers", outliers},
           {"paper", paper},
           {"cramer_rao", crb},
-          {"P_clb_rad2", Mat(cal.P_clb_rad2)},
-          {"C_vf_mf", Mat(est.C_vf_to_mf)},
-          {"residual_sigma_arcsec", Vec(est.residual_sigma_rad * kRadToArcsec)},
+          {"P_clb_rad2", JsonMatrix(cal.P_clb_rad2)},
+          {"C_vf_mf", JsonMatrix(est.C_vf_to_mf)},
+          {"residual_sigma_arcsec", JsonVector(est.residual_sigma_rad * kRadToArcsec)},
           {"P_mfa_rad2", p_mfa},
           {"condition",
            [&] {
              json c = ConditionToJson(cal.condition);
              if (cal.condition.rank_holds)
                c["predicted_sigma_beta_arcsec"] =
-                   Vec(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
+                   JsonVector(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
              return c;
            }()},
           {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},
@@ -179,9 +182,9 @@ json CalibrationArtefactsToJson(const Calibration& cal) {
                       {"t_s", e.t_s},
                       {"stars", e.star_count},
                       {"vertical", VerticalSourceName(e.vertical)},
-                      {"C_vf_gcrs", Mat(e.C_vf_to_gcrs)},
-                      {"P_avu_rad2", Mat(e.P_avu_rad2)},
-                      {"P_mfa_rad2", Mat(cal.P_mfa_rad2[n])}});
+                      {"C_vf_gcrs", JsonMatrix(e.C_vf_to_gcrs)},
+                      {"P_avu_rad2", JsonMatrix(e.P_avu_rad2)},
+                      {"P_mfa_rad2", JsonMatrix(cal.P_mfa_rad2[n])}});
   }
   json increments = json::array();
   for (size_t n = 0; n < cal.increments.size(); ++n) {
@@ -190,15 +193,15 @@ json CalibrationArtefactsToJson(const Calibration& cal) {
                           {"to_epoch", i.to_epoch_n},
                           {"first_sample", i.first_sample},
                           {"last_sample", i.last_sample},
-                          {"A_imu", Mat(i.A_imu)},
-                          {"E_imu_rad2", Mat(i.E_imu_rad2)},
-                          {"A_avu", Mat(i.A_avu)},
-                          {"P_eps_avu_rad2", Mat(i.P_eps_avu_rad2)},
+                          {"A_imu", JsonMatrix(i.A_imu)},
+                          {"E_imu_rad2", JsonMatrix(i.E_imu_rad2)},
+                          {"A_avu", JsonMatrix(i.A_avu)},
+                          {"P_eps_avu_rad2", JsonMatrix(i.P_eps_avu_rad2)},
                           {"phi_imu_rad", i.phi_imu_rad},
                           {"phi_avu_rad", i.phi_avu_rad},
-                          {"axis_mf", Vec(i.axis_mf)},
-                          {"axis_vf", Vec(i.axis_vf)},
-                          {"f_rad", Vec(cal.estimate.residuals_rad[n])},
+                          {"axis_mf", JsonVector(i.axis_mf)},
+                          {"axis_vf", JsonVector(i.axis_vf)},
+                          {"f_rad", JsonVector(cal.estimate.residuals_rad[n])},
                           {"outlier", IsOutlier(cal.estimate, n)}});
   }
   return {{"epochs", epochs}, {"increments", increments}};

@@ -176,7 +176,7 @@ Status ParseHeader(object obj, DeviceDescription* d) {
     d->cameras.push_back(cam);
     ++i;
   }
-  return ValidateDevice(*d);
+  return ValidateDevice(*d, kSessionFileFields);
 }
 
 Status ParseEpoch(object obj, const DeviceDescription& d, EpochMeasurement* e, const ReadLimits& limits) {
@@ -222,7 +222,7 @@ Status ParseEpoch(object obj, const DeviceDescription& d, EpochMeasurement* e, c
     e->stars.push_back(star);
     ++j;
   }
-  return ValidateEpoch(d, *e);
+  return ValidateEpoch(d, *e, kSessionFileFields);
 }
 
 Status ParseImu(object obj, ImuBlock* block, const ReadLimits& limits) {

@@ -4,6 +4,8 @@
 #include <charconv>
 #include <cmath>
 #include <string>
+#include <utility>
+#include <vector>
 
 #include "astrocal/core/so3.h"
 
@@ -107,6 +109,14 @@ void SkyIndex::Query(const Vector3d& center, double radius, double max_vmag,
       take(band, from, to);
     }
   }
+}
+
+const SkyIndex& BuiltInSky() {
+  static const SkyIndex sky = [] {
+    auto stars = ParseCatalogCsv(EmbeddedHipparcosCsv());
+    return SkyIndex(stars.ok() ? std::move(stars).value() : std::vector<CatalogStar>{});
+  }();
+  return sky;
 }
 
 }  // namespace astrocal::sim

@@ -7,7 +7,9 @@
 #include <set>
 #include <thread>
 
-#include "astrocal/core/so3.h"
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimator.h"
+#include "astrocal/core/estimators.h"
 
 namespace astrocal::sim {
 
@@ -69,10 +71,8 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
       continue;
     }
     out.ok = true;
-    // The error as a rotation, carried to the Euler angles at the truth (θ_clb = J δβ, §8): Euler triples
-    // that differ by 2π or by the (ψ+π, π−ϑ, γ+π) ambiguity are the same rotation.
-    const Vector3d theta = so3::Log(est->C_vf_to_mf * s->truth.C_vf_to_mf.transpose());
-    out.error_rad = so3::EulerJacobian(s->truth.beta_rad).inverse() * theta;
+    // The error as a rotation, carried to the Euler angles at the truth (estimator.h).
+    out.error_rad = BetaErrorRad(est->C_vf_to_mf, s->truth.beta_rad);
     out.P = est->P_beta_rad2;
     out.P_total = est->P_beta_total_rad2;
     out.outliers = static_cast<int>(est->outliers.size());
@@ -131,8 +131,8 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
       ++st.solved;
       st.mean_error_rad += e.error_rad;
       sq += e.error_rad.cwiseAbs2();
-      st.mean_sigma_rad += e.P.diagonal().cwiseMax(0.0).cwiseSqrt();
-      const Vector3d sigma_total = e.P_total.diagonal().cwiseMax(0.0).cwiseSqrt();
+      const Vector3d sigma_own = SigmaOf(e.P), sigma_total = SigmaOf(e.P_total);
+      st.mean_sigma_rad += sigma_own;
       st.mean_sigma_total_rad += sigma_total;
       if (const double v = Nees(e.error_rad, e.P); std::isfinite(v)) {
         st.mean_nees += v;
@@ -142,7 +142,6 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
         st.mean_nees_total += v;
         ++nees_total_count;
       }
-      const Vector3d sigma_own = e.P.diagonal().cwiseMax(0.0).cwiseSqrt();
       for (int i = 0; i < 3; ++i) {
         st.inside_3sigma[i] += std::abs(e.error_rad[i]) <= 3.0 * sigma_own[i] ? 1.0 : 0.0;
         st.inside_3sigma_total[i] += std::abs(e.error_rad[i]) <= 3.0 * sigma_total[i] ? 1.0 : 0.0;

@@ -24,26 +24,64 @@
 
 namespace astrocal {
 
+// What a jump forward of the IMU sample index after the first epoch means: the one policy of the server and
+// of `astrocal solve` (which takes --allow-gaps for kRejectIncrements).
+enum class GapPolicy {
+  kRefuse,            // InvalidArgument naming the missing samples: the station must send them
+  kRejectIncrements,  // the increments across the gap are rejected and listed; the session goes on
+};
+
 struct CalibrationOptions {
   StarUnitOptions star_unit;
   ConditionOptions condition;
   EstimatorOptions estimator;             // which estimator gives β (the paper's is always computed too)
   int min_stars_per_epoch = 2;            // epochs with fewer are dropped and reported (§5.3)
   double max_sample_increment_rad = 0.1;  // |ρ_k| above this is not a gyro sample (≈ 1100 °/s at 200 Hz)
+  GapPolicy gaps = GapPolicy::kRefuse;
   Status Validate() const;
 };
 
 // Bounds of a device description (README "Limits").
 inline constexpr size_t kMaxSerialLength = 64;
 inline constexpr size_t kMaxCameras = 16;
+inline constexpr double kMaxSigmaStarRad = 0.01;  // one star's σ (≈ 2063″)
 
-// Checks of a device description, with SPEC §12 field names in the messages: the serial
+// How a caller names the fields that validation messages cite, and in which unit the messages give angles
+// (DESIGN: validation once, at the edge, in the caller's vocabulary). Angles are shown as rad × angle_scale
+// with angle_unit, small angles (σ) as rad × small_angle_scale with small_angle_unit.
+struct FieldVocabulary {
+  const char* imu_period;
+  const char* imu_t0;
+  const char* sigma_misalignment;
+  const char* sigma_scale_factor;
+  const char* arw;
+  const char* sigma_bias;
+  const char* latitude;
+  const char* longitude;
+  const char* height;
+  const char* refractive_index;
+  const char* alpha;
+  const char* alpha_cov;
+  const char* sigma_star;
+  const char* enu;
+  const char* star_sigma;
+  double angle_scale;
+  const char* angle_unit;
+  double small_angle_scale;
+  const char* small_angle_unit;
+};
+extern const FieldVocabulary kServiceFields;  // the proto's names, SI units (latitude_rad, sigma_star_rad)
+extern const FieldVocabulary kSessionFileFields;  // SPEC §12's names (latitude_deg, sigma_star_arcsec)
+
+// The checks of data entering the core, called once by the edge that reads them (the session file reader, the
+// proto adapter); the core downstream (IncrementalCalibration) does not check again. A device: the serial
 // [A-Za-z0-9._-]{1,64}, 1 to 16 cameras with distinct ids, finite values in their ranges.
-Status ValidateDevice(const DeviceDescription& device);
-// Checks of one epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known
-// cameras, positive σ. Messages read "epoch 14: star 3: \"b\" is not a unit vector (|b| = 0.71)"; stars are
-// counted from 0 as in the record's array.
-Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& epoch);
+Status ValidateDevice(const DeviceDescription& device, const FieldVocabulary& fields = kServiceFields);
+// One epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known cameras, positive
+// σ. Messages read "epoch 14: star 3: \"b\" is not a unit vector (|b| = 0.71)"; stars are counted from 0 as
+// in the record's array.
+Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& epoch,
+                     const FieldVocabulary& fields = kServiceFields);
 
 // SPEC §8: P_clb = J(β) P_β J(β)ᵀ (MF). The calibration uses the total P_β of §13, so that the
 // navigation filter is told the honest error.
@@ -102,15 +140,17 @@ ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs,
 
 class IncrementalCalibration {
  public:
-  // The device must pass ValidateDevice and the options Validate (checked by Create).
+  // The device has passed ValidateDevice at its edge (the file reader, the proto adapter, or it was made by
+  // the simulator); the options are checked here.
   static Result<IncrementalCalibration> Create(DeviceDescription device, CalibrationOptions options = {});
 
-  // Validates the epoch, solves its attitude and announces it to the integrator. An epoch with too few stars
-  // is dropped and recorded (Ok); invalid data or an out-of-order epoch is InvalidArgument and changes
-  // nothing.
+  // The epoch has passed ValidateEpoch at its edge. Checks its order (number and time), solves its attitude
+  // and announces it to the integrator. An epoch with too few stars is dropped and recorded (Ok); an epoch
+  // out of order is InvalidArgument and changes nothing.
   Status AddEpoch(const EpochMeasurement& epoch);
-  // Consecutive samples from first_k. Invalid samples (NaN, |ρ| too large) or indices going back are
-  // InvalidArgument and change nothing; a jump forward is a gap that rejects the increments across it.
+  // Consecutive samples from first_k. Samples that are not gyro increments (NaN, |ρ| too large) or indices
+  // going back are InvalidArgument and change nothing; a jump forward after the first epoch is a gap, refused
+  // or rejecting the increments across it by options().gaps.
   Status AddImu(int64_t first_k, std::span<const Vector3d> rho_rad);
 
   const DeviceDescription& device() const { return device_; }

@@ -48,7 +48,7 @@ struct EstimatorSummary {
 };
 
 struct BetaEstimate {
-  std::string estimator;  // "paper", "weighted", "robust", "batch" (estimators.h)
+  std::string estimator;  // EstimatorKindName of the estimator (estimators.h)
   Vector3d beta_rad = Vector3d::Zero();
   Matrix3d C_vf_to_mf = Matrix3d::Identity();
   Matrix3d P_beta_rad2 = Matrix3d::Zero();  // the estimator's own covariance (paper: §7.3)
@@ -64,6 +64,16 @@ struct BetaEstimate {
   std::vector<Vector3d> residuals_rad;             // f_n(β̂) per increment, MF
   EstimatorSummary summary;
 };
+
+// The error of an estimate of β against a known truth (simulated sessions, tests): the rotation error
+// θ = Log(Ĉ·C(β)ᵀ) (the left error θ_clb of SPEC §1, MF) carried to the Euler angles at the truth,
+// δβ = J(β)⁻¹·θ (§8). Triples that differ by 2π or by the (ψ+π, π−ϑ, γ+π) ambiguity of the Euler angles are
+// the same rotation, without error. The truth as β, not as C(β): J is taken at the angles it was given in.
+Vector3d BetaErrorRad(const Matrix3d& C_estimated_vf_to_mf, const Vector3d& beta_true_rad);
+// β̂ − β, the plain difference of the Euler angles: only for the `truth_error_arcsec` of `astrocal solve
+// --json`, whose numbers are a contract. It equals BetaErrorRad to first order when both triples are on the
+// same branch; a wrap by 2π or the other branch shows in it in full. Everything else uses BetaErrorRad.
+Vector3d EulerAngleDifferenceRad(const Vector3d& beta_estimated_rad, const Vector3d& beta_true_rad);
 
 // SPEC §7.2–§7.3 exactly: equal weights, forward-difference Jacobian, Gauss–Newton from β₀.
 // NotConverged when the iteration cap is hit; InvalidArgument for fewer than 2 increments.

@@ -22,12 +22,14 @@
 #pragma once
 
 #include <Eigen/Dense>
+#include <array>
 #include <optional>
 #include <span>
 #include <string>
 #include <string_view>
 #include <vector>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/increment.h"
 #include "astrocal/core/session_data.h"
@@ -37,23 +39,39 @@
 namespace astrocal {
 
 // The p-quantile of χ²(k) by Wilson–Hilferty, z the standard normal quantile of p (< 0.5 % error for k ≥ 30,
-// ≈ 1 % for k ≥ 3). The outlier thresholds here and the NEES bands of the Monte Carlo use it.
+// ≈ 1 % for k ≥ 3 in the body of the distribution, more in its tail: 1.7 % at k = 3, p = 0.999). The batch's
+// thresholds on an epoch's k star rows and the NEES bands of the Monte Carlo use it.
 double ChiSquareQuantile(double k, double z);
+// z of the standard normal at p = 0.999, the level of every outlier test here.
+inline constexpr double kNormalQuantile999 = 3.0902;
+// χ²₃(0.999) = 16.266 (tables): the exact value, and the one source of it. A test of a 3-vector uses it
+// rather than ChiSquareQuantile(3, kNormalQuantile999) = 16.55, which is 1.7 % high: the robust estimator's
+// whitened increment residual (EstimatorOptions::outlier_chi2) and a batch epoch with 3 star rows.
+inline constexpr double kChiSquare3Quantile999 = 16.27;
 
 enum class EstimatorKind { kPaper, kWeighted, kRobust, kBatch };
+// Every estimator, in the order the command lines and the docs list them.
+inline constexpr std::array<EstimatorKind, 4> kEstimatorKinds = {
+    EstimatorKind::kPaper, EstimatorKind::kWeighted, EstimatorKind::kRobust, EstimatorKind::kBatch};
+// "paper", "weighted", "robust", "batch": the names in a calibration (BetaEstimate::estimator), on the
+// command lines and in the service's configuration.
 const char* EstimatorKindName(EstimatorKind kind);
-// "paper", "weighted", "robust", "batch"; nullopt for anything else.
+// The kind of one of those names; nullopt for anything else.
 std::optional<EstimatorKind> ParseEstimatorKind(std::string_view name);
+// The names of kEstimatorKinds in their order (a command line's choices) and in words for a message:
+// "paper, weighted, robust or batch".
+std::vector<std::string> EstimatorKindNames();
+std::string EstimatorKindChoices();
 // The estimator the CLI and the service use unless told otherwise: the one docs/ACCURACY.md shows best
 // with an honest covariance.
 inline constexpr EstimatorKind kDefaultEstimator = EstimatorKind::kBatch;
 
 struct EstimatorOptions {
   EstimatorKind kind = kDefaultEstimator;
-  GaussNewtonOptions gauss_newton;   // the paper's (§7.2)
-  int max_iterations = 100;          // Ceres iterations of weighted, robust and batch
-  double robust_scale = 3.0;         // Cauchy scale on the whitened residual norm (≈ 1.7σ per axis)
-  double outlier_chi2 = 16.27;       // whitened |f|² beyond χ²₃(0.999) flags an increment
+  GaussNewtonOptions gauss_newton;  // the paper's (§7.2)
+  int max_iterations = 100;         // Ceres iterations of weighted, robust and batch
+  double robust_scale = 3.0;        // Cauchy scale on the whitened residual norm (≈ 1.7σ per axis)
+  double outlier_chi2 = kChiSquare3Quantile999;  // whitened |f|² beyond χ²₃(0.999) flags an increment
   bool batch_gyro_constants = true;  // batch: co-estimate the 12 gyro constants (else: in the total)
   bool batch_camera_errors = true;   // batch: co-estimate the cameras' stage-one errors (else: total)
   // batch: a Huber loss on each epoch's star residuals, quadratic up to χ²_k(0.999) (k: the epoch's rows),
@@ -81,8 +99,7 @@ Result<Matrix3d> HandEyeRotation(std::span<const Increment> increments);
 // (≈ A_imuᵀ − I = H_n of §6 at the solution).
 Matrix3d IncrementResidualJacobian(const Matrix3d& A_imu, const Matrix3d& A_avu, const Matrix3d& C_vf_to_mf);
 
-// P_β = J(β)⁻¹ P_θ J(β)⁻ᵀ, θ_clb = J(β) δβ (§8).
-Matrix3d ThetaToBetaCovariance(const Vector3d& beta_rad, const Matrix3d& P_theta_rad2);
+// P_β = J(β)⁻¹ P_θ J(β)⁻ᵀ (§8): ThetaToBetaCovariance in covariance.h.
 
 // First-order error of an estimator that solves Σ H_nᵀ W_n f_n = 0 at C, in θ_clb (MF):
 // white (star noise, with the correlation of increments that share an epoch, and the gyro's ARW),
@@ -112,8 +129,8 @@ Result<BetaEstimate> Estimate(const SessionView& session, const EstimatorOptions
 struct CramerRaoBound {
   Matrix3d P_beta_unknown_rad2 = Matrix3d::Zero();  // systematics unknown (priors from the header)
   Matrix3d P_beta_known_rad2 = Matrix3d::Zero();    // systematics known exactly
-  Vector3d sigma_unknown_rad() const { return P_beta_unknown_rad2.diagonal().cwiseMax(0).cwiseSqrt(); }
-  Vector3d sigma_known_rad() const { return P_beta_known_rad2.diagonal().cwiseMax(0).cwiseSqrt(); }
+  Vector3d sigma_unknown_rad() const { return SigmaOf(P_beta_unknown_rad2); }
+  Vector3d sigma_known_rad() const { return SigmaOf(P_beta_known_rad2); }
 };
 Result<CramerRaoBound> ComputeCramerRao(const SessionView& session, const Matrix3d& C_vf_to_mf);
 

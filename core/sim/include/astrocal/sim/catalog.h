@@ -44,4 +44,8 @@ class SkyIndex {
   std::vector<std::vector<Entry>> bands_;
 };
 
+// The sky of the built-in catalogue (EmbeddedHipparcosCsv), parsed once per process on first use and shared
+// by every thread.
+const SkyIndex& BuiltInSky();
+
 }  // namespace astrocal::sim

@@ -1,0 +1,37 @@
+#include "astrocal/format/simulated_session.h"
+
+#include <nlohmann/json.hpp>
+
+#include "astrocal/core/so3.h"
+#include "astrocal/format/calibration_json.h"
+
+namespace astrocal::format {
+
+SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationOptions& o) {
+  using json = nlohmann::ordered_json;
+  SessionFile f;
+  f.device = s.device;
+  f.epochs = s.epochs;
+  f.imu = s.imu;
+  const sim::SimulationTruth& t = s.truth;
+  json alpha = json::array();
+  for (const Vector3d& a : t.alpha_true_rad) alpha.push_back(JsonVector(a * so3::kRadToDeg));
+  json epochs = json::array();
+  for (const sim::EpochTruth& e : t.epochs)
+    epochs.push_back(
+        {{"n", e.n}, {"t_s", e.t_s}, {"C_vf_gcrs", JsonMatrix(e.C_vf_to_gcrs)}, {"nstars", e.star_count}});
+  const json record = {{"type", "truth"},
+                       {"scenario", sim::ScenarioName(o.scenario)},
+                       {"seed", o.seed},
+                       {"beta_deg", JsonVector(t.beta_rad * so3::kRadToDeg)},
+                       {"C_vf_mf", JsonMatrix(t.C_vf_to_mf)},
+                       {"alpha_true_deg", alpha},
+                       {"MG", JsonMatrix(t.M_G)},
+                       {"db", JsonVector(t.db_rad)},
+                       {"turn_times", t.turn_times_s},
+                       {"epochs", epochs}};
+  f.truth = SessionTruth{t.beta_rad, t.C_vf_to_mf, record.dump()};
+  return f;
+}
+
+}  // namespace astrocal::format
