@@ -11,7 +11,7 @@ BUILD_PACKAGES=(
   libspdlog-dev libfmt-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libsqlite3-dev libcpp-httplib-dev libssl-dev
-  libgtest-dev libgmock-dev libbenchmark-dev
+  libgtest-dev libgmock-dev libbenchmark-dev clang-format
   curl python3-grpcio python3-protobuf
   chromium fonts-dejavu-core
 )

@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
-# All tests: installs what is missing, builds, runs every CTest suite in the release build and again under
-# AddressSanitizer + UndefinedBehaviorSanitizer. ASTROCAL_SKIP_ASAN=1 skips the sanitizer pass.
+# All tests: installs what is missing, checks the sources (format, file sizes), builds, runs every CTest suite in
+# the release build and again under AddressSanitizer + UndefinedBehaviorSanitizer. ASTROCAL_SKIP_ASAN=1 skips the
+# sanitizer pass.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+deploy/install-deps.sh
+deploy/check-sources.sh
 deploy/build.sh release
 ctest --preset release -j "$(nproc)"
 if [[ "${ASTROCAL_SKIP_ASAN:-0}" != "1" ]]; then

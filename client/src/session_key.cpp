@@ -4,7 +4,6 @@
 
 #include <cstring>
 
-
 namespace astrocal::cli {
 
 std::string DefaultSessionKey(const format::SessionFile& f) {

@@ -1,5 +1,5 @@
-// The session key `astrocal stream` chooses for a file: the same file gives the same key, so streaming it again
-// is the same session (a retry, not a second session).
+// The session key `astrocal stream` chooses for a file: the same file gives the same key, so streaming it
+// again is the same session (a retry, not a second session).
 #pragma once
 
 #include <string>

@@ -8,6 +8,7 @@
 #include <sstream>
 #include <unordered_set>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/stream_order.h"
 
@@ -171,12 +172,12 @@ Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, cons
 Matrix3d CalibrationCovariance(const Vector3d& beta, const Matrix3d& P_beta) {
   const Matrix3d J = so3::EulerJacobian(beta);
   const Matrix3d P = J * P_beta * J.transpose();
-  return 0.5 * (P + P.transpose());
+  return Symmetrized(P);
 }
 
 Matrix3d MfAttitudeCovariance(const Matrix3d& C, const Matrix3d& P_avu, const Matrix3d& P_clb) {
   const Matrix3d P = C * P_avu * C.transpose() + P_clb;
-  return 0.5 * (P + P.transpose());
+  return Symmetrized(P);
 }
 
 ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::span<const Increment> inc,
@@ -228,7 +229,7 @@ ValidationFigures ComputeValidation(std::span<const EpochAttitude> epochs, std::
     p.theta_difference_rad = so3::Log(C_prop.transpose() * C_mf_to_gcrs);
     const Matrix3d P =
         G + MfAttitudeCovariance(C, e.P_avu_rad2, P_clb) + A_chain.transpose() * P_mfa_first * A_chain;
-    p.sigma_rad = P.diagonal().cwiseMax(0.0).cwiseSqrt();
+    p.sigma_rad = SigmaOf(P);
     for (int i = 0; i < 3; ++i)
       if (std::abs(p.theta_difference_rad[i]) <= 3.0 * p.sigma_rad[i]) ++inside[i];
     ++points;

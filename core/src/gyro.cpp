@@ -5,6 +5,7 @@
 #include <limits>
 #include <sstream>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 
 namespace astrocal {
@@ -317,8 +318,8 @@ Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t c
         const Vector4d q_epoch = so3::QuatMultiply(q_prev, r_b);
         const Matrix3d B = so3::QuatToMatrix(q_next);
         const Matrix3d E = B.transpose() * SumsG(sums_.data()) * B;
-        ReachEpoch(next_epoch, q_epoch, 0.5 * (E + E.transpose()),
-                   B.transpose() * SumsSensitivity(sums_.data(), T), k, closed);
+        ReachEpoch(next_epoch, q_epoch, Symmetrized(E), B.transpose() * SumsSensitivity(sums_.data(), T), k,
+                   closed);
         // The next interval: q(t_I(i0+1)) = r(τ_a)* ∘ r(T), and E_(i0+1) = Q_K.
         q_prev = so3::QuatConjugate(r_b);
         q_next = so3::QuatMultiply(q_prev, r_full);

@@ -50,7 +50,7 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
         c.db = it->get<std::string>();
       } else if (key == "estimator") {
         const auto kind = ParseEstimatorKind(it->get<std::string>());
-        if (!kind) return InvalidArgument(path + ": \"estimator\" must be paper, weighted, robust or batch");
+        if (!kind) return InvalidArgument(path + ": \"estimator\" must be " + EstimatorKindChoices());
         c.estimator = *kind;
       } else if (key == "limits") {
         if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");

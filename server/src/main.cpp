@@ -81,7 +81,7 @@ int main(int argc, char** argv) {
   app.add_option("--estimator", estimator,
                  "estimator of the stored calibrations: paper, weighted, robust or batch (default batch; the "
                  "paper's is always stored beside it)")
-      ->check(CLI::IsMember({"paper", "weighted", "robust", "batch"}));
+      ->check(CLI::IsMember(astrocal::EstimatorKindNames()));
   app.set_version_flag("--version", std::string("astrocal-server ") + astrocal::kVersion);
   try {
     app.parse(argc, argv);
@@ -218,7 +218,9 @@ int main(int argc, char** argv) {
   health_thread.join();
   health->SetServingStatus(false);
   manager.Shutdown();  // the watches end now, each with a final event
-  rpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  // In-flight calls get a moment to end (a packet being committed is acknowledged); then they are cancelled,
+  // and a station resumes from its last acknowledgement.
+  rpc_server->Shutdown(std::chrono::system_clock::now() + std::chrono::milliseconds(1500));
   http.Stop();
   http_thread.join();
   spdlog::info("stopped");

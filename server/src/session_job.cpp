@@ -4,6 +4,7 @@
 #include <openssl/evp.h>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "storage.h"
 
@@ -116,10 +117,10 @@ void SessionJob::RefreshEstimate(const std::string& now_utc) {
   const SessionView view{&calibration_.device(), calibration_.epochs(), increments};
   AddPaperSystematics(view, *est);
   LiveEstimate e;
-  e.estimator = "paper";
+  e.estimator = EstimatorKindName(EstimatorKind::kPaper);
   e.beta_rad = est->beta_rad;
-  e.sigma_rad = est->P_beta_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
-  e.sigma_total_rad = est->P_beta_total_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  e.sigma_rad = SigmaOf(est->P_beta_rad2);
+  e.sigma_total_rad = SigmaOf(est->P_beta_total_rad2);
   e.increments = static_cast<int>(increments.size());
   e.epoch_n = calibration_.epochs()[static_cast<size_t>(increments.back().to_epoch)].n;
   e.computed_utc = now_utc;

@@ -8,6 +8,7 @@
 #include <random>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/version.h"
 #include "calibration_document.h"
@@ -46,8 +47,8 @@ LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
   LiveEstimate e;
   e.estimator = cal.estimate.estimator;
   e.beta_rad = cal.estimate.beta_rad;
-  e.sigma_rad = cal.estimate.P_beta_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
-  e.sigma_total_rad = cal.estimate.P_beta_total_rad2.diagonal().cwiseMax(0.0).cwiseSqrt();
+  e.sigma_rad = SigmaOf(cal.estimate.P_beta_rad2);
+  e.sigma_total_rad = SigmaOf(cal.estimate.P_beta_total_rad2);
   e.increments = static_cast<int>(cal.increments.size());
   e.epoch_n = cal.increments.empty() ? 0 : cal.epochs[static_cast<size_t>(cal.increments.back().to_epoch)].n;
   e.computed_utc = now_utc;

@@ -1,6 +1,5 @@
 // SPEC §12 reader and writer: exact round trips, gzip, and a clear message naming line, record and field for
 // every kind of bad input.
-#include "astrocal/core/utc.h"
 #include "astrocal/format/session_file.h"
 
 #include <gtest/gtest.h>
@@ -11,6 +10,7 @@
 #include <fstream>
 
 #include "astrocal/core/so3.h"
+#include "astrocal/core/utc.h"
 #include "synthetic_session.h"
 
 namespace astrocal::format {

@@ -344,7 +344,7 @@ TEST(HostileClients, FinishedSessionsGiveTheirMemoryBack) {
 }
 
 TEST(HostileClients, SigtermWithWatchersEndsThemAndExitsPromptly) {
-  ServerProcess server({.db = (TestTempDir() / "sigterm.db").string()});
+  ServerProcess server({.db = (TestTempDir() / "sigterm.db").string(), .log_level = "debug"});
   ASSERT_TRUE(server.ok()) << server.Log();
   const ScriptedSession s = MakeScriptedSession("TERM-1", "term", true, 9);
   auto stub = server.Stub();
@@ -372,7 +372,7 @@ TEST(HostileClients, SigtermWithWatchersEndsThemAndExitsPromptly) {
   EXPECT_EQ(events.load(), 4) << "one event each, none repeated while nothing changed";
   const int code = server.Stop(SIGTERM, std::chrono::seconds(2));
   for (auto& t : watchers) t.join();
-  EXPECT_EQ(code, 0) << "the server did not exit within 2 s of SIGTERM";
+  EXPECT_EQ(code, 0) << "the server did not exit within 2 s of SIGTERM; its log:\n" << server.Log();
   EXPECT_EQ(ended.load(), 4) << "each watch ends with UNAVAILABLE \"stopping\"";
   EXPECT_EQ(events.load(), 8) << "and a final event";
 }

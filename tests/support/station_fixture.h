@@ -20,7 +20,8 @@ struct Station {
   Vector3d offline_beta_rad;
 };
 
-Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet = 2000);
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
+                    int samples_per_packet = 2000);
 v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key);
 // Opens (expecting success); the session id.
 std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,

@@ -2,6 +2,7 @@
 
 #include <cmath>
 
+#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/utc.h"
 
@@ -198,17 +199,16 @@ v1::Calibration ToProto(const Calibration& cal) {
     for (int r = 0; r < 3; ++r)
       for (int k = 0; k < 3; ++k) out->Add(m(r, k));
   };
-  const auto sigma = [](const Matrix3d& P) { return Vector3d(P.diagonal().cwiseMax(0.0).cwiseSqrt()); };
   c.set_estimator(e.estimator);
   add3(e.beta_rad * kRadToDeg, c.mutable_beta_deg());
-  add3(sigma(e.P_beta_rad2) * kRadToArcsec, c.mutable_sigma_beta_arcsec());
+  add3(SigmaOf(e.P_beta_rad2) * kRadToArcsec, c.mutable_sigma_beta_arcsec());
   add9(e.P_beta_rad2, c.mutable_p_beta_rad2());
   add9(cal.P_clb_rad2, c.mutable_p_clb_rad2());
-  add3(sigma(e.P_beta_total_rad2) * kRadToArcsec, c.mutable_sigma_beta_total_arcsec());
+  add3(SigmaOf(e.P_beta_total_rad2) * kRadToArcsec, c.mutable_sigma_beta_total_arcsec());
   add9(e.P_beta_total_rad2, c.mutable_p_beta_total_rad2());
   if (cal.paper) {
     add3(cal.paper->beta_rad * kRadToDeg, c.mutable_paper_beta_deg());
-    add3(sigma(cal.paper->P_beta_total_rad2) * kRadToArcsec, c.mutable_paper_sigma_beta_total_arcsec());
+    add3(SigmaOf(cal.paper->P_beta_total_rad2) * kRadToArcsec, c.mutable_paper_sigma_beta_total_arcsec());
   }
   return c;
 }
