@@ -63,27 +63,8 @@ int HttpStatus(StatusCode code) {
 }
 
 const char* GrpcCodeName(StatusCode code) {
-  switch (code) {
-    case StatusCode::kOk:
-      return "OK";
-    case StatusCode::kInvalidArgument:
-      return "INVALID_ARGUMENT";
-    case StatusCode::kFailedPrecondition:
-      return "FAILED_PRECONDITION";
-    case StatusCode::kNotConverged:
-      return "ABORTED";
-    case StatusCode::kNotFound:
-      return "NOT_FOUND";
-    case StatusCode::kAlreadyExists:
-      return "ALREADY_EXISTS";
-    case StatusCode::kResourceExhausted:
-      return "RESOURCE_EXHAUSTED";
-    case StatusCode::kUnavailable:
-      return "UNAVAILABLE";
-    case StatusCode::kInternal:
-      return "INTERNAL";
-  }
-  return "UNKNOWN";
+  // The core's names are gRPC's, but for the estimator that did not converge (gRPC ABORTED).
+  return code == StatusCode::kNotConverged ? "ABORTED" : StatusCodeName(code);
 }
 
 std::string ErrorBody(int, const std::string& code_name, const std::string& message) {

@@ -24,6 +24,7 @@
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
+#include "test_flags.h"
 
 namespace astrocal::testing {
 namespace {
@@ -278,22 +279,11 @@ TEST(CrashCampaign, KilledAtRandomTheServerLosesNothingAcknowledgedAndCalibrates
 
 int main(int argc, char** argv) {
   ::testing::InitGoogleTest(&argc, argv);
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    const auto value = [&](const char* name) -> std::optional<std::string> {
-      const std::string n = std::string(name) + "=";
-      if (a.rfind(n, 0) == 0) return a.substr(n.size());
-      if (a == name && i + 1 < argc) return std::string(argv[++i]);
-      return std::nullopt;
-    };
-    if (auto k = value("--kills"))
-      astrocal::testing::g_flags.kills = std::stoi(*k);
-    else if (auto s = value("--seed"))
-      astrocal::testing::g_flags.seed = std::stoull(*s);
-    else {
-      fmt::print(stderr, "crash_campaign_test: unknown argument {} (--kills N, --seed N)\n", a);
-      return 2;
-    }
-  }
+  auto& flags = astrocal::testing::g_flags;
+  if (!astrocal::testing::ParseTestFlags(
+          argc, argv, "crash_campaign_test",
+          {{"--kills", [&](const std::string& v) { flags.kills = std::stoi(v); }},
+           {"--seed", [&](const std::string& v) { flags.seed = std::stoull(v); }}}))
+    return 2;
   return RUN_ALL_TESTS();
 }

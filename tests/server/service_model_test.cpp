@@ -29,6 +29,7 @@
 
 #include "model_sessions.h"
 #include "server_process.h"
+#include "test_flags.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on
@@ -775,8 +776,9 @@ TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
         "service model: seed {}, {} operations, {} sessions, {} calibrations stored, {} restarts: every "
         "answer as the model says ({:.1f} s)\n",
         g_flags.seed, ops.size(), runner.sessions(), runner.stores(), runner.restarts(), seconds);
-    EXPECT_GT(runner.stores(), 20);  // the sequence did exercise the service
-    EXPECT_GT(runner.restarts(), 5);
+    // The sequence did exercise the service (2000 operations store ≈ 40 calibrations, restart ≈ 25 times).
+    EXPECT_GT(runner.stores(), static_cast<int>(ops.size()) / 100);
+    EXPECT_GT(runner.restarts(), static_cast<int>(ops.size()) / 400);
     return;
   }
   // Shrink: the prefix up to the failure, then drop chunks while it still fails (each trial from scratch).
@@ -812,25 +814,12 @@ TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
 
 int main(int argc, char** argv) {
   ::testing::InitGoogleTest(&argc, argv);
-  for (int i = 1; i < argc; ++i) {
-    const std::string a = argv[i];
-    const auto value = [&](const char* name) -> std::optional<std::string> {
-      const std::string n = std::string(name) + "=";
-      if (a.rfind(n, 0) == 0) return a.substr(n.size());
-      if (a == name && i + 1 < argc) return std::string(argv[++i]);
-      return std::nullopt;
-    };
-    if (auto v = value("--seed"))
-      astrocal::testing::g_flags.seed = std::stoull(*v);
-    else if (auto o = value("--operations"))
-      astrocal::testing::g_flags.operations = std::stoi(*o);
-    else if (a == "--verbose")
-      astrocal::testing::g_flags.verbose = true;
-    else {
-      fmt::print(stderr, "service_model_test: unknown argument {} (--seed N, --operations N, --verbose)\n",
-                 a);
-      return 2;
-    }
-  }
+  auto& flags = astrocal::testing::g_flags;
+  if (!astrocal::testing::ParseTestFlags(
+          argc, argv, "service_model_test",
+          {{"--seed", [&](const std::string& v) { flags.seed = std::stoull(v); }},
+           {"--operations", [&](const std::string& v) { flags.operations = std::stoi(v); }}},
+          {{"--verbose", [&] { flags.verbose = true; }}}))
+    return 2;
   return RUN_ALL_TESTS();
 }
