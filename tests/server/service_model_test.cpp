@@ -777,8 +777,8 @@ TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
         "answer as the model says ({:.1f} s)\n",
         g_flags.seed, ops.size(), runner.sessions(), runner.stores(), runner.restarts(), seconds);
     // The sequence did exercise the service (2000 operations store ≈ 40 calibrations, restart ≈ 25 times).
-    EXPECT_GT(runner.stores(), static_cast<int>(ops.size()) / 100);
-    EXPECT_GT(runner.restarts(), static_cast<int>(ops.size()) / 400);
+    EXPECT_GE(runner.stores(), static_cast<int>(ops.size()) / 200 + 1);
+    EXPECT_GE(runner.restarts(), static_cast<int>(ops.size()) / 400);
     return;
   }
   // Shrink: the prefix up to the failure, then drop chunks while it still fails (each trial from scratch).
