@@ -6,6 +6,6 @@ astrocal_set_warnings(astrocal_bench)
 
 # The load generator for astrocal-server (run it against a server you started; it stops by itself).
 add_executable(astrocal_load load_generator.cpp)
-target_link_libraries(astrocal_load PRIVATE astrocal_cli_lib astrocal::format astrocal::sim astrocal::adapter gRPC::grpc++
+target_link_libraries(astrocal_load PRIVATE astrocal::format astrocal::sim astrocal::adapter gRPC::grpc++
                       CLI11::CLI11)
 astrocal_set_warnings(astrocal_load)

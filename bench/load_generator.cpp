@@ -16,7 +16,6 @@
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/catalog.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
-#include "session_key.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"astrocal_load — a bounded load of simulated stations for astrocal-server"};

@@ -28,7 +28,7 @@ astrocal_add_test(NAME sim_test LABELS sim
 add_library(astrocal_server_test_support STATIC support/server_process.cpp support/model_sessions.cpp
             support/service_client.cpp support/station_fixture.cpp support/test_flags.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
-target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal_cli_lib
+target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal::sim astrocal::format
                       astrocal::adapter gRPC::grpc++ fmt::fmt)
 target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                                 ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
@@ -67,7 +67,7 @@ astrocal_add_test(NAME server_api_test LABELS server
 # The command line and the Python station against a live server; the report in Chromium.
 astrocal_add_test(NAME client_server_test LABELS client
   SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp
-  LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
+  LIBS astrocal_server_test_support astrocal_cli_lib PkgConfig::HTTPLIB)
 target_compile_definitions(client_server_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                       ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
 add_dependencies(client_server_test astrocal_python_stubs)

@@ -23,7 +23,6 @@
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "session_key.h"
 #include "station_fixture.h"
 // clang-format off
 #include <httplib.h>

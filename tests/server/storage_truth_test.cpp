@@ -19,7 +19,6 @@
 #include "model_sessions.h"
 #include "server_process.h"
 #include "service_client.h"
-#include "session_key.h"
 // clang-format off
 #include <httplib.h>
 // clang-format on

@@ -4,7 +4,6 @@
 
 #include "astrocal/adapter/convert.h"
 #include "astrocal/adapter/packets.h"
-#include "session_key.h"
 #include "synthetic_session.h"
 
 namespace astrocal::testing {

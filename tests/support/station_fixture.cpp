@@ -9,7 +9,6 @@
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/catalog.h"
 #include "service_client.h"
-#include "session_key.h"
 
 namespace astrocal::testing {
 
