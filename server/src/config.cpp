@@ -1,8 +1,10 @@
 #include "config.h"
 
 #include <charconv>
+#include <cmath>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <stdexcept>
 
 namespace astrocal::server {
 
@@ -33,6 +35,19 @@ bool SplitHostPort(const std::string& s, std::string* host, int* port) {
   return ec == std::errc() && end == last && first != last && *port >= 0 && *port < 65536;
 }
 
+namespace {
+
+// A whole number in [1, 2^31): the config's integers (1.5 or 4294967297 are refused, not narrowed).
+int WholeNumber(const nlohmann::json& j, const std::string& key) {
+  const double x = j.get<double>();
+  if (!(x >= 1 && x < 2147483648.0 && x == std::floor(x)))
+    throw std::invalid_argument("must be a whole number from 1 to 2147483647, got " + j.dump() + " for " +
+                                key);
+  return static_cast<int>(x);
+}
+
+}  // namespace
+
 Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
   std::ifstream in(path);
   if (!in) return InvalidArgument("cannot read the config file " + path);
@@ -59,21 +74,21 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
           const std::string& n = l.key();
           Limits& L = c.limits;
           if (n == "max_message_bytes")
-            L.max_message_bytes = l->get<int>();
+            L.max_message_bytes = WholeNumber(*l, key);
           else if (n == "max_samples_per_packet")
-            L.max_samples_per_packet = l->get<int>();
+            L.max_samples_per_packet = WholeNumber(*l, key);
           else if (n == "max_epochs_per_packet")
-            L.max_epochs_per_packet = l->get<int>();
+            L.max_epochs_per_packet = WholeNumber(*l, key);
           else if (n == "max_stars_per_epoch")
-            L.max_stars_per_epoch = l->get<int>();
+            L.max_stars_per_epoch = WholeNumber(*l, key);
           else if (n == "max_open_sessions")
-            L.max_open_sessions = l->get<int>();
+            L.max_open_sessions = WholeNumber(*l, key);
           else if (n == "estimate_refresh_s")
             L.estimate_refresh_s = l->get<double>();
           else if (n == "abandon_after_s")
             L.abandon_after_s = l->get<double>();
           else if (n == "max_http_connections")
-            L.max_http_connections = l->get<int>();
+            L.max_http_connections = WholeNumber(*l, key);
           else if (n == "http_request_timeout_s")
             L.http_request_timeout_s = l->get<double>();
           else if (n.rfind('_', 0) != 0)

@@ -31,6 +31,9 @@ int Millis(Clock::duration d) {
       std::max<int64_t>(0, std::chrono::duration_cast<std::chrono::milliseconds>(d).count()));
 }
 
+// Set by the stream of the request being read on this thread when its deadline passed.
+thread_local bool t_request_timed_out = false;
+
 // Rounded up, so that a wait never ends just before the moment it waits for.
 int CeilMillis(Clock::duration d) {
   const auto ms = std::chrono::ceil<std::chrono::milliseconds>(d).count();
@@ -73,6 +76,7 @@ class DeadlineStream final : public httplib::Stream {
   }
   void StartRequest(Clock::duration allowed) {
     deadline_ = Clock::now() + allowed;
+    t_request_timed_out = false;
     expired_ = false;
     written_ = 0;
   }
@@ -82,17 +86,15 @@ class DeadlineStream final : public httplib::Stream {
 
   bool is_readable() const override {
     if (begin_ < end_) return true;
-    const auto start = Clock::now();
     for (;;) {
       const auto now = Clock::now();
       if (now >= deadline_) {
         expired_ = true;
+        t_request_timed_out = true;
         return false;
       }
-      if (now - start >= kReadTimeout) return false;
       pollfd p{sock_, POLLIN, 0};
-      const int r =
-          poll(&p, 1, CeilMillis(std::min<Clock::duration>(deadline_ - now, kReadTimeout - (now - start))));
+      const int r = poll(&p, 1, CeilMillis(std::min<Clock::duration>(deadline_ - now, kReadTimeout)));
       if (r > 0) return true;
       if (r < 0 && errno != EINTR) return false;
     }
@@ -169,6 +171,10 @@ thread_local bool t_close_after_response = false;
 
 void HttpServer::CloseConnectionAfterResponse() {
   t_close_after_response = true;
+}
+
+bool HttpServer::RequestTimedOut() {
+  return t_request_timed_out;
 }
 
 HttpServer::HttpServer(const Limits& limits) : limits_(limits) {

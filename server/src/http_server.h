@@ -29,6 +29,8 @@ class HttpServer final : public httplib::Server {
   int active_connections() const { return active_.load(); }
   // Called by a route that did not read its whole body: the connection closes after the response.
   static void CloseConnectionAfterResponse();
+  // Whether the request being read on this thread ran out of its time (limits.http_request_timeout_s).
+  static bool RequestTimedOut();
   // Stops listening and ends every connection (after the response being written, if any).
   void Stop();
 

@@ -181,6 +181,10 @@ int main(int argc, char** argv) {
   service.Attach(manager);
   astrocal::server::InstallRoutes(http, manager, metrics);
   std::thread http_thread([&] { http.listen_after_bind(); });
+  // Serving before the first line says so (and before a signal could find it not yet started, which stop()
+  // would then miss).
+  for (int i = 0; i < 5000 && !http.is_running(); ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
 
   // The health service follows the database: NOT_SERVING while it cannot be written.
   std::mutex health_mutex;

@@ -149,8 +149,12 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
   }
   if (!read) {
     HttpServer::CloseConnectionAfterResponse();
-    SendError(res, 400, "INVALID_ARGUMENT",
-              "the request body could not be read (cut off, or malformed chunks)");
+    if (HttpServer::RequestTimedOut())
+      SendError(res, 408, "DEADLINE_EXCEEDED",
+                "the request body did not arrive within limits.http_request_timeout_s: send it at once");
+    else
+      SendError(res, 400, "INVALID_ARGUMENT",
+                "the request body could not be read (cut off, or malformed chunks)");
     return false;
   }
   if (const size_t bad = FirstInvalidUtf8(*body); bad != std::string::npos) {

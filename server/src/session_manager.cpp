@@ -129,13 +129,45 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
                     limit, config_.limits.abandon_after_s));
   };
 
-  std::lock_guard<std::mutex> open_lock(open_mutex_);
+  // open_mutex_ guards only what must be exact: the count of OPEN sessions against the limit, and a new key's
+  // creation (so that two opens of one new key make one session). It is never held while a session's lock is
+  // waited for or a session replayed, so a long solve or replay of one unit never holds up another's open.
   std::shared_ptr<Session> s;
   bool created = false;
   auto known = storage_.FindSessionByKey(key);
   if (!known.ok() && known.status().code() != StatusCode::kNotFound)
     return StorageFailure(known.status(), "the session key could not be looked up", "try again");
-  if (known.ok()) {
+  if (!known.ok()) {
+    std::lock_guard<std::mutex> open_lock(open_mutex_);
+    known = storage_.FindSessionByKey(key);  // another open of this key may have made it meanwhile
+    if (!known.ok() && known.status().code() != StatusCode::kNotFound)
+      return StorageFailure(known.status(), "the session key could not be looked up", "try again");
+    if (!known.ok()) {
+      if (open_sessions_.load() >= limit) return exhausted();
+      auto job = SessionJob::Create(*device, JobOptions());
+      if (!job.ok()) return job.status();
+      SessionRecord proposed;
+      proposed.id = NewSessionId();
+      proposed.session_key = key;
+      proposed.serial = device->serial;
+      proposed.header = header;
+      auto record = storage_.CreateOrGetSession(proposed, &created);
+      if (!record.ok())
+        return StorageFailure(record.status(), "the session could not be stored", "open it again");
+      s = std::make_shared<Session>();
+      s->record = *record;
+      s->device = *device;
+      s->job = std::move(job).value();
+      s->last_activity = Clock::now();
+      {
+        std::lock_guard<std::mutex> lock(sessions_mutex_);
+        sessions_[record->id] = s;
+      }
+      metrics_.open_sessions = ++open_sessions_;
+      spdlog::info("session {} ({}): opened, key {}", record->id, record->serial, Quoted(key));
+    }
+  }
+  if (!s) {  // a known key: always answered
     if (known->header != header)
       return Status(
           StatusCode::kAlreadyExists,
@@ -146,43 +178,28 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
     if (!s) return Status(StatusCode::kInternal, "session " + known->id + " is stored but not loaded");
     std::lock_guard<std::mutex> lock(s->mutex);
     if (s->record.state == kStateAbandoned) {  // opened again: the job comes back from storage
-      if (open_sessions_.load() >= limit) return exhausted();
-      if (Status st = RebuildJob(*s); !st.ok()) return st;
-      if (Status st = storage_.SetSessionState(s->record.id, kStateOpen, "", ""); !st.ok()) {
-        s->job.reset();
-        return StorageFailure(st, "the session could not be opened again", "try again");
+      {
+        std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
+        if (open_sessions_.load() >= limit) return exhausted();
+        metrics_.open_sessions = ++open_sessions_;
+      }
+      Status st = RebuildJob(*s);
+      if (st.ok()) {
+        st = storage_.SetSessionState(s->record.id, kStateOpen, "", "");
+        if (!st.ok()) st = StorageFailure(st, "the session could not be opened again", "try again");
+      }
+      if (!st.ok()) {
+        ReleaseJob(*s);
+        metrics_.open_sessions = --open_sessions_;
+        return st;
       }
       s->record.state = kStateOpen;
       s->record.state_reason.clear();
       s->last_activity = Clock::now();
       ++s->version;
-      metrics_.open_sessions = ++open_sessions_;
       spdlog::info("session {} ({}): opened again after it was abandoned; resume after {}", s->record.id,
                    s->record.serial, s->record.last_sequence);
     }
-  } else {
-    if (open_sessions_.load() >= limit) return exhausted();
-    auto job = SessionJob::Create(*device, JobOptions());
-    if (!job.ok()) return job.status();
-    SessionRecord proposed;
-    proposed.id = NewSessionId();
-    proposed.session_key = key;
-    proposed.serial = device->serial;
-    proposed.header = header;
-    auto record = storage_.CreateOrGetSession(proposed, &created);
-    if (!record.ok())
-      return StorageFailure(record.status(), "the session could not be stored", "open it again");
-    s = std::make_shared<Session>();
-    s->record = *record;
-    s->device = *device;
-    s->job = std::move(job).value();
-    s->last_activity = Clock::now();
-    {
-      std::lock_guard<std::mutex> lock(sessions_mutex_);
-      sessions_[record->id] = s;
-    }
-    metrics_.open_sessions = ++open_sessions_;
-    spdlog::info("session {} ({}): opened, key {}", record->id, record->serial, Quoted(key));
   }
   std::lock_guard<std::mutex> lock(s->mutex);
   v1::OpenSessionResponse out;
@@ -264,10 +281,13 @@ Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   s->record.last_sample_k = s->job->last_sample_k();
   s->record.last_epoch_n = s->job->last_epoch_n();
   const auto now = Clock::now();
-  const bool due = !s->job->estimate() || std::chrono::duration<double>(now - s->last_activity).count() >=
+  const bool due = !s->job->estimate() || std::chrono::duration<double>(now - s->last_refresh).count() >=
                                               config_.limits.estimate_refresh_s;
   s->last_activity = now;
-  if (due) s->job->RefreshEstimate(NowUtc());
+  if (due) {
+    s->job->RefreshEstimate(NowUtc());
+    s->last_refresh = now;
+  }
   ++s->version;
   metrics_.packets_acknowledged++;
   metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
@@ -322,9 +342,11 @@ Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
   ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
   final_progress.set_state(v1::CALIBRATED);
   auto version = storage_.StoreCalibration(record, final_progress.SerializeAsString());
-  if (!version.ok())
+  if (!version.ok()) {
+    if (s->record.state != kStateOpen) ReleaseJob(*s);
     return StorageFailure(version.status(), "the calibration could not be stored",
                           "nothing was stored and the session stays open: finish it again");
+  }
   record.version = *version;
   if (s->record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
   s->record.state = kStateCalibrated;
@@ -372,6 +394,7 @@ Result<v1::Progress> SessionManager::Get(const std::string& id) {
   auto s = Find(id);
   if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
   std::lock_guard<std::mutex> lock(s->mutex);
+  EnsureSummary(*s);
   return ProgressOf(*s);
 }
 
@@ -388,6 +411,7 @@ Result<v1::ListSessionsResponse> SessionManager::List() {
   v1::ListSessionsResponse out;
   for (auto& s : all) {
     std::lock_guard<std::mutex> lock(s->mutex);
+    EnsureSummary(*s);
     *out.add_sessions() = ProgressOf(*s);
   }
   return out;

@@ -66,12 +66,15 @@ class SessionManager {
     std::condition_variable changed;
     SessionRecord record;
     DeviceDescription device;
-    std::unique_ptr<SessionJob> job;             // while OPEN
-    v1::Progress summary;                        // counts and condition once the job has left memory
-    std::optional<LiveEstimate> final_estimate;  // CALIBRATED: the stored calibration's
-    uint64_t version = 1;                        // of the progress, for watchers
-    std::chrono::steady_clock::time_point last_activity;
+    std::unique_ptr<SessionJob> job;                      // while OPEN
+    v1::Progress summary;                                 // counts and condition once the job has left memory
+    std::optional<LiveEstimate> final_estimate;           // CALIBRATED: the stored calibration's
+    uint64_t version = 1;                                 // of the progress, for watchers
+    std::chrono::steady_clock::time_point last_activity;  // the last packet, or the open
+    std::chrono::steady_clock::time_point last_refresh;   // of the live estimate
+    std::chrono::steady_clock::time_point next_abandon_try;  // after a failed attempt to store ABANDONED
     bool condition_reported = false;
+    bool summary_tried = false;  // EnsureSummary ran (once is enough, whatever came of it)
   };
 
   std::shared_ptr<Session> Find(const std::string& id);
@@ -82,6 +85,9 @@ class SessionManager {
   // The session leaves OPEN: its state stored (with its final progress), its job released.
   Status Leave(Session& s, const std::string& state, const std::string& reason);
   void ReleaseJob(Session& s);
+  // A session that ended without a progress summary (abandoned at start, stored by schema 1): its packets are
+  // replayed once to make one.
+  void EnsureSummary(Session& s);
   void Background();
   void AbandonIfIdle(Session& s, std::chrono::steady_clock::time_point now);
 

@@ -52,7 +52,11 @@ Status SessionManager::RebuildJob(Session& s) {
   });
   if (!st.ok())
     return Status(st.code(), fmt::format("session {}: replay failed: {}", s.record.id, st.message()));
+  if (packets != s.record.last_sequence)
+    return Status(StatusCode::kInternal, fmt::format("session {}: {} packets stored, {} acknowledged",
+                                                     s.record.id, packets, s.record.last_sequence));
   (*job)->RefreshEstimate(NowUtc());
+  s.last_refresh = Clock::now();
   s.job = std::move(job).value();
   s.record.last_sample_k = s.job->last_sample_k();
   s.record.last_epoch_n = s.job->last_epoch_n();
@@ -75,6 +79,22 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
   return p;
 }
 
+void SessionManager::EnsureSummary(Session& s) {
+  if (s.job || s.summary_tried || s.record.last_sequence == 0 || s.summary.samples() > 0 ||
+      s.summary.epochs() > 0)
+    return;
+  s.summary_tried = true;
+  if (Status st = RebuildJob(s); !st.ok()) {
+    spdlog::warn("session {} ({}): no progress summary: {}", s.record.id, s.record.serial, st.message());
+    return;
+  }
+  ReleaseJob(s);  // the summary made from the replayed job
+  s.summary.set_state(ToProtoState(s.record.state));
+  s.summary.set_state_reason(s.record.state_reason);
+  (void)storage_.SetSessionState(s.record.id, s.record.state, s.record.state_reason,
+                                 s.summary.SerializeAsString());
+}
+
 void SessionManager::ReleaseJob(Session& s) {
   if (s.job) s.job->FillProgress(&s.summary);
   s.job.reset();
@@ -85,10 +105,14 @@ Status SessionManager::Leave(Session& s, const std::string& state, const std::st
   v1::Progress final_progress = ProgressOf(s);
   final_progress.set_state(ToProtoState(state));
   final_progress.set_state_reason(reason);
-  if (Status st = storage_.SetSessionState(s.record.id, state, reason, final_progress.SerializeAsString());
+  // Without a job and a summary (a session abandoned at start) nothing is known of its progress: none is
+  // stored, and EnsureSummary makes one when it is asked for.
+  const bool known = s.job || s.summary.samples() > 0 || s.summary.epochs() > 0;
+  if (Status st = storage_.SetSessionState(s.record.id, state, reason,
+                                           known ? final_progress.SerializeAsString() : std::string());
       !st.ok())
     return st;
-  s.summary = final_progress;
+  if (known) s.summary = final_progress;
   s.job.reset();
   malloc_trim(0);
   s.record.state = state;
@@ -131,8 +155,15 @@ Status SessionManager::Recover() {
             !st.ok())
           return st;
         ++abandoned;
+      } else if (Status st = RebuildJob(*s); !st.ok()) {
+        // One session whose packets cannot be replayed must not keep the server down: it is cancelled, with
+        // why, and its data stay for an engineer to look at.
+        spdlog::error("session {} ({}): {}: cancelled", r.id, r.serial, st.message());
+        if (Status left =
+                Leave(*s, kStateCancelled, "its stored packets could not be replayed: " + st.message());
+            !left.ok())
+          return left;
       } else {
-        if (Status st = RebuildJob(*s); !st.ok()) return st;
         ++open_sessions_;
         ++replayed;
       }
@@ -149,7 +180,7 @@ Status SessionManager::Recover() {
 }
 
 void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
-  if (s.record.state != kStateOpen) return;
+  if (s.record.state != kStateOpen || now < s.next_abandon_try) return;
   const double idle_s = std::chrono::duration<double>(now - s.last_activity).count();
   if (idle_s < config_.limits.abandon_after_s) return;
   const std::string reason = fmt::format("no packet for {:.0f} s (limits.abandon_after_s = {:g} s)", idle_s,
@@ -157,6 +188,7 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
   if (Status st = Leave(s, kStateAbandoned, reason); !st.ok()) {
     spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.record.id, s.record.serial,
                  st.message());
+    s.next_abandon_try = now + std::chrono::seconds(10);  // not every 100 ms while the disk is full
     return;
   }
   metrics_.open_sessions = --open_sessions_;
@@ -185,6 +217,7 @@ void SessionManager::Background() {
       AbandonIfIdle(*s, now);
       if (s->job && s->job->estimate_stale() && now - s->last_activity >= kBurstQuiet) {
         s->job->RefreshEstimate(NowUtc());  // the end of a burst: the estimate of every packet so far
+        s->last_refresh = now;
         ++s->version;
         s->changed.notify_all();
       }

@@ -217,15 +217,25 @@ void SqliteStorage::WriterLoop() {
     std::vector<Status> results(batch.size());
     Status begin = Exec(writer_.db, "BEGIN IMMEDIATE");
     std::string fault;
+    // A fault of the disk (full, I/O) can make SQLite roll back the whole transaction, not only the
+    // statement; then nothing of this batch is stored, and no later write of it may run outside the
+    // transaction.
+    Status rolled_back;
     for (size_t i = 0; i < batch.size() && begin.ok(); ++i) {
       (void)Exec(writer_.db, "SAVEPOINT w");
       results[i] = batch[i]->apply(writer_);
       if (results[i].code() == StatusCode::kUnavailable) fault = results[i].message();
+      if (!results[i].ok() && sqlite3_get_autocommit(writer_.db)) {
+        rolled_back =
+            Status(StatusCode::kUnavailable, "the database rolled the transaction back (" +
+                                                 results[i].message() + "): not stored; send it again");
+        break;
+      }
       (void)Exec(writer_.db, results[i].ok() ? "RELEASE w" : "ROLLBACK TO w; RELEASE w");
     }
-    Status commit = begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
+    Status commit = !rolled_back.ok() ? rolled_back : begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
     if (!commit.ok()) {
-      (void)Exec(writer_.db, "ROLLBACK");
+      if (!sqlite3_get_autocommit(writer_.db)) (void)Exec(writer_.db, "ROLLBACK");
       spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(),
                     commit.message());
       if (commit.code() == StatusCode::kUnavailable) fault = commit.message();

@@ -6,6 +6,7 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
+#include <set>
 #include <thread>
 
 #include "astrocal/core/so3.h"
@@ -232,6 +233,24 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOne
   const v1::Progress after = *manager_->Get(id);
   EXPECT_EQ(after.estimate().beta_deg(0), cal->beta_deg(0));
   EXPECT_EQ(after.increments_used(), done.increments_used());
+}
+
+TEST_F(SessionLayer, TheLiveEstimateIsRefreshedDuringAFastStreamNotOnlyAfterIt) {
+  Limits limits;
+  limits.estimate_refresh_s = 0.02;  // a station sends faster than the estimate is refreshed
+  Start(limits);
+  const ScriptedSession s = MakeScriptedSession("FAST-1", "fast", true, 11, 500);
+  const std::string id = Open(s, "fast-1");
+  std::set<int> seen;  // the increments the estimate came from, as the packets go
+  for (size_t i = 0; i < s.packets.size(); ++i) {
+    v1::IngestRequest p = s.packets[i];
+    p.set_session_id(id);
+    auto r = manager_->Ingest(p);
+    ASSERT_TRUE(r.ok()) << r.status().message();
+    if (r->progress().has_estimate()) seen.insert(r->progress().estimate().increments());
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // never the 200 ms quiet that ends a burst
+  }
+  EXPECT_GE(seen.size(), 3u) << "the estimate froze while the packets came";
 }
 
 TEST_F(SessionLayer, WatchersGetAnEventOnlyWhenTheProgressChangedAndAFinalOneAtShutdown) {
