@@ -5,7 +5,6 @@
 
 #include <charconv>
 #include <nlohmann/json.hpp>
-#include <regex>
 
 #include "status_map.h"
 
@@ -44,28 +43,43 @@ void SendCalibration(httplib::Response& res, const Result<v1::Calibration>& r) {
   res.set_content(r->calibration_json(), "application/json");
 }
 
-// The routes, for 405 and for the message of 404.
+// The routes, for 405 and for the message of 404. In a pattern, "{id}" matches one path segment without ':'
+// and "{serial}" or "{v}" one segment.
 struct Route {
-  std::regex path;
   const char* method;
-  const char* text;
+  const char* pattern;
 };
-const std::vector<Route>& Routes() {
-  static const std::vector<Route> routes = {
-      {std::regex(R"(/v1/sessions)"), "POST", "POST /v1/sessions"},
-      {std::regex(R"(/v1/sessions)"), "GET", "GET /v1/sessions"},
-      {std::regex(R"(/v1/sessions/[^/:]+:ingest)"), "POST", "POST /v1/sessions/{id}:ingest"},
-      {std::regex(R"(/v1/sessions/[^/:]+:finish)"), "POST", "POST /v1/sessions/{id}:finish"},
-      {std::regex(R"(/v1/sessions/[^/:]+:cancel)"), "POST", "POST /v1/sessions/{id}:cancel"},
-      {std::regex(R"(/v1/sessions/[^/:]+)"), "GET", "GET /v1/sessions/{id}"},
-      {std::regex(R"(/v1/calibrations/[^/]+)"), "GET", "GET /v1/calibrations/{serial}"},
-      {std::regex(R"(/v1/calibrations/[^/]+/versions)"), "GET", "GET /v1/calibrations/{serial}/versions"},
-      {std::regex(R"(/v1/calibrations/[^/]+/versions/[^/]+)"), "GET",
-       "GET /v1/calibrations/{serial}/versions/{v}"},
-      {std::regex(R"(/healthz)"), "GET", "GET /healthz"},
-      {std::regex(R"(/metrics)"), "GET", "GET /metrics"},
-  };
-  return routes;
+constexpr Route kRoutes[] = {
+    {"POST", "/v1/sessions"},
+    {"GET", "/v1/sessions"},
+    {"POST", "/v1/sessions/{id}:ingest"},
+    {"POST", "/v1/sessions/{id}:finish"},
+    {"POST", "/v1/sessions/{id}:cancel"},
+    {"GET", "/v1/sessions/{id}"},
+    {"GET", "/v1/calibrations/{serial}"},
+    {"GET", "/v1/calibrations/{serial}/versions"},
+    {"GET", "/v1/calibrations/{serial}/versions/{v}"},
+    {"GET", "/healthz"},
+    {"GET", "/metrics"},
+};
+
+bool Matches(std::string_view path, std::string_view pattern) {
+  size_t p = 0, q = 0;
+  while (q < pattern.size()) {
+    if (pattern[q] == '{') {
+      const size_t close = pattern.find('}', q);
+      const bool no_colon = pattern.substr(q, close - q + 1) == "{id}";
+      const size_t start = p;
+      while (p < path.size() && path[p] != '/' && !(no_colon && path[p] == ':')) ++p;
+      if (p == start) return false;
+      q = close + 1;
+    } else {
+      if (p >= path.size() || path[p] != pattern[q]) return false;
+      ++p;
+      ++q;
+    }
+  }
+  return p == path.size();
 }
 
 // The errors cpp-httplib answers itself (no route, a malformed request, a body too large, a URI too long)
@@ -74,8 +88,8 @@ httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::R
   if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;  // a route's own error
   if (res.status == 404) {
     std::string allow;
-    for (const Route& r : Routes())
-      if (std::regex_match(req.path, r.path)) allow += (allow.empty() ? "" : ", ") + std::string(r.method);
+    for (const Route& r : kRoutes)
+      if (Matches(req.path, r.pattern)) allow += (allow.empty() ? "" : ", ") + std::string(r.method);
     if (!allow.empty()) {
       res.set_header("Allow", allow);
       SendError(res, 405, "UNIMPLEMENTED",
@@ -84,7 +98,8 @@ httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::R
       return httplib::Server::HandlerResponse::Handled;
     }
     std::string list;
-    for (const Route& r : Routes()) list += (list.empty() ? "" : ", ") + std::string(r.text);
+    for (const Route& r : kRoutes)
+      list += (list.empty() ? "" : ", ") + std::string(r.method) + " " + r.pattern;
     SendError(res, 404, "NOT_FOUND",
               fmt::format("no route {} {}; the routes are {}", Quoted(req.method, 16), Quoted(req.path, 128),
                           list));
