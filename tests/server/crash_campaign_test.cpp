@@ -129,10 +129,12 @@ class Campaign {
           if (ack.acknowledged_sequence() != static_cast<int64_t>(i) + 1)
             s.problems.push_back(
                 fmt::format("packet {} acknowledged as {}", i + 1, ack.acknowledged_sequence()));
+          if (acked == opened.last_acknowledged_sequence()) ++streaming_;  // the first ack of this stream
           acked = ack.acknowledged_sequence();
           s.highest_ack = std::max(s.highest_ack, acked);
           std::this_thread::sleep_for(std::chrono::milliseconds(2));  // a station's pace, not a flood
         }
+        if (acked > opened.last_acknowledged_sequence()) --streaming_;
         stream->WritesDone();
         st = stream->Finish();
         if (!st.ok() && st.error_code() != grpc::StatusCode::UNAVAILABLE &&
@@ -157,6 +159,11 @@ class Campaign {
     std::uniform_int_distribution<int> wait_ms(80, 400);
     for (int k = 0; k < kills; ++k) {
       std::this_thread::sleep_for(std::chrono::milliseconds(wait_ms(rng)));
+      // Each kill is meant to hit a station mid-stream, not a server still recovering from the last one: wait
+      // (at most 10 s) until some station has been acknowledged in its current stream.
+      const auto latest = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+      while (streaming_.load() == 0 && std::chrono::steady_clock::now() < latest)
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
       Kill(SIGKILL);
       ++kills_;
       if (!StartServer()) {
@@ -177,6 +184,7 @@ class Campaign {
   std::string last_log_, start_failure_;
   std::atomic<bool> kills_done_{false};
   std::atomic<int> kills_{0};
+  std::atomic<int> streaming_{0};  // stations acknowledged at least once in their current stream
   std::mutex results_mutex_;
   std::vector<Streamed> results_;
 };
