@@ -6,13 +6,13 @@
 #include <charconv>
 #include <nlohmann/json.hpp>
 
+#include "rest_json.h"
 #include "status_map.h"
 
 namespace astrocal::server {
 
 namespace {
 
-using google::protobuf::util::JsonParseOptions;
 using google::protobuf::util::JsonPrintOptions;
 
 void SendError(httplib::Response& res, const Status& st) {
@@ -172,81 +172,24 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
                 "the request body could not be read (cut off, or malformed chunks)");
     return false;
   }
-  if (const size_t bad = FirstInvalidUtf8(*body); bad != std::string::npos) {
-    SendError(res, 400, "INVALID_ARGUMENT",
-              fmt::format("the request body is not valid UTF-8 (byte {}): JSON is UTF-8 text", bad));
-    return false;
-  }
   return true;
 }
 
-template <typename M>
-bool ParseJson(const std::string& body, httplib::Response& res, M* message) {
-  if (body.empty()) return true;  // every field at its default
-  JsonParseOptions options;
-  options.ignore_unknown_fields = false;
-  const auto st = google::protobuf::util::JsonStringToMessage(body, message, options);
-  if (!st.ok()) {
-    SendError(res, InvalidArgument("the request body is not a valid " + message->GetTypeName() +
-                                   " in JSON: " + std::string(st.message())));
-    return false;
-  }
-  return true;
-}
-
-// Parses the body into a message whose session_id, when given, must be the path's.
 template <typename M>
 bool ParseForSession(const std::string& body, const std::string& path_id, httplib::Response& res,
                      M* message) {
-  if (!ParseJson(body, res, message)) return false;
-  if (!message->session_id().empty() && message->session_id() != path_id) {
-    SendError(res,
-              InvalidArgument(fmt::format("session_id {} in the body is not the session of the path ({})",
-                                          Quoted(message->session_id()), Quoted(path_id))));
-    return false;
-  }
-  message->set_session_id(path_id);
-  return true;
+  const Status st = ParseSessionRequestBody(body, path_id, message);
+  if (!st.ok()) SendError(res, st);
+  return st.ok();
+}
+
+bool ParseJson(const std::string& body, httplib::Response& res, google::protobuf::Message* message) {
+  const Status st = ParseRequestBody(body, message);
+  if (!st.ok()) SendError(res, st);
+  return st.ok();
 }
 
 }  // namespace
-
-size_t FirstInvalidUtf8(std::string_view s) {
-  size_t i = 0;
-  while (i < s.size()) {
-    const auto c = static_cast<unsigned char>(s[i]);
-    if (c < 0x80) {
-      ++i;
-      continue;
-    }
-    size_t n = 0;  // continuation bytes
-    uint32_t cp = 0;
-    if ((c & 0xe0) == 0xc0) {
-      n = 1;
-      cp = c & 0x1fu;
-    } else if ((c & 0xf0) == 0xe0) {
-      n = 2;
-      cp = c & 0x0fu;
-    } else if ((c & 0xf8) == 0xf0) {
-      n = 3;
-      cp = c & 0x07u;
-    } else {
-      return i;
-    }
-    if (i + n >= s.size()) return i;
-    for (size_t k = 1; k <= n; ++k) {
-      const auto d = static_cast<unsigned char>(s[i + k]);
-      if ((d & 0xc0) != 0x80) return i;
-      cp = (cp << 6) | (d & 0x3fu);
-    }
-    // Overlong forms, surrogates and code points past U+10FFFF are not UTF-8.
-    if ((n == 1 && cp < 0x80) || (n == 2 && cp < 0x800) || (n == 3 && cp < 0x10000) || cp > 0x10ffff ||
-        (cp >= 0xd800 && cp <= 0xdfff))
-      return i;
-    i += n + 1;
-  }
-  return std::string::npos;
-}
 
 void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics) {
   const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);

@@ -13,7 +13,4 @@ namespace astrocal::server {
 
 void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics);
 
-// The offset of the first byte that is not part of valid UTF-8, or npos.
-size_t FirstInvalidUtf8(std::string_view text);
-
 }  // namespace astrocal::server

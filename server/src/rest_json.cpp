@@ -1,0 +1,77 @@
+#include "rest_json.h"
+
+#include <fmt/format.h>
+#include <google/protobuf/util/json_util.h>
+
+#include "astrocal/v1/calibration.pb.h"
+#include "status_map.h"
+
+namespace astrocal::server {
+
+size_t FirstInvalidUtf8(std::string_view s) {
+  size_t i = 0;
+  while (i < s.size()) {
+    const auto c = static_cast<unsigned char>(s[i]);
+    if (c < 0x80) {
+      ++i;
+      continue;
+    }
+    size_t n = 0;  // continuation bytes
+    uint32_t cp = 0;
+    if ((c & 0xe0) == 0xc0) {
+      n = 1;
+      cp = c & 0x1fu;
+    } else if ((c & 0xf0) == 0xe0) {
+      n = 2;
+      cp = c & 0x0fu;
+    } else if ((c & 0xf8) == 0xf0) {
+      n = 3;
+      cp = c & 0x07u;
+    } else {
+      return i;
+    }
+    if (i + n >= s.size()) return i;
+    for (size_t k = 1; k <= n; ++k) {
+      const auto d = static_cast<unsigned char>(s[i + k]);
+      if ((d & 0xc0) != 0x80) return i;
+      cp = (cp << 6) | (d & 0x3fu);
+    }
+    // Overlong forms, surrogates and code points past U+10FFFF are not UTF-8.
+    if ((n == 1 && cp < 0x80) || (n == 2 && cp < 0x800) || (n == 3 && cp < 0x10000) || cp > 0x10ffff ||
+        (cp >= 0xd800 && cp <= 0xdfff))
+      return i;
+    i += n + 1;
+  }
+  return std::string::npos;
+}
+
+Status ParseRequestBody(std::string_view body, google::protobuf::Message* message) {
+  if (const size_t bad = FirstInvalidUtf8(body); bad != std::string::npos)
+    return InvalidArgument(
+        fmt::format("the request body is not valid UTF-8 (byte {}): JSON is UTF-8 text", bad));
+  if (body.empty()) return Status::Ok();  // every field at its default
+  google::protobuf::util::JsonParseOptions options;
+  options.ignore_unknown_fields = false;
+  const auto st = google::protobuf::util::JsonStringToMessage(
+      google::protobuf::StringPiece(body.data(), body.size()), message, options);
+  if (!st.ok())
+    return InvalidArgument("the request body is not a valid " + message->GetTypeName() +
+                           " in JSON: " + std::string(st.message()));
+  return Status::Ok();
+}
+
+template <typename M>
+Status ParseSessionRequestBody(std::string_view body, const std::string& path_id, M* message) {
+  if (Status st = ParseRequestBody(body, message); !st.ok()) return st;
+  if (!message->session_id().empty() && message->session_id() != path_id)
+    return InvalidArgument(fmt::format("session_id {} in the body is not the session of the path ({})",
+                                       Quoted(message->session_id()), Quoted(path_id)));
+  message->set_session_id(path_id);
+  return Status::Ok();
+}
+
+template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::IngestRequest*);
+template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::FinishSessionRequest*);
+template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::CancelSessionRequest*);
+
+}  // namespace astrocal::server

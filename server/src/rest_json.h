@@ -1,0 +1,25 @@
+// A REST body → its Protobuf message: what every POST route parses, apart from the HTTP layer (so that it can
+// be fuzzed alone: tests/fuzz/). The Protobuf JSON mapping with proto field names; unknown fields are errors.
+#pragma once
+
+#include <google/protobuf/message.h>
+
+#include <string_view>
+
+#include "astrocal/core/status.h"
+
+namespace astrocal::server {
+
+// The offset of the first byte that is not part of valid UTF-8, or npos.
+size_t FirstInvalidUtf8(std::string_view text);
+
+// Parses `body` (UTF-8 JSON; empty: every field at its default) into `message`. INVALID_ARGUMENT naming the
+// byte that is not UTF-8 or what the JSON parser found.
+Status ParseRequestBody(std::string_view body, google::protobuf::Message* message);
+
+// ParseRequestBody, then: the session_id in the body, when given, must be `path_id` (INVALID_ARGUMENT naming
+// both); it is set to `path_id`. For the messages with a session_id field (ingest, finish, cancel).
+template <typename M>
+Status ParseSessionRequestBody(std::string_view body, const std::string& path_id, M* message);
+
+}  // namespace astrocal::server
