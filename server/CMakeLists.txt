@@ -3,12 +3,12 @@
 find_package(OpenSSL REQUIRED)
 add_library(astrocal_server_lib STATIC
   src/config.cpp src/status_map.cpp src/storage.cpp src/sqlite_support.cpp src/sqlite_schema.cpp src/sqlite_storage.cpp src/memory_storage.cpp
-  src/calibration_document.cpp src/session_job.cpp src/session_manager.cpp src/session_recovery.cpp src/metrics.cpp
-  src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp src/rest_json.cpp)
+  src/calibration_document.cpp src/session_job.cpp src/session_manager.cpp src/session_reads.cpp src/session_recovery.cpp src/metrics.cpp
+  src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp src/rest_json.cpp src/auth.cpp)
 target_include_directories(astrocal_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::format astrocal::proto
                       astrocal::adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
-                      OpenSSL::Crypto Threads::Threads)
+                      OpenSSL::SSL OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_server_lib)
 
 add_executable(astrocal-server src/main.cpp)

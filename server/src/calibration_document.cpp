@@ -13,22 +13,41 @@ using nlohmann::ordered_json;
 
 constexpr const char* kHeaderKeys[] = {"serial", "version", "created_utc", "session_id", "estimator_version"};
 
+ordered_json ActorToJson(const v1::Actor& a) {
+  ordered_json j = {{"token", a.token()}};
+  if (!a.certificate_subject().empty()) j["certificate_subject"] = a.certificate_subject();
+  return j;
+}
+
 }  // namespace
+
+nlohmann::ordered_json AuditToJson(const v1::Audit& audit) {
+  ordered_json j = ordered_json::object();
+  if (audit.has_opened_by()) j["opened_by"] = ActorToJson(audit.opened_by());
+  j["fed_by"] = ordered_json::array();
+  for (const v1::Actor& a : audit.fed_by()) j["fed_by"].push_back(ActorToJson(a));
+  if (audit.has_finished_by()) j["finished_by"] = ActorToJson(audit.finished_by());
+  if (audit.has_cancelled_by()) j["cancelled_by"] = ActorToJson(audit.cancelled_by());
+  return j;
+}
 
 CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
-                                        double solve_time_s) {
+                                        double solve_time_s, const v1::Audit& stored_by) {
   ordered_json body = format::CalibrationToJson(cal);
   body.erase("serial");  // a header key: the record's
   body["summary"]["time_s"] = solve_time_s;
   body["artefacts"] = format::CalibrationArtefactsToJson(cal);
+  body["stored_by"] = AuditToJson(stored_by);
   CalibrationRecord r;
   r.serial = cal.serial;
   r.created_utc = created_utc;
   r.session_id = session_id;
   r.estimator = cal.estimate.estimator;
   r.estimator_version = estimator_version;
-  r.summary = adapter::ToProto(cal).SerializeAsString();
+  v1::Calibration summary = adapter::ToProto(cal);
+  *summary.mutable_stored_by() = stored_by;
+  r.summary = summary.SerializeAsString();
   r.body = body.dump(-1, ' ', false, ordered_json::error_handler_t::replace);
   return r;
 }

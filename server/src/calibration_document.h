@@ -4,6 +4,7 @@
 // JSON parse on any read.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <string>
 
 #include "astrocal/core/calibration.h"
@@ -13,10 +14,15 @@
 namespace astrocal::server {
 
 // The record to store for a calibration (its version is assigned by the storage). solve_time_s goes into
-// the document's summary.time_s.
+// the document's summary.time_s; stored_by (who opened, fed and finished the session) into its "stored_by"
+// and the summary's.
 CalibrationRecord MakeCalibrationRecord(const Calibration& calibration, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
-                                        double solve_time_s);
+                                        double solve_time_s, const v1::Audit& stored_by);
+
+// {"opened_by": {"token", "certificate_subject"}, "fed_by": [...], "finished_by": {...}, "cancelled_by"}: the
+// actors that are set, certificate_subject only when there was one.
+nlohmann::ordered_json AuditToJson(const v1::Audit& audit);
 
 // The whole document: {"serial", "version", "created_utc", "session_id", "estimator_version", …body}.
 std::string ComposeDocument(const CalibrationRecord& record);

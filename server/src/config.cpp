@@ -25,6 +25,40 @@ Status Limits::Validate() const {
   return Status::Ok();
 }
 
+namespace {
+
+bool IsLoopbackHost(const std::string& host) {
+  return host == "127.0.0.1" || host == "localhost" || host == "[::1]" || host == "::1" ||
+         host.rfind("127.", 0) == 0;
+}
+
+}  // namespace
+
+Status ServerConfig::Validate() const {
+  if (Status st = limits.Validate(); !st.ok()) return st;
+  if (tls.cert.empty() != tls.key.empty())
+    return InvalidArgument("tls.cert and tls.key (--tls-cert, --tls-key) are given together or not at all");
+  if (!tls.client_ca.empty() && !tls.enabled())
+    return InvalidArgument(
+        "tls.client_ca (--tls-client-ca) needs tls.cert and tls.key: client certificates "
+        "are verified over TLS");
+  if (insecure) return Status::Ok();
+  for (const auto& [name, address] : {std::pair<const char*, const std::string&>{"grpc_listen", grpc_listen},
+                                      {"http_listen", http_listen}}) {
+    std::string host;
+    int port = 0;
+    if (!SplitHostPort(address, &host, &port)) continue;  // said by the caller, which splits it again
+    if (IsLoopbackHost(host)) continue;
+    if (!tls.enabled() || tokens_file.empty())
+      return InvalidArgument(
+          std::string(name) + " = " + Quoted(address) +
+          " is reachable from other machines, so the server needs TLS (--tls-cert, --tls-key) and tokens "
+          "(--auth-tokens) there: give both, listen on 127.0.0.1, or pass --insecure (anyone who reaches the "
+          "port may then store calibrations)");
+  }
+  return Status::Ok();
+}
+
 bool SplitHostPort(const std::string& s, std::string* host, int* port) {
   const size_t colon = s.rfind(':');
   if (colon == std::string::npos || colon == 0) return false;
@@ -67,6 +101,30 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
         const auto kind = ParseEstimatorKind(it->get<std::string>());
         if (!kind) return InvalidArgument(path + ": \"estimator\" must be " + EstimatorKindChoices());
         c.estimator = *kind;
+      } else if (key == "tls") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"tls\" must be an object");
+        for (auto t = it->begin(); t != it->end(); ++t) {
+          key = "tls." + t.key();
+          if (t.key() == "cert")
+            c.tls.cert = t->get<std::string>();
+          else if (t.key() == "key")
+            c.tls.key = t->get<std::string>();
+          else if (t.key() == "client_ca")
+            c.tls.client_ca = t->get<std::string>();
+          else if (t.key().rfind('_', 0) != 0)
+            return InvalidArgument(path + ": unknown key " + key + " (cert, key, client_ca)");
+        }
+      } else if (key == "auth") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"auth\" must be an object");
+        for (auto a = it->begin(); a != it->end(); ++a) {
+          key = "auth." + a.key();
+          if (a.key() == "tokens_file")
+            c.tokens_file = a->get<std::string>();
+          else if (a.key().rfind('_', 0) != 0)
+            return InvalidArgument(path + ": unknown key " + key + " (tokens_file)");
+        }
+      } else if (key == "insecure") {
+        c.insecure = it->get<bool>();
       } else if (key == "limits") {
         if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");
         for (auto l = it->begin(); l != it->end(); ++l) {

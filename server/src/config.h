@@ -23,6 +23,12 @@ struct Limits {
   Status Validate() const;
 };
 
+// TLS for both ports (issue 12): PEM files. With client_ca, client certificates are required and verified.
+struct TlsSettings {
+  std::string cert, key, client_ca;
+  bool enabled() const { return !cert.empty(); }
+};
+
 struct ServerConfig {
   std::string grpc_listen = "127.0.0.1:50051";
   std::string http_listen = "127.0.0.1:8080";
@@ -30,7 +36,12 @@ struct ServerConfig {
   EstimatorKind estimator =
       kDefaultEstimator;  // of the stored calibrations (the paper's is stored beside it)
   Limits limits;
-  Status Validate() const { return limits.Validate(); }
+  TlsSettings tls;
+  std::string tokens_file;  // auth.tokens_file: bearer tokens with roles (auth.h); empty: no authorization
+  bool insecure = false;    // listen beyond loopback without TLS and tokens (logged as a warning)
+  // The limits, the TLS files given in pairs, and: an address beyond loopback only with TLS and tokens, or
+  // insecure.
+  Status Validate() const;
 };
 
 // Reads a config file over `base`: keys it has replace base's. Errors name the file and the key.

@@ -1,6 +1,11 @@
 #include "grpc_service.h"
 
+#include <fmt/format.h>
+#include <grpcpp/security/server_credentials.h>
 #include <grpcpp/support/server_interceptor.h>
+
+#include <fstream>
+#include <sstream>
 
 #include "status_map.h"
 
@@ -49,20 +54,73 @@ grpc::experimental::Interceptor* StatusMessageInterceptorFactory::CreateServerIn
   return new StatusMessageInterceptor(info->method() ? info->method() : "?");
 }
 
-grpc::Status CalibrationServiceImpl::OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest* req,
+Result<std::shared_ptr<grpc::ServerCredentials>> GrpcServerCredentials(const TlsSettings& tls) {
+  const auto read = [](const std::string& path, const char* key, std::string* out) -> Status {
+    std::ifstream in(path, std::ios::binary);
+    std::ostringstream text;
+    if (in) text << in.rdbuf();
+    *out = text.str();
+    if (!in || out->find("-----BEGIN") == std::string::npos)
+      return InvalidArgument(
+          fmt::format("gRPC TLS: {} ({}) is not a readable PEM file", Quoted(path, 256), key));
+    return Status::Ok();
+  };
+  grpc::SslServerCredentialsOptions options(tls.client_ca.empty()
+                                                ? GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE
+                                                : GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY);
+  grpc::SslServerCredentialsOptions::PemKeyCertPair pair;
+  if (Status st = read(tls.cert, "tls.cert", &pair.cert_chain); !st.ok()) return st;
+  if (Status st = read(tls.key, "tls.key", &pair.private_key); !st.ok()) return st;
+  options.pem_key_cert_pairs.push_back(pair);
+  if (!tls.client_ca.empty())
+    if (Status st = read(tls.client_ca, "tls.client_ca", &options.pem_root_certs); !st.ok()) return st;
+  return grpc::SslServerCredentials(options);
+}
+
+static std::string CertificateSubject(const grpc::ServerContext& ctx) {
+  const std::shared_ptr<const grpc::AuthContext> auth = ctx.auth_context();
+  if (!auth || !auth->IsPeerAuthenticated()) return {};
+  // The subject as gRPC gives it ("x509_subject", e.g. "CN=station-1,O=Line 3"), or else the common name.
+  for (const char* property : {"x509_subject", "x509_common_name"}) {
+    const auto values = auth->FindPropertyValues(property);
+    if (!values.empty()) {
+      const std::string v(values.front().data(), values.front().size());
+      return std::string(property) == "x509_common_name" ? "CN=" + v : v;
+    }
+  }
+  return {};
+}
+
+grpc::Status CalibrationServiceImpl::Enter(grpc::ServerContext* ctx, SessionManager** manager,
+                                           Caller* caller) const {
+  *manager = manager_.load();
+  if (*manager == nullptr) return kStarting;
+  std::optional<std::string_view> authorization;
+  const auto& metadata = ctx->client_metadata();
+  if (auto it = metadata.find("authorization"); it != metadata.end())
+    authorization = std::string_view(it->second.data(), it->second.size());
+  auto who = authenticator_.Authenticate(authorization, CertificateSubject(*ctx));
+  if (!who.ok()) return ToGrpc(who.status());
+  *caller = std::move(who).value();
+  return grpc::Status::OK;
+}
+
+grpc::Status CalibrationServiceImpl::OpenSession(grpc::ServerContext* ctx, const v1::OpenSessionRequest* req,
                                                  v1::OpenSessionResponse* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->Open(*req), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->Open(caller, *req), out);
 }
 
 grpc::Status CalibrationServiceImpl::Ingest(
     grpc::ServerContext* ctx, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
   v1::IngestRequest req;
   while (!ctx->IsCancelled() && stream->Read(&req)) {
-    auto a = m->Ingest(req);
+    auto a = m->Ingest(caller, req);
     // A refused packet ends the stream with its status; everything acknowledged before it stays.
     if (!a.ok()) return ToGrpc(a.status());
     if (!stream->Write(*a)) break;
@@ -70,29 +128,33 @@ grpc::Status CalibrationServiceImpl::Ingest(
   return grpc::Status::OK;
 }
 
-grpc::Status CalibrationServiceImpl::FinishSession(grpc::ServerContext*, const v1::FinishSessionRequest* req,
+grpc::Status CalibrationServiceImpl::FinishSession(grpc::ServerContext* ctx,
+                                                   const v1::FinishSessionRequest* req,
                                                    v1::Calibration* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->Finish(req->session_id()), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->Finish(caller, req->session_id()), out);
 }
 
-grpc::Status CalibrationServiceImpl::CancelSession(grpc::ServerContext*, const v1::CancelSessionRequest* req,
-                                                   v1::Progress* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->Cancel(req->session_id(), req->reason()), out);
+grpc::Status CalibrationServiceImpl::CancelSession(grpc::ServerContext* ctx,
+                                                   const v1::CancelSessionRequest* req, v1::Progress* out) {
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->Cancel(caller, req->session_id(), req->reason()), out);
 }
 
 grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
                                                   const v1::WatchSessionRequest* req,
                                                   grpc::ServerWriter<v1::Progress>* writer) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
   uint64_t seen = 0;
   while (!ctx->IsCancelled()) {
     v1::Progress p;
-    auto r = m->WaitForProgress(req->session_id(), &seen, std::chrono::milliseconds(500), &p);
+    auto r = m->WaitForProgress(caller, req->session_id(), &seen, std::chrono::milliseconds(500), &p);
     if (!r.ok()) return ToGrpc(r.status());
     if (*r == SessionManager::WaitResult::kTimeout) continue;  // nothing new: nothing sent
     if (!writer->Write(p)) break;
@@ -103,34 +165,38 @@ grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
   return grpc::Status::OK;
 }
 
-grpc::Status CalibrationServiceImpl::GetSession(grpc::ServerContext*, const v1::GetSessionRequest* req,
+grpc::Status CalibrationServiceImpl::GetSession(grpc::ServerContext* ctx, const v1::GetSessionRequest* req,
                                                 v1::Progress* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->Get(req->session_id()), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->Get(caller, req->session_id()), out);
 }
 
-grpc::Status CalibrationServiceImpl::GetCalibration(grpc::ServerContext*,
+grpc::Status CalibrationServiceImpl::GetCalibration(grpc::ServerContext* ctx,
                                                     const v1::GetCalibrationRequest* req,
                                                     v1::Calibration* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->GetCalibration(req->serial(), req->version()), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->GetCalibration(caller, req->serial(), req->version()), out);
 }
 
-grpc::Status CalibrationServiceImpl::ListCalibrations(grpc::ServerContext*,
+grpc::Status CalibrationServiceImpl::ListCalibrations(grpc::ServerContext* ctx,
                                                       const v1::ListCalibrationsRequest* req,
                                                       v1::ListCalibrationsResponse* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->ListCalibrations(req->serial()), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->ListCalibrations(caller, req->serial()), out);
 }
 
-grpc::Status CalibrationServiceImpl::ListSessions(grpc::ServerContext*, const v1::ListSessionsRequest*,
+grpc::Status CalibrationServiceImpl::ListSessions(grpc::ServerContext* ctx, const v1::ListSessionsRequest*,
                                                   v1::ListSessionsResponse* out) {
-  SessionManager* m = manager_.load();
-  if (m == nullptr) return kStarting;
-  return Reply(m->List(), out);
+  SessionManager* m;
+  Caller caller;
+  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  return Reply(m->List(caller), out);
 }
 
 }  // namespace astrocal::server

@@ -11,10 +11,11 @@
 namespace astrocal::server {
 
 // The service listens before the database is open (so that a port in use is found first); until Attach, every
-// call is UNAVAILABLE "starting".
+// call is UNAVAILABLE "starting". Each call's caller is found from its "authorization" metadata and the
+// client certificate (auth.h); the session layer decides what it may do.
 class CalibrationServiceImpl final : public v1::CalibrationService::Service {
  public:
-  CalibrationServiceImpl() = default;
+  explicit CalibrationServiceImpl(const Authenticator& authenticator) : authenticator_(authenticator) {}
   void Attach(SessionManager& manager) { manager_.store(&manager); }
 
   grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*,
@@ -35,8 +36,16 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
                             v1::ListSessionsResponse*) override;
 
  private:
+  // The session layer and the caller, or the status to answer (starting, UNAUTHENTICATED).
+  grpc::Status Enter(grpc::ServerContext* ctx, SessionManager** manager, Caller* caller) const;
+
+  const Authenticator& authenticator_;
   std::atomic<SessionManager*> manager_{nullptr};
 };
+
+// TLS credentials of the gRPC port from the PEM files (with client_ca: client certificates required and
+// verified); an error names the file that cannot be read.
+Result<std::shared_ptr<grpc::ServerCredentials>> GrpcServerCredentials(const TlsSettings& tls);
 
 // Replaces a status gRPC itself makes without a message (a request that is not a valid protobuf message, for
 // example a string field that is not UTF-8: INTERNAL with an empty message) by INVALID_ARGUMENT naming the

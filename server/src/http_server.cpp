@@ -1,9 +1,14 @@
 #include "http_server.h"
 
 #include <arpa/inet.h>
+#include <fcntl.h>
 #include <fmt/format.h>
 #include <netinet/in.h>
+#include <openssl/err.h>
+#include <openssl/ssl.h>
+#include <openssl/x509.h>
 #include <poll.h>
+#include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -54,15 +59,43 @@ void Address(const sockaddr_storage& a, std::string& ip, int& port) {
   ip = text;
 }
 
-// A connection as cpp-httplib reads and writes it, with a deadline for each request's head and body.
+std::string OpenSslErrors() {
+  std::string out;
+  while (const unsigned long e = ERR_get_error()) {
+    char text[256];
+    ERR_error_string_n(e, text, sizeof text);
+    if (!out.empty()) out += "; ";
+    out += text;
+  }
+  return out.empty() ? "no detail from OpenSSL" : out;
+}
+
+// "CN=station-1,O=Line 3" (RFC 2253, as gRPC names it).
+std::string SubjectOf(X509* cert) {
+  if (cert == nullptr) return {};
+  BIO* bio = BIO_new(BIO_s_mem());
+  X509_NAME_print_ex(bio, X509_get_subject_name(cert), 0, XN_FLAG_RFC2253);
+  char* data = nullptr;
+  const long n = BIO_get_mem_data(bio, &data);
+  std::string out(data, static_cast<size_t>(std::max(0L, n)));
+  BIO_free(bio);
+  return out;
+}
+
+thread_local std::string t_peer_subject;
+
+// A connection as cpp-httplib reads and writes it, with a deadline for each request's head and body. Over
+// TLS (ssl set) the socket is non-blocking and each SSL_read / SSL_write that wants the socket waits for it
+// by poll, within the same deadlines.
 class DeadlineStream final : public httplib::Stream {
  public:
-  DeadlineStream(socket_t sock, const std::atomic<bool>& stopping) : sock_(sock), stopping_(stopping) {}
+  DeadlineStream(socket_t sock, const std::atomic<bool>& stopping, SSL* ssl = nullptr)
+      : sock_(sock), stopping_(stopping), ssl_(ssl) {}
 
   // Waits for the next request's first byte: false when the connection is idle too long, closed, or the
   // server stops.
   bool WaitForRequest() {
-    if (begin_ < end_) return true;  // pipelined
+    if (begin_ < end_ || Pending()) return true;  // pipelined
     const auto until = Clock::now() + kIdleKeepAlive;
     while (!stopping_) {
       const auto left = until - Clock::now();
@@ -85,7 +118,7 @@ class DeadlineStream final : public httplib::Stream {
   size_t written() const { return written_; }
 
   bool is_readable() const override {
-    if (begin_ < end_) return true;
+    if (begin_ < end_ || Pending()) return true;
     for (;;) {
       const auto now = Clock::now();
       if (now >= deadline_) {
@@ -110,10 +143,7 @@ class DeadlineStream final : public httplib::Stream {
   ssize_t read(char* ptr, size_t size) override {
     if (begin_ == end_) {
       if (!is_readable()) return -1;
-      ssize_t n;
-      do {
-        n = recv(sock_, buffer_, sizeof buffer_, 0);
-      } while (n < 0 && errno == EINTR);
+      const ssize_t n = Receive();
       if (n <= 0) return n;
       begin_ = 0;
       end_ = static_cast<size_t>(n);
@@ -126,11 +156,44 @@ class DeadlineStream final : public httplib::Stream {
   ssize_t write(const char* ptr, size_t size) override {
     if (!is_writable()) return -1;
     ssize_t n;
-    do {
-      n = send(sock_, ptr, size, MSG_NOSIGNAL);
-    } while (n < 0 && errno == EINTR);
+    if (ssl_ != nullptr) {
+      for (;;) {
+        ERR_clear_error();
+        const int r = SSL_write(ssl_, ptr, static_cast<int>(std::min<size_t>(size, 1 << 30)));
+        if (r > 0) {
+          n = r;
+          break;
+        }
+        const int e = SSL_get_error(ssl_, r);
+        if ((e != SSL_ERROR_WANT_WRITE && e != SSL_ERROR_WANT_READ) ||
+            !WaitSocket(e == SSL_ERROR_WANT_READ ? POLLIN : POLLOUT, Clock::now() + kWriteTimeout))
+          return -1;
+      }
+    } else {
+      do {
+        n = send(sock_, ptr, size, MSG_NOSIGNAL);
+      } while (n < 0 && errno == EINTR);
+    }
     if (n > 0) written_ += static_cast<size_t>(n);
     return n;
+  }
+  // The TLS handshake, within `allowed`: false (logged at debug) when the client does not complete it.
+  bool Handshake(Clock::duration allowed) {
+    const auto until = Clock::now() + allowed;
+    for (;;) {
+      ERR_clear_error();
+      const int r = SSL_accept(ssl_);
+      if (r == 1) return true;
+      const int e = SSL_get_error(ssl_, r);
+      if ((e != SSL_ERROR_WANT_READ && e != SSL_ERROR_WANT_WRITE) || stopping_ ||
+          !WaitSocket(e == SSL_ERROR_WANT_READ ? POLLIN : POLLOUT, until)) {
+        std::string ip;
+        int port = 0;
+        get_remote_ip_and_port(ip, port);
+        spdlog::debug("REST: TLS handshake with {}:{} failed: {}", ip, port, OpenSslErrors());
+        return false;
+      }
+    }
   }
   void get_remote_ip_and_port(std::string& ip, int& port) const override {
     sockaddr_storage a{};
@@ -145,8 +208,49 @@ class DeadlineStream final : public httplib::Stream {
   socket_t socket() const override { return sock_; }
 
  private:
+  bool Pending() const { return ssl_ != nullptr && SSL_pending(ssl_) > 0; }
+  // Waits until the socket has `events` or `until` passes.
+  bool WaitSocket(short events, Clock::time_point until) const {
+    for (;;) {
+      const auto now = Clock::now();
+      if (now >= until) return false;
+      pollfd p{sock_, events, 0};
+      const int r = poll(&p, 1, CeilMillis(until - now));
+      if (r > 0) return true;
+      if (r < 0 && errno != EINTR) return false;
+    }
+  }
+  // Bytes into buffer_: recv, or SSL_read waiting (by poll) while it wants the socket, within the request's
+  // deadline.
+  ssize_t Receive() {
+    if (ssl_ == nullptr) {
+      ssize_t n;
+      do {
+        n = recv(sock_, buffer_, sizeof buffer_, 0);
+      } while (n < 0 && errno == EINTR);
+      return n;
+    }
+    for (;;) {
+      ERR_clear_error();
+      const int r = SSL_read(ssl_, buffer_, sizeof buffer_);
+      if (r > 0) return r;
+      const int e = SSL_get_error(ssl_, r);
+      if (e == SSL_ERROR_ZERO_RETURN) return 0;
+      const auto until = std::min(deadline_, Clock::now() + kReadTimeout);
+      if ((e != SSL_ERROR_WANT_READ && e != SSL_ERROR_WANT_WRITE) ||
+          !WaitSocket(e == SSL_ERROR_WANT_READ ? POLLIN : POLLOUT, until)) {
+        if (Clock::now() >= deadline_) {
+          expired_ = true;
+          t_request_timed_out = true;
+        }
+        return -1;
+      }
+    }
+  }
+
   socket_t sock_;
   const std::atomic<bool>& stopping_;
+  SSL* ssl_;
   Clock::time_point deadline_ = Clock::time_point::max();
   mutable bool expired_ = false;
   size_t written_ = 0;
@@ -177,6 +281,33 @@ bool HttpServer::RequestTimedOut() {
   return t_request_timed_out;
 }
 
+const std::string& HttpServer::PeerCertificateSubject() {
+  return t_peer_subject;
+}
+
+Status HttpServer::EnableTls(const TlsSettings& tls) {
+  std::shared_ptr<SSL_CTX> ctx(SSL_CTX_new(TLS_server_method()), SSL_CTX_free);
+  const auto fail = [](const std::string& what) {
+    return InvalidArgument("REST TLS: " + what + ": " + OpenSslErrors());
+  };
+  if (!ctx) return fail("no TLS context");
+  SSL_CTX_set_min_proto_version(ctx.get(), TLS1_2_VERSION);
+  SSL_CTX_set_mode(ctx.get(), SSL_MODE_ENABLE_PARTIAL_WRITE | SSL_MODE_ACCEPT_MOVING_WRITE_BUFFER);
+  if (SSL_CTX_use_certificate_chain_file(ctx.get(), tls.cert.c_str()) != 1)
+    return fail("cannot use the certificate " + Quoted(tls.cert, 256) + " (tls.cert)");
+  if (SSL_CTX_use_PrivateKey_file(ctx.get(), tls.key.c_str(), SSL_FILETYPE_PEM) != 1)
+    return fail("cannot use the key " + Quoted(tls.key, 256) + " (tls.key)");
+  if (SSL_CTX_check_private_key(ctx.get()) != 1)
+    return fail("the key " + Quoted(tls.key, 256) + " is not the certificate's");
+  if (!tls.client_ca.empty()) {
+    if (SSL_CTX_load_verify_locations(ctx.get(), tls.client_ca.c_str(), nullptr) != 1)
+      return fail("cannot use the client CA " + Quoted(tls.client_ca, 256) + " (tls.client_ca)");
+    SSL_CTX_set_verify(ctx.get(), SSL_VERIFY_PEER | SSL_VERIFY_FAIL_IF_NO_PEER_CERT, nullptr);
+  }
+  tls_ = std::move(ctx);
+  return Status::Ok();
+}
+
 HttpServer::HttpServer(const Limits& limits) : limits_(limits) {
   // Workers for every connection allowed, and a few more to answer 503 to those over the limit at once.
   const size_t workers = static_cast<size_t>(limits_.max_http_connections) + 8;
@@ -200,10 +331,35 @@ void HttpServer::Stop() {
 }
 
 bool HttpServer::process_and_close_socket(socket_t sock) {
-  DeadlineStream strm(sock, stopping_);
+  const auto allowed = std::chrono::duration_cast<Clock::duration>(
+      std::chrono::duration<double>(limits_.http_request_timeout_s));
+  std::unique_ptr<SSL, decltype(&SSL_free)> ssl(nullptr, SSL_free);
+  t_peer_subject.clear();
+  if (tls_) {
+    fcntl(sock, F_SETFL, fcntl(sock, F_GETFL) | O_NONBLOCK);
+    ssl.reset(SSL_new(tls_.get()));
+    if (!ssl || SSL_set_fd(ssl.get(), sock) != 1) {
+      close(sock);
+      return true;
+    }
+  }
+  DeadlineStream strm(sock, stopping_, ssl.get());
+  const int active = ++active_;  // a handshake holds a worker too: it counts
+  const bool over_limit = active > limits_.max_http_connections;
+  if (ssl && !strm.Handshake(over_limit ? std::chrono::seconds(1) : allowed)) {
+    // A plaintext client, a wrong CA, no client certificate, or too slow.
+    --active_;
+    shutdown(sock, SHUT_RDWR);
+    close(sock);
+    return true;
+  }
+  if (ssl) {
+    X509* peer = SSL_get_peer_certificate(ssl.get());
+    if (peer != nullptr && SSL_get_verify_result(ssl.get()) == X509_V_OK) t_peer_subject = SubjectOf(peer);
+    X509_free(peer);
+  }
   bool linger = false;  // the connection ends on an error: what the client still sends is drained first
-  const int active = ++active_;
-  if (active > limits_.max_http_connections) {
+  if (over_limit) {
     linger = true;
     strm.StartRequest(std::chrono::seconds(1));
     WriteRaw(strm, 503, "Service Unavailable", "RESOURCE_EXHAUSTED",
@@ -211,8 +367,6 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
                          "moment",
                          limits_.max_http_connections));
   } else {
-    const auto allowed = std::chrono::duration_cast<Clock::duration>(
-        std::chrono::duration<double>(limits_.http_request_timeout_s));
     for (int count = kMaxRequestsPerConnection; count > 0 && !stopping_; --count) {
       if (!strm.WaitForRequest()) break;
       strm.StartRequest(allowed);
@@ -229,6 +383,7 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
     }
   }
   --active_;
+  if (ssl) (void)SSL_shutdown(ssl.get());  // close_notify, without waiting for the client's
   if (linger) {
     // The client may still be sending what was not read (a body refused, a request cut off): closing now
     // would answer it with a reset, which can destroy the error response before the client reads it. So: the

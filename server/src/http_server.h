@@ -13,12 +13,18 @@
 // clang-format on
 
 #include <atomic>
+#include <memory>
+
+typedef struct ssl_ctx_st SSL_CTX;
 
 namespace astrocal::server {
 
 class HttpServer final : public httplib::Server {
  public:
   explicit HttpServer(const Limits& limits);
+  // TLS on this port (before Bind): the certificate chain and key; with client_ca, a client certificate
+  // signed by it is required. An error names the file and what OpenSSL found.
+  Status EnableTls(const TlsSettings& tls);
   ~HttpServer() override;
   HttpServer(const HttpServer&) = delete;
   HttpServer& operator=(const HttpServer&) = delete;
@@ -31,6 +37,8 @@ class HttpServer final : public httplib::Server {
   static void CloseConnectionAfterResponse();
   // Whether the request being read on this thread ran out of its time (limits.http_request_timeout_s).
   static bool RequestTimedOut();
+  // The subject of the verified client certificate of the connection this thread serves ("" without one).
+  static const std::string& PeerCertificateSubject();
   // Stops listening and ends every connection (after the response being written, if any).
   void Stop();
 
@@ -39,6 +47,7 @@ class HttpServer final : public httplib::Server {
   bool process_and_close_socket(socket_t sock) override;
 
   const Limits limits_;
+  std::shared_ptr<SSL_CTX> tls_;
   std::atomic<int> active_{0};
   std::atomic<bool> stopping_{false};
 };

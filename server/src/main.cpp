@@ -23,6 +23,7 @@
 #include <thread>
 
 #include "astrocal/core/version.h"
+#include "auth.h"
 #include "calibration_document.h"
 #include "config.h"
 #include "grpc_service.h"
@@ -69,6 +70,9 @@ int main(int argc, char** argv) {
               config;
   std::string log_level = "info";
   std::string estimator;
+  astrocal::server::TlsSettings tls;
+  std::string tokens_file;
+  bool insecure = false;
   app.add_option("--config", config, "JSON config file (see deploy/astrocal-server.json); flags override it");
   app.add_option("--grpc-listen", grpc_listen, "gRPC address HOST:PORT (port 0: any free port)")
       ->capture_default_str();
@@ -82,6 +86,15 @@ int main(int argc, char** argv) {
                  "estimator of the stored calibrations: paper, weighted, robust or batch (default batch; the "
                  "paper's is always stored beside it)")
       ->check(CLI::IsMember(astrocal::EstimatorKindNames()));
+  app.add_option("--tls-cert", tls.cert, "PEM certificate (chain) of both ports: TLS for gRPC and REST");
+  app.add_option("--tls-key", tls.key, "PEM private key of --tls-cert");
+  app.add_option("--tls-client-ca", tls.client_ca,
+                 "PEM CA whose client certificates are required and verified (mutual TLS)");
+  app.add_option("--auth-tokens", tokens_file,
+                 "JSON tokens file {\"tokens\": [{\"name\", \"role\", \"sha256\"}]}: callers need a token "
+                 "(reloaded on SIGHUP)");
+  app.add_flag("--insecure", insecure,
+               "allow an address beyond loopback without TLS and tokens (anyone reaching it may write)");
   app.set_version_flag("--version", std::string("astrocal-server ") + astrocal::kVersion);
   try {
     app.parse(argc, argv);
@@ -105,6 +118,11 @@ int main(int argc, char** argv) {
   if (app.count("--http-listen")) settings.http_listen = http_listen;
   if (app.count("--db")) settings.db = db;
   if (!estimator.empty()) settings.estimator = *astrocal::ParseEstimatorKind(estimator);
+  if (app.count("--tls-cert")) settings.tls.cert = tls.cert;
+  if (app.count("--tls-key")) settings.tls.key = tls.key;
+  if (app.count("--tls-client-ca")) settings.tls.client_ca = tls.client_ca;
+  if (app.count("--auth-tokens")) settings.tokens_file = tokens_file;
+  if (insecure) settings.insecure = true;
   if (astrocal::Status s = settings.Validate(); !s.ok()) {
     spdlog::error("config: {}", s.message());
     return kExitBadStart;
@@ -128,11 +146,42 @@ int main(int argc, char** argv) {
   sigemptyset(&signals);
   sigaddset(&signals, SIGTERM);
   sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGHUP);
   pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  // The tokens and the TLS files, read before anything listens: a wrong file is exit 3 naming it.
+  astrocal::server::Authenticator authenticator(settings.tokens_file);
+  if (astrocal::Status s = authenticator.Reload(); !s.ok()) {
+    spdlog::error("{}", s.message());
+    return kExitBadStart;
+  }
+  std::shared_ptr<grpc::ServerCredentials> credentials = grpc::InsecureServerCredentials();
+  if (settings.tls.enabled()) {
+    auto made = astrocal::server::GrpcServerCredentials(settings.tls);
+    if (!made.ok()) {
+      spdlog::error("{}", made.status().message());
+      return kExitBadStart;
+    }
+    credentials = *made;
+  }
+  if (settings.insecure)
+    spdlog::warn(
+        "--insecure: {} without {}: anyone who reaches the ports may open sessions and store "
+        "calibrations",
+        settings.grpc_listen,
+        settings.tls.enabled()         ? "tokens"
+        : settings.tokens_file.empty() ? "TLS and tokens"
+                                       : "TLS");
 
   // Listen first, each port exclusively (no SO_REUSEPORT): a port in use stops the start before the database
   // is touched, and two servers never share a port.
   astrocal::server::HttpServer http(settings.limits);
+  if (settings.tls.enabled()) {
+    if (astrocal::Status s = http.EnableTls(settings.tls); !s.ok()) {
+      spdlog::error("{}", s.message());
+      return kExitBadStart;
+    }
+  }
   http.set_socket_options([](socket_t sock) {
     int yes = 1;
     setsockopt(sock, SOL_SOCKET, SO_REUSEADDR, &yes, sizeof yes);  // a restart may take its port back at once
@@ -143,12 +192,12 @@ int main(int argc, char** argv) {
                   WhyCannotListen(http_host, http_port));
     return kExitBadStart;
   }
-  astrocal::server::CalibrationServiceImpl service;
+  astrocal::server::CalibrationServiceImpl service(authenticator);
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int grpc_port = 0;
-  builder.AddListeningPort(settings.grpc_listen, grpc::InsecureServerCredentials(), &grpc_port);
+  builder.AddListeningPort(settings.grpc_listen, credentials, &grpc_port);
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.SetMaxReceiveMessageSize(settings.limits.max_message_bytes);
   builder.RegisterService(&service);
@@ -179,7 +228,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   service.Attach(manager);
-  astrocal::server::InstallRoutes(http, manager, metrics);
+  astrocal::server::InstallRoutes(http, manager, metrics, authenticator);
   std::thread http_thread([&] { http.listen_after_bind(); });
   // Serving before the first line says so (and before a signal could find it not yet started, which stop()
   // would then miss).
@@ -207,12 +256,27 @@ int main(int argc, char** argv) {
   const std::string shown_grpc_host = settings.grpc_listen.substr(0, settings.grpc_listen.rfind(':'));
   std::cout << "astrocal-server: listening grpc=" << shown_grpc_host << ":" << grpc_port
             << " http=" << http_host << ":" << bound << " db=" << settings.db << std::endl;
-  spdlog::info("astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}", astrocal::kVersion,
-               shown_grpc_host, grpc_port, http_host, bound, settings.db,
-               astrocal::EstimatorKindName(settings.estimator));
+  spdlog::info(
+      "astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}, {}, {}", astrocal::kVersion,
+      shown_grpc_host, grpc_port, http_host, bound, settings.db,
+      astrocal::EstimatorKindName(settings.estimator),
+      !settings.tls.enabled()          ? "plaintext"
+      : settings.tls.client_ca.empty() ? "TLS"
+                                       : "TLS with client certificates",
+      authenticator.enabled() ? "tokens from " + settings.tokens_file : "no tokens (every caller admin)");
 
   int sig = 0;
-  sigwait(&signals, &sig);
+  for (;;) {
+    sigwait(&signals, &sig);
+    if (sig != SIGHUP) break;
+    if (!authenticator.enabled()) {
+      spdlog::info("SIGHUP: no tokens file to reload (--auth-tokens)");
+    } else if (astrocal::Status s = authenticator.Reload(); !s.ok()) {
+      spdlog::error("SIGHUP: the tokens file was not reloaded, the tokens in use stay: {}", s.message());
+    } else {
+      spdlog::info("SIGHUP: tokens reloaded from {}", settings.tokens_file);
+    }
+  }
   spdlog::info("signal {}: draining and stopping", sig);
   {
     std::lock_guard<std::mutex> lock(health_mutex);

@@ -31,8 +31,8 @@ Result<SessionRecord> MemoryStorage::FindSessionByKey(const std::string& key) {
 }
 
 Status MemoryStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload,
-                                   std::optional<int64_t> last_sample_k,
-                                   std::optional<int64_t> last_epoch_n) {
+                                   std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                                   const std::optional<std::string>& audit) {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = sessions_.find(id);
   if (it == sessions_.end()) return Status(StatusCode::kNotFound, "no session " + id);
@@ -44,11 +44,13 @@ Status MemoryStorage::AppendPacket(const std::string& id, int64_t sequence, cons
   it->second.last_sample_k = last_sample_k;
   it->second.last_epoch_n = last_epoch_n;
   it->second.updated_utc = NowUtc();
+  if (audit) it->second.audit = *audit;
   return Status::Ok();
 }
 
 Status MemoryStorage::SetSessionState(const std::string& id, const std::string& state,
-                                      const std::string& reason, const std::string& progress) {
+                                      const std::string& reason, const std::string& progress,
+                                      const std::optional<std::string>& audit) {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = sessions_.find(id);
   if (it == sessions_.end()) return Status(StatusCode::kNotFound, "no session " + id);
@@ -56,10 +58,12 @@ Status MemoryStorage::SetSessionState(const std::string& id, const std::string& 
   it->second.state_reason = reason;
   it->second.progress = progress;
   it->second.updated_utc = NowUtc();
+  if (audit) it->second.audit = *audit;
   return Status::Ok();
 }
 
-Result<int> MemoryStorage::StoreCalibration(const CalibrationRecord& record, const std::string& progress) {
+Result<int> MemoryStorage::StoreCalibration(const CalibrationRecord& record, const std::string& progress,
+                                            const std::optional<std::string>& audit) {
   std::lock_guard<std::mutex> lock(mutex_);
   auto it = sessions_.find(record.session_id);
   if (it == sessions_.end()) return Status(StatusCode::kNotFound, "no session " + record.session_id);
@@ -70,6 +74,7 @@ Result<int> MemoryStorage::StoreCalibration(const CalibrationRecord& record, con
   it->second.state = kStateCalibrated;
   it->second.progress = progress;
   it->second.updated_utc = NowUtc();
+  if (audit) it->second.audit = *audit;
   return r.version;
 }
 

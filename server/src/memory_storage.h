@@ -14,10 +14,13 @@ class MemoryStorage final : public Storage {
   Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) override;
   Result<SessionRecord> FindSessionByKey(const std::string& session_key) override;
   Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
-                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n) override;
+                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                      const std::optional<std::string>& audit = std::nullopt) override;
   Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
-                         const std::string& progress) override;
-  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress) override;
+                         const std::string& progress,
+                         const std::optional<std::string>& audit = std::nullopt) override;
+  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
+                               const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<std::vector<SessionRecord>> ListSessions() override;
   Status ForEachPacket(const std::string& session_id,

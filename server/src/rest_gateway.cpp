@@ -189,9 +189,29 @@ bool ParseJson(const std::string& body, httplib::Response& res, google::protobuf
   return st.ok();
 }
 
+// The caller of a request, from its Authorization header and the connection's client certificate; false
+// (and 401 set, the connection to close: a body is not read for an unknown caller) when there is none.
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller) {
+  std::optional<std::string_view> authorization;
+  std::string value;
+  if (req.has_header("Authorization")) {
+    value = req.get_header_value("Authorization");
+    authorization = value;
+  }
+  auto who = auth.Authenticate(authorization, HttpServer::PeerCertificateSubject());
+  if (!who.ok()) {
+    HttpServer::CloseConnectionAfterResponse();
+    res.set_header("WWW-Authenticate", "Bearer");
+    SendError(res, who.status());
+    return false;
+  }
+  *caller = std::move(who).value();
+  return true;
+}
+
 }  // namespace
 
-void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics) {
+void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth) {
   const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);
   http.set_error_handler(httplib::Server::HandlerWithResponse(OnError));
   http.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
@@ -207,54 +227,73 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics) {
                           Quoted(req.method, 16), Quoted(req.path, 128), Quoted(what, 200)));
   });
 
-  http.Post("/v1/sessions", [&m, limit](const httplib::Request& req, httplib::Response& res,
-                                        const httplib::ContentReader& reader) {
+  http.Post("/v1/sessions", [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
+                                               const httplib::ContentReader& reader) {
     std::string body;
     v1::OpenSessionRequest r;
-    if (ReadBody(req, res, reader, limit, &body) && ParseJson(body, res, &r)) Send(res, m.Open(r));
+    Caller caller;
+    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
+        ParseJson(body, res, &r))
+      Send(res, m.Open(caller, r));
   });
-  http.Post(
-      R"(/v1/sessions/([^/:]+):ingest)",
-      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
-        std::string body;
-        v1::IngestRequest r;
-        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
-          Send(res, m.Ingest(r));
-      });
-  http.Post(
-      R"(/v1/sessions/([^/:]+):finish)",
-      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
-        std::string body;
-        v1::FinishSessionRequest r;
-        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
-          SendCalibration(res, m.Finish(r.session_id()));
-      });
-  http.Post(
-      R"(/v1/sessions/([^/:]+):cancel)",
-      [&m, limit](const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader) {
-        std::string body;
-        v1::CancelSessionRequest r;
-        if (ReadBody(req, res, reader, limit, &body) && ParseForSession(body, req.matches[1], res, &r))
-          Send(res, m.Cancel(r.session_id(), r.reason()));
-      });
-  http.Get(R"(/v1/sessions/([^/:]+))",
-           [&m](const httplib::Request& req, httplib::Response& res) { Send(res, m.Get(req.matches[1])); });
-  http.Get("/v1/sessions", [&m](const httplib::Request&, httplib::Response& res) { Send(res, m.List()); });
+  http.Post(R"(/v1/sessions/([^/:]+):ingest)",
+            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
+                               const httplib::ContentReader& reader) {
+              std::string body;
+              v1::IngestRequest r;
+              Caller caller;
+              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
+                  ParseForSession(body, req.matches[1], res, &r))
+                Send(res, m.Ingest(caller, r));
+            });
+  http.Post(R"(/v1/sessions/([^/:]+):finish)",
+            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
+                               const httplib::ContentReader& reader) {
+              std::string body;
+              v1::FinishSessionRequest r;
+              Caller caller;
+              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
+                  ParseForSession(body, req.matches[1], res, &r))
+                SendCalibration(res, m.Finish(caller, r.session_id()));
+            });
+  http.Post(R"(/v1/sessions/([^/:]+):cancel)",
+            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
+                               const httplib::ContentReader& reader) {
+              std::string body;
+              v1::CancelSessionRequest r;
+              Caller caller;
+              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
+                  ParseForSession(body, req.matches[1], res, &r))
+                Send(res, m.Cancel(caller, r.session_id(), r.reason()));
+            });
+  http.Get(R"(/v1/sessions/([^/:]+))", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+    Caller caller;
+    if (Enter(auth, req, res, &caller)) Send(res, m.Get(caller, req.matches[1]));
+  });
+  http.Get("/v1/sessions", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+    Caller caller;
+    if (Enter(auth, req, res, &caller)) Send(res, m.List(caller));
+  });
   http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+))",
-           [&m](const httplib::Request& req, httplib::Response& res) {
+           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+             Caller caller;
+             if (!Enter(auth, req, res, &caller)) return;
              int version = 0;
              const std::string text = req.matches[2];
              const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
              if (ec != std::errc() || end != text.data() + text.size() || version < 1)
                return SendError(
                    res, InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)"));
-             SendCalibration(res, m.GetCalibration(req.matches[1], version));
+             SendCalibration(res, m.GetCalibration(caller, req.matches[1], version));
            });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions)", [&m](const httplib::Request& req, httplib::Response& res) {
-    Send(res, m.ListCalibrations(req.matches[1]));
-  });
-  http.Get(R"(/v1/calibrations/([^/]+))", [&m](const httplib::Request& req, httplib::Response& res) {
-    SendCalibration(res, m.GetCalibration(req.matches[1], 0));
+  http.Get(R"(/v1/calibrations/([^/]+)/versions)",
+           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+             Caller caller;
+             if (Enter(auth, req, res, &caller)) Send(res, m.ListCalibrations(caller, req.matches[1]));
+           });
+  http.Get(R"(/v1/calibrations/([^/]+))", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+    Caller caller;
+    if (Enter(auth, req, res, &caller)) SendCalibration(res, m.GetCalibration(caller, req.matches[1], 0));
   });
   // The same as the gRPC health service: NOT_SERVING (503) with the reason when the database cannot be
   // written.
@@ -265,7 +304,11 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics) {
     res.status = h.writable ? 200 : 503;
     res.set_content(body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace), "application/json");
   });
-  http.Get("/metrics", [&metrics](const httplib::Request&, httplib::Response& res) {
+  http.Get("/metrics", [&m, &auth, &metrics](const httplib::Request& req, httplib::Response& res) {
+    Caller caller;
+    if (!Enter(auth, req, res, &caller)) return;
+    if (Status st = m.Check(caller, Action::kReadMetrics, nullptr, "metrics"); !st.ok())
+      return SendError(res, st);
     res.set_content(metrics.Render(), "text/plain; version=0.0.4");
   });
 }

@@ -11,6 +11,8 @@
 
 namespace astrocal::server {
 
-void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics);
+// Each route but /healthz finds its caller (Authorization: Bearer, the client certificate) first: 401 without
+// one, and the session layer answers 403 for what the caller's role may not do.
+void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics, const Authenticator& auth);
 
 }  // namespace astrocal::server

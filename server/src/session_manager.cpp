@@ -43,6 +43,17 @@ Status StorageFailure(const Status& st, const std::string& what, const std::stri
                 what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice));
 }
 
+v1::Actor ActorOf(const Caller& caller) {
+  v1::Actor a;
+  a.set_token(caller.token);
+  a.set_certificate_subject(caller.certificate_subject);
+  return a;
+}
+
+bool SameActor(const v1::Actor& a, const v1::Actor& b) {
+  return a.token() == b.token() && a.certificate_subject() == b.certificate_subject();
+}
+
 LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
   LiveEstimate e;
   e.estimator = cal.estimate.estimator;
@@ -92,6 +103,30 @@ CalibrationOptions SessionManager::JobOptions() const {
   return o;
 }
 
+Status SessionManager::Check(const Caller& caller, Action action, const std::string* owner,
+                             const std::string& what) {
+  Status st = Permit(caller, action, owner);
+  if (!st.ok()) {
+    metrics_.CountError(GrpcCodeName(st.code()));
+    spdlog::warn("{}: denied: {}", what, st.message());
+  }
+  return st;
+}
+
+Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const Caller& caller, Action action,
+                                                                         const std::string& id) {
+  auto s = Find(id);
+  if (!s) {
+    // An operator may not write any session: that, rather than whether this one exists.
+    static const std::string kNobody;
+    if (caller.role == Role::kOperator && action != Action::kReadSession)
+      return Check(caller, action, &kNobody, "session " + Quoted(id));
+    return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  }
+  if (Status st = Check(caller, action, &s->owner, "session " + id); !st.ok()) return st;
+  return s;
+}
+
 int SessionManager::jobs_in_memory() {
   std::vector<std::shared_ptr<Session>> all;
   {
@@ -109,8 +144,11 @@ int SessionManager::jobs_in_memory() {
 // --- the operations
 // -----------------------------------------------------------------------------------------
 
-Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionRequest& req) {
+Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
+                                                     const v1::OpenSessionRequest& req) {
   const std::string& key = req.session_key();
+  if (caller.role == Role::kOperator)
+    return Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key));
   if (key.empty())
     return InvalidArgument("session_key is empty: choose one per session and reuse it on retries");
   if (key.size() > kMaxSessionKeyBytes || !PrintableAscii(key))
@@ -143,6 +181,8 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
     if (!known.ok() && known.status().code() != StatusCode::kNotFound)
       return StorageFailure(known.status(), "the session key could not be looked up", "try again");
     if (!known.ok()) {
+      if (Status st = Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key)); !st.ok())
+        return st;
       if (open_sessions_.load() >= limit) return exhausted();
       auto job = SessionJob::Create(*device, JobOptions());
       if (!job.ok()) return job.status();
@@ -151,11 +191,16 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
       proposed.session_key = key;
       proposed.serial = device->serial;
       proposed.header = header;
+      v1::Audit audit;
+      *audit.mutable_opened_by() = ActorOf(caller);
+      proposed.audit = audit.SerializeAsString();
       auto record = storage_.CreateOrGetSession(proposed, &created);
       if (!record.ok())
         return StorageFailure(record.status(), "the session could not be stored", "open it again");
       s = std::make_shared<Session>();
       s->record = *record;
+      s->audit = audit;
+      s->owner = caller.token;
       s->device = *device;
       s->job = std::move(job).value();
       s->last_activity = Clock::now();
@@ -164,7 +209,8 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
         sessions_[record->id] = s;
       }
       metrics_.open_sessions = ++open_sessions_;
-      spdlog::info("session {} ({}): opened, key {}", record->id, record->serial, Quoted(key));
+      spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
+                   Quoted(key));
     }
   }
   if (!s) {  // a known key: always answered
@@ -176,6 +222,9 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
                       Quoted(key), known->id));
     s = Find(known->id);
     if (!s) return Status(StatusCode::kInternal, "session " + known->id + " is stored but not loaded");
+    if (Status st = Check(caller, Action::kOpenSession, &s->owner, "open of session " + s->record.id);
+        !st.ok())
+      return st;
     std::lock_guard<std::mutex> lock(s->mutex);
     if (s->record.state == kStateAbandoned) {  // opened again: the job comes back from storage
       {
@@ -197,8 +246,8 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
       s->record.state_reason.clear();
       s->last_activity = Clock::now();
       ++s->version;
-      spdlog::info("session {} ({}): opened again after it was abandoned; resume after {}", s->record.id,
-                   s->record.serial, s->record.last_sequence);
+      spdlog::info("session {} ({}): opened again by {} after it was abandoned; resume after {}",
+                   s->record.id, s->record.serial, caller.ToString(), s->record.last_sequence);
     }
   }
   std::lock_guard<std::mutex> lock(s->mutex);
@@ -213,7 +262,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const v1::OpenSessionReques
   return out;
 }
 
-Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
+Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1::IngestRequest& p) {
   const auto t_start = Clock::now();
   const auto refuse = [&](Status st, const std::string& serial) {
     metrics_.CountError(GrpcCodeName(st.code()));
@@ -226,11 +275,15 @@ Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
                                               "(proto3 sends an unset sequence as 0)",
                                               p.sequence())),
                   "?");
-  auto s = Find(p.session_id());
-  if (!s)
-    return refuse(Status(StatusCode::kNotFound,
-                         fmt::format("no session {}: open it first (OpenSession)", Quoted(p.session_id()))),
-                  "?");
+  auto found = FindFor(caller, Action::kIngest, p.session_id());
+  if (!found.ok())
+    return refuse(
+        found.status().code() == StatusCode::kNotFound
+            ? Status(StatusCode::kNotFound,
+                     fmt::format("no session {}: open it first (OpenSession)", Quoted(p.session_id())))
+            : found.status(),
+        "?");
+  std::shared_ptr<Session> s = *found;
   std::unique_lock<std::mutex> lock(s->mutex);
   const std::string& serial = s->record.serial;
   const int64_t last = s->record.last_sequence;
@@ -270,13 +323,29 @@ Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
         serial);
   auto next = s->job->WithPacket(p, digest, config_.limits);
   if (!next.ok()) return refuse(next.status(), serial);
-  if (Status st = storage_.AppendPacket(s->record.id, p.sequence(), payload, (*next)->last_sample_k(),
-                                        (*next)->last_epoch_n());
+  // The first packet of a caller in this session enters the audit trail, in the packet's transaction.
+  const v1::Actor actor = ActorOf(caller);
+  std::optional<v1::Audit> audit;
+  if (std::none_of(s->audit.fed_by().begin(), s->audit.fed_by().end(),
+                   [&](const v1::Actor& a) { return SameActor(a, actor); })) {
+    audit = s->audit;
+    *audit->add_fed_by() = actor;
+  }
+  if (Status st = storage_.AppendPacket(
+          s->record.id, p.sequence(), payload, (*next)->last_sample_k(), (*next)->last_epoch_n(),
+          audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt);
       !st.ok())
     return refuse(StorageFailure(st, fmt::format("packet {} could not be stored", p.sequence()),
                                  "it is not acknowledged: send it again"),
                   serial);
   s->job = std::move(next).value();
+  if (audit) {
+    s->audit = *audit;
+    spdlog::info("session {} ({}): packets from {} stored, the first is {}", s->record.id, serial,
+                 caller.ToString(), p.sequence());
+  }
+  spdlog::debug("session {} ({}): packet {} stored, from {}", s->record.id, serial, p.sequence(),
+                caller.ToString());
   s->record.last_sequence = p.sequence();
   s->record.last_sample_k = s->job->last_sample_k();
   s->record.last_epoch_n = s->job->last_epoch_n();
@@ -305,9 +374,10 @@ Result<v1::IngestResponse> SessionManager::Ingest(const v1::IngestRequest& p) {
   return out;
 }
 
-Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
-  auto s = Find(id);
-  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::string& id) {
+  auto found = FindFor(caller, Action::kFinish, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
   std::unique_lock<std::mutex> lock(s->mutex);
   if (s->record.state == kStateCalibrated) {  // a retried finish: the calibration this session made
     auto r = storage_.GetCalibrationOfSession(id);
@@ -334,14 +404,18 @@ Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
                       (s->record.state == kStateOpen ? "open for more data" : "as it was"));
   }
   const std::string now = NowUtc();
+  v1::Audit audit = s->audit;
+  *audit.mutable_finished_by() = ActorOf(caller);
   CalibrationRecord record =
-      MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion, seconds);
+      MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion, seconds, audit);
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();
   ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
   final_progress.set_state(v1::CALIBRATED);
-  auto version = storage_.StoreCalibration(record, final_progress.SerializeAsString());
+  *final_progress.mutable_audit() = audit;
+  auto version =
+      storage_.StoreCalibration(record, final_progress.SerializeAsString(), audit.SerializeAsString());
   if (!version.ok()) {
     if (s->record.state != kStateOpen) ReleaseJob(*s);
     return StorageFailure(version.status(), "the calibration could not be stored",
@@ -351,6 +425,7 @@ Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
   if (s->record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
   s->record.state = kStateCalibrated;
   s->record.state_reason.clear();
+  s->audit = audit;
   s->summary = final_progress;
   s->job.reset();
   malloc_trim(0);
@@ -358,18 +433,20 @@ Result<v1::Calibration> SessionManager::Finish(const std::string& id) {
   metrics_.solves++;
   metrics_.solve_duration_s.Observe(seconds);
   const Vector3d beta_deg = cal->estimate.beta_rad * so3::kRadToDeg;
-  spdlog::info("session {} ({}): calibrated as version {}: β = ({:.6f}, {:.6f}, {:.6f})°", id, record.serial,
-               record.version, beta_deg[0], beta_deg[1], beta_deg[2]);
+  spdlog::info("session {} ({}): calibrated as version {} by {}: β = ({:.6f}, {:.6f}, {:.6f})°", id,
+               record.serial, record.version, caller.ToString(), beta_deg[0], beta_deg[1], beta_deg[2]);
   lock.unlock();
   s->changed.notify_all();
   return ToApi(record, true);
 }
 
-Result<v1::Progress> SessionManager::Cancel(const std::string& id, const std::string& reason) {
+Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::string& id,
+                                            const std::string& reason) {
   if (reason.size() > kMaxReasonBytes)
     return InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes));
-  auto s = Find(id);
-  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  auto found = FindFor(caller, Action::kCancel, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
   std::unique_lock<std::mutex> lock(s->mutex);
   if (s->record.state == kStateCalibrated)
     return FailedPrecondition(
@@ -379,81 +456,18 @@ Result<v1::Progress> SessionManager::Cancel(const std::string& id, const std::st
   if (s->record.state != kStateCancelled) {
     const bool was_open = s->record.state == kStateOpen;
     const std::string why = reason.empty() ? "cancelled by the station" : reason;
-    if (Status st = Leave(*s, kStateCancelled, why); !st.ok())
+    v1::Audit audit = s->audit;
+    *audit.mutable_cancelled_by() = ActorOf(caller);
+    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok())
       return StorageFailure(st, "the session could not be cancelled", "try again");
     if (was_open) metrics_.open_sessions = --open_sessions_;
-    spdlog::info("session {} ({}): cancelled: {}", id, s->record.serial, Quoted(why, 256));
+    spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
+                 Quoted(why, 256));
   }
   v1::Progress p = ProgressOf(*s);
   lock.unlock();
   s->changed.notify_all();
   return p;
-}
-
-Result<v1::Progress> SessionManager::Get(const std::string& id) {
-  auto s = Find(id);
-  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
-  std::lock_guard<std::mutex> lock(s->mutex);
-  EnsureSummary(*s);
-  return ProgressOf(*s);
-}
-
-Result<v1::ListSessionsResponse> SessionManager::List() {
-  std::vector<std::shared_ptr<Session>> all;
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    for (auto& [id, s] : sessions_) all.push_back(s);
-  }
-  std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) {
-    return a->record.created_utc != b->record.created_utc ? a->record.created_utc < b->record.created_utc
-                                                          : a->record.id < b->record.id;
-  });
-  v1::ListSessionsResponse out;
-  for (auto& s : all) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    EnsureSummary(*s);
-    *out.add_sessions() = ProgressOf(*s);
-  }
-  return out;
-}
-
-Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const std::string& id, uint64_t* seen,
-                                                                   std::chrono::milliseconds timeout,
-                                                                   v1::Progress* progress) {
-  auto s = Find(id);
-  if (!s) return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
-  std::unique_lock<std::mutex> lock(s->mutex);
-  s->changed.wait_for(lock, timeout, [&] { return shutting_down_.load() || s->version > *seen; });
-  if (s->version > *seen) {
-    *seen = s->version;
-    *progress = ProgressOf(*s);
-    return WaitResult::kChanged;
-  }
-  if (shutting_down_) {
-    *progress = ProgressOf(*s);
-    return WaitResult::kStopping;
-  }
-  return WaitResult::kTimeout;
-}
-
-Result<v1::Calibration> SessionManager::GetCalibration(const std::string& serial, int version) {
-  if (version < 0)
-    return InvalidArgument(fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
-  auto r = storage_.GetCalibration(serial, version);
-  if (!r.ok()) return r.status();
-  return ToApi(*r, true);
-}
-
-Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const std::string& serial) {
-  auto list = storage_.ListCalibrations(serial);
-  if (!list.ok()) return list.status();
-  v1::ListCalibrationsResponse out;
-  for (const CalibrationRecord& r : *list) {
-    auto c = ToApi(r, false);
-    if (!c.ok()) return c.status();
-    *out.add_calibrations() = std::move(c).value();
-  }
-  return out;
 }
 
 }  // namespace astrocal::server

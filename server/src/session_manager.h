@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "astrocal/v1/calibration.pb.h"
+#include "auth.h"
 #include "config.h"
 #include "metrics.h"
 #include "session_job.h"
@@ -37,21 +38,27 @@ class SessionManager {
   // abandons idle sessions and refreshes live estimates at the end of each burst of packets.
   Status Recover();
 
-  Result<v1::OpenSessionResponse> Open(const v1::OpenSessionRequest& request);
-  Result<v1::IngestResponse> Ingest(const v1::IngestRequest& packet);
-  Result<v1::Calibration> Finish(const std::string& session_id);
-  Result<v1::Progress> Cancel(const std::string& session_id, const std::string& reason);
-  Result<v1::Progress> Get(const std::string& session_id);
-  Result<v1::ListSessionsResponse> List();
+  // Every operation is done for a caller (auth.h): the policy is asked first (PERMISSION_DENIED, logged), and
+  // the writes record the caller in the session's audit trail.
+  Result<v1::OpenSessionResponse> Open(const Caller& caller, const v1::OpenSessionRequest& request);
+  Result<v1::IngestResponse> Ingest(const Caller& caller, const v1::IngestRequest& packet);
+  Result<v1::Calibration> Finish(const Caller& caller, const std::string& session_id);
+  Result<v1::Progress> Cancel(const Caller& caller, const std::string& session_id, const std::string& reason);
+  Result<v1::Progress> Get(const Caller& caller, const std::string& session_id);
+  // The sessions the caller may see (a station: its own).
+  Result<v1::ListSessionsResponse> List(const Caller& caller);
 
   // A watcher's wait: until the session's progress is newer than *seen_version (kChanged, *progress set), the
   // timeout (kTimeout), or the server stopping (kStopping, *progress set to the last state).
   enum class WaitResult { kChanged, kTimeout, kStopping };
-  Result<WaitResult> WaitForProgress(const std::string& session_id, uint64_t* seen_version,
-                                     std::chrono::milliseconds timeout, v1::Progress* progress);
+  Result<WaitResult> WaitForProgress(const Caller& caller, const std::string& session_id,
+                                     uint64_t* seen_version, std::chrono::milliseconds timeout,
+                                     v1::Progress* progress);
 
-  Result<v1::Calibration> GetCalibration(const std::string& serial, int version);
-  Result<v1::ListCalibrationsResponse> ListCalibrations(const std::string& serial);
+  Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
+  Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
+  // The policy's answer for the caller (PERMISSION_DENIED logged and counted): for the gateways' own routes.
+  Status Check(const Caller& caller, Action action, const std::string* owner, const std::string& what);
 
   StorageHealth Health() const { return storage_.Health(); }
   const ServerConfig& config() const { return config_; }
@@ -65,6 +72,8 @@ class SessionManager {
     std::mutex mutex;
     std::condition_variable changed;
     SessionRecord record;
+    v1::Audit audit;    // record.audit, parsed: who opened, fed, finished or cancelled it (under mutex)
+    std::string owner;  // the token that opened it (audit.opened_by.token): set before it is shared, constant
     DeviceDescription device;
     std::unique_ptr<SessionJob> job;                      // while OPEN
     v1::Progress summary;                                 // counts and condition once the job has left memory
@@ -78,12 +87,15 @@ class SessionManager {
   };
 
   std::shared_ptr<Session> Find(const std::string& id);
+  // The session, when the caller may do `action` on it: NOT_FOUND or PERMISSION_DENIED otherwise.
+  Result<std::shared_ptr<Session>> FindFor(const Caller& caller, Action action, const std::string& id);
   CalibrationOptions JobOptions() const;
   // The job of a session that has none (ABANDONED, or one whose summary is missing): its packets replayed.
   Status RebuildJob(Session& s);
   v1::Progress ProgressOf(const Session& s) const;
   // The session leaves OPEN: its state stored (with its final progress), its job released.
-  Status Leave(Session& s, const std::string& state, const std::string& reason);
+  Status Leave(Session& s, const std::string& state, const std::string& reason,
+               const v1::Audit* audit = nullptr);
   void ReleaseJob(Session& s);
   // A session that ended without a progress summary (abandoned at start, stored by schema 1): its packets are
   // replayed once to make one.

@@ -76,6 +76,7 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
   p.set_state(ToProtoState(s.record.state));
   p.set_state_reason(s.record.state_reason);
   p.set_last_acknowledged_sequence(s.record.last_sequence);
+  *p.mutable_audit() = s.audit;
   return p;
 }
 
@@ -101,17 +102,21 @@ void SessionManager::ReleaseJob(Session& s) {
   malloc_trim(0);  // give the job's memory back to the system, not only to the allocator
 }
 
-Status SessionManager::Leave(Session& s, const std::string& state, const std::string& reason) {
+Status SessionManager::Leave(Session& s, const std::string& state, const std::string& reason,
+                             const v1::Audit* audit) {
   v1::Progress final_progress = ProgressOf(s);
   final_progress.set_state(ToProtoState(state));
   final_progress.set_state_reason(reason);
   // Without a job and a summary (a session abandoned at start) nothing is known of its progress: none is
   // stored, and EnsureSummary makes one when it is asked for.
   const bool known = s.job || s.summary.samples() > 0 || s.summary.epochs() > 0;
-  if (Status st = storage_.SetSessionState(s.record.id, state, reason,
-                                           known ? final_progress.SerializeAsString() : std::string());
+  if (audit) *final_progress.mutable_audit() = *audit;
+  if (Status st = storage_.SetSessionState(
+          s.record.id, state, reason, known ? final_progress.SerializeAsString() : std::string(),
+          audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt);
       !st.ok())
     return st;
+  if (audit) s.audit = *audit;
   if (known) s.summary = final_progress;
   s.job.reset();
   malloc_trim(0);
@@ -134,6 +139,8 @@ Status SessionManager::Recover() {
     auto s = std::make_shared<Session>();
     s->record = r;
     if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
+    if (!r.audit.empty()) (void)s->audit.ParseFromString(r.audit);
+    s->owner = s->audit.opened_by().token();
     v1::SessionHeader header;
     auto device = header.ParseFromString(r.header) ? adapter::FromProto(header)
                                                    : Result<DeviceDescription>(InvalidArgument("unreadable"));

@@ -57,6 +57,11 @@ const char* kMigrations[] = {
         PRIMARY KEY (serial, version));
       CREATE INDEX calibrations_by_session ON calibrations(session_id);
     )SQL",
+    // 2 → 3 (issue 12): who opened, fed, finished or cancelled a session (a serialized v1::Audit; empty for
+    // the sessions stored before).
+    R"SQL(
+      ALTER TABLE sessions ADD COLUMN audit BLOB NOT NULL DEFAULT x'';
+    )SQL",
 };
 
 }  // namespace

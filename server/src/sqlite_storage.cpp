@@ -21,6 +21,7 @@ SessionRecord ReadSession(const Statement& st) {
   r.last_sample_k = st.ColumnOptionalInt(9);
   r.last_epoch_n = st.ColumnOptionalInt(10);
   r.progress = st.ColumnText(11);
+  r.audit = st.ColumnText(12);
   r.id = st.ColumnText(0);
   r.session_key = st.ColumnText(1);
   r.serial = st.ColumnText(2);
@@ -47,7 +48,7 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
 
 const char* kSessionColumns =
     "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc, state_reason, "
-    "last_sample_k, last_epoch_n, progress";
+    "last_sample_k, last_epoch_n, progress, audit";
 const char* kCalibrationColumns =
     "serial, version, created_utc, session_id, estimator, estimator_version, summary";
 
@@ -251,6 +252,16 @@ void SqliteStorage::WriterLoop() {
   Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
 }
 
+Status SqliteStorage::SetAudit(Connection& c, const std::string& id,
+                               const std::optional<std::string>& audit) {
+  if (!audit) return Status::Ok();
+  Statement up = c.Prepare("UPDATE sessions SET audit = ? WHERE id = ?");
+  if (!up) return SqlError(c.db, "prepare");
+  up.Blob(1, *audit).Text(2, id);
+  if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update the session's audit");
+  return Status::Ok();
+}
+
 // --- the operations
 // -----------------------------------------------------------------------------------------
 
@@ -271,7 +282,7 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
         }
         Statement ins = c.Prepare(
             "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, "
-            "updated_utc) VALUES (?, ?, ?, ?, ?, 0, ?, ?)");
+            "updated_utc, audit) VALUES (?, ?, ?, ?, ?, 0, ?, ?, ?)");
         if (!ins) return SqlError(c.db, "prepare");
         const std::string now = NowUtc();
         ins.Text(1, proposed.id)
@@ -280,7 +291,8 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
             .Blob(4, proposed.header)
             .Text(5, kStateOpen)
             .Text(6, now)
-            .Text(7, now);
+            .Text(7, now)
+            .Blob(8, proposed.audit);
         if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert session");
         out = proposed;
         out.state = kStateOpen;
@@ -308,8 +320,8 @@ Result<SessionRecord> SqliteStorage::FindSessionByKey(const std::string& key) {
 }
 
 Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload,
-                                   std::optional<int64_t> last_sample_k,
-                                   std::optional<int64_t> last_epoch_n) {
+                                   std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                                   const std::optional<std::string>& audit) {
   return Write(
       [&](Connection& c) {
         {
@@ -329,13 +341,14 @@ Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, cons
             .Text(5, id);
         if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
         if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + id);
-        return Status::Ok();
+        return SetAudit(c, id, audit);
       },
       static_cast<int64_t>(payload.size()));
 }
 
 Status SqliteStorage::SetSessionState(const std::string& id, const std::string& state,
-                                      const std::string& reason, const std::string& progress) {
+                                      const std::string& reason, const std::string& progress,
+                                      const std::optional<std::string>& audit) {
   return Write(
       [&](Connection& c) {
         Statement up = c.Prepare(
@@ -344,12 +357,13 @@ Status SqliteStorage::SetSessionState(const std::string& id, const std::string& 
         up.Text(1, state).Text(2, reason).Blob(3, progress).Text(4, NowUtc()).Text(5, id);
         if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
         if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + id);
-        return Status::Ok();
+        return SetAudit(c, id, audit);
       },
       static_cast<int64_t>(progress.size()));
 }
 
-Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const std::string& progress) {
+Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const std::string& progress,
+                                            const std::optional<std::string>& audit) {
   int version = 0;
   const Status s = Write(
       [&](Connection& c) {
@@ -381,7 +395,7 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
         up.Text(1, kStateCalibrated).Blob(2, progress).Text(3, NowUtc()).Text(4, r.session_id);
         if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
         if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + r.session_id);
-        return Status::Ok();
+        return SetAudit(c, r.session_id, audit);
       },
       static_cast<int64_t>(r.body.size() + r.summary.size() + progress.size()));
   if (!s.ok()) return s;

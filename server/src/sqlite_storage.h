@@ -47,10 +47,13 @@ class SqliteStorage final : public Storage {
   Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) override;
   Result<SessionRecord> FindSessionByKey(const std::string& session_key) override;
   Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
-                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n) override;
+                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                      const std::optional<std::string>& audit = std::nullopt) override;
   Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
-                         const std::string& progress) override;
-  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress) override;
+                         const std::string& progress,
+                         const std::optional<std::string>& audit = std::nullopt) override;
+  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
+                               const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<std::vector<SessionRecord>> ListSessions() override;
   Status ForEachPacket(const std::string& session_id,
@@ -60,7 +63,7 @@ class SqliteStorage final : public Storage {
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
@@ -79,6 +82,8 @@ class SqliteStorage final : public Storage {
     int Active() const;                         // statements stepped and not reset
     ~Connection();
   };
+  // A session's audit trail replaced (when given), in the transaction of the write it belongs to.
+  static Status SetAudit(Connection& c, const std::string& id, const std::optional<std::string>& audit);
   // A read connection borrowed from the pool for one call.
   class Reader {
    public:

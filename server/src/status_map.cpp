@@ -34,6 +34,10 @@ grpc::Status ToGrpc(const Status& s) {
       return {grpc::StatusCode::UNAVAILABLE, MessageOf(s)};
     case StatusCode::kInternal:
       return {grpc::StatusCode::INTERNAL, MessageOf(s)};
+    case StatusCode::kUnauthenticated:
+      return {grpc::StatusCode::UNAUTHENTICATED, MessageOf(s)};
+    case StatusCode::kPermissionDenied:
+      return {grpc::StatusCode::PERMISSION_DENIED, MessageOf(s)};
   }
   return {grpc::StatusCode::UNKNOWN, MessageOf(s)};
 }
@@ -58,6 +62,10 @@ int HttpStatus(StatusCode code) {
       return 503;
     case StatusCode::kInternal:
       return 500;
+    case StatusCode::kUnauthenticated:
+      return 401;
+    case StatusCode::kPermissionDenied:
+      return 403;
   }
   return 500;
 }

@@ -34,6 +34,7 @@ struct SessionRecord {
   std::string progress;  // serialized v1::Progress, kept when the session leaves OPEN (empty before)
   std::string created_utc;
   std::string updated_utc;  // the last change: a packet, a state
+  std::string audit;        // serialized v1::Audit (issue 12): who opened, fed, finished or cancelled it
 };
 
 struct CalibrationRecord {
@@ -62,15 +63,19 @@ class Storage {
   // The session stored under a key; kNotFound when there is none.
   virtual Result<SessionRecord> FindSessionByKey(const std::string& session_key) = 0;
   // Stores one packet (its payload: the packet without the session id) and advances the session's
-  // last_sequence and data end in one transaction; returns after the commit.
+  // last_sequence and data end in one transaction; returns after the commit. `audit`, when given, replaces
+  // the session's audit trail in the same transaction (and likewise below).
   virtual Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
-                              std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n) = 0;
+                              std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                              const std::optional<std::string>& audit = std::nullopt) = 0;
   // A new state (with its reason and the progress it ends with; both may be empty).
   virtual Status SetSessionState(const std::string& session_id, const std::string& state,
-                                 const std::string& reason, const std::string& progress) = 0;
+                                 const std::string& reason, const std::string& progress,
+                                 const std::optional<std::string>& audit = std::nullopt) = 0;
   // Stores a new version of the serial's calibration and marks the session CALIBRATED (with its final
   // progress), in one transaction; the version is assigned there and returned.
-  virtual Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress) = 0;
+  virtual Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
+                                       const std::optional<std::string>& audit = std::nullopt) = 0;
   virtual Result<SessionRecord> GetSession(const std::string& session_id) = 0;
   virtual Result<std::vector<SessionRecord>> ListSessions() = 0;
   // Calls visit for every packet of the session in sequence order; stops at the first error it returns.

@@ -17,6 +17,9 @@
 namespace astrocal::server {
 namespace {
 
+// The session layer without a tokens file: every caller is the anonymous admin (auth_test covers the roles).
+const Caller kCaller = AnonymousCaller();
+
 using testing::MakeScriptedSession;
 using testing::ScriptedSession;
 
@@ -33,7 +36,7 @@ class SessionLayer : public ::testing::Test {
     v1::OpenSessionRequest req;
     *req.mutable_header() = s.header;
     req.set_session_key(key);
-    auto r = manager_->Open(req);
+    auto r = manager_->Open(kCaller, req);
     EXPECT_EQ(r.status().code(), expected) << r.status().message();
     return r.ok() ? r->session_id() : "";
   }
@@ -41,7 +44,7 @@ class SessionLayer : public ::testing::Test {
     for (size_t i = from; i < to && i < s.packets.size(); ++i) {
       v1::IngestRequest p = s.packets[i];
       p.set_session_id(id);
-      auto r = manager_->Ingest(p);
+      auto r = manager_->Ingest(kCaller, p);
       if (!r.ok()) return r.status();
     }
     return Status::Ok();
@@ -56,20 +59,20 @@ TEST_F(SessionLayer, ACancelledSessionKeepsItsDataAndTakesNoMore) {
   const ScriptedSession s = MakeScriptedSession("LIFE-1", "life", true, 1);
   const std::string id = Open(s, "life-1");
   ASSERT_TRUE(Send(s, id, 0, 5).ok());
-  auto cancelled = manager_->Cancel(id, "the unit fell off the stand");
+  auto cancelled = manager_->Cancel(kCaller, id, "the unit fell off the stand");
   ASSERT_TRUE(cancelled.ok()) << cancelled.status().message();
   EXPECT_EQ(cancelled->state(), v1::CANCELLED);
   EXPECT_EQ(cancelled->state_reason(), "the unit fell off the stand");
   EXPECT_EQ(cancelled->last_acknowledged_sequence(), 5);
   EXPECT_GT(cancelled->samples(), 0);  // the progress it ended with
   // Again: the same answer. More data, a finish: refused, saying why.
-  EXPECT_EQ(manager_->Cancel(id, "again")->state_reason(), "the unit fell off the stand");
+  EXPECT_EQ(manager_->Cancel(kCaller, id, "again")->state_reason(), "the unit fell off the stand");
   v1::IngestRequest more = s.packets[5];
   more.set_session_id(id);
-  auto refused = manager_->Ingest(more);
+  auto refused = manager_->Ingest(kCaller, more);
   EXPECT_EQ(refused.status().code(), StatusCode::kFailedPrecondition);
   EXPECT_NE(refused.status().message().find("cancelled"), std::string::npos) << refused.status().message();
-  EXPECT_EQ(manager_->Finish(id).status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_EQ(manager_->Finish(kCaller, id).status().code(), StatusCode::kFailedPrecondition);
   // Its packets are still stored; its key answers with its state.
   int stored = 0;
   ASSERT_TRUE(storage_
@@ -83,14 +86,15 @@ TEST_F(SessionLayer, ACancelledSessionKeepsItsDataAndTakesNoMore) {
   v1::OpenSessionRequest again;
   *again.mutable_header() = s.header;
   again.set_session_key("life-1");
-  EXPECT_EQ(manager_->Open(again)->state(), v1::CANCELLED);
+  EXPECT_EQ(manager_->Open(kCaller, again)->state(), v1::CANCELLED);
   // A calibrated session is never withdrawn by cancelling it.
   const std::string id2 = Open(s, "life-2");
   ASSERT_TRUE(Send(s, id2, 0, s.packets.size()).ok());
-  ASSERT_TRUE(manager_->Finish(id2).ok());
-  EXPECT_EQ(manager_->Cancel(id2, "").status().code(), StatusCode::kFailedPrecondition);
-  EXPECT_EQ(manager_->Cancel("s-nobody", "").status().code(), StatusCode::kNotFound);
-  EXPECT_EQ(manager_->Cancel(id2, std::string(300, 'x')).status().code(), StatusCode::kInvalidArgument);
+  ASSERT_TRUE(manager_->Finish(kCaller, id2).ok());
+  EXPECT_EQ(manager_->Cancel(kCaller, id2, "").status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_EQ(manager_->Cancel(kCaller, "s-nobody", "").status().code(), StatusCode::kNotFound);
+  EXPECT_EQ(manager_->Cancel(kCaller, id2, std::string(300, 'x')).status().code(),
+            StatusCode::kInvalidArgument);
 }
 
 TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
@@ -101,16 +105,16 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
   const std::string id = Open(s, "idle-1");
   ASSERT_TRUE(Send(s, id, 0, 6).ok());
   EXPECT_EQ(manager_->jobs_in_memory(), 1);
-  for (int i = 0; i < 40 && manager_->Get(id)->state() != v1::ABANDONED; ++i)
+  for (int i = 0; i < 40 && manager_->Get(kCaller, id)->state() != v1::ABANDONED; ++i)
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  const v1::Progress abandoned = *manager_->Get(id);
+  const v1::Progress abandoned = *manager_->Get(kCaller, id);
   ASSERT_EQ(abandoned.state(), v1::ABANDONED);
   EXPECT_NE(abandoned.state_reason().find("no packet for"), std::string::npos) << abandoned.state_reason();
   EXPECT_EQ(manager_->jobs_in_memory(), 0);  // its job has left memory
   EXPECT_EQ(storage_.GetSession(id)->state, kStateAbandoned);
   v1::IngestRequest next = s.packets[6];
   next.set_session_id(id);
-  auto refused = manager_->Ingest(next);
+  auto refused = manager_->Ingest(kCaller, next);
   EXPECT_EQ(refused.status().code(), StatusCode::kFailedPrecondition);
   EXPECT_NE(refused.status().message().find("open it again"), std::string::npos)
       << refused.status().message();
@@ -118,7 +122,7 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
   v1::OpenSessionRequest req;
   *req.mutable_header() = s.header;
   req.set_session_key("idle-1");
-  auto reopened = manager_->Open(req);
+  auto reopened = manager_->Open(kCaller, req);
   ASSERT_TRUE(reopened.ok()) << reopened.status().message();
   EXPECT_EQ(reopened->session_id(), id);
   EXPECT_FALSE(reopened->created());
@@ -126,7 +130,7 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
   EXPECT_EQ(reopened->last_acknowledged_sequence(), 6);
   ASSERT_TRUE(reopened->has_last_sample_k());
   ASSERT_TRUE(Send(s, id, 6, s.packets.size()).ok());
-  auto cal = manager_->Finish(id);
+  auto cal = manager_->Finish(kCaller, id);
   ASSERT_TRUE(cal.ok()) << cal.status().message();
   // The same β as the uninterrupted session.
   testing::Oracle oracle;
@@ -147,7 +151,7 @@ TEST_F(SessionLayer, ASessionIdleAcrossARestartIsAbandonedAtStartNotReplayed) {
   manager_ = nullptr;  // the server stops; time passes
   std::this_thread::sleep_for(std::chrono::milliseconds(2100));
   Start(limits);
-  const v1::Progress p = *manager_->Get(id);
+  const v1::Progress p = *manager_->Get(kCaller, id);
   EXPECT_EQ(p.state(), v1::ABANDONED);
   EXPECT_NE(p.state_reason().find("found when the server started"), std::string::npos) << p.state_reason();
   EXPECT_EQ(p.last_acknowledged_sequence(), 3);
@@ -163,11 +167,11 @@ TEST_F(SessionLayer, OnlyOpenSessionsCountTowardTheLimitAndAKnownKeyIsAlwaysAnsw
   const std::string b = Open(s, "limit-b");
   Open(s, "limit-c", StatusCode::kResourceExhausted);
   EXPECT_EQ(Open(s, "limit-a"), a);  // a retry at the limit is answered
-  ASSERT_TRUE(manager_->Cancel(b, "").ok());
+  ASSERT_TRUE(manager_->Cancel(kCaller, b, "").ok());
   const std::string c = Open(s, "limit-c");  // a cancelled session frees its place
   ASSERT_FALSE(c.empty());
   ASSERT_TRUE(Send(s, a, 0, s.packets.size()).ok());
-  ASSERT_TRUE(manager_->Finish(a).ok());
+  ASSERT_TRUE(manager_->Finish(kCaller, a).ok());
   EXPECT_FALSE(Open(s, "limit-d").empty());  // so does a finished one
   Open(s, "limit-e", StatusCode::kResourceExhausted);
   EXPECT_EQ(Open(s, "limit-b"), b);  // a cancelled one's key is answered too
@@ -180,12 +184,12 @@ TEST_F(SessionLayer, ARepeatIsAcknowledgedOnlyWithTheSameContent) {
   ASSERT_TRUE(Send(s, id, 0, 4).ok());
   v1::IngestRequest same = s.packets[2];
   same.set_session_id(id);
-  auto acked = manager_->Ingest(same);
+  auto acked = manager_->Ingest(kCaller, same);
   ASSERT_TRUE(acked.ok());
   EXPECT_EQ(acked->acknowledged_sequence(), 4);
   v1::IngestRequest other = same;
   other.mutable_imu()->set_rho_rad(5, other.imu().rho_rad(5) * (1 + 1e-12));
-  auto refused = manager_->Ingest(other);
+  auto refused = manager_->Ingest(kCaller, other);
   EXPECT_EQ(refused.status().code(), StatusCode::kAlreadyExists);
   EXPECT_NE(refused.status().message().find("packet 3 was acknowledged with other content"),
             std::string::npos)
@@ -194,8 +198,8 @@ TEST_F(SessionLayer, ARepeatIsAcknowledgedOnlyWithTheSameContent) {
   // The same holds after the job was rebuilt from storage (a restart).
   manager_ = nullptr;
   Start();
-  EXPECT_EQ(manager_->Ingest(other).status().code(), StatusCode::kAlreadyExists);
-  EXPECT_TRUE(manager_->Ingest(same).ok());
+  EXPECT_EQ(manager_->Ingest(kCaller, other).status().code(), StatusCode::kAlreadyExists);
+  EXPECT_TRUE(manager_->Ingest(kCaller, same).ok());
 }
 
 TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOneAfterFinish) {
@@ -209,7 +213,7 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOne
   // all.
   v1::Progress p;
   for (int i = 0; i < 40; ++i) {
-    p = *manager_->Get(id);
+    p = *manager_->Get(kCaller, id);
     if (p.estimate().increments() == p.increments_used()) break;
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
@@ -218,9 +222,9 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOne
   EXPECT_EQ(p.estimate().estimator(), "paper");
   EXPECT_GT(p.estimate().epoch_n(), 0);
   EXPECT_EQ(p.estimate().computed_utc().size(), 20u);
-  auto cal = manager_->Finish(id);
+  auto cal = manager_->Finish(kCaller, id);
   ASSERT_TRUE(cal.ok());
-  const v1::Progress done = *manager_->Get(id);
+  const v1::Progress done = *manager_->Get(kCaller, id);
   EXPECT_EQ(done.state(), v1::CALIBRATED);
   EXPECT_EQ(done.estimate().estimator(), cal->estimator());
   for (int i = 0; i < 3; ++i) {
@@ -230,7 +234,7 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOne
   // A restart reads the same from storage.
   manager_ = nullptr;
   Start(limits);
-  const v1::Progress after = *manager_->Get(id);
+  const v1::Progress after = *manager_->Get(kCaller, id);
   EXPECT_EQ(after.estimate().beta_deg(0), cal->beta_deg(0));
   EXPECT_EQ(after.increments_used(), done.increments_used());
 }
@@ -245,7 +249,7 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedDuringAFastStreamNotOnlyAfterIt) 
   for (size_t i = 0; i < s.packets.size(); ++i) {
     v1::IngestRequest p = s.packets[i];
     p.set_session_id(id);
-    auto r = manager_->Ingest(p);
+    auto r = manager_->Ingest(kCaller, p);
     ASSERT_TRUE(r.ok()) << r.status().message();
     if (r->progress().has_estimate()) seen.insert(r->progress().estimate().increments());
     std::this_thread::sleep_for(std::chrono::milliseconds(5));  // never the 200 ms quiet that ends a burst
@@ -259,13 +263,13 @@ TEST_F(SessionLayer, WatchersGetAnEventOnlyWhenTheProgressChangedAndAFinalOneAtS
   const std::string id = Open(s, "watch-1");
   uint64_t seen = 0;
   v1::Progress p;
-  ASSERT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(10), &p),
+  ASSERT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(10), &p),
             SessionManager::WaitResult::kChanged);
   // Nothing new: the wait times out without an event.
-  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(50), &p),
+  EXPECT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(50), &p),
             SessionManager::WaitResult::kTimeout);
   ASSERT_TRUE(Send(s, id, 0, 1).ok());
-  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::milliseconds(50), &p),
+  EXPECT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(50), &p),
             SessionManager::WaitResult::kChanged);
   EXPECT_EQ(p.last_acknowledged_sequence(), 1);
   std::thread stopper([&] {
@@ -273,12 +277,12 @@ TEST_F(SessionLayer, WatchersGetAnEventOnlyWhenTheProgressChangedAndAFinalOneAtS
     manager_->Shutdown();
   });
   const auto t0 = std::chrono::steady_clock::now();
-  auto r = manager_->WaitForProgress(id, &seen, std::chrono::seconds(20), &p);
+  auto r = manager_->WaitForProgress(kCaller, id, &seen, std::chrono::seconds(20), &p);
   stopper.join();
   // Woken by the shutdown, not by the timeout (an event arriving meanwhile is an acceptable answer too).
   EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(20));
   EXPECT_NE(*r, SessionManager::WaitResult::kTimeout);
-  EXPECT_EQ(*manager_->WaitForProgress(id, &seen, std::chrono::seconds(20), &p),
+  EXPECT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::seconds(20), &p),
             SessionManager::WaitResult::kStopping);
 }
 
@@ -289,7 +293,7 @@ TEST_F(SessionLayer, AHeaderOutsideItsBoundsIsRefusedQuicklyAndSaysWhichBound) {
     v1::OpenSessionRequest req;
     *req.mutable_header() = std::move(header);
     req.set_session_key(key);
-    return manager_->Open(req);
+    return manager_->Open(kCaller, req);
   };
   struct Case {
     std::string what, serial, key, fragment;
@@ -336,15 +340,15 @@ TEST_F(SessionLayer, FinishedSessionsLeaveMemoryAndAreStillRead) {
   for (int i = 0; i < 5; ++i) {
     ids.push_back(Open(s, fmt::format("mem-{}", i)));
     ASSERT_TRUE(Send(s, ids.back(), 0, s.packets.size()).ok());
-    ASSERT_TRUE(manager_->Finish(ids.back()).ok());
+    ASSERT_TRUE(manager_->Finish(kCaller, ids.back()).ok());
   }
   EXPECT_EQ(manager_->jobs_in_memory(), 0);
   for (const std::string& id : ids) {
-    const v1::Progress p = *manager_->Get(id);
+    const v1::Progress p = *manager_->Get(kCaller, id);
     EXPECT_EQ(p.state(), v1::CALIBRATED);
     EXPECT_GT(p.increments_used(), 0);
     EXPECT_TRUE(p.condition().holds());
-    EXPECT_TRUE(manager_->Finish(id).ok());  // the stored calibration, from storage
+    EXPECT_TRUE(manager_->Finish(kCaller, id).ok());  // the stored calibration, from storage
   }
 }
 

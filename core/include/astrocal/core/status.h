@@ -20,6 +20,8 @@ enum class StatusCode {
   kResourceExhausted,  // over a documented limit
   kUnavailable,        // a resource (the database) cannot be used now; the same request may succeed later
   kInternal,
+  kUnauthenticated,   // the caller is not known (no token, an unknown token)
+  kPermissionDenied,  // the caller is known, and its role may not do this
 };
 
 const char* StatusCodeName(StatusCode code);

@@ -1,0 +1,89 @@
+// The session layer's reads: a session, the list, a watcher's wait, the stored calibrations. Each is asked
+// of the policy (auth.h) first.
+#include <fmt/format.h>
+
+#include "calibration_document.h"
+#include "session_manager.h"
+
+namespace astrocal::server {
+
+Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string& id) {
+  auto found = FindFor(caller, Action::kReadSession, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
+  std::lock_guard<std::mutex> lock(s->mutex);
+  EnsureSummary(*s);
+  return ProgressOf(*s);
+}
+
+Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller) {
+  if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok()) return st;
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_)
+      if (MaySee(caller, s->owner)) all.push_back(s);
+  }
+  std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) {
+    return a->record.created_utc != b->record.created_utc ? a->record.created_utc < b->record.created_utc
+                                                          : a->record.id < b->record.id;
+  });
+  v1::ListSessionsResponse out;
+  for (auto& s : all) {
+    std::lock_guard<std::mutex> lock(s->mutex);
+    EnsureSummary(*s);
+    *out.add_sessions() = ProgressOf(*s);
+  }
+  return out;
+}
+
+Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const Caller& caller,
+                                                                   const std::string& id, uint64_t* seen,
+                                                                   std::chrono::milliseconds timeout,
+                                                                   v1::Progress* progress) {
+  auto found = FindFor(caller, Action::kReadSession, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
+  std::unique_lock<std::mutex> lock(s->mutex);
+  s->changed.wait_for(lock, timeout, [&] { return shutting_down_.load() || s->version > *seen; });
+  if (s->version > *seen) {
+    *seen = s->version;
+    *progress = ProgressOf(*s);
+    return WaitResult::kChanged;
+  }
+  if (shutting_down_) {
+    *progress = ProgressOf(*s);
+    return WaitResult::kStopping;
+  }
+  return WaitResult::kTimeout;
+}
+
+Result<v1::Calibration> SessionManager::GetCalibration(const Caller& caller, const std::string& serial,
+                                                       int version) {
+  if (Status st = Check(caller, Action::kReadCalibrations, nullptr, "calibration of " + Quoted(serial));
+      !st.ok())
+    return st;
+  if (version < 0)
+    return InvalidArgument(fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
+  auto r = storage_.GetCalibration(serial, version);
+  if (!r.ok()) return r.status();
+  return ToApi(*r, true);
+}
+
+Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const Caller& caller,
+                                                                      const std::string& serial) {
+  if (Status st = Check(caller, Action::kReadCalibrations, nullptr, "calibrations of " + Quoted(serial));
+      !st.ok())
+    return st;
+  auto list = storage_.ListCalibrations(serial);
+  if (!list.ok()) return list.status();
+  v1::ListCalibrationsResponse out;
+  for (const CalibrationRecord& r : *list) {
+    auto c = ToApi(r, false);
+    if (!c.ok()) return c.status();
+    *out.add_calibrations() = std::move(c).value();
+  }
+  return out;
+}
+
+}  // namespace astrocal::server
