@@ -12,12 +12,16 @@ BUILD_PACKAGES=(
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
   libsqlite3-dev libcpp-httplib-dev libssl-dev
   libgtest-dev libgmock-dev libbenchmark-dev clang-format
+  clang-14 libclang-rt-14-dev
   curl python3-grpcio python3-protobuf
   chromium fonts-dejavu-core
+  openssl
 )
+# openssl: deploy/make-token.sh (and make-test-ca.sh); curl: the container's health check over TLS.
 RUNTIME_PACKAGES=(
   libceres3 liberfa1 libsimdjson14 zlib1g libspdlog1.10 libfmt9
   libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11 libssl3
+  openssl curl
 )
 
 packages=("${BUILD_PACKAGES[@]}")

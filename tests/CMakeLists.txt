@@ -67,7 +67,17 @@ astrocal_add_test(NAME server_api_test LABELS server
 # The command line and the Python station against a live server; the report in Chromium.
 astrocal_add_test(NAME client_server_test LABELS client
   SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp
+          client/connection_test.cpp
   LIBS astrocal_server_test_support astrocal_cli_lib PkgConfig::HTTPLIB)
 target_compile_definitions(client_server_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                       ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
 add_dependencies(client_server_test astrocal_python_stubs)
+
+astrocal_add_test(NAME auth_policy_test LABELS server
+  SOURCES server/auth_policy_test.cpp
+  LIBS astrocal_server_lib)
+
+astrocal_add_test(NAME auth_e2e_test LABELS server
+  SOURCES server/auth_e2e_test.cpp server/tls_test.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
+target_compile_definitions(auth_e2e_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

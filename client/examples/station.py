@@ -8,13 +8,21 @@ by the build (build/release/proto/python); point --stubs at that folder.
     /usr/bin/python3 client/examples/station.py --stubs build/release/proto/python \
         --server 127.0.0.1:50051 session.jsonl.gz
 
-Exit codes follow `astrocal stream`: 0 stored, 2 condition failed, 3 bad input, 4 server unreachable.
+With a server that has TLS and tokens (issue 12), as `astrocal stream` takes them:
+    ASTROCAL_TOKEN=... station.py --stubs ... --server localhost:50051 --ca ca.pem \
+        [--cert station.pem --key station.key] session.jsonl.gz
+(--token TOKEN, default $ASTROCAL_TOKEN, is sent as "authorization: Bearer TOKEN" with every call; --ca turns
+TLS on; --cert and --key, both or neither, are the client certificate for mutual TLS.)
+
+Exit codes follow `astrocal stream`: 0 stored, 2 condition failed, 3 bad input or options, 4 server
+unreachable or TLS handshake failed, 5 not converged, 6 refused (UNAUTHENTICATED or PERMISSION_DENIED).
 """
 import argparse
 import gzip
 import hashlib
 import json
 import math
+import os
 import sys
 
 DEG = math.pi / 180.0                 # as the C++ reader converts (x * kDegToRad)
@@ -107,31 +115,90 @@ def packets(pb, header, epochs, samples, per_packet):
         yield current
 
 
+class Parser(argparse.ArgumentParser):
+    """Usage errors are bad input (exit 3), as for `astrocal`; argparse's own 2 means 'condition failed' here."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(3, f"station.py: {message}\n")
+
+
+def read_pem(flag, path):
+    """The bytes of a PEM file given with `flag`; ValueError naming both when it cannot be read or is not PEM."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(1 << 20)
+    except OSError as error:
+        raise ValueError(f"{flag} {path}: cannot read it ({error.strerror})") from None
+    if b"-----BEGIN " not in data:
+        raise ValueError(f"{flag} {path}: not a PEM file")
+    return data
+
+
+def channel_credentials(grpc, args):
+    """None without TLS; else grpc.ssl_channel_credentials from --ca, --cert and --key."""
+    if (args.cert is None) != (args.key is None):
+        raise ValueError("--cert and --key go together: give the client certificate and its key, or neither")
+    if args.ca is None and args.cert is None:
+        return None
+    return grpc.ssl_channel_credentials(
+        root_certificates=read_pem("--ca", args.ca) if args.ca else None,
+        private_key=read_pem("--key", args.key) if args.key else None,
+        certificate_chain=read_pem("--cert", args.cert) if args.cert else None)
+
+
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = Parser(description=__doc__.splitlines()[0])
     parser.add_argument("file")
     parser.add_argument("--server", default="127.0.0.1:50051")
     parser.add_argument("--stubs", required=True, help="folder with astrocal/v1/calibration_pb2*.py")
     parser.add_argument("--samples-per-packet", type=int, default=2000)
+    parser.add_argument("--token", default=os.environ.get("ASTROCAL_TOKEN", ""),
+                        help="bearer token (default: $ASTROCAL_TOKEN, which keeps it out of the process list)")
+    parser.add_argument("--ca", help="PEM of the CA that signed the server's certificate: turns TLS on")
+    parser.add_argument("--cert", help="PEM client certificate for mutual TLS (with --key)")
+    parser.add_argument("--key", help="PEM private key of --cert")
+    parser.add_argument("--connect-timeout-s", type=float, default=5.0)
     args = parser.parse_args()
     sys.path.insert(0, args.stubs)
     import grpc  # noqa: E402
     from astrocal.v1 import calibration_pb2 as pb, calibration_pb2_grpc as rpc  # noqa: E402
 
+    token = args.token.strip()
+    if any(c <= " " or c > "~" for c in token):
+        print("station.py: the token (--token or ASTROCAL_TOKEN) must be printable ASCII without spaces",
+              file=sys.stderr)
+        return 3
+    try:
+        credentials = channel_credentials(grpc, args)
+    except ValueError as error:
+        print(f"station.py: {error}", file=sys.stderr)
+        return 3
     try:
         header, epochs, samples = read_session(args.file)
     except (OSError, ValueError, KeyError) as error:
         print(f"station.py: {args.file}: {error}", file=sys.stderr)
         return 3
-    channel = grpc.insecure_channel(args.server)
+    options = [("grpc.max_receive_message_length", 64 << 20)]
+    channel = (grpc.secure_channel(args.server, credentials, options) if credentials
+               else grpc.insecure_channel(args.server, options))
     try:
-        grpc.channel_ready_future(channel).result(timeout=5)
+        grpc.channel_ready_future(channel).result(timeout=args.connect_timeout_s)
     except grpc.FutureTimeoutError:
-        print(f"station.py: cannot reach the server at {args.server}", file=sys.stderr)
+        hint = (" (or the TLS handshake failed: is the server's certificate signed by --ca, and does it want a "
+                "client certificate, --cert and --key?)" if credentials else "")
+        print(f"station.py: cannot reach the server at {args.server} within {args.connect_timeout_s:g} s{hint}",
+              file=sys.stderr)
         return 4
+    # Every call carries the token (the one place it is added).
+    metadata = [("authorization", "Bearer " + token)] if token else []
     stub = rpc.CalibrationServiceStub(channel)
     key = header["serial"] + "-py-" + hashlib.sha256(open(args.file, "rb").read()).hexdigest()[:16]
-    opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key))
+    try:
+        opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key),
+                                  metadata=metadata)
+    except grpc.RpcError as error:
+        return fail(grpc, error, token)
     if opened.state == pb.CANCELLED:
         print(f"station.py: session {opened.session_id} was cancelled: it takes no more data", file=sys.stderr)
         return 3
@@ -149,17 +216,31 @@ def main():
 
     try:
         acked = opened.last_acknowledged_sequence
-        for ack in stub.Ingest(pending()):
+        for ack in stub.Ingest(pending(), metadata=metadata):
             acked = ack.acknowledged_sequence
         print(f"station.py: {acked} packets acknowledged", file=sys.stderr)
-        cal = stub.FinishSession(pb.FinishSessionRequest(session_id=opened.session_id))
+        cal = stub.FinishSession(pb.FinishSessionRequest(session_id=opened.session_id), metadata=metadata)
     except grpc.RpcError as error:
-        print(f"station.py: {error.code().name}: {error.details()}", file=sys.stderr)
-        return {grpc.StatusCode.FAILED_PRECONDITION: 2, grpc.StatusCode.INVALID_ARGUMENT: 3,
-                grpc.StatusCode.ALREADY_EXISTS: 3, grpc.StatusCode.RESOURCE_EXHAUSTED: 3,
-                grpc.StatusCode.UNAVAILABLE: 4, grpc.StatusCode.ABORTED: 5}.get(error.code(), 1)
+        return fail(grpc, error, token)
     print(cal.calibration_json)
     return 0
+
+
+def fail(grpc, error, token):
+    """Says what the server answered (and what to do when it refused the caller); the exit code."""
+    print(f"station.py: {error.code().name}: {error.details()}", file=sys.stderr)
+    if error.code() == grpc.StatusCode.UNAUTHENTICATED:
+        print("station.py: " + ("the server wants a token: pass --token TOKEN or set ASTROCAL_TOKEN" if not token
+                                else "the server does not accept this token (--token or ASTROCAL_TOKEN)"),
+              file=sys.stderr)
+    elif error.code() == grpc.StatusCode.PERMISSION_DENIED:
+        print("station.py: this token's role may not do this: a station needs a token of role station (or admin)",
+              file=sys.stderr)
+    return {grpc.StatusCode.FAILED_PRECONDITION: 2, grpc.StatusCode.INVALID_ARGUMENT: 3,
+            grpc.StatusCode.NOT_FOUND: 3, grpc.StatusCode.ALREADY_EXISTS: 3,
+            grpc.StatusCode.RESOURCE_EXHAUSTED: 3, grpc.StatusCode.UNAVAILABLE: 4,
+            grpc.StatusCode.DEADLINE_EXCEEDED: 4, grpc.StatusCode.ABORTED: 5,
+            grpc.StatusCode.UNAUTHENTICATED: 6, grpc.StatusCode.PERMISSION_DENIED: 6}.get(error.code(), 1)
 
 
 if __name__ == "__main__":

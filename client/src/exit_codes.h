@@ -4,10 +4,14 @@
 namespace astrocal::cli {
 
 constexpr int kExitOk = 0;
-constexpr int kExitFailure = 1;            // anything else (internal error, cannot write output)
-constexpr int kExitConditionFailed = 2;    // the two-distinct-axes condition fails: no calibration
-constexpr int kExitBadInput = 3;           // unreadable, malformed or insufficient session data
-constexpr int kExitServerUnreachable = 4;  // (server commands)
-constexpr int kExitNotConverged = 5;       // the estimator hit its iteration cap: no calibration
+constexpr int kExitFailure = 1;          // anything else (internal error, cannot write output)
+constexpr int kExitConditionFailed = 2;  // the two-distinct-axes condition fails: no calibration
+constexpr int kExitBadInput = 3;         // unreadable, malformed or insufficient session data
+constexpr int kExitServerUnreachable =
+    4;                                // (server commands) not reached in time, or the TLS handshake failed
+constexpr int kExitNotConverged = 5;  // the estimator hit its iteration cap: no calibration
+// (server commands, issue 12) the server refused the caller: UNAUTHENTICATED (no token, or one it does not
+// know; HTTP 401) or PERMISSION_DENIED (the token's role may not do this; HTTP 403). Nothing was done.
+constexpr int kExitDenied = 6;
 
 }  // namespace astrocal::cli

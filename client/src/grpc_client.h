@@ -1,8 +1,12 @@
-// What the server commands share: connecting, and exit codes for gRPC statuses (README "Exit codes").
+// What the server commands share (issue 12): one set of connection options for every command that talks to a
+// server (the address, the connect timeout, the bearer token, TLS and mutual TLS), one place that makes the
+// channel and the call contexts (each carrying the token), and exit codes for gRPC statuses (README "Exit
+// codes").
 #pragma once
 
 #include <grpcpp/grpcpp.h>
 
+#include <CLI/CLI.hpp>
 #include <memory>
 #include <string>
 
@@ -10,13 +14,59 @@
 
 namespace astrocal::cli {
 
-// A channel to the server, or nullptr (with *error saying why) when it cannot be reached within timeout_s.
-std::shared_ptr<grpc::Channel> Connect(const std::string& server, double timeout_s, std::string* error);
+struct ConnectionOptions {
+  std::string server = "127.0.0.1:50051";  // HOST:PORT of astrocal-server's gRPC port
+  double connect_timeout_s = 5.0;
+  std::string token{};      // --token, or $ASTROCAL_TOKEN: sent as "authorization: Bearer <token>"
+  std::string ca_file{};    // --ca: TLS, trusting the CA whose PEM certificate this file holds
+  std::string cert_file{};  // --cert and --key (both or neither): mutual TLS with this client certificate
+  std::string key_file{};
+  bool tls() const { return !ca_file.empty() || !cert_file.empty() || !key_file.empty(); }
+};
+
+// Adds --server (its default: options->server, none when that is empty), --connect-timeout-s, --token
+// (default $ASTROCAL_TOKEN), --ca, --cert and --key to `command`, and the exit codes to its help.
+void AddConnectionOptions(CLI::App* command, ConnectionOptions* options);
+
+// The connection of one command: the credentials made once from the options, the channel, the contexts.
+class ServerConnection {
+ public:
+  // Checks the options and reads the TLS files. On failure it prints "astrocal <command>: <why>" (naming the
+  // flag and the file) and returns nullptr with *exit_code kExitBadInput.
+  static std::unique_ptr<ServerConnection> Create(const std::string& command,
+                                                  const ConnectionOptions& options, int* exit_code);
+
+  // A channel connected within timeout_s, or nullptr with *error saying why (the transport's reason, and what
+  // to check when it looks like TLS). *lasting (when given) tells a failure that retrying will not mend: a
+  // TLS handshake that fails.
+  std::shared_ptr<grpc::Channel> Connect(double timeout_s, std::string* error, bool* lasting = nullptr) const;
+  // The same within --connect-timeout-s; on failure it prints the reason and returns nullptr.
+  std::shared_ptr<grpc::Channel> ConnectOrSay() const;
+
+  // A context for one call, with the token's authorization metadata (the one place it is added).
+  std::unique_ptr<grpc::ClientContext> NewContext() const;
+
+  // Prints "astrocal <command>: <what>: <the server's message>" and, when the server refused the caller
+  // (UNAUTHENTICATED, PERMISSION_DENIED), what to do about it; returns the exit code of the status.
+  int Fail(const std::string& what, const grpc::Status& status) const;
+
+  const ConnectionOptions& options() const { return options_; }
+  const std::string& command() const { return command_; }
+
+ private:
+  ServerConnection(std::string command, ConnectionOptions options,
+                   std::shared_ptr<grpc::ChannelCredentials> credentials)
+      : command_(std::move(command)), options_(std::move(options)), credentials_(std::move(credentials)) {}
+  std::string command_;
+  ConnectionOptions options_;
+  std::shared_ptr<grpc::ChannelCredentials> credentials_;
+};
+
 int ExitFor(const grpc::Status& status);
 
 // Fetches a stored calibration (version 0: the latest) into *out. On failure it prints
 // "astrocal <command>: <why>" on standard error and returns the exit code; kExitOk otherwise.
-int FetchCalibration(const std::string& command, const std::string& server, double timeout_s,
-                     const std::string& serial, int version, v1::Calibration* out);
+int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,
+                     int version, v1::Calibration* out);
 
 }  // namespace astrocal::cli

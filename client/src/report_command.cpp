@@ -17,7 +17,8 @@ namespace astrocal::cli {
 namespace {
 
 struct ReportArgs {
-  std::string source, server, output = "report.html";
+  std::string source, output = "report.html";
+  ConnectionOptions connection{.server = ""};  // no default: a SOURCE that is not a file wants --server
   int version = 0;
 };
 
@@ -43,9 +44,9 @@ int RunReport(const ReportArgs& args) {
     nlohmann::ordered_json d = format::CalibrationToJson(*result);
     d["artefacts"] = format::CalibrationArtefactsToJson(*result);
     doc = nlohmann::json::parse(d.dump());
-  } else if (!args.server.empty()) {
+  } else if (!args.connection.server.empty()) {
     v1::Calibration cal;
-    if (const int code = FetchCalibration("report", args.server, 5.0, args.source, args.version, &cal);
+    if (const int code = FetchCalibration("report", args.connection, args.source, args.version, &cal);
         code != kExitOk)
       return code;
     doc = nlohmann::json::parse(cal.calibration_json());
@@ -72,7 +73,7 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
       app.add_subcommand("report", "Write an HTML report with the paper's figures (one self-contained page)");
   cmd->add_option("SOURCE", args->source, "session file (solved offline), or a unit serial with --server")
       ->required();
-  cmd->add_option("--server", args->server, "gRPC address of astrocal-server, for a serial");
+  AddConnectionOptions(cmd, &args->connection);
   cmd->add_option("--version", args->version, "calibration version (default: the latest)");
   cmd->add_option("-o,--output", args->output, "HTML file to write")->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunReport(*args); });

@@ -6,15 +6,14 @@
 
 #include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <iostream>
-#include <nlohmann/json.hpp>
 #include <thread>
 
 #include "astrocal/adapter/convert.h"
 #include "astrocal/adapter/packets.h"
 #include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "calibration_text.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
 #include "session_key.h"
@@ -23,55 +22,27 @@ namespace astrocal::cli {
 
 namespace {
 
-void PrintCalibration(const v1::Calibration& c, bool json) {
-  if (json) {
-    std::cout << nlohmann::json::parse(c.calibration_json()).dump(2) << "\n";
-    return;
-  }
-  std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(),
-                           c.version(), c.created_utc(), c.session_id(), c.estimator(),
-                           c.estimator_version());
-  const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
-  for (int i = 0; i < 3 && i < c.beta_deg_size(); ++i)
-    std::cout << fmt::format(
-        "  {} = {:+.9f}°   σ = {:.3f}″{}\n", names[i], c.beta_deg(i), c.sigma_beta_arcsec(i),
-        i < c.sigma_beta_total_arcsec_size()
-            ? fmt::format("   σ total (SPEC §13) = {:.3f}″", c.sigma_beta_total_arcsec(i))
-            : std::string());
-  if (c.paper_beta_deg_size() == 3 && c.paper_sigma_beta_total_arcsec_size() == 3)
-    std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ total {:.3f} {:.3f} {:.3f}″\n",
-                             c.paper_beta_deg(0), c.paper_beta_deg(1), c.paper_beta_deg(2),
-                             c.paper_sigma_beta_total_arcsec(0), c.paper_sigma_beta_total_arcsec(1),
-                             c.paper_sigma_beta_total_arcsec(2));
-  const double to_arcsec2 = std::pow(180.0 * 3600.0 / 3.14159265358979323846, 2);
-  const auto matrix = [&](const char* name, const google::protobuf::RepeatedField<double>& m) {
-    if (m.size() != 9) return;
-    std::cout << "  " << name << " (arcsec²):\n";
-    for (int r = 0; r < 3; ++r)
-      std::cout << fmt::format("    {:+12.4f} {:+12.4f} {:+12.4f}\n", m[3 * r] * to_arcsec2,
-                               m[3 * r + 1] * to_arcsec2, m[3 * r + 2] * to_arcsec2);
-  };
-  matrix("P_beta", c.p_beta_rad2());
-  matrix("P_beta_total (SPEC §13)", c.p_beta_total_rad2());
-  matrix("P_clb, MF", c.p_clb_rad2());
-}
-
 struct StreamArgs {
-  std::string file, server = "127.0.0.1:50051", key;
+  std::string file, session_key;
+  ConnectionOptions connection;
   bool json = false;
   int samples_per_packet = 2000;
   int retries = 5;
-  double connect_timeout_s = 5.0;
   double rate = 0.0;  // 0: as fast as the server acknowledges
 };
 
 int RunStream(const StreamArgs& args) {
+  int code = kExitOk;
+  const auto connection = ServerConnection::Create("stream", args.connection, &code);
+  if (!connection) return code;
   auto file = format::ReadSessionFile(args.file);
   if (!file.ok()) {
     std::cerr << "astrocal stream: " << file.status().message() << "\n";
     return kExitBadInput;
   }
-  const std::string key = args.key.empty() ? DefaultSessionKey(*file) : args.key;
+  const std::string& server = args.connection.server;
+  const double connect_timeout_s = args.connection.connect_timeout_s;
+  const std::string key = args.session_key.empty() ? DefaultSessionKey(*file) : args.session_key;
   v1::OpenSessionRequest open;
   *open.mutable_header() = adapter::ToProto(file->device);
   open.set_session_key(key);
@@ -81,15 +52,16 @@ int RunStream(const StreamArgs& args) {
   for (int attempt = 0;; ++attempt) {
     // Within half a second the operator is told what the command waits for, unless it is already connected.
     std::string error;
+    bool lasting = false;  // a TLS handshake that fails: another attempt fails the same way
     std::shared_ptr<grpc::Channel> channel;
-    if (attempt == 0) channel = Connect(args.server, std::min(0.5, args.connect_timeout_s), &error);
-    if (!channel) {
-      std::cerr << fmt::format("astrocal stream: connecting to {} (attempt {} of {})\n", args.server,
-                               attempt + 1, attempts);
-      channel = Connect(args.server, args.connect_timeout_s, &error);
+    if (attempt == 0) channel = connection->Connect(std::min(0.5, connect_timeout_s), &error, &lasting);
+    if (!channel && !lasting) {
+      std::cerr << fmt::format("astrocal stream: connecting to {} (attempt {} of {})\n", server, attempt + 1,
+                               attempts);
+      channel = connection->Connect(connect_timeout_s, &error, &lasting);
     }
     if (!channel) {
-      if (attempt + 1 >= attempts) {
+      if (lasting || attempt + 1 >= attempts) {
         std::cerr << "astrocal stream: " << error << "\n";
         return kExitServerUnreachable;
       }
@@ -97,17 +69,15 @@ int RunStream(const StreamArgs& args) {
       continue;
     }
     auto stub = v1::CalibrationService::NewStub(channel);
-    grpc::ClientContext octx;
     v1::OpenSessionResponse opened;
-    grpc::Status st = stub->OpenSession(&octx, open, &opened);
+    grpc::Status st = stub->OpenSession(connection->NewContext().get(), open, &opened);
     if (!st.ok()) {
       if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt + 1 < attempts) {
         std::cerr << "astrocal stream: " << st.error_message() << "\n";
         std::this_thread::sleep_for(std::chrono::milliseconds(200 << std::min(attempt, 4)));
         continue;
       }
-      std::cerr << "astrocal stream: OpenSession: " << st.error_message() << "\n";
-      return ExitFor(st);
+      return connection->Fail("open sessions", st);
     }
     session_id = opened.session_id();
     // The rest of the file, after the data the server has stored (whatever packet size sent them).
@@ -134,7 +104,7 @@ int RunStream(const StreamArgs& args) {
       if (opened.state() == v1::CANCELLED) {
         std::cerr << fmt::format(
             "astrocal stream: session {} was cancelled: it takes no more data; stream with "
-            "--key NEW to start a new session\n",
+            "--session-key NEW to start a new session\n",
             session_id);
         return kExitBadInput;
       }
@@ -142,8 +112,8 @@ int RunStream(const StreamArgs& args) {
     int64_t acked = opened.last_acknowledged_sequence();
     const int64_t total = acked + static_cast<int64_t>(packets.size());
     if (opened.state() == v1::OPEN && !packets.empty()) {
-      grpc::ClientContext ictx;
-      auto stream = stub->Ingest(&ictx);
+      const auto ictx = connection->NewContext();
+      auto stream = stub->Ingest(ictx.get());
       v1::IngestResponse ack;
       const bool tty = ::isatty(2) != 0;
       const size_t step = std::max<size_t>(1, packets.size() / 10);
@@ -187,22 +157,24 @@ int RunStream(const StreamArgs& args) {
           std::cerr << fmt::format("astrocal stream: connection lost after packet {}; resuming\n", acked);
           continue;
         }
-        std::cerr << "astrocal stream: Ingest: " << st.error_message() << "\n";
-        return ExitFor(st);
+        if (st.ok()) {
+          std::cerr << fmt::format("astrocal stream: the server ended the stream after packet {} of {}\n",
+                                   acked, total);
+          return kExitServerUnreachable;
+        }
+        return connection->Fail("stream packets to this session", st);
       }
       if (!args.json)
         std::cerr << fmt::format("astrocal stream: {} packets acknowledged ({} epochs, {} samples)\n", acked,
                                  ack.progress().epochs(), ack.progress().samples());
     }
-    grpc::ClientContext fctx;
     v1::FinishSessionRequest fin;
     fin.set_session_id(session_id);
     v1::Calibration cal;
-    st = stub->FinishSession(&fctx, fin, &cal);
+    st = stub->FinishSession(connection->NewContext().get(), fin, &cal);
     if (!st.ok()) {
       if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt + 1 < attempts) continue;
-      std::cerr << "astrocal stream: " << st.error_message() << "\n";
-      return ExitFor(st);
+      return connection->Fail("finish this session", st);
     }
     PrintCalibration(cal, args.json);
     return kExitOk;
@@ -210,16 +182,15 @@ int RunStream(const StreamArgs& args) {
 }
 
 struct GetArgs {
-  std::string serial, server = "127.0.0.1:50051";
+  std::string serial;
+  ConnectionOptions connection;
   int version = 0;
   bool json = false;
-  double connect_timeout_s = 5.0;
 };
 
 int RunGet(const GetArgs& args) {
   v1::Calibration cal;
-  const int code =
-      FetchCalibration("get", args.server, args.connect_timeout_s, args.serial, args.version, &cal);
+  const int code = FetchCalibration("get", args.connection, args.serial, args.version, &cal);
   if (code == kExitOk) PrintCalibration(cal, args.json);
   return code;
 }
@@ -231,17 +202,15 @@ void AddStreamCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd = app.add_subcommand(
       "stream", "Stream a session file to astrocal-server, finish it, print the calibration");
   cmd->add_option("FILE", args->file, "session file (SPEC §12)")->required();
-  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  AddConnectionOptions(cmd, &args->connection);
   cmd->add_flag("--json", args->json, "print the stored calibration as JSON (the keys of solve --json)");
-  cmd->add_option("--key", args->key, "session key (default: serial and a hash of the file)");
+  cmd->add_option("--session-key", args->session_key, "session key (default: serial and a hash of the file)");
   cmd->add_option("--samples-per-packet", args->samples_per_packet, "IMU samples per packet")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000000));
   cmd->add_option("--retries", args->retries, "reconnections before giving up")->capture_default_str();
   cmd->add_option("--rate", args->rate, "stream at R× real time (default: as fast as possible)")
       ->check(CLI::Range(0.0, 1e6));
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
-      ->capture_default_str();
   cmd->callback([args, &exit_code] { exit_code = RunStream(*args); });
 }
 
@@ -249,11 +218,9 @@ void AddGetCommand(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<GetArgs>();
   CLI::App* cmd = app.add_subcommand("get", "Fetch a stored calibration by unit serial");
   cmd->add_option("SERIAL", args->serial, "unit serial")->required();
-  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
+  AddConnectionOptions(cmd, &args->connection);
   cmd->add_option("--version", args->version, "version (default: the latest)");
-  cmd->add_flag("--json", args->json, "print the calibration as JSON");
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
-      ->capture_default_str();
+  cmd->add_flag("--json", args->json, "print the calibration as JSON (the stored document as it is)");
   cmd->callback([args, &exit_code] { exit_code = RunGet(*args); });
 }
 

@@ -77,38 +77,35 @@ std::string Line(const v1::Progress& p) {
 }
 
 struct WatchArgs {
-  std::string session_id, serial, server = "127.0.0.1:50051";
-  double connect_timeout_s = 5.0;
+  std::string session_id, serial;
+  ConnectionOptions connection;
 };
 
 int RunWatch(const WatchArgs& args) {
-  std::string error;
-  auto channel = Connect(args.server, args.connect_timeout_s, &error);
-  if (!channel) {
-    std::cerr << "astrocal watch: " << error << "\n";
-    return kExitServerUnreachable;
-  }
+  int code = kExitOk;
+  const auto connection = ServerConnection::Create("watch", args.connection, &code);
+  if (!connection) return code;
+  auto channel = connection->ConnectOrSay();
+  if (!channel) return kExitServerUnreachable;
   auto stub = v1::CalibrationService::NewStub(channel);
   std::string id = args.session_id;
   if (id.empty()) {
-    grpc::ClientContext ctx;
     v1::ListSessionsResponse list;
-    const grpc::Status st = stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list);
-    if (!st.ok()) {
-      std::cerr << "astrocal watch: " << st.error_message() << "\n";
-      return ExitFor(st);
-    }
+    const grpc::Status st =
+        stub->ListSessions(connection->NewContext().get(), v1::ListSessionsRequest(), &list);
+    if (!st.ok()) return connection->Fail("list sessions", st);
     for (const v1::Progress& p : list.sessions())
       if (p.serial() == args.serial && (id.empty() || p.state() == v1::OPEN)) id = p.session_id();
     if (id.empty()) {
-      std::cerr << "astrocal watch: no session of serial " << args.serial << " on " << args.server << "\n";
+      std::cerr << "astrocal watch: no session of serial " << args.serial << " on " << args.connection.server
+                << "\n";
       return kExitBadInput;
     }
   }
-  grpc::ClientContext ctx;
+  const auto ctx = connection->NewContext();
   v1::WatchSessionRequest req;
   req.set_session_id(id);
-  auto reader = stub->WatchSession(&ctx, req);
+  auto reader = stub->WatchSession(ctx.get(), req);
   const bool tty = ::isatty(1) != 0;
   v1::Progress p;
   while (reader->Read(&p)) {
@@ -119,34 +116,27 @@ int RunWatch(const WatchArgs& args) {
     }
   }
   const grpc::Status st = reader->Finish();
-  if (!st.ok()) {
-    std::cerr << "astrocal watch: " << st.error_message() << "\n";
-    return ExitFor(st);
-  }
+  if (!st.ok()) return connection->Fail("watch this session", st);
   return kExitOk;
 }
 
 struct ListArgs {
-  std::string serial, server = "127.0.0.1:50051";
-  double connect_timeout_s = 5.0;
+  std::string serial;
+  ConnectionOptions connection;
 };
 
 int RunList(const ListArgs& args) {
-  std::string error;
-  auto channel = Connect(args.server, args.connect_timeout_s, &error);
-  if (!channel) {
-    std::cerr << "astrocal list: " << error << "\n";
-    return kExitServerUnreachable;
-  }
+  int code = kExitOk;
+  const auto connection = ServerConnection::Create("list", args.connection, &code);
+  if (!connection) return code;
+  auto channel = connection->ConnectOrSay();
+  if (!channel) return kExitServerUnreachable;
   auto stub = v1::CalibrationService::NewStub(channel);
-  grpc::ClientContext ctx;
+  const auto ctx = connection->NewContext();
   if (args.serial.empty()) {
     v1::ListSessionsResponse list;
-    const grpc::Status st = stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list);
-    if (!st.ok()) {
-      std::cerr << "astrocal list: " << st.error_message() << "\n";
-      return ExitFor(st);
-    }
+    const grpc::Status st = stub->ListSessions(ctx.get(), v1::ListSessionsRequest(), &list);
+    if (!st.ok()) return connection->Fail("list sessions", st);
     for (const v1::Progress& p : list.sessions())
       std::cout << fmt::format("{}  {:<14} {:<10} packet {:>6}  {:>3} epochs  condition {}\n", p.session_id(),
                                p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(),
@@ -156,11 +146,8 @@ int RunList(const ListArgs& args) {
   v1::ListCalibrationsRequest req;
   req.set_serial(args.serial);
   v1::ListCalibrationsResponse list;
-  const grpc::Status st = stub->ListCalibrations(&ctx, req, &list);
-  if (!st.ok()) {
-    std::cerr << "astrocal list: " << st.error_message() << "\n";
-    return ExitFor(st);
-  }
+  const grpc::Status st = stub->ListCalibrations(ctx.get(), req, &list);
+  if (!st.ok()) return connection->Fail("read calibrations", st);
   if (list.calibrations_size() == 0) {
     std::cerr << "astrocal list: no calibration is stored for serial " << args.serial << "\n";
     return kExitBadInput;
@@ -179,9 +166,7 @@ void AddWatchCommand(CLI::App& app, int& exit_code) {
       app.add_subcommand("watch", "Watch a session live: axis bundles, the missing axis, β and σ");
   cmd->add_option("SESSION_ID", args->session_id, "session to watch");
   cmd->add_option("--serial", args->serial, "watch the open session of this unit instead");
-  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
-      ->capture_default_str();
+  AddConnectionOptions(cmd, &args->connection);
   cmd->callback([args, cmd, &exit_code] {
     if (args->session_id.empty() == args->serial.empty())
       throw CLI::ValidationError("watch", "give either SESSION_ID or --serial");
@@ -195,9 +180,7 @@ void AddListCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd =
       app.add_subcommand("list", "List a serial's calibration versions, or (no serial) the sessions");
   cmd->add_option("SERIAL", args->serial, "unit serial");
-  cmd->add_option("--server", args->server, "gRPC address of astrocal-server")->capture_default_str();
-  cmd->add_option("--connect-timeout-s", args->connect_timeout_s, "how long to wait for the server")
-      ->capture_default_str();
+  AddConnectionOptions(cmd, &args->connection);
   cmd->callback([args, &exit_code] { exit_code = RunList(*args); });
 }
 

@@ -110,9 +110,12 @@ Status Permit(const Caller& caller, Action action, const std::string* owner) {
                                        Quoted(*owner));
   else
     why = "a station reads only its own sessions: an operator or admin token may";
-  return {StatusCode::kPermissionDenied,
-          fmt::format("token {} (role {}) may not {}{}: {}", Quoted(caller.token), RoleName(caller.role),
-                      ActionName(action), on_session ? " this session" : "", why)};
+  const std::string what = !on_session ? ActionName(action)
+                           : action == Action::kOpenSession
+                               ? "open this session again"
+                               : std::string(ActionName(action)) + " this session";
+  return {StatusCode::kPermissionDenied, fmt::format("token {} (role {}) may not {}: {}",
+                                                     Quoted(caller.token), RoleName(caller.role), what, why)};
 }
 
 bool MaySee(const Caller& caller, const std::string& owner) {

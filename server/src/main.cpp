@@ -74,10 +74,13 @@ int main(int argc, char** argv) {
   std::string tokens_file;
   bool insecure = false;
   app.add_option("--config", config, "JSON config file (see deploy/astrocal-server.json); flags override it");
+  // Given twice, the last wins (a wrapper's default, then the operator's own).
   app.add_option("--grpc-listen", grpc_listen, "gRPC address HOST:PORT (port 0: any free port)")
-      ->capture_default_str();
+      ->capture_default_str()
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.add_option("--http-listen", http_listen, "REST address HOST:PORT (port 0: any free port)")
-      ->capture_default_str();
+      ->capture_default_str()
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.add_option("--db", db, "SQLite database file (created when missing)")->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
       ->capture_default_str()
@@ -141,6 +144,9 @@ int main(int argc, char** argv) {
   // A file size limit (ulimit -f) or a full disk is an error of the write that meets it, never the end of the
   // process: the database then reports it, and the health service says NOT_SERVING.
   signal(SIGXFSZ, SIG_IGN);
+  // A client that goes away while a TLS response is written (SSL_write has no MSG_NOSIGNAL) is an error of
+  // that write, not the end of the server.
+  signal(SIGPIPE, SIG_IGN);
   // SIGTERM and SIGINT are taken by sigwait below; every thread started from here inherits the mask.
   sigset_t signals;
   sigemptyset(&signals);

@@ -1,0 +1,398 @@
+// Issue 12 against a real astrocal-server with a tokens file: every RPC and every REST route, called with no
+// token, as the station that opened the session, as another station, as an operator and as an admin, is
+// allowed or denied exactly as the role table says; the audit trail names who opened, fed and finished; the
+// tokens are reloaded on SIGHUP; an address beyond loopback needs TLS and tokens.
+#include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "auth.h"
+#include "model_sessions.h"
+#include "server_process.h"
+#include "service_client.h"
+// clang-format off
+#include <httplib.h>
+// clang-format on
+
+namespace astrocal::testing {
+namespace {
+
+namespace fs = std::filesystem;
+using grpc::StatusCode;
+using nlohmann::json;
+
+// The callers of the matrix: no token, two stations, an operator, an admin.
+enum Who { kNone, kStationA, kStationB, kOperator, kAdmin };
+constexpr Who kEveryone[] = {kNone, kStationA, kStationB, kOperator, kAdmin};
+const char* const kNames[] = {"", "station-a", "station-b", "shift-lead", "root"};
+const char* const kTokens[] = {"", "tok-station-a-1f3c", "tok-station-b-92ab", "tok-operator-77d0",
+                               "tok-admin-c4e1"};
+const char* const kRoles[] = {"", "station", "station", "operator", "admin"};
+
+std::string TokensFile(const fs::path& dir, const std::vector<Who>& who) {
+  json doc = {{"tokens", json::array()}};
+  for (Who w : who)
+    doc["tokens"].push_back(
+        {{"name", kNames[w]}, {"role", kRoles[w]}, {"sha256", server::Sha256Hex(kTokens[w])}});
+  const std::string path = (dir / "tokens.json").string();
+  std::ofstream(path) << doc.dump(2);
+  return path;
+}
+
+void Authorize(grpc::ClientContext& ctx, Who w) {
+  if (w != kNone) ctx.AddMetadata("authorization", std::string("Bearer ") + kTokens[w]);
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(20));
+}
+
+httplib::Headers RestHeaders(Who w) {
+  if (w == kNone) return {};
+  return {{"Authorization", std::string("Bearer ") + kTokens[w]}};
+}
+
+// The expected answer per caller, in the order of kEveryone.
+struct Expect {
+  StatusCode none, a, b, op, admin;
+  StatusCode operator[](Who w) const {
+    const StatusCode all[] = {none, a, b, op, admin};
+    return all[w];
+  }
+};
+constexpr StatusCode OK = StatusCode::OK, UNAUTH = StatusCode::UNAUTHENTICATED,
+                     DENIED = StatusCode::PERMISSION_DENIED;
+int HttpOf(StatusCode c) {
+  return c == OK ? 200 : c == UNAUTH ? 401 : c == DENIED ? 403 : 500;
+}
+
+class AuthServer : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = TestTempDir() / ::testing::UnitTest::GetInstance()->current_test_info()->name();
+    fs::create_directories(dir_);
+    tokens_ = TokensFile(dir_, {kStationA, kStationB, kOperator, kAdmin});
+    ServerOptions o;
+    o.db = (dir_ / "auth.db").string();
+    o.log_level = "info";
+    o.extra_args = {"--auth-tokens", tokens_};
+    server_ = std::make_unique<ServerProcess>(o);
+    ASSERT_TRUE(server_->ok()) << server_->Log();
+    stub_ = server_->Stub();
+    script_ = MakeScriptedSession("AUTH-1", "auth-key-a", true, 11);
+  }
+
+  grpc::Status Open(Who w, const std::string& key, v1::OpenSessionResponse* out) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::OpenSessionRequest r;
+    *r.mutable_header() = script_.header;
+    r.set_session_key(key);
+    return stub_->OpenSession(&ctx, r, out);
+  }
+  // Sends packets [from, to) as `w` on one stream: OK when each was acknowledged, else the stream's status.
+  grpc::Status Send(Who w, const std::string& id, size_t from, size_t to) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    auto stream = stub_->Ingest(&ctx);
+    v1::IngestResponse ack;
+    bool all = true;
+    for (size_t i = from; i < to && all; ++i) {
+      v1::IngestRequest p = script_.packets[i];
+      p.set_session_id(id);
+      all = stream->Write(p) && stream->Read(&ack) &&
+            ack.acknowledged_sequence() >= static_cast<int64_t>(i + 1);
+    }
+    stream->WritesDone();
+    const grpc::Status st = stream->Finish();
+    return all && st.ok() ? grpc::Status::OK : st.ok() ? grpc::Status(StatusCode::UNKNOWN, "no ack") : st;
+  }
+  template <typename Call>
+  void Matrix(const std::string& what, const Expect& expect, Call call) {
+    for (Who w : kEveryone) {
+      const grpc::Status st = call(w);
+      EXPECT_EQ(st.error_code(), expect[w])
+          << what << " as " << (w == kNone ? "nobody" : kNames[w]) << ": " << st.error_message();
+      if (!st.ok()) {
+        EXPECT_FALSE(st.error_message().empty()) << what;
+      }
+    }
+  }
+  httplib::Client Rest() {
+    httplib::Client c("127.0.0.1", server_->http_port());
+    c.set_read_timeout(20, 0);
+    return c;
+  }
+  template <typename Call>
+  void RestMatrix(const std::string& what, const Expect& expect, Call call) {
+    for (Who w : kEveryone) {
+      const httplib::Result r = call(w);
+      ASSERT_TRUE(r) << what;
+      EXPECT_EQ(r->status, HttpOf(expect[w]))
+          << what << " as " << (w == kNone ? "nobody" : kNames[w]) << ": " << r->body;
+      if (r->status != 200) {
+        const json body = json::parse(r->body, nullptr, false);
+        EXPECT_TRUE(body.contains("error")) << what << ": " << r->body;
+      }
+    }
+  }
+
+  fs::path dir_;
+  std::string tokens_;
+  std::unique_ptr<ServerProcess> server_;
+  std::unique_ptr<v1::CalibrationService::Stub> stub_;
+  ScriptedSession script_;
+};
+
+TEST_F(AuthServer, EveryRpcAllowsExactlyTheRoleTableAndTheAuditNamesWhoWrote) {
+  v1::OpenSessionResponse sa;
+  ASSERT_TRUE(Open(kStationA, "key-a", &sa).ok());
+  const std::string id = sa.session_id();
+  const size_t n = script_.packets.size();
+  ASSERT_GE(n, 3u);
+  ASSERT_TRUE(Send(kStationA, id, 0, n - 1).ok());
+
+  Matrix("OpenSession with a new key", {UNAUTH, OK, OK, DENIED, OK}, [&](Who w) {
+    v1::OpenSessionResponse r;
+    return Open(w, std::string("new-") + std::to_string(w), &r);
+  });
+  Matrix("OpenSession with the key of station-a's session", {UNAUTH, OK, DENIED, DENIED, OK}, [&](Who w) {
+    v1::OpenSessionResponse r;
+    return Open(w, "key-a", &r);
+  });
+  Matrix("Ingest (packet 1 again)", {UNAUTH, OK, DENIED, DENIED, OK},
+         [&](Who w) { return Send(w, id, 0, 1); });
+  ASSERT_TRUE(Send(kAdmin, id, n - 1, n).ok());  // the last packet comes from the admin
+  Matrix("GetSession", {UNAUTH, OK, DENIED, OK, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::GetSessionRequest r;
+    r.set_session_id(id);
+    v1::Progress p;
+    return stub_->GetSession(&ctx, r, &p);
+  });
+  Matrix("WatchSession", {UNAUTH, OK, DENIED, OK, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::WatchSessionRequest r;
+    r.set_session_id(id);
+    auto reader = stub_->WatchSession(&ctx, r);
+    v1::Progress p;
+    if (reader->Read(&p)) {
+      ctx.TryCancel();
+      (void)reader->Finish();
+      return grpc::Status::OK;
+    }
+    return reader->Finish();
+  });
+  std::map<Who, std::set<std::string>> seen;
+  Matrix("ListSessions", {UNAUTH, OK, OK, OK, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::ListSessionsResponse r;
+    const grpc::Status st = stub_->ListSessions(&ctx, v1::ListSessionsRequest(), &r);
+    for (const auto& p : r.sessions()) seen[w].insert(p.session_id());
+    return st;
+  });
+  EXPECT_TRUE(seen[kStationA].count(id));
+  EXPECT_FALSE(seen[kStationB].count(id)) << "a station reads only its own sessions";
+  EXPECT_EQ(seen[kStationA].size(), 2u);  // key-a and new-1
+  EXPECT_EQ(seen[kStationB].size(), 1u);  // new-2
+  EXPECT_EQ(seen[kOperator].size(), 4u);
+  EXPECT_EQ(seen[kAdmin].size(), 4u);
+
+  Matrix("FinishSession", {UNAUTH, OK, DENIED, DENIED, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::FinishSessionRequest r;
+    r.set_session_id(id);
+    v1::Calibration c;
+    const grpc::Status st = stub_->FinishSession(&ctx, r, &c);
+    if (st.ok()) {
+      EXPECT_EQ(c.version(), 1) << "a finish again answers the stored calibration";
+    }
+    return st;
+  });
+  Matrix("GetCalibration", {UNAUTH, DENIED, DENIED, OK, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::GetCalibrationRequest r;
+    r.set_serial("AUTH-1");
+    v1::Calibration c;
+    return stub_->GetCalibration(&ctx, r, &c);
+  });
+  Matrix("ListCalibrations", {UNAUTH, DENIED, DENIED, OK, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::ListCalibrationsRequest r;
+    r.set_serial("AUTH-1");
+    v1::ListCalibrationsResponse c;
+    return stub_->ListCalibrations(&ctx, r, &c);
+  });
+  // Cancel: station-b's session "new-2" is cancelled last by station-b itself, after the others tried.
+  v1::OpenSessionResponse sb;
+  ASSERT_TRUE(Open(kStationB, "new-2", &sb).ok());
+  Matrix("CancelSession of station-b's session", {UNAUTH, DENIED, OK, DENIED, OK}, [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::CancelSessionRequest r;
+    r.set_session_id(sb.session_id());
+    r.set_reason(std::string("by ") + (w == kNone ? "nobody" : kNames[w]));
+    v1::Progress p;
+    return stub_->CancelSession(&ctx, r, &p);
+  });
+  EXPECT_EQ(HealthCheck(server_->grpc_address(), ""), 1) << "the health service needs no token";
+
+  // The audit trail: in the stored document, the proto message and the session.
+  grpc::ClientContext ctx;
+  Authorize(ctx, kOperator);
+  v1::GetCalibrationRequest get;
+  get.set_serial("AUTH-1");
+  v1::Calibration cal;
+  ASSERT_TRUE(stub_->GetCalibration(&ctx, get, &cal).ok());
+  const json doc = json::parse(cal.calibration_json());
+  ASSERT_TRUE(doc.contains("stored_by")) << cal.calibration_json().substr(0, 300);
+  EXPECT_EQ(doc["stored_by"]["opened_by"]["token"], "station-a");
+  ASSERT_EQ(doc["stored_by"]["fed_by"].size(), 2u);
+  EXPECT_EQ(doc["stored_by"]["fed_by"][0]["token"], "station-a");
+  EXPECT_EQ(doc["stored_by"]["fed_by"][1]["token"], "root");
+  EXPECT_EQ(doc["stored_by"]["finished_by"]["token"], "station-a");
+  EXPECT_EQ(cal.stored_by().finished_by().token(), "station-a");
+  EXPECT_EQ(cal.stored_by().fed_by_size(), 2);
+  grpc::ClientContext ctx2;
+  Authorize(ctx2, kAdmin);
+  v1::GetSessionRequest gs;
+  gs.set_session_id(sb.session_id());
+  v1::Progress cancelled;
+  ASSERT_TRUE(stub_->GetSession(&ctx2, gs, &cancelled).ok());
+  EXPECT_EQ(cancelled.audit().opened_by().token(), "station-b");
+  EXPECT_EQ(cancelled.audit().cancelled_by().token(),
+            "station-b");  // the first to cancel it (the matrix's order)
+  EXPECT_EQ(cancelled.state(), v1::CANCELLED);
+
+  // One log line per write, naming who; and the refusals.
+  const std::string log = server_->Log();
+  for (const std::string line :
+       {"opened by \"station-a\"", "packets from \"root\" stored", "calibrated as version 1 by \"station-a\"",
+        "cancelled by \"station-b\"", "denied: token \"station-b\" (role station) may not"})
+    EXPECT_NE(log.find(line), std::string::npos) << line << "\n" << log.substr(0, 3000);
+}
+
+TEST_F(AuthServer, EveryRestRouteAllowsExactlyTheRoleTable) {
+  v1::OpenSessionResponse sa;
+  ASSERT_TRUE(Open(kStationA, "rest-key-a", &sa).ok());
+  const std::string id = sa.session_id();
+  ASSERT_TRUE(Send(kStationA, id, 0, script_.packets.size()).ok());
+  auto http = Rest();
+  v1::IngestRequest first = script_.packets[0];
+  first.set_session_id(id);
+  const std::string ingest_body = ProtoJson(first);
+
+  RestMatrix("POST /v1/sessions", {UNAUTH, OK, OK, DENIED, OK}, [&](Who w) {
+    v1::OpenSessionRequest r;
+    *r.mutable_header() = script_.header;
+    r.set_session_key("rest-new-" + std::to_string(w));
+    return http.Post("/v1/sessions", RestHeaders(w), ProtoJson(r), "application/json");
+  });
+  RestMatrix("POST :ingest (packet 1 again)", {UNAUTH, OK, DENIED, DENIED, OK}, [&](Who w) {
+    return http.Post("/v1/sessions/" + id + ":ingest", RestHeaders(w), ingest_body, "application/json");
+  });
+  RestMatrix("GET /v1/sessions/{id}", {UNAUTH, OK, DENIED, OK, OK},
+             [&](Who w) { return http.Get("/v1/sessions/" + id, RestHeaders(w)); });
+  RestMatrix("GET /v1/sessions", {UNAUTH, OK, OK, OK, OK},
+             [&](Who w) { return http.Get("/v1/sessions", RestHeaders(w)); });
+  const auto as_b = http.Get("/v1/sessions", RestHeaders(kStationB));
+  ASSERT_TRUE(as_b);
+  EXPECT_EQ(as_b->body.find(id), std::string::npos) << "station-b sees station-a's session";
+  RestMatrix("POST :finish", {UNAUTH, OK, DENIED, DENIED, OK}, [&](Who w) {
+    return http.Post("/v1/sessions/" + id + ":finish", RestHeaders(w), "", "application/json");
+  });
+  for (const std::string route : {"/v1/calibrations/AUTH-1", "/v1/calibrations/AUTH-1/versions",
+                                  "/v1/calibrations/AUTH-1/versions/1", "/metrics"})
+    RestMatrix("GET " + route, {UNAUTH, DENIED, DENIED, OK, OK},
+               [&](Who w) { return http.Get(route, RestHeaders(w)); });
+  RestMatrix("GET /healthz", {OK, OK, OK, OK, OK},
+             [&](Who w) { return http.Get("/healthz", RestHeaders(w)); });
+  v1::OpenSessionResponse sb;
+  ASSERT_TRUE(Open(kStationB, "rest-b", &sb).ok());
+  RestMatrix("POST :cancel of station-b's session", {UNAUTH, DENIED, OK, DENIED, OK}, [&](Who w) {
+    return http.Post("/v1/sessions/" + sb.session_id() + ":cancel", RestHeaders(w), R"({"reason": "test"})",
+                     "application/json");
+  });
+  // A wrong token is 401 with the header that says how to authenticate; a body is not read for it.
+  const auto wrong = http.Post("/v1/sessions", {{"Authorization", "Bearer not-a-token"}},
+                               std::string(1 << 20, ' '), "application/json");
+  ASSERT_TRUE(wrong);
+  EXPECT_EQ(wrong->status, 401);
+  EXPECT_EQ(wrong->get_header_value("WWW-Authenticate"), "Bearer");
+  EXPECT_NE(wrong->body.find("not known to this server"), std::string::npos) << wrong->body;
+}
+
+TEST_F(AuthServer, SighupReloadsTheTokensAndABrokenFileKeepsTheOnesInUse) {
+  const auto list = [&](Who w) {
+    grpc::ClientContext ctx;
+    Authorize(ctx, w);
+    v1::ListSessionsResponse r;
+    return stub_->ListSessions(&ctx, v1::ListSessionsRequest(), &r).error_code();
+  };
+  ASSERT_EQ(list(kStationB), OK);
+  TokensFile(dir_, {kStationA, kOperator, kAdmin});  // station-b's token withdrawn
+  ASSERT_EQ(kill(server_->pid(), SIGHUP), 0);
+  StatusCode after = OK;
+  for (int i = 0; i < 100 && (after = list(kStationB)) == OK; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_EQ(after, UNAUTH);
+  EXPECT_EQ(list(kStationA), OK);
+  std::ofstream(tokens_) << "{\"tokens\": [";  // broken: the tokens in use stay
+  ASSERT_EQ(kill(server_->pid(), SIGHUP), 0);
+  for (int i = 0; i < 100 && server_->Log().find("was not reloaded") == std::string::npos; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_NE(server_->Log().find("SIGHUP: the tokens file was not reloaded"), std::string::npos)
+      << server_->Log();
+  EXPECT_EQ(list(kStationA), OK);
+  EXPECT_EQ(list(kStationB), UNAUTH);
+}
+
+// Without TLS and tokens, an address beyond loopback is refused (exit 3, saying what to do); with --insecure,
+// or with both, the start goes on (here to an address of no interface of this machine, so nothing is bound
+// beyond loopback: the start then stops at the bind, not at the check).
+TEST(AuthStart, BeyondLoopbackTheServerWantsTlsAndTokensOrInsecure) {
+  const fs::path dir = TestTempDir() / "beyond-loopback";
+  fs::create_directories(dir);
+  const auto start = [&](std::vector<std::string> args) {
+    ServerOptions o;
+    o.db = (dir / "b.db").string();
+    o.log_level = "info";
+    o.extra_args = std::move(args);
+    ServerProcess s(o);
+    EXPECT_FALSE(s.ok());
+    const int code = s.WaitForExit();
+    return std::pair{code, s.Log()};
+  };
+  const std::string beyond = "192.0.2.1:" + std::to_string(FreeLoopbackPort());  // TEST-NET-1
+  auto [code, log] = start({"--grpc-listen", beyond});
+  EXPECT_EQ(code, 3);
+  EXPECT_NE(log.find("reachable from other machines"), std::string::npos) << log;
+  EXPECT_NE(log.find("--insecure"), std::string::npos) << log;
+  EXPECT_FALSE(fs::exists(dir / "b.db")) << "refused before the database was touched";
+
+  std::tie(code, log) = start({"--http-listen", beyond, "--insecure"});
+  EXPECT_EQ(code, 3);
+  EXPECT_NE(log.find("--insecure: "), std::string::npos) << "the warning at start\n" << log;
+  EXPECT_NE(log.find("cannot listen for REST on " + beyond), std::string::npos) << log;
+
+  std::tie(code, log) = start({"--grpc-listen", beyond, "--tls-cert", "/nonexistent/server.pem", "--tls-key",
+                               "/nonexistent/server.key", "--auth-tokens", TokensFile(dir, {kAdmin})});
+  EXPECT_EQ(code, 3);
+  EXPECT_EQ(log.find("reachable from other machines"), std::string::npos) << log;
+  EXPECT_NE(log.find("/nonexistent/server.pem"), std::string::npos) << "the unreadable file is named\n"
+                                                                    << log;
+
+  std::tie(code, log) = start({"--tls-cert", "/x.pem"});
+  EXPECT_EQ(code, 3);
+  EXPECT_NE(log.find("given together"), std::string::npos) << log;
+}
+
+}  // namespace
+}  // namespace astrocal::testing
