@@ -132,7 +132,17 @@ TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
     code = RunCli("stream " + file + " --server 127.0.0.1:" + std::to_string(port) + " --rate 600 --json",
                   &out, "timeout 90 ");
   });
+  // The kill comes once the server has acknowledged a packet (however long the command takes to start: under
+  // a sanitizer that is seconds), and 1 s later at the earliest.
   std::this_thread::sleep_for(std::chrono::seconds(1));
+  for (int i = 0; i < 600; ++i) {
+    grpc::ClientContext ctx;
+    v1::ListSessionsResponse list;
+    if (first->Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() &&
+        list.sessions_size() > 0 && list.sessions(0).last_acknowledged_sequence() > 0)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
   first->Stop(SIGKILL);
   std::this_thread::sleep_for(std::chrono::seconds(1));
   ServerProcess second({.db = db, .grpc_port = port});

@@ -286,10 +286,16 @@ TEST(GrpcApi, ProgressSaysWhyAnEpochWasDropped) {
 TEST(GrpcApi, EightUnitsAtOnce) {
   ServerProcess server({.db = (TestTempDir() / "eight.db").string()});
   ASSERT_TRUE(server.ok());
+  // Eight paper sessions at once; under AddressSanitizer (ten times slower) the 10-minute short schedule,
+  // which tests the same concurrency in a CI's time.
+#if defined(__SANITIZE_ADDRESS__)
+  const sim::Scenario scenario = sim::Scenario::kShort;
+#else
+  const sim::Scenario scenario = sim::Scenario::kPaper;
+#endif
   std::vector<Station> stations;
   for (int u = 0; u < 8; ++u)
-    stations.push_back(
-        MakeStation(sim::Scenario::kPaper, 100 + static_cast<uint64_t>(u), "UNIT-" + std::to_string(u)));
+    stations.push_back(MakeStation(scenario, 100 + static_cast<uint64_t>(u), "UNIT-" + std::to_string(u)));
   std::vector<Vector3d> stored(8, Vector3d::Constant(1e9));
   std::vector<std::thread> threads;
   for (int u = 0; u < 8; ++u) {
