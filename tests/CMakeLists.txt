@@ -81,3 +81,12 @@ astrocal_add_test(NAME auth_e2e_test LABELS server
   SOURCES server/auth_e2e_test.cpp server/tls_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
 target_compile_definitions(auth_e2e_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# The report's pieces alone (issue 14): round ticks against cases worked by hand, the page of a failed session.
+astrocal_add_test(NAME report_unit_test LABELS client
+  SOURCES client/report_ticks_test.cpp
+  LIBS astrocal_cli_lib)
+# The report's browser test (issue 14): Chromium over the DevTools protocol, screenshots under the build folder.
+target_sources(client_server_test PRIVATE client/report_chromium.cpp)
+target_compile_definitions(client_server_test PRIVATE
+                           ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/report")

@@ -4,7 +4,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <ctime>
 #include <vector>
+
+#include "astrocal/core/version.h"
+#include "report_figures.h"
+#include "report_svg.h"
 
 namespace astrocal::cli {
 
@@ -12,263 +17,274 @@ namespace {
 
 using nlohmann::json;
 
-const char* kColours[] = {"#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"};
+constexpr double kRad2ToArcsec2 =
+    (180.0 * 3600.0 / 3.14159265358979323846) * (180.0 * 3600.0 / 3.14159265358979323846);
 
-struct Series {
-  std::string name, colour;
-  std::vector<double> x, y;
-  bool points = true;        // markers, else a line
-  std::vector<double> band;  // ± band half-width per point (drawn as a shaded area), optional
-};
+const char* kStyle =
+    "body{font-family:system-ui,sans-serif;margin:20px 28px;color:#222;line-height:1.4}"
+    "h1{font-size:24px;margin:0 0 6px}h2{font-size:18px;margin:26px 0 8px;border-bottom:1px solid #ddd}"
+    "table{border-collapse:collapse;margin:6px 0}td,th{border:1px solid #ccc;padding:3px "
+    "8px;text-align:right}"
+    "th{background:#f4f4f4}table.m td{font-family:monospace}table.head td,table.head th{text-align:left}"
+    "table.head th{width:15em;font-weight:600}.status{display:inline-block;padding:4px "
+    "10px;border-radius:4px;"
+    "font-weight:bold}.ok{background:#e3f4e1;color:#185c13}.fail{background:#fbe3e1;color:#8a1b12}"
+    ".advice{font-size:16px;padding:8px 12px;border-left:4px solid #8a1b12;background:#fdf3f2}"
+    "figure{margin:14px 0 22px}figcaption{font-size:13px;color:#555;max-width:70em}"
+    "svg.figure{display:block;width:100%;height:auto;font-family:system-ui,sans-serif}"
+    ".title{font-size:17px;font-weight:600}.tick{font-size:13px;fill:#333}.axis-label{font-size:15px}"
+    ".legend text{font-size:13px}.grid{stroke:#e6e6e6;fill:none}.zero{stroke:#777}.frame{fill:none;"
+    "stroke:#999}.band{fill-opacity:0.18;stroke:none}.sphere{fill:#fafafa;stroke:#777}.grat{font-size:12px;"
+    "fill:#777}.tickmark{stroke:#999}.bundle{fill:none;stroke-width:2.5}.bundle-name{font-size:14px;"
+    "font-weight:bold}.worst{stroke:#000;stroke-width:3;fill:none}.worst-name{font-size:14px;font-weight:"
+    "bold}"
+    ".perp{fill:none;stroke:#000;stroke-width:1.3;stroke-dasharray:7 "
+    "4}.note{color:#555}ul.reasons{margin:4px 0;font-size:14px}"
+    "@media print{body{margin:0}figure{break-inside:avoid}}";
 
-std::string Escape(const std::string& s) {
-  std::string out;
-  for (char c : s) {
-    if (c == '<')
-      out += "&lt;";
-    else if (c == '>')
-      out += "&gt;";
-    else if (c == '&')
-      out += "&amp;";
-    else
-      out += c;
-  }
-  return out;
+const json& Get(const json& c, const char* key) {
+  static const json null;
+  return c.is_object() && c.contains(key) ? c[key] : null;
 }
 
-// A plot with axes, ticks, labels and a legend; data ranges from the series (and their bands).
-std::string Plot(const std::string& id, const std::string& title, const std::string& x_label,
-                 const std::string& y_label, const std::vector<Series>& series, bool equal_axes = false) {
-  const double W = 720, H = 300, L = 70, R = 150, T = 30, B = 45;
-  double x0 = 1e300, x1 = -1e300, y0 = 1e300, y1 = -1e300;
-  for (const Series& s : series)
-    for (size_t i = 0; i < s.x.size(); ++i) {
-      const double b = s.band.empty() ? 0.0 : s.band[i];
-      x0 = std::min(x0, s.x[i]), x1 = std::max(x1, s.x[i]);
-      y0 = std::min(y0, s.y[i] - b), y1 = std::max(y1, s.y[i] + b);
-    }
-  if (x0 > x1) x0 = 0, x1 = 1, y0 = 0, y1 = 1;
-  if (x1 - x0 < 1e-12) x0 -= 1, x1 += 1;
-  if (y1 - y0 < 1e-12) y0 -= 1, y1 += 1;
-  const double pad = 0.05 * (y1 - y0);
-  y0 -= pad, y1 += pad;
-  if (equal_axes) {
-    const double m = std::max({std::abs(x0), std::abs(x1), std::abs(y0), std::abs(y1)});
-    x0 = y0 = -m, x1 = y1 = m;
-  }
-  const auto X = [&](double x) { return L + (x - x0) / (x1 - x0) * (W - L - R); };
-  const auto Y = [&](double y) { return H - B - (y - y0) / (y1 - y0) * (H - T - B); };
-  std::string svg = fmt::format(
-      "<svg id=\"{}\" class=\"figure\" xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{}\" "
-      "viewBox=\"0 0 {} {}\">"
-      "<text x=\"{}\" y=\"18\" class=\"title\">{}</text>"
-      "<rect x=\"{}\" y=\"{}\" width=\"{}\" height=\"{}\" fill=\"none\" stroke=\"#999\"/>",
-      id, W, H, W, H, L, Escape(title), L, T, W - L - R, H - T - B);
-  for (int i = 0; i <= 4; ++i) {  // ticks
-    const double xv = x0 + (x1 - x0) * i / 4, yv = y0 + (y1 - y0) * i / 4;
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"tick\" text-anchor=\"middle\">{:.3g}</text>",
-                       X(xv), H - B + 15, xv);
-    svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"tick\" text-anchor=\"end\">{:.3g}</text>",
-                       L - 5, Y(yv) + 4, yv);
-    svg += fmt::format("<line x1=\"{:.1f}\" x2=\"{:.1f}\" y1=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"#eee\"/>", L,
-                       W - R, Y(yv), Y(yv));
-  }
-  if (y0 < 0 && y1 > 0)
-    svg += fmt::format("<line x1=\"{:.1f}\" x2=\"{:.1f}\" y1=\"{:.1f}\" y2=\"{:.1f}\" stroke=\"#666\"/>", L,
-                       W - R, Y(0), Y(0));
-  svg += fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"label\" text-anchor=\"middle\">{}</text>",
-                     (L + W - R) / 2, H - 8, Escape(x_label));
-  svg += fmt::format(
-      "<text x=\"14\" y=\"{:.1f}\" class=\"label\" transform=\"rotate(-90 14 {:.1f})\" "
-      "text-anchor=\"middle\">{}</text>",
-      (T + H - B) / 2, (T + H - B) / 2, Escape(y_label));
-  int legend = 0;
-  for (const Series& s : series) {
-    if (!s.band.empty()) {  // the band as a polygon: upper edge forward, lower edge back
-      std::string pts;
-      for (size_t i = 0; i < s.x.size(); ++i)
-        pts += fmt::format("{:.1f},{:.1f} ", X(s.x[i]), Y(s.y[i] + s.band[i]));
-      for (size_t i = s.x.size(); i-- > 0;)
-        pts += fmt::format("{:.1f},{:.1f} ", X(s.x[i]), Y(s.y[i] - s.band[i]));
-      svg += fmt::format("<polygon points=\"{}\" fill=\"{}\" fill-opacity=\"0.15\" stroke=\"none\"/>", pts,
-                         s.colour);
-    }
-    if (s.points) {
-      for (size_t i = 0; i < s.x.size(); ++i)
-        svg += fmt::format("<circle class=\"datum\" cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"3\" fill=\"{}\"/>",
-                           X(s.x[i]), Y(s.y[i]), s.colour);
-    } else {
-      std::string pts;
-      for (size_t i = 0; i < s.x.size(); ++i) pts += fmt::format("{:.1f},{:.1f} ", X(s.x[i]), Y(s.y[i]));
-      svg += fmt::format(
-          "<polyline class=\"datum\" points=\"{}\" fill=\"none\" stroke=\"{}\" stroke-width=\"1.5\"/>", pts,
-          s.colour);
-    }
-    svg += fmt::format(
-        "<rect x=\"{:.1f}\" y=\"{:.1f}\" width=\"10\" height=\"10\" fill=\"{}\"/>"
-        "<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"tick\">{}</text>",
-        W - R + 10, T + 5 + 16 * legend, s.colour, W - R + 25, T + 14 + 16 * legend, Escape(s.name));
-    ++legend;
-  }
-  return svg + "</svg>\n";
+std::string Vec(const json& v, const char* spec, const char* unit = "") {
+  if (!v.is_array() || v.size() != 3) return "—";
+  return fmt::format("{}, {}, {}{}", fmt::format(fmt::runtime(spec), v[0].get<double>()),
+                     fmt::format(fmt::runtime(spec), v[1].get<double>()),
+                     fmt::format(fmt::runtime(spec), v[2].get<double>()), unit);
 }
 
-double Dot(const json& a, const json& b) {
-  return a[0].get<double>() * b[0].get<double>() + a[1].get<double>() * b[1].get<double>() +
-         a[2].get<double>() * b[2].get<double>();
-}
-
-std::string Matrix(const json& m, double scale, const char* fmt_spec) {
+std::string Matrix(const json& m, double scale) {
   std::string out = "<table class=\"m\">";
   for (const auto& row : m) {
     out += "<tr>";
-    for (const auto& v : row)
-      out += "<td>" + fmt::format(fmt::runtime(fmt_spec), v.get<double>() * scale) + "</td>";
+    for (const auto& v : row) out += fmt::format("<td>{:.4f}</td>", v.get<double>() * scale);
     out += "</tr>";
   }
   return out + "</table>";
 }
 
-}  // namespace
+std::string Row(const std::string& what, const std::string& value) {
+  return "<tr><th>" + what + "</th><td>" + value + "</td></tr>";
+}
 
-std::string RenderReportHtml(const json& c) {
-  const double rad2_to_arcsec2 = std::pow(180.0 * 3600.0 / 3.14159265358979323846, 2);
-  // Fig. 1b: the increments' axes in VF (x–y of the unit axis, sign as the bundle's), coloured by bundle.
-  std::vector<Series> axes;
-  const json& bundles = c["condition"]["bundles"];
-  for (size_t b = 0; b < bundles.size(); ++b)
-    axes.push_back({fmt::format("bundle {} ({} incr.)", b + 1, bundles[b]["increments"].get<int>()),
-                    kColours[b % 6],
-                    {},
-                    {},
-                    true,
-                    {}});
-  Series small{"below φ_min", "#aaa", {}, {}, true, {}};
-  const double phi_min_rad = 0.5 * 3.14159265358979323846 / 180.0;
-  if (c.contains("artefacts")) {
-    for (const auto& inc : c["artefacts"]["increments"]) {
-      const json& e = inc["axis_vf"];
-      int best = -1;
-      double best_dot = 0.0;
-      for (size_t b = 0; b < bundles.size(); ++b) {
-        const double d = std::abs(Dot(e, bundles[b]["axis_vf"]));
-        if (d > best_dot) best_dot = d, best = static_cast<int>(b);
-      }
-      const double sign = best >= 0 && Dot(e, bundles[static_cast<size_t>(best)]["axis_vf"]) < 0 ? -1.0 : 1.0;
-      Series& s = (inc["phi_avu_rad"].get<double>() < phi_min_rad || best < 0)
-                      ? small
-                      : axes[static_cast<size_t>(best)];
-      s.x.push_back(sign * e[0].get<double>());
-      s.y.push_back(sign * e[1].get<double>());
-    }
-  }
-  axes.push_back(small);
-  // Fig. 2a: φ_avu − φ_imu with ±σ_Σ, before calibration.
-  Series diff{"φ_avu − φ_imu ± σ_Σ", kColours[0], {}, {}, true, {}};
-  for (const auto& p : c["validation"]["before_calibration"]) {
-    diff.x.push_back(p["t_s"].get<double>() / 60.0);
-    diff.y.push_back(p["phi_difference_arcsec"].get<double>());
-    diff.band.push_back(p["sigma_sum_arcsec"].get<double>());
-  }
-  // Fig. 2b: the final residuals per MF axis.
-  std::vector<Series> residuals = {{"f_x", kColours[0], {}, {}, true, {}},
-                                   {"f_y", kColours[1], {}, {}, true, {}},
-                                   {"f_z", kColours[2], {}, {}, true, {}}};
-  int n = 0;
-  for (const auto& r : c["validation"]["residuals"]) {
-    for (int a = 0; a < 3; ++a) {
-      residuals[static_cast<size_t>(a)].x.push_back(n);
-      residuals[static_cast<size_t>(a)].y.push_back(r["f_arcsec"][a].get<double>());
-    }
-    ++n;
-  }
-  // Fig. 3: dead-reckoning differences with ±3σ bands, one figure per MF axis.
-  std::string fig3;
-  const char* axis_names[3] = {"x", "y", "z"};
-  for (int a = 0; a < 3; ++a) {
-    Series dr{fmt::format("θ_diff,{} ± 3σ", axis_names[a]), kColours[a], {}, {}, false, {}};
-    for (const auto& p : c["validation"]["dead_reckoning"]) {
-      dr.x.push_back(p["t_s"].get<double>() / 60.0);
-      dr.y.push_back(p["theta_difference_arcsec"][a].get<double>());
-      dr.band.push_back(3.0 * p["sigma_arcsec"][a].get<double>());
-    }
-    fig3 +=
-        Plot(fmt::format("fig3{}", axis_names[a]),
-             fmt::format("Fig. 3{}: dead reckoning, MF {} (inside ±3σ: {:.0f} %)", "abc"[a], axis_names[a],
-                         100.0 * c["validation"]["dead_reckoning_fraction_inside_3sigma"][a].get<double>()),
-             "time, min", "arcsec", {dr});
-  }
+// The session's size from the document when the caller does not know it: usable epochs and their span from
+// the artefacts, dropped epochs from the increments' list, IMU samples as the span of the increments.
+struct SessionFigures {
+  std::string epochs = "—", samples = "—", duration = "—";
+};
 
-  const json& beta = c["beta_deg"];
-  const json& sigma = c["sigma_beta_arcsec"];
+SessionFigures FiguresOf(const json& c, const ReportContext& ctx) {
+  SessionFigures f;
+  const json& epochs = Get(Get(c, "artefacts"), "epochs");
+  const size_t dropped =
+      Get(Get(c, "increments"), "dropped_epochs").is_array() ? c["increments"]["dropped_epochs"].size() : 0;
+  if (ctx.epochs)
+    f.epochs = fmt::format("{} ({} dropped)", *ctx.epochs, dropped);
+  else if (epochs.is_array())
+    f.epochs = fmt::format("{} usable, {} dropped", epochs.size(), dropped);
+  double duration = -1;
+  if (ctx.duration_s)
+    duration = *ctx.duration_s;
+  else if (epochs.is_array() && !epochs.empty())
+    duration = epochs.back()["t_s"].get<double>() - epochs.front()["t_s"].get<double>();
+  if (duration >= 0) f.duration = fmt::format("{:.1f} min ({:.0f} s)", duration / 60.0, duration);
+  const json& inc = Get(Get(c, "artefacts"), "increments");
+  if (ctx.samples) {
+    f.samples = fmt::format("{}", *ctx.samples);
+  } else if (inc.is_array() && !inc.empty() && inc.front().contains("first_sample")) {
+    int64_t a = INT64_MAX, b = INT64_MIN;
+    for (const json& i : inc)
+      a = std::min(a, i["first_sample"].get<int64_t>()), b = std::max(b, i["last_sample"].get<int64_t>());
+    f.samples = fmt::format("{} (k = {} … {}, spanned by the increments)", b - a + 1, a, b);
+  }
+  return f;
+}
+
+std::string Header(const json& c, const ReportContext& ctx, const SessionFigures& s) {
+  const bool calibrated = c.contains("beta_deg");
+  const json& inc = Get(c, "increments");
+  const json& v = Get(c, "validation");
+  std::string h = "<table class=\"head\">";
+  std::string made = fmt::format("astrocal {} (this report)", kVersion);
+  if (const json& ev = Get(c, "estimator_version"); ev.is_string())
+    made += "; the calibration was stored by " + Escape(ev.get<std::string>());
+  h += Row("made by", made);
+  h += Row("written (UTC)", Escape(ctx.generated_utc));
+  std::string source = Escape(ctx.source);
+  if (const json& ver = Get(c, "version"); ver.is_number())
+    source += fmt::format(" · serial {} · version {}", Escape(c.value("serial", "")), ver.get<int>());
+  if (const json& at = Get(c, "created_utc"); at.is_string())
+    source += " · stored " + Escape(at.get<std::string>());
+  if (const json& id = Get(c, "session_id"); id.is_string())
+    source += " · session " + Escape(id.get<std::string>());
+  h += Row("source", source);
+  h += Row("unit serial", Escape(c.value("serial", "")));
+  if (!ctx.session_start_utc.empty()) h += Row("session start (UTC)", Escape(ctx.session_start_utc));
+  h += Row("duration", s.duration) + Row("epochs", s.epochs) + Row("IMU samples", s.samples);
+  if (inc.is_object()) {
+    std::string used =
+        fmt::format("{} used, {} rejected", inc["used"].get<int>(), inc["rejected"].get<int>());
+    if (const json& o = Get(c, "outliers"); o.is_array() && !o.empty())
+      used += fmt::format(", {} left out as outliers by the estimator", o.size());
+    h += Row("increments", used + (inc["rejected"].get<int>() > 0 ? " (reasons below)" : ""));
+  }
+  std::string est = Escape(c.value("estimator", ""));
+  if (const json& sum = Get(c, "summary"); sum.is_object())
+    est +=
+        fmt::format(": {}, {} iterations", Escape(sum.value("termination", "")), sum.value("iterations", 0));
+  if (const json& p = Get(c, "paper"); p.is_object() && c.value("estimator", "") != "paper")
+    est += p.contains("error") ? " · the paper's: " + Escape(p["error"].get<std::string>())
+                               : std::string(" · the paper's Gauss–Newton beside it");
+  h += Row("estimator", est);
+  const json& cond = Get(c, "condition");
+  h += Row("two-distinct-axes condition (§6)", cond.is_object() && cond["holds"].get<bool>()
+                                                   ? "<span class=\"status ok\">holds</span>"
+                                                   : "<span class=\"status fail\">FAILS</span>");
+  if (v.is_object()) {
+    const size_t n = Get(v, "before_calibration").is_array() ? v["before_calibration"].size() : 0;
+    h += Row(
+        "§9 before calibration (Fig. 2a)",
+        fmt::format("{} of {} increments beyond ±3σ_Σ", v.value("increments_beyond_3sigma_before", 0), n));
+    if (calibrated) {
+      h += Row("§9 residuals (Fig. 2b)",
+               fmt::format("RMS {} · mean {} per MF axis", Vec(v["residual_rms_arcsec"], "{:.2f}", "″"),
+                           Vec(v["residual_mean_arcsec"], "{:+.2f}", "″")));
+      const json& f = v["dead_reckoning_fraction_inside_3sigma"];
+      h += Row("§9 dead reckoning (Fig. 3)",
+               fmt::format("{:.1f} % inside ±3σ (x {:.1f}, y {:.1f}, z {:.1f} %)",
+                           100 * v.value("dead_reckoning_fraction_inside_3sigma_all", 0.0),
+                           100 * f[0].get<double>(), 100 * f[1].get<double>(), 100 * f[2].get<double>()));
+    }
+  }
+  return h + "</table>";
+}
+
+std::string BetaTables(const json& c) {
   std::string html =
-      "<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>astrocal calibration " +
-      Escape(c.value("serial", "")) +
-      "</title><style>"
-      "body{font-family:sans-serif;margin:24px;color:#222}h1{font-size:22px}h2{font-size:17px;margin-top:"
-      "28px}"
-      "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}"
-      "table.m td{font-family:monospace}.title{font-size:14px;font-weight:bold}.tick{font-size:11px}"
-      ".label{font-size:12px}.figure{display:block;margin:8px 0}"
-      "</style></head><body>";
-  html += fmt::format("<h1>Calibration of unit {}</h1><p>estimator <b>{}</b>{}{}</p>",
-                      Escape(c.value("serial", "")), Escape(c.value("estimator", "")),
-                      c.contains("version") && !c["version"].is_null()
-                          ? fmt::format(", version {}", c["version"].dump())
-                          : "",
-                      c.contains("created_utc") ? ", " + Escape(c["created_utc"].get<std::string>()) : "");
-  html +=
       "<h2>β of VF relative to MF (C_vf_to_mf = Rz(ψ)·Rx(ϑ)·Ry(γ))</h2><table><tr><th>angle</th><th>β, "
       "deg</th><th>σ (estimator's P_β), arcsec</th><th>σ total (SPEC §13), arcsec</th><th>paper's β, "
       "deg</th><th>paper's σ total, arcsec</th><th>Cramér–Rao σ, arcsec</th></tr>";
   const char* names[3] = {"ψ (yaw)", "ϑ (pitch)", "γ (roll)"};
   // Keys added by issue 6 may be missing from documents stored before it.
-  const auto at = [&](const json& obj, const char* key, int i) -> std::string {
-    if (!obj.is_object() || !obj.contains(key) || !obj[key].is_array() ||
-        obj[key].size() <= static_cast<size_t>(i))
-      return "—";
-    return fmt::format("{:.3f}", obj[key][static_cast<size_t>(i)].get<double>());
+  const auto at = [](const json& obj, const char* key, size_t i, const char* spec) -> std::string {
+    const json& a = Get(obj, key);
+    if (!a.is_array() || a.size() <= i) return "—";
+    return fmt::format(fmt::runtime(spec), a[i].get<double>());
   };
-  const json none = json::object();
-  const json& paper = c.contains("paper") && c["paper"].is_object() ? c["paper"] : none;
-  const json& crb = c.contains("cramer_rao") && c["cramer_rao"].is_object() ? c["cramer_rao"] : none;
-  for (int i = 0; i < 3; ++i) {
-    const std::string paper_beta =
-        paper.contains("beta_deg")
-            ? fmt::format("{:+.6f}", paper["beta_deg"][static_cast<size_t>(i)].get<double>())
-            : std::string("—");
-    html += fmt::format(
-        "<tr><td>{}</td><td>{:+.9f}</td><td>{:.3f}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-        names[i], beta[i].get<double>(), sigma[i].get<double>(), at(c, "sigma_beta_total_arcsec", i),
-        paper_beta, at(paper, "sigma_beta_total_arcsec", i), at(crb, "sigma_unknown_systematics_arcsec", i));
-  }
+  const json& paper = Get(c, "paper");
+  const json& crb = Get(c, "cramer_rao");
+  for (size_t i = 0; i < 3; ++i)
+    html +=
+        fmt::format("<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+                    names[i], at(c, "beta_deg", i, "{:+.9f}"), at(c, "sigma_beta_arcsec", i, "{:.3f}"),
+                    at(c, "sigma_beta_total_arcsec", i, "{:.3f}"), at(paper, "beta_deg", i, "{:+.6f}"),
+                    at(paper, "sigma_beta_total_arcsec", i, "{:.3f}"),
+                    at(crb, "sigma_unknown_systematics_arcsec", i, "{:.3f}"));
   html += "</table>";
-  if (c.contains("outliers") && c["outliers"].is_array() && !c["outliers"].empty()) {
-    html += "<p>Outlying increments (left out):";
-    for (const json& o : c["outliers"])
-      html += fmt::format(" {}→{}", o["from_epoch"].get<int64_t>(), o["to_epoch"].get<int64_t>());
-    html += "</p>";
-  }
-  html += "<h2>P_β (arcsec²)</h2>" + Matrix(c["P_beta_rad2"], rad2_to_arcsec2, "{:.4f}");
-  html += "<h2>P_clb (arcsec², MF)</h2>" + Matrix(c["P_clb_rad2"], rad2_to_arcsec2, "{:.4f}");
+  html += "<h2>P_β (arcsec²)</h2>" + Matrix(c["P_beta_rad2"], kRad2ToArcsec2);
+  html += "<h2>P_clb (arcsec², MF)</h2>" + Matrix(c["P_clb_rad2"], kRad2ToArcsec2);
+  return html;
+}
+
+std::string ConditionSection(const json& c) {
   const json& cond = c["condition"];
-  html += fmt::format(
-      "<h2>Two-distinct-axes condition</h2><p>{} — eigenvalues of Σ HₙᵀHₙ {:.5f}, {:.5f}, {:.5f}; {} "
-      "bundle(s); {} increments used, {} rejected.</p><p>{}</p>",
-      cond["holds"].get<bool>() ? "holds" : "FAILS", cond["eigenvalues"][0].get<double>(),
-      cond["eigenvalues"][1].get<double>(), cond["eigenvalues"][2].get<double>(), bundles.size(),
-      c["increments"]["used"].get<int>(), c["increments"]["rejected"].get<int>(),
-      Escape(cond["advice"].get<std::string>()));
-  html += "<h2>Figures</h2>";
-  html += Plot("fig1b", "Fig. 1b: increments' axes in VF (x, y of the unit axis), by bundle", "e_x", "e_y",
-               axes, true);
+  const bool holds = cond["holds"].get<bool>();
+  std::string html = fmt::format(
+      "<h2>Two-distinct-axes condition (§6)</h2><p><span class=\"status {}\">{}</span> Eigenvalues of Σ "
+      "HₙᵀHₙ {}; worst-determined axis MF [{}], VF [{}]; {} of {} increments of at least φ_min in {} axis "
+      "bundle(s).</p>",
+      holds ? "ok" : "fail", holds ? "holds" : "FAILS", Vec(cond["eigenvalues"], "{:.5f}"),
+      Vec(cond["worst_axis_mf"], "{:+.3f}"), Vec(cond["worst_axis_vf"], "{:+.3f}"),
+      cond.value("significant_increments", 0), cond.value("increments", 0), Get(cond, "bundles").size());
+  html += fmt::format("<p class=\"{}\">{}</p>", holds ? "" : "advice", Escape(cond.value("advice", "")));
+  if (const json& b = Get(cond, "bundles"); b.is_array() && !b.empty()) {
+    html +=
+        "<table><tr><th>bundle</th><th>axis in VF</th><th>axis in MF</th><th>increments</th><th>total "
+        "angle, deg</th><th>largest, deg</th></tr>";
+    for (size_t i = 0; i < b.size(); ++i)
+      html += fmt::format(
+          "<tr><td "
+          "style=\"color:{}\"><b>#{}</b></td><td>{}</td><td>{}</td><td>{}</td><td>{:.1f}</td><td>{:.1f}"
+          "</td></tr>",
+          kBundleColours[i % 6], i + 1, Vec(b[i]["axis_vf"], "{:+.3f}"), Vec(b[i]["axis_mf"], "{:+.3f}"),
+          b[i]["increments"].get<int>(), b[i]["total_angle_deg"].get<double>(),
+          b[i]["largest_angle_deg"].get<double>());
+    html += "</table>";
+  }
+  return html;
+}
+
+std::string Reasons(const json& c) {
+  std::string html;
+  const json& inc = Get(c, "increments");
+  if (const json& r = Get(inc, "rejected_list"); r.is_array() && !r.empty()) {
+    html += "<p>Rejected increments:</p><ul class=\"reasons\">";
+    for (const json& x : r)
+      html += fmt::format("<li>{}→{}: {}</li>", x["from_epoch"].get<int64_t>(), x["to_epoch"].get<int64_t>(),
+                          Escape(x["reason"].get<std::string>()));
+    html += "</ul>";
+  }
+  if (const json& d = Get(inc, "dropped_epochs"); d.is_array() && !d.empty()) {
+    html += "<p>Dropped epochs:</p><ul class=\"reasons\">";
+    for (const json& x : d)
+      html += fmt::format("<li>epoch {} (t = {:.3f} s): {}</li>", x["epoch"].get<int64_t>(),
+                          x["t_s"].get<double>(), Escape(x["reason"].get<std::string>()));
+    html += "</ul>";
+  }
+  if (const json& o = Get(c, "outliers"); o.is_array() && !o.empty()) {
+    html += "<p>Outlying increments (left out by the estimator):</p><ul class=\"reasons\">";
+    for (const json& x : o)
+      html += fmt::format("<li>{}→{}: fₙ {}</li>", x["from_epoch"].get<int64_t>(),
+                          x["to_epoch"].get<int64_t>(), Vec(x["f_arcsec"], "{:+.2f}", "″"));
+    html += "</ul>";
+  }
+  return html.empty() ? html : "<h2>Increments left out, and why</h2>" + html;
+}
+
+}  // namespace
+
+std::string UtcNow() {
+  const std::time_t now = std::time(nullptr);
+  std::tm tm{};
+  gmtime_r(&now, &tm);
+  char text[32];
+  std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return text;
+}
+
+std::string RenderReportHtml(const json& c) {
+  return RenderReportHtml(c, {});
+}
+
+std::string RenderReportHtml(const json& c, const ReportContext& context) {
+  ReportContext ctx = context;
+  if (ctx.generated_utc.empty()) ctx.generated_utc = UtcNow();
+  if (ctx.source.empty()) ctx.source = "stored calibration";
+  const std::string serial = Escape(c.value("serial", ""));
+  const bool calibrated = c.contains("beta_deg");
+  std::string html =
+      "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
+      "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
+      "<title>astrocal calibration report " +
+      serial + "</title><style>" + kStyle + "</style></head><body>";
+  html += fmt::format("<h1>Calibration report — unit {}</h1>", serial);
+  if (calibrated) {
+    html += "<p><span class=\"status ok\">calibrated</span></p>";
+  } else {
+    const json& err = Get(c, "error");
+    html += fmt::format(
+        "<p><span class=\"status fail\">NO CALIBRATION</span> {}</p>",
+        err.is_object() ? Escape(err.value("code", "") + ": " + err.value("message", "")) : std::string());
+  }
+  html += Header(c, ctx, FiguresOf(c, ctx));
+  if (calibrated) html += BetaTables(c);
+  html += ConditionSection(c) + Reasons(c);
+  html += "<h2>Figures</h2>" + FiguresHtml(c);
   html +=
-      Plot("fig2a", "Fig. 2a: φ_avu − φ_imu before calibration, with ±σ_Σ", "time, min", "arcsec", {diff});
-  html += Plot("fig2b", "Fig. 2b: final residuals f_n per MF axis", "increment", "arcsec", residuals);
-  html += fig3;
-  html +=
-      "<p style=\"color:#777;font-size:12px\">astrocal — SPEC §9 validation figures; paper: Giroskopiya i "
-      "Navigatsiya 2024, 32(3).</p></body></html>\n";
+      "<p class=\"note\">astrocal " + std::string(kVersion) +
+      " — SPEC §6 and §9; the method of <i>Astronomic Calibration of a Strapdown Astroinertial Navigation "
+      "System, Part 2</i>, Giroskopiya i Navigatsiya 2024, 32(3), 66–85.</p></body></html>\n";
   return html;
 }
 

@@ -5,6 +5,8 @@
 #include <iostream>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/so3.h"
+#include "astrocal/core/utc.h"
 #include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
@@ -16,53 +18,127 @@ namespace astrocal::cli {
 
 namespace {
 
+using nlohmann::json;
+
 struct ReportArgs {
   std::string source, output = "report.html";
   ConnectionOptions connection{.server = ""};  // no default: a SOURCE that is not a file wants --server
   int version = 0;
+  std::string estimator = EstimatorKindName(kDefaultEstimator);
 };
 
+// The exit code of a solve that gave no calibration (as `astrocal solve`'s).
+int ExitForSolve(StatusCode code) {
+  switch (code) {
+    case StatusCode::kFailedPrecondition:
+      return kExitConditionFailed;
+    case StatusCode::kNotConverged:
+      return kExitNotConverged;
+    case StatusCode::kInvalidArgument:
+      return kExitBadInput;
+    default:
+      return kExitFailure;
+  }
+}
+
+// The document of a session that gave no calibration: the keys of the stored document that need no β (the
+// condition, the increments, Fig. 2a, the increments' axes), and "error" instead of β.
+json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
+                           const std::string& estimator) {
+  nlohmann::ordered_json d = {
+      {"serial", cal.device().serial},
+      {"estimator", estimator},
+      {"error", {{"code", StatusCodeName(why.code())}, {"message", why.message()}}},
+      {"condition", format::ConditionToJson(cal.condition())},
+      {"increments", format::IncrementsToJson(cal.increments(), cal.rejected(), cal.dropped_epochs())}};
+  // Fig. 2a needs no β: the §9 checks before calibration of core, with any estimate (its other figures
+  // are not used).
+  const ValidationFigures v =
+      ComputeValidation(cal.epochs(), cal.increments(), BetaEstimate{}, Matrix3d::Zero());
+  json before = json::array();
+  for (const IncrementCheck& c : v.before_calibration)
+    before.push_back({{"to_epoch", c.to_epoch_n},
+                      {"t_s", c.t_s},
+                      {"phi_difference_arcsec", c.phi_difference_rad * so3::kRadToArcsec},
+                      {"sigma_sum_arcsec", c.sigma_sum_rad * so3::kRadToArcsec}});
+  d["validation"] = {{"before_calibration", before},
+                     {"increments_beyond_3sigma_before", v.increments_beyond_3sigma_before}};
+  json epochs = json::array(), increments = json::array();
+  for (const EpochAttitude& e : cal.epochs())
+    epochs.push_back({{"n", e.n}, {"t_s", e.t_s}, {"stars", e.star_count}});
+  for (const Increment& i : cal.increments())
+    increments.push_back({{"from_epoch", i.from_epoch_n},
+                          {"to_epoch", i.to_epoch_n},
+                          {"first_sample", i.first_sample},
+                          {"last_sample", i.last_sample},
+                          {"phi_imu_rad", i.phi_imu_rad},
+                          {"phi_avu_rad", i.phi_avu_rad},
+                          {"axis_mf", format::JsonVector(i.axis_mf)},
+                          {"axis_vf", format::JsonVector(i.axis_vf)}});
+  d["artefacts"] = {{"epochs", epochs}, {"increments", increments}};
+  return json::parse(d.dump());
+}
+
+// From a session file: its calibration, or (exit 2, 3 or 5) the report of a session that gave none.
+int DocumentFromFile(const ReportArgs& args, json* doc, ReportContext* ctx) {
+  const std::optional<EstimatorKind> kind = ParseEstimatorKind(args.estimator);
+  auto file = format::ReadSessionFile(args.source);
+  if (!file.ok()) {
+    std::cerr << "astrocal report: " << file.status().message() << "\n";
+    return kExitBadInput;
+  }
+  CalibrationOptions options;
+  options.estimator.kind = kind.value_or(kDefaultEstimator);
+  auto cal = IncrementalCalibration::Create(file->device, options);
+  Status st = cal.ok() ? ReplaySession(file->epochs, file->imu, *cal) : cal.status();
+  if (!st.ok()) {
+    std::cerr << "astrocal report: " << args.source << ": " << st.message() << "\n";
+    return kExitBadInput;
+  }
+  ctx->source = "file " + std::filesystem::absolute(args.source).lexically_normal().string();
+  ctx->session_start_utc = FormatUtc(file->device.t0_utc);
+  ctx->epochs = static_cast<int64_t>(file->epochs.size());
+  ctx->samples = file->sample_count();
+  if (!file->epochs.empty()) ctx->duration_s = file->epochs.back().t_s - file->epochs.front().t_s;
+  auto result = cal->Solve();
+  if (!result.ok()) {
+    std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
+    *doc = FailedSessionDocument(*cal, result.status(), args.estimator);
+    return ExitForSolve(result.status().code());
+  }
+  nlohmann::ordered_json d = format::CalibrationToJson(*result);
+  d["artefacts"] = format::CalibrationArtefactsToJson(*result);
+  *doc = json::parse(d.dump());
+  return kExitOk;
+}
+
 int RunReport(const ReportArgs& args) {
-  nlohmann::json doc;
+  json doc;
+  ReportContext ctx;
+  int code = kExitOk;
   if (std::filesystem::exists(args.source)) {
-    auto file = format::ReadSessionFile(args.source);
-    if (!file.ok()) {
-      std::cerr << "astrocal report: " << file.status().message() << "\n";
-      return kExitBadInput;
-    }
-    auto cal = IncrementalCalibration::Create(file->device);
-    Status st = cal.ok() ? ReplaySession(file->epochs, file->imu, *cal) : cal.status();
-    if (!st.ok()) {
-      std::cerr << "astrocal report: " << args.source << ": " << st.message() << "\n";
-      return kExitBadInput;
-    }
-    auto result = cal->Solve();
-    if (!result.ok()) {
-      std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
-      return result.status().code() == StatusCode::kFailedPrecondition ? kExitConditionFailed : kExitBadInput;
-    }
-    nlohmann::ordered_json d = format::CalibrationToJson(*result);
-    d["artefacts"] = format::CalibrationArtefactsToJson(*result);
-    doc = nlohmann::json::parse(d.dump());
+    code = DocumentFromFile(args, &doc, &ctx);
+    if (doc.is_null()) return code;  // nothing to report: the file could not be read
   } else if (!args.connection.server.empty()) {
     v1::Calibration cal;
-    if (const int code = FetchCalibration("report", args.connection, args.source, args.version, &cal);
-        code != kExitOk)
+    if (code = FetchCalibration("report", args.connection, args.source, args.version, &cal); code != kExitOk)
       return code;
-    doc = nlohmann::json::parse(cal.calibration_json());
+    doc = json::parse(cal.calibration_json());
+    ctx.source = "server " + args.connection.server;
   } else {
     std::cerr << "astrocal report: " << args.source
               << " is not a file; to report a stored calibration by serial, give --server\n";
     return kExitBadInput;
   }
   std::ofstream out(args.output, std::ios::binary);
-  out << RenderReportHtml(doc);
+  out << RenderReportHtml(doc, ctx);
   if (!out) {
     std::cerr << "astrocal report: cannot write " << args.output << "\n";
     return kExitFailure;
   }
-  std::cout << "report written to " << std::filesystem::absolute(args.output).string() << "\n";
-  return kExitOk;
+  std::cout << (code == kExitOk ? "report" : "report of a session without a calibration") << " written to "
+            << std::filesystem::absolute(args.output).string() << "\n";
+  return code;
 }
 
 }  // namespace
@@ -75,7 +151,14 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
       ->required();
   AddConnectionOptions(cmd, &args->connection);
   cmd->add_option("--version", args->version, "calibration version (default: the latest)");
+  cmd->add_option("--estimator", args->estimator,
+                  "estimator of an offline solve (a FILE): paper, weighted, robust or batch")
+      ->capture_default_str()
+      ->check(CLI::IsMember(EstimatorKindNames()));
   cmd->add_option("-o,--output", args->output, "HTML file to write")->capture_default_str();
+  cmd->footer(
+      "A FILE whose session gives no calibration still gets its report (the condition, the missing axis, the "
+      "advice, no β), with the exit code of `astrocal solve`: 2 when the two-distinct-axes condition fails.");
   cmd->callback([args, &exit_code] { exit_code = RunReport(*args); });
 }
 
