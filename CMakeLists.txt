@@ -5,6 +5,7 @@ project(astrocal VERSION 0.3.0 LANGUAGES CXX
 option(ASTROCAL_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(ASTROCAL_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
 option(ASTROCAL_WARNINGS_AS_ERRORS "Treat compiler warnings as errors" OFF)
+option(ASTROCAL_BUILD_FUZZERS "Build the libFuzzer targets of tests/fuzz (clang; every library under ASan + UBSan)" OFF)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -33,6 +34,18 @@ find_package(spdlog REQUIRED CONFIG)
 find_package(SQLite3 REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 
+if(ASTROCAL_BUILD_FUZZERS)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "ASTROCAL_BUILD_FUZZERS needs clang's libFuzzer: cmake --preset fuzz (clang++-14)")
+  endif()
+  # Every library a fuzz target links is instrumented for libFuzzer's coverage and checked by ASan and UBSan;
+  # the targets themselves link libFuzzer (tests/fuzz/CMakeLists.txt). Instrumented, clang does not vectorise
+  # the integrator's `omp simd` loops and says so (-Wpass-failed): that is the build, not the code.
+  add_compile_options(-fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined
+                      -fno-omit-frame-pointer -Wno-pass-failed)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
 # Each folder its own targets with their own dependency rule (docs/DESIGN.md): core (and inside it core/sim and
 # core/format), proto (and inside it proto/adapter), server, client.
 add_subdirectory(core)
@@ -44,6 +57,9 @@ if(ASTROCAL_BUILD_TESTS)
   enable_testing()
   find_package(GTest REQUIRED CONFIG)
   add_subdirectory(tests)
+endif()
+if(ASTROCAL_BUILD_TESTS OR ASTROCAL_BUILD_FUZZERS)
+  add_subdirectory(tests/fuzz)  # the fuzz targets, and their corpora replayed by CTest
 endif()
 if(ASTROCAL_BUILD_BENCHMARKS)
   find_package(benchmark REQUIRED CONFIG)

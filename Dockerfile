@@ -22,7 +22,7 @@ WORKDIR /src
 COPY deploy/install-deps.sh deploy/install-deps.sh
 RUN deploy/install-deps.sh
 COPY . .
-RUN deploy/build.sh release && ASTROCAL_SKIP_ASAN=1 deploy/test.sh
+RUN deploy/build.sh release && ASTROCAL_SKIP_ASAN=1 ASTROCAL_SKIP_FUZZ=1 deploy/test.sh
 
 FROM debian:12 AS runtime
 COPY deploy/install-deps.sh /usr/local/share/astrocal/install-deps.sh

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # All tests: installs what is missing, checks the sources (format, file sizes), builds, runs every CTest suite in
-# the release build and again under AddressSanitizer + UndefinedBehaviorSanitizer. ASTROCAL_SKIP_ASAN=1 skips the
-# sanitizer pass.
+# the release build and again under AddressSanitizer + UndefinedBehaviorSanitizer, then fuzzes each fuzz target for
+# 30 s (deploy/fuzz.sh, clang's libFuzzer). ASTROCAL_SKIP_ASAN=1 skips the sanitizer pass, ASTROCAL_SKIP_FUZZ=1
+# the fuzzing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 deploy/install-deps.sh
@@ -11,4 +12,7 @@ ctest --preset release -j "$(nproc)"
 if [[ "${ASTROCAL_SKIP_ASAN:-0}" != "1" ]]; then
   deploy/build.sh asan
   ctest --preset asan -j "$(nproc)"
+fi
+if [[ "${ASTROCAL_SKIP_FUZZ:-0}" != "1" ]]; then
+  deploy/fuzz.sh 30
 fi

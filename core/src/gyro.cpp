@@ -138,7 +138,7 @@ using Chunk = GyroChunk;
 
 // The open interval's sums in the epoch frame (GyroIntegrator::sums_): G = Σ B_k Q_k B_kᵀ (g00 g01 g02 g11
 // g12 g22, its isotropic part Σ c apart) and the §13 sensitivity sums.
-constexpr int kSums = 6 + 1 + 36;
+[[maybe_unused]] constexpr int kSums = 6 + 1 + 36;  // the size of GyroIntegrator::sums_
 Matrix3d SumsG(const double* v) {
   const double c = v[6];
   Matrix3d G;

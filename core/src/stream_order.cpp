@@ -7,7 +7,10 @@ namespace astrocal {
 
 int64_t FirstSampleAfter(const ImuSpec& spec, double t_s, int64_t from) {
   const double steps = std::floor((t_s - spec.t_imu0_s) / spec.period_s) + 1.0;
-  int64_t k = static_cast<int64_t>(std::clamp(steps, 0.0, 9.0e18));
+  // An epoch later than every sample index can name (at 200 Hz: t_s beyond 4.5e16 s) is closed by no sample.
+  // It was clamped to k = 9e18 here, and the loop below counted k up towards the epoch's time for ever.
+  if (!(steps < 9.0e18)) return kNoSample;
+  int64_t k = static_cast<int64_t>(std::max(steps, 0.0));
   // Settle rounding at the boundary with the integrator's own comparison.
   while (k > from && spec.SampleTime(k - 1) > t_s) --k;
   while (spec.SampleTime(k) <= t_s) ++k;

@@ -174,6 +174,8 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
               "line 3: epoch 1: star 0: \"b\" is not a unit vector (|b| = 0.71)");
   ExpectError(Doc({kHeader, Replace(kEpoch1, "\"b\":[0,0,1]", "\"b\":[0,0,NaN]"), end}),
               "line 2: not valid JSON");
+  ExpectError(Doc({Replace(kHeader, "\"id\":1,", "\"id\":4294967297,"), end}),
+              "line 1: header: camera 0: \"id\" is 4294967297: a camera id is a 32-bit integer");
   ExpectError(Doc({kHeader, Replace(kEpoch1, "\"camera\":2", "\"camera\":7"), end}),
               "line 2: epoch 1: star 1: \"camera\" 7 is not a camera of the header");
   ExpectError(Doc({kHeader, Replace(kEpoch1, "\"r\":[0,1,0]", "\"r\":[0,1]"), end}),

@@ -288,7 +288,7 @@ TEST(GrpcApi, EightUnitsAtOnce) {
   ASSERT_TRUE(server.ok());
   // Eight paper sessions at once; under AddressSanitizer (ten times slower) the 10-minute short schedule,
   // which tests the same concurrency in a CI's time.
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)  // the asan preset, or GCC with ASan
   const sim::Scenario scenario = sim::Scenario::kShort;
 #else
   const sim::Scenario scenario = sim::Scenario::kPaper;

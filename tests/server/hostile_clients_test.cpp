@@ -318,7 +318,7 @@ int64_t RssKb(pid_t pid) {
 }
 
 TEST(HostileClients, FinishedSessionsGiveTheirMemoryBack) {
-#if defined(__SANITIZE_ADDRESS__)
+#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)  // the asan preset, or GCC with ASan
   // AddressSanitizer keeps freed memory in its quarantine (256 MB) on purpose: the RSS then measures that,
   // not the server, and 20 paper sessions take 7 minutes. The release build runs this test.
   GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";

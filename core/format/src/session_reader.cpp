@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <memory>
 
 #include "astrocal/core/calibration.h"
@@ -166,6 +167,9 @@ Status ParseHeader(object obj, DeviceDescription* d) {
     Vector3d alpha_deg;
     Matrix3d cov;
     ASTROCAL_RETURN_IF_ERROR(c.Integer("id", &id));
+    // The service's camera ids are int32; a larger id wrapped here, and stars then met another camera.
+    if (id < std::numeric_limits<int32_t>::min() || id > std::numeric_limits<int32_t>::max())
+      return c.Error("id", fmt::format("is {}: a camera id is a 32-bit integer", id));
     ASTROCAL_RETURN_IF_ERROR(c.Vec3("alpha_deg", &alpha_deg));
     ASTROCAL_RETURN_IF_ERROR(c.Mat3("alpha_cov_arcsec2", &cov));
     ASTROCAL_RETURN_IF_ERROR(c.Number("sigma_star_arcsec", &sigma_arcsec));

@@ -28,7 +28,8 @@ Status ForEachInStreamOrder(std::span<const EpochMeasurement> epochs, std::span<
                             size_t max_run = std::numeric_limits<size_t>::max());
 
 // The index of the first sample k ≥ from whose time is after t_s (the sample that closes an interval at t_s):
-// the comparison the integrator makes (t_s < SampleTime(k)).
+// the comparison the integrator makes (t_s < SampleTime(k)). kNoSample when t_s is past every index.
+inline constexpr int64_t kNoSample = std::numeric_limits<int64_t>::max();
 int64_t FirstSampleAfter(const ImuSpec& spec, double t_s, int64_t from);
 
 }  // namespace astrocal

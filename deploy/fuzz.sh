@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Fuzzes each target of tests/fuzz for SECONDS (default 30) under ASan + UBSan + LeakSanitizer: configures and
+# builds the preset fuzz (clang 14, build/fuzz), then runs each target on a copy of its corpus, so that the
+# repository's corpus never gains inputs in CI. Exit 1 on any crash, leak, timeout or out-of-memory, with the
+# reproducer's path; `build/fuzz/tests/fuzz/TARGET REPRODUCER` replays it.
+# Usage: deploy/fuzz.sh [SECONDS] [TARGET…]   (ASTROCAL_FUZZ_KEEP=DIR keeps the grown corpora and logs in DIR)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+seconds="${1:-30}"
+shift || true
+targets=("$@")
+((${#targets[@]})) || targets=(fuzz_session_file fuzz_rest_json fuzz_ingest)
+
+# Inputs up to a few times the largest seed; a session file of a few epochs and a few hundred samples fits.
+declare -A max_len=([fuzz_session_file]=65536 [fuzz_rest_json]=16384 [fuzz_ingest]=65536)
+
+cmake --preset fuzz >/dev/null
+cmake --build --preset fuzz -j "$(nproc)" --target "${targets[@]}"
+
+work="${ASTROCAL_FUZZ_KEEP:-$(mktemp -d -t astrocal-fuzz.XXXXXX)}"
+mkdir -p "$work"
+[[ -n "${ASTROCAL_FUZZ_KEEP:-}" ]] || trap 'rm -rf "$work"' EXIT
+export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:symbolize=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
+export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1${UBSAN_OPTIONS:+:$UBSAN_OPTIONS}"
+status=0
+for t in "${targets[@]}"; do
+  corpus="$work/$t/corpus" artifacts="$work/$t/artifacts/"
+  rm -rf "$work/$t" && mkdir -p "$corpus" "$artifacts"
+  cp -r tests/fuzz/corpus/"$t"/. "$corpus"/
+  dict=()
+  [[ -f tests/fuzz/$t.dict ]] && dict=(-dict="tests/fuzz/$t.dict")
+  echo "fuzz: $t for ${seconds} s on $(find "$corpus" -type f | wc -l) inputs (log $work/$t/fuzz.log)"
+  if build/fuzz/tests/fuzz/"$t" "$corpus" "${dict[@]}" -max_total_time="$seconds" -max_len="${max_len[$t]:-65536}" \
+      -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 -artifact_prefix="$artifacts" \
+      >"$work/$t/fuzz.log" 2>&1; then
+    grep -E '^#[0-9]+.*DONE' "$work/$t/fuzz.log" | tail -1 | sed "s/^/fuzz: $t: /" || true
+    grep -E '^stat::(number_of_executed_units|average_exec_per_sec|peak_rss_mb)' "$work/$t/fuzz.log" |
+      sed "s/^/fuzz: $t: /" || true
+  else
+    status=1
+    tail -60 "$work/$t/fuzz.log" >&2
+    for a in "$artifacts"*; do
+      [[ -e "$a" ]] || continue
+      kept="build/fuzz/findings/$t-$(basename "$a")"
+      mkdir -p build/fuzz/findings && cp "$a" "$kept"
+      echo "fuzz: $t FAILED: reproducer $kept (replay: build/fuzz/tests/fuzz/$t $kept)" >&2
+    done
+  fi
+done
+exit "$status"
