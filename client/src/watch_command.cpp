@@ -6,6 +6,7 @@
 #include <ctime>
 #include <iostream>
 
+#include "astrocal/core/status.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
@@ -152,9 +153,14 @@ int RunList(const ListArgs& args) {
     std::cerr << "astrocal list: no calibration is stored for serial " << args.serial << "\n";
     return kExitBadInput;
   }
-  for (const v1::Calibration& c : list.calibrations())
-    std::cout << fmt::format("{} version {:>3}  {}  session {}  {} ({})\n", c.serial(), c.version(),
-                             c.created_utc(), c.session_id(), c.estimator(), c.estimator_version());
+  for (const v1::Calibration& c : list.calibrations()) {
+    // Who stored it (issue 12): the finish's token, from the summary (absent for versions stored before).
+    const std::string by = c.stored_by().has_finished_by()
+                               ? "  stored by " + Quoted(c.stored_by().finished_by().token())
+                               : std::string();
+    std::cout << fmt::format("{} version {:>3}  {}  session {}  {} ({}){}\n", c.serial(), c.version(),
+                             c.created_utc(), c.session_id(), c.estimator(), c.estimator_version(), by);
+  }
   return kExitOk;
 }
 

@@ -185,6 +185,9 @@ TEST(ConnectionOptions, TheCommandLineTalksTlsAndTokensToASecureServer) {
   EXPECT_EQ(RunCli("get UNIT-SECURE" + tls + " --token " + op + " --json", &out), 0) << out;
   const auto doc = nlohmann::json::parse(out.substr(out.find('{')));
   EXPECT_EQ(doc["stored_by"]["finished_by"]["token"], "line-3-station-1") << out;
+  ASSERT_EQ(RunCli("list UNIT-SECURE" + tls + " --token " + op, &out), 0) << out;
+  EXPECT_NE(out.find("version   1"), std::string::npos) << out;
+  EXPECT_NE(out.find("stored by \"line-3-station-1\""), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-SECURE" + tls + " --token 0123456789abcdef", &out), 6);
   EXPECT_NE(out.find("does not accept the token"), std::string::npos) << out;
   // Without the client certificate, or without TLS, the handshake fails: exit 4 with a reason, in time.
