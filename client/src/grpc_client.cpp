@@ -5,6 +5,7 @@
 #include <grpcpp/generic/generic_stub.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <chrono>
 #include <cstdlib>
@@ -175,8 +176,17 @@ std::unique_ptr<ServerConnection> ServerConnection::Create(const std::string& co
       new ServerConnection(command, std::move(o), std::move(credentials)));
 }
 
+namespace {
+std::atomic<bool> g_channel_made{false};
+}  // namespace
+
+bool GrpcChannelMade() {
+  return g_channel_made.load();
+}
+
 std::shared_ptr<grpc::Channel> ServerConnection::Connect(double timeout_s, std::string* error,
                                                          bool* lasting) const {
+  g_channel_made = true;
   bool handshake_failed = false;
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(64 << 20);

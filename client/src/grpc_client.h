@@ -69,4 +69,10 @@ int ExitFor(const grpc::Status& status);
 int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,
                      int version, v1::Calibration* out);
 
+// Whether this process made a gRPC channel. gRPC's threads may still run a connection attempt (a TLS
+// handshake, in OpenSSL) when the command is done; the process then ends without running exit handlers
+// (OpenSSL's cleanup would pull its state from under such a thread: a crash at exit, seen under
+// AddressSanitizer). See main.cpp.
+bool GrpcChannelMade();
+
 }  // namespace astrocal::cli

@@ -1,9 +1,12 @@
 // astrocal — the operator's command line.
 #include <CLI/CLI.hpp>
+#include <cstdio>
+#include <cstdlib>
 #include <iostream>
 
 #include "astrocal/core/version.h"
 #include "exit_codes.h"
+#include "grpc_client.h"
 #include "report_command.h"
 #include "server_commands.h"
 #include "simulate_command.h"
@@ -34,6 +37,14 @@ int main(int argc, char** argv) {
     std::cerr << "astrocal: internal error: " << e.what()
               << " (please report it with the command that caused it)\n";
     return astrocal::cli::kExitFailure;
+  }
+  if (astrocal::cli::GrpcChannelMade()) {
+    // gRPC's threads may still be inside OpenSSL (a handshake that failed or was given up): exit handlers
+    // would clean OpenSSL up under them. What the command printed is flushed; the process ends at once.
+    std::cout.flush();
+    std::cerr.flush();
+    std::fflush(nullptr);
+    std::_Exit(exit_code);
   }
   return exit_code;
 }

@@ -245,8 +245,12 @@ int main(int argc, char** argv) {
   std::mutex health_mutex;
   std::condition_variable health_cv;
   bool stopping = false;
+  // SERVING (or not) before the first line says the server listens: a client that reads that line and asks
+  // the health service at once gets the database's state, never the NOT_SERVING of the start.
+  std::optional<bool> serving = manager.Health().writable;
+  health->SetServingStatus(kServiceName, *serving);
+  health->SetServingStatus(*serving);
   std::thread health_thread([&] {
-    std::optional<bool> serving;
     std::unique_lock<std::mutex> lock(health_mutex);
     while (!stopping) {
       const bool writable = manager.Health().writable;
