@@ -1,6 +1,8 @@
 // Exit codes of the astrocal command line; stations' scripts depend on them (README "Exit codes").
 #pragma once
 
+#include "astrocal/core/status.h"
+
 namespace astrocal::cli {
 
 constexpr int kExitOk = 0;
@@ -13,5 +15,20 @@ constexpr int kExitNotConverged = 5;  // the estimator hit its iteration cap: no
 // (server commands, issue 12) the server refused the caller: UNAUTHENTICATED (no token, or one it does not
 // know; HTTP 401) or PERMISSION_DENIED (the token's role may not do this; HTTP 403). Nothing was done.
 constexpr int kExitDenied = 6;
+
+// The exit code of a solve that gave no calibration (`solve`, and `report`, which writes its page all the
+// same).
+inline int ExitForSolveStatus(StatusCode code) {
+  switch (code) {
+    case StatusCode::kFailedPrecondition:
+      return kExitConditionFailed;
+    case StatusCode::kNotConverged:
+      return kExitNotConverged;
+    case StatusCode::kInvalidArgument:
+      return kExitBadInput;
+    default:
+      return kExitFailure;
+  }
+}
 
 }  // namespace astrocal::cli

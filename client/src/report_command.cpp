@@ -27,20 +27,6 @@ struct ReportArgs {
   std::string estimator = EstimatorKindName(kDefaultEstimator);
 };
 
-// The exit code of a solve that gave no calibration (as `astrocal solve`'s).
-int ExitForSolve(StatusCode code) {
-  switch (code) {
-    case StatusCode::kFailedPrecondition:
-      return kExitConditionFailed;
-    case StatusCode::kNotConverged:
-      return kExitNotConverged;
-    case StatusCode::kInvalidArgument:
-      return kExitBadInput;
-    default:
-      return kExitFailure;
-  }
-}
-
 // The document of a session that gave no calibration: the keys of the stored document that need no β (the
 // condition, the increments, Fig. 2a, the increments' axes), and "error" instead of β.
 json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
@@ -104,7 +90,7 @@ int DocumentFromFile(const ReportArgs& args, json* doc, ReportContext* ctx) {
   if (!result.ok()) {
     std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
     *doc = FailedSessionDocument(*cal, result.status(), args.estimator);
-    return ExitForSolve(result.status().code());
+    return ExitForSolveStatus(result.status().code());
   }
   nlohmann::ordered_json d = format::CalibrationToJson(*result);
   d["artefacts"] = format::CalibrationArtefactsToJson(*result);

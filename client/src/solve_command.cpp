@@ -238,16 +238,7 @@ int RunSolve(const SolveArgs& args) {
   }
   if (!result.ok()) {
     std::cerr << "astrocal solve: " << args.file << ": " << result.status().message() << "\n";
-    switch (result.status().code()) {
-      case StatusCode::kFailedPrecondition:
-        return kExitConditionFailed;
-      case StatusCode::kNotConverged:
-        return kExitNotConverged;
-      case StatusCode::kInvalidArgument:
-        return kExitBadInput;
-      default:
-        return kExitFailure;
-    }
+    return ExitForSolveStatus(result.status().code());
   }
   return kExitOk;
 }
