@@ -15,6 +15,7 @@ add_library(astrocal_core
   src/hand_eye.cpp
   src/estimator_weighted.cpp
   src/estimator_batch.cpp
+  src/model_check.cpp
   src/calibration.cpp
   src/utc.cpp
   src/stream_order.cpp)

@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Writes docs/ACCURACY.md: every estimator on the same 200 simulated sessions in three scenarios (issue 6).
-# Usage: deploy/accuracy.sh [runs]   (default 200; about a minute on 2 cores)
+# Usage: deploy/accuracy.sh [runs]   (default 200; about five minutes on 2 cores)
+# ASTROCAL_CLI=path/to/astrocal picks another build of the command line (default build/release).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs="${1:-200}"
-if [[ ! -x build/release/client/astrocal ]]; then deploy/build.sh release; fi
-cli=build/release/client/astrocal
+cli="${ASTROCAL_CLI:-build/release/client/astrocal}"
+if [[ ! -x "$cli" ]]; then deploy/build.sh release; fi
 out=docs/ACCURACY.md
 machine="$(nproc) × $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), $(free -g | awk '/Mem:/ {print $2}') GiB, $(. /etc/os-release && echo "$PRETTY_NAME")"
 commit="$(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
@@ -54,6 +55,28 @@ HEAD
   scenario "3. Hard: large β, fewer and noisier stars, time-sync faults" \
     "As 1 with β = (140, −50, 100)°, stars to V = 6.2 only, σ = 4″ per bright star, and 3 epochs per session whose stars are all turned by 40″ (a time-sync fault, the paper's Fig. 2 outliers)." \
     --scenario paper --seed 1001 --beta-deg 140 -50 100 --magnitude-limit 6.2 --sigma-star-arcsec 4 --outlier-epochs 3 --outlier-arcsec 40
+  cat <<MC
+## 4. The model check (SPEC §15): when the header's σ is wrong
+
+The paper's scenario as in 1, seeds 1…$runs, \`batch\` only; the simulated unit's errors of one group are K× the
+σ its header declares (\`--error-scale GROUP=K\`), every other error as declared. Columns: the runs whose
+check failed (7 tests together at 1 %, Bonferroni), the fraction of runs in which each group failed, the mean
+NEES with P_β,total of the header's model (the first solve) and after the widening (✗: outside the χ² 95 %
+band of the mean over $runs runs), the latter over the flagged and the other runs apart, the RMS error and the
+mean σ_total after the widening. Failed groups are widened by the one-sided 90 % upper bound of their variance
+scale.
+
+\`astrocal montecarlo --runs $runs --scenario paper --seed 1 --estimator batch [--error-scale GROUP=K] --model-check-row\`
+
+| true errors | runs | flagged | groups failed (fraction of runs) | NEES, header's model | NEES, widened | NEES flagged / other runs | RMS error ψ / ϑ / γ (″) | mean σ_total (″) |
+|---|---|---|---|---|---|---|---|---|
+MC
+  for e in "" gyro_misalignment=3 gyro_misalignment=10 gyro_scale_factor=10 gyro_bias=5 camera_alpha=5 \
+    camera_alpha=20 star_noise=1.5 gyro_noise=2; do
+    "$cli" montecarlo --runs "$runs" --scenario paper --seed 1 --estimator batch ${e:+--error-scale "$e"} \
+      --model-check-row 2>/dev/null
+  done
+  echo
   cat <<'FOOT'
 ## Reading the tables against issue 6's goals
 
@@ -66,6 +89,21 @@ HEAD
   on, and too large with white noise only (neighbouring increments share an epoch and their errors partly
   cancel). Its total is honest with every error on.
 - `weighted` and `robust` coincide when no increment is flagged.
+
+## Reading table 4 against issue 17's goals
+
+- *A right model*: at most 2 % of the runs flagged and the NEES unchanged in its band — the first row.
+- *Cameras' stage-one errors 5× and 20× understated*: flagged in nearly every run, and the widening brings the
+  NEES from outside the band back into it.
+- *Gyro misalignment 3× understated*: **not met**. On the paper's trajectory the batch sees the symmetric
+  misalignment in about 2 directions, each only in part, so T is a few χ² terms with weights
+  9(1 − r) + r: no test at this false-alarm rate flags most such sessions, and the flagged runs' NEES is back
+  in band while the others keep the header's too-small σ, so the mean NEES stays far outside. At 10× most
+  runs are flagged. What the check cannot see it cannot widen: the skew part, which is what moves β, is
+  widened only through the symmetric part it shares σ_φG with (SPEC §15).
+- Too narrow a prior also shows in its neighbours (the scale factors fail with the misalignment and the
+  other way round; understated star noise shows in the gyro rows too): the advice names every group that
+  failed.
 FOOT
 } >"$out.tmp"
 mv "$out.tmp" "$out"

@@ -6,6 +6,7 @@ astrocal_set_warnings(astrocal_test_support)
 astrocal_add_test(NAME core_test LABELS core
   SOURCES core/so3_test.cpp core/gyro_test.cpp core/star_attitude_test.cpp core/condition_test.cpp
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
+          core/model_check_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
 astrocal_add_test(NAME format_test LABELS format
@@ -19,7 +20,7 @@ target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal
 add_dependencies(cli_test astrocal)
 
 astrocal_add_test(NAME sim_test LABELS sim
-  SOURCES sim/station_test.cpp sim/accuracy_test.cpp
+  SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp
   LIBS astrocal::sim astrocal::format)
 
 

@@ -42,6 +42,7 @@ struct SimArgs {
   double magnitude_limit = 6.8;
   int outlier_epochs = 0;
   double outlier_arcsec = 30.0;
+  std::vector<std::string> error_scale;  // GROUP=K, SPEC §15
 
   void Add(CLI::App* cmd) {
     cmd->add_option("--scenario", scenario, "paper | single-axis | static | short")
@@ -74,6 +75,43 @@ struct SimArgs {
     cmd->add_option("--outlier-arcsec", outlier_arcsec, "size of a time-sync fault")
         ->capture_default_str()
         ->check(CLI::Range(0.0, 3600.0));
+    cmd->add_option("--error-scale", error_scale,
+                    "GROUP=K: the unit's true errors are K× the σ its header declares (repeatable); GROUP is "
+                    "gyro_misalignment, gyro_scale_factor, gyro_bias, camera_alpha, star_noise or gyro_noise")
+        ->take_all();
+  }
+
+  // "GROUP=K" into the simulator's true error scales.
+  Status ApplyErrorScales(sim::SimulationOptions& o) const {
+    for (const std::string& item : error_scale) {
+      const size_t eq = item.find('=');
+      const std::string group = item.substr(0, eq);
+      double k = 0.0;
+      try {
+        size_t used = 0;
+        k = eq == std::string::npos ? -1.0 : std::stod(item.substr(eq + 1), &used);
+        if (eq != std::string::npos && used != item.size() - eq - 1) k = -1.0;
+      } catch (const std::exception&) {
+        k = -1.0;
+      }
+      if (!(k >= 0.0 && k <= 1000.0))
+        return InvalidArgument("--error-scale " + item + ": expected GROUP=K with K in [0, 1000]");
+      sim::SimulationOptions::ErrorScale& s = o.true_error_scale;
+      double* target = group == "gyro_misalignment"   ? &s.gyro_misalignment
+                       : group == "gyro_scale_factor" ? &s.gyro_scale_factor
+                       : group == "gyro_bias"         ? &s.gyro_bias
+                       : group == "camera_alpha"      ? &s.camera_alpha
+                       : group == "star_noise"        ? &s.star_noise
+                       : group == "gyro_noise"        ? &s.gyro_noise
+                                                      : nullptr;
+      if (target == nullptr)
+        return InvalidArgument(
+            "--error-scale " + item + ": unknown group \"" + group +
+            "\" (gyro_misalignment, gyro_scale_factor, gyro_bias, camera_alpha, star_noise, "
+            "gyro_noise)");
+      *target = k;
+    }
+    return Status::Ok();
   }
 
   Result<sim::SimulationOptions> Options() const {
@@ -92,6 +130,7 @@ struct SimArgs {
     }
     o.outlier_epochs = outlier_epochs;
     o.outlier_arcsec = outlier_arcsec;
+    if (Status s = ApplyErrorScales(o); !s.ok()) return s;
     if (noiseless) o.SetNoiseless();
     if (no_gyro_noise) o.gyro_white_noise = false;
     if (no_gyro_bias) o.gyro_bias = false;
@@ -148,7 +187,40 @@ struct McArgs {
   int threads = 0;
   bool json = false;
   bool markdown = false;
+  bool model_check_row = false;
+  double model_check_confidence = ModelCheckOptions{}.confidence;
 };
+
+// The model check's figures of one estimator (SPEC §15), for --json.
+nlohmann::ordered_json ModelCheckStatistics(const sim::EstimatorStatistics& st) {
+  nlohmann::ordered_json groups = nlohmann::ordered_json::object();
+  for (const auto& [g, f] : st.group_failed_fraction) groups[g] = f;
+  return {{"checked", st.checked},
+          {"flagged_fraction", st.flagged_fraction},
+          {"group_failed_fraction", groups},
+          {"mean_nees_declared", st.mean_nees_declared},
+          {"mean_nees_flagged", st.mean_nees_flagged},
+          {"mean_nees_unflagged", st.mean_nees_unflagged}};
+}
+
+// One row of docs/ACCURACY.md's model-check table: the true errors, runs, flagged, groups, NEES.
+void PrintModelCheckRow(const McArgs& args, const sim::EstimatorStatistics& st) {
+  std::string errors;
+  for (const std::string& e : args.sim.error_scale) errors += (errors.empty() ? "" : ", ") + e;
+  std::string groups;
+  for (const auto& [g, f] : st.group_failed_fraction)
+    groups += fmt::format("{}{} {:.1f} %", groups.empty() ? "" : ", ", g, 100.0 * f);
+  const auto num = [](double x) { return std::isfinite(x) ? fmt::format("{:.2f}", x) : std::string("–"); };
+  const auto tri = [](const Vector3d& v) {
+    return fmt::format("{:.1f} / {:.1f} / {:.1f}", v[0] * kRadToArcsec, v[1] * kRadToArcsec,
+                       v[2] * kRadToArcsec);
+  };
+  std::cout << fmt::format("| {} | {} | {:.1f} % | {} | {} | {}{} | {} / {} | {} | {} |\n",
+                           errors.empty() ? "as declared" : errors, st.checked, 100.0 * st.flagged_fraction,
+                           groups.empty() ? "–" : groups, num(st.mean_nees_declared), num(st.mean_nees_total),
+                           st.NeesTotalInsideBand() ? "" : " ✗", num(st.mean_nees_flagged),
+                           num(st.mean_nees_unflagged), tri(st.rms_error_rad), tri(st.mean_sigma_total_rad));
+}
 
 std::vector<double> Arcsec(const Vector3d& v) {
   return {v[0] * kRadToArcsec, v[1] * kRadToArcsec, v[2] * kRadToArcsec};
@@ -173,6 +245,7 @@ int RunMonteCarlo(const McArgs& args) {
   }
   mc.base = *base;
   mc.runs = args.runs;
+  mc.calibration.estimator.model_check.confidence = args.model_check_confidence;
   mc.threads =
       args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   std::mutex print_mutex;
@@ -206,7 +279,7 @@ int RunMonteCarlo(const McArgs& args) {
                                 {"bound_sigma_arcsec", Arcsec(report.bound_sigma_rad)},
                                 {"bound_known_sigma_arcsec", Arcsec(report.bound_known_sigma_rad)},
                                 {"estimators", nlohmann::ordered_json::array()}};
-  const bool text = !args.json && !args.markdown;
+  const bool text = !args.json && !args.markdown && !args.model_check_row;
   if (text)
     std::cout << fmt::format(
         "{} runs of `{}` (seeds {}…), {:.0f} s; Cramér–Rao bound σ {:.3f} {:.3f} {:.3f}″ "
@@ -236,6 +309,7 @@ int RunMonteCarlo(const McArgs& args) {
       e["rms_over_bound"] = {st.rms_over_bound[0], st.rms_over_bound[1], st.rms_over_bound[2]};
       e["outliers_per_run"] = st.outliers_found;
       e["faulty_epochs_found"] = st.outliers_true_found;
+      if (st.checked > 0) e["model_check"] = ModelCheckStatistics(st);
     }
     out["estimators"].push_back(e);
     if (!text) continue;
@@ -257,12 +331,26 @@ int RunMonteCarlo(const McArgs& args) {
     if (st.outliers_found > 0 || st.outliers_true_found > 0)
       std::cout << fmt::format("  outlying increments flagged per run {:.2f}; faulty epochs found {:.0f} %\n",
                                st.outliers_found, 100 * st.outliers_true_found);
+    if (st.checked > 0) {
+      std::string groups;
+      for (const auto& [g, f] : st.group_failed_fraction)
+        groups += fmt::format("{}{} {:.1f} %", groups.empty() ? "" : ", ", g, 100.0 * f);
+      std::cout << fmt::format(
+          "  model check (SPEC §15): {:.1f} % of {} runs flagged{}{}; mean NEES with the header's model "
+          "{:.2f}, "
+          "widened {:.2f} (flagged runs {:.2f}, others {:.2f})\n",
+          100.0 * st.flagged_fraction, st.checked, groups.empty() ? "" : ": ", groups, st.mean_nees_declared,
+          st.mean_nees_total, st.mean_nees_flagged, st.mean_nees_unflagged);
+    }
   }
   if (!failures.empty()) {
     out["failures"] = failures;
     if (text) std::cout << fmt::format("  {} estimate(s) failed; first: {}\n", failures.size(), failures[0]);
   }
   if (args.json) std::cout << out.dump(2) << "\n";
+  if (args.model_check_row)
+    for (const sim::EstimatorStatistics& st : report.estimators)
+      if (st.checked > 0) PrintModelCheckRow(args, st);
   if (args.markdown) {
     const auto tri = [](const Vector3d& v, double scale, const char* f) {
       return fmt::format(fmt::runtime(std::string(f) + " / " + f + " / " + f), v[0] * scale, v[1] * scale,
@@ -333,6 +421,13 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
       ->check(CLI::Range(0, 256));
   cmd->add_flag("--json", args->json, "print one JSON object");
   cmd->add_flag("--markdown", args->markdown, "print the table of docs/ACCURACY.md instead of text");
+  cmd->add_flag("--model-check-row", args->model_check_row,
+                "print one row of docs/ACCURACY.md's model-check table (SPEC §15) per checked estimator");
+  cmd->add_option(
+         "--model-check-confidence", args->model_check_confidence,
+         "batch: the one-sided confidence of the upper bound a failed group is widened by (SPEC §15)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 0.999));
   cmd->callback([args, &exit_code] { exit_code = RunMonteCarlo(*args); });
 }
 

@@ -71,6 +71,12 @@ Status EstimatorOptions::Validate() const {
     return InvalidArgument("robust_scale must be positive");
   if (!(outlier_chi2 > 0.0 && std::isfinite(outlier_chi2)))
     return InvalidArgument("outlier_chi2 must be positive");
+  const ModelCheckOptions& mc = model_check;
+  if (!(mc.level > 0.0 && mc.level < 1.0)) return InvalidArgument("model_check level must be in (0, 1)");
+  if (!(mc.confidence > 0.0 && mc.confidence < 1.0))
+    return InvalidArgument("model_check confidence must be in (0, 1)");
+  if (!(mc.min_information_fraction > 0.0 && mc.min_information_fraction < 1.0))
+    return InvalidArgument("model_check min_information_fraction must be in (0, 1)");
   if (start_C_vf_to_mf && !start_C_vf_to_mf->allFinite())
     return InvalidArgument("start rotation is not finite");
   return Status::Ok();

@@ -91,6 +91,13 @@ TEST(SolveCli, DefaultEstimatorIsTheBatchWithThePaperBesideIt) {
   EXPECT_EQ(j["systematics"]["gyro_constants"].size(), 12u);
   EXPECT_EQ(j["systematics"]["camera_errors_arcsec"].size(), 3u);
   EXPECT_TRUE(j["outliers"].empty());
+  // SPEC §15: the golden session agrees with its header's error model (a contract of keys).
+  ASSERT_TRUE(j.contains("model_check"));
+  EXPECT_TRUE(j["model_check"]["consistent"].get<bool>()) << j["model_check"]["advice"];
+  EXPECT_FALSE(j["model_check"]["advice"].get<std::string>().empty());
+  for (const auto& t : j["model_check"]["tests"])
+    for (const char* key : {"group", "chi2", "dof", "p_value", "scale"}) EXPECT_TRUE(t.contains(key)) << key;
+  EXPECT_EQ(j["model_check"]["tests"].size(), 7u);  // 3 gyro groups, 2 cameras, stars, gyro residuals
   for (const char* e : {"paper", "weighted", "robust", "batch"}) {
     const CliRun each = Astrocal("solve " + kGolden + "paper.jsonl.gz --json --estimator " + e);
     ASSERT_EQ(each.exit_code, 0) << e << ": " << each.err;
@@ -213,6 +220,22 @@ TEST(SimulateCli, WritesASessionThatSolvesAndPrintsOneLine) {
       Astrocal("simulate --scenario paper --seed 3 --noiseless --beta-deg 10 -20 30 -o " + again).exit_code,
       0);
   EXPECT_TRUE(Slurp(path) == Slurp(again));
+}
+
+TEST(SimulateCli, ErrorScaleMakesTheHeaderUnderstateAndSolveSaysSo) {
+  const std::string path = (TempDir() / "cam20.jsonl.gz").string();
+  ASSERT_EQ(Astrocal("simulate --scenario short --seed 5 --error-scale camera_alpha=20 -o " + path).exit_code,
+            0);
+  const CliRun s = Astrocal("solve " + path + " --json");
+  ASSERT_EQ(s.exit_code, 0) << s.err;
+  const auto m = nlohmann::json::parse(s.out)["model_check"];
+  EXPECT_FALSE(m["consistent"].get<bool>());
+  EXPECT_TRUE(m["widened"].get<bool>());
+  EXPECT_NE(m["advice"].get<std::string>().find("stage-one errors look"), std::string::npos) << m["advice"];
+  const CliRun text = Astrocal("solve " + path);
+  EXPECT_NE(text.out.find("model check NOT consistent (σ widened)"), std::string::npos) << text.out;
+  EXPECT_EQ(Astrocal("simulate --error-scale gyro=3 -o " + path).exit_code, 3);
+  EXPECT_EQ(Astrocal("simulate --error-scale camera_alpha=x -o " + path).exit_code, 3);
 }
 
 TEST(SimulateCli, SingleAxisSessionIsRefusedBySolve) {

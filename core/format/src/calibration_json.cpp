@@ -37,6 +37,27 @@ json EstimateToJson(const BetaEstimate& est) {
           {"iterations", est.summary.iterations}};
 }
 
+json ModelCheckToJson(const ModelCheck& m) {
+  json tests = json::array();
+  for (const ModelCheckTest& t : m.tests)
+    tests.push_back({{"group", t.group},
+                     {"chi2", t.chi2},
+                     {"dof", t.dof},
+                     {"p_value", t.p_value},
+                     {"scale", t.scale},
+                     {"scale_upper", t.scale_upper},
+                     {"failed", t.failed},
+                     {"applied_scale", t.applied_scale}});
+  return {
+      {"consistent", m.consistent},
+      {"level", m.level},
+      {"tests", tests},
+      {"advice", m.advice},
+      {"widened", m.widened},
+      {"sigma_beta_total_declared_arcsec", JsonVector(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec)},
+      {"P_beta_total_declared_rad2", JsonMatrix(m.declared_P_beta_total_rad2)}};
+}
+
 json ConditionToJson(const ConditionReport& c) {
   json bundles = json::array();
   for (const AxisBundle& b : c.bundles) {
@@ -145,33 +166,35 @@ json CalibrationToJson(const Calibration& cal) {
         {"P_beta_unknown_rad2", JsonMatrix(cal.cramer_rao->P_beta_unknown_rad2)},
         {"P_beta_known_rad2", JsonMatrix(cal.cramer_rao->P_beta_known_rad2)}};
   }
-  return {{"serial", cal.serial},
-          {"estimator", est.estimator},
-          {"beta_deg", JsonVector(est.beta_rad * kRadToDeg)},
-          {"beta_rad", JsonVector(est.beta_rad)},
-          {"sigma_beta_arcsec", JsonVector(sigma_rad * kRadToArcsec)},
-          {"P_beta_rad2", JsonMatrix(est.P_beta_rad2)},
-          {"sigma_beta_total_arcsec", JsonVector(SigmaOf(est.P_beta_total_rad2) * kRadToArcsec)},
-          {"P_beta_total_rad2", JsonMatrix(est.P_beta_total_rad2)},
-          {"systematics", systematics},
-          {"outliers", outliers},
-          {"paper", paper},
-          {"cramer_rao", crb},
-          {"P_clb_rad2", JsonMatrix(cal.P_clb_rad2)},
-          {"C_vf_mf", JsonMatrix(est.C_vf_to_mf)},
-          {"residual_sigma_arcsec", JsonVector(est.residual_sigma_rad * kRadToArcsec)},
-          {"P_mfa_rad2", p_mfa},
-          {"condition",
-           [&] {
-             json c = ConditionToJson(cal.condition);
-             if (cal.condition.rank_holds)
-               c["predicted_sigma_beta_arcsec"] =
-                   JsonVector(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
-             return c;
-           }()},
-          {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},
-          {"summary", summary},
-          {"validation", validation}};
+  json out = {{"serial", cal.serial},
+              {"estimator", est.estimator},
+              {"beta_deg", JsonVector(est.beta_rad * kRadToDeg)},
+              {"beta_rad", JsonVector(est.beta_rad)},
+              {"sigma_beta_arcsec", JsonVector(sigma_rad * kRadToArcsec)},
+              {"P_beta_rad2", JsonMatrix(est.P_beta_rad2)},
+              {"sigma_beta_total_arcsec", JsonVector(SigmaOf(est.P_beta_total_rad2) * kRadToArcsec)},
+              {"P_beta_total_rad2", JsonMatrix(est.P_beta_total_rad2)},
+              {"systematics", systematics},
+              {"outliers", outliers},
+              {"paper", paper},
+              {"cramer_rao", crb},
+              {"P_clb_rad2", JsonMatrix(cal.P_clb_rad2)},
+              {"C_vf_mf", JsonMatrix(est.C_vf_to_mf)},
+              {"residual_sigma_arcsec", JsonVector(est.residual_sigma_rad * kRadToArcsec)},
+              {"P_mfa_rad2", p_mfa},
+              {"condition",
+               [&] {
+                 json c = ConditionToJson(cal.condition);
+                 if (cal.condition.rank_holds)
+                   c["predicted_sigma_beta_arcsec"] =
+                       JsonVector(PredictedBetaSigmaRad(cal.condition, est.beta_rad) * kRadToArcsec);
+                 return c;
+               }()},
+              {"increments", IncrementsToJson(cal.increments, cal.rejected, cal.dropped_epochs)},
+              {"summary", summary},
+              {"validation", validation}};
+  if (est.model_check) out["model_check"] = ModelCheckToJson(*est.model_check);
+  return out;
 }
 
 json CalibrationArtefactsToJson(const Calibration& cal) {

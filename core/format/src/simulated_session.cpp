@@ -20,16 +20,24 @@ SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationO
   for (const sim::EpochTruth& e : t.epochs)
     epochs.push_back(
         {{"n", e.n}, {"t_s", e.t_s}, {"C_vf_gcrs", JsonMatrix(e.C_vf_to_gcrs)}, {"nstars", e.star_count}});
-  const json record = {{"type", "truth"},
-                       {"scenario", sim::ScenarioName(o.scenario)},
-                       {"seed", o.seed},
-                       {"beta_deg", JsonVector(t.beta_rad * so3::kRadToDeg)},
-                       {"C_vf_mf", JsonMatrix(t.C_vf_to_mf)},
-                       {"alpha_true_deg", alpha},
-                       {"MG", JsonMatrix(t.M_G)},
-                       {"db", JsonVector(t.db_rad)},
-                       {"turn_times", t.turn_times_s},
-                       {"epochs", epochs}};
+  json record = {{"type", "truth"},
+                 {"scenario", sim::ScenarioName(o.scenario)},
+                 {"seed", o.seed},
+                 {"beta_deg", JsonVector(t.beta_rad * so3::kRadToDeg)},
+                 {"C_vf_mf", JsonMatrix(t.C_vf_to_mf)},
+                 {"alpha_true_deg", alpha},
+                 {"MG", JsonMatrix(t.M_G)},
+                 {"db", JsonVector(t.db_rad)},
+                 {"turn_times", t.turn_times_s},
+                 {"epochs", epochs}};
+  // Only when the unit's errors differ from the header's σ (SPEC §15), so that other files stay as they were.
+  if (const sim::SimulationOptions::ErrorScale& k = o.true_error_scale; !k.IsDeclared())
+    record["true_error_scale"] = {{"gyro_misalignment", k.gyro_misalignment},
+                                  {"gyro_scale_factor", k.gyro_scale_factor},
+                                  {"gyro_bias", k.gyro_bias},
+                                  {"camera_alpha", k.camera_alpha},
+                                  {"star_noise", k.star_noise},
+                                  {"gyro_noise", k.gyro_noise}};
   f.truth = SessionTruth{t.beta_rad, t.C_vf_to_mf, record.dump()};
   return f;
 }

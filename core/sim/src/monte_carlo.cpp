@@ -4,7 +4,9 @@
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <map>
 #include <set>
+#include <string>
 #include <thread>
 
 #include "astrocal/core/covariance.h"
@@ -22,6 +24,10 @@ struct EstimateOfRun {
   Matrix3d P = Matrix3d::Zero(), P_total = Matrix3d::Zero();
   int outliers = 0;
   int faults_found = 0;
+  bool checked = false, flagged = false;
+  std::vector<std::string> failed_groups;
+  Vector3d declared_error_rad = Vector3d::Zero();
+  Matrix3d P_declared = Matrix3d::Zero();
 };
 
 struct Run {
@@ -76,6 +82,15 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
     out.P = est->P_beta_rad2;
     out.P_total = est->P_beta_total_rad2;
     out.outliers = static_cast<int>(est->outliers.size());
+    if (est->model_check) {
+      const ModelCheck& mc = *est->model_check;
+      out.checked = true;
+      out.flagged = !mc.consistent;
+      for (const ModelCheckTest& t : mc.tests)
+        if (t.failed) out.failed_groups.push_back(t.group);
+      out.declared_error_rad = BetaErrorRad(mc.declared_C_vf_to_mf, s->truth.beta_rad);
+      out.P_declared = mc.declared_P_beta_total_rad2;
+    }
     std::set<int64_t> found;
     for (int n : est->outliers) {
       const Increment& inc = cal->increments()[static_cast<size_t>(n)];
@@ -122,6 +137,8 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
     st.kind = options.estimators[k];
     Vector3d sq = Vector3d::Zero();
     int faults = 0, faults_found = 0, nees_count = 0, nees_total_count = 0;
+    int flagged = 0, declared_count = 0, flagged_count = 0, unflagged_count = 0;
+    std::map<std::string, int> group_failed;
     for (const Run& run : runs) {
       const EstimateOfRun& e = run.estimates[k];
       if (!e.ok) {
@@ -141,6 +158,19 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
       if (const double v = Nees(e.error_rad, e.P_total); std::isfinite(v)) {
         st.mean_nees_total += v;
         ++nees_total_count;
+        if (e.checked) {
+          (e.flagged ? st.mean_nees_flagged : st.mean_nees_unflagged) += v;
+          ++(e.flagged ? flagged_count : unflagged_count);
+        }
+      }
+      if (e.checked) {
+        ++st.checked;
+        flagged += e.flagged ? 1 : 0;
+        for (const std::string& g : e.failed_groups) ++group_failed[g];
+        if (const double v = Nees(e.declared_error_rad, e.P_declared); std::isfinite(v)) {
+          st.mean_nees_declared += v;
+          ++declared_count;
+        }
       }
       for (int i = 0; i < 3; ++i) {
         st.inside_3sigma[i] += std::abs(e.error_rad[i]) <= 3.0 * sigma_own[i] ? 1.0 : 0.0;
@@ -164,6 +194,15 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
       st.outliers_true_found = faults > 0 ? static_cast<double>(faults_found) / faults : 0.0;
       st.nees_band_lo = ChiSquareQuantile(3.0 * n, -1.959964) / n;
       st.nees_band_hi = ChiSquareQuantile(3.0 * n, 1.959964) / n;
+      const auto mean = [](double sum, int count) { return count > 0 ? sum / count : std::nan(""); };
+      st.mean_nees_declared = mean(st.mean_nees_declared, declared_count);
+      st.mean_nees_flagged = mean(st.mean_nees_flagged, flagged_count);
+      st.mean_nees_unflagged = mean(st.mean_nees_unflagged, unflagged_count);
+      if (st.checked > 0) {
+        st.flagged_fraction = static_cast<double>(flagged) / st.checked;
+        for (const auto& [g, count] : group_failed)
+          st.group_failed_fraction.emplace_back(g, static_cast<double>(count) / st.checked);
+      }
       if (report.bound_runs > 0) st.rms_over_bound = st.rms_error_rad.cwiseQuotient(report.bound_sigma_rad);
     }
     report.estimators.push_back(std::move(st));

@@ -208,6 +208,11 @@ ImuSpec SimulationOptions::DefaultImu() {
   return imu;
 }
 
+bool SimulationOptions::ErrorScale::IsDeclared() const {
+  return gyro_misalignment == 1.0 && gyro_scale_factor == 1.0 && gyro_bias == 1.0 && camera_alpha == 1.0 &&
+         star_noise == 1.0 && gyro_noise == 1.0;
+}
+
 void SimulationOptions::SetNoiseless() {
   gyro_white_noise = gyro_bias = gyro_scale_and_misalignment = false;
   star_noise = camera_alpha_errors = false;
@@ -223,6 +228,10 @@ Status SimulationOptions::Validate() const {
   }
   if (!(imu.period_s > 0 && imu.period_s <= 0.1)) return InvalidArgument("IMU period must be in (0, 0.1] s");
   if (!beta_rad.allFinite()) return InvalidArgument("β must be finite");
+  const ErrorScale& k = true_error_scale;
+  for (double f :
+       {k.gyro_misalignment, k.gyro_scale_factor, k.gyro_bias, k.camera_alpha, k.star_noise, k.gyro_noise})
+    if (!(f >= 0.0 && f <= 1000.0)) return InvalidArgument("a true error scale must be in [0, 1000]");
   return Status::Ok();
 }
 
@@ -326,22 +335,25 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
     C_cf_vf_true.push_back(C_true);
     truth.alpha_true_rad.push_back(cm.alpha_rad);
     // Stage-one estimate: C_header = C_true·Exp(δα), δα ~ N(0, P_α) in CF_i (SPEC §5.4's error).
-    Vector3d dalpha = s_alpha * rng.Normal3();
+    Vector3d dalpha = o.true_error_scale.camera_alpha * s_alpha * rng.Normal3();
     if (i == 0 || !o.camera_alpha_errors) dalpha.setZero();
     c.alpha_rad = i == 0 ? Vector3d::Zero() : so3::MatrixToEuler(C_true * so3::Exp(dalpha));
     c.sigma_star_rad = cm.sigma_star_arcsec * kArcsecToRad;
     d.cameras.push_back(c);
   }
 
-  // Gyro constants (SPEC §3).
+  // Gyro constants (SPEC §3), K× the declared σ when asked (true_error_scale).
+  const SimulationOptions::ErrorScale& scale = o.true_error_scale;
   truth.M_G.setZero();
   truth.db_rad.setZero();
   if (o.gyro_scale_and_misalignment) {
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j)
-        truth.M_G(i, j) = rng.Normal() * (i == j ? o.imu.sigma_scale_factor : o.imu.sigma_misalignment_rad);
+        truth.M_G(i, j) = rng.Normal() * (i == j ? scale.gyro_scale_factor * o.imu.sigma_scale_factor
+                                                 : scale.gyro_misalignment * o.imu.sigma_misalignment_rad);
   }
-  if (o.gyro_bias) truth.db_rad = o.imu.sigma_bias_rad_per_s * o.imu.period_s * rng.Normal3();
+  if (o.gyro_bias)
+    truth.db_rad = scale.gyro_bias * o.imu.sigma_bias_rad_per_s * o.imu.period_s * rng.Normal3();
 
   // Epochs: stars in every camera's field, refracted, with noise.
   const std::vector<double> times = EpochTimes(rng);
@@ -386,7 +398,8 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
         double sigma_arcsec = cm.sigma_star_arcsec;
         if (o.star_sigma_grows_with_magnitude)
           sigma_arcsec *= std::sqrt(1.0 + std::pow(10.0, 0.4 * (star->vmag - (cm.magnitude_limit - 1.0))));
-        if (o.star_noise) b_cf = so3::Exp(sigma_arcsec * kArcsecToRad * rng.Normal3()) * b_cf;
+        if (o.star_noise)
+          b_cf = so3::Exp(scale.star_noise * sigma_arcsec * kArcsecToRad * rng.Normal3()) * b_cf;
         StarObservation s;
         s.camera_index = static_cast<int>(i);
         s.b_cf = b_cf.normalized();
@@ -407,7 +420,7 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
   ImuBlock block;
   block.first_k = 0;
   const double T = d.imu.period_s;
-  const double white = o.imu.arw_rad_per_sqrt_s * std::sqrt(T);
+  const double white = scale.gyro_noise * o.imu.arw_rad_per_sqrt_s * std::sqrt(T);
   const int64_t count = static_cast<int64_t>(std::floor((schedule_.duration_s() - d.imu.t_imu0_s) / T)) + 1;
   block.rho_rad.reserve(static_cast<size_t>(count));
   for (int64_t k = 0; k < count; ++k) {

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "astrocal/core/increment.h"
+#include "astrocal/core/model_check.h"
 #include "astrocal/core/status.h"
 
 namespace astrocal {
@@ -63,6 +64,9 @@ struct BetaEstimate {
   Vector3d residual_sigma_rad = Vector3d::Zero();  // σ_x, σ_y, σ_z of §7.3
   std::vector<Vector3d> residuals_rad;             // f_n(β̂) per increment, MF
   EstimatorSummary summary;
+  // The batch (SPEC §15): the header's error model tested against the data; when it failed, β and every
+  // covariance above are those of the widened model, and the check keeps the header's P_β,total beside.
+  std::optional<ModelCheck> model_check;
 };
 
 // The error of an estimate of β against a known truth (simulated sessions, tests): the rotation error

@@ -32,6 +32,7 @@
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/increment.h"
+#include "astrocal/core/model_check.h"
 #include "astrocal/core/session_data.h"
 #include "astrocal/core/star_attitude.h"
 #include "astrocal/core/status.h"
@@ -78,6 +79,9 @@ struct EstimatorOptions {
   // so that a faulty epoch (a time-sync fault, a blurred frame) cannot pull β; such epochs are flagged and
   // the increments that touch them listed as outliers.
   bool batch_robust = true;
+  // batch: the model check of SPEC §15 after the solve (χ² of the co-estimated constants against their
+  // priors and of the residuals), and the widened solve when it fails.
+  ModelCheckOptions model_check;
   std::optional<Matrix3d>
       start_C_vf_to_mf;  // start of weighted/robust/batch; the hand-eye solution if absent
   Status Validate() const;

@@ -19,6 +19,10 @@ nlohmann::ordered_json IncrementsToJson(std::span<const Increment> used,
 // The figures of one estimate: estimator, beta_deg, sigma_beta_arcsec, sigma_beta_total_arcsec, P_beta_rad2,
 // P_beta_total_rad2, termination, iterations (the "paper" object of a calibration).
 nlohmann::ordered_json EstimateToJson(const BetaEstimate& estimate);
+// SPEC §15: consistent, level, tests [{group, chi2, dof, p_value, scale, scale_upper, failed,
+// applied_scale}], advice, widened, sigma_beta_total_declared_arcsec, P_beta_total_declared_rad2.
+nlohmann::ordered_json ModelCheckToJson(const ModelCheck& check);
+// Every key of `astrocal solve --json` but summary.time_s; model_check when the estimator made one (batch).
 nlohmann::ordered_json CalibrationToJson(const Calibration& calibration);
 // SPEC §11's artefacts: per epoch C_vf_gcrs, P_avu_rad2, P_mfa_rad2; per increment A_imu, E_imu_rad2, A_avu,
 // P_eps_avu_rad2, φ, axes, the final residual f and the outlier flag.

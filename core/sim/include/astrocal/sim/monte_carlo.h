@@ -5,7 +5,9 @@
 #pragma once
 
 #include <functional>
+#include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "astrocal/core/calibration.h"
@@ -40,6 +42,15 @@ struct EstimatorStatistics {
   double outliers_found = 0.0;                      // mean count of flagged increments per run
   double outliers_true_found = 0.0;                 // fraction of faulty epochs with a flagged increment
   double nees_band_lo = 0.0, nees_band_hi = 0.0;    // 95 % band of the mean NEES over `solved` runs
+  // The model check of SPEC §15 (the batch): runs checked, the fraction flagged (not consistent), per group
+  // the fraction that failed, the mean NEES with the header's model (before any widening), and the mean NEES
+  // with P_β,total over the flagged and the other runs apart (NaN when there are none).
+  int checked = 0;
+  double flagged_fraction = 0.0;
+  std::vector<std::pair<std::string, double>> group_failed_fraction;
+  double mean_nees_declared = 0.0;
+  double mean_nees_flagged = 0.0;
+  double mean_nees_unflagged = 0.0;
   bool NeesTotalInsideBand() const {
     return mean_nees_total >= nees_band_lo && mean_nees_total <= nees_band_hi;
   }

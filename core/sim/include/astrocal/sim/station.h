@@ -133,6 +133,17 @@ struct SimulationOptions {
   // separate stream, so the rest of the session does not change with them.
   int outlier_epochs = 0;
   double outlier_arcsec = 30.0;
+  // True errors K× the σ the header declares (issue 17, SPEC §15): the header keeps the declared σ, the
+  // simulated unit draws its errors with K·σ. 1 everywhere by default (the same session, byte for byte).
+  struct ErrorScale {
+    double gyro_misalignment = 1.0;  // φ_ij drawn with K·σ_φG
+    double gyro_scale_factor = 1.0;  // k_i with K·σ_kG
+    double gyro_bias = 1.0;          // b_i with K·σ_bG
+    double camera_alpha = 1.0;       // every camera's stage-one error δα_i with K·σ_α
+    double star_noise = 1.0;         // each star direction's noise with K·σ_j
+    double gyro_noise = 1.0;         // the angle random walk with K·σ_wG
+    bool IsDeclared() const;         // every factor 1
+  } true_error_scale;
 
   static std::vector<CameraModel> DefaultCameras();
   static ImuSpec DefaultImu();

@@ -1,0 +1,277 @@
+// SPEC §15: the model check of the batch estimator, its χ² tests and variance scales (model_check.h).
+#include "astrocal/core/model_check.h"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Dense>
+#include <Eigen/Eigenvalues>
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "astrocal/core/session_data.h"
+#include "astrocal/core/so3.h"
+
+namespace astrocal {
+
+namespace {
+
+// The regularised lower incomplete gamma P(a, x): its series below a + 1, Lentz's continued fraction for
+// Q = 1 − P above (Numerical Recipes §6.2).
+double LowerGammaRegularized(double a, double x) {
+  if (!(x > 0.0)) return 0.0;
+  if (!std::isfinite(x)) return 1.0;
+  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  constexpr double kEps = 1e-15;
+  if (x < a + 1.0) {
+    double ap = a, del = 1.0 / a, sum = del;
+    for (int n = 0; n < 100000 && std::abs(del) > std::abs(sum) * kEps; ++n) {
+      ap += 1.0;
+      del *= x / ap;
+      sum += del;
+    }
+    return std::min(1.0, sum * std::exp(log_prefix));
+  }
+  constexpr double kTiny = 1e-300;
+  double b = x + 1.0 - a, c = 1.0 / kTiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 100000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < kTiny) d = kTiny;
+    c = b + an / c;
+    if (std::abs(c) < kTiny) c = kTiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < kEps) break;
+  }
+  return std::max(0.0, 1.0 - std::exp(log_prefix) * h);
+}
+
+double UpperGammaRegularized(double a, double x) {
+  if (!(x > 0.0)) return 1.0;
+  if (x < a + 1.0) return 1.0 - LowerGammaRegularized(a, x);
+  // The tail directly, so that small p-values keep their digits.
+  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  constexpr double kTiny = 1e-300, kEps = 1e-15;
+  double b = x + 1.0 - a, c = 1.0 / kTiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 100000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < kTiny) d = kTiny;
+    c = b + an / c;
+    if (std::abs(c) < kTiny) c = kTiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < kEps) break;
+  }
+  return std::min(1.0, std::exp(log_prefix) * h);
+}
+
+std::string Number(double x, int precision) {
+  std::ostringstream os;
+  os.precision(precision);
+  os << x;
+  return os.str();
+}
+
+// "3.2×": a σ factor, one decimal.
+std::string Factor(double variance_scale) {
+  std::ostringstream os;
+  os.setf(std::ios::fixed);
+  os.precision(1);
+  os << std::sqrt(std::max(variance_scale, 0.0)) << "×";
+  return os.str();
+}
+
+std::string GroupInWords(const ModelCheckTest& t, const DeviceDescription& d, std::string* check) {
+  const std::string f = Factor(t.scale);
+  const ImuSpec& imu = d.imu;
+  *check = "check the IMU's datasheet";
+  if (t.group == kGroupGyroMisalignment)
+    return "the gyro misalignment looks " + f +
+           " larger than the header's σ_φG = " + Number(imu.sigma_misalignment_rad * so3::kRadToArcsec, 3) +
+           "″";
+  if (t.group == kGroupGyroScaleFactor)
+    return "the gyro scale factors look " + f +
+           " larger than the header's σ_kG = " + Number(imu.sigma_scale_factor, 3);
+  if (t.group == kGroupGyroBias)
+    return "the gyro biases look " + f + " larger than the header's σ_bG = " +
+           Number(imu.sigma_bias_rad_per_s * so3::kRadToDeg * 3600.0, 3) + "°/h";
+  if (t.group == kGroupGyroResiduals)
+    return "the gyro increments scatter " + f + " more than the header's angle random walk σ_wG = " +
+           Number(imu.arw_rad_per_sqrt_s * so3::kRadToDeg * 60.0, 3) + "°/√h allows";
+  if (t.group == kGroupStarResiduals) {
+    *check = "check the cameras' star σ and the refraction settings";
+    return "the stars scatter " + f + " more than their σ in the session";
+  }
+  *check = "check the star unit's stage-one calibration";
+  for (const CameraSpec& c : d.cameras)
+    if (CameraGroupName(c.id) == t.group)
+      return "camera " + std::to_string(c.id) + "'s stage-one errors look " + f +
+             " larger than the header's σ_α = " +
+             Number(std::sqrt(std::max(c.P_alpha_rad2.trace(), 0.0) / 3.0) * so3::kRadToArcsec, 3) + "″";
+  return t.group + " looks " + f + " larger than declared";
+}
+
+}  // namespace
+
+std::string CameraGroupName(int camera_id) {
+  return "camera_" + std::to_string(camera_id);
+}
+
+double ChiSquareCdf(double k, double x) {
+  return LowerGammaRegularized(0.5 * k, 0.5 * x);
+}
+
+double ChiSquareSurvival(double k, double x) {
+  return UpperGammaRegularized(0.5 * k, 0.5 * x);
+}
+
+double ChiSquareQuantileExact(double k, double p) {
+  if (!(p > 0.0)) return 0.0;
+  double lo = 0.0, hi = std::max(1.0, 2.0 * k);
+  while (ChiSquareCdf(k, hi) < p && hi < 1e12) hi *= 2.0;
+  for (int i = 0; i < 200 && hi - lo > 1e-10 * hi; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (ChiSquareCdf(k, mid) < p ? lo : hi) = mid;
+  }
+  return 0.5 * (lo + hi);
+}
+
+ModelCheckTest TestPriorGroup(const ModelCheckInput::PriorGroup& g, const ModelCheckOptions& options,
+                              double level) {
+  ModelCheckTest t;
+  t.group = g.group;
+  const Eigen::Index n = g.estimate.size();
+  if (n == 0 || g.prior.rows() != n || g.posterior.rows() != n) return t;
+  const Eigen::MatrixXd P = 0.5 * (g.prior + g.prior.transpose());
+  Eigen::LLT<Eigen::MatrixXd> llt(P);
+  if (llt.info() != Eigen::Success) return t;
+  const Eigen::MatrixXd Linv = llt.matrixL().solve(Eigen::MatrixXd::Identity(n, n));
+  const Eigen::MatrixXd M0 = Linv * g.posterior * Linv.transpose();
+  const Eigen::MatrixXd M = 0.5 * (M0 + M0.transpose());
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(M);
+  const Eigen::VectorXd w = eig.eigenvectors().transpose() * (Linv * g.estimate);
+  std::vector<double> r;  // the prior left, per direction seen
+  std::vector<double> u;  // w_i² / (1 − r_i)
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double ri = std::clamp(eig.eigenvalues()[i], 0.0, 1.0);
+    if (1.0 - ri < options.min_information_fraction) continue;
+    r.push_back(ri);
+    u.push_back(w[i] * w[i] / (1.0 - ri));
+  }
+  if (r.empty()) return t;
+  double sum_r = 0.0, sum_seen = 0.0;
+  for (size_t i = 0; i < r.size(); ++i) {
+    t.chi2 += u[i];
+    sum_r += r[i];
+    sum_seen += 1.0 - r[i];
+  }
+  t.dof = static_cast<double>(r.size());
+  t.p_value = ChiSquareSurvival(t.dof, t.chi2);
+  t.scale = std::max(0.0, (t.chi2 - sum_r) / sum_seen);
+  // Upper bound: P(Σ c_i(s) χ²₁ ≤ T) = 1 − confidence, Σ c_i χ²₁ ≈ g·χ²(h) (Satterthwaite).
+  const auto cdf_at = [&](double s) {
+    double m1 = 0.0, m2 = 0.0;
+    for (double ri : r) {
+      const double c = s * (1.0 - ri) + ri;
+      m1 += c;
+      m2 += c * c;
+    }
+    return ChiSquareCdf(m1 * m1 / m2, t.chi2 / (m2 / m1));
+  };
+  const double target = 1.0 - options.confidence;
+  double lo = std::log(1e-6), hi = std::log(1e12);
+  for (int i = 0; i < 200 && hi - lo > 1e-9; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (cdf_at(std::exp(mid)) > target ? lo : hi) = mid;
+  }
+  t.scale_upper = std::exp(0.5 * (lo + hi));
+  t.failed = t.p_value < level;
+  return t;
+}
+
+ModelCheckTest TestResidualGroup(const ModelCheckInput::ResidualGroup& g, const ModelCheckOptions& options,
+                                 double level) {
+  ModelCheckTest t;
+  t.group = g.group;
+  if (!(g.dof > 0.0)) return t;
+  t.chi2 = g.chi2;
+  t.dof = g.dof;
+  t.p_value = ChiSquareSurvival(g.dof, g.chi2);
+  t.scale = g.chi2 / g.dof;
+  t.scale_upper = g.chi2 / ChiSquareQuantileExact(g.dof, 1.0 - options.confidence);
+  t.failed = t.p_value < level;
+  return t;
+}
+
+ModelCheck RunModelCheck(const ModelCheckInput& input, const ModelCheckOptions& options,
+                         const DeviceDescription& device) {
+  ModelCheck out;
+  out.level = options.level;
+  int count = 0;
+  for (const auto& g : input.priors) count += TestPriorGroup(g, options, 0.0).dof > 0.0 ? 1 : 0;
+  for (const auto& g : input.residuals) count += g.dof > 0.0 ? 1 : 0;
+  const double each = options.level / std::max(count, 1);
+  for (const auto& g : input.priors) out.tests.push_back(TestPriorGroup(g, options, each));
+  for (const auto& g : input.residuals) out.tests.push_back(TestResidualGroup(g, options, each));
+  FinalizeModelCheck(out, options, device);
+  return out;
+}
+
+bool IsResidualGroup(const std::string& group) {
+  return group == kGroupStarResiduals || group == kGroupGyroResiduals;
+}
+
+void FinalizeModelCheck(ModelCheck& out, const ModelCheckOptions& options, const DeviceDescription& device) {
+  int count = 0;
+  for (const ModelCheckTest& t : out.tests) count += t.dof > 0.0 ? 1 : 0;
+  out.consistent = true;
+  std::string failed, checks;
+  for (ModelCheckTest& t : out.tests) {
+    t.applied_scale = 1.0;
+    if (!t.failed) continue;
+    out.consistent = false;
+    t.applied_scale = std::max(1.0, t.scale_upper);
+    std::string check;
+    failed += (failed.empty() ? "" : "; ") + GroupInWords(t, device, &check) +
+              " (p = " + Number(t.p_value, 2) + ", up to " + Factor(t.scale_upper) + " at " +
+              Number(100.0 * options.confidence, 3) + " %)";
+    if (checks.find(check) == std::string::npos) checks += (checks.empty() ? "" : "; ") + check;
+  }
+  const std::string tests =
+      std::to_string(count) + " test(s) at " + Number(100.0 * options.level, 3) + " % together";
+  if (out.consistent) {
+    out.advice =
+        "the header's error model agrees with the data: the co-estimated gyro constants and camera "
+        "errors and the residuals pass " +
+        tests;
+  } else {
+    out.advice = failed + (options.widen ? "; σ_β widened accordingly" : "; σ_β is NOT widened") + "; " +
+                 checks + " (" + tests + ")";
+  }
+}
+
+double AppliedScale(const ModelCheck& check, const std::string& group) {
+  for (const ModelCheckTest& t : check.tests)
+    if (t.group == group) return t.applied_scale;
+  return 1.0;
+}
+
+DeviceDescription WidenedDevice(const DeviceDescription& device, const ModelCheck& check) {
+  DeviceDescription d = device;
+  d.imu.sigma_misalignment_rad *= std::sqrt(AppliedScale(check, kGroupGyroMisalignment));
+  d.imu.sigma_scale_factor *= std::sqrt(AppliedScale(check, kGroupGyroScaleFactor));
+  d.imu.sigma_bias_rad_per_s *= std::sqrt(AppliedScale(check, kGroupGyroBias));
+  d.imu.arw_rad_per_sqrt_s *= std::sqrt(AppliedScale(check, kGroupGyroResiduals));
+  for (CameraSpec& c : d.cameras) c.P_alpha_rad2 *= AppliedScale(check, CameraGroupName(c.id));
+  return d;
+}
+
+}  // namespace astrocal
