@@ -32,3 +32,4 @@ astrocal_set_warnings(astrocal_core)
 # dependency rule (sim: core only; format: core and sim, and the files it reads and writes).
 add_subdirectory(sim)
 add_subdirectory(format)
+add_subdirectory(report)

@@ -1,12 +1,23 @@
 # astrocal-server: the service. Its session layer, storage and gateways form a library so tests can use them in
 # process.
 find_package(OpenSSL REQUIRED)
+# The operator's console (issue 14): one page built into the binary.
+set(ASTROCAL_CONSOLE_HTML ${CMAKE_CURRENT_SOURCE_DIR}/web/console.html)
+set(ASTROCAL_CONSOLE_CPP ${CMAKE_CURRENT_BINARY_DIR}/console_page.cpp)
+add_custom_command(
+  OUTPUT ${ASTROCAL_CONSOLE_CPP}
+  COMMAND ${CMAKE_COMMAND} -DIN=${ASTROCAL_CONSOLE_HTML} -DOUT=${ASTROCAL_CONSOLE_CPP}
+          -P ${CMAKE_CURRENT_SOURCE_DIR}/embed_console.cmake
+  DEPENDS ${ASTROCAL_CONSOLE_HTML} ${CMAKE_CURRENT_SOURCE_DIR}/embed_console.cmake
+  COMMENT "Embedding the operator's console")
+set_source_files_properties(${ASTROCAL_CONSOLE_CPP} PROPERTIES COMPILE_OPTIONS "-Wno-overlength-strings")
 add_library(astrocal_server_lib STATIC
   src/config.cpp src/status_map.cpp src/storage.cpp src/sqlite_support.cpp src/sqlite_schema.cpp src/sqlite_storage.cpp src/memory_storage.cpp
   src/calibration_document.cpp src/session_job.cpp src/session_manager.cpp src/session_reads.cpp src/session_recovery.cpp src/metrics.cpp
-  src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp src/rest_json.cpp src/auth.cpp)
+  src/grpc_service.cpp src/http_server.cpp src/rest_gateway.cpp src/rest_json.cpp src/rest_console.cpp src/auth.cpp
+  ${ASTROCAL_CONSOLE_CPP})
 target_include_directories(astrocal_server_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::format astrocal::proto
+target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::format astrocal::report astrocal::proto
                       astrocal::adapter SQLite::SQLite3 spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
                       OpenSSL::SSL OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_server_lib)

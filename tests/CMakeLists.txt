@@ -65,6 +65,11 @@ astrocal_add_test(NAME server_api_test LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
+# The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.
+astrocal_add_test(NAME console_routes_test LABELS server
+  SOURCES server/console_routes_test.cpp
+  LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
+
 # The command line and the Python station against a live server; the report in Chromium.
 astrocal_add_test(NAME client_server_test LABELS client
   SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp

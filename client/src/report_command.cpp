@@ -9,12 +9,15 @@
 #include "astrocal/core/utc.h"
 #include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
+#include "astrocal/report/report.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
-#include "report.h"
 
 namespace astrocal::cli {
+
+using report::RenderReportHtml;
+using report::ReportContext;
 
 namespace {
 

@@ -122,6 +122,7 @@ ConditionReport ConditionTracker::Report() const {
       r.largest_bundle_separation_rad = std::max(
           r.largest_bundle_separation_rad, AngleBetweenAxes(r.bundles[i].axis_vf, r.bundles[j].axis_vf));
   r.discrete_holds = r.bundles.size() >= 2 && r.largest_bundle_separation_rad >= options_.delta_min_rad;
+  r.min_eigenvalue_ratio = options_.min_eigenvalue_ratio;
   r.rank_holds =
       r.eigenvalues[2] > 0.0 && r.eigenvalues[0] >= options_.min_eigenvalue_ratio * r.eigenvalues[2];
   r.holds = r.discrete_holds && r.rank_holds;

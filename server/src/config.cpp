@@ -22,6 +22,8 @@ Status Limits::Validate() const {
     return InvalidArgument("limits.max_http_connections must be in [4, 4096]");
   if (!(http_request_timeout_s >= 0.5 && http_request_timeout_s <= 600.0))
     return InvalidArgument("limits.http_request_timeout_s must be in [0.5, 600] s");
+  if (max_event_streams < 0 || max_event_streams > 4096)
+    return InvalidArgument("limits.max_event_streams must be in [0, 4096]");
   return Status::Ok();
 }
 
@@ -149,6 +151,8 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             L.max_http_connections = WholeNumber(*l, key);
           else if (n == "http_request_timeout_s")
             L.http_request_timeout_s = l->get<double>();
+          else if (n == "max_event_streams")
+            L.max_event_streams = WholeNumber(*l, key);
           else if (n.rfind('_', 0) != 0)
             return InvalidArgument(path + ": unknown key " + key);
         }

@@ -2,6 +2,7 @@
 // every key). Unknown keys are errors; every limit is explicit and checked before the server starts.
 #pragma once
 
+#include <algorithm>
 #include <string>
 
 #include "astrocal/core/estimators.h"
@@ -20,6 +21,10 @@ struct Limits {
   double abandon_after_s = 3600.0;  // an OPEN session without a packet this long becomes ABANDONED
   int max_http_connections = 128;   // REST connections served at once; more are answered 503 at once
   double http_request_timeout_s = 10.0;  // to send a request's head and body; a slower client is cut off
+  // REST watches (Server-Sent Events) at once; each holds a connection, so never more than half of
+  // max_http_connections (the stations keep the rest).
+  int max_event_streams = 32;
+  int event_streams_allowed() const { return std::min(max_event_streams, max_http_connections / 2); }
   Status Validate() const;
 };
 

@@ -33,6 +33,7 @@ class HttpServer final : public httplib::Server {
   // a burst of connections wait seconds for SYN retries). The port bound, or -1.
   int Bind(const std::string& host, int port);
   int active_connections() const { return active_.load(); }
+  bool stopping() const { return stopping_.load(); }
   // Called by a route that did not read its whole body: the connection closes after the response.
   static void CloseConnectionAfterResponse();
   // Whether the request being read on this thread ran out of its time (limits.http_request_timeout_s).

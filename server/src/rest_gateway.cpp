@@ -7,13 +7,19 @@
 #include <nlohmann/json.hpp>
 
 #include "rest_json.h"
+#include "rest_support.h"
 #include "status_map.h"
 
 namespace astrocal::server {
 
-namespace {
-
-using google::protobuf::util::JsonPrintOptions;
+std::string ToJson(const google::protobuf::Message& message) {
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  options.always_print_primitive_fields = true;
+  std::string out;
+  (void)google::protobuf::util::MessageToJsonString(message, &out, options);
+  return out;
+}
 
 void SendError(httplib::Response& res, const Status& st) {
   res.status = HttpStatus(st.code());
@@ -25,15 +31,39 @@ void SendError(httplib::Response& res, int http_status, const std::string& code,
   res.set_content(ErrorBody(http_status, code, message), "application/json");
 }
 
+Result<int> ParseVersion(const std::string& text) {
+  int version = 0;
+  const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
+  if (ec != std::errc() || end != text.data() + text.size() || version < 1)
+    return InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)");
+  return version;
+}
+
+// The connection closes after a 401: a body is not read for an unknown caller.
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller) {
+  std::optional<std::string_view> authorization;
+  std::string value;
+  if (req.has_header("Authorization")) {
+    value = req.get_header_value("Authorization");
+    authorization = value;
+  }
+  auto who = auth.Authenticate(authorization, HttpServer::PeerCertificateSubject());
+  if (!who.ok()) {
+    HttpServer::CloseConnectionAfterResponse();
+    res.set_header("WWW-Authenticate", "Bearer");
+    SendError(res, who.status());
+    return false;
+  }
+  *caller = std::move(who).value();
+  return true;
+}
+
+namespace {
+
 template <typename M>
 void Send(httplib::Response& res, const Result<M>& r) {
   if (!r.ok()) return SendError(res, r.status());
-  JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  options.always_print_primitive_fields = true;
-  std::string out;
-  (void)google::protobuf::util::MessageToJsonString(*r, &out, options);
-  res.set_content(out, "application/json");
+  res.set_content(ToJson(*r), "application/json");
 }
 
 // A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial,
@@ -59,6 +89,11 @@ constexpr Route kRoutes[] = {
     {"GET", "/v1/calibrations/{serial}"},
     {"GET", "/v1/calibrations/{serial}/versions"},
     {"GET", "/v1/calibrations/{serial}/versions/{v}"},
+    {"GET", "/v1/sessions/{id}:watch"},
+    {"GET", "/v1/sessions:watch"},
+    {"GET", "/v1/calibrations/{serial}/report"},
+    {"GET", "/v1/calibrations/{serial}/versions/{v}/report"},
+    {"GET", "/"},
     {"GET", "/healthz"},
     {"GET", "/metrics"},
 };
@@ -189,26 +224,6 @@ bool ParseJson(const std::string& body, httplib::Response& res, google::protobuf
   return st.ok();
 }
 
-// The caller of a request, from its Authorization header and the connection's client certificate; false
-// (and 401 set, the connection to close: a body is not read for an unknown caller) when there is none.
-bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller) {
-  std::optional<std::string_view> authorization;
-  std::string value;
-  if (req.has_header("Authorization")) {
-    value = req.get_header_value("Authorization");
-    authorization = value;
-  }
-  auto who = auth.Authenticate(authorization, HttpServer::PeerCertificateSubject());
-  if (!who.ok()) {
-    HttpServer::CloseConnectionAfterResponse();
-    res.set_header("WWW-Authenticate", "Bearer");
-    SendError(res, who.status());
-    return false;
-  }
-  *caller = std::move(who).value();
-  return true;
-}
-
 }  // namespace
 
 void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth) {
@@ -278,13 +293,9 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const 
            [&m, &auth](const httplib::Request& req, httplib::Response& res) {
              Caller caller;
              if (!Enter(auth, req, res, &caller)) return;
-             int version = 0;
-             const std::string text = req.matches[2];
-             const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
-             if (ec != std::errc() || end != text.data() + text.size() || version < 1)
-               return SendError(
-                   res, InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)"));
-             SendCalibration(res, m.GetCalibration(caller, req.matches[1], version));
+             auto version = ParseVersion(req.matches[2]);
+             if (!version.ok()) return SendError(res, version.status());
+             SendCalibration(res, m.GetCalibration(caller, req.matches[1], *version));
            });
   http.Get(R"(/v1/calibrations/([^/]+)/versions)",
            [&m, &auth](const httplib::Request& req, httplib::Response& res) {
@@ -311,6 +322,7 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const 
       return SendError(res, st);
     res.set_content(metrics.Render(), "text/plain; version=0.0.4");
   });
+  InstallConsoleRoutes(http, m, auth);
 }
 
 }  // namespace astrocal::server

@@ -84,6 +84,7 @@ void SessionManager::Shutdown() {
       s->changed.notify_all();
     }
   }
+  NotifyAnyWatchers();
   {
     std::lock_guard<std::mutex> lock(background_mutex_);
     background_cv_.notify_all();
@@ -208,6 +209,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
         std::lock_guard<std::mutex> lock(sessions_mutex_);
         sessions_[record->id] = s;
       }
+      NotifyAnyWatchers();
       metrics_.open_sessions = ++open_sessions_;
       spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
                    Quoted(key));
@@ -245,7 +247,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       s->record.state = kStateOpen;
       s->record.state_reason.clear();
       s->last_activity = Clock::now();
-      ++s->version;
+      Touch(*s);
       spdlog::info("session {} ({}): opened again by {} after it was abandoned; resume after {}",
                    s->record.id, s->record.serial, caller.ToString(), s->record.last_sequence);
     }
@@ -357,7 +359,7 @@ Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1
     s->job->RefreshEstimate(NowUtc());
     s->last_refresh = now;
   }
-  ++s->version;
+  Touch(*s);
   metrics_.packets_acknowledged++;
   metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
   metrics_.epochs_ingested += p.epochs_size();
@@ -429,7 +431,7 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   s->summary = final_progress;
   s->job.reset();
   malloc_trim(0);
-  ++s->version;
+  Touch(*s);
   metrics_.solves++;
   metrics_.solve_duration_s.Observe(seconds);
   const Vector3d beta_deg = cal->estimate.beta_rad * so3::kRadToDeg;

@@ -54,6 +54,18 @@ class SessionManager {
   Result<WaitResult> WaitForProgress(const Caller& caller, const std::string& session_id,
                                      uint64_t* seen_version, std::chrono::milliseconds timeout,
                                      v1::Progress* progress);
+  // A watcher of every session the caller may see: what it has been sent so far.
+  struct WatchCursor {
+    uint64_t changes = 0;                      // of the manager's change counter
+    std::map<std::string, uint64_t> versions;  // each session's progress version sent
+  };
+  // Until some session the caller may see has progress newer than the cursor's (kChanged, *changed set to
+  // their progress, oldest session first; the first call gives every session), the timeout (kTimeout) or
+  // the server stopping (kStopping).
+  Result<WaitResult> WaitForAnyProgress(const Caller& caller, WatchCursor* cursor,
+                                        std::chrono::milliseconds timeout,
+                                        std::vector<v1::Progress>* changed);
+  bool shutting_down() const { return shutting_down_.load(); }
 
   Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
   Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
@@ -97,6 +109,13 @@ class SessionManager {
   Status Leave(Session& s, const std::string& state, const std::string& reason,
                const v1::Audit* audit = nullptr);
   void ReleaseJob(Session& s);
+  // The session's progress changed (under its lock): its version and the manager's change counter advance,
+  // and the watchers of every session are woken (the session's own watchers by its condition variable).
+  void Touch(Session& s);
+  // A session joined the registry.
+  void NotifyAnyWatchers();
+  // The sessions the caller may see, oldest first.
+  std::vector<std::shared_ptr<Session>> Visible(const Caller& caller);
   // A session that ended without a progress summary (abandoned at start, stored by schema 1): its packets are
   // replayed once to make one.
   void EnsureSummary(Session& s);
@@ -111,6 +130,9 @@ class SessionManager {
   std::mutex open_mutex_;  // opens one at a time, so that the limit is exact
   std::atomic<int> open_sessions_{0};
   std::atomic<bool> shutting_down_{false};
+  std::mutex any_mutex_;  // after a session's mutex, never before
+  std::condition_variable any_changed_;
+  uint64_t changes_ = 1;  // under any_mutex_
   std::mutex background_mutex_;
   std::condition_variable background_cv_;
   std::thread background_;

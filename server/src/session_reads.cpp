@@ -16,20 +16,25 @@ Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string
   return ProgressOf(*s);
 }
 
-Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller) {
-  if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok()) return st;
+std::vector<std::shared_ptr<SessionManager::Session>> SessionManager::Visible(const Caller& caller) {
   std::vector<std::shared_ptr<Session>> all;
   {
     std::lock_guard<std::mutex> lock(sessions_mutex_);
     for (auto& [id, s] : sessions_)
       if (MaySee(caller, s->owner)) all.push_back(s);
   }
+  // record.id and created_utc are constant once a session is in the registry.
   std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) {
     return a->record.created_utc != b->record.created_utc ? a->record.created_utc < b->record.created_utc
                                                           : a->record.id < b->record.id;
   });
+  return all;
+}
+
+Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller) {
+  if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok()) return st;
   v1::ListSessionsResponse out;
-  for (auto& s : all) {
+  for (auto& s : Visible(caller)) {
     std::lock_guard<std::mutex> lock(s->mutex);
     EnsureSummary(*s);
     *out.add_sessions() = ProgressOf(*s);
@@ -56,6 +61,50 @@ Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const Caller&
     return WaitResult::kStopping;
   }
   return WaitResult::kTimeout;
+}
+
+void SessionManager::Touch(Session& s) {
+  ++s.version;
+  {
+    std::lock_guard<std::mutex> lock(any_mutex_);
+    ++changes_;
+  }
+  any_changed_.notify_all();
+}
+
+void SessionManager::NotifyAnyWatchers() {
+  {
+    std::lock_guard<std::mutex> lock(any_mutex_);
+    ++changes_;
+  }
+  any_changed_.notify_all();
+}
+
+Result<SessionManager::WaitResult> SessionManager::WaitForAnyProgress(const Caller& caller,
+                                                                      WatchCursor* cursor,
+                                                                      std::chrono::milliseconds timeout,
+                                                                      std::vector<v1::Progress>* changed) {
+  if (Status st = Check(caller, Action::kListSessions, nullptr, "watch of every session"); !st.ok())
+    return st;
+  changed->clear();
+  {
+    std::unique_lock<std::mutex> lock(any_mutex_);
+    any_changed_.wait_for(lock, timeout, [&] { return shutting_down_.load() || changes_ > cursor->changes; });
+    if (changes_ == cursor->changes) return shutting_down_ ? WaitResult::kStopping : WaitResult::kTimeout;
+    // Read before the sessions: a change made while they are read advances the counter again, so the next
+    // wait sees it.
+    cursor->changes = changes_;
+  }
+  for (auto& s : Visible(caller)) {
+    std::lock_guard<std::mutex> lock(s->mutex);
+    uint64_t& sent = cursor->versions[s->record.id];
+    if (s->version <= sent) continue;
+    EnsureSummary(*s);
+    sent = s->version;
+    changed->push_back(ProgressOf(*s));
+  }
+  if (!changed->empty()) return WaitResult::kChanged;
+  return shutting_down_ ? WaitResult::kStopping : WaitResult::kTimeout;
 }
 
 Result<v1::Calibration> SessionManager::GetCalibration(const Caller& caller, const std::string& serial,

@@ -122,7 +122,7 @@ Status SessionManager::Leave(Session& s, const std::string& state, const std::st
   malloc_trim(0);
   s.record.state = state;
   s.record.state_reason = reason;
-  ++s.version;
+  Touch(s);
   return Status::Ok();
 }
 
@@ -179,6 +179,7 @@ Status SessionManager::Recover() {
     sessions_[r.id] = s;
   }
   metrics_.open_sessions = open_sessions_.load();
+  NotifyAnyWatchers();
   if (!records->empty())
     spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned", records->size(), replayed,
                  abandoned);
@@ -225,7 +226,7 @@ void SessionManager::Background() {
       if (s->job && s->job->estimate_stale() && now - s->last_activity >= kBurstQuiet) {
         s->job->RefreshEstimate(NowUtc());  // the end of a burst: the estimate of every packet so far
         s->last_refresh = now;
-        ++s->version;
+        Touch(*s);
         s->changed.notify_all();
       }
     }

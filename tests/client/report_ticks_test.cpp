@@ -1,6 +1,4 @@
 // The report's round ticks (issue 14) against cases worked by hand, and the page of a document without β.
-#include "report_ticks.h"
-
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -8,9 +6,10 @@
 #include <string>
 #include <vector>
 
-#include "report.h"
+#include "astrocal/report/report.h"
+#include "astrocal/report/ticks.h"
 
-namespace astrocal::cli {
+namespace astrocal::report {
 namespace {
 
 void ExpectTicks(double a, double b, int intervals, double step, const std::vector<std::string>& labels) {
@@ -111,4 +110,4 @@ TEST(ReportPage, ADocumentWithoutBetaGivesThePageOfAFailedSession) {
 }
 
 }  // namespace
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

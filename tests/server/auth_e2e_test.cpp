@@ -308,8 +308,29 @@ TEST_F(AuthServer, EveryRestRouteAllowsExactlyTheRoleTable) {
   RestMatrix("POST :finish", {UNAUTH, OK, DENIED, DENIED, OK}, [&](Who w) {
     return http.Post("/v1/sessions/" + id + ":finish", RestHeaders(w), "", "application/json");
   });
-  for (const std::string route : {"/v1/calibrations/AUTH-1", "/v1/calibrations/AUTH-1/versions",
-                                  "/v1/calibrations/AUTH-1/versions/1", "/metrics"})
+  // A finished session's watch is one event and its end; the watch of every session lasts, so its answer
+  // is read up to the first event.
+  RestMatrix("GET /v1/sessions/{id}:watch", {UNAUTH, OK, DENIED, OK, OK},
+             [&](Who w) { return http.Get("/v1/sessions/" + id + ":watch", RestHeaders(w)); });
+  RestMatrix("GET /v1/sessions:watch", {UNAUTH, OK, OK, OK, OK}, [&](Who w) {
+    std::string head;
+    httplib::Result r = http.Get("/v1/sessions:watch", RestHeaders(w), [&](const char* data, size_t n) {
+      head.append(data, n);
+      return head.find("\n\n") == std::string::npos;
+    });
+    if (r) r->body = head;  // an error answer: its body went to the receiver
+    if (r || r.error() != httplib::Error::Canceled) return r;
+    // Read to its head event (the oldest session the caller may see): the status is 200; station-b's own
+    // session is not station-a's.
+    EXPECT_EQ(head.rfind("data: {", 0), 0u) << head;
+    EXPECT_EQ(head.find(id) != std::string::npos, w != kStationB) << kNames[w] << ": " << head;
+    auto ok = std::make_unique<httplib::Response>();
+    ok->status = 200;
+    return httplib::Result(std::move(ok), httplib::Error::Success);
+  });
+  for (const std::string route :
+       {"/v1/calibrations/AUTH-1", "/v1/calibrations/AUTH-1/versions", "/v1/calibrations/AUTH-1/versions/1",
+        "/v1/calibrations/AUTH-1/report", "/v1/calibrations/AUTH-1/versions/1/report", "/metrics"})
     RestMatrix("GET " + route, {UNAUTH, DENIED, DENIED, OK, OK},
                [&](Who w) { return http.Get(route, RestHeaders(w)); });
   RestMatrix("GET /healthz", {OK, OK, OK, OK, OK},

@@ -172,6 +172,7 @@ void AppendToProto(int64_t first_k, const Vector3d* rho, size_t count, v1::ImuBa
 void ToProto(const ConditionReport& c, v1::Condition* out) {
   out->set_holds(c.holds);
   out->set_min_eigenvalue(c.min_eigenvalue);
+  out->set_min_eigenvalue_ratio(c.min_eigenvalue_ratio);
   SetVec3(c.eigenvalues, out->mutable_eigenvalues());
   SetVec3(c.worst_axis_mf, out->mutable_worst_axis_mf());
   SetVec3(c.worst_axis_vf, out->mutable_worst_axis_vf());

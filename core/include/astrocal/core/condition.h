@@ -48,6 +48,7 @@ struct ConditionReport {
   Matrix3d information_weighted_vf = Matrix3d::Zero();  // N_w (rad⁻²), VF
   Vector3d eigenvalues = Vector3d::Zero();              // of information_mf, ascending
   double min_eigenvalue = 0.0;
+  double min_eigenvalue_ratio = 0.0;  // the threshold it was judged by (ConditionOptions)
   Vector3d worst_axis_mf = Vector3d::UnitZ();
   Vector3d worst_axis_vf = Vector3d::UnitZ();
   Vector3d predicted_sigma_vf_rad = Vector3d::Constant(std::numeric_limits<double>::infinity());

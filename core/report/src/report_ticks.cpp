@@ -1,11 +1,11 @@
-#include "report_ticks.h"
-
 #include <fmt/format.h>
 
 #include <algorithm>
 #include <cmath>
 
-namespace astrocal::cli {
+#include "astrocal/report/ticks.h"
+
+namespace astrocal::report {
 
 namespace {
 
@@ -63,4 +63,4 @@ std::string TickLabel(double value, int decimals) {
   return s;
 }
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

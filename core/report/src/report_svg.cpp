@@ -5,9 +5,9 @@
 #include <algorithm>
 #include <cmath>
 
-#include "report_ticks.h"
+#include "astrocal/report/ticks.h"
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 namespace {
 
@@ -130,4 +130,4 @@ std::string Plot(const PlotOptions& o, const std::vector<Series>& series) {
   return svg + "</svg>\n";
 }
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

@@ -6,7 +6,7 @@
 
 #include "report_svg.h"
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 using nlohmann::json;
 
@@ -142,4 +142,4 @@ std::string FiguresHtml(const json& c) {
   return html;
 }
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

@@ -11,7 +11,7 @@
 #include <optional>
 #include <string>
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 // What the document does not say about itself; each field the caller cannot fill is derived from the
 // document (epochs and duration from its artefacts, IMU samples as the span of its increments).
@@ -30,4 +30,4 @@ std::string RenderReportHtml(const nlohmann::json& calibration);  // context fro
 // The current time in UTC, "YYYY-MM-DDTHH:MM:SSZ".
 std::string UtcNow();
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

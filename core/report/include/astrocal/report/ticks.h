@@ -5,7 +5,7 @@
 #include <string>
 #include <vector>
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 struct Ticks {
   double lo = 0.0, hi = 1.0;   // the axis: the data range widened to whole steps (lo = values.front())
@@ -23,4 +23,4 @@ Ticks NiceTicks(double a, double b, int intervals = 5);
 // A tick value as text: `decimals` digits after the point, U+2212 for a minus sign, never "−0".
 std::string TickLabel(double value, int decimals);
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

@@ -6,10 +6,10 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 extern const char* const kBundleColours[6];
 
 std::string FiguresHtml(const nlohmann::json& calibration);
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

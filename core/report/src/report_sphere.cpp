@@ -4,10 +4,10 @@
 
 #include <cmath>
 
+#include "astrocal/report/ticks.h"
 #include "report_svg.h"
-#include "report_ticks.h"
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 namespace {
 
@@ -164,4 +164,4 @@ std::string SpherePlot(const SphereOptions& o) {
          DrawView(a, o, ticks) + DrawView(b, o, ticks) + "</svg>\n";
 }
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

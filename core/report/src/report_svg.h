@@ -9,7 +9,7 @@
 #include <string>
 #include <vector>
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 // Text for HTML and SVG (element content and attribute values).
 std::string Escape(const std::string& s);
@@ -60,4 +60,4 @@ struct Legend {
 Legend MakeLegend(double x, double y, double max_x, const std::vector<LegendEntry>& entries);
 std::string Swatch(const std::string& colour);  // a filled square
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

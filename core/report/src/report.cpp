@@ -1,4 +1,4 @@
-#include "report.h"
+#include "astrocal/report/report.h"
 
 #include <fmt/format.h>
 
@@ -11,7 +11,7 @@
 #include "report_figures.h"
 #include "report_svg.h"
 
-namespace astrocal::cli {
+namespace astrocal::report {
 
 namespace {
 
@@ -288,4 +288,4 @@ std::string RenderReportHtml(const json& c, const ReportContext& context) {
   return html;
 }
 
-}  // namespace astrocal::cli
+}  // namespace astrocal::report

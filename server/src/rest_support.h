@@ -1,0 +1,30 @@
+// What the REST routes share (rest_gateway.cpp, rest_console.cpp): the caller of a request, the error body,
+// the JSON of a message.
+#pragma once
+
+#include <google/protobuf/message.h>
+
+#include <string>
+
+#include "auth.h"
+#include "http_server.h"
+#include "session_manager.h"
+
+namespace astrocal::server {
+
+// The caller of a request, from its Authorization header and the connection's client certificate; false
+// (and 401 set, the connection to close: a body is not read for an unknown caller) when there is none.
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller);
+// {"error": {"code", "message"}} with the HTTP status of the code.
+void SendError(httplib::Response& res, const Status& st);
+void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message);
+// The Protobuf JSON mapping, proto field names kept, every field printed, on one line.
+std::string ToJson(const google::protobuf::Message& message);
+// A calibration version in a path ("1", "2", …).
+Result<int> ParseVersion(const std::string& text);
+
+// The operator's console at / and what it reads beyond the JSON routes (rest_console.cpp, issue 14): the
+// watches as Server-Sent Events and the calibration reports as HTML.
+void InstallConsoleRoutes(HttpServer& http, SessionManager& manager, const Authenticator& auth);
+
+}  // namespace astrocal::server
