@@ -63,6 +63,7 @@ astrocal_add_test(NAME hostile_clients_test LABELS server
 # The service's API end to end, by subject (real server processes on loopback).
 astrocal_add_test(NAME server_api_test LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
+          server/model_check_api_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.

@@ -105,6 +105,19 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   matrix("P_beta", c.p_beta_rad2());
   matrix("P_beta_total (SPEC §13)", c.p_beta_total_rad2());
   matrix("P_clb, MF", c.p_clb_rad2());
+  if (c.has_model_check()) std::cout << ModelCheckText(c.model_check());
+}
+
+std::string ModelCheckText(const v1::ModelCheck& m) {
+  std::string out =
+      fmt::format("model check (SPEC §15) {}{}\n", m.consistent() ? "consistent" : "NOT consistent",
+                  m.widened() ? " (σ widened)" : "");
+  for (const v1::ModelCheckTest& t : m.tests())
+    out +=
+        fmt::format("  {:<18} χ² {:9.2f} / {:7.2f} dof  p {:<9.3g} scale {:7.2f} (≤ {:.2f}){}\n", t.group(),
+                    t.chi2(), t.dof(), t.p_value(), t.scale(), t.scale_upper(), t.failed() ? "  FAILS" : "");
+  if (!m.advice().empty()) out += "  " + m.advice() + "\n";
+  return out;
 }
 
 }  // namespace astrocal::cli

@@ -18,4 +18,7 @@ void PrintCalibration(const v1::Calibration& calibration, bool json);
 // their control characters escaped.
 std::string StoredByText(const nlohmann::json& document);
 
+// The model check of SPEC §15 (issue 17): one line for the verdict, one per test, the advice.
+std::string ModelCheckText(const v1::ModelCheck& check);
+
 }  // namespace astrocal::cli

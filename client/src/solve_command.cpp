@@ -6,6 +6,7 @@
 #include <cmath>
 #include <iostream>
 
+#include "astrocal/adapter/convert.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
@@ -13,6 +14,7 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
+#include "calibration_text.h"
 #include "exit_codes.h"
 
 namespace astrocal::cli {
@@ -130,17 +132,8 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
         "{:.3f}″)\n",
         cu[0], cu[1], cu[2], ck[0], ck[1], ck[2]);
   }
-  if (e.model_check) {
-    // SPEC §15: the header's error model against the data.
-    const ModelCheck& m = *e.model_check;
-    std::cout << fmt::format("model check {}{}\n", m.consistent ? "consistent" : "NOT consistent",
-                             m.widened ? " (σ widened)" : "");
-    for (const ModelCheckTest& t : m.tests)
-      std::cout << fmt::format("  {:<18} χ² {:9.2f} / {:7.2f} dof  p {:<9.3g} scale {:7.2f} (≤ {:.2f}){}\n",
-                               t.group, t.chi2, t.dof, t.p_value, t.scale, t.scale_upper,
-                               t.failed ? "  FAILS" : "");
-    std::cout << "  " << m.advice << "\n";
-  }
+  // SPEC §15: the header's error model against the data (the same lines as `astrocal get`).
+  if (e.model_check) std::cout << ModelCheckText(adapter::ToProto(cal).model_check());
   const Vector3d predicted = PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec;
   std::cout << fmt::format("  σ a weighted estimator would reach (§6 information): {:.3f} {:.3f} {:.3f}″\n",
                            predicted[0], predicted[1], predicted[2]);

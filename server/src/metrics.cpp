@@ -38,6 +38,11 @@ std::string Metrics::Render() const {
   gauge("astrocal_packets_acknowledged_total", "counter", "Ingest packets acknowledged",
         packets_acknowledged.load());
   gauge("astrocal_solves_total", "counter", "Final solves stored as calibrations", solves.load());
+  gauge("astrocal_model_checked_total", "counter",
+        "Stored calibrations whose error model was checked against the data (SPEC 15)", model_checked.load());
+  gauge("astrocal_model_inconsistent_total", "counter",
+        "Stored calibrations whose data contradict the header's error model (widened; SPEC 15)",
+        model_inconsistent.load());
   out += ack_latency_s.Render("astrocal_ack_latency_seconds",
                               "Time from a packet's arrival to its acknowledgement");
   out += solve_duration_s.Render("astrocal_solve_duration_seconds", "Duration of final solves");

@@ -30,6 +30,8 @@ struct Metrics {
   std::atomic<int64_t> epochs_ingested{0};
   std::atomic<int64_t> packets_acknowledged{0};
   std::atomic<int64_t> solves{0};
+  std::atomic<int64_t> model_checked{0};       // stored calibrations whose estimator checked its model
+  std::atomic<int64_t> model_inconsistent{0};  // … and found the header's error model contradicted (§15)
   Histogram ack_latency_s;
   Histogram solve_duration_s;
   void CountError(const std::string& kind);

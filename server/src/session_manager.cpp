@@ -433,6 +433,14 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   malloc_trim(0);
   Touch(*s);
   metrics_.solves++;
+  if (cal->estimate.model_check) {
+    metrics_.model_checked++;
+    if (!cal->estimate.model_check->consistent) {
+      metrics_.model_inconsistent++;
+      spdlog::warn("session {} ({}): the data contradict the header's error model: {}", id, record.serial,
+                   cal->estimate.model_check->advice);
+    }
+  }
   metrics_.solve_duration_s.Observe(seconds);
   const Vector3d beta_deg = cal->estimate.beta_rad * so3::kRadToDeg;
   spdlog::info("session {} ({}): calibrated as version {} by {}: β = ({:.6f}, {:.6f}, {:.6f})°", id,

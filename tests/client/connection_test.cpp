@@ -49,6 +49,28 @@ TEST(StoredBy, PrintsWhoFinishedAndWhoOpenedOrFedWhenTheyDiffer) {
   EXPECT_EQ(cli::StoredByText(mixed), "stored by: admin-1\nopened by: st-a\nfed by: st-a, st-b (CN=b)\n");
 }
 
+TEST(ModelCheckText, TheVerdictEveryTestAndTheAdvice) {
+  v1::ModelCheck m;
+  m.set_consistent(false);
+  m.set_widened(true);
+  m.set_advice("the stage-one errors of camera 2 look 21.0× larger than the header's σ_α");
+  v1::ModelCheckTest* t = m.add_tests();
+  t->set_group("camera_2");
+  t->set_chi2(512.25);
+  t->set_dof(3);
+  t->set_p_value(1e-12);
+  t->set_scale(441.5);
+  t->set_scale_upper(600.25);
+  t->set_failed(true);
+  EXPECT_EQ(cli::ModelCheckText(m),
+            "model check (SPEC §15) NOT consistent (σ widened)\n"
+            "  camera_2           χ²    512.25 /    3.00 dof  p 1e-12     scale  441.50 (≤ 600.25)  FAILS\n"
+            "  the stage-one errors of camera 2 look 21.0× larger than the header's σ_α\n");
+  v1::ModelCheck fine;
+  fine.set_consistent(true);
+  EXPECT_EQ(cli::ModelCheckText(fine), "model check (SPEC §15) consistent\n");
+}
+
 TEST(StoredBy, NothingForOlderCalibrationsAndNoSurpriseFromOddDocuments) {
   EXPECT_EQ(cli::StoredByText(nlohmann::json::parse(R"({"serial": "U", "version": 1})")), "");
   EXPECT_EQ(cli::StoredByText(nlohmann::json::parse(R"({"stored_by": null})")), "");
@@ -182,6 +204,7 @@ TEST(ConnectionOptions, TheCommandLineTalksTlsAndTokensToASecureServer) {
   ASSERT_EQ(RunCli("get UNIT-SECURE" + tls + " --token " + op, &out), 0) << out;
   EXPECT_NE(out.find("stored by: line-3-station-1 (CN=station-7"), std::string::npos) << out;
   EXPECT_EQ(out.find("opened by"), std::string::npos) << out;
+  EXPECT_NE(out.find("model check (SPEC §15) consistent"), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-SECURE" + tls + " --token " + op + " --json", &out), 0) << out;
   const auto doc = nlohmann::json::parse(out.substr(out.find('{')));
   EXPECT_EQ(doc["stored_by"]["finished_by"]["token"], "line-3-station-1") << out;

@@ -12,10 +12,11 @@
 
 namespace astrocal::testing {
 
-Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
-                    int samples_per_packet) {
+Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet,
+                    double camera_error_scale) {
   sim::SimulationOptions o;
   o.scenario = scenario;
+  o.true_error_scale.camera_alpha = camera_error_scale;
   o.seed = seed;
   o.serial = serial;
   auto station = sim::Station::Create(o);

@@ -20,8 +20,10 @@ struct Station {
   Vector3d offline_beta_rad;
 };
 
+// camera_error_scale: the cameras' true stage-one errors are this many times the σ their header declares
+// (the model check of SPEC §15 is to find it).
 Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
-                    int samples_per_packet = 2000);
+                    int samples_per_packet = 2000, double camera_error_scale = 1.0);
 v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key);
 // Opens (expecting success); the session id.
 std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,

@@ -137,6 +137,11 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
     est += p.contains("error") ? " · the paper's: " + Escape(p["error"].get<std::string>())
                                : std::string(" · the paper's Gauss–Newton beside it");
   h += Row("estimator", est);
+  if (const json& m = Get(c, "model_check"); m.is_object())
+    h += Row("model check (§15)",
+             m.value("consistent", true)
+                 ? "<span class=\"status ok\">consistent</span>"
+                 : "<span class=\"status fail\">NOT CONSISTENT</span> " + Escape(m.value("advice", "")));
   const json& cond = Get(c, "condition");
   h += Row("two-distinct-axes condition (§6)", cond.is_object() && cond["holds"].get<bool>()
                                                    ? "<span class=\"status ok\">holds</span>"
@@ -184,6 +189,32 @@ std::string BetaTables(const json& c) {
   html += "</table>";
   html += "<h2>P_β (arcsec²)</h2>" + Matrix(c["P_beta_rad2"], kRad2ToArcsec2);
   html += "<h2>P_clb (arcsec², MF)</h2>" + Matrix(c["P_clb_rad2"], kRad2ToArcsec2);
+  return html;
+}
+
+// SPEC §15 (issue 17): whether the header's error model fits the data, test by test.
+std::string ModelCheckSection(const json& c) {
+  const json& m = Get(c, "model_check");
+  if (!m.is_object()) return {};
+  const bool consistent = m.value("consistent", true);
+  std::string html =
+      fmt::format("<h2>Model check (SPEC §15)</h2><p><span class=\"status {}\">{}</span>{} {}</p>",
+                  consistent ? "ok" : "fail", consistent ? "consistent" : "NOT CONSISTENT",
+                  m.value("widened", false) ? " σ widened." : "", Escape(m.value("advice", "")));
+  if (const json& tests = Get(m, "tests"); tests.is_array() && !tests.empty()) {
+    html +=
+        "<table><tr><th>group</th><th>χ²</th><th>dof</th><th>p-value</th><th>variance scale the data "
+        "support</th><th>its upper bound</th><th>applied</th></tr>";
+    for (const json& t : tests)
+      html += fmt::format(
+          "<tr{}><td>{}</td><td>{:.2f}</td><td>{:.2f}</td><td>{:.3g}</td><td>{:.2f}</td><td>{:.2f}</"
+          "td><td>{:.2f}"
+          "</td></tr>",
+          t.value("failed", false) ? " class=\"fail\"" : "", Escape(t.value("group", "")),
+          t.value("chi2", 0.0), t.value("dof", 0.0), t.value("p_value", 1.0), t.value("scale", 1.0),
+          t.value("scale_upper", 1.0), t.value("applied_scale", 1.0));
+    html += "</table>";
+  }
   return html;
 }
 
@@ -278,7 +309,7 @@ std::string RenderReportHtml(const json& c, const ReportContext& context) {
         err.is_object() ? Escape(err.value("code", "") + ": " + err.value("message", "")) : std::string());
   }
   html += Header(c, ctx, FiguresOf(c, ctx));
-  if (calibrated) html += BetaTables(c);
+  if (calibrated) html += BetaTables(c) + ModelCheckSection(c);
   html += ConditionSection(c) + Reasons(c);
   html += "<h2>Figures</h2>" + FiguresHtml(c);
   html +=

@@ -211,6 +211,27 @@ v1::Calibration ToProto(const Calibration& cal) {
     add3(cal.paper->beta_rad * kRadToDeg, c.mutable_paper_beta_deg());
     add3(SigmaOf(cal.paper->P_beta_total_rad2) * kRadToArcsec, c.mutable_paper_sigma_beta_total_arcsec());
   }
+  if (e.model_check) {
+    const ModelCheck& m = *e.model_check;
+    v1::ModelCheck* out = c.mutable_model_check();
+    out->set_consistent(m.consistent);
+    out->set_level(m.level);
+    out->set_advice(m.advice);
+    out->set_widened(m.widened);
+    add3(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec,
+         out->mutable_sigma_beta_total_declared_arcsec());
+    for (const ModelCheckTest& t : m.tests) {
+      v1::ModelCheckTest* pt = out->add_tests();
+      pt->set_group(t.group);
+      pt->set_chi2(t.chi2);
+      pt->set_dof(t.dof);
+      pt->set_p_value(t.p_value);
+      pt->set_scale(t.scale);
+      pt->set_scale_upper(t.scale_upper);
+      pt->set_failed(t.failed);
+      pt->set_applied_scale(t.applied_scale);
+    }
+  }
   return c;
 }
 
