@@ -150,7 +150,8 @@ def channel_credentials(grpc, args):
 def main():
     parser = Parser(description=__doc__.splitlines()[0])
     parser.add_argument("file")
-    parser.add_argument("--server", default="127.0.0.1:50051")
+    parser.add_argument("--server", default="127.0.0.1:50051",
+                        help="HOST:PORT, or several separated by commas: the next is tried when one cannot be reached")
     parser.add_argument("--stubs", required=True, help="folder with astrocal/v1/calibration_pb2*.py")
     parser.add_argument("--samples-per-packet", type=int, default=2000)
     parser.add_argument("--token", default=os.environ.get("ASTROCAL_TOKEN", ""),
@@ -179,26 +180,60 @@ def main():
     except (OSError, ValueError, KeyError) as error:
         print(f"station.py: {args.file}: {error}", file=sys.stderr)
         return 3
-    options = [("grpc.max_receive_message_length", 64 << 20)]
-    channel = (grpc.secure_channel(args.server, credentials, options) if credentials
-               else grpc.insecure_channel(args.server, options))
-    try:
-        grpc.channel_ready_future(channel).result(timeout=args.connect_timeout_s)
-    except grpc.FutureTimeoutError:
-        hint = (" (or the TLS handshake failed: is the server's certificate signed by --ca, and does it want a "
-                "client certificate, --cert and --key?)" if credentials else "")
-        print(f"station.py: cannot reach the server at {args.server} within {args.connect_timeout_s:g} s{hint}",
-              file=sys.stderr)
-        return 4
     # Every call carries the token (the one place it is added).
     metadata = [("authorization", "Bearer " + token)] if token else []
-    stub = rpc.CalibrationServiceStub(channel)
     key = header["serial"] + "-py-" + hashlib.sha256(open(args.file, "rb").read()).hexdigest()[:16]
-    try:
-        opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key),
-                                  metadata=metadata)
-    except grpc.RpcError as error:
-        return fail(grpc, error, token)
+    # --server A,B,C: nodes on one database (issue 15). When the node in use cannot be reached, or goes away
+    # mid-stream, the next is tried; OpenSession with the same key there resumes after what is stored.
+    addresses = [a.strip() for a in args.server.split(",")]
+    if not all(addresses):
+        print(f"station.py: --server {args.server!r}: an empty address (several are separated by commas)",
+              file=sys.stderr)
+        return 3
+    start, failures = 0, 0
+    while True:
+        channel, start = connect(grpc, args, credentials, addresses, start)
+        if channel is None:
+            return 4
+        try:
+            return stream(grpc, pb, rpc.CalibrationServiceStub(channel), metadata, header, epochs, samples,
+                          key, args.samples_per_packet)
+        except grpc.RpcError as error:
+            failures += 1
+            if error.code() != grpc.StatusCode.UNAVAILABLE or failures > 2 * len(addresses):
+                return fail(grpc, error, token)
+            print(f"station.py: the server at {addresses[start]} went away ({error.details()}): trying again"
+                  + (" with the next" if len(addresses) > 1 else ""), file=sys.stderr)
+            start = (start + 1) % len(addresses)
+
+
+def connect(grpc, args, credentials, addresses, start):
+    """A channel to the first of the addresses (from `start` on) that answers, and its index; None if none."""
+    options = [("grpc.max_receive_message_length", 64 << 20)]
+    each_s = args.connect_timeout_s if len(addresses) == 1 else max(0.5, args.connect_timeout_s / len(addresses))
+    for i in range(len(addresses)):
+        at = (start + i) % len(addresses)
+        channel = (grpc.secure_channel(addresses[at], credentials, options) if credentials
+                   else grpc.insecure_channel(addresses[at], options))
+        try:
+            grpc.channel_ready_future(channel).result(timeout=each_s)
+            if len(addresses) > 1:
+                print(f"station.py: connected to {addresses[at]}", file=sys.stderr)
+            return channel, at
+        except grpc.FutureTimeoutError:
+            channel.close()
+            hint = (" (or the TLS handshake failed: is the server's certificate signed by --ca, and does it want "
+                    "a client certificate, --cert and --key?)" if credentials else "")
+            print(f"station.py: cannot reach the server at {addresses[at]} within {each_s:g} s{hint}",
+                  file=sys.stderr)
+    return None, start
+
+
+def stream(grpc, pb, stub, metadata, header, epochs, samples, key, samples_per_packet):
+    """Opens (or resumes) the session, sends what the server has not stored, finishes; the exit code. A failed
+    call raises grpc.RpcError."""
+    opened = stub.OpenSession(pb.OpenSessionRequest(header=to_proto_header(pb, header), session_key=key),
+                              metadata=metadata)
     if opened.state == pb.CANCELLED:
         print(f"station.py: session {opened.session_id} was cancelled: it takes no more data", file=sys.stderr)
         return 3
@@ -207,21 +242,18 @@ def main():
         samples = {k: v for k, v in samples.items() if k > opened.last_sample_k}
     if opened.HasField("last_epoch_n"):
         epochs = [e for e in epochs if e["n"] > opened.last_epoch_n]
-    all_packets = list(packets(pb, header, epochs, samples, args.samples_per_packet))
+    all_packets = list(packets(pb, header, epochs, samples, samples_per_packet))
     for seq, p in enumerate(all_packets, opened.last_acknowledged_sequence + 1):
         p.sequence, p.session_id = seq, opened.session_id
 
     def pending():
         yield from all_packets if opened.state == pb.OPEN else []
 
-    try:
-        acked = opened.last_acknowledged_sequence
-        for ack in stub.Ingest(pending(), metadata=metadata):
-            acked = ack.acknowledged_sequence
-        print(f"station.py: {acked} packets acknowledged", file=sys.stderr)
-        cal = stub.FinishSession(pb.FinishSessionRequest(session_id=opened.session_id), metadata=metadata)
-    except grpc.RpcError as error:
-        return fail(grpc, error, token)
+    acked = opened.last_acknowledged_sequence
+    for ack in stub.Ingest(pending(), metadata=metadata):
+        acked = ack.acknowledged_sequence
+    print(f"station.py: {acked} packets acknowledged", file=sys.stderr)
+    cal = stub.FinishSession(pb.FinishSessionRequest(session_id=opened.session_id), metadata=metadata)
     print(cal.calibration_json)
     return 0
 

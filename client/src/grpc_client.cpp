@@ -49,7 +49,7 @@ std::string HostOf(const std::string& server) {
 }
 
 // What to check when a connection failed with `reason` (the transport's words); empty when nothing is known.
-std::string ConnectAdvice(const std::string& reason, const ConnectionOptions& o) {
+std::string ConnectAdvice(const std::string& reason, const ConnectionOptions& o, const std::string& server) {
   const std::string m = Lower(reason);
   if (!o.tls()) {
     if (Has(m, {"socket closed", "connection reset", "end of file"}))
@@ -65,7 +65,7 @@ std::string ConnectAdvice(const std::string& reason, const ConnectionOptions& o)
                        o.ca_file.empty() ? "(none given: the system's CAs)" : o.ca_file);
   if (Has(m, {"peer name", "not in peer certificate", "hostname", "subject alt"}))
     return fmt::format("; the server's certificate does not name {}: connect by a name it has",
-                       HostOf(o.server));
+                       HostOf(server));
   if (Has(m, {"socket closed", "connection reset", "alert", "end of file"}))
     return o.cert_file.empty()
                ? "; the server closed the connection during the TLS handshake: it may want a client "
@@ -121,7 +121,9 @@ void QuietGrpcLogUnlessAsked() {
 }  // namespace
 
 void AddConnectionOptions(CLI::App* cmd, ConnectionOptions* o) {
-  CLI::Option* server = cmd->add_option("--server", o->server, "gRPC address of astrocal-server (HOST:PORT)");
+  CLI::Option* server = cmd->add_option("--server", o->server,
+                                        "gRPC address of astrocal-server (HOST:PORT), or several separated "
+                                        "by commas: each is tried in turn when one cannot be reached");
   if (!o->server.empty()) server->capture_default_str();
   cmd->add_option("--connect-timeout-s", o->connect_timeout_s, "how long to wait for the server")
       ->capture_default_str()
@@ -158,6 +160,20 @@ std::unique_ptr<ServerConnection> ServerConnection::Create(const std::string& co
     return refuse(
         "the token (--token or ASTROCAL_TOKEN) must be printable ASCII without spaces, at most 4096 "
         "characters");
+  std::vector<std::string> servers;
+  for (size_t at = 0;;) {
+    const size_t comma = o.server.find(',', at);
+    std::string one = o.server.substr(at, comma == std::string::npos ? std::string::npos : comma - at);
+    const auto b = one.find_first_not_of(' '), e = one.find_last_not_of(' ');
+    one = b == std::string::npos ? "" : one.substr(b, e - b + 1);
+    if (one.empty() || one.find(':') == std::string::npos)
+      return refuse(
+          fmt::format("--server \"{}\": \"{}\" is not HOST:PORT (several addresses are separated by commas)",
+                      o.server, one));
+    servers.push_back(one);
+    if (comma == std::string::npos) break;
+    at = comma + 1;
+  }
   if (o.cert_file.empty() != o.key_file.empty())
     return refuse(
         o.cert_file.empty()
@@ -166,14 +182,14 @@ std::unique_ptr<ServerConnection> ServerConnection::Create(const std::string& co
             : "--cert needs --key: give the client certificate and its key together");
   if (!o.tls())
     return std::unique_ptr<ServerConnection>(
-        new ServerConnection(command, std::move(o), grpc::InsecureChannelCredentials()));
+        new ServerConnection(command, std::move(o), std::move(servers), grpc::InsecureChannelCredentials()));
   grpc::SslCredentialsOptions ssl;
   std::string error;
   if (!ReadTlsFiles({o.ca_file, o.cert_file, o.key_file}, &ssl, &error)) return refuse(error);
   auto credentials = grpc::SslCredentials(ssl);
   if (!credentials) return refuse("the TLS credentials of --ca, --cert and --key cannot be made");
   return std::unique_ptr<ServerConnection>(
-      new ServerConnection(command, std::move(o), std::move(credentials)));
+      new ServerConnection(command, std::move(o), std::move(servers), std::move(credentials)));
 }
 
 namespace {
@@ -186,11 +202,33 @@ bool GrpcChannelMade() {
 
 std::shared_ptr<grpc::Channel> ServerConnection::Connect(double timeout_s, std::string* error,
                                                          bool* lasting) const {
+  const size_t n = servers_.size();
+  const double each_s = n == 1 ? timeout_s : std::max(std::min(0.5, timeout_s), timeout_s / n);
+  bool every_handshake_failed = true;
+  std::string errors;
+  for (size_t k = 0; k < n; ++k) {
+    const size_t i = (current_ + k) % n;
+    std::string why;
+    bool handshake_failed = false;
+    if (auto channel = ConnectTo(servers_[i], each_s, &why, &handshake_failed)) {
+      current_ = i;
+      return channel;
+    }
+    every_handshake_failed = every_handshake_failed && handshake_failed;
+    errors += (errors.empty() ? "" : "; ") + why;
+  }
+  *error = n == 1 ? errors : fmt::format("none of the {} servers could be reached: {}", n, errors);
+  if (lasting) *lasting = every_handshake_failed;
+  return nullptr;
+}
+
+std::shared_ptr<grpc::Channel> ServerConnection::ConnectTo(const std::string& server, double timeout_s,
+                                                           std::string* error, bool* lasting) const {
   g_channel_made = true;
   bool handshake_failed = false;
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(64 << 20);
-  auto channel = grpc::CreateCustomChannel(options_.server, credentials_, args);
+  auto channel = grpc::CreateCustomChannel(server, credentials_, args);
   const auto deadline =
       std::chrono::system_clock::now() + std::chrono::milliseconds(static_cast<int64_t>(timeout_s * 1000));
   std::string reason;
@@ -207,17 +245,17 @@ std::shared_ptr<grpc::Channel> ServerConnection::Connect(double timeout_s, std::
   }
   if (state == GRPC_CHANNEL_READY) return channel;
   if (handshake_failed) {
-    *error = fmt::format("cannot connect to the server at {}: {}", options_.server, reason);
+    *error = fmt::format("cannot connect to the server at {}: {}", server, reason);
   } else {
     if (reason.empty() && state == GRPC_CHANNEL_TRANSIENT_FAILURE) reason = LastConnectError(channel);
     // Nobody answering is the likely reason unless the transport says otherwise.
     const bool nobody = reason.empty() || Has(Lower(reason), {"refused", "unreachable", "no route"});
-    *error = fmt::format("cannot reach the server at {} within {:g} s{}{}", options_.server, timeout_s,
+    *error = fmt::format("cannot reach the server at {} within {:g} s{}{}", server, timeout_s,
                          nobody ? " (is astrocal-server running there?)" : "",
                          reason.empty() ? "" : ": " + reason);
   }
-  *error += ConnectAdvice(reason, options_);
-  if (lasting) *lasting = handshake_failed;
+  *error += ConnectAdvice(reason, options_, server);
+  *lasting = handshake_failed;
   return nullptr;
 }
 
@@ -249,7 +287,7 @@ int ServerConnection::Fail(const std::string& what, const grpc::Status& st) cons
               << ": ask the server's administrator for a token of a role that may\n";
   } else if (st.error_code() == grpc::StatusCode::UNAVAILABLE && options_.tls() &&
              LooksLikeTls(st.error_message())) {  // e.g. a client certificate refused after the handshake
-    const std::string advice = ConnectAdvice(st.error_message(), options_);
+    const std::string advice = ConnectAdvice(st.error_message(), options_, current_server());
     if (!advice.empty()) std::cerr << "astrocal " << command_ << ": " << advice.substr(2) << "\n";
   }
   return ExitFor(st);

@@ -9,13 +9,16 @@
 #include <CLI/CLI.hpp>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "astrocal/v1/calibration.grpc.pb.h"
 
 namespace astrocal::cli {
 
 struct ConnectionOptions {
-  std::string server = "127.0.0.1:50051";  // HOST:PORT of astrocal-server's gRPC port
+  // HOST:PORT of astrocal-server's gRPC port, or several separated by commas (nodes on one database,
+  // issue 15): each is tried in turn when the one before cannot be reached.
+  std::string server = "127.0.0.1:50051";
   double connect_timeout_s = 5.0;
   std::string token{};      // --token, or $ASTROCAL_TOKEN: sent as "authorization: Bearer <token>"
   std::string ca_file{};    // --ca: TLS, trusting the CA whose PEM certificate this file holds
@@ -38,8 +41,13 @@ class ServerConnection {
 
   // A channel connected within timeout_s, or nullptr with *error saying why (the transport's reason, and what
   // to check when it looks like TLS). *lasting (when given) tells a failure that retrying will not mend: a
-  // TLS handshake that fails.
+  // TLS handshake that fails. With several addresses, the one that answered last is tried first, then the
+  // others in their order, each within timeout_s / their number (at least 0.5 s); *lasting only when every
+  // one failed its handshake.
   std::shared_ptr<grpc::Channel> Connect(double timeout_s, std::string* error, bool* lasting = nullptr) const;
+  // The address of the last channel made (the first of --server before any).
+  const std::string& current_server() const { return servers_[current_]; }
+  const std::vector<std::string>& servers() const { return servers_; }
   // The same within --connect-timeout-s; on failure it prints the reason and returns nullptr.
   std::shared_ptr<grpc::Channel> ConnectOrSay() const;
 
@@ -54,11 +62,18 @@ class ServerConnection {
   const std::string& command() const { return command_; }
 
  private:
-  ServerConnection(std::string command, ConnectionOptions options,
+  ServerConnection(std::string command, ConnectionOptions options, std::vector<std::string> servers,
                    std::shared_ptr<grpc::ChannelCredentials> credentials)
-      : command_(std::move(command)), options_(std::move(options)), credentials_(std::move(credentials)) {}
+      : command_(std::move(command)),
+        options_(std::move(options)),
+        servers_(std::move(servers)),
+        credentials_(std::move(credentials)) {}
+  std::shared_ptr<grpc::Channel> ConnectTo(const std::string& server, double timeout_s, std::string* error,
+                                           bool* handshake_failed) const;
   std::string command_;
   ConnectionOptions options_;
+  std::vector<std::string> servers_;  // --server split at commas, never empty
+  mutable size_t current_ = 0;
   std::shared_ptr<grpc::ChannelCredentials> credentials_;
 };
 

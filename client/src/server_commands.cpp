@@ -49,6 +49,7 @@ int RunStream(const StreamArgs& args) {
   const int attempts = args.retries + 1;
 
   std::string session_id;
+  std::string streaming_to;  // the node of the last channel (several --server addresses: it may change)
   for (int attempt = 0;; ++attempt) {
     // Within half a second the operator is told what the command waits for, unless it is already connected.
     std::string error;
@@ -67,6 +68,10 @@ int RunStream(const StreamArgs& args) {
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(200 << std::min(attempt, 4)));
       continue;
+    }
+    if (connection->servers().size() > 1 && connection->current_server() != streaming_to) {
+      streaming_to = connection->current_server();
+      std::cerr << "astrocal stream: connected to " << streaming_to << "\n";
     }
     auto stub = v1::CalibrationService::NewStub(channel);
     v1::OpenSessionResponse opened;

@@ -153,5 +153,68 @@ TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
   EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
 }
 
+// Issue 15, part 3: several --server addresses. Here the nodes have databases of their own (the shared
+// PostgreSQL of issue 15 is not built yet), so a station that fails over opens its session anew on the next
+// node and sends it all; the calibration is the same.
+TEST(ServerCommands, SeveralServersAreTriedInTurnAndAStationFailsOverWhenItsNodeDies) {
+  const std::string nobody = "127.0.0.1:" + std::to_string(FreeLoopbackPort());
+  auto a = std::make_unique<ServerProcess>(ServerOptions{.db = (TestTempDir() / "failover-a.db").string()});
+  ServerProcess b({.db = (TestTempDir() / "failover-b.db").string()});
+  ASSERT_TRUE(a->ok() && b.ok());
+  const Station s = MakeStation(sim::Scenario::kShort, 31, "UNIT-FAILOVER");
+  const std::string file = (TestTempDir() / "failover.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  auto written = format::ReadSessionFile(file);
+  ASSERT_TRUE(written.ok());
+  auto cal = IncrementalCalibration::Create(written->device);
+  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
+  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  std::string out;
+  // A node that nobody answers is passed over.
+  ASSERT_EQ(RunCli("stream " + file + " --server " + nobody + "," + b.grpc_address() + " --json", &out), 0)
+      << out;
+  EXPECT_NE(out.find("connected to " + b.grpc_address()), std::string::npos) << out.substr(0, 2000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-10);
+  ASSERT_EQ(RunCli("get UNIT-FAILOVER --server " + nobody + "," + b.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-FAILOVER version 1"), std::string::npos) << out;
+  // None answering: exit 4, naming each.
+  const std::string also_nobody = "127.0.0.1:" + std::to_string(FreeLoopbackPort());
+  EXPECT_EQ(RunCli("get UNIT-FAILOVER --connect-timeout-s 2 --server " + nobody + "," + also_nobody, &out),
+            4);
+  EXPECT_NE(out.find("none of the 2 servers could be reached"), std::string::npos) << out;
+  EXPECT_NE(out.find(also_nobody), std::string::npos) << out;
+  EXPECT_EQ(RunCli("get UNIT-FAILOVER --server " + nobody + ",," + b.grpc_address(), &out), 3);
+  EXPECT_NE(out.find("is not HOST:PORT (several addresses are separated by commas)"), std::string::npos)
+      << out;
+
+  // Node A dies mid-stream: the station goes on with node B.
+  int code = -1;
+  std::thread station([&] {
+    code = RunCli("stream " + file + " --session-key failover-2 --server " + a->grpc_address() + "," +
+                      b.grpc_address() + " --rate 100 --json",
+                  &out, "timeout 90 ");
+  });
+  for (int i = 0; i < 1500; ++i) {  // until A has acknowledged a packet (≤ 30 s)
+    grpc::ClientContext ctx;
+    v1::ListSessionsResponse list;
+    if (a->Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() > 0 &&
+        list.sessions(0).last_acknowledged_sequence() > 0)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  a->Stop(SIGKILL);
+  station.join();
+  ASSERT_EQ(code, 0) << out;
+  EXPECT_NE(out.find("connected to " + a->grpc_address()), std::string::npos) << out.substr(0, 2000);
+  EXPECT_NE(out.find("connected to " + b.grpc_address()), std::string::npos) << out.substr(0, 2000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-10);
+  grpc::ClientContext ctx;
+  v1::ListCalibrationsRequest req;
+  req.set_serial("UNIT-FAILOVER");
+  v1::ListCalibrationsResponse versions;
+  ASSERT_TRUE(b.Stub()->ListCalibrations(&ctx, req, &versions).ok());
+  EXPECT_EQ(versions.calibrations_size(), 2);  // the first stream's, and the failed-over one's
+}
+
 }  // namespace
 }  // namespace astrocal::testing

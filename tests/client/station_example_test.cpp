@@ -50,13 +50,18 @@ TEST(StationExample, ThePythonStationExampleStreamsASession) {
   const auto offline = cal->Solve();
   ASSERT_TRUE(offline.ok());
   const std::string out_path = (TestTempDir() / "python.out").string();
+  // The first address answers nobody (issue 15's --server A,B): the script goes on to the next.
+  const std::string nobody = "127.0.0.1:" + std::to_string(FreeLoopbackPort());
   const std::string cmd = std::string("/usr/bin/python3 ") + ASTROCAL_SOURCE_DIR +
-                          "/client/examples/station.py --stubs " + ASTROCAL_PY_STUBS + " --server " +
-                          server.grpc_address() + " " + file + " >" + out_path + " 2>&1 </dev/null";
+                          "/client/examples/station.py --stubs " + ASTROCAL_PY_STUBS +
+                          " --connect-timeout-s 2 --server " + nobody + "," + server.grpc_address() + " " +
+                          file + " >" + out_path + " 2>&1 </dev/null";
   const int status = std::system(cmd.c_str());
   std::ifstream in(out_path);
   const std::string out((std::istreambuf_iterator<char>(in)), {});
   ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << out;
+  EXPECT_NE(out.find("cannot reach the server at " + nobody), std::string::npos) << out;
+  EXPECT_NE(out.find("connected to " + server.grpc_address()), std::string::npos) << out;
   const std::string json = out.substr(out.find('{'));
   EXPECT_LT((BetaRadOf(json) - offline->estimate.beta_rad).cwiseAbs().maxCoeff(), 1e-12);
 }
