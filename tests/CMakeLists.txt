@@ -97,3 +97,10 @@ astrocal_add_test(NAME report_unit_test LABELS client
 target_sources(client_server_test PRIVATE client/report_chromium.cpp)
 target_compile_definitions(client_server_test PRIVATE
                            ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/report")
+# The operator's console in Chromium (issue 14): a session streamed while the page is open, the session's and
+# the unit's pages, the token box; screenshots under the build folder.
+astrocal_add_test(NAME console_browser_test LABELS client
+  SOURCES client/console_browser_test.cpp client/report_chromium.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
+target_compile_definitions(console_browser_test PRIVATE
+                           ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/console")

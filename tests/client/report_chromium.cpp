@@ -155,15 +155,51 @@ bool HeadlessChromium::Load(const std::string& url, int width, int height, std::
     return false;
   loaded_ = false;
   if (Call("Page.navigate", {{"url", url}}, false, error).is_null()) return false;
+  return WaitForLoad("Page.navigate", error);
+}
+
+bool HeadlessChromium::WaitForLoad(const std::string& what, std::string* error) {
   json message;
   while (!loaded_) {
     if (!ReadMessage(60, &message)) {
-      *error = "Page.navigate: no load event within 60 s";
+      *error = what + ": no load event within 60 s";
       return false;
     }
     if (message.contains("method")) HandleEvent(message);
   }
   return true;
+}
+
+bool HeadlessChromium::Reload(std::string* error) {
+  loaded_ = false;
+  if (Call("Page.reload", json::object(), false, error).is_null()) return false;
+  return WaitForLoad("Page.reload", error);
+}
+
+void HeadlessChromium::Pump(double seconds) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  json message;
+  for (;;) {
+    const double left = std::chrono::duration<double>(until - std::chrono::steady_clock::now()).count();
+    if (left <= 0 || !ReadMessage(left, &message)) return;
+    if (message.contains("method")) HandleEvent(message);
+  }
+}
+
+bool HeadlessChromium::WaitFor(const std::string& expression, double timeout_s, std::string* error) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  std::string last;
+  for (;;) {
+    std::string why;
+    const json value = Evaluate("!!(" + expression + ")", &why);
+    if (value.is_boolean() && value.get<bool>()) return true;
+    last = why.empty() ? value.dump() : why;
+    if (std::chrono::steady_clock::now() >= until) break;
+    Pump(0.1);
+  }
+  *error = "waited " + std::to_string(static_cast<int>(timeout_s)) + " s for `" + expression +
+           "` (last: " + last + ")";
+  return false;
 }
 
 json HeadlessChromium::Evaluate(const std::string& expression, std::string* error) {

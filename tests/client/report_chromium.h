@@ -1,4 +1,5 @@
-// Headless Chromium (Debian's) driven over the DevTools protocol for the report's browser test (issue 14):
+// Headless Chromium (Debian's) driven over the DevTools protocol for the browser tests of the report and the
+// operator's console (issue 14):
 // the browser is started with --remote-debugging-pipe, so the protocol runs on two pipes (fds 3 and 4, each
 // message a JSON text ending in NUL) and needs neither a port nor a WebSocket. It loads a page at a given
 // window size, collects its console messages, exceptions, log entries and requests, evaluates JavaScript and
@@ -27,6 +28,11 @@ class HeadlessChromium {
   nlohmann::json Evaluate(const std::string& expression, std::string* error);
   // A PNG of the whole page (beyond the window), written to `path`.
   bool Screenshot(const std::string& path, std::string* error);
+  // Polls (every 100 ms, handling the page's events meanwhile) until the JavaScript expression is truthy.
+  // False after `timeout_s` with *error naming the expression and its last value or exception.
+  bool WaitFor(const std::string& expression, double timeout_s, std::string* error);
+  // Reloads the page and waits for its load event.
+  bool Reload(std::string* error);
 
   // What the page said while loading and since: console calls of type error or warning, uncaught
   // exceptions, log entries of level error or warning ("type: text" each).
@@ -41,6 +47,9 @@ class HeadlessChromium {
                       std::string* error, double timeout_s = 60);
   bool ReadMessage(double timeout_s, nlohmann::json* message);
   void HandleEvent(const nlohmann::json& event);
+  // Handles the events that come within `seconds`.
+  void Pump(double seconds);
+  bool WaitForLoad(const std::string& what, std::string* error);
 
   pid_t pid_ = -1;
   int to_browser_ = -1, from_browser_ = -1;

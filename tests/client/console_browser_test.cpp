@@ -1,0 +1,401 @@
+// The operator's console (issue 14) in a real browser: Debian's headless Chromium, driven over the DevTools
+// protocol, has the page open on a real astrocal-server while a session of the short schedule is streamed to
+// it. The row shows up while the session is OPEN, its condition turns to "holds", β appears and ends as the
+// stored β to the printed digits; the session's page draws the axis bundles and the settling; the unit's page
+// lists the stored version with its report. The page asks nothing of any other place, says nothing on its
+// console, and leaves screenshots under the build folder for a person to look at. With a tokens file, the
+// page asks for a token and shows the sessions once it has an operator's.
+#include <fmt/format.h>
+#include <google/protobuf/util/json_util.h>
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "auth.h"
+#include "report_chromium.h"
+#include "server_process.h"
+#include "station_fixture.h"
+// clang-format off
+#include <httplib.h>
+// clang-format on
+
+namespace astrocal::testing {
+namespace {
+
+namespace fs = std::filesystem;
+using nlohmann::json;
+
+constexpr double kGuardS = 60;  // every wait on the page: a guard against a hang, not a measured time
+constexpr int kWidth = 1400, kHeight = 900;
+
+fs::path OutputDir() {
+  const fs::path dir = ASTROCAL_TEST_OUTPUT_DIR;
+  fs::create_directories(dir);
+  return dir;
+}
+
+std::string Json(const google::protobuf::Message& m) {
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  std::string out;
+  EXPECT_TRUE(google::protobuf::util::MessageToJsonString(m, &out, options).ok());
+  return out;
+}
+
+// A JavaScript string literal (a JSON string is one).
+std::string Js(const std::string& text) {
+  return json(text).dump();
+}
+
+// β as the console prints it: three angles in degrees with `digits` decimals.
+std::string Triple(const json& v, int digits) {
+  return fmt::format("{:.{}f}, {:.{}f}, {:.{}f}°", v[0].get<double>(), digits, v[1].get<double>(), digits,
+                     v[2].get<double>(), digits);
+}
+json PerAngle(const json& v, int digits) {
+  json out = json::array();
+  for (int i = 0; i < 3; ++i) out.push_back(fmt::format("{:.{}f}°", v[i].get<double>(), digits));
+  return out;
+}
+
+// What is wrong with the page's layout: SVG shapes nested in shapes (never drawn: an unquoted attribute value
+// before "/>" leaves its element open), boxes that scroll sideways, a page wider than the window.
+const char* kLayoutProblems = R"JS((() => {
+  const out = [];
+  const shapes = 'line,path,circle,rect,polyline,polygon,ellipse';
+  for (const e of document.querySelectorAll(shapes.split(',').map(s => 'svg ' + s + ' > *:not(title)').join(',')))
+    out.push('a <' + e.tagName + '> inside a <' + e.parentNode.tagName + '>');
+  for (const c of document.querySelectorAll('.card'))
+    if (c.scrollWidth > c.clientWidth + 1) out.push('a card scrolls sideways: ' + c.scrollWidth + ' > ' + c.clientWidth + ' px: ' + c.textContent.slice(0, 60));
+  for (const svg of document.querySelectorAll('svg')) {
+    const r = svg.getBoundingClientRect();
+    for (const t of svg.querySelectorAll('text')) {
+      const b = t.getBoundingClientRect();
+      if (b.width > 0 && (b.left < r.left - 1 || b.right > r.right + 1 || b.top < r.top - 1 || b.bottom > r.bottom + 1))
+        out.push('a label outside its figure: ' + t.textContent);
+    }
+  }
+  if (document.documentElement.scrollWidth > window.innerWidth) out.push('the page is wider than the window');
+  return out;
+})())JS";
+
+// What a row of the sessions list shows, read in the DOM.
+std::string RowFacts(const std::string& id) {
+  return R"JS((() => {
+  const r = document.querySelector('tr[data-session=' + CSS.escape()JS" +
+         Js(id) + R"JS() + ']');
+  if (!r) return null;
+  const text = f => { const e = r.querySelector('[data-field=' + f + ']'); return e ? e.textContent.trim() : null; };
+  const bars = Array.from(r.querySelectorAll('[data-field=excitation] .bar > span'));
+  const spark = r.querySelector('svg[data-field=sparkline]');
+  const angles = f => Array.from(r.querySelectorAll('[data-field=' + f + '] [data-angle]')).map(e => e.textContent);
+  return {state: text('state'), condition: text('condition'), beta: text('beta'), sigma: text('sigma'),
+          betaAngles: angles('beta'), sigmaAngles: angles('sigma'),
+          packets: text('packets'), bars: bars.length,
+          barsDrawn: bars.filter(b => parseFloat(b.style.width) > 0).length,
+          barsOk: bars.filter(b => b.classList.contains('ok')).length,
+          marks: r.querySelectorAll('[data-field=excitation] .bar > i').length,
+          sparkPaths: spark ? Array.from(spark.querySelectorAll('path'))
+                                  .filter(p => (p.getAttribute('d').match(/L/g) || []).length >= 1).length : 0};
+})())JS";
+}
+
+class ConsoleInChromium : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (access("/usr/bin/chromium", X_OK) != 0)
+      GTEST_SKIP() << "chromium is not installed: run deploy/install-deps.sh";
+    dir_ = TestTempDir() / ::testing::UnitTest::GetInstance()->current_test_info()->name();
+    fs::create_directories(dir_);
+  }
+  void StartServer(std::vector<std::string> extra_args = {}) {
+    ServerOptions o;
+    o.db = (dir_ / "console.db").string();
+    // A live estimate after every packet (not at most every second): the settling has a point per packet.
+    o.config = (dir_ / "console.json").string();
+    std::ofstream(o.config) << R"({"limits": {"estimate_refresh_s": 0}})";
+    o.extra_args = std::move(extra_args);
+    server_ = std::make_unique<ServerProcess>(o);
+    ASSERT_TRUE(server_->ok()) << server_->Log();
+    origin_ = fmt::format("http://127.0.0.1:{}", server_->http_port());
+    http_ = std::make_unique<httplib::Client>("127.0.0.1", server_->http_port());
+    http_->set_read_timeout(60, 0);
+  }
+  void OpenPage(const std::string& fragment) {
+    std::string error;
+    browser_ = HeadlessChromium::Start((dir_ / "chromium").string(), &error);
+    ASSERT_TRUE(browser_) << error;
+    ASSERT_TRUE(browser_->Load(origin_ + "/" + fragment, kWidth, kHeight, &error)) << error;
+  }
+  // Waits (≤ 60 s) until the expression holds on the page.
+  void WaitFor(const std::string& expression, const std::string& what) {
+    std::string error;
+    ASSERT_TRUE(browser_->WaitFor(expression, kGuardS, &error)) << what << ": " << error;
+  }
+  json Eval(const std::string& expression) {
+    std::string error;
+    json v = browser_->Evaluate(expression, &error);
+    EXPECT_TRUE(error.empty()) << error;
+    return v;
+  }
+  json Get(const std::string& path) {
+    auto res = http_->Get(path, headers_);
+    EXPECT_TRUE(res && res->status == 200) << path << ": " << (res ? res->body : "no answer");
+    return res ? json::parse(res->body, nullptr, false) : json();
+  }
+  std::string Post(const std::string& path, const std::string& body) {
+    auto res = http_->Post(path, headers_, body, "application/json");
+    EXPECT_TRUE(res && res->status == 200) << path << ": " << (res ? res->body : "no answer");
+    return res ? res->body : "";
+  }
+  // The page asked only its server (or for data:, blob: and about: URLs, which are its own).
+  void ExpectOnlyServerRequests() {
+    ASSERT_FALSE(browser_->requested_urls.empty());
+    for (const std::string& url : browser_->requested_urls) {
+      const bool own = url.rfind(origin_ + "/", 0) == 0 || url.rfind("data:", 0) == 0 ||
+                       url.rfind("blob:", 0) == 0 || url.rfind("about:", 0) == 0;
+      EXPECT_TRUE(own) << "the page requested " << url;
+    }
+  }
+  void ExpectNoProblems() {
+    EXPECT_TRUE(browser_->problems.empty()) << ::testing::PrintToString(browser_->problems) << "\nrequests "
+                                            << ::testing::PrintToString(browser_->requested_urls);
+  }
+  // A screenshot under the build folder; not a blank page.
+  void Screenshot(const std::string& name) {
+    const std::string png = (OutputDir() / name).string();
+    std::string error;
+    ASSERT_TRUE(browser_->Screenshot(png, &error)) << error;
+    EXPECT_GT(fs::file_size(png), 20000u) << png;
+  }
+  // Every figure drawn, nothing scrolls sideways at the window's width.
+  void ExpectLaidOut(const std::string& view) {
+    const json problems = Eval(kLayoutProblems);
+    EXPECT_TRUE(problems.empty()) << view << ": " << problems.dump(1);
+  }
+
+  fs::path dir_;
+  std::unique_ptr<ServerProcess> server_;
+  std::unique_ptr<httplib::Client> http_;
+  httplib::Headers headers_;
+  std::string origin_;
+  std::unique_ptr<HeadlessChromium> browser_;
+};
+
+TEST_F(ConsoleInChromium, ASessionStreamedWhileThePageIsOpenShowsUpHoldsAndIsStored) {
+  StartServer();
+  const std::string serial = "UNIT-CONSOLE-1";
+  const Station s = MakeStation(sim::Scenario::kShort, 31, serial, 5000);
+  ASSERT_GE(s.packets.size(), 8u);
+  OpenPage("#/");
+  WaitFor("document.getElementById('link').className === 'live'", "the watch of every session connects");
+  EXPECT_NE(Eval("document.body.innerText").get<std::string>().find("No sessions yet"), std::string::npos);
+
+  const std::string id =
+      json::parse(Post("/v1/sessions", Json(OpenRequest(s, "console-1")))).value("session_id", "");
+  ASSERT_FALSE(id.empty());
+  const std::string row = RowFacts(id);
+  WaitFor(row + "?.state === 'OPEN'", "the new session's row, OPEN");
+  json facts = Eval(row);
+  EXPECT_EQ(facts["condition"], "not yet");
+  EXPECT_EQ(facts["beta"], "—");
+  EXPECT_EQ(facts["packets"], "0");
+
+  // One packet at a time, each seen on the page before the next goes.
+  bool held_while_open = false, shot_while_open = false;  // a screenshot three quarters through
+  for (v1::IngestRequest p : s.packets) {
+    p.set_session_id(id);
+    Post("/v1/sessions/" + id + ":ingest", Json(p));
+    WaitFor(row + "?.packets === '" + std::to_string(p.sequence()) + "'",
+            "packet " + std::to_string(p.sequence()) + " on the page");
+    facts = Eval(row);
+    EXPECT_EQ(facts["state"], "OPEN");
+    held_while_open |= facts["condition"] == "holds";
+    if (!shot_while_open && facts["betaAngles"].size() == 3 && facts["sparkPaths"] == 3 &&
+        p.sequence() >= static_cast<int64_t>(3 * s.packets.size() / 4)) {
+      Screenshot("console-sessions-streaming.png");  // the row as an operator sees it while the unit turns
+      shot_while_open = true;
+    }
+  }
+  EXPECT_TRUE(held_while_open) << "the condition never turned to holds while the session streamed";
+  EXPECT_TRUE(shot_while_open) << "no live β and σ sparkline three quarters through the session";
+  // The live estimate of the last burst.
+  WaitFor(row + "?.beta.endsWith('°')", "β while the session is OPEN");
+
+  Post("/v1/sessions/" + id + ":finish", "");
+  WaitFor(row + "?.state === 'CALIBRATED'", "the session CALIBRATED");
+  const json stored = Get("/v1/calibrations/" + serial);
+  ASSERT_EQ(stored["beta_deg"].size(), 3u);
+  // The CALIBRATED session's estimate is the stored calibration's: β as stored, to the printed digits.
+  WaitFor(row + "?.betaAngles.join() === " + PerAngle(stored["beta_deg"], 5).dump() + ".join()",
+          "the stored β in the row");
+  facts = Eval(row);
+  EXPECT_EQ(facts["condition"], "holds");
+  EXPECT_EQ(facts["packets"], std::to_string(s.packets.size()));
+  EXPECT_EQ(facts["bars"], 3);  // λ1..λ3 of Σ HᵀH against the threshold's mark
+  EXPECT_EQ(facts["barsDrawn"], 3);
+  EXPECT_EQ(facts["barsOk"], 3);
+  EXPECT_EQ(facts["marks"], 3);
+  EXPECT_EQ(facts["sparkPaths"], 3) << "σ per angle over the session";
+  EXPECT_EQ(facts["sigmaAngles"].size(), 3u) << facts.dump();
+  EXPECT_FALSE(
+      Eval("document.querySelector('tr[data-session] .advice').textContent").get<std::string>().empty());
+  ExpectLaidOut("the sessions list");
+  Screenshot("console-sessions.png");
+
+  // The session's page: Fig. 1b live (two views, one marker per bundle), β and σ settling.
+  const json session = Get("/v1/sessions/" + id);
+  const size_t bundles = session["condition"]["bundles"].size();
+  EXPECT_GE(bundles, 2u);
+  Eval("location.hash = " + Js("#/session/" + id));
+  WaitFor("document.querySelectorAll('svg[data-field=sphere]').length === 2", "the sphere views");
+  WaitFor("document.querySelector('#view [data-field=state]')?.textContent === 'CALIBRATED'", "the session");
+  const json sphere = Eval(
+      "Array.from(document.querySelectorAll('svg[data-field=sphere]')).map(s => "
+      "[s.querySelectorAll('g.bundle').length, s.querySelectorAll('g.missing-axis').length])");
+  for (const json& view : sphere) {
+    EXPECT_EQ(view[0], bundles) << sphere.dump();
+    EXPECT_EQ(view[1], 0) << "no missing axis once the condition holds";
+  }
+  for (const char* chart : {"beta-settling", "sigma-settling"}) {
+    const json paths =
+        Eval(std::string("document.querySelectorAll('svg[data-field=") + chart + "] path').length");
+    EXPECT_EQ(paths, 3) << chart;
+  }
+  EXPECT_EQ(Eval("document.querySelector('#view [data-field=beta]').textContent"),
+            Triple(stored["beta_deg"], 6));
+  // Each bundle's marker is drawn (both ends of its axis).
+  EXPECT_EQ(Eval("Array.from(document.querySelectorAll('svg[data-field=sphere] g.bundle circle'))"
+                 ".filter(c => c.getBoundingClientRect().width > 0).length"),
+            4 * bundles);
+  ExpectLaidOut("the session's page");
+  Screenshot("console-session.png");
+
+  // The unit's page: its versions, the stored β, the report.
+  Eval("location.hash = " + Js("#/unit/" + serial));
+  WaitFor("document.querySelector('#versions tr[data-version=\"1\"]')", "the versions table");
+  WaitFor("document.querySelector('[data-field=stored-beta]')", "the version's detail");
+  EXPECT_EQ(Eval("document.querySelector('[data-field=stored-beta]').textContent"),
+            Triple(stored["beta_deg"], 7));
+  WaitFor("document.querySelector('iframe#reportframe')?.srcdoc.includes('Calibration report')",
+          "the report in its frame");
+  WaitFor("document.querySelector('iframe#reportframe')?.dataset.loaded === '1'",
+          "the report's frame loaded");
+  // The model check is shown when the list has it, and nothing is shown when it has not.
+  const json list = Get("/v1/calibrations/" + serial + "/versions");
+  const json& first = list["calibrations"][0];
+  const json check = Eval("document.querySelector('[data-field=model-check]')?.textContent ?? null");
+  if (first.contains("model_check")) {
+    EXPECT_TRUE(check.is_string());
+    const bool consistent = first["model_check"].value("consistent", false);
+    if (check.is_string()) {
+      EXPECT_NE(check.get<std::string>().find(consistent ? "model check: consistent" : "not consistent"),
+                std::string::npos)
+          << check;
+    }
+  } else {
+    EXPECT_TRUE(check.is_null()) << check;
+  }
+  for (const char* m : {"P_beta_total", "P_beta", "P_clb"})
+    EXPECT_EQ(Eval(std::string("document.querySelectorAll('table[data-field=") + m + "] td').length"), 9)
+        << m;
+  ExpectLaidOut("the unit's page");
+  Screenshot("console-unit.png");
+  ExpectOnlyServerRequests();
+  ExpectNoProblems();
+}
+
+// The version detail's model check (SPEC §15), rendered from a list entry that has one: in words and a table
+// of its tests; a calibration without it shows nothing.
+TEST_F(ConsoleInChromium, TheModelCheckIsShownWhenTheCalibrationHasOne) {
+  StartServer();
+  OpenPage("#/");
+  WaitFor("typeof modelCheckHtml === 'function'", "the page's script");
+  const json failing = {{"level", 0.01},
+                        {"tests",
+                         {{{"group", "gyro_bias"},
+                           {"chi2", 40.5},
+                           {"dof", 3},
+                           {"p_value", 8e-9},
+                           {"scale", 13.5},
+                           {"scale_upper", 40.1},
+                           {"failed", true},
+                           {"applied_scale", 13.5}},
+                          {{"group", "star_residuals"},
+                           {"chi2", 1010.2},
+                           {"dof", 998.4},
+                           {"p_value", 0.38},
+                           {"scale", 1.01},
+                           {"scale_upper", 1.1},
+                           {"applied_scale", 1}}}},
+                        {"advice", "the gyro bias σ of the header looks too small: about ×3.7"},
+                        {"widened", true},
+                        {"sigma_beta_total_declared_arcsec", {2.1, 2.2, 2.3}}};
+  const std::string render = R"JS((mc => {
+  const d = document.createElement('div');
+  d.innerHTML = modelCheckHtml(mc);
+  return {text: d.textContent, rows: d.querySelectorAll('tr[data-group]').length,
+          failed: d.querySelectorAll('tr.failed').length, advice: !!d.querySelector('[data-field=model-advice]')};
+}))JS";
+  json r = Eval(render + "(" + failing.dump() + ")");
+  EXPECT_NE(r["text"].get<std::string>().find("model check: not consistent"), std::string::npos) << r;
+  EXPECT_NE(r["text"].get<std::string>().find("about ×3.7"), std::string::npos) << r;
+  EXPECT_NE(r["text"].get<std::string>().find("widened"), std::string::npos) << r;
+  EXPECT_EQ(r["rows"], 2);
+  EXPECT_EQ(r["failed"], 1);
+  EXPECT_TRUE(r["advice"].get<bool>());
+  r = Eval(render + R"(({consistent: true, level: 0.01, tests: [{group: "gyro_bias", chi2: 2, dof: 3,
+                         p_value: 0.57, scale: 0.7, scale_upper: 2.9, applied_scale: 1}]}))");
+  EXPECT_NE(r["text"].get<std::string>().find("model check: consistent"), std::string::npos) << r;
+  EXPECT_EQ(r["rows"], 1);
+  EXPECT_EQ(r["failed"], 0);
+  EXPECT_FALSE(r["advice"].get<bool>());
+  EXPECT_EQ(Eval("modelCheckHtml(undefined) + modelCheckHtml(null)"), "");
+  ExpectNoProblems();
+}
+
+// A server with a tokens file: the page asks for a token when the server answers 401, and with an operator's
+// token in the tab's sessionStorage it shows every session.
+TEST_F(ConsoleInChromium, WithTokensThePageAsksForOneAndThenShowsTheSessions) {
+  const std::string station = "tok-console-station-5e1a", op = "tok-console-operator-0b7c";
+  json tokens = {{"tokens", json::array()}};
+  tokens["tokens"].push_back(
+      {{"name", "line-1"}, {"role", "station"}, {"sha256", server::Sha256Hex(station)}});
+  tokens["tokens"].push_back(
+      {{"name", "shift-lead"}, {"role", "operator"}, {"sha256", server::Sha256Hex(op)}});
+  const std::string path = (dir_ / "tokens.json").string();
+  std::ofstream(path) << tokens.dump(2);
+  StartServer({"--auth-tokens", path});
+  headers_ = {{"Authorization", "Bearer " + station}};
+  const Station s = MakeStation(sim::Scenario::kShort, 32, "UNIT-CONSOLE-2", 50000);
+  const std::string id =
+      json::parse(Post("/v1/sessions", Json(OpenRequest(s, "console-2")))).value("session_id", "");
+  ASSERT_FALSE(id.empty());
+
+  OpenPage("#/");
+  WaitFor("document.getElementById('tokenbox').classList.contains('shown')", "the token box on 401");
+  EXPECT_EQ(Eval("document.querySelectorAll('tr[data-session]').length"), 0);
+  EXPECT_EQ(Eval("document.getElementById('link').textContent"), "token needed");
+  EXPECT_NE(Eval("document.getElementById('view').textContent").get<std::string>().find("accepts a token"),
+            std::string::npos);
+  // What the browser said is only the 401 itself.
+  for (const std::string& p : browser_->problems) EXPECT_NE(p.find("401"), std::string::npos) << p;
+  Screenshot("console-token.png");
+  browser_->problems.clear();
+
+  Eval("sessionStorage.setItem('astrocal-token', " + Js(op) + ")");
+  std::string error;
+  ASSERT_TRUE(browser_->Reload(&error)) << error;
+  WaitFor("document.querySelector('tr[data-session=' + CSS.escape(" + Js(id) + ") + ']')",
+          "the session with the operator's token");
+  EXPECT_FALSE(Eval("document.getElementById('tokenbox').classList.contains('shown')").get<bool>());
+  EXPECT_EQ(Eval("document.getElementById('link').textContent"), "live");
+  ExpectOnlyServerRequests();
+  ExpectNoProblems();
+}
+
+}  // namespace
+}  // namespace astrocal::testing
