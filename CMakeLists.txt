@@ -33,6 +33,7 @@ find_package(gRPC CONFIG REQUIRED)
 find_package(spdlog REQUIRED CONFIG)
 find_package(SQLite3 REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
+pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)  # PostgreSQL storage (issue 15)
 
 if(ASTROCAL_BUILD_FUZZERS)
   if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")

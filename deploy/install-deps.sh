@@ -10,17 +10,18 @@ BUILD_PACKAGES=(
   libcli11-dev nlohmann-json3-dev libsimdjson-dev zlib1g-dev
   libspdlog-dev libfmt-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc
-  libsqlite3-dev libcpp-httplib-dev libssl-dev
+  libsqlite3-dev libcpp-httplib-dev libssl-dev libpqxx-dev postgresql
   libgtest-dev libgmock-dev libbenchmark-dev clang-format
   clang-14 libclang-rt-14-dev
   curl python3-grpcio python3-protobuf
   chromium fonts-dejavu-core
   openssl
 )
-# openssl: deploy/make-token.sh (and make-test-ca.sh); curl: the container's health check over TLS.
+# openssl: deploy/make-token.sh (and make-test-ca.sh); curl: the container's health check over TLS;
+# postgresql: the PostgreSQL storage's tests start a cluster of their own (initdb, pg_ctl) as an unprivileged user.
 RUNTIME_PACKAGES=(
   libceres3 liberfa1 libsimdjson14 zlib1g libspdlog1.10 libfmt9
-  libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11 libssl3
+  libgrpc++1.51 libprotobuf32 libsqlite3-0 libcpp-httplib0.11 libssl3 libpqxx-6.4
   openssl curl
 )
 

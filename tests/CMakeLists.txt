@@ -27,10 +27,11 @@ astrocal_add_test(NAME sim_test LABELS sim
 
 # What the service tests share: a real astrocal-server process, small scripted sessions and their oracle.
 add_library(astrocal_server_test_support STATIC support/server_process.cpp support/model_sessions.cpp
-            support/service_client.cpp support/station_fixture.cpp support/test_flags.cpp)
+            support/service_client.cpp support/station_fixture.cpp support/test_flags.cpp
+            support/postgres_cluster.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal::sim astrocal::format
-                      astrocal::adapter gRPC::grpc++ fmt::fmt)
+                      astrocal::adapter gRPC::grpc++ fmt::fmt PkgConfig::PQXX)
 target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                                 ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(astrocal_server_test_support astrocal-server astrocal)

@@ -27,6 +27,7 @@
 #include "calibration_document.h"
 #include "config.h"
 #include "grpc_service.h"
+#include "postgres_storage.h"
 #include "rest_gateway.h"
 #include "session_manager.h"
 #include "sqlite_storage.h"
@@ -220,7 +221,18 @@ int main(int argc, char** argv) {
   health->SetServingStatus(kServiceName, false);
   health->SetServingStatus(false);
 
-  auto storage = astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document);
+  // --db postgresql://… is PostgreSQL (issue 15); a path is SQLite.
+  const auto open_storage = [&]() -> astrocal::Result<std::unique_ptr<astrocal::server::Storage>> {
+    const auto upcast = [](auto r) -> astrocal::Result<std::unique_ptr<astrocal::server::Storage>> {
+      if (!r.ok()) return r.status();
+      return std::unique_ptr<astrocal::server::Storage>(std::move(r).value());
+    };
+    if (astrocal::server::IsPostgresUrl(settings.db))
+      return upcast(astrocal::server::PostgresStorage::Open(settings.db));
+    return upcast(
+        astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document));
+  };
+  auto storage = open_storage();
   if (!storage.ok()) {
     spdlog::error("{}", storage.status().message());
     rpc_server->Shutdown();

@@ -23,11 +23,13 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <set>
 
 #include "model_sessions.h"
+#include "postgres_cluster.h"
 #include "server_process.h"
 #include "test_flags.h"
 // clang-format off
@@ -231,13 +233,20 @@ struct StoredVersion {
 
 class Runner {
  public:
-  Runner(const std::vector<ScriptedSession>& scripts, Oracle& oracle, fs::path dir)
-      : scripts_(scripts), oracle_(oracle), dir_(std::move(dir)) {}
+  // fresh_database: the --db of a new, empty database for each run (a SQLite file, or a PostgreSQL URL).
+  Runner(const std::vector<ScriptedSession>& scripts, Oracle& oracle, fs::path dir,
+         std::function<std::string(const fs::path&)> fresh_database)
+      : scripts_(scripts),
+        oracle_(oracle),
+        dir_(std::move(dir)),
+        fresh_database_(std::move(fresh_database)) {}
 
   // Runs the operations; the first that answers otherwise than the model, and why.
   std::optional<std::pair<size_t, std::string>> Run(const std::vector<Op>& ops) {
     fs::remove_all(dir_);
     fs::create_directories(dir_);
+    db_ = fresh_database_(dir_);
+    if (db_.empty()) return std::make_pair(size_t{0}, std::string("no database for the server"));
     instances_.clear();
     stored_.clear();
     restarts_ = stores_ = 0;
@@ -271,7 +280,7 @@ class Runner {
   }
   bool Start() {
     ServerOptions o;
-    o.db = (dir_ / "model.db").string();
+    o.db = db_;
     o.config = (dir_ / "model.json").string();
     if (!fs::exists(o.config))
       std::ofstream(o.config) << fmt::format(R"({{"limits": {{"max_open_sessions": {}}}}})",
@@ -742,6 +751,8 @@ class Runner {
   const std::vector<ScriptedSession>& scripts_;
   Oracle& oracle_;
   fs::path dir_;
+  std::function<std::string(const fs::path&)> fresh_database_;
+  std::string db_;
   std::unique_ptr<ServerProcess> server_;
   std::unique_ptr<v1::CalibrationService::Stub> stub_;
   std::unique_ptr<httplib::Client> http_;
@@ -763,19 +774,22 @@ std::vector<ScriptedSession> Scripts() {
   return out;
 }
 
-TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
+// The model's run against one backend (the server's --db); `operations` of the seed's sequence.
+void CheckTheModel(const std::string& backend, int operations,
+                   std::function<std::string(const fs::path&)> fresh_database) {
   const std::vector<ScriptedSession> scripts = Scripts();
   Oracle oracle;
-  const std::vector<Op> ops = Generate(g_flags.seed, g_flags.operations, static_cast<int>(scripts.size()));
-  Runner runner(scripts, oracle, TestTempDir() / "model");
+  const std::vector<Op> ops = Generate(g_flags.seed, operations, static_cast<int>(scripts.size()));
+  Runner runner(scripts, oracle, TestTempDir() / ("model-" + backend), std::move(fresh_database));
   const auto t0 = std::chrono::steady_clock::now();
   const auto failed = runner.Run(ops);
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   if (!failed) {
     fmt::print(
-        "service model: seed {}, {} operations, {} sessions, {} calibrations stored, {} restarts: every "
+        "service model on {}: seed {}, {} operations, {} sessions, {} calibrations stored, {} restarts: "
+        "every "
         "answer as the model says ({:.1f} s)\n",
-        g_flags.seed, ops.size(), runner.sessions(), runner.stores(), runner.restarts(), seconds);
+        backend, g_flags.seed, ops.size(), runner.sessions(), runner.stores(), runner.restarts(), seconds);
     // The sequence did exercise the service (2000 operations store ≈ 40 calibrations, restart ≈ 25 times).
     EXPECT_GE(runner.stores(), static_cast<int>(ops.size()) / 200 + 1);
     EXPECT_GE(runner.restarts(), static_cast<int>(ops.size()) / 400);
@@ -807,6 +821,21 @@ TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
       "shortest failing sequence found ({} operations; rerun with --seed {} --verbose):\n{}last answer: {}",
       g_flags.seed, ops.size(), failed->first + 1, Describe(ops[failed->first]), failed->second,
       shortest.size(), g_flags.seed, listing, why);
+}
+
+TEST(ServiceModel, RandomOperationSequencesMatchTheModel) {
+  CheckTheModel("sqlite", g_flags.operations,
+                [](const fs::path& dir) { return (dir / "model.db").string(); });
+}
+
+// The same on PostgreSQL (issue 15): the server with --db postgresql://… on the tests' own cluster.
+TEST(ServiceModel, RandomOperationSequencesMatchTheModelOnPostgres) {
+  CheckTheModel("postgresql", g_flags.operations, [](const fs::path&) {
+    std::string error;
+    const std::string url = FreshPostgresDatabase("service_model", &error);
+    EXPECT_FALSE(url.empty()) << error;
+    return url;
+  });
 }
 
 }  // namespace

@@ -5,12 +5,16 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <pqxx/pqxx>
 #include <thread>
 
 #include "memory_storage.h"
+#include "postgres_cluster.h"
+#include "postgres_storage.h"
 #include "server_process.h"
 #include "sqlite_storage.h"
 
@@ -27,10 +31,23 @@ struct Backend {
 std::vector<Backend> Backends() {
   return {{"memory",
            [](const std::string&) -> std::unique_ptr<Storage> { return std::make_unique<MemoryStorage>(); }},
-          {"sqlite", [](const std::string& tag) -> std::unique_ptr<Storage> {
+          {"sqlite",
+           [](const std::string& tag) -> std::unique_ptr<Storage> {
              const fs::path db = testing::TestTempDir() / ("conformance-" + tag + ".db");
              fs::remove(db);
              auto s = SqliteStorage::Open(db.string());
+             EXPECT_TRUE(s.ok()) << s.status().message();
+             return s.ok() ? std::move(s).value() : nullptr;
+           }},
+          {"postgresql", [](const std::string& tag) -> std::unique_ptr<Storage> {
+             std::string error;
+             std::string name = "conformance_" + tag;
+             std::transform(name.begin(), name.end(), name.begin(),
+                            [](unsigned char c) { return std::tolower(c); });
+             const std::string url = testing::FreshPostgresDatabase(name, &error);
+             EXPECT_FALSE(url.empty()) << error;
+             if (url.empty()) return nullptr;
+             auto s = PostgresStorage::Open(url);
              EXPECT_TRUE(s.ok()) << s.status().message();
              return s.ok() ? std::move(s).value() : nullptr;
            }}};
@@ -193,6 +210,34 @@ TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {
 
 INSTANTIATE_TEST_SUITE_P(Backends, StorageConformance, ::testing::ValuesIn(Backends()),
                          [](const auto& backend) { return backend.param.name; });
+
+TEST(PostgresStorage, OneServerPerDatabaseAndMigratedOnce) {
+  std::string error;
+  const std::string url = testing::FreshPostgresDatabase("conformance_one_server", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  auto first = PostgresStorage::Open(url);
+  ASSERT_TRUE(first.ok()) << first.status().message();
+  auto second = PostgresStorage::Open(url);
+  ASSERT_FALSE(second.ok());
+  EXPECT_EQ(second.status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(second.status().message().find("another astrocal-server uses the database"), std::string::npos)
+      << second.status().message();
+  first = Status(StatusCode::kInternal, "closed");  // the holder's connection closes: the lock is free
+  auto again = PostgresStorage::Open(url);
+  ASSERT_TRUE(again.ok()) << again.status().message();
+  // Its schema is this build's, recorded once.
+  pqxx::connection c(url);
+  pqxx::read_transaction r(c);
+  const pqxx::result v = r.exec("SELECT version FROM astrocal_schema");
+  ASSERT_EQ(v.size(), 1u);
+  EXPECT_EQ(v[0][0].as<int>(), PostgresStorage::SchemaVersion());
+  // A password in the URL is never shown.
+  auto wrong = PostgresStorage::Open("postgresql://astrocal:secret-word@127.0.0.1:1/nowhere");
+  ASSERT_FALSE(wrong.ok());
+  EXPECT_EQ(wrong.status().message().find("secret-word"), std::string::npos) << wrong.status().message();
+  EXPECT_NE(wrong.status().message().find("astrocal:***@127.0.0.1:1/nowhere"), std::string::npos)
+      << wrong.status().message();
+}
 
 TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {
   const fs::path db = testing::TestTempDir() / "locked.db";

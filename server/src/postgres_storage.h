@@ -1,0 +1,81 @@
+// PostgreSQL behind the Storage interface (issue 15, part 1): chosen by `--db postgresql://…` (a plain path
+// stays SQLite). The same promises as SQLite (docs/ROBUSTNESS.md; storage_conformance_test runs against
+// both): each write is one transaction, committed before it returns; every committed write is visible to the
+// next read; calibration versions are assigned inside the transaction that stores them (serialised per serial
+// by an advisory lock, and unique by the primary key), so they increase strictly whoever stores them.
+//
+// Until sessions are owned through leases (issue 15, part 2) one astrocal-server uses a database at a time:
+// Open takes a session-level advisory lock on a connection of its own and refuses when another server holds
+// it (exit 3, as for a SQLite database in use). Versioned migrations (table astrocal_schema) run under an
+// advisory lock, so nodes starting together migrate once.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <memory>
+#include <mutex>
+#include <pqxx/connection>
+#include <string>
+#include <vector>
+
+#include "storage.h"
+
+namespace astrocal::server {
+
+// Whether --db names a PostgreSQL database ("postgresql://…" or "postgres://…").
+bool IsPostgresUrl(const std::string& db);
+
+class PostgresStorage final : public Storage {
+ public:
+  // Connects (the URL is libpq's: postgresql://user@host:port/dbname?…), migrates, takes the database's
+  // server lock. Errors name the URL without its password and say what to do.
+  static Result<std::unique_ptr<PostgresStorage>> Open(const std::string& url, int connections = 4);
+  ~PostgresStorage() override;
+  PostgresStorage(const PostgresStorage&) = delete;
+  PostgresStorage& operator=(const PostgresStorage&) = delete;
+
+  Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) override;
+  Result<SessionRecord> FindSessionByKey(const std::string& session_key) override;
+  Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
+                      std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                      const std::optional<std::string>& audit = std::nullopt) override;
+  Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
+                         const std::string& progress,
+                         const std::optional<std::string>& audit = std::nullopt) override;
+  Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
+                               const std::optional<std::string>& audit = std::nullopt) override;
+  Result<SessionRecord> GetSession(const std::string& session_id) override;
+  Result<std::vector<SessionRecord>> ListSessions() override;
+  Status ForEachPacket(
+      const std::string& session_id,
+      const std::function<Status(int64_t sequence, const std::string& payload)>& visit) override;
+  Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
+  Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
+  Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
+  StorageHealth Health() const override;
+
+  // The schema version of this build's migrations.
+  static int SchemaVersion();
+
+ private:
+  explicit PostgresStorage(std::string url);
+  class Lease;  // a pooled connection, borrowed for one call
+  // Runs `body` on a pooled connection; a lost connection is made again at the next call. `write` calls
+  // set the health (unwritable after a failure of the database, writable after a success).
+  template <typename Body>
+  auto Run(const char* what, bool write, Body body) -> decltype(body(std::declval<pqxx::connection&>()));
+  Status Failure(const char* what, const std::exception& e, bool write);
+
+  const std::string url_;
+  std::string shown_url_;  // without the password
+  std::mutex pool_mutex_;
+  std::condition_variable pool_cv_;
+  std::vector<std::unique_ptr<pqxx::connection>> idle_;
+  int connections_ = 0;  // made and not lost, idle or borrowed
+  int max_connections_ = 4;
+  std::unique_ptr<pqxx::connection> lock_connection_;  // holds the server lock while this storage lives
+  mutable std::mutex health_mutex_;
+  StorageHealth health_;
+};
+
+}  // namespace astrocal::server
