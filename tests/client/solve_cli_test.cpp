@@ -233,7 +233,8 @@ TEST(SimulateCli, ErrorScaleMakesTheHeaderUnderstateAndSolveSaysSo) {
   EXPECT_TRUE(m["widened"].get<bool>());
   EXPECT_NE(m["advice"].get<std::string>().find("stage-one errors look"), std::string::npos) << m["advice"];
   const CliRun text = Astrocal("solve " + path);
-  EXPECT_NE(text.out.find("model check (SPEC §15) NOT consistent (σ widened)"), std::string::npos) << text.out;
+  EXPECT_NE(text.out.find("model check (SPEC §15) NOT consistent (σ widened)"), std::string::npos)
+      << text.out;
   EXPECT_EQ(Astrocal("simulate --error-scale gyro=3 -o " + path).exit_code, 3);
   EXPECT_EQ(Astrocal("simulate --error-scale camera_alpha=x -o " + path).exit_code, 3);
 }
