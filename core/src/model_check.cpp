@@ -18,44 +18,9 @@ namespace astrocal {
 
 namespace {
 
-// The regularised lower incomplete gamma P(a, x): its series below a + 1, Lentz's continued fraction for
-// Q = 1 − P above (Numerical Recipes §6.2).
-double LowerGammaRegularized(double a, double x) {
-  if (!(x > 0.0)) return 0.0;
-  if (!std::isfinite(x)) return 1.0;
-  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
-  constexpr double kEps = 1e-15;
-  if (x < a + 1.0) {
-    double ap = a, del = 1.0 / a, sum = del;
-    for (int n = 0; n < 100000 && std::abs(del) > std::abs(sum) * kEps; ++n) {
-      ap += 1.0;
-      del *= x / ap;
-      sum += del;
-    }
-    return std::min(1.0, sum * std::exp(log_prefix));
-  }
-  constexpr double kTiny = 1e-300;
-  double b = x + 1.0 - a, c = 1.0 / kTiny, d = 1.0 / b, h = d;
-  for (int i = 1; i < 100000; ++i) {
-    const double an = -i * (i - a);
-    b += 2.0;
-    d = an * d + b;
-    if (std::abs(d) < kTiny) d = kTiny;
-    c = b + an / c;
-    if (std::abs(c) < kTiny) c = kTiny;
-    d = 1.0 / d;
-    const double del = d * c;
-    h *= del;
-    if (std::abs(del - 1.0) < kEps) break;
-  }
-  return std::max(0.0, 1.0 - std::exp(log_prefix) * h);
-}
-
-double UpperGammaRegularized(double a, double x) {
-  if (!(x > 0.0)) return 1.0;
-  if (x < a + 1.0) return 1.0 - LowerGammaRegularized(a, x);
-  // The tail directly, so that small p-values keep their digits.
-  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+// Lentz's continued fraction of the upper incomplete gamma for x ≥ a + 1 (Numerical Recipes §6.2):
+// Q(a, x) = exp(log_prefix) · h, the h returned.
+double GammaContinuedFraction(double a, double x) {
   constexpr double kTiny = 1e-300, kEps = 1e-15;
   double b = x + 1.0 - a, c = 1.0 / kTiny, d = 1.0 / b, h = d;
   for (int i = 1; i < 100000; ++i) {
@@ -70,7 +35,34 @@ double UpperGammaRegularized(double a, double x) {
     h *= del;
     if (std::abs(del - 1.0) < kEps) break;
   }
-  return std::min(1.0, std::exp(log_prefix) * h);
+  return h;
+}
+
+// The regularised lower incomplete gamma P(a, x): its series below a + 1, the continued fraction for
+// Q = 1 − P above.
+double LowerGammaRegularized(double a, double x) {
+  if (!(x > 0.0)) return 0.0;
+  if (!std::isfinite(x)) return 1.0;
+  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  constexpr double kEps = 1e-15;
+  if (x < a + 1.0) {
+    double ap = a, del = 1.0 / a, sum = del;
+    for (int n = 0; n < 100000 && std::abs(del) > std::abs(sum) * kEps; ++n) {
+      ap += 1.0;
+      del *= x / ap;
+      sum += del;
+    }
+    return std::min(1.0, sum * std::exp(log_prefix));
+  }
+  return std::max(0.0, 1.0 - std::exp(log_prefix) * GammaContinuedFraction(a, x));
+}
+
+double UpperGammaRegularized(double a, double x) {
+  if (!(x > 0.0)) return 1.0;
+  if (x < a + 1.0) return 1.0 - LowerGammaRegularized(a, x);
+  // The tail directly, so that small p-values keep their digits.
+  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  return std::min(1.0, std::exp(log_prefix) * GammaContinuedFraction(a, x));
 }
 
 std::string Number(double x, int precision) {

@@ -17,6 +17,7 @@
 #include "auth.h"
 #include "report_chromium.h"
 #include "server_process.h"
+#include "service_client.h"
 #include "station_fixture.h"
 // clang-format off
 #include <httplib.h>
@@ -35,14 +36,6 @@ fs::path OutputDir() {
   const fs::path dir = ASTROCAL_TEST_OUTPUT_DIR;
   fs::create_directories(dir);
   return dir;
-}
-
-std::string Json(const google::protobuf::Message& m) {
-  google::protobuf::util::JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  std::string out;
-  EXPECT_TRUE(google::protobuf::util::MessageToJsonString(m, &out, options).ok());
-  return out;
 }
 
 // A JavaScript string literal (a JSON string is one).
@@ -195,7 +188,7 @@ TEST_F(ConsoleInChromium, ASessionStreamedWhileThePageIsOpenShowsUpHoldsAndIsSto
   EXPECT_NE(Eval("document.body.innerText").get<std::string>().find("No sessions yet"), std::string::npos);
 
   const std::string id =
-      json::parse(Post("/v1/sessions", Json(OpenRequest(s, "console-1")))).value("session_id", "");
+      json::parse(Post("/v1/sessions", ProtoJson(OpenRequest(s, "console-1")))).value("session_id", "");
   ASSERT_FALSE(id.empty());
   const std::string row = RowFacts(id);
   WaitFor(row + "?.state === 'OPEN'", "the new session's row, OPEN");
@@ -208,7 +201,7 @@ TEST_F(ConsoleInChromium, ASessionStreamedWhileThePageIsOpenShowsUpHoldsAndIsSto
   bool held_while_open = false, shot_while_open = false;  // a screenshot three quarters through
   for (v1::IngestRequest p : s.packets) {
     p.set_session_id(id);
-    Post("/v1/sessions/" + id + ":ingest", Json(p));
+    Post("/v1/sessions/" + id + ":ingest", ProtoJson(p));
     WaitFor(row + "?.packets === '" + std::to_string(p.sequence()) + "'",
             "packet " + std::to_string(p.sequence()) + " on the page");
     facts = Eval(row);
@@ -372,7 +365,7 @@ TEST_F(ConsoleInChromium, WithTokensThePageAsksForOneAndThenShowsTheSessions) {
   headers_ = {{"Authorization", "Bearer " + station}};
   const Station s = MakeStation(sim::Scenario::kShort, 32, "UNIT-CONSOLE-2", 50000);
   const std::string id =
-      json::parse(Post("/v1/sessions", Json(OpenRequest(s, "console-2")))).value("session_id", "");
+      json::parse(Post("/v1/sessions", ProtoJson(OpenRequest(s, "console-2")))).value("session_id", "");
   ASSERT_FALSE(id.empty());
 
   OpenPage("#/");

@@ -13,6 +13,7 @@
 #include <thread>
 
 #include "server_process.h"
+#include "service_client.h"
 #include "station_fixture.h"
 // clang-format off
 #include <httplib.h>
@@ -23,14 +24,6 @@ namespace {
 
 using nlohmann::json;
 using Clock = std::chrono::steady_clock;
-
-std::string Json(const google::protobuf::Message& m) {
-  google::protobuf::util::JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  std::string out;
-  EXPECT_TRUE(google::protobuf::util::MessageToJsonString(m, &out, options).ok());
-  return out;
-}
 
 // Reads an event stream on its own thread: every event's data parsed, until the server ends the stream,
 // `Stop()` is called or a minute passes (a guard against a hang, not a measured time).
@@ -141,13 +134,13 @@ class ConsoleRoutes : public ::testing::Test {
   }
   // Opens a session of the short schedule over REST; its id.
   std::string Open(const Station& s, const std::string& key) {
-    auto res = http_->Post("/v1/sessions", Json(OpenRequest(s, key)), "application/json");
+    auto res = http_->Post("/v1/sessions", ProtoJson(OpenRequest(s, key)), "application/json");
     EXPECT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
     return res ? json::parse(res->body).value("session_id", "") : "";
   }
   void Ingest(const std::string& id, v1::IngestRequest p) {
     p.set_session_id(id);
-    auto res = http_->Post("/v1/sessions/" + id + ":ingest", Json(p), "application/json");
+    auto res = http_->Post("/v1/sessions/" + id + ":ingest", ProtoJson(p), "application/json");
     ASSERT_TRUE(res);
     ASSERT_EQ(res->status, 200) << res->body;
   }
@@ -248,7 +241,7 @@ TEST(ConsoleRoutesLimits, WatchesBeyondTheLimitAre503AndAStoppingServerEndsThem)
   ASSERT_TRUE(server.ok());
   httplib::Client http("127.0.0.1", server.http_port());
   const Station s = MakeStation(sim::Scenario::kShort, 9, "UNIT-SSE-3", 50000);
-  auto open = http.Post("/v1/sessions", Json(OpenRequest(s, "limit")), "application/json");
+  auto open = http.Post("/v1/sessions", ProtoJson(OpenRequest(s, "limit")), "application/json");
   ASSERT_TRUE(open && open->status == 200);
   const std::string id = json::parse(open->body)["session_id"];
   EventReader one(server.http_port(), "/v1/sessions:watch");

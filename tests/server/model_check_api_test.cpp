@@ -7,6 +7,7 @@
 #include <nlohmann/json.hpp>
 
 #include "server_process.h"
+#include "service_client.h"
 #include "station_fixture.h"
 // clang-format off
 #include <httplib.h>
@@ -17,21 +18,13 @@ namespace {
 
 using nlohmann::json;
 
-std::string Json(const google::protobuf::Message& m) {
-  google::protobuf::util::JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  std::string out;
-  EXPECT_TRUE(google::protobuf::util::MessageToJsonString(m, &out, options).ok());
-  return out;
-}
-
 void Stream(httplib::Client& http, const Station& s, const std::string& key) {
-  auto res = http.Post("/v1/sessions", Json(OpenRequest(s, key)), "application/json");
+  auto res = http.Post("/v1/sessions", ProtoJson(OpenRequest(s, key)), "application/json");
   ASSERT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
   const std::string id = json::parse(res->body)["session_id"];
   for (v1::IngestRequest p : s.packets) {
     p.set_session_id(id);
-    res = http.Post("/v1/sessions/" + id + ":ingest", Json(p), "application/json");
+    res = http.Post("/v1/sessions/" + id + ":ingest", ProtoJson(p), "application/json");
     ASSERT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
   }
   res = http.Post("/v1/sessions/" + id + ":finish", "", "application/json");
