@@ -4,7 +4,6 @@
 #include <spdlog/spdlog.h>
 
 #include <pqxx/pqxx>
-#include <regex>
 
 namespace astrocal::server {
 
@@ -102,7 +101,14 @@ CalibrationRecord ReadCalibration(const pqxx::row& r, bool with_body) {
 
 // The URL as it may be shown: its password replaced.
 std::string WithoutPassword(const std::string& url) {
-  return std::regex_replace(url, std::regex(R"(^(postgres(?:ql)?://[^:/@]*:)[^@]*@)"), "$1***@");
+  const size_t scheme = url.find("://");
+  if (scheme == std::string::npos) return url;
+  const size_t begin = scheme + 3;
+  const size_t at = url.find('@', begin);
+  if (at == std::string::npos || url.find('/', begin) < at) return url;  // no user information
+  const size_t colon = url.find(':', begin);
+  if (colon == std::string::npos || colon > at) return url;  // a user without a password
+  return url.substr(0, colon + 1) + "***" + url.substr(at);
 }
 
 // SQLSTATE classes of a database that cannot take writes now (disk full, out of memory, read-only, shutting
