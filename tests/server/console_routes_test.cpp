@@ -9,7 +9,6 @@
 #include <fstream>
 #include <mutex>
 #include <nlohmann/json.hpp>
-#include <regex>
 #include <thread>
 
 #include "server_process.h"
@@ -312,8 +311,14 @@ TEST_F(ConsoleRoutes, TheConsoleIsOnePageThatLoadsNothingFromElsewhere) {
   EXPECT_NE(csp.find("default-src 'none'"), std::string::npos) << csp;
   EXPECT_NE(csp.find("connect-src 'self'"), std::string::npos) << csp;
   // No address of another place, no external script, style or image.
-  EXPECT_FALSE(std::regex_search(page->body, std::regex(R"(https?://)"))) << "an absolute URL in the page";
-  EXPECT_FALSE(std::regex_search(page->body, std::regex(R"(<(script|link|img)[^>]*(src|href)=)")));
+  EXPECT_EQ(page->body.find("http://"), std::string::npos) << "an absolute URL in the page";
+  EXPECT_EQ(page->body.find("https://"), std::string::npos) << "an absolute URL in the page";
+  for (const std::string tag : {"<script", "<link", "<img"})
+    for (size_t at = page->body.find(tag); at != std::string::npos; at = page->body.find(tag, at + 1)) {
+      const std::string element = page->body.substr(at, page->body.find('>', at) - at);
+      EXPECT_EQ(element.find("src="), std::string::npos) << element;
+      EXPECT_EQ(element.find("href="), std::string::npos) << element;
+    }
   for (const char* route : {"/v1/sessions:watch", ":watch", "/versions", "/report"})
     EXPECT_NE(page->body.find(route), std::string::npos) << route;
 }
