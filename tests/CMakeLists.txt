@@ -53,6 +53,10 @@ astrocal_add_test(NAME crash_campaign_test LABELS server OWN_MAIN
   SOURCES server/crash_campaign_test.cpp
   LIBS astrocal_server_test_support SQLite::SQLite3)
 
+astrocal_add_test(NAME cluster_failover_test LABELS server
+  SOURCES server/cluster_failover_test.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
+
 astrocal_add_test(NAME session_layer_test LABELS server
   SOURCES server/session_layer_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)

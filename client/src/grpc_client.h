@@ -48,6 +48,9 @@ class ServerConnection {
   // The address of the last channel made (the first of --server before any).
   const std::string& current_server() const { return servers_[current_]; }
   const std::vector<std::string>& servers() const { return servers_; }
+  // The next Connect starts at the address after the current one (a node that answered but cannot serve:
+  // another node holds the session, or its database is unavailable).
+  void MoveOn() const { current_ = (current_ + 1) % servers_.size(); }
   // The same within --connect-timeout-s; on failure it prints the reason and returns nullptr.
   std::shared_ptr<grpc::Channel> ConnectOrSay() const;
 

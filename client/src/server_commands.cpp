@@ -79,6 +79,7 @@ int RunStream(const StreamArgs& args) {
     if (!st.ok()) {
       if (st.error_code() == grpc::StatusCode::UNAVAILABLE && attempt + 1 < attempts) {
         std::cerr << "astrocal stream: " << st.error_message() << "\n";
+        connection->MoveOn();
         std::this_thread::sleep_for(std::chrono::milliseconds(200 << std::min(attempt, 4)));
         continue;
       }

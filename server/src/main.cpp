@@ -82,7 +82,10 @@ int main(int argc, char** argv) {
   app.add_option("--http-listen", http_listen, "REST address HOST:PORT (port 0: any free port)")
       ->capture_default_str()
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
-  app.add_option("--db", db, "SQLite database file (created when missing)")->capture_default_str();
+  app.add_option("--db", db,
+                 "SQLite database file (created when missing), or postgresql://USER@HOST:PORT/DBNAME shared "
+                 "by several nodes")
+      ->capture_default_str();
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
       ->capture_default_str()
       ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));

@@ -2,51 +2,20 @@
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
 #include <pqxx/pqxx>
+#include <random>
 
 namespace astrocal::server {
 
 namespace {
 
-// pg_advisory_lock keys of astrocal ("astr" and "migr" in ASCII).
-constexpr int64_t kServerLockKey = 0x61737472;
+// pg_advisory_lock key of the migrations ("migr" in ASCII). Each server holds the two-key lock
+// (hashtext('astrocal server'), hashtext(its name)) on a connection of its own while it lives: the sessions
+// it holds are taken over by another server only once that lock is free (issue 15, part 2).
 constexpr int64_t kMigrationLockKey = 0x6d696772;
-
-// The migrations, in order: the schema after migration i is version i + 1.
-const char* const kMigrations[] = {
-    R"(CREATE TABLE sessions (
-         id text PRIMARY KEY,
-         session_key text NOT NULL UNIQUE,
-         serial text NOT NULL,
-         header bytea NOT NULL,
-         state text NOT NULL,
-         state_reason text NOT NULL DEFAULT '',
-         last_sequence bigint NOT NULL DEFAULT 0,
-         last_sample_k bigint,
-         last_epoch_n bigint,
-         progress bytea NOT NULL DEFAULT '',
-         created_utc text NOT NULL,
-         updated_utc text NOT NULL,
-         audit bytea NOT NULL DEFAULT '',
-         created_order bigserial);
-       CREATE TABLE packets (
-         session_id text NOT NULL REFERENCES sessions(id),
-         sequence bigint NOT NULL,
-         payload bytea NOT NULL,
-         PRIMARY KEY (session_id, sequence));
-       CREATE TABLE calibrations (
-         serial text NOT NULL,
-         version integer NOT NULL,
-         created_utc text NOT NULL,
-         session_id text NOT NULL REFERENCES sessions(id),
-         estimator text NOT NULL,
-         estimator_version text NOT NULL,
-         summary bytea NOT NULL,
-         body text NOT NULL,
-         PRIMARY KEY (serial, version));
-       CREATE INDEX calibrations_by_session ON calibrations(session_id);)",
-};
+constexpr const char* kNodeLock = "hashtext('astrocal server'), hashtext($1)";
 
 constexpr const char* kSessionColumns =
     "id, session_key, serial, header, state, state_reason, last_sequence, last_sample_k, last_epoch_n, "
@@ -161,30 +130,60 @@ class PostgresStorage::Lease {
   std::unique_ptr<pqxx::connection> c_;
 };
 
-PostgresStorage::PostgresStorage(std::string url) : url_(std::move(url)), shown_url_(WithoutPassword(url_)) {}
+PostgresStorage::PostgresStorage(std::string url) : url_(std::move(url)), shown_url_(WithoutPassword(url_)) {
+  char host[256] = {};
+  if (gethostname(host, sizeof host - 1) != 0) std::snprintf(host, sizeof host, "unknown-host");
+  std::random_device rd;
+  node_ = fmt::format("{}/{}/{:08x}", host, getpid(), rd());
+}
 
-PostgresStorage::~PostgresStorage() = default;
+PostgresStorage::~PostgresStorage() {
+  {
+    std::lock_guard<std::mutex> lock(watch_mutex_);
+    stopping_ = true;
+  }
+  watch_cv_.notify_all();
+  if (watchdog_.joinable()) watchdog_.join();
+}
 
-int PostgresStorage::SchemaVersion() {
-  return static_cast<int>(std::size(kMigrations));
+void PostgresStorage::HoldNodeLock() {
+  lock_connection_ = std::make_unique<pqxx::connection>(url_);
+  pqxx::nontransaction n(*lock_connection_);
+  // A server whose machine is gone (no FIN) is noticed by PostgreSQL's keepalives within about 11 s; one
+  // whose process died, at once.
+  n.exec("SET tcp_keepalives_idle = 5; SET tcp_keepalives_interval = 2; SET tcp_keepalives_count = 3");
+  n.exec_params(std::string("SELECT pg_advisory_lock(") + kNodeLock + ")", node_);
+}
+
+void PostgresStorage::Watchdog() {
+  std::unique_lock<std::mutex> lock(watch_mutex_);
+  while (!watch_cv_.wait_for(lock, std::chrono::seconds(1), [&] { return stopping_; })) {
+    lock.unlock();
+    try {
+      pqxx::nontransaction n(*lock_connection_);
+      n.exec("SELECT 1");
+    } catch (const std::exception& e) {
+      spdlog::warn(
+          "PostgreSQL {}: the connection that holds this server's sessions was lost ({}): another server "
+          "may take them over now; connecting again",
+          shown_url_, Quoted(e.what(), 200));
+      try {
+        HoldNodeLock();
+        spdlog::info("PostgreSQL {}: connected again as {}", shown_url_, node_);
+      } catch (const std::exception& again) {
+        spdlog::warn("PostgreSQL {}: not yet connected again ({}); next try in 1 s", shown_url_,
+                     Quoted(again.what(), 200));
+      }
+    }
+    lock.lock();
+  }
 }
 
 Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string& url, int connections) {
   std::unique_ptr<PostgresStorage> s(new PostgresStorage(url));
   s->max_connections_ = std::max(1, connections);
   try {
-    s->lock_connection_ = std::make_unique<pqxx::connection>(url);
-    bool locked = false;
-    {
-      pqxx::nontransaction n(*s->lock_connection_);
-      locked = n.exec_params1("SELECT pg_try_advisory_lock($1)", kServerLockKey)[0].as<bool>();
-    }
-    if (!locked)
-      return Status(StatusCode::kFailedPrecondition,
-                    fmt::format("another astrocal-server uses the database {}: one server per database until "
-                                "sessions are shared between nodes (issue 15); stop it, or use another "
-                                "database",
-                                s->shown_url_));
+    s->HoldNodeLock();
     pqxx::work w(*s->lock_connection_);
     w.exec_params("SELECT pg_advisory_xact_lock($1)", kMigrationLockKey);
     w.exec("CREATE TABLE IF NOT EXISTS astrocal_schema (version integer NOT NULL)");
@@ -195,13 +194,14 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string
                     fmt::format("the database {} has schema {}, newer than this astrocal-server's {}: use a "
                                 "newer astrocal-server",
                                 s->shown_url_, at, SchemaVersion()));
-    for (int i = at; i < SchemaVersion(); ++i) w.exec(kMigrations[i]);
+    for (int i = at; i < SchemaVersion(); ++i) w.exec(PostgresMigration(i));
     if (v.empty())
       w.exec_params("INSERT INTO astrocal_schema (version) VALUES ($1)", SchemaVersion());
     else if (at < SchemaVersion())
       w.exec_params("UPDATE astrocal_schema SET version = $1", SchemaVersion());
     w.commit();
     if (at < SchemaVersion()) spdlog::info("database {}: schema {} → {}", s->shown_url_, at, SchemaVersion());
+    spdlog::info("database {}: this server is {} among the servers that share it", s->shown_url_, s->node_);
   } catch (const std::exception& e) {
     return Status(
         StatusCode::kFailedPrecondition,
@@ -209,6 +209,7 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string
                     "create tables in it?)",
                     s->shown_url_, Quoted(e.what(), 400)));
   }
+  s->watchdog_ = std::thread([p = s.get()] { p->Watchdog(); });
   return s;
 }
 
@@ -254,6 +255,15 @@ void SetAudit(pqxx::work& w, const std::string& id, const std::optional<std::str
   if (audit) w.exec_params("UPDATE sessions SET audit = $1 WHERE id = $2", pqxx::binarystring(*audit), id);
 }
 
+// The answer to a write whose update found no session held by this server: held by another, or none.
+Status NotHeld(pqxx::work& w, const std::string& id) {
+  const pqxx::result r = w.exec_params("SELECT holder FROM sessions WHERE id = $1", id);
+  if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
+  return Status(StatusCode::kUnavailable,
+                fmt::format("{} ({}) now: open it again with its key (OpenSession), through that server",
+                            kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)));
+}
+
 }  // namespace
 
 Result<SessionRecord> PostgresStorage::CreateOrGetSession(const SessionRecord& proposed, bool* created) {
@@ -262,10 +272,11 @@ Result<SessionRecord> PostgresStorage::CreateOrGetSession(const SessionRecord& p
     const std::string now = NowUtc();
     // A key taken meanwhile by another caller is found by the select that follows.
     const pqxx::result ins = w.exec_params(
-        "INSERT INTO sessions (id, session_key, serial, header, state, created_utc, updated_utc, audit) "
-        "VALUES ($1, $2, $3, $4, $5, $6, $6, $7) ON CONFLICT (session_key) DO NOTHING RETURNING id",
+        "INSERT INTO sessions (id, session_key, serial, header, state, created_utc, updated_utc, audit, "
+        "holder) VALUES ($1, $2, $3, $4, $5, $6, $6, $7, $8) ON CONFLICT (session_key) DO NOTHING RETURNING "
+        "id",
         proposed.id, proposed.session_key, proposed.serial, pqxx::binarystring(proposed.header), kStateOpen,
-        now, pqxx::binarystring(proposed.audit));
+        now, pqxx::binarystring(proposed.audit), node_);
     const pqxx::result row =
         w.exec_params(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = $1",
                       proposed.session_key);
@@ -294,9 +305,9 @@ Status PostgresStorage::AppendPacket(const std::string& id, int64_t sequence, co
     pqxx::work w(c);
     const pqxx::result up = w.exec_params(
         "UPDATE sessions SET last_sequence = $1, last_sample_k = NULLIF($2, '')::bigint, "
-        "last_epoch_n = NULLIF($3, '')::bigint, updated_utc = $4 WHERE id = $5",
-        sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id);
-    if (up.affected_rows() != 1) return Status(StatusCode::kNotFound, "no session " + id);
+        "last_epoch_n = NULLIF($3, '')::bigint, updated_utc = $4 WHERE id = $5 AND holder = $6",
+        sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id, node_);
+    if (up.affected_rows() != 1) return NotHeld(w, id);
     w.exec_params("INSERT INTO packets (session_id, sequence, payload) VALUES ($1, $2, $3)", id, sequence,
                   pqxx::binarystring(payload));
     SetAudit(w, id, audit);
@@ -310,10 +321,13 @@ Status PostgresStorage::SetSessionState(const std::string& id, const std::string
                                         const std::optional<std::string>& audit) {
   return Run("store session state", true, [&](pqxx::connection& c) -> Status {
     pqxx::work w(c);
+    // Only the holder changes an OPEN session or opens one again; the progress summary of an ended session
+    // may be stored by any server.
     const pqxx::result up = w.exec_params(
-        "UPDATE sessions SET state = $1, state_reason = $2, progress = $3, updated_utc = $4 WHERE id = $5",
-        state, reason, pqxx::binarystring(progress), NowUtc(), id);
-    if (up.affected_rows() != 1) return Status(StatusCode::kNotFound, "no session " + id);
+        "UPDATE sessions SET state = $1, state_reason = $2, progress = $3, updated_utc = $4 WHERE id = $5 "
+        "AND (holder = $6 OR (state <> $7 AND $1 <> $7))",
+        state, reason, pqxx::binarystring(progress), NowUtc(), id, node_, kStateOpen);
+    if (up.affected_rows() != 1) return NotHeld(w, id);
     SetAudit(w, id, audit);
     w.commit();
     return Status::Ok();
@@ -331,9 +345,10 @@ Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const 
                        r.serial)[0]
             .as<int>();
     const pqxx::result up = w.exec_params(
-        "UPDATE sessions SET state = $1, state_reason = '', progress = $2, updated_utc = $3 WHERE id = $4",
-        kStateCalibrated, pqxx::binarystring(progress), NowUtc(), r.session_id);
-    if (up.affected_rows() != 1) return Status(StatusCode::kNotFound, "no session " + r.session_id);
+        "UPDATE sessions SET state = $1, state_reason = '', progress = $2, updated_utc = $3 WHERE id = $4 "
+        "AND holder = $5",
+        kStateCalibrated, pqxx::binarystring(progress), NowUtc(), r.session_id, node_);
+    if (up.affected_rows() != 1) return NotHeld(w, r.session_id);
     w.exec_params(
         "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
         "summary, body) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
@@ -422,6 +437,41 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::ListCalibrations(const s
                                                   " FROM calibrations WHERE serial = $1 ORDER BY version",
                                               serial))
       out.push_back(ReadCalibration(row, false));
+    return out;
+  });
+}
+
+Result<SessionRecord> PostgresStorage::ClaimSession(const std::string& id, std::string* previous_holder) {
+  if (previous_holder) previous_holder->clear();
+  return Run("take over session", true, [&](pqxx::connection& c) -> Result<SessionRecord> {
+    pqxx::work w(c);
+    // The row lock waits for a write of the holder in flight: what it committed is read here.
+    const pqxx::result row = w.exec_params(
+        std::string("SELECT ") + kSessionColumns + ", holder FROM sessions WHERE id = $1 FOR UPDATE", id);
+    if (row.empty()) return Status(StatusCode::kNotFound, "no session " + id);
+    const std::string holder = row[0][13].as<std::string>();
+    if (holder == node_) return ReadSession(row[0]);
+    // The holder's lock is free (for this transaction) only when its connection has closed.
+    if (!holder.empty() &&
+        !w.exec_params1(std::string("SELECT pg_try_advisory_xact_lock(") + kNodeLock + ")", holder)[0]
+             .as<bool>())
+      return Status(StatusCode::kUnavailable,
+                    fmt::format("{} ({}), which is running: stream through it, or wait until it stops",
+                                kHeldElsewhere, Quoted(holder, 200)));
+    w.exec_params("UPDATE sessions SET holder = $1 WHERE id = $2", node_, id);
+    w.commit();
+    if (previous_holder) *previous_holder = holder;
+    return ReadSession(row[0]);
+  });
+}
+
+Result<std::vector<std::string>> PostgresStorage::HeldOpenSessions() {
+  return Run("list held sessions", false, [&](pqxx::connection& c) -> Result<std::vector<std::string>> {
+    pqxx::read_transaction r(c);
+    std::vector<std::string> out;
+    for (const pqxx::row& row :
+         r.exec_params("SELECT id FROM sessions WHERE holder = $1 AND state = $2", node_, kStateOpen))
+      out.push_back(row[0].as<std::string>());
     return out;
   });
 }

@@ -4,10 +4,12 @@
 // next read; calibration versions are assigned inside the transaction that stores them (serialised per serial
 // by an advisory lock, and unique by the primary key), so they increase strictly whoever stores them.
 //
-// Until sessions are owned through leases (issue 15, part 2) one astrocal-server uses a database at a time:
-// Open takes a session-level advisory lock on a connection of its own and refuses when another server holds
-// it (exit 3, as for a SQLite database in use). Versioned migrations (table astrocal_schema) run under an
-// advisory lock, so nodes starting together migrate once.
+// Several astrocal-servers may share one database (issue 15, part 2). Each has a name (host/pid/random) and
+// holds an advisory lock of that name on a connection of its own while it lives (the lease: PostgreSQL frees
+// it when the server dies, at once, or within about 11 s of its machine going silent). Each session row names
+// its holder; every write to an OPEN session checks in its own transaction that this server still holds it,
+// and a server takes a session over (ClaimSession) only when its holder's lock is free. Versioned migrations
+// (table astrocal_schema) run under an advisory lock, so nodes starting together migrate once.
 #pragma once
 
 #include <atomic>
@@ -16,6 +18,7 @@
 #include <mutex>
 #include <pqxx/connection>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "storage.h"
@@ -24,6 +27,9 @@ namespace astrocal::server {
 
 // Whether --db names a PostgreSQL database ("postgresql://…" or "postgres://…").
 bool IsPostgresUrl(const std::string& db);
+
+// Migration i (0 … SchemaVersion() − 1): the SQL that takes the schema from version i to i + 1.
+const char* PostgresMigration(int i);
 
 class PostgresStorage final : public Storage {
  public:
@@ -53,6 +59,11 @@ class PostgresStorage final : public Storage {
   Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
   StorageHealth Health() const override;
+  bool Shared() const override { return true; }
+  std::string NodeName() const override { return node_; }
+  Result<SessionRecord> ClaimSession(const std::string& session_id,
+                                     std::string* previous_holder = nullptr) override;
+  Result<std::vector<std::string>> HeldOpenSessions() override;
 
   // The schema version of this build's migrations.
   static int SchemaVersion();
@@ -65,6 +76,10 @@ class PostgresStorage final : public Storage {
   template <typename Body>
   auto Run(const char* what, bool write, Body body) -> decltype(body(std::declval<pqxx::connection&>()));
   Status Failure(const char* what, const std::exception& e, bool write);
+  // Connects lock_connection_ and takes this server's lock on it.
+  void HoldNodeLock();
+  // Every second: the lock's connection still there, or made again (and the lock taken again).
+  void Watchdog();
 
   const std::string url_;
   std::string shown_url_;  // without the password
@@ -73,7 +88,12 @@ class PostgresStorage final : public Storage {
   std::vector<std::unique_ptr<pqxx::connection>> idle_;
   int connections_ = 0;  // made and not lost, idle or borrowed
   int max_connections_ = 4;
-  std::unique_ptr<pqxx::connection> lock_connection_;  // holds the server lock while this storage lives
+  std::string node_;                                   // this server's name in the database
+  std::unique_ptr<pqxx::connection> lock_connection_;  // holds this server's lock (the Watchdog's alone)
+  std::mutex watch_mutex_;
+  std::condition_variable watch_cv_;
+  bool stopping_ = false;  // under watch_mutex_
+  std::thread watchdog_;
   mutable std::mutex health_mutex_;
   StorageHealth health_;
 };

@@ -104,19 +104,12 @@ CalibrationOptions SessionManager::JobOptions() const {
   return o;
 }
 
-Status SessionManager::Check(const Caller& caller, Action action, const std::string* owner,
-                             const std::string& what) {
-  Status st = Permit(caller, action, owner);
-  if (!st.ok()) {
-    metrics_.CountError(GrpcCodeName(st.code()));
-    spdlog::warn("{}: denied: {}", what, st.message());
-  }
-  return st;
-}
-
 Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const Caller& caller, Action action,
                                                                          const std::string& id) {
   auto s = Find(id);
+  if (!s && storage_.Shared()) {  // made through another server: as stored
+    if (auto r = storage_.GetSession(id); r.ok()) s = Adopt(Loaded(*r));
+  }
   if (!s) {
     // An operator may not write any session: that, rather than whether this one exists.
     static const std::string kNobody;
@@ -126,20 +119,6 @@ Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const C
   }
   if (Status st = Check(caller, action, &s->owner, "session " + id); !st.ok()) return st;
   return s;
-}
-
-int SessionManager::jobs_in_memory() {
-  std::vector<std::shared_ptr<Session>> all;
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    for (auto& [id, s] : sessions_) all.push_back(s);
-  }
-  int n = 0;
-  for (auto& s : all) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    n += s->job ? 1 : 0;
-  }
-  return n;
 }
 
 // --- the operations
@@ -198,21 +177,25 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       auto record = storage_.CreateOrGetSession(proposed, &created);
       if (!record.ok())
         return StorageFailure(record.status(), "the session could not be stored", "open it again");
-      s = std::make_shared<Session>();
-      s->record = *record;
-      s->audit = audit;
-      s->owner = caller.token;
-      s->device = *device;
-      s->job = std::move(job).value();
-      s->last_activity = Clock::now();
-      {
-        std::lock_guard<std::mutex> lock(sessions_mutex_);
-        sessions_[record->id] = s;
+      if (!created) {  // another server sharing the database stored this key a moment ago
+        known = std::move(record);
+      } else {
+        s = std::make_shared<Session>();
+        s->record = *record;
+        s->audit = audit;
+        s->owner = caller.token;
+        s->device = *device;
+        s->job = std::move(job).value();
+        s->last_activity = Clock::now();
+        {
+          std::lock_guard<std::mutex> lock(sessions_mutex_);
+          sessions_[record->id] = s;
+        }
+        NotifyAnyWatchers();
+        metrics_.open_sessions = ++open_sessions_;
+        spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
+                     Quoted(key));
       }
-      NotifyAnyWatchers();
-      metrics_.open_sessions = ++open_sessions_;
-      spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
-                   Quoted(key));
     }
   }
   if (!s) {  // a known key: always answered
@@ -223,11 +206,17 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
                       "new session",
                       Quoted(key), known->id));
     s = Find(known->id);
+    if (!s && storage_.Shared()) s = Adopt(Loaded(*known));  // made through another server
     if (!s) return Status(StatusCode::kInternal, "session " + known->id + " is stored but not loaded");
     if (Status st = Check(caller, Action::kOpenSession, &s->owner, "open of session " + s->record.id);
         !st.ok())
       return st;
     std::lock_guard<std::mutex> lock(s->mutex);
+    // Through another server until now (a station that failed over): taken over once that server is gone.
+    if (Status st = Hold(*s); !st.ok()) {
+      metrics_.CountError(GrpcCodeName(st.code()));
+      return st;
+    }
     if (s->record.state == kStateAbandoned) {  // opened again: the job comes back from storage
       {
         std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
@@ -299,6 +288,11 @@ Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1
     return refuse(FailedPrecondition(fmt::format("session {} was cancelled ({}): it takes no more data",
                                                  s->record.id, Quoted(s->record.state_reason, 256))),
                   serial);
+  if (state == kStateOpen && !s->held)
+    return refuse(Status(StatusCode::kUnavailable,
+                         fmt::format("{}: open session {} again with its key (OpenSession) to stream it here",
+                                     kHeldElsewhere, s->record.id)),
+                  serial);
   if (state != kStateOpen || !s->job)
     return refuse(
         FailedPrecondition(fmt::format("session {} is {}: it takes no more data", s->record.id, state)),
@@ -336,10 +330,15 @@ Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1
   if (Status st = storage_.AppendPacket(
           s->record.id, p.sequence(), payload, (*next)->last_sample_k(), (*next)->last_epoch_n(),
           audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt);
-      !st.ok())
+      !st.ok()) {
+    if (HeldElsewhere(st)) {
+      LetGo(*s, st.message());
+      return refuse(st, serial);
+    }
     return refuse(StorageFailure(st, fmt::format("packet {} could not be stored", p.sequence()),
                                  "it is not acknowledged: send it again"),
                   serial);
+  }
   s->job = std::move(next).value();
   if (audit) {
     s->audit = *audit;
@@ -390,7 +389,8 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   if (s->record.state == kStateCancelled)
     return FailedPrecondition(fmt::format("session {} was cancelled ({}): there is nothing to finish", id,
                                           Quoted(s->record.state_reason, 256)));
-  if (!s->job) {  // an abandoned session may still be finished
+  if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to finish
+  if (!s->job) {                                  // an abandoned session may still be finished
     if (Status st = RebuildJob(*s); !st.ok()) return st;
   }
   const auto t0 = Clock::now();
@@ -419,6 +419,10 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   auto version =
       storage_.StoreCalibration(record, final_progress.SerializeAsString(), audit.SerializeAsString());
   if (!version.ok()) {
+    if (HeldElsewhere(version.status())) {
+      LetGo(*s, version.status().message());
+      return version.status();
+    }
     if (s->record.state != kStateOpen) ReleaseJob(*s);
     return StorageFailure(version.status(), "the calibration could not be stored",
                           "nothing was stored and the session stays open: finish it again");
@@ -464,12 +468,18 @@ Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::str
                     "cancelling its session",
                     id));
   if (s->record.state != kStateCancelled) {
+    if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to cancel
     const bool was_open = s->record.state == kStateOpen;
     const std::string why = reason.empty() ? "cancelled by the station" : reason;
     v1::Audit audit = s->audit;
     *audit.mutable_cancelled_by() = ActorOf(caller);
-    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok())
+    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok()) {
+      if (HeldElsewhere(st)) {
+        LetGo(*s, st.message());
+        return st;
+      }
       return StorageFailure(st, "the session could not be cancelled", "try again");
+    }
     if (was_open) metrics_.open_sessions = --open_sessions_;
     spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
                  Quoted(why, 256));

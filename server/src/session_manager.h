@@ -96,9 +96,23 @@ class SessionManager {
     std::chrono::steady_clock::time_point next_abandon_try;  // after a failed attempt to store ABANDONED
     bool condition_reported = false;
     bool summary_tried = false;  // EnsureSummary ran (once is enough, whatever came of it)
+    // This server holds the session (always, unless the storage is shared with other servers: then only once
+    // it has created or claimed it, and until another server takes it over). Held and OPEN: it has its job.
+    bool held = true;
   };
 
   std::shared_ptr<Session> Find(const std::string& id);
+  // A session as stored, not in the registry yet (held when the storage is not shared).
+  std::shared_ptr<Session> Loaded(const SessionRecord& r);
+  // The session in the registry under s's id: s, or the one put there first.
+  std::shared_ptr<Session> Adopt(std::shared_ptr<Session> s);
+  // Shared storage (issue 15): the session is taken for this server (ClaimSession) unless it holds it; an
+  // OPEN one gets its job back from its stored packets. HeldElsewhere while another server holds it.
+  Status Hold(Session& s);
+  // Another server holds the session now (a write was refused): its job leaves memory.
+  void LetGo(Session& s, const std::string& why);
+  // Shared storage: the OPEN sessions this server thinks it holds but another has taken over are let go.
+  void DropTakenOver();
   // The session, when the caller may do `action` on it: NOT_FOUND or PERMISSION_DENIED otherwise.
   Result<std::shared_ptr<Session>> FindFor(const Caller& caller, Action action, const std::string& id);
   CalibrationOptions JobOptions() const;

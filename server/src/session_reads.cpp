@@ -1,17 +1,50 @@
 // The session layer's reads: a session, the list, a watcher's wait, the stored calibrations. Each is asked
 // of the policy (auth.h) first.
 #include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include "calibration_document.h"
 #include "session_manager.h"
+#include "status_map.h"
 
 namespace astrocal::server {
+
+Status SessionManager::Check(const Caller& caller, Action action, const std::string* owner,
+                             const std::string& what) {
+  Status st = Permit(caller, action, owner);
+  if (!st.ok()) {
+    metrics_.CountError(GrpcCodeName(st.code()));
+    spdlog::warn("{}: denied: {}", what, st.message());
+  }
+  return st;
+}
+
+int SessionManager::jobs_in_memory() {
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_) all.push_back(s);
+  }
+  int n = 0;
+  for (auto& s : all) {
+    std::lock_guard<std::mutex> lock(s->mutex);
+    n += s->job ? 1 : 0;
+  }
+  return n;
+}
 
 Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string& id) {
   auto found = FindFor(caller, Action::kReadSession, id);
   if (!found.ok()) return found.status();
   std::shared_ptr<Session> s = *found;
   std::lock_guard<std::mutex> lock(s->mutex);
+  if (!s->held && s->record.state == kStateOpen) {  // fed through another server: as stored now
+    if (auto r = storage_.GetSession(id); r.ok()) {
+      const auto now = Loaded(*r);
+      s->record = now->record;
+      s->summary = now->summary;
+    }
+  }
   EnsureSummary(*s);
   return ProgressOf(*s);
 }

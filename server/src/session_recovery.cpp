@@ -82,7 +82,7 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
 
 void SessionManager::EnsureSummary(Session& s) {
   if (s.job || s.summary_tried || s.record.last_sequence == 0 || s.summary.samples() > 0 ||
-      s.summary.epochs() > 0)
+      s.summary.epochs() > 0 || (!s.held && s.record.state == kStateOpen))  // another server's to tell
     return;
   s.summary_tried = true;
   if (Status st = RebuildJob(s); !st.ok()) {
@@ -126,27 +126,131 @@ Status SessionManager::Leave(Session& s, const std::string& state, const std::st
   return Status::Ok();
 }
 
+// --- sessions held by one server of several (issue 15, part 2)
+// -------------------------------------------------------------
+
+std::shared_ptr<SessionManager::Session> SessionManager::Loaded(const SessionRecord& r) {
+  auto s = std::make_shared<Session>();
+  s->record = r;
+  if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
+  if (!r.audit.empty()) (void)s->audit.ParseFromString(r.audit);
+  s->owner = s->audit.opened_by().token();
+  v1::SessionHeader header;
+  if (header.ParseFromString(r.header))
+    if (auto device = adapter::FromProto(header); device.ok()) s->device = *device;
+  s->last_activity = Clock::now() - AgeOf(r.updated_utc);
+  s->held = !storage_.Shared();
+  return s;
+}
+
+std::shared_ptr<SessionManager::Session> SessionManager::Adopt(std::shared_ptr<Session> s) {
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    auto [it, inserted] = sessions_.emplace(s->record.id, s);
+    if (!inserted) return it->second;
+  }
+  NotifyAnyWatchers();
+  return s;
+}
+
+Status SessionManager::Hold(Session& s) {
+  if (s.held) return Status::Ok();
+  std::string previous;
+  auto claimed = storage_.ClaimSession(s.record.id, &previous);
+  if (!claimed.ok()) {
+    if (HeldElsewhere(claimed.status())) return claimed.status();
+    return Status(claimed.status().code(), "session " + s.record.id + " could not be taken over (" +
+                                               claimed.status().message() + "); try again");
+  }
+  const auto taken = Loaded(*claimed);
+  s.record = taken->record;
+  s.summary = taken->summary;
+  s.audit = taken->audit;
+  s.last_activity = Clock::now();
+  s.summary_tried = false;
+  if (s.record.state == kStateOpen) {
+    {
+      std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
+      if (open_sessions_.load() >= config_.limits.max_open_sessions) {
+        metrics_.CountError("RESOURCE_EXHAUSTED");
+        return Status(StatusCode::kResourceExhausted,
+                      fmt::format("session {} cannot be taken over: {} sessions are open here, the limit "
+                                  "(limits.max_open_sessions)",
+                                  s.record.id, open_sessions_.load()));
+      }
+      metrics_.open_sessions = ++open_sessions_;
+    }
+    if (Status st = RebuildJob(s); !st.ok()) {
+      metrics_.open_sessions = --open_sessions_;
+      return st;
+    }
+  }
+  s.held = true;
+  Touch(s);
+  spdlog::info("session {} ({}): taken over{}, {} packets acknowledged", s.record.id, s.record.serial,
+               previous.empty() ? std::string() : " from " + previous + ", which is gone",
+               s.record.last_sequence);
+  return Status::Ok();
+}
+
+void SessionManager::LetGo(Session& s, const std::string& why) {
+  if (!s.held) return;
+  if (s.job) {
+    ReleaseJob(s);
+    if (s.record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
+  }
+  s.held = false;
+  Touch(s);
+  s.changed.notify_all();
+  spdlog::warn("session {} ({}): let go: {}", s.record.id, s.record.serial, why);
+}
+
+void SessionManager::DropTakenOver() {
+  auto held = storage_.HeldOpenSessions();
+  if (!held.ok()) return;  // the database cannot be read now: the next round
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_) all.push_back(s);
+  }
+  for (auto& s : all) {
+    std::lock_guard<std::mutex> lock(s->mutex);
+    if (s->held && s->record.state == kStateOpen &&
+        std::find(held->begin(), held->end(), s->record.id) == held->end()) {
+      // Read again under the lock: a session this server has just claimed is held by now.
+      auto again = storage_.HeldOpenSessions();
+      if (again.ok() && std::find(again->begin(), again->end(), s->record.id) == again->end())
+        LetGo(*s, "another astrocal-server has taken it over");
+    }
+  }
+}
+
 // --- start and the background thread
 // ------------------------------------------------------------------------
 
 Status SessionManager::Recover() {
   auto records = storage_.ListSessions();
   if (!records.ok()) return records.status();
-  const auto now = Clock::now();
   const auto abandon_after = std::chrono::duration<double>(config_.limits.abandon_after_s);
-  int replayed = 0, abandoned = 0;
-  for (const SessionRecord& r : *records) {
-    auto s = std::make_shared<Session>();
-    s->record = r;
-    if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
-    if (!r.audit.empty()) (void)s->audit.ParseFromString(r.audit);
-    s->owner = s->audit.opened_by().token();
+  int replayed = 0, abandoned = 0, elsewhere = 0;
+  for (SessionRecord r : *records) {
+    if (r.state == kStateOpen && storage_.Shared()) {
+      // Another server's session while it lives; this one's, once its holder is gone.
+      auto claimed = storage_.ClaimSession(r.id);
+      if (!claimed.ok()) {
+        if (!HeldElsewhere(claimed.status())) return claimed.status();
+        Adopt(Loaded(r));  // held elsewhere: shown, not fed
+        ++elsewhere;
+        continue;
+      }
+      r = *claimed;
+    }
+    auto s = Loaded(r);
+    s->held = !storage_.Shared() || r.state == kStateOpen;  // an OPEN one was claimed just now
     v1::SessionHeader header;
     auto device = header.ParseFromString(r.header) ? adapter::FromProto(header)
                                                    : Result<DeviceDescription>(InvalidArgument("unreadable"));
-    if (device.ok()) s->device = *device;
     const auto age = AgeOf(r.updated_utc);
-    s->last_activity = now - age;
     if (r.state == kStateOpen) {
       if (!device.ok()) {
         spdlog::warn("session {} ({}): its stored header is refused today ({}): cancelled", r.id, r.serial,
@@ -181,19 +285,21 @@ Status SessionManager::Recover() {
   metrics_.open_sessions = open_sessions_.load();
   NotifyAnyWatchers();
   if (!records->empty())
-    spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned", records->size(), replayed,
-                 abandoned);
+    spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned{}", records->size(), replayed,
+                 abandoned,
+                 elsewhere > 0 ? fmt::format(", {} held by other servers", elsewhere) : std::string());
   background_ = std::thread([this] { Background(); });
   return Status::Ok();
 }
 
 void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
-  if (s.record.state != kStateOpen || now < s.next_abandon_try) return;
+  if (!s.held || s.record.state != kStateOpen || now < s.next_abandon_try) return;
   const double idle_s = std::chrono::duration<double>(now - s.last_activity).count();
   if (idle_s < config_.limits.abandon_after_s) return;
   const std::string reason = fmt::format("no packet for {:.0f} s (limits.abandon_after_s = {:g} s)", idle_s,
                                          config_.limits.abandon_after_s);
   if (Status st = Leave(s, kStateAbandoned, reason); !st.ok()) {
+    if (HeldElsewhere(st)) return LetGo(s, st.message());
     spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.record.id, s.record.serial,
                  st.message());
     s.next_abandon_try = now + std::chrono::seconds(10);  // not every 100 ms while the disk is full
@@ -206,6 +312,7 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
 }
 
 void SessionManager::Background() {
+  auto next_ownership_check = Clock::now();
   while (!shutting_down_) {
     {
       std::unique_lock<std::mutex> wait_lock(background_mutex_);
@@ -219,6 +326,10 @@ void SessionManager::Background() {
       for (auto& [id, s] : sessions_) all.push_back(s);
     }
     const auto now = Clock::now();
+    if (storage_.Shared() && now >= next_ownership_check) {
+      DropTakenOver();
+      next_ownership_check = now + std::chrono::seconds(2);
+    }
     for (auto& s : all) {
       std::unique_lock<std::mutex> lock(s->mutex, std::try_to_lock);
       if (!lock.owns_lock() || s->record.state != kStateOpen) continue;  // busy: next round

@@ -49,6 +49,13 @@ struct CalibrationRecord {
   std::string body;  // the document's JSON object without its header keys, rendered once (session/)
 };
 
+// A write refused because another astrocal-server holds the session now (a shared database, issue 15): its
+// code is kUnavailable and its message begins so. The station opens the session again, where it is held.
+inline constexpr const char* kHeldElsewhere = "the session is held by another astrocal-server";
+inline bool HeldElsewhere(const Status& st) {
+  return st.code() == StatusCode::kUnavailable && st.message().rfind(kHeldElsewhere, 0) == 0;
+}
+
 // Whether the storage can take writes now, and why not (the health service and /healthz report it).
 struct StorageHealth {
   bool writable = true;
@@ -91,6 +98,26 @@ class Storage {
   // Unwritable after a write failed for a reason of the database or its disk (full, read-only, I/O); writable
   // again after the next write that succeeds. A write that fails so is kUnavailable.
   virtual StorageHealth Health() const = 0;
+
+  // Sessions shared by several servers (issue 15, part 2; docs/ROBUSTNESS.md "Several nodes"). A database
+  // that one server uses alone (SQLite) holds every session for it: these defaults.
+  //
+  // Whether other servers may use the same database: sessions this server has not loaded may exist, and each
+  // session is held by one server at a time. Writes to a session held by another server are refused
+  // (HeldElsewhere) in their own transaction, so two servers never both acknowledge packets of one session.
+  virtual bool Shared() const { return false; }
+  // This server's name in the database (empty when not shared).
+  virtual std::string NodeName() const { return {}; }
+  // This server takes the session, and returns it as stored once taken: when it holds it already, when nobody
+  // does, or when its holder is gone (that server's connection to the database has closed). HeldElsewhere,
+  // naming the holder, while the holder lives; *previous_holder (when given) is set to the holder before.
+  virtual Result<SessionRecord> ClaimSession(const std::string& session_id,
+                                             std::string* previous_holder = nullptr) {
+    if (previous_holder) previous_holder->clear();
+    return GetSession(session_id);
+  }
+  // The ids of the OPEN sessions this server holds (when shared; the others may have been taken over).
+  virtual Result<std::vector<std::string>> HeldOpenSessions() { return std::vector<std::string>(); }
 };
 
 }  // namespace astrocal::server

@@ -22,6 +22,7 @@
 #include "astrocal/adapter/convert.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "postgres_cluster.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "session_key.h"
@@ -153,9 +154,9 @@ TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
   EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
 }
 
-// Issue 15, part 3: several --server addresses. Here the nodes have databases of their own (the shared
-// PostgreSQL of issue 15 is not built yet), so a station that fails over opens its session anew on the next
-// node and sends it all; the calibration is the same.
+// Issue 15, part 3: several --server addresses. Here the nodes have databases of their own (SQLite), so a
+// station that fails over opens its session anew on the next node and sends it all; the calibration is the
+// same. (On one shared PostgreSQL database it resumes instead: the next test.)
 TEST(ServerCommands, SeveralServersAreTriedInTurnAndAStationFailsOverWhenItsNodeDies) {
   const std::string nobody = "127.0.0.1:" + std::to_string(FreeLoopbackPort());
   auto a = std::make_unique<ServerProcess>(ServerOptions{.db = (TestTempDir() / "failover-a.db").string()});
@@ -214,6 +215,53 @@ TEST(ServerCommands, SeveralServersAreTriedInTurnAndAStationFailsOverWhenItsNode
   v1::ListCalibrationsResponse versions;
   ASSERT_TRUE(b.Stub()->ListCalibrations(&ctx, req, &versions).ok());
   EXPECT_EQ(versions.calibrations_size(), 2);  // the first stream's, and the failed-over one's
+}
+
+// Issue 15, parts 2 and 3: two nodes on one PostgreSQL database. Node A dies mid-stream; `astrocal stream
+// --server A,B` goes on through B, which takes the session over and answers the last acknowledged packet: the
+// station resumes the same session, and its calibration is the uninterrupted one.
+TEST(ServerCommands, AStationResumesItsSessionThroughAnotherNodeOfTheSameDatabase) {
+  std::string error;
+  const std::string url = FreshPostgresDatabase("cli_failover", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  auto a = std::make_unique<ServerProcess>(ServerOptions{.db = url});
+  ServerProcess b({.db = url});
+  ASSERT_TRUE(a->ok() && b.ok());
+  const Station s = MakeStation(sim::Scenario::kShort, 32, "UNIT-SHARED");
+  const std::string file = (TestTempDir() / "shared.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  auto written = format::ReadSessionFile(file);
+  ASSERT_TRUE(written.ok());
+  auto cal = IncrementalCalibration::Create(written->device);
+  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
+  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  int code = -1;
+  std::string out;
+  std::thread station([&] {
+    code = RunCli(
+        "stream " + file + " --server " + a->grpc_address() + "," + b.grpc_address() + " --rate 100 --json",
+        &out, "timeout 90 ");
+  });
+  for (int i = 0; i < 1500; ++i) {  // until A has acknowledged a packet (≤ 30 s)
+    grpc::ClientContext ctx;
+    v1::ListSessionsResponse list;
+    if (a->Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() > 0 &&
+        list.sessions(0).last_acknowledged_sequence() > 0)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  a->Stop(SIGKILL);
+  station.join();
+  ASSERT_EQ(code, 0) << out;
+  EXPECT_NE(out.find("connected to " + b.grpc_address()), std::string::npos) << out.substr(0, 2000);
+  EXPECT_NE(out.find("resuming session"), std::string::npos) << out.substr(0, 2000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-10);
+  EXPECT_EQ(nlohmann::json::parse(out.substr(out.find('{')))["version"], 1);  // one session, one version
+  // The node that died comes back: the calibration is there, whichever node is asked.
+  a = std::make_unique<ServerProcess>(ServerOptions{.db = url});
+  ASSERT_TRUE(a->ok());
+  ASSERT_EQ(RunCli("get UNIT-SHARED --server " + a->grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("UNIT-SHARED version 1"), std::string::npos) << out;
 }
 
 }  // namespace

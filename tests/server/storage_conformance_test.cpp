@@ -211,32 +211,135 @@ TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {
 INSTANTIATE_TEST_SUITE_P(Backends, StorageConformance, ::testing::ValuesIn(Backends()),
                          [](const auto& backend) { return backend.param.name; });
 
-TEST(PostgresStorage, OneServerPerDatabaseAndMigratedOnce) {
+SessionRecord ProposedSession(const std::string& id, const std::string& key) {
+  SessionRecord r;
+  r.id = id;
+  r.session_key = key;
+  r.serial = "U-" + key;
+  r.header = "header of " + key;
+  return r;
+}
+
+TEST(PostgresStorage, SeveralServersShareADatabaseMigratedOnce) {
   std::string error;
-  const std::string url = testing::FreshPostgresDatabase("conformance_one_server", &error);
+  const std::string url = testing::FreshPostgresDatabase("conformance_shared", &error);
   ASSERT_FALSE(url.empty()) << error;
   auto first = PostgresStorage::Open(url);
   ASSERT_TRUE(first.ok()) << first.status().message();
   auto second = PostgresStorage::Open(url);
-  ASSERT_FALSE(second.ok());
-  EXPECT_EQ(second.status().code(), StatusCode::kFailedPrecondition);
-  EXPECT_NE(second.status().message().find("another astrocal-server uses the database"), std::string::npos)
-      << second.status().message();
-  first = Status(StatusCode::kInternal, "closed");  // the holder's connection closes: the lock is free
-  auto again = PostgresStorage::Open(url);
-  ASSERT_TRUE(again.ok()) << again.status().message();
+  ASSERT_TRUE(second.ok()) << second.status().message();
+  EXPECT_TRUE((*first)->Shared());
+  EXPECT_NE((*first)->NodeName(), (*second)->NodeName());
   // Its schema is this build's, recorded once.
   pqxx::connection c(url);
-  pqxx::read_transaction r(c);
-  const pqxx::result v = r.exec("SELECT version FROM astrocal_schema");
-  ASSERT_EQ(v.size(), 1u);
-  EXPECT_EQ(v[0][0].as<int>(), PostgresStorage::SchemaVersion());
+  {
+    pqxx::read_transaction r(c);
+    const pqxx::result v = r.exec("SELECT version FROM astrocal_schema");
+    ASSERT_EQ(v.size(), 1u);
+    EXPECT_EQ(v[0][0].as<int>(), PostgresStorage::SchemaVersion());
+  }
   // A password in the URL is never shown.
   auto wrong = PostgresStorage::Open("postgresql://astrocal:secret-word@127.0.0.1:1/nowhere");
   ASSERT_FALSE(wrong.ok());
   EXPECT_EQ(wrong.status().message().find("secret-word"), std::string::npos) << wrong.status().message();
   EXPECT_NE(wrong.status().message().find("astrocal:***@127.0.0.1:1/nowhere"), std::string::npos)
       << wrong.status().message();
+}
+
+// Issue 15, part 2: a session is written by the server that holds it, and taken over only from one that is
+// gone. Every refusal happens in the write's own transaction.
+TEST(PostgresStorage, ASessionIsWrittenByItsHolderAndTakenOverOnlyWhenTheHolderIsGone) {
+  std::string error;
+  const std::string url = testing::FreshPostgresDatabase("conformance_holder", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  auto a = PostgresStorage::Open(url);
+  auto b = PostgresStorage::Open(url);
+  ASSERT_TRUE(a.ok() && b.ok());
+  bool created = false;
+  ASSERT_TRUE((*a)->CreateOrGetSession(ProposedSession("s-held", "held"), &created).ok());
+  ASSERT_TRUE(created);
+  ASSERT_TRUE((*a)->AppendPacket("s-held", 1, "one", 10, std::nullopt).ok());
+  // B may read it, but neither write it nor take it while A lives.
+  EXPECT_EQ((*b)->GetSession("s-held")->last_sequence, 1);
+  const Status refused = (*b)->AppendPacket("s-held", 2, "two", 20, std::nullopt);
+  EXPECT_TRUE(HeldElsewhere(refused)) << refused.ToString();
+  EXPECT_NE(refused.message().find((*a)->NodeName()), std::string::npos) << refused.message();
+  EXPECT_TRUE(HeldElsewhere((*b)->SetSessionState("s-held", kStateCancelled, "by B", "")));
+  CalibrationRecord cal;
+  cal.serial = "U-held";
+  cal.session_id = "s-held";
+  EXPECT_TRUE(HeldElsewhere((*b)->StoreCalibration(cal, "").status()));
+  auto claim = (*b)->ClaimSession("s-held");
+  ASSERT_FALSE(claim.ok());
+  EXPECT_TRUE(HeldElsewhere(claim.status())) << claim.status().ToString();
+  EXPECT_EQ((*b)->ClaimSession("s-none").status().code(), StatusCode::kNotFound);
+  EXPECT_EQ((*b)->AppendPacket("s-none", 1, "x", 1, std::nullopt).code(), StatusCode::kNotFound);
+  EXPECT_EQ(*(*a)->HeldOpenSessions(), std::vector<std::string>{"s-held"});
+  EXPECT_TRUE((*b)->HeldOpenSessions()->empty());
+  EXPECT_TRUE((*b)->Health().writable);  // a refusal is no failure of the database
+
+  // A's connection that holds its lock dies (as when its machine is cut off) while A's pool lives on: B takes
+  // the session over, with what A committed, and A's next write is refused.
+  const std::string a_name = (*a)->NodeName();
+  {
+    pqxx::connection admin(url);
+    pqxx::nontransaction n(admin);
+    const pqxx::result killed = n.exec_params(
+        "SELECT pg_terminate_backend(pid) FROM pg_locks WHERE locktype = 'advisory' AND granted AND "
+        "objsubid = 2 AND classid = hashtext('astrocal server')::oid AND objid = hashtext($1)::oid",
+        a_name);
+    ASSERT_EQ(killed.size(), 1u);
+  }
+  std::string previous;
+  Result<SessionRecord> taken = Status(StatusCode::kInternal, "not tried");
+  for (int i = 0; i < 500 && !taken.ok(); ++i) {  // the terminated backend lets go within moments
+    taken = (*b)->ClaimSession("s-held", &previous);
+    if (!taken.ok()) std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ASSERT_TRUE(taken.ok()) << taken.status().ToString();
+  EXPECT_EQ(previous, a_name);
+  EXPECT_EQ(taken->last_sequence, 1);
+  EXPECT_EQ(taken->last_sample_k, 10);
+  const Status late = (*a)->AppendPacket("s-held", 2, "two from A", 20, std::nullopt);
+  EXPECT_TRUE(HeldElsewhere(late)) << late.ToString();
+  EXPECT_NE(late.message().find((*b)->NodeName()), std::string::npos) << late.message();
+  EXPECT_TRUE((*a)->HeldOpenSessions()->empty());
+  ASSERT_TRUE((*b)->AppendPacket("s-held", 2, "two from B", 20, std::nullopt).ok());
+  std::vector<std::string> stored;
+  ASSERT_TRUE((*b)->ForEachPacket("s-held",
+                                  [&](int64_t, const std::string& payload) {
+                                    stored.push_back(payload);
+                                    return Status::Ok();
+                                  })
+                  .ok());
+  EXPECT_EQ(stored, (std::vector<std::string>{"one", "two from B"}));
+  // A connects again (its watchdog) and holds its lock again: B's session stays B's while B lives...
+  for (int i = 0; i < 300; ++i) {
+    pqxx::connection probe(url);
+    pqxx::read_transaction r(probe);
+    if (r.exec_params1("SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' AND granted AND objsubid = "
+                       "2 AND objid = hashtext($1)::oid",
+                       a_name)[0]
+            .as<int>() == 1)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_TRUE(HeldElsewhere((*a)->ClaimSession("s-held").status()));
+  // ...and is A's again once B is gone. Whoever holds it, versions per serial go on from the largest.
+  cal.created_utc = "2026-12-15T00:00:00Z";
+  cal.estimator = "batch";
+  cal.estimator_version = "test";
+  bool made = false;
+  ASSERT_TRUE((*b)->CreateOrGetSession(ProposedSession("s-other", "other"), &made).ok());
+  CalibrationRecord other = cal;
+  other.session_id = "s-other";
+  ASSERT_EQ(*(*b)->StoreCalibration(other, ""), 1);
+  b = Status(StatusCode::kInternal, "closed");
+  auto back = (*a)->ClaimSession("s-held", &previous);
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->last_sequence, 2);
+  EXPECT_EQ(*(*a)->StoreCalibration(cal, ""), 2);
+  EXPECT_EQ((*a)->GetSession("s-held")->state, kStateCalibrated);
 }
 
 TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {

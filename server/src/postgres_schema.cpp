@@ -1,0 +1,59 @@
+// The PostgreSQL schema's versioned migrations (issue 15): run in order by PostgresStorage::Open, under an
+// advisory lock, each once per database (table astrocal_schema records the version reached).
+#include <iterator>
+
+#include "postgres_storage.h"
+
+namespace astrocal::server {
+
+namespace {
+
+// The migrations, in order: the schema after migration i is version i + 1.
+const char* const kMigrations[] = {
+    R"(CREATE TABLE sessions (
+         id text PRIMARY KEY,
+         session_key text NOT NULL UNIQUE,
+         serial text NOT NULL,
+         header bytea NOT NULL,
+         state text NOT NULL,
+         state_reason text NOT NULL DEFAULT '',
+         last_sequence bigint NOT NULL DEFAULT 0,
+         last_sample_k bigint,
+         last_epoch_n bigint,
+         progress bytea NOT NULL DEFAULT '',
+         created_utc text NOT NULL,
+         updated_utc text NOT NULL,
+         audit bytea NOT NULL DEFAULT '',
+         created_order bigserial);
+       CREATE TABLE packets (
+         session_id text NOT NULL REFERENCES sessions(id),
+         sequence bigint NOT NULL,
+         payload bytea NOT NULL,
+         PRIMARY KEY (session_id, sequence));
+       CREATE TABLE calibrations (
+         serial text NOT NULL,
+         version integer NOT NULL,
+         created_utc text NOT NULL,
+         session_id text NOT NULL REFERENCES sessions(id),
+         estimator text NOT NULL,
+         estimator_version text NOT NULL,
+         summary bytea NOT NULL,
+         body text NOT NULL,
+         PRIMARY KEY (serial, version));
+       CREATE INDEX calibrations_by_session ON calibrations(session_id);)",
+    // 2: sessions held by one server at a time (issue 15, part 2): the holder's name, '' for none.
+    R"(ALTER TABLE sessions ADD COLUMN holder text NOT NULL DEFAULT '';
+       CREATE INDEX sessions_by_holder ON sessions(holder) WHERE state = 'OPEN';)",
+};
+
+}  // namespace
+
+int PostgresStorage::SchemaVersion() {
+  return static_cast<int>(std::size(kMigrations));
+}
+
+const char* PostgresMigration(int i) {
+  return kMigrations[i];
+}
+
+}  // namespace astrocal::server
