@@ -5,7 +5,9 @@
 // Real time (issue 15, --rate-hz R): each station sends its samples as a unit on a stand would, R per second
 // in packets of --samples-per-packet (default R/10: ten packets a second), each packet when its last sample
 // has been "measured", its epochs with it; after --duration-s S (or the session's end) the session is
-// cancelled (a bounded load, not a calibration). --json prints one JSON object instead of the two lines.
+// cancelled (a bounded load, not a calibration). The stations are out of phase, as on a line: station u
+// starts u/N of a packet interval after the first, so that N packets do not arrive in one burst.
+// --json prints one JSON object instead of the two lines.
 // Usage: astrocal_load --server HOST:PORT [--stations 8] [--samples-per-packet N] [--rate-hz R --duration-s
 // S]
 //        [--json]
@@ -80,6 +82,9 @@ int main(int argc, char** argv) {
       grpc::ClientContext ictx;
       auto stream = stub->Ingest(&ictx);
       v1::IngestResponse ack;
+      if (real_time)
+        std::this_thread::sleep_for(std::chrono::duration<double>(
+            samples_per_packet / rate_hz * static_cast<double>(u) / static_cast<double>(stations)));
       const auto began = std::chrono::steady_clock::now();
       int64_t sent_samples = 0;
       for (v1::IngestRequest p : packets[static_cast<size_t>(u)]) {

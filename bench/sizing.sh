@@ -6,13 +6,17 @@
 #   - flat out: 8 and 32 stations as fast as the server acknowledges: durable samples/s.
 # Prints one JSON line per run (backend, rss_before_mib, rss_open_mib and astrocal_load's keys).
 #   bench/sizing.sh [BUILD_DIR] [N …]        (default build/release; N = 8 64 128 192 256)
+# ASTROCAL_SIZING_SERVER=PATH measures another astrocal-server binary with this build's load generator (a
+# baseline: the server of an earlier commit); ASTROCAL_SIZING_FLAT=0 leaves out the flat-out runs;
+# ASTROCAL_SIZING_BACKENDS="sqlite postgresql" (the default) chooses the backends; ASTROCAL_SIZING_ARGS adds
+# arguments to the server's command line (e.g. "--db-connections 8").
 # Run as root (PostgreSQL then runs as the user nobody) or as an ordinary user. Takes about 8 minutes.
 set -euo pipefail
 build=${1:-build/release}
 shift || true
 counts=("$@")
 [ ${#counts[@]} -gt 0 ] || counts=(8 64 128 192 256)
-server_bin=$build/server/astrocal-server
+server_bin=${ASTROCAL_SIZING_SERVER:-$build/server/astrocal-server}
 load_bin=$build/bench/astrocal_load
 [ -x "$server_bin" ] && [ -x "$load_bin" ] || { echo "sizing.sh: build first (deploy/build.sh release)" >&2; exit 2; }
 work=$(mktemp -d /tmp/astrocal-sizing-XXXXXX)
@@ -36,7 +40,7 @@ start_server() {  # $1: --db
   grpc_port=$(free_port)
   http_port=$(free_port)
   "$server_bin" --db "$1" --grpc-listen "127.0.0.1:$grpc_port" --http-listen "127.0.0.1:$http_port" \
-    --log-level warn 2>"$work/server.log" &
+    --log-level warn ${ASTROCAL_SIZING_ARGS:-} 2>"$work/server.log" &
   server_pid=$!
   for _ in $(seq 1 300); do
     curl -sf "http://127.0.0.1:$http_port/healthz" >/dev/null 2>&1 && return 0
@@ -54,7 +58,15 @@ run_backend() {  # $1: name, $2: --db
     "$load_bin" --server "127.0.0.1:$grpc_port" --stations "$n" --rate-hz 200 --duration-s 20 --json \
       >"$work/load.json" &
     load_pid=$!
-    # The memory while every session is open, near the end of the 20 s.
+    # The memory while every session is open, near the end of the 20 s (the stations simulate their
+    # sessions before they open them: wait until all are open).
+    open=0
+    for _ in $(seq 1 1200); do
+      open=$(open_sessions)
+      [ "${open:-0}" -ge "$n" ] && break
+      kill -0 "$load_pid" 2>/dev/null || break
+      sleep 0.1
+    done
     sleep 17
     open=$(open_sessions)
     during=$(rss_mib)
@@ -63,6 +75,7 @@ run_backend() {  # $1: name, $2: --db
          "\"open_sessions_seen\": ${open:-0}, \"load\": $(cat "$work/load.json")}"
     stop_server
   done
+  [ "${ASTROCAL_SIZING_FLAT:-1}" = 1 ] || return 0
   for n in 8 32; do
     start_server "$2"
     "$load_bin" --server "127.0.0.1:$grpc_port" --stations "$n" --json >"$work/load.json" || true
@@ -71,12 +84,16 @@ run_backend() {  # $1: name, $2: --db
   done
 }
 
-run_backend sqlite "$work/sizing.db"
-
-pg_port=$(free_port)
-mkdir -p "$work/pg" && chown "$( [ "$(id -u)" = 0 ] && echo nobody || id -un)" "$work/pg"
-"${as_pg[@]}" "$pg_bin/initdb" -D "$work/pg" -U astrocal -A trust -E UTF8 >"$work/initdb.log" 2>&1
-"${as_pg[@]}" "$pg_bin/pg_ctl" -D "$work/pg" -l "$work/pg.log" -w -o \
-  "-p $pg_port -c listen_addresses=127.0.0.1 -k $work -c max_connections=200" start >/dev/null
-"${as_pg[@]}" "$pg_bin/createdb" -h 127.0.0.1 -p "$pg_port" -U astrocal astrocal
-run_backend postgresql "postgresql://astrocal@127.0.0.1:$pg_port/astrocal"
+backends=${ASTROCAL_SIZING_BACKENDS:-sqlite postgresql}
+if [[ " $backends " == *" sqlite "* ]]; then
+  run_backend sqlite "$work/sizing.db"
+fi
+if [[ " $backends " == *" postgresql "* ]]; then
+  pg_port=$(free_port)
+  mkdir -p "$work/pg" && chown "$( [ "$(id -u)" = 0 ] && echo nobody || id -un)" "$work/pg"
+  "${as_pg[@]}" "$pg_bin/initdb" -D "$work/pg" -U astrocal -A trust -E UTF8 >"$work/initdb.log" 2>&1
+  "${as_pg[@]}" "$pg_bin/pg_ctl" -D "$work/pg" -l "$work/pg.log" -w -o \
+    "-p $pg_port -c listen_addresses=127.0.0.1 -k $work -c max_connections=200" start >/dev/null
+  "${as_pg[@]}" "$pg_bin/createdb" -h 127.0.0.1 -p "$pg_port" -U astrocal astrocal
+  run_backend postgresql "postgresql://astrocal@127.0.0.1:$pg_port/astrocal"
+fi

@@ -38,6 +38,8 @@ bool IsLoopbackHost(const std::string& host) {
 
 Status ServerConfig::Validate() const {
   if (Status st = limits.Validate(); !st.ok()) return st;
+  if (db_connections < 1 || db_connections > 64)
+    return InvalidArgument("db_connections (--db-connections) must be in [1, 64]");
   if (tls.cert.empty() != tls.key.empty())
     return InvalidArgument("tls.cert and tls.key (--tls-cert, --tls-key) are given together or not at all");
   if (!tls.client_ca.empty() && !tls.enabled())
@@ -99,6 +101,8 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
         c.http_listen = it->get<std::string>();
       } else if (key == "db") {
         c.db = it->get<std::string>();
+      } else if (key == "db_connections") {
+        c.db_connections = it->get<int>();
       } else if (key == "estimator") {
         const auto kind = ParseEstimatorKind(it->get<std::string>());
         if (!kind) return InvalidArgument(path + ": \"estimator\" must be " + EstimatorKindChoices());

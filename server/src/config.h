@@ -38,6 +38,9 @@ struct ServerConfig {
   std::string grpc_listen = "127.0.0.1:50051";
   std::string http_listen = "127.0.0.1:8080";
   std::string db = "./astrocal.db";
+  // PostgreSQL (--db postgresql://…): connections of the pool for the sessions' writes and reads (a node also
+  // keeps one more for its lease). Ignored for SQLite.
+  int db_connections = 4;
   EstimatorKind estimator =
       kDefaultEstimator;  // of the stored calibrations (the paper's is stored beside it)
   Limits limits;

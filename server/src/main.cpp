@@ -86,6 +86,9 @@ int main(int argc, char** argv) {
                  "SQLite database file (created when missing), or postgresql://USER@HOST:PORT/DBNAME shared "
                  "by several nodes")
       ->capture_default_str();
+  int db_connections = 0;
+  app.add_option("--db-connections", db_connections,
+                 "PostgreSQL: connections of the pool (default 4; the node keeps one more for its lease)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
       ->capture_default_str()
       ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
@@ -124,6 +127,7 @@ int main(int argc, char** argv) {
   if (app.count("--grpc-listen")) settings.grpc_listen = grpc_listen;
   if (app.count("--http-listen")) settings.http_listen = http_listen;
   if (app.count("--db")) settings.db = db;
+  if (app.count("--db-connections")) settings.db_connections = db_connections;
   if (!estimator.empty()) settings.estimator = *astrocal::ParseEstimatorKind(estimator);
   if (app.count("--tls-cert")) settings.tls.cert = tls.cert;
   if (app.count("--tls-key")) settings.tls.key = tls.key;
@@ -231,7 +235,7 @@ int main(int argc, char** argv) {
       return std::unique_ptr<astrocal::server::Storage>(std::move(r).value());
     };
     if (astrocal::server::IsPostgresUrl(settings.db))
-      return upcast(astrocal::server::PostgresStorage::Open(settings.db));
+      return upcast(astrocal::server::PostgresStorage::Open(settings.db, settings.db_connections));
     return upcast(
         astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document));
   };

@@ -256,7 +256,7 @@ void SetAudit(pqxx::work& w, const std::string& id, const std::optional<std::str
 }
 
 // The answer to a write whose update found no session held by this server: held by another, or none.
-Status NotHeld(pqxx::work& w, const std::string& id) {
+Status NotHeld(pqxx::transaction_base& w, const std::string& id) {
   const pqxx::result r = w.exec_params("SELECT holder FROM sessions WHERE id = $1", id);
   if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
   return Status(StatusCode::kUnavailable,
@@ -302,16 +302,17 @@ Status PostgresStorage::AppendPacket(const std::string& id, int64_t sequence, co
                                      std::optional<int64_t> last_epoch_n,
                                      const std::optional<std::string>& audit) {
   return Run("store packet", true, [&](pqxx::connection& c) -> Status {
-    pqxx::work w(c);
-    const pqxx::result up = w.exec_params(
-        "UPDATE sessions SET last_sequence = $1, last_sample_k = NULLIF($2, '')::bigint, "
-        "last_epoch_n = NULLIF($3, '')::bigint, updated_utc = $4 WHERE id = $5 AND holder = $6",
-        sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id, node_);
-    if (up.affected_rows() != 1) return NotHeld(w, id);
-    w.exec_params("INSERT INTO packets (session_id, sequence, payload) VALUES ($1, $2, $3)", id, sequence,
-                  pqxx::binarystring(payload));
-    SetAudit(w, id, audit);
-    w.commit();
+    // One statement, committed on its own (atomic: a duplicate sequence undoes the update too), so a packet
+    // costs one round trip to the database, not four (BEGIN, UPDATE, INSERT, COMMIT).
+    pqxx::nontransaction n(c);
+    const pqxx::result stored = n.exec_params(
+        "WITH up AS (UPDATE sessions SET last_sequence = $1, last_sample_k = NULLIF($2, '')::bigint, "
+        "last_epoch_n = NULLIF($3, '')::bigint, updated_utc = $4, "
+        "audit = CASE WHEN $7 THEN $8::bytea ELSE audit END WHERE id = $5 AND holder = $6 RETURNING id) "
+        "INSERT INTO packets (session_id, sequence, payload) SELECT id, $1, $9 FROM up",
+        sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id, node_,
+        audit.has_value(), pqxx::binarystring(audit.value_or(std::string())), pqxx::binarystring(payload));
+    if (stored.affected_rows() != 1) return NotHeld(n, id);
     return Status::Ok();
   });
 }

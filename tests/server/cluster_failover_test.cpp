@@ -304,5 +304,57 @@ TEST(ClusterFailover, ANodeKilledMidStreamLosesNothingAndItsStationsGoOnThroughT
       kNodes, kStations, failed_over, packets_checked);
 }
 
+// The pool of a node (db_connections, --db-connections): checked at start, and the node never has more
+// connections to the database than it and its lease.
+TEST(ClusterFailover, ANodesConnectionsAreItsPoolAndItsLease) {
+  std::string error;
+  const std::string url = FreshPostgresDatabase("cluster_pool", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  for (const char* wrong : {"0", "65"}) {
+    ServerProcess refused({.db = url, .extra_args = {"--db-connections", wrong}});
+    EXPECT_FALSE(refused.ok());
+    EXPECT_EQ(refused.WaitForExit(), 3);
+    EXPECT_NE(refused.Log().find("db_connections (--db-connections) must be in [1, 64]"), std::string::npos)
+        << refused.Log();
+  }
+  ServerProcess node({.db = url, .extra_args = {"--db-connections", "2"}});
+  ASSERT_TRUE(node.ok()) << node.Log();
+  std::vector<ScriptedSession> scripts;
+  for (int i = 0; i < 4; ++i)
+    scripts.push_back(MakeScriptedSession(fmt::format("POOL-{}", i), fmt::format("pool-{}", i), true,
+                                          static_cast<unsigned>(80 + i), 2000, 200.0));
+  std::vector<std::thread> stations;
+  std::vector<int> calibrated(scripts.size(), 0);
+  for (size_t i = 0; i < scripts.size(); ++i)
+    stations.emplace_back([&, i] {
+      auto stub = node.Stub();
+      v1::OpenSessionRequest open;
+      *open.mutable_header() = scripts[i].header;
+      open.set_session_key(scripts[i].key);
+      v1::OpenSessionResponse opened;
+      int64_t acked = 0;
+      v1::Calibration cal;
+      if (OpenSession(*stub, open, &opened).ok() &&
+          SendPackets(*stub, opened.session_id(), scripts[i].packets, 0, scripts[i].packets.size(), &acked)
+              .ok() &&
+          Finish(*stub, opened.session_id(), &cal).ok())
+        calibrated[i] = 1;
+    });
+  int most = 0;
+  pqxx::connection c(url);
+  for (int k = 0; k < 50; ++k) {
+    pqxx::nontransaction n(c);
+    // The test's own connection is not the node's.
+    most = std::max(most, n.exec("SELECT count(*) FROM pg_stat_activity WHERE datname = current_database() "
+                                 "AND pid <> pg_backend_pid()")[0][0]
+                              .as<int>());
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  for (auto& t : stations) t.join();
+  EXPECT_EQ(std::count(calibrated.begin(), calibrated.end(), 1), 4);
+  EXPECT_LE(most, 3);  // two of the pool, one for the lease
+  EXPECT_GE(most, 2);
+}
+
 }  // namespace
 }  // namespace astrocal::testing
