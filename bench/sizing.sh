@@ -4,7 +4,7 @@
 #   - real time: N stations at 200 Hz (ten packets a second) for 20 s, N = 8 … 256: acknowledgement
 #     percentiles, and the server's resident memory before and while the N sessions are open;
 #   - flat out: 8 and 32 stations as fast as the server acknowledges: durable samples/s.
-# Prints one JSON line per run (backend, rss_before_mib, rss_open_mib and astrocal_load's keys).
+# Prints one JSON line per run (backend, rss_before_mib, rss_open_mib or rss_peak_mib, astrocal_load's keys).
 #   bench/sizing.sh [BUILD_DIR] [N …]        (default build/release; N = 8 64 128 192 256)
 # ASTROCAL_SIZING_SERVER=PATH measures another astrocal-server binary with this build's load generator (a
 # baseline: the server of an earlier commit); ASTROCAL_SIZING_FLAT=0 leaves out the flat-out runs;
@@ -34,6 +34,7 @@ trap cleanup EXIT
 
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 rss_mib() { awk '/VmRSS/ {printf "%.1f", $2 / 1024}' "/proc/$server_pid/status"; }
+peak_mib() { awk '/VmHWM/ {printf "%.1f", $2 / 1024}' "/proc/$server_pid/status"; }
 open_sessions() { curl -s "http://127.0.0.1:$http_port/metrics" | awk '/^astrocal_open_sessions / {print $2}'; }
 
 start_server() {  # $1: --db
@@ -78,8 +79,11 @@ run_backend() {  # $1: name, $2: --db
   [ "${ASTROCAL_SIZING_FLAT:-1}" = 1 ] || return 0
   for n in 8 32; do
     start_server "$2"
+    before=$(rss_mib)
     "$load_bin" --server "127.0.0.1:$grpc_port" --stations "$n" --json >"$work/load.json" || true
-    echo "{\"backend\": \"$1\", \"mode\": \"flat out\", \"load\": $(cat "$work/load.json")}"
+    # The peak: n whole `paper` sessions (36 min at 200 Hz each) open at once, and their solves.
+    echo "{\"backend\": \"$1\", \"mode\": \"flat out\", \"rss_before_mib\": $before," \
+         "\"rss_peak_mib\": $(peak_mib), \"load\": $(cat "$work/load.json")}"
     stop_server
   done
 }

@@ -10,11 +10,13 @@
 #   printf 'postgres:5432:astrocal:astrocal:%s\n' "$PASSWORD" > secrets/pgpass
 #   docker compose up -d
 #
-# Sizing (docs/PERFORMANCE.md, measured on 2 cores): one node takes ≥ 256 stations at 200 Hz with p99
-# acknowledgement ≤ 20 ms on SQLite and about 190 on PostgreSQL on the same machine; each open session costs
-# about 0.35 MiB. Run N + 1 nodes for N nodes' worth of stations, so that the loss of one leaves enough; keep
-# limits.max_open_sessions × nodes above the stations of the line, and the PostgreSQL connections
-# (4 per node, plus 1 for its lease) below the database's max_connections.
+# Sizing (docs/PERFORMANCE.md, measured on one 2-core machine holding node, database and load): a node on
+# PostgreSQL takes about 64 stations at 200 Hz with p99 acknowledgement ≤ 20 ms and about 600 packets of 2000
+# samples a second flat out; an open session costs about 0.4 MiB in its first minute and 2–3 MiB when whole.
+# Run N + 1 nodes for N nodes' worth of stations, so that the loss of one leaves enough; keep
+# limits.max_open_sessions of each node above the stations it may have to take over, the PostgreSQL
+# connections (db_connections, 4 per node, plus 1 for its lease) below the database's max_connections, and give
+# the database cores of its own: it, not the nodes, bounds a large line.
 name: astrocal
 services:
   postgres:

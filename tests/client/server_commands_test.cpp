@@ -36,6 +36,33 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// The station's session written to the test folder as `name`, and (in *offline_beta) β as the core solves the
+// file; empty when either fails.
+std::string WriteStationFile(const Station& s, const std::string& name, Vector3d* offline_beta) {
+  const std::string file = (TestTempDir() / name).string();
+  if (!format::WriteSessionFile(s.file, file).ok()) return {};
+  auto written = format::ReadSessionFile(file);
+  if (!written.ok()) return {};
+  auto cal = IncrementalCalibration::Create(written->device);
+  if (!cal.ok() || !ReplaySession(written->epochs, written->imu, *cal).ok()) return {};
+  auto solved = cal->Solve();
+  if (!solved.ok()) return {};
+  *offline_beta = solved->estimate.beta_rad;
+  return file;
+}
+
+// Until the node has acknowledged a packet of its first session (at most 30 s).
+void WaitUntilAcknowledged(const ServerProcess& node) {
+  for (int i = 0; i < 1500; ++i) {
+    grpc::ClientContext ctx;
+    v1::ListSessionsResponse list;
+    if (node.Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() > 0 &&
+        list.sessions(0).last_acknowledged_sequence() > 0)
+      return;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+}
+
 TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   ServerProcess server({.db = (TestTempDir() / "cli.db").string()});
   ASSERT_TRUE(server.ok());
@@ -117,13 +144,9 @@ TEST(ServerCommands, StreamReconnectsAndResumesWhenTheServerRestarts) {
   }
   const std::string db = (TestTempDir() / "reconnect.db").string();
   const Station s = MakeStation(sim::Scenario::kPaper, 16, "UNIT-RECONNECT");
-  const std::string file = (TestTempDir() / "reconnect.jsonl.gz").string();
-  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
-  auto written = format::ReadSessionFile(file);
-  ASSERT_TRUE(written.ok());
-  auto cal = IncrementalCalibration::Create(written->device);
-  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
-  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  Vector3d offline;
+  const std::string file = WriteStationFile(s, "reconnect.jsonl.gz", &offline);
+  ASSERT_FALSE(file.empty());
   auto first = std::make_unique<ServerProcess>(ServerOptions{.db = db, .grpc_port = port});
   ASSERT_TRUE(first->ok());
   std::string out;
@@ -163,13 +186,9 @@ TEST(ServerCommands, SeveralServersAreTriedInTurnAndAStationFailsOverWhenItsNode
   ServerProcess b({.db = (TestTempDir() / "failover-b.db").string()});
   ASSERT_TRUE(a->ok() && b.ok());
   const Station s = MakeStation(sim::Scenario::kShort, 31, "UNIT-FAILOVER");
-  const std::string file = (TestTempDir() / "failover.jsonl").string();
-  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
-  auto written = format::ReadSessionFile(file);
-  ASSERT_TRUE(written.ok());
-  auto cal = IncrementalCalibration::Create(written->device);
-  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
-  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  Vector3d offline;
+  const std::string file = WriteStationFile(s, "failover.jsonl", &offline);
+  ASSERT_FALSE(file.empty());
   std::string out;
   // A node that nobody answers is passed over.
   ASSERT_EQ(RunCli("stream " + file + " --server " + nobody + "," + b.grpc_address() + " --json", &out), 0)
@@ -195,14 +214,7 @@ TEST(ServerCommands, SeveralServersAreTriedInTurnAndAStationFailsOverWhenItsNode
                       b.grpc_address() + " --rate 100 --json",
                   &out, "timeout 90 ");
   });
-  for (int i = 0; i < 1500; ++i) {  // until A has acknowledged a packet (≤ 30 s)
-    grpc::ClientContext ctx;
-    v1::ListSessionsResponse list;
-    if (a->Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() > 0 &&
-        list.sessions(0).last_acknowledged_sequence() > 0)
-      break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntilAcknowledged(*a);
   a->Stop(SIGKILL);
   station.join();
   ASSERT_EQ(code, 0) << out;
@@ -228,13 +240,9 @@ TEST(ServerCommands, AStationResumesItsSessionThroughAnotherNodeOfTheSameDatabas
   ServerProcess b({.db = url});
   ASSERT_TRUE(a->ok() && b.ok());
   const Station s = MakeStation(sim::Scenario::kShort, 32, "UNIT-SHARED");
-  const std::string file = (TestTempDir() / "shared.jsonl").string();
-  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
-  auto written = format::ReadSessionFile(file);
-  ASSERT_TRUE(written.ok());
-  auto cal = IncrementalCalibration::Create(written->device);
-  ASSERT_TRUE(ReplaySession(written->epochs, written->imu, *cal).ok());
-  const Vector3d offline = cal->Solve()->estimate.beta_rad;
+  Vector3d offline;
+  const std::string file = WriteStationFile(s, "shared.jsonl", &offline);
+  ASSERT_FALSE(file.empty());
   int code = -1;
   std::string out;
   std::thread station([&] {
@@ -242,14 +250,7 @@ TEST(ServerCommands, AStationResumesItsSessionThroughAnotherNodeOfTheSameDatabas
         "stream " + file + " --server " + a->grpc_address() + "," + b.grpc_address() + " --rate 100 --json",
         &out, "timeout 90 ");
   });
-  for (int i = 0; i < 1500; ++i) {  // until A has acknowledged a packet (≤ 30 s)
-    grpc::ClientContext ctx;
-    v1::ListSessionsResponse list;
-    if (a->Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() > 0 &&
-        list.sessions(0).last_acknowledged_sequence() > 0)
-      break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntilAcknowledged(*a);
   a->Stop(SIGKILL);
   station.join();
   ASSERT_EQ(code, 0) << out;

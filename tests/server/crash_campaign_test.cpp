@@ -218,13 +218,7 @@ TEST(CrashCampaign, KilledAtRandomTheServerLosesNothingAcknowledgedAndCalibrates
         oracle.At(scripts, s.script, static_cast<int64_t>(scripts[s.script].packets.size()));
     ASSERT_TRUE(truth.calibration);
     const json& doc = *s.calibration;
-    for (int i = 0; i < 3; ++i)
-      EXPECT_EQ(doc["beta_rad"][static_cast<size_t>(i)].get<double>(),
-                truth.calibration->estimate.beta_rad[i]);
-    for (int r = 0; r < 3; ++r)
-      for (int k = 0; k < 3; ++k)
-        EXPECT_EQ(doc["P_beta_total_rad2"][static_cast<size_t>(r)][static_cast<size_t>(k)].get<double>(),
-                  truth.calibration->estimate.P_beta_total_rad2(r, k));
+    EXPECT_EQ(BitsDiffer(doc, *truth.calibration), "");
     EXPECT_EQ(doc["session_id"], s.id);
     versions_by_serial[s.serial].push_back(doc["version"].get<int>());
   }

@@ -81,4 +81,19 @@ const PrefixResult& Oracle::At(const std::vector<ScriptedSession>& sessions, siz
   return *slot;
 }
 
+std::string BitsDiffer(const nlohmann::json& doc, const Calibration& truth) {
+  if (!doc.is_object()) return "the document is not a JSON object";
+  std::string out;
+  for (size_t i = 0; i < 3; ++i)
+    if (doc["beta_rad"][i].get<double>() != truth.estimate.beta_rad[static_cast<int>(i)])
+      out += fmt::format("beta_rad[{}] {:.17g} ≠ {:.17g}; ", i, doc["beta_rad"][i].get<double>(),
+                         truth.estimate.beta_rad[static_cast<int>(i)]);
+  for (size_t r = 0; r < 3; ++r)
+    for (size_t k = 0; k < 3; ++k)
+      if (doc["P_beta_total_rad2"][r][k].get<double>() !=
+          truth.estimate.P_beta_total_rad2(static_cast<int>(r), static_cast<int>(k)))
+        out += fmt::format("P_beta_total_rad2[{}][{}] differs; ", r, k);
+  return out;
+}
+
 }  // namespace astrocal::testing

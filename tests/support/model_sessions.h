@@ -5,6 +5,7 @@
 
 #include <map>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
@@ -46,6 +47,10 @@ class Oracle {
  private:
   std::map<std::pair<size_t, int64_t>, std::unique_ptr<PrefixResult>> cache_;
 };
+
+// Where a stored calibration document (its JSON) differs from the core's calibration in β or P_β,total, bit
+// for bit; empty when it does not.
+std::string BitsDiffer(const nlohmann::json& doc, const Calibration& truth);
 
 // Feeds packets to a calibration as the server does (epochs first, then the IMU batch).
 Status FeedPacket(const v1::IngestRequest& packet, IncrementalCalibration& job);
