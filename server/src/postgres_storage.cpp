@@ -477,4 +477,20 @@ Result<std::vector<std::string>> PostgresStorage::HeldOpenSessions() {
   });
 }
 
+Result<std::vector<std::string>> PostgresStorage::IdleOpenSessionsElsewhere(double idle_s) {
+  return Run("list idle sessions", false, [&](pqxx::connection& c) -> Result<std::vector<std::string>> {
+    pqxx::read_transaction r(c);
+    std::vector<std::string> out;
+    // updated_utc is "YYYY-MM-DDTHH:MM:SSZ" (NowUtc), which sorts as the time does.
+    for (const pqxx::row& row :
+         r.exec_params("SELECT id FROM sessions WHERE state = $1 AND holder <> $2 AND updated_utc < "
+                       "to_char((now() AT TIME ZONE 'UTC') - make_interval(secs => $3), "
+                       "'YYYY-MM-DD\"T\"HH24:MI:SS\"Z\"') "
+                       "ORDER BY created_order LIMIT 64",
+                       kStateOpen, node_, idle_s))
+      out.push_back(row[0].as<std::string>());
+    return out;
+  });
+}
+
 }  // namespace astrocal::server

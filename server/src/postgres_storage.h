@@ -64,6 +64,7 @@ class PostgresStorage final : public Storage {
   Result<SessionRecord> ClaimSession(const std::string& session_id,
                                      std::string* previous_holder = nullptr) override;
   Result<std::vector<std::string>> HeldOpenSessions() override;
+  Result<std::vector<std::string>> IdleOpenSessionsElsewhere(double idle_s) override;
 
   // The schema version of this build's migrations.
   static int SchemaVersion();

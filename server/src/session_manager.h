@@ -113,6 +113,9 @@ class SessionManager {
   void LetGo(Session& s, const std::string& why);
   // Shared storage: the OPEN sessions this server thinks it holds but another has taken over are let go.
   void DropTakenOver();
+  // Shared storage: OPEN sessions idle for limits.abandon_after_s whose holder is gone (and whose station
+  // never came back) are taken and marked ABANDONED, as their holder would have done.
+  void AbandonOrphans();
   // The session, when the caller may do `action` on it: NOT_FOUND or PERMISSION_DENIED otherwise.
   Result<std::shared_ptr<Session>> FindFor(const Caller& caller, Action action, const std::string& id);
   CalibrationOptions JobOptions() const;

@@ -225,6 +225,40 @@ void SessionManager::DropTakenOver() {
   }
 }
 
+void SessionManager::AbandonOrphans() {
+  auto idle = storage_.IdleOpenSessionsElsewhere(config_.limits.abandon_after_s);
+  if (!idle.ok()) return;  // the next round
+  for (const std::string& id : *idle) {
+    auto stored = storage_.GetSession(id);
+    if (!stored.ok()) continue;
+    std::shared_ptr<Session> s = Find(id);
+    if (!s) s = Adopt(Loaded(*stored));
+    std::lock_guard<std::mutex> lock(s->mutex);
+    if (s->held) continue;  // taken here meanwhile
+    std::string previous;
+    auto claimed = storage_.ClaimSession(id, &previous);
+    if (!claimed.ok()) continue;  // its holder lives (or the database is busy): not an orphan
+    const auto taken = Loaded(*claimed);
+    s->record = taken->record;
+    s->summary = taken->summary;
+    s->audit = taken->audit;
+    s->held = true;
+    if (s->record.state != kStateOpen) continue;  // ended meanwhile
+    const std::string reason =
+        fmt::format("no packet for {:g} s and its server ({}) is gone (limits.abandon_after_s)",
+                    config_.limits.abandon_after_s, Quoted(previous, 200));
+    // No job: nothing was replayed for this, and the progress summary is made if someone asks
+    // (EnsureSummary).
+    if (Status st = Leave(*s, kStateAbandoned, reason); !st.ok()) {
+      spdlog::warn("session {} ({}): could not be marked abandoned: {}", id, s->record.serial, st.message());
+      continue;
+    }
+    spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", id,
+                 s->record.serial, reason);
+    s->changed.notify_all();
+  }
+}
+
 // --- start and the background thread
 // ------------------------------------------------------------------------
 
@@ -313,6 +347,7 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
 
 void SessionManager::Background() {
   auto next_ownership_check = Clock::now();
+  uint64_t ownership_checks = 0;
   while (!shutting_down_) {
     {
       std::unique_lock<std::mutex> wait_lock(background_mutex_);
@@ -328,6 +363,7 @@ void SessionManager::Background() {
     const auto now = Clock::now();
     if (storage_.Shared() && now >= next_ownership_check) {
       DropTakenOver();
+      if (++ownership_checks % 3 == 0) AbandonOrphans();  // every 6 s
       next_ownership_check = now + std::chrono::seconds(2);
     }
     for (auto& s : all) {

@@ -118,6 +118,11 @@ class Storage {
   }
   // The ids of the OPEN sessions this server holds (when shared; the others may have been taken over).
   virtual Result<std::vector<std::string>> HeldOpenSessions() { return std::vector<std::string>(); }
+  // The ids of the OPEN sessions another server holds (or held) that have had no write for idle_s (when
+  // shared): candidates to be abandoned by this one once ClaimSession finds their holder gone.
+  virtual Result<std::vector<std::string>> IdleOpenSessionsElsewhere(double /*idle_s*/) {
+    return std::vector<std::string>();
+  }
 };
 
 }  // namespace astrocal::server

@@ -11,6 +11,7 @@
 #include <signal.h>
 
 #include <atomic>
+#include <fstream>
 #include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
@@ -348,6 +349,48 @@ TEST(ClusterFailover, ANodesConnectionsAreItsPoolAndItsLease) {
   EXPECT_EQ(std::count(calibrated.begin(), calibrated.end(), 1), 4);
   EXPECT_LE(most, 3);  // two of the pool, one for the lease
   EXPECT_GE(most, 2);
+}
+
+// A node dies with a session open and its station never comes back: another node abandons the session once it
+// has been idle for limits.abandon_after_s, as the dead node would have; the station may still open it again.
+TEST(ClusterFailover, ASessionWhoseNodeDiedAndWhoseStationNeverCameBackIsAbandonedByAnother) {
+  std::string error;
+  const std::string url = FreshPostgresDatabase("cluster_orphan", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  const std::string config = (TestTempDir() / "orphan.json").string();
+  {
+    std::ofstream out(config);
+    out << R"({"limits": {"abandon_after_s": 1}})";
+  }
+  auto a = std::make_unique<ServerProcess>(ServerOptions{.db = url});
+  ServerProcess b({.db = url, .config = config});
+  ASSERT_TRUE(a->ok() && b.ok());
+  const ScriptedSession script = MakeScriptedSession("ORPHAN-1", "orphan-1", true, 90, 2000, 200.0);
+  v1::OpenSessionRequest open;
+  *open.mutable_header() = script.header;
+  open.set_session_key(script.key);
+  v1::OpenSessionResponse opened;
+  ASSERT_TRUE(OpenSession(*a->Stub(), open, &opened).ok());
+  int64_t acked = 0;
+  ASSERT_TRUE(SendPackets(*a->Stub(), opened.session_id(), script.packets, 0, 2, &acked).ok());
+  a->Stop(SIGKILL);
+  v1::Progress shown;
+  for (int i = 0; i < 300 && shown.state() != v1::ABANDONED; ++i) {  // ≤ 30 s
+    grpc::ClientContext ctx;
+    v1::GetSessionRequest get;
+    get.set_session_id(opened.session_id());
+    (void)b.Stub()->GetSession(&ctx, get, &shown);
+    if (shown.state() != v1::ABANDONED) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  EXPECT_EQ(shown.state(), v1::ABANDONED);
+  EXPECT_NE(shown.state_reason().find("is gone"), std::string::npos) << shown.state_reason();
+  EXPECT_EQ(shown.last_acknowledged_sequence(), 2);
+  // The station comes back: its session opens again where it stopped.
+  v1::OpenSessionResponse again;
+  ASSERT_TRUE(OpenSession(*b.Stub(), open, &again).ok());
+  EXPECT_EQ(again.session_id(), opened.session_id());
+  EXPECT_EQ(again.state(), v1::OPEN);
+  EXPECT_EQ(again.last_acknowledged_sequence(), 2);
 }
 
 }  // namespace
