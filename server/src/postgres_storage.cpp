@@ -7,7 +7,11 @@
 #include <pqxx/pqxx>
 #include <random>
 
+#include "postgres_support.h"
+
 namespace astrocal::server {
+
+using namespace postgres_detail;
 
 namespace {
 
@@ -15,59 +19,6 @@ namespace {
 // (hashtext('astrocal server'), hashtext(its name)) on a connection of its own while it lives: the sessions
 // it holds are taken over by another server only once that lock is free (issue 15, part 2).
 constexpr int64_t kMigrationLockKey = 0x6d696772;
-constexpr const char* kNodeLock = "hashtext('astrocal server'), hashtext($1)";
-
-constexpr const char* kSessionColumns =
-    "id, session_key, serial, header, state, state_reason, last_sequence, last_sample_k, last_epoch_n, "
-    "progress, created_utc, updated_utc, audit";
-constexpr const char* kCalibrationColumns =
-    "serial, version, created_utc, session_id, estimator, estimator_version, summary";
-
-std::string Bytes(const pqxx::field& f) {
-  return f.is_null() ? std::string() : pqxx::binarystring(f).str();
-}
-
-std::optional<int64_t> OptionalInt(const pqxx::field& f) {
-  if (f.is_null()) return std::nullopt;
-  return f.as<int64_t>();
-}
-
-// An optional integer as a text parameter: "" is NULL (NULLIF($n, '')::bigint in the statement).
-std::string OptionalText(const std::optional<int64_t>& v) {
-  return v ? std::to_string(*v) : std::string();
-}
-
-SessionRecord ReadSession(const pqxx::row& r) {
-  SessionRecord s;
-  s.id = r[0].as<std::string>();
-  s.session_key = r[1].as<std::string>();
-  s.serial = r[2].as<std::string>();
-  s.header = Bytes(r[3]);
-  s.state = r[4].as<std::string>();
-  s.state_reason = r[5].as<std::string>();
-  s.last_sequence = r[6].as<int64_t>();
-  s.last_sample_k = OptionalInt(r[7]);
-  s.last_epoch_n = OptionalInt(r[8]);
-  s.progress = Bytes(r[9]);
-  s.created_utc = r[10].as<std::string>();
-  s.updated_utc = r[11].as<std::string>();
-  s.audit = Bytes(r[12]);
-  return s;
-}
-
-CalibrationRecord ReadCalibration(const pqxx::row& r, bool with_body) {
-  CalibrationRecord c;
-  c.serial = r[0].as<std::string>();
-  c.version = r[1].as<int>();
-  c.created_utc = r[2].as<std::string>();
-  c.session_id = r[3].as<std::string>();
-  c.estimator = r[4].as<std::string>();
-  c.estimator_version = r[5].as<std::string>();
-  c.summary = Bytes(r[6]);
-  if (with_body) c.body = r[7].as<std::string>();
-  return c;
-}
-
 // The URL as it may be shown: its password replaced.
 std::string WithoutPassword(const std::string& url) {
   const size_t scheme = url.find("://");
@@ -93,43 +44,6 @@ bool IsPostgresUrl(const std::string& db) {
   return db.rfind("postgresql://", 0) == 0 || db.rfind("postgres://", 0) == 0;
 }
 
-// A connection of the pool for one call: given back when the call ends, dropped when it was lost.
-class PostgresStorage::Lease {
- public:
-  explicit Lease(PostgresStorage& s) : s_(s) {
-    std::unique_lock<std::mutex> lock(s_.pool_mutex_);
-    s_.pool_cv_.wait(lock, [&] { return !s_.idle_.empty() || s_.connections_ < s_.max_connections_; });
-    if (!s_.idle_.empty()) {
-      c_ = std::move(s_.idle_.back());
-      s_.idle_.pop_back();
-      return;
-    }
-    ++s_.connections_;  // reserved; made outside the lock
-    lock.unlock();
-    try {
-      c_ = std::make_unique<pqxx::connection>(s_.url_);
-    } catch (...) {
-      Release(false);
-      throw;
-    }
-  }
-  ~Lease() { Release(c_ && c_->is_open()); }
-  pqxx::connection& operator*() { return *c_; }
-
- private:
-  void Release(bool keep) {
-    std::lock_guard<std::mutex> lock(s_.pool_mutex_);
-    if (keep) {
-      s_.idle_.push_back(std::move(c_));
-    } else {
-      --s_.connections_;
-    }
-    s_.pool_cv_.notify_one();
-  }
-  PostgresStorage& s_;
-  std::unique_ptr<pqxx::connection> c_;
-};
-
 PostgresStorage::PostgresStorage(std::string url) : url_(std::move(url)), shown_url_(WithoutPassword(url_)) {
   char host[256] = {};
   if (gethostname(host, sizeof host - 1) != 0) std::snprintf(host, sizeof host, "unknown-host");
@@ -144,39 +58,6 @@ PostgresStorage::~PostgresStorage() {
   }
   watch_cv_.notify_all();
   if (watchdog_.joinable()) watchdog_.join();
-}
-
-void PostgresStorage::HoldNodeLock() {
-  lock_connection_ = std::make_unique<pqxx::connection>(url_);
-  pqxx::nontransaction n(*lock_connection_);
-  // A server whose machine is gone (no FIN) is noticed by PostgreSQL's keepalives within about 11 s; one
-  // whose process died, at once.
-  n.exec("SET tcp_keepalives_idle = 5; SET tcp_keepalives_interval = 2; SET tcp_keepalives_count = 3");
-  n.exec_params(std::string("SELECT pg_advisory_lock(") + kNodeLock + ")", node_);
-}
-
-void PostgresStorage::Watchdog() {
-  std::unique_lock<std::mutex> lock(watch_mutex_);
-  while (!watch_cv_.wait_for(lock, std::chrono::seconds(1), [&] { return stopping_; })) {
-    lock.unlock();
-    try {
-      pqxx::nontransaction n(*lock_connection_);
-      n.exec("SELECT 1");
-    } catch (const std::exception& e) {
-      spdlog::warn(
-          "PostgreSQL {}: the connection that holds this server's sessions was lost ({}): another server "
-          "may take them over now; connecting again",
-          shown_url_, Quoted(e.what(), 200));
-      try {
-        HoldNodeLock();
-        spdlog::info("PostgreSQL {}: connected again as {}", shown_url_, node_);
-      } catch (const std::exception& again) {
-        spdlog::warn("PostgreSQL {}: not yet connected again ({}); next try in 1 s", shown_url_,
-                     Quoted(again.what(), 200));
-      }
-    }
-    lock.lock();
-  }
 }
 
 Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string& url, int connections) {
@@ -218,30 +99,20 @@ Status PostgresStorage::Failure(const char* what, const std::exception& e, bool 
   const bool lost = dynamic_cast<const pqxx::broken_connection*>(&e) != nullptr ||
                     dynamic_cast<const pqxx::in_doubt_error*>(&e) != nullptr;
   const bool unwritable = lost || (sql != nullptr && Unwritable(sql->sqlstate()));
-  const std::string message =
-      fmt::format("PostgreSQL {}: {} failed: {}", shown_url_, what, Quoted(e.what(), 400));
+  // A row lock not granted within lock_timeout (a takeover waiting on a dying holder): try again.
+  const bool busy = sql != nullptr && sql->sqlstate() == "55P03";
+  const std::string message = fmt::format("PostgreSQL {}: {} failed: {}{}", shown_url_, what,
+                                          Quoted(e.what(), 400), busy ? "; try again in a few seconds" : "");
+  if (busy) {
+    spdlog::warn("{}", message);
+    return Status(StatusCode::kUnavailable, message);
+  }
   if (write && unwritable) {
     std::lock_guard<std::mutex> lock(health_mutex_);
     health_ = {false, message};
   }
   spdlog::warn("{}", message);
   return Status(unwritable ? StatusCode::kUnavailable : StatusCode::kInternal, message);
-}
-
-template <typename Body>
-auto PostgresStorage::Run(const char* what, bool write, Body body)
-    -> decltype(body(std::declval<pqxx::connection&>())) {
-  try {
-    Lease c(*this);
-    auto result = body(*c);
-    if (write && result.ok()) {
-      std::lock_guard<std::mutex> lock(health_mutex_);
-      health_ = {};
-    }
-    return result;
-  } catch (const std::exception& e) {
-    return Failure(what, e, write);
-  }
 }
 
 StorageHealth PostgresStorage::Health() const {
@@ -256,9 +127,13 @@ void SetAudit(pqxx::work& w, const std::string& id, const std::optional<std::str
 }
 
 // The answer to a write whose update found no session held by this server: held by another, or none.
-Status NotHeld(pqxx::transaction_base& w, const std::string& id) {
-  const pqxx::result r = w.exec_params("SELECT holder FROM sessions WHERE id = $1", id);
+Status NotHeld(pqxx::transaction_base& w, const std::string& id, const std::string& node) {
+  const pqxx::result r = w.exec_params("SELECT holder, state FROM sessions WHERE id = $1", id);
   if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
+  if (r[0][0].as<std::string>() == node || r[0][1].as<std::string>() != kStateOpen)
+    return Status(StatusCode::kFailedPrecondition,
+                  fmt::format("session {} is {} as stored (ended through another server meanwhile?)", id,
+                              r[0][1].as<std::string>()));
   return Status(StatusCode::kUnavailable,
                 fmt::format("{} ({}) now: open it again with its key (OpenSession), through that server",
                             kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)));
@@ -312,7 +187,7 @@ Status PostgresStorage::AppendPacket(const std::string& id, int64_t sequence, co
         "INSERT INTO packets (session_id, sequence, payload) SELECT id, $1, $9 FROM up",
         sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id, node_,
         audit.has_value(), pqxx::binarystring(audit.value_or(std::string())), pqxx::binarystring(payload));
-    if (stored.affected_rows() != 1) return NotHeld(n, id);
+    if (stored.affected_rows() != 1) return NotHeld(n, id, node_);
     return Status::Ok();
   });
 }
@@ -326,9 +201,9 @@ Status PostgresStorage::SetSessionState(const std::string& id, const std::string
     // may be stored by any server.
     const pqxx::result up = w.exec_params(
         "UPDATE sessions SET state = $1, state_reason = $2, progress = $3, updated_utc = $4 WHERE id = $5 "
-        "AND (holder = $6 OR (state <> $7 AND $1 <> $7))",
+        "AND (holder = $6 OR (state = $1 AND $1 <> $7)) AND (state <> 'CALIBRATED' OR $1 = 'CALIBRATED')",
         state, reason, pqxx::binarystring(progress), NowUtc(), id, node_, kStateOpen);
-    if (up.affected_rows() != 1) return NotHeld(w, id);
+    if (up.affected_rows() != 1) return NotHeld(w, id, node_);
     SetAudit(w, id, audit);
     w.commit();
     return Status::Ok();
@@ -347,9 +222,9 @@ Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const 
             .as<int>();
     const pqxx::result up = w.exec_params(
         "UPDATE sessions SET state = $1, state_reason = '', progress = $2, updated_utc = $3 WHERE id = $4 "
-        "AND holder = $5",
+        "AND holder = $5 AND state IN ('OPEN', 'ABANDONED')",
         kStateCalibrated, pqxx::binarystring(progress), NowUtc(), r.session_id, node_);
-    if (up.affected_rows() != 1) return NotHeld(w, r.session_id);
+    if (up.affected_rows() != 1) return NotHeld(w, r.session_id, node_);
     w.exec_params(
         "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
         "summary, body) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
@@ -438,57 +313,6 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::ListCalibrations(const s
                                                   " FROM calibrations WHERE serial = $1 ORDER BY version",
                                               serial))
       out.push_back(ReadCalibration(row, false));
-    return out;
-  });
-}
-
-Result<SessionRecord> PostgresStorage::ClaimSession(const std::string& id, std::string* previous_holder) {
-  if (previous_holder) previous_holder->clear();
-  return Run("take over session", true, [&](pqxx::connection& c) -> Result<SessionRecord> {
-    pqxx::work w(c);
-    // The row lock waits for a write of the holder in flight: what it committed is read here.
-    const pqxx::result row = w.exec_params(
-        std::string("SELECT ") + kSessionColumns + ", holder FROM sessions WHERE id = $1 FOR UPDATE", id);
-    if (row.empty()) return Status(StatusCode::kNotFound, "no session " + id);
-    const std::string holder = row[0][13].as<std::string>();
-    if (holder == node_) return ReadSession(row[0]);
-    // The holder's lock is free (for this transaction) only when its connection has closed.
-    if (!holder.empty() &&
-        !w.exec_params1(std::string("SELECT pg_try_advisory_xact_lock(") + kNodeLock + ")", holder)[0]
-             .as<bool>())
-      return Status(StatusCode::kUnavailable,
-                    fmt::format("{} ({}), which is running: stream through it, or wait until it stops",
-                                kHeldElsewhere, Quoted(holder, 200)));
-    w.exec_params("UPDATE sessions SET holder = $1 WHERE id = $2", node_, id);
-    w.commit();
-    if (previous_holder) *previous_holder = holder;
-    return ReadSession(row[0]);
-  });
-}
-
-Result<std::vector<std::string>> PostgresStorage::HeldOpenSessions() {
-  return Run("list held sessions", false, [&](pqxx::connection& c) -> Result<std::vector<std::string>> {
-    pqxx::read_transaction r(c);
-    std::vector<std::string> out;
-    for (const pqxx::row& row :
-         r.exec_params("SELECT id FROM sessions WHERE holder = $1 AND state = $2", node_, kStateOpen))
-      out.push_back(row[0].as<std::string>());
-    return out;
-  });
-}
-
-Result<std::vector<std::string>> PostgresStorage::IdleOpenSessionsElsewhere(double idle_s) {
-  return Run("list idle sessions", false, [&](pqxx::connection& c) -> Result<std::vector<std::string>> {
-    pqxx::read_transaction r(c);
-    std::vector<std::string> out;
-    // updated_utc is "YYYY-MM-DDTHH:MM:SSZ" (NowUtc), which sorts as the time does.
-    for (const pqxx::row& row :
-         r.exec_params("SELECT id FROM sessions WHERE state = $1 AND holder <> $2 AND updated_utc < "
-                       "to_char((now() AT TIME ZONE 'UTC') - make_interval(secs => $3), "
-                       "'YYYY-MM-DD\"T\"HH24:MI:SS\"Z\"') "
-                       "ORDER BY created_order LIMIT 64",
-                       kStateOpen, node_, idle_s))
-      out.push_back(row[0].as<std::string>());
     return out;
   });
 }

@@ -63,8 +63,9 @@ class PostgresStorage final : public Storage {
   std::string NodeName() const override { return node_; }
   Result<SessionRecord> ClaimSession(const std::string& session_id,
                                      std::string* previous_holder = nullptr) override;
+  Status ReleaseSession(const std::string& session_id) override;
   Result<std::vector<std::string>> HeldOpenSessions() override;
-  Result<std::vector<std::string>> IdleOpenSessionsElsewhere(double idle_s) override;
+  Result<std::vector<std::string>> IdleOpenSessions(double idle_s) override;
 
   // The schema version of this build's migrations.
   static int SchemaVersion();

@@ -12,6 +12,7 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/core/version.h"
 #include "calibration_document.h"
+#include "session_support.h"
 #include "status_map.h"
 
 namespace astrocal::server {
@@ -21,7 +22,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 constexpr size_t kMaxSessionKeyBytes = 128;
-constexpr size_t kMaxReasonBytes = 256;
 
 std::string NewSessionId() {
   static std::mutex mutex;
@@ -34,20 +34,6 @@ bool PrintableAscii(const std::string& s) {
   for (const char c : s)
     if (c < 0x20 || c > 0x7e) return false;
   return true;
-}
-
-// A storage failure as a client is told it: the storage's own code (UNAVAILABLE when the database cannot be
-// written now, NOT_FOUND, INTERNAL) and what to do.
-Status StorageFailure(const Status& st, const std::string& what, const std::string& advice) {
-  return Status(st.code() == StatusCode::kOk ? StatusCode::kInternal : st.code(),
-                what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice));
-}
-
-v1::Actor ActorOf(const Caller& caller) {
-  v1::Actor a;
-  a.set_token(caller.token);
-  a.set_certificate_subject(caller.certificate_subject);
-  return a;
 }
 
 bool SameActor(const v1::Actor& a, const v1::Actor& b) {
@@ -380,17 +366,25 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   if (!found.ok()) return found.status();
   std::shared_ptr<Session> s = *found;
   std::unique_lock<std::mutex> lock(s->mutex);
-  if (s->record.state == kStateCalibrated) {  // a retried finish: the calibration this session made
-    auto r = storage_.GetCalibrationOfSession(id);
-    if (!r.ok())
-      return StorageFailure(r.status(), "session " + id + " is calibrated but its calibration", "");
-    return ToApi(*r, true);
-  }
-  if (s->record.state == kStateCancelled)
-    return FailedPrecondition(fmt::format("session {} was cancelled ({}): there is nothing to finish", id,
-                                          Quoted(s->record.state_reason, 256)));
+  // An ended session's answer; shared storage: as stored, before and after this server takes it (another
+  // server may have finished it meanwhile).
+  const auto ended = [&]() -> std::optional<Result<v1::Calibration>> {
+    if (s->record.state == kStateCalibrated) {  // a retried finish: the calibration this session made
+      auto r = storage_.GetCalibrationOfSession(id);
+      if (!r.ok())
+        return StorageFailure(r.status(), "session " + id + " is calibrated but its calibration", "");
+      return ToApi(*r, true);
+    }
+    if (s->record.state == kStateCancelled)
+      return FailedPrecondition(fmt::format("session {} was cancelled ({}): there is nothing to finish", id,
+                                            Quoted(s->record.state_reason, 256)));
+    return std::nullopt;
+  };
+  Refresh(*s);
+  if (auto answer = ended()) return *answer;
   if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to finish
-  if (!s->job) {                                  // an abandoned session may still be finished
+  if (auto answer = ended()) return *answer;
+  if (!s->job) {  // an abandoned session may still be finished
     if (Status st = RebuildJob(*s); !st.ok()) return st;
   }
   const auto t0 = Clock::now();
@@ -452,42 +446,6 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   lock.unlock();
   s->changed.notify_all();
   return ToApi(record, true);
-}
-
-Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::string& id,
-                                            const std::string& reason) {
-  if (reason.size() > kMaxReasonBytes)
-    return InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes));
-  auto found = FindFor(caller, Action::kCancel, id);
-  if (!found.ok()) return found.status();
-  std::shared_ptr<Session> s = *found;
-  std::unique_lock<std::mutex> lock(s->mutex);
-  if (s->record.state == kStateCalibrated)
-    return FailedPrecondition(
-        fmt::format("session {} is calibrated: a calibration is never withdrawn by "
-                    "cancelling its session",
-                    id));
-  if (s->record.state != kStateCancelled) {
-    if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to cancel
-    const bool was_open = s->record.state == kStateOpen;
-    const std::string why = reason.empty() ? "cancelled by the station" : reason;
-    v1::Audit audit = s->audit;
-    *audit.mutable_cancelled_by() = ActorOf(caller);
-    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok()) {
-      if (HeldElsewhere(st)) {
-        LetGo(*s, st.message());
-        return st;
-      }
-      return StorageFailure(st, "the session could not be cancelled", "try again");
-    }
-    if (was_open) metrics_.open_sessions = --open_sessions_;
-    spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
-                 Quoted(why, 256));
-  }
-  v1::Progress p = ProgressOf(*s);
-  lock.unlock();
-  s->changed.notify_all();
-  return p;
 }
 
 }  // namespace astrocal::server

@@ -109,6 +109,8 @@ class SessionManager {
   // Shared storage (issue 15): the session is taken for this server (ClaimSession) unless it holds it; an
   // OPEN one gets its job back from its stored packets. HeldElsewhere while another server holds it.
   Status Hold(Session& s);
+  // Shared storage, a session not held here: its record, summary and audit as stored now.
+  void Refresh(Session& s);
   // Another server holds the session now (a write was refused): its job leaves memory.
   void LetGo(Session& s, const std::string& why);
   // Shared storage: the OPEN sessions this server thinks it holds but another has taken over are let go.

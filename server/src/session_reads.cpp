@@ -38,13 +38,7 @@ Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string
   if (!found.ok()) return found.status();
   std::shared_ptr<Session> s = *found;
   std::lock_guard<std::mutex> lock(s->mutex);
-  if (!s->held && s->record.state == kStateOpen) {  // fed through another server: as stored now
-    if (auto r = storage_.GetSession(id); r.ok()) {
-      const auto now = Loaded(*r);
-      s->record = now->record;
-      s->summary = now->summary;
-    }
-  }
+  if (!s->held && s->record.state == kStateOpen) Refresh(*s);  // fed through another server
   EnsureSummary(*s);
   return ProgressOf(*s);
 }

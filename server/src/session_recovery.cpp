@@ -9,6 +9,7 @@
 
 #include "astrocal/adapter/convert.h"
 #include "session_manager.h"
+#include "session_support.h"
 
 namespace astrocal::server {
 
@@ -173,6 +174,7 @@ Status SessionManager::Hold(Session& s) {
       std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
       if (open_sessions_.load() >= config_.limits.max_open_sessions) {
         metrics_.CountError("RESOURCE_EXHAUSTED");
+        (void)storage_.ReleaseSession(s.record.id);  // another server may take it
         return Status(StatusCode::kResourceExhausted,
                       fmt::format("session {} cannot be taken over: {} sessions are open here, the limit "
                                   "(limits.max_open_sessions)",
@@ -182,6 +184,7 @@ Status SessionManager::Hold(Session& s) {
     }
     if (Status st = RebuildJob(s); !st.ok()) {
       metrics_.open_sessions = --open_sessions_;
+      (void)storage_.ReleaseSession(s.record.id);
       return st;
     }
   }
@@ -191,6 +194,16 @@ Status SessionManager::Hold(Session& s) {
                previous.empty() ? std::string() : " from " + previous + ", which is gone",
                s.record.last_sequence);
   return Status::Ok();
+}
+
+void SessionManager::Refresh(Session& s) {
+  if (s.held) return;
+  auto r = storage_.GetSession(s.record.id);
+  if (!r.ok()) return;  // as known; the next read tries again
+  const auto now = Loaded(*r);
+  s.record = now->record;
+  s.summary = now->summary;
+  s.audit = now->audit;
 }
 
 void SessionManager::LetGo(Session& s, const std::string& why) {
@@ -226,7 +239,7 @@ void SessionManager::DropTakenOver() {
 }
 
 void SessionManager::AbandonOrphans() {
-  auto idle = storage_.IdleOpenSessionsElsewhere(config_.limits.abandon_after_s);
+  auto idle = storage_.IdleOpenSessions(config_.limits.abandon_after_s);
   if (!idle.ok()) return;  // the next round
   for (const std::string& id : *idle) {
     auto stored = storage_.GetSession(id);
@@ -242,8 +255,10 @@ void SessionManager::AbandonOrphans() {
     s->record = taken->record;
     s->summary = taken->summary;
     s->audit = taken->audit;
-    s->held = true;
-    if (s->record.state != kStateOpen) continue;  // ended meanwhile
+    if (s->record.state != kStateOpen) {  // ended meanwhile
+      (void)storage_.ReleaseSession(id);
+      continue;
+    }
     const std::string reason =
         fmt::format("no packet for {:g} s and its server ({}) is gone (limits.abandon_after_s)",
                     config_.limits.abandon_after_s, Quoted(previous, 200));
@@ -251,12 +266,54 @@ void SessionManager::AbandonOrphans() {
     // (EnsureSummary).
     if (Status st = Leave(*s, kStateAbandoned, reason); !st.ok()) {
       spdlog::warn("session {} ({}): could not be marked abandoned: {}", id, s->record.serial, st.message());
+      (void)storage_.ReleaseSession(id);  // the next round, here or elsewhere
       continue;
     }
+    s->held = true;
     spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", id,
                  s->record.serial, reason);
     s->changed.notify_all();
   }
+}
+
+Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::string& id,
+                                            const std::string& reason) {
+  if (reason.size() > kMaxReasonBytes)
+    return InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes));
+  auto found = FindFor(caller, Action::kCancel, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
+  std::unique_lock<std::mutex> lock(s->mutex);
+  const auto calibrated = [&] {
+    return FailedPrecondition(fmt::format(
+        "session {} is calibrated: a calibration is never withdrawn by cancelling its session", id));
+  };
+  Refresh(*s);  // shared storage: as stored (another server may have ended it)
+  if (s->record.state == kStateCalibrated) return calibrated();
+  if (s->record.state != kStateCancelled) {
+    if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to cancel
+    if (s->record.state == kStateCalibrated) return calibrated();
+  }
+  if (s->record.state != kStateCancelled) {
+    const bool was_open = s->record.state == kStateOpen;
+    const std::string why = reason.empty() ? "cancelled by the station" : reason;
+    v1::Audit audit = s->audit;
+    *audit.mutable_cancelled_by() = ActorOf(caller);
+    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok()) {
+      if (HeldElsewhere(st)) {
+        LetGo(*s, st.message());
+        return st;
+      }
+      return StorageFailure(st, "the session could not be cancelled", "try again");
+    }
+    if (was_open) metrics_.open_sessions = --open_sessions_;
+    spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
+                 Quoted(why, 256));
+  }
+  v1::Progress p = ProgressOf(*s);
+  lock.unlock();
+  s->changed.notify_all();
+  return p;
 }
 
 // --- start and the background thread

@@ -116,11 +116,14 @@ class Storage {
     if (previous_holder) previous_holder->clear();
     return GetSession(session_id);
   }
+  // This server no longer holds the session (a claim it could not follow through): any server may take it.
+  virtual Status ReleaseSession(const std::string& /*session_id*/) { return Status::Ok(); }
   // The ids of the OPEN sessions this server holds (when shared; the others may have been taken over).
   virtual Result<std::vector<std::string>> HeldOpenSessions() { return std::vector<std::string>(); }
-  // The ids of the OPEN sessions another server holds (or held) that have had no write for idle_s (when
-  // shared): candidates to be abandoned by this one once ClaimSession finds their holder gone.
-  virtual Result<std::vector<std::string>> IdleOpenSessionsElsewhere(double /*idle_s*/) {
+  // The ids of the OPEN sessions that have had no write for idle_s (when shared): candidates to be abandoned
+  // by this server once ClaimSession finds their holder gone (or the holder is this server, which has let go
+  // of it in memory).
+  virtual Result<std::vector<std::string>> IdleOpenSessions(double /*idle_s*/) {
     return std::vector<std::string>();
   }
 };

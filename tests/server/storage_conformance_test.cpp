@@ -340,6 +340,17 @@ TEST(PostgresStorage, ASessionIsWrittenByItsHolderAndTakenOverOnlyWhenTheHolderI
   EXPECT_EQ(back->last_sequence, 2);
   EXPECT_EQ(*(*a)->StoreCalibration(cal, ""), 2);
   EXPECT_EQ((*a)->GetSession("s-held")->state, kStateCalibrated);
+  // An ended session is ended for every server: no second calibration, even by its holder; another server may
+  // store the summary of the same state, but never change it (CALIBRATED is never left).
+  const auto twice = (*a)->StoreCalibration(cal, "");
+  EXPECT_EQ(twice.status().code(), StatusCode::kFailedPrecondition) << twice.status().ToString();
+  auto c = PostgresStorage::Open(url);
+  ASSERT_TRUE(c.ok());
+  EXPECT_FALSE((*c)->SetSessionState("s-held", kStateAbandoned, "stale", "").ok());
+  EXPECT_FALSE((*a)->SetSessionState("s-held", kStateCancelled, "by its holder", "").ok());
+  EXPECT_TRUE((*c)->SetSessionState("s-held", kStateCalibrated, "", "a summary").ok());
+  EXPECT_EQ((*c)->GetSession("s-held")->state, kStateCalibrated);
+  EXPECT_EQ((*c)->ListCalibrations("U-held")->size(), 2u);
 }
 
 TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {

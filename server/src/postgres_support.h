@@ -1,0 +1,132 @@
+// What the PostgreSQL storage's files share (postgres_storage.cpp, postgres_nodes.cpp): the pooled connection
+// of one call, the call's error handling (Run), the statements' column lists and row readers.
+#pragma once
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <optional>
+#include <pqxx/pqxx>
+#include <string>
+
+#include "postgres_storage.h"
+
+namespace astrocal::server {
+
+namespace postgres_detail {
+
+constexpr const char* kNodeLock = "hashtext('astrocal server'), hashtext($1)";
+constexpr const char* kKeepalives =
+    "SET tcp_keepalives_idle = 5; SET tcp_keepalives_interval = 2; SET tcp_keepalives_count = 3";
+
+constexpr const char* kSessionColumns =
+    "id, session_key, serial, header, state, state_reason, last_sequence, last_sample_k, last_epoch_n, "
+    "progress, created_utc, updated_utc, audit";
+constexpr const char* kCalibrationColumns =
+    "serial, version, created_utc, session_id, estimator, estimator_version, summary";
+
+inline std::string Bytes(const pqxx::field& f) {
+  return f.is_null() ? std::string() : pqxx::binarystring(f).str();
+}
+
+inline std::optional<int64_t> OptionalInt(const pqxx::field& f) {
+  if (f.is_null()) return std::nullopt;
+  return f.as<int64_t>();
+}
+
+// An optional integer as a text parameter: "" is NULL (NULLIF($n, '')::bigint in the statement).
+inline std::string OptionalText(const std::optional<int64_t>& v) {
+  return v ? std::to_string(*v) : std::string();
+}
+
+inline SessionRecord ReadSession(const pqxx::row& r) {
+  SessionRecord s;
+  s.id = r[0].as<std::string>();
+  s.session_key = r[1].as<std::string>();
+  s.serial = r[2].as<std::string>();
+  s.header = Bytes(r[3]);
+  s.state = r[4].as<std::string>();
+  s.state_reason = r[5].as<std::string>();
+  s.last_sequence = r[6].as<int64_t>();
+  s.last_sample_k = OptionalInt(r[7]);
+  s.last_epoch_n = OptionalInt(r[8]);
+  s.progress = Bytes(r[9]);
+  s.created_utc = r[10].as<std::string>();
+  s.updated_utc = r[11].as<std::string>();
+  s.audit = Bytes(r[12]);
+  return s;
+}
+
+inline CalibrationRecord ReadCalibration(const pqxx::row& r, bool with_body) {
+  CalibrationRecord c;
+  c.serial = r[0].as<std::string>();
+  c.version = r[1].as<int>();
+  c.created_utc = r[2].as<std::string>();
+  c.session_id = r[3].as<std::string>();
+  c.estimator = r[4].as<std::string>();
+  c.estimator_version = r[5].as<std::string>();
+  c.summary = Bytes(r[6]);
+  if (with_body) c.body = r[7].as<std::string>();
+  return c;
+}
+
+}  // namespace postgres_detail
+
+// A connection of the pool for one call: given back when the call ends, dropped when it was lost.
+class PostgresStorage::Lease {
+ public:
+  explicit Lease(PostgresStorage& s) : s_(s) {
+    std::unique_lock<std::mutex> lock(s_.pool_mutex_);
+    s_.pool_cv_.wait(lock, [&] { return !s_.idle_.empty() || s_.connections_ < s_.max_connections_; });
+    if (!s_.idle_.empty()) {
+      c_ = std::move(s_.idle_.back());
+      s_.idle_.pop_back();
+      return;
+    }
+    ++s_.connections_;  // reserved; made outside the lock
+    lock.unlock();
+    try {
+      c_ = std::make_unique<pqxx::connection>(s_.url_);
+      // A node whose machine goes silent mid-transaction must not keep its row locks for the kernel's two
+      // hours: PostgreSQL ends such a backend within about 11 s.
+      pqxx::nontransaction n(*c_);
+      n.exec(postgres_detail::kKeepalives);
+    } catch (...) {
+      Release(false);
+      throw;
+    }
+  }
+  ~Lease() { Release(c_ && c_->is_open()); }
+  pqxx::connection& operator*() { return *c_; }
+
+ private:
+  void Release(bool keep) {
+    std::lock_guard<std::mutex> lock(s_.pool_mutex_);
+    if (keep) {
+      s_.idle_.push_back(std::move(c_));
+    } else {
+      --s_.connections_;
+    }
+    s_.pool_cv_.notify_one();
+  }
+  PostgresStorage& s_;
+  std::unique_ptr<pqxx::connection> c_;
+};
+
+template <typename Body>
+auto PostgresStorage::Run(const char* what, bool write, Body body)
+    -> decltype(body(std::declval<pqxx::connection&>())) {
+  try {
+    Lease c(*this);
+    auto result = body(*c);
+    if (write && result.ok()) {
+      std::lock_guard<std::mutex> lock(health_mutex_);
+      health_ = {};
+    }
+    return result;
+  } catch (const std::exception& e) {
+    return Failure(what, e, write);
+  }
+}
+
+}  // namespace astrocal::server
