@@ -1,17 +1,11 @@
 #include "storage.h"
 
-#include <chrono>
-#include <ctime>
+#include "astrocal/report/report.h"
 
 namespace astrocal::server {
 
 std::string NowUtc() {
-  const std::time_t t = std::chrono::system_clock::to_time_t(std::chrono::system_clock::now());
-  std::tm tm{};
-  gmtime_r(&t, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%SZ", &tm);
-  return buf;
+  return report::UtcNow();  // one clock text for the reports and the storage
 }
 
 }  // namespace astrocal::server
