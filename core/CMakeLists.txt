@@ -16,6 +16,7 @@ add_library(astrocal_core
   src/estimator_weighted.cpp
   src/estimator_batch.cpp
   src/model_check.cpp
+  src/planner.cpp
   src/calibration.cpp
   src/utc.cpp
   src/stream_order.cpp)

@@ -20,7 +20,7 @@ target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal
 add_dependencies(cli_test astrocal)
 
 astrocal_add_test(NAME sim_test LABELS sim
-  SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp
+  SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp sim/adaptive_test.cpp
   LIBS astrocal::sim astrocal::format)
 
 
@@ -68,7 +68,7 @@ astrocal_add_test(NAME hostile_clients_test LABELS server
 # The service's API end to end, by subject (real server processes on loopback).
 astrocal_add_test(NAME server_api_test LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
-          server/model_check_api_test.cpp
+          server/model_check_api_test.cpp server/plan_api_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.

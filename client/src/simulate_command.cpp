@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "adaptive_command.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
@@ -43,11 +44,12 @@ struct SimArgs {
   int outlier_epochs = 0;
   double outlier_arcsec = 30.0;
   std::vector<std::string> error_scale;  // GROUP=K, SPEC §15
+  AdaptiveArgs adaptive;                 // --scenario adaptive (issue 16)
 
   void Add(CLI::App* cmd) {
-    cmd->add_option("--scenario", scenario, "paper | single-axis | static | short")
+    cmd->add_option("--scenario", scenario, "paper | single-axis | static | short | adaptive")
         ->capture_default_str()
-        ->check(CLI::IsMember({"paper", "single-axis", "static", "short"}));
+        ->check(CLI::IsMember({"paper", "single-axis", "static", "short", "adaptive"}));
     cmd->add_option("--beta-deg", beta_deg, "true β = ψ ϑ γ in degrees")->expected(3)->capture_default_str();
     cmd->add_flag("--noiseless", noiseless, "turn every error off (gyro, star noise, camera α errors)");
     cmd->add_flag("--no-enu", no_enu, "leave enu_deg out of the epochs (the vertical then comes from ERFA)");
@@ -151,6 +153,8 @@ int RunSimulate(const SimArgs& args, const std::string& output) {
     std::cerr << "astrocal simulate: " << options.status().message() << "\n";
     return kExitBadInput;
   }
+  if (options->scenario == sim::Scenario::kAdaptive)
+    return RunSimulateAdaptive(*options, args.adaptive, output);
   auto station = sim::Station::Create(*options);
   if (!station.ok()) {
     std::cerr << "astrocal simulate: " << station.status().message() << "\n";
@@ -245,6 +249,16 @@ int RunMonteCarlo(const McArgs& args) {
   }
   mc.base = *base;
   mc.runs = args.runs;
+  if (mc.base.scenario == sim::Scenario::kAdaptive) {
+    Result<sim::AdaptiveOptions> adaptive = args.sim.adaptive.Options();
+    if (!adaptive.ok()) {
+      std::cerr << "astrocal montecarlo: " << adaptive.status().message() << "\n";
+      return kExitBadInput;
+    }
+    mc.adaptive = *adaptive;
+    if (!args.sim.adaptive.target_from.empty())
+      mc.target_from_scenario = *sim::ParseScenario(args.sim.adaptive.target_from);
+  }
   mc.calibration.estimator.model_check.confidence = args.model_check_confidence;
   mc.threads =
       args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -279,6 +293,7 @@ int RunMonteCarlo(const McArgs& args) {
                                 {"bound_sigma_arcsec", Arcsec(report.bound_sigma_rad)},
                                 {"bound_known_sigma_arcsec", Arcsec(report.bound_known_sigma_rad)},
                                 {"estimators", nlohmann::ordered_json::array()}};
+  if (report.adaptive) out["adaptive"] = AdaptiveJson(*report.adaptive);
   const bool text = !args.json && !args.markdown && !args.model_check_row;
   if (text)
     std::cout << fmt::format(
@@ -288,6 +303,7 @@ int RunMonteCarlo(const McArgs& args) {
         report.bound_sigma_rad[1] * kRadToArcsec, report.bound_sigma_rad[2] * kRadToArcsec,
         report.bound_known_sigma_rad[0] * kRadToArcsec, report.bound_known_sigma_rad[1] * kRadToArcsec,
         report.bound_known_sigma_rad[2] * kRadToArcsec);
+  if ((text || args.markdown) && report.adaptive) std::cout << AdaptiveText(*report.adaptive);
   std::vector<std::string> failures;
   for (const sim::EstimatorStatistics& st : report.estimators) {
     const char* name = EstimatorKindName(st.kind);
@@ -397,6 +413,7 @@ void AddSimulateCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd =
       app.add_subcommand("simulate", "Write a simulated session (station model with known truth)");
   args->Add(cmd);
+  args->adaptive.Add(cmd, false);
   cmd->add_option("--seed", args->seed, "random seed; the same arguments give the same file, byte for byte")
       ->capture_default_str();
   cmd->add_option("-o,--output", *output, "session file to write (gzip when it ends in .gz)")->required();
@@ -408,6 +425,7 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd =
       app.add_subcommand("montecarlo", "Solve many seeded simulated sessions and report error statistics");
   args->sim.Add(cmd);
+  args->sim.adaptive.Add(cmd, true);
   cmd->add_option("--runs", args->runs, "number of sessions")
       ->capture_default_str()
       ->check(CLI::Range(1, 100000));

@@ -53,6 +53,16 @@ std::string View(const v1::Progress& p) {
             ? fmt::format(", σ total ({:.2f}, {:.2f}, {:.2f})″", p.estimate().sigma_beta_total_arcsec(0),
                           p.estimate().sigma_beta_total_arcsec(1), p.estimate().sigma_beta_total_arcsec(2))
             : std::string());
+  if (p.has_plan()) {  // the planner's advice (SPEC §16), when the header describes the stand
+    const v1::Plan& pl = p.plan();
+    if (!pl.unavailable().empty())
+      out += "plan: none yet (" + pl.unavailable() + ")\n";
+    else if (pl.enough())
+      out += "plan: ENOUGH — " + pl.reason() + "\n";
+    else
+      out += fmt::format("plan: next azimuth {:.1f}°, tilt {:.1f}°, hold {} epochs — {}\n",
+                         pl.next_azimuth_deg(), pl.next_tilt_deg(), pl.hold_epochs(), pl.reason());
+  }
   for (const std::string& why : p.rejected()) out += "  rejected: " + why + "\n";
   return out;
 }
@@ -69,6 +79,10 @@ std::string Line(const v1::Progress& p) {
   if (p.estimate().sigma_beta_total_arcsec_size() == 3)
     beta += fmt::format(" sigma_total_arcsec=[{:.2f},{:.2f},{:.2f}]", p.estimate().sigma_beta_total_arcsec(0),
                         p.estimate().sigma_beta_total_arcsec(1), p.estimate().sigma_beta_total_arcsec(2));
+  if (p.has_plan() && p.plan().unavailable().empty())
+    beta += fmt::format(" plan_enough={} next_azimuth_deg={:.1f} next_tilt_deg={:.1f} hold_epochs={}",
+                        p.plan().enough() ? "yes" : "no", p.plan().next_azimuth_deg(),
+                        p.plan().next_tilt_deg(), p.plan().hold_epochs());
   return fmt::format(
       "{} {} {} state={} packet={} epochs={} samples={} increments={} rejected={} bundles={} holds={} "
       "min_eigenvalue={:.5f} worst_axis_vf={}{}\n",

@@ -52,6 +52,8 @@ const FieldVocabulary kServiceFields = {"imu.period_s",
                                         "sigma_star_rad",
                                         "enu_rad",
                                         "sigma_rad",
+                                        "stand",
+                                        "stand_rad",
                                         1.0,
                                         " rad",
                                         1.0,
@@ -72,6 +74,8 @@ const FieldVocabulary kSessionFileFields = {"imu.period_s",
                                             "sigma_star_arcsec",
                                             "enu_deg",
                                             "sigma_arcsec",
+                                            "stand",
+                                            "stand_deg",
                                             so3::kRadToDeg,
                                             "°",
                                             so3::kRadToArcsec,
@@ -144,6 +148,22 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
       return InvalidArgument(where + Q(v.sigma_star) + " must be in (0, " +
                              Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit);
   }
+  if (d.stand) {
+    const StandSpec& s = *d.stand;
+    const std::string at = "header: " + Q(v.stand) + ": ";
+    const double limit = 0.5 * so3::kPi;
+    if (!(std::isfinite(s.tilt_min_rad) && std::isfinite(s.tilt_max_rad) && s.tilt_min_rad < s.tilt_max_rad &&
+          s.tilt_min_rad >= -limit && s.tilt_max_rad <= limit))
+      return InvalidArgument(at + "the tilt limits must be two increasing angles in [" + Fmt(-limit * a) +
+                             ", " + Fmt(limit * a) + "]" + v.angle_unit);
+    if (!(std::isfinite(s.max_rate_rad_per_s) && s.max_rate_rad_per_s > 0.0 &&
+          s.max_rate_rad_per_s <= 0.5 * so3::kPi))
+      return InvalidArgument(at + "the largest rate must be in (0, " + Fmt(0.5 * so3::kPi * a) + "]" +
+                             v.angle_unit + "/s");
+    if (!(std::isfinite(s.settle_s) && s.settle_s >= 0.0 && s.settle_s <= 600.0))
+      return InvalidArgument(at + "the settling time must be in [0, 600] s");
+    if (!Finite(s.mount_rad)) return InvalidArgument(at + "the mounting angles are not finite");
+  }
   return Status::Ok();
 }
 
@@ -151,6 +171,13 @@ Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, cons
   const std::string where = "epoch " + std::to_string(e.n) + ": ";
   if (!std::isfinite(e.t_s)) return InvalidArgument(where + "\"t_s\" is not finite");
   if (e.enu_rad && !Finite(*e.enu_rad)) return InvalidArgument(where + Q(v.enu) + " is not finite");
+  if (e.stand_rad && !e.stand_rad->allFinite())
+    return InvalidArgument(where + Q(v.stand_angles) + " is not finite");
+  if (e.stand_rad && d.stand &&
+      ((*e.stand_rad)[1] < d.stand->tilt_min_rad - 1e-6 || (*e.stand_rad)[1] > d.stand->tilt_max_rad + 1e-6))
+    return InvalidArgument(where + "the tilt of " + Q(v.stand_angles) + " (" +
+                           Fmt((*e.stand_rad)[1] * v.angle_scale) + v.angle_unit +
+                           ") is outside the stand's tilt limits");
   for (size_t j = 0; j < e.stars.size(); ++j) {
     const StarObservation& s = e.stars[j];
     const std::string at = where + "star " + std::to_string(j) + ": ";

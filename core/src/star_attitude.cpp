@@ -142,6 +142,7 @@ Result<EpochAttitude> StarUnit::Solve(const EpochMeasurement& epoch) const {
   EpochAttitude out;
   out.n = epoch.n;
   out.t_s = epoch.t_s;
+  out.stand_rad = epoch.stand_rad;
   out.star_count = static_cast<int>(m);
 
   if (options_.correct_refraction && refractive_index_ != 1.0) {

@@ -131,6 +131,26 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
         }
       } else if (key == "insecure") {
         c.insecure = it->get<bool>();
+      } else if (key == "planner") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"planner\" must be an object");
+        for (auto p = it->begin(); p != it->end(); ++p) {
+          key = "planner." + p.key();
+          if (p.key() == "target_sigma_arcsec") {
+            // One number for every angle, or three for ψ, ϑ, γ.
+            const std::vector<double> v =
+                p->is_array() ? p->get<std::vector<double>>() : std::vector<double>{p->get<double>()};
+            if (v.size() != 1 && v.size() != 3)
+              return InvalidArgument(path + ": \"" + key + "\" must be one number or three (ψ, ϑ, γ)");
+            c.planner_target_sigma_arcsec =
+                v.size() == 1 ? Vector3d::Constant(v[0]) : Vector3d(v[0], v[1], v[2]);
+            if (!(c.planner_target_sigma_arcsec.allFinite() &&
+                  (c.planner_target_sigma_arcsec.array() >= 0).all()))
+              return InvalidArgument(path + ": \"" + key +
+                                     "\" must be finite and not negative (0: no target)");
+          } else if (p.key().rfind('_', 0) != 0) {
+            return InvalidArgument(path + ": unknown key " + key + " (target_sigma_arcsec)");
+          }
+        }
       } else if (key == "limits") {
         if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");
         for (auto l = it->begin(); l != it->end(); ++l) {

@@ -44,6 +44,9 @@ struct ServerConfig {
   EstimatorKind estimator =
       kDefaultEstimator;  // of the stored calibrations (the paper's is stored beside it)
   Limits limits;
+  // planner.target_sigma_arcsec: the σ_total at which the planner of a session with a stand says `enough`
+  // (SPEC §16) when its OpenSession gives none; per angle ψ, ϑ, γ, 0: no target (the gain alone stops).
+  Vector3d planner_target_sigma_arcsec = Vector3d::Zero();
   TlsSettings tls;
   std::string tokens_file;  // auth.tokens_file: bearer tokens with roles (auth.h); empty: no authorization
   bool insecure = false;    // listen beyond loopback without TLS and tokens (logged as a warning)

@@ -51,10 +51,13 @@ void ToProto(const LiveEstimate& e, v1::Estimate* out) {
 }
 
 Result<std::unique_ptr<SessionJob>> SessionJob::Create(const DeviceDescription& device,
-                                                       const CalibrationOptions& options) {
+                                                       const CalibrationOptions& options,
+                                                       const Vector3d& target_sigma_rad) {
   auto calibration = IncrementalCalibration::Create(device, options);
   if (!calibration.ok()) return calibration.status();
-  return std::unique_ptr<SessionJob>(new SessionJob(std::move(calibration).value()));
+  auto job = std::unique_ptr<SessionJob>(new SessionJob(std::move(calibration).value()));
+  job->target_sigma_rad_ = target_sigma_rad;
+  return job;
 }
 
 Result<std::unique_ptr<SessionJob>> SessionJob::WithPacket(const v1::IngestRequest& p,
@@ -106,8 +109,37 @@ Status SessionJob::Apply(const v1::IngestRequest& p) {
   return Status::Ok();
 }
 
+void SessionJob::RefreshPlan() {
+  const IncrementalCalibration& c = calibration_;
+  if (!c.device().stand || c.epochs().empty() || c.epochs().back().n == plan_epoch_n_) return;
+  plan_epoch_n_ = c.epochs().back().n;
+  if (estimate_)
+    plan_C_ = so3::EulerToMatrix(estimate_->beta_rad);
+  else if (c.increments().size() >= 2)
+    if (Result<Matrix3d> he = HandEyeRotation(c.increments()); he.ok()) plan_C_ = *he;
+  PlannerOptions o;
+  o.target_sigma_rad = target_sigma_rad_;
+  // The star unit's cadence: the shortest interval between two epochs so far (within a hold).
+  double spacing = 0.0;
+  for (size_t i = 1; i < c.epochs().size(); ++i) {
+    const double dt = c.epochs()[i].t_s - c.epochs()[i - 1].t_s;
+    if (dt > 0.0 && (spacing == 0.0 || dt < spacing)) spacing = dt;
+  }
+  if (spacing >= 1.0 && spacing <= 600.0) o.epoch_spacing_s = spacing;
+  const SessionView view{&c.device(), c.epochs(), c.increments()};
+  Result<HoldPlan> plan = PlanNextHold(view, plan_C_, o);
+  if (plan.ok()) {
+    plan_ = std::move(plan).value();
+    plan_unavailable_.clear();
+  } else {
+    plan_.reset();
+    plan_unavailable_ = plan.status().message();
+  }
+}
+
 void SessionJob::RefreshEstimate(const std::string& now_utc) {
   estimate_stale_ = false;
+  RefreshPlan();
   const auto& increments = calibration_.increments();
   if (!calibration_.condition().holds || increments.size() < 2) return;
   GaussNewtonOptions gn = calibration_.options().estimator.gauss_newton;
@@ -141,6 +173,25 @@ void SessionJob::FillProgress(v1::Progress* p) const {
     why.push_back(fmt::format("epoch {} dropped: {}", d.n, d.reason));
   for (size_t i = why.size() > 10 ? why.size() - 10 : 0; i < why.size(); ++i) p->add_rejected(why[i]);
   if (estimate_) ToProto(*estimate_, p->mutable_estimate());
+  if (c.device().stand) {
+    v1::Plan* pl = p->mutable_plan();
+    pl->set_epoch_n(plan_epoch_n_);
+    AddVec(target_sigma_rad_ * so3::kRadToArcsec, pl->mutable_target_sigma_arcsec());
+    if (!plan_) {
+      pl->set_unavailable(plan_unavailable_.empty() ? "no usable epoch yet" : plan_unavailable_);
+      return;
+    }
+    pl->set_next_azimuth_deg(plan_->next_azimuth_rad * so3::kRadToDeg);
+    pl->set_next_tilt_deg(plan_->next_tilt_rad * so3::kRadToDeg);
+    pl->set_hold_epochs(plan_->hold_epochs);
+    AddVec(plan_->predicted_sigma_total_rad * so3::kRadToArcsec, pl->mutable_predicted_sigma_total_arcsec());
+    pl->set_enough(plan_->enough);
+    pl->set_reason(plan_->reason);
+    AddVec(plan_->sigma_total_rad * so3::kRadToArcsec, pl->mutable_sigma_total_arcsec());
+    AddVec(plan_->floor_sigma_rad * so3::kRadToArcsec, pl->mutable_floor_sigma_arcsec());
+    pl->set_target_reachable(plan_->target_reachable);
+    pl->set_station_time_s(plan_->station_time_s);
+  }
 }
 
 }  // namespace astrocal::server

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/planner.h"
 #include "astrocal/v1/calibration.pb.h"
 #include "config.h"
 
@@ -38,8 +39,10 @@ void ToProto(const LiveEstimate& estimate, v1::Estimate* out);
 
 class SessionJob {
  public:
+  // target_sigma_rad: the planner's (SPEC §16), per angle, 0: none.
   static Result<std::unique_ptr<SessionJob>> Create(const DeviceDescription& device,
-                                                    const CalibrationOptions& options);
+                                                    const CalibrationOptions& options,
+                                                    const Vector3d& target_sigma_rad = Vector3d::Zero());
 
   // The packet checked against the limits and the session so far, applied to a copy of this job: the copy,
   // or why the packet is refused (INVALID_ARGUMENT or RESOURCE_EXHAUSTED, naming the field and the index).
@@ -51,8 +54,10 @@ class SessionJob {
   Status ApplyStored(const v1::IngestRequest& packet, const PacketDigest& digest);
 
   // The paper's Gauss–Newton (SPEC §7.2–§7.3), warm-started from the last estimate, with its §13 total; a
-  // display, never stored. Does nothing while the condition fails.
+  // display, never stored. Does nothing while the condition fails. With a stand in the header, the plan of
+  // the next hold (SPEC §16) is made again after every new epoch.
   void RefreshEstimate(const std::string& now_utc);
+  const std::optional<HoldPlan>& plan() const { return plan_; }
   Result<Calibration> Solve() const { return calibration_.Solve(); }
 
   const IncrementalCalibration& calibration() const { return calibration_; }
@@ -76,7 +81,13 @@ class SessionJob {
   std::vector<PacketDigest> digests_;
   std::optional<LiveEstimate> estimate_;
   bool estimate_stale_ = false;
-  std::optional<int64_t> last_epoch_n_;  // of every epoch taken, dropped ones too
+  void RefreshPlan();
+  Vector3d target_sigma_rad_ = Vector3d::Zero();
+  std::optional<HoldPlan> plan_;
+  std::string plan_unavailable_;            // why there is no plan, when the header has a stand
+  int64_t plan_epoch_n_ = 0;                // the last epoch the plan was made after
+  Matrix3d plan_C_ = Matrix3d::Identity();  // the linearisation point: the last estimate, else hand-eye
+  std::optional<int64_t> last_epoch_n_;     // of every epoch taken, dropped ones too
 };
 
 }  // namespace astrocal::server

@@ -90,6 +90,16 @@ CalibrationOptions SessionManager::JobOptions() const {
   return o;
 }
 
+Vector3d SessionManager::PlannerTarget(const std::string& stored_header) const {
+  v1::SessionHeader h;
+  Vector3d arcsec = config_.planner_target_sigma_arcsec;
+  if (h.ParseFromString(stored_header) && h.target_sigma_arcsec_size() == 1)
+    arcsec = Vector3d::Constant(h.target_sigma_arcsec(0));
+  else if (h.target_sigma_arcsec_size() == 3)
+    arcsec = Vector3d(h.target_sigma_arcsec(0), h.target_sigma_arcsec(1), h.target_sigma_arcsec(2));
+  return arcsec * so3::kArcsecToRad;
+}
+
 Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const Caller& caller, Action action,
                                                                          const std::string& id) {
   auto s = Find(id);
@@ -122,7 +132,19 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
                                        Quoted(key), kMaxSessionKeyBytes));
   auto device = adapter::FromProto(req.header());
   if (!device.ok()) return device.status();
-  const std::string header = req.header().SerializeAsString();
+  // The planner's target is kept with the session's header (so that a restart plans to it too).
+  const int targets = req.target_sigma_arcsec_size();
+  if (targets != 0 && targets != 1 && targets != 3)
+    return InvalidArgument(
+        fmt::format("target_sigma_arcsec must have 1 number (every angle) or 3 (ψ, ϑ, γ), got {}", targets));
+  for (int i = 0; i < targets; ++i)
+    if (!(std::isfinite(req.target_sigma_arcsec(i)) && req.target_sigma_arcsec(i) >= 0.0 &&
+          req.target_sigma_arcsec(i) <= 3600.0))
+      return InvalidArgument(fmt::format("target_sigma_arcsec[{}] = {} must be in [0, 3600] (0: no target)",
+                                         i, req.target_sigma_arcsec(i)));
+  v1::SessionHeader stored_header = req.header();
+  if (targets > 0) *stored_header.mutable_target_sigma_arcsec() = req.target_sigma_arcsec();
+  const std::string header = stored_header.SerializeAsString();
   const int limit = config_.limits.max_open_sessions;
   const auto exhausted = [&] {
     metrics_.CountError("RESOURCE_EXHAUSTED");
@@ -150,7 +172,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       if (Status st = Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key)); !st.ok())
         return st;
       if (open_sessions_.load() >= limit) return exhausted();
-      auto job = SessionJob::Create(*device, JobOptions());
+      auto job = SessionJob::Create(*device, JobOptions(), PlannerTarget(header));
       if (!job.ok()) return job.status();
       SessionRecord proposed;
       proposed.id = NewSessionId();

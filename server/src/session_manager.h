@@ -121,6 +121,8 @@ class SessionManager {
   // The session, when the caller may do `action` on it: NOT_FOUND or PERMISSION_DENIED otherwise.
   Result<std::shared_ptr<Session>> FindFor(const Caller& caller, Action action, const std::string& id);
   CalibrationOptions JobOptions() const;
+  // The planner's target of a session (SPEC §16): its stored header's, else planner.target_sigma_arcsec.
+  Vector3d PlannerTarget(const std::string& stored_header) const;
   // The job of a session that has none (ABANDONED, or one whose summary is missing): its packets replayed.
   Status RebuildJob(Session& s);
   v1::Progress ProgressOf(const Session& s) const;

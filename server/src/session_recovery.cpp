@@ -34,7 +34,7 @@ Clock::duration AgeOf(const std::string& utc) {
 // --------------------------------------------------------------------------------------
 
 Status SessionManager::RebuildJob(Session& s) {
-  auto job = SessionJob::Create(s.device, JobOptions());
+  auto job = SessionJob::Create(s.device, JobOptions(), PlannerTarget(s.record.header));
   if (!job.ok())
     return Status(StatusCode::kInternal, fmt::format("session {}: its stored header is refused today ({})",
                                                      s.record.id, job.status().message()));

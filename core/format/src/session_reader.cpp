@@ -87,6 +87,18 @@ class Fields {
     }
     return Status::Ok();
   }
+  Status Vec2(std::string_view key, Eigen::Vector2d* out) const {
+    array a;
+    if (Status s = Array(key, &a); !s.ok()) return s;
+    if (a.size() != 2) return Error(key, "must be an array of 2 numbers");
+    int i = 0;
+    for (element x : a) {
+      if (x.get_double().get((*out)[i])) return Error(key, "must be an array of 2 numbers");
+      if (!std::isfinite((*out)[i])) return Error(key, "is not finite");
+      ++i;
+    }
+    return Status::Ok();
+  }
   Status Mat3(std::string_view key, Matrix3d* out) const {
     array rows;
     if (Status s = Array(key, &rows); !s.ok()) return s;
@@ -180,6 +192,28 @@ Status ParseHeader(object obj, DeviceDescription* d) {
     d->cameras.push_back(cam);
     ++i;
   }
+  if (h.Has("stand")) {
+    object stand_obj;
+    ASTROCAL_RETURN_IF_ERROR(h.Object("stand", &stand_obj));
+    const Fields st(stand_obj, "header: stand");
+    StandSpec s;  // what the header leaves out keeps its default (session_data.h)
+    if (st.Has("tilt_limits_deg")) {
+      Eigen::Vector2d limits_deg;
+      ASTROCAL_RETURN_IF_ERROR(st.Vec2("tilt_limits_deg", &limits_deg));
+      s.tilt_min_rad = limits_deg[0] * kDegToRad;
+      s.tilt_max_rad = limits_deg[1] * kDegToRad;
+    }
+    if (st.Has("max_rate_deg_per_s")) {
+      ASTROCAL_RETURN_IF_ERROR(st.Number("max_rate_deg_per_s", &s.max_rate_rad_per_s));
+      s.max_rate_rad_per_s *= kDegToRad;
+    }
+    if (st.Has("settle_s")) ASTROCAL_RETURN_IF_ERROR(st.Number("settle_s", &s.settle_s));
+    if (st.Has("mount_deg")) {
+      ASTROCAL_RETURN_IF_ERROR(st.Vec3("mount_deg", &s.mount_rad));
+      s.mount_rad *= kDegToRad;
+    }
+    d->stand = s;
+  }
   return ValidateDevice(*d, kSessionFileFields);
 }
 
@@ -192,6 +226,11 @@ Status ParseEpoch(object obj, const DeviceDescription& d, EpochMeasurement* e, c
     Vector3d enu_deg;
     ASTROCAL_RETURN_IF_ERROR(ef.Vec3("enu_deg", &enu_deg));
     e->enu_rad = enu_deg * kDegToRad;
+  }
+  if (ef.Has("stand_deg")) {
+    Eigen::Vector2d stand_deg;
+    ASTROCAL_RETURN_IF_ERROR(ef.Vec2("stand_deg", &stand_deg));
+    e->stand_rad = stand_deg * kDegToRad;
   }
   array stars;
   ASTROCAL_RETURN_IF_ERROR(ef.Array("stars", &stars));

@@ -75,7 +75,18 @@ void AppendHeader(std::string& out, const DeviceDescription& d) {
     AppendMat3(out, c.P_alpha_rad2 / arcsec2);
     fmt::format_to(std::back_inserter(out), ",\"sigma_star_arcsec\":{}}}", c.sigma_star_rad / kArcsecToRad);
   }
-  out += "]}\n";
+  out += ']';
+  if (d.stand) {
+    const StandSpec& s = *d.stand;
+    fmt::format_to(std::back_inserter(out),
+                   ",\"stand\":{{\"tilt_limits_deg\":[{},{}],\"max_rate_deg_per_s\":{},\"settle_s\":{},"
+                   "\"mount_deg\":",
+                   s.tilt_min_rad * kRadToDeg, s.tilt_max_rad * kRadToDeg, s.max_rate_rad_per_s * kRadToDeg,
+                   s.settle_s);
+    AppendVec3(out, s.mount_rad * kRadToDeg);
+    out += '}';
+  }
+  out += "}\n";
 }
 
 void AppendEpoch(std::string& out, const DeviceDescription& d, const EpochMeasurement& e) {
@@ -84,6 +95,9 @@ void AppendEpoch(std::string& out, const DeviceDescription& d, const EpochMeasur
     out += ",\"enu_deg\":";
     AppendVec3(out, *e.enu_rad * kRadToDeg);
   }
+  if (e.stand_rad)
+    fmt::format_to(std::back_inserter(out), ",\"stand_deg\":[{},{}]", (*e.stand_rad)[0] * kRadToDeg,
+                   (*e.stand_rad)[1] * kRadToDeg);
   out += ",\"stars\":[";
   for (size_t j = 0; j < e.stars.size(); ++j) {
     const StarObservation& s = e.stars[j];

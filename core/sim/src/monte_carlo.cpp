@@ -1,6 +1,7 @@
 // See monte_carlo.h.
 #include "astrocal/sim/monte_carlo.h"
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -32,6 +33,9 @@ struct EstimateOfRun {
 
 struct Run {
   std::vector<EstimateOfRun> estimates;
+  bool adaptive = false, stopped_by_planner = false;
+  double duration_s = 0.0;
+  Vector3d target_rad = Vector3d::Zero();
   bool has_bound = false;
   Matrix3d bound = Matrix3d::Zero(), bound_known = Matrix3d::Zero();
   int faults = 0;
@@ -43,6 +47,22 @@ double Nees(const Vector3d& e, const Matrix3d& P) {
   return e.dot(ldlt.solve(e));
 }
 
+Result<Vector3d> FixedScheduleSigmaTotal(const SimulationOptions& o, const SkyIndex& sky,
+                                         const CalibrationOptions& calibration) {
+  Result<Station> station = Station::Create(o);
+  if (!station.ok()) return station.status();
+  Result<SimulatedSession> s = station->Simulate(sky);
+  if (!s.ok()) return s.status();
+  Result<IncrementalCalibration> cal = IncrementalCalibration::Create(s->device, calibration);
+  if (!cal.ok()) return cal.status();
+  if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return st;
+  EstimatorOptions eo = calibration.estimator;
+  eo.kind = kDefaultEstimator;
+  Result<BetaEstimate> est = Estimate(SessionView{&cal->device(), cal->epochs(), cal->increments()}, eo);
+  if (!est.ok()) return est.status();
+  return SigmaOf(est->P_beta_total_rad2);
+}
+
 void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run& run) {
   run.estimates.resize(options.estimators.size());
   const auto fail_all = [&](const std::string& why) {
@@ -50,9 +70,29 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
   };
   SimulationOptions o = options.base;
   o.seed = options.base.seed + static_cast<uint64_t>(r);
-  auto station = Station::Create(o);
-  if (!station.ok()) return fail_all(station.status().message());
-  auto s = station->Simulate(sky);
+  Result<SimulatedSession> s = InvalidArgument("not simulated");
+  if (o.scenario == Scenario::kAdaptive) {
+    AdaptiveOptions a = options.adaptive;
+    if (options.target_from_scenario) {
+      // The same unit on the fixed schedule: its σ_total is this run's target.
+      SimulationOptions fixed = o;
+      fixed.scenario = *options.target_from_scenario;
+      Result<Vector3d> sigma = FixedScheduleSigmaTotal(fixed, sky, options.calibration);
+      if (!sigma.ok()) return fail_all("the fixed schedule: " + sigma.status().message());
+      a.planner.target_sigma_rad = *sigma;
+    }
+    Result<AdaptiveSession> adaptive = SimulateAdaptive(o, a, sky, options.calibration);
+    if (!adaptive.ok()) return fail_all(adaptive.status().message());
+    run.adaptive = true;
+    run.stopped_by_planner = adaptive->stopped_by_planner;
+    run.duration_s = adaptive->duration_s;
+    run.target_rad = a.planner.target_sigma_rad;
+    s = std::move(adaptive->session);
+  } else {
+    auto station = Station::Create(o);
+    if (!station.ok()) return fail_all(station.status().message());
+    s = station->Simulate(sky);
+  }
   if (!s.ok()) return fail_all(s.status().message());
   auto cal = IncrementalCalibration::Create(s->device, options.calibration);
   if (!cal.ok()) return fail_all(cal.status().message());
@@ -99,6 +139,48 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
     }
     out.faults_found = static_cast<int>(found.size());
   }
+}
+
+double Quantile(std::vector<double> v, double p) {
+  if (v.empty()) return std::nan("");
+  std::sort(v.begin(), v.end());
+  const double pos = p * static_cast<double>(v.size() - 1);
+  const size_t i = static_cast<size_t>(std::floor(pos));
+  const double f = pos - static_cast<double>(i);
+  return i + 1 < v.size() ? v[i] * (1.0 - f) + v[i + 1] * f : v[i];
+}
+
+AdaptiveStatistics Summarize(const MonteCarloOptions& options, const std::vector<Run>& runs) {
+  AdaptiveStatistics a;
+  size_t k_default = options.estimators.size();
+  for (size_t k = 0; k < options.estimators.size(); ++k)
+    if (options.estimators[k] == kDefaultEstimator) k_default = k;
+  int reached = 0, with_target = 0;
+  for (const Run& run : runs) {
+    if (!run.adaptive) continue;
+    ++a.runs;
+    a.minutes.push_back(run.duration_s / 60.0);
+    a.stopped_by_planner += run.stopped_by_planner ? 1.0 : 0.0;
+    a.mean_target_rad += run.target_rad;
+    if (k_default < run.estimates.size() && run.estimates[k_default].ok &&
+        (run.target_rad.array() > 0).any()) {
+      ++with_target;
+      const Vector3d sigma = SigmaOf(run.estimates[k_default].P_total);
+      bool ok = true;
+      for (int i = 0; i < 3; ++i)
+        ok = ok && (run.target_rad[i] <= 0 || sigma[i] <= run.target_rad[i] * (1 + 1e-9));
+      reached += ok ? 1 : 0;
+    }
+  }
+  if (a.runs > 0) {
+    a.median_minutes = Quantile(a.minutes, 0.5);
+    a.p90_minutes = Quantile(a.minutes, 0.9);
+    a.max_minutes = Quantile(a.minutes, 1.0);
+    a.stopped_by_planner /= a.runs;
+    a.mean_target_rad /= a.runs;
+  }
+  a.reached_target = with_target > 0 ? static_cast<double>(reached) / with_target : std::nan("");
+  return a;
 }
 
 }  // namespace
@@ -207,6 +289,7 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
     }
     report.estimators.push_back(std::move(st));
   }
+  if (options.base.scenario == Scenario::kAdaptive) report.adaptive = Summarize(options, runs);
   report.elapsed_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return report;
 }

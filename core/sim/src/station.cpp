@@ -112,7 +112,9 @@ Result<Scenario> ParseScenario(const std::string& name) {
   if (name == "single-axis") return Scenario::kSingleAxis;
   if (name == "static") return Scenario::kStatic;
   if (name == "short") return Scenario::kShort;
-  return InvalidArgument("unknown scenario \"" + name + "\" (known: paper, single-axis, static, short)");
+  if (name == "adaptive") return Scenario::kAdaptive;
+  return InvalidArgument("unknown scenario \"" + name +
+                         "\" (known: paper, single-axis, static, short, adaptive)");
 }
 
 const char* ScenarioName(Scenario s) {
@@ -125,12 +127,23 @@ const char* ScenarioName(Scenario s) {
       return "static";
     case Scenario::kShort:
       return "short";
+    case Scenario::kAdaptive:
+      return "adaptive";
   }
   return "unknown";
 }
 
+StandSegment HoldSegment(int epochs, double settle_s, double epoch_spacing_s) {
+  StandSegment hold;
+  hold.kind = StandSegment::Kind::kHold;
+  hold.epochs = epochs;
+  hold.duration_s = 2.0 * settle_s + epoch_spacing_s * (epochs - 1);
+  return hold;
+}
+
 std::vector<StandSegment> ScenarioSegments(Scenario scenario) {
   using K = StandSegment::Kind;
+  if (scenario == Scenario::kAdaptive) return {HoldSegment(2, StandSpec().settle_s, 30.0)};
   if (scenario == Scenario::kShort) {
     // Azimuth at tilt 0, tilt, azimuth at tilt 10°, back: the paper's three bundles twice, 3 epochs a hold.
     const std::pair<K, double> turns[6] = {{K::kAzimuthTurn, 15},  {K::kTiltTurn, 10},
@@ -168,6 +181,7 @@ std::vector<StandSegment> ScenarioSegments(Scenario scenario) {
       break;
     case Scenario::kStatic:
     case Scenario::kShort:
+    case Scenario::kAdaptive:
       break;
   }
   std::vector<StandSegment> out;
@@ -243,7 +257,9 @@ Station::Station(const SimulationOptions& options, StandSchedule schedule)
 
 Result<Station> Station::Create(const SimulationOptions& options) {
   if (Status s = options.Validate(); !s.ok()) return s;
-  return Station(options, StandSchedule(ScenarioSegments(options.scenario), 0.0, 0.0));
+  return Station(
+      options, StandSchedule(options.segments.empty() ? ScenarioSegments(options.scenario) : options.segments,
+                             0.0, 0.0));
 }
 
 Matrix3d Station::C_mf_to_gcrs(double t) const {
@@ -355,8 +371,15 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
   if (o.gyro_bias)
     truth.db_rad = scale.gyro_bias * o.imu.sigma_bias_rad_per_s * o.imu.period_s * rng.Normal3();
 
-  // Epochs: stars in every camera's field, refracted, with noise.
-  const std::vector<double> times = EpochTimes(rng);
+  d.stand = o.stand;
+  if (d.stand) d.stand->mount_rad = so3::MatrixToEuler(C_mf_to_table_ * C_vf_mf);  // the unit as mounted
+  // Epochs: stars in every camera's field, refracted, with noise. With prefix-stable noise, the epoch times,
+  // the stars and the gyro draw from streams of their own (a longer schedule keeps its first part).
+  Random times_rng(o.seed ^ 0x71e5ab1e0001ULL), stars_rng(o.seed ^ 0x57a25ab1e002ULL),
+      gyro_rng(o.seed ^ 0x6790ab1e0003ULL);
+  Random& star_noise = o.prefix_stable_noise ? stars_rng : rng;
+  Random& gyro_noise = o.prefix_stable_noise ? gyro_rng : rng;
+  const std::vector<double> times = EpochTimes(o.prefix_stable_noise ? times_rng : rng);
   // Time-sync faults (a separate stream: the rest of the session is the same with or without them).
   std::vector<Matrix3d> fault(times.size(), Matrix3d::Identity());
   if (o.outlier_epochs > 0 && times.size() > 2) {
@@ -380,6 +403,11 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
     const Vector3d up_gcrs = site_.up_gcrs(t);
     const Vector3d up_vf = C_vf_gcrs.transpose() * up_gcrs;
     if (o.with_enu) e.enu_rad = so3::MatrixToEnuAngles(site_.C_enu_to_gcrs(t).transpose() * C_vf_gcrs);
+    if (o.stand) {
+      double az, tilt, az_rate, tilt_rate;
+      schedule_.Angles(t, &az, &tilt, &az_rate, &tilt_rate);
+      e.stand_rad = Eigen::Vector2d(az, tilt);
+    }
     const double sin_min_el = std::sin(o.min_elevation_rad);
     for (size_t i = 0; i < o.cameras.size(); ++i) {
       const CameraModel& cm = o.cameras[i];
@@ -399,7 +427,7 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
         if (o.star_sigma_grows_with_magnitude)
           sigma_arcsec *= std::sqrt(1.0 + std::pow(10.0, 0.4 * (star->vmag - (cm.magnitude_limit - 1.0))));
         if (o.star_noise)
-          b_cf = so3::Exp(scale.star_noise * sigma_arcsec * kArcsecToRad * rng.Normal3()) * b_cf;
+          b_cf = so3::Exp(scale.star_noise * sigma_arcsec * kArcsecToRad * star_noise.Normal3()) * b_cf;
         StarObservation s;
         s.camera_index = static_cast<int>(i);
         s.b_cf = b_cf.normalized();
@@ -427,7 +455,7 @@ Result<SimulatedSession> Station::Simulate(const SkyIndex& sky) const {
     const double t1 = d.imu.SampleTime(k);
     const Vector3d rho_true = IntegratedRate(t1 - T, t1);
     Vector3d rho = rho_true + truth.M_G * rho_true + truth.db_rad;
-    if (o.gyro_white_noise) rho += white * rng.Normal3();
+    if (o.gyro_white_noise) rho += white * gyro_noise.Normal3();
     block.rho_rad.push_back(rho);
   }
   out.imu.push_back(std::move(block));

@@ -70,6 +70,22 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
     cam.sigma_star_rad = c.sigma_star_rad();
     d.cameras.push_back(cam);
   }
+  if (h.has_stand()) {
+    const v1::Stand& ps = h.stand();
+    StandSpec stand;
+    if (ps.tilt_limits_rad_size() != 0) {
+      if (ps.tilt_limits_rad_size() != 2)
+        return InvalidArgument("header.stand.tilt_limits_rad must have 2 numbers [lowest, highest], got " +
+                               std::to_string(ps.tilt_limits_rad_size()));
+      stand.tilt_min_rad = ps.tilt_limits_rad(0);
+      stand.tilt_max_rad = ps.tilt_limits_rad(1);
+    }
+    if (ps.has_max_rate_rad_per_s()) stand.max_rate_rad_per_s = ps.max_rate_rad_per_s();
+    if (ps.has_settle_s()) stand.settle_s = ps.settle_s();
+    if (ps.mount_rad_size() != 0)
+      if (Status st = Vec3(ps.mount_rad(), "header.stand.mount_rad", &stand.mount_rad); !st.ok()) return st;
+    d.stand = stand;
+  }
   if (Status st = ValidateDevice(d); !st.ok()) return st;
   return d;
 }
@@ -96,6 +112,14 @@ v1::SessionHeader ToProto(const DeviceDescription& d) {
     for (int k = 0; k < 9; ++k) pc->add_alpha_cov_rad2(c.P_alpha_rad2(k / 3, k % 3));
     pc->set_sigma_star_rad(c.sigma_star_rad);
   }
+  if (d.stand) {
+    v1::Stand* ps = h.mutable_stand();
+    ps->add_tilt_limits_rad(d.stand->tilt_min_rad);
+    ps->add_tilt_limits_rad(d.stand->tilt_max_rad);
+    ps->set_max_rate_rad_per_s(d.stand->max_rate_rad_per_s);
+    ps->set_settle_s(d.stand->settle_s);
+    SetVec3(d.stand->mount_rad, ps->mutable_mount_rad());
+  }
   return h;
 }
 
@@ -109,6 +133,12 @@ Result<EpochMeasurement> FromProto(const v1::Epoch& pe, const DeviceDescription&
     Vector3d enu;
     if (Status s = Vec3(pe.enu_rad(), at + ".enu_rad", &enu); !s.ok()) return s;
     e.enu_rad = enu;
+  }
+  if (pe.stand_rad_size() != 0) {
+    if (pe.stand_rad_size() != 2)
+      return InvalidArgument(at + ".stand_rad must have 2 numbers [azimuth, tilt], got " +
+                             std::to_string(pe.stand_rad_size()));
+    e.stand_rad = Eigen::Vector2d(pe.stand_rad(0), pe.stand_rad(1));
   }
   for (int j = 0; j < pe.stars_size(); ++j) {
     const v1::Star& ps = pe.stars(j);
@@ -135,6 +165,10 @@ v1::Epoch ToProto(const EpochMeasurement& e, const DeviceDescription& d) {
   pe.set_n(e.n);
   pe.set_t_s(e.t_s);
   if (e.enu_rad) SetVec3(*e.enu_rad, pe.mutable_enu_rad());
+  if (e.stand_rad) {
+    pe.add_stand_rad((*e.stand_rad)[0]);
+    pe.add_stand_rad((*e.stand_rad)[1]);
+  }
   for (const StarObservation& s : e.stars) {
     v1::Star* ps = pe.add_stars();
     ps->set_camera(d.cameras[s.camera_index].id);

@@ -65,6 +65,8 @@ struct FieldVocabulary {
   const char* sigma_star;
   const char* enu;
   const char* star_sigma;
+  const char* stand;  // the header's stand and an epoch's stand angles
+  const char* stand_angles;
   double angle_scale;
   const char* angle_unit;
   double small_angle_scale;

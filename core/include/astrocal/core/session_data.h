@@ -45,12 +45,25 @@ struct CameraSpec {
   double sigma_star_rad = 0.0;  // one-axis σ of one star direction
 };
 
+// The 2-axis stand that turns and holds the unit (SPEC §16 [beyond]): azimuth about Up, then tilt about the
+// table's x axis, C_table_to_enu = Rz(azimuth)·Rx(tilt); the unit sits on the table with its VF at
+// C_vf_to_table = C(mount) (β convention; zero: VF aligned with the table, VF z up at tilt 0). Azimuth has no
+// limit. The planner (planner.h) turns within these limits.
+struct StandSpec {
+  double tilt_min_rad = -45.0 * 3.14159265358979323846 / 180.0;
+  double tilt_max_rad = 45.0 * 3.14159265358979323846 / 180.0;
+  double max_rate_rad_per_s = 2.0 * 3.14159265358979323846 / 180.0;  // of either axis
+  double settle_s = 7.5;                  // after a turn, before the first epoch of the hold
+  Vector3d mount_rad = Vector3d::Zero();  // VF relative to the table
+};
+
 struct DeviceDescription {
   std::string serial;
   UtcInstant t0_utc;
   Site site;
   ImuSpec imu;
   std::vector<CameraSpec> cameras;
+  std::optional<StandSpec> stand;  // when the station describes its stand
 };
 
 struct StarObservation {
@@ -65,6 +78,8 @@ struct EpochMeasurement {
   int64_t n = 0;                    // epoch number as sent by the station
   double t_s = 0.0;                 // session time
   std::optional<Vector3d> enu_rad;  // heading, pitch, roll of VF in ENU (§1 choice), when known
+  std::optional<Eigen::Vector2d>
+      stand_rad;  // the stand's [azimuth, tilt] at t_s, when the station sends them
   std::vector<StarObservation> stars;
 };
 

@@ -46,6 +46,7 @@ struct StarUnitOptions {
 struct EpochAttitude {
   int64_t n = 0;
   double t_s = 0.0;
+  std::optional<Eigen::Vector2d> stand_rad;  // the stand's [azimuth, tilt], when the station sent them
   Matrix3d C_vf_to_gcrs = Matrix3d::Identity();
   Matrix3d P_avu_rad2 = Matrix3d::Zero();  // covariance of θ_avu (right error, VF)
   // The fluctuation part of P_avu alone (star noise, independent from epoch to epoch); P_avu minus it is

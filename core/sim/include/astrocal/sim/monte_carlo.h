@@ -6,11 +6,13 @@
 
 #include <functional>
 #include <map>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/sim/adaptive.h"
 #include "astrocal/sim/catalog.h"
 #include "astrocal/sim/station.h"
 
@@ -22,6 +24,11 @@ struct MonteCarloOptions {
   std::vector<EstimatorKind> estimators = {EstimatorKind::kPaper, EstimatorKind::kWeighted,
                                            EstimatorKind::kRobust, EstimatorKind::kBatch};
   CalibrationOptions calibration;  // everything but the estimator's kind
+  // base.scenario = adaptive: the closed-loop station of adaptive.h with these options. With
+  // target_from_scenario, each run's target is the σ_total that the default estimator gives on the same unit
+  // (seed, β) with that schedule (issue 16's goal: the paper schedule's σ in a third of its time).
+  AdaptiveOptions adaptive;
+  std::optional<Scenario> target_from_scenario;
   int threads = 1;
   std::function<void(int finished)> progress;  // called after every run (from any worker thread)
 };
@@ -56,8 +63,20 @@ struct EstimatorStatistics {
   }
 };
 
+// The adaptive runs' station time and whether their stored σ_total met their target.
+struct AdaptiveStatistics {
+  int runs = 0;  // that gave a session
+  double median_minutes = 0.0, p90_minutes = 0.0, max_minutes = 0.0;
+  double stopped_by_planner = 0.0;  // fraction of runs the stop rule ended (not max_minutes)
+  double reached_target =
+      0.0;  // fraction whose stored σ_total (default estimator) is ≤ target on every angle
+  Vector3d mean_target_rad = Vector3d::Zero();
+  std::vector<double> minutes;  // per run, in run order
+};
+
 struct MonteCarloReport {
   int runs = 0;
+  std::optional<AdaptiveStatistics> adaptive;
   std::vector<EstimatorStatistics> estimators;
   Vector3d bound_sigma_rad = Vector3d::Zero();        // √(mean CRB variance), systematics unknown
   Vector3d bound_known_sigma_rad = Vector3d::Zero();  // the same with the systematics known

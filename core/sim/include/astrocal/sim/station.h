@@ -88,13 +88,17 @@ class StandSchedule {
   double duration_s_ = 0.0;
 };
 
-enum class Scenario { kPaper, kSingleAxis, kStatic, kShort };
+enum class Scenario { kPaper, kSingleAxis, kStatic, kShort, kAdaptive };
 Result<Scenario> ParseScenario(const std::string& name);
 const char* ScenarioName(Scenario s);
 // Built-in schedules: `paper` (13 holds, 12 turns of 10–15°, 73 epochs, three axis bundles, ≈ 36 min),
 // `single-axis` (azimuth turns only), `static` (Earth rotation only), `short` (7 holds of 3 epochs and 6
-// turns giving the paper's three bundles, ≈ 10 min: for Monte Carlo small enough for CI).
+// turns giving the paper's three bundles, ≈ 10 min: for Monte Carlo small enough for CI), `adaptive` (the
+// first hold of 2 epochs; the closed-loop station of adaptive.h plans the rest, SPEC §16).
 std::vector<StandSegment> ScenarioSegments(Scenario s);
+// A hold of `epochs` epochs on a stand that settles for settle_s after a turn and before the next:
+// 2·settle_s + (epochs − 1)·spacing (the built-in schedules: settle 7.5 s, spacing 30 s).
+StandSegment HoldSegment(int epochs, double settle_s, double epoch_spacing_s);
 
 struct CameraModel {
   Vector3d alpha_rad = Vector3d::Zero();  // true angles of CF_i relative to VF (β convention)
@@ -121,6 +125,14 @@ struct SimulationOptions {
   double epoch_spacing_s = 30.0;
   bool star_sigma_grows_with_magnitude = true;
   bool with_enu = true;
+  // The stand described in the header, and its angles on every epoch (`stand_deg`), when set (SPEC §16).
+  std::optional<StandSpec> stand;
+  // A schedule of its own instead of the scenario's (the adaptive station's, adaptive.h).
+  std::vector<StandSegment> segments;
+  // Epoch jitter, star noise and gyro noise from three streams of their own, so that a longer schedule
+  // gives the same data for its first part (the adaptive station re-simulates as it goes). Off for the
+  // built-in schedules, whose files stay byte for byte those of earlier versions.
+  bool prefix_stable_noise = false;
   // Error switches (all on by default; --noiseless turns every one off).
   bool gyro_white_noise = true;
   bool gyro_bias = true;
