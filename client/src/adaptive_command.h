@@ -10,6 +10,7 @@
 #include "astrocal/core/status.h"
 #include "astrocal/sim/adaptive.h"
 #include "astrocal/sim/monte_carlo.h"
+#include "grpc_client.h"
 
 namespace astrocal::cli {
 
@@ -17,6 +18,9 @@ struct AdaptiveArgs {
   std::vector<double> target_sigma_arcsec;  // one for every angle, or three for ψ, ϑ, γ
   double max_minutes = 30.0;
   std::string target_from;  // montecarlo: "paper", "short": each run's target from that schedule
+  // simulate --server: stream live to astrocal-server and follow the plan in its progress (empty: offline).
+  ConnectionOptions connection;  // Add() clears its default server: offline unless --server is given
+  std::string session_key;
   void Add(CLI::App* cmd, bool montecarlo);
   Result<sim::AdaptiveOptions> Options() const;
 };

@@ -229,3 +229,50 @@ TEST(SessionFile, UtcInstants) {
 
 }  // namespace
 }  // namespace astrocal::format
+
+namespace astrocal::format {
+namespace {
+
+// Issue 16 (SPEC §12, §16): the header's stand and the epochs' stand angles, read, checked and written back.
+TEST(SessionFile, TheStandAndItsAnglesRoundTripAndBadOnesAreNamed) {
+  const std::string stand =
+      R"(,"stand":{"tilt_limits_deg":[-30,40],"max_rate_deg_per_s":3,"settle_s":5,"mount_deg":[0,0,90]}})";
+  const std::string header =
+      Replace(kHeader, "\"sigma_star_arcsec\":2.0}]}", "\"sigma_star_arcsec\":2.0}]" + stand);
+  const std::string epoch = Replace(kEpoch1, "\"t_s\":3.1,", "\"t_s\":3.1,\"stand_deg\":[120.5,-12.25],");
+  const auto r = ParseSession(Doc({header, kImu, epoch, "{\"type\":\"end\"}"}));
+  ASSERT_TRUE(r.ok()) << r.status().message();
+  ASSERT_TRUE(r->device.stand.has_value());
+  EXPECT_DOUBLE_EQ(r->device.stand->tilt_min_rad, -30.0 * so3::kDegToRad);
+  EXPECT_DOUBLE_EQ(r->device.stand->tilt_max_rad, 40.0 * so3::kDegToRad);
+  EXPECT_DOUBLE_EQ(r->device.stand->max_rate_rad_per_s, 3.0 * so3::kDegToRad);
+  EXPECT_DOUBLE_EQ(r->device.stand->settle_s, 5.0);
+  EXPECT_DOUBLE_EQ(r->device.stand->mount_rad[2], 90.0 * so3::kDegToRad);
+  ASSERT_TRUE(r->epochs[0].stand_rad.has_value());
+  EXPECT_DOUBLE_EQ((*r->epochs[0].stand_rad)[0], 120.5 * so3::kDegToRad);
+  EXPECT_DOUBLE_EQ((*r->epochs[0].stand_rad)[1], -12.25 * so3::kDegToRad);
+  // Written and read again: the same numbers.
+  const auto back = ParseSession(FormatSession(*r));
+  ASSERT_TRUE(back.ok()) << back.status().message();
+  EXPECT_NEAR(back->device.stand->tilt_max_rad, r->device.stand->tilt_max_rad, 1e-15);
+  EXPECT_NEAR((*back->epochs[0].stand_rad)[1], (*r->epochs[0].stand_rad)[1], 1e-15);
+  // Without them: none (the sessions of before issue 16).
+  const auto plain = ParseSession(Doc({kHeader, kImu, kEpoch1, "{\"type\":\"end\"}"}));
+  ASSERT_TRUE(plain.ok());
+  EXPECT_FALSE(plain->device.stand.has_value());
+  EXPECT_FALSE(plain->epochs[0].stand_rad.has_value());
+
+  const std::string end = "{\"type\":\"end\"}";
+  ExpectError(Doc({header, Replace(epoch, "[120.5,-12.25]", "[120.5,-12.25,0]"), end}),
+              "epoch 1: \"stand_deg\" must be an array of 2 numbers");
+  ExpectError(Doc({header, Replace(epoch, "[120.5,-12.25]", "[120.5,-50]"), end}),
+              "the tilt of \"stand_deg\" (-50°) is outside the stand's tilt limits");
+  ExpectError(Doc({Replace(header, "[-30,40]", "[40,-30]"), end}), "header: \"stand\": the tilt limits");
+  ExpectError(Doc({Replace(header, "\"max_rate_deg_per_s\":3", "\"max_rate_deg_per_s\":0"), end}),
+              "the largest rate must be in (0, 90]°/s");
+  ExpectError(Doc({Replace(header, "\"settle_s\":5", "\"settle_s\":\"long\""), end}),
+              "header: stand: \"settle_s\" must be a number");
+}
+
+}  // namespace
+}  // namespace astrocal::format

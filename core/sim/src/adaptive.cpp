@@ -18,7 +18,8 @@ std::vector<StandSegment> PlannedSegments(const StandSpec& stand, double azimuth
 }
 
 Result<AdaptiveSession> SimulateAdaptive(const SimulationOptions& base, const AdaptiveOptions& adaptive,
-                                         const SkyIndex& sky, const CalibrationOptions& calibration) {
+                                         const SkyIndex& sky, const CalibrationOptions& calibration,
+                                         const AdaptivePlanSource& plan_source) {
   if (!(adaptive.max_minutes > 0.0 && adaptive.max_minutes <= 600.0))
     return InvalidArgument("--max-minutes must be in (0, 600]");
   if (adaptive.first_hold_epochs < 2) return InvalidArgument("the first hold needs at least 2 epochs");
@@ -45,7 +46,8 @@ Result<AdaptiveSession> SimulateAdaptive(const SimulationOptions& base, const Ad
     const SessionView view{&cal->device(), cal->epochs(), cal->increments()};
     if (view.increments.size() >= 2)
       if (Result<Matrix3d> he = HandEyeRotation(view.increments); he.ok()) C_guess = *he;
-    Result<HoldPlan> plan = PlanNextHold(view, C_guess, planner);
+    Result<HoldPlan> plan =
+        plan_source ? plan_source(*s, view, C_guess) : PlanNextHold(view, C_guess, planner);
     out.session = std::move(*s);
     if (!plan.ok()) {
       out.stop_reason = plan.status().message();

@@ -4,6 +4,7 @@
 // planner sees exactly the data the final session holds.
 #pragma once
 
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -34,9 +35,17 @@ struct AdaptiveSession {
   double duration_s = 0.0;  // of the schedule
 };
 
+// Where the plan comes from at each step: given the session so far (the simulated data, and the core's view
+// of it with the station's current guess of C_VF^MF), the plan of the next hold. The default is the planner
+// of core in process; `astrocal simulate --server` streams the new data to astrocal-server and follows the
+// plan in its progress instead, as a station would.
+using AdaptivePlanSource = std::function<Result<HoldPlan>(const SimulatedSession& so_far,
+                                                          const SessionView& view, const Matrix3d& C_guess)>;
+
 // options.scenario is ignored; options.stand, segments and prefix_stable_noise are set here.
 Result<AdaptiveSession> SimulateAdaptive(const SimulationOptions& options, const AdaptiveOptions& adaptive,
-                                         const SkyIndex& sky, const CalibrationOptions& calibration = {});
+                                         const SkyIndex& sky, const CalibrationOptions& calibration = {},
+                                         const AdaptivePlanSource& plan_source = {});
 
 // The segments of a planned hold from the stand's angles (azimuth, tilt): a single-axis turn by the
 // planner's profile (StandTurnDuration), then the hold.
