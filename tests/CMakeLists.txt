@@ -58,7 +58,7 @@ astrocal_add_test(NAME cluster_failover_test LABELS server
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
 
 astrocal_add_test(NAME session_layer_test LABELS server
-  SOURCES server/session_layer_test.cpp
+  SOURCES server/session_layer_test.cpp server/planner_config_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 
 astrocal_add_test(NAME hostile_clients_test LABELS server

@@ -1,0 +1,43 @@
+// The server's planner key (issue 16): planner.target_sigma_arcsec, one number for every angle or three for
+// ψ, ϑ, γ (SPEC §16), and errors that name the key. The target through a session is plan_api_test's.
+#include <gtest/gtest.h>
+
+#include <fstream>
+
+#include "config.h"
+#include "server_process.h"
+
+namespace astrocal::server {
+namespace {
+
+Result<ServerConfig> Read(const std::string& text) {
+  const std::string path = (testing::TestTempDir() / "planner-config.json").string();
+  std::ofstream(path) << text;
+  return ReadConfigFile(path, ServerConfig{});
+}
+
+TEST(PlannerConfig, TheTargetIsOneNumberOrThreeAndBadOnesAreNamed) {
+  Result<ServerConfig> three = Read(R"({"planner": {"target_sigma_arcsec": [3.1, 3.2, 2.9]}})");
+  ASSERT_TRUE(three.ok()) << three.status().message();
+  EXPECT_EQ(three->planner_target_sigma_arcsec, Vector3d(3.1, 3.2, 2.9));
+  Result<ServerConfig> one = Read(R"({"planner": {"target_sigma_arcsec": 3}})");
+  ASSERT_TRUE(one.ok()) << one.status().message();
+  EXPECT_EQ(one->planner_target_sigma_arcsec, Vector3d::Constant(3.0));
+  EXPECT_EQ(ServerConfig{}.planner_target_sigma_arcsec, Vector3d::Zero());  // default: no target
+
+  for (const auto& [text, fragment] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"planner": {"target_sigma_arcsec": [3, 3]}})",
+            "\"planner.target_sigma_arcsec\" must be one number or three"},
+           {R"({"planner": {"target_sigma_arcsec": -1}})", "must be finite and not negative"},
+           {R"({"planner": {"target_sigma_arcsec": "tight"}})",
+            "\"planner.target_sigma_arcsec\" has the wrong type"},
+           {R"({"planner": {"target": 3}})", "unknown key planner.target"},
+           {R"({"planner": 3})", "\"planner\" must be an object"}}) {
+    Result<ServerConfig> r = Read(text);
+    ASSERT_FALSE(r.ok()) << text;
+    EXPECT_NE(r.status().message().find(fragment), std::string::npos) << r.status().message();
+  }
+}
+
+}  // namespace
+}  // namespace astrocal::server
