@@ -350,6 +350,46 @@ TEST_F(ConsoleInChromium, TheModelCheckIsShownWhenTheCalibrationHasOne) {
   ExpectNoProblems();
 }
 
+// The plan of the next hold (issue 16, SPEC §16) on a session's page, rendered from a progress that has one:
+// the advice with its reason, `enough`, or why there is no plan; a session without a stand shows nothing.
+TEST_F(ConsoleInChromium, ThePlanOfTheNextHoldIsShownWhenTheSessionHasOne) {
+  StartServer();
+  OpenPage("#/");
+  WaitFor("typeof planCard === 'function'", "the page's script");
+  const std::string render = R"JS((p => {
+  const d = document.createElement('div');
+  d.innerHTML = planCard(p);
+  return {text: d.textContent, plan: !!d.querySelector('[data-field=plan]')};
+}))JS";
+  const json next = {
+      {"plan",
+       {{"next_azimuth_deg", 30.0},
+        {"next_tilt_deg", -15.0},
+        {"hold_epochs", 2},
+        {"enough", false},
+        {"reason", "turn the azimuth by +15° to 30°: the rotation about VF z is the least determined"},
+        {"sigma_total_arcsec", {4.81, 4.05, 3.83}},
+        {"predicted_sigma_total_arcsec", {4.5, 3.51, 3.32}},
+        {"target_sigma_arcsec", {3.11, 3.12, 2.84}},
+        {"floor_sigma_arcsec", {2.31, 2.7, 2.14}}}}};
+  json r = Eval(render + "(" + next.dump() + ")");
+  const std::string text = r["text"].get<std::string>();
+  EXPECT_NE(text.find("Next: azimuth 30.0°, tilt -15.0°, hold 2 epochs."), std::string::npos) << r;
+  EXPECT_NE(text.find("the rotation about VF z is the least determined"), std::string::npos) << r;
+  EXPECT_NE(text.find("4.50, 3.51, 3.32"), std::string::npos) << r;
+  EXPECT_TRUE(r["plan"].get<bool>());
+  json enough = next;
+  enough["plan"]["enough"] = true;
+  r = Eval(render + "(" + enough.dump() + ")");
+  EXPECT_NE(r["text"].get<std::string>().find("Enough: finish the session."), std::string::npos) << r;
+  r = Eval(render + R"JS(({plan: {unavailable: 'epoch 1 carries no stand angles (stand_deg)'}}))JS");
+  EXPECT_NE(r["text"].get<std::string>().find("No plan yet: epoch 1 carries no stand angles"),
+            std::string::npos)
+      << r;
+  EXPECT_EQ(Eval("planCard({})"), "");
+  ExpectNoProblems();
+}
+
 // A server with a tokens file: the page asks for a token when the server answers 401, and with an operator's
 // token in the tab's sessionStorage it shows every session.
 TEST_F(ConsoleInChromium, WithTokensThePageAsksForOneAndThenShowsTheSessions) {
