@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -87,6 +88,23 @@ Matrix3d VfToGcrs(const StandGeometry& g, const StandMotion& m, double t) {
   double az, tilt, az_rate, tilt_rate;
   m.Angles(t, &az, &tilt, &az_rate, &tilt_rate);
   return g.C_enu_to_gcrs(t) * so3::Rz(az) * so3::Rx(tilt) * g.C_mf_to_table * g.C_vf_to_mf;
+}
+
+// The information on the states `keep` with the states `drop` marginalised (Schur complement):
+// Λ_kk − Λ_kd Λ_dd⁻¹ Λ_dk; nullopt when Λ_dd is not positive definite.
+std::optional<MatrixXd> Marginalised(const MatrixXd& information, const std::vector<int>& keep,
+                                     const std::vector<int>& drop) {
+  MatrixXd A(keep.size(), keep.size()), B(keep.size(), drop.size()), D(drop.size(), drop.size());
+  for (size_t i = 0; i < keep.size(); ++i) {
+    for (size_t j = 0; j < keep.size(); ++j) A(i, j) = information(keep[i], keep[j]);
+    for (size_t j = 0; j < drop.size(); ++j) B(i, j) = information(keep[i], drop[j]);
+  }
+  for (size_t i = 0; i < drop.size(); ++i)
+    for (size_t j = 0; j < drop.size(); ++j) D(i, j) = information(drop[i], drop[j]);
+  if (drop.empty()) return A;
+  Eigen::LDLT<MatrixXd> ldlt(D);
+  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 0.0)) return std::nullopt;
+  return MatrixXd(A - B * ldlt.solve(B.transpose()));
 }
 
 // The information of a candidate on [β, X_last, m, δα] (the new epochs' attitudes marginalised), one matrix
@@ -173,16 +191,9 @@ CandidateInformation PredictCandidate(const SessionView& view, const StandGeomet
     for (int i = 6; i < 6 + n_new; ++i) drop.push_back(i);
     for (int i = jm.off_m; i < jm.size(); ++i) keep.push_back(i);
     if (static_cast<int>(keep.size()) != base_k) return Failed();
-    MatrixXd A(keep.size(), keep.size()), B(keep.size(), drop.size()), D(drop.size(), drop.size());
-    for (size_t i = 0; i < keep.size(); ++i) {
-      for (size_t j = 0; j < keep.size(); ++j) A(i, j) = jm.information(keep[i], keep[j]);
-      for (size_t j = 0; j < drop.size(); ++j) B(i, j) = jm.information(keep[i], drop[j]);
-    }
-    for (size_t i = 0; i < drop.size(); ++i)
-      for (size_t j = 0; j < drop.size(); ++j) D(i, j) = jm.information(drop[i], drop[j]);
-    Eigen::LDLT<MatrixXd> ldlt(D);
-    if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 0.0)) return Failed();
-    out.by_epochs.push_back(A - B * ldlt.solve(B.transpose()));
+    std::optional<MatrixXd> reduced = Marginalised(jm.information, keep, drop);
+    if (!reduced) return Failed();
+    out.by_epochs.push_back(std::move(*reduced));
   }
   return out;
 }
@@ -208,18 +219,10 @@ Result<MatrixXd> BaseInformation(const SessionView& view, const Matrix3d& C,
   for (int i = jm.off_m; i < jm.size(); ++i) keep.push_back(i);
   for (int i = 3; i < jm.off_m; ++i)
     if (i < x_last || i >= x_last + 3) drop.push_back(i);
-  MatrixXd A(keep.size(), keep.size()), B(keep.size(), drop.size()), D(drop.size(), drop.size());
-  for (size_t i = 0; i < keep.size(); ++i) {
-    for (size_t j = 0; j < keep.size(); ++j) A(i, j) = full(keep[i], keep[j]);
-    for (size_t j = 0; j < drop.size(); ++j) B(i, j) = full(keep[i], drop[j]);
-  }
-  for (size_t i = 0; i < drop.size(); ++i)
-    for (size_t j = 0; j < drop.size(); ++j) D(i, j) = full(drop[i], drop[j]);
-  if (drop.empty()) return A;
-  Eigen::LDLT<MatrixXd> ldlt(D);
-  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 0.0))
+  std::optional<MatrixXd> reduced = Marginalised(full, keep, drop);
+  if (!reduced)
     return FailedPrecondition("the session's information is singular: no epoch attitude is determined");
-  return MatrixXd(A - B * ldlt.solve(B.transpose()));
+  return std::move(*reduced);
 }
 
 struct Predicted {
