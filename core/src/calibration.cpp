@@ -156,10 +156,13 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
           s.tilt_min_rad >= -limit && s.tilt_max_rad <= limit))
       return InvalidArgument(at + "the tilt limits must be two increasing angles in [" + Fmt(-limit * a) +
                              ", " + Fmt(limit * a) + "]" + v.angle_unit);
-    if (!(std::isfinite(s.max_rate_rad_per_s) && s.max_rate_rad_per_s > 0.0 &&
+    // At least 0.01 °/s: a slower stand would turn for hours, and the planner predicts every sample of a
+    // turn.
+    const double min_rate = 0.01 * so3::kDegToRad;
+    if (!(std::isfinite(s.max_rate_rad_per_s) && s.max_rate_rad_per_s >= min_rate &&
           s.max_rate_rad_per_s <= 0.5 * so3::kPi))
-      return InvalidArgument(at + "the largest rate must be in (0, " + Fmt(0.5 * so3::kPi * a) + "]" +
-                             v.angle_unit + "/s");
+      return InvalidArgument(at + "the largest rate must be in [" + Fmt(min_rate * a) + ", " +
+                             Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit + "/s");
     if (!(std::isfinite(s.settle_s) && s.settle_s >= 0.0 && s.settle_s <= 600.0))
       return InvalidArgument(at + "the settling time must be in [0, 600] s");
     if (!Finite(s.mount_rad)) return InvalidArgument(at + "the mounting angles are not finite");

@@ -32,6 +32,9 @@ constexpr double kEarthRateRadPerS = 2.0 * kPi * 1.00273781191135448 / 86400.0;
 constexpr double kWeakPriorOnBetaPerRad2 = 1.0;
 // The floor: every candidate's information a thousand times over.
 constexpr double kFloorRepeats = 1000.0;
+// A candidate longer than this (a slow stand, a long cadence) is not considered: its samples alone would be
+// millions.
+constexpr double kMaxCandidateS = 3600.0;
 
 std::string Num(double x, const char* format = "%.2f") {
   char buf[64];
@@ -368,6 +371,7 @@ Result<HoldPlan> PlanNextHold(const SessionView& view, const Matrix3d& C, const 
     std::vector<double> times;
     for (int h = 0; h < max_h; ++h)
       times.push_back(m.t_turn_s + m.duration_s + stand.settle_s + h * options.epoch_spacing_s);
+    if (times.back() - last.t_s > kMaxCandidateS) continue;  // hours of station time: not a candidate
     const CandidateInformation info = PredictCandidate(view, g, m, times, mean_W, sys, base_k);
     if (!info.ok) continue;
     floor_info += kFloorRepeats * info.by_epochs.back();

@@ -111,8 +111,11 @@ Status SessionJob::Apply(const v1::IngestRequest& p) {
 
 void SessionJob::RefreshPlan() {
   const IncrementalCalibration& c = calibration_;
-  if (!c.device().stand || c.epochs().empty() || c.epochs().back().n == plan_epoch_n_) return;
-  plan_epoch_n_ = c.epochs().back().n;
+  if (!c.device().stand || c.epochs().empty()) return;
+  const std::pair<int64_t, size_t> from{c.epochs().back().n, c.increments().size()};
+  if (plan_made_from_ == from) return;
+  plan_made_from_ = from;
+  plan_epoch_n_ = from.first;
   if (estimate_)
     plan_C_ = so3::EulerToMatrix(estimate_->beta_rad);
   else if (c.increments().size() >= 2)
@@ -139,7 +142,11 @@ void SessionJob::RefreshPlan() {
 
 void SessionJob::RefreshEstimate(const std::string& now_utc) {
   estimate_stale_ = false;
-  RefreshPlan();
+  RefreshLiveEstimate(now_utc);
+  RefreshPlan();  // at the estimate just made
+}
+
+void SessionJob::RefreshLiveEstimate(const std::string& now_utc) {
   const auto& increments = calibration_.increments();
   if (!calibration_.condition().holds || increments.size() < 2) return;
   GaussNewtonOptions gn = calibration_.options().estimator.gauss_newton;

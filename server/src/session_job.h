@@ -8,6 +8,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "astrocal/core/calibration.h"
@@ -84,8 +85,12 @@ class SessionJob {
   void RefreshPlan();
   Vector3d target_sigma_rad_ = Vector3d::Zero();
   std::optional<HoldPlan> plan_;
-  std::string plan_unavailable_;            // why there is no plan, when the header has a stand
-  int64_t plan_epoch_n_ = 0;                // the last epoch the plan was made after
+  void RefreshLiveEstimate(const std::string& now_utc);
+  std::string plan_unavailable_;  // why there is no plan, when the header has a stand
+  int64_t plan_epoch_n_ = 0;      // the last epoch the plan was made after
+  // What the plan was made from: the last epoch and the increments then (the increment into the last epoch
+  // comes with the samples after it, often in a later packet).
+  std::optional<std::pair<int64_t, size_t>> plan_made_from_;
   Matrix3d plan_C_ = Matrix3d::Identity();  // the linearisation point: the last estimate, else hand-eye
   std::optional<int64_t> last_epoch_n_;     // of every epoch taken, dropped ones too
 };

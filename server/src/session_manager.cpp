@@ -143,6 +143,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       return InvalidArgument(fmt::format("target_sigma_arcsec[{}] = {} must be in [0, 3600] (0: no target)",
                                          i, req.target_sigma_arcsec(i)));
   v1::SessionHeader stored_header = req.header();
+  stored_header.clear_target_sigma_arcsec();  // only the request's, checked above, is kept
   if (targets > 0) *stored_header.mutable_target_sigma_arcsec() = req.target_sigma_arcsec();
   const std::string header = stored_header.SerializeAsString();
   const int limit = config_.limits.max_open_sessions;

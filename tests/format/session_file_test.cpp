@@ -269,7 +269,7 @@ TEST(SessionFile, TheStandAndItsAnglesRoundTripAndBadOnesAreNamed) {
               "the tilt of \"stand_deg\" (-50°) is outside the stand's tilt limits");
   ExpectError(Doc({Replace(header, "[-30,40]", "[40,-30]"), end}), "header: \"stand\": the tilt limits");
   ExpectError(Doc({Replace(header, "\"max_rate_deg_per_s\":3", "\"max_rate_deg_per_s\":0"), end}),
-              "the largest rate must be in (0, 90]°/s");
+              "the largest rate must be in [0.01, 90]°/s");
   ExpectError(Doc({Replace(header, "\"settle_s\":5", "\"settle_s\":\"long\""), end}),
               "header: stand: \"settle_s\" must be a number");
 }
