@@ -26,7 +26,6 @@ using so3::kRadToDeg;
 
 namespace {
 
-constexpr double kEarthRateRadPerS = 2.0 * kPi * 1.00273781191135448 / 86400.0;
 // A prior of (1 rad)² on β's tangent keeps the information invertible before the two-axes condition holds
 // (SPEC §6); once β is determined it changes σ by ~10⁻¹⁰ relative.
 constexpr double kWeakPriorOnBetaPerRad2 = 1.0;
@@ -80,11 +79,7 @@ struct StandMotion {
 Vector3d OmegaMf(const StandGeometry& g, const StandMotion& m, double t) {
   double az, tilt, az_rate, tilt_rate;
   m.Angles(t, &az, &tilt, &az_rate, &tilt_rate);
-  const Matrix3d Rx = so3::Rx(tilt);
-  const Matrix3d C_table_to_enu = so3::Rz(az) * Rx;
-  const Vector3d w_table = C_table_to_enu.transpose() * g.earth_rate_enu +
-                           Rx.transpose() * Vector3d::UnitZ() * az_rate + Vector3d::UnitX() * tilt_rate;
-  return g.C_mf_to_table.transpose() * w_table;
+  return StandBodyRateMf(g.C_mf_to_table, g.earth_rate_enu, az, tilt, az_rate, tilt_rate);
 }
 
 Matrix3d VfToGcrs(const StandGeometry& g, const StandMotion& m, double t) {
@@ -280,6 +275,15 @@ std::string Signed(double deg) {
 
 }  // namespace
 
+Vector3d StandBodyRateMf(const Matrix3d& C_mf_to_table, const Vector3d& earth_rate_enu, double az,
+                         double tilt, double az_rate, double tilt_rate) {
+  const Matrix3d Rx = so3::Rx(tilt);
+  const Matrix3d C_table_to_enu = so3::Rz(az) * Rx;
+  const Vector3d w_table = C_table_to_enu.transpose() * earth_rate_enu +
+                           Rx.transpose() * Vector3d::UnitZ() * az_rate + Vector3d::UnitX() * tilt_rate;
+  return C_mf_to_table.transpose() * w_table;
+}
+
 double StandTurnDuration(const StandSpec& stand, double angle_rad) {
   return std::max(1.0, 0.5 * kPi * std::abs(angle_rad) / stand.max_rate_rad_per_s);
 }
@@ -333,7 +337,7 @@ Result<HoldPlan> PlanNextHold(const SessionView& view, const Matrix3d& C, const 
   const double az0 = (*last.stand_rad)[0], tilt0 = (*last.stand_rad)[1];
   g.C_enu_to_gcrs_last = last.C_vf_to_gcrs * (so3::Rz(az0) * so3::Rx(tilt0) * C_vf_to_table).transpose();
   const double lat = view.device->site.latitude_rad;
-  g.earth_rate_enu = kEarthRateRadPerS * Vector3d(0.0, std::cos(lat), std::sin(lat));
+  g.earth_rate_enu = kEarthRotationRateRadPerS * Vector3d(0.0, std::cos(lat), std::sin(lat));
   g.C_mf_to_table = C_vf_to_table * C.transpose();
 
   // Candidate turns: azimuth steps at this tilt, and tilt levels within the limits.

@@ -271,12 +271,7 @@ Matrix3d Station::C_mf_to_gcrs(double t) const {
 Vector3d Station::omega_mf(double t) const {
   double az, tilt, az_rate, tilt_rate;
   schedule_.Angles(t, &az, &tilt, &az_rate, &tilt_rate);
-  const Matrix3d Rx = so3::Rx(tilt);
-  const Matrix3d C_table_to_enu = so3::Rz(az) * Rx;
-  // TABLE's rate: Earth's, plus the stand's Rx(tilt)ᵀ e_z·ȧz + e_x·tilṫ (from Cᵀ Ċ of Rz(az)·Rx(tilt)).
-  const Vector3d w_table = C_table_to_enu.transpose() * site_.earth_rate_enu() +
-                           Rx.transpose() * Vector3d::UnitZ() * az_rate + Vector3d::UnitX() * tilt_rate;
-  return C_mf_to_table_.transpose() * w_table;
+  return StandBodyRateMf(C_mf_to_table_, site_.earth_rate_enu(), az, tilt, az_rate, tilt_rate);
 }
 
 Vector3d Station::IntegratedRate(double t0, double t1) const {

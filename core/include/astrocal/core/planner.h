@@ -66,6 +66,16 @@ struct HoldPlan {
 Result<HoldPlan> PlanNextHold(const SessionView& session, const Matrix3d& C_vf_to_mf,
                               const PlannerOptions& options = {});
 
+// The Earth's rotation rate (the ERA rate, rad/s), as the simulator's site turns (sim/station.h).
+inline constexpr double kEarthRotationRateRadPerS =
+    2.0 * 3.14159265358979323846 * 1.00273781191135448 / 86400.0;
+
+// The body rate in MF of a unit on the stand (SPEC §16): the table's rate, the Earth's (earth_rate_enu) plus
+// the stand's, R_x(tilt)ᵀ e_z·ȧz + e_x·tilṫ (from Cᵀ Ċ of R_z(az)·R_x(tilt)), carried to MF. The simulator's
+// station and the planner's prediction both use it.
+Vector3d StandBodyRateMf(const Matrix3d& C_mf_to_table, const Vector3d& earth_rate_enu, double azimuth_rad,
+                         double tilt_rad, double azimuth_rate, double tilt_rate);
+
 // The duration of a single-axis turn of `angle_rad` by the stand's raised-cosine profile at its largest rate:
 // D = π|A| / (2 ω_max), at least 1 s. The simulator's adaptive station turns with the same profile.
 double StandTurnDuration(const StandSpec& stand, double angle_rad);

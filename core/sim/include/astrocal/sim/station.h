@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "astrocal/core/planner.h"
 #include "astrocal/core/session_data.h"
 #include "astrocal/core/status.h"
 #include "astrocal/sim/catalog.h"
@@ -57,7 +58,7 @@ class SiteModel {
   Vector3d earth_rate_enu_;
 };
 
-constexpr double kEarthRotationRateRadPerS = 2.0 * 3.14159265358979323846 * 1.00273781191135448 / 86400.0;
+using astrocal::kEarthRotationRateRadPerS;  // planner.h
 
 // One segment of the stand's schedule: a hold, or a smooth turn (raised-cosine angle profile) of one axis.
 struct StandSegment {
