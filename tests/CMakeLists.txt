@@ -60,6 +60,7 @@ astrocal_add_test(NAME cluster_failover_test LABELS server
 astrocal_add_test(NAME session_layer_test LABELS server
   SOURCES server/session_layer_test.cpp server/planner_config_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
+target_compile_definitions(session_layer_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 astrocal_add_test(NAME hostile_clients_test LABELS server
   SOURCES server/hostile_clients_test.cpp

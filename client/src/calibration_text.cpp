@@ -112,10 +112,16 @@ std::string ModelCheckText(const v1::ModelCheck& m) {
   std::string out =
       fmt::format("model check (SPEC §15) {}{}\n", m.consistent() ? "consistent" : "NOT consistent",
                   m.widened() ? " (σ widened)" : "");
-  for (const v1::ModelCheckTest& t : m.tests())
-    out +=
-        fmt::format("  {:<18} χ² {:9.2f} / {:7.2f} dof  p {:<9.3g} scale {:7.2f} (≤ {:.2f}){}\n", t.group(),
-                    t.chi2(), t.dof(), t.p_value(), t.scale(), t.scale_upper(), t.failed() ? "  FAILS" : "");
+  const auto line = [&out](const v1::ModelCheckTest& t, const char* indent) {
+    out += fmt::format("{}{:<18} χ² {:9.2f} / {:7.2f} dof  p {:<9.3g} scale {:7.2f} (≤ {:.2f}){}\n", indent,
+                       t.group(), t.chi2(), t.dof(), t.p_value(), t.scale(), t.scale_upper(),
+                       t.failed() ? "  FAILS" : "");
+  };
+  for (const v1::ModelCheckTest& t : m.tests()) line(t, "  ");
+  if (m.type_sessions() > 0) {
+    out += fmt::format("  pooled with {} earlier unit(s) of its IMU type:\n", m.type_sessions());
+    for (const v1::ModelCheckTest& t : m.type_tests()) line(t, "    ");
+  }
   if (!m.advice().empty()) out += "  " + m.advice() + "\n";
   return out;
 }

@@ -193,6 +193,8 @@ struct McArgs {
   bool markdown = false;
   bool model_check_row = false;
   double model_check_confidence = ModelCheckOptions{}.confidence;
+  int imu_type_history = 0;
+  double imu_type_confidence = ModelCheckOptions{}.type_confidence;
 };
 
 // The model check's figures of one estimator (SPEC §15), for --json.
@@ -260,6 +262,8 @@ int RunMonteCarlo(const McArgs& args) {
       mc.target_from_scenario = *sim::ParseScenario(args.sim.adaptive.target_from);
   }
   mc.calibration.estimator.model_check.confidence = args.model_check_confidence;
+  mc.imu_type_history = args.imu_type_history;
+  mc.calibration.estimator.model_check.type_confidence = args.imu_type_confidence;
   mc.threads =
       args.threads > 0 ? args.threads : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   std::mutex print_mutex;
@@ -444,6 +448,16 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
   cmd->add_option(
          "--model-check-confidence", args->model_check_confidence,
          "batch: the one-sided confidence of the upper bound a failed group is widened by (SPEC §15)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 0.999));
+  cmd->add_option("--imu-type-history", args->imu_type_history,
+                  "batch: the runs are units of one IMU type in order, and each run's model check pools the "
+                  "gyro constants of the N runs before it (SPEC §15 \"Units of one type\"; 0: each alone)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100000));
+  cmd->add_option("--imu-type-confidence", args->imu_type_confidence,
+                  "batch: the one-sided confidence of the bound a failed pooled group is widened by (0.5: about "
+                  "the pooled estimate)")
       ->capture_default_str()
       ->check(CLI::Range(0.01, 0.999));
   cmd->callback([args, &exit_code] { exit_code = RunMonteCarlo(*args); });

@@ -136,6 +136,40 @@ double ChiSquareQuantileExact(double k, double p) {
   return 0.5 * (lo + hi);
 }
 
+namespace {
+
+// A prior group's test from its sufficient statistics: T, k directions, Σr, Σr² (model_check.h). The mean of
+// Σ c_i(s) χ²₁ is sA + B and its variance 2(s²Σ(1−r)² + 2sΣr(1−r) + Σr²), A = Σ(1−r) = k − Σr, B = Σr.
+ModelCheckTest PriorTestFromSums(const std::string& group, double chi2, double k, double sum_r, double sum_r2,
+                                 double confidence, double level) {
+  ModelCheckTest t;
+  t.group = group;
+  if (!(k > 0.0)) return t;
+  t.chi2 = chi2;
+  t.dof = k;
+  t.sum_r = sum_r;
+  t.sum_r2 = sum_r2;
+  const double seen = k - sum_r, seen2 = k - 2.0 * sum_r + sum_r2, cross = sum_r - sum_r2;
+  t.p_value = ChiSquareSurvival(k, chi2);
+  t.scale = std::max(0.0, (chi2 - sum_r) / seen);
+  // Upper bound: P(Σ c_i(s) χ²₁ ≤ T) = 1 − confidence, Σ c_i χ²₁ ≈ g·χ²(h) (Satterthwaite).
+  const auto cdf_at = [&](double s) {
+    const double m1 = s * seen + sum_r, m2 = s * s * seen2 + 2.0 * s * cross + sum_r2;
+    return ChiSquareCdf(m1 * m1 / m2, chi2 / (m2 / m1));
+  };
+  const double target = 1.0 - confidence;
+  double lo = std::log(1e-6), hi = std::log(1e12);
+  for (int i = 0; i < 200 && hi - lo > 1e-9; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (cdf_at(std::exp(mid)) > target ? lo : hi) = mid;
+  }
+  t.scale_upper = std::exp(0.5 * (lo + hi));
+  t.failed = t.p_value < level;
+  return t;
+}
+
+}  // namespace
+
 ModelCheckTest TestPriorGroup(const ModelCheckInput::PriorGroup& g, const ModelCheckOptions& options,
                               double level) {
   ModelCheckTest t;
@@ -158,35 +192,47 @@ ModelCheckTest TestPriorGroup(const ModelCheckInput::PriorGroup& g, const ModelC
     r.push_back(ri);
     u.push_back(w[i] * w[i] / (1.0 - ri));
   }
-  if (r.empty()) return t;
-  double sum_r = 0.0, sum_seen = 0.0;
+  double chi2 = 0.0, sum_r = 0.0, sum_r2 = 0.0;
   for (size_t i = 0; i < r.size(); ++i) {
-    t.chi2 += u[i];
+    chi2 += u[i];
     sum_r += r[i];
-    sum_seen += 1.0 - r[i];
+    sum_r2 += r[i] * r[i];
   }
-  t.dof = static_cast<double>(r.size());
-  t.p_value = ChiSquareSurvival(t.dof, t.chi2);
-  t.scale = std::max(0.0, (t.chi2 - sum_r) / sum_seen);
-  // Upper bound: P(Σ c_i(s) χ²₁ ≤ T) = 1 − confidence, Σ c_i χ²₁ ≈ g·χ²(h) (Satterthwaite).
-  const auto cdf_at = [&](double s) {
-    double m1 = 0.0, m2 = 0.0;
-    for (double ri : r) {
-      const double c = s * (1.0 - ri) + ri;
-      m1 += c;
-      m2 += c * c;
+  return PriorTestFromSums(g.group, chi2, static_cast<double>(r.size()), sum_r, sum_r2, options.confidence,
+                           level);
+}
+
+bool IsImuTypeGroup(const std::string& group) {
+  return group == kGroupGyroMisalignment || group == kGroupGyroScaleFactor || group == kGroupGyroBias;
+}
+
+std::string ImuTypeKey(const ImuSpec& imu) {
+  std::ostringstream os;
+  os.precision(6);
+  os << "imu sigma_misalignment_rad=" << imu.sigma_misalignment_rad
+     << " sigma_scale_factor=" << imu.sigma_scale_factor
+     << " sigma_bias_rad_per_s=" << imu.sigma_bias_rad_per_s
+     << " arw_rad_per_sqrt_s=" << imu.arw_rad_per_sqrt_s << " period_s=" << imu.period_s;
+  return os.str();
+}
+
+void ImuTypeEvidence::Add(const std::vector<ModelCheckTest>& tests) {
+  ++sessions;
+  for (const ModelCheckTest& t : tests) {
+    if (!IsImuTypeGroup(t.group) || !(t.dof > 0.0)) continue;
+    auto it = std::find_if(groups.begin(), groups.end(),
+                           [&](const ModelCheckTest& g) { return g.group == t.group; });
+    if (it == groups.end()) {
+      groups.push_back(ModelCheckTest{});
+      it = std::prev(groups.end());
+      it->group = t.group;
+      it->p_value = 1.0;
     }
-    return ChiSquareCdf(m1 * m1 / m2, t.chi2 / (m2 / m1));
-  };
-  const double target = 1.0 - options.confidence;
-  double lo = std::log(1e-6), hi = std::log(1e12);
-  for (int i = 0; i < 200 && hi - lo > 1e-9; ++i) {
-    const double mid = 0.5 * (lo + hi);
-    (cdf_at(std::exp(mid)) > target ? lo : hi) = mid;
+    it->chi2 += t.chi2;
+    it->dof += t.dof;
+    it->sum_r += t.sum_r;
+    it->sum_r2 += t.sum_r2;
   }
-  t.scale_upper = std::exp(0.5 * (lo + hi));
-  t.failed = t.p_value < level;
-  return t;
 }
 
 ModelCheckTest TestResidualGroup(const ModelCheckInput::ResidualGroup& g, const ModelCheckOptions& options,
@@ -207,12 +253,29 @@ ModelCheck RunModelCheck(const ModelCheckInput& input, const ModelCheckOptions& 
                          const DeviceDescription& device) {
   ModelCheck out;
   out.level = options.level;
-  int count = 0;
-  for (const auto& g : input.priors) count += TestPriorGroup(g, options, 0.0).dof > 0.0 ? 1 : 0;
-  for (const auto& g : input.residuals) count += g.dof > 0.0 ? 1 : 0;
-  const double each = options.level / std::max(count, 1);
-  for (const auto& g : input.priors) out.tests.push_back(TestPriorGroup(g, options, each));
-  for (const auto& g : input.residuals) out.tests.push_back(TestResidualGroup(g, options, each));
+  for (const auto& g : input.priors) out.tests.push_back(TestPriorGroup(g, options, 0.0));
+  for (const auto& g : input.residuals) out.tests.push_back(TestResidualGroup(g, options, 0.0));
+  // The IMU type: each gyro prior group pooled with the earlier sessions' (this session's own part may be
+  // empty: the type's evidence still holds for its unit).
+  if (const auto& ev = options.imu_type_evidence; ev && ev->sessions > 0) {
+    out.imu_type = ev->imu_type;
+    out.type_sessions = ev->sessions;
+    for (const ModelCheckTest& e : ev->groups) {
+      ModelCheckTest own;
+      for (const ModelCheckTest& t : out.tests)
+        if (t.group == e.group) own = t;
+      out.type_tests.push_back(PriorTestFromSums(e.group, e.chi2 + own.chi2, e.dof + own.dof,
+                                                 e.sum_r + own.sum_r, e.sum_r2 + own.sum_r2,
+                                                 options.type_confidence, 0.0));
+    }
+  }
+  // Each list at its level, Bonferroni within it: the session's tests as without a type, the type's apart.
+  for (auto [list, level] :
+       {std::pair{&out.tests, options.level}, std::pair{&out.type_tests, options.type_level}}) {
+    int count = 0;
+    for (const ModelCheckTest& t : *list) count += t.dof > 0.0 ? 1 : 0;
+    for (ModelCheckTest& t : *list) t.failed = t.dof > 0.0 && t.p_value < level / std::max(count, 1);
+  }
   FinalizeModelCheck(out, options, device);
   return out;
 }
@@ -222,28 +285,47 @@ bool IsResidualGroup(const std::string& group) {
 }
 
 void FinalizeModelCheck(ModelCheck& out, const ModelCheckOptions& options, const DeviceDescription& device) {
-  int count = 0;
+  int count = 0, type_count = 0;
   for (const ModelCheckTest& t : out.tests) count += t.dof > 0.0 ? 1 : 0;
+  for (const ModelCheckTest& t : out.type_tests) type_count += t.dof > 0.0 ? 1 : 0;
   out.consistent = true;
   std::string failed, checks;
+  const auto say = [&](const ModelCheckTest& t, const std::string& prefix, double confidence) {
+    std::string check;
+    failed += (failed.empty() ? "" : "; ") + prefix + GroupInWords(t, device, &check) +
+              " (p = " + Number(t.p_value, 2) + ", " + (confidence < 0.75 ? "" : "up to ") +
+              Factor(t.scale_upper) + " at " + Number(100.0 * confidence, 3) + " %)";
+    if (checks.find(check) == std::string::npos) checks += (checks.empty() ? "" : "; ") + check;
+  };
   for (ModelCheckTest& t : out.tests) {
     t.applied_scale = 1.0;
     if (!t.failed) continue;
     out.consistent = false;
     t.applied_scale = std::max(1.0, t.scale_upper);
-    std::string check;
-    failed += (failed.empty() ? "" : "; ") + GroupInWords(t, device, &check) +
-              " (p = " + Number(t.p_value, 2) + ", up to " + Factor(t.scale_upper) + " at " +
-              Number(100.0 * options.confidence, 3) + " %)";
-    if (checks.find(check) == std::string::npos) checks += (checks.empty() ? "" : "; ") + check;
+    say(t, "", options.confidence);
   }
-  const std::string tests =
+  const std::string pooled =
+      "over this session and " + std::to_string(out.type_sessions) + " earlier one(s) of its IMU type, ";
+  for (ModelCheckTest& t : out.type_tests) {
+    t.applied_scale = 1.0;
+    if (!t.failed) continue;
+    out.consistent = false;
+    t.applied_scale = std::max(1.0, t.scale_upper);
+    say(t, pooled, options.type_confidence);
+  }
+  std::string tests =
       std::to_string(count) + " test(s) at " + Number(100.0 * options.level, 3) + " % together";
+  if (type_count > 0)
+    tests += " and " + std::to_string(type_count) + " of its IMU type at " +
+             Number(100.0 * options.type_level, 3) + " %";
   if (out.consistent) {
     out.advice =
         "the header's error model agrees with the data: the co-estimated gyro constants and camera "
         "errors and the residuals pass " +
-        tests;
+        tests +
+        (out.type_tests.empty() ? std::string()
+                                : " (the gyro constants pooled with " + std::to_string(out.type_sessions) +
+                                      " earlier session(s) of its IMU type)");
   } else {
     out.advice = failed + (options.widen ? "; σ_β widened accordingly" : "; σ_β is NOT widened") + "; " +
                  checks + " (" + tests + ")";
@@ -251,6 +333,10 @@ void FinalizeModelCheck(ModelCheck& out, const ModelCheckOptions& options, const
 }
 
 double AppliedScale(const ModelCheck& check, const std::string& group) {
+  // A failed type test holds the evidence of many units (this one's among them): its scale, not the
+  // session's own looser bound (SPEC §15).
+  for (const ModelCheckTest& t : check.type_tests)
+    if (t.group == group && t.failed) return t.applied_scale;
   for (const ModelCheckTest& t : check.tests)
     if (t.group == group) return t.applied_scale;
   return 1.0;

@@ -151,6 +151,21 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             return InvalidArgument(path + ": unknown key " + key + " (target_sigma_arcsec)");
           }
         }
+      } else if (key == "model_check") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"model_check\" must be an object");
+        for (auto m = it->begin(); m != it->end(); ++m) {
+          key = "model_check." + m.key();
+          if (m.key() == "imu_type_history") {
+            const double n = m->get<double>();
+            if (!(n >= 0 && n <= 1000 && n == std::floor(n)))
+              return InvalidArgument(path + ": \"" + key +
+                                     "\" must be a whole number from 0 to 1000 (0: each " +
+                                     "unit alone), got " + m->dump());
+            c.model_check_imu_type_history = static_cast<int>(n);
+          } else if (m.key().rfind('_', 0) != 0) {
+            return InvalidArgument(path + ": unknown key " + key + " (imu_type_history)");
+          }
+        }
       } else if (key == "limits") {
         if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");
         for (auto l = it->begin(); l != it->end(); ++l) {

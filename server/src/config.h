@@ -47,6 +47,10 @@ struct ServerConfig {
   // planner.target_sigma_arcsec: the σ_total at which the planner of a session with a stand says `enough`
   // (SPEC §16) when its OpenSession gives none; per angle ψ, ϑ, γ, 0: no target (the gain alone stops).
   Vector3d planner_target_sigma_arcsec = Vector3d::Zero();
+  // model_check.imu_type_history (SPEC §15 "Units of one type"): the latest calibrations of up to this many
+  // other units declaring the same gyro model are pooled by each finish's model check; 0 (the default): each
+  // unit alone, so that a stored calibration is bit for bit `astrocal solve` of its session's file.
+  int model_check_imu_type_history = 0;
   TlsSettings tls;
   std::string tokens_file;  // auth.tokens_file: bearer tokens with roles (auth.h); empty: no authorization
   bool insecure = false;    // listen beyond loopback without TLS and tokens (logged as a warning)

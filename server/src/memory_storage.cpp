@@ -1,6 +1,7 @@
 #include "memory_storage.h"
 
 #include <algorithm>
+#include <set>
 
 namespace astrocal::server {
 
@@ -71,6 +72,7 @@ Result<int> MemoryStorage::StoreCalibration(const CalibrationRecord& record, con
   CalibrationRecord r = record;
   r.version = static_cast<int>(versions.size()) + 1;
   versions.push_back(r);
+  stored_serials_.push_back(r.serial);
   it->second.state = kStateCalibrated;
   it->second.progress = progress;
   it->second.updated_utc = NowUtc();
@@ -126,6 +128,22 @@ Result<CalibrationRecord> MemoryStorage::GetCalibrationOfSession(const std::stri
     for (const CalibrationRecord& r : versions)
       if (r.session_id == id) return r;
   return Status(StatusCode::kNotFound, "session " + id + " made no calibration");
+}
+
+Result<std::vector<CalibrationRecord>> MemoryStorage::LatestCalibrationsOfImuType(
+    const std::string& imu_type, const std::string& other_than_serial, int limit) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<CalibrationRecord> out;
+  std::set<std::string> seen;
+  for (auto it = stored_serials_.rbegin(); it != stored_serials_.rend() && !imu_type.empty(); ++it) {
+    if (static_cast<int>(out.size()) >= limit) break;
+    if (*it == other_than_serial || !seen.insert(*it).second) continue;
+    const CalibrationRecord& latest = calibrations_.at(*it).back();
+    if (latest.imu_type != imu_type) continue;
+    out.push_back(latest);
+    out.back().body.clear();
+  }
+  return out;
 }
 
 Result<std::vector<CalibrationRecord>> MemoryStorage::ListCalibrations(const std::string& serial) {

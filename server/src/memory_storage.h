@@ -28,6 +28,9 @@ class MemoryStorage final : public Storage {
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
   Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
+  Result<std::vector<CalibrationRecord>> LatestCalibrationsOfImuType(const std::string& imu_type,
+                                                                     const std::string& other_than_serial,
+                                                                     int limit) override;
   StorageHealth Health() const override { return {}; }
 
  private:
@@ -36,6 +39,7 @@ class MemoryStorage final : public Storage {
   std::map<std::string, std::string> keys_;                             // key → id
   std::map<std::string, std::map<int64_t, std::string>> packets_;       // id → sequence → payload
   std::map<std::string, std::vector<CalibrationRecord>> calibrations_;  // serial → versions 1, 2, …
+  std::vector<std::string> stored_serials_;                             // serial of each store, in order
   int64_t order_ = 0;                                                   // creation order, for ListSessions
   std::map<std::string, int64_t> created_order_;
 };

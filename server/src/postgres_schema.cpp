@@ -44,6 +44,11 @@ const char* const kMigrations[] = {
     // 2: sessions held by one server at a time (issue 15, part 2): the holder's name, '' for none.
     R"(ALTER TABLE sessions ADD COLUMN holder text NOT NULL DEFAULT '';
        CREATE INDEX sessions_by_holder ON sessions(holder) WHERE state = 'OPEN';)",
+    // 3: the IMU type of a calibration's header (issue 17, SPEC §15 "Units of one type"), '' before; the
+    // order of storing, across serials.
+    R"(ALTER TABLE calibrations ADD COLUMN imu_type text NOT NULL DEFAULT '';
+       ALTER TABLE calibrations ADD COLUMN stored_order bigserial;
+       CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type) WHERE imu_type <> '';)",
 };
 
 }  // namespace

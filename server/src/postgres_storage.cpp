@@ -227,9 +227,9 @@ Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const 
     if (up.affected_rows() != 1) return NotHeld(w, r.session_id, node_);
     w.exec_params(
         "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
-        "summary, body) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
+        "summary, body, imu_type) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
         r.serial, version, r.created_utc, r.session_id, r.estimator, r.estimator_version,
-        pqxx::binarystring(r.summary), r.body);
+        pqxx::binarystring(r.summary), r.body, r.imu_type);
     SetAudit(w, r.session_id, audit);
     w.commit();
     return version;
@@ -315,6 +315,25 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::ListCalibrations(const s
       out.push_back(ReadCalibration(row, false));
     return out;
   });
+}
+
+Result<std::vector<CalibrationRecord>> PostgresStorage::LatestCalibrationsOfImuType(
+    const std::string& imu_type, const std::string& other_than_serial, int limit) {
+  if (imu_type.empty() || limit <= 0) return std::vector<CalibrationRecord>();
+  return Run(
+      "list calibrations of an IMU type", false,
+      [&](pqxx::connection& c) -> Result<std::vector<CalibrationRecord>> {
+        pqxx::read_transaction r(c);
+        std::vector<CalibrationRecord> out;
+        for (const pqxx::row& row : r.exec_params(
+                 std::string("SELECT ") + kCalibrationColumns +
+                     " FROM calibrations AS c WHERE imu_type = $1 AND serial <> $2 AND version = (SELECT "
+                     "MAX(version) FROM calibrations WHERE serial = c.serial) ORDER BY stored_order DESC "
+                     "LIMIT $3",
+                 imu_type, other_than_serial, limit))
+          out.push_back(ReadCalibration(row, false));
+        return out;
+      });
 }
 
 }  // namespace astrocal::server

@@ -58,6 +58,9 @@ class PostgresStorage final : public Storage {
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
   Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
+  Result<std::vector<CalibrationRecord>> LatestCalibrationsOfImuType(const std::string& imu_type,
+                                                                     const std::string& other_than_serial,
+                                                                     int limit) override;
   StorageHealth Health() const override;
   bool Shared() const override { return true; }
   std::string NodeName() const override { return node_; }

@@ -59,7 +59,12 @@ class SessionJob {
   // the next hold (SPEC §16) is made again after every new epoch.
   void RefreshEstimate(const std::string& now_utc);
   const std::optional<HoldPlan>& plan() const { return plan_; }
-  Result<Calibration> Solve() const { return calibration_.Solve(); }
+  // imu_type: earlier units of the same IMU type for the model check to pool (SPEC §15), none: alone.
+  Result<Calibration> Solve(std::optional<ImuTypeEvidence> imu_type = std::nullopt) const {
+    EstimatorOptions o = calibration_.options().estimator;
+    o.model_check.imu_type_evidence = std::move(imu_type);
+    return calibration_.Solve(o);
+  }
 
   const IncrementalCalibration& calibration() const { return calibration_; }
   const std::optional<LiveEstimate>& estimate() const { return estimate_; }

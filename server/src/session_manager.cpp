@@ -411,7 +411,8 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
     if (Status st = RebuildJob(*s); !st.ok()) return st;
   }
   const auto t0 = Clock::now();
-  Result<Calibration> cal = s->job->Solve();
+  Result<Calibration> cal =
+      s->job->Solve(ImuTypeEvidenceOf(s->job->calibration().device(), s->record.serial));
   const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
   if (!cal.ok()) {
     metrics_.CountError(GrpcCodeName(cal.status().code()));
@@ -427,6 +428,7 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   *audit.mutable_finished_by() = ActorOf(caller);
   CalibrationRecord record =
       MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion, seconds, audit);
+  if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();

@@ -123,6 +123,11 @@ class SessionManager {
   CalibrationOptions JobOptions() const;
   // The planner's target of a session (SPEC §16): its stored header's, else planner.target_sigma_arcsec.
   Vector3d PlannerTarget(const std::string& stored_header) const;
+  // SPEC §15 "Units of one type": the header-model gyro tests of the latest calibrations of up to
+  // model_check.imu_type_history other serials whose header declares the same gyro model; none when that is 0
+  // or nothing is stored yet (a failed read is logged and the unit is checked alone).
+  std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
+                                                   const std::string& serial);
   // The job of a session that has none (ABANDONED, or one whose summary is missing): its packets replayed.
   Status RebuildJob(Session& s);
   v1::Progress ProgressOf(const Session& s) const;

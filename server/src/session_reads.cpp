@@ -162,4 +162,39 @@ Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const Call
   return out;
 }
 
+// SPEC §15 "Units of one type" (session_manager.h).
+std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDescription& device,
+                                                                 const std::string& serial) {
+  const int history = config_.model_check_imu_type_history;
+  if (history <= 0) return std::nullopt;
+  ImuTypeEvidence ev;
+  ev.imu_type = ImuTypeKey(device.imu);
+  auto latest = storage_.LatestCalibrationsOfImuType(ev.imu_type, serial, history);
+  if (!latest.ok()) {
+    spdlog::warn(
+        "unit {}: the earlier units of its IMU type could not be read ({}); its model check uses its own "
+        "session alone",
+        serial, latest.status().message());
+    return std::nullopt;
+  }
+  for (const CalibrationRecord& r : *latest) {
+    v1::Calibration c;
+    if (!c.ParseFromString(r.summary) || !c.has_model_check() || c.model_check().imu_type() != ev.imu_type)
+      continue;
+    std::vector<ModelCheckTest> tests;
+    for (const v1::ModelCheckTest& t : c.model_check().tests()) {
+      ModelCheckTest m;
+      m.group = t.group();
+      m.chi2 = t.chi2();
+      m.dof = t.dof();
+      m.sum_r = t.sum_r();
+      m.sum_r2 = t.sum_r2();
+      tests.push_back(std::move(m));
+    }
+    ev.Add(tests);
+  }
+  if (ev.sessions == 0) return std::nullopt;
+  return ev;
+}
+
 }  // namespace astrocal::server

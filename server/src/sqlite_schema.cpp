@@ -62,6 +62,12 @@ const char* kMigrations[] = {
     R"SQL(
       ALTER TABLE sessions ADD COLUMN audit BLOB NOT NULL DEFAULT x'';
     )SQL",
+    // 3 → 4 (issue 17): the IMU type of a calibration's header, so that the model check pools the units of
+    // one type (SPEC §15); '' for the calibrations stored before (not pooled).
+    R"SQL(
+      ALTER TABLE calibrations ADD COLUMN imu_type TEXT NOT NULL DEFAULT '';
+      CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type) WHERE imu_type <> '';
+    )SQL",
 };
 
 }  // namespace

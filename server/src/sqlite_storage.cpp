@@ -49,63 +49,19 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
 const char* kSessionColumns =
     "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc, state_reason, "
     "last_sample_k, last_epoch_n, progress, audit";
+// Every row of a calibration query, without bodies.
+Result<std::vector<CalibrationRecord>> ReadCalibrations(Statement& st, sqlite3* db, const char* what) {
+  std::vector<CalibrationRecord> out;
+  int rc;
+  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadCalibration(st, false));
+  if (rc != SQLITE_DONE) return SqlError(db, what);
+  return out;
+}
+
 const char* kCalibrationColumns =
     "serial, version, created_utc, session_id, estimator, estimator_version, summary";
 
 }  // namespace
-
-// --- connections
-// --------------------------------------------------------------------------------------------
-
-Statement SqliteStorage::Connection::Prepare(const std::string& sql) {
-  auto it = statements.find(sql);
-  if (it != statements.end()) return Statement(db, it->second);
-  sqlite3_stmt* st = nullptr;
-  if (sqlite3_prepare_v3(db, sql.c_str(), -1, SQLITE_PREPARE_PERSISTENT, &st, nullptr) != SQLITE_OK)
-    return Statement();
-  statements.emplace(sql, st);
-  return Statement(db, st);
-}
-
-int SqliteStorage::Connection::Active() const {
-  int n = 0;
-  for (const auto& [sql, st] : statements) n += sqlite3_stmt_busy(st) ? 1 : 0;
-  return n;
-}
-
-SqliteStorage::Connection::~Connection() {
-  for (auto& [sql, st] : statements) sqlite3_finalize(st);
-  if (db) sqlite3_close(db);
-}
-
-SqliteStorage::Reader::Reader(SqliteStorage& s) : s_(s) {
-  std::unique_lock<std::mutex> lock(s_.readers_mutex_);
-  s_.readers_cv_.wait(lock, [&] { return !s_.idle_readers_.empty(); });
-  c_ = s_.idle_readers_.back();
-  s_.idle_readers_.pop_back();
-}
-
-SqliteStorage::Reader::~Reader() {
-  // Statements reset themselves; a statement still active here would pin an old snapshot of the database for
-  // every later read on this connection, so it is a bug worth a log line, and it is undone.
-  if (const int active = c_->Active(); active > 0) {
-    spdlog::error("database {}: {} read statement(s) left active; reset (a bug: please report it)", s_.path_,
-                  active);
-    for (auto& [sql, st] : c_->statements) sqlite3_reset(st);
-  }
-  {
-    std::lock_guard<std::mutex> lock(s_.readers_mutex_);
-    s_.idle_readers_.push_back(c_);
-  }
-  s_.readers_cv_.notify_one();
-}
-
-int SqliteStorage::ActiveReadStatements() {
-  std::lock_guard<std::mutex> lock(readers_mutex_);
-  int n = 0;
-  for (const auto& c : readers_) n += c->Active();
-  return n;
-}
 
 // --- opening and the writer
 // ---------------------------------------------------------------------------------
@@ -377,7 +333,7 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
         {
           Statement ins = c.Prepare(
               "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, "
-              "estimator_version, summary, body) VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
+              "estimator_version, summary, body, imu_type) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)");
           if (!ins) return SqlError(c.db, "prepare");
           ins.Text(1, r.serial)
               .Int(2, version)
@@ -386,7 +342,8 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
               .Text(5, r.estimator)
               .Text(6, r.estimator_version)
               .Blob(7, r.summary)
-              .Text(8, r.body);
+              .Text(8, r.body)
+              .Text(9, r.imu_type);
           if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert calibration");
         }
         Statement up = c.Prepare(
@@ -474,11 +431,20 @@ Result<std::vector<CalibrationRecord>> SqliteStorage::ListCalibrations(const std
                                  " FROM calibrations WHERE serial = ? ORDER BY version");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, serial);
-  std::vector<CalibrationRecord> out;
-  int rc;
-  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadCalibration(st, false));
-  if (rc != SQLITE_DONE) return SqlError(reader->db, "list calibrations");
-  return out;
+  return ReadCalibrations(st, reader->db, "list calibrations");
+}
+
+Result<std::vector<CalibrationRecord>> SqliteStorage::LatestCalibrationsOfImuType(
+    const std::string& imu_type, const std::string& other_than_serial, int limit) {
+  if (imu_type.empty() || limit <= 0) return std::vector<CalibrationRecord>();
+  Reader reader(*this);
+  Statement st = reader->Prepare(
+      std::string("SELECT ") + kCalibrationColumns +
+      " FROM calibrations AS c WHERE imu_type = ? AND serial <> ? AND version = (SELECT MAX(version) FROM "
+      "calibrations WHERE serial = c.serial) ORDER BY rowid DESC LIMIT ?");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, imu_type).Text(2, other_than_serial).Int(3, limit);
+  return ReadCalibrations(st, reader->db, "list calibrations of an IMU type");
 }
 
 }  // namespace astrocal::server

@@ -61,9 +61,12 @@ class SqliteStorage final : public Storage {
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
   Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) override;
   Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) override;
+  Result<std::vector<CalibrationRecord>> LatestCalibrationsOfImuType(const std::string& imu_type,
+                                                                     const std::string& other_than_serial,
+                                                                     int limit) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 3;
+  static constexpr int kSchemaVersion = 4;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to

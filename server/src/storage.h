@@ -47,6 +47,9 @@ struct CalibrationRecord {
   std::string
       summary;  // serialized v1::Calibration: β, σ, P_β, P_clb … (the header fields and the document not set)
   std::string body;  // the document's JSON object without its header keys, rendered once (session/)
+  // The header's declared gyro model (the model check's ImuTypeKey): calibrations of other units with the
+  // same key are pooled by the next unit's model check (SPEC §15 "Units of one type"). Empty: not pooled.
+  std::string imu_type;
 };
 
 // A write refused because another astrocal-server holds the session now (a shared database, issue 15): its
@@ -95,6 +98,11 @@ class Storage {
   virtual Result<CalibrationRecord> GetCalibrationOfSession(const std::string& session_id) = 0;
   // Every version of the serial, oldest first, without their bodies.
   virtual Result<std::vector<CalibrationRecord>> ListCalibrations(const std::string& serial) = 0;
+  // Units of one IMU type: the latest calibration of each serial other than `other_than_serial` whose latest
+  // calibration has this imu_type (not empty), the most recently stored first, at most `limit`, without
+  // bodies.
+  virtual Result<std::vector<CalibrationRecord>> LatestCalibrationsOfImuType(
+      const std::string& imu_type, const std::string& other_than_serial, int limit) = 0;
   // Unwritable after a write failed for a reason of the database or its disk (full, read-only, I/O); writable
   // again after the next write that succeeds. A write that fails so is kUnavailable.
   virtual StorageHealth Health() const = 0;

@@ -6,6 +6,7 @@
 
 #include <Eigen/Dense>
 #include <cmath>
+#include <cstdio>
 #include <random>
 
 namespace astrocal {
@@ -115,6 +116,130 @@ TEST(ModelCheck, ResidualGroupAndTheSessionsLevel) {
   const DeviceDescription w = WidenedDevice(d, c);
   EXPECT_NEAR(w.imu.sigma_misalignment_rad, d.imu.sigma_misalignment_rad * std::sqrt(c.tests[0].scale_upper),
               1e-15);
+}
+
+// One draw of LinearCase with true prior scale s, as the gyro misalignment group of one unit.
+ModelCheckInput::PriorGroup DrawUnit(const LinearCase& lc, double s, std::mt19937_64& rng) {
+  std::normal_distribution<double> normal;
+  const Eigen::MatrixXd L = lc.P.llt().matrixL();
+  Eigen::VectorXd z(4), v(8);
+  for (int i = 0; i < 4; ++i) z[i] = normal(rng);
+  for (int i = 0; i < 8; ++i) v[i] = normal(rng);
+  const Eigen::VectorXd y = lc.A * (std::sqrt(s) * L * z) + v;
+  return {kGroupGyroMisalignment, lc.K * y, lc.P, lc.P_post};
+}
+
+TEST(ModelCheckImuType, PooledTestIsTheTestOfTheUnitsJoinedIntoOneGroup) {
+  // Independent units: their joined group has block-diagonal prior and posterior, so its eigen-directions are
+  // the units' own and the test over it must equal the pool of the units' sufficient statistics.
+  const LinearCase lc;
+  std::mt19937_64 rng(7);
+  std::vector<ModelCheckInput::PriorGroup> units;
+  for (int u = 0; u < 4; ++u) units.push_back(DrawUnit(lc, 4.0, rng));
+  ModelCheckInput::PriorGroup joined{kGroupGyroMisalignment, Eigen::VectorXd(16),
+                                     Eigen::MatrixXd::Zero(16, 16), Eigen::MatrixXd::Zero(16, 16)};
+  ModelCheckOptions o;
+  ImuTypeEvidence ev;
+  for (int u = 0; u < 4; ++u) {
+    joined.estimate.segment(4 * u, 4) = units[u].estimate;
+    joined.prior.block(4 * u, 4 * u, 4, 4) = units[u].prior;
+    joined.posterior.block(4 * u, 4 * u, 4, 4) = units[u].posterior;
+    if (u < 3) ev.Add({TestPriorGroup(units[u], o, 0.01)});
+  }
+  o.type_confidence = 0.7;
+  ModelCheckOptions joined_options;
+  joined_options.confidence = 0.7;
+  const ModelCheckTest j = TestPriorGroup(joined, joined_options, 0.01);
+  o.imu_type_evidence = ev;
+  ModelCheckInput in;
+  in.priors.push_back(units[3]);
+  const ModelCheck c = RunModelCheck(in, o, DeviceDescription{});
+  EXPECT_EQ(c.type_sessions, 3);
+  ASSERT_EQ(c.type_tests.size(), 1u);
+  const ModelCheckTest& t = c.type_tests[0];
+  EXPECT_EQ(t.dof, 12.0);  // 3 directions seen per unit
+  EXPECT_NEAR(t.chi2, j.chi2, 1e-9 * j.chi2);
+  EXPECT_NEAR(t.p_value, j.p_value, 1e-9);
+  EXPECT_NEAR(t.scale, j.scale, 1e-9 * j.scale);
+  EXPECT_NEAR(t.scale_upper, j.scale_upper, 1e-6 * j.scale_upper);
+  // The session's own test is still there, beside the pooled one.
+  ASSERT_EQ(c.tests.size(), 1u);
+  EXPECT_EQ(c.tests[0].dof, 3.0);
+}
+
+TEST(ModelCheckImuType, UnitsOfATypeAreFlaggedWhenTheDatasheetUnderstatesAndNotWhenItIsRight) {
+  // Units in order, each checked with the 10 before it pooled: its own test at 1 %, the type's at 0.1 %. A
+  // datasheet σ 3× too small is found in almost every unit and widened by the pooled scale. With a right
+  // datasheet a unit is flagged with probability ≤ 1.1 %, but in runs (one unusual unit is in the next 10
+  // units' pools too), so the sample is large.
+  const LinearCase lc;
+  DeviceDescription d;
+  d.imu.sigma_misalignment_rad = 3.0 / 206264.806;
+  for (const double s : {1.0, 9.0}) {
+    std::mt19937_64 rng(s == 1.0 ? 11 : 12);
+    std::vector<ModelCheckTest> history;
+    const int units = s == 1.0 ? 20000 : 2000, window = 10;
+    int flagged = 0, alone_flagged = 0, checked = 0, type_failed = 0;
+    double mean_applied = 0.0;
+    for (int u = 0; u < units; ++u) {
+      const ModelCheckInput::PriorGroup g = DrawUnit(lc, s, rng);
+      ModelCheckOptions o;
+      ModelCheckInput in;
+      in.priors.push_back(g);
+      const ModelCheck alone = RunModelCheck(in, o, d);
+      alone_flagged += alone.consistent ? 0 : 1;
+      if (u >= window) {
+        ImuTypeEvidence ev;
+        for (int q = u - window; q < u; ++q) ev.Add({history[static_cast<size_t>(q)]});
+        o.imu_type_evidence = ev;
+        const ModelCheck c = RunModelCheck(in, o, d);
+        ++checked;
+        flagged += c.consistent ? 0 : 1;
+        type_failed += c.type_tests.at(0).failed ? 1 : 0;
+        // The unit's own test is as it was without the type.
+        EXPECT_EQ(c.tests.at(0).failed, alone.tests.at(0).failed);
+        mean_applied += AppliedScale(c, kGroupGyroMisalignment);
+        if (!c.consistent && s == 9.0 && u == units - 1) {
+          EXPECT_NE(c.advice.find("over this session and 10 earlier one(s) of its IMU type, the gyro "
+                                  "misalignment looks"),
+                    std::string::npos)
+              << c.advice;
+        }
+      }
+      history.push_back(TestPriorGroup(g, o, 0.0));
+    }
+    const double f = flagged / static_cast<double>(checked);
+    const double alone = alone_flagged / static_cast<double>(units);
+    const double type = type_failed / static_cast<double>(checked);
+    std::printf(
+        "true variance %.0f× the datasheet's: flagged %.2f %% (alone %.2f %%, by the type's test %.2f %%), "
+        "mean applied variance scale %.2f\n",
+        s, 100.0 * f, 100.0 * alone, 100.0 * type, mean_applied / checked);
+    if (s == 1.0) {
+      EXPECT_LT(f, 0.016) << "a right datasheet: the levels, 1 % and 0.1 %, and a little more by chance";
+      EXPECT_LT(type, 0.005) << "the type's test at 0.1 %";
+    } else {
+      EXPECT_GT(type, 0.95) << "alone: " << alone;
+      EXPECT_LT(alone, 0.9) << "a unit alone cannot tell (3 directions): the pool is what finds it";
+      // Widened by the pool's median scale: about the truth (33 directions), not one unit's loose bound, nor 1.
+      EXPECT_NEAR(mean_applied / checked, s, 0.15 * s);
+    }
+  }
+}
+
+TEST(ModelCheckImuType, TheTypeIsTheDeclaredGyroModel) {
+  ImuSpec a;
+  a.sigma_misalignment_rad = 3.0 / 206264.806;
+  ImuSpec b = a;
+  EXPECT_EQ(ImuTypeKey(a), ImuTypeKey(b));
+  b.sigma_misalignment_rad *= 2.0;
+  EXPECT_NE(ImuTypeKey(a), ImuTypeKey(b));
+  // Only the gyro prior groups are pooled.
+  ImuTypeEvidence ev;
+  ev.Add({{kGroupGyroBias, 4.0, 2.0}, {kGroupStarResiduals, 100.0, 90.0}, {"camera_2", 3.0, 3.0}});
+  ASSERT_EQ(ev.groups.size(), 1u);
+  EXPECT_EQ(ev.groups[0].group, kGroupGyroBias);
+  EXPECT_EQ(ev.sessions, 1);
 }
 
 }  // namespace

@@ -4,6 +4,9 @@
 #include <google/protobuf/util/json_util.h>
 #include <gtest/gtest.h>
 
+#include <cstdio>
+#include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 
 #include "server_process.h"
@@ -69,6 +72,89 @@ TEST(ModelCheckApi, AnUnderstatedCameraIsFlaggedInTheCalibrationTheMetricsAndThe
   EXPECT_NE(metrics.find("astrocal_model_checked_total 2"), std::string::npos) << metrics;
   EXPECT_NE(metrics.find("astrocal_model_inconsistent_total 1"), std::string::npos) << metrics;
   EXPECT_NE(server.Log().find("the data contradict the header's error model"), std::string::npos);
+}
+
+// A group's test in a list of them (null when absent).
+json GroupTest(const json& tests, const std::string& group) {
+  for (const json& t : tests)
+    if (t["group"] == group) return t;
+  return nullptr;
+}
+
+TEST(ModelCheckApi, UnitsOfOneImuTypeArePooledFromStorageAndTheirDatasheetIsFound) {
+  // Units whose header declares σ_φG = 3″ while their misalignment is 10× that, calibrated one after another
+  // with model_check.imu_type_history = 3; a unit declaring another σ_φG; a unit calibrated again; a server
+  // started again on the same database.
+  const std::string db = (TestTempDir() / "imu-type.db").string();
+  const std::string config = (TestTempDir() / "imu-type.json").string();
+  { std::ofstream(config) << R"({"model_check": {"imu_type_history": 3}})"; }
+  const double sigma_3_rad = 3.0 / 206264.806;
+  std::map<std::string, json> docs;  // the latest document per serial
+  const auto calibrate = [&](ServerProcess& server, const std::string& serial, uint64_t seed,
+                             double sigma_rad, const std::string& key) {
+    httplib::Client http("127.0.0.1", server.http_port());
+    http.set_read_timeout(60, 0);
+    Stream(http, MakeStation(sim::Scenario::kShort, seed, serial, 50000, 1.0, 10.0, sigma_rad), key);
+    docs[serial] = json::parse(http.Get("/v1/calibrations/" + serial)->body)["model_check"];
+  };
+  // The pooled test of a group is the sum of the units' own (under each one's header model).
+  const auto expect_pooled = [&](const std::string& serial, const std::vector<std::string>& earlier) {
+    SCOPED_TRACE(serial);
+    const json& type = docs[serial]["imu_type"];
+    EXPECT_EQ(type["sessions"].get<int>(), static_cast<int>(earlier.size()));
+    if (earlier.empty()) {
+      EXPECT_TRUE(type["tests"].empty()) << type.dump();
+      return;
+    }
+    for (const std::string group : {"gyro_misalignment", "gyro_scale_factor", "gyro_bias"}) {
+      const json pooled = GroupTest(type["tests"], group);
+      ASSERT_FALSE(pooled.is_null()) << group;
+      double chi2 = 0, dof = 0, sum_r = 0;
+      std::vector<std::string> units = earlier;
+      units.push_back(serial);
+      for (const std::string& u : units) {
+        const json own = GroupTest(docs[u]["tests"], group);
+        ASSERT_FALSE(own.is_null()) << u << " " << group;
+        chi2 += own["chi2"].get<double>();
+        dof += own["dof"].get<double>();
+        sum_r += own["sum_r"].get<double>();
+      }
+      EXPECT_NEAR(pooled["chi2"].get<double>(), chi2, 1e-9 * chi2) << group;
+      EXPECT_NEAR(pooled["dof"].get<double>(), dof, 1e-12) << group;
+      EXPECT_NEAR(pooled["sum_r"].get<double>(), sum_r, 1e-9 * (1 + sum_r)) << group;
+    }
+  };
+  {
+    ServerProcess server({.db = db, .config = config});
+    ASSERT_TRUE(server.ok());
+    for (int u = 1; u <= 4; ++u)
+      calibrate(server, "TYPE-" + std::to_string(u), 30 + u, sigma_3_rad, "type-" + std::to_string(u));
+    calibrate(server, "OTHER-1", 40, 2.0 * sigma_3_rad, "other-1");
+    expect_pooled("TYPE-1", {});
+    expect_pooled("TYPE-2", {"TYPE-1"});
+    expect_pooled("TYPE-4", {"TYPE-3", "TYPE-2", "TYPE-1"});
+    expect_pooled("OTHER-1", {});  // another declared σ_φG: another type
+    EXPECT_NE(docs["TYPE-1"]["imu_type"]["key"], docs["OTHER-1"]["imu_type"]["key"]);
+    // Ten times the datasheet's σ over four units: the type's test fails, and says so.
+    const json mis = GroupTest(docs["TYPE-4"]["imu_type"]["tests"], "gyro_misalignment");
+    std::printf("4 units, misalignment 10×: pooled p %.3g, scale %.1f (alone: p %.3g)\n",
+                mis["p_value"].get<double>(), mis["scale"].get<double>(),
+                GroupTest(docs["TYPE-4"]["tests"], "gyro_misalignment")["p_value"].get<double>());
+    EXPECT_TRUE(mis["failed"].get<bool>()) << mis.dump();
+    EXPECT_FALSE(docs["TYPE-4"]["consistent"].get<bool>());
+    EXPECT_NE(docs["TYPE-4"]["advice"].get<std::string>().find(
+                  "over this session and 3 earlier one(s) of its IMU type, the gyro misalignment looks"),
+              std::string::npos)
+        << docs["TYPE-4"]["advice"];
+    // Calibrated again: pooled with the three others, not with its own first calibration.
+    calibrate(server, "TYPE-1", 36, sigma_3_rad, "type-1-again");
+    expect_pooled("TYPE-1", {"TYPE-4", "TYPE-3", "TYPE-2"});
+  }
+  // Another server on the same database finds the type's units in storage.
+  ServerProcess again({.db = db, .config = config});
+  ASSERT_TRUE(again.ok());
+  calibrate(again, "TYPE-5", 37, sigma_3_rad, "type-5");
+  expect_pooled("TYPE-5", {"TYPE-1", "TYPE-4", "TYPE-3"});
 }
 
 }  // namespace

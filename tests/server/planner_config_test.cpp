@@ -1,5 +1,6 @@
 // The server's planner key (issue 16): planner.target_sigma_arcsec, one number for every angle or three for
-// ψ, ϑ, γ (SPEC §16), and errors that name the key. The target through a session is plan_api_test's.
+// ψ, ϑ, γ (SPEC §16), and errors that name the key; the model check's model_check.imu_type_history (issue 17,
+// SPEC §15). The target through a session is plan_api_test's.
 #include <gtest/gtest.h>
 
 #include <fstream>
@@ -37,6 +38,31 @@ TEST(PlannerConfig, TheTargetIsOneNumberOrThreeAndBadOnesAreNamed) {
     ASSERT_FALSE(r.ok()) << text;
     EXPECT_NE(r.status().message().find(fragment), std::string::npos) << r.status().message();
   }
+}
+
+TEST(ModelCheckConfig, TheImuTypeHistoryIsAWholeNumberFromZeroAndBadOnesAreNamed) {
+  EXPECT_EQ(ServerConfig{}.model_check_imu_type_history, 0);  // default: off (SPEC §15 "Units of one type")
+  for (const int n : {0, 5, 1000}) {
+    Result<ServerConfig> r = Read(R"({"model_check": {"imu_type_history": )" + std::to_string(n) + "}}");
+    ASSERT_TRUE(r.ok()) << r.status().message();
+    EXPECT_EQ(r->model_check_imu_type_history, n);
+  }
+  for (const auto& [text, fragment] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"model_check": {"imu_type_history": -1}})",
+            "\"model_check.imu_type_history\" must be a whole number from 0 to 1000"},
+           {R"({"model_check": {"imu_type_history": 2.5}})", "got 2.5"},
+           {R"({"model_check": {"imu_type_history": 1001}})", "from 0 to 1000"},
+           {R"({"model_check": {"history": 3}})", "unknown key model_check.history"},
+           {R"({"model_check": []})", "\"model_check\" must be an object"}}) {
+    Result<ServerConfig> r = Read(text);
+    ASSERT_FALSE(r.ok()) << text;
+    EXPECT_NE(r.status().message().find(fragment), std::string::npos) << r.status().message();
+  }
+  // The project's example config is read as it is.
+  Result<ServerConfig> example =
+      ReadConfigFile(ASTROCAL_SOURCE_DIR "/deploy/astrocal-server.json", ServerConfig{});
+  ASSERT_TRUE(example.ok()) << example.status().message();
+  EXPECT_EQ(example->model_check_imu_type_history, 20);
 }
 
 }  // namespace

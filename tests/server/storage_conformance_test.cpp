@@ -10,6 +10,8 @@
 #include <functional>
 #include <memory>
 #include <pqxx/pqxx>
+#include <random>
+#include <set>
 #include <thread>
 
 #include "memory_storage.h"
@@ -89,6 +91,8 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
       {"version 1", [](Storage& s, const std::string& serial) { (void)s.GetCalibration(serial, 1); }},
       {"versions", [](Storage& s, const std::string& serial) { (void)s.ListCalibrations(serial); }},
       {"sessions", [](Storage& s, const std::string&) { (void)s.ListSessions(); }},
+      {"units of an IMU type",
+       [](Storage& s, const std::string&) { (void)s.LatestCalibrationsOfImuType("type A", "OTHER", 5); }},
       {"session", [](Storage& s, const std::string&) { (void)s.GetSession("s-1"); }},
       {"packets, stopped early",
        [](Storage& s, const std::string&) {
@@ -127,6 +131,46 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
   if (auto* sqlite = dynamic_cast<SqliteStorage*>(storage.get())) {
     EXPECT_EQ(sqlite->ActiveReadStatements(), 0);
   }
+}
+
+TEST_P(StorageConformance, UnitsOfAnImuTypeAreTheLatestOfEachOtherSerialNewestFirst) {
+  // Random stores over 5 serials and 2 types (a serial may change type), checked after each against a model:
+  // the stores in order; per serial its latest; the answer: serials whose latest has the type, newest first.
+  auto storage = Make();
+  ASSERT_TRUE(storage);
+  std::mt19937 rng(17);
+  std::vector<std::pair<std::string, std::string>> stores;  // (serial, type) in order
+  bool created = false;
+  for (int n = 1; n <= 40; ++n) {
+    const std::string serial = fmt::format("U{}", rng() % 5), type = rng() % 3 == 0 ? "type B" : "type A";
+    const std::string session = fmt::format("s-{}", n);
+    ASSERT_TRUE(storage->CreateOrGetSession(Proposed(session, session, serial), &created).ok());
+    CalibrationRecord r = Calibration(serial, session);
+    r.imu_type = type;
+    ASSERT_TRUE(storage->StoreCalibration(r, "final progress").ok());
+    stores.emplace_back(serial, type);
+    const std::string asked = rng() % 2 ? "type A" : "type B", other = fmt::format("U{}", rng() % 6);
+    const int limit = 1 + static_cast<int>(rng() % 4);
+    std::vector<std::string> want;
+    std::set<std::string> seen;
+    for (auto it = stores.rbegin(); it != stores.rend() && static_cast<int>(want.size()) < limit; ++it)
+      if (seen.insert(it->first).second && it->first != other && it->second == asked)
+        want.push_back(it->first);
+    auto got = storage->LatestCalibrationsOfImuType(asked, other, limit);
+    ASSERT_TRUE(got.ok()) << got.status().message();
+    std::vector<std::string> serials;
+    for (const CalibrationRecord& c : *got) {
+      serials.push_back(c.serial);
+      auto latest = storage->GetCalibration(c.serial, 0);
+      ASSERT_TRUE(latest.ok());
+      EXPECT_EQ(c.version, latest->version) << c.serial;
+      EXPECT_EQ(c.summary, latest->summary);
+    }
+    EXPECT_EQ(serials, want) << "after store " << n << ", " << asked << " other than " << other;
+  }
+  // No type, or no room: nothing (calibrations stored before issue 17 have no type and are never pooled).
+  EXPECT_TRUE(storage->LatestCalibrationsOfImuType("", "X", 5)->empty());
+  EXPECT_TRUE(storage->LatestCalibrationsOfImuType("type A", "X", 0)->empty());
 }
 
 TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {

@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <nlohmann/json.hpp>
 
 #include "astrocal/adapter/convert.h"
@@ -13,10 +14,13 @@
 namespace astrocal::testing {
 
 Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial, int samples_per_packet,
-                    double camera_error_scale) {
+                    double camera_error_scale, double gyro_misalignment_scale,
+                    double sigma_misalignment_rad) {
   sim::SimulationOptions o;
   o.scenario = scenario;
   o.true_error_scale.camera_alpha = camera_error_scale;
+  o.true_error_scale.gyro_misalignment = gyro_misalignment_scale;
+  if (!std::isnan(sigma_misalignment_rad)) o.imu.sigma_misalignment_rad = sigma_misalignment_rad;
   o.seed = seed;
   o.serial = serial;
   auto station = sim::Station::Create(o);

@@ -4,6 +4,7 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -22,8 +23,12 @@ struct Station {
 
 // camera_error_scale: the cameras' true stage-one errors are this many times the σ their header declares
 // (the model check of SPEC §15 is to find it).
+// gyro_misalignment_scale: the unit's misalignment K× the σ_φG its header declares; sigma_misalignment_rad:
+// the declared σ_φG (NaN: the scenario's).
 Station MakeStation(sim::Scenario scenario, uint64_t seed, const std::string& serial,
-                    int samples_per_packet = 2000, double camera_error_scale = 1.0);
+                    int samples_per_packet = 2000, double camera_error_scale = 1.0,
+                    double gyro_misalignment_scale = 1.0,
+                    double sigma_misalignment_rad = std::numeric_limits<double>::quiet_NaN());
 v1::OpenSessionRequest OpenRequest(const Station& s, const std::string& key);
 // Opens (expecting success); the session id.
 std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequest& req,

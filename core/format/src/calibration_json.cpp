@@ -37,25 +37,33 @@ json EstimateToJson(const BetaEstimate& est) {
           {"iterations", est.summary.iterations}};
 }
 
-json ModelCheckToJson(const ModelCheck& m) {
+json ModelCheckTestsToJson(const std::vector<ModelCheckTest>& list) {
   json tests = json::array();
-  for (const ModelCheckTest& t : m.tests)
-    tests.push_back({{"group", t.group},
-                     {"chi2", t.chi2},
-                     {"dof", t.dof},
-                     {"p_value", t.p_value},
-                     {"scale", t.scale},
-                     {"scale_upper", t.scale_upper},
-                     {"failed", t.failed},
-                     {"applied_scale", t.applied_scale}});
+  for (const ModelCheckTest& t : list) {
+    json j = {{"group", t.group},   {"chi2", t.chi2},
+              {"dof", t.dof},       {"p_value", t.p_value},
+              {"scale", t.scale},   {"scale_upper", t.scale_upper},
+              {"failed", t.failed}, {"applied_scale", t.applied_scale}};
+    if (!IsResidualGroup(t.group)) {
+      j["sum_r"] = t.sum_r;
+      j["sum_r2"] = t.sum_r2;
+    }
+    tests.push_back(std::move(j));
+  }
+  return tests;
+}
+
+json ModelCheckToJson(const ModelCheck& m) {
   return {
       {"consistent", m.consistent},
       {"level", m.level},
-      {"tests", tests},
+      {"tests", ModelCheckTestsToJson(m.tests)},
       {"advice", m.advice},
       {"widened", m.widened},
       {"sigma_beta_total_declared_arcsec", JsonVector(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec)},
-      {"P_beta_total_declared_rad2", JsonMatrix(m.declared_P_beta_total_rad2)}};
+      {"P_beta_total_declared_rad2", JsonMatrix(m.declared_P_beta_total_rad2)},
+      {"imu_type",
+       {{"key", m.imu_type}, {"sessions", m.type_sessions}, {"tests", ModelCheckTestsToJson(m.type_tests)}}}};
 }
 
 json ConditionToJson(const ConditionReport& c) {

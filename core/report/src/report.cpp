@@ -201,19 +201,30 @@ std::string ModelCheckSection(const json& c) {
       fmt::format("<h2>Model check (SPEC §15)</h2><p><span class=\"status {}\">{}</span>{} {}</p>",
                   consistent ? "ok" : "fail", consistent ? "consistent" : "NOT CONSISTENT",
                   m.value("widened", false) ? " σ widened." : "", Escape(m.value("advice", "")));
-  if (const json& tests = Get(m, "tests"); tests.is_array() && !tests.empty()) {
-    html +=
-        "<table><tr><th>group</th><th>χ²</th><th>dof</th><th>p-value</th><th>variance scale the data "
-        "support</th><th>its upper bound</th><th>applied</th></tr>";
+  const auto rows = [](const json& tests, const std::string& prefix) {
+    std::string out;
+    if (!tests.is_array()) return out;
     for (const json& t : tests)
-      html += fmt::format(
-          "<tr{}><td>{}</td><td>{:.2f}</td><td>{:.2f}</td><td>{:.3g}</td><td>{:.2f}</td><td>{:.2f}</"
+      out += fmt::format(
+          "<tr{}><td>{}{}</td><td>{:.2f}</td><td>{:.2f}</td><td>{:.3g}</td><td>{:.2f}</td><td>{:.2f}</"
           "td><td>{:.2f}"
           "</td></tr>",
-          t.value("failed", false) ? " class=\"fail\"" : "", Escape(t.value("group", "")),
+          t.value("failed", false) ? " class=\"fail\"" : "", prefix, Escape(t.value("group", "")),
           t.value("chi2", 0.0), t.value("dof", 0.0), t.value("p_value", 1.0), t.value("scale", 1.0),
           t.value("scale_upper", 1.0), t.value("applied_scale", 1.0));
-    html += "</table>";
+    return out;
+  };
+  // Units of one IMU type: this session's gyro constants pooled with the earlier units'.
+  const json& type = Get(m, "imu_type");
+  const int earlier = type.is_object() ? type.value("sessions", 0) : 0;
+  const std::string type_rows =
+      earlier > 0 ? rows(Get(type, "tests"), fmt::format("IMU type, with {} earlier unit(s): ", earlier))
+                  : "";
+  if (const std::string own = rows(Get(m, "tests"), ""); !own.empty() || !type_rows.empty()) {
+    html +=
+        "<table><tr><th>group</th><th>χ²</th><th>dof</th><th>p-value</th><th>variance scale the data "
+        "support</th><th>its upper bound</th><th>applied</th></tr>" +
+        own + type_rows + "</table>";
   }
   return html;
 }

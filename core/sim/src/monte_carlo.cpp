@@ -27,6 +27,8 @@ struct EstimateOfRun {
   int faults_found = 0;
   bool checked = false, flagged = false;
   std::vector<std::string> failed_groups;
+  std::vector<ModelCheckTest> tests;  // the check's own tests (under the header's model)
+  std::vector<ModelCheckTest> type_tests;
   Vector3d declared_error_rad = Vector3d::Zero();
   Matrix3d P_declared = Matrix3d::Zero();
 };
@@ -126,8 +128,12 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
       const ModelCheck& mc = *est->model_check;
       out.checked = true;
       out.flagged = !mc.consistent;
+      out.tests = mc.tests;
+      out.type_tests = mc.type_tests;
       for (const ModelCheckTest& t : mc.tests)
         if (t.failed) out.failed_groups.push_back(t.group);
+      for (const ModelCheckTest& t : mc.type_tests)
+        if (t.failed) out.failed_groups.push_back("imu_type " + t.group);
       out.declared_error_rad = BetaErrorRad(mc.declared_C_vf_to_mf, s->truth.beta_rad);
       out.P_declared = mc.declared_P_beta_total_rad2;
     }
@@ -196,10 +202,39 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
       if (options.progress) options.progress(finished);
     }
   };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < std::max(options.threads, 1); ++t) pool.emplace_back(worker);
-  worker();
-  for (std::thread& t : pool) t.join();
+  const auto run_all = [&](const std::function<void()>& work) {
+    std::vector<std::thread> pool;
+    for (int t = 1; t < std::max(options.threads, 1); ++t) pool.emplace_back(work);
+    work();
+    for (std::thread& t : pool) t.join();
+  };
+  run_all(worker);
+  // Units of one IMU type in run order: the batch of run r again, its check pooled with the header-model
+  // tests of runs r − W … r − 1 (which the first pass gave; they do not depend on the pooling).
+  const auto batch = std::find(options.estimators.begin(), options.estimators.end(), EstimatorKind::kBatch);
+  if (options.imu_type_history > 0 && batch != options.estimators.end()) {
+    const size_t k = static_cast<size_t>(batch - options.estimators.begin());
+    std::vector<std::optional<std::vector<ModelCheckTest>>> header_tests(runs.size());
+    for (size_t r = 0; r < runs.size(); ++r)
+      if (runs[r].estimates[k].checked) header_tests[r] = runs[r].estimates[k].tests;
+    next = 0;
+    const auto pooled = [&] {
+      for (int r = next++; r < options.runs; r = next++) {
+        ImuTypeEvidence ev;
+        ev.imu_type = "simulated";
+        for (int q = std::max(0, r - options.imu_type_history); q < r; ++q)
+          if (const auto& tests = header_tests[static_cast<size_t>(q)]) ev.Add(*tests);
+        if (ev.sessions == 0) continue;
+        MonteCarloOptions o = options;
+        o.estimators = {EstimatorKind::kBatch};
+        o.calibration.estimator.model_check.imu_type_evidence = std::move(ev);
+        Run again;
+        SolveRun(o, sky, r, again);
+        runs[static_cast<size_t>(r)].estimates[k] = std::move(again.estimates[0]);
+      }
+    };
+    run_all(pooled);
+  }
 
   MonteCarloReport report;
   report.runs = options.runs;

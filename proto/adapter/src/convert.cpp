@@ -254,8 +254,7 @@ v1::Calibration ToProto(const Calibration& cal) {
     out->set_widened(m.widened);
     add3(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec,
          out->mutable_sigma_beta_total_declared_arcsec());
-    for (const ModelCheckTest& t : m.tests) {
-      v1::ModelCheckTest* pt = out->add_tests();
+    const auto add_test = [](const ModelCheckTest& t, v1::ModelCheckTest* pt) {
       pt->set_group(t.group);
       pt->set_chi2(t.chi2);
       pt->set_dof(t.dof);
@@ -264,7 +263,13 @@ v1::Calibration ToProto(const Calibration& cal) {
       pt->set_scale_upper(t.scale_upper);
       pt->set_failed(t.failed);
       pt->set_applied_scale(t.applied_scale);
-    }
+      pt->set_sum_r(t.sum_r);
+      pt->set_sum_r2(t.sum_r2);
+    };
+    for (const ModelCheckTest& t : m.tests) add_test(t, out->add_tests());
+    out->set_imu_type(m.imu_type);
+    out->set_type_sessions(m.type_sessions);
+    for (const ModelCheckTest& t : m.type_tests) add_test(t, out->add_type_tests());
   }
   return c;
 }

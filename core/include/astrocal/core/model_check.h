@@ -16,23 +16,20 @@
 // p-values are one-sided (a model whose errors are larger than declared is the danger); the session is
 // consistent when no test falls below level / (number of tests) (Bonferroni: at most `level` of the sessions
 // of a right model are flagged).
+// Units of one IMU type share its datasheet: the gyro prior groups' statistics of earlier sessions of the
+// same type (ImuTypeEvidence: T, k, Σr, Σr² add up over independent units) are pooled with this session's,
+// one more test per group, and a failed pooled group is widened by its pooled scale (SPEC §15 "Units of one
+// type").
 #pragma once
 
 #include <Eigen/Dense>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "astrocal/core/session_data.h"
 
 namespace astrocal {
-
-struct ModelCheckOptions {
-  bool enabled = true;       // run the check after the batch solve
-  bool widen = true;         // widen the failed groups and solve again (else only report)
-  double level = 0.01;       // of the whole session's check (each test at level / tests)
-  double confidence = 0.90;  // one-sided confidence of the upper bound a failed group is widened by
-  double min_information_fraction = 0.05;  // a direction counts when the data took ≥ this of its prior
-};
 
 // Names of the groups (the `group` of the JSON; a contract).
 inline constexpr const char* kGroupGyroMisalignment = "gyro_misalignment";  // φ_ij, 6 (σ_φG)
@@ -52,6 +49,39 @@ struct ModelCheckTest {
   double scale_upper = 1.0;    // its upper confidence bound (ModelCheckOptions::confidence)
   bool failed = false;         // p_value < level / tests
   double applied_scale = 1.0;  // the variance factor of the repeated solve: scale_upper if failed, else 1
+  // Prior groups: Σ r_i and Σ r_i² over the k directions seen; with chi2 and dof what pooling needs.
+  double sum_r = 0.0, sum_r2 = 0.0;
+};
+
+// The gyro prior groups of earlier sessions of one IMU type (one session per unit), under their header's
+// model: chi2, dof, sum_r and sum_r2 summed per group (the other fields unused).
+struct ImuTypeEvidence {
+  std::string imu_type;  // ImuTypeKey of their headers
+  int sessions = 0;
+  std::vector<ModelCheckTest> groups;
+  // Adds one session's tests (its gyro prior groups; the others are not the IMU's datasheet).
+  void Add(const std::vector<ModelCheckTest>& tests);
+};
+
+// The IMU type of a header: its declared gyro error model (σ_φG, σ_kG, σ_bG, σ_wG and T_IMU, 6 digits), so
+// that units declared alike are pooled (e.g. "imu sigma_misalignment_rad=1.45444e-05 …").
+std::string ImuTypeKey(const ImuSpec& imu);
+// gyro_misalignment, gyro_scale_factor, gyro_bias: the groups pooled over an IMU type.
+bool IsImuTypeGroup(const std::string& group);
+
+struct ModelCheckOptions {
+  bool enabled = true;       // run the check after the batch solve
+  bool widen = true;         // widen the failed groups and solve again (else only report)
+  double level = 0.01;       // of the whole session's check (each test at level / tests)
+  double confidence = 0.90;  // one-sided confidence of the upper bound a failed group is widened by
+  double min_information_fraction = 0.05;  // a direction counts when the data took ≥ this of its prior
+  // Earlier sessions of this unit's IMU type (none: the session is checked alone). The pooled tests are at
+  // type_level together (their own Bonferroni share; the session's tests keep `level`), and a failed one is
+  // widened by its bound at type_confidence (0.5: about the pooled estimate, which tens of directions make
+  // tight; SPEC §15 "Units of one type").
+  std::optional<ImuTypeEvidence> imu_type_evidence;
+  double type_level = 0.001;
+  double type_confidence = 0.5;
 };
 
 struct ModelCheck {
@@ -63,6 +93,12 @@ struct ModelCheck {
   // The estimate under the header's model (the first solve), kept beside the widened one.
   Matrix3d declared_C_vf_to_mf = Matrix3d::Identity();
   Matrix3d declared_P_beta_total_rad2 = Matrix3d::Zero();
+  // With ImuTypeEvidence: the type, the earlier sessions pooled and this session's gyro prior groups pooled
+  // with theirs (group names as in tests; `failed` counts toward consistent; a failed one's applied_scale
+  // is what its group is widened by, over the session's own).
+  std::string imu_type;
+  int type_sessions = 0;
+  std::vector<ModelCheckTest> type_tests;
 };
 
 // What the check needs from a solve, in the model's own terms (the batch fills it; tests build it by hand).
@@ -98,7 +134,7 @@ bool IsResidualGroup(const std::string& group);
 // The header's error model widened by a check's applied scales: σ_φG, σ_kG, σ_bG, σ_wG by √s, P_αᵢ by s.
 // (The star and gyro residual groups also scale the epochs' and increments' noise: estimator_batch.cpp.)
 DeviceDescription WidenedDevice(const DeviceDescription& device, const ModelCheck& check);
-// The applied variance scale of a group, 1 when it has none or passed.
+// The applied variance scale of a group, 1 when it has none or passed (its type test's when that failed).
 double AppliedScale(const ModelCheck& check, const std::string& group);
 
 // The χ² distribution: P(χ²(k) ≤ x) (the regularised lower incomplete gamma P(k/2, x/2)), its upper tail,

@@ -29,6 +29,9 @@ struct MonteCarloOptions {
   // (seed, β) with that schedule (issue 16's goal: the paper schedule's σ in a third of its time).
   AdaptiveOptions adaptive;
   std::optional<Scenario> target_from_scenario;
+  // > 0: the runs are units of one IMU type calibrated in order, and run r's batch model check pools the gyro
+  // groups of runs r − W … r − 1 (SPEC §15 "Units of one type"; the batch solved again with the pool).
+  int imu_type_history = 0;
   int threads = 1;
   std::function<void(int finished)> progress;  // called after every run (from any worker thread)
 };
