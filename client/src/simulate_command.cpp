@@ -455,9 +455,10 @@ void AddMonteCarloCommand(CLI::App& app, int& exit_code) {
                   "gyro constants of the N runs before it (SPEC §15 \"Units of one type\"; 0: each alone)")
       ->capture_default_str()
       ->check(CLI::Range(0, 100000));
-  cmd->add_option("--imu-type-confidence", args->imu_type_confidence,
-                  "batch: the one-sided confidence of the bound a failed pooled group is widened by (0.5: about "
-                  "the pooled estimate)")
+  cmd->add_option(
+         "--imu-type-confidence", args->imu_type_confidence,
+         "batch: the one-sided confidence of the bound a failed pooled group is widened by (0.5: about "
+         "the pooled estimate)")
       ->capture_default_str()
       ->check(CLI::Range(0.01, 0.999));
   cmd->callback([args, &exit_code] { exit_code = RunMonteCarlo(*args); });

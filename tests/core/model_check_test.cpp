@@ -221,7 +221,8 @@ TEST(ModelCheckImuType, UnitsOfATypeAreFlaggedWhenTheDatasheetUnderstatesAndNotW
     } else {
       EXPECT_GT(type, 0.95) << "alone: " << alone;
       EXPECT_LT(alone, 0.9) << "a unit alone cannot tell (3 directions): the pool is what finds it";
-      // Widened by the pool's median scale: about the truth (33 directions), not one unit's loose bound, nor 1.
+      // Widened by the pool's median scale: about the truth (33 directions), not one unit's loose bound,
+      // nor 1.
       EXPECT_NEAR(mean_applied / checked, s, 0.15 * s);
     }
   }
