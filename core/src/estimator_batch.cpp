@@ -404,6 +404,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   // so when a prior group failed, the residual groups are tested again on the solve with it widened.
   bool prior_failed = false;
   for (const ModelCheckTest& t : check.tests) prior_failed |= t.failed && !IsResidualGroup(t.group);
+  for (const ModelCheckTest& t : check.type_tests) prior_failed |= t.failed;
   std::string failure;
   if (prior_failed) {
     ModelCheck priors_only = check;

@@ -217,7 +217,7 @@ std::string ImuTypeKey(const ImuSpec& imu) {
 }
 
 void ImuTypeEvidence::Add(const std::vector<ModelCheckTest>& tests) {
-  ++sessions;
+  bool any = false;
   for (const ModelCheckTest& t : tests) {
     if (!IsImuTypeGroup(t.group) || !(t.dof > 0.0)) continue;
     auto it = std::find_if(groups.begin(), groups.end(),
@@ -232,7 +232,9 @@ void ImuTypeEvidence::Add(const std::vector<ModelCheckTest>& tests) {
     it->dof += t.dof;
     it->sum_r += t.sum_r;
     it->sum_r2 += t.sum_r2;
+    any = true;
   }
+  sessions += any ? 1 : 0;  // a session without a usable gyro group adds nothing
 }
 
 ModelCheckTest TestResidualGroup(const ModelCheckInput::ResidualGroup& g, const ModelCheckOptions& options,
@@ -313,6 +315,11 @@ void FinalizeModelCheck(ModelCheck& out, const ModelCheckOptions& options, const
     t.applied_scale = std::max(1.0, t.scale_upper);
     say(t, pooled, options.type_confidence);
   }
+  // A failed pooled group holds the evidence of many units, this one's among them: its scale replaces the
+  // unit's own looser bound (SPEC §15), and the unit's own test reports the scale applied.
+  for (const ModelCheckTest& p : out.type_tests)
+    for (ModelCheckTest& t : out.tests)
+      if (p.failed && t.failed && t.group == p.group) t.applied_scale = p.applied_scale;
   std::string tests =
       std::to_string(count) + " test(s) at " + Number(100.0 * options.level, 3) + " % together";
   if (type_count > 0)
@@ -333,8 +340,6 @@ void FinalizeModelCheck(ModelCheck& out, const ModelCheckOptions& options, const
 }
 
 double AppliedScale(const ModelCheck& check, const std::string& group) {
-  // A failed type test holds the evidence of many units (this one's among them): its scale, not the
-  // session's own looser bound (SPEC §15).
   for (const ModelCheckTest& t : check.type_tests)
     if (t.group == group && t.failed) return t.applied_scale;
   for (const ModelCheckTest& t : check.tests)

@@ -48,7 +48,7 @@ const char* const kMigrations[] = {
     // order of storing, across serials.
     R"(ALTER TABLE calibrations ADD COLUMN imu_type text NOT NULL DEFAULT '';
        ALTER TABLE calibrations ADD COLUMN stored_order bigserial;
-       CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type) WHERE imu_type <> '';)",
+       CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type, stored_order DESC) WHERE imu_type <> '';)",
 };
 
 }  // namespace

@@ -327,7 +327,8 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::LatestCalibrationsOfImuT
         std::vector<CalibrationRecord> out;
         for (const pqxx::row& row : r.exec_params(
                  std::string("SELECT ") + kCalibrationColumns +
-                     " FROM calibrations AS c WHERE imu_type = $1 AND serial <> $2 AND version = (SELECT "
+                     " FROM calibrations AS c WHERE imu_type = $1 AND imu_type <> '' AND serial <> $2 AND "
+                     "version = (SELECT "
                      "MAX(version) FROM calibrations WHERE serial = c.serial) ORDER BY stored_order DESC "
                      "LIMIT $3",
                  imu_type, other_than_serial, limit))

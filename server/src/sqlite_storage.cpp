@@ -440,7 +440,8 @@ Result<std::vector<CalibrationRecord>> SqliteStorage::LatestCalibrationsOfImuTyp
   Reader reader(*this);
   Statement st = reader->Prepare(
       std::string("SELECT ") + kCalibrationColumns +
-      " FROM calibrations AS c WHERE imu_type = ? AND serial <> ? AND version = (SELECT MAX(version) FROM "
+      " FROM calibrations AS c WHERE imu_type = ? AND imu_type <> '' AND serial <> ? AND version = (SELECT "
+      "MAX(version) FROM "
       "calibrations WHERE serial = c.serial) ORDER BY rowid DESC LIMIT ?");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, imu_type).Text(2, other_than_serial).Int(3, limit);

@@ -60,6 +60,7 @@ Result<Vector3d> FixedScheduleSigmaTotal(const SimulationOptions& o, const SkyIn
   if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return st;
   EstimatorOptions eo = calibration.estimator;
   eo.kind = kDefaultEstimator;
+  eo.model_check.imu_type_evidence.reset();  // the target is the unit's alone, in both passes
   Result<BetaEstimate> est = Estimate(SessionView{&cal->device(), cal->epochs(), cal->increments()}, eo);
   if (!est.ok()) return est.status();
   return SigmaOf(est->P_beta_total_rad2);

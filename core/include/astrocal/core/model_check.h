@@ -15,7 +15,7 @@
 // T / χ²_ν(1 − confidence).
 // p-values are one-sided (a model whose errors are larger than declared is the danger); the session is
 // consistent when no test falls below level / (number of tests) (Bonferroni: at most `level` of the sessions
-// of a right model are flagged).
+// of a right model are flagged; with ImuTypeEvidence, level + type_level).
 // Units of one IMU type share its datasheet: the gyro prior groups' statistics of earlier sessions of the
 // same type (ImuTypeEvidence: T, k, Σr, Σr² add up over independent units) are pooled with this session's,
 // one more test per group, and a failed pooled group is widened by its pooled scale (SPEC §15 "Units of one
