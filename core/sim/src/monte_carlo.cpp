@@ -28,7 +28,6 @@ struct EstimateOfRun {
   bool checked = false, flagged = false;
   std::vector<std::string> failed_groups;
   std::vector<ModelCheckTest> tests;  // the check's own tests (under the header's model)
-  std::vector<ModelCheckTest> type_tests;
   Vector3d declared_error_rad = Vector3d::Zero();
   Matrix3d P_declared = Matrix3d::Zero();
 };
@@ -130,7 +129,6 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
       out.checked = true;
       out.flagged = !mc.consistent;
       out.tests = mc.tests;
-      out.type_tests = mc.type_tests;
       for (const ModelCheckTest& t : mc.tests)
         if (t.failed) out.failed_groups.push_back(t.group);
       for (const ModelCheckTest& t : mc.type_tests)
