@@ -3,6 +3,7 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
 #include "session_manager.h"
 #include "status_map.h"
@@ -182,15 +183,7 @@ std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDes
     if (!c.ParseFromString(r.summary) || !c.has_model_check() || c.model_check().imu_type() != ev.imu_type)
       continue;
     std::vector<ModelCheckTest> tests;
-    for (const v1::ModelCheckTest& t : c.model_check().tests()) {
-      ModelCheckTest m;
-      m.group = t.group();
-      m.chi2 = t.chi2();
-      m.dof = t.dof();
-      m.sum_r = t.sum_r();
-      m.sum_r2 = t.sum_r2();
-      tests.push_back(std::move(m));
-    }
+    for (const v1::ModelCheckTest& t : c.model_check().tests()) tests.push_back(adapter::FromProto(t));
     ev.Add(tests);
   }
   if (ev.sessions == 0) return std::nullopt;

@@ -9,6 +9,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 
+#include "astrocal/adapter/convert.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "station_fixture.h"
@@ -32,6 +33,36 @@ void Stream(httplib::Client& http, const Station& s, const std::string& key) {
   }
   res = http.Post("/v1/sessions/" + id + ":finish", "", "application/json");
   ASSERT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
+}
+
+// A stored summary's tests are read back as the evidence of the unit's IMU type: every field comes back.
+TEST(ModelCheckApi, ATestOfTheModelCheckComesBackFromItsProtoFieldForField) {
+  ModelCheckTest t;
+  t.group = "gyro_misalignment";
+  t.chi2 = 31.5;
+  t.dof = 4.0;
+  t.p_value = 2.5e-6;
+  t.scale = 7.25;
+  t.scale_upper = 19.5;
+  t.failed = true;
+  t.applied_scale = 19.5;
+  t.sum_r = 3.75;
+  t.sum_r2 = 31.5;
+  v1::ModelCheckTest wire;
+  adapter::ToProto(t, &wire);
+  v1::ModelCheckTest reparsed;
+  ASSERT_TRUE(reparsed.ParseFromString(wire.SerializeAsString()));
+  const ModelCheckTest back = adapter::FromProto(reparsed);
+  EXPECT_EQ(back.group, t.group);
+  EXPECT_EQ(back.chi2, t.chi2);
+  EXPECT_EQ(back.dof, t.dof);
+  EXPECT_EQ(back.p_value, t.p_value);
+  EXPECT_EQ(back.scale, t.scale);
+  EXPECT_EQ(back.scale_upper, t.scale_upper);
+  EXPECT_EQ(back.failed, t.failed);
+  EXPECT_EQ(back.applied_scale, t.applied_scale);
+  EXPECT_EQ(back.sum_r, t.sum_r);
+  EXPECT_EQ(back.sum_r2, t.sum_r2);
 }
 
 TEST(ModelCheckApi, AnUnderstatedCameraIsFlaggedInTheCalibrationTheMetricsAndTheReport) {

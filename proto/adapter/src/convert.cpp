@@ -254,24 +254,40 @@ v1::Calibration ToProto(const Calibration& cal) {
     out->set_widened(m.widened);
     add3(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec,
          out->mutable_sigma_beta_total_declared_arcsec());
-    const auto add_test = [](const ModelCheckTest& t, v1::ModelCheckTest* pt) {
-      pt->set_group(t.group);
-      pt->set_chi2(t.chi2);
-      pt->set_dof(t.dof);
-      pt->set_p_value(t.p_value);
-      pt->set_scale(t.scale);
-      pt->set_scale_upper(t.scale_upper);
-      pt->set_failed(t.failed);
-      pt->set_applied_scale(t.applied_scale);
-      pt->set_sum_r(t.sum_r);
-      pt->set_sum_r2(t.sum_r2);
-    };
-    for (const ModelCheckTest& t : m.tests) add_test(t, out->add_tests());
+    for (const ModelCheckTest& t : m.tests) ToProto(t, out->add_tests());
     out->set_imu_type(m.imu_type);
     out->set_type_sessions(m.type_sessions);
-    for (const ModelCheckTest& t : m.type_tests) add_test(t, out->add_type_tests());
+    for (const ModelCheckTest& t : m.type_tests) ToProto(t, out->add_type_tests());
   }
   return c;
+}
+
+void ToProto(const ModelCheckTest& t, v1::ModelCheckTest* out) {
+  out->set_group(t.group);
+  out->set_chi2(t.chi2);
+  out->set_dof(t.dof);
+  out->set_p_value(t.p_value);
+  out->set_scale(t.scale);
+  out->set_scale_upper(t.scale_upper);
+  out->set_failed(t.failed);
+  out->set_applied_scale(t.applied_scale);
+  out->set_sum_r(t.sum_r);
+  out->set_sum_r2(t.sum_r2);
+}
+
+ModelCheckTest FromProto(const v1::ModelCheckTest& t) {
+  ModelCheckTest m;
+  m.group = t.group();
+  m.chi2 = t.chi2();
+  m.dof = t.dof();
+  m.p_value = t.p_value();
+  m.scale = t.scale();
+  m.scale_upper = t.scale_upper();
+  m.failed = t.failed();
+  m.applied_scale = t.applied_scale();
+  m.sum_r = t.sum_r();
+  m.sum_r2 = t.sum_r2();
+  return m;
 }
 
 }  // namespace astrocal::adapter

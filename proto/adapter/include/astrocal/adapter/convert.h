@@ -28,4 +28,9 @@ void ToProto(const ConditionReport& condition, v1::Condition* out);
 // the header fields (serial, version, created, session) and the document are the server's to fill.
 v1::Calibration ToProto(const Calibration& calibration);
 
+// One test of the model check (SPEC §15), both ways: a stored summary's tests are the evidence of its IMU
+// type.
+void ToProto(const ModelCheckTest& test, v1::ModelCheckTest* out);
+ModelCheckTest FromProto(const v1::ModelCheckTest& test);
+
 }  // namespace astrocal::adapter
