@@ -314,10 +314,15 @@ ModelCheckInput CheckInputOf(ceres::Problem& problem, const GraphLayout& g, cons
   in.residuals.push_back({kGroupStarResiduals, chi2(0, star_rows), star_rows - lev_star});
   in.residuals.push_back({kGroupGyroResiduals, chi2(star_rows, gyro_rows), gyro_rows - lev_gyro});
   // The posterior columns of the constants: H⁻¹ at the columns from off_m on.
+  // Nothing co-estimated: no columns to solve for (Eigen's solve of an empty right-hand side offsets a null
+  // pointer, which UBSan rightly reports).
   const int n_const = static_cast<int>(m.size() + alpha.size());
-  MatrixXd unit = MatrixXd::Zero(crs.num_cols, n_const);
-  for (int i = 0; i < n_const; ++i) unit(g.off_m + i, i) = 1.0;
-  const MatrixXd cov = ldlt.solve(unit).middleRows(g.off_m, n_const);  // n_const × n_const
+  MatrixXd cov(0, 0);
+  if (n_const > 0) {
+    MatrixXd unit = MatrixXd::Zero(crs.num_cols, n_const);
+    for (int i = 0; i < n_const; ++i) unit(g.off_m + i, i) = 1.0;
+    cov = ldlt.solve(unit).middleRows(g.off_m, n_const);  // n_const × n_const
+  }
   if (!cov.allFinite()) return in;
   const std::pair<const char*, std::pair<int, int>> gyro_groups[] = {
       {kGroupGyroMisalignment, {0, 6}}, {kGroupGyroScaleFactor, {6, 9}}, {kGroupGyroBias, {9, 12}}};
