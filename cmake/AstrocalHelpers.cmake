@@ -11,13 +11,29 @@ function(astrocal_set_warnings target)
   endif()
 endfunction()
 
-# astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l] [OWN_MAIN])
+# The compile options of a test target that reuses a precompiled header (astrocal_add_test's PCH, below).
+function(astrocal_use_test_pch_options target)
+  target_compile_options(${target} PRIVATE
+                         $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch -Wno-array-bounds -Wno-stringop-overflow>)
+endfunction()
+
+# astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l] [OWN_MAIN] [PCH core|service])
 # One GoogleTest executable registered with CTest; the test data folder is passed in
-# ASTROCAL_TEST_DATA_DIR. OWN_MAIN: the test has its own main (for flags such as --seed).
+# ASTROCAL_TEST_DATA_DIR. OWN_MAIN: the test has its own main (for flags such as --seed). PCH: reuse the
+# precompiled headers of target astrocal_test_pch_<PCH> (tests/CMakeLists.txt); a precompiled header the
+# compiler cannot use is an error (-Winvalid-pch), never a silent full parse. -DCMAKE_DISABLE_PRECOMPILE_HEADERS=ON
+# turns them off (for clang-tidy and other tools that read compile_commands.json). With the precompiled headers
+# GCC 12 inlines libstdc++'s strings differently at -O3 and reports a test's `std::string(DIR) + "/file"` as out
+# of bounds (-Warray-bounds, -Wstringop-overflow: the false positives of GCC bugs 105329 and 105651, like
+# -Wrestrict above); the tests run under ASan, which checks the real bounds.
 function(astrocal_add_test)
-  cmake_parse_arguments(T "OWN_MAIN" "NAME" "SOURCES;LIBS;LABELS" ${ARGN})
+  cmake_parse_arguments(T "OWN_MAIN" "NAME;PCH" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${T_NAME} ${T_SOURCES})
   target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gmock)
+  if(T_PCH)
+    target_precompile_headers(${T_NAME} REUSE_FROM astrocal_test_pch_${T_PCH})
+    astrocal_use_test_pch_options(${T_NAME})
+  endif()
   if(NOT T_OWN_MAIN)
     target_link_libraries(${T_NAME} PRIVATE GTest::gtest_main)
   endif()

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Fuzzes each target of tests/fuzz for SECONDS (default 30) under ASan + UBSan + LeakSanitizer: configures and
-# builds the preset fuzz (clang 14, build/fuzz), then runs each target on a copy of its corpus, so that the
+# builds the preset fuzz (clang 14, build/fuzz), then runs the targets, one per core, each on a copy of its corpus, so that the
 # repository's corpus never gains inputs in CI. Exit 1 on any crash, leak, timeout or out-of-memory, with the
 # reproducer's path; `build/fuzz/tests/fuzz/TARGET REPRODUCER` replays it.
 # Usage: deploy/fuzz.sh [SECONDS] [TARGET…]   (ASTROCAL_FUZZ_KEEP=DIR keeps the grown corpora and logs in DIR)
@@ -22,17 +22,32 @@ mkdir -p "$work"
 [[ -n "${ASTROCAL_FUZZ_KEEP:-}" ]] || trap 'rm -rf "$work"' EXIT
 export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:symbolize=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1${UBSAN_OPTIONS:+:$UBSAN_OPTIONS}"
+# One target: its corpus copied, libFuzzer for SECONDS, the exit code in $work/$t/rc.
+fuzz_one() {
+  local t="$1" corpus="$work/$1/corpus" artifacts="$work/$1/artifacts/"
+  local dict=()
+  [[ -f tests/fuzz/$t.dict ]] && dict=(-dict="tests/fuzz/$t.dict")
+  local rc=0
+  build/fuzz/tests/fuzz/"$t" "$corpus" "${dict[@]}" -max_total_time="$seconds" -max_len="${max_len[$t]:-65536}" \
+    -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 -artifact_prefix="$artifacts" \
+    >"$work/$t/fuzz.log" 2>&1 || rc=$?
+  echo "$rc" >"$work/$t/rc"
+}
+
+# The targets side by side, one per core (libFuzzer is single-threaded), then each one's result in order.
+jobs_max="$(nproc)"
+for t in "${targets[@]}"; do
+  rm -rf "$work/$t" && mkdir -p "$work/$t/corpus" "$work/$t/artifacts"
+  cp -r tests/fuzz/corpus/"$t"/. "$work/$t/corpus"/
+  echo "fuzz: $t for ${seconds} s on $(find "$work/$t/corpus" -type f | wc -l) inputs (log $work/$t/fuzz.log)"
+  while (($(jobs -rp | wc -l) >= jobs_max)); do wait -n || true; done
+  fuzz_one "$t" &
+done
+wait
 status=0
 for t in "${targets[@]}"; do
-  corpus="$work/$t/corpus" artifacts="$work/$t/artifacts/"
-  rm -rf "$work/$t" && mkdir -p "$corpus" "$artifacts"
-  cp -r tests/fuzz/corpus/"$t"/. "$corpus"/
-  dict=()
-  [[ -f tests/fuzz/$t.dict ]] && dict=(-dict="tests/fuzz/$t.dict")
-  echo "fuzz: $t for ${seconds} s on $(find "$corpus" -type f | wc -l) inputs (log $work/$t/fuzz.log)"
-  if build/fuzz/tests/fuzz/"$t" "$corpus" "${dict[@]}" -max_total_time="$seconds" -max_len="${max_len[$t]:-65536}" \
-      -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 -artifact_prefix="$artifacts" \
-      >"$work/$t/fuzz.log" 2>&1; then
+  artifacts="$work/$t/artifacts/"
+  if [[ "$(cat "$work/$t/rc" 2>/dev/null || echo missing)" == "0" ]]; then
     grep -E '^#[0-9]+.*DONE' "$work/$t/fuzz.log" | tail -1 | sed "s/^/fuzz: $t: /" || true
     grep -E '^stat::(number_of_executed_units|average_exec_per_sec|peak_rss_mb)' "$work/$t/fuzz.log" |
       sed "s/^/fuzz: $t: /" || true

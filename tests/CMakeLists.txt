@@ -3,23 +3,37 @@ target_include_directories(astrocal_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_D
 target_link_libraries(astrocal_test_support PUBLIC astrocal::core astrocal::format)
 astrocal_set_warnings(astrocal_test_support)
 
-astrocal_add_test(NAME core_test LABELS core
+# Precompiled headers, the one kind per side (CI time, .ci/run): the core-side tests' (GoogleTest, Eigen, JSON) and
+# the service-side tests' (those and gRPC, the generated messages, cpp-httplib). Each donor links the least its
+# users link, so that every user's macros are a superset of the donor's, which both GCC and clang require.
+add_library(astrocal_test_pch_core STATIC support/pch.cpp)
+target_link_libraries(astrocal_test_pch_core PRIVATE astrocal::core GTest::gtest nlohmann_json::nlohmann_json)
+target_precompile_headers(astrocal_test_pch_core PRIVATE support/pch_core.h)
+astrocal_set_warnings(astrocal_test_pch_core)
+add_library(astrocal_test_pch_service STATIC support/pch.cpp)
+target_include_directories(astrocal_test_pch_service PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support)
+target_link_libraries(astrocal_test_pch_service PRIVATE astrocal::adapter gRPC::grpc++ PkgConfig::HTTPLIB fmt::fmt
+                                                        GTest::gtest nlohmann_json::nlohmann_json)
+target_precompile_headers(astrocal_test_pch_service PRIVATE support/pch_service.h)
+astrocal_set_warnings(astrocal_test_pch_service)
+
+astrocal_add_test(NAME core_test PCH core LABELS core
   SOURCES core/so3_test.cpp core/gyro_test.cpp core/star_attitude_test.cpp core/condition_test.cpp
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
           core/model_check_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
-astrocal_add_test(NAME format_test LABELS format
+astrocal_add_test(NAME format_test PCH core LABELS format
   SOURCES format/session_file_test.cpp format/golden_test.cpp
   LIBS astrocal::format astrocal_test_support ZLIB::ZLIB)
 
-astrocal_add_test(NAME cli_test LABELS cli
+astrocal_add_test(NAME cli_test PCH core LABELS cli
   SOURCES client/solve_cli_test.cpp
   LIBS astrocal::format astrocal_test_support)
 target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(cli_test astrocal)
 
-astrocal_add_test(NAME sim_test LABELS sim
+astrocal_add_test(NAME sim_test PCH core LABELS sim
   SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp sim/adaptive_test.cpp
   LIBS astrocal::sim astrocal::format)
 
@@ -31,54 +45,57 @@ add_library(astrocal_server_test_support STATIC support/server_process.cpp suppo
             support/postgres_cluster.cpp)
 target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal::sim astrocal::format
-                      astrocal::adapter gRPC::grpc++ fmt::fmt PkgConfig::PQXX)
+                      astrocal::adapter gRPC::grpc++ fmt::fmt PkgConfig::PQXX PkgConfig::HTTPLIB
+                      PRIVATE GTest::gtest)
+target_precompile_headers(astrocal_server_test_support REUSE_FROM astrocal_test_pch_service)
+astrocal_use_test_pch_options(astrocal_server_test_support)
 target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                                 ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(astrocal_server_test_support astrocal-server astrocal)
 astrocal_set_warnings(astrocal_server_test_support)
 
-astrocal_add_test(NAME service_model_test LABELS server OWN_MAIN
+astrocal_add_test(NAME service_model_test PCH service LABELS server OWN_MAIN
   SOURCES server/service_model_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB)
 
-astrocal_add_test(NAME storage_truth_test LABELS server
+astrocal_add_test(NAME storage_truth_test PCH service LABELS server
   SOURCES server/storage_truth_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB SQLite::SQLite3)
 
-astrocal_add_test(NAME storage_test LABELS server
+astrocal_add_test(NAME storage_test PCH service LABELS server
   SOURCES server/storage_conformance_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 
-astrocal_add_test(NAME crash_campaign_test LABELS server OWN_MAIN
+astrocal_add_test(NAME crash_campaign_test PCH service LABELS server OWN_MAIN
   SOURCES server/crash_campaign_test.cpp
   LIBS astrocal_server_test_support SQLite::SQLite3)
 
-astrocal_add_test(NAME cluster_failover_test LABELS server
+astrocal_add_test(NAME cluster_failover_test PCH service LABELS server
   SOURCES server/cluster_failover_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
 
-astrocal_add_test(NAME session_layer_test LABELS server
+astrocal_add_test(NAME session_layer_test PCH service LABELS server
   SOURCES server/session_layer_test.cpp server/planner_config_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 target_compile_definitions(session_layer_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
-astrocal_add_test(NAME hostile_clients_test LABELS server
+astrocal_add_test(NAME hostile_clients_test PCH service LABELS server
   SOURCES server/hostile_clients_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB)
 
 # The service's API end to end, by subject (real server processes on loopback).
-astrocal_add_test(NAME server_api_test LABELS server
+astrocal_add_test(NAME server_api_test PCH service LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
           server/model_check_api_test.cpp server/plan_api_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.
-astrocal_add_test(NAME console_routes_test LABELS server
+astrocal_add_test(NAME console_routes_test PCH service LABELS server
   SOURCES server/console_routes_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The command line and the Python station against a live server; the report in Chromium.
-astrocal_add_test(NAME client_server_test LABELS client
+astrocal_add_test(NAME client_server_test PCH service LABELS client
   SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp
           client/connection_test.cpp client/adaptive_cli_test.cpp
   LIBS astrocal_server_test_support astrocal_cli_lib PkgConfig::HTTPLIB)
@@ -90,7 +107,7 @@ astrocal_add_test(NAME auth_policy_test LABELS server
   SOURCES server/auth_policy_test.cpp
   LIBS astrocal_server_lib)
 
-astrocal_add_test(NAME auth_e2e_test LABELS server
+astrocal_add_test(NAME auth_e2e_test PCH service LABELS server
   SOURCES server/auth_e2e_test.cpp server/tls_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
 target_compile_definitions(auth_e2e_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
@@ -105,7 +122,7 @@ target_compile_definitions(client_server_test PRIVATE
                            ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/report")
 # The operator's console in Chromium (issue 14): a session streamed while the page is open, the session's and
 # the unit's pages, the token box; screenshots under the build folder.
-astrocal_add_test(NAME console_browser_test LABELS client
+astrocal_add_test(NAME console_browser_test PCH service LABELS client
   SOURCES client/console_browser_test.cpp client/report_chromium.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
 target_compile_definitions(console_browser_test PRIVATE
