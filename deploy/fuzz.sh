@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fuzzes each target of tests/fuzz for SECONDS (default 30) under ASan + UBSan + LeakSanitizer: configures and
-# builds the preset fuzz (clang 14, build/fuzz), then runs the targets, one per core, each on a copy of its corpus, so that the
-# repository's corpus never gains inputs in CI. Exit 1 on any crash, leak, timeout or out-of-memory, with the
+# builds the preset fuzz (clang 14, build/fuzz), then runs the targets, one per core, each on a copy of its
+# corpus, so that the repository's corpus never gains inputs in CI. Exit 1 on any crash, leak, timeout or out-of-memory, with the
 # reproducer's path; `build/fuzz/tests/fuzz/TARGET REPRODUCER` replays it.
 # Usage: deploy/fuzz.sh [SECONDS] [TARGET…]   (ASTROCAL_FUZZ_KEEP=DIR keeps the grown corpora and logs in DIR)
 set -euo pipefail

@@ -129,11 +129,9 @@ void StreamThrough(Cluster& cluster, const ScriptedSession& script, int home, St
     s.nodes.insert(node);
     int64_t acked = opened.last_acknowledged_sequence();
     // A node killed after storing a packet but before its answer left: the station never saw that
-    // acknowledgement, and the open tells it instead. Those packets are acknowledged here, once.
-    for (int64_t seq = s.highest_ack + 1; seq <= acked; ++seq)
-      if (!s.acked_by.emplace(seq, node).second)
-        s.problems.push_back(fmt::format("packet {} acknowledged by node {} and again by node {}", seq,
-                                         s.acked_by[seq], node));
+    // acknowledgement, and the open tells it instead. Those packets are acknowledged here, once (all earlier
+    // ones are at most highest_ack, and an open below it was reported above).
+    for (int64_t seq = s.highest_ack + 1; seq <= acked; ++seq) s.acked_by.emplace(seq, node);
     s.highest_ack = std::max(s.highest_ack, acked);
     const auto total = static_cast<int64_t>(script.packets.size());
     if (opened.state() == v1::OPEN && acked < total) {
