@@ -7,13 +7,11 @@ target_include_directories(astrocal_cli_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/s
 target_link_libraries(astrocal_cli_lib PUBLIC astrocal::core astrocal::format astrocal::sim astrocal::report astrocal::proto
                       astrocal::adapter gRPC::grpc++ CLI11::CLI11 fmt::fmt OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_cli_lib)
-# Precompiled headers (src/pch.h), the command line's own; -Winvalid-pch: one the compiler cannot use is an error.
-target_precompile_headers(astrocal_cli_lib PRIVATE src/pch.h)
-target_compile_options(astrocal_cli_lib PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch>)
+# Precompiled headers (src/pch.h), the command line's own.
+astrocal_precompile_headers(astrocal_cli_lib PRIVATE src/pch.h)
 
 add_executable(astrocal src/main.cpp)
 target_link_libraries(astrocal PRIVATE astrocal_cli_lib)
 astrocal_set_warnings(astrocal)
-target_precompile_headers(astrocal REUSE_FROM astrocal_cli_lib)
-target_compile_options(astrocal PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch>)
+astrocal_precompile_headers(astrocal REUSE_FROM astrocal_cli_lib)
 install(TARGETS astrocal RUNTIME DESTINATION bin)

@@ -11,10 +11,17 @@ function(astrocal_set_warnings target)
   endif()
 endfunction()
 
-# The compile options of a test target that reuses a precompiled header (astrocal_add_test's PCH, below).
-function(astrocal_use_test_pch_options target)
-  target_compile_options(${target} PRIVATE
-                         $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch -Wno-array-bounds -Wno-stringop-overflow>)
+# astrocal_precompile_headers(target PRIVATE header… | REUSE_FROM donor): target_precompile_headers, and a
+# precompiled header GCC cannot use is an error (-Winvalid-pch), never a silent full parse (clang refuses one).
+function(astrocal_precompile_headers target)
+  target_precompile_headers(${target} ${ARGN})
+  target_compile_options(${target} PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch>)
+endfunction()
+
+# A test target that reuses a precompiled header (astrocal_add_test's PCH, below).
+function(astrocal_use_test_pch target donor)
+  astrocal_precompile_headers(${target} REUSE_FROM ${donor})
+  target_compile_options(${target} PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Wno-array-bounds -Wno-stringop-overflow>)
 endfunction()
 
 # astrocal_add_test(NAME name SOURCES a.cpp b.cpp LIBS lib1 lib2 [LABELS l] [OWN_MAIN] [PCH core|service])
@@ -31,8 +38,7 @@ function(astrocal_add_test)
   add_executable(${T_NAME} ${T_SOURCES})
   target_link_libraries(${T_NAME} PRIVATE ${T_LIBS} GTest::gtest GTest::gmock)
   if(T_PCH)
-    target_precompile_headers(${T_NAME} REUSE_FROM astrocal_test_pch_${T_PCH})
-    astrocal_use_test_pch_options(${T_NAME})
+    astrocal_use_test_pch(${T_NAME} astrocal_test_pch_${T_PCH})
   endif()
   if(NOT T_OWN_MAIN)
     target_link_libraries(${T_NAME} PRIVATE GTest::gtest_main)

@@ -21,14 +21,12 @@ target_link_libraries(astrocal_server_lib PUBLIC astrocal::core astrocal::format
                       astrocal::adapter SQLite::SQLite3 PkgConfig::PQXX spdlog::spdlog PkgConfig::HTTPLIB gRPC::grpc++
                       OpenSSL::SSL OpenSSL::Crypto Threads::Threads)
 astrocal_set_warnings(astrocal_server_lib)
-# Precompiled headers (src/pch.h), the server's own; -Winvalid-pch: one the compiler cannot use is an error.
-target_precompile_headers(astrocal_server_lib PRIVATE src/pch.h)
-target_compile_options(astrocal_server_lib PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch>)
+# Precompiled headers (src/pch.h), the server's own.
+astrocal_precompile_headers(astrocal_server_lib PRIVATE src/pch.h)
 set_source_files_properties(${ASTROCAL_CONSOLE_CPP} PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
 
 add_executable(astrocal-server src/main.cpp)
 target_link_libraries(astrocal-server PRIVATE astrocal_server_lib gRPC::grpc++_reflection CLI11::CLI11)
 astrocal_set_warnings(astrocal-server)
-target_precompile_headers(astrocal-server REUSE_FROM astrocal_server_lib)
-target_compile_options(astrocal-server PRIVATE $<$<CXX_COMPILER_ID:GNU>:-Winvalid-pch>)
+astrocal_precompile_headers(astrocal-server REUSE_FROM astrocal_server_lib)
 install(TARGETS astrocal-server RUNTIME DESTINATION bin)

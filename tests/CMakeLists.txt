@@ -47,8 +47,7 @@ target_include_directories(astrocal_server_test_support PUBLIC ${CMAKE_CURRENT_S
 target_link_libraries(astrocal_server_test_support PUBLIC astrocal_test_support astrocal::sim astrocal::format
                       astrocal::adapter gRPC::grpc++ fmt::fmt PkgConfig::PQXX PkgConfig::HTTPLIB
                       PRIVATE GTest::gtest)
-target_precompile_headers(astrocal_server_test_support REUSE_FROM astrocal_test_pch_service)
-astrocal_use_test_pch_options(astrocal_server_test_support)
+astrocal_use_test_pch(astrocal_server_test_support astrocal_test_pch_service)
 target_compile_definitions(astrocal_server_test_support PUBLIC ASTROCAL_SERVER="$<TARGET_FILE:astrocal-server>"
                                                                 ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
 add_dependencies(astrocal_server_test_support astrocal-server astrocal)
