@@ -12,7 +12,20 @@ add_custom_command(
           ${ASTROCAL_PROTO}
   DEPENDS ${ASTROCAL_PROTO}
   COMMENT "Generating C++ from calibration.proto")
-add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS})
+# The standard error model (google.rpc.Status with ErrorInfo, RetryInfo), for the typed reasons of the service's
+# errors (README "Errors"): Debian ships the protos in golang-github-gogo-googleapis-dev (deploy/install-deps.sh).
+find_path(ASTROCAL_GOOGLEAPIS_DIR google/rpc/status.proto
+          PATHS /usr/share/gocode/src/github.com/gogo/googleapis NO_DEFAULT_PATH REQUIRED)
+set(ASTROCAL_RPC_SRCS
+  ${ASTROCAL_PROTO_OUT}/google/rpc/status.pb.cc ${ASTROCAL_PROTO_OUT}/google/rpc/status.pb.h
+  ${ASTROCAL_PROTO_OUT}/google/rpc/error_details.pb.cc ${ASTROCAL_PROTO_OUT}/google/rpc/error_details.pb.h)
+add_custom_command(
+  OUTPUT ${ASTROCAL_RPC_SRCS}
+  COMMAND protobuf::protoc --proto_path=${ASTROCAL_GOOGLEAPIS_DIR} --cpp_out=${ASTROCAL_PROTO_OUT}
+          google/rpc/status.proto google/rpc/error_details.proto
+  DEPENDS ${ASTROCAL_GOOGLEAPIS_DIR}/google/rpc/status.proto ${ASTROCAL_GOOGLEAPIS_DIR}/google/rpc/error_details.proto
+  COMMENT "Generating C++ from google/rpc/status.proto and error_details.proto")
+add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS})
 add_library(astrocal::proto ALIAS astrocal_proto)
 target_include_directories(astrocal_proto SYSTEM PUBLIC ${ASTROCAL_PROTO_OUT})
 target_link_libraries(astrocal_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

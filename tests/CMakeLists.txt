@@ -65,6 +65,12 @@ astrocal_add_test(NAME storage_test PCH service LABELS server
   SOURCES server/storage_conformance_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 
+# When the ground moves under a running server (issue 23): files deleted or replaced, a full disk freed, damage,
+# a session to repair, many opens of one key, ten thousand sessions listed.
+astrocal_add_test(NAME ground_moves_test PCH service LABELS server
+  SOURCES server/ground_moves_test.cpp
+  LIBS astrocal_server_test_support PkgConfig::HTTPLIB SQLite::SQLite3)
+
 astrocal_add_test(NAME crash_campaign_test PCH service LABELS server OWN_MAIN
   SOURCES server/crash_campaign_test.cpp
   LIBS astrocal_server_test_support SQLite::SQLite3)

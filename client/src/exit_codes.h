@@ -15,6 +15,10 @@ constexpr int kExitNotConverged = 5;  // the estimator hit its iteration cap: no
 // (server commands, issue 12) the server refused the caller: UNAUTHENTICATED (no token, or one it does not
 // know; HTTP 401) or PERMISSION_DENIED (the token's role may not do this; HTTP 403). Nothing was done.
 constexpr int kExitDenied = 6;
+// (server commands, issue 23) the server was reached but could not store the data: its database or disk is
+// full or failing (reason STORAGE_UNAVAILABLE, after the retries), or its database file was deleted or
+// replaced under it (DATABASE_LOST). What was acknowledged before is stored; the rest was not.
+constexpr int kExitStorageRefused = 7;
 
 // The exit code of a solve that gave no calibration (`solve`, and `report`, which writes its page all the
 // same).

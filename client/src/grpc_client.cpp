@@ -14,6 +14,7 @@
 #include <iostream>
 #include <mutex>
 
+#include "astrocal/adapter/status_details.h"
 #include "exit_codes.h"
 #include "tls_files.h"
 
@@ -25,7 +26,8 @@ constexpr const char* kExitCodesHelp =
     "Exit codes: 0 done; 1 anything else; 2 the two-distinct-axes condition fails; 3 bad input or options "
     "(also a --ca, --cert or --key file that cannot be read or is wrong); 4 the server cannot be reached, or "
     "the TLS handshake fails; 5 the estimator did not converge; 6 the server refused the caller: no token or "
-    "one it does not know (UNAUTHENTICATED), or the token's role may not do this (PERMISSION_DENIED).";
+    "one it does not know (UNAUTHENTICATED), or the token's role may not do this (PERMISSION_DENIED); 7 the "
+    "server could not store the data (its database or disk is full or failing, or its database was deleted).";
 
 std::string Lower(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
@@ -293,7 +295,17 @@ int ServerConnection::Fail(const std::string& what, const grpc::Status& st) cons
   return ExitFor(st);
 }
 
+std::string ReasonOf(const grpc::Status& status) {
+  return status.ok() ? std::string() : adapter::ReasonOf(status.error_details());
+}
+
+double RetryAfterOf(const grpc::Status& status) {
+  return status.ok() ? 0.0 : adapter::RetryAfterOf(status.error_details());
+}
+
 int ExitFor(const grpc::Status& s) {
+  const std::string reason = ReasonOf(s);
+  if (reason == "STORAGE_UNAVAILABLE" || reason == "DATABASE_LOST") return kExitStorageRefused;
   switch (s.error_code()) {
     case grpc::StatusCode::OK:
       return kExitOk;

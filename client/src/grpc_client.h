@@ -82,6 +82,12 @@ class ServerConnection {
 
 int ExitFor(const grpc::Status& status);
 
+// The typed reason of a server's refusal (google.rpc.ErrorInfo.reason in the status details, e.g.
+// "HELD_ELSEWHERE", "STORAGE_UNAVAILABLE"), or "" when it gave none (a transport failure gives none).
+std::string ReasonOf(const grpc::Status& status);
+// The server's retry hint (google.rpc.RetryInfo) in seconds, or 0 without one.
+double RetryAfterOf(const grpc::Status& status);
+
 // Fetches a stored calibration (version 0: the latest) into *out. On failure it prints
 // "astrocal <command>: <why>" on standard error and returns the exit code; kExitOk otherwise.
 int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,

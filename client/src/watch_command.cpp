@@ -105,12 +105,19 @@ int RunWatch(const WatchArgs& args) {
   auto stub = v1::CalibrationService::NewStub(channel);
   std::string id = args.session_id;
   if (id.empty()) {
-    v1::ListSessionsResponse list;
-    const grpc::Status st =
-        stub->ListSessions(connection->NewContext().get(), v1::ListSessionsRequest(), &list);
-    if (!st.ok()) return connection->Fail("list sessions", st);
-    for (const v1::Progress& p : list.sessions())
-      if (p.serial() == args.serial && (id.empty() || p.state() == v1::OPEN)) id = p.session_id();
+    // The unit's open session, else its latest: its sessions only, page by page.
+    v1::ListSessionsRequest req;
+    req.set_serial(args.serial);
+    req.set_page_size(1000);
+    for (;;) {
+      v1::ListSessionsResponse list;
+      const grpc::Status st = stub->ListSessions(connection->NewContext().get(), req, &list);
+      if (!st.ok()) return connection->Fail("list sessions", st);
+      for (const v1::Progress& p : list.sessions())
+        if (p.serial() == args.serial && (id.empty() || p.state() == v1::OPEN)) id = p.session_id();
+      if (list.next_page_token().empty()) break;
+      req.set_page_token(list.next_page_token());
+    }
     if (id.empty()) {
       std::cerr << "astrocal watch: no session of serial " << args.serial << " on " << args.connection.server
                 << "\n";
@@ -137,6 +144,8 @@ int RunWatch(const WatchArgs& args) {
 
 struct ListArgs {
   std::string serial;
+  std::string state;  // the sessions' list: only this state
+  int64_t limit = 0;  // the sessions' list: at most this many (0: all)
   ConnectionOptions connection;
 };
 
@@ -149,13 +158,35 @@ int RunList(const ListArgs& args) {
   auto stub = v1::CalibrationService::NewStub(channel);
   const auto ctx = connection->NewContext();
   if (args.serial.empty()) {
-    v1::ListSessionsResponse list;
-    const grpc::Status st = stub->ListSessions(ctx.get(), v1::ListSessionsRequest(), &list);
-    if (!st.ok()) return connection->Fail("list sessions", st);
-    for (const v1::Progress& p : list.sessions())
-      std::cout << fmt::format("{}  {:<14} {:<10} packet {:>6}  {:>3} epochs  condition {}\n", p.session_id(),
-                               p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(),
-                               p.epochs(), p.condition().holds() ? "holds" : "not yet");
+    // Every session (or those of --state), page by page as the server gives them.
+    v1::ListSessionsRequest req;
+    req.set_page_size(1000);
+    if (!args.state.empty()) {
+      v1::SessionState state;
+      if (!v1::SessionState_Parse(args.state, &state) || state == v1::SESSION_STATE_UNSPECIFIED) {
+        std::cerr << "astrocal list: --state " << args.state
+                  << " is not a session state (OPEN, CALIBRATED, CANCELLED, ABANDONED, NEEDS_REPAIR)\n";
+        return kExitBadInput;
+      }
+      req.set_state(state);
+    }
+    int64_t shown = 0;
+    for (;;) {
+      v1::ListSessionsResponse list;
+      const grpc::Status st = stub->ListSessions(connection->NewContext().get(), req, &list);
+      if (!st.ok()) return connection->Fail("list sessions", st);
+      for (const v1::Progress& p : list.sessions()) {
+        if (args.limit > 0 && shown == args.limit) return kExitOk;
+        ++shown;
+        std::cout << fmt::format("{}  {:<14} {:<12} packet {:>6}  {:>3} epochs  condition {}{}\n",
+                                 p.session_id(), p.serial(), v1::SessionState_Name(p.state()),
+                                 p.last_acknowledged_sequence(), p.epochs(),
+                                 p.condition().holds() ? "holds" : "not yet",
+                                 p.state_reason().empty() ? "" : "  (" + p.state_reason() + ")");
+      }
+      if (list.next_page_token().empty()) break;
+      req.set_page_token(list.next_page_token());
+    }
     return kExitOk;
   }
   v1::ListCalibrationsRequest req;
@@ -200,6 +231,11 @@ void AddListCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd =
       app.add_subcommand("list", "List a serial's calibration versions, or (no serial) the sessions");
   cmd->add_option("SERIAL", args->serial, "unit serial");
+  cmd->add_option("--state", args->state,
+                  "the sessions' list: only sessions in this state (OPEN, CALIBRATED, CANCELLED, ABANDONED, "
+                  "NEEDS_REPAIR)");
+  cmd->add_option("--limit", args->limit, "the sessions' list: at most this many (default: all)")
+      ->check(CLI::Range(int64_t{0}, int64_t{1} << 40));
   AddConnectionOptions(cmd, &args->connection);
   cmd->callback([args, &exit_code] { exit_code = RunList(*args); });
 }

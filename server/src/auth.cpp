@@ -8,6 +8,8 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "reasons.h"
+
 namespace astrocal::server {
 
 namespace {
@@ -205,7 +207,33 @@ Status Authenticator::Reload() {
   if (!loaded.ok()) return loaded.status();
   std::lock_guard<std::mutex> lock(mutex_);
   registry_ = std::move(*loaded);
+  ++generation_;
   return Status::Ok();
+}
+
+StreamCaller::StreamCaller(const Authenticator& authenticator, std::optional<std::string> authorization,
+                           std::string certificate_subject, Caller caller)
+    : authenticator_(authenticator),
+      authorization_(std::move(authorization)),
+      certificate_subject_(std::move(certificate_subject)),
+      caller_(std::move(caller)),
+      generation_(authenticator.generation()) {}
+
+Result<Caller> StreamCaller::Current() {
+  const uint64_t now = authenticator_.generation();
+  if (now == generation_) return caller_;
+  generation_ = now;
+  auto again = authenticator_.Authenticate(
+      authorization_ ? std::optional<std::string_view>(*authorization_) : std::nullopt, certificate_subject_);
+  if (!again.ok())
+    return Status(
+               StatusCode::kUnauthenticated,
+               fmt::format("the token {} is no longer known to this server (its tokens file was reloaded): "
+                           "this stream ends; ask the server's administrator for a token",
+                           Quoted(caller_.token)))
+        .WithReason(reason::kTokenRevoked);
+  caller_ = std::move(again).value();  // its role may have changed
+  return caller_;
 }
 
 Result<Caller> Authenticator::Authenticate(std::optional<std::string_view> authorization,

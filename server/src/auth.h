@@ -12,6 +12,8 @@
 #pragma once
 
 #include <array>
+#include <atomic>
+#include <cstdint>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -91,11 +93,31 @@ class Authenticator {
   const std::string& tokens_file() const { return tokens_file_; }
   Result<Caller> Authenticate(std::optional<std::string_view> authorization,
                               const std::string& certificate_subject) const;
+  // Advances at every reload that took: a long call authenticates its caller again when it has changed.
+  uint64_t generation() const { return generation_.load(); }
 
  private:
   std::string tokens_file_;
   mutable std::mutex mutex_;
   std::shared_ptr<const TokenRegistry> registry_;
+  std::atomic<uint64_t> generation_{0};
+};
+
+// The caller of a long call (an Ingest stream, a watch), authenticated again on its next packet or wake-up
+// whenever the tokens file has been reloaded since (issue 23, item 4): a token removed is refused there
+// (UNAUTHENTICATED, reason TOKEN_REVOKED) and the call ends; a changed role applies from then on.
+class StreamCaller {
+ public:
+  StreamCaller(const Authenticator& authenticator, std::optional<std::string> authorization,
+               std::string certificate_subject, Caller caller);
+  Result<Caller> Current();
+
+ private:
+  const Authenticator& authenticator_;
+  std::optional<std::string> authorization_;
+  std::string certificate_subject_;
+  Caller caller_;
+  uint64_t generation_;
 };
 
 // The SHA-256 of `text` in lower-case hex (what the tokens file keeps of a token).

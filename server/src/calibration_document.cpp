@@ -1,5 +1,8 @@
 #include "calibration_document.h"
 
+#include <fmt/format.h>
+#include <simdjson.h>
+
 #include <nlohmann/json.hpp>
 
 #include "astrocal/adapter/convert.h"
@@ -81,7 +84,20 @@ Result<v1::Calibration> ToApi(const CalibrationRecord& r, bool with_document) {
   c.set_session_id(r.session_id);
   c.set_estimator(r.estimator);
   c.set_estimator_version(r.estimator_version);
-  if (with_document) c.set_calibration_json(ComposeDocument(r));
+  if (with_document) {
+    // A damaged database is found here, and said, rather than served as a document no client can read.
+    simdjson::dom::parser parser;
+    simdjson::dom::element body;
+    const auto error = parser.parse(r.body).get(body);
+    if (error || !body.is_object())
+      return Status(
+          StatusCode::kInternal,
+          fmt::format("the stored document of unit {} version {} is damaged ({}): the database may be "
+                      "damaged; restore it from a backup (its numbers are still read by ListCalibrations)",
+                      Quoted(r.serial), r.version,
+                      error ? simdjson::error_message(error) : "not a JSON object"));
+    c.set_calibration_json(ComposeDocument(r));
+  }
   return c;
 }
 

@@ -14,6 +14,12 @@ Status Limits::Validate() const {
   if (max_epochs_per_packet < 1) return InvalidArgument("limits.max_epochs_per_packet must be positive");
   if (max_stars_per_epoch < 2) return InvalidArgument("limits.max_stars_per_epoch must be at least 2");
   if (max_open_sessions < 1) return InvalidArgument("limits.max_open_sessions must be positive");
+  if (max_open_sessions_per_caller < 1)
+    return InvalidArgument("limits.max_open_sessions_per_caller must be positive");
+  if (max_inflight_body_bytes < max_message_bytes)
+    return InvalidArgument(
+        "limits.max_inflight_body_bytes must be at least limits.max_message_bytes (one body of the largest "
+        "size must fit)");
   if (!(estimate_refresh_s >= 0.0 && estimate_refresh_s <= 3600.0))
     return InvalidArgument("limits.estimate_refresh_s must be in [0, 3600]");
   if (!(abandon_after_s >= 1.0 && abandon_after_s <= 1e7))
@@ -40,6 +46,8 @@ Status ServerConfig::Validate() const {
   if (Status st = limits.Validate(); !st.ok()) return st;
   if (db_connections < 1 || db_connections > 64)
     return InvalidArgument("db_connections (--db-connections) must be in [1, 64]");
+  if (!(cluster_lease_s >= 1.0 && cluster_lease_s <= 600.0))
+    return InvalidArgument("cluster.lease_s must be in [1, 600] s");
   if (tls.cert.empty() != tls.key.empty())
     return InvalidArgument("tls.cert and tls.key (--tls-cert, --tls-key) are given together or not at all");
   if (!tls.client_ca.empty() && !tls.enabled())
@@ -166,6 +174,15 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             return InvalidArgument(path + ": unknown key " + key + " (imu_type_history)");
           }
         }
+      } else if (key == "cluster") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"cluster\" must be an object");
+        for (auto m = it->begin(); m != it->end(); ++m) {
+          key = "cluster." + m.key();
+          if (m.key() == "lease_s")
+            c.cluster_lease_s = m->get<double>();
+          else if (m.key().rfind('_', 0) != 0)
+            return InvalidArgument(path + ": unknown key " + key + " (lease_s)");
+        }
       } else if (key == "limits") {
         if (!it->is_object()) return InvalidArgument(path + ": \"limits\" must be an object");
         for (auto l = it->begin(); l != it->end(); ++l) {
@@ -182,6 +199,10 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             L.max_stars_per_epoch = WholeNumber(*l, key);
           else if (n == "max_open_sessions")
             L.max_open_sessions = WholeNumber(*l, key);
+          else if (n == "max_open_sessions_per_caller")
+            L.max_open_sessions_per_caller = WholeNumber(*l, key);
+          else if (n == "max_inflight_body_bytes")
+            L.max_inflight_body_bytes = WholeNumber(*l, key);
           else if (n == "estimate_refresh_s")
             L.estimate_refresh_s = l->get<double>();
           else if (n == "abandon_after_s")

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cstdint>
 #include <string>
 
 #include "astrocal/core/estimators.h"
@@ -16,7 +17,13 @@ struct Limits {
   int max_samples_per_packet = 100000;  // IMU samples in one packet
   int max_epochs_per_packet = 64;
   int max_stars_per_epoch = 2000;
-  int max_open_sessions = 256;      // OPEN sessions (cancelled, abandoned and finished ones do not count)
+  int max_open_sessions = 256;  // OPEN sessions (cancelled, abandoned and finished ones do not count)
+  // OPEN sessions of one caller (a token of the tokens file), so that one station cannot take every place;
+  // without a tokens file every caller is the same "anonymous" one and only max_open_sessions applies.
+  int max_open_sessions_per_caller = 64;
+  // Request bodies being read or parsed at once, over REST and gRPC together (bytes); a request that would
+  // pass it is refused at once (503 / RESOURCE_EXHAUSTED with a retry hint) before its body is read.
+  int64_t max_inflight_body_bytes = 64ll << 20;
   double estimate_refresh_s = 1.0;  // the live estimate is refreshed at most this often while packets come
   double abandon_after_s = 3600.0;  // an OPEN session without a packet this long becomes ABANDONED
   int max_http_connections = 128;   // REST connections served at once; more are answered 503 at once
@@ -51,6 +58,10 @@ struct ServerConfig {
   // other units declaring the same gyro model are pooled by each finish's model check; 0 (the default): each
   // unit alone, so that a stored calibration is bit for bit `astrocal solve` of its session's file.
   int model_check_imu_type_history = 0;
+  // cluster.lease_s (a shared PostgreSQL): how long a node's hold on its sessions lasts without a renewal (it
+  // renews every second); a node that could not renew stops acknowledging before that, and another node takes
+  // its sessions over after it.
+  double cluster_lease_s = 10.0;
   TlsSettings tls;
   std::string tokens_file;  // auth.tokens_file: bearer tokens with roles (auth.h); empty: no authorization
   bool insecure = false;    // listen beyond loopback without TLS and tokens (logged as a warning)

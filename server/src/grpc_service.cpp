@@ -20,9 +20,10 @@ grpc::Status Reply(Result<T>&& r, T* out) {
   return grpc::Status::OK;
 }
 
-const grpc::Status kStarting(grpc::StatusCode::UNAVAILABLE,
-                             "astrocal-server is starting (opening its database and recovering the open "
-                             "sessions): try again in a moment");
+const Status kStarting = Status(StatusCode::kUnavailable,
+                                "astrocal-server is starting (opening its database and recovering the open "
+                                "sessions): try again in a moment")
+                             .WithReason(reason::kStarting, 1.0);
 
 class StatusMessageInterceptor final : public grpc::experimental::Interceptor {
  public:
@@ -91,17 +92,22 @@ static std::string CertificateSubject(const grpc::ServerContext& ctx) {
   return {};
 }
 
-grpc::Status CalibrationServiceImpl::Enter(grpc::ServerContext* ctx, SessionManager** manager,
-                                           Caller* caller) const {
+grpc::Status CalibrationServiceImpl::Enter(grpc::ServerContext* ctx, SessionManager** manager, Caller* caller,
+                                           std::unique_ptr<StreamCaller>* stream_caller) const {
   *manager = manager_.load();
-  if (*manager == nullptr) return kStarting;
-  std::optional<std::string_view> authorization;
+  if (*manager == nullptr) return ToGrpc(kStarting);
+  std::optional<std::string> authorization;
   const auto& metadata = ctx->client_metadata();
   if (auto it = metadata.find("authorization"); it != metadata.end())
-    authorization = std::string_view(it->second.data(), it->second.size());
-  auto who = authenticator_.Authenticate(authorization, CertificateSubject(*ctx));
+    authorization = std::string(it->second.data(), it->second.size());
+  const std::string subject = CertificateSubject(*ctx);
+  auto who = authenticator_.Authenticate(
+      authorization ? std::optional<std::string_view>(*authorization) : std::nullopt, subject);
   if (!who.ok()) return ToGrpc(who.status());
   *caller = std::move(who).value();
+  if (stream_caller)
+    *stream_caller =
+        std::make_unique<StreamCaller>(authenticator_, std::move(authorization), subject, *caller);
   return grpc::Status::OK;
 }
 
@@ -117,10 +123,24 @@ grpc::Status CalibrationServiceImpl::Ingest(
     grpc::ServerContext* ctx, grpc::ServerReaderWriter<v1::IngestResponse, v1::IngestRequest>* stream) {
   SessionManager* m;
   Caller caller;
-  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  std::unique_ptr<StreamCaller> who;
+  if (grpc::Status st = Enter(ctx, &m, &caller, &who); !st.ok()) return st;
   v1::IngestRequest req;
   while (!ctx->IsCancelled() && stream->Read(&req)) {
-    auto a = m->Ingest(caller, req);
+    // A token removed from the tokens file (SIGHUP) is refused on its stream's next packet.
+    auto current = who->Current();
+    if (!current.ok()) return ToGrpc(current.status());
+    // The packet's share of the bodies in flight, while it is checked and stored.
+    BodyBudget::Share share = budget_.Open();
+    if (!share.Grow(static_cast<int64_t>(req.ByteSizeLong())))
+      return ToGrpc(
+          Status(StatusCode::kResourceExhausted,
+                 fmt::format("the server holds {} MiB of request bodies already, its budget "
+                             "(limits.max_inflight_body_bytes): packet {} is not stored; send it again "
+                             "in a moment",
+                             budget_.limit() >> 20, req.sequence()))
+              .WithReason(reason::kOverloaded, 1.0));
+    auto a = m->Ingest(*current, req);
     // A refused packet ends the stream with its status; everything acknowledged before it stays.
     if (!a.ok()) return ToGrpc(a.status());
     if (!stream->Write(*a)) break;
@@ -150,11 +170,14 @@ grpc::Status CalibrationServiceImpl::WatchSession(grpc::ServerContext* ctx,
                                                   grpc::ServerWriter<v1::Progress>* writer) {
   SessionManager* m;
   Caller caller;
-  if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
+  std::unique_ptr<StreamCaller> who;
+  if (grpc::Status st = Enter(ctx, &m, &caller, &who); !st.ok()) return st;
   uint64_t seen = 0;
   while (!ctx->IsCancelled()) {
     v1::Progress p;
-    auto r = m->WaitForProgress(caller, req->session_id(), &seen, std::chrono::milliseconds(500), &p);
+    auto current = who->Current();  // every half second at least: a revoked token's watch ends within it
+    if (!current.ok()) return ToGrpc(current.status());
+    auto r = m->WaitForProgress(*current, req->session_id(), &seen, std::chrono::milliseconds(500), &p);
     if (!r.ok()) return ToGrpc(r.status());
     if (*r == SessionManager::WaitResult::kTimeout) continue;  // nothing new: nothing sent
     if (!writer->Write(p)) break;
@@ -191,12 +214,13 @@ grpc::Status CalibrationServiceImpl::ListCalibrations(grpc::ServerContext* ctx,
   return Reply(m->ListCalibrations(caller, req->serial()), out);
 }
 
-grpc::Status CalibrationServiceImpl::ListSessions(grpc::ServerContext* ctx, const v1::ListSessionsRequest*,
+grpc::Status CalibrationServiceImpl::ListSessions(grpc::ServerContext* ctx,
+                                                  const v1::ListSessionsRequest* req,
                                                   v1::ListSessionsResponse* out) {
   SessionManager* m;
   Caller caller;
   if (grpc::Status st = Enter(ctx, &m, &caller); !st.ok()) return st;
-  return Reply(m->List(caller), out);
+  return Reply(m->List(caller, *req), out);
 }
 
 }  // namespace astrocal::server

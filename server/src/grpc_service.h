@@ -6,6 +6,7 @@
 #include <atomic>
 
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "body_budget.h"
 #include "session_manager.h"
 
 namespace astrocal::server {
@@ -15,7 +16,9 @@ namespace astrocal::server {
 // client certificate (auth.h); the session layer decides what it may do.
 class CalibrationServiceImpl final : public v1::CalibrationService::Service {
  public:
-  explicit CalibrationServiceImpl(const Authenticator& authenticator) : authenticator_(authenticator) {}
+  // budget: the bytes of messages in flight (limits.max_inflight_body_bytes), shared with REST.
+  CalibrationServiceImpl(const Authenticator& authenticator, BodyBudget& budget)
+      : authenticator_(authenticator), budget_(budget) {}
   void Attach(SessionManager& manager) { manager_.store(&manager); }
 
   grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*,
@@ -36,10 +39,13 @@ class CalibrationServiceImpl final : public v1::CalibrationService::Service {
                             v1::ListSessionsResponse*) override;
 
  private:
-  // The session layer and the caller, or the status to answer (starting, UNAUTHENTICATED).
-  grpc::Status Enter(grpc::ServerContext* ctx, SessionManager** manager, Caller* caller) const;
+  // The session layer and the caller, or the status to answer (starting, UNAUTHENTICATED); for a long call
+  // also the caller as it will be checked again (stream_caller).
+  grpc::Status Enter(grpc::ServerContext* ctx, SessionManager** manager, Caller* caller,
+                     std::unique_ptr<StreamCaller>* stream_caller = nullptr) const;
 
   const Authenticator& authenticator_;
+  BodyBudget& budget_;
   std::atomic<SessionManager*> manager_{nullptr};
 };
 

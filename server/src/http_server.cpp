@@ -12,8 +12,11 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cerrno>
 #include <chrono>
+#include <cstring>
 
 #include "status_map.h"
 
@@ -38,6 +41,9 @@ int Millis(Clock::duration d) {
 
 // Set by the stream of the request being read on this thread when its deadline passed.
 thread_local bool t_request_timed_out = false;
+// Set by the stream when a line of the request's head ends in a bare LF (cpp-httplib skips such a line, which
+// a proxy in front may have read as a header: a way to smuggle one request inside another).
+thread_local bool t_bare_lf_in_head = false;
 
 // Rounded up, so that a wait never ends just before the moment it waits for.
 int CeilMillis(Clock::duration d) {
@@ -110,6 +116,9 @@ class DeadlineStream final : public httplib::Stream {
   void StartRequest(Clock::duration allowed) {
     deadline_ = Clock::now() + allowed;
     t_request_timed_out = false;
+    t_bare_lf_in_head = false;
+    in_head_ = true;
+    head_tail_ = 0;
     expired_ = false;
     written_ = 0;
   }
@@ -151,6 +160,7 @@ class DeadlineStream final : public httplib::Stream {
     const size_t n = std::min(size, end_ - begin_);
     std::copy(buffer_ + begin_, buffer_ + begin_ + n, ptr);
     begin_ += n;
+    if (in_head_) WatchHead(ptr, n);
     return static_cast<ssize_t>(n);
   }
   ssize_t write(const char* ptr, size_t size) override {
@@ -248,9 +258,21 @@ class DeadlineStream final : public httplib::Stream {
     }
   }
 
+  // The head's bytes as cpp-httplib reads them: every LF must follow a CR, and the head ends at CRLF CRLF.
+  void WatchHead(const char* p, size_t n) {
+    for (size_t i = 0; i < n && in_head_; ++i) {
+      const char c = p[i];
+      if (c == '\n' && (head_tail_ & 0xff) != '\r') t_bare_lf_in_head = true;
+      head_tail_ = (head_tail_ << 8) | static_cast<unsigned char>(c);
+      if ((head_tail_ & 0xffffffffu) == 0x0d0a0d0au) in_head_ = false;
+    }
+  }
+
   socket_t sock_;
   const std::atomic<bool>& stopping_;
   SSL* ssl_;
+  bool in_head_ = false;
+  uint32_t head_tail_ = 0;  // the last four bytes of the head
   Clock::time_point deadline_ = Clock::time_point::max();
   mutable bool expired_ = false;
   size_t written_ = 0;
@@ -272,6 +294,54 @@ void WriteRaw(DeadlineStream& strm, int status, const char* reason, const std::s
 thread_local bool t_close_after_response = false;
 
 }  // namespace
+
+namespace {
+
+bool IsTokenChar(unsigned char c) {  // RFC 9110 §5.6.2 tchar
+  return std::isalnum(c) || std::strchr("!#$%&'*+-.^_`|~", c) != nullptr;
+}
+
+bool IsDecimal(const std::string& s) {
+  return !s.empty() && s.size() <= 19 &&
+         std::all_of(s.begin(), s.end(), [](unsigned char c) { return c >= '0' && c <= '9'; });
+}
+
+}  // namespace
+
+Status HttpServer::CheckFraming(const httplib::Request& req, uint64_t max_body_bytes) {
+  const auto bad = [](const std::string& why) {
+    return InvalidArgument("the request's framing is not valid HTTP/1.1 (RFC 9112): " + why +
+                           "; the connection is closed");
+  };
+  if (t_bare_lf_in_head) return bad("a line of its head ends in LF without CR");
+  for (const auto& [name, value] : req.headers)
+    if (name.empty() ||
+        !std::all_of(name.begin(), name.end(), [](unsigned char c) { return IsTokenChar(c); }))
+      return bad(
+          fmt::format("the header name {} is not a token (no spaces before the colon)", Quoted(name, 64)));
+  const size_t lengths = req.headers.count("Content-Length");
+  const size_t encodings = req.headers.count("Transfer-Encoding");
+  if (lengths > 1) return bad("Content-Length is given more than once");
+  if (encodings > 1) return bad("Transfer-Encoding is given more than once");
+  if (lengths == 1 && encodings == 1) return bad("it has both Content-Length and Transfer-Encoding");
+  if (encodings == 1) {
+    std::string te = req.get_header_value("Transfer-Encoding");
+    std::transform(te.begin(), te.end(), te.begin(), [](unsigned char c) { return std::tolower(c); });
+    if (te != "chunked")
+      return bad(fmt::format("Transfer-Encoding {} is not \"chunked\" (the one coding this server takes)",
+                             Quoted(req.get_header_value("Transfer-Encoding"), 64)));
+  }
+  if (lengths == 1) {
+    const std::string cl = req.get_header_value("Content-Length");
+    if (!IsDecimal(cl)) return bad(fmt::format("Content-Length {} is not a number of bytes", Quoted(cl, 64)));
+    if (std::stoull(cl) > max_body_bytes)
+      return Status(
+          StatusCode::kResourceExhausted,
+          fmt::format("the request body is over {} bytes (limits.max_message_bytes): Content-Length is {}",
+                      max_body_bytes, cl));
+  }
+  return Status::Ok();
+}
 
 void HttpServer::CloseConnectionAfterResponse() {
   t_close_after_response = true;
@@ -313,6 +383,14 @@ HttpServer::HttpServer(const Limits& limits) : limits_(limits) {
   const size_t workers = static_cast<size_t>(limits_.max_http_connections) + 8;
   new_task_queue = [workers] { return new httplib::ThreadPool(workers); };
   set_payload_max_length(static_cast<size_t>(limits_.max_message_bytes));
+  set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+    const Status framing = CheckFraming(req, static_cast<uint64_t>(limits_.max_message_bytes));
+    if (framing.ok()) return HandlerResponse::Unhandled;
+    CloseConnectionAfterResponse();  // what follows a request of doubtful framing cannot be trusted
+    res.status = framing.code() == StatusCode::kResourceExhausted ? 413 : 400;
+    res.set_content(ErrorBody(framing), "application/json");
+    return HandlerResponse::Handled;
+  });
 }
 
 HttpServer::~HttpServer() {

@@ -42,6 +42,11 @@ class HttpServer final : public httplib::Server {
   static const std::string& PeerCertificateSubject();
   // Stops listening and ends every connection (after the response being written, if any).
   void Stop();
+  // The request's framing as RFC 9112 wants it, checked before any route reads its body: header names are
+  // tokens, every line of the head ends in CRLF, at most one Content-Length (digits only, within
+  // max_body_bytes: else kResourceExhausted) and one Transfer-Encoding ("chunked"), never both. A request
+  // that fails is answered 400 (413) and its connection closed, before its body is read.
+  static Status CheckFraming(const httplib::Request& req, uint64_t max_body_bytes);
 
  private:
   // Overrides cpp-httplib's own connection loop (a private virtual of httplib::Server).

@@ -206,7 +206,10 @@ int main(int argc, char** argv) {
                   WhyCannotListen(http_host, http_port));
     return kExitBadStart;
   }
-  astrocal::server::CalibrationServiceImpl service(authenticator);
+  astrocal::server::Metrics metrics;
+  astrocal::server::BodyBudget body_budget(settings.limits.max_inflight_body_bytes,
+                                           &metrics.body_bytes_in_flight);
+  astrocal::server::CalibrationServiceImpl service(authenticator, body_budget);
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
@@ -214,6 +217,10 @@ int main(int argc, char** argv) {
   builder.AddListeningPort(settings.grpc_listen, credentials, &grpc_port);
   builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
   builder.SetMaxReceiveMessageSize(settings.limits.max_message_bytes);
+  // gRPC's own buffers under a quota of the same budget (and the handlers' shares of it, grpc_service.cpp).
+  grpc::ResourceQuota quota("astrocal-request-bodies");
+  quota.Resize(static_cast<size_t>(settings.limits.max_inflight_body_bytes) * 2);
+  builder.SetResourceQuota(quota);
   builder.RegisterService(&service);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
   interceptors.push_back(std::make_unique<astrocal::server::StatusMessageInterceptorFactory>());
@@ -235,7 +242,8 @@ int main(int argc, char** argv) {
       return std::unique_ptr<astrocal::server::Storage>(std::move(r).value());
     };
     if (astrocal::server::IsPostgresUrl(settings.db))
-      return upcast(astrocal::server::PostgresStorage::Open(settings.db, settings.db_connections));
+      return upcast(astrocal::server::PostgresStorage::Open(settings.db, settings.db_connections,
+                                                            settings.cluster_lease_s));
     return upcast(
         astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document));
   };
@@ -245,7 +253,6 @@ int main(int argc, char** argv) {
     rpc_server->Shutdown();
     return kExitBadStart;
   }
-  astrocal::server::Metrics metrics;
   astrocal::server::SessionManager manager(**storage, settings, metrics);
   if (astrocal::Status s = manager.Recover(); !s.ok()) {
     spdlog::error("recovering the open sessions failed: {}", s.message());
@@ -253,7 +260,7 @@ int main(int argc, char** argv) {
     return 1;
   }
   service.Attach(manager);
-  astrocal::server::InstallRoutes(http, manager, metrics, authenticator);
+  astrocal::server::InstallRoutes(http, manager, metrics, authenticator, body_budget);
   std::thread http_thread([&] { http.listen_after_bind(); });
   // Serving before the first line says so (and before a signal could find it not yet started, which stop()
   // would then miss).
@@ -283,12 +290,12 @@ int main(int argc, char** argv) {
   });
 
   const std::string shown_grpc_host = settings.grpc_listen.substr(0, settings.grpc_listen.rfind(':'));
+  const std::string shown_db = astrocal::server::WithoutPassword(settings.db);  // never a password on a line
   std::cout << "astrocal-server: listening grpc=" << shown_grpc_host << ":" << grpc_port
-            << " http=" << http_host << ":" << bound << " db=" << settings.db << std::endl;
+            << " http=" << http_host << ":" << bound << " db=" << shown_db << std::endl;
   spdlog::info(
       "astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}, {}, {}", astrocal::kVersion,
-      shown_grpc_host, grpc_port, http_host, bound, settings.db,
-      astrocal::EstimatorKindName(settings.estimator),
+      shown_grpc_host, grpc_port, http_host, bound, shown_db, astrocal::EstimatorKindName(settings.estimator),
       !settings.tls.enabled()          ? "plaintext"
       : settings.tls.client_ca.empty() ? "TLS"
                                        : "TLS with client certificates",

@@ -17,9 +17,9 @@ Result<SessionRecord> MemoryStorage::CreateOrGetSession(const SessionRecord& pro
   r.state = kStateOpen;
   r.last_sequence = 0;
   r.created_utc = r.updated_utc = NowUtc();
+  r.position = ++order_;
   sessions_[r.id] = r;
   keys_[r.session_key] = r.id;
-  created_order_[r.id] = order_++;
   *created = true;
   return r;
 }
@@ -87,14 +87,28 @@ Result<SessionRecord> MemoryStorage::GetSession(const std::string& id) {
   return it->second;
 }
 
-Result<std::vector<SessionRecord>> MemoryStorage::ListSessions() {
+Result<SessionPage> MemoryStorage::ListSessions(const SessionQuery& q) {
   std::lock_guard<std::mutex> lock(mutex_);
-  std::vector<SessionRecord> out;
-  for (const auto& [id, r] : sessions_) out.push_back(r);
-  std::sort(out.begin(), out.end(), [&](const SessionRecord& a, const SessionRecord& b) {
-    return created_order_.at(a.id) < created_order_.at(b.id);
+  std::vector<const SessionRecord*> match;
+  for (const auto& [id, r] : sessions_) {
+    if ((!q.state.empty() && r.state != q.state) || (!q.serial.empty() && r.serial != q.serial) ||
+        (!q.owner.empty() && r.owner != q.owner))
+      continue;
+    if (q.after > 0 && (q.newest_first ? r.position >= q.after : r.position <= q.after)) continue;
+    match.push_back(&r);
+  }
+  std::sort(match.begin(), match.end(), [&](const SessionRecord* a, const SessionRecord* b) {
+    return q.newest_first ? a->position > b->position : a->position < b->position;
   });
-  return out;
+  SessionPage page;
+  for (const SessionRecord* r : match) {
+    if (static_cast<int>(page.sessions.size()) == q.limit) {
+      page.more = true;
+      break;
+    }
+    page.sessions.push_back(*r);
+  }
+  return page;
 }
 
 Status MemoryStorage::ForEachPacket(const std::string& id,

@@ -22,7 +22,7 @@ class MemoryStorage final : public Storage {
   Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
                                const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
-  Result<std::vector<SessionRecord>> ListSessions() override;
+  Result<SessionPage> ListSessions(const SessionQuery& query) override;
   Status ForEachPacket(const std::string& session_id,
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
@@ -40,8 +40,7 @@ class MemoryStorage final : public Storage {
   std::map<std::string, std::map<int64_t, std::string>> packets_;       // id → sequence → payload
   std::map<std::string, std::vector<CalibrationRecord>> calibrations_;  // serial → versions 1, 2, …
   std::vector<std::string> stored_serials_;                             // serial of each store, in order
-  int64_t order_ = 0;                                                   // creation order, for ListSessions
-  std::map<std::string, int64_t> created_order_;
+  int64_t order_ = 0;  // the last position given (SessionRecord::position)
 };
 
 }  // namespace astrocal::server

@@ -33,6 +33,12 @@ std::string Metrics::Render() const {
     out += fmt::format("# HELP {} {}\n# TYPE {} {}\n{} {}\n", name, help, name, type, name, v);
   };
   gauge("astrocal_open_sessions", "gauge", "Sessions open in this server", open_sessions.load());
+  gauge("astrocal_sessions_in_memory", "gauge",
+        "Sessions this server keeps in memory: its open ones and a bounded number of ended ones",
+        sessions_in_memory.load());
+  gauge("astrocal_request_body_bytes_in_flight", "gauge",
+        "Bytes of request bodies being read or handled (REST and gRPC; limits.max_inflight_body_bytes)",
+        body_bytes_in_flight.load());
   gauge("astrocal_samples_ingested_total", "counter", "IMU samples acknowledged", samples_ingested.load());
   gauge("astrocal_epochs_ingested_total", "counter", "Star epochs acknowledged", epochs_ingested.load());
   gauge("astrocal_packets_acknowledged_total", "counter", "Ingest packets acknowledged",

@@ -26,6 +26,8 @@ class Histogram {
 
 struct Metrics {
   std::atomic<int64_t> open_sessions{0};
+  std::atomic<int64_t> sessions_in_memory{0};    // open ones and at most a few hundred ended ones (issue 23)
+  std::atomic<int64_t> body_bytes_in_flight{0};  // of limits.max_inflight_body_bytes (REST and gRPC)
   std::atomic<int64_t> samples_ingested{0};
   std::atomic<int64_t> epochs_ingested{0};
   std::atomic<int64_t> packets_acknowledged{0};

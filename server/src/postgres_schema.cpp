@@ -49,6 +49,18 @@ const char* const kMigrations[] = {
     R"(ALTER TABLE calibrations ADD COLUMN imu_type text NOT NULL DEFAULT '';
        ALTER TABLE calibrations ADD COLUMN stored_order bigserial;
        CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type, stored_order DESC) WHERE imu_type <> '';)",
+    // 4: leases with a deadline (issue 23, item 3): each server's row, renewed by the database's clock; the
+    // indexes of the sessions' lists filtered by state or serial.
+    // Each session's owner (the token that opened it: a station lists its own; filled from the audit trails
+    // in C++ by PostgresStorage::Open).
+    R"(CREATE TABLE nodes (
+         name text PRIMARY KEY,
+         lease_until timestamptz NOT NULL,
+         started_utc text NOT NULL DEFAULT '');
+       ALTER TABLE sessions ADD COLUMN owner text NOT NULL DEFAULT '';
+       CREATE INDEX sessions_by_state ON sessions(state, created_order);
+       CREATE INDEX sessions_by_serial ON sessions(serial, created_order);
+       CREATE INDEX sessions_by_owner ON sessions(owner, created_order);)",
 };
 
 }  // namespace

@@ -13,14 +13,14 @@ namespace astrocal::server {
 
 using namespace postgres_detail;
 
-namespace {
-
-// pg_advisory_lock key of the migrations ("migr" in ASCII). Each server holds the two-key lock
-// (hashtext('astrocal server'), hashtext(its name)) on a connection of its own while it lives: the sessions
-// it holds are taken over by another server only once that lock is free (issue 15, part 2).
-constexpr int64_t kMigrationLockKey = 0x6d696772;
-// The URL as it may be shown: its password replaced.
-std::string WithoutPassword(const std::string& url) {
+std::string WithoutPassword(const std::string& given) {
+  std::string url = given;
+  // A parameter "password=…" of the query (libpq takes it there too).
+  for (size_t p = url.find("password="); p != std::string::npos; p = url.find("password=", p + 1)) {
+    if (p > 0 && url[p - 1] != '?' && url[p - 1] != '&') continue;
+    const size_t value = p + 9, end = url.find('&', value);
+    url = url.substr(0, value) + "***" + (end == std::string::npos ? "" : url.substr(end));
+  }
   const size_t scheme = url.find("://");
   if (scheme == std::string::npos) return url;
   const size_t begin = scheme + 3;
@@ -31,6 +31,12 @@ std::string WithoutPassword(const std::string& url) {
   return url.substr(0, colon + 1) + "***" + url.substr(at);
 }
 
+namespace {
+
+// pg_advisory_lock key of the migrations ("migr" in ASCII). Each server holds the two-key lock
+// (hashtext('astrocal server'), hashtext(its name)) on a connection of its own while it lives: the sessions
+// it holds are taken over by another server only once that lock is free (issue 15, part 2).
+constexpr int64_t kMigrationLockKey = 0x6d696772;
 // SQLSTATE classes of a database that cannot take writes now (disk full, out of memory, read-only, shutting
 // down, too many connections): the write is UNAVAILABLE, "send it again".
 bool Unwritable(const std::string& sqlstate) {
@@ -60,9 +66,12 @@ PostgresStorage::~PostgresStorage() {
   if (watchdog_.joinable()) watchdog_.join();
 }
 
-Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string& url, int connections) {
+Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
+    const std::string& url, int connections, double lease_s,
+    std::function<std::string(const std::string& audit)> owner_of_audit) {
   std::unique_ptr<PostgresStorage> s(new PostgresStorage(url));
   s->max_connections_ = std::max(1, connections);
+  s->lease_s_ = lease_s;
   try {
     s->HoldNodeLock();
     pqxx::work w(*s->lock_connection_);
@@ -75,12 +84,24 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(const std::string
                     fmt::format("the database {} has schema {}, newer than this astrocal-server's {}: use a "
                                 "newer astrocal-server",
                                 s->shown_url_, at, SchemaVersion()));
-    for (int i = at; i < SchemaVersion(); ++i) w.exec(PostgresMigration(i));
+    for (int i = at; i < SchemaVersion(); ++i) {
+      w.exec(PostgresMigration(i));
+      if (i == 3 && owner_of_audit) {  // the sessions stored before migration 4 name their owner in the audit
+        for (const pqxx::row& row : w.exec("SELECT id, audit FROM sessions WHERE length(audit) > 0")) {
+          const std::string owner = owner_of_audit(Bytes(row[1]));
+          if (!owner.empty())
+            w.exec_params("UPDATE sessions SET owner = $1 WHERE id = $2", owner, row[0].as<std::string>());
+        }
+      }
+    }
     if (v.empty())
       w.exec_params("INSERT INTO astrocal_schema (version) VALUES ($1)", SchemaVersion());
     else if (at < SchemaVersion())
       w.exec_params("UPDATE astrocal_schema SET version = $1", SchemaVersion());
     w.commit();
+    if (!s->RenewLease())
+      return Status(StatusCode::kFailedPrecondition,
+                    "the database's tables are not there after its migrations");
     if (at < SchemaVersion()) spdlog::info("database {}: schema {} → {}", s->shown_url_, at, SchemaVersion());
     spdlog::info("database {}: this server is {} among the servers that share it", s->shown_url_, s->node_);
   } catch (const std::exception& e) {
@@ -105,17 +126,18 @@ Status PostgresStorage::Failure(const char* what, const std::exception& e, bool 
                                           Quoted(e.what(), 400), busy ? "; try again in a few seconds" : "");
   if (busy) {
     spdlog::warn("{}", message);
-    return Status(StatusCode::kUnavailable, message);
+    return Status(StatusCode::kUnavailable, message).WithReason(reason::kHeldElsewhere, 2.0);
   }
   if (write && unwritable) {
     std::lock_guard<std::mutex> lock(health_mutex_);
-    health_ = {false, message};
+    if (fault_.empty()) health_ = {false, message};
   }
   spdlog::warn("{}", message);
-  return Status(unwritable ? StatusCode::kUnavailable : StatusCode::kInternal, message);
+  if (!unwritable) return Status(StatusCode::kInternal, message);
+  return Status(StatusCode::kUnavailable, message).WithReason(reason::kStorageUnavailable, 2.0);
 }
 
-StorageHealth PostgresStorage::Health() const {
+StorageHealth PostgresStorage::Health() const {  // fault_, when set, is in health_ too
   std::lock_guard<std::mutex> lock(health_mutex_);
   return health_;
 }
@@ -130,13 +152,26 @@ void SetAudit(pqxx::work& w, const std::string& id, const std::optional<std::str
 Status NotHeld(pqxx::transaction_base& w, const std::string& id, const std::string& node) {
   const pqxx::result r = w.exec_params("SELECT holder, state FROM sessions WHERE id = $1", id);
   if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
+  if (r[0][0].as<std::string>() == node &&
+      !w.exec_params1(
+            "SELECT EXISTS (SELECT 1 FROM nodes WHERE name = $1 AND lease_until > clock_timestamp())",
+            node)[0]
+           .as<bool>())
+    return Status(StatusCode::kUnavailable,
+                  fmt::format(
+                      "session {}: this server's lease on the database has expired (it could not renew it "
+                      "within cluster.lease_s), so another server may take the session over: nothing was "
+                      "stored; open the session again with its key (OpenSession)",
+                      id))
+        .WithReason(reason::kLeaseLapsed, 1.0);
   if (r[0][0].as<std::string>() == node || r[0][1].as<std::string>() != kStateOpen)
     return Status(StatusCode::kFailedPrecondition,
                   fmt::format("session {} is {} as stored (ended through another server meanwhile?)", id,
                               r[0][1].as<std::string>()));
   return Status(StatusCode::kUnavailable,
                 fmt::format("{} ({}) now: open it again with its key (OpenSession), through that server",
-                            kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)));
+                            kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)))
+      .WithReason(reason::kHeldElsewhere);
 }
 
 }  // namespace
@@ -148,10 +183,10 @@ Result<SessionRecord> PostgresStorage::CreateOrGetSession(const SessionRecord& p
     // A key taken meanwhile by another caller is found by the select that follows.
     const pqxx::result ins = w.exec_params(
         "INSERT INTO sessions (id, session_key, serial, header, state, created_utc, updated_utc, audit, "
-        "holder) VALUES ($1, $2, $3, $4, $5, $6, $6, $7, $8) ON CONFLICT (session_key) DO NOTHING RETURNING "
-        "id",
+        "holder, owner) VALUES ($1, $2, $3, $4, $5, $6, $6, $7, $8, $9) ON CONFLICT (session_key) DO NOTHING "
+        "RETURNING id",
         proposed.id, proposed.session_key, proposed.serial, pqxx::binarystring(proposed.header), kStateOpen,
-        now, pqxx::binarystring(proposed.audit), node_);
+        now, pqxx::binarystring(proposed.audit), node_, proposed.owner);
     const pqxx::result row =
         w.exec_params(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = $1",
                       proposed.session_key);
@@ -176,15 +211,17 @@ Status PostgresStorage::AppendPacket(const std::string& id, int64_t sequence, co
                                      std::optional<int64_t> last_sample_k,
                                      std::optional<int64_t> last_epoch_n,
                                      const std::optional<std::string>& audit) {
-  return Run("store packet", true, [&](pqxx::connection& c) -> Status {
+  return Write("store packet", [&](pqxx::connection& c) -> Status {
     // One statement, committed on its own (atomic: a duplicate sequence undoes the update too), so a packet
     // costs one round trip to the database, not four (BEGIN, UPDATE, INSERT, COMMIT).
     pqxx::nontransaction n(c);
     const pqxx::result stored = n.exec_params(
         "WITH up AS (UPDATE sessions SET last_sequence = $1, last_sample_k = NULLIF($2, '')::bigint, "
         "last_epoch_n = NULLIF($3, '')::bigint, updated_utc = $4, "
-        "audit = CASE WHEN $7 THEN $8::bytea ELSE audit END WHERE id = $5 AND holder = $6 RETURNING id) "
-        "INSERT INTO packets (session_id, sequence, payload) SELECT id, $1, $9 FROM up",
+        "audit = CASE WHEN $7 THEN $8::bytea ELSE audit END WHERE id = $5 AND " +
+            HeldBy(6) +
+            " RETURNING id) "
+            "INSERT INTO packets (session_id, sequence, payload) SELECT id, $1, $9 FROM up",
         sequence, OptionalText(last_sample_k), OptionalText(last_epoch_n), NowUtc(), id, node_,
         audit.has_value(), pqxx::binarystring(audit.value_or(std::string())), pqxx::binarystring(payload));
     if (stored.affected_rows() != 1) return NotHeld(n, id, node_);
@@ -195,13 +232,14 @@ Status PostgresStorage::AppendPacket(const std::string& id, int64_t sequence, co
 Status PostgresStorage::SetSessionState(const std::string& id, const std::string& state,
                                         const std::string& reason, const std::string& progress,
                                         const std::optional<std::string>& audit) {
-  return Run("store session state", true, [&](pqxx::connection& c) -> Status {
+  return Write("store session state", [&](pqxx::connection& c) -> Status {
     pqxx::work w(c);
     // Only the holder changes an OPEN session or opens one again; the progress summary of an ended session
     // may be stored by any server.
     const pqxx::result up = w.exec_params(
         "UPDATE sessions SET state = $1, state_reason = $2, progress = $3, updated_utc = $4 WHERE id = $5 "
-        "AND (holder = $6 OR (state = $1 AND $1 <> $7)) AND (state <> 'CALIBRATED' OR $1 = 'CALIBRATED')",
+        "AND ((" +
+            HeldBy(6) + ") OR (state = $1 AND $1 <> $7)) AND (state <> 'CALIBRATED' OR $1 = 'CALIBRATED')",
         state, reason, pqxx::binarystring(progress), NowUtc(), id, node_, kStateOpen);
     if (up.affected_rows() != 1) return NotHeld(w, id, node_);
     SetAudit(w, id, audit);
@@ -212,7 +250,7 @@ Status PostgresStorage::SetSessionState(const std::string& id, const std::string
 
 Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const std::string& progress,
                                               const std::optional<std::string>& audit) {
-  return Run("store calibration", true, [&](pqxx::connection& c) -> Result<int> {
+  return Write("store calibration", [&](pqxx::connection& c) -> Result<int> {
     pqxx::work w(c);
     // One store per serial at a time (whichever node): the next version is then the largest + 1.
     w.exec_params("SELECT pg_advisory_xact_lock(hashtext('astrocal calibration ' || $1))", r.serial);
@@ -222,7 +260,8 @@ Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const 
             .as<int>();
     const pqxx::result up = w.exec_params(
         "UPDATE sessions SET state = $1, state_reason = '', progress = $2, updated_utc = $3 WHERE id = $4 "
-        "AND holder = $5 AND state IN ('OPEN', 'ABANDONED')",
+        "AND " +
+            HeldBy(5) + " AND state IN ('OPEN', 'ABANDONED')",
         kStateCalibrated, pqxx::binarystring(progress), NowUtc(), r.session_id, node_);
     if (up.affected_rows() != 1) return NotHeld(w, r.session_id, node_);
     w.exec_params(
@@ -246,14 +285,25 @@ Result<SessionRecord> PostgresStorage::GetSession(const std::string& id) {
   });
 }
 
-Result<std::vector<SessionRecord>> PostgresStorage::ListSessions() {
-  return Run("list sessions", false, [&](pqxx::connection& c) -> Result<std::vector<SessionRecord>> {
+Result<SessionPage> PostgresStorage::ListSessions(const SessionQuery& q) {
+  return Run("list sessions", false, [&](pqxx::connection& c) -> Result<SessionPage> {
     pqxx::read_transaction r(c);
-    std::vector<SessionRecord> out;
-    for (const pqxx::row& row : r.exec(std::string("SELECT ") + kSessionColumns +
-                                       " FROM sessions ORDER BY created_utc, created_order"))
-      out.push_back(ReadSession(row));
-    return out;
+    const std::string sql =
+        std::string("SELECT ") + kSessionColumns +
+        " FROM sessions WHERE ($1 = '' OR state = $1) AND ($2 = '' OR serial = $2) AND ($3 = "
+        "'' OR owner = $3) AND " +
+        (q.newest_first ? "($4 = 0 OR created_order < $4) ORDER BY created_order DESC"
+                        : "created_order > $4 ORDER BY created_order") +
+        " LIMIT $5";
+    SessionPage page;
+    for (const pqxx::row& row : r.exec_params(sql, q.state, q.serial, q.owner, q.after, q.limit + 1)) {
+      if (static_cast<int>(page.sessions.size()) == q.limit) {
+        page.more = true;
+        break;
+      }
+      page.sessions.push_back(ReadSession(row));
+    }
+    return page;
   });
 }
 

@@ -5,6 +5,7 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <optional>
 #include <pqxx/pqxx>
 #include <string>
@@ -19,9 +20,24 @@ constexpr const char* kNodeLock = "hashtext('astrocal server'), hashtext($1)";
 constexpr const char* kKeepalives =
     "SET tcp_keepalives_idle = 5; SET tcp_keepalives_interval = 2; SET tcp_keepalives_count = 3";
 
+// What every pooled connection sets: the keepalives, and an end to a transaction left open (a node frozen
+// mid-transaction must not keep its row locks, and so its sessions, past its lease).
+inline std::string PoolSettings(double lease_s) {
+  return fmt::format("{}; SET idle_in_transaction_session_timeout = {}", kKeepalives,
+                     static_cast<int64_t>(std::max(1000.0, lease_s * 1000.0)));
+}
+
+// In a write's WHERE: the session is held by the server named by parameter $n, whose lease has not expired by
+// the database's clock.
+inline std::string HeldBy(int n) {
+  return fmt::format(
+      "holder = ${0} AND EXISTS (SELECT 1 FROM nodes WHERE name = ${0} AND lease_until > clock_timestamp())",
+      n);
+}
+
 constexpr const char* kSessionColumns =
     "id, session_key, serial, header, state, state_reason, last_sequence, last_sample_k, last_epoch_n, "
-    "progress, created_utc, updated_utc, audit";
+    "progress, created_utc, updated_utc, audit, owner, created_order";
 constexpr const char* kCalibrationColumns =
     "serial, version, created_utc, session_id, estimator, estimator_version, summary";
 
@@ -54,6 +70,8 @@ inline SessionRecord ReadSession(const pqxx::row& r) {
   s.created_utc = r[10].as<std::string>();
   s.updated_utc = r[11].as<std::string>();
   s.audit = Bytes(r[12]);
+  s.owner = r[13].as<std::string>();
+  s.position = r[14].as<int64_t>();
   return s;
 }
 
@@ -90,7 +108,7 @@ class PostgresStorage::Lease {
       // A node whose machine goes silent mid-transaction must not keep its row locks for the kernel's two
       // hours: PostgreSQL ends such a backend within about 11 s.
       pqxx::nontransaction n(*c_);
-      n.exec(postgres_detail::kKeepalives);
+      n.exec(postgres_detail::PoolSettings(s_.lease_s_));
     } catch (...) {
       Release(false);
       throw;
@@ -116,17 +134,38 @@ class PostgresStorage::Lease {
 template <typename Body>
 auto PostgresStorage::Run(const char* what, bool write, Body body)
     -> decltype(body(std::declval<pqxx::connection&>())) {
+  if (write) {
+    std::lock_guard<std::mutex> lock(health_mutex_);
+    if (!fault_.empty()) return Status(StatusCode::kUnavailable, fault_).WithReason(reason::kDatabaseLost);
+  }
   try {
     Lease c(*this);
     auto result = body(*c);
     if (write && result.ok()) {
       std::lock_guard<std::mutex> lock(health_mutex_);
-      health_ = {};
+      if (fault_.empty()) health_ = {};
     }
     return result;
   } catch (const std::exception& e) {
     return Failure(what, e, write);
   }
+}
+
+template <typename Body>
+auto PostgresStorage::Write(const char* what, Body body)
+    -> decltype(body(std::declval<pqxx::connection&>())) {
+  if (Status st = Fence(what); !st.ok()) return st;
+  auto result = Run(what, true, body);
+  if (!result.ok()) return result;
+  // Stored, but an answer later than the lease is not an acknowledgement: another server may hold the session
+  // now. The station opens it again (anywhere) and learns what is stored.
+  if (Status st = Fence(what); !st.ok())
+    return Status(StatusCode::kUnavailable,
+                  st.message() +
+                      "; it may have been stored: open the session again with its key (OpenSession) to "
+                      "learn the last acknowledged packet")
+        .WithReason(reason::kLeaseLapsed, 1.0);
+  return result;
 }
 
 }  // namespace astrocal::server

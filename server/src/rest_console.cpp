@@ -148,15 +148,21 @@ void InstallConsoleRoutes(HttpServer& http, SessionManager& m, const Authenticat
   http.Get(R"(/v1/sessions/([^/:]+):watch)",
            [&m, &auth, &http, slots](const httplib::Request& req, httplib::Response& res) {
              Caller caller;
-             if (!Enter(auth, req, res, &caller) || !AcceptsEventStream(req, res)) return;
+             std::shared_ptr<StreamCaller> who;
+             if (!Enter(auth, req, res, &caller, &who) || !AcceptsEventStream(req, res)) return;
              const std::string id = req.matches[1];
              // An unknown session, or one the caller may not see, is an error answer, not a stream.
              if (auto first = m.Get(caller, id); !first.ok()) return SendError(res, first.status());
              if (!slots->Take()) return RefuseStream(res, *slots);
              auto seen = std::make_shared<uint64_t>(0);
-             StartEventStream(res, http, slots, [&m, caller, id, seen](bool* last) -> std::string {
+             StartEventStream(res, http, slots, [&m, who, id, seen](bool* last) -> std::string {
                v1::Progress p;
-               auto r = m.WaitForProgress(caller, id, seen.get(), kWaitSlice, &p);
+               auto current = who->Current();  // a revoked token's watch ends within kWaitSlice
+               if (!current.ok()) {
+                 *last = true;
+                 return ErrorEvent(current.status());
+               }
+               auto r = m.WaitForProgress(*current, id, seen.get(), kWaitSlice, &p);
                if (!r.ok()) {
                  *last = true;
                  return ErrorEvent(r.status());
@@ -170,14 +176,20 @@ void InstallConsoleRoutes(HttpServer& http, SessionManager& m, const Authenticat
   http.Get(
       "/v1/sessions:watch", [&m, &auth, &http, slots](const httplib::Request& req, httplib::Response& res) {
         Caller caller;
-        if (!Enter(auth, req, res, &caller) || !AcceptsEventStream(req, res)) return;
+        std::shared_ptr<StreamCaller> who;
+        if (!Enter(auth, req, res, &caller, &who) || !AcceptsEventStream(req, res)) return;
         if (Status st = m.Check(caller, Action::kListSessions, nullptr, "watch of every session"); !st.ok())
           return SendError(res, st);
         if (!slots->Take()) return RefuseStream(res, *slots);
         auto cursor = std::make_shared<SessionManager::WatchCursor>();
-        StartEventStream(res, http, slots, [&m, caller, cursor](bool* last) -> std::string {
+        StartEventStream(res, http, slots, [&m, who, cursor](bool* last) -> std::string {
           std::vector<v1::Progress> changed;
-          auto r = m.WaitForAnyProgress(caller, cursor.get(), kWaitSlice, &changed);
+          auto current = who->Current();
+          if (!current.ok()) {
+            *last = true;
+            return ErrorEvent(current.status());
+          }
+          auto r = m.WaitForAnyProgress(*current, cursor.get(), kWaitSlice, &changed);
           if (!r.ok()) {
             *last = true;
             return ErrorEvent(r.status());

@@ -4,6 +4,7 @@
 #include <google/protobuf/util/json_util.h>
 
 #include <charconv>
+#include <cstdlib>
 #include <nlohmann/json.hpp>
 
 #include "rest_json.h"
@@ -23,6 +24,7 @@ std::string ToJson(const google::protobuf::Message& message) {
 
 void SendError(httplib::Response& res, const Status& st) {
   res.status = HttpStatus(st.code());
+  if (const std::string after = RetryAfterHeader(st); !after.empty()) res.set_header("Retry-After", after);
   res.set_content(ErrorBody(st), "application/json");
 }
 
@@ -40,7 +42,8 @@ Result<int> ParseVersion(const std::string& text) {
 }
 
 // The connection closes after a 401: a body is not read for an unknown caller.
-bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller) {
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
+           std::shared_ptr<StreamCaller>* stream_caller) {
   std::optional<std::string_view> authorization;
   std::string value;
   if (req.has_header("Authorization")) {
@@ -48,6 +51,10 @@ bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Resp
     authorization = value;
   }
   auto who = auth.Authenticate(authorization, HttpServer::PeerCertificateSubject());
+  if (who.ok() && stream_caller)
+    *stream_caller =
+        std::make_shared<StreamCaller>(auth, authorization ? std::optional<std::string>(value) : std::nullopt,
+                                       HttpServer::PeerCertificateSubject(), *who);
   if (!who.ok()) {
     HttpServer::CloseConnectionAfterResponse();
     res.set_header("WWW-Authenticate", "Bearer");
@@ -170,7 +177,7 @@ httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::R
 // The body of a POST, read with the limit whatever its transfer encoding; false (and the answer set) when it
 // cannot be taken. A POST without a body is an empty body.
 bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib::ContentReader& reader,
-              size_t limit, std::string* body) {
+              size_t limit, BodyBudget& budget, BodyBudget::Share* share, std::string* body) {
   const bool chunked = req.get_header_value("Transfer-Encoding").find("chunked") != std::string::npos;
   if (!req.has_header("Content-Length") && !chunked) return true;
   const std::string type = req.get_header_value("Content-Type");
@@ -182,15 +189,41 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
               fmt::format("the body is {}: send JSON with Content-Type: application/json", Quoted(type, 64)));
     return false;
   }
-  bool too_big = false;
+  const auto over_budget = [&] {
+    HttpServer::CloseConnectionAfterResponse();
+    res.set_header("Retry-After", "1");
+    SendError(res, Status(StatusCode::kResourceExhausted,
+                          fmt::format("the server is reading {} MiB of request bodies already, its budget "
+                                      "(limits.max_inflight_body_bytes): send this request again in a moment",
+                                      budget.limit() >> 20))
+                       .WithReason(reason::kOverloaded, 1.0));
+    res.status = 503;  // a moment's refusal, not a body too large
+    return false;
+  };
+  *share = budget.Open();
+  if (req.has_header("Content-Length") && !chunked) {
+    // Its share is taken before a byte of it is read, and the body is read into one buffer of its size.
+    // Digits only, within the limit: HttpServer::CheckFraming saw to it before the route ran.
+    const uint64_t length = std::strtoull(req.get_header_value("Content-Length").c_str(), nullptr, 10);
+    if (length <= limit) {
+      if (!share->Grow(static_cast<int64_t>(length))) return over_budget();
+      body->reserve(length);
+    }
+  }
+  bool too_big = false, over = false;
   const bool read = reader([&](const char* data, size_t n) {
     if (body->size() + n > limit) {
       too_big = true;
       return false;
     }
+    if (chunked && !share->Grow(static_cast<int64_t>(n))) {
+      over = true;
+      return false;
+    }
     body->append(data, n);
     return true;
   });
+  if (over) return over_budget();
   if (too_big || res.status == 413) {
     HttpServer::CloseConnectionAfterResponse();
     SendError(res, 413, "RESOURCE_EXHAUSTED",
@@ -224,9 +257,44 @@ bool ParseJson(const std::string& body, httplib::Response& res, google::protobuf
   return st.ok();
 }
 
+// The query of GET /v1/sessions as a ListSessionsRequest; an unknown parameter or a bad value is refused
+// naming it.
+Result<v1::ListSessionsRequest> ListQueryOf(const httplib::Request& req) {
+  v1::ListSessionsRequest out;
+  for (const auto& [name, value] : req.params) {
+    if (req.params.count(name) > 1)
+      return InvalidArgument(fmt::format("the query parameter {} is given more than once", Quoted(name)));
+    if (name == "page_size") {
+      int n = 0;
+      const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), n);
+      if (ec != std::errc() || end != value.data() + value.size())
+        return InvalidArgument(fmt::format("page_size {} is not a whole number", Quoted(value)));
+      out.set_page_size(n);
+    } else if (name == "page_token") {
+      out.set_page_token(value);
+    } else if (name == "serial") {
+      out.set_serial(value);
+    } else if (name == "state") {
+      v1::SessionState state;
+      if (!v1::SessionState_Parse(value, &state) || state == v1::SESSION_STATE_UNSPECIFIED)
+        return InvalidArgument(fmt::format(
+            "state {} is not a session state (OPEN, CALIBRATED, CANCELLED, ABANDONED, NEEDS_REPAIR)",
+            Quoted(value)));
+      out.set_state(state);
+    } else {
+      return InvalidArgument(
+          fmt::format("{} is not a query parameter of GET /v1/sessions (page_size, page_token, "
+                      "state, serial)",
+                      Quoted(name)));
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
-void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth) {
+void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth,
+                   BodyBudget& budget) {
   const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);
   http.set_error_handler(httplib::Server::HandlerWithResponse(OnError));
   http.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
@@ -242,52 +310,60 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const 
                           Quoted(req.method, 16), Quoted(req.path, 128), Quoted(what, 200)));
   });
 
-  http.Post("/v1/sessions", [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
-                                               const httplib::ContentReader& reader) {
+  http.Post("/v1/sessions", [&m, &auth, &budget, limit](const httplib::Request& req, httplib::Response& res,
+                                                        const httplib::ContentReader& reader) {
     std::string body;
+    BodyBudget::Share share;
     v1::OpenSessionRequest r;
     Caller caller;
-    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
+    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
         ParseJson(body, res, &r))
       Send(res, m.Open(caller, r));
   });
-  http.Post(R"(/v1/sessions/([^/:]+):ingest)",
-            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
-                               const httplib::ContentReader& reader) {
-              std::string body;
-              v1::IngestRequest r;
-              Caller caller;
-              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
-                  ParseForSession(body, req.matches[1], res, &r))
-                Send(res, m.Ingest(caller, r));
-            });
-  http.Post(R"(/v1/sessions/([^/:]+):finish)",
-            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
-                               const httplib::ContentReader& reader) {
-              std::string body;
-              v1::FinishSessionRequest r;
-              Caller caller;
-              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
-                  ParseForSession(body, req.matches[1], res, &r))
-                SendCalibration(res, m.Finish(caller, r.session_id()));
-            });
-  http.Post(R"(/v1/sessions/([^/:]+):cancel)",
-            [&m, &auth, limit](const httplib::Request& req, httplib::Response& res,
-                               const httplib::ContentReader& reader) {
-              std::string body;
-              v1::CancelSessionRequest r;
-              Caller caller;
-              if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, &body) &&
-                  ParseForSession(body, req.matches[1], res, &r))
-                Send(res, m.Cancel(caller, r.session_id(), r.reason()));
-            });
+  http.Post(R"(/v1/sessions/([^/:]+):ingest)", [&m, &auth, &budget, limit](
+                                                   const httplib::Request& req, httplib::Response& res,
+                                                   const httplib::ContentReader& reader) {
+    std::string body;
+    BodyBudget::Share share;
+    v1::IngestRequest r;
+    Caller caller;
+    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
+        ParseForSession(body, req.matches[1], res, &r))
+      Send(res, m.Ingest(caller, r));
+  });
+  http.Post(R"(/v1/sessions/([^/:]+):finish)", [&m, &auth, &budget, limit](
+                                                   const httplib::Request& req, httplib::Response& res,
+                                                   const httplib::ContentReader& reader) {
+    std::string body;
+    BodyBudget::Share share;
+    v1::FinishSessionRequest r;
+    Caller caller;
+    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
+        ParseForSession(body, req.matches[1], res, &r))
+      SendCalibration(res, m.Finish(caller, r.session_id()));
+  });
+  http.Post(R"(/v1/sessions/([^/:]+):cancel)", [&m, &auth, &budget, limit](
+                                                   const httplib::Request& req, httplib::Response& res,
+                                                   const httplib::ContentReader& reader) {
+    std::string body;
+    BodyBudget::Share share;
+    v1::CancelSessionRequest r;
+    Caller caller;
+    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
+        ParseForSession(body, req.matches[1], res, &r))
+      Send(res, m.Cancel(caller, r.session_id(), r.reason()));
+  });
   http.Get(R"(/v1/sessions/([^/:]+))", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
     Caller caller;
     if (Enter(auth, req, res, &caller)) Send(res, m.Get(caller, req.matches[1]));
   });
+  // ?page_size=N&page_token=T&state=OPEN&serial=S, the fields of ListSessionsRequest.
   http.Get("/v1/sessions", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
     Caller caller;
-    if (Enter(auth, req, res, &caller)) Send(res, m.List(caller));
+    if (!Enter(auth, req, res, &caller)) return;
+    auto query = ListQueryOf(req);
+    if (!query.ok()) return SendError(res, query.status());
+    Send(res, m.List(caller, *query));
   });
   http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+))",
            [&m, &auth](const httplib::Request& req, httplib::Response& res) {

@@ -5,6 +5,7 @@
 // 415, a body that is not UTF-8 400, a request too slow 408, too many connections 503).
 #pragma once
 
+#include "body_budget.h"
 #include "http_server.h"
 #include "metrics.h"
 #include "session_manager.h"
@@ -13,6 +14,9 @@ namespace astrocal::server {
 
 // Each route but /healthz finds its caller (Authorization: Bearer, the client certificate) first: 401 without
 // one, and the session layer answers 403 for what the caller's role may not do.
-void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics, const Authenticator& auth);
+// A body's share of `budget` (limits.max_inflight_body_bytes) is taken before it is read: over it, 503 at
+// once.
+void InstallRoutes(HttpServer& http, SessionManager& manager, Metrics& metrics, const Authenticator& auth,
+                   BodyBudget& budget);
 
 }  // namespace astrocal::server

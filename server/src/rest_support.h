@@ -14,7 +14,9 @@ namespace astrocal::server {
 
 // The caller of a request, from its Authorization header and the connection's client certificate; false
 // (and 401 set, the connection to close: a body is not read for an unknown caller) when there is none.
-bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller);
+// A watch also gets the caller as it is checked again at every wake-up (stream_caller).
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
+           std::shared_ptr<StreamCaller>* stream_caller = nullptr);
 // {"error": {"code", "message"}} with the HTTP status of the code.
 void SendError(httplib::Response& res, const Status& st);
 void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message);

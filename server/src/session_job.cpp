@@ -24,6 +24,7 @@ v1::SessionState ToProtoState(const std::string& state) {
   if (state == kStateCalibrated) return v1::CALIBRATED;
   if (state == kStateCancelled) return v1::CANCELLED;
   if (state == kStateAbandoned) return v1::ABANDONED;
+  if (state == kStateNeedsRepair) return v1::NEEDS_REPAIR;
   return v1::SESSION_STATE_UNSPECIFIED;
 }
 

@@ -55,7 +55,11 @@ LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
 }  // namespace
 
 SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& metrics)
-    : storage_(storage), config_(std::move(config)), metrics_(metrics) {}
+    : storage_(storage),
+      config_(std::move(config)),
+      metrics_(metrics),
+      places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
+              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {}
 
 SessionManager::~SessionManager() {
   Shutdown();
@@ -103,8 +107,12 @@ Vector3d SessionManager::PlannerTarget(const std::string& stored_header) const {
 Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const Caller& caller, Action action,
                                                                          const std::string& id) {
   auto s = Find(id);
-  if (!s && storage_.Shared()) {  // made through another server: as stored
-    if (auto r = storage_.GetSession(id); r.ok()) s = Adopt(Loaded(*r));
+  if (!s) {  // an ended session (it leaves memory), or one made through another server: as stored
+    auto r = storage_.GetSession(id);
+    if (r.ok())
+      s = Adopt(Loaded(*r));
+    else if (r.status().code() != StatusCode::kNotFound)
+      return StorageFailure(r.status(), "session " + Quoted(id) + " could not be read", "try again");
   }
   if (!s) {
     // An operator may not write any session: that, rather than whether this one exists.
@@ -146,19 +154,10 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
   stored_header.clear_target_sigma_arcsec();  // only the request's, checked above, is kept
   if (targets > 0) *stored_header.mutable_target_sigma_arcsec() = req.target_sigma_arcsec();
   const std::string header = stored_header.SerializeAsString();
-  const int limit = config_.limits.max_open_sessions;
-  const auto exhausted = [&] {
-    metrics_.CountError("RESOURCE_EXHAUSTED");
-    return Status(
-        StatusCode::kResourceExhausted,
-        fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish or cancel one, "
-                    "or wait until an idle one is abandoned (limits.abandon_after_s = {:g} s)",
-                    limit, config_.limits.abandon_after_s));
-  };
 
-  // open_mutex_ guards only what must be exact: the count of OPEN sessions against the limit, and a new key's
-  // creation (so that two opens of one new key make one session). It is never held while a session's lock is
-  // waited for or a session replayed, so a long solve or replay of one unit never holds up another's open.
+  // open_mutex_ guards only what must be exact: a new key's creation (so that two opens of one new key make
+  // one session, and a second open finds it registered). It is never held while a session's lock is waited
+  // for or a session replayed, so a long solve or replay of one unit never holds up another's open.
   std::shared_ptr<Session> s;
   bool created = false;
   auto known = storage_.FindSessionByKey(key);
@@ -172,18 +171,23 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
     if (!known.ok()) {
       if (Status st = Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key)); !st.ok())
         return st;
-      if (open_sessions_.load() >= limit) return exhausted();
       auto job = SessionJob::Create(*device, JobOptions(), PlannerTarget(header));
       if (!job.ok()) return job.status();
+      if (Status st = places_.Take(caller.token); !st.ok()) {
+        metrics_.CountError(GrpcCodeName(st.code()));
+        return st;
+      }
       SessionRecord proposed;
       proposed.id = NewSessionId();
       proposed.session_key = key;
       proposed.serial = device->serial;
       proposed.header = header;
+      proposed.owner = caller.token;
       v1::Audit audit;
       *audit.mutable_opened_by() = ActorOf(caller);
       proposed.audit = audit.SerializeAsString();
       auto record = storage_.CreateOrGetSession(proposed, &created);
+      if (!record.ok() || !created) places_.Give(caller.token);
       if (!record.ok())
         return StorageFailure(record.status(), "the session could not be stored", "open it again");
       if (!created) {  // another server sharing the database stored this key a moment ago
@@ -198,10 +202,9 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
         s->last_activity = Clock::now();
         {
           std::lock_guard<std::mutex> lock(sessions_mutex_);
-          sessions_[record->id] = s;
+          sessions_[record->id] = s;  // before open_mutex_ is let go: a second open of the key finds it here
         }
         NotifyAnyWatchers();
-        metrics_.open_sessions = ++open_sessions_;
         spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
                      Quoted(key));
       }
@@ -215,8 +218,20 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
                       "new session",
                       Quoted(key), known->id));
     s = Find(known->id);
-    if (!s && storage_.Shared()) s = Adopt(Loaded(*known));  // made through another server
-    if (!s) return Status(StatusCode::kInternal, "session " + known->id + " is stored but not loaded");
+    if (!s) {
+      // Not in memory: an ended session (which leaves the registry), one made through another server, or one
+      // being created by another open of the same key right now (which registers it before it lets go of
+      // open_mutex_).
+      std::lock_guard<std::mutex> open_lock(open_mutex_);
+      s = Find(known->id);
+      if (!s) {
+        auto stored = storage_.GetSession(known->id);
+        if (!stored.ok())
+          return StorageFailure(stored.status(), "session " + known->id + " could not be read",
+                                "open it again");
+        s = Adopt(Loaded(*stored));
+      }
+    }
     if (Status st = Check(caller, Action::kOpenSession, &s->owner, "open of session " + s->record.id);
         !st.ok())
       return st;
@@ -226,28 +241,36 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       metrics_.CountError(GrpcCodeName(st.code()));
       return st;
     }
-    if (s->record.state == kStateAbandoned) {  // opened again: the job comes back from storage
-      {
-        std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
-        if (open_sessions_.load() >= limit) return exhausted();
-        metrics_.open_sessions = ++open_sessions_;
+    if (s->record.state == kStateAbandoned || s->record.state == kStateNeedsRepair) {
+      // Opened again: the job comes back from storage (a session that needs repair, once it can be replayed).
+      if (Status st = places_.Take(s->owner); !st.ok()) {
+        metrics_.CountError(GrpcCodeName(st.code()));
+        return st;
       }
+      const std::string was = s->record.state;
       Status st = RebuildJob(*s);
+      if (!st.ok() && was == kStateNeedsRepair)
+        st = FailedPrecondition(fmt::format("session {} needs repair ({}); it cannot be streamed until it is "
+                                            "repaired: {}",
+                                            s->record.id, s->record.state_reason, st.message()))
+                 .WithReason(reason::kNeedsRepair);
       if (st.ok()) {
         st = storage_.SetSessionState(s->record.id, kStateOpen, "", "");
         if (!st.ok()) st = StorageFailure(st, "the session could not be opened again", "try again");
       }
       if (!st.ok()) {
         ReleaseJob(*s);
-        metrics_.open_sessions = --open_sessions_;
+        places_.Give(s->owner);
+        metrics_.CountError(GrpcCodeName(st.code()));
         return st;
       }
       s->record.state = kStateOpen;
       s->record.state_reason.clear();
       s->last_activity = Clock::now();
       Touch(*s);
-      spdlog::info("session {} ({}): opened again by {} after it was abandoned; resume after {}",
-                   s->record.id, s->record.serial, caller.ToString(), s->record.last_sequence);
+      spdlog::info("session {} ({}): opened again by {} after it was {}; resume after {}", s->record.id,
+                   s->record.serial, caller.ToString(), was == kStateAbandoned ? "abandoned" : "repaired",
+                   s->record.last_sequence);
     }
   }
   std::lock_guard<std::mutex> lock(s->mutex);
@@ -297,10 +320,17 @@ Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1
     return refuse(FailedPrecondition(fmt::format("session {} was cancelled ({}): it takes no more data",
                                                  s->record.id, Quoted(s->record.state_reason, 256))),
                   serial);
+  if (state == kStateNeedsRepair)
+    return refuse(FailedPrecondition(fmt::format("session {} needs repair ({}): open it again with its key "
+                                                 "(OpenSession) once it is repaired",
+                                                 s->record.id, s->record.state_reason))
+                      .WithReason(reason::kNeedsRepair),
+                  serial);
   if (state == kStateOpen && !s->held)
     return refuse(Status(StatusCode::kUnavailable,
                          fmt::format("{}: open session {} again with its key (OpenSession) to stream it here",
-                                     kHeldElsewhere, s->record.id)),
+                                     kHeldElsewhere, s->record.id))
+                      .WithReason(reason::kHeldElsewhere),
                   serial);
   if (state != kStateOpen || !s->job)
     return refuse(
@@ -447,7 +477,7 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
                           "nothing was stored and the session stays open: finish it again");
   }
   record.version = *version;
-  if (s->record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
+  if (s->record.state == kStateOpen) places_.Give(s->owner);
   s->record.state = kStateCalibrated;
   s->record.state_reason.clear();
   s->audit = audit;

@@ -10,6 +10,7 @@
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -21,6 +22,7 @@
 #include "auth.h"
 #include "config.h"
 #include "metrics.h"
+#include "open_places.h"
 #include "session_job.h"
 #include "storage.h"
 
@@ -45,8 +47,9 @@ class SessionManager {
   Result<v1::Calibration> Finish(const Caller& caller, const std::string& session_id);
   Result<v1::Progress> Cancel(const Caller& caller, const std::string& session_id, const std::string& reason);
   Result<v1::Progress> Get(const Caller& caller, const std::string& session_id);
-  // The sessions the caller may see (a station: its own).
-  Result<v1::ListSessionsResponse> List(const Caller& caller);
+  // A page of the sessions the caller may see (a station: its own), read from storage (so that on a shared
+  // database every node lists every session), with the live progress of those this server holds.
+  Result<v1::ListSessionsResponse> List(const Caller& caller, const v1::ListSessionsRequest& request = {});
 
   // A watcher's wait: until the session's progress is newer than *seen_version (kChanged, *progress set), the
   // timeout (kTimeout), or the server stopping (kStopping, *progress set to the last state).
@@ -58,6 +61,7 @@ class SessionManager {
   struct WatchCursor {
     uint64_t changes = 0;                      // of the manager's change counter
     std::map<std::string, uint64_t> versions;  // each session's progress version sent
+    bool started = false;                      // the stored sessions were sent (the first call)
   };
   // Until some session the caller may see has progress newer than the cursor's (kChanged, *changed set to
   // their progress, oldest session first; the first call gives every session), the timeout (kTimeout) or
@@ -145,6 +149,15 @@ class SessionManager {
   // A session that ended without a progress summary (abandoned at start, stored by schema 1): its packets are
   // replayed once to make one.
   void EnsureSummary(Session& s);
+  // The stored sessions of one state, page by page (at start).
+  Status ForEachStored(const std::string& state, const std::function<Status(const SessionRecord&)>& visit);
+  // Sessions in memory that are neither OPEN here nor in use are let go of beyond kResidentEnded of them,
+  // the longest unused first: ended sessions are read from storage again when asked for, so that memory
+  // does not grow with every session the server has seen (issue 23, item 8).
+  void EvictUnused();
+  static constexpr size_t kResidentEnded = 256;
+  // How many of the stored sessions a watch of every session sends first (the newest).
+  static constexpr int kWatchRecent = 100;
   void Background();
   void AbandonIfIdle(Session& s, std::chrono::steady_clock::time_point now);
 
@@ -153,8 +166,8 @@ class SessionManager {
   Metrics& metrics_;
   std::mutex sessions_mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
-  std::mutex open_mutex_;  // opens one at a time, so that the limit is exact
-  std::atomic<int> open_sessions_{0};
+  std::mutex open_mutex_;  // a new key's creation and the registration of a session loaded for an open
+  OpenPlaces places_;      // the OPEN sessions held here, against limits.max_open_sessions (and per caller)
   std::atomic<bool> shutting_down_{false};
   std::mutex any_mutex_;  // after a session's mutex, never before
   std::condition_variable any_changed_;

@@ -3,9 +3,12 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <cstdlib>
+
 #include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
 #include "session_manager.h"
+#include "session_support.h"
 #include "status_map.h"
 
 namespace astrocal::server {
@@ -59,14 +62,77 @@ std::vector<std::shared_ptr<SessionManager::Session>> SessionManager::Visible(co
   return all;
 }
 
-Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller) {
+namespace {
+
+constexpr int kDefaultPageSize = 100;
+constexpr int kMaxPageSize = 1000;
+
+// The stored name of a state ("" for SESSION_STATE_UNSPECIFIED), or nullptr for a number that is no state.
+const char* StoredState(v1::SessionState state) {
+  switch (state) {
+    case v1::SESSION_STATE_UNSPECIFIED:
+      return "";
+    case v1::OPEN:
+      return kStateOpen;
+    case v1::CALIBRATED:
+      return kStateCalibrated;
+    case v1::CANCELLED:
+      return kStateCancelled;
+    case v1::ABANDONED:
+      return kStateAbandoned;
+    case v1::NEEDS_REPAIR:
+      return kStateNeedsRepair;
+    default:
+      return nullptr;
+  }
+}
+
+}  // namespace
+
+Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller,
+                                                      const v1::ListSessionsRequest& req) {
   if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok()) return st;
+  if (req.page_size() < 0 || req.page_size() > kMaxPageSize)
+    return InvalidArgument(fmt::format("page_size = {}: a page has 1 to {} sessions (0: {})", req.page_size(),
+                                       kMaxPageSize, kDefaultPageSize));
+  SessionQuery q;
+  q.limit = req.page_size() == 0 ? kDefaultPageSize : req.page_size();
+  if (!req.page_token().empty()) {
+    const std::string& t = req.page_token();
+    char* end = nullptr;
+    const long long after = t.size() > 1 && t[0] == 's' ? std::strtoll(t.c_str() + 1, &end, 10) : 0;
+    if (after <= 0 || end == nullptr || *end != '\0')
+      return InvalidArgument(
+          fmt::format("page_token {} is not one this server gave: give the next_page_token of "
+                      "the previous answer, or none for the first page",
+                      Quoted(t)));
+    q.after = after;
+  }
+  const char* state = StoredState(req.state());
+  if (state == nullptr)
+    return InvalidArgument(fmt::format("state = {} is not a session state", static_cast<int>(req.state())));
+  q.state = state;
+  q.serial = req.serial();
+  if (caller.role == Role::kStation) q.owner = caller.token;  // a station sees its own (MaySee)
+  auto page = storage_.ListSessions(q);
+  if (!page.ok()) return StorageFailure(page.status(), "the sessions could not be listed", "try again");
   v1::ListSessionsResponse out;
-  for (auto& s : Visible(caller)) {
+  for (const SessionRecord& r : page->sessions) {
+    std::shared_ptr<Session> s = Find(r.id);
+    const bool summarised = !r.progress.empty() || r.last_sequence == 0;
+    if (!s && (r.state == kStateOpen || summarised)) {  // as stored: no need to bring it into memory
+      std::shared_ptr<Session> stored = Loaded(r);
+      *out.add_sessions() = ProgressOf(*stored);
+      continue;
+    }
+    if (!s) s = Adopt(Loaded(r));  // its summary is made once (EnsureSummary), under its lock
     std::lock_guard<std::mutex> lock(s->mutex);
+    if (!s->held) Refresh(*s);  // fed through another server: as stored
     EnsureSummary(*s);
     *out.add_sessions() = ProgressOf(*s);
   }
+  if (page->more && !page->sessions.empty())
+    out.set_next_page_token("s" + std::to_string(page->sessions.back().position));
   return out;
 }
 
@@ -122,6 +188,22 @@ Result<SessionManager::WaitResult> SessionManager::WaitForAnyProgress(const Call
     // Read before the sessions: a change made while they are read advances the counter again, so the next
     // wait sees it.
     cursor->changes = changes_;
+  }
+  if (!cursor->started) {
+    cursor->started = true;
+    // The first call: besides the sessions in memory (the open ones), the most recent of those in storage,
+    // oldest first, so that a console opened now shows the line's last sessions too.
+    SessionQuery q;
+    q.newest_first = true;
+    q.limit = kWatchRecent;
+    if (caller.role == Role::kStation) q.owner = caller.token;
+    if (auto page = storage_.ListSessions(q); page.ok()) {
+      for (auto r = page->sessions.rbegin(); r != page->sessions.rend(); ++r) {
+        if (Find(r->id)) continue;  // sent below, live
+        cursor->versions[r->id] = 0;
+        changed->push_back(ProgressOf(*Loaded(*r)));
+      }
+    }
   }
   for (auto& s : Visible(caller)) {
     std::lock_guard<std::mutex> lock(s->mutex);

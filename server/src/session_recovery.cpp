@@ -160,8 +160,8 @@ Status SessionManager::Hold(Session& s) {
   auto claimed = storage_.ClaimSession(s.record.id, &previous);
   if (!claimed.ok()) {
     if (HeldElsewhere(claimed.status())) return claimed.status();
-    return Status(claimed.status().code(), "session " + s.record.id + " could not be taken over (" +
-                                               claimed.status().message() + "); try again");
+    return StorageFailure(claimed.status(), "session " + s.record.id + " could not be taken over",
+                          "try again");
   }
   const auto taken = Loaded(*claimed);
   s.record = taken->record;
@@ -170,20 +170,15 @@ Status SessionManager::Hold(Session& s) {
   s.last_activity = Clock::now();
   s.summary_tried = false;
   if (s.record.state == kStateOpen) {
-    {
-      std::lock_guard<std::mutex> open_lock(open_mutex_);  // a place among the open sessions, reserved
-      if (open_sessions_.load() >= config_.limits.max_open_sessions) {
-        metrics_.CountError("RESOURCE_EXHAUSTED");
-        (void)storage_.ReleaseSession(s.record.id);  // another server may take it
-        return Status(StatusCode::kResourceExhausted,
-                      fmt::format("session {} cannot be taken over: {} sessions are open here, the limit "
-                                  "(limits.max_open_sessions)",
-                                  s.record.id, open_sessions_.load()));
-      }
-      metrics_.open_sessions = ++open_sessions_;
+    if (Status st = places_.Take(s.owner); !st.ok()) {  // a place among the open sessions, reserved
+      metrics_.CountError("RESOURCE_EXHAUSTED");
+      (void)storage_.ReleaseSession(s.record.id);  // another server may take it
+      return Status(StatusCode::kResourceExhausted,
+                    fmt::format("session {} cannot be taken over here: {}", s.record.id, st.message()))
+          .WithReason(st.reason(), st.retry_after_s());
     }
     if (Status st = RebuildJob(s); !st.ok()) {
-      metrics_.open_sessions = --open_sessions_;
+      places_.Give(s.owner);
       (void)storage_.ReleaseSession(s.record.id);
       return st;
     }
@@ -210,7 +205,7 @@ void SessionManager::LetGo(Session& s, const std::string& why) {
   if (!s.held) return;
   if (s.job) {
     ReleaseJob(s);
-    if (s.record.state == kStateOpen) metrics_.open_sessions = --open_sessions_;
+    if (s.record.state == kStateOpen) places_.Give(s.owner);
   }
   s.held = false;
   Touch(s);
@@ -306,7 +301,7 @@ Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::str
       }
       return StorageFailure(st, "the session could not be cancelled", "try again");
     }
-    if (was_open) metrics_.open_sessions = --open_sessions_;
+    if (was_open) places_.Give(s->owner);
     spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
                  Quoted(why, 256));
   }
@@ -319,66 +314,102 @@ Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::str
 // --- start and the background thread
 // ------------------------------------------------------------------------
 
+// The stored sessions of one state, page by page.
+Status SessionManager::ForEachStored(const std::string& state,
+                                     const std::function<Status(const SessionRecord&)>& visit) {
+  SessionQuery q;
+  q.state = state;
+  q.limit = 256;
+  for (;;) {
+    auto page = storage_.ListSessions(q);
+    if (!page.ok()) return page.status();
+    for (const SessionRecord& r : page->sessions)
+      if (Status st = visit(r); !st.ok()) return st;
+    if (!page->more || page->sessions.empty()) return Status::Ok();
+    q.after = page->sessions.back().position;
+  }
+}
+
 Status SessionManager::Recover() {
-  auto records = storage_.ListSessions();
-  if (!records.ok()) return records.status();
   const auto abandon_after = std::chrono::duration<double>(config_.limits.abandon_after_s);
-  int replayed = 0, abandoned = 0, elsewhere = 0;
-  for (SessionRecord r : *records) {
-    if (r.state == kStateOpen && storage_.Shared()) {
+  int replayed = 0, abandoned = 0, elsewhere = 0, repair = 0, repaired = 0;
+  // Only the OPEN sessions come into memory (with their jobs); an ended one is read from storage when asked
+  // for.
+  Status st = ForEachStored(kStateOpen, [&](const SessionRecord& stored) -> Status {
+    SessionRecord r = stored;
+    if (storage_.Shared()) {
       // Another server's session while it lives; this one's, once its holder is gone.
       auto claimed = storage_.ClaimSession(r.id);
       if (!claimed.ok()) {
         if (!HeldElsewhere(claimed.status())) return claimed.status();
-        Adopt(Loaded(r));  // held elsewhere: shown, not fed
-        ++elsewhere;
-        continue;
+        ++elsewhere;  // shown as stored, not fed
+        return Status::Ok();
       }
       r = *claimed;
+      if (r.state != kStateOpen) return Status::Ok();  // ended meanwhile
     }
     auto s = Loaded(r);
-    s->held = !storage_.Shared() || r.state == kStateOpen;  // an OPEN one was claimed just now
+    s->held = true;
     v1::SessionHeader header;
     auto device = header.ParseFromString(r.header) ? adapter::FromProto(header)
                                                    : Result<DeviceDescription>(InvalidArgument("unreadable"));
     const auto age = AgeOf(r.updated_utc);
-    if (r.state == kStateOpen) {
-      if (!device.ok()) {
-        spdlog::warn("session {} ({}): its stored header is refused today ({}): cancelled", r.id, r.serial,
-                     device.status().message());
-        if (Status st = Leave(*s, kStateCancelled,
-                              "its header is refused by this astrocal-server: " + device.status().message());
-            !st.ok())
-          return st;
-      } else if (age >= abandon_after) {
-        if (Status st = Leave(*s, kStateAbandoned,
-                              fmt::format("no packet for {} s (found when the server started)",
-                                          std::chrono::duration_cast<std::chrono::seconds>(age).count()));
-            !st.ok())
-          return st;
-        ++abandoned;
-      } else if (Status st = RebuildJob(*s); !st.ok()) {
-        // One session whose packets cannot be replayed must not keep the server down: it is cancelled, with
-        // why, and its data stay for an engineer to look at.
-        spdlog::error("session {} ({}): {}: cancelled", r.id, r.serial, st.message());
-        if (Status left =
-                Leave(*s, kStateCancelled, "its stored packets could not be replayed: " + st.message());
-            !left.ok())
-          return left;
-      } else {
-        ++open_sessions_;
-        ++replayed;
-      }
+    if (!device.ok()) {
+      // Kept for repair, not ended: a later astrocal-server may take the header again.
+      spdlog::error("session {} ({}): its stored header is refused today ({}): it needs repair", r.id,
+                    r.serial, device.status().message());
+      ++repair;
+      return Leave(*s, kStateNeedsRepair,
+                   "its stored header is refused by this astrocal-server: " + device.status().message());
     }
+    if (age >= abandon_after) {
+      ++abandoned;
+      return Leave(*s, kStateAbandoned,
+                   fmt::format("no packet for {} s (found when the server started)",
+                               std::chrono::duration_cast<std::chrono::seconds>(age).count()));
+    }
+    if (Status replay = RebuildJob(*s); !replay.ok()) {
+      // One session whose packets cannot be replayed must not keep the server down, nor be ended: it is kept
+      // for repair, with why; its data stay for an engineer, and OpenSession with its key tries it again.
+      spdlog::error("session {} ({}): {}: it needs repair", r.id, r.serial, replay.message());
+      ++repair;
+      return Leave(*s, kStateNeedsRepair, "its stored packets could not be replayed: " + replay.message());
+    }
+    places_.TakeAnyway(s->owner);
+    ++replayed;
     std::lock_guard<std::mutex> lock(sessions_mutex_);
     sessions_[r.id] = s;
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
+  if (!storage_.Shared()) {
+    // Sessions kept for repair are tried again: a repaired database, or a newer server, may replay them now.
+    // Once they replay they are ABANDONED (not OPEN: their station may be long gone), and OpenSession with
+    // their key opens them again.
+    st = ForEachStored(kStateNeedsRepair, [&](const SessionRecord& r) -> Status {
+      auto s = Loaded(r);
+      if (Status replay = RebuildJob(*s); !replay.ok()) {
+        spdlog::warn("session {} ({}): still needs repair: {}", r.id, r.serial, replay.message());
+        ++repair;
+        return Status::Ok();
+      }
+      ++repaired;
+      spdlog::info(
+          "session {} ({}): its packets replay again: ABANDONED until OpenSession with its key opens "
+          "it",
+          r.id, r.serial);
+      return Leave(*s, kStateAbandoned,
+                   "repaired: its stored packets replay again (found when the server started)");
+    });
+    if (!st.ok()) return st;
   }
-  metrics_.open_sessions = open_sessions_.load();
   NotifyAnyWatchers();
-  if (!records->empty())
-    spdlog::info("{} sessions stored: {} open ones replayed, {} abandoned{}", records->size(), replayed,
-                 abandoned,
-                 elsewhere > 0 ? fmt::format(", {} held by other servers", elsewhere) : std::string());
+  if (replayed + abandoned + elsewhere + repair + repaired > 0)
+    spdlog::info(
+        "open sessions stored: {} replayed, {} abandoned{}{}{}", replayed, abandoned,
+        elsewhere > 0 ? fmt::format(", {} held by other servers", elsewhere) : std::string(),
+        repair > 0 ? fmt::format(", {} need repair (state NEEDS_REPAIR, with why)", repair) : std::string(),
+        repaired > 0 ? fmt::format(", {} repaired", repaired) : std::string());
   background_ = std::thread([this] { Background(); });
   return Status::Ok();
 }
@@ -396,10 +427,29 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
     s.next_abandon_try = now + std::chrono::seconds(10);  // not every 100 ms while the disk is full
     return;
   }
-  metrics_.open_sessions = --open_sessions_;
+  places_.Give(s.owner);
   spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.record.id,
                s.record.serial, reason);
   s.changed.notify_all();
+}
+
+void SessionManager::EvictUnused() {
+  std::lock_guard<std::mutex> lock(sessions_mutex_);
+  metrics_.sessions_in_memory = static_cast<int64_t>(sessions_.size());
+  if (sessions_.size() <= kResidentEnded) return;
+  // Under sessions_mutex_ nobody can take a new reference to a session: one only the registry holds is
+  // unused.
+  std::vector<std::pair<Clock::time_point, std::string>> unused;
+  for (auto& [id, s] : sessions_) {
+    if (s.use_count() != 1) continue;
+    std::unique_lock<std::mutex> session_lock(s->mutex, std::try_to_lock);
+    if (!session_lock.owns_lock() || (s->held && s->record.state == kStateOpen)) continue;
+    unused.emplace_back(s->last_activity, id);
+  }
+  if (unused.size() <= kResidentEnded) return;
+  std::sort(unused.begin(), unused.end());
+  for (size_t i = 0; i + kResidentEnded < unused.size(); ++i) sessions_.erase(unused[i].second);
+  metrics_.sessions_in_memory = static_cast<int64_t>(sessions_.size());
 }
 
 void SessionManager::Background() {
@@ -412,16 +462,17 @@ void SessionManager::Background() {
                               [&] { return shutting_down_.load(); });
     }
     if (shutting_down_) break;
-    std::vector<std::shared_ptr<Session>> all;
-    {
-      std::lock_guard<std::mutex> lock(sessions_mutex_);
-      for (auto& [id, s] : sessions_) all.push_back(s);
-    }
     const auto now = Clock::now();
     if (storage_.Shared() && now >= next_ownership_check) {
       DropTakenOver();
       if (++ownership_checks % 3 == 0) AbandonOrphans();  // every 6 s
       next_ownership_check = now + std::chrono::seconds(2);
+    }
+    EvictUnused();
+    std::vector<std::shared_ptr<Session>> all;
+    {
+      std::lock_guard<std::mutex> lock(sessions_mutex_);
+      for (auto& [id, s] : sessions_) all.push_back(s);
     }
     for (auto& s : all) {
       std::unique_lock<std::mutex> lock(s->mutex, std::try_to_lock);

@@ -16,7 +16,8 @@ constexpr size_t kMaxReasonBytes = 256;  // of a cancel's reason
 // written now, NOT_FOUND, INTERNAL) and what to do.
 inline Status StorageFailure(const Status& st, const std::string& what, const std::string& advice) {
   return Status(st.code() == StatusCode::kOk ? StatusCode::kInternal : st.code(),
-                what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice));
+                what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice))
+      .WithReason(st.reason(), st.retry_after_s());
 }
 
 inline v1::Actor ActorOf(const Caller& caller) {

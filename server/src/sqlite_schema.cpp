@@ -2,6 +2,10 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
+#include <chrono>
+#include <vector>
+
 #include "sqlite_storage.h"
 #include "sqlite_support.h"
 
@@ -68,11 +72,109 @@ const char* kMigrations[] = {
       ALTER TABLE calibrations ADD COLUMN imu_type TEXT NOT NULL DEFAULT '';
       CREATE INDEX calibrations_by_imu_type ON calibrations(imu_type) WHERE imu_type <> '';
     )SQL",
+    // 4 → 5 (issue 23): the row the writer's probe writes while the database cannot be written (health finds
+    // its own way back); each session's owner (the token that opened it: a station lists its own), filled
+    // from the audit trails by FillOwners; the indexes of the sessions' lists filtered by state, serial or
+    // owner.
+    R"SQL(
+      CREATE TABLE server_probe (id INTEGER PRIMARY KEY CHECK (id = 1), written_utc TEXT NOT NULL);
+      ALTER TABLE sessions ADD COLUMN owner TEXT NOT NULL DEFAULT '';
+      CREATE INDEX sessions_by_state ON sessions(state);
+      CREATE INDEX sessions_by_serial ON sessions(serial);
+      CREATE INDEX sessions_by_owner ON sessions(owner);
+    )SQL",
+};
+
+// The tables and columns of schema kSchemaVersion, as the migrations above leave them.
+struct TableColumns {
+  const char* table;
+  std::vector<const char*> columns;
+};
+const TableColumns kTables[] = {
+    {"sessions",
+     {"id", "session_key", "serial", "header", "state", "last_sequence", "created_utc", "updated_utc",
+      "state_reason", "last_sample_k", "last_epoch_n", "progress", "audit", "owner"}},
+    {"packets", {"session_id", "sequence", "payload"}},
+    {"calibrations",
+     {"serial", "version", "created_utc", "session_id", "estimator", "estimator_version", "summary", "body",
+      "imu_type"}},
+    {"server_probe", {"id", "written_utc"}},
 };
 
 }  // namespace
 
-Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy) {
+Status SqliteStorage::QuickCheck() {
+  // A damaged database found now is refused before anything is written into it. The check reads every page,
+  // so it is bounded: a database too large to check within the budget is logged and opened.
+  using Clock = std::chrono::steady_clock;
+  Clock::time_point deadline = Clock::now() + kStartCheckBudget;
+  sqlite3_progress_handler(
+      writer_.db, 10000, [](void* p) { return Clock::now() > *static_cast<Clock::time_point*>(p) ? 1 : 0; },
+      &deadline);
+  std::vector<std::string> problems;
+  int rc;
+  {
+    Statement st = writer_.Prepare("PRAGMA quick_check(10)");
+    if (!st) {
+      rc = sqlite3_errcode(writer_.db);
+    } else {
+      while ((rc = st.Step()) == SQLITE_ROW) {
+        const std::string line = st.ColumnText(0);
+        if (line != "ok") problems.push_back(line);
+      }
+    }
+  }
+  sqlite3_progress_handler(writer_.db, 0, nullptr, nullptr);
+  if (rc == SQLITE_INTERRUPT) {
+    spdlog::warn(
+        "database {}: PRAGMA quick_check did not finish within {} s at start (a large database): it was not "
+        "checked; run `sqlite3 {} 'PRAGMA integrity_check'` while the server is stopped",
+        path_, kStartCheckBudget.count() / 1000, path_);
+    return Status::Ok();
+  }
+  if (rc != SQLITE_DONE && problems.empty()) problems.push_back(sqlite3_errmsg(writer_.db));
+  if (problems.empty()) return Status::Ok();
+  std::string list;
+  for (const std::string& p : problems) list += (list.empty() ? "" : "; ") + Quoted(p, 200);
+  return Status(StatusCode::kFailedPrecondition,
+                fmt::format("the database {} is damaged (PRAGMA quick_check: {}): astrocal-server does not "
+                            "open it; restore it from a backup, or save what can be saved with `sqlite3 {} "
+                            ".recover` into a new file",
+                            path_, list, path_));
+}
+
+Status SqliteStorage::CheckSchema() {
+  for (const TableColumns& t : kTables) {
+    std::vector<std::string> present;
+    {
+      Statement st = writer_.Prepare("SELECT name FROM pragma_table_info(?)");
+      if (!st) return SqlError(writer_.db, "prepare the schema check");
+      st.Text(1, t.table);
+      int rc;
+      while ((rc = st.Step()) == SQLITE_ROW) present.push_back(st.ColumnText(0));
+      if (rc != SQLITE_DONE) return SqlError(writer_.db, "the schema check");
+    }
+    const auto refuse = [&](const std::string& what) {
+      return Status(StatusCode::kFailedPrecondition,
+                    fmt::format("the database {} says it has schema {} but {}: astrocal-server does not open "
+                                "it; restore it from a backup",
+                                path_, kSchemaVersion, what));
+    };
+    if (present.empty()) return refuse(fmt::format("has no table {}", t.table));
+    for (const char* c : t.columns)
+      if (std::find(present.begin(), present.end(), c) == present.end())
+        return refuse(fmt::format("its table {} has no column {}", t.table, c));
+    for (const std::string& c : present)
+      if (std::find_if(t.columns.begin(), t.columns.end(), [&](const char* k) { return c == k; }) ==
+          t.columns.end())
+        spdlog::warn("database {}: table {} has a column {} that astrocal-server does not know (left alone)",
+                     path_, t.table, c);
+  }
+  return Status::Ok();
+}
+
+Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy,
+                              const OwnerOfAudit& owner_of_audit) {
   int version = 0;
   {
     Statement st = writer_.Prepare("PRAGMA user_version");
@@ -90,6 +192,7 @@ Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy) {
     if (Status st = Exec(writer_.db, "BEGIN IMMEDIATE"); !st.ok()) return st;
     Status st = Exec(writer_.db, kMigrations[v]);
     if (st.ok() && v == 1) st = ConvertCalibrationsOfSchema1(convert_legacy);
+    if (st.ok() && v == 4) st = FillOwners(owner_of_audit);
     if (st.ok()) st = Exec(writer_.db, fmt::format("PRAGMA user_version={}", v + 1).c_str());
     if (st.ok()) st = Exec(writer_.db, "COMMIT");
     if (!st.ok()) {
@@ -98,6 +201,28 @@ Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy) {
                                            path_, v + 1, st.message()));
     }
     spdlog::info("database {}: schema migrated to version {}", path_, v + 1);
+  }
+  return Status::Ok();
+}
+
+// Schema 5 names each session's owner; the sessions stored before have it in their audit trail only.
+Status SqliteStorage::FillOwners(const OwnerOfAudit& owner_of_audit) {
+  if (!owner_of_audit) return Status::Ok();
+  std::vector<std::pair<std::string, std::string>> owners;
+  {
+    Statement read = writer_.Prepare("SELECT id, audit FROM sessions WHERE length(audit) > 0");
+    if (!read) return SqlError(writer_.db, "prepare the migration");
+    int rc;
+    while ((rc = read.Step()) == SQLITE_ROW)
+      owners.emplace_back(read.ColumnText(0), owner_of_audit(read.ColumnText(1)));
+    if (rc != SQLITE_DONE) return SqlError(writer_.db, "read the sessions' audit trails");
+  }
+  for (const auto& [id, owner] : owners) {
+    if (owner.empty()) continue;
+    Statement up = writer_.Prepare("UPDATE sessions SET owner = ? WHERE id = ?");
+    if (!up) return SqlError(writer_.db, "prepare the migration");
+    up.Text(1, owner).Text(2, id);
+    if (up.Step() != SQLITE_DONE) return SqlError(writer_.db, "fill a session's owner");
   }
   return Status::Ok();
 }

@@ -30,6 +30,8 @@ SessionRecord ReadSession(const Statement& st) {
   r.last_sequence = st.ColumnInt(5);
   r.created_utc = st.ColumnText(6);
   r.updated_utc = st.ColumnText(7);
+  r.owner = st.ColumnText(13);
+  r.position = st.ColumnInt(14);
   return r;
 }
 
@@ -48,7 +50,7 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
 
 const char* kSessionColumns =
     "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc, state_reason, "
-    "last_sample_k, last_epoch_n, progress, audit";
+    "last_sample_k, last_epoch_n, progress, audit, owner, rowid";
 // Every row of a calibration query, without bodies.
 Result<std::vector<CalibrationRecord>> ReadCalibrations(Statement& st, sqlite3* db, const char* what) {
   std::vector<CalibrationRecord> out;
@@ -67,11 +69,16 @@ const char* kCalibrationColumns =
 // ---------------------------------------------------------------------------------
 
 Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& path,
-                                                           LegacyDocumentConverter convert_legacy) {
+                                                           LegacyDocumentConverter convert_legacy,
+                                                           OwnerOfAudit owner_of_audit) {
   std::unique_ptr<SqliteStorage> s(new SqliteStorage(path));
-  if (Status st = TakeLock(path, &s->lock_fd_); !st.ok()) return st;
+  auto lock = DatabaseLock::Take(path);
+  if (!lock.ok()) return lock.status();
+  s->lock_ = std::move(lock).value();
   if (Status st = OpenConnection(path, false, &s->writer_.db); !st.ok()) return st;
-  if (Status st = s->Migrate(convert_legacy); !st.ok()) return st;
+  if (Status st = s->QuickCheck(); !st.ok()) return st;
+  if (Status st = s->Migrate(convert_legacy, owner_of_audit); !st.ok()) return st;
+  if (Status st = s->CheckSchema(); !st.ok()) return st;
   if (Status st =
           Exec(s->writer_.db, fmt::format("PRAGMA journal_size_limit={}", kJournalSizeLimitBytes).c_str());
       !st.ok())
@@ -84,6 +91,7 @@ Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& pa
     s->idle_readers_.push_back(c.get());
     s->readers_.push_back(std::move(c));
   }
+  s->files_.Record();  // the database, its -wal and -shm, open now by every connection
   s->writer_thread_ = std::thread([p = s.get()] { p->WriterLoop(); });
   return s;
 }
@@ -96,7 +104,6 @@ SqliteStorage::~SqliteStorage() {
   queue_cv_.notify_all();
   if (writer_thread_.joinable()) writer_thread_.join();
   readers_.clear();
-  if (lock_fd_ >= 0) ::close(lock_fd_);
 }
 
 int SqliteStorage::OnWalCommit(void* self, sqlite3*, const char*, int pages) {
@@ -122,6 +129,7 @@ void SqliteStorage::Checkpoint(int mode) {
 
 void SqliteStorage::SetHealth(bool writable, std::string reason) {
   std::lock_guard<std::mutex> lock(health_mutex_);
+  if (!files_fault_.empty()) return;  // a file deleted or replaced: unwritable for good
   if (health_.writable != writable) {
     if (writable)
       spdlog::info("database {}: writable again", path_);
@@ -137,11 +145,60 @@ StorageHealth SqliteStorage::Health() const {
   return health_;
 }
 
+Status SqliteStorage::CheckFiles() {
+  {
+    std::lock_guard<std::mutex> lock(health_mutex_);
+    if (!files_fault_.empty())
+      return Status(StatusCode::kUnavailable, files_fault_).WithReason(reason::kDatabaseLost);
+  }
+  Status st = files_.Check();
+  if (st.ok()) st = lock_->Check();
+  next_file_check_ = std::chrono::steady_clock::now() + kFileCheckInterval;
+  if (st.ok()) return st;
+  // What the -wal holds goes into the database file (which may be the only one left at its path); from now
+  // on nothing is written and nothing acknowledged.
+  Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
+  spdlog::critical("database {}: {}", path_, st.message());
+  std::lock_guard<std::mutex> lock(health_mutex_);
+  files_fault_ = st.message();
+  health_ = {false, files_fault_};
+  return std::move(st).WithReason(reason::kDatabaseLost);
+}
+
+void SqliteStorage::Probe() {
+  next_probe_ = std::chrono::steady_clock::now() + kProbeInterval;
+  if (Health().writable) return;
+  if (Status st = CheckFiles(); !st.ok()) return;
+  Status probe = Exec(writer_.db, "BEGIN IMMEDIATE");
+  if (probe.ok()) {
+    Statement up = writer_.Prepare("INSERT OR REPLACE INTO server_probe (id, written_utc) VALUES (1, ?)");
+    if (!up) {
+      probe = SqlError(writer_.db, "prepare the probe");
+    } else {
+      up.Text(1, NowUtc());
+      if (up.Step() != SQLITE_DONE) probe = SqlError(writer_.db, "the probe's write");
+    }
+  }
+  if (probe.ok()) probe = Exec(writer_.db, "COMMIT");
+  if (!probe.ok()) {
+    if (!sqlite3_get_autocommit(writer_.db)) (void)Exec(writer_.db, "ROLLBACK");
+    spdlog::debug("database {}: still not writable: {}", path_, probe.message());
+    return;
+  }
+  wal_file_used_ = true;
+  if (CheckFiles().ok()) SetHealth(true, "");
+}
+
 Status SqliteStorage::Write(std::function<Status(Connection&)> apply, int64_t bytes) {
   auto w = std::make_unique<PendingWrite>();
   w->apply = std::move(apply);
   w->bytes = bytes;
   std::future<Status> done = w->done.get_future();
+  {
+    std::lock_guard<std::mutex> lock(health_mutex_);
+    if (!files_fault_.empty())
+      return Status(StatusCode::kUnavailable, files_fault_).WithReason(reason::kDatabaseLost);
+  }
   {
     std::lock_guard<std::mutex> lock(queue_mutex_);
     if (stopping_) return Status(StatusCode::kUnavailable, "the storage is shutting down");
@@ -158,9 +215,12 @@ void SqliteStorage::WriterLoop() {
       std::unique_lock<std::mutex> lock(queue_mutex_);
       const bool woken =
           queue_cv_.wait_for(lock, kIdleCheckpoint, [&] { return stopping_ || !queue_.empty(); });
-      if (!woken) {  // idle: give the WAL back to the database file
+      if (!woken) {  // idle: give the WAL back to the database file; look at the files and the health
         lock.unlock();
+        const auto now = std::chrono::steady_clock::now();
+        if (now >= next_file_check_) (void)CheckFiles();
         if (wal_file_used_) Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
+        if (now >= next_probe_) Probe();
         continue;
       }
       if (queue_.empty()) break;  // stopping, nothing left
@@ -185,12 +245,17 @@ void SqliteStorage::WriterLoop() {
       if (!results[i].ok() && sqlite3_get_autocommit(writer_.db)) {
         rolled_back =
             Status(StatusCode::kUnavailable, "the database rolled the transaction back (" +
-                                                 results[i].message() + "): not stored; send it again");
+                                                 results[i].message() + "): not stored; send it again")
+                .WithReason(reason::kStorageUnavailable, 2.0);
         break;
       }
       (void)Exec(writer_.db, results[i].ok() ? "RELEASE w" : "ROLLBACK TO w; RELEASE w");
     }
     Status commit = !rolled_back.ok() ? rolled_back : begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
+    // Acknowledged only if committed into the files at the database's path (not into a deleted one).
+    if (commit.ok()) {
+      if (Status files = CheckFiles(); !files.ok()) commit = files;
+    }
     if (!commit.ok()) {
       if (!sqlite3_get_autocommit(writer_.db)) (void)Exec(writer_.db, "ROLLBACK");
       spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(),
@@ -238,7 +303,7 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
         }
         Statement ins = c.Prepare(
             "INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, "
-            "updated_utc, audit) VALUES (?, ?, ?, ?, ?, 0, ?, ?, ?)");
+            "updated_utc, audit, owner) VALUES (?, ?, ?, ?, ?, 0, ?, ?, ?, ?)");
         if (!ins) return SqlError(c.db, "prepare");
         const std::string now = NowUtc();
         ins.Text(1, proposed.id)
@@ -248,9 +313,11 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
             .Text(5, kStateOpen)
             .Text(6, now)
             .Text(7, now)
-            .Blob(8, proposed.audit);
+            .Blob(8, proposed.audit)
+            .Text(9, proposed.owner);
         if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert session");
         out = proposed;
+        out.position = sqlite3_last_insert_rowid(c.db);
         out.state = kStateOpen;
         out.last_sequence = 0;
         out.created_utc = out.updated_utc = now;
@@ -370,16 +437,30 @@ Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
   return SqlError(reader->db, "read session");
 }
 
-Result<std::vector<SessionRecord>> SqliteStorage::ListSessions() {
+Result<SessionPage> SqliteStorage::ListSessions(const SessionQuery& q) {
   Reader reader(*this);
-  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns +
-                                 " FROM sessions ORDER BY created_utc, rowid");
+  // Each filter is on or off by its parameter (one statement for all of them, kept prepared); the indexes
+  // sessions_by_state and sessions_by_serial serve the filtered lists, rowid the order.
+  const std::string sql =
+      std::string("SELECT ") + kSessionColumns +
+      " FROM sessions WHERE (?1 = '' OR state = ?1) AND (?2 = '' OR serial = ?2) AND (?3 = "
+      "'' OR owner = ?3) AND " +
+      (q.newest_first ? "(?4 = 0 OR rowid < ?4) ORDER BY rowid DESC" : "rowid > ?4 ORDER BY rowid") +
+      " LIMIT ?5";
+  Statement st = reader->Prepare(sql);
   if (!st) return SqlError(reader->db, "prepare");
-  std::vector<SessionRecord> out;
+  st.Text(1, q.state).Text(2, q.serial).Text(3, q.owner).Int(4, q.after).Int(5, q.limit + 1);
+  SessionPage page;
   int rc;
-  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadSession(st));
-  if (rc != SQLITE_DONE) return SqlError(reader->db, "list sessions");
-  return out;
+  while ((rc = st.Step()) == SQLITE_ROW) {
+    if (static_cast<int>(page.sessions.size()) == q.limit) {
+      page.more = true;
+      break;
+    }
+    page.sessions.push_back(ReadSession(st));
+  }
+  if (rc != SQLITE_DONE && rc != SQLITE_ROW) return SqlError(reader->db, "list sessions");
+  return page;
 }
 
 Status SqliteStorage::ForEachPacket(const std::string& id,

@@ -8,7 +8,15 @@
 //   every committed write is visible to the next read.
 // - The WAL is bounded: a PASSIVE checkpoint after a commit that leaves kCheckpointPages or more in it, a
 //   TRUNCATE checkpoint when the writer has been idle for kIdleCheckpoint, journal_size_limit for the rest.
-// - One server per database: an exclusive lock (flock) on "<db>.lock", which names the holder's pid.
+// - One server per database: an abstract socket named after the database's path and a flock on "<db>.lock"
+//   (sqlite_files.h), which no deleted file can undo.
+// - The database's files watched: after every commit and at least every second, the database, its -wal and
+//   -shm must still be the files at their paths; if one was deleted or replaced, nothing more is acknowledged
+//   and every write is refused (health NOT_SERVING) until a restart.
+// - Health finds its own way back: while a write has failed for a reason of the disk, the writer tries a
+// small
+//   write of its own every kProbeInterval and says writable again once it commits.
+// - At start, a bounded PRAGMA quick_check and a check of the schema's tables and columns.
 #pragma once
 
 #include <sqlite3.h>
@@ -26,6 +34,7 @@
 #include <thread>
 #include <vector>
 
+#include "sqlite_files.h"
 #include "sqlite_support.h"
 #include "storage.h"
 
@@ -37,11 +46,15 @@ class SqliteStorage final : public Storage {
   // body and summary of schema 2. Given by the layer that knows the document (the storage stores bytes).
   using LegacyDocumentConverter =
       std::function<Status(const std::string& document, std::string* body, std::string* summary)>;
+  // The token that opened a session, from its stored audit trail (for the sessions stored before schema 5,
+  // whose owner column is filled once by the migration); given by the layer that knows the audit.
+  using OwnerOfAudit = std::function<std::string(const std::string& audit)>;
 
   // Takes the database's lock, opens (creating and migrating when needed) and starts the writer.
   // kUnavailable when another process holds the database (the message names its pid).
   static Result<std::unique_ptr<SqliteStorage>> Open(const std::string& path,
-                                                     LegacyDocumentConverter convert_legacy = nullptr);
+                                                     LegacyDocumentConverter convert_legacy = nullptr,
+                                                     OwnerOfAudit owner_of_audit = nullptr);
   ~SqliteStorage() override;
 
   Result<SessionRecord> CreateOrGetSession(const SessionRecord& proposed, bool* created) override;
@@ -55,7 +68,7 @@ class SqliteStorage final : public Storage {
   Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
                                const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
-  Result<std::vector<SessionRecord>> ListSessions() override;
+  Result<SessionPage> ListSessions(const SessionQuery& query) override;
   Status ForEachPacket(const std::string& session_id,
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
@@ -66,12 +79,15 @@ class SqliteStorage final : public Storage {
                                                                      int limit) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 4;
+  static constexpr int kSchemaVersion = 5;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
   static constexpr int64_t kMaxBatchBytes = 8ll << 20;
   static constexpr std::chrono::milliseconds kIdleCheckpoint{500};
+  static constexpr std::chrono::milliseconds kFileCheckInterval{1000};  // while no write comes
+  static constexpr std::chrono::milliseconds kProbeInterval{2000};      // while unwritable
+  static constexpr std::chrono::milliseconds kStartCheckBudget{5000};   // of PRAGMA quick_check at start
 
   // For tests: statements still active on the read connections (always 0 between calls).
   int ActiveReadStatements();
@@ -105,18 +121,31 @@ class SqliteStorage final : public Storage {
     std::promise<Status> done;
   };
 
-  explicit SqliteStorage(std::string path) : path_(std::move(path)) {}
-  Status Migrate(const LegacyDocumentConverter& convert_legacy);
+  explicit SqliteStorage(std::string path) : path_(std::move(path)), files_(path_) {}
+  // PRAGMA quick_check within kStartCheckBudget (a damaged database is refused; one too large to check in
+  // time is logged), before any migration.
+  Status QuickCheck();
+  // Every table and column of kSchemaVersion is there (after the migrations).
+  Status CheckSchema();
+  Status Migrate(const LegacyDocumentConverter& convert_legacy, const OwnerOfAudit& owner_of_audit);
   Status ConvertCalibrationsOfSchema1(const LegacyDocumentConverter& convert);
+  Status FillOwners(const OwnerOfAudit& owner_of_audit);
   // Runs on the writer thread; returns after COMMIT.
   Status Write(std::function<Status(Connection&)> apply, int64_t bytes = 0);
   void WriterLoop();
   void Checkpoint(int mode);
   void SetHealth(bool writable, std::string reason);
+  // Writer thread: the files still at their paths (and the lock file); the first fault found is kept for the
+  // life of the storage, reported by Health and answered to every write.
+  Status CheckFiles();
+  // Writer thread, while unwritable for a reason of the disk: a small write of its own.
+  void Probe();
   static int OnWalCommit(void* self, sqlite3* db, const char* name, int pages);
 
   std::string path_;
-  int lock_fd_ = -1;
+  std::unique_ptr<DatabaseLock> lock_;
+  DatabaseFiles files_;                                                 // writer thread only (after Open)
+  std::chrono::steady_clock::time_point next_file_check_, next_probe_;  // writer thread only
   Connection writer_;
   std::vector<std::unique_ptr<Connection>> readers_;
   std::vector<Connection*> idle_readers_;
@@ -130,6 +159,7 @@ class SqliteStorage final : public Storage {
   bool wal_file_used_ = false;  // the WAL file has content a TRUNCATE checkpoint would give back
   mutable std::mutex health_mutex_;
   StorageHealth health_;
+  std::string files_fault_;  // under health_mutex_: a file deleted or replaced (never cleared)
   std::thread writer_thread_;
 };
 

@@ -1,30 +1,10 @@
 #include "sqlite_support.h"
 
-#include <fcntl.h>
 #include <fmt/format.h>
-#include <spdlog/spdlog.h>
-#include <sys/file.h>
-#include <unistd.h>
 
-#include <cerrno>
-#include <cstring>
-#include <fstream>
+#include "storage.h"
 
 namespace astrocal::server {
-
-namespace {
-
-// The name of a process, for the message that says who holds the database.
-std::string ProcessName(long pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/comm");
-  std::string name;
-  std::getline(in, name);
-  return name;
-}
-
-// An exclusive lock on "<db>.lock" for the life of the process (released by the kernel when it ends, also by
-// SIGKILL). The file is never removed: removing it would let two processes lock two different files.
-}  // namespace
 
 // Errors of the database or its disk, as opposed to errors of a statement: the storage is then unwritable
 // (health NOT_SERVING) and the write answered UNAVAILABLE, to be sent again.
@@ -51,7 +31,8 @@ Status SqlError(sqlite3* db, const std::string& what) {
   const int code = db ? sqlite3_extended_errcode(db) : SQLITE_CANTOPEN;
   std::string message = what + ": " + (db ? sqlite3_errmsg(db) : "no database");
   if ((code & 0xff) == SQLITE_FULL) message += " (free space on the database's disk)";
-  return Status(IsStorageFault(code) ? StatusCode::kUnavailable : StatusCode::kInternal, message);
+  if (!IsStorageFault(code)) return Status(StatusCode::kInternal, message);
+  return Status(StatusCode::kUnavailable, message).WithReason(reason::kStorageUnavailable, 2.0);
 }
 
 Status Exec(sqlite3* db, const char* sql) {
@@ -61,6 +42,7 @@ Status Exec(sqlite3* db, const char* sql) {
     Status s(IsStorageFault(code) ? StatusCode::kUnavailable : StatusCode::kInternal,
              std::string("SQL failed (") + sql + "): " + (err ? err : sqlite3_errmsg(db)));
     sqlite3_free(err);
+    if (IsStorageFault(code)) return std::move(s).WithReason(reason::kStorageUnavailable, 2.0);
     return s;
   }
   return Status::Ok();
@@ -76,39 +58,6 @@ Status OpenConnection(const std::string& path, bool reader, sqlite3** db) {
   const char* pragmas = reader ? "PRAGMA foreign_keys=ON; PRAGMA query_only=ON;"
                                : "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;";
   if (Status s = Exec(*db, pragmas); !s.ok()) return s;
-  return Status::Ok();
-}
-
-// An exclusive lock on "<db>.lock" for the life of the process (released by the kernel when it ends, also by
-// SIGKILL). The file is never removed: removing it would let two processes lock two different files.
-Status TakeLock(const std::string& path, int* fd_out) {
-  const std::string lock_path = path + ".lock";
-  const int fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-  if (fd < 0)
-    return Status(StatusCode::kUnavailable, fmt::format("cannot create the lock file {}: {} (check the --db "
-                                                        "folder's permissions)",
-                                                        lock_path, std::strerror(errno)));
-  if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
-    const int err = errno;
-    char text[32] = {};
-    const ssize_t n = pread(fd, text, sizeof text - 1, 0);
-    ::close(fd);
-    if (err != EWOULDBLOCK)
-      return Status(StatusCode::kUnavailable,
-                    fmt::format("cannot lock {}: {}", lock_path, std::strerror(err)));
-    const long pid = n > 0 ? std::strtol(text, nullptr, 10) : 0;
-    const std::string name = pid > 0 ? ProcessName(pid) : "";
-    return Status(
-        StatusCode::kUnavailable,
-        fmt::format("the database {} is in use by another process ({}{}; lock file {}): stop it, or "
-                    "give this server another --db",
-                    path, pid > 0 ? fmt::format("pid {}", pid) : "pid unknown",
-                    name.empty() ? "" : ", " + name, lock_path));
-  }
-  const std::string pid = std::to_string(::getpid()) + "\n";
-  if (ftruncate(fd, 0) != 0 || pwrite(fd, pid.data(), pid.size(), 0) != static_cast<ssize_t>(pid.size()))
-    spdlog::warn("could not write the pid into {}: {}", lock_path, std::strerror(errno));
-  *fd_out = fd;
   return Status::Ok();
 }
 

@@ -1,6 +1,6 @@
 // What the SQLite storage is built of: statements that reset themselves, errors that say whether the database
-// or the statement failed, connections opened with the project's pragmas, and the lock that keeps a database
-// to one process.
+// or the statement failed, connections opened with the project's pragmas (the lock and the files:
+// sqlite_files.h).
 #pragma once
 
 #include <sqlite3.h>
@@ -50,7 +50,5 @@ Status Exec(sqlite3* db, const char* sql);
 // A connection with the project's pragmas: the writer's WAL, synchronous=FULL and foreign keys, or a reader's
 // query_only.
 Status OpenConnection(const std::string& path, bool reader, sqlite3** db);
-// An exclusive lock on "<db>.lock" for the life of the process, or kUnavailable naming the holder's pid.
-Status TakeLock(const std::string& path, int* fd_out);
 
 }  // namespace astrocal::server

@@ -1,6 +1,10 @@
 #include "status_map.h"
 
+#include <cmath>
 #include <nlohmann/json.hpp>
+
+#include "google/rpc/error_details.pb.h"
+#include "google/rpc/status.pb.h"
 
 namespace astrocal::server {
 
@@ -12,9 +16,37 @@ std::string MessageOf(const Status& s) {
          " without a message (a bug of astrocal-server: please report it)";
 }
 
+grpc::Status Plain(const Status& s);
+
 }  // namespace
 
 grpc::Status ToGrpc(const Status& s) {
+  grpc::Status plain = Plain(s);
+  if (s.ok() || (s.reason().empty() && s.retry_after_s() <= 0.0)) return plain;
+  // The standard error model: google.rpc.Status in the trailer grpc-status-details-bin, with an ErrorInfo
+  // (the reason, domain astrocal.v1) and a RetryInfo (the hint), as gRPC clients of every language read them.
+  google::rpc::Status detail;
+  detail.set_code(static_cast<int>(plain.error_code()));
+  detail.set_message(plain.error_message());
+  if (!s.reason().empty()) {
+    google::rpc::ErrorInfo info;
+    info.set_reason(s.reason());
+    info.set_domain(kErrorDomain);
+    detail.add_details()->PackFrom(info);
+  }
+  if (s.retry_after_s() > 0.0) {
+    google::rpc::RetryInfo retry;
+    const double whole = std::floor(s.retry_after_s());
+    retry.mutable_retry_delay()->set_seconds(static_cast<int64_t>(whole));
+    retry.mutable_retry_delay()->set_nanos(static_cast<int32_t>((s.retry_after_s() - whole) * 1e9));
+    detail.add_details()->PackFrom(retry);
+  }
+  return {plain.error_code(), plain.error_message(), detail.SerializeAsString()};
+}
+
+namespace {
+
+grpc::Status Plain(const Status& s) {
   switch (s.code()) {
     case StatusCode::kOk:
       return grpc::Status::OK;
@@ -41,6 +73,8 @@ grpc::Status ToGrpc(const Status& s) {
   }
   return {grpc::StatusCode::UNKNOWN, MessageOf(s)};
 }
+
+}  // namespace
 
 int HttpStatus(StatusCode code) {
   switch (code) {
@@ -81,7 +115,15 @@ std::string ErrorBody(int, const std::string& code_name, const std::string& mess
 }
 
 std::string ErrorBody(const Status& s) {
-  return ErrorBody(HttpStatus(s.code()), GrpcCodeName(s.code()), MessageOf(s));
+  nlohmann::json error = {{"code", GrpcCodeName(s.code())}, {"message", MessageOf(s)}};
+  if (!s.reason().empty()) error["reason"] = s.reason();
+  if (s.retry_after_s() > 0.0) error["retry_after_s"] = s.retry_after_s();
+  return nlohmann::json{{"error", error}}.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+std::string RetryAfterHeader(const Status& s) {
+  if (s.retry_after_s() <= 0.0) return {};
+  return std::to_string(static_cast<int64_t>(std::ceil(s.retry_after_s())));
 }
 
 }  // namespace astrocal::server

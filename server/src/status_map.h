@@ -10,17 +10,24 @@
 
 namespace astrocal::server {
 
+// The domain of the service's ErrorInfo (google.rpc.ErrorInfo.domain).
+inline constexpr const char* kErrorDomain = "astrocal.v1";
+
 // kOk → OK, kInvalidArgument → INVALID_ARGUMENT, kFailedPrecondition → FAILED_PRECONDITION, kNotConverged →
 // ABORTED, kNotFound → NOT_FOUND, kAlreadyExists → ALREADY_EXISTS, kResourceExhausted → RESOURCE_EXHAUSTED,
-// kUnavailable → UNAVAILABLE, kInternal → INTERNAL. A status without a message gets one.
+// kUnavailable → UNAVAILABLE, kInternal → INTERNAL. A status without a message gets one. A status with a
+// reason or a retry hint carries them as google.rpc.Status details: an ErrorInfo {reason, domain
+// "astrocal.v1"} and a RetryInfo {retry_delay}.
 grpc::Status ToGrpc(const Status& status);
 // 200, 400, 412, 422, 404, 409, 413, 503, 500 in the same order.
 int HttpStatus(StatusCode code);
 // The gRPC name of a code ("INVALID_ARGUMENT"), for REST bodies and metrics.
 const char* GrpcCodeName(StatusCode code);
-// {"error": {"code": "<gRPC name>", "message": "…"}}: always valid JSON (invalid UTF-8 in the message
-// replaced).
+// {"error": {"code": "<gRPC name>", "message": "…"}}, and "reason" and "retry_after_s" when the status has
+// them: always valid JSON (invalid UTF-8 in the message replaced).
 std::string ErrorBody(const Status& status);
+// The value of a Retry-After header for the status (whole seconds, rounded up), or "" without a hint.
+std::string RetryAfterHeader(const Status& status);
 std::string ErrorBody(int http_status, const std::string& code_name, const std::string& message);
 
 }  // namespace astrocal::server

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "astrocal/core/status.h"
+#include "reasons.h"
 
 namespace astrocal::server {
 
@@ -17,6 +18,9 @@ inline constexpr const char* kStateOpen = "OPEN";
 inline constexpr const char* kStateCalibrated = "CALIBRATED";
 inline constexpr const char* kStateCancelled = "CANCELLED";
 inline constexpr const char* kStateAbandoned = "ABANDONED";
+// Its stored packets could not be replayed (or its stored header is refused): kept, with the reason, for an
+// engineer to repair; tried again at every start and by OpenSession with its key.
+inline constexpr const char* kStateNeedsRepair = "NEEDS_REPAIR";
 
 // The current UTC time as "YYYY-MM-DDTHH:MM:SSZ" (the service's time stamps; the core has no clocks).
 std::string NowUtc();
@@ -35,6 +39,22 @@ struct SessionRecord {
   std::string created_utc;
   std::string updated_utc;  // the last change: a packet, a state
   std::string audit;        // serialized v1::Audit (issue 12): who opened, fed, finished or cancelled it
+  std::string owner;        // the token that opened it (audit.opened_by.token; "" for sessions stored before)
+  int64_t position = 0;  // its place in the order of creation (set by the storage; lists are in this order)
+};
+
+// A page of the sessions' list (issue 23, item 8): the filters, and where the page starts.
+struct SessionQuery {
+  std::string state;          // a stored state, or "" for every state
+  std::string serial;         // "" for every unit
+  std::string owner;          // "" for every caller (a station sees its own: its token's name)
+  int64_t after = 0;          // the position of the previous page's last session (0: from the start)
+  bool newest_first = false;  // positions going down (after = 0: from the newest)
+  int limit = 100;
+};
+struct SessionPage {
+  std::vector<SessionRecord> sessions;
+  bool more = false;  // sessions beyond this page match the filters
 };
 
 struct CalibrationRecord {
@@ -52,11 +72,10 @@ struct CalibrationRecord {
   std::string imu_type;
 };
 
-// A write refused because another astrocal-server holds the session now (a shared database, issue 15): its
-// code is kUnavailable and its message begins so. The station opens the session again, where it is held.
+// The words that begin a HELD_ELSEWHERE message, for people.
 inline constexpr const char* kHeldElsewhere = "the session is held by another astrocal-server";
 inline bool HeldElsewhere(const Status& st) {
-  return st.code() == StatusCode::kUnavailable && st.message().rfind(kHeldElsewhere, 0) == 0;
+  return st.reason() == reason::kHeldElsewhere;
 }
 
 // Whether the storage can take writes now, and why not (the health service and /healthz report it).
@@ -87,7 +106,8 @@ class Storage {
   virtual Result<int> StoreCalibration(const CalibrationRecord& record, const std::string& progress,
                                        const std::optional<std::string>& audit = std::nullopt) = 0;
   virtual Result<SessionRecord> GetSession(const std::string& session_id) = 0;
-  virtual Result<std::vector<SessionRecord>> ListSessions() = 0;
+  // The sessions that match the query's filters, in order of creation, at most query.limit of them.
+  virtual Result<SessionPage> ListSessions(const SessionQuery& query) = 0;
   // Calls visit for every packet of the session in sequence order; stops at the first error it returns.
   virtual Status ForEachPacket(
       const std::string& session_id,

@@ -90,7 +90,7 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
       {"latest", [](Storage& s, const std::string& serial) { (void)s.GetCalibration(serial, 0); }},
       {"version 1", [](Storage& s, const std::string& serial) { (void)s.GetCalibration(serial, 1); }},
       {"versions", [](Storage& s, const std::string& serial) { (void)s.ListCalibrations(serial); }},
-      {"sessions", [](Storage& s, const std::string&) { (void)s.ListSessions(); }},
+      {"sessions", [](Storage& s, const std::string&) { (void)s.ListSessions(SessionQuery{}); }},
       {"units of an IMU type",
        [](Storage& s, const std::string&) { (void)s.LatestCalibrationsOfImuType("type A", "OTHER", 5); }},
       {"session", [](Storage& s, const std::string&) { (void)s.GetSession("s-1"); }},

@@ -43,9 +43,22 @@ class [[nodiscard]] Status {
   // "INVALID_ARGUMENT: epoch 14: star 3: ..." for logs.
   std::string ToString() const;
 
+  // A fact a client acts on, as a type rather than words (google.rpc.ErrorInfo's reason, UPPER_SNAKE_CASE,
+  // e.g. "HELD_ELSEWHERE"), and how long to wait before the same request may succeed (0: no hint). Empty for
+  // most statuses; the transports carry both (gRPC status details, REST error body and Retry-After).
+  Status&& WithReason(std::string reason, double retry_after_s = 0.0) && {
+    reason_ = std::move(reason);
+    retry_after_s_ = retry_after_s;
+    return std::move(*this);
+  }
+  const std::string& reason() const { return reason_; }
+  double retry_after_s() const { return retry_after_s_; }
+
  private:
   StatusCode code_ = StatusCode::kOk;
   std::string message_;
+  std::string reason_;
+  double retry_after_s_ = 0.0;
 };
 
 inline Status InvalidArgument(std::string message) {

@@ -1,0 +1,87 @@
+// The places among the open sessions: limits.max_open_sessions for the server and, when callers are named by
+// tokens, limits.max_open_sessions_per_caller for each of them (issue 23, item 9), so that one token cannot
+// take every place for an hour. A place is taken when a session becomes OPEN here (opened, opened again,
+// replayed at start, taken over) and given back when it leaves OPEN or this server lets it go: one type keeps
+// both counts, so that they cannot drift apart.
+#pragma once
+
+#include <fmt/format.h>
+
+#include <atomic>
+#include <map>
+#include <mutex>
+#include <string>
+
+#include "astrocal/core/status.h"
+#include "reasons.h"
+
+namespace astrocal::server {
+
+class OpenPlaces {
+ public:
+  // per_caller: whether callers are told apart (a tokens file); gauge: the metric that shows the count.
+  OpenPlaces(int limit, int per_caller_limit, bool per_caller, double abandon_after_s,
+             std::atomic<int64_t>* gauge)
+      : limit_(limit),
+        per_caller_limit_(per_caller_limit),
+        per_caller_(per_caller),
+        abandon_after_s_(abandon_after_s),
+        gauge_(gauge) {}
+
+  // A place for a session of `owner`, or RESOURCE_EXHAUSTED naming the limit that is full.
+  Status Take(const std::string& owner) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (open_ >= limit_)
+      return Status(
+                 StatusCode::kResourceExhausted,
+                 fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish or cancel "
+                             "one, or wait until an idle one is abandoned (limits.abandon_after_s = {:g} s)",
+                             limit_, abandon_after_s_))
+          .WithReason(reason::kOverloaded, 5.0);
+    int& mine = by_owner_[owner];
+    if (per_caller_ && mine >= per_caller_limit_)
+      return Status(StatusCode::kResourceExhausted,
+                    fmt::format("token {} has {} sessions open, the limit of one caller "
+                                "(limits.max_open_sessions_per_caller): finish or cancel one of them",
+                                Quoted(owner), per_caller_limit_))
+          .WithReason(reason::kOverloaded, 5.0);
+    ++mine;
+    Publish(++open_);
+    return Status::Ok();
+  }
+  // At start: the sessions that were open before, whatever the limits are today.
+  void TakeAnyway(const std::string& owner) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    ++by_owner_[owner];
+    Publish(++open_);
+  }
+  void Give(const std::string& owner) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = by_owner_.find(owner);
+    if (it != by_owner_.end() && --it->second <= 0) by_owner_.erase(it);
+    Publish(--open_);
+  }
+  int open() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return open_;
+  }
+  int open_of(const std::string& owner) const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = by_owner_.find(owner);
+    return it == by_owner_.end() ? 0 : it->second;
+  }
+
+ private:
+  void Publish(int open) {
+    if (gauge_) *gauge_ = open;
+  }
+  const int limit_, per_caller_limit_;
+  const bool per_caller_;
+  const double abandon_after_s_;
+  std::atomic<int64_t>* gauge_;
+  mutable std::mutex mutex_;
+  int open_ = 0;
+  std::map<std::string, int> by_owner_;
+};
+
+}  // namespace astrocal::server
