@@ -18,6 +18,7 @@ add_library(astrocal_core
   src/model_check.cpp
   src/planner.cpp
   src/calibration.cpp
+  src/validation.cpp
   src/utc.cpp
   src/stream_order.cpp)
 add_library(astrocal::core ALIAS astrocal_core)

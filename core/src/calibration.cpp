@@ -1,12 +1,9 @@
-// SPEC §4–§9 put together for one session; see calibration.h.
+// SPEC §4–§9 put together for one session; see calibration.h. The checks at the edge are validation.cpp.
 #include "astrocal/core/calibration.h"
 
-#include <Eigen/Eigenvalues>
 #include <algorithm>
-#include <cctype>
 #include <cmath>
 #include <sstream>
-#include <unordered_set>
 
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
@@ -15,10 +12,6 @@
 namespace astrocal {
 
 namespace {
-
-bool Finite(const Vector3d& v) {
-  return v.allFinite();
-}
 
 std::string Fmt(double x, int precision = 6) {
   std::ostringstream os;
@@ -34,168 +27,6 @@ Status CalibrationOptions::Validate() const {
   if (Status s = estimator.Validate(); !s.ok()) return s;
   if (min_stars_per_epoch < 2) return InvalidArgument("min_stars_per_epoch must be at least 2");
   if (!(max_sample_increment_rad > 0.0)) return InvalidArgument("max_sample_increment_rad must be positive");
-  return Status::Ok();
-}
-
-const FieldVocabulary kServiceFields = {"imu.period_s",
-                                        "imu.t_imu0_s",
-                                        "imu.sigma_misalignment_rad",
-                                        "imu.sigma_scale_factor",
-                                        "imu.arw_rad_per_sqrt_s",
-                                        "imu.sigma_bias_rad_per_s",
-                                        "site.latitude_rad",
-                                        "site.longitude_rad",
-                                        "site.height_m",
-                                        "site.refractive_index",
-                                        "alpha_rad",
-                                        "alpha_cov_rad2",
-                                        "sigma_star_rad",
-                                        "enu_rad",
-                                        "sigma_rad",
-                                        "stand",
-                                        "stand_rad",
-                                        1.0,
-                                        " rad",
-                                        1.0,
-                                        " rad"};
-
-const FieldVocabulary kSessionFileFields = {"imu.period_s",
-                                            "imu.t_imu0_s",
-                                            "imu.sigma_misalignment_arcsec",
-                                            "imu.sigma_scale_factor",
-                                            "imu.arw_deg_per_sqrt_h",
-                                            "imu.sigma_bias_deg_per_h",
-                                            "site.latitude_deg",
-                                            "site.longitude_deg",
-                                            "site.height_m",
-                                            "site.refractive_index",
-                                            "alpha_deg",
-                                            "alpha_cov_arcsec2",
-                                            "sigma_star_arcsec",
-                                            "enu_deg",
-                                            "sigma_arcsec",
-                                            "stand",
-                                            "stand_deg",
-                                            so3::kRadToDeg,
-                                            "°",
-                                            so3::kRadToArcsec,
-                                            "″"};
-
-namespace {
-
-// 'field' in double quotes, as the messages cite it.
-std::string Q(const char* field) {
-  return std::string("\"") + field + "\"";
-}
-
-}  // namespace
-
-Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
-  const ImuSpec& imu = d.imu;
-  // A serial names the unit in paths (REST), file names and logs: letters, digits, '.', '_', '-'.
-  const bool serial_ok =
-      !d.serial.empty() && d.serial.size() <= kMaxSerialLength &&
-      std::all_of(d.serial.begin(), d.serial.end(), [](char c) {
-        return std::isalnum(static_cast<unsigned char>(c)) || c == '.' || c == '_' || c == '-';
-      });
-  if (!serial_ok)
-    return InvalidArgument("header: \"serial\" must be 1 to " + std::to_string(kMaxSerialLength) +
-                           " characters of A-Z, a-z, 0-9, '.', '_' and '-'; got " + Quoted(d.serial));
-  if (!(std::isfinite(imu.period_s) && imu.period_s > 0.0 && imu.period_s <= 1.0))
-    return InvalidArgument("header: " + Q(v.imu_period) + " must be in (0, 1] s, got " + Fmt(imu.period_s));
-  if (!std::isfinite(imu.t_imu0_s)) return InvalidArgument("header: " + Q(v.imu_t0) + " is not finite");
-  const double specs[] = {imu.sigma_misalignment_rad, imu.sigma_scale_factor, imu.arw_rad_per_sqrt_s,
-                          imu.sigma_bias_rad_per_s};
-  const char* names[] = {v.sigma_misalignment, v.sigma_scale_factor, v.arw, v.sigma_bias};
-  for (int i = 0; i < 4; ++i) {
-    if (!(std::isfinite(specs[i]) && specs[i] >= 0.0))
-      return InvalidArgument("header: " + Q(names[i]) + " must be finite and not negative");
-  }
-  const double a = v.angle_scale;
-  if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))
-    return InvalidArgument("header: " + Q(v.latitude) + " must be in [" + Fmt(-0.5 * so3::kPi * a) + ", " +
-                           Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit);
-  if (!std::isfinite(d.site.longitude_rad))
-    return InvalidArgument("header: " + Q(v.longitude) + " is not finite");
-  if (!(std::isfinite(d.site.height_m) && d.site.height_m > -500.0 && d.site.height_m < 11000.0))
-    return InvalidArgument("header: " + Q(v.height) + " must be in (−500, 11000) m, got " +
-                           Fmt(d.site.height_m));
-  if (d.site.refractive_index && !(std::isfinite(*d.site.refractive_index) &&
-                                   *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
-    return InvalidArgument("header: " + Q(v.refractive_index) + " must be in [1, 1.001), got " +
-                           Fmt(*d.site.refractive_index, 9));
-  if (d.cameras.empty())
-    return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
-  if (d.cameras.size() > kMaxCameras)
-    return InvalidArgument("header: " + std::to_string(d.cameras.size()) +
-                           " cameras; a star unit has at most " + std::to_string(kMaxCameras));
-  std::unordered_set<int> ids;
-  for (size_t i = 0; i < d.cameras.size(); ++i) {
-    const CameraSpec& c = d.cameras[i];
-    const std::string where = "header: camera " + std::to_string(i) + " (id " + std::to_string(c.id) + "): ";
-    if (!ids.insert(c.id).second) return InvalidArgument(where + "\"id\" is used twice");
-    if (!Finite(c.alpha_rad)) return InvalidArgument(where + Q(v.alpha) + " is not finite");
-    if (i == 0 && c.alpha_rad.norm() > 1e-12)
-      return InvalidArgument(where + "the first camera is VF (SPEC §5.1): its " + Q(v.alpha) +
-                             " must be [0, 0, 0]");
-    if (!c.P_alpha_rad2.allFinite() ||
-        (c.P_alpha_rad2 - c.P_alpha_rad2.transpose()).norm() > 1e-9 * (1.0 + c.P_alpha_rad2.norm()))
-      return InvalidArgument(where + Q(v.alpha_cov) + " must be a finite symmetric 3×3 matrix");
-    Eigen::SelfAdjointEigenSolver<Matrix3d> eig(c.P_alpha_rad2);
-    if (eig.eigenvalues()[0] < -1e-9 * (1.0 + c.P_alpha_rad2.norm()))
-      return InvalidArgument(where + Q(v.alpha_cov) + " is not positive semidefinite");
-    if (!(std::isfinite(c.sigma_star_rad) && c.sigma_star_rad > 0.0 && c.sigma_star_rad < kMaxSigmaStarRad))
-      return InvalidArgument(where + Q(v.sigma_star) + " must be in (0, " +
-                             Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit);
-  }
-  if (d.stand) {
-    const StandSpec& s = *d.stand;
-    const std::string at = "header: " + Q(v.stand) + ": ";
-    const double limit = 0.5 * so3::kPi;
-    if (!(std::isfinite(s.tilt_min_rad) && std::isfinite(s.tilt_max_rad) && s.tilt_min_rad < s.tilt_max_rad &&
-          s.tilt_min_rad >= -limit && s.tilt_max_rad <= limit))
-      return InvalidArgument(at + "the tilt limits must be two increasing angles in [" + Fmt(-limit * a) +
-                             ", " + Fmt(limit * a) + "]" + v.angle_unit);
-    // At least 0.01 °/s: a slower stand would turn for hours, and the planner predicts every sample of a
-    // turn.
-    const double min_rate = 0.01 * so3::kDegToRad;
-    if (!(std::isfinite(s.max_rate_rad_per_s) && s.max_rate_rad_per_s >= min_rate &&
-          s.max_rate_rad_per_s <= 0.5 * so3::kPi))
-      return InvalidArgument(at + "the largest rate must be in [" + Fmt(min_rate * a) + ", " +
-                             Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit + "/s");
-    if (!(std::isfinite(s.settle_s) && s.settle_s >= 0.0 && s.settle_s <= 600.0))
-      return InvalidArgument(at + "the settling time must be in [0, 600] s");
-    if (!Finite(s.mount_rad)) return InvalidArgument(at + "the mounting angles are not finite");
-  }
-  return Status::Ok();
-}
-
-Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, const FieldVocabulary& v) {
-  const std::string where = "epoch " + std::to_string(e.n) + ": ";
-  if (!std::isfinite(e.t_s)) return InvalidArgument(where + "\"t_s\" is not finite");
-  if (e.enu_rad && !Finite(*e.enu_rad)) return InvalidArgument(where + Q(v.enu) + " is not finite");
-  if (e.stand_rad && !e.stand_rad->allFinite())
-    return InvalidArgument(where + Q(v.stand_angles) + " is not finite");
-  if (e.stand_rad && d.stand &&
-      ((*e.stand_rad)[1] < d.stand->tilt_min_rad - 1e-6 || (*e.stand_rad)[1] > d.stand->tilt_max_rad + 1e-6))
-    return InvalidArgument(where + "the tilt of " + Q(v.stand_angles) + " (" +
-                           Fmt((*e.stand_rad)[1] * v.angle_scale) + v.angle_unit +
-                           ") is outside the stand's tilt limits");
-  for (size_t j = 0; j < e.stars.size(); ++j) {
-    const StarObservation& s = e.stars[j];
-    const std::string at = where + "star " + std::to_string(j) + ": ";
-    if (s.camera_index < 0 || s.camera_index >= static_cast<int>(d.cameras.size()))
-      return InvalidArgument(at + "\"camera\" is not a camera of the header");
-    if (!Finite(s.b_cf)) return InvalidArgument(at + "\"b\" is not finite");
-    if (!Finite(s.r_gcrs)) return InvalidArgument(at + "\"r\" is not finite");
-    if (std::abs(s.b_cf.norm() - 1.0) > 1e-6)
-      return InvalidArgument(at + "\"b\" is not a unit vector (|b| = " + Fmt(s.b_cf.norm(), 9) + ")");
-    if (std::abs(s.r_gcrs.norm() - 1.0) > 1e-6)
-      return InvalidArgument(at + "\"r\" is not a unit vector (|r| = " + Fmt(s.r_gcrs.norm(), 9) + ")");
-    if (!(std::isfinite(s.sigma_rad) && s.sigma_rad > 0.0 && s.sigma_rad < kMaxSigmaStarRad))
-      return InvalidArgument(at + Q(v.star_sigma) + " must be in (0, " +
-                             Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit);
-  }
   return Status::Ok();
 }
 

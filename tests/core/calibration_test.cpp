@@ -170,9 +170,10 @@ TEST(IncrementalCalibration, BadDataAreRefusedAtTheEdgeAndInOrderAndChangeNothin
       << s.message();
   EpochMeasurement noisy = session.file.epochs[0];
   noisy.stars[0].sigma_rad = 1.0;
-  EXPECT_NE(
-      ValidateEpoch(session.file.device, noisy).message().find("\"sigma_rad\" must be in (0, 0.01) rad"),
-      std::string::npos)
+  EXPECT_NE(ValidateEpoch(session.file.device, noisy)
+                .message()
+                .find("\"sigma_rad\" is 1: a star's σ must be in [2e-08, 0.01) rad"),
+            std::string::npos)
       << ValidateEpoch(session.file.device, noisy).message();
   EXPECT_NE(ValidateEpoch(session.file.device, noisy, kSessionFileFields).message().find("\"sigma_arcsec\""),
             std::string::npos);

@@ -41,14 +41,35 @@ struct CalibrationOptions {
   Status Validate() const;
 };
 
-// Bounds of a device description (README "Limits").
+// Bounds of a device description and of its epochs (README "Limits"; SPEC §14 "Bounds of the input"): values
+// no unit has, or that the math cannot carry, are refused at the edge with the field named.
 inline constexpr size_t kMaxSerialLength = 64;
 inline constexpr size_t kMaxCameras = 16;
-inline constexpr double kMaxSigmaStarRad = 0.01;  // one star's σ (≈ 2063″)
+// One star's σ, the camera's sigma_star_rad and a star's own sigma_rad. Below 2e-8 rad (0.004″) no star unit
+// measures, and such a star outweighs the other stars of its epoch beyond what double precision carries:
+// Wahba's B = Σ σ⁻² r bᵀ (§5.3) then rounds away the other stars' say about the rotation about that star's
+// line of sight (at 1e-15 rad the golden `paper` epoch 15 turned 93° about it; SPEC §14).
+inline constexpr double kMinSigmaStarRad = 2e-8;
+inline constexpr double kMaxSigmaStarRad = 0.01;  // ≈ 2063″
+inline constexpr double kMinImuPeriodS = 1e-5;    // 100 kHz
+inline constexpr double kMaxImuPeriodS = 1.0;     // 1 Hz
+inline constexpr double kMaxAbsImuT0S = 1e9;      // |t_imu0_s|: ≈ 32 years either side of t0_utc
+// The gyro σ's of SPEC §3: not negative, and at most what no gyro has.
+inline constexpr double kMaxSigmaMisalignmentRad = 0.1;
+inline constexpr double kMaxSigmaScaleFactor = 0.1;
+inline constexpr double kMaxArwRadPerSqrtS = 0.01;    // ≈ 34 °/√h
+inline constexpr double kMaxSigmaBiasRadPerS = 0.01;  // ≈ 2063 °/h
+// A camera's stage-one P_α (§5.4): symmetric and positive semidefinite to this fraction of its largest entry,
+// and a σ of at most kMaxSigmaAlphaRad about its worst axis (√ of its largest eigenvalue).
+inline constexpr double kAlphaCovRelativeTolerance = 1e-9;
+inline constexpr double kMaxSigmaAlphaRad = 0.01;
+// Angles that name a direction (longitude, a camera's α, the stand's mounting): within one turn either way.
+inline constexpr double kMaxAbsAngleRad = 2.0 * 3.14159265358979323846;
 
 // How a caller names the fields that validation messages cite, and in which unit the messages give angles
 // (DESIGN: validation once, at the edge, in the caller's vocabulary). Angles are shown as rad × angle_scale
-// with angle_unit, small angles (σ) as rad × small_angle_scale with small_angle_unit.
+// with angle_unit, small angles (σ) as rad × small_angle_scale with small_angle_unit, rates (the gyro bias)
+// as rad/s × rate_scale with rate_unit, the angle random walk as rad/√s × arw_scale with arw_unit.
 struct FieldVocabulary {
   const char* imu_period;
   const char* imu_t0;
@@ -71,17 +92,22 @@ struct FieldVocabulary {
   const char* angle_unit;
   double small_angle_scale;
   const char* small_angle_unit;
+  double rate_scale;
+  const char* rate_unit;
+  double arw_scale;
+  const char* arw_unit;
 };
 extern const FieldVocabulary kServiceFields;  // the proto's names, SI units (latitude_rad, sigma_star_rad)
 extern const FieldVocabulary kSessionFileFields;  // SPEC §12's names (latitude_deg, sigma_star_arcsec)
 
-// The checks of data entering the core, called once by the edge that reads them (the session file reader, the
-// proto adapter); the core downstream (IncrementalCalibration) does not check again. A device: the serial
-// [A-Za-z0-9._-]{1,64}, 1 to 16 cameras with distinct ids, finite values in their ranges.
+// The checks of data entering the core (core/src/validation.cpp), called once by the edge that reads them
+// (the session file reader, the proto adapter); the core downstream (IncrementalCalibration) does not check
+// again. A device: the serial [A-Za-z0-9._-]{1,64}, 1 to 16 cameras with distinct ids, finite values in the
+// ranges above; a message names the field, its value and the range.
 Status ValidateDevice(const DeviceDescription& device, const FieldVocabulary& fields = kServiceFields);
-// One epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known cameras, positive
-// σ. Messages read "epoch 14: star 3: \"b\" is not a unit vector (|b| = 0.71)"; stars are counted from 0 as
-// in the record's array.
+// One epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known cameras, each σ in
+// [kMinSigmaStarRad, kMaxSigmaStarRad). Messages read "epoch 14: star 3: \"b\" is not a unit vector
+// (|b| = 0.71)"; stars are counted from 0 as in the record's array.
 Status ValidateEpoch(const DeviceDescription& device, const EpochMeasurement& epoch,
                      const FieldVocabulary& fields = kServiceFields);
 
