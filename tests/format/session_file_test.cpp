@@ -163,7 +163,7 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
   ExpectError(Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", ""), end}),
               "line 1: header: \"serial\" is missing");
   ExpectError(Doc({Replace(kHeader, "\"period_s\":0.005", "\"period_s\":-1"), end}),
-              "\"imu.period_s\" must be in");
+              "line 1: header: \"imu.period_s\" is -1: the IMU period must be in [1e-05, 1] s");
   ExpectError(Doc({Replace(kHeader, "\"height_m\":200.0", "\"height_m\":\"high\""), end}),
               "header: site: \"height_m\" must be a number");
   ExpectError(Doc({Replace(kHeader, "2026-02-10T19:00:00Z", "yesterday"), end}), "\"t0_utc\" is not valid");
@@ -201,6 +201,64 @@ TEST(SessionFile, EveryBadInputNamesLineRecordAndField) {
               "line 2: the last line is cut off or not valid JSON");
   ExpectError("", "no header record");
   ExpectError(Doc({kHeader, "[1,2,3]", end}), "line 2: a record must be a JSON object");
+  // Issue 23: what the math cannot carry, and what no unit has, named in the file's own units.
+  ExpectError(Doc({Replace(kHeader, "2026-02-10T19:00:00Z", "2026-02-30T00:00:00Z"), end}),
+              "line 1: header: \"t0_utc\" is not valid: \"2026-02-30T00:00:00Z\" is not a real UTC instant: "
+              "February 2026 has 28 days");
+  ExpectError(Doc({Replace(kHeader, "2026-02-10T19:00:00Z", "+026-02-10T19:00:00Z"), end}),
+              "character 1 is \"+\" where a digit of the year belongs");
+  ExpectError(
+      Doc({kHeader, Replace(kEpoch1, "\"r\":[0,1,0]}", "\"r\":[0,1,0],\"sigma_arcsec\":2e-10}"), end}),
+      "line 2: epoch 1: star 0: \"sigma_arcsec\" is 2e-10: a star's σ must be in [0.0041253, 2062.65)″; "
+      "below 2e-08 rad (0.0041″) no star unit measures");
+  ExpectError(
+      Doc({Replace(kHeader, "\"sigma_star_arcsec\":2.0},", "\"sigma_star_arcsec\":1e-4},"), end}),
+      "line 1: header: camera 0 (id 1): \"sigma_star_arcsec\" is 0.0001: a camera's σ of one star must be "
+      "in [0.0041253, 2062.65)″");
+  ExpectError(
+      Doc({Replace(kHeader, "[[2.25,0,0],", "[[2.25,0.5,0],"), end}),
+      "line 1: header: camera 1 (id 2): \"alpha_cov_arcsec2\" is not symmetric: row 0 column 1 is 0.5″², "
+      "row 1 column 0 is 0″²");
+  ExpectError(
+      Doc({Replace(kHeader, "\"period_s\":0.005", "\"period_s\":1e-300"), end}),
+      "line 1: header: \"imu.period_s\" is 1e-300: the IMU period must be in [1e-05, 1] s (100 kHz to 1 Hz)");
+  ExpectError(Doc({Replace(kHeader, "\"t_imu0_s\":0.0028", "\"t_imu0_s\":1e12"), end}),
+              "line 1: header: \"imu.t_imu0_s\" is 1e+12: the time of IMU sample 0 must be within ±1e+09 s");
+  ExpectError(
+      Doc({Replace(kHeader, "\"sigma_bias_deg_per_h\":0.007", "\"sigma_bias_deg_per_h\":-0.007"), end}),
+      "line 1: header: \"imu.sigma_bias_deg_per_h\" is -0.007: the σ of the gyros' bias (SPEC §3) must be "
+      "in [0, 2062.65]°/h");
+  ExpectError(Doc({Replace(kHeader, "\"longitude_deg\":37.6", "\"longitude_deg\":1e300"), end}),
+              "line 1: header: \"site.longitude_deg\" is 1e+300: it must be in [-360, 360]°");
+  // A key given twice: simdjson's lookup takes the first, other readers the last; the file is refused, with
+  // the record and the way to the object named, at any depth.
+  const std::string twice = "\" is given twice; a key appears once in an object";
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"serial\":\"HX-0002\","),
+           end}),
+      "line 1: header: \"serial" + twice);
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"s\\u0065rial\":\"X\","),
+           end}),
+      "line 1: header: \"serial" + twice);  // the same key once its escape is read
+  ExpectError(Doc({Replace(kHeader, "\"height_m\":200.0}", "\"height_m\":200.0,\"height_m\":9000}"), end}),
+              "line 1: header: site: \"height_m" + twice);
+  ExpectError(Doc({Replace(kHeader, "\"sigma_star_arcsec\":2.0}]}",
+                           "\"sigma_star_arcsec\":2.0,\"sigma_star_arcsec\":0.5}]}"),
+                   end}),
+              "line 1: header: camera 1: \"sigma_star_arcsec" + twice);
+  ExpectError(Doc({kHeader, kImu, Replace(kEpoch1, "{\"camera\":2,", "{\"camera\":2,\"camera\":1,"), end}),
+              "line 3: epoch 1: star 1: \"camera" + twice);
+  ExpectError(Doc({kHeader, Replace(kImu, "\"k\":0", "\"k\":0,\"k\":5"), end}),
+              "line 2: imu k=0: \"k" + twice);
+  ExpectError(Doc({kHeader, "{\"type\":\"end\",\"type\":\"imu\"}"}), "line 2: end: \"type" + twice);
+  ExpectError(Doc({kHeader, "{\"type\":\"truth\",\"runs\":[[{\"a\":1}],[{\"b\":1,\"a\":2,\"b\":3}]]}", end}),
+              "line 2: truth: runs[1][0]: \"b" + twice);
+  std::string wide = "{\"type\":\"truth\"";
+  for (int k = 0; k < 40; ++k) wide += ",\"k" + std::to_string(k) + "\":" + std::to_string(k);
+  ExpectError(Doc({kHeader, wide + ",\"k17\":0}", end}), "line 2: truth: \"k17" + twice);
+  ExpectError(Doc({kHeader, wide + ",\"k3\":0}", end}), "line 2: truth: \"k3" + twice);
+  EXPECT_TRUE(ParseSession(Doc({kHeader, wide + "}", kImu, kEpoch1, end})).ok());
 }
 
 TEST(SessionFile, GapsBetweenRecordsAreKeptAsData) {

@@ -12,6 +12,7 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/core/utc.h"
 #include "astrocal/format/session_file.h"
+#include "repeated_keys.h"
 
 namespace astrocal::format {
 
@@ -344,6 +345,7 @@ Result<SessionFile> ParseSession(std::string_view text_in, const ReadLimits& lim
     }
     object obj;
     if (doc.get_object().get(obj)) return at(InvalidArgument("a record must be a JSON object"));
+    if (Status s = internal::NoRepeatedKeys(doc); !s.ok()) return at(s);
     std::string_view type;
     if (obj["type"].get_string().get(type)) return at(InvalidArgument("the record has no string \"type\""));
     if (!have_header) {
