@@ -7,6 +7,8 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 
+#include "astrocal/core/calibration.h"
+#include "astrocal/core/so3.h"
 #include "astrocal/format/session_file.h"
 #include "synthetic_session.h"
 
@@ -191,6 +193,53 @@ TEST(SolveCli, TooFewIncrementsAndDroppedEpochs) {
   EXPECT_EQ(r.exit_code, 3);
   EXPECT_NE(r.err.find("too few increments"), std::string::npos) << r.err;
   EXPECT_NE(r.out.find("dropped epoch 2"), std::string::npos) << r.out;
+}
+
+// Issue 23: one star of σ 1e-15 rad made `solve` refuse the session as turning "about one axis only" (exit
+// 2): its weight rounded away the other stars' say about the rotation about its line of sight (Wahba, SPEC
+// §5.3), and that epoch's attitude turned ≈ 90° about it. At the floor the session solves to the truth; below
+// it the file is refused at the edge, naming the line, the epoch, the star, the field, the range and why.
+TEST(SolveCli, OneStarAtTheSigmaFloorSolvesToTheTruthAndBelowItIsRefusedWithTheFieldNamed) {
+  testing::SyntheticOptions o;
+  o.stars_per_camera = 5;
+  o.star_sigma_rad = 2.0 * so3::kArcsecToRad;
+  const testing::SyntheticStation station(o);
+  testing::SyntheticSession session = station.Generate();
+  EpochMeasurement& epoch = session.file.epochs[7];
+  StarObservation& star = epoch.stars[0];
+  ASSERT_EQ(star.camera_index, 0);  // VF: b = C_vf_gcrsᵀ r
+  // A star as exact as its σ says: its true direction.
+  star.b_cf = (station.C_mf_to_gcrs(epoch.t_s) * session.C_vf_to_mf).transpose() * star.r_gcrs;
+  star.sigma_rad = kMinSigmaStarRad;
+  const CliRun at_floor = Astrocal("solve " + Write(session.file, "floor.jsonl") + " --json");
+  ASSERT_EQ(at_floor.exit_code, 0) << at_floor.err;
+  const auto j = nlohmann::json::parse(at_floor.out);
+  EXPECT_TRUE(j["condition"]["holds"].get<bool>());
+  EXPECT_EQ(j["increments"]["rejected"], 0);
+  for (int i = 0; i < 3; ++i) {
+    const double error_arcsec = (j["beta_deg"][i].get<double>() - o.beta_rad[i] * so3::kRadToDeg) * 3600.0;
+    const double sigma_arcsec = j["sigma_beta_total_arcsec"][i].get<double>();
+    EXPECT_GT(sigma_arcsec, 0.0);
+    EXPECT_LT(std::abs(error_arcsec), 3.0 * sigma_arcsec) << "angle " << i;
+  }
+  // The tester's σ: exit 3, the field named in the file's vocabulary (1e-15 rad = 2.06265e-10″).
+  star.sigma_rad = 1e-15;
+  const std::string below = Write(session.file, "below.jsonl");
+  std::ifstream in(below);
+  std::string line;
+  int line_of_epoch = 0;
+  for (int n = 1; std::getline(in, line); ++n)
+    if (line.rfind("{\"type\":\"epoch\",\"n\":" + std::to_string(epoch.n) + ",", 0) == 0) line_of_epoch = n;
+  ASSERT_GT(line_of_epoch, 1);
+  const CliRun r = Astrocal("solve " + below);
+  EXPECT_EQ(r.exit_code, 3) << r.err;
+  EXPECT_NE(r.err.find("line " + std::to_string(line_of_epoch) + ": epoch " + std::to_string(epoch.n) +
+                       ": star 0: \"sigma_arcsec\" is 2.06265e-10: a star's σ must be in [0.0041253, "
+                       "2062.65)″; below 2e-08 rad (0.0041″) no star unit measures"),
+            std::string::npos)
+      << r.err;
+  EXPECT_EQ(r.err.find("one axis"), std::string::npos) << r.err;
+  EXPECT_TRUE(r.out.empty()) << r.out;
 }
 
 }  // namespace
