@@ -1,9 +1,9 @@
 #include "rest_json.h"
 
 #include <fmt/format.h>
-#include <google/protobuf/util/json_util.h>
 
 #include "astrocal/v1/calibration.pb.h"
+#include "proto_json.h"
 #include "status_map.h"
 
 namespace astrocal::server {
@@ -50,13 +50,9 @@ Status ParseRequestBody(std::string_view body, google::protobuf::Message* messag
     return InvalidArgument(
         fmt::format("the request body is not valid UTF-8 (byte {}): JSON is UTF-8 text", bad));
   if (body.empty()) return Status::Ok();  // every field at its default
-  google::protobuf::util::JsonParseOptions options;
-  options.ignore_unknown_fields = false;
-  const auto st = google::protobuf::util::JsonStringToMessage(
-      google::protobuf::StringPiece(body.data(), body.size()), message, options);
-  if (!st.ok())
+  if (Status st = ReadProtoJson(body, message); !st.ok())
     return InvalidArgument("the request body is not a valid " + message->GetTypeName() +
-                           " in JSON: " + std::string(st.message()));
+                           " in JSON: " + st.message());
   return Status::Ok();
 }
 

@@ -1,5 +1,7 @@
 // A REST body → its Protobuf message: what every POST route parses, apart from the HTTP layer (so that it can
-// be fuzzed alone: tests/fuzz/). The Protobuf JSON mapping with proto field names; unknown fields are errors.
+// be fuzzed alone: tests/fuzz/). The proto3 JSON mapping (proto field names or their json_name), read by
+// proto_json.h in one pass and about the message's own size in memory; unknown fields and a key given twice
+// are errors.
 #pragma once
 
 #include <google/protobuf/message.h>
@@ -14,7 +16,7 @@ namespace astrocal::server {
 size_t FirstInvalidUtf8(std::string_view text);
 
 // Parses `body` (UTF-8 JSON; empty: every field at its default) into `message`. INVALID_ARGUMENT naming the
-// byte that is not UTF-8 or what the JSON parser found.
+// byte that is not UTF-8, or where the body is not the message and why ($.epochs[3].stars[0].b[1]: …).
 Status ParseRequestBody(std::string_view body, google::protobuf::Message* message);
 
 // ParseRequestBody, then: the session_id in the body, when given, must be `path_id` (INVALID_ARGUMENT naming
