@@ -94,6 +94,11 @@ astrocal_add_test(NAME server_api_test PCH service LABELS server
           server/model_check_api_test.cpp server/plan_api_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
+# The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
+astrocal_add_test(NAME rest_json_test PCH service LABELS server
+  SOURCES server/rest_json_test.cpp
+  LIBS astrocal_server_lib)
+
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.
 astrocal_add_test(NAME console_routes_test PCH service LABELS server
   SOURCES server/console_routes_test.cpp
