@@ -76,7 +76,7 @@ astrocal_add_test(NAME crash_campaign_test PCH service LABELS server OWN_MAIN
   LIBS astrocal_server_test_support SQLite::SQLite3)
 
 astrocal_add_test(NAME cluster_failover_test PCH service LABELS server
-  SOURCES server/cluster_failover_test.cpp
+  SOURCES server/cluster_failover_test.cpp server/cluster_ground_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
 
 astrocal_add_test(NAME session_layer_test PCH service LABELS server

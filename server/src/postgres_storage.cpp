@@ -64,6 +64,17 @@ PostgresStorage::~PostgresStorage() {
   }
   watch_cv_.notify_all();
   if (watchdog_.joinable()) watchdog_.join();
+  // A server that stops lets go of its lease at once: another may take its sessions without waiting for it.
+  lease_valid_until_ns_ = 0;
+  try {
+    if (lock_connection_) {
+      pqxx::nontransaction n(*lock_connection_);
+      n.exec_params("UPDATE nodes SET lease_until = clock_timestamp() WHERE name = $1", node_);
+    }
+  } catch (const std::exception& e) {
+    spdlog::debug("PostgreSQL {}: the lease was not given back ({}); it expires by itself", shown_url_,
+                  Quoted(e.what(), 200));
+  }
 }
 
 Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
@@ -138,8 +149,13 @@ Status PostgresStorage::Failure(const char* what, const std::exception& e, bool 
 }
 
 StorageHealth PostgresStorage::Health() const {  // fault_, when set, is in health_ too
-  std::lock_guard<std::mutex> lock(health_mutex_);
-  return health_;
+  {
+    std::lock_guard<std::mutex> lock(health_mutex_);
+    if (!health_.writable) return health_;
+  }
+  // A lease that lapsed by this server's own clock: it writes nothing until a renewal succeeds.
+  if (Status fenced = Fence("the lease"); !fenced.ok()) return {false, fenced.message()};
+  return {};
 }
 
 namespace {

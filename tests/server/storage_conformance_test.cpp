@@ -17,6 +17,7 @@
 #include "memory_storage.h"
 #include "postgres_cluster.h"
 #include "postgres_storage.h"
+#include "reasons.h"
 #include "server_process.h"
 #include "sqlite_storage.h"
 
@@ -323,8 +324,10 @@ TEST(PostgresStorage, ASessionIsWrittenByItsHolderAndTakenOverOnlyWhenTheHolderI
   EXPECT_TRUE((*b)->Health().writable);  // a refusal is no failure of the database
 
   // A's connection that holds its lock dies (as when its machine is cut off) while A's pool lives on: B takes
-  // the session over, with what A committed, and A's next write is refused.
+  // the session over, with what A committed, and A's next write is refused. (A's watchdog is paused, so that
+  // it does not connect again and take its lock back before B looks: the test waits for the state it needs.)
   const std::string a_name = (*a)->NodeName();
+  (*a)->PauseLeaseForTest(true);
   {
     pqxx::connection admin(url);
     pqxx::nontransaction n(admin);
@@ -358,6 +361,7 @@ TEST(PostgresStorage, ASessionIsWrittenByItsHolderAndTakenOverOnlyWhenTheHolderI
                   .ok());
   EXPECT_EQ(stored, (std::vector<std::string>{"one", "two from B"}));
   // A connects again (its watchdog) and holds its lock again: B's session stays B's while B lives...
+  (*a)->PauseLeaseForTest(false);
   for (int i = 0; i < 300; ++i) {
     pqxx::connection probe(url);
     pqxx::read_transaction r(probe);
@@ -395,6 +399,64 @@ TEST(PostgresStorage, ASessionIsWrittenByItsHolderAndTakenOverOnlyWhenTheHolderI
   EXPECT_TRUE((*c)->SetSessionState("s-held", kStateCalibrated, "", "a summary").ok());
   EXPECT_EQ((*c)->GetSession("s-held")->state, kStateCalibrated);
   EXPECT_EQ((*c)->ListCalibrations("U-held")->size(), 2u);
+}
+
+// Issue 23, item 3: a frozen node (its process stopped, its connections alive, so its lock held) loses its
+// sessions once its lease has expired by the database's clock, and fences itself before that: it acknowledges
+// nothing the taker might not see.
+TEST(PostgresStorage, AFrozenNodesLeaseExpiresAndItStopsWritingBeforeItsSessionsAreTaken) {
+  std::string error;
+  const std::string url = testing::FreshPostgresDatabase("conformance_lease", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  auto a = PostgresStorage::Open(url, 2, /*lease_s=*/2.0);
+  auto b = PostgresStorage::Open(url, 2, /*lease_s=*/2.0);
+  ASSERT_TRUE(a.ok() && b.ok());
+  bool created = false;
+  ASSERT_TRUE((*a)->CreateOrGetSession(ProposedSession("s-frozen", "frozen"), &created).ok());
+  ASSERT_TRUE((*a)->AppendPacket("s-frozen", 1, "one", 10, std::nullopt).ok());
+  EXPECT_TRUE(HeldElsewhere((*b)->ClaimSession("s-frozen").status()));
+  // A stops renewing (as under SIGSTOP): its advisory lock stays held all along.
+  (*a)->PauseLeaseForTest(true);
+  const auto paused_at = std::chrono::steady_clock::now();
+  // Within its lease less the margin A still writes; after it, A refuses by its own clock, before the lease
+  // can have expired in the database.
+  Status fenced = Status::Ok();
+  int64_t sequence = 2;
+  while (fenced.ok() && std::chrono::steady_clock::now() - paused_at < std::chrono::seconds(10)) {
+    fenced = (*a)->AppendPacket("s-frozen", sequence, "more", 10 + sequence, std::nullopt);
+    if (fenced.ok()) ++sequence;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_FALSE(fenced.ok());
+  EXPECT_EQ(fenced.reason(), reason::kLeaseLapsed) << fenced.ToString();
+  EXPECT_FALSE((*a)->Health().writable);
+  // B takes the session over once A's lease has expired (its lock is still held: A's process lives), with
+  // every packet A stored and no other.
+  Result<SessionRecord> taken = Status(StatusCode::kInternal, "not tried");
+  std::string previous;
+  for (int i = 0; i < 200 && !taken.ok(); ++i) {
+    taken = (*b)->ClaimSession("s-frozen", &previous);
+    if (!taken.ok()) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_TRUE(taken.ok()) << taken.status().ToString();
+  EXPECT_EQ(previous, (*a)->NodeName());
+  EXPECT_EQ(taken->last_sequence, sequence - 1);
+  // A wakes up: it renews its lease (health comes back), and its next write finds the session taken.
+  (*a)->PauseLeaseForTest(false);
+  for (int i = 0; i < 100 && !(*a)->Health().writable; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_TRUE((*a)->Health().writable);
+  const Status late = (*a)->AppendPacket("s-frozen", sequence, "from A", 99, std::nullopt);
+  EXPECT_TRUE(HeldElsewhere(late)) << late.ToString();
+  ASSERT_TRUE((*b)->AppendPacket("s-frozen", sequence, "from B", 99, std::nullopt).ok());
+  int64_t stored = 0;
+  ASSERT_TRUE((*b)->ForEachPacket("s-frozen",
+                                  [&](int64_t, const std::string&) {
+                                    ++stored;
+                                    return Status::Ok();
+                                  })
+                  .ok());
+  EXPECT_EQ(stored, sequence);
 }
 
 TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {

@@ -89,6 +89,7 @@ ServerProcess::ServerProcess(ServerOptions options) : options_(std::move(options
   while (line.find('\n') == std::string::npos && poll(&p, 1, timeout_ms) > 0 && read(out[0], &c, 1) == 1)
     line += c;
   close(out[0]);
+  listening_line_ = line;
   const size_t g = line.find("grpc="), h = line.find("http=");
   if (g == std::string::npos || h == std::string::npos) return;
   grpc_address_ = line.substr(g + 5, line.find(' ', g) - g - 5);

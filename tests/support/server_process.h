@@ -48,11 +48,14 @@ class ServerProcess {
   int WaitForExit(std::chrono::milliseconds timeout = std::chrono::seconds(30));
   // What the server wrote on standard error so far.
   std::string Log() const;
+  // Its first line on standard output ("astrocal-server: listening grpc=… http=… db=…").
+  const std::string& listening_line() const { return listening_line_; }
 
  private:
   ServerOptions options_;
   pid_t pid_ = -1;
   std::string grpc_address_;
+  std::string listening_line_;
   int http_port_ = 0;
   std::filesystem::path log_path_;
 };
