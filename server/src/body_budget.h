@@ -5,6 +5,8 @@
 // hint, so that a burst of large bodies cannot take the machine's memory.
 #pragma once
 
+#include <malloc.h>
+
 #include <atomic>
 #include <cstdint>
 #include <utility>
@@ -13,6 +15,7 @@ namespace astrocal::server {
 
 class BodyBudget {
  public:
+  static constexpr int64_t kTrimAfterBytes = 1 << 20;  // a body this large is followed by malloc_trim
   // gauge (when given) shows the bytes in use (the metric astrocal_request_body_bytes_in_flight).
   explicit BodyBudget(int64_t limit_bytes, std::atomic<int64_t>* gauge = nullptr)
       : limit_(limit_bytes), gauge_(gauge) {}
@@ -44,7 +47,11 @@ class BodyBudget {
 
    private:
     void Release() {
-      if (budget_ != nullptr && bytes_ > 0) budget_->Publish(budget_->in_use_ -= bytes_);
+      if (budget_ != nullptr && bytes_ > 0) {
+        budget_->Publish(budget_->in_use_ -= bytes_);
+        // What parsing a large body left in the allocator's arenas goes back to the kernel.
+        if (bytes_ >= kTrimAfterBytes) malloc_trim(0);
+      }
       bytes_ = 0;
     }
     BodyBudget* budget_ = nullptr;

@@ -387,6 +387,7 @@ HttpServer::HttpServer(const Limits& limits) : limits_(limits) {
     const Status framing = CheckFraming(req, static_cast<uint64_t>(limits_.max_message_bytes));
     if (framing.ok()) return HandlerResponse::Unhandled;
     CloseConnectionAfterResponse();  // what follows a request of doubtful framing cannot be trusted
+    res.set_header("Connection", "close");
     res.status = framing.code() == StatusCode::kResourceExhausted ? 413 : 400;
     res.set_content(ErrorBody(framing), "application/json");
     return HandlerResponse::Handled;

@@ -7,6 +7,7 @@
 #include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
+#include <malloc.h>
 #include <netdb.h>
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
@@ -149,6 +150,12 @@ int main(int argc, char** argv) {
     return kExitBadStart;
   }
 
+  // Memory given back after a burst of large bodies (issue 23, item 2): a buffer of 256 KiB or more is its
+  // own mapping, returned to the kernel when freed (glibc otherwise raises its mmap threshold to the largest
+  // block freed, up to 32 MiB, and keeps every later one of that size in its arenas); at most 4 arenas (the
+  // default 8 per core keeps a heap per request thread). The handlers trim what is left after a large body.
+  mallopt(M_MMAP_THRESHOLD, 256 << 10);
+  mallopt(M_ARENA_MAX, 4);
   // A file size limit (ulimit -f) or a full disk is an error of the write that meets it, never the end of the
   // process: the database then reports it, and the health service says NOT_SERVING.
   signal(SIGXFSZ, SIG_IGN);

@@ -190,7 +190,6 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
     return false;
   }
   const auto over_budget = [&] {
-    HttpServer::CloseConnectionAfterResponse();
     res.set_header("Retry-After", "1");
     SendError(res, Status(StatusCode::kResourceExhausted,
                           fmt::format("the server is reading {} MiB of request bodies already, its budget "
@@ -206,7 +205,11 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
     // Digits only, within the limit: HttpServer::CheckFraming saw to it before the route ran.
     const uint64_t length = std::strtoull(req.get_header_value("Content-Length").c_str(), nullptr, 10);
     if (length <= limit) {
-      if (!share->Grow(static_cast<int64_t>(length))) return over_budget();
+      if (!share->Grow(static_cast<int64_t>(length))) {
+        // Read and dropped (no memory kept), so that the client reads the answer rather than a broken pipe.
+        if (!reader([](const char*, size_t) { return true; })) HttpServer::CloseConnectionAfterResponse();
+        return over_budget();
+      }
       body->reserve(length);
     }
   }
@@ -223,7 +226,10 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
     body->append(data, n);
     return true;
   });
-  if (over) return over_budget();
+  if (over) {
+    HttpServer::CloseConnectionAfterResponse();  // a chunked body cut off: the rest of it cannot be trusted
+    return over_budget();
+  }
   if (too_big || res.status == 413) {
     HttpServer::CloseConnectionAfterResponse();
     SendError(res, 413, "RESOURCE_EXHAUSTED",

@@ -454,7 +454,7 @@ void SessionManager::EvictUnused() {
 
 void SessionManager::Background() {
   auto next_ownership_check = Clock::now();
-  uint64_t ownership_checks = 0;
+  uint64_t ownership_checks = 0, ticks = 0;
   while (!shutting_down_) {
     {
       std::unique_lock<std::mutex> wait_lock(background_mutex_);
@@ -469,6 +469,9 @@ void SessionManager::Background() {
       next_ownership_check = now + std::chrono::seconds(2);
     }
     EvictUnused();
+    // What a burst left in the allocator's arenas (messages gRPC refused as too large, replays) goes back to
+    // the kernel; the large bodies the handlers took are trimmed after them (body_budget.h).
+    if (++ticks % 50 == 0) malloc_trim(0);
     std::vector<std::shared_ptr<Session>> all;
     {
       std::lock_guard<std::mutex> lock(sessions_mutex_);

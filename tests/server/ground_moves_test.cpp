@@ -581,5 +581,38 @@ TEST(GroundMoves, ASessionThatCannotBeReplayedIsKeptForRepairAndResumesOnceRepai
   EXPECT_EQ(BitsDiffer(json::parse(cal.calibration_json()), *truth.calibration), "");
 }
 
+// Input the math cannot carry is refused at the edge with the field named (issue 23, item 6): the tester's
+// star of σ = 1e-15 rad, in the header and in a packet, and a t0_utc that is no instant.
+TEST(GroundMoves, AStarSigmaBelowThePhysicalFloorIsRefusedNamingTheField) {
+  ServerProcess server({.db = (Folder("tiny-sigma") / "a.db").string()});
+  ASSERT_TRUE(server.ok());
+  auto stub = server.Stub();
+  ScriptedSession s = MakeScriptedSession("UNIT-TINY", "tiny", true, 12);
+  v1::OpenSessionRequest bad = Open(s);
+  bad.mutable_header()->mutable_cameras(0)->set_sigma_star_rad(1e-15);
+  v1::OpenSessionResponse r;
+  grpc::Status st = OpenSession(*stub, bad, &r);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("\"sigma_star_rad\""), std::string::npos) << st.error_message();
+  bad = Open(s);
+  bad.mutable_header()->set_t0_utc("2026-02-30T00:00:00Z");
+  st = OpenSession(*stub, bad, &r);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("February 2026 has 28 days"), std::string::npos) << st.error_message();
+  const std::string id = OpenedId(*stub, s);
+  size_t with_epoch = 0;
+  while (with_epoch < s.packets.size() && s.packets[with_epoch].epochs_size() == 0) ++with_epoch;
+  ASSERT_LT(with_epoch, s.packets.size());
+  int64_t acked = 0;
+  ASSERT_TRUE(SendPackets(*stub, id, s.packets, 0, with_epoch, &acked).ok());
+  std::vector<v1::IngestRequest> packets = s.packets;
+  packets[with_epoch].mutable_epochs(0)->mutable_stars(0)->set_sigma_rad(1e-15);
+  st = SendPackets(*stub, id, packets, with_epoch, with_epoch + 1, &acked);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(st.error_message().find("star 0: \"sigma_rad\" is 1e-15"), std::string::npos)
+      << st.error_message();
+  EXPECT_EQ(acked, static_cast<int64_t>(with_epoch));  // nothing of it stored
+}
+
 }  // namespace
 }  // namespace astrocal::testing

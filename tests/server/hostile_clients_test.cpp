@@ -13,9 +13,12 @@
 #include <unistd.h>
 
 #include <atomic>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <future>
+#include <map>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -427,6 +430,147 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
       RunCli(fmt::format("stream {} --server 127.0.0.1:1 --retries 1 --connect-timeout-s 1", path), &out), 4);
   EXPECT_NE(out.find("connecting to 127.0.0.1:1 (attempt 1 of 2)"), std::string::npos) << out;
   EXPECT_NE(out.find("connecting to 127.0.0.1:1 (attempt 2 of 2)"), std::string::npos) << out;
+}
+
+// RFC 9112's framing (issue 23, item 9): what a proxy in front could read as another request than the server
+// does is refused 400 (413 for an impossible length) before the body is read, and the connection closed.
+TEST(HostileClients, FramingAProxyCouldReadOtherwiseIsRefusedAtOnceAndTheConnectionClosed) {
+  // A generous request timeout: an answer that comes is one that did not wait for the body.
+  const std::string config = WriteConfig("framing.json", R"({"limits": {"http_request_timeout_s": 60}})");
+  ServerProcess server({.db = (TestTempDir() / "framing.db").string(), .config = config});
+  ASSERT_TRUE(server.ok()) << server.Log();
+  const std::string head = "POST /v1/sessions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n";
+  const struct {
+    const char* what;
+    std::string headers;
+    int status;
+    const char* says;
+  } cases[] = {
+      {"two Content-Length", "Content-Length: 5\r\nContent-Length: 50\r\n", 400,
+       "Content-Length is given more"},
+      {"the same Content-Length twice", "Content-Length: 5\r\nContent-Length: 5\r\n", 400, "more than once"},
+      {"Content-Length and Transfer-Encoding", "Content-Length: 5\r\nTransfer-Encoding: chunked\r\n", 400,
+       "both Content-Length and Transfer-Encoding"},
+      {"a space before the colon", "Transfer-Encoding : chunked\r\n", 400, "is not a token"},
+      {"a coding besides chunked", "Transfer-Encoding: gzip, chunked\r\n", 400, "is not \\\"chunked\\\""},
+      {"two Transfer-Encoding", "Transfer-Encoding: chunked\r\nTransfer-Encoding: chunked\r\n", 400,
+       "Transfer-Encoding is given more"},
+      {"a negative Content-Length", "Content-Length: -5\r\n", 400, "is not a number of bytes"},
+      {"a Content-Length that is not a number", "Content-Length: 5, 5\r\n", 400, "is not a number of bytes"},
+      {"an impossible Content-Length", "Content-Length: 99999999999999\r\n", 413, "is over"},
+      {"a header line ending in a bare LF", "X-Note: a\nTransfer-Encoding: chunked\r\n", 400, "bare"},
+  };
+  for (const auto& c : cases) {
+    RawConnection raw(server.http_port());
+    ASSERT_TRUE(raw.connected());
+    ASSERT_TRUE(raw.Send(head + c.headers + "\r\n"));  // the body never comes
+    const std::string answer = raw.ReadAll();
+    ASSERT_FALSE(answer.empty()) << c.what << ": no answer before the body";
+    EXPECT_EQ(answer.rfind(fmt::format("HTTP/1.1 {}", c.status), 0), 0u) << c.what << ": " << answer;
+    const std::string body = answer.substr(answer.find("\r\n\r\n") + 4);
+    ExpectErrorBody(body, c.status == 413 ? "RESOURCE_EXHAUSTED" : "INVALID_ARGUMENT", c.what);
+    const std::string says = std::string(c.says) == "bare" ? "LF without CR" : c.says;
+    EXPECT_NE(body.find(says), std::string::npos) << c.what << ": " << body;
+    EXPECT_NE(answer.find("Connection: close"), std::string::npos) << c.what << ": " << answer;
+  }
+  // A request framed right still works on a new connection.
+  httplib::Client http("127.0.0.1", server.http_port());
+  EXPECT_EQ(http.Get("/healthz")->status, 200);
+}
+
+int64_t StatusKb(pid_t pid, const char* key) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind(key, 0) == 0) return std::stoll(line.substr(std::strlen(key)));
+  return -1;
+}
+
+// The tester's burst (issue 23, item 2): 16 REST bodies of ≈ 16 MB at once, three rounds. Beyond the budget
+// of bodies in flight (limits.max_inflight_body_bytes, 64 MiB) they are refused 503 at once with a retry
+// hint; those taken are parsed without a tenfold expansion; the peak stays under 1 GiB and the memory comes
+// back.
+TEST(HostileClients, ABurstOfLargeBodiesStaysWithinItsBudgetAndTheMemoryComesBack) {
+#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
+  GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";
+#endif
+  signal(SIGPIPE, SIG_IGN);  // a client whose connection the server closes sees an error, not the end
+  ServerProcess server({.db = (TestTempDir() / "burst.db").string()});
+  ASSERT_TRUE(server.ok()) << server.Log();
+  const ScriptedSession s = MakeScriptedSession("BURST-1", "burst", true, 11);
+  v1::OpenSessionRequest open;
+  *open.mutable_header() = s.header;
+  open.set_session_key("burst-1");
+  httplib::Client setup("127.0.0.1", server.http_port());
+  auto opened = setup.Post("/v1/sessions", ProtoJson(open), "application/json");
+  ASSERT_TRUE(opened && opened->status == 200);
+  const std::string id = json::parse(opened->body)["session_id"];
+  // A packet of ≈ 2.7 M numbers: valid JSON, refused after its parse (over limits.max_samples_per_packet).
+  std::string body = R"({"sequence": 1, "imu": {"first_k": 0, "rho_rad": [)";
+  while (body.size() < (16u << 20) - 64) body += "1e-05,";
+  body += "1e-05]}}";
+  ASSERT_LT(body.size(), 16u << 20);
+  std::this_thread::sleep_for(std::chrono::milliseconds(500));
+  const int64_t idle_kb = StatusKb(server.pid(), "VmRSS:");
+  std::map<int, int> answers;
+  std::mutex mutex;
+  for (int round = 0; round < 3; ++round) {
+    std::vector<std::thread> clients;
+    for (int i = 0; i < 16; ++i)
+      clients.emplace_back([&] {
+        httplib::Client http("127.0.0.1", server.http_port());
+        http.set_read_timeout(60, 0);
+        http.set_write_timeout(60, 0);
+        auto r = http.Post("/v1/sessions/" + id + ":ingest", body, "application/json");
+        std::lock_guard<std::mutex> lock(mutex);
+        ++answers[r ? r->status : -1];
+        if (r && r->status == 503) {
+          EXPECT_FALSE(r->get_header_value("Retry-After").empty());
+        }
+      });
+    for (auto& t : clients) t.join();
+  }
+  // The same over gRPC: 16 streams at once, each with one packet of ≈ 16 MB (2 M samples).
+  v1::IngestRequest big;
+  big.set_session_id(id);
+  big.set_sequence(1);
+  for (int i = 0; i < 1'900'000; ++i) big.mutable_imu()->add_rho_rad(1e-5);
+  std::map<int, int> grpc_codes;
+  for (int round = 0; round < 4; ++round) {
+    if (round == 3)  // and once more, each over limits.max_message_bytes (gRPC itself refuses them)
+      for (int i = 0; i < 1'000'000; ++i) big.mutable_imu()->add_rho_rad(1e-5);
+    std::vector<std::thread> stations;
+    for (int i = 0; i < 16; ++i)
+      stations.emplace_back([&] {
+        auto stub = server.Stub();
+        grpc::ClientContext ctx;
+        ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+        auto stream = stub->Ingest(&ctx);
+        v1::IngestResponse ack;
+        if (stream->Write(big)) (void)stream->Read(&ack);
+        stream->WritesDone();
+        const grpc::Status st = stream->Finish();
+        std::lock_guard<std::mutex> lock(mutex);
+        ++grpc_codes[static_cast<int>(st.error_code())];
+      });
+    for (auto& t : stations) t.join();
+  }
+  std::this_thread::sleep_for(std::chrono::seconds(6));  // the server trims its arenas every 5 s
+  const int64_t peak_kb = StatusKb(server.pid(), "VmHWM:"), after_kb = StatusKb(server.pid(), "VmRSS:");
+  fmt::print("burst of 3 × 16 bodies of {:.1f} MB: answers", body.size() / 1e6);
+  for (const auto& [status, n] : answers) fmt::print(" {}×{}", n, status);
+  fmt::print("; 3 × 16 gRPC packets of 15.2 MB and 16 of {:.1f} MB: codes", big.ByteSizeLong() / 1e6);
+  for (const auto& [code, n] : grpc_codes) fmt::print(" {}×{}", n, code);
+  fmt::print("; server RSS idle {} MiB, peak {} MiB, after {} MiB\n", idle_kb >> 10, peak_kb >> 10,
+             after_kb >> 10);
+  EXPECT_EQ(answers[-1], 0) << "a request went unanswered";
+  EXPECT_EQ(grpc_codes[static_cast<int>(grpc::StatusCode::RESOURCE_EXHAUSTED)], 64)
+      << "every packet refused: over limits.max_samples_per_packet, or over the budget";
+  EXPECT_GT(answers[413], 0) << "no body was taken and parsed";
+  EXPECT_LT(peak_kb, 1 << 20) << "the peak passed 1 GiB";
+  EXPECT_LT(after_kb - idle_kb, 100 << 10) << "more than 100 MiB kept after the burst";
+  // Nothing of it was stored; the server serves on.
+  EXPECT_EQ(json::parse(setup.Get("/v1/sessions/" + id)->body)["last_acknowledged_sequence"], "0");
 }
 
 }  // namespace
