@@ -2,7 +2,16 @@
 // parses), then what the server checks at its edge before a session sees it: an OpenSession's header through
 // the adapter (units, ranges, cameras), an ingest's epochs against the fuzz unit's cameras and its IMU batch.
 // The first byte chooses the route: 0 POST /v1/sessions, 1 …:ingest, 2 …:finish, 3 …:cancel (modulo 4).
-// Every refusal must render as the REST error body {"error": {"code", "message"}}, valid JSON.
+// Every refusal must render as the REST error body {"error": {"code", "message"}}, valid JSON. And the reader
+// against protobuf 3.21's own JsonStringToMessage (issue 23): a body the server takes, which then has no key
+// twice, protobuf takes too and reads to the same message (MessageDifferencer, NaN equal to NaN, and the same
+// bytes); so a body protobuf refuses, the server refuses. The empty body is the REST layer's own (defaults).
+#include <google/protobuf/io/coded_stream.h>
+#include <google/protobuf/io/zero_copy_stream_impl_lite.h>
+#include <google/protobuf/util/field_comparator.h>
+#include <google/protobuf/util/json_util.h>
+#include <google/protobuf/util/message_differencer.h>
+
 #include <cstdint>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -29,6 +38,42 @@ void ExpectErrorBody(const Status& st) {
   if (body.is_discarded() || !body.contains("error") || !body["error"]["message"].is_string() ||
       body["error"]["code"] != server::GrpcCodeName(st.code()))
     Fail("the error body of " + st.ToString() + " is not {\"error\": {\"code\", \"message\"}}");
+}
+
+std::string DeterministicBytes(const google::protobuf::Message& m) {
+  std::string bytes;
+  {
+    google::protobuf::io::StringOutputStream out(&bytes);
+    google::protobuf::io::CodedOutputStream coded(&out);
+    coded.SetSerializationDeterministic(true);
+    m.SerializeToCodedStream(&coded);
+  }
+  return bytes;
+}
+
+// The body as the server reads it (ParseRequestBody) and as protobuf does: when the server takes it, protobuf
+// takes it too, with the same message.
+template <typename M>
+void ExpectProtobufAgrees(std::string_view body) {
+  M ours, theirs;
+  if (body.empty() || !server::ParseRequestBody(body, &ours).ok()) return;
+  google::protobuf::util::JsonParseOptions options;
+  options.ignore_unknown_fields = false;
+  const auto st = google::protobuf::util::JsonStringToMessage(
+      google::protobuf::StringPiece(body.data(), body.size()), &theirs, options);
+  if (!st.ok())
+    Fail("a body protobuf refuses (" + std::string(st.message()) + ") was taken: " + Quoted(body, 400));
+  google::protobuf::util::DefaultFieldComparator comparator;
+  comparator.set_treat_nan_as_equal(true);
+  google::protobuf::util::MessageDifferencer differencer;
+  differencer.set_field_comparator(&comparator);
+  std::string report;
+  differencer.ReportDifferencesToString(&report);
+  if (!differencer.Compare(theirs, ours))
+    Fail("a body was read otherwise than protobuf reads it (" + Quoted(report, 400) +
+         "): " + Quoted(body, 400));
+  if (DeterministicBytes(theirs) != DeterministicBytes(ours))
+    Fail("a body was read to other bytes than protobuf's: " + Quoted(body, 400));
 }
 
 template <typename M>
@@ -78,17 +123,21 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   const std::string_view body(reinterpret_cast<const char*>(data) + 1, size - 1);
   switch (data[0] % 4) {
     case 0:
+      ExpectProtobufAgrees<v1::OpenSessionRequest>(body);
       OpenSession(body);
       break;
     case 1:
+      ExpectProtobufAgrees<v1::IngestRequest>(body);
       Ingest(body);
       break;
     case 2: {
+      ExpectProtobufAgrees<v1::FinishSessionRequest>(body);
       v1::FinishSessionRequest r;
       ParseForSession(body, &r);
       break;
     }
     default: {
+      ExpectProtobufAgrees<v1::CancelSessionRequest>(body);
       v1::CancelSessionRequest r;
       ParseForSession(body, &r);
       break;
