@@ -1,5 +1,6 @@
 // The command line against a live server: stream, get, list and their exit codes, watch piped, and stream
-// reconnecting across a server restart.
+// reconnecting across a server restart; and (issue 23) two streams of one file at once, a full disk (exit 7),
+// a server killed and back 8 s later, a frozen server.
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <google/protobuf/util/json_util.h>
@@ -7,6 +8,7 @@
 #include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <signal.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -263,6 +265,149 @@ TEST(ServerCommands, AStationResumesItsSessionThroughAnotherNodeOfTheSameDatabas
   ASSERT_TRUE(a->ok());
   ASSERT_EQ(RunCli("get UNIT-SHARED --server " + a->grpc_address(), &out), 0) << out;
   EXPECT_NE(out.find("UNIT-SHARED version 1"), std::string::npos) << out;
+}
+
+// Issue 23, item 9: the slower of two identical streams (the same file, the same key, at once) found the
+// session calibrated and exited 2; now both print the one calibration. Twice: both as fast as the server
+// acknowledges (they send the same packets side by side and both finish), then one at 150× real time (≈ 4 s)
+// beside a fast one (the session is calibrated under the slow one's stream, which then prints it).
+TEST(ServerCommands, TwoStreamsOfOneFileAtOnceBothPrintTheSameCalibration) {
+  ServerProcess server({.db = (TestTempDir() / "twice.db").string()});
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kShort, 33, "UNIT-TWICE");
+  Vector3d offline;
+  const std::string file = WriteStationFile(s, "twice.jsonl", &offline);
+  ASSERT_FALSE(file.empty());
+  const std::pair<std::string, std::string> rounds[] = {{"", ""}, {" --rate 150", ""}};
+  for (int round = 1; round <= 2; ++round) {
+    const auto& [pace_0, pace_1] = rounds[round - 1];
+    const std::string args = "stream " + file + " --session-key twice-" + std::to_string(round) +
+                             " --server " + server.grpc_address() + " --json";
+    std::string out[2];
+    int code[2] = {-1, -1};
+    {
+      std::jthread first([&] { code[0] = RunCli(args + pace_0, &out[0], "timeout 90 "); });
+      std::jthread second([&] { code[1] = RunCli(args + pace_1, &out[1], "timeout 90 "); });
+    }
+    for (int i = 0; i < 2; ++i) {
+      ASSERT_EQ(code[i], 0) << "round " << round << ", stream " << i << ":\n" << out[i].substr(0, 3000);
+      const std::string doc = out[i].substr(out[i].find('{'));
+      EXPECT_EQ(nlohmann::json::parse(doc)["version"], round) << "one session per key, one version each";
+      EXPECT_LT((BetaRadOf(doc) - offline).cwiseAbs().maxCoeff(), 1e-12);
+    }
+    if (round == 2) {  // the slow one: calibrated under its stream (or before its open), it prints that
+      EXPECT_NE(out[0].find("is calibrated already (version 2 of UNIT-TWICE)"), std::string::npos)
+          << out[0].substr(0, 3000);
+    }
+  }
+  grpc::ClientContext ctx;
+  v1::ListCalibrationsRequest req;
+  req.set_serial("UNIT-TWICE");
+  v1::ListCalibrationsResponse versions;
+  ASSERT_TRUE(server.Stub()->ListCalibrations(&ctx, req, &versions).ok());
+  EXPECT_EQ(versions.calibrations_size(), 2) << "one version per session, not one per stream";
+}
+
+// Issue 23, item 9: a server whose disk fills mid-stream (a file size limit, as far as it knows) refuses with
+// STORAGE_UNAVAILABLE; `astrocal stream` says so in the server's words and exits 7, not 4 "cannot be
+// reached". What was acknowledged stays stored: the session is open at the last acknowledgement the stream
+// reported. (Room again and the stream resuming is ground_moves_test's: raising the hard file size limit of a
+// running server needs CAP_SYS_RESOURCE.)
+TEST(ServerCommands, StreamExitsSevenWithTheServersWordsWhenItsDiskIsFull) {
+  ServerProcess server({.db = (TestTempDir() / "disk-full.db").string(), .file_size_limit_bytes = 1l << 20});
+  ASSERT_TRUE(server.ok()) << server.Log();
+  const Station s = MakeStation(sim::Scenario::kShort, 34, "UNIT-DISKFULL");
+  const std::string file = (TestTempDir() / "disk-full.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  std::string out;
+  EXPECT_EQ(
+      RunCli("stream " + file + " --server " + server.grpc_address() + " --retries 1", &out, "timeout 120 "),
+      7)
+      << out.substr(0, 4000);
+  // The server's words: "packet N could not be stored (SQL failed (COMMIT): …); it is not acknowledged: send
+  // it again".
+  const size_t refused = out.find("could not be stored");
+  EXPECT_NE(refused, std::string::npos) << out.substr(0, 4000);
+  EXPECT_NE(out.find("send it again", refused), std::string::npos) << out.substr(0, 4000);
+  for (const char* transport : {"cannot reach", "cannot be reached", "connection lost"})
+    EXPECT_EQ(out.find(transport), std::string::npos) << transport << "\n" << out.substr(0, 4000);
+  const size_t after = out.rfind("(after packet ");
+  ASSERT_NE(after, std::string::npos) << out.substr(0, 4000);
+  const int64_t reported = std::stoll(out.substr(after + 14));
+  grpc::ClientContext ctx;
+  v1::ListSessionsResponse list;
+  ASSERT_TRUE(server.Stub()->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok());
+  ASSERT_EQ(list.sessions_size(), 1);
+  EXPECT_EQ(list.sessions(0).state(), v1::OPEN);
+  EXPECT_EQ(list.sessions(0).last_acknowledged_sequence(), reported);
+  EXPECT_GT(reported, 0);
+}
+
+// Issue 23, item 9: the server killed mid-stream and back on the same database and ports 8 s later; a stream
+// with the default --retries (back-off 0.2 s doubling to 5 s, 12 attempts without progress) rides it out and
+// its calibration is the uninterrupted one.
+TEST(ServerCommands, TheDefaultRetriesRideOutAServerKilledAndBackEightSecondsLater) {
+  const int grpc_port = FreeLoopbackPort(), http_port = FreeLoopbackPort();
+  ASSERT_TRUE(grpc_port > 0 && http_port > 0 && grpc_port != http_port);
+  const ServerOptions options{
+      .db = (TestTempDir() / "killed.db").string(), .grpc_port = grpc_port, .http_port = http_port};
+  const Station s = MakeStation(sim::Scenario::kShort, 35, "UNIT-KILLED");
+  Vector3d offline;
+  const std::string file = WriteStationFile(s, "killed.jsonl", &offline);
+  ASSERT_FALSE(file.empty());
+  auto first = std::make_unique<ServerProcess>(options);
+  ASSERT_TRUE(first->ok()) << first->Log();
+  std::string out;
+  int code = -1;
+  // ≈ 10 minutes at 400× real time: ≈ 1.5 s of streaming, cut after its first acknowledgement by the 8 s
+  // outage.
+  std::jthread station([&] {
+    code =
+        RunCli("stream " + file + " --server 127.0.0.1:" + std::to_string(grpc_port) + " --rate 400 --json",
+               &out, "timeout 90 ");
+  });
+  WaitUntilAcknowledged(*first);
+  first->Stop(SIGKILL);
+  std::this_thread::sleep_for(std::chrono::seconds(8));
+  ServerProcess second(options);
+  ASSERT_TRUE(second.ok()) << second.Log();
+  station.join();
+  ASSERT_EQ(code, 0) << out.substr(0, 4000);
+  EXPECT_NE(out.find("resuming session"), std::string::npos) << out.substr(0, 4000);
+  EXPECT_LT((BetaRadOf(out.substr(out.find('{'))) - offline).cwiseAbs().maxCoeff(), 1e-12);
+  v1::Calibration stored;
+  ASSERT_TRUE(GetCalibration(*second.Stub(), "UNIT-KILLED", 0, &stored).ok());
+  EXPECT_EQ(stored.version(), 1);
+  EXPECT_LT((BetaRadOf(stored.calibration_json()) - offline).cwiseAbs().maxCoeff(), 1e-12);
+}
+
+// Issue 23, item 9: a frozen server (SIGSTOP: its connections stay open, nothing answers) mid-stream. The
+// acknowledgement deadline notices, the stream tries again --retries times (each connect given 1 s, which a
+// frozen server does not complete) and exits 4. (Going on through another node is the cluster tests'.)
+TEST(ServerCommands, AFrozenServerIsNoticedByTheAcknowledgementDeadline) {
+  ServerProcess server({.db = (TestTempDir() / "frozen.db").string()});
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kShort, 36, "UNIT-FROZEN");
+  const std::string file = (TestTempDir() / "frozen.jsonl").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  std::string out;
+  int code = -1;
+  std::jthread station([&] {
+    code = RunCli("stream " + file + " --server " + server.grpc_address() +
+                      " --rate 100 --ack-timeout-s 1 --retries 2 --connect-timeout-s 1",
+                  &out, "timeout 90 ");
+  });
+  WaitUntilAcknowledged(server);
+  ASSERT_EQ(kill(server.pid(), SIGSTOP), 0);
+  const auto frozen = std::chrono::steady_clock::now();
+  station.join();
+  const double took_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - frozen).count();
+  ASSERT_EQ(kill(server.pid(), SIGCONT), 0);
+  RecordProperty("exit_after_freeze_ms", static_cast<int>(took_s * 1000));
+  EXPECT_EQ(code, 4) << out.substr(0, 4000);
+  EXPECT_NE(out.find("no acknowledgement"), std::string::npos) << out.substr(0, 4000);
+  EXPECT_NE(out.find("--ack-timeout-s"), std::string::npos) << out.substr(0, 4000);
+  EXPECT_EQ(server.Stop(SIGTERM), 0) << server.Log();
 }
 
 }  // namespace

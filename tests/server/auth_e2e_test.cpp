@@ -1,15 +1,21 @@
 // Issue 12 against a real astrocal-server with a tokens file: every RPC and every REST route, called with no
 // token, as the station that opened the session, as another station, as an operator and as an admin, is
 // allowed or denied exactly as the role table says; the audit trail names who opened, fed and finished; the
-// tokens are reloaded on SIGHUP; an address beyond loopback needs TLS and tokens.
+// tokens are reloaded on SIGHUP, and a token removed is refused on its open streams and watches (issue 23);
+// one token's open sessions are bounded (limits.max_open_sessions_per_caller); an address beyond loopback
+// needs TLS and tokens.
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <atomic>
 #include <fstream>
+#include <functional>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "astrocal/adapter/status_details.h"
 #include "auth.h"
 #include "model_sessions.h"
 #include "server_process.h"
@@ -77,6 +83,10 @@ class AuthServer : public ::testing::Test {
     o.db = (dir_ / "auth.db").string();
     o.log_level = "info";
     o.extra_args = {"--auth-tokens", tokens_};
+    if (!config_.empty()) {
+      o.config = (dir_ / "config.json").string();
+      std::ofstream(o.config) << config_;
+    }
     server_ = std::make_unique<ServerProcess>(o);
     ASSERT_TRUE(server_->ok()) << server_->Log();
     stub_ = server_->Stub();
@@ -138,6 +148,7 @@ class AuthServer : public ::testing::Test {
     }
   }
 
+  std::string config_;  // the server's --config file, when a fixture of its own sets it
   fs::path dir_;
   std::string tokens_;
   std::unique_ptr<ServerProcess> server_;
@@ -373,6 +384,288 @@ TEST_F(AuthServer, SighupReloadsTheTokensAndABrokenFileKeepsTheOnesInUse) {
       << server_->Log();
   EXPECT_EQ(list(kStationA), OK);
   EXPECT_EQ(list(kStationB), UNAUTH);
+}
+
+// Issue 23, item 4: a token removed from the tokens file (SIGHUP) is refused on the next packet of its open
+// Ingest stream, and its open watches end; the streams of other tokens go on.
+
+using Clock = std::chrono::steady_clock;
+
+// Waits up to `seconds` for `done`.
+bool WaitFor(const std::function<bool()>& done, double seconds) {
+  const auto until = Clock::now() + std::chrono::milliseconds(static_cast<int64_t>(seconds * 1000));
+  while (Clock::now() < until) {
+    if (done()) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return done();
+}
+
+double SecondsSince(Clock::time_point t) {
+  return std::chrono::duration<double>(Clock::now() - t).count();
+}
+
+// One Ingest stream kept open, its packets written and read one by one (a station mid-session).
+class OpenIngest {
+ public:
+  OpenIngest(v1::CalibrationService::Stub& stub, Who w, const ScriptedSession& script, std::string id)
+      : script_(script), id_(std::move(id)) {
+    Authorize(ctx_, w);
+    stream_ = stub.Ingest(&ctx_);
+  }
+  ~OpenIngest() {
+    if (!finished_) ctx_.TryCancel();
+  }
+  // Packet i (from 0) of the script: the acknowledged sequence, or -1 when the stream ended instead.
+  int64_t Send(size_t i) {
+    v1::IngestRequest p = script_.packets[i];
+    p.set_session_id(id_);
+    v1::IngestResponse ack;
+    if (!stream_->Write(p) || !stream_->Read(&ack)) return -1;
+    return ack.acknowledged_sequence();
+  }
+  grpc::Status Finish() {
+    stream_->WritesDone();
+    finished_ = true;
+    return stream_->Finish();
+  }
+
+ private:
+  const ScriptedSession& script_;
+  const std::string id_;
+  grpc::ClientContext ctx_;
+  std::unique_ptr<grpc::ClientReaderWriter<v1::IngestRequest, v1::IngestResponse>> stream_;
+  bool finished_ = false;
+};
+
+// A gRPC WatchSession read to its end on a thread of its own (at most 20 s, its deadline).
+class WatchToTheEnd {
+ public:
+  WatchToTheEnd(v1::CalibrationService::Stub& stub, Who w, const std::string& id) {
+    Authorize(ctx_, w);
+    v1::WatchSessionRequest r;
+    r.set_session_id(id);
+    thread_ = std::jthread([this, &stub, r] {
+      auto reader = stub.WatchSession(&ctx_, r);
+      v1::Progress p;
+      while (reader->Read(&p)) ++events_;
+      status_ = reader->Finish();
+      ended_ = true;
+    });
+  }
+  ~WatchToTheEnd() { ctx_.TryCancel(); }
+  int events() const { return events_; }
+  bool ended() const { return ended_; }
+  // Once ended() (its thread wrote it before).
+  const grpc::Status& status() const { return status_; }
+
+ private:
+  grpc::ClientContext ctx_;
+  std::atomic<int> events_{0};
+  std::atomic<bool> ended_{false};
+  grpc::Status status_;
+  std::jthread thread_;  // last: joined before the members it writes go
+};
+
+// A REST watch (Server-Sent Events) read to its end on a thread of its own (at most 20 s of silence).
+class RestWatchToTheEnd {
+ public:
+  RestWatchToTheEnd(int http_port, Who w, const std::string& path) {
+    thread_ = std::jthread([this, http_port, w, path] {
+      httplib::Client http("127.0.0.1", http_port);
+      http.set_read_timeout(20, 0);
+      httplib::Headers headers = RestHeaders(w);
+      headers.emplace("Accept", "text/event-stream");
+      const httplib::Result r = http.Get(path, headers, [this](const char* data, size_t n) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        text_.append(data, n);
+        if (text_.find("\n\n") != std::string::npos) first_event_ = true;
+        return !stop_;
+      });
+      status_ = r ? r->status : -1;
+      ended_ = true;
+    });
+  }
+  ~RestWatchToTheEnd() { stop_ = true; }
+  bool first_event() const { return first_event_; }
+  bool ended() const { return ended_; }
+  int status() const { return status_; }
+  std::string text() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return text_;
+  }
+
+ private:
+  mutable std::mutex mutex_;
+  std::string text_;
+  std::atomic<bool> first_event_{false}, ended_{false}, stop_{false};
+  std::atomic<int> status_{0};
+  std::jthread thread_;
+};
+
+// The data of the stream's first `event: error`, parsed; null when there is none.
+json ErrorEventData(const std::string& text) {
+  const std::string head = "event: error\ndata: ";
+  const size_t at = text.find(head);
+  if (at == std::string::npos) return json();
+  const size_t from = at + head.size();
+  return json::parse(text.substr(from, text.find('\n', from) - from), nullptr, false);
+}
+
+TEST_F(AuthServer, ARevokedTokenIsRefusedOnTheNextPacketOfItsOpenStreamAndItsWatchesEnd) {
+  v1::OpenSessionResponse sa, sb;
+  ASSERT_TRUE(Open(kStationA, "revoke-a", &sa).ok());
+  ASSERT_TRUE(Open(kStationB, "revoke-b", &sb).ok());
+  ASSERT_GE(script_.packets.size(), 5u);
+  OpenIngest a(*stub_, kStationA, script_, sa.session_id());
+  OpenIngest b(*stub_, kStationB, script_, sb.session_id());
+  for (size_t i = 0; i < 3; ++i) ASSERT_EQ(a.Send(i), static_cast<int64_t>(i + 1));
+  ASSERT_EQ(b.Send(0), 1);
+  // Station-a's watches of its session, over gRPC and REST, open (their first event read) before the reload.
+  WatchToTheEnd watch(*stub_, kStationA, sa.session_id());
+  RestWatchToTheEnd rest(server_->http_port(), kStationA, "/v1/sessions/" + sa.session_id() + ":watch");
+  ASSERT_TRUE(WaitFor([&] { return watch.events() > 0 && rest.first_event(); }, 10.0))
+      << "grpc events " << watch.events() << ", REST: " << rest.text();
+
+  TokensFile(dir_, {kStationB, kOperator, kAdmin});  // station-a's token withdrawn
+  ASSERT_EQ(kill(server_->pid(), SIGHUP), 0);
+  ASSERT_TRUE(
+      WaitFor([&] { return server_->Log().find("SIGHUP: tokens reloaded") != std::string::npos; }, 10.0))
+      << server_->Log();
+  const Clock::time_point reloaded = Clock::now();
+
+  // The very next packet on the same stream is refused, and nothing after the last acknowledgement is stored.
+  EXPECT_EQ(a.Send(3), -1) << "packet 4 was acknowledged on a revoked token's stream";
+  const grpc::Status refused = a.Finish();
+  EXPECT_EQ(refused.error_code(), UNAUTH) << refused.error_message();
+  EXPECT_EQ(adapter::ReasonOf(refused.error_details()), "TOKEN_REVOKED") << refused.error_message();
+  EXPECT_NE(refused.error_message().find("no longer known"), std::string::npos) << refused.error_message();
+  {
+    grpc::ClientContext ctx;
+    Authorize(ctx, kAdmin);
+    v1::GetSessionRequest get;
+    get.set_session_id(sa.session_id());
+    v1::Progress p;
+    ASSERT_TRUE(stub_->GetSession(&ctx, get, &p).ok());
+    EXPECT_EQ(p.last_acknowledged_sequence(), 3);
+    Oracle oracle;
+    EXPECT_EQ(p.samples(), oracle.At({script_}, 0, 3).samples) << "the samples of packets 1–3 and no more";
+    EXPECT_EQ(p.state(), v1::OPEN);
+  }
+  // Its watches end: gRPC with the same status, REST with an error event (each wakes every 500 ms).
+  EXPECT_TRUE(WaitFor([&] { return watch.ended(); }, 10.0)) << "the gRPC watch goes on";
+  const double grpc_watch_s = SecondsSince(reloaded);
+  if (watch.ended()) {
+    EXPECT_EQ(watch.status().error_code(), UNAUTH) << watch.status().error_message();
+    EXPECT_EQ(adapter::ReasonOf(watch.status().error_details()), "TOKEN_REVOKED");
+  }
+  EXPECT_TRUE(WaitFor([&] { return rest.ended(); }, 10.0)) << "the REST watch goes on: " << rest.text();
+  const double rest_watch_s = SecondsSince(reloaded);
+  EXPECT_EQ(rest.status(), 200);
+  const json error = ErrorEventData(rest.text());
+  ASSERT_TRUE(error.is_object()) << rest.text();
+  EXPECT_EQ(error["error"].value("reason", ""), "TOKEN_REVOKED") << error.dump();
+  EXPECT_EQ(error["error"].value("code", ""), "UNAUTHENTICATED") << error.dump();
+  EXPECT_EQ(rest.text().find("data: ", rest.text().find("event: error") + 20), std::string::npos)
+      << "nothing after the error event: " << rest.text();
+  RecordProperty("grpc_watch_ended_after_reload_ms", static_cast<int>(grpc_watch_s * 1000));
+  RecordProperty("rest_watch_ended_after_reload_ms", static_cast<int>(rest_watch_s * 1000));
+
+  // Station-b's stream, open across the reload, is acknowledged as before.
+  EXPECT_EQ(b.Send(1), 2);
+  EXPECT_EQ(b.Send(2), 3);
+  // Its role changed (station → operator, who may not ingest): the next packet is refused by the new role.
+  {
+    json doc = {{"tokens", json::array()}};
+    for (Who w : {kOperator, kAdmin})
+      doc["tokens"].push_back(
+          {{"name", kNames[w]}, {"role", kRoles[w]}, {"sha256", server::Sha256Hex(kTokens[w])}});
+    doc["tokens"].push_back({{"name", kNames[kStationB]},
+                             {"role", "operator"},
+                             {"sha256", server::Sha256Hex(kTokens[kStationB])}});
+    std::ofstream(tokens_) << doc.dump(2);
+  }
+  ASSERT_EQ(kill(server_->pid(), SIGHUP), 0);
+  ASSERT_TRUE(WaitFor(
+      [&] {
+        const std::string log = server_->Log();
+        const size_t first = log.find("SIGHUP: tokens reloaded");
+        return first != std::string::npos &&
+               log.find("SIGHUP: tokens reloaded", first + 1) != std::string::npos;
+      },
+      10.0))
+      << server_->Log();
+  EXPECT_EQ(b.Send(3), -1) << "an operator's packet was acknowledged";
+  const grpc::Status as_operator = b.Finish();
+  EXPECT_EQ(as_operator.error_code(), DENIED) << as_operator.error_message();
+  grpc::ClientContext ctx;
+  Authorize(ctx, kStationB);
+  v1::GetSessionRequest get;
+  get.set_session_id(sb.session_id());
+  v1::Progress p;
+  EXPECT_TRUE(stub_->GetSession(&ctx, get, &p).ok()) << "an operator reads every session";
+  EXPECT_EQ(p.last_acknowledged_sequence(), 3);
+}
+
+// Issue 23, item 9: limits.max_open_sessions_per_caller, with a tokens file (each token counts on its own).
+class AuthQuota : public AuthServer {
+ protected:
+  AuthQuota() { config_ = R"({"limits": {"max_open_sessions_per_caller": 2}})"; }
+};
+
+TEST_F(AuthQuota, OneTokenCannotOpenMoreThanItsQuotaAndCancellingGivesItsPlaceBack) {
+  v1::OpenSessionResponse first, second, third;
+  ASSERT_TRUE(Open(kStationA, "quota-a-1", &first).ok());
+  ASSERT_TRUE(Open(kStationA, "quota-a-2", &second).ok());
+  grpc::Status st = Open(kStationA, "quota-a-3", &third);
+  EXPECT_EQ(st.error_code(), StatusCode::RESOURCE_EXHAUSTED) << st.error_message();
+  EXPECT_EQ(adapter::ReasonOf(st.error_details()), "OVERLOADED") << st.error_message();
+  EXPECT_NE(st.error_message().find("limits.max_open_sessions_per_caller"), std::string::npos)
+      << st.error_message();
+  EXPECT_NE(st.error_message().find("station-a"), std::string::npos) << st.error_message();
+  // Its own session again (a station's retry) is answered at the quota: it takes no other place.
+  v1::OpenSessionResponse again;
+  st = Open(kStationA, "quota-a-1", &again);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(again.session_id(), first.session_id());
+  EXPECT_FALSE(again.created());
+  // Another token still opens.
+  v1::OpenSessionResponse of_b;
+  st = Open(kStationB, "quota-b-1", &of_b);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  // Over REST the refusal is typed the same way.
+  auto http = Rest();
+  v1::OpenSessionRequest body;
+  *body.mutable_header() = script_.header;
+  body.set_session_key("quota-a-rest");
+  const auto rest = http.Post("/v1/sessions", RestHeaders(kStationA), ProtoJson(body), "application/json");
+  ASSERT_TRUE(rest);
+  EXPECT_EQ(rest->status, 413) << rest->body;
+  const json refusal = json::parse(rest->body, nullptr, false);
+  ASSERT_TRUE(refusal.is_object()) << rest->body;
+  EXPECT_EQ(refusal["error"].value("reason", ""), "OVERLOADED") << rest->body;
+  EXPECT_EQ(refusal["error"].value("code", ""), "RESOURCE_EXHAUSTED") << rest->body;
+  EXPECT_NE(refusal["error"].value("message", "").find("limits.max_open_sessions_per_caller"),
+            std::string::npos)
+      << rest->body;
+  EXPECT_GT(refusal["error"].value("retry_after_s", 0.0), 0.0) << rest->body;
+  EXPECT_FALSE(rest->get_header_value("Retry-After").empty());
+  // Station-a cancels one of its sessions: its place is free again.
+  {
+    grpc::ClientContext ctx;
+    Authorize(ctx, kStationA);
+    v1::CancelSessionRequest cancel;
+    cancel.set_session_id(second.session_id());
+    cancel.set_reason("quota test");
+    v1::Progress p;
+    ASSERT_TRUE(stub_->CancelSession(&ctx, cancel, &p).ok());
+  }
+  st = Open(kStationA, "quota-a-3", &third);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  EXPECT_TRUE(third.created());
+  // And full again.
+  v1::OpenSessionResponse fourth;
+  EXPECT_EQ(Open(kStationA, "quota-a-4", &fourth).error_code(), StatusCode::RESOURCE_EXHAUSTED);
 }
 
 // Without TLS and tokens, an address beyond loopback is refused (exit 3, saying what to do); with --insecure,
