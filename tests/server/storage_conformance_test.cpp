@@ -459,6 +459,27 @@ TEST(PostgresStorage, AFrozenNodesLeaseExpiresAndItStopsWritingBeforeItsSessions
   EXPECT_EQ(stored, sequence);
 }
 
+// Issue 23, item 1 on PostgreSQL: a database dropped and made again under a running node (its connections
+// cut) is not written to: the node finds, when it connects again, that its tables are not the ones it opened.
+TEST(PostgresStorage, ADatabaseDroppedAndMadeAgainUnderANodeIsNotWrittenTo) {
+  std::string error;
+  const std::string url = testing::FreshPostgresDatabase("conformance_remade", &error);
+  ASSERT_FALSE(url.empty()) << error;
+  auto a = PostgresStorage::Open(url, 2, 10.0);
+  ASSERT_TRUE(a.ok());
+  bool created = false;
+  ASSERT_TRUE((*a)->CreateOrGetSession(ProposedSession("s-remade", "remade"), &created).ok());
+  ASSERT_TRUE((*a)->AppendPacket("s-remade", 1, "one", 10, std::nullopt).ok());
+  ASSERT_FALSE(testing::FreshPostgresDatabase("conformance_remade", &error).empty()) << error;
+  for (int i = 0; i < 200 && (*a)->Health().writable; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  const StorageHealth health = (*a)->Health();
+  EXPECT_FALSE(health.writable);
+  EXPECT_NE(health.reason.find("was dropped and made again"), std::string::npos) << health.reason;
+  const Status refused = (*a)->AppendPacket("s-remade", 2, "two", 20, std::nullopt);
+  EXPECT_EQ(refused.reason(), reason::kDatabaseLost) << refused.ToString();
+}
+
 TEST(SqliteStorage, OneProcessPerDatabaseAndTheLockNamesTheHolder) {
   const fs::path db = testing::TestTempDir() / "locked.db";
   auto first = SqliteStorage::Open(db.string());

@@ -59,8 +59,8 @@ ServerProcess::ServerProcess(ServerOptions options) : options_(std::move(options
     dup2(log, 2);
     close(out[0]);
     if (options_.file_size_limit_bytes) {
-      rlimit limit{static_cast<rlim_t>(*options_.file_size_limit_bytes),
-                   static_cast<rlim_t>(*options_.file_size_limit_bytes)};
+      // The soft limit only: a test may raise it again on the running server (prlimit) without privileges.
+      rlimit limit{static_cast<rlim_t>(*options_.file_size_limit_bytes), RLIM_INFINITY};
       setrlimit(RLIMIT_FSIZE, &limit);
     }
     std::vector<std::string> args = {ASTROCAL_SERVER,
