@@ -280,7 +280,8 @@ TEST(ServerCommands, TwoStreamsOfOneFileAtOnceBothPrintTheSameCalibration) {
   ASSERT_FALSE(file.empty());
   const std::pair<std::string, std::string> rounds[] = {{"", ""}, {" --rate 150", ""}};
   for (int round = 1; round <= 2; ++round) {
-    const auto& [pace_0, pace_1] = rounds[round - 1];
+    // Named copies, not a structured binding: clang 14 (the asan preset) does not let a lambda capture one.
+    const std::string pace_0 = rounds[round - 1].first, pace_1 = rounds[round - 1].second;
     const std::string args = "stream " + file + " --session-key twice-" + std::to_string(round) +
                              " --server " + server.grpc_address() + " --json";
     std::string out[2];
