@@ -377,9 +377,17 @@ TEST(HostileClients, SigtermWithWatchersEndsThemAndExitsPromptly) {
     });
   std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // idle watches: no event is resent
   EXPECT_EQ(events.load(), 4) << "one event each, none repeated while nothing changed";
-  const int code = server.Stop(SIGTERM, std::chrono::seconds(2));
+  // Promptly: well within systemd's stop timeout (90 s); AddressSanitizer's build on a busy CI machine takes
+  // its time to unwind the pools, so its bound is looser.
+#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
+  constexpr int kExitWithin_s = 15;
+#else
+  constexpr int kExitWithin_s = 3;
+#endif
+  const int code = server.Stop(SIGTERM, std::chrono::seconds(kExitWithin_s));
   for (auto& t : watchers) t.join();
-  EXPECT_EQ(code, 0) << "the server did not exit within 2 s of SIGTERM; its log:\n" << server.Log();
+  EXPECT_EQ(code, 0) << "the server did not exit within " << kExitWithin_s << " s of SIGTERM; its log:\n"
+                     << server.Log();
   EXPECT_EQ(ended.load(), 4) << "each watch ends with UNAVAILABLE \"stopping\"";
   EXPECT_EQ(events.load(), 8) << "and a final event";
 }

@@ -6,13 +6,19 @@
 #include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
+#include <sys/prctl.h>
 #include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <atomic>
+#include <condition_variable>
+#include <deque>
 #include <fstream>
+#include <functional>
+#include <future>
+#include <mutex>
 #include <thread>
 
 #ifndef ASTROCAL_SERVER
@@ -22,6 +28,62 @@
 namespace astrocal::testing {
 
 namespace fs = std::filesystem;
+
+namespace {
+
+// A test's client that writes to a connection its server closed (a refused body, a server stopped) gets EPIPE
+// from the write, as every client library does, instead of the end of the test process.
+[[maybe_unused]] const bool kBrokenPipesAreErrors = [] {
+  signal(SIGPIPE, SIG_IGN);
+  return true;
+}();
+
+// Forks on one thread that lives as long as the test process. A server in a test stops by itself when its
+// test dies (a crash, ctest's timeout): the child asks the kernel for SIGKILL when its parent goes, and
+// "parent" for PR_SET_PDEATHSIG is the forking *thread*, so forking from a station or killer thread that ends
+// early would take the server down with it.
+pid_t ForkOnLongLivedThread(std::function<void()> in_child) {
+  struct Job {
+    std::function<void()> in_child;
+    std::promise<pid_t> pid;
+  };
+  // Never destroyed: the spawner thread waits on them until the process ends (glibc's condition variable
+  // destructor would wait for it at exit).
+  static std::mutex& mutex = *new std::mutex;
+  static std::condition_variable& wake = *new std::condition_variable;
+  static std::deque<Job>* jobs = new std::deque<Job>;
+  static std::once_flag started;
+  std::call_once(started, [] {
+    std::thread([] {
+      for (;;) {
+        std::unique_lock lock(mutex);
+        wake.wait(lock, [] { return !jobs->empty(); });
+        Job job = std::move(jobs->front());
+        jobs->pop_front();
+        lock.unlock();
+        const pid_t parent = getpid();
+        const pid_t pid = fork();
+        if (pid == 0) {
+          prctl(PR_SET_PDEATHSIG, SIGKILL);
+          if (getppid() != parent) _exit(127);  // the test ended between fork and prctl
+          job.in_child();
+          _exit(127);
+        }
+        job.pid.set_value(pid);
+      }
+    }).detach();
+  });
+  std::future<pid_t> pid;
+  {
+    std::lock_guard lock(mutex);
+    jobs->push_back({std::move(in_child), {}});
+    pid = jobs->back().pid.get_future();
+  }
+  wake.notify_one();
+  return pid.get();
+}
+
+}  // namespace
 
 fs::path TestTempDir() {
   static const fs::path dir = [] {
@@ -52,8 +114,7 @@ ServerProcess::ServerProcess(ServerOptions options) : options_(std::move(options
   log_path_ = TestTempDir() / ("server" + std::to_string(count++) + ".log");
   int out[2];
   if (pipe(out) != 0) return;
-  pid_ = fork();
-  if (pid_ == 0) {
+  pid_ = ForkOnLongLivedThread([&] {
     dup2(out[1], 1);
     const int log = open(log_path_.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
     dup2(log, 2);
@@ -78,8 +139,7 @@ ServerProcess::ServerProcess(ServerOptions options) : options_(std::move(options
     for (auto& a : args) argv.push_back(a.data());
     argv.push_back(nullptr);
     execv(argv[0], argv.data());
-    _exit(127);
-  }
+  });
   close(out[1]);
   // The first line names the ports: "astrocal-server: listening grpc=H:P http=H:P db=…".
   std::string line;
