@@ -2,6 +2,7 @@
 #include "astrocal/core/calibration.h"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <sstream>
 
@@ -117,57 +118,106 @@ Result<IncrementalCalibration> IncrementalCalibration::Create(DeviceDescription 
   return IncrementalCalibration(std::move(device), options);
 }
 
-Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
-  if (has_epoch_ && epoch.n <= last_epoch_n_) {
-    return InvalidArgument("epoch " + std::to_string(epoch.n) +
-                           ": \"n\" does not follow the previous epoch " + std::to_string(last_epoch_n_) +
-                           ": epochs must come in increasing order");
+Result<IncrementalCalibration::Prepared> IncrementalCalibration::Prepare(
+    std::span<const EpochMeasurement> epochs, int64_t first_k, std::span<const Vector3d> rho,
+    int* failed) const {
+  // The session's order as it stands, advanced through the data as AddEpoch and AddImu would advance it.
+  bool has_epoch = has_epoch_;
+  int64_t last_epoch_n = last_epoch_n_;
+  std::optional<double> last_kept_t_s;  // of the last epoch with an attitude
+  if (!epochs_.empty()) last_kept_t_s = epochs_.back().t_s;
+  GyroIntegrator::Order order = integrator_.order();
+  Prepared out;
+  out.epochs.reserve(epochs.size());
+  for (size_t i = 0; i < epochs.size(); ++i) {
+    const EpochMeasurement& epoch = epochs[i];
+    const auto refuse = [&](std::string message) {
+      if (failed) *failed = static_cast<int>(i);
+      return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + message);
+    };
+    if (has_epoch && epoch.n <= last_epoch_n)
+      return refuse("\"n\" does not follow the previous epoch " + std::to_string(last_epoch_n) +
+                    ": epochs must come in increasing order");
+    Prepared::Epoch e;
+    e.n = epoch.n;
+    e.t_s = epoch.t_s;
+    if (static_cast<int>(epoch.stars.size()) < options_.min_stars_per_epoch) {
+      // Time order is still checked so that a dropped epoch cannot hide a stream out of order.
+      if (last_kept_t_s && epoch.t_s <= *last_kept_t_s) return refuse("\"t_s\" goes back in time");
+      e.dropped_reason = "only " + std::to_string(epoch.stars.size()) + " star(s); at least " +
+                         std::to_string(options_.min_stars_per_epoch) + " are needed";
+    } else if (Result<EpochAttitude> attitude = star_unit_.Solve(epoch); !attitude.ok()) {
+      e.dropped_reason = attitude.status().message();
+    } else {
+      if (Status s = integrator_.CheckEpochTime(epoch.t_s, &order); !s.ok()) return refuse(s.message());
+      e.attitude = std::move(attitude).value();
+      last_kept_t_s = epoch.t_s;
+    }
+    has_epoch = true;
+    last_epoch_n = epoch.n;
+    out.epochs.push_back(std::move(e));
   }
-  const auto drop = [&](std::string reason) {
-    dropped_.push_back({epoch.n, epoch.t_s, std::move(reason)});
+  if (!rho.empty()) {
+    const auto refuse = [&](std::string message) {
+      if (failed) *failed = -1;
+      return InvalidArgument(std::move(message));
+    };
+    if (first_k < 0) return refuse("IMU sample index k=" + std::to_string(first_k) + " is negative");
+    // Indices going back: the integrator's own check (one message). A jump forward: the gap policy.
+    if (order.has_samples && first_k > order.last_sample + 1 && last_kept_t_s &&
+        options_.gaps == GapPolicy::kRefuse)
+      return refuse("IMU samples k=" + std::to_string(order.last_sample + 1) + ".." +
+                    std::to_string(first_k - 1) + " are missing inside an epoch interval (after epoch " +
+                    std::to_string(last_epoch_n) + "); a gap there is refused: send them");
+    for (size_t i = 0; i < rho.size(); ++i) {
+      const int64_t k = first_k + static_cast<int64_t>(i);
+      if (!rho[i].allFinite())
+        return refuse("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
+      if (rho[i].norm() > options_.max_sample_increment_rad)
+        return refuse("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + Fmt(rho[i].norm()) +
+                      " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) +
+                      " rad)");
+    }
+    if (Status s = integrator_.CheckSamples(first_k, rho.size(), &order); !s.ok()) return refuse(s.message());
+    out.first_k = first_k;
+    out.rho_rad = rho;
+  }
+  return out;
+}
+
+void IncrementalCalibration::Apply(Prepared p) {
+  for (Prepared::Epoch& e : p.epochs) {
+    if (e.attitude) {
+      const Status announced = integrator_.AddEpochTime(e.t_s);
+      assert(announced.ok() && "Prepare checked the epoch's time");
+      (void)announced;
+      epochs_.push_back(std::move(*e.attitude));
+    } else {
+      dropped_.push_back({e.n, e.t_s, std::move(e.dropped_reason)});
+    }
     has_epoch_ = true;
-    last_epoch_n_ = epoch.n;
-    return Status::Ok();
-  };
-  if (static_cast<int>(epoch.stars.size()) < options_.min_stars_per_epoch) {
-    // Time order is still checked so that a dropped epoch cannot hide a stream out of order.
-    if (!epochs_.empty() && epoch.t_s <= epochs_.back().t_s)
-      return InvalidArgument("epoch " + std::to_string(epoch.n) + ": \"t_s\" goes back in time");
-    return drop("only " + std::to_string(epoch.stars.size()) + " star(s); at least " +
-                std::to_string(options_.min_stars_per_epoch) + " are needed");
+    last_epoch_n_ = e.n;
   }
-  Result<EpochAttitude> attitude = star_unit_.Solve(epoch);
-  if (!attitude.ok()) return drop(attitude.status().message());
-  if (Status s = integrator_.AddEpochTime(epoch.t_s); !s.ok())
-    return InvalidArgument("epoch " + std::to_string(epoch.n) + ": " + s.message());
-  epochs_.push_back(std::move(attitude).value());
-  has_epoch_ = true;
-  last_epoch_n_ = epoch.n;
+  if (p.rho_rad.empty()) return;
+  scratch_.clear();
+  const Status taken = integrator_.AddSamples(p.first_k, p.rho_rad.data(), p.rho_rad.size(), &scratch_);
+  assert(taken.ok() && "Prepare checked the samples' order");
+  (void)taken;
+  samples_ += static_cast<int64_t>(p.rho_rad.size());
+  TakeIntervals(scratch_);
+}
+
+Status IncrementalCalibration::AddEpoch(const EpochMeasurement& epoch) {
+  auto prepared = Prepare(std::span<const EpochMeasurement>(&epoch, 1), 0, {});
+  if (!prepared.ok()) return prepared.status();
+  Apply(std::move(prepared).value());
   return Status::Ok();
 }
 
 Status IncrementalCalibration::AddImu(int64_t first_k, std::span<const Vector3d> rho) {
-  if (first_k < 0) return InvalidArgument("IMU sample index k=" + std::to_string(first_k) + " is negative");
-  // Indices going back: the integrator's own check (one message). A jump forward: the gap policy.
-  if (integrator_.has_samples() && first_k > integrator_.last_sample() + 1 && !epochs_.empty() &&
-      options_.gaps == GapPolicy::kRefuse)
-    return InvalidArgument("IMU samples k=" + std::to_string(integrator_.last_sample() + 1) + ".." +
-                           std::to_string(first_k - 1) +
-                           " are missing inside an epoch interval (after epoch " +
-                           std::to_string(last_epoch_n_) + "); a gap there is refused: send them");
-  for (size_t i = 0; i < rho.size(); ++i) {
-    const int64_t k = first_k + static_cast<int64_t>(i);
-    if (!rho[i].allFinite())
-      return InvalidArgument("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
-    if (rho[i].norm() > options_.max_sample_increment_rad)
-      return InvalidArgument("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + Fmt(rho[i].norm()) +
-                             " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) +
-                             " rad)");
-  }
-  scratch_.clear();
-  if (Status s = integrator_.AddSamples(first_k, rho.data(), rho.size(), &scratch_); !s.ok()) return s;
-  samples_ += static_cast<int64_t>(rho.size());
-  TakeIntervals(scratch_);
+  auto prepared = Prepare({}, first_k, rho);
+  if (!prepared.ok()) return prepared.status();
+  Apply(std::move(prepared).value());
   return Status::Ok();
 }
 

@@ -79,23 +79,43 @@ std::string GapReason(int64_t first_missing, int64_t last_missing) {
 
 GyroIntegrator::GyroIntegrator(const ImuSpec& imu) : imu_(imu), q_terms_(GyroVarianceTerms::From(imu)) {}
 
-Status GyroIntegrator::AddEpochTime(double t_s) {
+Status GyroIntegrator::CheckEpochTime(double t_s, Order* order) const {
   if (!std::isfinite(t_s)) return InvalidArgument("epoch time is not finite");
-  if (t_s <= last_epoch_time_s_) {
+  if (t_s <= order->last_epoch_time_s) {
     std::ostringstream os;
     os.precision(12);
-    os << "epoch time " << t_s << " s does not follow the previous epoch at " << last_epoch_time_s_
+    os << "epoch time " << t_s << " s does not follow the previous epoch at " << order->last_epoch_time_s
        << " s: epochs must come in increasing time";
     return InvalidArgument(os.str());
   }
-  if (has_last_ && t_s < imu_.SampleTime(last_k_)) {
+  if (order->has_samples && t_s < imu_.SampleTime(order->last_sample)) {
     std::ostringstream os;
     os.precision(12);
-    os << "epoch at " << t_s << " s arrived after IMU sample k=" << last_k_
-       << " (t=" << imu_.SampleTime(last_k_)
+    os << "epoch at " << t_s << " s arrived after IMU sample k=" << order->last_sample
+       << " (t=" << imu_.SampleTime(order->last_sample)
        << " s) that closes its interval; send each epoch before the IMU samples past its time";
     return InvalidArgument(os.str());
   }
+  order->last_epoch_time_s = t_s;
+  return Status::Ok();
+}
+
+Status GyroIntegrator::CheckSamples(int64_t first_k, size_t count, Order* order) const {
+  if (count == 0) return Status::Ok();
+  if (order->has_samples && first_k <= order->last_sample) {
+    std::ostringstream os;
+    os << "IMU sample indices go back: k=" << first_k << " after k=" << order->last_sample
+       << "; send k=" << order->last_sample + 1 << " next";
+    return InvalidArgument(os.str());
+  }
+  order->has_samples = true;
+  order->last_sample = first_k + static_cast<int64_t>(count) - 1;
+  return Status::Ok();
+}
+
+Status GyroIntegrator::AddEpochTime(double t_s) {
+  Order o = order();
+  if (Status s = CheckEpochTime(t_s, &o); !s.ok()) return s;
   pending_.push_back(t_s);
   last_epoch_time_s_ = t_s;
   ++announced_;
@@ -228,11 +248,9 @@ void GyroIntegrator::FlushChunk() {
 Status GyroIntegrator::AddSamples(int64_t first_k, const Vector3d* rho, size_t count,
                                   std::vector<ImuInterval>* closed) {
   if (count == 0) return Status::Ok();
-  if (has_last_ && first_k <= last_k_) {
-    std::ostringstream os;
-    os << "IMU sample indices go back: k=" << first_k << " after k=" << last_k_ << "; send k=" << last_k_ + 1
-       << " next";
-    return InvalidArgument(os.str());
+  {
+    Order o = order();
+    if (Status s = CheckSamples(first_k, count, &o); !s.ok()) return s;
   }
   const double T = imu_.period_s;
   const double inv_T = 1.0 / T;

@@ -143,6 +143,92 @@ TEST(IncrementalCalibration, ConditionGrowsLiveAndPacketSizeDoesNotMatter) {
   EXPECT_EQ(live->samples_integrated(), f.sample_count());
 }
 
+// Issue 24: a service checks a whole packet (its epochs, then its samples) against the session as it is,
+// stores it, then applies it in place. Prepare must advance the session's order through the packet exactly as
+// one AddEpoch or AddImu after another would (the independent computation here: the items added one by one to
+// a copy), refuse at the same item with the same words, and change nothing when it refuses.
+TEST(IncrementalCalibration, APacketPreparedThenAppliedIsItsItemsAddedOneByOne) {
+  testing::SyntheticOptions o;
+  o.star_sigma_rad = 5e-6;
+  o.gyro_white_rad = 1e-7;
+  const auto session = testing::SyntheticStation(o).Generate();
+  const format::SessionFile& f = session.file;
+  const ImuBlock& imu = f.imu[0];
+  auto applied = IncrementalCalibration::Create(f.device);
+  auto one_by_one = IncrementalCalibration::Create(f.device);
+  ASSERT_TRUE(applied.ok() && one_by_one.ok());
+  std::mt19937_64 rng(24);
+  std::uniform_int_distribution<int> samples(1, 900), spoil(0, 9);
+  size_t next_epoch = 0, i = 0;
+  int refused = 0, packets = 0;
+  while (i < imu.rho_rad.size()) {
+    ASSERT_LT(packets, 2000) << "a packet refused for ever: " << i << " samples taken";
+    const int64_t k = imu.first_k + static_cast<int64_t>(i);
+    const size_t count = std::min<size_t>(samples(rng), imu.rho_rad.size() - i);
+    std::vector<EpochMeasurement> epochs;
+    for (size_t e = next_epoch; e < f.epochs.size() && f.epochs[e].t_s < f.device.imu.SampleTime(k + 900);
+         ++e)
+      epochs.push_back(f.epochs[e]);
+    std::vector<Vector3d> rho(imu.rho_rad.begin() + static_cast<std::ptrdiff_t>(i),
+                              imu.rho_rad.begin() + static_cast<std::ptrdiff_t>(i + count));
+    int64_t first_k = k;
+    // One packet in ten is spoiled the way a station gets it wrong: an epoch twice, the samples again from
+    // before the last one, a NaN sample, an epoch with one star (dropped, not refused).
+    const int how = spoil(rng);
+    const size_t fresh_epochs = epochs.size();
+    if (how == 0 && !epochs.empty()) epochs.push_back(epochs.back());
+    if (how == 1 && i > 0) first_k = k - 1;
+    if (how == 2) rho[count / 2].y() = std::nan("");
+    if (how == 3 && !epochs.empty()) epochs.front().stars.resize(1);
+    ++packets;
+    // The independent way: each item added in turn to a copy of the session.
+    IncrementalCalibration copy = *one_by_one;
+    Status sequential = Status::Ok();
+    int sequential_failed = -2;
+    for (size_t e = 0; e < epochs.size() && sequential.ok(); ++e) {
+      sequential = copy.AddEpoch(epochs[e]);
+      if (!sequential.ok()) sequential_failed = static_cast<int>(e);
+    }
+    if (sequential.ok()) {
+      sequential = copy.AddImu(first_k, rho);
+      if (!sequential.ok()) sequential_failed = -1;
+    }
+    int failed = -2;
+    const size_t epochs_before = applied->epochs().size();
+    const int64_t samples_before = applied->samples_integrated();
+    auto prepared = applied->Prepare(epochs, first_k, rho, &failed);
+    ASSERT_EQ(prepared.ok(), sequential.ok())
+        << "packet " << packets << " (spoiled " << how
+        << "): " << (prepared.ok() ? sequential : prepared.status()).message();
+    if (!prepared.ok()) {
+      ++refused;
+      if (how > 3 || (how == 0 && fresh_epochs == 0))
+        ADD_FAILURE() << "an unspoiled packet refused: " << prepared.status().message();
+      EXPECT_EQ(failed, sequential_failed) << prepared.status().message();
+      EXPECT_EQ(prepared.status().message(), sequential.message());
+      EXPECT_EQ(applied->epochs().size(), epochs_before);  // a refusal changes nothing
+      EXPECT_EQ(applied->samples_integrated(), samples_before);
+      continue;  // the station sends the packet again, right this time
+    }
+    applied->Apply(std::move(prepared).value());
+    *one_by_one = std::move(copy);
+    next_epoch += fresh_epochs;
+    i += count;
+  }
+  EXPECT_GT(refused, 10) << "the spoiled packets were refused";
+  ASSERT_EQ(applied->epochs().size(), one_by_one->epochs().size());
+  ASSERT_EQ(applied->dropped_epochs().size(), one_by_one->dropped_epochs().size());
+  EXPECT_GT(applied->dropped_epochs().size(), 0u);
+  ASSERT_EQ(applied->increments().size(), one_by_one->increments().size());
+  for (size_t n = 0; n < applied->increments().size(); ++n)
+    EXPECT_EQ(so3::AngleBetween(applied->increments()[n].A_imu, one_by_one->increments()[n].A_imu), 0.0) << n;
+  EXPECT_EQ(applied->samples_integrated(), f.sample_count());
+  const auto a = applied->Solve(), b = one_by_one->Solve();
+  ASSERT_TRUE(a.ok() && b.ok());
+  EXPECT_EQ(so3::AngleBetween(a->estimate.C_vf_to_mf, b->estimate.C_vf_to_mf), 0.0);
+  EXPECT_LT(BetaErrorRad(a->estimate.C_vf_to_mf, o.beta_rad).cwiseAbs().maxCoeff(), 10 * so3::kArcsecToRad);
+}
+
 TEST(IncrementalCalibration, EpochWithTooFewStarsIsDroppedAndBridged) {
   testing::SyntheticOptions o;
   auto session = testing::SyntheticStation(o).Generate();

@@ -181,6 +181,28 @@ class IncrementalCalibration {
   // or rejecting the increments across it by options().gaps.
   Status AddImu(int64_t first_k, std::span<const Vector3d> rho_rad);
 
+  // Data checked against the session as it is, and not yet taken (issue 24): a service checks a packet,
+  // stores it, and only then applies it in place, with no copy of the session. Prepare finds every refusal
+  // AddEpoch and AddImu would give (in the order they would meet them) and solves the epochs' attitudes,
+  // changing nothing; Apply takes what Prepare accepted and cannot fail. AddEpoch and AddImu are Prepare and
+  // Apply.
+  struct Prepared {
+    struct Epoch {
+      int64_t n = 0;
+      double t_s = 0.0;
+      std::optional<EpochAttitude> attitude;  // none: the epoch is dropped, for dropped_reason
+      std::string dropped_reason;
+    };
+    std::vector<Epoch> epochs;
+    int64_t first_k = 0;
+    std::span<const Vector3d> rho_rad;  // the caller's samples: they must outlive Apply
+  };
+  // The epochs in order, then the samples from first_k (none: an empty span). On a refusal, *failed (when
+  // given) is the index of the epoch refused, or -1 for the samples.
+  Result<Prepared> Prepare(std::span<const EpochMeasurement> epochs, int64_t first_k,
+                           std::span<const Vector3d> rho_rad, int* failed = nullptr) const;
+  void Apply(Prepared prepared);
+
   const DeviceDescription& device() const { return device_; }
   const CalibrationOptions& options() const { return options_; }
   const std::vector<EpochAttitude>& epochs() const { return epochs_; }

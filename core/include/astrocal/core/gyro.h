@@ -97,6 +97,19 @@ class GyroIntegrator {
   // Sample indices must increase; a jump is a gap: the intervals across it are closed as unusable.
   Status AddSamples(int64_t first_k, const Vector3d* rho_rad, size_t count, std::vector<ImuInterval>* closed);
 
+  // Where the integrator's order stands, so that data can be checked before they are taken
+  // (IncrementalCalibration::Prepare): the last epoch time announced and the last sample consumed.
+  struct Order {
+    double last_epoch_time_s = -1e300;
+    bool has_samples = false;
+    int64_t last_sample = -1;
+  };
+  Order order() const { return {last_epoch_time_s_, has_last_, last_k_}; }
+  // The refusal AddEpochTime(t_s) or AddSamples(first_k, count) would give after `order`, or Ok and `order`
+  // advanced as they would advance it. The Add functions check by these, so the two never disagree.
+  Status CheckEpochTime(double t_s, Order* order) const;
+  Status CheckSamples(int64_t first_k, size_t count, Order* order) const;
+
   // Announced epochs whose closing sample has not arrived yet.
   size_t pending_epochs() const { return pending_.size(); }
   bool has_samples() const { return has_last_; }
