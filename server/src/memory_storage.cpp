@@ -111,6 +111,14 @@ Result<SessionPage> MemoryStorage::ListSessions(const SessionQuery& q) {
   return page;
 }
 
+Result<std::string> MemoryStorage::PacketPayload(const std::string& id, int64_t sequence) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  auto it = packets_.find(id);
+  if (it == packets_.end() || !it->second.count(sequence))
+    return Status(StatusCode::kNotFound, "no packet " + std::to_string(sequence) + " of session " + id);
+  return it->second.at(sequence);
+}
+
 Status MemoryStorage::ForEachPacket(const std::string& id,
                                     const std::function<Status(int64_t, const std::string&)>& visit) {
   std::map<int64_t, std::string> packets;

@@ -23,6 +23,7 @@ class MemoryStorage final : public Storage {
                                const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<SessionPage> ListSessions(const SessionQuery& query) override;
+  Result<std::string> PacketPayload(const std::string& session_id, int64_t sequence) override;
   Status ForEachPacket(const std::string& session_id,
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;

@@ -37,12 +37,6 @@ namespace {
 // (hashtext('astrocal server'), hashtext(its name)) on a connection of its own while it lives: the sessions
 // it holds are taken over by another server only once that lock is free (issue 15, part 2).
 constexpr int64_t kMigrationLockKey = 0x6d696772;
-// SQLSTATE classes of a database that cannot take writes now (disk full, out of memory, read-only, shutting
-// down, too many connections): the write is UNAVAILABLE, "send it again".
-bool Unwritable(const std::string& sqlstate) {
-  return sqlstate.rfind("53", 0) == 0 || sqlstate.rfind("57", 0) == 0 || sqlstate == "25006" ||
-         sqlstate.rfind("08", 0) == 0;
-}
 
 }  // namespace
 
@@ -58,6 +52,7 @@ PostgresStorage::PostgresStorage(std::string url) : url_(std::move(url)), shown_
 }
 
 PostgresStorage::~PostgresStorage() {
+  StopWriters();
   {
     std::lock_guard<std::mutex> lock(watch_mutex_);
     stopping_ = true;
@@ -123,6 +118,7 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
                     s->shown_url_, Quoted(e.what(), 400)));
   }
   s->watchdog_ = std::thread([p = s.get()] { p->Watchdog(); });
+  s->StartWriters();
   return s;
 }
 
@@ -162,32 +158,6 @@ namespace {
 
 void SetAudit(pqxx::work& w, const std::string& id, const std::optional<std::string>& audit) {
   if (audit) w.exec_params("UPDATE sessions SET audit = $1 WHERE id = $2", pqxx::binarystring(*audit), id);
-}
-
-// The answer to a write whose update found no session held by this server: held by another, or none.
-Status NotHeld(pqxx::transaction_base& w, const std::string& id, const std::string& node) {
-  const pqxx::result r = w.exec_params("SELECT holder, state FROM sessions WHERE id = $1", id);
-  if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
-  if (r[0][0].as<std::string>() == node &&
-      !w.exec_params1(
-            "SELECT EXISTS (SELECT 1 FROM nodes WHERE name = $1 AND lease_until > clock_timestamp())",
-            node)[0]
-           .as<bool>())
-    return Status(StatusCode::kUnavailable,
-                  fmt::format(
-                      "session {}: this server's lease on the database has expired (it could not renew it "
-                      "within cluster.lease_s), so another server may take the session over: nothing was "
-                      "stored; open the session again with its key (OpenSession)",
-                      id))
-        .WithReason(reason::kLeaseLapsed, 1.0);
-  if (r[0][0].as<std::string>() == node || r[0][1].as<std::string>() != kStateOpen)
-    return Status(StatusCode::kFailedPrecondition,
-                  fmt::format("session {} is {} as stored (ended through another server meanwhile?)", id,
-                              r[0][1].as<std::string>()));
-  return Status(StatusCode::kUnavailable,
-                fmt::format("{} ({}) now: open it again with its key (OpenSession), through that server",
-                            kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)))
-      .WithReason(reason::kHeldElsewhere);
 }
 
 }  // namespace
@@ -320,6 +290,17 @@ Result<SessionPage> PostgresStorage::ListSessions(const SessionQuery& q) {
       page.sessions.push_back(ReadSession(row));
     }
     return page;
+  });
+}
+
+Result<std::string> PostgresStorage::PacketPayload(const std::string& id, int64_t sequence) {
+  return Run("read packet", false, [&](pqxx::connection& c) -> Result<std::string> {
+    pqxx::read_transaction r(c);
+    const pqxx::result row =
+        r.exec_params("SELECT payload FROM packets WHERE session_id = $1 AND sequence = $2", id, sequence);
+    if (row.empty())
+      return Status(StatusCode::kNotFound, "no packet " + std::to_string(sequence) + " of session " + id);
+    return Bytes(row[0][0]);
   });
 }
 

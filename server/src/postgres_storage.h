@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "storage.h"
+#include "write_queue.h"
 
 namespace astrocal::server {
 
@@ -58,6 +59,10 @@ class PostgresStorage final : public Storage {
   Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
                       std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
                       const std::optional<std::string>& audit = std::nullopt) override;
+  // Into the group commit of the writer threads (postgres_writer.cpp).
+  void AppendPacketAsync(const std::string& session_id, int64_t sequence, std::string payload,
+                         std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                         std::optional<std::string> audit, WriteDone done) override;
   Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
                          const std::string& progress,
                          const std::optional<std::string>& audit = std::nullopt) override;
@@ -65,6 +70,7 @@ class PostgresStorage final : public Storage {
                                const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<SessionPage> ListSessions(const SessionQuery& query) override;
+  Result<std::string> PacketPayload(const std::string& session_id, int64_t sequence) override;
   Status ForEachPacket(
       const std::string& session_id,
       const std::function<Status(int64_t sequence, const std::string& payload)>& visit) override;
@@ -112,6 +118,28 @@ class PostgresStorage final : public Storage {
   // acknowledgement).
   template <typename Body>
   auto Write(const char* what, Body body) -> decltype(body(std::declval<pqxx::connection&>()));
+
+  // The group commit of packets (postgres_writer.cpp).
+  static constexpr int kWriters = 2;
+  static constexpr size_t kMaxBatchWrites = 256;
+  static constexpr int64_t kMaxBatchBytes = 8ll << 20;
+  static constexpr size_t kMaxQueuedWrites = 50000;  // back-pressure, as SQLite's
+  static constexpr int64_t kMaxQueuedBytes = 256ll << 20;
+  struct PendingPacket {
+    std::string session_id;
+    int64_t sequence = 0;
+    std::string payload;
+    std::optional<int64_t> last_sample_k, last_epoch_n;
+    std::optional<std::string> audit;
+    WriteDone done;
+    Status refused;  // why it was not stored, when its batch was
+  };
+  void StartWriters();
+  void StopWriters();  // the writers store what is queued, then end
+  void WriterLoop();
+  void StoreBatch(WriteQueue<PendingPacket>::Batch& batch);
+  WriteQueue<PendingPacket> packets_{kMaxQueuedWrites, kMaxQueuedBytes};
+  std::vector<std::thread> writers_;
 
   const std::string url_;
   std::string shown_url_;  // without the password

@@ -11,6 +11,7 @@
 #include <string>
 
 #include "postgres_storage.h"
+#include "reasons.h"
 
 namespace astrocal::server {
 
@@ -33,6 +34,39 @@ inline std::string HeldBy(int n) {
   return fmt::format(
       "holder = ${0} AND EXISTS (SELECT 1 FROM nodes WHERE name = ${0} AND lease_until > clock_timestamp())",
       n);
+}
+
+// SQLSTATE classes of a database that cannot take writes now (disk full, out of memory, read-only, shutting
+// down, too many connections): the write is UNAVAILABLE, "send it again".
+inline bool Unwritable(const std::string& sqlstate) {
+  return sqlstate.rfind("53", 0) == 0 || sqlstate.rfind("57", 0) == 0 || sqlstate == "25006" ||
+         sqlstate.rfind("08", 0) == 0;
+}
+
+// The answer to a write whose update found no session held by this server: held by another, or none.
+inline Status NotHeld(pqxx::transaction_base& w, const std::string& id, const std::string& node) {
+  const pqxx::result r = w.exec_params("SELECT holder, state FROM sessions WHERE id = $1", id);
+  if (r.empty()) return Status(StatusCode::kNotFound, "no session " + id);
+  if (r[0][0].as<std::string>() == node &&
+      !w.exec_params1(
+            "SELECT EXISTS (SELECT 1 FROM nodes WHERE name = $1 AND lease_until > clock_timestamp())",
+            node)[0]
+           .as<bool>())
+    return Status(StatusCode::kUnavailable,
+                  fmt::format(
+                      "session {}: this server's lease on the database has expired (it could not renew it "
+                      "within cluster.lease_s), so another server may take the session over: nothing was "
+                      "stored; open the session again with its key (OpenSession)",
+                      id))
+        .WithReason(reason::kLeaseLapsed, 1.0);
+  if (r[0][0].as<std::string>() == node || r[0][1].as<std::string>() != kStateOpen)
+    return Status(StatusCode::kFailedPrecondition,
+                  fmt::format("session {} is {} as stored (ended through another server meanwhile?)", id,
+                              r[0][1].as<std::string>()));
+  return Status(StatusCode::kUnavailable,
+                fmt::format("{} ({}) now: open it again with its key (OpenSession), through that server",
+                            kHeldElsewhere, Quoted(r[0][0].as<std::string>(), 200)))
+      .WithReason(reason::kHeldElsewhere);
 }
 
 constexpr const char* kSessionColumns =

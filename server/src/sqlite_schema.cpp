@@ -83,6 +83,29 @@ const char* kMigrations[] = {
       CREATE INDEX sessions_by_serial ON sessions(serial);
       CREATE INDEX sessions_by_owner ON sessions(owner);
     )SQL",
+    // 5 → 6 (issue 24): packets in a rowid table, appended at its end, found by a unique index (a packet was
+    // a row inside its session's part of a WITHOUT ROWID tree: with hundreds of sessions streaming at once
+    // each insert rebalanced a leaf in the middle, ≈ 3 pages a packet); the packet carries where the
+    // session's data end with it (so a packet's commit no longer rewrites its session's row: the head of the
+    // stream is its last packet). The last packet of each session takes the values its session's row had.
+    R"SQL(
+      CREATE TABLE packets_v6 (
+        session_id TEXT NOT NULL REFERENCES sessions(id),
+        sequence INTEGER NOT NULL,
+        payload BLOB NOT NULL,
+        last_sample_k INTEGER,
+        last_epoch_n INTEGER,
+        stored_utc TEXT NOT NULL DEFAULT '',
+        UNIQUE (session_id, sequence));
+      INSERT INTO packets_v6 (session_id, sequence, payload, last_sample_k, last_epoch_n, stored_utc)
+        SELECT p.session_id, p.sequence, p.payload,
+               CASE WHEN p.sequence = s.last_sequence THEN s.last_sample_k END,
+               CASE WHEN p.sequence = s.last_sequence THEN s.last_epoch_n END,
+               CASE WHEN p.sequence = s.last_sequence THEN s.updated_utc ELSE '' END
+        FROM packets p JOIN sessions s ON s.id = p.session_id ORDER BY p.session_id, p.sequence;
+      DROP TABLE packets;
+      ALTER TABLE packets_v6 RENAME TO packets;
+    )SQL",
 };
 
 // The tables and columns of schema kSchemaVersion, as the migrations above leave them.
@@ -94,7 +117,7 @@ const TableColumns kTables[] = {
     {"sessions",
      {"id", "session_key", "serial", "header", "state", "last_sequence", "created_utc", "updated_utc",
       "state_reason", "last_sample_k", "last_epoch_n", "progress", "audit", "owner"}},
-    {"packets", {"session_id", "sequence", "payload"}},
+    {"packets", {"session_id", "sequence", "payload", "last_sample_k", "last_epoch_n", "stored_utc"}},
     {"calibrations",
      {"serial", "version", "created_utc", "session_id", "estimator", "estimator_version", "summary", "body",
       "imu_type"}},

@@ -2,6 +2,7 @@
 
 #include <fcntl.h>
 #include <fmt/format.h>
+#include <pthread.h>
 #include <spdlog/spdlog.h>
 #include <sys/file.h>
 #include <unistd.h>
@@ -48,9 +49,15 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
   return r;
 }
 
+// A session's row and, since schema 6, the head of its stream: its last stored packet carries where the data
+// end (a packet's commit writes one row, not also the session's: docs/PERFORMANCE.md "SQLite's pages").
 const char* kSessionColumns =
-    "id, session_key, serial, header, state, last_sequence, created_utc, updated_utc, state_reason, "
-    "last_sample_k, last_epoch_n, progress, audit, owner, rowid";
+    "s.id, s.session_key, s.serial, s.header, s.state, COALESCE(h.sequence, s.last_sequence), s.created_utc, "
+    "MAX(s.updated_utc, COALESCE(h.stored_utc, '')), s.state_reason, "
+    "CASE WHEN h.sequence IS NULL THEN s.last_sample_k ELSE h.last_sample_k END, "
+    "CASE WHEN h.sequence IS NULL THEN s.last_epoch_n ELSE h.last_epoch_n END, s.progress, s.audit, s.owner, "
+    "s.rowid FROM sessions s LEFT JOIN packets h ON h.session_id = s.id AND h.sequence = "
+    "(SELECT MAX(sequence) FROM packets WHERE session_id = s.id)";
 // Every row of a calibration query, without bodies.
 Result<std::vector<CalibrationRecord>> ReadCalibrations(Statement& st, sqlite3* db, const char* what) {
   std::vector<CalibrationRecord> out;
@@ -93,122 +100,14 @@ Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& pa
   }
   s->files_.Record();  // the database, its -wal and -shm, open now by every connection
   s->writer_thread_ = std::thread([p = s.get()] { p->WriterLoop(); });
+  pthread_setname_np(s->writer_thread_.native_handle(), "astrocal-sqlite");
   return s;
 }
 
 SqliteStorage::~SqliteStorage() {
-  {
-    std::lock_guard<std::mutex> lock(queue_mutex_);
-    stopping_ = true;
-  }
-  queue_cv_.notify_all();
+  queue_.Stop();  // the writer commits what is queued, then ends
   if (writer_thread_.joinable()) writer_thread_.join();
   readers_.clear();
-}
-
-int SqliteStorage::OnWalCommit(void* self, sqlite3*, const char*, int pages) {
-  static_cast<SqliteStorage*>(self)->wal_pages_ = pages;
-  return SQLITE_OK;
-}
-
-void SqliteStorage::Checkpoint(int mode) {
-  int log_frames = 0, backfilled = 0;
-  // A TRUNCATE checkpoint waits for readers; only briefly, so that waiting writes are not held up.
-  if (mode == SQLITE_CHECKPOINT_TRUNCATE) sqlite3_busy_timeout(writer_.db, 50);
-  const int rc = sqlite3_wal_checkpoint_v2(writer_.db, nullptr, mode, &log_frames, &backfilled);
-  if (mode == SQLITE_CHECKPOINT_TRUNCATE) sqlite3_busy_timeout(writer_.db, 5000);
-  if (rc == SQLITE_OK) {
-    if (mode == SQLITE_CHECKPOINT_TRUNCATE || log_frames == backfilled) wal_pages_ = 0;
-    if (mode == SQLITE_CHECKPOINT_TRUNCATE) wal_file_used_ = false;
-    spdlog::debug("database {}: checkpoint ({}) wrote back {} of {} WAL frames", path_,
-                  mode == SQLITE_CHECKPOINT_TRUNCATE ? "truncate" : "passive", backfilled, log_frames);
-  } else if (rc != SQLITE_BUSY) {
-    spdlog::warn("database {}: checkpoint failed: {}", path_, sqlite3_errmsg(writer_.db));
-  }
-}
-
-Status SqliteStorage::Write(std::function<Status(Connection&)> apply, int64_t bytes) {
-  auto w = std::make_unique<PendingWrite>();
-  w->apply = std::move(apply);
-  w->bytes = bytes;
-  std::future<Status> done = w->done.get_future();
-  {
-    std::lock_guard<std::mutex> lock(health_mutex_);
-    if (!files_fault_.empty())
-      return Status(StatusCode::kUnavailable, files_fault_).WithReason(reason::kDatabaseLost);
-  }
-  {
-    std::lock_guard<std::mutex> lock(queue_mutex_);
-    if (stopping_) return Status(StatusCode::kUnavailable, "the storage is shutting down");
-    queue_.push_back(std::move(w));
-  }
-  queue_cv_.notify_one();
-  return done.get();
-}
-
-void SqliteStorage::WriterLoop() {
-  for (;;) {
-    std::deque<std::unique_ptr<PendingWrite>> batch;
-    {
-      std::unique_lock<std::mutex> lock(queue_mutex_);
-      const bool woken =
-          queue_cv_.wait_for(lock, kIdleCheckpoint, [&] { return stopping_ || !queue_.empty(); });
-      if (!woken) {  // idle: give the WAL back to the database file; look at the files and the health
-        lock.unlock();
-        const auto now = std::chrono::steady_clock::now();
-        if (now >= next_file_check_) (void)CheckFiles();
-        if (wal_file_used_) Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
-        if (now >= next_probe_) Probe();
-        continue;
-      }
-      if (queue_.empty()) break;  // stopping, nothing left
-      int64_t bytes = 0;
-      while (!queue_.empty() && (batch.empty() || bytes + queue_.front()->bytes <= kMaxBatchBytes)) {
-        bytes += queue_.front()->bytes;
-        batch.push_back(std::move(queue_.front()));
-        queue_.pop_front();
-      }
-    }
-    std::vector<Status> results(batch.size());
-    Status begin = Exec(writer_.db, "BEGIN IMMEDIATE");
-    std::string fault;
-    // A fault of the disk (full, I/O) can make SQLite roll back the whole transaction, not only the
-    // statement; then nothing of this batch is stored, and no later write of it may run outside the
-    // transaction.
-    Status rolled_back;
-    for (size_t i = 0; i < batch.size() && begin.ok(); ++i) {
-      (void)Exec(writer_.db, "SAVEPOINT w");
-      results[i] = batch[i]->apply(writer_);
-      if (results[i].code() == StatusCode::kUnavailable) fault = results[i].message();
-      if (!results[i].ok() && sqlite3_get_autocommit(writer_.db)) {
-        rolled_back =
-            Status(StatusCode::kUnavailable, "the database rolled the transaction back (" +
-                                                 results[i].message() + "): not stored; send it again")
-                .WithReason(reason::kStorageUnavailable, 2.0);
-        break;
-      }
-      (void)Exec(writer_.db, results[i].ok() ? "RELEASE w" : "ROLLBACK TO w; RELEASE w");
-    }
-    Status commit = !rolled_back.ok() ? rolled_back : begin.ok() ? Exec(writer_.db, "COMMIT") : begin;
-    // Acknowledged only if committed into the files at the database's path (not into a deleted one).
-    if (commit.ok()) {
-      if (Status files = CheckFiles(); !files.ok()) commit = files;
-    }
-    if (!commit.ok()) {
-      if (!sqlite3_get_autocommit(writer_.db)) (void)Exec(writer_.db, "ROLLBACK");
-      spdlog::error("database {}: a transaction of {} write(s) failed: {}", path_, batch.size(),
-                    commit.message());
-      if (commit.code() == StatusCode::kUnavailable) fault = commit.message();
-    }
-    if (commit.ok()) wal_file_used_ = true;
-    if (!fault.empty())
-      SetHealth(false, fault);
-    else if (commit.ok())
-      SetHealth(true, "");
-    for (size_t i = 0; i < batch.size(); ++i) batch[i]->done.set_value(commit.ok() ? results[i] : commit);
-    if (commit.ok() && wal_pages_ >= kCheckpointPages) Checkpoint(SQLITE_CHECKPOINT_PASSIVE);
-  }
-  Checkpoint(SQLITE_CHECKPOINT_TRUNCATE);
 }
 
 Status SqliteStorage::SetAudit(Connection& c, const std::string& id,
@@ -230,8 +129,7 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
   const Status s = Write(
       [&](Connection& c) {
         {
-          Statement find =
-              c.Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
+          Statement find = c.Prepare(std::string("SELECT ") + kSessionColumns + " WHERE s.session_key = ?");
           if (!find) return SqlError(c.db, "prepare");
           find.Text(1, proposed.session_key);
           if (find.Step() == SQLITE_ROW) {
@@ -270,8 +168,7 @@ Result<SessionRecord> SqliteStorage::CreateOrGetSession(const SessionRecord& pro
 
 Result<SessionRecord> SqliteStorage::FindSessionByKey(const std::string& key) {
   Reader reader(*this);
-  Statement st =
-      reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE session_key = ?");
+  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns + " WHERE s.session_key = ?");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, key);
   const int rc = st.Step();
@@ -283,28 +180,40 @@ Result<SessionRecord> SqliteStorage::FindSessionByKey(const std::string& key) {
 Status SqliteStorage::AppendPacket(const std::string& id, int64_t sequence, const std::string& payload,
                                    std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
                                    const std::optional<std::string>& audit) {
-  return Write(
-      [&](Connection& c) {
-        {
-          Statement ins = c.Prepare("INSERT INTO packets (session_id, sequence, payload) VALUES (?, ?, ?)");
-          if (!ins) return SqlError(c.db, "prepare");
-          ins.Text(1, id).Int(2, sequence).Blob(3, payload);
-          if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert packet");
+  std::promise<Status> promise;
+  std::future<Status> done = promise.get_future();
+  AppendPacketAsync(id, sequence, payload, last_sample_k, last_epoch_n, audit,
+                    [&promise](Status st) { promise.set_value(std::move(st)); });
+  return done.get();
+}
+
+void SqliteStorage::AppendPacketAsync(const std::string& session_id, int64_t sequence, std::string payload,
+                                      std::optional<int64_t> last_sample_k,
+                                      std::optional<int64_t> last_epoch_n, std::optional<std::string> audit,
+                                      WriteDone done) {
+  const auto bytes = static_cast<int64_t>(payload.size());
+  WriteAsync(
+      [id = session_id, sequence, payload = std::move(payload), last_sample_k, last_epoch_n,
+       audit = std::move(audit)](Connection& c) {
+        // One row: the packet and where the session's data end with it (the session's head, schema 6).
+        Statement ins = c.Prepare(
+            "INSERT INTO packets (session_id, sequence, payload, last_sample_k, last_epoch_n, stored_utc) "
+            "VALUES (?, ?, ?, ?, ?, ?)");
+        if (!ins) return SqlError(c.db, "prepare");
+        ins.Text(1, id)
+            .Int(2, sequence)
+            .Blob(3, payload)
+            .OptionalInt(4, last_sample_k)
+            .OptionalInt(5, last_epoch_n);
+        ins.Text(6, NowUtc());
+        if (ins.Step() != SQLITE_DONE) {
+          if (sqlite3_extended_errcode(c.db) == SQLITE_CONSTRAINT_FOREIGNKEY)
+            return Status(StatusCode::kNotFound, "no session " + id);
+          return SqlError(c.db, "insert packet");
         }
-        Statement up = c.Prepare(
-            "UPDATE sessions SET last_sequence = ?, last_sample_k = ?, last_epoch_n = ?, updated_utc = ? "
-            "WHERE id = ?");
-        if (!up) return SqlError(c.db, "prepare");
-        up.Int(1, sequence)
-            .OptionalInt(2, last_sample_k)
-            .OptionalInt(3, last_epoch_n)
-            .Text(4, NowUtc())
-            .Text(5, id);
-        if (up.Step() != SQLITE_DONE) return SqlError(c.db, "update session");
-        if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + id);
         return SetAudit(c, id, audit);
       },
-      static_cast<int64_t>(payload.size()));
+      bytes, std::move(done));
 }
 
 Status SqliteStorage::SetSessionState(const std::string& id, const std::string& state,
@@ -366,7 +275,7 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
 
 Result<SessionRecord> SqliteStorage::GetSession(const std::string& id) {
   Reader reader(*this);
-  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns + " FROM sessions WHERE id = ?");
+  Statement st = reader->Prepare(std::string("SELECT ") + kSessionColumns + " WHERE s.id = ?");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, id);
   const int rc = st.Step();
@@ -381,9 +290,9 @@ Result<SessionPage> SqliteStorage::ListSessions(const SessionQuery& q) {
   // sessions_by_state and sessions_by_serial serve the filtered lists, rowid the order.
   const std::string sql =
       std::string("SELECT ") + kSessionColumns +
-      " FROM sessions WHERE (?1 = '' OR state = ?1) AND (?2 = '' OR serial = ?2) AND (?3 = "
-      "'' OR owner = ?3) AND " +
-      (q.newest_first ? "(?4 = 0 OR rowid < ?4) ORDER BY rowid DESC" : "rowid > ?4 ORDER BY rowid") +
+      " WHERE (?1 = '' OR s.state = ?1) AND (?2 = '' OR s.serial = ?2) AND (?3 = "
+      "'' OR s.owner = ?3) AND " +
+      (q.newest_first ? "(?4 = 0 OR s.rowid < ?4) ORDER BY s.rowid DESC" : "s.rowid > ?4 ORDER BY s.rowid") +
       " LIMIT ?5";
   Statement st = reader->Prepare(sql);
   if (!st) return SqlError(reader->db, "prepare");
@@ -399,6 +308,18 @@ Result<SessionPage> SqliteStorage::ListSessions(const SessionQuery& q) {
   }
   if (rc != SQLITE_DONE && rc != SQLITE_ROW) return SqlError(reader->db, "list sessions");
   return page;
+}
+
+Result<std::string> SqliteStorage::PacketPayload(const std::string& id, int64_t sequence) {
+  Reader reader(*this);
+  Statement st = reader->Prepare("SELECT payload FROM packets WHERE session_id = ? AND sequence = ?");
+  if (!st) return SqlError(reader->db, "prepare");
+  st.Text(1, id).Int(2, sequence);
+  const int rc = st.Step();
+  if (rc == SQLITE_ROW) return st.ColumnText(0);
+  if (rc == SQLITE_DONE)
+    return Status(StatusCode::kNotFound, "no packet " + std::to_string(sequence) + " of session " + id);
+  return SqlError(reader->db, "read packet");
 }
 
 Status SqliteStorage::ForEachPacket(const std::string& id,

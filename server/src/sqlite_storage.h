@@ -2,7 +2,10 @@
 //
 // - WAL, synchronous=FULL: a write returns after its transaction is on disk.
 // - One writer thread batches the waiting writes into one transaction (each in its own SAVEPOINT, so one
-//   failure does not undo the others), at most kMaxBatchBytes of payload a transaction.
+//   failure does not undo the others), at most kMaxBatchBytes of payload a transaction. Group commit: when
+//   the last transaction held more than one write (many sessions stream), the writer gathers for up to
+//   kGatherWindow (or kGatherWrites writes) before it begins, so that a commit serves many stations; a lone
+//   station's packet is committed at once.
 // - Reads use a small pool of their own connections. Every statement is a Statement (below): reset, with its
 //   bindings cleared, when the call that stepped it returns, so no read transaction outlives its request and
 //   every committed write is visible to the next read.
@@ -37,6 +40,7 @@
 #include "sqlite_files.h"
 #include "sqlite_support.h"
 #include "storage.h"
+#include "write_queue.h"
 
 namespace astrocal::server {
 
@@ -62,6 +66,9 @@ class SqliteStorage final : public Storage {
   Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
                       std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
                       const std::optional<std::string>& audit = std::nullopt) override;
+  void AppendPacketAsync(const std::string& session_id, int64_t sequence, std::string payload,
+                         std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                         std::optional<std::string> audit, WriteDone done) override;
   Status SetSessionState(const std::string& session_id, const std::string& state, const std::string& reason,
                          const std::string& progress,
                          const std::optional<std::string>& audit = std::nullopt) override;
@@ -69,6 +76,7 @@ class SqliteStorage final : public Storage {
                                const std::optional<std::string>& audit = std::nullopt) override;
   Result<SessionRecord> GetSession(const std::string& session_id) override;
   Result<SessionPage> ListSessions(const SessionQuery& query) override;
+  Result<std::string> PacketPayload(const std::string& session_id, int64_t sequence) override;
   Status ForEachPacket(const std::string& session_id,
                        const std::function<Status(int64_t, const std::string&)>& visit) override;
   Result<CalibrationRecord> GetCalibration(const std::string& serial, int version) override;
@@ -79,11 +87,15 @@ class SqliteStorage final : public Storage {
                                                                      int limit) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 5;
+  static constexpr int kSchemaVersion = 6;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
   static constexpr int64_t kMaxBatchBytes = 8ll << 20;
+  static constexpr std::chrono::microseconds kGatherWindow{2000};
+  static constexpr size_t kGatherWrites = 256;
+  static constexpr size_t kMaxQueuedWrites = 50000;  // back-pressure: a node that cannot keep up says so
+  static constexpr int64_t kMaxQueuedBytes = 256ll << 20;
   static constexpr std::chrono::milliseconds kIdleCheckpoint{500};
   static constexpr std::chrono::milliseconds kFileCheckInterval{1000};  // while no write comes
   static constexpr std::chrono::milliseconds kProbeInterval{2000};      // while unwritable
@@ -117,8 +129,7 @@ class SqliteStorage final : public Storage {
   };
   struct PendingWrite {
     std::function<Status(Connection&)> apply;
-    int64_t bytes = 0;
-    std::promise<Status> done;
+    WriteDone done;  // called once, after the commit (or the refusal)
   };
 
   explicit SqliteStorage(std::string path) : path_(std::move(path)), files_(path_) {}
@@ -132,6 +143,9 @@ class SqliteStorage final : public Storage {
   Status FillOwners(const OwnerOfAudit& owner_of_audit);
   // Runs on the writer thread; returns after COMMIT.
   Status Write(std::function<Status(Connection&)> apply, int64_t bytes = 0);
+  // The same without waiting: `done` is called from the writer thread after COMMIT. Beyond kMaxQueuedWrites
+  // or kMaxQueuedBytes waiting, refused at once (UNAVAILABLE, reason OVERLOADED, with a retry hint).
+  void WriteAsync(std::function<Status(Connection&)> apply, int64_t bytes, WriteDone done);
   void WriterLoop();
   void Checkpoint(int mode);
   void SetHealth(bool writable, std::string reason);
@@ -151,10 +165,7 @@ class SqliteStorage final : public Storage {
   std::vector<Connection*> idle_readers_;
   std::mutex readers_mutex_;
   std::condition_variable readers_cv_;
-  std::mutex queue_mutex_;
-  std::condition_variable queue_cv_;
-  std::deque<std::unique_ptr<PendingWrite>> queue_;
-  bool stopping_ = false;
+  WriteQueue<PendingWrite> queue_{kMaxQueuedWrites, kMaxQueuedBytes};
   int wal_pages_ = 0;           // frames in the WAL after the last commit (writer thread only)
   bool wal_file_used_ = false;  // the WAL file has content a TRUNCATE checkpoint would give back
   mutable std::mutex health_mutex_;

@@ -97,6 +97,16 @@ class Storage {
   virtual Status AppendPacket(const std::string& session_id, int64_t sequence, const std::string& payload,
                               std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
                               const std::optional<std::string>& audit = std::nullopt) = 0;
+  // AppendPacket without waiting for the commit (issue 24): `done` is called once, with what AppendPacket
+  // would return, after the commit (from the storage's writer; it must not block). The default runs
+  // AppendPacket and then `done`, here; SQLite puts the write in its group commit; PostgreSQL on its writers'
+  // connections.
+  using WriteDone = std::function<void(Status)>;
+  virtual void AppendPacketAsync(const std::string& session_id, int64_t sequence, std::string payload,
+                                 std::optional<int64_t> last_sample_k, std::optional<int64_t> last_epoch_n,
+                                 std::optional<std::string> audit, WriteDone done) {
+    done(AppendPacket(session_id, sequence, payload, last_sample_k, last_epoch_n, audit));
+  }
   // A new state (with its reason and the progress it ends with; both may be empty).
   virtual Status SetSessionState(const std::string& session_id, const std::string& state,
                                  const std::string& reason, const std::string& progress,
@@ -108,6 +118,9 @@ class Storage {
   virtual Result<SessionRecord> GetSession(const std::string& session_id) = 0;
   // The sessions that match the query's filters, in order of creation, at most query.limit of them.
   virtual Result<SessionPage> ListSessions(const SessionQuery& query) = 0;
+  // The payload of one stored packet (a repeat older than the job's digests is compared with it); kNotFound
+  // when there is none.
+  virtual Result<std::string> PacketPayload(const std::string& session_id, int64_t sequence) = 0;
   // Calls visit for every packet of the session in sequence order; stops at the first error it returns.
   virtual Status ForEachPacket(
       const std::string& session_id,

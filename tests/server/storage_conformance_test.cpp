@@ -6,9 +6,11 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <condition_variable>
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <mutex>
 #include <pqxx/pqxx>
 #include <random>
 #include <set>
@@ -82,6 +84,67 @@ class StorageConformance : public ::testing::TestWithParam<Backend> {
     return r;
   }
 };
+
+// The group commit (issue 24, item 6): many sessions' packets in flight at once, each answered once and only
+// after its commit, read back whole; a packet of no session in the same batches is answered as such and
+// stores nothing, and does not take the others with it.
+TEST_P(StorageConformance, PacketsOfManySessionsInFlightAtOnceAreEachAnsweredAfterTheirCommit) {
+  auto storage = Make();
+  ASSERT_TRUE(storage);
+  constexpr int kSessions = 40, kPackets = 25;
+  bool created = false;
+  for (int i = 0; i < kSessions; ++i)
+    ASSERT_TRUE(
+        storage->CreateOrGetSession(Proposed(fmt::format("s-{}", i), fmt::format("k-{}", i), "U"), &created)
+            .ok());
+  std::mutex mutex;
+  std::condition_variable cv;
+  std::vector<int> answered(kSessions + 1, 0);
+  std::vector<std::string> errors;
+  // One packet of each session in flight at a time (as the session layer sends them), all sessions at once;
+  // the next packet of a session goes out from its predecessor's answer.
+  std::function<void(int, int)> send = [&](int i, int q) {
+    const std::string id = i < kSessions ? fmt::format("s-{}", i) : "s-none";
+    storage->AppendPacketAsync(id, q, fmt::format("payload {} {}", i, q), 20 * q, q / 5, std::nullopt,
+                               [&, i, q, id](Status st) {
+                                 std::unique_lock<std::mutex> lock(mutex);
+                                 ++answered[static_cast<size_t>(i)];
+                                 if (i < kSessions && !st.ok()) errors.push_back(id + ": " + st.ToString());
+                                 if (i == kSessions && st.code() != StatusCode::kNotFound)
+                                   errors.push_back("a packet of no session: " + st.ToString());
+                                 lock.unlock();
+                                 cv.notify_all();
+                                 if (q < kPackets) send(i, q + 1);
+                               });
+  };
+  for (int i = 0; i <= kSessions; ++i) send(i, 1);
+  {
+    std::unique_lock<std::mutex> lock(mutex);
+    ASSERT_TRUE(cv.wait_for(lock, std::chrono::seconds(60), [&] {
+      return std::all_of(answered.begin(), answered.end(), [](int n) { return n == kPackets; });
+    })) << "not every packet was answered";
+    EXPECT_TRUE(errors.empty()) << errors.front();
+  }
+  for (int i = 0; i < kSessions; ++i) {
+    const std::string id = fmt::format("s-{}", i);
+    auto r = storage->GetSession(id);
+    ASSERT_TRUE(r.ok());
+    EXPECT_EQ(r->last_sequence, kPackets);
+    EXPECT_EQ(r->last_sample_k, 20 * kPackets);
+    EXPECT_EQ(r->last_epoch_n, kPackets / 5);
+    int64_t next = 1;
+    ASSERT_TRUE(storage
+                    ->ForEachPacket(id,
+                                    [&](int64_t q, const std::string& payload) {
+                                      EXPECT_EQ(q, next);
+                                      EXPECT_EQ(payload, fmt::format("payload {} {}", i, q));
+                                      ++next;
+                                      return Status::Ok();
+                                    })
+                    .ok());
+    EXPECT_EQ(next, kPackets + 1);
+  }
+}
 
 TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
   auto storage = Make();
@@ -535,6 +598,70 @@ TEST(SqliteStorage, ADatabaseOfSchemaOneIsMigratedWithItsCalibrations) {
   EXPECT_EQ(session->last_sequence, 3);
   EXPECT_FALSE(session->last_sample_k.has_value());  // not known for sessions stored before schema 2
   EXPECT_EQ((*storage)->GetCalibrationOfSession("s-old")->version, 1);
+}
+
+// Schema 5 → 6 (issue 24): the packets move into a rowid table; each session's last packet takes where its
+// data end from the session's row, and every packet and every figure read back is as before.
+TEST(SqliteStorage, ADatabaseOfSchemaFiveKeepsItsPacketsAndTheirEndsWhenMigrated) {
+  const fs::path db = testing::TestTempDir() / "schema5.db";
+  fs::remove(db);
+  sqlite3* raw = nullptr;
+  ASSERT_EQ(sqlite3_open(db.c_str(), &raw), SQLITE_OK);
+  const char* v5 = R"SQL(
+      PRAGMA journal_mode=WAL;
+      CREATE TABLE sessions (id TEXT PRIMARY KEY, session_key TEXT NOT NULL UNIQUE, serial TEXT NOT NULL,
+        header BLOB NOT NULL, state TEXT NOT NULL, last_sequence INTEGER NOT NULL DEFAULT 0,
+        created_utc TEXT NOT NULL, updated_utc TEXT NOT NULL, state_reason TEXT NOT NULL DEFAULT '',
+        last_sample_k INTEGER, last_epoch_n INTEGER, progress BLOB NOT NULL DEFAULT x'',
+        audit BLOB NOT NULL DEFAULT x'', owner TEXT NOT NULL DEFAULT '');
+      CREATE TABLE packets (session_id TEXT NOT NULL REFERENCES sessions(id), sequence INTEGER NOT NULL,
+        payload BLOB NOT NULL, PRIMARY KEY (session_id, sequence)) WITHOUT ROWID;
+      CREATE TABLE calibrations (serial TEXT NOT NULL, version INTEGER NOT NULL, created_utc TEXT NOT NULL,
+        session_id TEXT NOT NULL REFERENCES sessions(id), estimator TEXT NOT NULL,
+        estimator_version TEXT NOT NULL, summary BLOB NOT NULL, body TEXT NOT NULL, imu_type TEXT NOT NULL
+        DEFAULT '', PRIMARY KEY (serial, version));
+      CREATE TABLE server_probe (id INTEGER PRIMARY KEY CHECK (id = 1), written_utc TEXT NOT NULL);
+      INSERT INTO sessions (id, session_key, serial, header, state, last_sequence, created_utc, updated_utc,
+        last_sample_k, last_epoch_n) VALUES
+        ('s-a', 'k-a', 'A-1', x'', 'OPEN', 3, '2026-01-01T00:00:00Z', '2026-01-01T00:03:00Z', 299, 7),
+        ('s-b', 'k-b', 'B-1', x'', 'OPEN', 0, '2026-01-01T00:00:00Z', '2026-01-01T00:00:00Z', NULL, NULL);
+      INSERT INTO packets VALUES ('s-a', 3, x'0303'), ('s-a', 1, x'01'), ('s-a', 2, x'0202');
+      PRAGMA user_version=5;)SQL";
+  ASSERT_EQ(sqlite3_exec(raw, v5, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(raw);
+  sqlite3_close(raw);
+  auto storage = SqliteStorage::Open(db.string());
+  ASSERT_TRUE(storage.ok()) << storage.status().message();
+  auto a = (*storage)->GetSession("s-a");
+  ASSERT_TRUE(a.ok()) << a.status().message();
+  EXPECT_EQ(a->last_sequence, 3);
+  EXPECT_EQ(a->last_sample_k, 299);
+  EXPECT_EQ(a->last_epoch_n, 7);
+  EXPECT_EQ(a->updated_utc, "2026-01-01T00:03:00Z");
+  std::vector<std::pair<int64_t, std::string>> packets;
+  ASSERT_TRUE((*storage)
+                  ->ForEachPacket("s-a",
+                                  [&](int64_t seq, const std::string& payload) {
+                                    packets.emplace_back(seq, payload);
+                                    return Status::Ok();
+                                  })
+                  .ok());
+  const std::vector<std::pair<int64_t, std::string>> expected = {
+      {1, "\x01"}, {2, "\x02\x02"}, {3, "\x03\x03"}};
+  EXPECT_EQ(packets, expected);
+  auto b = (*storage)->GetSession("s-b");
+  ASSERT_TRUE(b.ok());
+  EXPECT_EQ(b->last_sequence, 0);
+  EXPECT_FALSE(b->last_sample_k.has_value());
+  // The next packet is the head: its ends are the session's; a packet of no session is refused as such.
+  ASSERT_TRUE((*storage)->AppendPacket("s-b", 1, "one", 19, 0).ok());
+  b = (*storage)->GetSession("s-b");
+  EXPECT_EQ(b->last_sequence, 1);
+  EXPECT_EQ(b->last_sample_k, 19);
+  EXPECT_EQ(b->last_epoch_n, 0);
+  EXPECT_GT(b->updated_utc, "2026-01-01T00:00:00Z");
+  const Status orphan = (*storage)->AppendPacket("s-none", 1, "x", 1, std::nullopt);
+  EXPECT_EQ(orphan.code(), StatusCode::kNotFound) << orphan.ToString();
+  EXPECT_FALSE((*storage)->AppendPacket("s-b", 1, "again", 19, 0).ok());  // a sequence is stored once
 }
 
 TEST(SqliteStorage, ANewerSchemaIsRefusedWithAMessage) {
