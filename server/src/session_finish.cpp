@@ -1,6 +1,7 @@
-// The final solve of a session (FinishSession): the configured estimator on every packet stored, its model
-// check (pooled with the earlier units of its IMU type when configured), the calibration stored as the
-// serial's next version with the session's final progress.
+// A session's end: the final solve (FinishSession) and a cancel. The final solve runs on the solve pool while
+// the session's strand is held (so the job is read by it alone and no packet can slip in), then the
+// calibration is stored as the serial's next version with the session's final progress; a finish asked for
+// meanwhile joins it and gets the same answer.
 #include <fmt/format.h>
 #include <malloc.h>
 #include <spdlog/spdlog.h>
@@ -16,8 +17,6 @@ namespace astrocal::server {
 
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
 LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
   LiveEstimate e;
   e.estimator = cal.estimate.estimator;
@@ -32,11 +31,49 @@ LiveEstimate FinalEstimate(const Calibration& cal, const std::string& now_utc) {
 
 }  // namespace
 
-Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::string& id) {
-  auto found = FindFor(caller, Action::kFinish, id);
-  if (!found.ok()) return found.status();
-  std::shared_ptr<Session> s = *found;
-  std::unique_lock<std::mutex> lock(s->mutex);
+void SessionManager::FinishAsync(const Caller& caller, const std::string& id, Reply<v1::Calibration> reply) {
+  WithSession(caller, Action::kFinish, id,
+              [this, caller, reply = std::move(reply)](Result<std::shared_ptr<Session>> found) mutable {
+                if (!found.ok()) return reply(found.status());
+                std::shared_ptr<Session> s = *found;
+                {
+                  std::lock_guard<std::mutex> lock(s->finish_mutex);  // its solve runs: this finish joins it
+                  if (s->finishing) return s->finish_waiters.push_back(std::move(reply));
+                }
+                ExclusiveUntil(s, [this, s, caller, reply = std::move(reply)](Release release) mutable {
+                  {
+                    std::lock_guard<std::mutex> lock(s->finish_mutex);
+                    s->finish_waiters.push_back(std::move(reply));
+                    if (s->finishing) return release();  // joined a solve that began meanwhile
+                    s->finishing = true;
+                  }
+                  FinishExclusive(s, caller, std::move(release));
+                });
+              });
+}
+
+void SessionManager::AnswerFinish(Session& s, const Result<v1::Calibration>& answer) {
+  std::vector<Reply<v1::Calibration>> waiters;
+  {
+    std::lock_guard<std::mutex> lock(s.finish_mutex);
+    waiters.swap(s.finish_waiters);
+    s.finishing = false;
+  }
+  for (auto& reply : waiters) reply(answer);
+}
+
+void SessionManager::FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller,
+                                     Release release) {
+  const std::string& id = s->id();
+  const auto answer = [&](const Result<v1::Calibration>& r) {
+    {
+      std::lock_guard<std::mutex> lock(s->finish_mutex);
+      s->finishing = false;  // published as ended before any caller hears of it
+    }
+    Publish(*s);
+    AnswerFinish(*s, r);
+    release();
+  };
   // An ended session's answer; shared storage: as stored, before and after this server takes it (another
   // server may have finished it meanwhile).
   const auto ended = [&]() -> std::optional<Result<v1::Calibration>> {
@@ -52,24 +89,47 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
     return std::nullopt;
   };
   Refresh(*s);
-  if (auto answer = ended()) return *answer;
-  if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to finish
-  if (auto answer = ended()) return *answer;
+  if (auto a = ended()) return answer(*a);
+  if (Status st = Hold(*s); !st.ok()) return answer(st);  // shared storage: this server's to finish
+  if (auto a = ended()) return answer(*a);
   if (!s->job) {  // an abandoned session may still be finished
-    if (Status st = RebuildJob(*s); !st.ok()) return st;
+    if (Status st = RebuildJob(*s); !st.ok()) return answer(st);
   }
-  const auto t0 = Clock::now();
-  Result<Calibration> cal =
-      s->job->Solve(ImuTypeEvidenceOf(s->job->calibration().device(), s->record.serial));
-  const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  Publish(*s);  // Progress.solving: the session is being solved
+  auto evidence = ImuTypeEvidenceOf(s->job->calibration().device(), s->record.serial);
+  // The solve on the solve pool; the job is the strand's, which stays held, so nothing changes it meanwhile.
+  solves_.Post([this, s, caller, evidence = std::move(evidence), release = std::move(release)]() mutable {
+    if (before_final_solve_) before_final_solve_(s->id());
+    const auto t0 = Clock::now();
+    Result<Calibration> cal = s->job->Solve(std::move(evidence));
+    const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    // Its storage on the request pool.
+    requests_.Post([this, s, caller, cal = std::move(cal), seconds, release = std::move(release)]() mutable {
+      StoreSolved(s, caller, std::move(cal), seconds, std::move(release));
+    });
+  });
+}
+
+void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller,
+                                 Result<Calibration> cal, double seconds, Release release) {
+  const std::string& id = s->id();
+  const auto answer = [&](const Result<v1::Calibration>& r) {
+    {
+      std::lock_guard<std::mutex> lock(s->finish_mutex);
+      s->finishing = false;  // published as ended before any caller hears of it
+    }
+    Publish(*s);
+    AnswerFinish(*s, r);
+    release();
+  };
   if (!cal.ok()) {
     metrics_.CountError(GrpcCodeName(cal.status().code()));
     spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,
                  cal.status().message());
     if (s->record.state != kStateOpen) ReleaseJob(*s);
-    return Status(cal.status().code(),
-                  cal.status().message() + " — nothing was stored; the session stays " +
-                      (s->record.state == kStateOpen ? "open for more data" : "as it was"));
+    return answer(Status(cal.status().code(),
+                         cal.status().message() + " — nothing was stored; the session stays " +
+                             (s->record.state == kStateOpen ? "open for more data" : "as it was")));
   }
   const std::string now = NowUtc();
   v1::Audit audit = s->audit;
@@ -80,6 +140,7 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();
+  final_progress.clear_paper_estimate();
   ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
   final_progress.set_state(v1::CALIBRATED);
   *final_progress.mutable_audit() = audit;
@@ -88,21 +149,20 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   if (!version.ok()) {
     if (HeldElsewhere(version.status())) {
       LetGo(*s, version.status().message());
-      return version.status();
+      return answer(version.status());
     }
     if (s->record.state != kStateOpen) ReleaseJob(*s);
-    return StorageFailure(version.status(), "the calibration could not be stored",
-                          "nothing was stored and the session stays open: finish it again");
+    return answer(StorageFailure(version.status(), "the calibration could not be stored",
+                                 "nothing was stored and the session stays open: finish it again"));
   }
   record.version = *version;
-  if (s->record.state == kStateOpen) places_.Give(s->owner);
+  if (s->record.state == kStateOpen) places_.Give(s->owner());
   s->record.state = kStateCalibrated;
   s->record.state_reason.clear();
   s->audit = audit;
   s->summary = final_progress;
   s->job.reset();
   malloc_trim(0);
-  Touch(*s);
   metrics_.solves++;
   if (cal->estimate.model_check) {
     metrics_.model_checked++;
@@ -116,9 +176,51 @@ Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::
   const Vector3d beta_deg = cal->estimate.beta_rad * so3::kRadToDeg;
   spdlog::info("session {} ({}): calibrated as version {} by {}: β = ({:.6f}, {:.6f}, {:.6f})°", id,
                record.serial, record.version, caller.ToString(), beta_deg[0], beta_deg[1], beta_deg[2]);
-  lock.unlock();
-  s->changed.notify_all();
-  return ToApi(record, true);
+  answer(ToApi(record, true));
+}
+
+void SessionManager::CancelAsync(const Caller& caller, const std::string& id, std::string reason,
+                                 Reply<v1::Progress> reply) {
+  if (reason.size() > kMaxReasonBytes)
+    return reply(
+        InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes)));
+  WithSession(
+      caller, Action::kCancel, id,
+      [this, caller, reason = std::move(reason),
+       reply = std::move(reply)](Result<std::shared_ptr<Session>> found) mutable {
+        if (!found.ok()) return reply(found.status());
+        std::shared_ptr<Session> s = *found;
+        Exclusive(s, [this, s, caller, reason, reply] {
+          const std::string& sid = s->id();
+          const auto calibrated = [&] {
+            return FailedPrecondition(fmt::format(
+                "session {} is calibrated: a calibration is never withdrawn by cancelling its session", sid));
+          };
+          Refresh(*s);  // shared storage: as stored (another server may have ended it)
+          if (s->record.state == kStateCalibrated) return reply(calibrated());
+          if (s->record.state != kStateCancelled) {
+            if (Status st = Hold(*s); !st.ok()) return reply(st);  // this server's to cancel
+            if (s->record.state == kStateCalibrated) return reply(calibrated());
+          }
+          if (s->record.state != kStateCancelled) {
+            const bool was_open = s->record.state == kStateOpen;
+            const std::string why = reason.empty() ? "cancelled by the station" : reason;
+            v1::Audit audit = s->audit;
+            *audit.mutable_cancelled_by() = ActorOf(caller);
+            if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok()) {
+              if (HeldElsewhere(st)) {
+                LetGo(*s, st.message());
+                return reply(st);
+              }
+              return reply(StorageFailure(st, "the session could not be cancelled", "try again"));
+            }
+            if (was_open) places_.Give(s->owner());
+            spdlog::info("session {} ({}): cancelled by {}: {}", sid, s->record.serial, caller.ToString(),
+                         Quoted(why, 256));
+          }
+          reply(ProgressOf(*s));
+        });
+      });
 }
 
 }  // namespace astrocal::server

@@ -61,9 +61,14 @@ Result<std::unique_ptr<SessionJob>> SessionJob::Create(const DeviceDescription& 
   return job;
 }
 
-Result<std::unique_ptr<SessionJob>> SessionJob::WithPacket(const v1::IngestRequest& p,
-                                                           const PacketDigest& digest,
-                                                           const Limits& limits) const {
+std::optional<PacketDigest> SessionJob::digest(int64_t sequence) const {
+  const int64_t oldest = packets_ - static_cast<int64_t>(digests_.size()) + 1;
+  if (sequence < oldest || sequence > packets_) return std::nullopt;
+  return digests_[static_cast<size_t>(sequence - oldest)];
+}
+
+Result<SessionJob::PreparedPacket> SessionJob::Prepare(const v1::IngestRequest& p, const PacketDigest& digest,
+                                                       const Limits& limits) const {
   if (p.epochs_size() > limits.max_epochs_per_packet)
     return Status(StatusCode::kResourceExhausted,
                   fmt::format("{} epochs in one packet; the limit is {} (limits.max_epochs_per_packet)",
@@ -77,94 +82,161 @@ Result<std::unique_ptr<SessionJob>> SessionJob::WithPacket(const v1::IngestReque
     return Status(StatusCode::kResourceExhausted,
                   fmt::format("{} IMU samples in one packet; the limit is {} (limits.max_samples_per_packet)",
                               p.imu().rho_rad_size() / 3, limits.max_samples_per_packet));
-  auto copy = std::unique_ptr<SessionJob>(new SessionJob(*this));
-  if (Status st = copy->Apply(p); !st.ok()) return st;
-  copy->digests_.push_back(digest);
-  return copy;
+  return PrepareData(p, digest);
 }
 
-Status SessionJob::ApplyStored(const v1::IngestRequest& packet, const PacketDigest& digest) {
-  if (Status st = Apply(packet); !st.ok()) return st;
-  digests_.push_back(digest);
-  return Status::Ok();
-}
-
-Status SessionJob::Apply(const v1::IngestRequest& p) {
+Result<SessionJob::PreparedPacket> SessionJob::PrepareData(const v1::IngestRequest& p,
+                                                           const PacketDigest& digest) const {
   // A packet's epochs come before its samples (an epoch before the sample that closes its interval, SPEC
-  // §12).
+  // §12). Each is converted and validated once, in the proto's vocabulary.
+  PreparedPacket out;
+  out.epochs_.reserve(static_cast<size_t>(p.epochs_size()));
   for (int i = 0; i < p.epochs_size(); ++i) {
-    const std::string where = fmt::format("epochs[{}]", i);
-    auto epoch = adapter::FromProto(p.epochs(i), calibration_.device(), where);
+    auto epoch = adapter::FromProto(p.epochs(i), calibration_.device(), fmt::format("epochs[{}]", i));
     if (!epoch.ok()) return epoch.status();
-    if (Status st = calibration_.AddEpoch(*epoch); !st.ok())
-      return InvalidArgument(where + ": " + st.message());
-    last_epoch_n_ = epoch->n;
+    out.epochs_.push_back(std::move(epoch).value());
   }
   if (p.has_imu() && p.imu().rho_rad_size() > 0) {
     auto block = adapter::FromProto(p.imu());
     if (!block.ok()) return block.status();
-    if (Status st = calibration_.AddImu(block->first_k, block->rho_rad); !st.ok())
-      return InvalidArgument("imu: " + st.message());
+    out.imu_ = std::move(block).value();
   }
+  int failed = 0;
+  auto prepared = calibration_.Prepare(out.epochs_, out.imu_.first_k, out.imu_.rho_rad, &failed);
+  if (!prepared.ok())
+    return InvalidArgument((failed >= 0 ? fmt::format("epochs[{}]: ", failed) : std::string("imu: ")) +
+                           prepared.status().message());
+  out.prepared_ = std::move(prepared).value();
+  out.digest_ = digest;
+  out.last_epoch_n_ = out.epochs_.empty() ? last_epoch_n_ : std::optional<int64_t>(out.epochs_.back().n);
+  out.last_sample_k_ =
+      out.imu_.rho_rad.empty()
+          ? calibration_.last_sample_index()
+          : std::optional<int64_t>(out.imu_.first_k + static_cast<int64_t>(out.imu_.rho_rad.size()) - 1);
+  return out;
+}
+
+void SessionJob::Apply(PreparedPacket packet) {
+  calibration_.Apply(std::move(packet.prepared_));
+  last_epoch_n_ = packet.last_epoch_n_;
+  digests_.push_back(packet.digest_);
+  if (static_cast<int64_t>(digests_.size()) > kDigestsKept) digests_.pop_front();
+  ++packets_;
   estimate_stale_ = true;
+}
+
+Status SessionJob::ApplyStored(const v1::IngestRequest& packet, const PacketDigest& digest) {
+  auto prepared = PrepareData(packet, digest);
+  if (!prepared.ok()) return prepared.status();
+  Apply(std::move(prepared).value());
   return Status::Ok();
 }
 
-void SessionJob::RefreshPlan() {
+bool SessionJob::refresh_wanted() const {
   const IncrementalCalibration& c = calibration_;
-  if (!c.device().stand || c.epochs().empty()) return;
-  const std::pair<int64_t, size_t> from{c.epochs().back().n, c.increments().size()};
-  if (plan_made_from_ == from) return;
-  plan_made_from_ = from;
-  plan_epoch_n_ = from.first;
-  if (estimate_)
-    plan_C_ = so3::EulerToMatrix(estimate_->beta_rad);
-  else if (c.increments().size() >= 2)
-    if (Result<Matrix3d> he = HandEyeRotation(c.increments()); he.ok()) plan_C_ = *he;
+  return std::pair<size_t, size_t>(c.epochs().size() + c.dropped_epochs().size(), c.increments().size()) !=
+         refreshed_at_;
+}
+
+std::shared_ptr<const SessionJob::RefreshInput> SessionJob::RefreshInputNow(
+    const std::string& now_utc) const {
+  const IncrementalCalibration& c = calibration_;
+  auto in = std::make_shared<RefreshInput>();
+  in->device = c.device();
+  in->options = c.options();
+  in->epochs = c.epochs();
+  in->increments = c.increments();
+  in->condition_holds = c.condition().holds;
+  in->seen = {c.epochs().size() + c.dropped_epochs().size(), c.increments().size()};
+  in->estimate = estimate_;
+  in->paper_estimate = paper_estimate_;
+  in->now_utc = now_utc;
+  in->target_sigma_rad = target_sigma_rad_;
+  in->plan_made_from = plan_made_from_;
+  in->plan_C = plan_C_;
+  return in;
+}
+
+namespace {
+
+LiveEstimate LiveOf(const BetaEstimate& est, const SessionJob::RefreshInput& in) {
+  LiveEstimate e;
+  e.estimator = est.estimator;
+  e.beta_rad = est.beta_rad;
+  e.sigma_rad = SigmaOf(est.P_beta_rad2);
+  e.sigma_total_rad = SigmaOf(est.P_beta_total_rad2);
+  e.increments = static_cast<int>(in.increments.size());
+  e.epoch_n = in.epochs[static_cast<size_t>(in.increments.back().to_epoch)].n;
+  e.computed_utc = in.now_utc;
+  return e;
+}
+
+}  // namespace
+
+SessionJob::RefreshResult SessionJob::ComputeRefresh(const RefreshInput& in) {
+  RefreshResult out;
+  out.seen = in.seen;
+  out.estimate = in.estimate;
+  out.paper_estimate = in.paper_estimate;
+  const SessionView view{&in.device, in.epochs, in.increments};
+  if (in.condition_holds && in.increments.size() >= 2) {
+    // The configured estimator, as the final solve runs it (SPEC §7, §13, §15).
+    if (auto est = Estimate(view, in.options.estimator); est.ok()) out.estimate = LiveOf(*est, in);
+    // The paper's beside it, warm-started.
+    GaussNewtonOptions gn = in.options.estimator.gauss_newton;
+    if (in.paper_estimate) gn.beta0_rad = in.paper_estimate->beta_rad;
+    if (auto paper = EstimatePaper(in.increments, gn); paper.ok()) {
+      AddPaperSystematics(view, *paper);
+      paper->estimator = EstimatorKindName(EstimatorKind::kPaper);
+      out.paper_estimate = LiveOf(*paper, in);
+    }
+  }
+  // The plan of the next hold (SPEC §16), at the estimate just made, once per new epoch or increment.
+  out.plan_made_from = in.plan_made_from;
+  out.plan_C = in.plan_C;
+  if (!in.device.stand || in.epochs.empty()) return out;
+  const std::pair<int64_t, size_t> from{in.epochs.back().n, in.increments.size()};
+  if (in.plan_made_from == from) return out;
+  out.planned = true;
+  out.plan_made_from = from;
+  out.plan_epoch_n = from.first;
+  if (out.estimate)
+    out.plan_C = so3::EulerToMatrix(out.estimate->beta_rad);
+  else if (in.increments.size() >= 2)
+    if (Result<Matrix3d> he = HandEyeRotation(in.increments); he.ok()) out.plan_C = *he;
   PlannerOptions o;
-  o.target_sigma_rad = target_sigma_rad_;
+  o.target_sigma_rad = in.target_sigma_rad;
   // The star unit's cadence: the shortest interval between two epochs so far (within a hold).
   double spacing = 0.0;
-  for (size_t i = 1; i < c.epochs().size(); ++i) {
-    const double dt = c.epochs()[i].t_s - c.epochs()[i - 1].t_s;
+  for (size_t i = 1; i < in.epochs.size(); ++i) {
+    const double dt = in.epochs[i].t_s - in.epochs[i - 1].t_s;
     if (dt > 0.0 && (spacing == 0.0 || dt < spacing)) spacing = dt;
   }
   if (spacing >= 1.0 && spacing <= 600.0) o.epoch_spacing_s = spacing;
-  const SessionView view{&c.device(), c.epochs(), c.increments()};
-  Result<HoldPlan> plan = PlanNextHold(view, plan_C_, o);
-  if (plan.ok()) {
-    plan_ = std::move(plan).value();
-    plan_unavailable_.clear();
-  } else {
-    plan_.reset();
-    plan_unavailable_ = plan.status().message();
+  Result<HoldPlan> plan = PlanNextHold(view, out.plan_C, o);
+  if (plan.ok())
+    out.plan = std::move(plan).value();
+  else
+    out.plan_unavailable = plan.status().message();
+  return out;
+}
+
+void SessionJob::TakeRefresh(RefreshResult r) {
+  refreshed_at_ = r.seen;
+  estimate_stale_ = refresh_wanted();
+  estimate_ = std::move(r.estimate);
+  paper_estimate_ = std::move(r.paper_estimate);
+  plan_made_from_ = r.plan_made_from;
+  plan_C_ = r.plan_C;
+  if (r.planned) {
+    plan_ = std::move(r.plan);
+    plan_unavailable_ = std::move(r.plan_unavailable);
+    plan_epoch_n_ = r.plan_epoch_n;
   }
 }
 
 void SessionJob::RefreshEstimate(const std::string& now_utc) {
-  estimate_stale_ = false;
-  RefreshLiveEstimate(now_utc);
-  RefreshPlan();  // at the estimate just made
-}
-
-void SessionJob::RefreshLiveEstimate(const std::string& now_utc) {
-  const auto& increments = calibration_.increments();
-  if (!calibration_.condition().holds || increments.size() < 2) return;
-  GaussNewtonOptions gn = calibration_.options().estimator.gauss_newton;
-  if (estimate_) gn.beta0_rad = estimate_->beta_rad;  // warm start
-  auto est = EstimatePaper(increments, gn);
-  if (!est.ok()) return;
-  const SessionView view{&calibration_.device(), calibration_.epochs(), increments};
-  AddPaperSystematics(view, *est);
-  LiveEstimate e;
-  e.estimator = EstimatorKindName(EstimatorKind::kPaper);
-  e.beta_rad = est->beta_rad;
-  e.sigma_rad = SigmaOf(est->P_beta_rad2);
-  e.sigma_total_rad = SigmaOf(est->P_beta_total_rad2);
-  e.increments = static_cast<int>(increments.size());
-  e.epoch_n = calibration_.epochs()[static_cast<size_t>(increments.back().to_epoch)].n;
-  e.computed_utc = now_utc;
-  estimate_ = e;
+  TakeRefresh(ComputeRefresh(*RefreshInputNow(now_utc)));
 }
 
 void SessionJob::FillProgress(v1::Progress* p) const {
@@ -175,12 +247,19 @@ void SessionJob::FillProgress(v1::Progress* p) const {
   p->set_increments_used(static_cast<int>(c.increments().size()));
   p->set_increments_rejected(static_cast<int>(c.rejected().size()));
   adapter::ToProto(c.condition(), p->mutable_condition());
-  std::vector<std::string> why;
-  for (const RejectedIncrement& r : c.rejected()) why.push_back(r.reason);
-  for (const DroppedEpoch& d : c.dropped_epochs())
-    why.push_back(fmt::format("epoch {} dropped: {}", d.n, d.reason));
-  for (size_t i = why.size() > 10 ? why.size() - 10 : 0; i < why.size(); ++i) p->add_rejected(why[i]);
+  // The last ten reasons, the rejected increments' then the dropped epochs' (built from the last ten only:
+  // a packet's cost does not grow with the session).
+  constexpr size_t kReasons = 10;
+  const auto& rejected = c.rejected();
+  const auto& dropped = c.dropped_epochs();
+  const size_t from_dropped = std::min(dropped.size(), kReasons);
+  const size_t from_rejected = std::min(rejected.size(), kReasons - from_dropped);
+  for (size_t i = rejected.size() - from_rejected; i < rejected.size(); ++i)
+    p->add_rejected(rejected[i].reason);
+  for (size_t i = dropped.size() - from_dropped; i < dropped.size(); ++i)
+    p->add_rejected(fmt::format("epoch {} dropped: {}", dropped[i].n, dropped[i].reason));
   if (estimate_) ToProto(*estimate_, p->mutable_estimate());
+  if (paper_estimate_) ToProto(*paper_estimate_, p->mutable_paper_estimate());
   if (c.device().stand) {
     v1::Plan* pl = p->mutable_plan();
     pl->set_epoch_n(plan_epoch_n_);

@@ -1,10 +1,13 @@
 // A session's calibration job while it is OPEN (README "The service"): the core's IncrementalCalibration fed
-// one packet at a time, the digest of every packet it has taken (exactly once, content included), and the
-// live estimate. A packet is applied to a copy (WithPacket), so a refused packet changes nothing.
+// one packet at a time, the digests of its latest packets (exactly once, content included), and the live
+// estimate. A packet is checked against the job as it is (Prepare: every refusal found, nothing changed),
+// stored by the caller, and only then applied in place (Apply): a refused packet changes nothing, and no
+// packet copies the job, so a packet costs the same at the end of a session as at its start (issue 24).
 #pragma once
 
 #include <array>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <optional>
 #include <string>
@@ -45,19 +48,53 @@ class SessionJob {
                                                     const CalibrationOptions& options,
                                                     const Vector3d& target_sigma_rad = Vector3d::Zero());
 
-  // The packet checked against the limits and the session so far, applied to a copy of this job: the copy,
-  // or why the packet is refused (INVALID_ARGUMENT or RESOURCE_EXHAUSTED, naming the field and the index).
-  Result<std::unique_ptr<SessionJob>> WithPacket(const v1::IngestRequest& packet, const PacketDigest& digest,
-                                                 const Limits& limits) const;
+  // A packet checked against the limits and the job as it is, not applied yet: its data converted once, the
+  // core's checks passed, its epochs' attitudes solved, and where the session's data will end once it is.
+  class PreparedPacket {
+   public:
+    PreparedPacket() = default;
+    PreparedPacket(PreparedPacket&&) = default;  // the samples' buffer moves with it: never copied
+    PreparedPacket& operator=(PreparedPacket&&) = default;
+    PreparedPacket(const PreparedPacket&) = delete;
+    PreparedPacket& operator=(const PreparedPacket&) = delete;
+    std::optional<int64_t> last_sample_k() const { return last_sample_k_; }
+    std::optional<int64_t> last_epoch_n() const { return last_epoch_n_; }
 
-  // A packet read back from storage (a restart, a reopened session): applied in place, without the limits of
-  // today (they may have been lowered since it was acknowledged).
+   private:
+    friend class SessionJob;
+    std::vector<EpochMeasurement> epochs_;
+    ImuBlock imu_;  // the core's prepared data point into it: it moves with its buffer
+    IncrementalCalibration::Prepared prepared_;
+    PacketDigest digest_{};
+    std::optional<int64_t> last_sample_k_, last_epoch_n_;
+  };
+  // INVALID_ARGUMENT or RESOURCE_EXHAUSTED naming the field and the index, or the packet ready to apply.
+  Result<PreparedPacket> Prepare(const v1::IngestRequest& packet, const PacketDigest& digest,
+                                 const Limits& limits) const;
+  // Applies a packet Prepare accepted, once it is stored (it cannot fail); nothing else may change the job in
+  // between.
+  void Apply(PreparedPacket packet);
+
+  // A packet read back from storage (a restart, a reopened session): prepared without the limits of today
+  // (they may have been lowered since it was acknowledged) and applied.
   Status ApplyStored(const v1::IngestRequest& packet, const PacketDigest& digest);
 
-  // The paper's Gauss–Newton (SPEC §7.2–§7.3), warm-started from the last estimate, with its §13 total; a
-  // display, never stored. Does nothing while the condition fails. With a stand in the header, the plan of
-  // the next hold (SPEC §16) is made again after every new epoch.
+  // The live estimate (issue 24): the configured estimator (`estimator`, batch by default) on every increment
+  // so far, as the final solve will compute it (without the earlier units of an IMU type), and the paper's
+  // Gauss–Newton beside it (SPEC §7.2–§7.3), warm-started, each with its §13 total; nothing while the
+  // condition fails. With a stand in the header, the plan of the next hold (SPEC §16) at the estimate just
+  // made. It runs off the session's strand (issue 24): RefreshInputNow copies what it reads (epochs,
+  // increments, the plan's state), ComputeRefresh works on the copy anywhere, TakeRefresh puts the result in
+  // the job.
+  struct RefreshInput;
+  struct RefreshResult;
+  std::shared_ptr<const RefreshInput> RefreshInputNow(const std::string& now_utc) const;
+  static RefreshResult ComputeRefresh(const RefreshInput& input);
+  void TakeRefresh(RefreshResult result);
+  // All three at once, here (a replay, tests).
   void RefreshEstimate(const std::string& now_utc);
+  // Whether data came that the live estimate or the plan has not seen: a new epoch or increment.
+  bool refresh_wanted() const;
   const std::optional<HoldPlan>& plan() const { return plan_; }
   // imu_type: earlier units of the same IMU type for the model check to pool (SPEC §15), none: alone.
   Result<Calibration> Solve(std::optional<ImuTypeEvidence> imu_type = std::nullopt) const {
@@ -68,12 +105,14 @@ class SessionJob {
 
   const IncrementalCalibration& calibration() const { return calibration_; }
   const std::optional<LiveEstimate>& estimate() const { return estimate_; }
+  const std::optional<LiveEstimate>& paper_estimate() const { return paper_estimate_; }
   // Whether packets came since the last refresh.
   bool estimate_stale() const { return estimate_stale_; }
-  int64_t packets() const { return static_cast<int64_t>(digests_.size()); }
-  const PacketDigest& digest(int64_t sequence) const {
-    return digests_.at(static_cast<size_t>(sequence - 1));
-  }
+  int64_t packets() const { return packets_; }
+  // The digest of an applied packet among the latest kDigestsKept (older ones: none, and the caller compares
+  // with the stored packet), so that a session's memory does not grow with its packets.
+  static constexpr int64_t kDigestsKept = 1024;
+  std::optional<PacketDigest> digest(int64_t sequence) const;
   std::optional<int64_t> last_epoch_n() const { return last_epoch_n_; }
   std::optional<int64_t> last_sample_k() const { return calibration_.last_sample_index(); }
   // Counts, condition, why increments were rejected, the estimate.
@@ -81,16 +120,19 @@ class SessionJob {
 
  private:
   explicit SessionJob(IncrementalCalibration calibration) : calibration_(std::move(calibration)) {}
-  Status Apply(const v1::IngestRequest& packet);
+  SessionJob(const SessionJob&) = delete;
+  SessionJob& operator=(const SessionJob&) = delete;
+  Result<PreparedPacket> PrepareData(const v1::IngestRequest& packet, const PacketDigest& digest) const;
 
   IncrementalCalibration calibration_;
-  std::vector<PacketDigest> digests_;
-  std::optional<LiveEstimate> estimate_;
+  std::deque<PacketDigest> digests_;  // of packets packets_ − size + 1 … packets_
+  int64_t packets_ = 0;
+  std::optional<LiveEstimate> estimate_, paper_estimate_;
   bool estimate_stale_ = false;
-  void RefreshPlan();
+  // What the last refresh saw: the epochs (dropped ones too) and the increments then.
+  std::pair<size_t, size_t> refreshed_at_{0, 0};
   Vector3d target_sigma_rad_ = Vector3d::Zero();
   std::optional<HoldPlan> plan_;
-  void RefreshLiveEstimate(const std::string& now_utc);
   std::string plan_unavailable_;  // why there is no plan, when the header has a stand
   int64_t plan_epoch_n_ = 0;      // the last epoch the plan was made after
   // What the plan was made from: the last epoch and the increments then (the increment into the last epoch
@@ -98,6 +140,31 @@ class SessionJob {
   std::optional<std::pair<int64_t, size_t>> plan_made_from_;
   Matrix3d plan_C_ = Matrix3d::Identity();  // the linearisation point: the last estimate, else hand-eye
   std::optional<int64_t> last_epoch_n_;     // of every epoch taken, dropped ones too
+};
+
+struct SessionJob::RefreshInput {
+  DeviceDescription device;
+  CalibrationOptions options;
+  std::vector<EpochAttitude> epochs;
+  std::vector<Increment> increments;
+  bool condition_holds = false;
+  std::pair<size_t, size_t> seen{0, 0};
+  std::optional<LiveEstimate> estimate, paper_estimate;  // the warm starts
+  std::string now_utc;
+  Vector3d target_sigma_rad = Vector3d::Zero();
+  std::optional<std::pair<int64_t, size_t>> plan_made_from;
+  Matrix3d plan_C = Matrix3d::Identity();
+};
+
+struct SessionJob::RefreshResult {
+  std::pair<size_t, size_t> seen{0, 0};
+  std::optional<LiveEstimate> estimate, paper_estimate;
+  bool planned = false;  // the plan below was made (else the job's stays)
+  std::optional<HoldPlan> plan;
+  std::string plan_unavailable;
+  int64_t plan_epoch_n = 0;
+  std::optional<std::pair<int64_t, size_t>> plan_made_from;
+  Matrix3d plan_C = Matrix3d::Identity();
 };
 
 }  // namespace astrocal::server

@@ -1,17 +1,19 @@
+// The session layer's frame: its pools, the registry, the way a task gets a session to itself, the
+// synchronous forms of the operations, and OpenSession.
 #include "session_manager.h"
 
 #include <fmt/format.h>
-#include <malloc.h>
 #include <spdlog/spdlog.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
-#include <ctime>
+#include <future>
 #include <random>
 
 #include "astrocal/adapter/convert.h"
-#include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/core/version.h"
-#include "calibration_document.h"
+#include "ownership.h"
 #include "session_support.h"
 #include "status_map.h"
 
@@ -19,9 +21,12 @@ namespace astrocal::server {
 
 namespace {
 
-using Clock = std::chrono::steady_clock;
-
 constexpr size_t kMaxSessionKeyBytes = 128;
+constexpr int kRequestThreads = 4;
+
+int Cores() {
+  return std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+}
 
 std::string NewSessionId() {
   static std::mutex mutex;
@@ -36,44 +41,134 @@ bool PrintableAscii(const std::string& s) {
   return true;
 }
 
-bool SameActor(const v1::Actor& a, const v1::Actor& b) {
-  return a.token() == b.token() && a.certificate_subject() == b.certificate_subject();
+// The synchronous form of an asynchronous operation: waits for its one reply.
+template <typename T, typename Start>
+Result<T> Wait(Start start) {
+  auto promise = std::make_shared<std::promise<Result<T>>>();
+  auto answer = promise->get_future();
+  start([promise](Result<T> r) { promise->set_value(std::move(r)); });
+  return answer.get();
 }
 
 }  // namespace
 
 SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& metrics)
     : storage_(storage),
+      ownership_(Ownership::For(storage)),
       config_(std::move(config)),
       metrics_(metrics),
+      workers_(Cores(), "astrocal-strand"),
+      solves_(Cores(), "astrocal-solve"),
+      requests_(kRequestThreads, "astrocal-request"),
       places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
-              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {}
+              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {
+  // The solves give way to the packets and reads: lower priority on the solve pool's threads (Linux takes a
+  // thread's own nice value), so that a node busy solving still acknowledges in time.
+  for (int i = 0; i < solves_.threads(); ++i)
+    solves_.Post([] { (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10); });
+}
 
 SessionManager::~SessionManager() {
   Shutdown();
+  // What is under way finishes (every reply is called), then the pools end.
+  for (int i = 0; i < 500 && in_flight_.load() > 0; ++i)
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  workers_.Stop();
+  solves_.Stop();
+  requests_.Stop();
 }
 
 void SessionManager::Shutdown() {
-  shutting_down_ = true;
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    for (auto& [id, s] : sessions_) {
-      std::lock_guard<std::mutex> session_lock(s->mutex);  // no watcher misses the wake-up
-      s->changed.notify_all();
-    }
-  }
-  NotifyAnyWatchers();
+  if (shutting_down_.exchange(true)) return;
   {
     std::lock_guard<std::mutex> lock(background_mutex_);
     background_cv_.notify_all();
   }
   if (background_.joinable() && background_.get_id() != std::this_thread::get_id()) background_.join();
+  std::vector<std::shared_ptr<Session>> all;
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    for (auto& [id, s] : sessions_) all.push_back(s);
+  }
+  for (auto& s : all) s->EndWatches();
+  NotifyAnyWatchers();
 }
 
-std::shared_ptr<SessionManager::Session> SessionManager::Find(const std::string& id) {
+void SessionManager::WaitUntilIdle() {
+  for (int quiet = 0; quiet < 3;) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    quiet = in_flight_.load() == 0 ? quiet + 1 : 0;
+  }
+}
+
+// --- the registry and a session to oneself
+// ------------------------------------------------------------------
+
+std::shared_ptr<Session> SessionManager::Find(const std::string& id) {
   std::lock_guard<std::mutex> lock(sessions_mutex_);
   auto it = sessions_.find(id);
   return it == sessions_.end() ? nullptr : it->second;
+}
+
+std::shared_ptr<Session> SessionManager::Adopt(std::shared_ptr<Session> s) {
+  {
+    std::lock_guard<std::mutex> lock(sessions_mutex_);
+    auto [it, inserted] = sessions_.emplace(s->id(), s);
+    if (!inserted) return it->second;
+  }
+  NotifyAnyWatchers();
+  return s;
+}
+
+Result<std::shared_ptr<Session>> SessionManager::FindFor(const Caller& caller, Action action,
+                                                         const std::string& id) {
+  auto s = Find(id);
+  if (!s) {  // an ended session (it leaves memory), or one made through another server: as stored
+    auto r = storage_.GetSession(id);
+    if (r.ok())
+      s = Adopt(Loaded(*r));
+    else if (r.status().code() != StatusCode::kNotFound)
+      return StorageFailure(r.status(), "session " + Quoted(id) + " could not be read", "try again");
+  }
+  if (!s) {
+    // An operator may not write any session: that, rather than whether this one exists.
+    static const std::string kNobody;
+    if (caller.role == Role::kOperator && action != Action::kReadSession)
+      return Check(caller, action, &kNobody, "session " + Quoted(id));
+    return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
+  }
+  if (Status st = Check(caller, action, &s->owner(), "session " + id); !st.ok()) return st;
+  return s;
+}
+
+void SessionManager::WithSession(const Caller& caller, Action action, const std::string& id,
+                                 std::function<void(Result<std::shared_ptr<Session>>)> body) {
+  if (auto s = Find(id)) {  // in memory: no storage to wait for
+    if (Status st = Check(caller, action, &s->owner(), "session " + id); !st.ok()) return body(st);
+    return body(std::move(s));
+  }
+  ++in_flight_;
+  requests_.Post([this, caller, action, id, body = std::move(body)] {
+    body(FindFor(caller, action, id));
+    --in_flight_;
+  });
+}
+
+void SessionManager::Exclusive(const std::shared_ptr<Session>& s, std::function<void()> task) {
+  ExclusiveUntil(s, [task = std::move(task)](Release release) {
+    task();
+    release();
+  });
+}
+
+void SessionManager::ExclusiveUntil(const std::shared_ptr<Session>& s, std::function<void(Release)> task) {
+  ++in_flight_;
+  s->strand().Post([this, s, task = std::move(task)]() mutable {
+    s->strand().Hold();
+    requests_.Post([this, s, task = std::move(task)] {
+      task([this, s] { s->strand().Resume([this] { --in_flight_; }); });
+    });
+  });
 }
 
 CalibrationOptions SessionManager::JobOptions() const {
@@ -92,40 +187,134 @@ Vector3d SessionManager::PlannerTarget(const std::string& stored_header) const {
   return arcsec * so3::kArcsecToRad;
 }
 
-Result<std::shared_ptr<SessionManager::Session>> SessionManager::FindFor(const Caller& caller, Action action,
-                                                                         const std::string& id) {
-  auto s = Find(id);
-  if (!s) {  // an ended session (it leaves memory), or one made through another server: as stored
-    auto r = storage_.GetSession(id);
-    if (r.ok())
-      s = Adopt(Loaded(*r));
-    else if (r.status().code() != StatusCode::kNotFound)
-      return StorageFailure(r.status(), "session " + Quoted(id) + " could not be read", "try again");
-  }
-  if (!s) {
-    // An operator may not write any session: that, rather than whether this one exists.
-    static const std::string kNobody;
-    if (caller.role == Role::kOperator && action != Action::kReadSession)
-      return Check(caller, action, &kNobody, "session " + Quoted(id));
-    return Status(StatusCode::kNotFound, fmt::format("no session {}", Quoted(id)));
-  }
-  if (Status st = Check(caller, action, &s->owner, "session " + id); !st.ok()) return st;
-  return s;
+void SessionManager::Publish(Session& s) {
+  s.set_open_here(s.held && s.record.state == kStateOpen);
+  s.Publish(std::make_shared<const v1::Progress>(ProgressOf(s)), s.record.state != kStateOpen);
+  NotifyAnyWatchers();
 }
 
-// --- the operations
-// -----------------------------------------------------------------------------------------
+// --- the synchronous forms
+// ----------------------------------------------------------------------------------
 
 Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
                                                      const v1::OpenSessionRequest& req) {
+  return Wait<v1::OpenSessionResponse>([&](auto reply) { OpenAsync(caller, req, std::move(reply)); });
+}
+Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1::IngestRequest& packet) {
+  return Wait<v1::IngestResponse>([&](auto reply) { IngestAsync(caller, packet, std::move(reply)); });
+}
+Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::string& id) {
+  return Wait<v1::Calibration>([&](auto reply) { FinishAsync(caller, id, std::move(reply)); });
+}
+Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::string& id,
+                                            const std::string& reason) {
+  return Wait<v1::Progress>([&](auto reply) { CancelAsync(caller, id, reason, std::move(reply)); });
+}
+Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string& id) {
+  return Wait<v1::Progress>([&](auto reply) { GetAsync(caller, id, std::move(reply)); });
+}
+Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller,
+                                                      const v1::ListSessionsRequest& req) {
+  return Wait<v1::ListSessionsResponse>([&](auto reply) { ListAsync(caller, req, std::move(reply)); });
+}
+Result<v1::Calibration> SessionManager::GetCalibration(const Caller& caller, const std::string& serial,
+                                                       int version) {
+  return Wait<v1::Calibration>(
+      [&](auto reply) { GetCalibrationAsync(caller, serial, version, std::move(reply)); });
+}
+Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const Caller& caller,
+                                                                      const std::string& serial) {
+  return Wait<v1::ListCalibrationsResponse>(
+      [&](auto reply) { ListCalibrationsAsync(caller, serial, std::move(reply)); });
+}
+
+// --- OpenSession
+// --------------------------------------------------------------------------------------------
+
+void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
+                               Reply<v1::OpenSessionResponse> reply) {
   const std::string& key = req.session_key();
   if (caller.role == Role::kOperator)
-    return Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key));
+    return reply(Check(caller, Action::kOpenSession, nullptr, "open of key " + Quoted(key)));
   if (key.empty())
-    return InvalidArgument("session_key is empty: choose one per session and reuse it on retries");
+    return reply(InvalidArgument("session_key is empty: choose one per session and reuse it on retries"));
   if (key.size() > kMaxSessionKeyBytes || !PrintableAscii(key))
-    return InvalidArgument(fmt::format("session_key {} must be 1 to {} printable ASCII characters",
-                                       Quoted(key), kMaxSessionKeyBytes));
+    return reply(InvalidArgument(fmt::format("session_key {} must be 1 to {} printable ASCII characters",
+                                             Quoted(key), kMaxSessionKeyBytes)));
+  ++in_flight_;
+  requests_.Post([this, caller, req = std::move(req), reply = std::move(reply)] {
+    std::shared_ptr<Session> known;
+    auto answer = OpenBlocking(caller, req, &known);
+    if (!known) {  // answered: a new session, or a refusal
+      reply(std::move(answer));
+      --in_flight_;
+      return;
+    }
+    // A known key: the rest is the session's to do (taken over from another server, opened again).
+    Exclusive(known, [this, s = known, caller, reply] {
+      const auto answer_now = [&]() -> Result<v1::OpenSessionResponse> {
+        if (Status st = Check(caller, Action::kOpenSession, &s->owner(), "open of session " + s->id());
+            !st.ok())
+          return st;
+        // Through another server until now (a station that failed over): taken over once that server is gone.
+        if (Status st = Hold(*s); !st.ok()) {
+          metrics_.CountError(GrpcCodeName(st.code()));
+          return st;
+        }
+        if (s->record.state == kStateAbandoned || s->record.state == kStateNeedsRepair) {
+          // Opened again: the job comes back from storage (a session that needs repair, once it can be
+          // replayed).
+          if (Status st = places_.Take(s->owner()); !st.ok()) {
+            metrics_.CountError(GrpcCodeName(st.code()));
+            return st;
+          }
+          const std::string was = s->record.state;
+          Status st = RebuildJob(*s);
+          if (!st.ok() && was == kStateNeedsRepair)
+            st = FailedPrecondition(
+                     fmt::format("session {} needs repair ({}); it cannot be streamed until it is "
+                                 "repaired: {}",
+                                 s->id(), s->record.state_reason, st.message()))
+                     .WithReason(reason::kNeedsRepair);
+          if (st.ok()) {
+            st = storage_.SetSessionState(s->id(), kStateOpen, "", "");
+            if (!st.ok()) st = StorageFailure(st, "the session could not be opened again", "try again");
+          }
+          if (!st.ok()) {
+            ReleaseJob(*s);
+            places_.Give(s->owner());
+            metrics_.CountError(GrpcCodeName(st.code()));
+            return st;
+          }
+          s->record.state = kStateOpen;
+          s->record.state_reason.clear();
+          s->last_activity = Clock::now();
+          s->last_activity_ns = s->last_activity.time_since_epoch().count();
+          s->abandon_asked = false;
+          Publish(*s);
+          spdlog::info("session {} ({}): opened again by {} after it was {}; resume after {}", s->id(),
+                       s->record.serial, caller.ToString(), was == kStateAbandoned ? "abandoned" : "repaired",
+                       s->record.last_sequence);
+        }
+        v1::OpenSessionResponse out;
+        out.set_session_id(s->id());
+        out.set_created(false);
+        out.set_last_acknowledged_sequence(s->record.last_sequence);
+        out.set_state(ToProtoState(s->record.state));
+        if (s->record.last_sample_k) out.set_last_sample_k(*s->record.last_sample_k);
+        if (s->record.last_epoch_n) out.set_last_epoch_n(*s->record.last_epoch_n);
+        return out;
+      };
+      reply(answer_now());
+    });
+    --in_flight_;
+  });
+}
+
+Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& caller,
+                                                             const v1::OpenSessionRequest& req,
+                                                             std::shared_ptr<Session>* opened) {
+  const std::string& key = req.session_key();
   auto device = adapter::FromProto(req.header());
   if (!device.ok()) return device.status();
   // The planner's target is kept with the session's header (so that a restart plans to it too).
@@ -144,10 +333,8 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
   const std::string header = stored_header.SerializeAsString();
 
   // open_mutex_ guards only what must be exact: a new key's creation (so that two opens of one new key make
-  // one session, and a second open finds it registered). It is never held while a session's lock is waited
+  // one session, and a second open finds it registered). It is never held while a session's strand is waited
   // for or a session replayed, so a long solve or replay of one unit never holds up another's open.
-  std::shared_ptr<Session> s;
-  bool created = false;
   auto known = storage_.FindSessionByKey(key);
   if (!known.ok() && known.status().code() != StatusCode::kNotFound)
     return StorageFailure(known.status(), "the session key could not be looked up", "try again");
@@ -174,6 +361,7 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       v1::Audit audit;
       *audit.mutable_opened_by() = ActorOf(caller);
       proposed.audit = audit.SerializeAsString();
+      bool created = false;
       auto record = storage_.CreateOrGetSession(proposed, &created);
       if (!record.ok() || !created) places_.Give(caller.token);
       if (!record.ok())
@@ -181,13 +369,15 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
       if (!created) {  // another server sharing the database stored this key a moment ago
         known = std::move(record);
       } else {
-        s = std::make_shared<Session>();
+        auto s = std::make_shared<Session>(record->id, caller.token, record->created_utc, record->position,
+                                           workers_);
         s->record = *record;
         s->audit = audit;
-        s->owner = caller.token;
         s->device = *device;
         s->job = std::move(job).value();
         s->last_activity = Clock::now();
+        s->last_activity_ns = s->last_activity.time_since_epoch().count();
+        Publish(*s);
         {
           std::lock_guard<std::mutex> lock(sessions_mutex_);
           sessions_[record->id] = s;  // before open_mutex_ is let go: a second open of the key finds it here
@@ -195,211 +385,38 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
         NotifyAnyWatchers();
         spdlog::info("session {} ({}): opened by {}, key {}", record->id, record->serial, caller.ToString(),
                      Quoted(key));
+        v1::OpenSessionResponse out;
+        out.set_session_id(record->id);
+        out.set_created(true);
+        out.set_last_acknowledged_sequence(0);
+        out.set_state(v1::OPEN);
+        return out;
       }
     }
   }
-  if (!s) {  // a known key: always answered
-    if (known->header != header)
-      return Status(
-          StatusCode::kAlreadyExists,
-          fmt::format("session_key {} belongs to session {} with another header; use a new key for a "
-                      "new session",
-                      Quoted(key), known->id));
+  // A known key: always answered.
+  if (known->header != header)
+    return Status(StatusCode::kAlreadyExists,
+                  fmt::format("session_key {} belongs to session {} with another header; use a new key for a "
+                              "new session",
+                              Quoted(key), known->id));
+  std::shared_ptr<Session> s = Find(known->id);
+  if (!s) {
+    // Not in memory: an ended session (which leaves the registry), one made through another server, or one
+    // being created by another open of the same key right now (which registers it before it lets go of
+    // open_mutex_).
+    std::lock_guard<std::mutex> open_lock(open_mutex_);
     s = Find(known->id);
     if (!s) {
-      // Not in memory: an ended session (which leaves the registry), one made through another server, or one
-      // being created by another open of the same key right now (which registers it before it lets go of
-      // open_mutex_).
-      std::lock_guard<std::mutex> open_lock(open_mutex_);
-      s = Find(known->id);
-      if (!s) {
-        auto stored = storage_.GetSession(known->id);
-        if (!stored.ok())
-          return StorageFailure(stored.status(), "session " + known->id + " could not be read",
-                                "open it again");
-        s = Adopt(Loaded(*stored));
-      }
-    }
-    if (Status st = Check(caller, Action::kOpenSession, &s->owner, "open of session " + s->record.id);
-        !st.ok())
-      return st;
-    std::lock_guard<std::mutex> lock(s->mutex);
-    // Through another server until now (a station that failed over): taken over once that server is gone.
-    if (Status st = Hold(*s); !st.ok()) {
-      metrics_.CountError(GrpcCodeName(st.code()));
-      return st;
-    }
-    if (s->record.state == kStateAbandoned || s->record.state == kStateNeedsRepair) {
-      // Opened again: the job comes back from storage (a session that needs repair, once it can be replayed).
-      if (Status st = places_.Take(s->owner); !st.ok()) {
-        metrics_.CountError(GrpcCodeName(st.code()));
-        return st;
-      }
-      const std::string was = s->record.state;
-      Status st = RebuildJob(*s);
-      if (!st.ok() && was == kStateNeedsRepair)
-        st = FailedPrecondition(fmt::format("session {} needs repair ({}); it cannot be streamed until it is "
-                                            "repaired: {}",
-                                            s->record.id, s->record.state_reason, st.message()))
-                 .WithReason(reason::kNeedsRepair);
-      if (st.ok()) {
-        st = storage_.SetSessionState(s->record.id, kStateOpen, "", "");
-        if (!st.ok()) st = StorageFailure(st, "the session could not be opened again", "try again");
-      }
-      if (!st.ok()) {
-        ReleaseJob(*s);
-        places_.Give(s->owner);
-        metrics_.CountError(GrpcCodeName(st.code()));
-        return st;
-      }
-      s->record.state = kStateOpen;
-      s->record.state_reason.clear();
-      s->last_activity = Clock::now();
-      Touch(*s);
-      spdlog::info("session {} ({}): opened again by {} after it was {}; resume after {}", s->record.id,
-                   s->record.serial, caller.ToString(), was == kStateAbandoned ? "abandoned" : "repaired",
-                   s->record.last_sequence);
+      auto stored = storage_.GetSession(known->id);
+      if (!stored.ok())
+        return StorageFailure(stored.status(), "session " + known->id + " could not be read",
+                              "open it again");
+      s = Adopt(Loaded(*stored));
     }
   }
-  std::lock_guard<std::mutex> lock(s->mutex);
-  v1::OpenSessionResponse out;
-  out.set_session_id(s->record.id);
-  out.set_created(created);
-  out.set_last_acknowledged_sequence(s->record.last_sequence);
-  out.set_state(ToProtoState(s->record.state));
-  if (s->record.last_sample_k) out.set_last_sample_k(*s->record.last_sample_k);
-  if (s->record.last_epoch_n) out.set_last_epoch_n(*s->record.last_epoch_n);
-  s->changed.notify_all();
-  return out;
-}
-
-Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1::IngestRequest& p) {
-  const auto t_start = Clock::now();
-  const auto refuse = [&](Status st, const std::string& serial) {
-    metrics_.CountError(GrpcCodeName(st.code()));
-    spdlog::warn("session {} ({}): packet {} refused: {}", Quoted(p.session_id()), serial, p.sequence(),
-                 st.ToString());
-    return st;
-  };
-  if (p.sequence() < 1)
-    return refuse(InvalidArgument(fmt::format("sequence = {}: packets are numbered 1, 2, 3, … per session "
-                                              "(proto3 sends an unset sequence as 0)",
-                                              p.sequence())),
-                  "?");
-  auto found = FindFor(caller, Action::kIngest, p.session_id());
-  if (!found.ok())
-    return refuse(
-        found.status().code() == StatusCode::kNotFound
-            ? Status(StatusCode::kNotFound,
-                     fmt::format("no session {}: open it first (OpenSession)", Quoted(p.session_id())))
-            : found.status(),
-        "?");
-  std::shared_ptr<Session> s = *found;
-  std::unique_lock<std::mutex> lock(s->mutex);
-  const std::string& serial = s->record.serial;
-  const int64_t last = s->record.last_sequence;
-  const std::string& state = s->record.state;
-  if (state == kStateAbandoned)
-    return refuse(FailedPrecondition(fmt::format("session {} was abandoned ({}): open it again with its key "
-                                                 "(OpenSession) and resume after sequence {}",
-                                                 s->record.id, s->record.state_reason, last)),
-                  serial);
-  if (state == kStateCancelled)
-    return refuse(FailedPrecondition(fmt::format("session {} was cancelled ({}): it takes no more data",
-                                                 s->record.id, Quoted(s->record.state_reason, 256))),
-                  serial);
-  if (state == kStateNeedsRepair)
-    return refuse(FailedPrecondition(fmt::format("session {} needs repair ({}): open it again with its key "
-                                                 "(OpenSession) once it is repaired",
-                                                 s->record.id, s->record.state_reason))
-                      .WithReason(reason::kNeedsRepair),
-                  serial);
-  if (state == kStateOpen && !s->held)
-    return refuse(Status(StatusCode::kUnavailable,
-                         fmt::format("{}: open session {} again with its key (OpenSession) to stream it here",
-                                     kHeldElsewhere, s->record.id))
-                      .WithReason(reason::kHeldElsewhere),
-                  serial);
-  if (state != kStateOpen || !s->job)
-    return refuse(
-        FailedPrecondition(fmt::format("session {} is {}: it takes no more data", s->record.id, state)),
-        serial);
-  const std::string payload = StoredPayload(p);
-  const PacketDigest digest = DigestOf(payload);
-  v1::IngestResponse out;
-  out.set_session_id(s->record.id);
-  if (p.sequence() <= last) {  // a repeat: acknowledged again when it is the same packet
-    if (s->job->digest(p.sequence()) != digest)
-      return refuse(Status(StatusCode::kAlreadyExists,
-                           fmt::format("packet {} was acknowledged with other content: a sequence number is "
-                                       "used once; send new data as {}",
-                                       p.sequence(), last + 1)),
-                    serial);
-    out.set_acknowledged_sequence(last);
-    *out.mutable_progress() = ProgressOf(*s);
-    return out;
-  }
-  if (p.sequence() != last + 1)
-    return refuse(
-        FailedPrecondition(fmt::format("sequence {} does not follow the last acknowledged {}: send {} next",
-                                       p.sequence(), last, last + 1)),
-        serial);
-  auto next = s->job->WithPacket(p, digest, config_.limits);
-  if (!next.ok()) return refuse(next.status(), serial);
-  // The first packet of a caller in this session enters the audit trail, in the packet's transaction.
-  const v1::Actor actor = ActorOf(caller);
-  std::optional<v1::Audit> audit;
-  if (std::none_of(s->audit.fed_by().begin(), s->audit.fed_by().end(),
-                   [&](const v1::Actor& a) { return SameActor(a, actor); })) {
-    audit = s->audit;
-    *audit->add_fed_by() = actor;
-  }
-  if (Status st = storage_.AppendPacket(
-          s->record.id, p.sequence(), payload, (*next)->last_sample_k(), (*next)->last_epoch_n(),
-          audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt);
-      !st.ok()) {
-    if (HeldElsewhere(st)) {
-      LetGo(*s, st.message());
-      return refuse(st, serial);
-    }
-    return refuse(StorageFailure(st, fmt::format("packet {} could not be stored", p.sequence()),
-                                 "it is not acknowledged: send it again"),
-                  serial);
-  }
-  s->job = std::move(next).value();
-  if (audit) {
-    s->audit = *audit;
-    spdlog::info("session {} ({}): packets from {} stored, the first is {}", s->record.id, serial,
-                 caller.ToString(), p.sequence());
-  }
-  spdlog::debug("session {} ({}): packet {} stored, from {}", s->record.id, serial, p.sequence(),
-                caller.ToString());
-  s->record.last_sequence = p.sequence();
-  s->record.last_sample_k = s->job->last_sample_k();
-  s->record.last_epoch_n = s->job->last_epoch_n();
-  const auto now = Clock::now();
-  const bool due = !s->job->estimate() || std::chrono::duration<double>(now - s->last_refresh).count() >=
-                                              config_.limits.estimate_refresh_s;
-  s->last_activity = now;
-  if (due) {
-    s->job->RefreshEstimate(NowUtc());
-    s->last_refresh = now;
-  }
-  Touch(*s);
-  metrics_.packets_acknowledged++;
-  metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
-  metrics_.epochs_ingested += p.epochs_size();
-  const ConditionReport& condition = s->job->calibration().condition();
-  if (condition.holds != s->condition_reported) {
-    s->condition_reported = condition.holds;
-    spdlog::info("session {} ({}): {}", s->record.id, serial, condition.advice);
-  }
-  out.set_acknowledged_sequence(p.sequence());
-  *out.mutable_progress() = ProgressOf(*s);
-  lock.unlock();
-  s->changed.notify_all();
-  metrics_.ack_latency_s.Observe(std::chrono::duration<double>(Clock::now() - t_start).count());
-  return out;
+  *opened = s;
+  return Status(StatusCode::kInternal, "answered by the session");
 }
 
 }  // namespace astrocal::server

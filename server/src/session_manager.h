@@ -1,10 +1,18 @@
-// The session layer (issue 4, 11): what the gRPC handlers and the REST routes both call (DESIGN habit 9: thin
-// handlers, one logic). It keeps the registry of sessions, their life (OPEN → CALIBRATED, CANCELLED or
-// ABANDONED, ABANDONED → OPEN again), exactly-once ingest with content, and the calibrations' way to storage.
+// The session layer (issues 4, 11, 24): what the gRPC handlers and the REST routes both call (DESIGN habit 9:
+// thin handlers, one logic). It keeps the registry of sessions, their life (OPEN → CALIBRATED, CANCELLED,
+// ABANDONED or NEEDS_REPAIR, and back to OPEN), exactly-once ingest with content, the live estimate and the
+// calibrations' way to storage.
 //
-// Each session has its own lock; sessions of different units never wait on one another except for the
-// shared writer thread's commit. Only OPEN sessions hold a job in memory: a session that ends leaves its job
-// (its data are in storage) and keeps a small summary of its progress; a read that needs more replays it.
+// Threads (docs/DESIGN.md "Threads and locks"): each session has one owner, its strand (strand.h), on a pool
+// of a worker per core; a packet is checked against the job as it is, committed (the strand held meanwhile,
+// not its thread), then applied in place and acknowledged. Final solves, live estimates and plans run on the
+// solve pool; the storage work of requests outside a strand on the request pool. Reads (a session, the lists,
+// watches, metrics, health) take the session's published progress and never wait behind a strand, a commit or
+// a solve.
+//
+// Every operation has an asynchronous form (its Reply is called once, from a thread of the layer: gRPC's
+// reactors use these) and a synchronous one that waits for it (REST's workers, tests: never from a thread of
+// the layer).
 #pragma once
 
 #include <atomic>
@@ -23,10 +31,14 @@
 #include "config.h"
 #include "metrics.h"
 #include "open_places.h"
+#include "session.h"
 #include "session_job.h"
 #include "storage.h"
+#include "strand.h"
 
 namespace astrocal::server {
+
+class Ownership;
 
 class SessionManager {
  public:
@@ -35,24 +47,49 @@ class SessionManager {
   SessionManager(const SessionManager&) = delete;
   SessionManager& operator=(const SessionManager&) = delete;
 
-  // Loads every stored session; rebuilds the job of each OPEN one by replaying its packets (one idle for
-  // longer than limits.abandon_after_s is marked ABANDONED instead). Then starts the background thread that
-  // abandons idle sessions and refreshes live estimates at the end of each burst of packets.
+  // Loads the stored OPEN sessions and rebuilds their jobs by replaying their packets (one idle for longer
+  // than limits.abandon_after_s is marked ABANDONED instead, one that cannot be replayed NEEDS_REPAIR). Then
+  // starts the background thread.
   Status Recover();
 
   // Every operation is done for a caller (auth.h): the policy is asked first (PERMISSION_DENIED, logged), and
   // the writes record the caller in the session's audit trail.
+  void OpenAsync(const Caller& caller, v1::OpenSessionRequest request, Reply<v1::OpenSessionResponse> reply);
+  void IngestAsync(const Caller& caller, v1::IngestRequest packet, Reply<v1::IngestResponse> reply);
+  // The final solve on the solve pool; a finish asked for while it runs joins it.
+  void FinishAsync(const Caller& caller, const std::string& session_id, Reply<v1::Calibration> reply);
+  void CancelAsync(const Caller& caller, const std::string& session_id, std::string reason,
+                   Reply<v1::Progress> reply);
+  void GetAsync(const Caller& caller, const std::string& session_id, Reply<v1::Progress> reply);
+  // A page of the sessions the caller may see (a station: its own), read from storage (so that on a shared
+  // database every node lists every session), with the live progress of those this server holds.
+  void ListAsync(const Caller& caller, v1::ListSessionsRequest request,
+                 Reply<v1::ListSessionsResponse> reply);
+  void GetCalibrationAsync(const Caller& caller, const std::string& serial, int version,
+                           Reply<v1::Calibration> reply);
+  void ListCalibrationsAsync(const Caller& caller, const std::string& serial,
+                             Reply<v1::ListCalibrationsResponse> reply);
+
   Result<v1::OpenSessionResponse> Open(const Caller& caller, const v1::OpenSessionRequest& request);
   Result<v1::IngestResponse> Ingest(const Caller& caller, const v1::IngestRequest& packet);
   Result<v1::Calibration> Finish(const Caller& caller, const std::string& session_id);
   Result<v1::Progress> Cancel(const Caller& caller, const std::string& session_id, const std::string& reason);
   Result<v1::Progress> Get(const Caller& caller, const std::string& session_id);
-  // A page of the sessions the caller may see (a station: its own), read from storage (so that on a shared
-  // database every node lists every session), with the live progress of those this server holds.
   Result<v1::ListSessionsResponse> List(const Caller& caller, const v1::ListSessionsRequest& request = {});
+  Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
+  Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
 
-  // A watcher's wait: until the session's progress is newer than *seen_version (kChanged, *progress set), the
-  // timeout (kTimeout), or the server stopping (kStopping, *progress set to the last state).
+  // A watch of one session (gRPC's WatchSession): the listener gets the session's progress now and at every
+  // change, then `last` when the session leaves OPEN or the server stops. The token ends it (Unwatch).
+  struct WatchToken {
+    std::shared_ptr<Session> session;
+    int listener = 0;
+  };
+  Result<WatchToken> Watch(const Caller& caller, const std::string& session_id, Session::Listener listener);
+  void Unwatch(const WatchToken& token);
+
+  // A watcher's wait (REST's Server-Sent Events): until the session's progress is newer than *seen_version
+  // (kChanged, *progress set), the timeout (kTimeout), or the server stopping (kStopping, *progress set).
   enum class WaitResult { kChanged, kTimeout, kStopping };
   Result<WaitResult> WaitForProgress(const Caller& caller, const std::string& session_id,
                                      uint64_t* seen_version, std::chrono::milliseconds timeout,
@@ -64,117 +101,118 @@ class SessionManager {
     bool started = false;                      // the stored sessions were sent (the first call)
   };
   // Until some session the caller may see has progress newer than the cursor's (kChanged, *changed set to
-  // their progress, oldest session first; the first call gives every session), the timeout (kTimeout) or
-  // the server stopping (kStopping).
+  // their progress, oldest session first; the first call gives the sessions in memory and the newest stored),
+  // the timeout (kTimeout) or the server stopping (kStopping).
   Result<WaitResult> WaitForAnyProgress(const Caller& caller, WatchCursor* cursor,
                                         std::chrono::milliseconds timeout,
                                         std::vector<v1::Progress>* changed);
   bool shutting_down() const { return shutting_down_.load(); }
 
-  Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
-  Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
   // The policy's answer for the caller (PERMISSION_DENIED logged and counted): for the gateways' own routes.
   Status Check(const Caller& caller, Action action, const std::string* owner, const std::string& what);
 
   StorageHealth Health() const { return storage_.Health(); }
   const ServerConfig& config() const { return config_; }
-  // Sessions whose job is in memory (the OPEN ones).
+  // Sessions whose job is in memory (the OPEN ones held here).
   int jobs_in_memory();
-  // Ends the watches (each with a final event) and the background thread.
+  // For tests: waits until no session of the layer has a task, a commit, a solve or a refresh under way.
+  void WaitUntilIdle();
+  // For tests: called on the solve pool before each final solve (a test holds it there to see that the rest
+  // of the server answers meanwhile). Set before the layer serves.
+  void set_before_final_solve(std::function<void(const std::string& session_id)> hook) {
+    before_final_solve_ = std::move(hook);
+  }
+  // Ends the watches (each with a final event) and the background thread; the pools run until destruction.
   void Shutdown();
 
+  static constexpr size_t kResidentEnded = 256;
+  static constexpr int kWatchRecent = 100;
+
  private:
-  struct Session {
-    std::mutex mutex;
-    std::condition_variable changed;
-    SessionRecord record;
-    v1::Audit audit;    // record.audit, parsed: who opened, fed, finished or cancelled it (under mutex)
-    std::string owner;  // the token that opened it (audit.opened_by.token): set before it is shared, constant
-    DeviceDescription device;
-    std::unique_ptr<SessionJob> job;                      // while OPEN
-    v1::Progress summary;                                 // counts and condition once the job has left memory
-    std::optional<LiveEstimate> final_estimate;           // CALIBRATED: the stored calibration's
-    uint64_t version = 1;                                 // of the progress, for watchers
-    std::chrono::steady_clock::time_point last_activity;  // the last packet, or the open
-    std::chrono::steady_clock::time_point last_refresh;   // of the live estimate
-    std::chrono::steady_clock::time_point next_abandon_try;  // after a failed attempt to store ABANDONED
-    bool condition_reported = false;
-    bool summary_tried = false;  // EnsureSummary ran (once is enough, whatever came of it)
-    // This server holds the session (always, unless the storage is shared with other servers: then only once
-    // it has created or claimed it, and until another server takes it over). Held and OPEN: it has its job.
-    bool held = true;
-  };
+  using Clock = std::chrono::steady_clock;
 
   std::shared_ptr<Session> Find(const std::string& id);
   // A session as stored, not in the registry yet (held when the storage is not shared).
   std::shared_ptr<Session> Loaded(const SessionRecord& r);
   // The session in the registry under s's id: s, or the one put there first.
   std::shared_ptr<Session> Adopt(std::shared_ptr<Session> s);
-  // Shared storage (issue 15): the session is taken for this server (ClaimSession) unless it holds it; an
-  // OPEN one gets its job back from its stored packets. HeldElsewhere while another server holds it.
-  Status Hold(Session& s);
-  // Shared storage, a session not held here: its record, summary and audit as stored now.
-  void Refresh(Session& s);
-  // Another server holds the session now (a write was refused): its job leaves memory.
-  void LetGo(Session& s, const std::string& why);
-  // Shared storage: the OPEN sessions this server thinks it holds but another has taken over are let go.
-  void DropTakenOver();
-  // Shared storage: OPEN sessions idle for limits.abandon_after_s whose holder is gone (and whose station
-  // never came back) are taken and marked ABANDONED, as their holder would have done.
-  void AbandonOrphans();
-  // The session, when the caller may do `action` on it: NOT_FOUND or PERMISSION_DENIED otherwise.
+  // The session (read from storage when it is not in memory), when the caller may do `action` on it:
+  // NOT_FOUND or PERMISSION_DENIED otherwise. Blocking: on the request pool, or before serving.
   Result<std::shared_ptr<Session>> FindFor(const Caller& caller, Action action, const std::string& id);
+  // Runs `body` with the session found for the caller: at once when it is in memory, else after reading it on
+  // the request pool.
+  void WithSession(const Caller& caller, Action action, const std::string& id,
+                   std::function<void(Result<std::shared_ptr<Session>>)> body);
+  // Runs `task` with the session to itself: on its strand, held while the task runs on the request pool
+  // (where it may wait for the storage), then the strand goes on. The one way session state is changed
+  // outside the hot path of a packet.
+  void Exclusive(const std::shared_ptr<Session>& s, std::function<void()> task);
+  // The same for a task that goes on elsewhere (the solve pool): the strand stays held until it calls
+  // release.
+  using Release = std::function<void()>;
+  void ExclusiveUntil(const std::shared_ptr<Session>& s, std::function<void(Release)> task);
+
   CalibrationOptions JobOptions() const;
-  // The planner's target of a session (SPEC §16): its stored header's, else planner.target_sigma_arcsec.
   Vector3d PlannerTarget(const std::string& stored_header) const;
-  // SPEC §15 "Units of one type": the header-model gyro tests of the latest calibrations of up to
-  // model_check.imu_type_history other serials whose header declares the same gyro model; none when that is 0
-  // or nothing is stored yet (a failed read is logged and the unit is checked alone).
   std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
                                                    const std::string& serial);
-  // The job of a session that has none (ABANDONED, or one whose summary is missing): its packets replayed.
   Status RebuildJob(Session& s);
   v1::Progress ProgressOf(const Session& s) const;
-  // The session leaves OPEN: its state stored (with its final progress), its job released.
+  // Publishes the session's progress as it is now (its strand, or Exclusive), and the manager's change.
+  void Publish(Session& s);
   Status Leave(Session& s, const std::string& state, const std::string& reason,
                const v1::Audit* audit = nullptr);
   void ReleaseJob(Session& s);
-  // The session's progress changed (under its lock): its version and the manager's change counter advance,
-  // and the watchers of every session are woken (the session's own watchers by its condition variable).
-  void Touch(Session& s);
-  // A session joined the registry.
   void NotifyAnyWatchers();
-  // The sessions the caller may see, oldest first.
   std::vector<std::shared_ptr<Session>> Visible(const Caller& caller);
-  // A session that ended without a progress summary (abandoned at start, stored by schema 1): its packets are
-  // replayed once to make one.
   void EnsureSummary(Session& s);
-  // The stored sessions of one state, page by page (at start).
   Status ForEachStored(const std::string& state, const std::function<Status(const SessionRecord&)>& visit);
-  // Sessions in memory that are neither OPEN here nor in use are let go of beyond kResidentEnded of them,
-  // the longest unused first: ended sessions are read from storage again when asked for, so that memory
-  // does not grow with every session the server has seen (issue 23, item 8).
   void EvictUnused();
-  static constexpr size_t kResidentEnded = 256;
-  // How many of the stored sessions a watch of every session sends first (the newest).
-  static constexpr int kWatchRecent = 100;
+
+  // Sessions held by one server of several (issue 15): see session_ownership.cpp.
+  Status Hold(Session& s);
+  void Refresh(Session& s);
+  void LetGo(Session& s, const std::string& why);
+  void DropTakenOver();
+  void AbandonOrphans();
+
+  // The parts of an operation on the session's strand (session_ingest.cpp, session_finish.cpp).
+  void IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller, v1::IngestRequest packet,
+                      Reply<v1::IngestResponse> reply);
+  void Committed(const std::shared_ptr<Session>& s, const Caller& caller, const v1::IngestRequest& packet,
+                 SessionJob::PreparedPacket prepared, std::optional<v1::Audit> audit, Status stored,
+                 Clock::time_point started, Reply<v1::IngestResponse> reply);
+  void RequestRefresh(const std::shared_ptr<Session>& s);
+  void FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller, Release release);
+  void StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller, Result<Calibration> cal,
+                   double seconds, Release release);
+  void AnswerFinish(Session& s, const Result<v1::Calibration>& answer);
+  Result<v1::ListSessionsResponse> ListBlocking(const Caller& caller, const v1::ListSessionsRequest& req);
+  Result<v1::OpenSessionResponse> OpenBlocking(const Caller& caller, const v1::OpenSessionRequest& req,
+                                               std::shared_ptr<Session>* opened);
   void Background();
-  void AbandonIfIdle(Session& s, std::chrono::steady_clock::time_point now);
+  void AbandonIfIdle(Session& s, Clock::time_point now);
 
   Storage& storage_;
+  std::unique_ptr<Ownership> ownership_;  // alone on the database, or sharing it with leases
   const ServerConfig config_;
   Metrics& metrics_;
+  WorkerPool workers_;   // the sessions' strands
+  WorkerPool solves_;    // final solves, live estimates, plans
+  WorkerPool requests_;  // blocking storage work outside the strands
+  OpenPlaces places_;    // the OPEN sessions held here, against limits.max_open_sessions (and per caller)
   std::mutex sessions_mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   std::mutex open_mutex_;  // a new key's creation and the registration of a session loaded for an open
-  OpenPlaces places_;      // the OPEN sessions held here, against limits.max_open_sessions (and per caller)
   std::atomic<bool> shutting_down_{false};
-  std::mutex any_mutex_;  // after a session's mutex, never before
+  std::atomic<int64_t> in_flight_{0};  // tasks, commits, solves and refreshes under way (WaitUntilIdle)
+  std::mutex any_mutex_;               // after a session's locks, never before
   std::condition_variable any_changed_;
   uint64_t changes_ = 1;  // under any_mutex_
   std::mutex background_mutex_;
   std::condition_variable background_cv_;
   std::thread background_;
+  std::function<void(const std::string&)> before_final_solve_;
 };
 
 }  // namespace astrocal::server

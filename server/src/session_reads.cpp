@@ -1,5 +1,6 @@
-// The session layer's reads: a session, the list, a watcher's wait, the stored calibrations. Each is asked
-// of the policy (auth.h) first.
+// The session layer's reads: a session, the lists, the watches, the stored calibrations. Each is asked of the
+// policy (auth.h) first. A read of a session in memory takes its published progress: it never waits for the
+// session's strand, a commit or a solve.
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
@@ -7,6 +8,7 @@
 
 #include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
+#include "ownership.h"
 #include "session_manager.h"
 #include "session_support.h"
 #include "status_map.h"
@@ -24,40 +26,44 @@ Status SessionManager::Check(const Caller& caller, Action action, const std::str
 }
 
 int SessionManager::jobs_in_memory() {
-  std::vector<std::shared_ptr<Session>> all;
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    for (auto& [id, s] : sessions_) all.push_back(s);
-  }
+  std::lock_guard<std::mutex> lock(sessions_mutex_);
   int n = 0;
-  for (auto& s : all) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    n += s->job ? 1 : 0;
-  }
+  for (auto& [id, s] : sessions_) n += s->open_here() ? 1 : 0;
   return n;
 }
 
-Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string& id) {
-  auto found = FindFor(caller, Action::kReadSession, id);
-  if (!found.ok()) return found.status();
-  std::shared_ptr<Session> s = *found;
-  std::lock_guard<std::mutex> lock(s->mutex);
-  if (!s->held && s->record.state == kStateOpen) Refresh(*s);  // fed through another server
-  EnsureSummary(*s);
-  return ProgressOf(*s);
+void SessionManager::GetAsync(const Caller& caller, const std::string& id, Reply<v1::Progress> reply) {
+  WithSession(caller, Action::kReadSession, id,
+              [this, reply = std::move(reply)](Result<std::shared_ptr<Session>> found) mutable {
+                if (!found.ok()) return reply(found.status());
+                std::shared_ptr<Session> s = *found;
+                const PublishedProgress now = s->published();
+                const bool summarised =
+                    now.progress && (now.progress->samples() > 0 || now.progress->epochs() > 0 ||
+                                     now.progress->last_acknowledged_sequence() == 0);
+                const bool elsewhere = now.progress && now.progress->state() == v1::OPEN && !s->open_here() &&
+                                       ownership_->OthersMayFeed();
+                if (now.progress && summarised && !elsewhere) return reply(*now.progress);
+                // Fed through another server (read again from storage), or an ended session without its
+                // summary (made once, by replaying it): the session's to do.
+                Exclusive(s, [this, s, reply] {
+                  if (!s->held && s->record.state == kStateOpen) Refresh(*s);
+                  EnsureSummary(*s);
+                  reply(ProgressOf(*s));
+                });
+              });
 }
 
-std::vector<std::shared_ptr<SessionManager::Session>> SessionManager::Visible(const Caller& caller) {
+std::vector<std::shared_ptr<Session>> SessionManager::Visible(const Caller& caller) {
   std::vector<std::shared_ptr<Session>> all;
   {
     std::lock_guard<std::mutex> lock(sessions_mutex_);
     for (auto& [id, s] : sessions_)
-      if (MaySee(caller, s->owner)) all.push_back(s);
+      if (MaySee(caller, s->owner())) all.push_back(s);
   }
-  // record.id and created_utc are constant once a session is in the registry.
+  // The id and the place in the order of creation are constant.
   std::sort(all.begin(), all.end(), [](const auto& a, const auto& b) {
-    return a->record.created_utc != b->record.created_utc ? a->record.created_utc < b->record.created_utc
-                                                          : a->record.id < b->record.id;
+    return a->created_utc() != b->created_utc() ? a->created_utc() < b->created_utc() : a->id() < b->id();
   });
   return all;
 }
@@ -89,9 +95,19 @@ const char* StoredState(v1::SessionState state) {
 
 }  // namespace
 
-Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller,
-                                                      const v1::ListSessionsRequest& req) {
-  if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok()) return st;
+void SessionManager::ListAsync(const Caller& caller, v1::ListSessionsRequest req,
+                               Reply<v1::ListSessionsResponse> reply) {
+  if (Status st = Check(caller, Action::kListSessions, nullptr, "list of sessions"); !st.ok())
+    return reply(st);
+  ++in_flight_;
+  requests_.Post([this, caller, req = std::move(req), reply = std::move(reply)] {
+    reply(ListBlocking(caller, req));
+    --in_flight_;
+  });
+}
+
+Result<v1::ListSessionsResponse> SessionManager::ListBlocking(const Caller& caller,
+                                                              const v1::ListSessionsRequest& req) {
   if (req.page_size() < 0 || req.page_size() > kMaxPageSize)
     return InvalidArgument(fmt::format("page_size = {}: a page has 1 to {} sessions (0: {})", req.page_size(),
                                        kMaxPageSize, kDefaultPageSize));
@@ -119,21 +135,33 @@ Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller,
   v1::ListSessionsResponse out;
   for (const SessionRecord& r : page->sessions) {
     std::shared_ptr<Session> s = Find(r.id);
-    const bool summarised = !r.progress.empty() || r.last_sequence == 0;
-    if (!s && (r.state == kStateOpen || summarised)) {  // as stored: no need to bring it into memory
-      std::shared_ptr<Session> stored = Loaded(r);
-      *out.add_sessions() = ProgressOf(*stored);
+    if (s && s->open_here()) {  // held here: its live progress
+      *out.add_sessions() = *s->published().progress;
       continue;
     }
-    if (!s) s = Adopt(Loaded(r));  // its summary is made once (EnsureSummary), under its lock
-    std::lock_guard<std::mutex> lock(s->mutex);
-    if (!s->held) Refresh(*s);  // fed through another server: as stored
-    EnsureSummary(*s);
-    *out.add_sessions() = ProgressOf(*s);
+    // As stored (a session of another server, or an ended one): without bringing it into memory. An ended
+    // session stored without a summary (abandoned at start) shows its counts once a read of it has made one.
+    *out.add_sessions() = ProgressOf(*Loaded(r));
   }
   if (page->more && !page->sessions.empty())
     out.set_next_page_token("s" + std::to_string(page->sessions.back().position));
   return out;
+}
+
+Result<SessionManager::WatchToken> SessionManager::Watch(const Caller& caller, const std::string& id,
+                                                         Session::Listener listener) {
+  auto found = FindFor(caller, Action::kReadSession, id);
+  if (!found.ok()) return found.status();
+  std::shared_ptr<Session> s = *found;
+  WatchToken token{s, s->AddListener(listener)};
+  // The progress now, at once; the listener's later calls come from the publications.
+  const PublishedProgress now = s->published();
+  listener(now, shutting_down_ || !now.progress || now.progress->state() != v1::OPEN);
+  return token;
+}
+
+void SessionManager::Unwatch(const WatchToken& token) {
+  if (token.session) token.session->RemoveListener(token.listener);
 }
 
 Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const Caller& caller,
@@ -143,27 +171,16 @@ Result<SessionManager::WaitResult> SessionManager::WaitForProgress(const Caller&
   auto found = FindFor(caller, Action::kReadSession, id);
   if (!found.ok()) return found.status();
   std::shared_ptr<Session> s = *found;
-  std::unique_lock<std::mutex> lock(s->mutex);
-  s->changed.wait_for(lock, timeout, [&] { return shutting_down_.load() || s->version > *seen; });
-  if (s->version > *seen) {
-    *seen = s->version;
-    *progress = ProgressOf(*s);
+  PublishedProgress now;
+  if (s->WaitNewer(seen, timeout, &now, [this] { return shutting_down_.load(); })) {
+    *progress = *now.progress;
     return WaitResult::kChanged;
   }
   if (shutting_down_) {
-    *progress = ProgressOf(*s);
+    *progress = *s->published().progress;
     return WaitResult::kStopping;
   }
   return WaitResult::kTimeout;
-}
-
-void SessionManager::Touch(Session& s) {
-  ++s.version;
-  {
-    std::lock_guard<std::mutex> lock(any_mutex_);
-    ++changes_;
-  }
-  any_changed_.notify_all();
 }
 
 void SessionManager::NotifyAnyWatchers() {
@@ -206,43 +223,53 @@ Result<SessionManager::WaitResult> SessionManager::WaitForAnyProgress(const Call
     }
   }
   for (auto& s : Visible(caller)) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    uint64_t& sent = cursor->versions[s->record.id];
-    if (s->version <= sent) continue;
-    EnsureSummary(*s);
-    sent = s->version;
-    changed->push_back(ProgressOf(*s));
+    const PublishedProgress now = s->published();
+    uint64_t& sent = cursor->versions[s->id()];
+    if (!now.progress || now.version <= sent) continue;
+    sent = now.version;
+    changed->push_back(*now.progress);
   }
   if (!changed->empty()) return WaitResult::kChanged;
   return shutting_down_ ? WaitResult::kStopping : WaitResult::kTimeout;
 }
 
-Result<v1::Calibration> SessionManager::GetCalibration(const Caller& caller, const std::string& serial,
-                                                       int version) {
+void SessionManager::GetCalibrationAsync(const Caller& caller, const std::string& serial, int version,
+                                         Reply<v1::Calibration> reply) {
   if (Status st = Check(caller, Action::kReadCalibrations, nullptr, "calibration of " + Quoted(serial));
       !st.ok())
-    return st;
+    return reply(st);
   if (version < 0)
-    return InvalidArgument(fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version));
-  auto r = storage_.GetCalibration(serial, version);
-  if (!r.ok()) return r.status();
-  return ToApi(*r, true);
+    return reply(
+        InvalidArgument(fmt::format("version = {}: versions are 1, 2, …; 0 asks for the latest", version)));
+  ++in_flight_;
+  requests_.Post([this, serial, version, reply = std::move(reply)] {
+    auto r = storage_.GetCalibration(serial, version);
+    reply(r.ok() ? ToApi(*r, true) : Result<v1::Calibration>(r.status()));
+    --in_flight_;
+  });
 }
 
-Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const Caller& caller,
-                                                                      const std::string& serial) {
+void SessionManager::ListCalibrationsAsync(const Caller& caller, const std::string& serial,
+                                           Reply<v1::ListCalibrationsResponse> reply) {
   if (Status st = Check(caller, Action::kReadCalibrations, nullptr, "calibrations of " + Quoted(serial));
       !st.ok())
-    return st;
-  auto list = storage_.ListCalibrations(serial);
-  if (!list.ok()) return list.status();
-  v1::ListCalibrationsResponse out;
-  for (const CalibrationRecord& r : *list) {
-    auto c = ToApi(r, false);
-    if (!c.ok()) return c.status();
-    *out.add_calibrations() = std::move(c).value();
-  }
-  return out;
+    return reply(st);
+  ++in_flight_;
+  requests_.Post([this, serial, reply = std::move(reply)] {
+    const auto answer = [&]() -> Result<v1::ListCalibrationsResponse> {
+      auto list = storage_.ListCalibrations(serial);
+      if (!list.ok()) return list.status();
+      v1::ListCalibrationsResponse out;
+      for (const CalibrationRecord& r : *list) {
+        auto c = ToApi(r, false);
+        if (!c.ok()) return c.status();
+        *out.add_calibrations() = std::move(c).value();
+      }
+      return out;
+    };
+    reply(answer());
+    --in_flight_;
+  });
 }
 
 // SPEC §15 "Units of one type" (session_manager.h).

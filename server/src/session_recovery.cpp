@@ -1,6 +1,6 @@
-// A session's life outside the requests (issue 11): the jobs rebuilt from storage (at start, or for a session
-// opened again), the sessions that leave OPEN, and the background thread that abandons idle sessions and
-// refreshes live estimates at the end of each burst of packets.
+// A session's life outside the requests (issues 11, 24): the jobs rebuilt from storage (at start, or for a
+// session opened again), the sessions that leave OPEN, the start, and the background thread that abandons
+// idle sessions, checks which sessions this server still holds, and lets go of ended sessions nobody uses.
 #include <fmt/format.h>
 #include <malloc.h>
 #include <spdlog/spdlog.h>
@@ -8,6 +8,7 @@
 #include <ctime>
 
 #include "astrocal/adapter/convert.h"
+#include "ownership.h"
 #include "session_manager.h"
 #include "session_support.h"
 
@@ -16,17 +17,6 @@ namespace astrocal::server {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-
-// The live estimate is refreshed when no packet has come for this long (the end of a burst).
-constexpr auto kBurstQuiet = std::chrono::milliseconds(200);
-// How long ago a stored "YYYY-MM-DDTHH:MM:SSZ" was (0 when it cannot be read).
-Clock::duration AgeOf(const std::string& utc) {
-  std::tm tm{};
-  if (!strptime(utc.c_str(), "%Y-%m-%dT%H:%M:%SZ", &tm)) return Clock::duration::zero();
-  const std::time_t then = timegm(&tm);
-  const std::time_t now = std::time(nullptr);
-  return now > then ? std::chrono::seconds(now - then) : Clock::duration::zero();
-}
 
 }  // namespace
 
@@ -57,7 +47,6 @@ Status SessionManager::RebuildJob(Session& s) {
     return Status(StatusCode::kInternal, fmt::format("session {}: {} packets stored, {} acknowledged",
                                                      s.record.id, packets, s.record.last_sequence));
   (*job)->RefreshEstimate(NowUtc());
-  s.last_refresh = Clock::now();
   s.job = std::move(job).value();
   s.record.last_sample_k = s.job->last_sample_k();
   s.record.last_epoch_n = s.job->last_epoch_n();
@@ -78,6 +67,7 @@ v1::Progress SessionManager::ProgressOf(const Session& s) const {
   p.set_state_reason(s.record.state_reason);
   p.set_last_acknowledged_sequence(s.record.last_sequence);
   *p.mutable_audit() = s.audit;
+  p.set_solving(s.finishing.load());
   return p;
 }
 
@@ -123,192 +113,8 @@ Status SessionManager::Leave(Session& s, const std::string& state, const std::st
   malloc_trim(0);
   s.record.state = state;
   s.record.state_reason = reason;
-  Touch(s);
+  Publish(s);
   return Status::Ok();
-}
-
-// --- sessions held by one server of several (issue 15, part 2)
-// -------------------------------------------------------------
-
-std::shared_ptr<SessionManager::Session> SessionManager::Loaded(const SessionRecord& r) {
-  auto s = std::make_shared<Session>();
-  s->record = r;
-  if (!r.progress.empty()) (void)s->summary.ParseFromString(r.progress);
-  if (!r.audit.empty()) (void)s->audit.ParseFromString(r.audit);
-  s->owner = s->audit.opened_by().token();
-  v1::SessionHeader header;
-  if (header.ParseFromString(r.header))
-    if (auto device = adapter::FromProto(header); device.ok()) s->device = *device;
-  s->last_activity = Clock::now() - AgeOf(r.updated_utc);
-  s->held = !storage_.Shared();
-  return s;
-}
-
-std::shared_ptr<SessionManager::Session> SessionManager::Adopt(std::shared_ptr<Session> s) {
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    auto [it, inserted] = sessions_.emplace(s->record.id, s);
-    if (!inserted) return it->second;
-  }
-  NotifyAnyWatchers();
-  return s;
-}
-
-Status SessionManager::Hold(Session& s) {
-  if (s.held) return Status::Ok();
-  std::string previous;
-  auto claimed = storage_.ClaimSession(s.record.id, &previous);
-  if (!claimed.ok()) {
-    if (HeldElsewhere(claimed.status())) return claimed.status();
-    return StorageFailure(claimed.status(), "session " + s.record.id + " could not be taken over",
-                          "try again");
-  }
-  const auto taken = Loaded(*claimed);
-  s.record = taken->record;
-  s.summary = taken->summary;
-  s.audit = taken->audit;
-  s.last_activity = Clock::now();
-  s.summary_tried = false;
-  if (s.record.state == kStateOpen) {
-    if (Status st = places_.Take(s.owner); !st.ok()) {  // a place among the open sessions, reserved
-      metrics_.CountError("RESOURCE_EXHAUSTED");
-      (void)storage_.ReleaseSession(s.record.id);  // another server may take it
-      return Status(StatusCode::kResourceExhausted,
-                    fmt::format("session {} cannot be taken over here: {}", s.record.id, st.message()))
-          .WithReason(st.reason(), st.retry_after_s());
-    }
-    if (Status st = RebuildJob(s); !st.ok()) {
-      places_.Give(s.owner);
-      (void)storage_.ReleaseSession(s.record.id);
-      return st;
-    }
-  }
-  s.held = true;
-  Touch(s);
-  spdlog::info("session {} ({}): taken over{}, {} packets acknowledged", s.record.id, s.record.serial,
-               previous.empty() ? std::string() : " from " + previous + ", which is gone",
-               s.record.last_sequence);
-  return Status::Ok();
-}
-
-void SessionManager::Refresh(Session& s) {
-  if (s.held) return;
-  auto r = storage_.GetSession(s.record.id);
-  if (!r.ok()) return;  // as known; the next read tries again
-  const auto now = Loaded(*r);
-  s.record = now->record;
-  s.summary = now->summary;
-  s.audit = now->audit;
-}
-
-void SessionManager::LetGo(Session& s, const std::string& why) {
-  if (!s.held) return;
-  if (s.job) {
-    ReleaseJob(s);
-    if (s.record.state == kStateOpen) places_.Give(s.owner);
-  }
-  s.held = false;
-  Touch(s);
-  s.changed.notify_all();
-  spdlog::warn("session {} ({}): let go: {}", s.record.id, s.record.serial, why);
-}
-
-void SessionManager::DropTakenOver() {
-  auto held = storage_.HeldOpenSessions();
-  if (!held.ok()) return;  // the database cannot be read now: the next round
-  std::vector<std::shared_ptr<Session>> all;
-  {
-    std::lock_guard<std::mutex> lock(sessions_mutex_);
-    for (auto& [id, s] : sessions_) all.push_back(s);
-  }
-  for (auto& s : all) {
-    std::lock_guard<std::mutex> lock(s->mutex);
-    if (s->held && s->record.state == kStateOpen &&
-        std::find(held->begin(), held->end(), s->record.id) == held->end()) {
-      // Read again under the lock: a session this server has just claimed is held by now.
-      auto again = storage_.HeldOpenSessions();
-      if (again.ok() && std::find(again->begin(), again->end(), s->record.id) == again->end())
-        LetGo(*s, "another astrocal-server has taken it over");
-    }
-  }
-}
-
-void SessionManager::AbandonOrphans() {
-  auto idle = storage_.IdleOpenSessions(config_.limits.abandon_after_s);
-  if (!idle.ok()) return;  // the next round
-  for (const std::string& id : *idle) {
-    auto stored = storage_.GetSession(id);
-    if (!stored.ok()) continue;
-    std::shared_ptr<Session> s = Find(id);
-    if (!s) s = Adopt(Loaded(*stored));
-    std::lock_guard<std::mutex> lock(s->mutex);
-    if (s->held) continue;  // taken here meanwhile
-    std::string previous;
-    auto claimed = storage_.ClaimSession(id, &previous);
-    if (!claimed.ok()) continue;  // its holder lives (or the database is busy): not an orphan
-    const auto taken = Loaded(*claimed);
-    s->record = taken->record;
-    s->summary = taken->summary;
-    s->audit = taken->audit;
-    if (s->record.state != kStateOpen) {  // ended meanwhile
-      (void)storage_.ReleaseSession(id);
-      continue;
-    }
-    const std::string reason =
-        fmt::format("no packet for {:g} s and its server ({}) is gone (limits.abandon_after_s)",
-                    config_.limits.abandon_after_s, Quoted(previous, 200));
-    // No job: nothing was replayed for this, and the progress summary is made if someone asks
-    // (EnsureSummary).
-    if (Status st = Leave(*s, kStateAbandoned, reason); !st.ok()) {
-      spdlog::warn("session {} ({}): could not be marked abandoned: {}", id, s->record.serial, st.message());
-      (void)storage_.ReleaseSession(id);  // the next round, here or elsewhere
-      continue;
-    }
-    s->held = true;
-    spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", id,
-                 s->record.serial, reason);
-    s->changed.notify_all();
-  }
-}
-
-Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::string& id,
-                                            const std::string& reason) {
-  if (reason.size() > kMaxReasonBytes)
-    return InvalidArgument(fmt::format("reason is {} bytes; at most {}", reason.size(), kMaxReasonBytes));
-  auto found = FindFor(caller, Action::kCancel, id);
-  if (!found.ok()) return found.status();
-  std::shared_ptr<Session> s = *found;
-  std::unique_lock<std::mutex> lock(s->mutex);
-  const auto calibrated = [&] {
-    return FailedPrecondition(fmt::format(
-        "session {} is calibrated: a calibration is never withdrawn by cancelling its session", id));
-  };
-  Refresh(*s);  // shared storage: as stored (another server may have ended it)
-  if (s->record.state == kStateCalibrated) return calibrated();
-  if (s->record.state != kStateCancelled) {
-    if (Status st = Hold(*s); !st.ok()) return st;  // shared storage: this server's to cancel
-    if (s->record.state == kStateCalibrated) return calibrated();
-  }
-  if (s->record.state != kStateCancelled) {
-    const bool was_open = s->record.state == kStateOpen;
-    const std::string why = reason.empty() ? "cancelled by the station" : reason;
-    v1::Audit audit = s->audit;
-    *audit.mutable_cancelled_by() = ActorOf(caller);
-    if (Status st = Leave(*s, kStateCancelled, why, &audit); !st.ok()) {
-      if (HeldElsewhere(st)) {
-        LetGo(*s, st.message());
-        return st;
-      }
-      return StorageFailure(st, "the session could not be cancelled", "try again");
-    }
-    if (was_open) places_.Give(s->owner);
-    spdlog::info("session {} ({}): cancelled by {}: {}", id, s->record.serial, caller.ToString(),
-                 Quoted(why, 256));
-  }
-  v1::Progress p = ProgressOf(*s);
-  lock.unlock();
-  s->changed.notify_all();
-  return p;
 }
 
 // --- start and the background thread
@@ -336,18 +142,15 @@ Status SessionManager::Recover() {
   // Only the OPEN sessions come into memory (with their jobs); an ended one is read from storage when asked
   // for.
   Status st = ForEachStored(kStateOpen, [&](const SessionRecord& stored) -> Status {
-    SessionRecord r = stored;
-    if (storage_.Shared()) {
-      // Another server's session while it lives; this one's, once its holder is gone.
-      auto claimed = storage_.ClaimSession(r.id);
-      if (!claimed.ok()) {
-        if (!HeldElsewhere(claimed.status())) return claimed.status();
-        ++elsewhere;  // shown as stored, not fed
-        return Status::Ok();
-      }
-      r = *claimed;
-      if (r.state != kStateOpen) return Status::Ok();  // ended meanwhile
+    // Shared: another server's session while it lives; this one's, once its holder is gone.
+    auto taken = ownership_->TakeAtStart(stored);
+    if (!taken.ok()) {
+      if (!HeldElsewhere(taken.status())) return taken.status();
+      ++elsewhere;  // shown as stored, not fed
+      return Status::Ok();
     }
+    const SessionRecord r = *taken;
+    if (r.state != kStateOpen) return Status::Ok();  // ended meanwhile
     auto s = Loaded(r);
     s->held = true;
     v1::SessionHeader header;
@@ -375,14 +178,15 @@ Status SessionManager::Recover() {
       ++repair;
       return Leave(*s, kStateNeedsRepair, "its stored packets could not be replayed: " + replay.message());
     }
-    places_.TakeAnyway(s->owner);
+    places_.TakeAnyway(s->owner());
     ++replayed;
+    Publish(*s);
     std::lock_guard<std::mutex> lock(sessions_mutex_);
     sessions_[r.id] = s;
     return Status::Ok();
   });
   if (!st.ok()) return st;
-  if (!storage_.Shared()) {
+  if (ownership_->RetriesRepairsAtStart()) {
     // Sessions kept for repair are tried again: a repaired database, or a newer server, may replay them now.
     // Once they replay they are ABANDONED (not OPEN: their station may be long gone), and OpenSession with
     // their key opens them again.
@@ -415,6 +219,7 @@ Status SessionManager::Recover() {
 }
 
 void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
+  s.abandon_asked = false;
   if (!s.held || s.record.state != kStateOpen || now < s.next_abandon_try) return;
   const double idle_s = std::chrono::duration<double>(now - s.last_activity).count();
   if (idle_s < config_.limits.abandon_after_s) return;
@@ -422,15 +227,13 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
                                          config_.limits.abandon_after_s);
   if (Status st = Leave(s, kStateAbandoned, reason); !st.ok()) {
     if (HeldElsewhere(st)) return LetGo(s, st.message());
-    spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.record.id, s.record.serial,
-                 st.message());
+    spdlog::warn("session {} ({}): could not be marked abandoned: {}", s.id(), s.record.serial, st.message());
     s.next_abandon_try = now + std::chrono::seconds(10);  // not every 100 ms while the disk is full
     return;
   }
-  places_.Give(s.owner);
-  spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.record.id,
+  places_.Give(s.owner());
+  spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.id(),
                s.record.serial, reason);
-  s.changed.notify_all();
 }
 
 void SessionManager::EvictUnused() {
@@ -439,12 +242,10 @@ void SessionManager::EvictUnused() {
   if (sessions_.size() <= kResidentEnded) return;
   // Under sessions_mutex_ nobody can take a new reference to a session: one only the registry holds is
   // unused.
-  std::vector<std::pair<Clock::time_point, std::string>> unused;
+  std::vector<std::pair<int64_t, std::string>> unused;
   for (auto& [id, s] : sessions_) {
-    if (s.use_count() != 1) continue;
-    std::unique_lock<std::mutex> session_lock(s->mutex, std::try_to_lock);
-    if (!session_lock.owns_lock() || (s->held && s->record.state == kStateOpen)) continue;
-    unused.emplace_back(s->last_activity, id);
+    if (s.use_count() != 1 || s->open_here() || s->strand().busy()) continue;
+    unused.emplace_back(s->last_activity_ns.load(), id);
   }
   if (unused.size() <= kResidentEnded) return;
   std::sort(unused.begin(), unused.end());
@@ -463,7 +264,7 @@ void SessionManager::Background() {
     }
     if (shutting_down_) break;
     const auto now = Clock::now();
-    if (storage_.Shared() && now >= next_ownership_check) {
+    if (ownership_->HasRounds() && now >= next_ownership_check) {
       DropTakenOver();
       if (++ownership_checks % 3 == 0) AbandonOrphans();  // every 6 s
       next_ownership_check = now + std::chrono::seconds(2);
@@ -472,21 +273,19 @@ void SessionManager::Background() {
     // What a burst left in the allocator's arenas (messages gRPC refused as too large, replays) goes back to
     // the kernel; the large bodies the handlers took are trimmed after them (body_budget.h).
     if (++ticks % 50 == 0) malloc_trim(0);
-    std::vector<std::shared_ptr<Session>> all;
+    std::vector<std::shared_ptr<Session>> idle;
     {
+      const int64_t now_ns = now.time_since_epoch().count();
+      const auto after_ns = static_cast<int64_t>(config_.limits.abandon_after_s * 1e9);
       std::lock_guard<std::mutex> lock(sessions_mutex_);
-      for (auto& [id, s] : sessions_) all.push_back(s);
+      for (auto& [id, s] : sessions_)
+        if (s->open_here() && !s->abandon_asked && now_ns - s->last_activity_ns.load() >= after_ns)
+          idle.push_back(s);
     }
-    for (auto& s : all) {
-      std::unique_lock<std::mutex> lock(s->mutex, std::try_to_lock);
-      if (!lock.owns_lock() || s->record.state != kStateOpen) continue;  // busy: next round
-      AbandonIfIdle(*s, now);
-      if (s->job && s->job->estimate_stale() && now - s->last_activity >= kBurstQuiet) {
-        s->job->RefreshEstimate(NowUtc());  // the end of a burst: the estimate of every packet so far
-        s->last_refresh = now;
-        Touch(*s);
-        s->changed.notify_all();
-      }
+    // Abandoned by their strands, which know whether a packet came meanwhile.
+    for (auto& s : idle) {
+      s->abandon_asked = true;
+      Exclusive(s, [this, s] { AbandonIfIdle(*s, Clock::now()); });
     }
   }
 }

@@ -2,6 +2,8 @@
 // and a caller are told.
 #pragma once
 
+#include <chrono>
+#include <ctime>
 #include <string>
 
 #include "astrocal/core/status.h"
@@ -18,6 +20,15 @@ inline Status StorageFailure(const Status& st, const std::string& what, const st
   return Status(st.code() == StatusCode::kOk ? StatusCode::kInternal : st.code(),
                 what + " (" + st.message() + ")" + (advice.empty() ? "" : "; " + advice))
       .WithReason(st.reason(), st.retry_after_s());
+}
+
+// How long ago a stored "YYYY-MM-DDTHH:MM:SSZ" was (0 when it cannot be read).
+inline std::chrono::steady_clock::duration AgeOf(const std::string& utc) {
+  std::tm tm{};
+  if (!strptime(utc.c_str(), "%Y-%m-%dT%H:%M:%SZ", &tm)) return std::chrono::steady_clock::duration::zero();
+  const std::time_t then = timegm(&tm);
+  const std::time_t now = std::time(nullptr);
+  return now > then ? std::chrono::seconds(now - then) : std::chrono::steady_clock::duration::zero();
 }
 
 inline v1::Actor ActorOf(const Caller& caller) {

@@ -76,9 +76,15 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   std::thread watcher(
       [&] { RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 60 "); });
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --rate 2000", &out), 0) << out;
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --rate 200", &out), 0) << out;
   watcher.join();
-  EXPECT_NE(watched.find("plan_enough=no next_azimuth_deg="), std::string::npos) << watched.substr(0, 3000);
+  // The plan is the live estimate's (issue 24): made on the solve pool after new data, so the stream runs at
+  // 200x real time (≈ 2.7 s), not as fast as it can: a stream of 0.3 s may be finished and CALIBRATED before
+  // the pool's first estimate is published (then there is no plan to show); the lines carry whichever it
+  // says.
+  const std::string tail = watched.substr(watched.size() > 3000 ? watched.size() - 3000 : 0);
+  EXPECT_NE(watched.find(" next_azimuth_deg="), std::string::npos) << tail;
+  EXPECT_NE(watched.find("plan_enough="), std::string::npos) << tail;
   EXPECT_NE(watched.find("state=CALIBRATED"), std::string::npos) << watched.substr(0, 3000);
 
   // A target of two numbers is refused before anything is simulated.

@@ -53,8 +53,13 @@ TEST(GrpcApi, StreamedPaperSessionEqualsTheOfflineSolve) {
   EXPECT_EQ(p.condition().bundles_size(), 3);
   ASSERT_EQ(p.estimate().beta_deg_size(), 3);                 // the live estimate
   ASSERT_EQ(p.estimate().sigma_beta_total_arcsec_size(), 3);  // with its total σ (SPEC §13)
-  for (int i = 0; i < 3; ++i)
-    EXPECT_GT(p.estimate().sigma_beta_total_arcsec(i), p.estimate().sigma_beta_arcsec(i));
+  // The configured estimator's (batch co-estimates constants: its own σ may be its total already), and the
+  // paper's beside it, whose total adds the systematics of SPEC §13.
+  ASSERT_EQ(p.paper_estimate().sigma_beta_total_arcsec_size(), 3);
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_GE(p.estimate().sigma_beta_total_arcsec(i), p.estimate().sigma_beta_arcsec(i));
+    EXPECT_GT(p.paper_estimate().sigma_beta_total_arcsec(i), p.paper_estimate().sigma_beta_arcsec(i));
+  }
   v1::Calibration cal;
   const grpc::Status st = Finish(*stub, id, &cal);
   ASSERT_TRUE(st.ok()) << st.error_message();

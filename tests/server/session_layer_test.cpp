@@ -6,9 +6,14 @@
 #include <spdlog/spdlog.h>
 
 #include <chrono>
+#include <condition_variable>
+#include <future>
+#include <mutex>
 #include <set>
 #include <thread>
 
+#include "astrocal/core/covariance.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
 #include "memory_storage.h"
 #include "model_sessions.h"
@@ -58,7 +63,7 @@ TEST_F(SessionLayer, ACancelledSessionKeepsItsDataAndTakesNoMore) {
   Start();
   const ScriptedSession s = MakeScriptedSession("LIFE-1", "life", true, 1);
   const std::string id = Open(s, "life-1");
-  ASSERT_TRUE(Send(s, id, 0, 5).ok());
+  ASSERT_EQ(Send(s, id, 0, 5).ToString(), "OK");
   auto cancelled = manager_->Cancel(kCaller, id, "the unit fell off the stand");
   ASSERT_TRUE(cancelled.ok()) << cancelled.status().message();
   EXPECT_EQ(cancelled->state(), v1::CANCELLED);
@@ -89,7 +94,7 @@ TEST_F(SessionLayer, ACancelledSessionKeepsItsDataAndTakesNoMore) {
   EXPECT_EQ(manager_->Open(kCaller, again)->state(), v1::CANCELLED);
   // A calibrated session is never withdrawn by cancelling it.
   const std::string id2 = Open(s, "life-2");
-  ASSERT_TRUE(Send(s, id2, 0, s.packets.size()).ok());
+  ASSERT_EQ(Send(s, id2, 0, s.packets.size()).ToString(), "OK");
   ASSERT_TRUE(manager_->Finish(kCaller, id2).ok());
   EXPECT_EQ(manager_->Cancel(kCaller, id2, "").status().code(), StatusCode::kFailedPrecondition);
   EXPECT_EQ(manager_->Cancel(kCaller, "s-nobody", "").status().code(), StatusCode::kNotFound);
@@ -103,7 +108,7 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
   Start(limits);
   const ScriptedSession s = MakeScriptedSession("IDLE-1", "idle", true, 2);
   const std::string id = Open(s, "idle-1");
-  ASSERT_TRUE(Send(s, id, 0, 6).ok());
+  ASSERT_EQ(Send(s, id, 0, 6).ToString(), "OK");
   EXPECT_EQ(manager_->jobs_in_memory(), 1);
   for (int i = 0; i < 40 && manager_->Get(kCaller, id)->state() != v1::ABANDONED; ++i)
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
@@ -129,7 +134,7 @@ TEST_F(SessionLayer, AnIdleSessionIsAbandonedAndItsKeyOpensItAgain) {
   EXPECT_EQ(reopened->state(), v1::OPEN);
   EXPECT_EQ(reopened->last_acknowledged_sequence(), 6);
   ASSERT_TRUE(reopened->has_last_sample_k());
-  ASSERT_TRUE(Send(s, id, 6, s.packets.size()).ok());
+  ASSERT_EQ(Send(s, id, 6, s.packets.size()).ToString(), "OK");
   auto cal = manager_->Finish(kCaller, id);
   ASSERT_TRUE(cal.ok()) << cal.status().message();
   // The same β as the uninterrupted session.
@@ -147,7 +152,7 @@ TEST_F(SessionLayer, ASessionIdleAcrossARestartIsAbandonedAtStartNotReplayed) {
   Start(limits);
   const ScriptedSession s = MakeScriptedSession("IDLE-2", "idle2", true, 12);
   const std::string id = Open(s, "idle2-1");
-  ASSERT_TRUE(Send(s, id, 0, 3).ok());
+  ASSERT_EQ(Send(s, id, 0, 3).ToString(), "OK");
   manager_ = nullptr;  // the server stops; time passes
   std::this_thread::sleep_for(std::chrono::milliseconds(2100));
   Start(limits);
@@ -170,7 +175,7 @@ TEST_F(SessionLayer, OnlyOpenSessionsCountTowardTheLimitAndAKnownKeyIsAlwaysAnsw
   ASSERT_TRUE(manager_->Cancel(kCaller, b, "").ok());
   const std::string c = Open(s, "limit-c");  // a cancelled session frees its place
   ASSERT_FALSE(c.empty());
-  ASSERT_TRUE(Send(s, a, 0, s.packets.size()).ok());
+  ASSERT_EQ(Send(s, a, 0, s.packets.size()).ToString(), "OK");
   ASSERT_TRUE(manager_->Finish(kCaller, a).ok());
   EXPECT_FALSE(Open(s, "limit-d").empty());  // so does a finished one
   Open(s, "limit-e", StatusCode::kResourceExhausted);
@@ -181,7 +186,7 @@ TEST_F(SessionLayer, ARepeatIsAcknowledgedOnlyWithTheSameContent) {
   Start();
   const ScriptedSession s = MakeScriptedSession("REPEAT-1", "repeat", true, 4);
   const std::string id = Open(s, "repeat-1");
-  ASSERT_TRUE(Send(s, id, 0, 4).ok());
+  ASSERT_EQ(Send(s, id, 0, 4).ToString(), "OK");
   v1::IngestRequest same = s.packets[2];
   same.set_session_id(id);
   auto acked = manager_->Ingest(kCaller, same);
@@ -202,47 +207,67 @@ TEST_F(SessionLayer, ARepeatIsAcknowledgedOnlyWithTheSameContent) {
   EXPECT_TRUE(manager_->Ingest(kCaller, same).ok());
 }
 
-TEST_F(SessionLayer, TheLiveEstimateIsRefreshedAtTheEndOfABurstAndIsTheStoredOneAfterFinish) {
-  Limits limits;
-  limits.estimate_refresh_s = 3600;  // never by the clock while the test runs: only at a burst's end
-  Start(limits);
+// Issue 24: the live estimate is the configured estimator on every increment received (the numbers that will
+// be stored), with the paper's beside it, both current once the last packet's refresh is done; after the
+// finish it is the stored calibration's.
+TEST_F(SessionLayer, TheProgressAfterAFastStreamIsTheConfiguredEstimatorOnAllItsDataAndThePapersBeside) {
+  Start();
   const ScriptedSession s = MakeScriptedSession("LIVE-1", "live", true, 5);
   const std::string id = Open(s, "live-1");
-  ASSERT_TRUE(Send(s, id, 0, s.packets.size()).ok());
-  // Right after the last packet the estimate may be from the first increments; after the burst it is from
-  // all.
-  v1::Progress p;
-  for (int i = 0; i < 40; ++i) {
-    p = *manager_->Get(kCaller, id);
-    if (p.estimate().increments() == p.increments_used()) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-  }
+  ASSERT_EQ(Send(s, id, 0, s.packets.size()).ToString(), "OK");
+  manager_->WaitUntilIdle();  // the last packet's refresh, off the strand
+  const v1::Progress p = *manager_->Get(kCaller, id);
+  // The same increments in the core, computed here.
+  CalibrationOptions options;
+  options.estimator.kind = ServerConfig{}.estimator;
+  auto truth = IncrementalCalibration::Create(s.device, options);
+  ASSERT_TRUE(truth.ok());
+  for (const v1::IngestRequest& packet : s.packets) ASSERT_TRUE(testing::FeedPacket(packet, *truth).ok());
+  const SessionView view{&truth->device(), truth->epochs(), truth->increments()};
+  auto batch = Estimate(view, options.estimator);
+  ASSERT_TRUE(batch.ok()) << batch.status().message();
+  auto paper = EstimatePaper(truth->increments(), options.estimator.gauss_newton);
+  ASSERT_TRUE(paper.ok());
+  AddPaperSystematics(view, *paper);
   ASSERT_EQ(p.estimate().beta_deg_size(), 3);
+  EXPECT_EQ(p.estimate().estimator(), EstimatorKindName(options.estimator.kind));
+  EXPECT_EQ(p.estimate().increments(), static_cast<int>(truth->increments().size()));
   EXPECT_EQ(p.estimate().increments(), p.increments_used());
-  EXPECT_EQ(p.estimate().estimator(), "paper");
+  EXPECT_EQ(p.paper_estimate().estimator(), "paper");
+  EXPECT_EQ(p.paper_estimate().increments(), p.increments_used());
+  for (int i = 0; i < 3; ++i) {
+    // The configured estimator bit for bit (the same data, the same code); the paper's Gauss–Newton
+    // warm-started from its last estimate, to its own tolerance.
+    EXPECT_EQ(p.estimate().beta_deg(i), batch->beta_rad[i] * so3::kRadToDeg) << i;
+    EXPECT_EQ(p.estimate().sigma_beta_total_arcsec(i),
+              SigmaOf(batch->P_beta_total_rad2)[i] * so3::kRadToArcsec);
+    EXPECT_NEAR(p.paper_estimate().beta_deg(i), paper->beta_rad[i] * so3::kRadToDeg, 1e-6 / 3600.0) << i;
+    EXPECT_NEAR(p.paper_estimate().sigma_beta_total_arcsec(i),
+                SigmaOf(paper->P_beta_total_rad2)[i] * so3::kRadToArcsec, 1e-6);
+  }
   EXPECT_GT(p.estimate().epoch_n(), 0);
   EXPECT_EQ(p.estimate().computed_utc().size(), 20u);
   auto cal = manager_->Finish(kCaller, id);
   ASSERT_TRUE(cal.ok());
   const v1::Progress done = *manager_->Get(kCaller, id);
   EXPECT_EQ(done.state(), v1::CALIBRATED);
+  EXPECT_FALSE(done.solving());
   EXPECT_EQ(done.estimate().estimator(), cal->estimator());
   for (int i = 0; i < 3; ++i) {
     EXPECT_EQ(done.estimate().beta_deg(i), cal->beta_deg(i));
     EXPECT_EQ(done.estimate().sigma_beta_total_arcsec(i), cal->sigma_beta_total_arcsec(i));
+    EXPECT_EQ(cal->beta_deg(i), p.estimate().beta_deg(i)) << "the live numbers are those stored";
   }
   // A restart reads the same from storage.
   manager_ = nullptr;
-  Start(limits);
+  Start();
   const v1::Progress after = *manager_->Get(kCaller, id);
   EXPECT_EQ(after.estimate().beta_deg(0), cal->beta_deg(0));
   EXPECT_EQ(after.increments_used(), done.increments_used());
 }
 
-TEST_F(SessionLayer, TheLiveEstimateIsRefreshedDuringAFastStreamNotOnlyAfterIt) {
-  Limits limits;
-  limits.estimate_refresh_s = 0.02;  // a station sends faster than the estimate is refreshed
-  Start(limits);
+TEST_F(SessionLayer, TheLiveEstimateFollowsTheDataDuringAFastStream) {
+  Start();
   const ScriptedSession s = MakeScriptedSession("FAST-1", "fast", true, 11, 500);
   const std::string id = Open(s, "fast-1");
   std::set<int> seen;  // the increments the estimate came from, as the packets go
@@ -252,7 +277,7 @@ TEST_F(SessionLayer, TheLiveEstimateIsRefreshedDuringAFastStreamNotOnlyAfterIt) 
     auto r = manager_->Ingest(kCaller, p);
     ASSERT_TRUE(r.ok()) << r.status().message();
     if (r->progress().has_estimate()) seen.insert(r->progress().estimate().increments());
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // never the 200 ms quiet that ends a burst
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // a station's pace, faster than any clock
   }
   EXPECT_GE(seen.size(), 3u) << "the estimate froze while the packets came";
 }
@@ -268,7 +293,7 @@ TEST_F(SessionLayer, WatchersGetAnEventOnlyWhenTheProgressChangedAndAFinalOneAtS
   // Nothing new: the wait times out without an event.
   EXPECT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(50), &p),
             SessionManager::WaitResult::kTimeout);
-  ASSERT_TRUE(Send(s, id, 0, 1).ok());
+  ASSERT_EQ(Send(s, id, 0, 1).ToString(), "OK");
   EXPECT_EQ(*manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(50), &p),
             SessionManager::WaitResult::kChanged);
   EXPECT_EQ(p.last_acknowledged_sequence(), 1);
@@ -339,7 +364,7 @@ TEST_F(SessionLayer, FinishedSessionsLeaveMemoryAndAreStillRead) {
   std::vector<std::string> ids;
   for (int i = 0; i < 5; ++i) {
     ids.push_back(Open(s, fmt::format("mem-{}", i)));
-    ASSERT_TRUE(Send(s, ids.back(), 0, s.packets.size()).ok());
+    ASSERT_EQ(Send(s, ids.back(), 0, s.packets.size()).ToString(), "OK");
     ASSERT_TRUE(manager_->Finish(kCaller, ids.back()).ok());
   }
   EXPECT_EQ(manager_->jobs_in_memory(), 0);
@@ -350,6 +375,60 @@ TEST_F(SessionLayer, FinishedSessionsLeaveMemoryAndAreStillRead) {
     EXPECT_TRUE(p.condition().holds());
     EXPECT_TRUE(manager_->Finish(kCaller, id).ok());  // the stored calibration, from storage
   }
+}
+
+// Issue 24: while one session's final solve runs (held here on purpose), the rest of the server answers: that
+// session shows it is being solved, another session takes packets, is read and watched, and a second finish
+// of the first joins the same solve (one calibration).
+TEST_F(SessionLayer, ReadsWatchesAndPacketsOfOthersAnswerWhileASolveRuns) {
+  Start();
+  std::mutex mutex;
+  std::condition_variable cv;
+  bool solving = false, release = false;
+  int solves = 0;
+  manager_->set_before_final_solve([&](const std::string&) {
+    std::unique_lock<std::mutex> lock(mutex);
+    ++solves;
+    solving = true;
+    cv.notify_all();
+    cv.wait(lock, [&] { return release; });
+  });
+  const ScriptedSession a = MakeScriptedSession("SOLVE-A", "solve-a", true, 21);
+  const ScriptedSession b = MakeScriptedSession("SOLVE-B", "solve-b", true, 22);
+  const std::string ida = Open(a, "solve-a-1"), idb = Open(b, "solve-b-1");
+  ASSERT_EQ(Send(a, ida, 0, a.packets.size()).ToString(), "OK");
+  ASSERT_EQ(Send(b, idb, 0, 5).ToString(), "OK");
+  auto first = std::async(std::launch::async, [&] { return manager_->Finish(kCaller, ida); });
+  {
+    std::unique_lock<std::mutex> lock(mutex);
+    ASSERT_TRUE(cv.wait_for(lock, std::chrono::seconds(30), [&] { return solving; }));
+  }
+  auto second = std::async(std::launch::async, [&] { return manager_->Finish(kCaller, ida); });
+  // Meanwhile: A says it is being solved, B is read, fed and watched.
+  const v1::Progress pa = *manager_->Get(kCaller, ida);
+  EXPECT_TRUE(pa.solving());
+  EXPECT_EQ(pa.state(), v1::OPEN);
+  EXPECT_EQ(manager_->Get(kCaller, idb)->last_acknowledged_sequence(), 5);
+  ASSERT_EQ(Send(b, idb, 5, 8).ToString(), "OK");
+  uint64_t seen = 0;
+  v1::Progress watched;
+  EXPECT_EQ(*manager_->WaitForProgress(kCaller, idb, &seen, std::chrono::seconds(5), &watched),
+            SessionManager::WaitResult::kChanged);
+  EXPECT_EQ(watched.last_acknowledged_sequence(), 8);
+  EXPECT_EQ(first.wait_for(std::chrono::milliseconds(50)), std::future_status::timeout)
+      << "the solve was held";
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    release = true;
+  }
+  cv.notify_all();
+  auto one = first.get(), two = second.get();
+  ASSERT_TRUE(one.ok()) << one.status().message();
+  ASSERT_TRUE(two.ok()) << two.status().message();
+  EXPECT_EQ(one->version(), 1);
+  EXPECT_EQ(two->version(), 1);  // the same calibration: the second finish joined the first
+  EXPECT_EQ(solves, 1);
+  EXPECT_FALSE(manager_->Get(kCaller, ida)->solving());
 }
 
 }  // namespace

@@ -1,0 +1,65 @@
+#include "session.h"
+
+namespace astrocal::server {
+
+void Session::Publish(std::shared_ptr<const v1::Progress> p, bool last) {
+  PublishedProgress now;
+  {
+    std::lock_guard<std::mutex> lock(published_mutex_);
+    published_.progress = std::move(p);
+    ++published_.version;
+    now = published_;
+  }
+  changed_.notify_all();
+  std::vector<Listener> listeners;
+  {
+    std::lock_guard<std::mutex> lock(listeners_mutex_);
+    for (auto& [token, l] : listeners_) listeners.push_back(l);
+    if (last) listeners_.clear();
+  }
+  for (Listener& l : listeners) l(now, last);
+}
+
+PublishedProgress Session::published() const {
+  std::lock_guard<std::mutex> lock(published_mutex_);
+  return published_;
+}
+
+bool Session::WaitNewer(uint64_t* seen, std::chrono::milliseconds timeout, PublishedProgress* out,
+                        const std::function<bool()>& stop) {
+  std::unique_lock<std::mutex> lock(published_mutex_);
+  changed_.wait_for(lock, timeout, [&] { return published_.version > *seen || stop(); });
+  if (published_.version <= *seen) return false;
+  *seen = published_.version;
+  *out = published_;
+  return true;
+}
+
+int Session::AddListener(Listener listener) {
+  std::lock_guard<std::mutex> lock(listeners_mutex_);
+  const int token = next_listener_++;
+  listeners_[token] = std::move(listener);
+  return token;
+}
+
+void Session::RemoveListener(int token) {
+  std::lock_guard<std::mutex> lock(listeners_mutex_);
+  listeners_.erase(token);
+}
+
+void Session::EndWatches() {
+  {
+    std::lock_guard<std::mutex> lock(published_mutex_);  // no waiter misses the wake-up
+  }
+  changed_.notify_all();
+  std::vector<Listener> listeners;
+  {
+    std::lock_guard<std::mutex> lock(listeners_mutex_);
+    for (auto& [token, l] : listeners_) listeners.push_back(std::move(l));
+    listeners_.clear();
+  }
+  const PublishedProgress now = published();
+  for (Listener& l : listeners) l(now, true);
+}
+
+}  // namespace astrocal::server
