@@ -1,6 +1,7 @@
 # Google Benchmark programs. Run: build/release/bench/astrocal_bench [--benchmark_filter=...]
-add_executable(astrocal_bench core_bench.cpp session_bench.cpp sim_bench.cpp)
-target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::format astrocal::sim benchmark::benchmark_main ZLIB::ZLIB)
+add_executable(astrocal_bench core_bench.cpp session_bench.cpp sim_bench.cpp job_bench.cpp)
+target_link_libraries(astrocal_bench PRIVATE astrocal::core astrocal::format astrocal::sim astrocal_server_lib
+                      benchmark::benchmark_main ZLIB::ZLIB)
 target_compile_definitions(astrocal_bench PRIVATE ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
 astrocal_set_warnings(astrocal_bench)
 
