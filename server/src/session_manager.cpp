@@ -4,8 +4,6 @@
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
-#include <sys/resource.h>
-#include <sys/syscall.h>
 #include <unistd.h>
 
 #include <future>
@@ -58,15 +56,12 @@ SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& m
       config_(std::move(config)),
       metrics_(metrics),
       workers_(Cores(), "astrocal-strand"),
-      solves_(Cores(), "astrocal-solve"),
+      // The solves give way to the packets and reads (nice 10), so that a node busy solving still
+      // acknowledges in time.
+      solves_(Cores(), "astrocal-solve", 10),
       requests_(kRequestThreads, "astrocal-request"),
       places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
-              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {
-  // The solves give way to the packets and reads: lower priority on the solve pool's threads (Linux takes a
-  // thread's own nice value), so that a node busy solving still acknowledges in time.
-  for (int i = 0; i < solves_.threads(); ++i)
-    solves_.Post([] { (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), 10); });
-}
+              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {}
 
 SessionManager::~SessionManager() {
   Shutdown();

@@ -1,12 +1,18 @@
 #include "strand.h"
 
 #include <pthread.h>
+#include <sys/resource.h>
+#include <sys/syscall.h>
+#include <unistd.h>
 
 namespace astrocal::server {
 
-WorkerPool::WorkerPool(int threads, const std::string& name) {
+WorkerPool::WorkerPool(int threads, const std::string& name, int nice) {
   for (int i = 0; i < std::max(1, threads); ++i) {
-    threads_.emplace_back([this] { Run(); });
+    threads_.emplace_back([this, nice] {
+      if (nice != 0) (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), nice);
+      Run();
+    });
     const std::string thread_name = (name + "-" + std::to_string(i)).substr(0, 15);
     pthread_setname_np(threads_.back().native_handle(), thread_name.c_str());
   }

@@ -17,8 +17,9 @@ namespace astrocal::server {
 
 class WorkerPool {
  public:
-  // threads: at least 1; name: for the threads' names (top, gdb).
-  WorkerPool(int threads, const std::string& name);
+  // threads: at least 1; name: for the threads' names (top, gdb); nice: each thread's nice value (Linux
+  // schedules threads by their own), 0 for the process's.
+  WorkerPool(int threads, const std::string& name, int nice = 0);
   ~WorkerPool();
   WorkerPool(const WorkerPool&) = delete;
   WorkerPool& operator=(const WorkerPool&) = delete;
