@@ -80,7 +80,7 @@ astrocal_add_test(NAME cluster_failover_test PCH service LABELS server
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
 
 astrocal_add_test(NAME session_layer_test PCH service LABELS server
-  SOURCES server/session_layer_test.cpp server/planner_config_test.cpp
+  SOURCES server/session_layer_test.cpp server/planner_config_test.cpp server/strand_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 target_compile_definitions(session_layer_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
