@@ -24,7 +24,7 @@ struct Limits {
   // Request bodies being read or parsed at once, over REST and gRPC together (bytes); a request that would
   // pass it is refused at once (503 / RESOURCE_EXHAUSTED with a retry hint) before its body is read.
   int64_t max_inflight_body_bytes = 64ll << 20;
-  double estimate_refresh_s = 1.0;  // the live estimate is refreshed at most this often while packets come
+  double estimate_refresh_s = 1.0;  // no longer used (issue 24: the live estimate follows new data); accepted
   double abandon_after_s = 3600.0;  // an OPEN session without a packet this long becomes ABANDONED
   int max_http_connections = 128;   // REST connections served at once; more are answered 503 at once
   double http_request_timeout_s = 10.0;  // to send a request's head and body; a slower client is cut off
