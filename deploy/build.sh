@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what is missing and builds one CMake preset (default: release).
-# Usage: deploy/build.sh [release|debug|asan]
+# Usage: deploy/build.sh [release|debug|asan|tsan|fuzz]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 preset="${1:-release}"

@@ -2,7 +2,9 @@
 // tokens, limits.max_open_sessions_per_caller for each of them (issue 23, item 9), so that one token cannot
 // take every place for an hour. A place is taken when a session becomes OPEN here (opened, opened again,
 // replayed at start, taken over) and given back when it leaves OPEN or this server lets it go: one type keeps
-// both counts, so that they cannot drift apart.
+// both counts, so that they cannot drift apart. A place is a value (OpenPlaces::Place) that gives itself back
+// when it goes: the session holds it, and only Session::Become (the one writer of a session's state, issue
+// 24) takes it in or lets it go, so no count is kept by hand.
 #pragma once
 
 #include <fmt/format.h>
@@ -11,6 +13,7 @@
 #include <map>
 #include <mutex>
 #include <string>
+#include <utility>
 
 #include "astrocal/core/status.h"
 #include "reasons.h"
@@ -19,6 +22,34 @@ namespace astrocal::server {
 
 class OpenPlaces {
  public:
+  // One place, given back when destroyed (or moved from and reset). Empty: no place.
+  class Place {
+   public:
+    Place() = default;
+    Place(Place&& o) noexcept : places_(std::exchange(o.places_, nullptr)), owner_(std::move(o.owner_)) {}
+    Place& operator=(Place&& o) noexcept {
+      if (this != &o) {
+        Reset();
+        places_ = std::exchange(o.places_, nullptr);
+        owner_ = std::move(o.owner_);
+      }
+      return *this;
+    }
+    Place(const Place&) = delete;
+    Place& operator=(const Place&) = delete;
+    ~Place() { Reset(); }
+    explicit operator bool() const { return places_ != nullptr; }
+    void Reset() {
+      if (places_) std::exchange(places_, nullptr)->Give(owner_);
+    }
+
+   private:
+    friend class OpenPlaces;
+    Place(OpenPlaces* places, std::string owner) : places_(places), owner_(std::move(owner)) {}
+    OpenPlaces* places_ = nullptr;
+    std::string owner_;
+  };
+
   // per_caller: whether callers are told apart (a tokens file); gauge: the metric that shows the count.
   OpenPlaces(int limit, int per_caller_limit, bool per_caller, double abandon_after_s,
              std::atomic<int64_t>* gauge)
@@ -29,7 +60,7 @@ class OpenPlaces {
         gauge_(gauge) {}
 
   // A place for a session of `owner`, or RESOURCE_EXHAUSTED naming the limit that is full.
-  Status Take(const std::string& owner) {
+  Result<Place> Take(const std::string& owner) {
     std::lock_guard<std::mutex> lock(mutex_);
     if (open_ >= limit_)
       return Status(
@@ -47,19 +78,14 @@ class OpenPlaces {
           .WithReason(reason::kOverloaded, 5.0);
     ++mine;
     Publish(++open_);
-    return Status::Ok();
+    return Place(this, owner);
   }
   // At start: the sessions that were open before, whatever the limits are today.
-  void TakeAnyway(const std::string& owner) {
+  Place TakeAnyway(const std::string& owner) {
     std::lock_guard<std::mutex> lock(mutex_);
     ++by_owner_[owner];
     Publish(++open_);
-  }
-  void Give(const std::string& owner) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    auto it = by_owner_.find(owner);
-    if (it != by_owner_.end() && --it->second <= 0) by_owner_.erase(it);
-    Publish(--open_);
+    return Place(this, owner);
   }
   int open() const {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -72,6 +98,12 @@ class OpenPlaces {
   }
 
  private:
+  void Give(const std::string& owner) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = by_owner_.find(owner);
+    if (it != by_owner_.end() && --it->second <= 0) by_owner_.erase(it);
+    Publish(--open_);
+  }
   void Publish(int open) {
     if (gauge_) *gauge_ = open;
   }

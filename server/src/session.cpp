@@ -1,6 +1,20 @@
 #include "session.h"
 
+#include <spdlog/spdlog.h>
+
 namespace astrocal::server {
+
+void Session::Become(const std::string& state, const std::string& reason, OpenPlaces::Place place) {
+  record.state = state;
+  record.state_reason = reason;
+  if (state == kStateOpen && held) {
+    if (place) place_ = std::move(place);
+    if (!place_)  // a bug of the session layer, not of the station: said, and the session goes on
+      spdlog::error("session {}: OPEN here without a place among the open sessions (please report)", id_);
+  } else {
+    place_.Reset();
+  }
+}
 
 void Session::Publish(std::shared_ptr<const v1::Progress> p, bool last) {
   PublishedProgress now;

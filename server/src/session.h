@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "astrocal/v1/calibration.pb.h"
+#include "open_places.h"
 #include "session_job.h"
 #include "storage.h"
 #include "strand.h"
@@ -54,6 +55,12 @@ class Session {
   Strand& strand() { return *strand_; }
 
   // --- the strand's alone -------------------------------------------------------------------------------
+  // The one writer of the session's state (issue 24, item 7): record.state and its reason, and the session's
+  // place among the open ones, which it holds exactly while it is OPEN and held here (`place`: the one an
+  // OPEN session held here takes; it is given back when the session leaves OPEN or this server lets it go).
+  // The other writes of `record` copy another server's stored record of a session not held here.
+  void Become(const std::string& state, const std::string& reason, OpenPlaces::Place place = {});
+  bool has_place() const { return static_cast<bool>(place_); }
   SessionRecord record;
   v1::Audit audit;  // record.audit, parsed
   DeviceDescription device;
@@ -98,6 +105,7 @@ class Session {
   const std::string id_, owner_, created_utc_;
   const int64_t position_;
   std::shared_ptr<Strand> strand_;
+  OpenPlaces::Place place_;
   std::atomic<bool> open_here_{false};
   mutable std::mutex published_mutex_;  // leaf but for the listeners' lock below
   std::condition_variable changed_;

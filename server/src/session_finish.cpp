@@ -156,9 +156,7 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
                                  "nothing was stored and the session stays open: finish it again"));
   }
   record.version = *version;
-  if (s->record.state == kStateOpen) places_.Give(s->owner());
-  s->record.state = kStateCalibrated;
-  s->record.state_reason.clear();
+  s->Become(kStateCalibrated, "");
   s->audit = audit;
   s->summary = final_progress;
   s->job.reset();
@@ -203,7 +201,6 @@ void SessionManager::CancelAsync(const Caller& caller, const std::string& id, st
             if (s->record.state == kStateCalibrated) return reply(calibrated());
           }
           if (s->record.state != kStateCancelled) {
-            const bool was_open = s->record.state == kStateOpen;
             const std::string why = reason.empty() ? "cancelled by the station" : reason;
             v1::Audit audit = s->audit;
             *audit.mutable_cancelled_by() = ActorOf(caller);
@@ -214,7 +211,6 @@ void SessionManager::CancelAsync(const Caller& caller, const std::string& id, st
               }
               return reply(StorageFailure(st, "the session could not be cancelled", "try again"));
             }
-            if (was_open) places_.Give(s->owner());
             spdlog::info("session {} ({}): cancelled by {}: {}", sid, s->record.serial, caller.ToString(),
                          Quoted(why, 256));
           }

@@ -55,13 +55,13 @@ SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& m
       ownership_(Ownership::For(storage)),
       config_(std::move(config)),
       metrics_(metrics),
+      places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
+              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions),
       workers_(Cores(), "astrocal-strand"),
       // The solves give way to the packets and reads (nice 10), so that a node busy solving still
       // acknowledges in time.
       solves_(Cores(), "astrocal-solve", 10),
-      requests_(kRequestThreads, "astrocal-request"),
-      places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
-              !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions) {}
+      requests_(kRequestThreads, "astrocal-request") {}
 
 SessionManager::~SessionManager() {
   Shutdown();
@@ -259,9 +259,10 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
         if (s->record.state == kStateAbandoned || s->record.state == kStateNeedsRepair) {
           // Opened again: the job comes back from storage (a session that needs repair, once it can be
           // replayed).
-          if (Status st = places_.Take(s->owner()); !st.ok()) {
-            metrics_.CountError(GrpcCodeName(st.code()));
-            return st;
+          auto place = places_.Take(s->owner());
+          if (!place.ok()) {
+            metrics_.CountError(GrpcCodeName(place.status().code()));
+            return place.status();
           }
           const std::string was = s->record.state;
           Status st = RebuildJob(*s);
@@ -277,12 +278,10 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
           }
           if (!st.ok()) {
             ReleaseJob(*s);
-            places_.Give(s->owner());
             metrics_.CountError(GrpcCodeName(st.code()));
-            return st;
+            return st;  // the place goes back with `place`
           }
-          s->record.state = kStateOpen;
-          s->record.state_reason.clear();
+          s->Become(kStateOpen, "", std::move(place).value());
           s->last_activity = Clock::now();
           s->last_activity_ns = s->last_activity.time_since_epoch().count();
           s->abandon_asked = false;
@@ -343,9 +342,10 @@ Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& calle
         return st;
       auto job = SessionJob::Create(*device, JobOptions(), PlannerTarget(header));
       if (!job.ok()) return job.status();
-      if (Status st = places_.Take(caller.token); !st.ok()) {
-        metrics_.CountError(GrpcCodeName(st.code()));
-        return st;
+      auto place = places_.Take(caller.token);
+      if (!place.ok()) {
+        metrics_.CountError(GrpcCodeName(place.status().code()));
+        return place.status();
       }
       SessionRecord proposed;
       proposed.id = NewSessionId();
@@ -358,7 +358,6 @@ Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& calle
       proposed.audit = audit.SerializeAsString();
       bool created = false;
       auto record = storage_.CreateOrGetSession(proposed, &created);
-      if (!record.ok() || !created) places_.Give(caller.token);
       if (!record.ok())
         return StorageFailure(record.status(), "the session could not be stored", "open it again");
       if (!created) {  // another server sharing the database stored this key a moment ago
@@ -367,6 +366,7 @@ Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& calle
         auto s = std::make_shared<Session>(record->id, caller.token, record->created_utc, record->position,
                                            workers_);
         s->record = *record;
+        s->Become(kStateOpen, "", std::move(place).value());
         s->audit = audit;
         s->device = *device;
         s->job = std::move(job).value();

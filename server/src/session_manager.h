@@ -197,10 +197,12 @@ class SessionManager {
   std::unique_ptr<Ownership> ownership_;  // alone on the database, or sharing it with leases
   const ServerConfig config_;
   Metrics& metrics_;
+  // The OPEN sessions held here, against limits.max_open_sessions (and per caller); before the pools and the
+  // sessions, which hold its places, so that it outlives them.
+  OpenPlaces places_;
   WorkerPool workers_;   // the sessions' strands
   WorkerPool solves_;    // final solves, live estimates, plans
   WorkerPool requests_;  // blocking storage work outside the strands
-  OpenPlaces places_;    // the OPEN sessions held here, against limits.max_open_sessions (and per caller)
   std::mutex sessions_mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   std::mutex open_mutex_;  // a new key's creation and the registration of a session loaded for an open

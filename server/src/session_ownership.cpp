@@ -87,21 +87,25 @@ Status SessionManager::Hold(Session& s) {
   s.last_activity = Clock::now();
   s.last_activity_ns = s.last_activity.time_since_epoch().count();
   s.summary_tried = false;
+  OpenPlaces::Place place;
   if (s.record.state == kStateOpen) {
-    if (Status st = places_.Take(s.owner()); !st.ok()) {  // a place among the open sessions, reserved
+    auto taken_place = places_.Take(s.owner());  // a place among the open sessions, reserved
+    if (!taken_place.ok()) {
+      const Status& st = taken_place.status();
       metrics_.CountError("RESOURCE_EXHAUSTED");
       (void)storage_.ReleaseSession(s.record.id);  // another server may take it
       return Status(StatusCode::kResourceExhausted,
                     fmt::format("session {} cannot be taken over here: {}", s.record.id, st.message()))
           .WithReason(st.reason(), st.retry_after_s());
     }
+    place = std::move(taken_place).value();
     if (Status st = RebuildJob(s); !st.ok()) {
-      places_.Give(s.owner());
       (void)storage_.ReleaseSession(s.record.id);
-      return st;
+      return st;  // the place goes back with `place`
     }
   }
   s.held = true;
+  s.Become(s.record.state, s.record.state_reason, std::move(place));
   Publish(s);
   spdlog::info("session {} ({}): taken over{}, {} packets acknowledged", s.record.id, s.record.serial,
                previous.empty() ? std::string() : " from " + previous + ", which is gone",
@@ -122,11 +126,9 @@ void SessionManager::Refresh(Session& s) {
 
 void SessionManager::LetGo(Session& s, const std::string& why) {
   if (!s.held) return;
-  if (s.job) {
-    ReleaseJob(s);
-    if (s.record.state == kStateOpen) places_.Give(s.owner());
-  }
+  if (s.job) ReleaseJob(s);
   s.held = false;
+  s.Become(s.record.state, s.record.state_reason);  // not held here: its place goes back
   Publish(s);
   spdlog::warn("session {} ({}): let go: {}", s.record.id, s.record.serial, why);
 }

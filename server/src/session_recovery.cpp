@@ -111,8 +111,7 @@ Status SessionManager::Leave(Session& s, const std::string& state, const std::st
   if (known) s.summary = final_progress;
   s.job.reset();
   malloc_trim(0);
-  s.record.state = state;
-  s.record.state_reason = reason;
+  s.Become(state, reason);
   Publish(s);
   return Status::Ok();
 }
@@ -178,7 +177,7 @@ Status SessionManager::Recover() {
       ++repair;
       return Leave(*s, kStateNeedsRepair, "its stored packets could not be replayed: " + replay.message());
     }
-    places_.TakeAnyway(s->owner());
+    s->Become(kStateOpen, s->record.state_reason, places_.TakeAnyway(s->owner()));
     ++replayed;
     Publish(*s);
     std::lock_guard<std::mutex> lock(sessions_mutex_);
@@ -231,7 +230,6 @@ void SessionManager::AbandonIfIdle(Session& s, Clock::time_point now) {
     s.next_abandon_try = now + std::chrono::seconds(10);  // not every 100 ms while the disk is full
     return;
   }
-  places_.Give(s.owner());
   spdlog::info("session {} ({}): abandoned: {}; OpenSession with its key opens it again", s.id(),
                s.record.serial, reason);
 }

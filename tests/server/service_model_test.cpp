@@ -724,6 +724,21 @@ class Runner {
           Check(it != want.end(), what + ": an unknown session " + p.session_id());
           if (it != want.end()) CheckProgress(p, *it->second, what);
         }
+        // The places among the open sessions (issue 24, item 7): the server's count is the model's, whatever
+        // sequence of opens, finishes, cancels, refusals and restarts came before.
+        auto metrics = http_->Get("/metrics");
+        Check(metrics && metrics->status == 200, what + ": /metrics");
+        if (metrics) {
+          const std::string key = "\nastrocal_open_sessions ";
+          const size_t at = metrics->body.find(key);
+          Check(at != std::string::npos, what + ": no astrocal_open_sessions in /metrics");
+          if (at != std::string::npos) {
+            const long long counted = std::stoll(metrics->body.substr(at + key.size()));
+            Check(counted == OpenCount(),
+                  fmt::format("{}: astrocal_open_sessions is {}, the model has {} OPEN", what, counted,
+                              OpenCount()));
+          }
+        }
         return;
       }
       case Kind::kGetSession:
