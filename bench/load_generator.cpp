@@ -286,20 +286,21 @@ bool Load::OpenAll(std::vector<std::unique_ptr<Station>>& stations, const std::s
     contexts[i]->set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
     Stub(s.index())->async()->OpenSession(contexts[i].get(), &requests[i], &responses[i],
                                           [&, i](grpc::Status st) {
-                                            {
-                                              std::lock_guard<std::mutex> lock(m);
-                                              if (st.ok()) {
-                                                ids[i] = responses[i].session_id();
-                                              } else {
-                                                std::lock_guard<std::mutex> l2(mutex_);
-                                                ++opens_failed_;
-                                                if (errors_.size() < 5)
-                                                  errors_.push_back("open: " + st.error_message());
-                                              }
-                                              ++answered;
-                                            }
-                                            cv.notify_all();
+                                            // The next open first: once `answered` reaches the count the
+                                            // waiter may return and m, cv and open_next are gone, so nothing
+                                            // of them is touched after the lock is let go.
                                             open_next();
+                                            std::lock_guard<std::mutex> lock(m);
+                                            if (st.ok()) {
+                                              ids[i] = responses[i].session_id();
+                                            } else {
+                                              std::lock_guard<std::mutex> l2(mutex_);
+                                              ++opens_failed_;
+                                              if (errors_.size() < 5)
+                                                errors_.push_back("open: " + st.error_message());
+                                            }
+                                            ++answered;
+                                            cv.notify_all();
                                           });
   };
   for (int k = 0; k < 64; ++k) open_next();

@@ -88,7 +88,11 @@ run() {
   local before t0 t1 packets during
   before=$(rss_mib)
   t0=$(cpu_ticks)
-  "$load_bin" --server "127.0.0.1:$grpc_port" --json "$@" >"$work/load.json" || true
+  local code=0
+  "$load_bin" --server "127.0.0.1:$grpc_port" --json "$@" >"$work/load.json" || code=$?
+  # A load generator that died (a signal) says so in the run's line instead of ending the sizing.
+  python3 -c 'import json,sys; json.load(open(sys.argv[1]))' "$work/load.json" 2>/dev/null ||
+    echo "{\"packets\": 0, \"load_generator_exit\": $code}" >"$work/load.json"
   t1=$(cpu_ticks)
   [[ "$mode" == *"left open"* ]] && sleep 6  # the server gives freed memory back every 5 s
   during=$(rss_mib)
