@@ -126,6 +126,7 @@ class Station final : public grpc::ClientBidiReactor<v1::IngestRequest, v1::Inge
   std::deque<Clock::time_point> due_;  // due times of the packets written or waiting, not yet acknowledged
   size_t due_count_ = 0, written_ = 0, to_send_ = 0;
   bool writing_ = false, writes_done_ = false;
+  bool ended_ = false;  // the stream is over (a failed read or write, or OnDone): nothing more is written
   v1::IngestRequest out_;
   v1::IngestResponse ack_;
   std::atomic<int64_t> acked_{0}, samples_acked_{0};
@@ -182,7 +183,7 @@ void Station::Begin(v1::CalibrationService::Stub* stub, std::string session_id, 
 
 void Station::Due(Clock::time_point at) {
   std::lock_guard<std::mutex> lock(mutex_);
-  if (due_count_ >= to_send_) return;
+  if (ended_ || due_count_ >= to_send_) return;
   ++due_count_;
   due_.push_back(at);
   if (!writing_) WriteNextLocked();
@@ -200,14 +201,19 @@ void Station::OnWriteDone(bool ok) {
   writing_ = false;
   if (!ok) {  // the stream ended (OnDone says why)
     failed_ = true;
+    ended_ = true;
     return;
   }
   ++written_;
-  if (written_ < due_count_) WriteNextLocked();
+  if (!ended_ && written_ < due_count_) WriteNextLocked();
 }
 
 void Station::OnReadDone(bool ok) {
-  if (!ok) return;  // the server ended the stream: OnDone follows
+  if (!ok) {  // the server ended the stream (a refused packet): OnDone follows, nothing more is written
+    std::lock_guard<std::mutex> lock(mutex_);
+    ended_ = true;
+    return;
+  }
   Clock::time_point due;
   bool all = false;
   {
@@ -234,6 +240,10 @@ void Station::OnReadDone(bool ok) {
 }
 
 void Station::OnDone(const grpc::Status& status) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    ended_ = true;
+  }
   load_->StreamEnded(this, status);
 }
 
@@ -307,8 +317,11 @@ bool Load::OpenAll(std::vector<std::unique_ptr<Station>>& stations, const std::s
   std::unique_lock<std::mutex> lock(m);
   cv.wait(lock, [&] { return answered == stations.size(); });
   lock.unlock();
-  for (size_t i = 0; i < stations.size(); ++i) {
+  // Every open answered first: a refusal ends the load before any stream has begun (a Station destroyed with
+  // its call under way would be called back into freed memory).
+  for (size_t i = 0; i < stations.size(); ++i)
     if (ids[i].empty()) return false;
+  for (size_t i = 0; i < stations.size(); ++i) {
     size_t n = stations[i]->script().packets.size();
     if (real_time_ && !whole) {
       const int64_t budget = static_cast<int64_t>(o_.duration_s * o_.rate_hz);
@@ -407,8 +420,10 @@ void Load::StreamEnded(Station* s, const grpc::Status& status) {
       packets_ += s->Acknowledged();
       samples_ += s->SamplesAcknowledged();
     }
+    // Under the lock: once the count is full Run may return and this Load be gone, so nothing of it is
+    // touched after the lock is let go.
+    ended_cv_.notify_all();
   }
-  ended_cv_.notify_all();
 }
 
 int Load::Run() {

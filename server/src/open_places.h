@@ -11,6 +11,7 @@
 
 #include <atomic>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <string>
 #include <utility>
@@ -21,16 +22,35 @@
 namespace astrocal::server {
 
 class OpenPlaces {
+  // The counts, shared with the places: a place that outlives its OpenPlaces (a session still referenced by a
+  // storage callback at shutdown) gives itself back to them, and no longer to the metric.
+  struct Counts {
+    std::mutex mutex;
+    int open = 0;
+    std::map<std::string, int> by_owner;
+    std::atomic<int64_t>* gauge = nullptr;  // under mutex; null once the OpenPlaces is gone
+    void Publish() {
+      if (gauge) *gauge = open;
+    }
+    void Give(const std::string& owner) {
+      std::lock_guard<std::mutex> lock(mutex);
+      auto it = by_owner.find(owner);
+      if (it != by_owner.end() && --it->second <= 0) by_owner.erase(it);
+      --open;
+      Publish();
+    }
+  };
+
  public:
   // One place, given back when destroyed (or moved from and reset). Empty: no place.
   class Place {
    public:
     Place() = default;
-    Place(Place&& o) noexcept : places_(std::exchange(o.places_, nullptr)), owner_(std::move(o.owner_)) {}
+    Place(Place&& o) noexcept = default;
     Place& operator=(Place&& o) noexcept {
       if (this != &o) {
         Reset();
-        places_ = std::exchange(o.places_, nullptr);
+        counts_ = std::move(o.counts_);
         owner_ = std::move(o.owner_);
       }
       return *this;
@@ -38,15 +58,16 @@ class OpenPlaces {
     Place(const Place&) = delete;
     Place& operator=(const Place&) = delete;
     ~Place() { Reset(); }
-    explicit operator bool() const { return places_ != nullptr; }
+    explicit operator bool() const { return counts_ != nullptr; }
     void Reset() {
-      if (places_) std::exchange(places_, nullptr)->Give(owner_);
+      if (counts_) std::exchange(counts_, nullptr)->Give(owner_);
     }
 
    private:
     friend class OpenPlaces;
-    Place(OpenPlaces* places, std::string owner) : places_(places), owner_(std::move(owner)) {}
-    OpenPlaces* places_ = nullptr;
+    Place(std::shared_ptr<Counts> counts, std::string owner)
+        : counts_(std::move(counts)), owner_(std::move(owner)) {}
+    std::shared_ptr<Counts> counts_;
     std::string owner_;
   };
 
@@ -57,19 +78,27 @@ class OpenPlaces {
         per_caller_limit_(per_caller_limit),
         per_caller_(per_caller),
         abandon_after_s_(abandon_after_s),
-        gauge_(gauge) {}
+        counts_(std::make_shared<Counts>()) {
+    counts_->gauge = gauge;
+  }
+  ~OpenPlaces() {
+    std::lock_guard<std::mutex> lock(counts_->mutex);
+    counts_->gauge = nullptr;
+  }
+  OpenPlaces(const OpenPlaces&) = delete;
+  OpenPlaces& operator=(const OpenPlaces&) = delete;
 
   // A place for a session of `owner`, or RESOURCE_EXHAUSTED naming the limit that is full.
   Result<Place> Take(const std::string& owner) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    if (open_ >= limit_)
+    std::lock_guard<std::mutex> lock(counts_->mutex);
+    if (counts_->open >= limit_)
       return Status(
                  StatusCode::kResourceExhausted,
                  fmt::format("{} sessions are open, the limit (limits.max_open_sessions): finish or cancel "
                              "one, or wait until an idle one is abandoned (limits.abandon_after_s = {:g} s)",
                              limit_, abandon_after_s_))
           .WithReason(reason::kOverloaded, 5.0);
-    int& mine = by_owner_[owner];
+    int& mine = counts_->by_owner[owner];
     if (per_caller_ && mine >= per_caller_limit_)
       return Status(StatusCode::kResourceExhausted,
                     fmt::format("token {} has {} sessions open, the limit of one caller "
@@ -77,43 +106,33 @@ class OpenPlaces {
                                 Quoted(owner), per_caller_limit_))
           .WithReason(reason::kOverloaded, 5.0);
     ++mine;
-    Publish(++open_);
-    return Place(this, owner);
+    ++counts_->open;
+    counts_->Publish();
+    return Place(counts_, owner);
   }
   // At start: the sessions that were open before, whatever the limits are today.
   Place TakeAnyway(const std::string& owner) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    ++by_owner_[owner];
-    Publish(++open_);
-    return Place(this, owner);
+    std::lock_guard<std::mutex> lock(counts_->mutex);
+    ++counts_->by_owner[owner];
+    ++counts_->open;
+    counts_->Publish();
+    return Place(counts_, owner);
   }
   int open() const {
-    std::lock_guard<std::mutex> lock(mutex_);
-    return open_;
+    std::lock_guard<std::mutex> lock(counts_->mutex);
+    return counts_->open;
   }
   int open_of(const std::string& owner) const {
-    std::lock_guard<std::mutex> lock(mutex_);
-    auto it = by_owner_.find(owner);
-    return it == by_owner_.end() ? 0 : it->second;
+    std::lock_guard<std::mutex> lock(counts_->mutex);
+    auto it = counts_->by_owner.find(owner);
+    return it == counts_->by_owner.end() ? 0 : it->second;
   }
 
  private:
-  void Give(const std::string& owner) {
-    std::lock_guard<std::mutex> lock(mutex_);
-    auto it = by_owner_.find(owner);
-    if (it != by_owner_.end() && --it->second <= 0) by_owner_.erase(it);
-    Publish(--open_);
-  }
-  void Publish(int open) {
-    if (gauge_) *gauge_ = open;
-  }
   const int limit_, per_caller_limit_;
   const bool per_caller_;
   const double abandon_after_s_;
-  std::atomic<int64_t>* gauge_;
-  mutable std::mutex mutex_;
-  int open_ = 0;
-  std::map<std::string, int> by_owner_;
+  std::shared_ptr<Counts> counts_;
 };
 
 }  // namespace astrocal::server

@@ -52,28 +52,25 @@ void SessionManager::FinishAsync(const Caller& caller, const std::string& id, Re
               });
 }
 
-void SessionManager::AnswerFinish(Session& s, const Result<v1::Calibration>& answer) {
+void SessionManager::EndFinish(Session& s, const Result<v1::Calibration>& answer, const Release& release) {
+  {
+    std::lock_guard<std::mutex> lock(s.finish_mutex);
+    s.finishing = false;  // published as ended before any caller hears of it
+  }
+  Publish(s);
   std::vector<Reply<v1::Calibration>> waiters;
   {
     std::lock_guard<std::mutex> lock(s.finish_mutex);
     waiters.swap(s.finish_waiters);
-    s.finishing = false;
   }
   for (auto& reply : waiters) reply(answer);
+  release();
 }
 
 void SessionManager::FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller,
                                      Release release) {
   const std::string& id = s->id();
-  const auto answer = [&](const Result<v1::Calibration>& r) {
-    {
-      std::lock_guard<std::mutex> lock(s->finish_mutex);
-      s->finishing = false;  // published as ended before any caller hears of it
-    }
-    Publish(*s);
-    AnswerFinish(*s, r);
-    release();
-  };
+  const auto answer = [&](const Result<v1::Calibration>& r) { EndFinish(*s, r, release); };
   // An ended session's answer; shared storage: as stored, before and after this server takes it (another
   // server may have finished it meanwhile).
   const auto ended = [&]() -> std::optional<Result<v1::Calibration>> {
@@ -113,15 +110,7 @@ void SessionManager::FinishExclusive(const std::shared_ptr<Session>& s, const Ca
 void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller,
                                  Result<Calibration> cal, double seconds, Release release) {
   const std::string& id = s->id();
-  const auto answer = [&](const Result<v1::Calibration>& r) {
-    {
-      std::lock_guard<std::mutex> lock(s->finish_mutex);
-      s->finishing = false;  // published as ended before any caller hears of it
-    }
-    Publish(*s);
-    AnswerFinish(*s, r);
-    release();
-  };
+  const auto answer = [&](const Result<v1::Calibration>& r) { EndFinish(*s, r, release); };
   if (!cal.ok()) {
     metrics_.CountError(GrpcCodeName(cal.status().code()));
     spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,

@@ -58,10 +58,10 @@ SessionManager::SessionManager(Storage& storage, ServerConfig config, Metrics& m
       places_(config_.limits.max_open_sessions, config_.limits.max_open_sessions_per_caller,
               !config_.tokens_file.empty(), config_.limits.abandon_after_s, &metrics_.open_sessions),
       workers_(Cores(), "astrocal-strand"),
-      // The solves give way to the packets and reads (SCHED_IDLE and nice 10), so that a node busy solving
-      // still acknowledges in time: with 20 finishes at once among 200 real-time stations the
-      // acknowledgements' p99 in the solves' window was 19–26 ms at nice 10 alone, 12–15 ms so
-      // (docs/PERFORMANCE.md).
+      // The solves give way to the packets and reads (nice 10), so that a node busy solving still
+      // acknowledges in time. Not SCHED_IDLE, although it measured better (docs/PERFORMANCE.md): a solve
+      // thread holds locks the packets need too (malloc's arenas, a strand's, the pools'), and starved in
+      // SCHED_IDLE on a saturated node it would hold them up as long.
       solves_(Cores(), "astrocal-solve", 10),
       requests_(kRequestThreads, "astrocal-request") {}
 

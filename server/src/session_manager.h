@@ -186,7 +186,9 @@ class SessionManager {
   void FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller, Release release);
   void StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller, Result<Calibration> cal,
                    double seconds, Release release);
-  void AnswerFinish(Session& s, const Result<v1::Calibration>& answer);
+  // A finish ends: the session published as no longer solving, every finish waiting for it answered, its
+  // strand released.
+  void EndFinish(Session& s, const Result<v1::Calibration>& answer, const Release& release);
   Result<v1::ListSessionsResponse> ListBlocking(const Caller& caller, const v1::ListSessionsRequest& req);
   Result<v1::OpenSessionResponse> OpenBlocking(const Caller& caller, const v1::OpenSessionRequest& req,
                                                std::shared_ptr<Session>* opened);
@@ -198,7 +200,7 @@ class SessionManager {
   const ServerConfig config_;
   Metrics& metrics_;
   // The OPEN sessions held here, against limits.max_open_sessions (and per caller); before the pools and the
-  // sessions, which hold its places, so that it outlives them.
+  // sessions, which hold its places (a place that outlives it all the same gives itself back to its counts).
   OpenPlaces places_;
   WorkerPool workers_;   // the sessions' strands
   WorkerPool solves_;    // final solves, live estimates, plans

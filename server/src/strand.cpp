@@ -1,7 +1,6 @@
 #include "strand.h"
 
 #include <pthread.h>
-#include <sched.h>
 #include <sys/resource.h>
 #include <sys/syscall.h>
 #include <unistd.h>
@@ -12,10 +11,6 @@ WorkerPool::WorkerPool(int threads, const std::string& name, int nice) {
   for (int i = 0; i < std::max(1, threads); ++i) {
     threads_.emplace_back([this, nice] {
       if (nice != 0) (void)setpriority(PRIO_PROCESS, static_cast<id_t>(syscall(SYS_gettid)), nice);
-      if (nice > 0) {
-        sched_param none{};
-        (void)pthread_setschedparam(pthread_self(), SCHED_IDLE, &none);
-      }
       Run();
     });
     const std::string thread_name = (name + "-" + std::to_string(i)).substr(0, 15);

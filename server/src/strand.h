@@ -18,9 +18,7 @@ namespace astrocal::server {
 class WorkerPool {
  public:
   // threads: at least 1; name: for the threads' names (top, gdb); nice: each thread's nice value (Linux
-  // schedules threads by their own), 0 for the process's; a positive one also puts the threads in SCHED_IDLE,
-  // so that they run only on a core nothing else wants (the solves give way to every acknowledgement; on a
-  // node saturated by packets they still progress, slowly).
+  // schedules threads by their own), 0 for the process's.
   WorkerPool(int threads, const std::string& name, int nice = 0);
   ~WorkerPool();
   WorkerPool(const WorkerPool&) = delete;

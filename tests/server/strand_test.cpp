@@ -11,6 +11,7 @@
 #include <thread>
 #include <vector>
 
+#include "open_places.h"
 #include "reasons.h"
 #include "write_queue.h"
 
@@ -213,6 +214,44 @@ TEST(WriteQueue, AGatheringWriterTakesItsBatchAsSoonAsItIsFullAndStopDrains) {
   ASSERT_EQ(batch.size(), 1u);
   EXPECT_EQ(batch[0]->n, 8);
   EXPECT_FALSE(queue.WaitForWrites(30s));
+}
+
+// A session's place among the open ones is a value (issue 24, item 7): it counts while it lives, gives itself
+// back once, moves without counting twice, and one that outlives its OpenPlaces (a session still referenced
+// at shutdown) gives itself back to the counts and no longer touches the metric.
+TEST(OpenPlaces, APlaceCountsWhileItLivesAndGivesItselfBackOnce) {
+  std::atomic<int64_t> gauge{0};
+  OpenPlaces::Place survivor;
+  {
+    OpenPlaces places(2, 1, /*per_caller=*/true, 3600.0, &gauge);
+    auto a = places.Take("token-a");
+    ASSERT_TRUE(a.ok());
+    EXPECT_EQ(places.Take("token-a").status().code(), StatusCode::kResourceExhausted) << "one per caller";
+    auto b = places.Take("token-b");
+    ASSERT_TRUE(b.ok());
+    EXPECT_EQ(gauge.load(), 2);
+    const Status full = places.Take("token-c").status();
+    EXPECT_EQ(full.code(), StatusCode::kResourceExhausted);
+    EXPECT_EQ(full.reason(), reason::kOverloaded);
+    EXPECT_NE(full.message().find("limits.max_open_sessions"), std::string::npos) << full.message();
+    OpenPlaces::Place moved = std::move(a).value();
+    OpenPlaces::Place again = std::move(moved);  // moved twice: still one place
+    EXPECT_EQ(places.open(), 2);
+    again.Reset();
+    again.Reset();  // given back once
+    EXPECT_EQ(places.open(), 1);
+    EXPECT_EQ(places.open_of("token-a"), 0);
+    EXPECT_EQ(gauge.load(), 1);
+    survivor = std::move(b).value();
+    EXPECT_EQ(places.open_of("token-b"), 1);
+    OpenPlaces::Place anyway = places.TakeAnyway("token-b");  // at start, over the caller's limit
+    EXPECT_EQ(places.open_of("token-b"), 2);
+  }
+  EXPECT_EQ(gauge.load(), 1) << "the place taken at start went back while its OpenPlaces lived";
+  gauge = 7;
+  survivor.Reset();  // after its OpenPlaces: to the counts, not to the metric
+  EXPECT_EQ(gauge.load(), 7);
+  EXPECT_FALSE(survivor);
 }
 
 }  // namespace
