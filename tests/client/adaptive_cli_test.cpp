@@ -73,10 +73,17 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   auto stub = server.Stub();
   OpenId(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*f)));
   std::string watched;
-  std::thread watcher(
-      [&] { RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 60 "); });
+  std::thread watcher([&] {
+    RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 120 ");
+  });
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --rate 200", &out), 0) << out;
+  // Under a sanitizer the planner on the solve pool is ≈ 10 times slower: the stream is slower too (≈ 27 s).
+#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
+  const std::string rate = " --rate 20";
+#else
+  const std::string rate = " --rate 200";
+#endif
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + rate, &out), 0) << out;
   watcher.join();
   // The plan is the live estimate's (issue 24): made on the solve pool after new data, so the stream runs at
   // 200x real time (≈ 2.7 s), not as fast as it can: a stream of 0.3 s may be finished and CALIBRATED before
