@@ -92,8 +92,10 @@ void SessionManager::Shutdown() {
 }
 
 void SessionManager::WaitUntilIdle() {
-  for (int quiet = 0; quiet < 3;) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  // A task that starts another counts it before it ends (a commit its refresh, a refresh the next), so the
+  // count seen at zero twice, a little apart, is a layer at rest.
+  for (int quiet = 0; quiet < 2;) {
+    std::this_thread::sleep_for(std::chrono::microseconds(50));
     quiet = in_flight_.load() == 0 ? quiet + 1 : 0;
   }
 }

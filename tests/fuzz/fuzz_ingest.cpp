@@ -60,8 +60,10 @@ class Station {
     return manager_.Ingest(caller_, packet);
   }
   Result<v1::Calibration> Finish() { return manager_.Finish(caller_, session_id_); }
-  // What the station can see of its session.
+  // What the station can see of its session, once the layer is at rest: a live estimate asked for by an
+  // earlier packet lands on the solve pool whenever it is done, and is not what a refused packet changed.
   std::string Seen() {
+    manager_.WaitUntilIdle();
     Result<v1::Progress> p = manager_.Get(caller_, session_id_);
     if (!p.ok()) Fail("the open session is not found: " + p.status().ToString());
     return p->SerializeAsString();
