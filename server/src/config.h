@@ -17,7 +17,7 @@ struct Limits {
   int max_samples_per_packet = 100000;  // IMU samples in one packet
   int max_epochs_per_packet = 64;
   int max_stars_per_epoch = 2000;
-  int max_open_sessions = 256;  // OPEN sessions (cancelled, abandoned and finished ones do not count)
+  int max_open_sessions = 1024;  // OPEN sessions (cancelled, abandoned and finished ones do not count)
   // OPEN sessions of one caller (a token of the tokens file), so that one station cannot take every place;
   // without a tokens file every caller is the same "anonymous" one and only max_open_sessions applies.
   int max_open_sessions_per_caller = 64;

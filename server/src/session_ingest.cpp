@@ -215,13 +215,16 @@ void SessionManager::RequestRefresh(const std::shared_ptr<Session>& s) {
   s->refresh_due = false;
   ++in_flight_;
   auto input = s->job->RefreshInputNow(NowUtc());
-  solves_.Post([this, s, input] {
+  solves_.Post([this, s, input, generation = s->job->generation()] {
     auto result = std::make_shared<SessionJob::RefreshResult>(SessionJob::ComputeRefresh(*input));
-    s->strand().Post([this, s, result] {
+    s->strand().Post([this, s, result, generation] {
       s->refreshing = false;
       if (s->job && s->record.state == kStateOpen) {
-        s->job->TakeRefresh(std::move(*result));
-        Publish(*s);
+        // Of this job only: one rebuilt meanwhile (abandoned and opened again) has a refresh of its own due.
+        if (s->job->generation() == generation) {
+          s->job->TakeRefresh(std::move(*result));
+          Publish(*s);
+        }
         if (s->refresh_due || s->job->refresh_wanted()) RequestRefresh(s);
       }
       --in_flight_;

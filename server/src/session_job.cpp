@@ -3,6 +3,8 @@
 #include <fmt/format.h>
 #include <openssl/evp.h>
 
+#include <atomic>
+
 #include "astrocal/adapter/convert.h"
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
@@ -50,6 +52,12 @@ void ToProto(const LiveEstimate& e, v1::Estimate* out) {
   out->set_epoch_n(e.epoch_n);
   out->set_computed_utc(e.computed_utc);
 }
+
+SessionJob::SessionJob(IncrementalCalibration calibration)
+    : calibration_(std::move(calibration)), generation_([] {
+        static std::atomic<uint64_t> made{0};
+        return ++made;
+      }()) {}
 
 Result<std::unique_ptr<SessionJob>> SessionJob::Create(const DeviceDescription& device,
                                                        const CalibrationOptions& options,

@@ -109,6 +109,9 @@ class SessionJob {
   // Whether packets came since the last refresh.
   bool estimate_stale() const { return estimate_stale_; }
   int64_t packets() const { return packets_; }
+  // Unique to this job among every job the server makes: a refresh computed from one job is not taken into
+  // another (the session abandoned and opened again while it ran).
+  uint64_t generation() const { return generation_; }
   // The digest of an applied packet among the latest kDigestsKept (older ones: none, and the caller compares
   // with the stored packet), so that a session's memory does not grow with its packets.
   static constexpr int64_t kDigestsKept = 1024;
@@ -119,12 +122,13 @@ class SessionJob {
   void FillProgress(v1::Progress* progress) const;
 
  private:
-  explicit SessionJob(IncrementalCalibration calibration) : calibration_(std::move(calibration)) {}
+  explicit SessionJob(IncrementalCalibration calibration);
   SessionJob(const SessionJob&) = delete;
   SessionJob& operator=(const SessionJob&) = delete;
   Result<PreparedPacket> PrepareData(const v1::IngestRequest& packet, const PacketDigest& digest) const;
 
   IncrementalCalibration calibration_;
+  const uint64_t generation_;
   std::deque<PacketDigest> digests_;  // of packets packets_ − size + 1 … packets_
   int64_t packets_ = 0;
   std::optional<LiveEstimate> estimate_, paper_estimate_;
