@@ -36,6 +36,7 @@
 #include <vector>
 
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/grpc_runtime.h"
 #include "astrocal/adapter/packets.h"
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/catalog.h"
@@ -577,6 +578,7 @@ int Load::Report(double seconds) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  astrocal::adapter::PrepareGrpcRuntime();
   CLI::App app{"astrocal_load — a bounded load of simulated stations for astrocal-server"};
   Options o;
   app.add_option("--server", o.server)->capture_default_str();

@@ -4,6 +4,7 @@
 #include <cstdlib>
 #include <iostream>
 
+#include "astrocal/adapter/grpc_runtime.h"
 #include "astrocal/core/version.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
@@ -14,6 +15,7 @@
 #include "watch_command.h"
 
 int main(int argc, char** argv) {
+  astrocal::adapter::PrepareGrpcRuntime();
   CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
   app.set_version_flag("--version", std::string("astrocal ") + astrocal::kVersion);
   app.require_subcommand(1);

@@ -210,10 +210,14 @@ class IngestReactor final : public grpc::ServerBidiReactor<v1::IngestRequest, v1
                                     "again in a moment",
                                     budget_.limit() >> 20, request_.sequence()))
                      .WithReason(reason::kOverloaded, 1.0)));
-    manager_->IngestAsync(*current, std::move(request_), [this, share](Result<v1::IngestResponse> r) {
+    // request_ stays as it is until the answer (the layer reads it till then); the next packet is read into
+    // it, and the answer written from response_, both reused, so that a packet allocates no message.
+    manager_->IngestAsync(*current, request_, [this, share](Result<SessionManager::IngestAck> r) {
       // A refused packet ends the stream with its status; everything acknowledged before it stays.
       if (!r.ok()) return Finish(ToGrpc(r.status()));
-      response_ = std::move(r).value();
+      response_.set_session_id(r->progress->session_id());
+      response_.set_acknowledged_sequence(r->acknowledged_sequence);
+      response_.mutable_progress()->CopyFrom(*r->progress);
       StartWrite(&response_);
     });
   }

@@ -23,6 +23,7 @@
 #include <optional>
 #include <thread>
 
+#include "astrocal/adapter/grpc_runtime.h"
 #include "astrocal/core/version.h"
 #include "auth.h"
 #include "calibration_document.h"
@@ -66,6 +67,7 @@ std::string WhyCannotListen(const std::string& host, int port) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  astrocal::adapter::PrepareGrpcRuntime();
   CLI::App app{"astrocal-server — calibration service for astro-inertial navigation units (gRPC and REST)"};
   ServerConfig defaults;
   std::string grpc_listen = defaults.grpc_listen, http_listen = defaults.http_listen, db = defaults.db,

@@ -4,6 +4,31 @@
 
 namespace astrocal::server {
 
+namespace {
+
+// The arena's first block is part of the same allocation; a progress larger than it (many rejection reasons)
+// takes more blocks from the arena.
+struct ArenaProgress {
+  static constexpr size_t kFirstBlockBytes = 6144;
+  alignas(16) char first_block[kFirstBlockBytes];
+  google::protobuf::Arena arena{FirstBlock(first_block)};
+  static google::protobuf::ArenaOptions FirstBlock(char* block) {
+    google::protobuf::ArenaOptions o;
+    o.initial_block = block;
+    o.initial_block_size = kFirstBlockBytes;
+    return o;
+  }
+};
+
+}  // namespace
+
+std::shared_ptr<const v1::Progress> MakeSharedProgress(const std::function<void(v1::Progress*)>& fill) {
+  auto holder = std::make_shared<ArenaProgress>();
+  v1::Progress* p = google::protobuf::Arena::CreateMessage<v1::Progress>(&holder->arena);
+  fill(p);
+  return std::shared_ptr<const v1::Progress>(std::move(holder), p);  // the progress lives as long as its arena
+}
+
 void Session::Become(const std::string& state, const std::string& reason, OpenPlaces::Place place) {
   record.state = state;
   record.state_reason = reason;

@@ -26,6 +26,11 @@ using Reply = std::function<void(Result<T>)>;
 
 // The latest progress of a session, immutable once published, with its version (1, 2, …): readers take the
 // pointer and never see it change under them.
+// A progress to publish, made by `fill`: immutable once made, the whole message on one arena, so that it is
+// one allocation where a message of its own is ≈ 25 (strings, estimates, the plan); a packet's
+// acknowledgement makes one (docs/PERFORMANCE.md, issue 24).
+std::shared_ptr<const v1::Progress> MakeSharedProgress(const std::function<void(v1::Progress*)>& fill);
+
 struct PublishedProgress {
   std::shared_ptr<const v1::Progress> progress;
   uint64_t version = 0;

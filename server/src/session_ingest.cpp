@@ -19,7 +19,15 @@ bool SameActor(const v1::Actor& a, const v1::Actor& b) {
 
 }  // namespace
 
-void SessionManager::IngestAsync(const Caller& caller, v1::IngestRequest p, Reply<v1::IngestResponse> reply) {
+v1::IngestResponse SessionManager::ResponseOf(const IngestAck& ack) {
+  v1::IngestResponse out;
+  out.set_session_id(ack.progress->session_id());
+  out.set_acknowledged_sequence(ack.acknowledged_sequence);
+  *out.mutable_progress() = *ack.progress;
+  return out;
+}
+
+void SessionManager::IngestAsync(const Caller& caller, const v1::IngestRequest& p, Reply<IngestAck> reply) {
   // By value: it may run after this function has returned (the session looked up in the storage).
   const auto refuse = [this, id = p.session_id(), sequence = p.sequence()](Status st,
                                                                            const std::string& serial) {
@@ -35,8 +43,7 @@ void SessionManager::IngestAsync(const Caller& caller, v1::IngestRequest p, Repl
                "?"));
   const std::string id = p.session_id();
   WithSession(caller, Action::kIngest, id,
-              [this, caller, p = std::move(p), reply = std::move(reply),
-               refuse](Result<std::shared_ptr<Session>> found) mutable {
+              [this, caller, &p, reply = std::move(reply), refuse](Result<std::shared_ptr<Session>> found) mutable {
                 if (!found.ok())
                   return reply(refuse(found.status().code() == StatusCode::kNotFound
                                           ? Status(StatusCode::kNotFound,
@@ -48,14 +55,14 @@ void SessionManager::IngestAsync(const Caller& caller, v1::IngestRequest p, Repl
                 ++in_flight_;
                 // On the request's own thread when the session is idle (the usual case: a station sends its
                 // next packet after the last acknowledgement), else after the session's queued tasks.
-                s->strand().Dispatch([this, s, caller, p = std::move(p), reply = std::move(reply)]() mutable {
-                  IngestOnStrand(s, caller, std::move(p), std::move(reply));
+                s->strand().Dispatch([this, s, caller, &p, reply = std::move(reply)]() mutable {
+                  IngestOnStrand(s, caller, p, std::move(reply));
                 });
               });
 }
 
 void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller,
-                                    v1::IngestRequest p, Reply<v1::IngestResponse> reply) {
+                                    const v1::IngestRequest& p, Reply<IngestAck> reply) {
   const auto started = Clock::now();
   const std::string& serial = s->record.serial;
   const auto refuse = [&](Status st) {
@@ -98,11 +105,7 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
                             fmt::format("packet {} was acknowledged with other content: a sequence number is "
                                         "used once; send new data as {}",
                                         sequence, last + 1)));
-      v1::IngestResponse out;
-      out.set_session_id(s->id());
-      out.set_acknowledged_sequence(last);
-      *out.mutable_progress() = *s->published().progress;
-      reply(std::move(out));
+      reply(IngestAck{last, s->published().progress});
     };
     if (std::optional<PacketDigest> known = s->job->digest(p.sequence())) {
       answer(known, Status::Ok());
@@ -144,10 +147,10 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
   const int64_t sequence = p.sequence();  // before the packet moves into the continuation
   storage_.AppendPacketAsync(s->id(), sequence, std::move(payload), last_k, last_n,
                              audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt,
-                             [this, s, caller, p = std::move(p), pending, audit, started,
+                             [this, s, caller, &p, pending, audit, started,
                               reply = std::move(reply)](Status stored) mutable {
-                               s->strand().Resume([this, s, caller, p = std::move(p), pending, audit, stored,
-                                                   started, reply = std::move(reply)]() mutable {
+                               s->strand().Resume([this, s, caller, &p, pending, audit, stored, started,
+                                                   reply = std::move(reply)]() mutable {
                                  Committed(s, caller, p, std::move(*pending), audit, stored, started,
                                            std::move(reply));
                                });
@@ -157,7 +160,7 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
 void SessionManager::Committed(const std::shared_ptr<Session>& s, const Caller& caller,
                                const v1::IngestRequest& p, SessionJob::PreparedPacket prepared,
                                std::optional<v1::Audit> audit, Status stored, Clock::time_point started,
-                               Reply<v1::IngestResponse> reply) {
+                               Reply<IngestAck> reply) {
   const std::string& serial = s->record.serial;
   if (!stored.ok()) {
     Status st = HeldElsewhere(stored)
@@ -193,16 +196,12 @@ void SessionManager::Committed(const std::shared_ptr<Session>& s, const Caller& 
     spdlog::info("session {} ({}): {}", s->id(), serial, condition.advice);
   }
   // Published and answered from one Progress; a new epoch or increment asks for the live estimate.
-  auto progress = std::make_shared<const v1::Progress>(ProgressOf(*s));
+  auto progress = SharedProgressOf(*s);
   s->Publish(progress);
   NotifyAnyWatchers();
   if (s->job->refresh_wanted()) RequestRefresh(s);
-  v1::IngestResponse out;
-  out.set_session_id(s->id());
-  out.set_acknowledged_sequence(p.sequence());
-  *out.mutable_progress() = *progress;
   metrics_.ack_latency_s.Observe(std::chrono::duration<double>(Clock::now() - started).count());
-  reply(std::move(out));
+  reply(IngestAck{p.sequence(), std::move(progress)});
   --in_flight_;
 }
 

@@ -1,6 +1,7 @@
 #include "session_job.h"
 
 #include <fmt/format.h>
+#include <google/protobuf/io/coded_stream.h>
 #include <openssl/evp.h>
 
 #include <atomic>
@@ -31,8 +32,20 @@ v1::SessionState ToProtoState(const std::string& state) {
 }
 
 std::string StoredPayload(const v1::IngestRequest& packet) {
-  v1::IngestRequest copy = packet;
-  copy.clear_session_id();  // the session is the row's key; the content is what a repeat must match
+  // The session is the row's key; the content, what a repeat must match, is the packet without it. Protobuf
+  // writes known fields in the order of their numbers, so session_id (field 1, tag 0x0A) comes first and is
+  // cut off the front, instead of copying the whole packet to clear it.
+  std::string out = packet.SerializeAsString();
+  const std::string& id = packet.session_id();
+  if (id.empty()) return out;
+  const size_t head = 1 + google::protobuf::io::CodedOutputStream::VarintSize32(static_cast<uint32_t>(id.size()));
+  if (out.size() >= head + id.size() && static_cast<unsigned char>(out[0]) == 0x0A &&
+      out.compare(head, id.size(), id) == 0) {
+    out.erase(0, head + id.size());
+    return out;
+  }
+  v1::IngestRequest copy = packet;  // not the layout above (it always is): the packet copied, its id cleared
+  copy.clear_session_id();
   return copy.SerializeAsString();
 }
 

@@ -188,7 +188,7 @@ Vector3d SessionManager::PlannerTarget(const std::string& stored_header) const {
 
 void SessionManager::Publish(Session& s) {
   s.set_open_here(s.held && s.record.state == kStateOpen);
-  s.Publish(std::make_shared<const v1::Progress>(ProgressOf(s)), s.record.state != kStateOpen);
+  s.Publish(SharedProgressOf(s), s.record.state != kStateOpen);
   NotifyAnyWatchers();
 }
 
@@ -200,7 +200,9 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
   return Wait<v1::OpenSessionResponse>([&](auto reply) { OpenAsync(caller, req, std::move(reply)); });
 }
 Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1::IngestRequest& packet) {
-  return Wait<v1::IngestResponse>([&](auto reply) { IngestAsync(caller, packet, std::move(reply)); });
+  Result<IngestAck> ack = Wait<IngestAck>([&](auto reply) { IngestAsync(caller, packet, std::move(reply)); });
+  if (!ack.ok()) return ack.status();
+  return ResponseOf(*ack);
 }
 Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::string& id) {
   return Wait<v1::Calibration>([&](auto reply) { FinishAsync(caller, id, std::move(reply)); });

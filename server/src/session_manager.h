@@ -55,7 +55,16 @@ class SessionManager {
   // Every operation is done for a caller (auth.h): the policy is asked first (PERMISSION_DENIED, logged), and
   // the writes record the caller in the session's audit trail.
   void OpenAsync(const Caller& caller, v1::OpenSessionRequest request, Reply<v1::OpenSessionResponse> reply);
-  void IngestAsync(const Caller& caller, v1::IngestRequest packet, Reply<v1::IngestResponse> reply);
+  // A packet's acknowledgement: the sequence durably stored, and the session's progress as published with it
+  // (shared, not copied: gRPC's stream copies it into the response it reuses for every packet).
+  struct IngestAck {
+    int64_t acknowledged_sequence = 0;
+    std::shared_ptr<const v1::Progress> progress;
+  };
+  static v1::IngestResponse ResponseOf(const IngestAck& ack);
+  // The packet is read until `reply` is called: the caller keeps it alive and unchanged until then (gRPC's
+  // stream reads the next packet into the same message).
+  void IngestAsync(const Caller& caller, const v1::IngestRequest& packet, Reply<IngestAck> reply);
   // The final solve on the solve pool; a finish asked for while it runs joins it.
   void FinishAsync(const Caller& caller, const std::string& session_id, Reply<v1::Calibration> reply);
   void CancelAsync(const Caller& caller, const std::string& session_id, std::string reason,
@@ -157,7 +166,9 @@ class SessionManager {
   std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
                                                    const std::string& serial);
   Status RebuildJob(Session& s);
+  void FillProgress(const Session& s, v1::Progress* p) const;
   v1::Progress ProgressOf(const Session& s) const;
+  std::shared_ptr<const v1::Progress> SharedProgressOf(const Session& s) const;
   // Publishes the session's progress as it is now (its strand, or Exclusive), and the manager's change.
   void Publish(Session& s);
   Status Leave(Session& s, const std::string& state, const std::string& reason,
@@ -177,11 +188,11 @@ class SessionManager {
   void AbandonOrphans();
 
   // The parts of an operation on the session's strand (session_ingest.cpp, session_finish.cpp).
-  void IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller, v1::IngestRequest packet,
-                      Reply<v1::IngestResponse> reply);
+  void IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller, const v1::IngestRequest& packet,
+                      Reply<IngestAck> reply);
   void Committed(const std::shared_ptr<Session>& s, const Caller& caller, const v1::IngestRequest& packet,
                  SessionJob::PreparedPacket prepared, std::optional<v1::Audit> audit, Status stored,
-                 Clock::time_point started, Reply<v1::IngestResponse> reply);
+                 Clock::time_point started, Reply<IngestAck> reply);
   void RequestRefresh(const std::shared_ptr<Session>& s);
   void FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller, Release release);
   void StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller, Result<Calibration> cal,

@@ -67,7 +67,7 @@ std::shared_ptr<Session> SessionManager::Loaded(const SessionRecord& r) {
   s->last_activity_ns = s->last_activity.time_since_epoch().count();
   s->held = ownership_->HeldWhenRead();
   s->set_open_here(s->held && r.state == kStateOpen);
-  s->Publish(std::make_shared<const v1::Progress>(ProgressOf(*s)));
+  s->Publish(SharedProgressOf(*s));
   return s;
 }
 

@@ -55,20 +55,28 @@ Status SessionManager::RebuildJob(Session& s) {
   return Status::Ok();
 }
 
+void SessionManager::FillProgress(const Session& s, v1::Progress* p) const {
+  if (s.job)
+    s.job->FillProgress(p);
+  else
+    *p = s.summary;
+  p->set_session_id(s.record.id);
+  p->set_serial(s.record.serial);
+  p->set_state(ToProtoState(s.record.state));
+  p->set_state_reason(s.record.state_reason);
+  p->set_last_acknowledged_sequence(s.record.last_sequence);
+  *p->mutable_audit() = s.audit;
+  p->set_solving(s.finishing.load());
+}
+
 v1::Progress SessionManager::ProgressOf(const Session& s) const {
   v1::Progress p;
-  if (s.job)
-    s.job->FillProgress(&p);
-  else
-    p = s.summary;
-  p.set_session_id(s.record.id);
-  p.set_serial(s.record.serial);
-  p.set_state(ToProtoState(s.record.state));
-  p.set_state_reason(s.record.state_reason);
-  p.set_last_acknowledged_sequence(s.record.last_sequence);
-  *p.mutable_audit() = s.audit;
-  p.set_solving(s.finishing.load());
+  FillProgress(s, &p);
   return p;
+}
+
+std::shared_ptr<const v1::Progress> SessionManager::SharedProgressOf(const Session& s) const {
+  return MakeSharedProgress([&](v1::Progress* p) { FillProgress(s, p); });
 }
 
 void SessionManager::EnsureSummary(Session& s) {

@@ -55,8 +55,11 @@ Status OpenConnection(const std::string& path, bool reader, sqlite3** db) {
                                                 " (check the --db path and its folder's permissions)");
   }
   sqlite3_busy_timeout(*db, 5000);
+  // The writer's page cache holds the pages a commit of many sessions touches (each open session's last leaf
+  // of the packets' index: ≈ 4 KiB a session), so that a commit at 1 000 stations reads none of them back.
   const char* pragmas = reader ? "PRAGMA foreign_keys=ON; PRAGMA query_only=ON;"
-                               : "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;";
+                               : "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON; "
+                                 "PRAGMA cache_size=-16384;";
   if (Status s = Exec(*db, pragmas); !s.ok()) return s;
   return Status::Ok();
 }

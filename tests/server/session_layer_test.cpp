@@ -431,5 +431,28 @@ TEST_F(SessionLayer, ReadsWatchesAndPacketsOfOthersAnswerWhileASolveRuns) {
   EXPECT_FALSE(manager_->Get(kCaller, ida)->solving());
 }
 
+// What is stored and digested of a packet is the packet without its session id (the row's key): cut off the
+// front of the packet's serialization, it is byte for byte the serialization of a copy with the id cleared,
+// for packets of samples, of epochs, and ids of every length.
+TEST(StoredPayload, IsThePacketWithoutItsSessionIdByteForByte) {
+  const ScriptedSession script = MakeScriptedSession("PAYLOAD-1", "payload-key", true, 7);
+  int with_epochs = 0;
+  for (const std::string& id : {std::string(), std::string("s"), std::string(36, 'a'), std::string(200, 'b')}) {
+    for (const v1::IngestRequest& original : script.packets) {
+      v1::IngestRequest p = original;
+      p.set_session_id(id);
+      v1::IngestRequest cleared = p;
+      cleared.clear_session_id();
+      ASSERT_EQ(StoredPayload(p), cleared.SerializeAsString()) << "id of " << id.size() << " characters";
+      v1::IngestRequest back;
+      ASSERT_TRUE(back.ParseFromString(StoredPayload(p)));
+      EXPECT_TRUE(back.session_id().empty());
+      EXPECT_EQ(back.sequence(), p.sequence());
+      with_epochs += p.epochs_size() > 0;
+    }
+  }
+  EXPECT_GT(with_epochs, 0);
+}
+
 }  // namespace
 }  // namespace astrocal::server
