@@ -42,23 +42,24 @@ void SessionManager::IngestAsync(const Caller& caller, const v1::IngestRequest& 
                                            p.sequence())),
                "?"));
   const std::string id = p.session_id();
-  WithSession(caller, Action::kIngest, id,
-              [this, caller, &p, reply = std::move(reply), refuse](Result<std::shared_ptr<Session>> found) mutable {
-                if (!found.ok())
-                  return reply(refuse(found.status().code() == StatusCode::kNotFound
-                                          ? Status(StatusCode::kNotFound,
-                                                   fmt::format("no session {}: open it first (OpenSession)",
-                                                               Quoted(p.session_id())))
-                                          : found.status(),
-                                      "?"));
-                std::shared_ptr<Session> s = *found;
-                ++in_flight_;
-                // On the request's own thread when the session is idle (the usual case: a station sends its
-                // next packet after the last acknowledgement), else after the session's queued tasks.
-                s->strand().Dispatch([this, s, caller, &p, reply = std::move(reply)]() mutable {
-                  IngestOnStrand(s, caller, p, std::move(reply));
-                });
-              });
+  WithSession(
+      caller, Action::kIngest, id,
+      [this, caller, &p, reply = std::move(reply), refuse](Result<std::shared_ptr<Session>> found) mutable {
+        if (!found.ok())
+          return reply(refuse(
+              found.status().code() == StatusCode::kNotFound
+                  ? Status(StatusCode::kNotFound,
+                           fmt::format("no session {}: open it first (OpenSession)", Quoted(p.session_id())))
+                  : found.status(),
+              "?"));
+        std::shared_ptr<Session> s = *found;
+        ++in_flight_;
+        // On the request's own thread when the session is idle (the usual case: a station sends its
+        // next packet after the last acknowledgement), else after the session's queued tasks.
+        s->strand().Dispatch([this, s, caller, &p, reply = std::move(reply)]() mutable {
+          IngestOnStrand(s, caller, p, std::move(reply));
+        });
+      });
 }
 
 void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller,
@@ -145,16 +146,15 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
   // The continuation owns what it needs; the storage calls back once the packet is on disk (or not).
   auto pending = std::make_shared<SessionJob::PreparedPacket>(std::move(prepared).value());
   const int64_t sequence = p.sequence();  // before the packet moves into the continuation
-  storage_.AppendPacketAsync(s->id(), sequence, std::move(payload), last_k, last_n,
-                             audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt,
-                             [this, s, caller, &p, pending, audit, started,
-                              reply = std::move(reply)](Status stored) mutable {
-                               s->strand().Resume([this, s, caller, &p, pending, audit, stored, started,
-                                                   reply = std::move(reply)]() mutable {
-                                 Committed(s, caller, p, std::move(*pending), audit, stored, started,
-                                           std::move(reply));
-                               });
-                             });
+  storage_.AppendPacketAsync(
+      s->id(), sequence, std::move(payload), last_k, last_n,
+      audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt,
+      [this, s, caller, &p, pending, audit, started, reply = std::move(reply)](Status stored) mutable {
+        s->strand().Resume(
+            [this, s, caller, &p, pending, audit, stored, started, reply = std::move(reply)]() mutable {
+              Committed(s, caller, p, std::move(*pending), audit, stored, started, std::move(reply));
+            });
+      });
 }
 
 void SessionManager::Committed(const std::shared_ptr<Session>& s, const Caller& caller,

@@ -38,7 +38,8 @@ std::string StoredPayload(const v1::IngestRequest& packet) {
   std::string out = packet.SerializeAsString();
   const std::string& id = packet.session_id();
   if (id.empty()) return out;
-  const size_t head = 1 + google::protobuf::io::CodedOutputStream::VarintSize32(static_cast<uint32_t>(id.size()));
+  const size_t head =
+      1 + google::protobuf::io::CodedOutputStream::VarintSize32(static_cast<uint32_t>(id.size()));
   if (out.size() >= head + id.size() && static_cast<unsigned char>(out[0]) == 0x0A &&
       out.compare(head, id.size(), id) == 0) {
     out.erase(0, head + id.size());

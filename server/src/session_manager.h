@@ -188,8 +188,8 @@ class SessionManager {
   void AbandonOrphans();
 
   // The parts of an operation on the session's strand (session_ingest.cpp, session_finish.cpp).
-  void IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller, const v1::IngestRequest& packet,
-                      Reply<IngestAck> reply);
+  void IngestOnStrand(const std::shared_ptr<Session>& s, const Caller& caller,
+                      const v1::IngestRequest& packet, Reply<IngestAck> reply);
   void Committed(const std::shared_ptr<Session>& s, const Caller& caller, const v1::IngestRequest& packet,
                  SessionJob::PreparedPacket prepared, std::optional<v1::Audit> audit, Status stored,
                  Clock::time_point started, Reply<IngestAck> reply);

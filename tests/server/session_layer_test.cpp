@@ -437,7 +437,8 @@ TEST_F(SessionLayer, ReadsWatchesAndPacketsOfOthersAnswerWhileASolveRuns) {
 TEST(StoredPayload, IsThePacketWithoutItsSessionIdByteForByte) {
   const ScriptedSession script = MakeScriptedSession("PAYLOAD-1", "payload-key", true, 7);
   int with_epochs = 0;
-  for (const std::string& id : {std::string(), std::string("s"), std::string(36, 'a'), std::string(200, 'b')}) {
+  for (const std::string& id :
+       {std::string(), std::string("s"), std::string(36, 'a'), std::string(200, 'b')}) {
     for (const v1::IngestRequest& original : script.packets) {
       v1::IngestRequest p = original;
       p.set_session_id(id);
