@@ -215,17 +215,28 @@ void SessionManager::RequestRefresh(const std::shared_ptr<Session>& s) {
   ++in_flight_;
   auto input = s->job->RefreshInputNow(NowUtc());
   solves_.Post([this, s, input, generation = s->job->generation()] {
-    auto result = std::make_shared<SessionJob::RefreshResult>(SessionJob::ComputeRefresh(*input));
-    s->strand().Post([this, s, result, generation] {
-      s->refreshing = false;
-      if (s->job && s->record.state == kStateOpen) {
-        // Of this job only: one rebuilt meanwhile (abandoned and opened again) has a refresh of its own due.
-        if (s->job->generation() == generation) {
-          s->job->TakeRefresh(std::move(*result));
-          Publish(*s);
-        }
-        if (s->refresh_due || s->job->refresh_wanted()) RequestRefresh(s);
+    // The estimates are published as soon as they are made, before the planner runs (the strand keeps the
+    // order: the whole result comes after them).
+    const auto take = [this, s, generation](std::shared_ptr<SessionJob::RefreshResult> r) {
+      if (s->job && s->record.state == kStateOpen && s->job->generation() == generation) {
+        s->job->TakeRefresh(std::move(*r));
+        Publish(*s);
       }
+    };
+    const auto estimated = [this, s, take](const SessionJob::RefreshResult& estimates) {
+      ++in_flight_;
+      s->strand().Post([this, take, r = std::make_shared<SessionJob::RefreshResult>(estimates)] {
+        take(r);
+        --in_flight_;
+      });
+    };
+    auto result = std::make_shared<SessionJob::RefreshResult>(SessionJob::ComputeRefresh(*input, estimated));
+    s->strand().Post([this, s, result, take] {
+      s->refreshing = false;
+      // Of this job only: one rebuilt meanwhile (abandoned and opened again) has a refresh of its own due.
+      take(result);
+      if (s->job && s->record.state == kStateOpen && (s->refresh_due || s->job->refresh_wanted()))
+        RequestRefresh(s);
       --in_flight_;
     });
   });

@@ -195,7 +195,8 @@ LiveEstimate LiveOf(const BetaEstimate& est, const SessionJob::RefreshInput& in)
 
 }  // namespace
 
-SessionJob::RefreshResult SessionJob::ComputeRefresh(const RefreshInput& in) {
+SessionJob::RefreshResult SessionJob::ComputeRefresh(
+    const RefreshInput& in, const std::function<void(const RefreshResult&)>& estimated) {
   RefreshResult out;
   out.seen = in.seen;
   out.estimate = in.estimate;
@@ -219,6 +220,7 @@ SessionJob::RefreshResult SessionJob::ComputeRefresh(const RefreshInput& in) {
   if (!in.device.stand || in.epochs.empty()) return out;
   const std::pair<int64_t, size_t> from{in.epochs.back().n, in.increments.size()};
   if (in.plan_made_from == from) return out;
+  if (estimated) estimated(out);  // the plan as it was, the estimates new
   out.planned = true;
   out.plan_made_from = from;
   out.plan_epoch_n = from.first;

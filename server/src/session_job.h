@@ -89,7 +89,10 @@ class SessionJob {
   struct RefreshInput;
   struct RefreshResult;
   std::shared_ptr<const RefreshInput> RefreshInputNow(const std::string& now_utc) const;
-  static RefreshResult ComputeRefresh(const RefreshInput& input);
+  // `estimated`, when given, is called with the estimates alone before the planner runs (it takes longer),
+  // when a plan is to follow: the estimates can be published a plan earlier.
+  static RefreshResult ComputeRefresh(const RefreshInput& input,
+                                      const std::function<void(const RefreshResult&)>& estimated = {});
   void TakeRefresh(RefreshResult result);
   // All three at once, here (a replay, tests).
   void RefreshEstimate(const std::string& now_utc);
