@@ -38,12 +38,19 @@ double GammaContinuedFraction(double a, double x) {
   return h;
 }
 
+// ln Γ(a) without std::lgamma, which sets the global `signgam`: two solves at once (the solve pool) raced on
+// it (ThreadSanitizer, the tsan preset). lgamma_r gives the sign to the caller instead.
+double LogGamma(double a) {
+  int sign = 0;
+  return lgamma_r(a, &sign);
+}
+
 // The regularised lower incomplete gamma P(a, x): its series below a + 1, the continued fraction for
 // Q = 1 − P above.
 double LowerGammaRegularized(double a, double x) {
   if (!(x > 0.0)) return 0.0;
   if (!std::isfinite(x)) return 1.0;
-  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  const double log_prefix = -x + a * std::log(x) - LogGamma(a);
   constexpr double kEps = 1e-15;
   if (x < a + 1.0) {
     double ap = a, del = 1.0 / a, sum = del;
@@ -61,7 +68,7 @@ double UpperGammaRegularized(double a, double x) {
   if (!(x > 0.0)) return 1.0;
   if (x < a + 1.0) return 1.0 - LowerGammaRegularized(a, x);
   // The tail directly, so that small p-values keep their digits.
-  const double log_prefix = -x + a * std::log(x) - std::lgamma(a);
+  const double log_prefix = -x + a * std::log(x) - LogGamma(a);
   return std::min(1.0, std::exp(log_prefix) * GammaContinuedFraction(a, x));
 }
 
