@@ -215,9 +215,7 @@ class IngestReactor final : public grpc::ServerBidiReactor<v1::IngestRequest, v1
     manager_->IngestAsync(*current, request_, [this, share](Result<SessionManager::IngestAck> r) {
       // A refused packet ends the stream with its status; everything acknowledged before it stays.
       if (!r.ok()) return Finish(ToGrpc(r.status()));
-      response_.set_session_id(r->progress->session_id());
-      response_.set_acknowledged_sequence(r->acknowledged_sequence);
-      response_.mutable_progress()->CopyFrom(*r->progress);
+      SessionManager::FillResponse(*r, &response_);
       StartWrite(&response_);
     });
   }

@@ -26,8 +26,8 @@ std::shared_ptr<const v1::Progress> MakeSharedProgress(const std::function<void(
   auto holder = std::make_shared<ArenaProgress>();
   v1::Progress* p = google::protobuf::Arena::CreateMessage<v1::Progress>(&holder->arena);
   fill(p);
-  return std::shared_ptr<const v1::Progress>(std::move(holder),
-                                             p);  // the progress lives as long as its arena
+  // The progress lives as long as its arena.
+  return std::shared_ptr<const v1::Progress>(std::move(holder), p);
 }
 
 void Session::Become(const std::string& state, const std::string& reason, OpenPlaces::Place place) {

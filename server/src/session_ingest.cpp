@@ -19,12 +19,10 @@ bool SameActor(const v1::Actor& a, const v1::Actor& b) {
 
 }  // namespace
 
-v1::IngestResponse SessionManager::ResponseOf(const IngestAck& ack) {
-  v1::IngestResponse out;
-  out.set_session_id(ack.progress->session_id());
-  out.set_acknowledged_sequence(ack.acknowledged_sequence);
-  *out.mutable_progress() = *ack.progress;
-  return out;
+void SessionManager::FillResponse(const IngestAck& ack, v1::IngestResponse* out) {
+  out->set_session_id(ack.progress->session_id());
+  out->set_acknowledged_sequence(ack.acknowledged_sequence);
+  out->mutable_progress()->CopyFrom(*ack.progress);
 }
 
 void SessionManager::IngestAsync(const Caller& caller, const v1::IngestRequest& p, Reply<IngestAck> reply) {
@@ -145,7 +143,7 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
   s->strand().Hold();  // until the commit: nothing else of this session runs meanwhile
   // The continuation owns what it needs; the storage calls back once the packet is on disk (or not).
   auto pending = std::make_shared<SessionJob::PreparedPacket>(std::move(prepared).value());
-  const int64_t sequence = p.sequence();  // before the packet moves into the continuation
+  const int64_t sequence = p.sequence();
   storage_.AppendPacketAsync(
       s->id(), sequence, std::move(payload), last_k, last_n,
       audit ? std::optional<std::string>(audit->SerializeAsString()) : std::nullopt,

@@ -202,7 +202,9 @@ Result<v1::OpenSessionResponse> SessionManager::Open(const Caller& caller,
 Result<v1::IngestResponse> SessionManager::Ingest(const Caller& caller, const v1::IngestRequest& packet) {
   Result<IngestAck> ack = Wait<IngestAck>([&](auto reply) { IngestAsync(caller, packet, std::move(reply)); });
   if (!ack.ok()) return ack.status();
-  return ResponseOf(*ack);
+  v1::IngestResponse out;
+  FillResponse(*ack, &out);
+  return out;
 }
 Result<v1::Calibration> SessionManager::Finish(const Caller& caller, const std::string& id) {
   return Wait<v1::Calibration>([&](auto reply) { FinishAsync(caller, id, std::move(reply)); });

@@ -61,7 +61,8 @@ class SessionManager {
     int64_t acknowledged_sequence = 0;
     std::shared_ptr<const v1::Progress> progress;
   };
-  static v1::IngestResponse ResponseOf(const IngestAck& ack);
+  // The acknowledgement as gRPC and REST answer it, into `out` (a stream reuses its response: no allocation).
+  static void FillResponse(const IngestAck& ack, v1::IngestResponse* out);
   // The packet is read until `reply` is called: the caller keeps it alive and unchanged until then (gRPC's
   // stream reads the next packet into the same message).
   void IngestAsync(const Caller& caller, const v1::IngestRequest& packet, Reply<IngestAck> reply);
