@@ -503,7 +503,16 @@ TEST(PostgresStorage, AFrozenNodesLeaseExpiresAndItStopsWritingBeforeItsSessions
   }
   ASSERT_TRUE(taken.ok()) << taken.status().ToString();
   EXPECT_EQ(previous, (*a)->NodeName());
-  EXPECT_EQ(taken->last_sequence, sequence - 1);
+  // The refused write either stopped at the first fence (nothing stored) or passed it, committed, and found
+  // the lease lapsed when its answer came back: then it is stored but unacknowledged, and says so; the
+  // station learns it from OpenSession. Either way nothing acknowledged is missing and nothing unknown is
+  // claimed.
+  if (taken->last_sequence == sequence) {
+    EXPECT_NE(fenced.message().find("it may have been stored"), std::string::npos) << fenced.ToString();
+    ++sequence;
+  } else {
+    EXPECT_EQ(taken->last_sequence, sequence - 1);
+  }
   // A wakes up: it renews its lease (health comes back), and its next write finds the session taken.
   (*a)->PauseLeaseForTest(false);
   for (int i = 0; i < 100 && !(*a)->Health().writable; ++i)
