@@ -20,7 +20,8 @@ add_library(astrocal_core
   src/calibration.cpp
   src/validation.cpp
   src/utc.cpp
-  src/stream_order.cpp)
+  src/stream_order.cpp
+  src/verdict.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)
 target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include

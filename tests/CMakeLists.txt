@@ -20,7 +20,7 @@ astrocal_set_warnings(astrocal_test_pch_service)
 astrocal_add_test(NAME core_test PCH core LABELS core
   SOURCES core/so3_test.cpp core/gyro_test.cpp core/star_attitude_test.cpp core/condition_test.cpp
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
-          core/model_check_test.cpp core/validation_test.cpp
+          core/model_check_test.cpp core/validation_test.cpp core/verdict_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
 astrocal_add_test(NAME format_test PCH core LABELS format
@@ -81,6 +81,7 @@ astrocal_add_test(NAME cluster_failover_test PCH service LABELS server
 
 astrocal_add_test(NAME session_layer_test PCH service LABELS server
   SOURCES server/session_layer_test.cpp server/planner_config_test.cpp server/strand_test.cpp
+          server/verdict_history_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 target_compile_definitions(session_layer_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
@@ -133,7 +134,7 @@ target_compile_definitions(client_server_test PRIVATE
 # The operator's console in Chromium (issue 14): a session streamed while the page is open, the session's and
 # the unit's pages, the token box; screenshots under the build folder.
 astrocal_add_test(NAME console_browser_test PCH service LABELS client
-  SOURCES client/console_browser_test.cpp client/report_chromium.cpp
+  SOURCES client/console_browser_test.cpp client/console_verdicts_test.cpp client/report_chromium.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
 target_compile_definitions(console_browser_test PRIVATE
                            ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/console")

@@ -74,6 +74,8 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(),
                            c.version(), c.created_utc(), c.session_id(), c.estimator(),
                            c.estimator_version());
+  std::cout << "  verdict: " << VerdictText(c.verdict(), c.verdict_reason()) << "\n";
+  if (c.has_acceptance()) std::cout << "  acceptance limits: " << AcceptanceText(c.acceptance()) << "\n";
   // Who stored it (issue 12), from the document: a calibration stored before has no "stored_by".
   const nlohmann::json doc = nlohmann::json::parse(c.calibration_json(), nullptr, /*allow_exceptions=*/false);
   const std::string stored_by = StoredByText(doc);
@@ -106,6 +108,22 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   matrix("P_beta_total (SPEC §13)", c.p_beta_total_rad2());
   matrix("P_clb, MF", c.p_clb_rad2());
   if (c.has_model_check()) std::cout << ModelCheckText(c.model_check());
+}
+
+std::string VerdictText(v1::Verdict::Value verdict, const std::string& reason) {
+  const std::string name = v1::Verdict::Value_Name(verdict);
+  return (verdict == v1::Verdict::VERDICT_UNSPECIFIED ? std::string("none") : name) +
+         (reason.empty() ? std::string() : " — " + Printable(reason));
+}
+
+std::string AcceptanceText(const v1::Acceptance& a) {
+  std::string out;
+  const char* names[3] = {"ψ", "ϑ", "γ"};
+  for (int i = 0; i < 3 && i < a.sigma_total_arcsec_size(); ++i)
+    if (a.sigma_total_arcsec(i) > 0)
+      out += fmt::format("{}σ total {} ≤ {:g}″", out.empty() ? "" : ", ", names[i], a.sigma_total_arcsec(i));
+  if (out.empty()) out = "no σ limit";
+  return out + (a.allow_widened() ? "; a widened σ may pass" : "; a widened σ does not pass");
 }
 
 std::string ModelCheckText(const v1::ModelCheck& m) {

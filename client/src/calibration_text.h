@@ -18,6 +18,12 @@ void PrintCalibration(const v1::Calibration& calibration, bool json);
 // their control characters escaped.
 std::string StoredByText(const nlohmann::json& document);
 
+// SPEC §17: "ACCEPTED_WIDENED — why" (the verdict's name, a contract, and its reason), "none" for a
+// calibration stored before verdicts by an older server.
+std::string VerdictText(v1::Verdict::Value verdict, const std::string& reason);
+// "σ total ψ ≤ 10″, …; a widened σ may pass".
+std::string AcceptanceText(const v1::Acceptance& acceptance);
+
 // The model check of SPEC §15 (issue 17): one line for the verdict, one per test, the advice.
 std::string ModelCheckText(const v1::ModelCheck& check);
 

@@ -4,6 +4,7 @@
 #include <fstream>
 #include <iostream>
 
+#include "acceptance_options.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/utc.h"
@@ -28,6 +29,7 @@ struct ReportArgs {
   ConnectionOptions connection{.server = ""};  // no default: a SOURCE that is not a file wants --server
   int version = 0;
   std::string estimator = EstimatorKindName(kDefaultEstimator);
+  AcceptanceArgs acceptance;  // SPEC §17, for a session file
 };
 
 // The document of a session that gave no calibration: the keys of the stored document that need no β (the
@@ -39,7 +41,9 @@ json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
       {"estimator", estimator},
       {"error", {{"code", StatusCodeName(why.code())}, {"message", why.message()}}},
       {"condition", format::ConditionToJson(cal.condition())},
-      {"increments", format::IncrementsToJson(cal.increments(), cal.rejected(), cal.dropped_epochs())}};
+      {"increments", format::IncrementsToJson(cal.increments(), cal.rejected(), cal.dropped_epochs())},
+      {"session_start_utc", FormatUtc(cal.device().t0_utc)},
+      {"imu_samples", cal.samples_integrated()}};
   // Fig. 2a needs no β: the §9 checks before calibration of core, with any estimate (its other figures
   // are not used).
   const ValidationFigures v =
@@ -68,27 +72,32 @@ json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
   return json::parse(d.dump());
 }
 
+CalibrationOptions ReportOptions(EstimatorKind kind, const AcceptanceLimits& acceptance) {
+  CalibrationOptions options;
+  options.estimator.kind = kind;
+  options.acceptance = acceptance;
+  return options;
+}
+
 // From a session file: its calibration, or (exit 2, 3 or 5) the report of a session that gave none.
-int DocumentFromFile(const ReportArgs& args, json* doc, ReportContext* ctx) {
+int DocumentFromFile(const ReportArgs& args, const AcceptanceLimits& acceptance, json* doc,
+                     ReportContext* ctx) {
   const std::optional<EstimatorKind> kind = ParseEstimatorKind(args.estimator);
   auto file = format::ReadSessionFile(args.source);
   if (!file.ok()) {
     std::cerr << "astrocal report: " << file.status().message() << "\n";
     return kExitBadInput;
   }
-  CalibrationOptions options;
-  options.estimator.kind = kind.value_or(kDefaultEstimator);
-  auto cal = IncrementalCalibration::Create(file->device, options);
+  auto cal = IncrementalCalibration::Create(file->device,
+                                            ReportOptions(kind.value_or(kDefaultEstimator), acceptance));
   Status st = cal.ok() ? ReplaySession(file->epochs, file->imu, *cal) : cal.status();
   if (!st.ok()) {
     std::cerr << "astrocal report: " << args.source << ": " << st.message() << "\n";
     return kExitBadInput;
   }
   ctx->source = "file " + std::filesystem::absolute(args.source).lexically_normal().string();
-  ctx->session_start_utc = FormatUtc(file->device.t0_utc);
-  ctx->epochs = static_cast<int64_t>(file->epochs.size());
-  ctx->samples = file->sample_count();
-  if (!file->epochs.empty()) ctx->duration_s = file->epochs.back().t_s - file->epochs.front().t_s;
+  // The session's start, epochs, duration and IMU samples come from the document, as in the server's report
+  // of the same data (issue 25): one count, the core's.
   auto result = cal->Solve();
   if (!result.ok()) {
     std::cerr << "astrocal report: " << args.source << ": " << result.status().message() << "\n";
@@ -106,7 +115,12 @@ int RunReport(const ReportArgs& args) {
   ReportContext ctx;
   int code = kExitOk;
   if (std::filesystem::exists(args.source)) {
-    code = DocumentFromFile(args, &doc, &ctx);
+    const Result<AcceptanceLimits> acceptance = AcceptanceOf(args.acceptance);
+    if (!acceptance.ok()) {
+      std::cerr << "astrocal report: " << acceptance.status().message() << "\n";
+      return kExitBadInput;
+    }
+    code = DocumentFromFile(args, *acceptance, &doc, &ctx);
     if (doc.is_null()) return code;  // nothing to report: the file could not be read
   } else if (!args.connection.server.empty()) {
     v1::Calibration cal;
@@ -144,6 +158,7 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
                   "estimator of an offline solve (a FILE): paper, weighted, robust or batch")
       ->capture_default_str()
       ->check(CLI::IsMember(EstimatorKindNames()));
+  AddAcceptanceOptions(cmd, &args->acceptance);
   cmd->add_option("-o,--output", args->output, "HTML file to write")->capture_default_str();
   cmd->footer(
       "A FILE whose session gives no calibration still gets its report (the condition, the missing axis, the "

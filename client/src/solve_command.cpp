@@ -6,6 +6,7 @@
 #include <cmath>
 #include <iostream>
 
+#include "acceptance_options.h"
 #include "astrocal/adapter/convert.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/covariance.h"
@@ -38,6 +39,7 @@ struct SolveArgs {
   bool no_refraction = false;
   std::string star_weights = "sigma";
   bool batch_fixed_gyro = false, batch_fixed_cameras = false, batch_not_robust = false;
+  AcceptanceArgs acceptance;  // SPEC §17
 };
 
 std::string Dms(double deg) {
@@ -95,6 +97,7 @@ void PrintCalibration(const Calibration& cal, const format::SessionFile& file, d
                            e.estimator, TerminationName(e.summary.termination), e.summary.iterations,
                            e.summary.cost_per_iteration.front(), e.summary.cost_per_iteration.back(),
                            solve_time_s);
+  std::cout << fmt::format("verdict    {} — {}\n", VerdictName(cal.verdict.verdict), cal.verdict.reason);
   const auto sig = [](const Matrix3d& P) { return Vector3d(SigmaOf(P) * kRadToArcsec); };
   std::cout << "β of VF relative to MF, C_vf_to_mf = Rz(ψ)·Rx(ϑ)·Ry(γ):\n";
   const Vector3d s = sig(e.P_beta_rad2);
@@ -170,6 +173,11 @@ int RunSolve(const SolveArgs& args) {
               << EstimatorKindChoices() << "\n";
     return kExitBadInput;
   }
+  const Result<AcceptanceLimits> acceptance = AcceptanceOf(args.acceptance);
+  if (!acceptance.ok()) {
+    std::cerr << "astrocal solve: " << acceptance.status().message() << "\n";
+    return kExitBadInput;
+  }
   const auto t_start = std::chrono::steady_clock::now();
   Result<format::SessionFile> file = format::ReadSessionFile(args.file);
   if (!file.ok()) {
@@ -194,6 +202,7 @@ int RunSolve(const SolveArgs& args) {
   }
   options.gaps =
       args.allow_gaps ? GapPolicy::kRejectIncrements : GapPolicy::kRefuse;  // the server's policy too
+  options.acceptance = *acceptance;  // SPEC §17: judged as the line's server judges
   Result<IncrementalCalibration> cal = IncrementalCalibration::Create(file->device, options);
   if (!cal.ok()) {
     std::cerr << "astrocal solve: " << args.file << ": " << cal.status().message() << "\n";
@@ -289,6 +298,7 @@ void AddSolveCommand(CLI::App& app, int& exit_code) {
                 "batch: do not co-estimate the cameras' stage-one errors (likewise)");
   cmd->add_flag("--batch-not-robust", args->batch_not_robust,
                 "batch: no Huber loss, no faulty epochs left out");
+  AddAcceptanceOptions(cmd, &args->acceptance);
   cmd->callback([args, &exit_code] { exit_code = RunSolve(*args); });
 }
 

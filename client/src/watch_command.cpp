@@ -8,6 +8,7 @@
 
 #include "astrocal/core/status.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "calibration_text.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
 
@@ -34,6 +35,7 @@ std::string View(const v1::Progress& p) {
   std::string out = fmt::format("session {} ({}) {} · packet {} · {} epochs ({} dropped) · {} samples\n",
                                 p.session_id(), p.serial(), v1::SessionState_Name(p.state()),
                                 p.last_acknowledged_sequence(), p.epochs(), p.epochs_dropped(), p.samples());
+  out += "verdict: " + VerdictText(p.verdict(), p.verdict_reason()) + "\n";
   out += fmt::format("increments {} used, {} rejected\n", p.increments_used(), p.increments_rejected());
   out += fmt::format("two-distinct-axes condition: {}\n", c.holds() ? "HOLDS" : "not yet");
   for (int i = 0; i < c.bundles_size(); ++i)
@@ -85,10 +87,11 @@ std::string Line(const v1::Progress& p) {
                         p.plan().next_tilt_deg(), p.plan().hold_epochs());
   return fmt::format(
       "{} {} {} state={} packet={} epochs={} samples={} increments={} rejected={} bundles={} holds={} "
-      "min_eigenvalue={:.5f} worst_axis_vf={}{}\n",
+      "min_eigenvalue={:.5f} worst_axis_vf={}{} verdict={}\n",
       Clock(), p.session_id(), p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(),
       p.epochs(), p.samples(), p.increments_used(), p.increments_rejected(), c.bundles_size(),
-      c.holds() ? "yes" : "no", c.min_eigenvalue(), Axis(c.worst_axis_vf()), beta);
+      c.holds() ? "yes" : "no", c.min_eigenvalue(), Axis(c.worst_axis_vf()), beta,
+      v1::Verdict::Value_Name(p.verdict()));
 }
 
 struct WatchArgs {
@@ -178,11 +181,11 @@ int RunList(const ListArgs& args) {
       for (const v1::Progress& p : list.sessions()) {
         if (args.limit > 0 && shown == args.limit) return kExitOk;
         ++shown;
-        std::cout << fmt::format("{}  {:<14} {:<12} packet {:>6}  {:>3} epochs  condition {}{}\n",
-                                 p.session_id(), p.serial(), v1::SessionState_Name(p.state()),
-                                 p.last_acknowledged_sequence(), p.epochs(),
-                                 p.condition().holds() ? "holds" : "not yet",
-                                 p.state_reason().empty() ? "" : "  (" + p.state_reason() + ")");
+        std::cout << fmt::format(
+            "{}  {:<14} {:<12} packet {:>6}  {:>3} epochs  condition {:<7}  {}{}\n", p.session_id(),
+            p.serial(), v1::SessionState_Name(p.state()), p.last_acknowledged_sequence(), p.epochs(),
+            p.condition().holds() ? "holds" : "not yet", v1::Verdict::Value_Name(p.verdict()),
+            p.state_reason().empty() ? "" : "  (" + p.state_reason() + ")");
       }
       if (list.next_page_token().empty()) break;
       req.set_page_token(list.next_page_token());

@@ -9,6 +9,7 @@
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/stream_order.h"
+#include "astrocal/core/utc.h"
 
 namespace astrocal {
 
@@ -28,6 +29,7 @@ Status CalibrationOptions::Validate() const {
   if (Status s = estimator.Validate(); !s.ok()) return s;
   if (min_stars_per_epoch < 2) return InvalidArgument("min_stars_per_epoch must be at least 2");
   if (!(max_sample_increment_rad > 0.0)) return InvalidArgument("max_sample_increment_rad must be positive");
+  if (Status s = acceptance.Validate(); !s.ok()) return s;
   return Status::Ok();
 }
 
@@ -301,6 +303,10 @@ Result<Calibration> IncrementalCalibration::Solve(const EstimatorOptions& option
   cal.dropped_epochs = dropped_;
   cal.condition = condition_;
   cal.validation = ComputeValidation(epochs_, increments_, cal.estimate, cal.P_clb_rad2);
+  cal.session_start_utc = FormatUtc(device_.t0_utc);
+  cal.imu_samples = samples_;
+  cal.acceptance = options_.acceptance;
+  cal.verdict = JudgeCalibration(cal.estimate, options_.acceptance);  // SPEC §17
   return cal;
 }
 

@@ -36,12 +36,14 @@ nlohmann::ordered_json AuditToJson(const v1::Audit& audit) {
 
 CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
-                                        double solve_time_s, const v1::Audit& stored_by) {
+                                        double solve_time_s, const v1::Audit& stored_by,
+                                        const nlohmann::ordered_json& history) {
   ordered_json body = format::CalibrationToJson(cal);
   body.erase("serial");  // a header key: the record's
   body["summary"]["time_s"] = solve_time_s;
   body["artefacts"] = format::CalibrationArtefactsToJson(cal);
   body["stored_by"] = AuditToJson(stored_by);
+  if (!history.is_null()) body["history"] = history;
   CalibrationRecord r;
   r.serial = cal.serial;
   r.created_utc = created_utc;
@@ -84,6 +86,13 @@ Result<v1::Calibration> ToApi(const CalibrationRecord& r, bool with_document) {
   c.set_session_id(r.session_id);
   c.set_estimator(r.estimator);
   c.set_estimator_version(r.estimator_version);
+  if (c.verdict() == v1::Verdict::VERDICT_UNSPECIFIED) {
+    // Stored before verdicts (SPEC §17, issue 25): judged by its model check alone, and said so.
+    const bool widened = c.model_check().widened();
+    c.set_verdict(widened ? v1::Verdict::ACCEPTED_WIDENED : v1::Verdict::ACCEPTED);
+    c.set_verdict_reason(std::string("stored before verdicts were kept, judged without acceptance limits") +
+                         (widened ? ": the model check widened σ_β: " + c.model_check().advice() : ""));
+  }
   if (with_document) {
     // A damaged database is found here, and said, rather than served as a document no client can read.
     simdjson::dom::parser parser;

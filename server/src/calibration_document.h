@@ -16,9 +16,11 @@ namespace astrocal::server {
 // The record to store for a calibration (its version is assigned by the storage). solve_time_s goes into
 // the document's summary.time_s; stored_by (who opened, fed and finished the session) into its "stored_by"
 // and the summary's.
+// history (GetSessionHistory's answer as JSON, without session_id), when not null, goes into "history".
 CalibrationRecord MakeCalibrationRecord(const Calibration& calibration, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
-                                        double solve_time_s, const v1::Audit& stored_by);
+                                        double solve_time_s, const v1::Audit& stored_by,
+                                        const nlohmann::ordered_json& history = nullptr);
 
 // {"opened_by": {"token", "certificate_subject"}, "fed_by": [...], "finished_by": {...}, "cancelled_by"}: the
 // actors that are set, certificate_subject only when there was one.

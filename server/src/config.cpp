@@ -6,6 +6,8 @@
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 
+#include "astrocal/core/so3.h"
+
 namespace astrocal::server {
 
 Status Limits::Validate() const {
@@ -24,6 +26,10 @@ Status Limits::Validate() const {
     return InvalidArgument("limits.estimate_refresh_s must be in [0, 3600]");
   if (!(abandon_after_s >= 1.0 && abandon_after_s <= 1e7))
     return InvalidArgument("limits.abandon_after_s must be in [1, 1e7] s");
+  if (!(stalled_after_s >= 1.0 && stalled_after_s <= 1e7))
+    return InvalidArgument("limits.stalled_after_s must be in [1, 1e7] s");
+  if (condition_due_increments < 1 || condition_due_increments > 1000000)
+    return InvalidArgument("limits.condition_due_increments must be in [1, 1000000]");
   if (max_http_connections < 4 || max_http_connections > 4096)
     return InvalidArgument("limits.max_http_connections must be in [4, 4096]");
   if (!(http_request_timeout_s >= 0.5 && http_request_timeout_s <= 600.0))
@@ -44,6 +50,7 @@ bool IsLoopbackHost(const std::string& host) {
 
 Status ServerConfig::Validate() const {
   if (Status st = limits.Validate(); !st.ok()) return st;
+  if (Status st = acceptance.Validate(); !st.ok()) return st;
   if (db_connections < 1 || db_connections > 64)
     return InvalidArgument("db_connections (--db-connections) must be in [1, 64]");
   if (!(cluster_lease_s >= 1.0 && cluster_lease_s <= 600.0))
@@ -84,6 +91,21 @@ bool SplitHostPort(const std::string& s, std::string* host, int* port) {
 namespace {
 
 // A whole number in [1, 2^31): the config's integers (1.5 or 4294967297 are refused, not narrowed).
+// A σ per angle in arcseconds: one number for every angle, or three for ψ, ϑ, γ; finite, not negative (0:
+// `zero_means` for that angle).
+Result<Vector3d> PerAngle(const nlohmann::json& j, const std::string& path, const std::string& key,
+                          const char* zero_means) {
+  const std::vector<double> v =
+      j.is_array() ? j.get<std::vector<double>>() : std::vector<double>{j.get<double>()};
+  if (v.size() != 1 && v.size() != 3)
+    return InvalidArgument(path + ": \"" + key + "\" must be one number or three (ψ, ϑ, γ)");
+  const Vector3d arcsec = v.size() == 1 ? Vector3d::Constant(v[0]) : Vector3d(v[0], v[1], v[2]);
+  if (!(arcsec.allFinite() && (arcsec.array() >= 0).all()))
+    return InvalidArgument(path + ": \"" + key + "\" must be finite and not negative (0: " + zero_means +
+                           ")");
+  return arcsec;
+}
+
 int WholeNumber(const nlohmann::json& j, const std::string& key) {
   const double x = j.get<double>();
   if (!(x >= 1 && x < 2147483648.0 && x == std::floor(x)))
@@ -144,17 +166,9 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
         for (auto p = it->begin(); p != it->end(); ++p) {
           key = "planner." + p.key();
           if (p.key() == "target_sigma_arcsec") {
-            // One number for every angle, or three for ψ, ϑ, γ.
-            const std::vector<double> v =
-                p->is_array() ? p->get<std::vector<double>>() : std::vector<double>{p->get<double>()};
-            if (v.size() != 1 && v.size() != 3)
-              return InvalidArgument(path + ": \"" + key + "\" must be one number or three (ψ, ϑ, γ)");
-            c.planner_target_sigma_arcsec =
-                v.size() == 1 ? Vector3d::Constant(v[0]) : Vector3d(v[0], v[1], v[2]);
-            if (!(c.planner_target_sigma_arcsec.allFinite() &&
-                  (c.planner_target_sigma_arcsec.array() >= 0).all()))
-              return InvalidArgument(path + ": \"" + key +
-                                     "\" must be finite and not negative (0: no target)");
+            const auto arcsec = PerAngle(*p, path, key, "no target");
+            if (!arcsec.ok()) return arcsec.status();
+            c.planner_target_sigma_arcsec = *arcsec;
           } else if (p.key().rfind('_', 0) != 0) {
             return InvalidArgument(path + ": unknown key " + key + " (target_sigma_arcsec)");
           }
@@ -172,6 +186,20 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             c.model_check_imu_type_history = static_cast<int>(n);
           } else if (m.key().rfind('_', 0) != 0) {
             return InvalidArgument(path + ": unknown key " + key + " (imu_type_history)");
+          }
+        }
+      } else if (key == "acceptance") {
+        if (!it->is_object()) return InvalidArgument(path + ": \"acceptance\" must be an object");
+        for (auto a = it->begin(); a != it->end(); ++a) {
+          key = "acceptance." + a.key();
+          if (a.key() == "sigma_total_arcsec") {
+            const auto arcsec = PerAngle(*a, path, key, "no limit");
+            if (!arcsec.ok()) return arcsec.status();
+            c.acceptance.sigma_total_rad = *arcsec * so3::kArcsecToRad;
+          } else if (a.key() == "allow_widened") {
+            c.acceptance.allow_widened = a->get<bool>();
+          } else if (a.key().rfind('_', 0) != 0) {
+            return InvalidArgument(path + ": unknown key " + key + " (sigma_total_arcsec, allow_widened)");
           }
         }
       } else if (key == "cluster") {
@@ -207,6 +235,10 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             L.estimate_refresh_s = l->get<double>();
           else if (n == "abandon_after_s")
             L.abandon_after_s = l->get<double>();
+          else if (n == "stalled_after_s")
+            L.stalled_after_s = l->get<double>();
+          else if (n == "condition_due_increments")
+            L.condition_due_increments = WholeNumber(*l, key);
           else if (n == "max_http_connections")
             L.max_http_connections = WholeNumber(*l, key);
           else if (n == "http_request_timeout_s")

@@ -8,6 +8,7 @@
 
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/status.h"
+#include "astrocal/core/verdict.h"
 
 namespace astrocal::server {
 
@@ -26,7 +27,12 @@ struct Limits {
   int64_t max_inflight_body_bytes = 64ll << 20;
   double estimate_refresh_s = 1.0;  // no longer used (issue 24: the live estimate follows new data); accepted
   double abandon_after_s = 3600.0;  // an OPEN session without a packet this long becomes ABANDONED
-  int max_http_connections = 128;   // REST connections served at once; more are answered 503 at once
+  // An OPEN session without a packet this long is STALLED (its verdict, SPEC §17; it stays OPEN).
+  double stalled_after_s = 60.0;
+  // An OPEN session whose condition still fails after this many usable increments is FAILING (SPEC §17):
+  // its rotations so far are about one axis, and only a turn about the missing one makes it hold.
+  int condition_due_increments = 36;
+  int max_http_connections = 128;        // REST connections served at once; more are answered 503 at once
   double http_request_timeout_s = 10.0;  // to send a request's head and body; a slower client is cut off
   // REST watches (Server-Sent Events) at once; each holds a connection, so never more than half of
   // max_http_connections (the stations keep the rest).
@@ -58,6 +64,9 @@ struct ServerConfig {
   // other units declaring the same gyro model are pooled by each finish's model check; 0 (the default): each
   // unit alone, so that a stored calibration is bit for bit `astrocal solve` of its session's file.
   int model_check_imu_type_history = 0;
+  // acceptance.sigma_total_arcsec and acceptance.allow_widened (SPEC §17): what a calibration must meet to be
+  // ACCEPTED; one outside them is stored all the same, marked OUTSIDE_LIMITS with the limit it passed.
+  AcceptanceLimits acceptance;
   // cluster.lease_s (a shared PostgreSQL): how long a node's hold on its sessions lasts without a renewal (it
   // renews every second); a node that could not renew stops acknowledging before that, and another node takes
   // its sessions over after it.

@@ -161,6 +161,14 @@ grpc::ServerUnaryReactor* CalibrationServiceImpl::GetSession(grpc::CallbackServe
   });
 }
 
+grpc::ServerUnaryReactor* CalibrationServiceImpl::GetSessionHistory(grpc::CallbackServerContext* ctx,
+                                                                    const v1::GetSessionHistoryRequest* req,
+                                                                    v1::SessionHistory* out) {
+  return Unary(ctx, out, [req](SessionManager& m, const Caller& caller, auto reply) {
+    m.HistoryAsync(caller, req->session_id(), std::move(reply));
+  });
+}
+
 grpc::ServerUnaryReactor* CalibrationServiceImpl::GetCalibration(grpc::CallbackServerContext* ctx,
                                                                  const v1::GetCalibrationRequest* req,
                                                                  v1::Calibration* out) {

@@ -47,6 +47,9 @@ class CalibrationServiceImpl final : public v1::CalibrationService::CallbackServ
                                                        const v1::WatchSessionRequest*) override;
   grpc::ServerUnaryReactor* GetSession(grpc::CallbackServerContext*, const v1::GetSessionRequest*,
                                        v1::Progress*) override;
+  grpc::ServerUnaryReactor* GetSessionHistory(grpc::CallbackServerContext*,
+                                              const v1::GetSessionHistoryRequest*,
+                                              v1::SessionHistory*) override;
   grpc::ServerUnaryReactor* GetCalibration(grpc::CallbackServerContext*, const v1::GetCalibrationRequest*,
                                            v1::Calibration*) override;
   grpc::ServerUnaryReactor* ListCalibrations(grpc::CallbackServerContext*, const v1::ListCalibrationsRequest*,

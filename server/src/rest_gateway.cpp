@@ -93,6 +93,7 @@ constexpr Route kRoutes[] = {
     {"POST", "/v1/sessions/{id}:finish"},
     {"POST", "/v1/sessions/{id}:cancel"},
     {"GET", "/v1/sessions/{id}"},
+    {"GET", "/v1/sessions/{id}/history"},
     {"GET", "/v1/calibrations/{serial}"},
     {"GET", "/v1/calibrations/{serial}/versions"},
     {"GET", "/v1/calibrations/{serial}/versions/{v}"},
@@ -363,6 +364,11 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const 
     Caller caller;
     if (Enter(auth, req, res, &caller)) Send(res, m.Get(caller, req.matches[1]));
   });
+  http.Get(R"(/v1/sessions/([^/:]+)/history)",
+           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+             Caller caller;
+             if (Enter(auth, req, res, &caller)) Send(res, m.History(caller, req.matches[1]));
+           });
   // ?page_size=N&page_token=T&state=OPEN&serial=S, the fields of ListSessionsRequest.
   http.Get("/v1/sessions", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
     Caller caller;

@@ -42,6 +42,20 @@ void Session::Become(const std::string& state, const std::string& reason, OpenPl
   }
 }
 
+void Session::RecordEstimate(const LiveEstimate& e) {
+  if (!history.empty() && history.back().epoch_n == e.epoch_n && history.back().increments == e.increments &&
+      history.back().estimator == e.estimator) {
+    history.back() = e;  // the same data, solved again (the stored calibration after the last live one)
+    return;
+  }
+  if (history.size() >= kHistoryKept) {
+    size_t kept = 0;
+    for (size_t i = 0; i < history.size(); i += 2) history[kept++] = std::move(history[i]);
+    history.resize(kept);
+  }
+  history.push_back(e);
+}
+
 void Session::Publish(std::shared_ptr<const v1::Progress> p, bool last) {
   PublishedProgress now;
   {

@@ -76,8 +76,20 @@ class Session {
   // last_activity as the background reads it, and whether it has asked the strand to abandon the session.
   std::atomic<int64_t> last_activity_ns{0};
   std::atomic<bool> abandon_asked{false};
+  // When its last packet was acknowledged, by the wall clock (Progress.last_packet_utc; 0: none yet).
+  std::atomic<int64_t> last_packet_unix_s{0};
+  // Whether the background has asked the strand to publish it as STALLED (SPEC §17) since its last packet.
+  std::atomic<bool> stalled_asked{false};
   Clock::time_point next_abandon_try;  // after a failed attempt to store ABANDONED
   bool condition_reported = false;
+  // The estimates so far, oldest first: one per refresh that reached a new epoch or increment, the stored
+  // calibration's last (SPEC §17; GetSessionHistory). At most kHistoryKept: beyond, every other one of them
+  // is dropped (the curve keeps its shape). history_note says what is missing when the earlier ones were not
+  // kept (the job made again from stored packets by a restart).
+  static constexpr size_t kHistoryKept = 2048;
+  std::vector<LiveEstimate> history;
+  std::string history_note;
+  void RecordEstimate(const LiveEstimate& estimate);
   bool summary_tried = false;  // EnsureSummary ran (once is enough, whatever came of it)
   // This server holds the session (always, unless the storage is shared with other servers: then only once it
   // has created or claimed it, and until another server takes it over). Held and OPEN: it has its job.

@@ -6,6 +6,7 @@
 #include <malloc.h>
 #include <spdlog/spdlog.h>
 
+#include "astrocal/adapter/convert.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/version.h"
 #include "calibration_document.h"
@@ -123,15 +124,20 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   const std::string now = NowUtc();
   v1::Audit audit = s->audit;
   *audit.mutable_finished_by() = ActorOf(caller);
-  CalibrationRecord record =
-      MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion, seconds, audit);
+  s->RecordEstimate(FinalEstimate(*cal, now));  // the stored one ends the history (SPEC §17)
+  CalibrationRecord record = MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion,
+                                                   seconds, audit, HistoryJson(*s));
   if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();
   final_progress.clear_paper_estimate();
   ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
+  final_progress.clear_estimate_failure();
+  final_progress.clear_plan();
   final_progress.set_state(v1::CALIBRATED);
+  final_progress.set_verdict(adapter::ToProto(cal->verdict.verdict));  // SPEC §17: the calibration's
+  final_progress.set_verdict_reason(cal->verdict.reason);
   *final_progress.mutable_audit() = audit;
   auto version =
       storage_.StoreCalibration(record, final_progress.SerializeAsString(), audit.SerializeAsString());

@@ -185,6 +185,8 @@ void SessionManager::Committed(const std::shared_ptr<Session>& s, const Caller& 
   s->record.last_epoch_n = s->job->last_epoch_n();
   s->last_activity = Clock::now();
   s->last_activity_ns = s->last_activity.time_since_epoch().count();
+  s->last_packet_unix_s = std::time(nullptr);
+  s->stalled_asked = false;
   metrics_.packets_acknowledged++;
   metrics_.samples_ingested += p.imu().rho_rad_size() / 3;
   metrics_.epochs_ingested += p.epochs_size();
@@ -218,6 +220,7 @@ void SessionManager::RequestRefresh(const std::shared_ptr<Session>& s) {
     const auto take = [this, s, generation](std::shared_ptr<SessionJob::RefreshResult> r) {
       if (s->job && s->record.state == kStateOpen && s->job->generation() == generation) {
         s->job->TakeRefresh(std::move(*r));
+        if (s->job->estimate()) s->RecordEstimate(*s->job->estimate());
         Publish(*s);
       }
     };

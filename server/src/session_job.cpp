@@ -204,7 +204,10 @@ SessionJob::RefreshResult SessionJob::ComputeRefresh(
   const SessionView view{&in.device, in.epochs, in.increments};
   if (in.condition_holds && in.increments.size() >= 2) {
     // The configured estimator, as the final solve runs it (SPEC §7, §13, §15).
-    if (auto est = Estimate(view, in.options.estimator); est.ok()) out.estimate = LiveOf(*est, in);
+    if (auto est = Estimate(view, in.options.estimator); est.ok())
+      out.estimate = LiveOf(*est, in);
+    else
+      out.estimate_failure = est.status().message();  // FAILING (SPEC §17) until an estimate succeeds
     // The paper's beside it, warm-started.
     GaussNewtonOptions gn = in.options.estimator.gauss_newton;
     if (in.paper_estimate) gn.beta0_rad = in.paper_estimate->beta_rad;
@@ -250,6 +253,7 @@ void SessionJob::TakeRefresh(RefreshResult r) {
   estimate_stale_ = refresh_wanted();
   estimate_ = std::move(r.estimate);
   paper_estimate_ = std::move(r.paper_estimate);
+  estimate_failure_ = std::move(r.estimate_failure);
   plan_made_from_ = r.plan_made_from;
   plan_C_ = r.plan_C;
   if (r.planned) {
@@ -284,6 +288,7 @@ void SessionJob::FillProgress(v1::Progress* p) const {
     p->add_rejected(fmt::format("epoch {} dropped: {}", dropped[i].n, dropped[i].reason));
   if (estimate_) ToProto(*estimate_, p->mutable_estimate());
   if (paper_estimate_) ToProto(*paper_estimate_, p->mutable_paper_estimate());
+  p->set_estimate_failure(estimate_failure_);
   if (c.device().stand) {
     v1::Plan* pl = p->mutable_plan();
     pl->set_epoch_n(plan_epoch_n_);

@@ -135,6 +135,7 @@ class SessionJob {
   std::deque<PacketDigest> digests_;  // of packets packets_ − size + 1 … packets_
   int64_t packets_ = 0;
   std::optional<LiveEstimate> estimate_, paper_estimate_;
+  std::string estimate_failure_;  // why the configured estimator failed at the last refresh ("": it did not)
   bool estimate_stale_ = false;
   // What the last refresh saw: the epochs (dropped ones too) and the increments then.
   std::pair<size_t, size_t> refreshed_at_{0, 0};
@@ -166,6 +167,7 @@ struct SessionJob::RefreshInput {
 struct SessionJob::RefreshResult {
   std::pair<size_t, size_t> seen{0, 0};
   std::optional<LiveEstimate> estimate, paper_estimate;
+  std::string estimate_failure;
   bool planned = false;  // the plan below was made (else the job's stays)
   std::optional<HoldPlan> plan;
   std::string plan_unavailable;

@@ -173,6 +173,7 @@ void SessionManager::ExclusiveUntil(const std::shared_ptr<Session>& s, std::func
 CalibrationOptions SessionManager::JobOptions() const {
   CalibrationOptions o;
   o.estimator.kind = config_.estimator;
+  o.acceptance = config_.acceptance;
   return o;
 }
 
@@ -215,6 +216,9 @@ Result<v1::Progress> SessionManager::Cancel(const Caller& caller, const std::str
 }
 Result<v1::Progress> SessionManager::Get(const Caller& caller, const std::string& id) {
   return Wait<v1::Progress>([&](auto reply) { GetAsync(caller, id, std::move(reply)); });
+}
+Result<v1::SessionHistory> SessionManager::History(const Caller& caller, const std::string& id) {
+  return Wait<v1::SessionHistory>([&](auto reply) { HistoryAsync(caller, id, std::move(reply)); });
 }
 Result<v1::ListSessionsResponse> SessionManager::List(const Caller& caller,
                                                       const v1::ListSessionsRequest& req) {

@@ -22,6 +22,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <thread>
@@ -71,6 +72,8 @@ class SessionManager {
   void CancelAsync(const Caller& caller, const std::string& session_id, std::string reason,
                    Reply<v1::Progress> reply);
   void GetAsync(const Caller& caller, const std::string& session_id, Reply<v1::Progress> reply);
+  // The session's estimates over its course (SPEC §17): from memory, or from its stored calibration.
+  void HistoryAsync(const Caller& caller, const std::string& session_id, Reply<v1::SessionHistory> reply);
   // A page of the sessions the caller may see (a station: its own), read from storage (so that on a shared
   // database every node lists every session), with the live progress of those this server holds.
   void ListAsync(const Caller& caller, v1::ListSessionsRequest request,
@@ -85,6 +88,7 @@ class SessionManager {
   Result<v1::Calibration> Finish(const Caller& caller, const std::string& session_id);
   Result<v1::Progress> Cancel(const Caller& caller, const std::string& session_id, const std::string& reason);
   Result<v1::Progress> Get(const Caller& caller, const std::string& session_id);
+  Result<v1::SessionHistory> History(const Caller& caller, const std::string& session_id);
   Result<v1::ListSessionsResponse> List(const Caller& caller, const v1::ListSessionsRequest& request = {});
   Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
   Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
@@ -163,6 +167,9 @@ class SessionManager {
   void ExclusiveUntil(const std::shared_ptr<Session>& s, std::function<void(Release)> task);
 
   CalibrationOptions JobOptions() const;
+  // The history as answered, and as the calibration document stores it (without session_id).
+  static v1::SessionHistory HistoryOf(const Session& s);
+  static nlohmann::ordered_json HistoryJson(const Session& s);
   Vector3d PlannerTarget(const std::string& stored_header) const;
   std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
                                                    const std::string& serial);

@@ -65,6 +65,10 @@ std::shared_ptr<Session> SessionManager::Loaded(const SessionRecord& r) {
     if (auto device = adapter::FromProto(header); device.ok()) s->device = *device;
   s->last_activity = Clock::now() - AgeOf(r.updated_utc);
   s->last_activity_ns = s->last_activity.time_since_epoch().count();
+  // The stored record's last change: its last packet's, unless a state came after it.
+  if (r.last_sequence > 0)
+    s->last_packet_unix_s =
+        std::time(nullptr) - std::chrono::duration_cast<std::chrono::seconds>(AgeOf(r.updated_utc)).count();
   s->held = ownership_->HeldWhenRead();
   s->set_open_here(s->held && r.state == kStateOpen);
   s->Publish(SharedProgressOf(*s));

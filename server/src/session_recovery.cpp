@@ -11,6 +11,7 @@
 #include "ownership.h"
 #include "session_manager.h"
 #include "session_support.h"
+#include "session_verdict.h"
 
 namespace astrocal::server {
 
@@ -47,6 +48,12 @@ Status SessionManager::RebuildJob(Session& s) {
     return Status(StatusCode::kInternal, fmt::format("session {}: {} packets stored, {} acknowledged",
                                                      s.record.id, packets, s.record.last_sequence));
   (*job)->RefreshEstimate(NowUtc());
+  if (s.history.empty() && packets > 0)
+    s.history_note = fmt::format(
+        "the estimates before packet {} were not kept (the session's job was made again from its stored "
+        "packets, after a restart or when it was opened again)",
+        packets);
+  if ((*job)->estimate()) s.RecordEstimate(*(*job)->estimate());
   s.job = std::move(job).value();
   s.record.last_sample_k = s.job->last_sample_k();
   s.record.last_epoch_n = s.job->last_epoch_n();
@@ -67,6 +74,12 @@ void SessionManager::FillProgress(const Session& s, v1::Progress* p) const {
   p->set_last_acknowledged_sequence(s.record.last_sequence);
   *p->mutable_audit() = s.audit;
   p->set_solving(s.finishing.load());
+  if (const int64_t t = s.last_packet_unix_s.load(); t > 0) p->set_last_packet_utc(UtcOfUnixSeconds(t));
+  // The plan is advice for an OPEN session only.
+  if (s.record.state != kStateOpen) p->clear_plan();
+  const double idle_s =
+      static_cast<double>(Clock::now().time_since_epoch().count() - s.last_activity_ns.load()) * 1e-9;
+  JudgeSession(idle_s, config_.limits, p);  // SPEC §17
 }
 
 v1::Progress SessionManager::ProgressOf(const Session& s) const {
@@ -279,14 +292,25 @@ void SessionManager::Background() {
     // What a burst left in the allocator's arenas (messages gRPC refused as too large, replays) goes back to
     // the kernel; the large bodies the handlers took are trimmed after them (body_budget.h).
     if (++ticks % 50 == 0) malloc_trim(0);
-    std::vector<std::shared_ptr<Session>> idle;
+    std::vector<std::shared_ptr<Session>> idle, stalled;
     {
       const int64_t now_ns = now.time_since_epoch().count();
       const auto after_ns = static_cast<int64_t>(config_.limits.abandon_after_s * 1e9);
+      const auto stalled_ns = static_cast<int64_t>(config_.limits.stalled_after_s * 1e9);
       std::lock_guard<std::mutex> lock(sessions_mutex_);
-      for (auto& [id, s] : sessions_)
-        if (s->open_here() && !s->abandon_asked && now_ns - s->last_activity_ns.load() >= after_ns)
-          idle.push_back(s);
+      for (auto& [id, s] : sessions_) {
+        if (!s->open_here()) continue;
+        const int64_t idle_ns = now_ns - s->last_activity_ns.load();
+        if (!s->abandon_asked && idle_ns >= after_ns) idle.push_back(s);
+        if (!s->stalled_asked && idle_ns >= stalled_ns) stalled.push_back(s);
+      }
+    }
+    // A silent station's session is published again, so that its watchers and pages see it STALLED.
+    for (auto& s : stalled) {
+      s->stalled_asked = true;
+      Exclusive(s, [this, s] {
+        if (s->record.state == kStateOpen) Publish(*s);
+      });
     }
     // Abandoned by their strands, which know whether a packet came meanwhile.
     for (auto& s : idle) {

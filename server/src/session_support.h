@@ -31,6 +31,16 @@ inline std::chrono::steady_clock::duration AgeOf(const std::string& utc) {
   return now > then ? std::chrono::seconds(now - then) : std::chrono::steady_clock::duration::zero();
 }
 
+// "YYYY-MM-DDTHH:MM:SSZ" of a time in seconds since 1970 (UTC).
+inline std::string UtcOfUnixSeconds(int64_t unix_s) {
+  const std::time_t t = static_cast<std::time_t>(unix_s);
+  std::tm tm{};
+  gmtime_r(&t, &tm);
+  char text[32];
+  std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%SZ", &tm);
+  return text;
+}
+
 inline v1::Actor ActorOf(const Caller& caller) {
   v1::Actor a;
   a.set_token(caller.token);

@@ -15,168 +15,10 @@
 #include <nlohmann/json.hpp>
 
 #include "auth.h"
-#include "report_chromium.h"
-#include "server_process.h"
-#include "service_client.h"
-#include "station_fixture.h"
-// clang-format off
-#include <httplib.h>
-// clang-format on
+#include "console_fixture.h"
 
 namespace astrocal::testing {
 namespace {
-
-namespace fs = std::filesystem;
-using nlohmann::json;
-
-constexpr double kGuardS = 60;  // every wait on the page: a guard against a hang, not a measured time
-constexpr int kWidth = 1400, kHeight = 900;
-
-fs::path OutputDir() {
-  const fs::path dir = ASTROCAL_TEST_OUTPUT_DIR;
-  fs::create_directories(dir);
-  return dir;
-}
-
-// A JavaScript string literal (a JSON string is one).
-std::string Js(const std::string& text) {
-  return json(text).dump();
-}
-
-// β as the console prints it: three angles in degrees with `digits` decimals.
-std::string Triple(const json& v, int digits) {
-  return fmt::format("{:.{}f}, {:.{}f}, {:.{}f}°", v[0].get<double>(), digits, v[1].get<double>(), digits,
-                     v[2].get<double>(), digits);
-}
-json PerAngle(const json& v, int digits) {
-  json out = json::array();
-  for (int i = 0; i < 3; ++i) out.push_back(fmt::format("{:.{}f}°", v[i].get<double>(), digits));
-  return out;
-}
-
-// What is wrong with the page's layout: SVG shapes nested in shapes (never drawn: an unquoted attribute value
-// before "/>" leaves its element open), boxes that scroll sideways, a page wider than the window.
-const char* kLayoutProblems = R"JS((() => {
-  const out = [];
-  const shapes = 'line,path,circle,rect,polyline,polygon,ellipse';
-  for (const e of document.querySelectorAll(shapes.split(',').map(s => 'svg ' + s + ' > *:not(title)').join(',')))
-    out.push('a <' + e.tagName + '> inside a <' + e.parentNode.tagName + '>');
-  for (const c of document.querySelectorAll('.card'))
-    if (c.scrollWidth > c.clientWidth + 1) out.push('a card scrolls sideways: ' + c.scrollWidth + ' > ' + c.clientWidth + ' px: ' + c.textContent.slice(0, 60));
-  for (const svg of document.querySelectorAll('svg')) {
-    const r = svg.getBoundingClientRect();
-    for (const t of svg.querySelectorAll('text')) {
-      const b = t.getBoundingClientRect();
-      if (b.width > 0 && (b.left < r.left - 1 || b.right > r.right + 1 || b.top < r.top - 1 || b.bottom > r.bottom + 1))
-        out.push('a label outside its figure: ' + t.textContent);
-    }
-  }
-  if (document.documentElement.scrollWidth > window.innerWidth) out.push('the page is wider than the window');
-  return out;
-})())JS";
-
-// What a row of the sessions list shows, read in the DOM.
-std::string RowFacts(const std::string& id) {
-  return R"JS((() => {
-  const r = document.querySelector('tr[data-session=' + CSS.escape()JS" +
-         Js(id) + R"JS() + ']');
-  if (!r) return null;
-  const text = f => { const e = r.querySelector('[data-field=' + f + ']'); return e ? e.textContent.trim() : null; };
-  const bars = Array.from(r.querySelectorAll('[data-field=excitation] .bar > span'));
-  const spark = r.querySelector('svg[data-field=sparkline]');
-  const angles = f => Array.from(r.querySelectorAll('[data-field=' + f + '] [data-angle]')).map(e => e.textContent);
-  return {state: text('state'), condition: text('condition'), beta: text('beta'), sigma: text('sigma'),
-          betaAngles: angles('beta'), sigmaAngles: angles('sigma'),
-          packets: text('packets'), bars: bars.length,
-          barsDrawn: bars.filter(b => parseFloat(b.style.width) > 0).length,
-          barsOk: bars.filter(b => b.classList.contains('ok')).length,
-          marks: r.querySelectorAll('[data-field=excitation] .bar > i').length,
-          sparkPaths: spark ? Array.from(spark.querySelectorAll('path'))
-                                  .filter(p => (p.getAttribute('d').match(/L/g) || []).length >= 1).length : 0};
-})())JS";
-}
-
-class ConsoleInChromium : public ::testing::Test {
- protected:
-  void SetUp() override {
-    if (access("/usr/bin/chromium", X_OK) != 0)
-      GTEST_SKIP() << "chromium is not installed: run deploy/install-deps.sh";
-    dir_ = TestTempDir() / ::testing::UnitTest::GetInstance()->current_test_info()->name();
-    fs::create_directories(dir_);
-  }
-  void StartServer(std::vector<std::string> extra_args = {}) {
-    ServerOptions o;
-    o.db = (dir_ / "console.db").string();
-    // A live estimate after every packet (not at most every second): the settling has a point per packet.
-    o.config = (dir_ / "console.json").string();
-    std::ofstream(o.config) << R"({"limits": {"estimate_refresh_s": 0}})";
-    o.extra_args = std::move(extra_args);
-    server_ = std::make_unique<ServerProcess>(o);
-    ASSERT_TRUE(server_->ok()) << server_->Log();
-    origin_ = fmt::format("http://127.0.0.1:{}", server_->http_port());
-    http_ = std::make_unique<httplib::Client>("127.0.0.1", server_->http_port());
-    http_->set_read_timeout(60, 0);
-  }
-  void OpenPage(const std::string& fragment) {
-    std::string error;
-    browser_ = HeadlessChromium::Start((dir_ / "chromium").string(), &error);
-    ASSERT_TRUE(browser_) << error;
-    ASSERT_TRUE(browser_->Load(origin_ + "/" + fragment, kWidth, kHeight, &error)) << error;
-  }
-  // Waits (≤ 60 s) until the expression holds on the page.
-  void WaitFor(const std::string& expression, const std::string& what) {
-    std::string error;
-    ASSERT_TRUE(browser_->WaitFor(expression, kGuardS, &error)) << what << ": " << error;
-  }
-  json Eval(const std::string& expression) {
-    std::string error;
-    json v = browser_->Evaluate(expression, &error);
-    EXPECT_TRUE(error.empty()) << error;
-    return v;
-  }
-  json Get(const std::string& path) {
-    auto res = http_->Get(path, headers_);
-    EXPECT_TRUE(res && res->status == 200) << path << ": " << (res ? res->body : "no answer");
-    return res ? json::parse(res->body, nullptr, false) : json();
-  }
-  std::string Post(const std::string& path, const std::string& body) {
-    auto res = http_->Post(path, headers_, body, "application/json");
-    EXPECT_TRUE(res && res->status == 200) << path << ": " << (res ? res->body : "no answer");
-    return res ? res->body : "";
-  }
-  // The page asked only its server (or for data:, blob: and about: URLs, which are its own).
-  void ExpectOnlyServerRequests() {
-    ASSERT_FALSE(browser_->requested_urls.empty());
-    for (const std::string& url : browser_->requested_urls) {
-      const bool own = url.rfind(origin_ + "/", 0) == 0 || url.rfind("data:", 0) == 0 ||
-                       url.rfind("blob:", 0) == 0 || url.rfind("about:", 0) == 0;
-      EXPECT_TRUE(own) << "the page requested " << url;
-    }
-  }
-  void ExpectNoProblems() {
-    EXPECT_TRUE(browser_->problems.empty()) << ::testing::PrintToString(browser_->problems) << "\nrequests "
-                                            << ::testing::PrintToString(browser_->requested_urls);
-  }
-  // A screenshot under the build folder; not a blank page.
-  void Screenshot(const std::string& name) {
-    const std::string png = (OutputDir() / name).string();
-    std::string error;
-    ASSERT_TRUE(browser_->Screenshot(png, &error)) << error;
-    EXPECT_GT(fs::file_size(png), 20000u) << png;
-  }
-  // Every figure drawn, nothing scrolls sideways at the window's width.
-  void ExpectLaidOut(const std::string& view) {
-    const json problems = Eval(kLayoutProblems);
-    EXPECT_TRUE(problems.empty()) << view << ": " << problems.dump(1);
-  }
-
-  fs::path dir_;
-  std::unique_ptr<ServerProcess> server_;
-  std::unique_ptr<httplib::Client> http_;
-  httplib::Headers headers_;
-  std::string origin_;
-  std::unique_ptr<HeadlessChromium> browser_;
-};
 
 TEST_F(ConsoleInChromium, ASessionStreamedWhileThePageIsOpenShowsUpHoldsAndIsStored) {
   StartServer();
@@ -362,6 +204,7 @@ TEST_F(ConsoleInChromium, ThePlanOfTheNextHoldIsShownWhenTheSessionHasOne) {
   return {text: d.textContent, plan: !!d.querySelector('[data-field=plan]')};
 }))JS";
   const json next = {
+      {"state", "OPEN"},
       {"plan",
        {{"next_azimuth_deg", 30.0},
         {"next_tilt_deg", -15.0},
@@ -382,11 +225,24 @@ TEST_F(ConsoleInChromium, ThePlanOfTheNextHoldIsShownWhenTheSessionHasOne) {
   enough["plan"]["enough"] = true;
   r = Eval(render + "(" + enough.dump() + ")");
   EXPECT_NE(r["text"].get<std::string>().find("Enough: finish the session."), std::string::npos) << r;
-  r = Eval(render + R"JS(({plan: {unavailable: 'epoch 1 carries no stand angles (stand_deg)'}}))JS");
+  r = Eval(render +
+           R"JS(({state: 'OPEN', plan: {unavailable: 'epoch 1 carries no stand angles (stand_deg)'}}))JS");
   EXPECT_NE(r["text"].get<std::string>().find("No plan yet: epoch 1 carries no stand angles"),
             std::string::npos)
       << r;
   EXPECT_EQ(Eval("planCard({})"), "");
+  // No advice for a session that ended; a session without a target says "none", not zeros.
+  json ended = next;
+  ended["state"] = "CALIBRATED";
+  EXPECT_EQ(Eval("planCard(" + ended.dump() + ")"), "");
+  json untargeted = next;
+  untargeted["plan"]["target_sigma_arcsec"] = {0, 0, 0};
+  r = Eval(R"JS((p => { const d = document.createElement('div'); d.innerHTML = planCard(p);
+                       return d.querySelector('[data-field=target]').textContent; }))JS"
+           "(" +
+           untargeted.dump() + ")");
+  EXPECT_EQ(r, "none");
+  EXPECT_EQ(text.find("σ total now"), std::string::npos) << "one σ total on a page: the estimate's";
   ExpectNoProblems();
 }
 

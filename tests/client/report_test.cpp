@@ -181,8 +181,38 @@ TEST(Report, TheReportHasThePapersFiguresAndRendersInChromium) {
   EXPECT_NE(ReadAll(html).find("server " + server.grpc_address() + " · serial UNIT-REPORT · version 1"),
             std::string::npos);
   EXPECT_NE(ReadAll(offline_html).find("file " + fs::absolute(file).string()), std::string::npos);
-  EXPECT_NE(ReadAll(offline_html).find(fmt::format("<th>IMU samples</th><td>{}</td>", s.file.sample_count())),
-            std::string::npos);
+  // The same data, the same header row by row offline and served (issue 25), but for who wrote it, when and
+  // from where; the sign-off block in both.
+  const auto rows = [](const std::string& page) {
+    std::map<std::string, std::string> found;
+    const std::string head = page.substr(page.find("<table class=\"head\">"));
+    const std::string table = head.substr(0, head.find("</table>"));
+    for (size_t at = table.find("<tr><th>"); at != std::string::npos; at = table.find("<tr><th>", at + 1)) {
+      const size_t th = at + 8, end_th = table.find("</th><td>", th),
+                   end_td = table.find("</td></tr>", end_th);
+      found[table.substr(th, end_th - th)] = table.substr(end_th + 9, end_td - end_th - 9);
+    }
+    return found;
+  };
+  std::map<std::string, std::string> served = rows(ReadAll(html)), offline = rows(ReadAll(offline_html));
+  for (const char* differs : {"made by", "written (UTC)", "source"}) {
+    EXPECT_EQ(served.erase(differs), 1u) << differs;
+    EXPECT_EQ(offline.erase(differs), 1u) << differs;
+  }
+  EXPECT_EQ(served, offline);
+  for (const char* key : {"session start (UTC)", "IMU samples", "verdict (§17)", "acceptance limits"})
+    EXPECT_TRUE(served.count(key)) << key;
+  EXPECT_NE(served["verdict (§17)"].find("ACCEPTED"), std::string::npos) << served["verdict (§17)"];
+  // The IMU samples are those the core integrated: every sample of the file between its first and last
+  // epoch's intervals, at most the file's.
+  const int64_t samples = std::stoll(served["IMU samples"]);
+  EXPECT_GT(samples, 0);
+  EXPECT_LE(samples, s.file.sample_count());
+  for (const std::string& path : {html, offline_html}) {
+    const std::string page = ReadAll(path);
+    EXPECT_NE(page.find("<h2>Sign-off</h2>"), std::string::npos) << path;
+    EXPECT_NE(page.find("<th>accepted by (name)</th>"), std::string::npos) << path;
+  }
   // Headless Chromium renders it (Debian's chromium, installed by deploy/install-deps.sh).
   if (access("/usr/bin/chromium", X_OK) != 0)
     GTEST_SKIP() << "chromium is not installed: run deploy/install-deps.sh";
@@ -210,7 +240,8 @@ TEST(Report, AFailedSessionStillGetsItsReportWithTheMissingAxis) {
   ASSERT_TRUE(fs::exists(html));
   const std::string page = ReadAll(html);
   EXPECT_NE(page.find("NO CALIBRATION"), std::string::npos);
-  EXPECT_NE(page.find("FAILED_PRECONDITION"), std::string::npos);
+  EXPECT_EQ(page.find("FAILED_PRECONDITION"), std::string::npos) << "no internal status prefix for a person";
+  EXPECT_NE(page.find("the two-distinct-axes condition fails"), std::string::npos);
   EXPECT_NE(page.find("FAILS"), std::string::npos);
   EXPECT_NE(page.find("<p class=\"advice\">missing axis"), std::string::npos);  // the advice in words
   EXPECT_EQ(page.find("β, deg"), std::string::npos);                            // no β

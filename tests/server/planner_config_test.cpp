@@ -5,6 +5,7 @@
 
 #include <fstream>
 
+#include "astrocal/core/so3.h"
 #include "config.h"
 #include "server_process.h"
 
@@ -63,6 +64,50 @@ TEST(ModelCheckConfig, TheImuTypeHistoryIsAWholeNumberFromZeroAndBadOnesAreNamed
       ReadConfigFile(ASTROCAL_SOURCE_DIR "/deploy/astrocal-server.json", ServerConfig{});
   ASSERT_TRUE(example.ok()) << example.status().message();
   EXPECT_EQ(example->model_check_imu_type_history, 20);
+}
+
+// Issue 25, SPEC §17: acceptance.sigma_total_arcsec (one number or three), acceptance.allow_widened, and the
+// verdicts' limits.stalled_after_s and limits.condition_due_increments, checked and named.
+TEST(AcceptanceConfig, TheLimitsAreOneNumberOrThreeAndBadOnesAreNamed) {
+  EXPECT_FALSE(ServerConfig{}.acceptance.any());  // default: every calibration may be accepted
+  EXPECT_EQ(ServerConfig{}.limits.stalled_after_s, 60.0);
+  Result<ServerConfig> three = Read(
+      R"({"acceptance": {"sigma_total_arcsec": [5, 0, 4], "allow_widened": false},
+          "limits": {"stalled_after_s": 30, "condition_due_increments": 20}})");
+  ASSERT_TRUE(three.ok()) << three.status().message();
+  EXPECT_NEAR(three->acceptance.sigma_total_rad.x() * so3::kRadToArcsec, 5.0, 1e-12);
+  EXPECT_EQ(three->acceptance.sigma_total_rad.y(), 0.0);
+  EXPECT_FALSE(three->acceptance.allow_widened);
+  EXPECT_EQ(three->limits.stalled_after_s, 30.0);
+  EXPECT_EQ(three->limits.condition_due_increments, 20);
+  Result<ServerConfig> one = Read(R"({"acceptance": {"sigma_total_arcsec": 6}})");
+  ASSERT_TRUE(one.ok()) << one.status().message();
+  EXPECT_NEAR(one->acceptance.sigma_total_rad.z() * so3::kRadToArcsec, 6.0, 1e-12);
+  EXPECT_TRUE(one->acceptance.allow_widened);
+  for (const auto& [text, fragment] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"acceptance": {"sigma_total_arcsec": [3, 3]}})",
+            "\"acceptance.sigma_total_arcsec\" must be one number or three"},
+           {R"({"acceptance": {"sigma_total_arcsec": -2}})", "must be finite and not negative"},
+           {R"({"acceptance": {"allow_widened": "yes"}})", "\"acceptance.allow_widened\" has the wrong type"},
+           {R"({"acceptance": {"sigma": 3}})", "unknown key acceptance.sigma"},
+           {R"({"acceptance": 3})", "\"acceptance\" must be an object"}}) {
+    Result<ServerConfig> r = Read(text);
+    ASSERT_FALSE(r.ok()) << text;
+    EXPECT_NE(r.status().message().find(fragment), std::string::npos) << r.status().message();
+  }
+  for (const auto& [text, fragment] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"limits": {"stalled_after_s": 0.5}})", "limits.stalled_after_s must be in [1, 1e7] s"},
+           {R"({"limits": {"condition_due_increments": 2000000}})",
+            "limits.condition_due_increments must be in"}}) {
+    Result<ServerConfig> r = Read(text);
+    ASSERT_TRUE(r.ok()) << text;  // read; refused when the server checks its settings
+    const Status st = r->Validate();
+    EXPECT_NE(st.message().find(fragment), std::string::npos) << st.message();
+  }
+  Result<ServerConfig> example =
+      ReadConfigFile(ASTROCAL_SOURCE_DIR "/deploy/astrocal-server.json", ServerConfig{});
+  ASSERT_TRUE(example.ok()) << example.status().message();
+  EXPECT_NEAR(example->acceptance.sigma_total_rad.y() * so3::kRadToArcsec, 10.0, 1e-12);
 }
 
 }  // namespace

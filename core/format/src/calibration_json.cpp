@@ -66,6 +66,13 @@ json ModelCheckToJson(const ModelCheck& m) {
        {{"key", m.imu_type}, {"sessions", m.type_sessions}, {"tests", ModelCheckTestsToJson(m.type_tests)}}}};
 }
 
+json AcceptanceToJson(const AcceptanceLimits& limits) {
+  json sigma = json::array();
+  for (int i = 0; i < 3; ++i)
+    sigma.push_back(limits.sigma_total_rad[i] > 0 ? json(limits.sigma_total_rad[i] * kRadToArcsec) : json());
+  return {{"sigma_total_arcsec", sigma}, {"allow_widened", limits.allow_widened}};
+}
+
 json ConditionToJson(const ConditionReport& c) {
   json bundles = json::array();
   for (const AxisBundle& b : c.bundles) {
@@ -202,6 +209,12 @@ json CalibrationToJson(const Calibration& cal) {
               {"summary", summary},
               {"validation", validation}};
   if (est.model_check) out["model_check"] = ModelCheckToJson(*est.model_check);
+  // SPEC §17: the verdict against the limits it was judged by (null: no limit for that angle).
+  out["session_start_utc"] = cal.session_start_utc;
+  out["imu_samples"] = cal.imu_samples;
+  out["verdict"] = std::string(VerdictName(cal.verdict.verdict));
+  out["verdict_reason"] = cal.verdict.reason;
+  out["acceptance"] = AcceptanceToJson(cal.acceptance);
   return out;
 }
 

@@ -29,6 +29,8 @@ const char* kStyle =
     "table.head th{width:15em;font-weight:600}.status{display:inline-block;padding:4px "
     "10px;border-radius:4px;"
     "font-weight:bold}.ok{background:#e3f4e1;color:#185c13}.fail{background:#fbe3e1;color:#8a1b12}"
+    ".warn{background:#fbefd2;color:#7a5200}.blank{display:inline-block;min-width:22em;border-bottom:1px "
+    "solid #333;height:1.6em}"
     ".advice{font-size:16px;padding:8px 12px;border-left:4px solid #8a1b12;background:#fdf3f2}"
     "figure{margin:14px 0 22px}figcaption{font-size:13px;color:#555;max-width:70em}"
     "svg.figure{display:block;width:100%;height:auto;font-family:system-ui,sans-serif}"
@@ -90,7 +92,10 @@ SessionFigures FiguresOf(const json& c, const ReportContext& ctx) {
     duration = epochs.back()["t_s"].get<double>() - epochs.front()["t_s"].get<double>();
   if (duration >= 0) f.duration = fmt::format("{:.1f} min ({:.0f} s)", duration / 60.0, duration);
   const json& inc = Get(Get(c, "artefacts"), "increments");
-  if (ctx.samples) {
+  if (const json& n = Get(c, "imu_samples");
+      n.is_number()) {  // the core's count: the same offline and served
+    f.samples = fmt::format("{}", n.get<int64_t>());
+  } else if (ctx.samples) {
     f.samples = fmt::format("{}", *ctx.samples);
   } else if (inc.is_array() && !inc.empty() && inc.front().contains("first_sample")) {
     int64_t a = INT64_MAX, b = INT64_MIN;
@@ -99,6 +104,40 @@ SessionFigures FiguresOf(const json& c, const ReportContext& ctx) {
     f.samples = fmt::format("{} (k = {} … {}, spanned by the increments)", b - a + 1, a, b);
   }
   return f;
+}
+
+// SPEC §17: the verdict in words and colour, and the limits it was judged against.
+std::string VerdictHtml(const std::string& verdict, const std::string& reason) {
+  const char* cls = verdict == "ACCEPTED" ? "ok" : verdict == "ACCEPTED_WIDENED" ? "warn" : "fail";
+  return fmt::format("<span class=\"status {}\" data-verdict=\"{}\">{}</span> {}", cls, Escape(verdict),
+                     Escape(verdict), Escape(reason));
+}
+
+std::string AcceptanceHtml(const json& a) {
+  std::string out;
+  const char* names[3] = {"ψ", "ϑ", "γ"};
+  const json& s = Get(a, "sigma_total_arcsec");
+  for (size_t i = 0; s.is_array() && i < s.size() && i < 3; ++i)
+    if (s[i].is_number() && s[i].get<double>() > 0)
+      out += fmt::format("{}σ total {} ≤ {:g}″", out.empty() ? "" : ", ", names[i], s[i].get<double>());
+  if (out.empty()) out = "no σ limit";
+  return out + (a.value("allow_widened", true) ? "; a σ widened by the model check may pass"
+                                               : "; a σ widened by the model check does not pass");
+}
+
+// What the engineer who accepts the unit signs: the verdict and the limits again, and room for a name, a
+// signature and a date (blank lines on paper).
+std::string SignOff(const json& c) {
+  std::string h = "<h2>Sign-off</h2><table class=\"head signoff\">";
+  const json& v = Get(c, "verdict");
+  h += Row("verdict", v.is_string() ? VerdictHtml(v.get<std::string>(), c.value("verdict_reason", ""))
+                                    : std::string("<span class=\"status fail\">NO CALIBRATION</span>"));
+  if (const json& a = Get(c, "acceptance"); a.is_object()) h += Row("acceptance limits", AcceptanceHtml(a));
+  h += Row("unit serial", Escape(c.value("serial", "")));
+  h += Row("accepted by (name)", "<span class=\"blank\"></span>");
+  h += Row("signature", "<span class=\"blank\"></span>");
+  h += Row("date", "<span class=\"blank\"></span>");
+  return h + "</table>";
 }
 
 std::string Header(const json& c, const ReportContext& ctx, const SessionFigures& s) {
@@ -120,7 +159,10 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
     source += " · session " + Escape(id.get<std::string>());
   h += Row("source", source);
   h += Row("unit serial", Escape(c.value("serial", "")));
-  if (!ctx.session_start_utc.empty()) h += Row("session start (UTC)", Escape(ctx.session_start_utc));
+  if (const json& t0 = Get(c, "session_start_utc"); t0.is_string())
+    h += Row("session start (UTC)", Escape(t0.get<std::string>()));
+  else if (!ctx.session_start_utc.empty())
+    h += Row("session start (UTC)", Escape(ctx.session_start_utc));
   h += Row("duration", s.duration) + Row("epochs", s.epochs) + Row("IMU samples", s.samples);
   if (inc.is_object()) {
     std::string used =
@@ -137,6 +179,9 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
     est += p.contains("error") ? " · the paper's: " + Escape(p["error"].get<std::string>())
                                : std::string(" · the paper's Gauss–Newton beside it");
   h += Row("estimator", est);
+  if (const json& verdict = Get(c, "verdict"); verdict.is_string())
+    h += Row("verdict (§17)", VerdictHtml(verdict.get<std::string>(), c.value("verdict_reason", "")));
+  if (const json& a = Get(c, "acceptance"); a.is_object()) h += Row("acceptance limits", AcceptanceHtml(a));
   if (const json& m = Get(c, "model_check"); m.is_object())
     h += Row("model check (§15)",
              m.value("consistent", true)
@@ -315,14 +360,14 @@ std::string RenderReportHtml(const json& c, const ReportContext& context) {
     html += "<p><span class=\"status ok\">calibrated</span></p>";
   } else {
     const json& err = Get(c, "error");
-    html += fmt::format(
-        "<p><span class=\"status fail\">NO CALIBRATION</span> {}</p>",
-        err.is_object() ? Escape(err.value("code", "") + ": " + err.value("message", "")) : std::string());
+    html += fmt::format("<p><span class=\"status fail\">NO CALIBRATION</span> {}</p>",
+                        err.is_object() ? Escape(err.value("message", "")) : std::string());
   }
   html += Header(c, ctx, FiguresOf(c, ctx));
   if (calibrated) html += BetaTables(c) + ModelCheckSection(c);
   html += ConditionSection(c) + Reasons(c);
   html += "<h2>Figures</h2>" + FiguresHtml(c);
+  html += SignOff(c);
   html +=
       "<p class=\"note\">astrocal " + std::string(kVersion) +
       " — SPEC §6 and §9; the method of <i>Astronomic Calibration of a Strapdown Astroinertial Navigation "

@@ -259,7 +259,15 @@ v1::Calibration ToProto(const Calibration& cal) {
     out->set_type_sessions(m.type_sessions);
     for (const ModelCheckTest& t : m.type_tests) ToProto(t, out->add_type_tests());
   }
+  c.set_verdict(ToProto(cal.verdict.verdict));
+  c.set_verdict_reason(cal.verdict.reason);
+  add3(cal.acceptance.sigma_total_rad * kRadToArcsec, c.mutable_acceptance()->mutable_sigma_total_arcsec());
+  c.mutable_acceptance()->set_allow_widened(cal.acceptance.allow_widened);
   return c;
+}
+
+v1::Verdict::Value ToProto(Verdict verdict) {
+  return static_cast<v1::Verdict::Value>(static_cast<int>(verdict));  // the same numbers (verdict.h)
 }
 
 void ToProto(const ModelCheckTest& t, v1::ModelCheckTest* out) {

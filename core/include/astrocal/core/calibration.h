@@ -21,6 +21,7 @@
 #include "astrocal/core/session_data.h"
 #include "astrocal/core/star_attitude.h"
 #include "astrocal/core/status.h"
+#include "astrocal/core/verdict.h"
 
 namespace astrocal {
 
@@ -38,6 +39,7 @@ struct CalibrationOptions {
   int min_stars_per_epoch = 2;            // epochs with fewer are dropped and reported (§5.3)
   double max_sample_increment_rad = 0.1;  // |ρ_k| above this is not a gyro sample (≈ 1100 °/s at 200 Hz)
   GapPolicy gaps = GapPolicy::kRefuse;
+  AcceptanceLimits acceptance;  // what the verdict of a solve is judged against (SPEC §17)
   Status Validate() const;
 };
 
@@ -159,6 +161,10 @@ struct Calibration {
   std::vector<DroppedEpoch> dropped_epochs;
   ConditionReport condition;
   ValidationFigures validation;
+  std::string session_start_utc;  // the header's t0_utc
+  int64_t imu_samples = 0;        // IMU samples integrated (the report's count, offline and served alike)
+  AcceptanceLimits acceptance;    // the limits it was judged against (CalibrationOptions::acceptance)
+  Judgement verdict;              // SPEC §17: accepted, accepted widened, or outside the limits
 };
 
 // SPEC §9 figures for an estimate.

@@ -22,6 +22,8 @@ nlohmann::ordered_json EstimateToJson(const BetaEstimate& estimate);
 // SPEC §15: consistent, level, tests [{group, chi2, dof, p_value, scale, scale_upper, failed,
 // applied_scale}], advice, widened, sigma_beta_total_declared_arcsec, P_beta_total_declared_rad2.
 nlohmann::ordered_json ModelCheckToJson(const ModelCheck& check);
+// SPEC §17: {"sigma_total_arcsec": [ψ, ϑ, γ] (null: no limit), "allow_widened"}.
+nlohmann::ordered_json AcceptanceToJson(const AcceptanceLimits& limits);
 // Every key of `astrocal solve --json` but summary.time_s; model_check when the estimator made one (batch).
 nlohmann::ordered_json CalibrationToJson(const Calibration& calibration);
 // SPEC §11's artefacts: per epoch C_vf_gcrs, P_avu_rad2, P_mfa_rad2; per increment A_imu, E_imu_rad2, A_avu,

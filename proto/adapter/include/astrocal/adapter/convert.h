@@ -27,6 +27,8 @@ void ToProto(const ConditionReport& condition, v1::Condition* out);
 // The typed summary of a calibration (β, σ, P_β, P_clb, the totals, the paper's estimate, the estimator);
 // the header fields (serial, version, created, session) and the document are the server's to fill.
 v1::Calibration ToProto(const Calibration& calibration);
+// SPEC §17: the proto's number of a verdict.
+v1::Verdict::Value ToProto(Verdict verdict);
 
 // One test of the model check (SPEC §15), both ways: a stored summary's tests are the evidence of its IMU
 // type.
