@@ -29,7 +29,7 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   ASSERT_EQ(
       RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec 3.2 --server " +
                  server.grpc_address() + " -o " + file,
-             &out, "timeout 120 "),
+             &out, "timeout 600 "),
       0)
       << out;
   EXPECT_NE(out.find("streaming to session"), std::string::npos) << out;
@@ -74,7 +74,7 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   OpenId(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*f)));
   std::string watched;
   std::thread watcher([&] {
-    RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 120 ");
+    RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 600 ");
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   // Under a sanitizer the planner on the solve pool is ≈ 10 times slower: the stream is slower too (≈ 27 s).

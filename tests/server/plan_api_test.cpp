@@ -47,7 +47,7 @@ std::string OpenAndSend(httplib::Client& http, const Station& s, const std::stri
 // The session's progress once its plan is made after `epoch_n` (the refresh runs at the end of a burst).
 json PlanAfter(httplib::Client& http, const std::string& id, int64_t epoch_n) {
   json p;
-  for (int i = 0; i < 200; ++i) {
+  for (int i = 0; i < 1200; ++i) {  // a guard of 60 s (a sanitizer build on a loaded machine), not a time
     auto res = http.Get("/v1/sessions/" + id);
     if (res && res->status == 200) {
       p = json::parse(res->body);

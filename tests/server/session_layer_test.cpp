@@ -232,13 +232,26 @@ TEST_F(SessionLayer, TheLiveEstimateFollowsTheDataDuringAFastStream) {
   const ScriptedSession s = MakeScriptedSession("FAST-1", "fast", true, 11, 500);
   const std::string id = Open(s, "fast-1");
   std::set<int> seen;  // the increments the estimate came from, as the packets go
+  int before = 0;      // increments used after the packet before this one
   for (size_t i = 0; i < s.packets.size(); ++i) {
     v1::IngestRequest p = s.packets[i];
     p.set_session_id(id);
     auto r = manager_->Ingest(kCaller, p);
     ASSERT_TRUE(r.ok()) << r.status().message();
-    if (r->progress().has_estimate()) seen.insert(r->progress().estimate().increments());
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // a station's pace, faster than any clock
+    // Never more than one refresh behind: soon after a packet the estimate has at least the increments of
+    // the packet before it (however slow the machine: the wait is a guard of 60 s, not a measured time).
+    v1::Progress now = r->progress();
+    for (int k = 0; k < 6000 && now.condition().holds() && now.estimate_failure().empty() &&
+                    now.estimate().increments() < before;
+         ++k) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+      now = *manager_->Get(kCaller, id);
+    }
+    if (now.condition().holds() && now.estimate_failure().empty()) {
+      EXPECT_GE(now.estimate().increments(), before) << "packet " << i + 1;
+    }
+    if (now.has_estimate()) seen.insert(now.estimate().increments());
+    before = r->progress().increments_used();
   }
   EXPECT_GE(seen.size(), 3u) << "the estimate froze while the packets came";
 }
