@@ -90,7 +90,6 @@ bool SplitHostPort(const std::string& s, std::string* host, int* port) {
 
 namespace {
 
-// A whole number in [1, 2^31): the config's integers (1.5 or 4294967297 are refused, not narrowed).
 // A σ per angle in arcseconds: one number for every angle, or three for ψ, ϑ, γ; finite, not negative (0:
 // `zero_means` for that angle).
 Result<Vector3d> PerAngle(const nlohmann::json& j, const std::string& path, const std::string& key,
@@ -106,6 +105,7 @@ Result<Vector3d> PerAngle(const nlohmann::json& j, const std::string& path, cons
   return arcsec;
 }
 
+// A whole number in [1, 2^31): the config's integers (1.5 or 4294967297 are refused, not narrowed).
 int WholeNumber(const nlohmann::json& j, const std::string& key) {
   const double x = j.get<double>();
   if (!(x >= 1 && x < 2147483648.0 && x == std::floor(x)))

@@ -43,6 +43,7 @@ void Session::Become(const std::string& state, const std::string& reason, OpenPl
 }
 
 void Session::RecordEstimate(const LiveEstimate& e) {
+  std::lock_guard<std::mutex> lock(history_mutex);
   if (!history.empty() && history.back().epoch_n == e.epoch_n && history.back().increments == e.increments &&
       history.back().estimator == e.estimator) {
     history.back() = e;  // the same data, solved again (the stored calibration after the last live one)

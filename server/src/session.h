@@ -86,7 +86,10 @@ class Session {
   // calibration's last (SPEC §17; GetSessionHistory). At most kHistoryKept: beyond, every other one of them
   // is dropped (the curve keeps its shape). history_note says what is missing when the earlier ones were not
   // kept (the job made again from stored packets by a restart).
+  // Written by the strand, read by any thread (GetSessionHistory never waits for the strand) under
+  // history_mutex, a leaf.
   static constexpr size_t kHistoryKept = 2048;
+  mutable std::mutex history_mutex;
   std::vector<LiveEstimate> history;
   std::string history_note;
   void RecordEstimate(const LiveEstimate& estimate);

@@ -14,8 +14,13 @@ namespace astrocal::server {
 v1::SessionHistory SessionManager::HistoryOf(const Session& s) {
   v1::SessionHistory h;
   h.set_session_id(s.id());
+  std::lock_guard<std::mutex> lock(s.history_mutex);
   for (const LiveEstimate& e : s.history) ToProto(e, h.add_estimates());
   h.set_note(s.history_note);
+  if (s.history.empty() && s.history_note.empty())
+    h.set_note(
+        "no estimate is kept for this session on this server: its condition has not held yet, it ended "
+        "without a calibration before this server started, or another server holds it");
   return h;
 }
 
@@ -25,39 +30,49 @@ nlohmann::ordered_json SessionManager::HistoryJson(const Session& s) {
   google::protobuf::util::JsonPrintOptions options;
   options.preserve_proto_field_names = true;
   std::string text;
-  (void)google::protobuf::util::MessageToJsonString(h, &text, options);
-  return nlohmann::ordered_json::parse(text, nullptr, false);
+  if (!google::protobuf::util::MessageToJsonString(h, &text, options).ok()) return nullptr;
+  nlohmann::ordered_json j = nlohmann::ordered_json::parse(text, nullptr, false);
+  if (j.is_discarded()) return nullptr;  // not stored rather than stored damaged
+  return j;
 }
 
 void SessionManager::HistoryAsync(const Caller& caller, const std::string& id,
                                   Reply<v1::SessionHistory> reply) {
-  WithSession(
-      caller, Action::kReadSession, id,
-      [this, reply = std::move(reply)](Result<std::shared_ptr<Session>> found) mutable {
-        if (!found.ok()) return reply(found.status());
-        std::shared_ptr<Session> s = *found;
-        Exclusive(s, [this, s, reply] {
-          if (!s->history.empty() || s->record.state != kStateCalibrated) return reply(HistoryOf(*s));
-          // Finished before this server started (or by another): its stored document has it.
-          auto stored = storage_.GetCalibrationOfSession(s->id());
-          if (!stored.ok())
-            return reply(StorageFailure(stored.status(),
-                                        "session " + s->id() + " is calibrated but its calibration", ""));
-          v1::SessionHistory h;
-          const auto body = nlohmann::json::parse(stored->body, nullptr, false);
-          if (body.is_object() && body.contains("history") && body["history"].is_object()) {
-            google::protobuf::util::JsonParseOptions options;
-            options.ignore_unknown_fields = true;
-            if (!google::protobuf::util::JsonStringToMessage(body["history"].dump(), &h, options).ok())
-              h.set_note("the stored history could not be read (the database may be damaged)");
-          } else {
-            h.set_note(fmt::format("calibrated before histories were kept (version {} of unit {})",
-                                   stored->version, stored->serial));
-          }
-          h.set_session_id(s->id());
-          reply(std::move(h));
-        });
-      });
+  WithSession(caller, Action::kReadSession, id,
+              [this, reply = std::move(reply)](Result<std::shared_ptr<Session>> found) mutable {
+                if (!found.ok()) return reply(found.status());
+                std::shared_ptr<Session> s = *found;
+                // Read without the session's strand (under its history's leaf lock): a history read never
+                // waits behind a commit or a final solve, and nothing waits behind it (docs/DESIGN.md).
+                v1::SessionHistory h = HistoryOf(*s);
+                const PublishedProgress now = s->published();
+                if (h.estimates_size() > 0 || !now.progress || now.progress->state() != v1::CALIBRATED)
+                  return reply(std::move(h));
+                ++in_flight_;  // finished before this server started (or by another): from storage
+                requests_.Post([this, s, reply] {
+                  reply(StoredHistory(s->id()));
+                  --in_flight_;
+                });
+              });
+}
+
+Result<v1::SessionHistory> SessionManager::StoredHistory(const std::string& id) {
+  auto stored = storage_.GetCalibrationOfSession(id);
+  if (!stored.ok())
+    return StorageFailure(stored.status(), "session " + id + " is calibrated but its calibration", "");
+  v1::SessionHistory h;
+  const auto body = nlohmann::json::parse(stored->body, nullptr, false);
+  if (body.is_object() && body.contains("history") && body["history"].is_object()) {
+    google::protobuf::util::JsonParseOptions options;
+    options.ignore_unknown_fields = true;
+    if (!google::protobuf::util::JsonStringToMessage(body["history"].dump(), &h, options).ok())
+      h.set_note("the stored history could not be read (the database may be damaged)");
+  } else {
+    h.set_note(fmt::format("calibrated before histories were kept (version {} of unit {})", stored->version,
+                           stored->serial));
+  }
+  h.set_session_id(id);
+  return h;
 }
 
 }  // namespace astrocal::server

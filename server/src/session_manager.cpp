@@ -296,6 +296,7 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
           s->Become(kStateOpen, "", std::move(place).value());
           s->last_activity = Clock::now();
           s->last_activity_ns = s->last_activity.time_since_epoch().count();
+          s->stalled_asked = false;
           s->abandon_asked = false;
           Publish(*s);
           spdlog::info("session {} ({}): opened again by {} after it was {}; resume after {}", s->id(),
@@ -384,6 +385,7 @@ Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& calle
         s->job = std::move(job).value();
         s->last_activity = Clock::now();
         s->last_activity_ns = s->last_activity.time_since_epoch().count();
+        s->stalled_asked = false;
         Publish(*s);
         {
           std::lock_guard<std::mutex> lock(sessions_mutex_);

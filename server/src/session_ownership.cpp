@@ -65,6 +65,7 @@ std::shared_ptr<Session> SessionManager::Loaded(const SessionRecord& r) {
     if (auto device = adapter::FromProto(header); device.ok()) s->device = *device;
   s->last_activity = Clock::now() - AgeOf(r.updated_utc);
   s->last_activity_ns = s->last_activity.time_since_epoch().count();
+  s->stalled_asked = false;
   // The stored record's last change: its last packet's, unless a state came after it.
   if (r.last_sequence > 0)
     s->last_packet_unix_s =
@@ -90,6 +91,7 @@ Status SessionManager::Hold(Session& s) {
   s.audit = taken->audit;
   s.last_activity = Clock::now();
   s.last_activity_ns = s.last_activity.time_since_epoch().count();
+  s.stalled_asked = false;
   s.summary_tried = false;
   OpenPlaces::Place place;
   if (s.record.state == kStateOpen) {

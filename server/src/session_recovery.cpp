@@ -48,11 +48,14 @@ Status SessionManager::RebuildJob(Session& s) {
     return Status(StatusCode::kInternal, fmt::format("session {}: {} packets stored, {} acknowledged",
                                                      s.record.id, packets, s.record.last_sequence));
   (*job)->RefreshEstimate(NowUtc());
-  if (s.history.empty() && packets > 0)
-    s.history_note = fmt::format(
-        "the estimates before packet {} were not kept (the session's job was made again from its stored "
-        "packets, after a restart or when it was opened again)",
-        packets);
+  {
+    std::lock_guard<std::mutex> lock(s.history_mutex);
+    if (s.history.empty() && packets > 0)
+      s.history_note = fmt::format(
+          "the estimates before packet {} were not kept (the session's job was made again from its stored "
+          "packets, after a restart or when it was opened again)",
+          packets);
+  }
   if ((*job)->estimate()) s.RecordEstimate(*(*job)->estimate());
   s.job = std::move(job).value();
   s.record.last_sample_k = s.job->last_sample_k();
@@ -309,7 +312,12 @@ void SessionManager::Background() {
     for (auto& s : stalled) {
       s->stalled_asked = true;
       Exclusive(s, [this, s] {
-        if (s->record.state == kStateOpen) Publish(*s);
+        // On the strand, after any packet that came meanwhile: still silent, or asked again later.
+        const auto silent_for = Clock::now() - s->last_activity;
+        if (silent_for < std::chrono::duration<double>(config_.limits.stalled_after_s))
+          s->stalled_asked = false;
+        else if (s->record.state == kStateOpen)
+          Publish(*s);
       });
     }
     // Abandoned by their strands, which know whether a packet came meanwhile.

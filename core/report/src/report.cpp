@@ -131,7 +131,9 @@ std::string SignOff(const json& c) {
   std::string h = "<h2>Sign-off</h2><table class=\"head signoff\">";
   const json& v = Get(c, "verdict");
   h += Row("verdict", v.is_string() ? VerdictHtml(v.get<std::string>(), c.value("verdict_reason", ""))
-                                    : std::string("<span class=\"status fail\">NO CALIBRATION</span>"));
+                      : c.contains("beta_deg")
+                          ? std::string("none: stored before verdicts were kept (SPEC §17)")
+                          : std::string("<span class=\"status fail\">NO CALIBRATION</span>"));
   if (const json& a = Get(c, "acceptance"); a.is_object()) h += Row("acceptance limits", AcceptanceHtml(a));
   h += Row("unit serial", Escape(c.value("serial", "")));
   h += Row("accepted by (name)", "<span class=\"blank\"></span>");
