@@ -204,7 +204,7 @@ void InstallConsoleRoutes(HttpServer& http, SessionManager& m, const Authenticat
   http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+)/report)",
            [&m, &auth](const httplib::Request& req, httplib::Response& res) {
              Caller caller;
-             if (!Enter(auth, req, res, &caller)) return;
+             if (!EnterReport(auth, req, res, &caller)) return;
              auto version = ParseVersion(req.matches[2]);
              if (!version.ok()) return SendError(res, version.status());
              SendReport(res, m.GetCalibration(caller, req.matches[1], *version));
@@ -212,7 +212,8 @@ void InstallConsoleRoutes(HttpServer& http, SessionManager& m, const Authenticat
   http.Get(R"(/v1/calibrations/([^/]+)/report)",
            [&m, &auth](const httplib::Request& req, httplib::Response& res) {
              Caller caller;
-             if (Enter(auth, req, res, &caller)) SendReport(res, m.GetCalibration(caller, req.matches[1], 0));
+             if (EnterReport(auth, req, res, &caller))
+               SendReport(res, m.GetCalibration(caller, req.matches[1], 0));
            });
 }
 

@@ -41,20 +41,31 @@ Result<int> ParseVersion(const std::string& text) {
   return version;
 }
 
-// The connection closes after a 401: a body is not read for an unknown caller.
-bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
-           std::shared_ptr<StreamCaller>* stream_caller) {
-  std::optional<std::string_view> authorization;
-  std::string value;
-  if (req.has_header("Authorization")) {
-    value = req.get_header_value("Authorization");
-    authorization = value;
+std::optional<std::string> CookieValue(const httplib::Request& req, std::string_view name) {
+  if (!req.has_header("Cookie")) return std::nullopt;
+  const std::string header = req.get_header_value("Cookie");
+  std::string_view rest = header;
+  while (!rest.empty()) {  // RFC 6265 §4.2.1: name=value pairs separated by "; "
+    const size_t end = std::min(rest.find(';'), rest.size());
+    std::string_view pair = rest.substr(0, end);
+    rest.remove_prefix(end == rest.size() ? end : end + 1);
+    while (!pair.empty() && pair.front() == ' ') pair.remove_prefix(1);
+    const size_t eq = pair.find('=');
+    if (eq != std::string_view::npos && pair.substr(0, eq) == name) return std::string(pair.substr(eq + 1));
   }
+  return std::nullopt;
+}
+
+namespace {
+
+// The connection closes after a 401: a body is not read for an unknown caller.
+bool EnterWith(const Authenticator& auth, std::optional<std::string> value, httplib::Response& res,
+               Caller* caller, std::shared_ptr<StreamCaller>* stream_caller) {
+  std::optional<std::string_view> authorization;
+  if (value) authorization = *value;
   auto who = auth.Authenticate(authorization, HttpServer::PeerCertificateSubject());
   if (who.ok() && stream_caller)
-    *stream_caller =
-        std::make_shared<StreamCaller>(auth, authorization ? std::optional<std::string>(value) : std::nullopt,
-                                       HttpServer::PeerCertificateSubject(), *who);
+    *stream_caller = std::make_shared<StreamCaller>(auth, value, HttpServer::PeerCertificateSubject(), *who);
   if (!who.ok()) {
     HttpServer::CloseConnectionAfterResponse();
     res.set_header("WWW-Authenticate", "Bearer");
@@ -63,6 +74,26 @@ bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Resp
   }
   *caller = std::move(who).value();
   return true;
+}
+
+}  // namespace
+
+bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
+           std::shared_ptr<StreamCaller>* stream_caller) {
+  std::optional<std::string> value;
+  if (req.has_header("Authorization")) value = req.get_header_value("Authorization");
+  return EnterWith(auth, std::move(value), res, caller, stream_caller);
+}
+
+bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib::Response& res,
+                 Caller* caller) {
+  std::optional<std::string> value;
+  if (req.has_header("Authorization")) {
+    value = req.get_header_value("Authorization");
+  } else if (auto token = CookieValue(req, kReportTokenCookie); token && !token->empty()) {
+    value = "Bearer " + *token;
+  }
+  return EnterWith(auth, std::move(value), res, caller, nullptr);
 }
 
 namespace {

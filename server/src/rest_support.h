@@ -17,6 +17,15 @@ namespace astrocal::server {
 // A watch also gets the caller as it is checked again at every wake-up (stream_caller).
 bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
            std::shared_ptr<StreamCaller>* stream_caller = nullptr);
+// The cookie a report route (and only it) takes a token from when the request has no Authorization header:
+// a report opened by its route in a new tab goes without the console's header. The console sets it
+// (SameSite=Strict, Path=/v1/calibrations); the report is read-only, so a cookie can do no more than read it.
+inline constexpr char kReportTokenCookie[] = "astrocal_report_token";
+// Enter for a report route: the Authorization header, else the token of kReportTokenCookie.
+bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib::Response& res,
+                 Caller* caller);
+// The value of cookie `name` in the request's Cookie header, if it is there.
+std::optional<std::string> CookieValue(const httplib::Request& req, std::string_view name);
 // {"error": {"code", "message"}} with the HTTP status of the code.
 void SendError(httplib::Response& res, const Status& st);
 void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message);

@@ -42,11 +42,12 @@ void Session::Become(const std::string& state, const std::string& reason, OpenPl
   }
 }
 
-void Session::RecordEstimate(const LiveEstimate& e) {
+void Session::RecordEstimate(v1::Estimate e) {
   std::lock_guard<std::mutex> lock(history_mutex);
-  if (!history.empty() && history.back().epoch_n == e.epoch_n && history.back().increments == e.increments &&
-      history.back().estimator == e.estimator) {
-    history.back() = e;  // the same data, solved again (the stored calibration after the last live one)
+  if (!history.empty() && history.back().epoch_n() == e.epoch_n() &&
+      history.back().increments() == e.increments() && history.back().estimator() == e.estimator()) {
+    // The same data solved again (the stored calibration after the last live one), or its plan made since.
+    history.back() = std::move(e);
     return;
   }
   if (history.size() >= kHistoryKept) {
@@ -54,7 +55,7 @@ void Session::RecordEstimate(const LiveEstimate& e) {
     for (size_t i = 0; i < history.size(); i += 2) history[kept++] = std::move(history[i]);
     history.resize(kept);
   }
-  history.push_back(e);
+  history.push_back(std::move(e));
 }
 
 void Session::Publish(std::shared_ptr<const v1::Progress> p, bool last) {

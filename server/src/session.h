@@ -87,12 +87,13 @@ class Session {
   // is dropped (the curve keeps its shape). history_note says what is missing when the earlier ones were not
   // kept (the job made again from stored packets by a restart).
   // Written by the strand, read by any thread (GetSessionHistory never waits for the strand) under
-  // history_mutex, a leaf.
-  static constexpr size_t kHistoryKept = 2048;
+  // history_mutex, a leaf. A point with its condition and plan is ≈ 1.4 kB of JSON: 512 of them keep a stored
+  // document under 1 MB (gRPC's default message limit is 4 MB) and a chart's curve whole.
+  static constexpr size_t kHistoryKept = 512;
   mutable std::mutex history_mutex;
-  std::vector<LiveEstimate> history;
+  std::vector<v1::Estimate> history;  // SessionJob::HistoryPoint: with the condition and the plan
   std::string history_note;
-  void RecordEstimate(const LiveEstimate& estimate);
+  void RecordEstimate(v1::Estimate estimate);
   bool summary_tried = false;  // EnsureSummary ran (once is enough, whatever came of it)
   // This server holds the session (always, unless the storage is shared with other servers: then only once it
   // has created or claimed it, and until another server takes it over). Held and OPEN: it has its job.

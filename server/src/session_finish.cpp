@@ -124,7 +124,7 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   const std::string now = NowUtc();
   v1::Audit audit = s->audit;
   *audit.mutable_finished_by() = ActorOf(caller);
-  s->RecordEstimate(FinalEstimate(*cal, now));  // the stored one ends the history (SPEC §17)
+  s->RecordEstimate(s->job->HistoryPoint(FinalEstimate(*cal, now), false));  // the stored one ends it (§17)
   CalibrationRecord record = MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion,
                                                    seconds, audit, HistoryJson(*s));
   if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;

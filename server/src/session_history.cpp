@@ -15,7 +15,7 @@ v1::SessionHistory SessionManager::HistoryOf(const Session& s) {
   v1::SessionHistory h;
   h.set_session_id(s.id());
   std::lock_guard<std::mutex> lock(s.history_mutex);
-  for (const LiveEstimate& e : s.history) ToProto(e, h.add_estimates());
+  for (const v1::Estimate& e : s.history) *h.add_estimates() = e;
   h.set_note(s.history_note);
   if (s.history.empty() && s.history_note.empty())
     h.set_note(

@@ -220,7 +220,7 @@ void SessionManager::RequestRefresh(const std::shared_ptr<Session>& s) {
     const auto take = [this, s, generation](std::shared_ptr<SessionJob::RefreshResult> r) {
       if (s->job && s->record.state == kStateOpen && s->job->generation() == generation) {
         s->job->TakeRefresh(std::move(*r));
-        if (s->job->estimate()) s->RecordEstimate(*s->job->estimate());
+        if (s->job->estimate()) s->RecordEstimate(s->job->HistoryPoint());
         Publish(*s);
       }
     };

@@ -289,25 +289,41 @@ void SessionJob::FillProgress(v1::Progress* p) const {
   if (estimate_) ToProto(*estimate_, p->mutable_estimate());
   if (paper_estimate_) ToProto(*paper_estimate_, p->mutable_paper_estimate());
   p->set_estimate_failure(estimate_failure_);
-  if (c.device().stand) {
-    v1::Plan* pl = p->mutable_plan();
-    pl->set_epoch_n(plan_epoch_n_);
-    AddVec(target_sigma_rad_ * so3::kRadToArcsec, pl->mutable_target_sigma_arcsec());
-    if (!plan_) {
-      pl->set_unavailable(plan_unavailable_.empty() ? "no usable epoch yet" : plan_unavailable_);
-      return;
-    }
-    pl->set_next_azimuth_deg(plan_->next_azimuth_rad * so3::kRadToDeg);
-    pl->set_next_tilt_deg(plan_->next_tilt_rad * so3::kRadToDeg);
-    pl->set_hold_epochs(plan_->hold_epochs);
-    AddVec(plan_->predicted_sigma_total_rad * so3::kRadToArcsec, pl->mutable_predicted_sigma_total_arcsec());
-    pl->set_enough(plan_->enough);
-    pl->set_reason(plan_->reason);
-    AddVec(plan_->sigma_total_rad * so3::kRadToArcsec, pl->mutable_sigma_total_arcsec());
-    AddVec(plan_->floor_sigma_rad * so3::kRadToArcsec, pl->mutable_floor_sigma_arcsec());
-    pl->set_target_reachable(plan_->target_reachable);
-    pl->set_station_time_s(plan_->station_time_s);
+  if (c.device().stand) FillPlan(p->mutable_plan());
+}
+
+v1::Estimate SessionJob::HistoryPoint(const std::optional<LiveEstimate>& estimate, bool with_plan) const {
+  v1::Estimate point;
+  if (estimate) {
+    ToProto(*estimate, &point);
+  } else if (estimate_) {
+    ToProto(*estimate_, &point);
   }
+  v1::Condition* condition = point.mutable_condition();
+  adapter::ToProto(calibration_.condition(), condition);
+  condition->clear_bundles();  // the page draws them as they are now; a history keeps the numbers
+  condition->clear_advice();
+  if (with_plan && calibration_.device().stand) FillPlan(point.mutable_plan());
+  return point;
+}
+
+void SessionJob::FillPlan(v1::Plan* pl) const {
+  pl->set_epoch_n(plan_epoch_n_);
+  AddVec(target_sigma_rad_ * so3::kRadToArcsec, pl->mutable_target_sigma_arcsec());
+  if (!plan_) {
+    pl->set_unavailable(plan_unavailable_.empty() ? "no usable epoch yet" : plan_unavailable_);
+    return;
+  }
+  pl->set_next_azimuth_deg(plan_->next_azimuth_rad * so3::kRadToDeg);
+  pl->set_next_tilt_deg(plan_->next_tilt_rad * so3::kRadToDeg);
+  pl->set_hold_epochs(plan_->hold_epochs);
+  AddVec(plan_->predicted_sigma_total_rad * so3::kRadToArcsec, pl->mutable_predicted_sigma_total_arcsec());
+  pl->set_enough(plan_->enough);
+  pl->set_reason(plan_->reason);
+  AddVec(plan_->sigma_total_rad * so3::kRadToArcsec, pl->mutable_sigma_total_arcsec());
+  AddVec(plan_->floor_sigma_rad * so3::kRadToArcsec, pl->mutable_floor_sigma_arcsec());
+  pl->set_target_reachable(plan_->target_reachable);
+  pl->set_station_time_s(plan_->station_time_s);
 }
 
 }  // namespace astrocal::server

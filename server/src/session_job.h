@@ -123,6 +123,11 @@ class SessionJob {
   std::optional<int64_t> last_sample_k() const { return calibration_.last_sample_index(); }
   // Counts, condition, why increments were rejected, the estimate.
   void FillProgress(v1::Progress* progress) const;
+  void FillPlan(v1::Plan* plan) const;  // Progress.plan, with a stand
+  // A point of the session's history (SPEC §17): `estimate` (the live one when not given) with the condition
+  // as it is and, with a stand and `with_plan`, the plan made since.
+  v1::Estimate HistoryPoint(const std::optional<LiveEstimate>& estimate = std::nullopt,
+                            bool with_plan = true) const;
 
  private:
   explicit SessionJob(IncrementalCalibration calibration);

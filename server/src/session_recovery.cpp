@@ -56,7 +56,7 @@ Status SessionManager::RebuildJob(Session& s) {
           "packets, after a restart or when it was opened again)",
           packets);
   }
-  if ((*job)->estimate()) s.RecordEstimate(*(*job)->estimate());
+  if ((*job)->estimate()) s.RecordEstimate((*job)->HistoryPoint());
   s.job = std::move(job).value();
   s.record.last_sample_k = s.job->last_sample_k();
   s.record.last_epoch_n = s.job->last_epoch_n();

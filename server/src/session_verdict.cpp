@@ -35,8 +35,9 @@ void JudgeSession(double idle_s, const Limits& limits, v1::Progress* p) {
     case v1::CALIBRATED:
       if (p->verdict() == v1::Verdict::VERDICT_UNSPECIFIED)
         Set(p, v1::Verdict::ACCEPTED,
-            "calibrated before verdicts were kept (issue 25): judged by its stored calibration's model "
-            "check");
+            "calibrated before verdicts were kept (issue 25): whether its σ was widened is in its stored "
+            "calibration's verdict (the unit's page, astrocal get " +
+                p->serial() + ")");
       return;
     case v1::CANCELLED: {
       const std::string by =

@@ -282,6 +282,38 @@ TEST_F(ConsoleInChromium, WithTokensThePageAsksForOneAndThenShowsTheSessions) {
           "the session with the operator's token");
   EXPECT_FALSE(Eval("document.getElementById('tokenbox').classList.contains('shown')").get<bool>());
   EXPECT_EQ(Eval("document.getElementById('link').textContent"), "live");
+
+  // The unit's report opens by its route in a new tab: the token goes as the report cookie, which the
+  // report routes take and the JSON routes do not.
+  for (v1::IngestRequest p : s.packets) {
+    p.set_session_id(id);
+    Post("/v1/sessions/" + id + ":ingest", ProtoJson(p));
+  }
+  Post("/v1/sessions/" + id + ":finish", "");
+  Eval("location.hash = '#/unit/UNIT-CONSOLE-2'");
+  WaitFor("document.querySelector('iframe#reportframe')?.dataset.loaded === '1'",
+          "the report's frame loaded");
+  const std::string route = "/v1/calibrations/UNIT-CONSOLE-2/versions/1/report";
+  EXPECT_EQ(Eval("document.getElementById('reportlink').getAttribute('href')"), route)
+      << "the link is the report's route, not a copy of the page";
+  const json plain = Eval("Promise.all([" + Js(route) +
+                          ", '/v1/calibrations/UNIT-CONSOLE-2'].map(p => "
+                          "fetch(p, {credentials: 'same-origin'}).then(r => r.status)))");
+  EXPECT_EQ(plain, json::array({200, 401})) << "without the header: the report by its cookie, the JSON not";
+  // The route as a new tab reads it: the page of the report, with the token only in the cookie.
+  auto opened = httplib::Client("127.0.0.1", server_->http_port())
+                    .Get(route, {{"Cookie", std::string("astrocal_report_token=") + op}});
+  ASSERT_TRUE(opened);
+  EXPECT_EQ(opened->status, 200);
+  EXPECT_NE(opened->body.find("Calibration report"), std::string::npos);
+  EXPECT_EQ(httplib::Client("127.0.0.1", server_->http_port())
+                .Get(route, {{"Cookie", "astrocal_report_token=not-a-token"}})
+                ->status,
+            401);
+  browser_->problems.erase(
+      std::remove_if(browser_->problems.begin(), browser_->problems.end(),
+                     [](const std::string& p) { return p.find("401") != std::string::npos; }),
+      browser_->problems.end());
   ExpectOnlyServerRequests();
   ExpectNoProblems();
 }

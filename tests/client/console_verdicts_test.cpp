@@ -1,9 +1,9 @@
 // The console tells the truth at a glance (issue 25): one case per verdict of SPEC §17 on a real server — a
 // unit whose σ the model check widened, a unit turned about one axis only (failing), a silent station
-// (stalled), a cancelled session, an accepted one — each shown the same way in the list (its badge in words
-// and colour, its reason) and on its page; sessions still going above those that ended; a page opened after
-// the end draws its settling whole from the session's history; a unit without a calibration links its
-// sessions; and at 1024 px the list keeps every column.
+// (stalled), a cancelled session, an accepted one, an adaptive station that reached its target — each shown
+// the same way in the list (its badge in words and colour, its reason) and on its page; sessions still going
+// above those that ended; a page opened after the end draws its settling whole from the session's history; a
+// unit without a calibration links its sessions; and at 1024 px the list keeps every column.
 #include <gtest/gtest.h>
 
 #include <chrono>
@@ -39,6 +39,13 @@ class ConsoleVerdicts : public ConsoleInChromium {
     }
     return id;
   }
+  // Waits until the page's β or σ settling chart ("beta", "sigma") draws a point per epoch of `history`.
+  void WaitForWholeSettling(const std::string& chart, const json& history, const std::string& what) {
+    WaitFor("(document.querySelector('svg[data-field=" + chart +
+                "-settling] path')?.getAttribute('d').match(/L/g) || []).length === " +
+                std::to_string(EpochsOf(history) - 1),
+            what);
+  }
   // What the list's row and the session's own page say of its verdict.
   json RowVerdict(const std::string& id) {
     return Eval(R"JS((id => { const r = document.querySelector('tr[data-session=' + CSS.escape(id) + ']');
@@ -70,15 +77,30 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   const std::string silent_id = Stream(silent, "silent", 0, 3 * silent.packets.size() / 4);
   const std::string cancel_id = Stream(cancelled, "cancel", 0, 2);
   Post("/v1/sessions/" + cancel_id + ":cancel", R"({"reason": "the stand's tilt axis jammed"})");
+  // And an adaptive station that followed the server's plan to its target and finished.
+  std::string out;
+  ASSERT_EQ(
+      RunCli(
+          "simulate --scenario adaptive --seed 41 --serial UNIT-ADAPT --target-sigma-arcsec 3.2 --server " +
+              server_->grpc_address() + " -o " + (dir_ / "adaptive.jsonl").string(),
+          &out, "timeout 600 "),
+      0)
+      << out;
+  std::string adaptive_id;
+  const json listed = Get("/v1/sessions");
+  for (const json& row : listed["sessions"])
+    if (row.value("serial", "") == "UNIT-ADAPT") adaptive_id = row.value("session_id", "");
+  ASSERT_FALSE(adaptive_id.empty()) << out;
 
   OpenPage("#/");
-  WaitFor("document.querySelectorAll('#sessions tbody tr').length === 5", "five rows");
+  WaitFor("document.querySelectorAll('#sessions tbody tr').length === 6", "six rows");
   WaitFor("document.querySelector('tr[data-session=' + CSS.escape(" + Js(silent_id) +
               ") + ']')?.dataset.verdict === 'STALLED'",
           "the silent station's session stalled");
   const std::map<std::string, std::pair<std::string, std::string>> expected = {
       {wide_id, {"ACCEPTED_WIDENED", "⚠ accepted, σ widened"}},
       {good_id, {"ACCEPTED", "✓ accepted"}},
+      {adaptive_id, {"ACCEPTED", "✓ accepted"}},
       {axis_id, {"FAILING", "✕ failing"}},
       {silent_id, {"STALLED", "‖ stalled"}},
       {cancel_id, {"CANCELLED", "– cancelled"}}};
@@ -105,12 +127,12 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   EXPECT_NE(rows[cancel_id]["reason"].get<std::string>().find("the stand's tilt axis jammed"),
             std::string::npos);
   // Still going first (the failing and the stalled one), then those that ended.
-  for (const std::string& ended : {wide_id, good_id, cancel_id})
+  for (const std::string& ended : {wide_id, good_id, cancel_id, adaptive_id})
     for (const std::string& going : {axis_id, silent_id})
       EXPECT_LT(rows[going]["index"], rows[ended]["index"]) << going << " after " << ended;
   EXPECT_NE(Eval("document.querySelector('[data-field=counts]').textContent")
                 .get<std::string>()
-                .find("0 live, 1 stalled, 1 failing; 3 ended"),
+                .find("0 live, 1 stalled, 1 failing; 4 ended"),
             std::string::npos);
   EXPECT_NE(Eval("document.querySelector('tr[data-session=' + CSS.escape(" + Js(silent_id) +
                  ") + '] [data-field=age]').textContent")
@@ -133,25 +155,36 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
       "the widened session's page");
   const json history = Get("/v1/sessions/" + wide_id + "/history");
   ASSERT_GE(EpochsOf(history), 3u) << history.dump().substr(0, 300);
-  WaitFor(
-      "(document.querySelector('svg[data-field=sigma-settling] path')?.getAttribute('d').match(/L/g) || "
-      "[]).length === " +
-          std::to_string(EpochsOf(history) - 1),
-      "the σ settling of every estimate of the session");
+  WaitForWholeSettling("sigma", history, "the σ settling of every estimate of the session");
   EXPECT_EQ(
       Eval("document.querySelector('[data-field=verdict-card] [data-field=verdict-reason]').textContent"),
       rows[wide_id]["reason"]);
   EXPECT_EQ(Eval("document.querySelectorAll('[data-field=plan]').length"), 0);
   ExpectLaidOut("the widened session's page");
+  // The adaptive session's page, after its end: accepted at its target, no plan card (nothing is left to
+  // turn), the σ settling of every epoch of its history; the stored σ meets the target.
+  Eval("location.hash = " + Js("#/session/" + adaptive_id));
+  WaitFor(
+      "document.querySelector('[data-field=verdict-card] [data-field=verdict]')?.dataset.verdict === "
+      "'ACCEPTED'",
+      "the adaptive session's page");
+  const json adaptive_history = Get("/v1/sessions/" + adaptive_id + "/history");
+  ASSERT_GE(EpochsOf(adaptive_history), 3u);
+  size_t planned = 0;
+  for (const json& e : adaptive_history["estimates"]) planned += e.contains("plan");
+  EXPECT_GT(planned, 0u) << "the history of an adaptive session carries its plans";
+  WaitForWholeSettling("sigma", adaptive_history, "the σ settling of every estimate of the adaptive session");
+  EXPECT_EQ(Eval("document.querySelectorAll('[data-field=plan]').length"), 0);
+  EXPECT_EQ(Eval("document.querySelectorAll('#view [data-field=advice]').length"), 0);
+  const json adaptive_stored = Get("/v1/calibrations/UNIT-ADAPT");
+  for (int i = 0; i < 3; ++i)
+    EXPECT_LE(adaptive_stored["sigma_beta_total_arcsec"][i].get<double>(), 3.2) << i;
+  ExpectLaidOut("the adaptive session's page");
   // The stalled session's page, opened mid-way: its charts from the history, its verdict.
   Eval("location.hash = " + Js("#/session/" + silent_id));
   const json silent_history = Get("/v1/sessions/" + silent_id + "/history");
   ASSERT_GE(EpochsOf(silent_history), 2u);
-  WaitFor(
-      "(document.querySelector('svg[data-field=beta-settling] path')?.getAttribute('d').match(/L/g) || "
-      "[]).length === " +
-          std::to_string(EpochsOf(silent_history) - 1),
-      "the β settling of a session opened mid-way");
+  WaitForWholeSettling("beta", silent_history, "the β settling of a session opened mid-way");
 
   // A cancelled session's page: its reason, and no advice to turn the unit.
   Eval("location.hash = " + Js("#/session/" + cancel_id));
@@ -182,7 +215,7 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
 
   // At 1024 px the list keeps every column, nothing cut off.
   OpenPage("#/", 1024);
-  WaitFor("document.querySelectorAll('#sessions tbody tr').length === 5", "five rows at 1024 px");
+  WaitFor("document.querySelectorAll('#sessions tbody tr').length === 6", "six rows at 1024 px");
   ExpectLaidOut("the sessions list at 1024 px");
   EXPECT_EQ(Eval("document.querySelectorAll('#sessions thead th').length"), 8);
   Screenshot("console-verdicts-1024.png");

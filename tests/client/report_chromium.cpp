@@ -204,7 +204,8 @@ bool HeadlessChromium::WaitFor(const std::string& expression, double timeout_s, 
 
 json HeadlessChromium::Evaluate(const std::string& expression, std::string* error) {
   const json r =
-      Call("Runtime.evaluate", {{"expression", expression}, {"returnByValue", true}}, false, error);
+      Call("Runtime.evaluate", {{"expression", expression}, {"returnByValue", true}, {"awaitPromise", true}},
+           false, error);
   if (r.is_null()) return nullptr;
   if (r.contains("exceptionDetails")) {
     *error = "Runtime.evaluate: " + r["exceptionDetails"].dump();

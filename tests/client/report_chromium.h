@@ -24,7 +24,8 @@ class HeadlessChromium {
   // One page: a new tab of width × height CSS pixels that loads `url` and waits for its load event.
   // False with *error on a protocol error or a timeout.
   bool Load(const std::string& url, int width, int height, std::string* error);
-  // The value of a JavaScript expression on the page (returned by value), or null with *error.
+  // The value of a JavaScript expression on the page (returned by value; a promise is awaited), or null with
+  // *error.
   nlohmann::json Evaluate(const std::string& expression, std::string* error);
   // A PNG of the whole page (beyond the window), written to `path`.
   bool Screenshot(const std::string& path, std::string* error);

@@ -97,7 +97,22 @@ const char* kFigureFacts = R"JS((() => {
       for (let i = 0; i < n; ++i, ++bandPoints)
         if (!(Math.abs((pts[i][1] + pts[2 * n - 1 - i][1]) / 2 - z) < 0.15)) ++bandOffZero;
     }
-    return {id: svg.id, width: r.width, height: r.height, bodyWidth,
+    // Fig. 1b: a label that covers a marker (a datum, a bundle's ring, the ✕, the view's words) or another label.
+    const labels = Array.from(svg.querySelectorAll('text.bundle-name, text.worst-name'));
+    const marks = Array.from(svg.querySelectorAll('.datum, circle.bundle, path.worst, text.grat')).concat(labels);
+    const meets = (a, b) => a.left < b.right - 0.5 && b.left < a.right - 0.5 && a.top < b.bottom - 0.5 &&
+                            b.top < a.bottom - 0.5;
+    let labelHits = [];
+    for (const l of labels) {
+      const b = l.getBoundingClientRect();
+      for (const m of marks)
+        if (m !== l && meets(b, m.getBoundingClientRect()))
+          labelHits.push(l.textContent + ' [' + [b.left, b.top, b.right, b.bottom].map(Math.round) + '] on ' +
+                         (m.getAttribute('class') || m.tagName) + ' ' + (m.textContent || '') + ' [' +
+                         ['left', 'top', 'right', 'bottom'].map(k => Math.round(m.getBoundingClientRect()[k])) +
+                         ']');
+    }
+    return {id: svg.id, width: r.width, height: r.height, bodyWidth, labels: labels.length, labelHits,
             xLabels: texts(svg, '.axis-label.x'), yLabels: texts(svg, '.axis-label.y'),
             xTicks: texts(svg, '.tick.x'), yTicks: texts(svg, '.tick.y'),
             data: svg.querySelectorAll('.datum').length, outside, bandPoints, bandOffZero};
@@ -136,6 +151,7 @@ std::map<std::string, json> CheckInChromium(const std::string& html, const std::
     ExpectRoundTicks(id, "x", f["xTicks"]);
     ExpectRoundTicks(id, "y", f["yTicks"]);
     EXPECT_EQ(f["bandOffZero"].get<int>(), 0) << "a band not centred on zero";
+    EXPECT_TRUE(f["labelHits"].empty()) << "labels on markers: " << f["labelHits"].dump();
   }
   *text = browser->Evaluate("document.body.innerText", &error).get<std::string>();
   EXPECT_TRUE(browser->Screenshot(png, &error)) << error;

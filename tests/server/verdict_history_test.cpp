@@ -139,7 +139,8 @@ TEST_F(SessionLayer, ACancelledSessionsVerdictCarriesItsReasonAndWho) {
   EXPECT_FALSE(p->has_plan());
 }
 
-TEST_F(SessionLayer, TheHistoryHasAnEstimatePerNewEpochEndsWithTheStoredOneAndSurvivesARestart) {
+TEST_F(SessionLayer,
+       TheHistoryHasAnEstimatePerNewEpochWithItsConditionEndsWithTheStoredOneAndSurvivesARestart) {
   Start();
   const ScriptedSession s = MakeScriptedSession("HISTORY-1", "history", true, 26, 500);
   const std::string id = Open(s, "history-1");
@@ -156,6 +157,22 @@ TEST_F(SessionLayer, TheHistoryHasAnEstimatePerNewEpochEndsWithTheStoredOneAndSu
     EXPECT_GT(live.estimates(i).increments(), live.estimates(i - 1).increments()) << i;
   EXPECT_EQ(live.estimates(live.estimates_size() - 1).increments(), p.increments_used());
   EXPECT_EQ(live.estimates(live.estimates_size() - 1).beta_deg(0), p.estimate().beta_deg(0));
+  // Each point has the §6 condition as it was: Σ HₙᵀHₙ gains a positive semi-definite term with each
+  // increment, so no eigenvalue falls from one point to the next (Weyl), and the last is the session's now.
+  for (int k = 0; k < live.estimates_size(); ++k) {
+    const v1::Condition& c = live.estimates(k).condition();
+    ASSERT_EQ(c.eigenvalues_size(), 3) << k;
+    EXPECT_TRUE(c.holds()) << k << ": an estimate is made once the condition holds";
+    EXPECT_LE(c.eigenvalues(0), c.eigenvalues(1)) << k;
+    EXPECT_EQ(c.bundles_size(), 0) << k;
+    EXPECT_FALSE(live.estimates(k).has_plan()) << "no stand, no plan";
+    if (k == 0) continue;
+    for (int i = 0; i < 3; ++i)
+      EXPECT_GE(c.eigenvalues(i), live.estimates(k - 1).condition().eigenvalues(i) * (1 - 1e-12))
+          << k << " " << i;
+  }
+  const v1::Condition& last = live.estimates(live.estimates_size() - 1).condition();
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(last.eigenvalues(i), p.condition().eigenvalues(i)) << i;
   auto cal = manager_->Finish(kCaller, id);
   ASSERT_TRUE(cal.ok());
   const v1::SessionHistory done = *manager_->History(kCaller, id);
@@ -170,6 +187,9 @@ TEST_F(SessionLayer, TheHistoryHasAnEstimatePerNewEpochEndsWithTheStoredOneAndSu
   for (int k = 0; k < stored.estimates_size(); ++k) {
     EXPECT_EQ(stored.estimates(k).epoch_n(), done.estimates(k).epoch_n());
     for (int i = 0; i < 3; ++i) EXPECT_EQ(stored.estimates(k).beta_deg(i), done.estimates(k).beta_deg(i));
+    ASSERT_EQ(stored.estimates(k).condition().eigenvalues_size(), 3) << k;
+    EXPECT_EQ(stored.estimates(k).condition().eigenvalues(0), done.estimates(k).condition().eigenvalues(0))
+        << k;
   }
   EXPECT_EQ(manager_->History(kCaller, "no-such-session").status().code(), StatusCode::kNotFound);
 }

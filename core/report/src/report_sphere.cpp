@@ -3,6 +3,11 @@
 #include <fmt/format.h>
 
 #include <cmath>
+#include <limits>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
 
 #include "astrocal/report/ticks.h"
 #include "report_svg.h"
@@ -30,10 +35,61 @@ struct View {
   Axis3 Facing(const Axis3& e) const { return Dot(e, toward) < -kRimTolerance ? Scaled(e, -1) : e; }
 };
 
-// A label beside a point in the right half of a view goes to its left, so that it stays inside the view.
-bool Inward(const View& v, const Axis3& e) {
-  return Dot(e, v.right) > 0.4;
+// A box on the figure (SVG pixels): a marker's or a label's.
+struct Box {
+  double x0, y0, x1, y1;
+};
+Box Around(double x, double y, double half) {
+  return {x - half, y - half, x + half, y + half};
 }
+double Overlap(const Box& a, const Box& b) {
+  const double w = std::min(a.x1, b.x1) - std::max(a.x0, b.x0),
+               h = std::min(a.y1, b.y1) - std::max(a.y0, b.y0);
+  return w > 0 && h > 0 ? w * h : 0;
+}
+
+// The labels of Fig. 1b (a bundle's "#k", the ✕'s name) beside their marker where they cover the least of any
+// marker or label already placed, inside the view's frame: of sixteen places around the marker, at four
+// distances, the nearest (then the first clockwise from upper right) that covers least. A label's box is
+// estimated from its characters (bold 14 px: at most 9.5 px each; the font's line, 14 px above the baseline
+// and 4 below).
+class LabelPlacer {
+ public:
+  LabelPlacer(Box frame, std::vector<Box> markers) : frame_(frame), taken_(std::move(markers)) {}
+  // An SVG <text> for `text` beside the marker at (x, y) of radius `clear`.
+  std::string Place(double x, double y, double clear, const std::string& text, const std::string& cls,
+                    const std::string& fill_attr) {
+    const double w = 9.5 * static_cast<double>(CharCount(text)) + 2, h = 18;
+    static constexpr double kDirections[16][2] = {
+        {1, -1}, {1, -0.5}, {1, 0},  {1, 0.5},   {1, 1},   {0.5, 1},   {0, 1},  {-0.5, 1},
+        {-1, 1}, {-1, 0.5}, {-1, 0}, {-1, -0.5}, {-1, -1}, {-0.5, -1}, {0, -1}, {0.5, -1}};
+    Box best{};
+    double best_cost = std::numeric_limits<double>::infinity();
+    for (double gap : {2.0, 9.0, 18.0, 30.0}) {
+      for (const auto& d : kDirections) {
+        // The box's centre beside the marker, its nearest side `gap` beyond the marker's radius.
+        const double cx = x + d[0] * (clear + gap + w / 2), cy = y + d[1] * (clear + gap + h / 2);
+        const Box b{cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2};
+        double cost = gap;  // the nearer place wins a tie
+        for (const Box& t : taken_) cost += 10 * Overlap(b, t);
+        if (b.x0 < frame_.x0 || b.y0 < frame_.y0 || b.x1 > frame_.x1 || b.y1 > frame_.y1) cost += 1e6;
+        if (cost < best_cost) best_cost = cost, best = b;
+      }
+    }
+    taken_.push_back(best);
+    return fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"{}\"{} text-anchor=\"middle\">{}</text>",
+                       (best.x0 + best.x1) / 2, best.y0 + 14, cls, fill_attr, text);
+  }
+
+ private:
+  static size_t CharCount(const std::string& utf8) {
+    size_t n = 0;
+    for (unsigned char c : utf8) n += (c & 0xC0) != 0x80;
+    return n;
+  }
+  Box frame_;
+  std::vector<Box> taken_;
+};
 
 std::string Cross(double x, double y, double s, const char* cls) {
   return fmt::format("<path class=\"{}\" d=\"M{:.1f} {:.1f}L{:.1f} {:.1f}M{:.1f} {:.1f}L{:.1f} {:.1f}\"/>",
@@ -104,6 +160,19 @@ std::string DrawView(const View& v, const SphereOptions& o, const Ticks& ticks) 
       "transform=\"rotate(-90 {:.1f} {:.1f})\">{} component of the unit axis</text>",
       v.cx, t + s + 42, v.right_name, l - 48, v.cy, l - 48, v.cy, v.up_name);
   if (o.worst_axis) svg += PerpendicularCircle(v, *o.worst_axis);
+  // The view's own words are markers too (12 px: at most 7.5 px a character, 12 above the baseline, 4 below).
+  std::vector<Box> markers;
+  const auto words = [&markers](double x, double y, size_t chars, bool anchor_end) {
+    const double w = 7.5 * static_cast<double>(chars);
+    markers.push_back({anchor_end ? x - w : x, y - 12, anchor_end ? x : x + w, y + 4});
+  };
+  for (double deg : {30.0, 60.0}) {
+    const double rr = v.r * std::sin(deg * 3.14159265358979323846 / 180);
+    words(v.cx + 0.7071 * rr + 3, v.cy - 0.7071 * rr - 3, 3, false);
+  }
+  words(v.cx + v.r - 4, v.cy + 16, 1 + std::string_view(v.right_name).size(), true);
+  words(v.cx - 5, t + 14, 1 + std::string_view(v.up_name).size(), true);
+  words(l + 6, t + s - 8, 16 + std::string_view(v.toward_name).size(), false);
   for (const SphereAxis& a : o.axes) {  // a bundle turns as a whole, so that it stays together
     const Axis3 ref = a.bundle >= 0 ? o.bundles[static_cast<size_t>(a.bundle)].axis : a.e;
     const Axis3 e = Dot(ref, v.toward) < -kRimTolerance ? Scaled(a.e, -1) : a.e;
@@ -113,22 +182,30 @@ std::string DrawView(const View& v, const SphereOptions& o, const Ticks& ticks) 
         "<circle class=\"datum\" cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"3.5\" fill=\"{}\" stroke=\"{}\" "
         "fill-opacity=\"{}\"/>",
         v.X(e), v.Y(e), colour, colour, far ? "0" : "0.8");
+    markers.push_back(Around(v.X(e), v.Y(e), 4));
   }
+  constexpr double kRing = 11.5, kCross = 9.5;  // a bundle's ring and the ✕, with their strokes
+  for (const SphereBundle& b : o.bundles) {
+    const Axis3 e = v.Facing(b.axis);
+    svg += fmt::format("<circle class=\"bundle\" cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"10\" stroke=\"{}\"/>",
+                       v.X(e), v.Y(e), b.colour);
+    markers.push_back(Around(v.X(e), v.Y(e), kRing));
+  }
+  std::optional<Axis3> worst;
+  if (o.worst_axis) {
+    worst = v.Facing(*o.worst_axis);
+    svg += Cross(v.X(*worst), v.Y(*worst), 8, "worst");
+    markers.push_back(Around(v.X(*worst), v.Y(*worst), kCross));
+  }
+  // The labels last, on top, each where it covers no marker (the ✕'s name first: it is the longest).
+  LabelPlacer labels({l + 2, t + 2, l + s - 2, t + s - 2}, std::move(markers));
+  if (worst)
+    svg += labels.Place(v.X(*worst), v.Y(*worst), kCross, o.condition_holds ? "worst" : "missing axis",
+                        "worst-name", "");
   for (size_t b = 0; b < o.bundles.size(); ++b) {
     const Axis3 e = v.Facing(o.bundles[b].axis);
-    svg += fmt::format(
-        "<circle class=\"bundle\" cx=\"{:.1f}\" cy=\"{:.1f}\" r=\"10\" stroke=\"{}\"/>"
-        "<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"bundle-name\" fill=\"{}\"{}>#{}</text>",
-        v.X(e), v.Y(e), o.bundles[b].colour, v.X(e) + (Inward(v, e) ? -12 : 12), v.Y(e) - 10,
-        o.bundles[b].colour, Inward(v, e) ? " text-anchor=\"end\"" : "", b + 1);
-  }
-  if (o.worst_axis) {
-    const Axis3 w = v.Facing(*o.worst_axis);
-    svg +=
-        Cross(v.X(w), v.Y(w), 8, "worst") +
-        fmt::format("<text x=\"{:.1f}\" y=\"{:.1f}\" class=\"worst-name\"{}>{}</text>",
-                    v.X(w) + (Inward(v, w) ? -11 : 11), v.Y(w) + 20,
-                    Inward(v, w) ? " text-anchor=\"end\"" : "", o.condition_holds ? "worst" : "missing axis");
+    svg += labels.Place(v.X(e), v.Y(e), kRing, fmt::format("#{}", b + 1), "bundle-name",
+                        fmt::format(" fill=\"{}\"", o.bundles[b].colour));
   }
   return svg;
 }
