@@ -100,7 +100,7 @@ TEST_F(SessionLayer, ASessionTurnedAboutOneAxisIsFailingOnceTheConditionIsDue) {
   EXPECT_TRUE(Has(p.verdict_reason(), p.condition().advice())) << "what to do: " << p.verdict_reason();
 }
 
-TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAndAPacketResumesIt) {
+TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAfterARestartTooAndAPacketResumesIt) {
   Limits limits;
   limits.stalled_after_s = 1.0;
   Start(limits);
@@ -123,6 +123,22 @@ TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAndAPacket
   EXPECT_TRUE(Has(p.verdict_reason(), "no packet for")) << p.verdict_reason();
   EXPECT_TRUE(Has(p.verdict_reason(), "limits.stalled_after_s = 1 s")) << p.verdict_reason();
   EXPECT_EQ(p.state(), v1::OPEN) << "stalled is a verdict, not a state";
+  const std::string last_packet_utc = p.last_packet_utc();
+  EXPECT_FALSE(last_packet_utc.empty());
+  // A restart while it is stalled: the session comes back OPEN and, still silent, stalled again; its last
+  // packet's time is the stored one's (at most a second later: when the packet's row was written).
+  manager_ = nullptr;
+  Start(limits);
+  stalled = false;
+  seen = 0;
+  for (int i = 0; i < 100 && !stalled; ++i) {
+    (void)manager_->WaitForProgress(kCaller, id, &seen, std::chrono::milliseconds(100), &p);
+    stalled = p.verdict() == v1::Verdict::STALLED;
+  }
+  ASSERT_TRUE(stalled) << p.verdict_reason();
+  EXPECT_EQ(p.state(), v1::OPEN);
+  EXPECT_GE(p.last_packet_utc(), last_packet_utc);
+  EXPECT_FALSE(p.last_packet_utc().empty());
   ASSERT_EQ(Send(s, id, 3, 4).ToString(), "OK");
   EXPECT_EQ(manager_->Get(kCaller, id)->verdict(), v1::Verdict::IN_PROGRESS);
 }
