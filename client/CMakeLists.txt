@@ -11,7 +11,7 @@ astrocal_set_warnings(astrocal_cli_lib)
 astrocal_precompile_headers(astrocal_cli_lib PRIVATE src/pch.h)
 
 add_executable(astrocal src/main.cpp)
-target_link_libraries(astrocal PRIVATE astrocal_cli_lib)
+target_link_libraries(astrocal PRIVATE astrocal_cli_lib astrocal_build_info)
 astrocal_set_warnings(astrocal)
 astrocal_precompile_headers(astrocal REUSE_FROM astrocal_cli_lib)
 install(TARGETS astrocal RUNTIME DESTINATION bin)

@@ -24,6 +24,18 @@ add_library(astrocal_core
   src/verdict.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)
+# What was built (astrocal/core/build_info.h): made again at every build, linked by the two programs only.
+set(ASTROCAL_BUILD_INFO_CPP ${CMAKE_CURRENT_BINARY_DIR}/build_info.cpp)
+add_custom_target(astrocal_build_info_source
+  COMMAND ${CMAKE_COMMAND} -DSRC=${PROJECT_SOURCE_DIR} -DOUT=${ASTROCAL_BUILD_INFO_CPP}
+          -P ${PROJECT_SOURCE_DIR}/cmake/build_info.cmake
+  BYPRODUCTS ${ASTROCAL_BUILD_INFO_CPP}
+  COMMENT "astrocal: the commit and date of this build"
+  VERBATIM)
+add_library(astrocal_build_info STATIC ${ASTROCAL_BUILD_INFO_CPP})
+add_dependencies(astrocal_build_info astrocal_build_info_source)
+target_include_directories(astrocal_build_info PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
+                                                      ${CMAKE_CURRENT_BINARY_DIR}/include)
 target_include_directories(astrocal_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
                                                 ${CMAKE_CURRENT_BINARY_DIR}/include)
 target_link_libraries(astrocal_core PUBLIC Eigen3::Eigen Ceres::ceres PRIVATE PkgConfig::ERFA)

@@ -5,7 +5,7 @@
 # Usage: deploy/run.sh [SESSION_FILE]   (default: a simulated `paper` session)
 set -euo pipefail
 cd "$(dirname "$0")/.."
-deploy/build.sh release
+deploy/build.sh release astrocal astrocal-server  # the two programs only: the tests build in deploy/test.sh
 bin=build/release
 work=build/demo
 mkdir -p "$work"

@@ -26,7 +26,7 @@ astrocal_precompile_headers(astrocal_server_lib PRIVATE src/pch.h)
 set_source_files_properties(${ASTROCAL_CONSOLE_CPP} PROPERTIES SKIP_PRECOMPILE_HEADERS ON)
 
 add_executable(astrocal-server src/main.cpp)
-target_link_libraries(astrocal-server PRIVATE astrocal_server_lib gRPC::grpc++_reflection CLI11::CLI11)
+target_link_libraries(astrocal-server PRIVATE astrocal_server_lib astrocal_build_info gRPC::grpc++_reflection CLI11::CLI11)
 astrocal_set_warnings(astrocal-server)
 astrocal_precompile_headers(astrocal-server REUSE_FROM astrocal_server_lib)
 install(TARGETS astrocal-server RUNTIME DESTINATION bin)

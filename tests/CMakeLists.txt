@@ -108,7 +108,7 @@ astrocal_add_test(NAME console_routes_test PCH service LABELS server
 # The command line and the Python station against a live server; the report in Chromium.
 astrocal_add_test(NAME client_server_test PCH service LABELS client
   SOURCES client/server_commands_test.cpp client/station_example_test.cpp client/report_test.cpp
-          client/connection_test.cpp client/adaptive_cli_test.cpp
+          client/connection_test.cpp client/adaptive_cli_test.cpp client/version_test.cpp
   LIBS astrocal_server_test_support astrocal_cli_lib PkgConfig::HTTPLIB)
 target_compile_definitions(client_server_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                       ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")

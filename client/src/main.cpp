@@ -5,7 +5,7 @@
 #include <iostream>
 
 #include "astrocal/adapter/grpc_runtime.h"
-#include "astrocal/core/version.h"
+#include "astrocal/core/build_info.h"
 #include "exit_codes.h"
 #include "grpc_client.h"
 #include "report_command.h"
@@ -17,7 +17,7 @@
 int main(int argc, char** argv) {
   astrocal::adapter::PrepareGrpcRuntime();
   CLI::App app{"astrocal — calibration of the star unit against the IMU of astro-inertial navigation units"};
-  app.set_version_flag("--version", std::string("astrocal ") + astrocal::kVersion);
+  app.set_version_flag("--version", "astrocal " + astrocal::VersionLine());
   app.require_subcommand(1);
   int exit_code = astrocal::cli::kExitOk;
   astrocal::cli::AddSolveCommand(app, exit_code);

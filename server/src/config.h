@@ -9,6 +9,7 @@
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/status.h"
 #include "astrocal/core/verdict.h"
+#include "astrocal/core/version.h"
 
 namespace astrocal::server {
 
@@ -48,6 +49,9 @@ struct TlsSettings {
 };
 
 struct ServerConfig {
+  // What stored calibrations name as their estimator_version: the program sets its --version line (the commit
+  // and build date, astrocal/core/build_info.h); not a key of the config file.
+  std::string estimator_version = std::string("astrocal ") + kVersion;
   std::string grpc_listen = "127.0.0.1:50051";
   std::string http_listen = "127.0.0.1:8080";
   std::string db = "./astrocal.db";

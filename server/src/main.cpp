@@ -24,7 +24,7 @@
 #include <thread>
 
 #include "astrocal/adapter/grpc_runtime.h"
-#include "astrocal/core/version.h"
+#include "astrocal/core/build_info.h"
 #include "auth.h"
 #include "calibration_document.h"
 #include "config.h"
@@ -108,7 +108,7 @@ int main(int argc, char** argv) {
                  "(reloaded on SIGHUP)");
   app.add_flag("--insecure", insecure,
                "allow an address beyond loopback without TLS and tokens (anyone reaching it may write)");
-  app.set_version_flag("--version", std::string("astrocal-server ") + astrocal::kVersion);
+  app.set_version_flag("--version", "astrocal-server " + astrocal::VersionLine());
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -137,6 +137,7 @@ int main(int argc, char** argv) {
   if (app.count("--tls-client-ca")) settings.tls.client_ca = tls.client_ca;
   if (app.count("--auth-tokens")) settings.tokens_file = tokens_file;
   if (insecure) settings.insecure = true;
+  settings.estimator_version = "astrocal " + astrocal::VersionLine();  // what each stored calibration names
   if (astrocal::Status s = settings.Validate(); !s.ok()) {
     spdlog::error("config: {}", s.message());
     return kExitBadStart;
@@ -303,8 +304,9 @@ int main(int argc, char** argv) {
   std::cout << "astrocal-server: listening grpc=" << shown_grpc_host << ":" << grpc_port
             << " http=" << http_host << ":" << bound << " db=" << shown_db << std::endl;
   spdlog::info(
-      "astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}, {}, {}", astrocal::kVersion,
-      shown_grpc_host, grpc_port, http_host, bound, shown_db, astrocal::EstimatorKindName(settings.estimator),
+      "astrocal-server {}: gRPC {}:{}, REST {}:{}, database {}, estimator {}, {}, {}",
+      astrocal::VersionLine(), shown_grpc_host, grpc_port, http_host, bound, shown_db,
+      astrocal::EstimatorKindName(settings.estimator),
       !settings.tls.enabled()          ? "plaintext"
       : settings.tls.client_ca.empty() ? "TLS"
                                        : "TLS with client certificates",

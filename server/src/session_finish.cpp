@@ -125,8 +125,8 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   v1::Audit audit = s->audit;
   *audit.mutable_finished_by() = ActorOf(caller);
   s->RecordEstimate(s->job->HistoryPoint(FinalEstimate(*cal, now), false));  // the stored one ends it (§17)
-  CalibrationRecord record = MakeCalibrationRecord(*cal, id, now, std::string("astrocal ") + kVersion,
-                                                   seconds, audit, HistoryJson(*s));
+  CalibrationRecord record =
+      MakeCalibrationRecord(*cal, id, now, config_.estimator_version, seconds, audit, HistoryJson(*s));
   if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);

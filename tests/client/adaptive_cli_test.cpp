@@ -8,6 +8,7 @@
 #include <thread>
 
 #include "astrocal/format/session_file.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "session_key.h"
@@ -22,15 +23,16 @@ namespace {
 using nlohmann::json;
 
 TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
+  // Under a sanitizer the planner is ≈ 10 times slower: a looser target stops after five plans of nine.
+  const std::string target = FullOrUnderSanitizer<std::string>("3.2", "3.8");
   ServerProcess server({.db = (TestTempDir() / "adaptive-cli.db").string()});
   ASSERT_TRUE(server.ok());
   const std::string file = (TestTempDir() / "adaptive-live.jsonl").string();
   std::string out;
-  ASSERT_EQ(
-      RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec 3.2 --server " +
-                 server.grpc_address() + " -o " + file,
-             &out, "timeout 600 "),
-      0)
+  ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec " +
+                       target + " --server " + server.grpc_address() + " -o " + file,
+                   &out, "timeout 600 "),
+            0)
       << out;
   EXPECT_NE(out.find("streaming to session"), std::string::npos) << out;
   EXPECT_NE(out.find("stored UNIT-LIVE version 1"), std::string::npos) << out;
@@ -42,7 +44,8 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   ASSERT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
   const json doc = json::parse(res->body);
   ASSERT_EQ(doc["sigma_beta_total_arcsec"].size(), 3u) << doc.dump();
-  for (int i = 0; i < 3; ++i) EXPECT_LE(doc["sigma_beta_total_arcsec"][i].get<double>(), 3.2) << i;
+  for (int i = 0; i < 3; ++i)
+    EXPECT_LE(doc["sigma_beta_total_arcsec"][i].get<double>(), std::stod(target)) << i;
 
   // What was streamed is the file written: every epoch with the stand's angles, the stand in the header.
   const Result<format::SessionFile> f = format::ReadSessionFile(file);
@@ -57,8 +60,8 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
 
   // Offline, the same command plans in process; the files have the same epochs as long as both plans agree.
   const std::string offline = (TestTempDir() / "adaptive-offline.jsonl").string();
-  ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec 3.2 -o " +
-                       offline,
+  ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec " +
+                       target + " -o " + offline,
                    &out),
             0)
       << out;
@@ -78,11 +81,7 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   // Under a sanitizer the planner on the solve pool is ≈ 10 times slower: the stream is slower too (≈ 27 s).
-#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
-  const std::string rate = " --rate 20";
-#else
-  const std::string rate = " --rate 200";
-#endif
+  const std::string rate = FullOrUnderSanitizer<std::string>(" --rate 200", " --rate 20");
   ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + rate, &out), 0) << out;
   watcher.join();
   // The plan is the live estimate's (issue 24): made on the solve pool after new data, so the stream runs at

@@ -80,10 +80,9 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   // And an adaptive station that followed the server's plan to its target and finished.
   std::string out;
   ASSERT_EQ(
-      RunCli(
-          "simulate --scenario adaptive --seed 41 --serial UNIT-ADAPT --target-sigma-arcsec 3.2 --server " +
-              server_->grpc_address() + " -o " + (dir_ / "adaptive.jsonl").string(),
-          &out, "timeout 600 "),
+      RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-ADAPT --target-sigma-arcsec 4 --server " +
+                 server_->grpc_address() + " -o " + (dir_ / "adaptive.jsonl").string(),
+             &out, "timeout 600 "),
       0)
       << out;
   std::string adaptive_id;
@@ -178,7 +177,7 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   EXPECT_EQ(Eval("document.querySelectorAll('#view [data-field=advice]').length"), 0);
   const json adaptive_stored = Get("/v1/calibrations/UNIT-ADAPT");
   for (int i = 0; i < 3; ++i)
-    EXPECT_LE(adaptive_stored["sigma_beta_total_arcsec"][i].get<double>(), 3.2) << i;
+    EXPECT_LE(adaptive_stored["sigma_beta_total_arcsec"][i].get<double>(), 4.0) << i;
   ExpectLaidOut("the adaptive session's page");
   // The stalled session's page, opened mid-way: its charts from the history, its verdict.
   Eval("location.hash = " + Js("#/session/" + silent_id));

@@ -22,6 +22,7 @@
 #include <thread>
 
 #include "model_sessions.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "test_flags.h"
@@ -33,7 +34,7 @@ namespace fs = std::filesystem;
 using nlohmann::json;
 
 struct Flags {
-  int kills = 20;
+  int kills = FullOrUnderSanitizer(20, 8);  // ROBUSTNESS.md: fewer under a sanitizer
   uint64_t seed = 7;
 } g_flags;
 

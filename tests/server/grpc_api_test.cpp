@@ -23,6 +23,7 @@
 #include "astrocal/adapter/packets.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "station_fixture.h"
@@ -293,11 +294,7 @@ TEST(GrpcApi, EightUnitsAtOnce) {
   ASSERT_TRUE(server.ok());
   // Eight paper sessions at once; under AddressSanitizer (ten times slower) the 10-minute short schedule,
   // which tests the same concurrency in a CI's time.
-#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)  // the asan preset, or GCC with ASan
-  const sim::Scenario scenario = sim::Scenario::kShort;
-#else
-  const sim::Scenario scenario = sim::Scenario::kPaper;
-#endif
+  const sim::Scenario scenario = FullOrUnderSanitizer(sim::Scenario::kPaper, sim::Scenario::kShort);
   std::vector<Station> stations;
   for (int u = 0; u < 8; ++u)
     stations.push_back(MakeStation(scenario, 100 + static_cast<uint64_t>(u), "UNIT-" + std::to_string(u)));

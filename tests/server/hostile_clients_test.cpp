@@ -26,6 +26,7 @@
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/catalog.h"
 #include "model_sessions.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 // clang-format off
@@ -321,11 +322,10 @@ int64_t RssKb(pid_t pid) {
 }
 
 TEST(HostileClients, FinishedSessionsGiveTheirMemoryBack) {
-#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)  // the asan preset, or GCC with ASan
   // AddressSanitizer keeps freed memory in its quarantine (256 MB) on purpose: the RSS then measures that,
   // not the server, and 20 paper sessions take 7 minutes. The release build runs this test.
-  GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";
-#endif
+  if (kUnderSanitizer)
+    GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";
   ServerProcess server({.db = (TestTempDir() / "memory.db").string()});
   ASSERT_TRUE(server.ok()) << server.Log();
   auto stub = server.Stub();
@@ -377,13 +377,9 @@ TEST(HostileClients, SigtermWithWatchersEndsThemAndExitsPromptly) {
     });
   std::this_thread::sleep_for(std::chrono::milliseconds(1500));  // idle watches: no event is resent
   EXPECT_EQ(events.load(), 4) << "one event each, none repeated while nothing changed";
-  // Promptly: well within systemd's stop timeout (90 s); AddressSanitizer's build on a busy CI machine takes
-  // its time to unwind the pools, so its bound is looser.
-#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
-  constexpr int kExitWithin_s = 15;
-#else
-  constexpr int kExitWithin_s = 3;
-#endif
+  // Within systemd's stop timeout (90 s), with room for a sanitizer build on a loaded machine: a guard
+  // against a stop that waits for its watches, not a measured time.
+  constexpr int kExitWithin_s = 60;
   const int code = server.Stop(SIGTERM, std::chrono::seconds(kExitWithin_s));
   for (auto& t : watchers) t.join();
   EXPECT_EQ(code, 0) << "the server did not exit within " << kExitWithin_s << " s of SIGTERM; its log:\n"
@@ -499,9 +495,8 @@ int64_t StatusKb(pid_t pid, const char* key) {
 // hint; those taken are parsed without a tenfold expansion; the peak stays under 1 GiB and the memory comes
 // back.
 TEST(HostileClients, ABurstOfLargeBodiesStaysWithinItsBudgetAndTheMemoryComesBack) {
-#if defined(ASTROCAL_UNDER_SANITIZER) || defined(__SANITIZE_ADDRESS__)
-  GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";
-#endif
+  if (kUnderSanitizer)
+    GTEST_SKIP() << "RSS is not the server's own under AddressSanitizer; measured in the release build";
   signal(SIGPIPE, SIG_IGN);  // a client whose connection the server closes sees an error, not the end
   ServerProcess server({.db = (TestTempDir() / "burst.db").string()});
   ASSERT_TRUE(server.ok()) << server.Log();

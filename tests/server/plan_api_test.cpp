@@ -13,6 +13,7 @@
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/adaptive.h"
 #include "astrocal/sim/catalog.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 #include "station_fixture.h"
@@ -66,7 +67,11 @@ TEST(PlanApi, TheServerPlansTheNextHoldAndSaysEnoughAtTheTarget) {
   o.seed = 31;
   o.serial = "UNIT-ADAPTIVE";
   sim::AdaptiveOptions a;
-  a.planner.target_sigma_rad = Vector3d(3.11, 3.12, 2.84) * kArcsecToRad;
+  // Under a sanitizer (the planner ≈ 10 times slower) a looser target: five plans of nine, the fourth still a
+  // turn.
+  const std::vector<double> target =
+      FullOrUnderSanitizer<std::vector<double>>({3.11, 3.12, 2.84}, {3.75, 3.3, 2.9});
+  a.planner.target_sigma_rad = Vector3d(target[0], target[1], target[2]) * kArcsecToRad;
   const Result<sim::AdaptiveSession> adaptive = sim::SimulateAdaptive(o, a, sim::BuiltInSky());
   ASSERT_TRUE(adaptive.ok()) << adaptive.status().message();
   ASSERT_TRUE(adaptive->stopped_by_planner);
@@ -80,14 +85,14 @@ TEST(PlanApi, TheServerPlansTheNextHoldAndSaysEnoughAtTheTarget) {
   httplib::Client http("127.0.0.1", server.http_port());
   http.set_read_timeout(60, 0);
 
-  const std::string id = OpenAndSend(http, s, "adaptive", s.packets.size(), {3.11, 3.12, 2.84});
+  const std::string id = OpenAndSend(http, s, "adaptive", s.packets.size(), target);
   ASSERT_FALSE(id.empty());
   const json end = PlanAfter(http, id, s.file.epochs.back().n);
   const json& plan = end["plan"];
   EXPECT_TRUE(plan.value("enough", false)) << plan.dump();
   EXPECT_NE(plan.value("reason", "").find("at or below the target"), std::string::npos) << plan.dump();
   ASSERT_EQ(plan["target_sigma_arcsec"].size(), 3u);
-  EXPECT_DOUBLE_EQ(plan["target_sigma_arcsec"][2].get<double>(), 2.84);
+  EXPECT_DOUBLE_EQ(plan["target_sigma_arcsec"][2].get<double>(), target[2]);
   // The server's σ now (at its live estimate) against the in-process planner's last (at the hand-eye start).
   const HoldPlan& last = adaptive->steps.back().plan;
   for (int i = 0; i < 3; ++i)
@@ -104,7 +109,7 @@ TEST(PlanApi, TheServerPlansTheNextHoldAndSaysEnoughAtTheTarget) {
         mid_packets = i + 2;  // and the next packet, whose samples close its interval
         mid_n = e.n();
       }
-  const std::string mid = OpenAndSend(http, s, "adaptive-midway", mid_packets, {3.11, 3.12, 2.84});
+  const std::string mid = OpenAndSend(http, s, "adaptive-midway", mid_packets, target);
   const json mid_progress = PlanAfter(http, mid, mid_n);
   const json& mid_plan = mid_progress["plan"];
   EXPECT_FALSE(mid_plan.value("enough", true)) << mid_plan.dump();

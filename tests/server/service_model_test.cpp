@@ -30,6 +30,7 @@
 
 #include "model_sessions.h"
 #include "postgres_cluster.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "test_flags.h"
 // clang-format off
@@ -46,7 +47,7 @@ constexpr int kMaxOpenSessions = 8;  // of 10 slots: the limit is met now and th
 
 struct Flags {
   uint64_t seed = 20261215;
-  int operations = 2000;
+  int operations = FullOrUnderSanitizer(2000, 600);  // ROBUSTNESS.md: smaller under a sanitizer
   bool verbose = false;
 } g_flags;
 

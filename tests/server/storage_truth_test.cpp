@@ -17,6 +17,7 @@
 #include "astrocal/format/simulated_session.h"
 #include "astrocal/sim/catalog.h"
 #include "model_sessions.h"
+#include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
 // clang-format off
@@ -221,7 +222,7 @@ TEST(StorageTruth, TheWalStaysBoundedWhileServingAndGoesBackWhenIdle) {
       std::this_thread::sleep_for(std::chrono::milliseconds(10));
     }
   });
-  const int sessions = 10;
+  const int sessions = FullOrUnderSanitizer(10, 4);  // ROBUSTNESS.md: fewer under a sanitizer
   int64_t db_before = FileSize(db);
   for (int i = 0; i < sessions; ++i) {
     // A full `paper` session (36 minutes, 432 000 samples, ≈ 10 MB of packets).
