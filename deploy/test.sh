@@ -1,23 +1,59 @@
 #!/usr/bin/env bash
 # All tests: installs what is missing, checks the sources (format, file sizes), builds, runs every CTest suite in
 # the release build and again under AddressSanitizer + UndefinedBehaviorSanitizer, then fuzzes each fuzz target for
-# 30 s (deploy/fuzz.sh, clang's libFuzzer). ASTROCAL_SKIP_ASAN=1 skips the sanitizer pass, ASTROCAL_SKIP_FUZZ=1
-# the fuzzing. ASTROCAL_TSAN=1 adds the session layer's tests under ThreadSanitizer (the tsan preset, ≈ 12 min: not in
-# CI's budget, run it by hand after a change to the session layer or its locks).
+# 30 s (deploy/fuzz.sh, clang's libFuzzer). At the end (and on a failure) a table of where the time went, phase by
+# phase, and the ten slowest tests of each suite. ASTROCAL_SKIP_ASAN=1 skips the sanitizer pass,
+# ASTROCAL_SKIP_FUZZ=1 the fuzzing. ASTROCAL_TSAN=1 adds the session layer's tests under ThreadSanitizer (the tsan
+# preset, ≈ 12 min: not in CI's budget, run it by hand after a change to the session layer or its locks).
+# The sanitizer pass runs some CPU-heavy cases smaller (tests/support/sanitizer.h; docs/ROBUSTNESS.md lists them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-deploy/install-deps.sh
-deploy/check-sources.sh
-deploy/build.sh release
-ctest --preset release -j "$(nproc)"
+
+phases=()
+started=$SECONDS
+# Runs a phase: its name, then its command; its wall time is kept for the table.
+phase() {
+  local name=$1 t0=$SECONDS
+  shift
+  echo "== test.sh: $name"
+  "$@"
+  phases+=("$(printf '%-34s %5d s' "$name" $((SECONDS - t0)))")
+}
+# A suite's CTest run, its output kept for the slowest tests.
+suite() {
+  ctest --preset "$1" -j "$(nproc)" 2>&1 | tee "build/$1/ctest-output.log"
+}
+slowest() {
+  [[ -f "build/$1/ctest-output.log" ]] || return 0
+  echo "ten slowest tests of the $1 suite (s):"
+  sed -nE 's/.*Test +#[0-9]+: ([^ ]+) .* ([0-9.]+) sec$/\2 \1/p' "build/$1/ctest-output.log" | sort -rn | head -10 |
+    awk '{ printf "  %7.1f  %s\n", $1, $2 }'
+}
+summary() {
+  local rc=$?
+  set +e +o pipefail  # the table never changes the exit code
+  echo
+  echo "== test.sh: where the time went ($(nproc) cores)$( ((rc)) && echo ", stopped by a failure (exit $rc)")"
+  for p in "${phases[@]}"; do echo "  $p"; done
+  printf '  %-34s %5d s\n' "total" $((SECONDS - started))
+  slowest release
+  slowest asan
+  exit "$rc"
+}
+trap summary EXIT
+
+phase "install-deps" deploy/install-deps.sh
+phase "check-sources" deploy/check-sources.sh
+phase "release build" deploy/build.sh release
+phase "release tests" suite release
 if [[ "${ASTROCAL_SKIP_ASAN:-0}" != "1" ]]; then
-  deploy/build.sh asan
-  ctest --preset asan -j "$(nproc)"
+  phase "asan build" deploy/build.sh asan
+  phase "asan tests" suite asan
 fi
 if [[ "${ASTROCAL_TSAN:-0}" == "1" ]]; then
-  deploy/build.sh tsan
-  ctest --preset tsan -j "$(nproc)"
+  phase "tsan build" deploy/build.sh tsan
+  phase "tsan tests" suite tsan
 fi
 if [[ "${ASTROCAL_SKIP_FUZZ:-0}" != "1" ]]; then
-  deploy/fuzz.sh 30
+  phase "fuzz build and 30 s a target" deploy/fuzz.sh 30
 fi
