@@ -4,8 +4,11 @@ function(astrocal_set_warnings target)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Wpedantic -Wshadow -Wnon-virtual-dtor
                                            -Wold-style-cast -Wcast-align -Woverloaded-virtual
                                            # GCC 12 reports std::string concatenation at -O3 as overlapping
-                                           # memcpy (a false positive, GCC bug 105329).
-                                           $<$<CXX_COMPILER_ID:GNU>:-Wno-restrict>)
+                                           # memcpy or out of bounds (false positives, GCC bugs 105329 and
+                                           # 105651), more often where a unity build inlines more; the
+                                           # sanitizer pass checks the real bounds.
+                                           $<$<CXX_COMPILER_ID:GNU>:-Wno-restrict -Wno-array-bounds
+                                           -Wno-stringop-overflow>)
   if(ASTROCAL_WARNINGS_AS_ERRORS)
     target_compile_options(${target} PRIVATE -Werror)
   endif()
@@ -47,5 +50,6 @@ function(astrocal_add_test)
     ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
   astrocal_set_warnings(${T_NAME})
   include(GoogleTest)
-  gtest_discover_tests(${T_NAME} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS "${T_LABELS}")
+  string(REPLACE ";" "\\;" labels "${T_LABELS}")  # one value of PROPERTIES, however many labels
+  gtest_discover_tests(${T_NAME} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS "${labels}")
 endfunction()

@@ -26,6 +26,8 @@ add_custom_command(
   DEPENDS ${ASTROCAL_GOOGLEAPIS_DIR}/google/rpc/status.proto ${ASTROCAL_GOOGLEAPIS_DIR}/google/rpc/error_details.proto
   COMMENT "Generating C++ from google/rpc/status.proto and error_details.proto")
 add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS})
+# protoc's sources each define file-local tables of the same names: never joined in a unity build.
+set_source_files_properties(${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
 add_library(astrocal::proto ALIAS astrocal_proto)
 target_include_directories(astrocal_proto SYSTEM PUBLIC ${ASTROCAL_PROTO_OUT})
 target_link_libraries(astrocal_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

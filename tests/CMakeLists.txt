@@ -17,17 +17,19 @@ target_link_libraries(astrocal_test_pch_service PRIVATE astrocal::adapter gRPC::
 target_precompile_headers(astrocal_test_pch_service PRIVATE support/pch_service.h)
 astrocal_set_warnings(astrocal_test_pch_service)
 
-astrocal_add_test(NAME core_test PCH core LABELS core
+# LABELS fast: the suites a developer runs after each change (README, "The fast inner loop"): the math, the
+# formats, the session layer in process, the storage's conformance, the REST JSON reader and the policies.
+astrocal_add_test(NAME core_test PCH core LABELS core fast
   SOURCES core/so3_test.cpp core/gyro_test.cpp core/star_attitude_test.cpp core/condition_test.cpp
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
           core/model_check_test.cpp core/validation_test.cpp core/verdict_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
-astrocal_add_test(NAME format_test PCH core LABELS format
+astrocal_add_test(NAME format_test PCH core LABELS format fast
   SOURCES format/session_file_test.cpp format/golden_test.cpp
   LIBS astrocal::format astrocal_test_support ZLIB::ZLIB)
 
-astrocal_add_test(NAME cli_test PCH core LABELS cli
+astrocal_add_test(NAME cli_test PCH core LABELS cli fast
   SOURCES client/solve_cli_test.cpp
   LIBS astrocal::format astrocal_test_support)
 target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal>")
@@ -61,7 +63,7 @@ astrocal_add_test(NAME storage_truth_test PCH service LABELS server
   SOURCES server/storage_truth_test.cpp
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB SQLite::SQLite3)
 
-astrocal_add_test(NAME storage_test PCH service LABELS server
+astrocal_add_test(NAME storage_test PCH service LABELS server fast
   SOURCES server/storage_conformance_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
 
@@ -79,7 +81,7 @@ astrocal_add_test(NAME cluster_failover_test PCH service LABELS server
   SOURCES server/cluster_failover_test.cpp server/cluster_ground_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::PQXX)
 
-astrocal_add_test(NAME session_layer_test PCH service LABELS server
+astrocal_add_test(NAME session_layer_test PCH service LABELS server fast
   SOURCES server/session_layer_test.cpp server/planner_config_test.cpp server/strand_test.cpp
           server/verdict_history_test.cpp
   LIBS astrocal_server_lib astrocal_server_test_support)
@@ -96,7 +98,7 @@ astrocal_add_test(NAME server_api_test PCH service LABELS server
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
-astrocal_add_test(NAME rest_json_test PCH service LABELS server
+astrocal_add_test(NAME rest_json_test PCH service LABELS server fast
   SOURCES server/rest_json_test.cpp
   LIBS astrocal_server_lib)
 
@@ -114,7 +116,7 @@ target_compile_definitions(client_server_test PRIVATE ASTROCAL_SOURCE_DIR="${PRO
                                                       ASTROCAL_PY_STUBS="${PROJECT_BINARY_DIR}/proto/python")
 add_dependencies(client_server_test astrocal_python_stubs)
 
-astrocal_add_test(NAME auth_policy_test LABELS server
+astrocal_add_test(NAME auth_policy_test LABELS server fast
   SOURCES server/auth_policy_test.cpp
   LIBS astrocal_server_lib)
 
@@ -124,7 +126,7 @@ astrocal_add_test(NAME auth_e2e_test PCH service LABELS server
 target_compile_definitions(auth_e2e_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # The report's pieces alone (issue 14): round ticks against cases worked by hand, the page of a failed session.
-astrocal_add_test(NAME report_unit_test LABELS client
+astrocal_add_test(NAME report_unit_test LABELS client fast
   SOURCES client/report_ticks_test.cpp
   LIBS astrocal_cli_lib)
 # The report's browser test (issue 14): Chromium over the DevTools protocol, screenshots under the build folder.

@@ -90,7 +90,7 @@ void PrintIncrements(const IncrementalCalibration& cal) {
     std::cout << fmt::format("  dropped epoch {} (t = {:.3f} s): {}\n", d.n, d.t_s, d.reason);
 }
 
-void PrintCalibration(const Calibration& cal, const format::SessionFile& file, double solve_time_s) {
+void PrintSolved(const Calibration& cal, const format::SessionFile& file, double solve_time_s) {
   const BetaEstimate& e = cal.estimate;
   const char* names[3] = {"ψ (yaw)  ", "ϑ (pitch)", "γ (roll) "};
   std::cout << fmt::format("estimator  {}: {} in {} iterations, cost {:.4g} → {:.4g} rad², {:.3f} s\n",
@@ -247,7 +247,7 @@ int RunSolve(const SolveArgs& args) {
         file->epochs.empty() ? 0.0 : (file->epochs.back().t_s - file->epochs.front().t_s) / 60.0);
     PrintCondition(condition);
     PrintIncrements(*cal);
-    if (result.ok()) PrintCalibration(*result, *file, solve_time_s);
+    if (result.ok()) PrintSolved(*result, *file, solve_time_s);
   }
   if (!result.ok()) {
     std::cerr << "astrocal solve: " << args.file << ": " << result.status().message() << "\n";

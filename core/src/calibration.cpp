@@ -10,19 +10,11 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/core/stream_order.h"
 #include "astrocal/core/utc.h"
+#include "number_text.h"
 
 namespace astrocal {
 
-namespace {
-
-std::string Fmt(double x, int precision = 6) {
-  std::ostringstream os;
-  os.precision(precision);
-  os << x;
-  return os.str();
-}
-
-}  // namespace
+using internal::NumberText;
 
 Status CalibrationOptions::Validate() const {
   if (Status s = condition.Validate(); !s.ok()) return s;
@@ -176,8 +168,8 @@ Result<IncrementalCalibration::Prepared> IncrementalCalibration::Prepare(
       if (!rho[i].allFinite())
         return refuse("IMU sample k=" + std::to_string(k) + ": \"rho_rad\" is not finite");
       if (rho[i].norm() > options_.max_sample_increment_rad)
-        return refuse("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + Fmt(rho[i].norm()) +
-                      " rad is not a gyro increment (limit " + Fmt(options_.max_sample_increment_rad) +
+        return refuse("IMU sample k=" + std::to_string(k) + ": |rho_rad| = " + NumberText(rho[i].norm()) +
+                      " rad is not a gyro increment (limit " + NumberText(options_.max_sample_increment_rad) +
                       " rad)");
     }
     if (Status s = integrator_.CheckSamples(first_k, rho.size(), &order); !s.ok()) return refuse(s.message());

@@ -20,8 +20,11 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/core/status.h"
 #include "estimators_internal.h"
+#include "number_text.h"
 
 namespace astrocal {
+
+using internal::NumberText;
 
 double ChiSquareQuantile(double k, double z) {
   const double a = 2.0 / (9.0 * k);
@@ -112,10 +115,7 @@ double ChiSquareQuantile999(int k) {
 }
 
 std::string Fmt(double x) {
-  std::ostringstream os;
-  os.precision(4);
-  os << x;
-  return os.str();
+  return NumberText(x, 4);
 }
 
 }  // namespace internal
@@ -152,7 +152,7 @@ Result<BetaEstimate> Estimate(const SessionView& view, const EstimatorOptions& o
       std::abs(std::cos(est->beta_rad[1])) < 1e-6) {
     return FailedPrecondition(
         std::string(EstimatorKindName(options.kind)) +
-        ": β's pitch ϑ = " + internal::Fmt(est->beta_rad[1] * so3::kRadToDeg) +
+        ": β's pitch ϑ = " + NumberText(est->beta_rad[1] * so3::kRadToDeg, 4) +
         "° is at the ±90° singularity of the Euler angles (SPEC §1): ψ and γ, and P_β, are "
         "not defined there; mount the star unit on the IMU in another orientation");
   }

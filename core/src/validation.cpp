@@ -10,8 +10,11 @@
 
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
+#include "number_text.h"
 
 namespace astrocal {
+
+using internal::NumberText;
 
 const FieldVocabulary kServiceFields = {"imu.period_s",
                                         "imu.t_imu0_s",
@@ -71,13 +74,6 @@ bool Finite(const Vector3d& v) {
   return v.allFinite();
 }
 
-std::string Fmt(double x, int precision = 6) {
-  std::ostringstream os;
-  os.precision(precision);
-  os << x;
-  return os.str();
-}
-
 // 'field' in double quotes, as the messages cite it.
 std::string Q(const char* field) {
   return std::string("\"") + field + "\"";
@@ -85,9 +81,9 @@ std::string Q(const char* field) {
 
 // Why a σ below the floor is refused, the same words for a camera's and a star's (SPEC §14).
 std::string SigmaStarRange(const FieldVocabulary& v) {
-  return "[" + Fmt(kMinSigmaStarRad * v.small_angle_scale) + ", " +
-         Fmt(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit + "; below " +
-         Fmt(kMinSigmaStarRad) + " rad (" + Fmt(kMinSigmaStarRad * so3::kRadToArcsec, 2) +
+  return "[" + NumberText(kMinSigmaStarRad * v.small_angle_scale) + ", " +
+         NumberText(kMaxSigmaStarRad * v.small_angle_scale) + ")" + v.small_angle_unit + "; below " +
+         NumberText(kMinSigmaStarRad) + " rad (" + NumberText(kMinSigmaStarRad * so3::kRadToArcsec, 2) +
          "″) no star unit measures, and one such star outweighs the other stars of its epoch beyond what "
          "double precision carries (SPEC §14)";
 }
@@ -103,19 +99,19 @@ bool SigmaStarOk(double sigma_rad) {
 std::string AnglesOutsideOneTurn(const Vector3d& angles_rad, const FieldVocabulary& v) {
   const double largest = angles_rad.cwiseAbs().maxCoeff();
   if (largest <= kMaxAbsAngleRad) return {};
-  return "an angle of " + Fmt(largest * v.angle_scale) + v.angle_unit + ": each must be in [" +
-         Fmt(-kMaxAbsAngleRad * v.angle_scale) + ", " + Fmt(kMaxAbsAngleRad * v.angle_scale) + "]" +
-         v.angle_unit;
+  return "an angle of " + NumberText(largest * v.angle_scale) + v.angle_unit + ": each must be in [" +
+         NumberText(-kMaxAbsAngleRad * v.angle_scale) + ", " + NumberText(kMaxAbsAngleRad * v.angle_scale) +
+         "]" + v.angle_unit;
 }
 
 Status ValidateImu(const ImuSpec& imu, const FieldVocabulary& v) {
   if (!(std::isfinite(imu.period_s) && imu.period_s >= kMinImuPeriodS && imu.period_s <= kMaxImuPeriodS))
-    return InvalidArgument("header: " + Q(v.imu_period) + " is " + Fmt(imu.period_s) +
-                           ": the IMU period must be in [" + Fmt(kMinImuPeriodS) + ", " +
-                           Fmt(kMaxImuPeriodS) + "] s (100 kHz to 1 Hz)");
+    return InvalidArgument("header: " + Q(v.imu_period) + " is " + NumberText(imu.period_s) +
+                           ": the IMU period must be in [" + NumberText(kMinImuPeriodS) + ", " +
+                           NumberText(kMaxImuPeriodS) + "] s (100 kHz to 1 Hz)");
   if (!(std::isfinite(imu.t_imu0_s) && std::abs(imu.t_imu0_s) <= kMaxAbsImuT0S))
-    return InvalidArgument("header: " + Q(v.imu_t0) + " is " + Fmt(imu.t_imu0_s) +
-                           ": the time of IMU sample 0 must be within ±" + Fmt(kMaxAbsImuT0S) +
+    return InvalidArgument("header: " + Q(v.imu_t0) + " is " + NumberText(imu.t_imu0_s) +
+                           ": the time of IMU sample 0 must be within ±" + NumberText(kMaxAbsImuT0S) +
                            " s (≈ 32 years) of t0_utc");
   struct GyroSigma {
     double value, max, scale;
@@ -133,9 +129,9 @@ Status ValidateImu(const ImuSpec& imu, const FieldVocabulary& v) {
        "the σ of the gyros' bias"}};
   for (const GyroSigma& s : sigmas) {
     if (!(std::isfinite(s.value) && s.value >= 0.0 && s.value <= s.max))
-      return InvalidArgument("header: " + Q(s.field) + " is " + Fmt(s.value * s.scale) + ": " + s.what +
-                             " (SPEC §3) must be in [0, " + Fmt(s.max * s.scale) + "]" + s.unit +
-                             ": not negative, and no gyro has more");
+      return InvalidArgument("header: " + Q(s.field) + " is " + NumberText(s.value * s.scale) + ": " +
+                             s.what + " (SPEC §3) must be in [0, " + NumberText(s.max * s.scale) + "]" +
+                             s.unit + ": not negative, and no gyro has more");
   }
   return Status::Ok();
 }
@@ -155,22 +151,23 @@ Status ValidateAlphaCov(const Matrix3d& P, const std::string& where, const Field
       if (std::abs(P(i, j) - P(j, i)) > std::abs(P(wi, wj) - P(wj, wi))) wi = i, wj = j;
   if (std::abs(P(wi, wj) - P(wj, wi)) > tolerance)
     return InvalidArgument(where + Q(v.alpha_cov) + " is not symmetric: row " + std::to_string(wi) +
-                           " column " + std::to_string(wj) + " is " + Fmt(P(wi, wj) * s2, 9) + unit2 +
+                           " column " + std::to_string(wj) + " is " + NumberText(P(wi, wj) * s2, 9) + unit2 +
                            ", row " + std::to_string(wj) + " column " + std::to_string(wi) + " is " +
-                           Fmt(P(wj, wi) * s2, 9) + unit2 + "; a covariance matrix is symmetric");
+                           NumberText(P(wj, wi) * s2, 9) + unit2 + "; a covariance matrix is symmetric");
   const Vector3d eigenvalues =
       Eigen::SelfAdjointEigenSolver<Matrix3d>(P, Eigen::EigenvaluesOnly).eigenvalues();
   if (eigenvalues[0] < -tolerance)
     return InvalidArgument(where + Q(v.alpha_cov) + " is not positive semidefinite: its eigenvalues are (" +
-                           Fmt(eigenvalues[0] * s2) + ", " + Fmt(eigenvalues[1] * s2) + ", " +
-                           Fmt(eigenvalues[2] * s2) + ")" + unit2 +
+                           NumberText(eigenvalues[0] * s2) + ", " + NumberText(eigenvalues[1] * s2) + ", " +
+                           NumberText(eigenvalues[2] * s2) + ")" + unit2 +
                            "; a variance is not negative about any axis");
   const double sigma_rad = std::sqrt(std::max(eigenvalues[2], 0.0));
   if (sigma_rad > kMaxSigmaAlphaRad)
-    return InvalidArgument(
-        where + Q(v.alpha_cov) + " has a σ of " + Fmt(sigma_rad * v.small_angle_scale) + v.small_angle_unit +
-        " about its worst axis: a camera's stage-one σ must be at most " +
-        Fmt(kMaxSigmaAlphaRad * v.small_angle_scale) + v.small_angle_unit + " (SPEC §5.4 is linear in it)");
+    return InvalidArgument(where + Q(v.alpha_cov) + " has a σ of " +
+                           NumberText(sigma_rad * v.small_angle_scale) + v.small_angle_unit +
+                           " about its worst axis: a camera's stage-one σ must be at most " +
+                           NumberText(kMaxSigmaAlphaRad * v.small_angle_scale) + v.small_angle_unit +
+                           " (SPEC §5.4 is linear in it)");
   return Status::Ok();
 }
 
@@ -189,19 +186,19 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
   if (Status s = ValidateImu(d.imu, v); !s.ok()) return s;
   const double a = v.angle_scale;
   if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))
-    return InvalidArgument("header: " + Q(v.latitude) + " must be in [" + Fmt(-0.5 * so3::kPi * a) + ", " +
-                           Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit);
+    return InvalidArgument("header: " + Q(v.latitude) + " must be in [" + NumberText(-0.5 * so3::kPi * a) +
+                           ", " + NumberText(0.5 * so3::kPi * a) + "]" + v.angle_unit);
   if (!(std::isfinite(d.site.longitude_rad) && std::abs(d.site.longitude_rad) <= kMaxAbsAngleRad))
-    return InvalidArgument("header: " + Q(v.longitude) + " is " + Fmt(d.site.longitude_rad * a) +
-                           ": it must be in [" + Fmt(-kMaxAbsAngleRad * a) + ", " + Fmt(kMaxAbsAngleRad * a) +
-                           "]" + v.angle_unit);
+    return InvalidArgument("header: " + Q(v.longitude) + " is " + NumberText(d.site.longitude_rad * a) +
+                           ": it must be in [" + NumberText(-kMaxAbsAngleRad * a) + ", " +
+                           NumberText(kMaxAbsAngleRad * a) + "]" + v.angle_unit);
   if (!(std::isfinite(d.site.height_m) && d.site.height_m > -500.0 && d.site.height_m < 11000.0))
     return InvalidArgument("header: " + Q(v.height) + " must be in (−500, 11000) m, got " +
-                           Fmt(d.site.height_m));
+                           NumberText(d.site.height_m));
   if (d.site.refractive_index && !(std::isfinite(*d.site.refractive_index) &&
                                    *d.site.refractive_index >= 1.0 && *d.site.refractive_index < 1.001))
     return InvalidArgument("header: " + Q(v.refractive_index) + " must be in [1, 1.001), got " +
-                           Fmt(*d.site.refractive_index, 9));
+                           NumberText(*d.site.refractive_index, 9));
   if (d.cameras.empty())
     return InvalidArgument("header: \"cameras\" is empty: a star unit has at least one camera");
   if (d.cameras.size() > kMaxCameras)
@@ -220,7 +217,8 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
       return InvalidArgument(where + Q(v.alpha) + " has " + bad);
     if (Status s = ValidateAlphaCov(c.P_alpha_rad2, where, v); !s.ok()) return s;
     if (!SigmaStarOk(c.sigma_star_rad))
-      return InvalidArgument(where + Q(v.sigma_star) + " is " + Fmt(c.sigma_star_rad * v.small_angle_scale) +
+      return InvalidArgument(where + Q(v.sigma_star) + " is " +
+                             NumberText(c.sigma_star_rad * v.small_angle_scale) +
                              ": a camera's σ of one star must be in " + SigmaStarRange(v));
   }
   if (d.stand) {
@@ -229,15 +227,15 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
     const double limit = 0.5 * so3::kPi;
     if (!(std::isfinite(s.tilt_min_rad) && std::isfinite(s.tilt_max_rad) && s.tilt_min_rad < s.tilt_max_rad &&
           s.tilt_min_rad >= -limit && s.tilt_max_rad <= limit))
-      return InvalidArgument(at + "the tilt limits must be two increasing angles in [" + Fmt(-limit * a) +
-                             ", " + Fmt(limit * a) + "]" + v.angle_unit);
+      return InvalidArgument(at + "the tilt limits must be two increasing angles in [" +
+                             NumberText(-limit * a) + ", " + NumberText(limit * a) + "]" + v.angle_unit);
     // At least 0.01 °/s: a slower stand would turn for hours, and the planner predicts every sample of a
     // turn.
     const double min_rate = 0.01 * so3::kDegToRad;
     if (!(std::isfinite(s.max_rate_rad_per_s) && s.max_rate_rad_per_s >= min_rate &&
           s.max_rate_rad_per_s <= 0.5 * so3::kPi))
-      return InvalidArgument(at + "the largest rate must be in [" + Fmt(min_rate * a) + ", " +
-                             Fmt(0.5 * so3::kPi * a) + "]" + v.angle_unit + "/s");
+      return InvalidArgument(at + "the largest rate must be in [" + NumberText(min_rate * a) + ", " +
+                             NumberText(0.5 * so3::kPi * a) + "]" + v.angle_unit + "/s");
     if (!(std::isfinite(s.settle_s) && s.settle_s >= 0.0 && s.settle_s <= 600.0))
       return InvalidArgument(at + "the settling time must be in [0, 600] s");
     if (!Finite(s.mount_rad)) return InvalidArgument(at + "the mounting angles are not finite");
@@ -256,7 +254,7 @@ Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, cons
   if (e.stand_rad && d.stand &&
       ((*e.stand_rad)[1] < d.stand->tilt_min_rad - 1e-6 || (*e.stand_rad)[1] > d.stand->tilt_max_rad + 1e-6))
     return InvalidArgument(where + "the tilt of " + Q(v.stand_angles) + " (" +
-                           Fmt((*e.stand_rad)[1] * v.angle_scale) + v.angle_unit +
+                           NumberText((*e.stand_rad)[1] * v.angle_scale) + v.angle_unit +
                            ") is outside the stand's tilt limits");
   for (size_t j = 0; j < e.stars.size(); ++j) {
     const StarObservation& s = e.stars[j];
@@ -266,11 +264,12 @@ Status ValidateEpoch(const DeviceDescription& d, const EpochMeasurement& e, cons
     if (!Finite(s.b_cf)) return InvalidArgument(at + "\"b\" is not finite");
     if (!Finite(s.r_gcrs)) return InvalidArgument(at + "\"r\" is not finite");
     if (std::abs(s.b_cf.norm() - 1.0) > 1e-6)
-      return InvalidArgument(at + "\"b\" is not a unit vector (|b| = " + Fmt(s.b_cf.norm(), 9) + ")");
+      return InvalidArgument(at + "\"b\" is not a unit vector (|b| = " + NumberText(s.b_cf.norm(), 9) + ")");
     if (std::abs(s.r_gcrs.norm() - 1.0) > 1e-6)
-      return InvalidArgument(at + "\"r\" is not a unit vector (|r| = " + Fmt(s.r_gcrs.norm(), 9) + ")");
+      return InvalidArgument(at + "\"r\" is not a unit vector (|r| = " + NumberText(s.r_gcrs.norm(), 9) +
+                             ")");
     if (!SigmaStarOk(s.sigma_rad))
-      return InvalidArgument(at + Q(v.star_sigma) + " is " + Fmt(s.sigma_rad * v.small_angle_scale) +
+      return InvalidArgument(at + Q(v.star_sigma) + " is " + NumberText(s.sigma_rad * v.small_angle_scale) +
                              ": a star's σ must be in " + SigmaStarRange(v));
   }
   return Status::Ok();

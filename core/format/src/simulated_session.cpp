@@ -8,28 +8,28 @@
 namespace astrocal::format {
 
 SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationOptions& o) {
-  using json = nlohmann::ordered_json;
+  using ordered = nlohmann::ordered_json;  // the truth record keeps its keys in order
   SessionFile f;
   f.device = s.device;
   f.epochs = s.epochs;
   f.imu = s.imu;
   const sim::SimulationTruth& t = s.truth;
-  json alpha = json::array();
+  ordered alpha = ordered::array();
   for (const Vector3d& a : t.alpha_true_rad) alpha.push_back(JsonVector(a * so3::kRadToDeg));
-  json epochs = json::array();
+  ordered epochs = ordered::array();
   for (const sim::EpochTruth& e : t.epochs)
     epochs.push_back(
         {{"n", e.n}, {"t_s", e.t_s}, {"C_vf_gcrs", JsonMatrix(e.C_vf_to_gcrs)}, {"nstars", e.star_count}});
-  json record = {{"type", "truth"},
-                 {"scenario", sim::ScenarioName(o.scenario)},
-                 {"seed", o.seed},
-                 {"beta_deg", JsonVector(t.beta_rad * so3::kRadToDeg)},
-                 {"C_vf_mf", JsonMatrix(t.C_vf_to_mf)},
-                 {"alpha_true_deg", alpha},
-                 {"MG", JsonMatrix(t.M_G)},
-                 {"db", JsonVector(t.db_rad)},
-                 {"turn_times", t.turn_times_s},
-                 {"epochs", epochs}};
+  ordered record = {{"type", "truth"},
+                    {"scenario", sim::ScenarioName(o.scenario)},
+                    {"seed", o.seed},
+                    {"beta_deg", JsonVector(t.beta_rad * so3::kRadToDeg)},
+                    {"C_vf_mf", JsonMatrix(t.C_vf_to_mf)},
+                    {"alpha_true_deg", alpha},
+                    {"MG", JsonMatrix(t.M_G)},
+                    {"db", JsonVector(t.db_rad)},
+                    {"turn_times", t.turn_times_s},
+                    {"epochs", epochs}};
   // Only when the unit's errors differ from the header's σ (SPEC §15), so that other files stay as they were.
   if (const sim::SimulationOptions::ErrorScale& k = o.true_error_scale; !k.IsDeclared())
     record["true_error_scale"] = {{"gyro_misalignment", k.gyro_misalignment},

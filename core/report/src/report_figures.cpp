@@ -17,9 +17,6 @@ namespace {
 Axis3 AxisOf(const json& v) {
   return {v[0].get<double>(), v[1].get<double>(), v[2].get<double>()};
 }
-double Dot(const Axis3& a, const Axis3& b) {
-  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-}
 
 const json& Member(const json& c, const char* key) {
   static const json empty = json::array();

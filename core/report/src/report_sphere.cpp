@@ -16,9 +16,6 @@ namespace astrocal::report {
 
 namespace {
 
-double Dot(const Axis3& a, const Axis3& b) {
-  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-}
 Axis3 Scaled(const Axis3& a, double s) {
   return {a[0] * s, a[1] * s, a[2] * s};
 }

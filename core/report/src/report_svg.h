@@ -31,6 +31,9 @@ std::string Plot(const PlotOptions& options, const std::vector<Series>& series);
 
 // Fig. 1b. Axes are lines (e ≡ −e): each view draws the end that faces it, a bundle as a whole.
 using Axis3 = std::array<double, 3>;
+inline double Dot(const Axis3& a, const Axis3& b) {
+  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
 struct SphereBundle {
   Axis3 axis{0, 0, 1};  // the bundle's mean axis (VF)
   std::string colour, name;
