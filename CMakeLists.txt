@@ -53,6 +53,7 @@ add_subdirectory(core)
 add_subdirectory(proto)
 add_subdirectory(server)
 add_subdirectory(client)
+include(Packaging)  # install rules and the .deb (cpack -G DEB)
 
 if(ASTROCAL_BUILD_TESTS)
   enable_testing()

@@ -37,6 +37,7 @@ COPY --from=build /src/build/release/client/astrocal /usr/local/bin/astrocal
 COPY --from=build /src/build/release/server/astrocal-server /usr/local/bin/astrocal-server
 COPY deploy/astrocal-server.json /etc/astrocal-server.json
 COPY deploy/make-token.sh /usr/local/share/astrocal/make-token.sh
+COPY deploy/cluster/node-entry.sh /usr/local/bin/astrocal-node-entry
 USER 10001:10001
 VOLUME /var/lib/astrocal
 EXPOSE 50051 8080

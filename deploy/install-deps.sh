@@ -15,8 +15,9 @@ BUILD_PACKAGES=(
   clang-14 libclang-rt-14-dev
   curl python3-grpcio python3-protobuf
   chromium fonts-dejavu-core
-  openssl
+  openssl help2man dpkg-dev
 )
+# help2man, dpkg-dev: the man pages and the .deb's dependencies (cmake/Packaging.cmake: help2man, dpkg-shlibdeps).
 # golang-github-gogo-googleapis-dev: the standard google/rpc/status.proto and error_details.proto (the typed
 # reasons of the service's errors), compiled to C++ at build time (nothing of Go is used).
 # openssl: deploy/make-token.sh (and make-test-ca.sh); curl: the container's health check over TLS;

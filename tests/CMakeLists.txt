@@ -140,3 +140,16 @@ astrocal_add_test(NAME console_browser_test PCH service LABELS client
   LIBS astrocal_server_lib astrocal_server_test_support PkgConfig::HTTPLIB)
 target_compile_definitions(console_browser_test PRIVATE
                            ASTROCAL_TEST_OUTPUT_DIR="${PROJECT_BINARY_DIR}/test-output/console")
+
+# The .deb (issue 27, cmake/Packaging.cmake): made by cpack from this build and unpacked into a throw-away root.
+# Not in a sanitizer build (its programs would be the instrumented ones; docs/ROBUSTNESS.md).
+if(NOT CMAKE_CXX_FLAGS MATCHES "sanitize")
+  add_test(NAME Package.TheDebUnpacksIntoAThrowAwayRootAndItsProgramsRun
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/package/deb_test.sh ${PROJECT_BINARY_DIR} ${PROJECT_VERSION})
+  set_tests_properties(Package.TheDebUnpacksIntoAThrowAwayRootAndItsProgramsRun PROPERTIES LABELS client TIMEOUT 600)
+endif()
+# A cluster node's passfile (issue 27, deploy/cluster/node-entry.sh) against a PostgreSQL that asks for a password.
+add_test(NAME Package.AClusterNodesPassfileIsOneLibpqReads
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/package/cluster_entry_test.sh ${PROJECT_SOURCE_DIR})
+set_tests_properties(Package.AClusterNodesPassfileIsOneLibpqReads PROPERTIES LABELS server TIMEOUT 300
+                     SKIP_RETURN_CODE 77)

@@ -3,7 +3,8 @@
 over gRPC, finishes the session and prints the stored calibration.
 
 Debian 12 packages: python3-grpcio, python3-protobuf (run with /usr/bin/python3). The Python stubs are generated
-by the build (build/release/proto/python); point --stubs at that folder.
+by the build (build/release/proto/python); point --stubs at that folder (the .deb installs them beside this
+script, /usr/share/astrocal/python, where --stubs defaults to).
 
     /usr/bin/python3 client/examples/station.py --stubs build/release/proto/python \
         --server 127.0.0.1:50051 session.jsonl.gz
@@ -152,7 +153,10 @@ def main():
     parser.add_argument("file")
     parser.add_argument("--server", default="127.0.0.1:50051",
                         help="HOST:PORT, or several separated by commas: the next is tried when one cannot be reached")
-    parser.add_argument("--stubs", required=True, help="folder with astrocal/v1/calibration_pb2*.py")
+    here = os.path.dirname(os.path.abspath(__file__))  # the package installs the stubs beside the script
+    parser.add_argument("--stubs", default=here,
+                        help="folder with astrocal/v1/calibration_pb2*.py (default: this script's folder, where "
+                             "the astrocal package installs them: /usr/share/astrocal/python)")
     parser.add_argument("--samples-per-packet", type=int, default=2000)
     parser.add_argument("--token", default=os.environ.get("ASTROCAL_TOKEN", ""),
                         help="bearer token (default: $ASTROCAL_TOKEN, which keeps it out of the process list)")
