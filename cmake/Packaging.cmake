@@ -33,8 +33,10 @@ if(TARGET astrocal_python_stubs)
 endif()
 
 # Man pages from the programs' own --help and --version (help2man, a Debian package).
+# Not in a sanitizer's or the fuzzers' build: a package is made of a release build, and an instrumented program
+# run at build time would have its leak report (of the libraries' singletons) fail the build.
 find_program(ASTROCAL_HELP2MAN help2man)
-if(ASTROCAL_HELP2MAN)
+if(ASTROCAL_HELP2MAN AND NOT CMAKE_CXX_FLAGS MATCHES "sanitize" AND NOT ASTROCAL_BUILD_FUZZERS)
   set(pages)
   foreach(program IN ITEMS astrocal astrocal-server)
     set(page ${PROJECT_BINARY_DIR}/package/${program}.1)
@@ -52,7 +54,7 @@ if(ASTROCAL_HELP2MAN)
   endforeach()
   add_custom_target(astrocal_man_pages ALL DEPENDS ${pages})
   install(FILES ${pages} DESTINATION ${CMAKE_INSTALL_MANDIR}/man1 COMPONENT client)
-else()
+elseif(NOT ASTROCAL_HELP2MAN)
   message(STATUS "help2man not found: no man pages (deploy/install-deps.sh installs it)")
 endif()
 
