@@ -50,6 +50,8 @@ function(astrocal_add_test)
     ASTROCAL_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data")
   astrocal_set_warnings(${T_NAME})
   include(GoogleTest)
-  string(REPLACE ";" "\\;" labels "${T_LABELS}")  # one value of PROPERTIES, however many labels
+  # One label per test (gtest_discover_tests passes a list of labels on as separate words): several are joined,
+  # "server-fast", which `ctest -L server` and `ctest -L fast` both select (-L is a regular expression).
+  list(JOIN T_LABELS "-" labels)
   gtest_discover_tests(${T_NAME} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS "${labels}")
 endfunction()
