@@ -22,6 +22,10 @@ WORKDIR /src
 COPY deploy/install-deps.sh deploy/install-deps.sh
 RUN deploy/install-deps.sh
 COPY . .
+# .dockerignore leaves .git out: the commit comes in as a build argument (docker build --build-arg
+# ASTROCAL_BUILD_COMMIT=$(git rev-parse --short=12 HEAD) .), for --version and the stored estimator_version.
+ARG ASTROCAL_BUILD_COMMIT=unknown
+ENV ASTROCAL_BUILD_COMMIT=${ASTROCAL_BUILD_COMMIT}
 RUN deploy/build.sh release && ASTROCAL_SKIP_ASAN=1 ASTROCAL_SKIP_FUZZ=1 deploy/test.sh
 
 FROM debian:12 AS runtime

@@ -1,11 +1,14 @@
 # Writes OUT (a C++ source of astrocal_build_info) from the git checkout at SRC: the commit, whether the tracked
 # files differ from it ("dirty"), and the build date (UTC). Run at every build by the target astrocal_build_info_
 # source; the file is written only when its text changes, so that a build of the same commit on the same day
-# relinks nothing. Outside a git checkout (a source tarball): commit "unknown".
+# relinks nothing. Outside a git checkout: ASTROCAL_BUILD_COMMIT from the environment, else "unknown".
 find_package(Git QUIET)
 set(commit "unknown")
 set(dirty "false")
-if(GIT_FOUND AND EXISTS "${SRC}/.git")
+set(ENV{GIT_OPTIONAL_LOCKS} 0)  # `git status` beside a developer's own git commands: no index.lock taken
+if(DEFINED ENV{ASTROCAL_BUILD_COMMIT})  # a build without its .git (an image, a tarball) is told its commit
+  set(commit "$ENV{ASTROCAL_BUILD_COMMIT}")
+elseif(GIT_FOUND AND EXISTS "${SRC}/.git")
   execute_process(COMMAND "${GIT_EXECUTABLE}" -C "${SRC}" rev-parse --short=12 HEAD OUTPUT_VARIABLE out
                   RESULT_VARIABLE rc OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
   if(rc EQUAL 0 AND out)

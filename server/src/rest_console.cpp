@@ -124,7 +124,12 @@ void SendReport(httplib::Response& res, const Result<v1::Calibration>& c) {
   context.generated_utc = NowUtc();
   context.source = fmt::format("astrocal-server: unit {} version {} (session {})", c->serial(), c->version(),
                                c->session_id());
-  res.set_header("Content-Security-Policy", "default-src 'none'; style-src 'unsafe-inline'; img-src data:");
+  res.set_header(
+      "Content-Security-Policy",
+      "default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; form-action 'none'; "
+      "frame-ancestors 'self'");
+  res.set_header("X-Content-Type-Options", "nosniff");
+  res.set_header("Cache-Control", "no-store");  // a unit's report is read again, never from a cache
   res.set_content(report::RenderReportHtml(doc, context), "text/html; charset=utf-8");
 }
 

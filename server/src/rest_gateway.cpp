@@ -41,19 +41,25 @@ Result<int> ParseVersion(const std::string& text) {
   return version;
 }
 
-std::optional<std::string> CookieValue(const httplib::Request& req, std::string_view name) {
-  if (!req.has_header("Cookie")) return std::nullopt;
-  const std::string header = req.get_header_value("Cookie");
-  std::string_view rest = header;
-  while (!rest.empty()) {  // RFC 6265 §4.2.1: name=value pairs separated by "; "
-    const size_t end = std::min(rest.find(';'), rest.size());
-    std::string_view pair = rest.substr(0, end);
-    rest.remove_prefix(end == rest.size() ? end : end + 1);
-    while (!pair.empty() && pair.front() == ' ') pair.remove_prefix(1);
+std::vector<std::string> CookieValues(std::string_view header, std::string_view name) {
+  std::vector<std::string> values;
+  const auto trim = [](std::string_view v) {
+    while (!v.empty() && (v.front() == ' ' || v.front() == '\t')) v.remove_prefix(1);
+    while (!v.empty() && (v.back() == ' ' || v.back() == '\t')) v.remove_suffix(1);
+    return v;
+  };
+  while (!header.empty()) {  // RFC 6265 §5.4: name=value pairs separated by "; "
+    const size_t end = std::min(header.find(';'), header.size());
+    const std::string_view pair = trim(header.substr(0, end));
+    header.remove_prefix(end == header.size() ? end : end + 1);
     const size_t eq = pair.find('=');
-    if (eq != std::string_view::npos && pair.substr(0, eq) == name) return std::string(pair.substr(eq + 1));
+    if (eq == std::string_view::npos || trim(pair.substr(0, eq)) != name) continue;
+    std::string_view value = trim(pair.substr(eq + 1));
+    if (value.size() >= 2 && value.front() == '"' && value.back() == '"')
+      value = value.substr(1, value.size() - 2);
+    if (!value.empty()) values.emplace_back(value);
   }
-  return std::nullopt;
+  return values;
 }
 
 namespace {
@@ -87,13 +93,18 @@ bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Resp
 
 bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib::Response& res,
                  Caller* caller) {
-  std::optional<std::string> value;
-  if (req.has_header("Authorization")) {
-    value = req.get_header_value("Authorization");
-  } else if (auto token = CookieValue(req, kReportTokenCookie); token && !token->empty()) {
-    value = "Bearer " + *token;
-  }
-  return EnterWith(auth, std::move(value), res, caller, nullptr);
+  if (req.has_header("Authorization") || !req.has_header("Cookie")) return Enter(auth, req, res, caller);
+  // Every value of the cookie in every Cookie header, in turn: the first that names a caller (a browser may
+  // send the cookies of several paths under one name, the most specific first).
+  std::vector<std::string> tokens;
+  for (size_t i = 0, n = req.get_header_value_count("Cookie"); i < n; ++i)
+    for (std::string& t : CookieValues(req.get_header_value("Cookie", i), kReportTokenCookie))
+      tokens.push_back("Bearer " + t);
+  for (const std::string& t : tokens)
+    if (auth.Authenticate(t, HttpServer::PeerCertificateSubject()).ok())
+      return EnterWith(auth, t, res, caller, nullptr);
+  return EnterWith(auth, tokens.empty() ? std::nullopt : std::optional<std::string>(tokens.front()), res,
+                   caller, nullptr);
 }
 
 namespace {

@@ -5,6 +5,8 @@
 #include <google/protobuf/message.h>
 
 #include <string>
+#include <string_view>
+#include <vector>
 
 #include "auth.h"
 #include "http_server.h"
@@ -19,13 +21,16 @@ bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Resp
            std::shared_ptr<StreamCaller>* stream_caller = nullptr);
 // The cookie a report route (and only it) takes a token from when the request has no Authorization header:
 // a report opened by its route in a new tab goes without the console's header. The console sets it
-// (SameSite=Strict, Path=/v1/calibrations); the report is read-only, so a cookie can do no more than read it.
+// for the one report it links, for ten minutes (Path= the report's route, Max-Age=600, SameSite=Strict); the
+// report is read-only, so a cookie can do no more than read it.
 inline constexpr char kReportTokenCookie[] = "astrocal_report_token";
-// Enter for a report route: the Authorization header, else the token of kReportTokenCookie.
+// Enter for a report route: the Authorization header, else the first value of kReportTokenCookie that names a
+// caller.
 bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib::Response& res,
                  Caller* caller);
-// The value of cookie `name` in the request's Cookie header, if it is there.
-std::optional<std::string> CookieValue(const httplib::Request& req, std::string_view name);
+// The non-empty values of cookie `name` in one Cookie header's text, in order (spaces and tabs around names
+// and values trimmed, a value's double quotes taken off: RFC 6265 §5.4 and §4.1.1).
+std::vector<std::string> CookieValues(std::string_view header, std::string_view name);
 // {"error": {"code", "message"}} with the HTTP status of the code.
 void SendError(httplib::Response& res, const Status& st);
 void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message);

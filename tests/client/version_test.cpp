@@ -38,7 +38,7 @@ TEST(Version, BothProgramsNameTheCommitAndTheDateAndTheStoredCalibrationCarriesT
   const std::string commit = FirstLine("git -C " + source + " rev-parse --short=12 HEAD");
   const std::string changes = FirstLine("git -C " + source + " status --porcelain --untracked-files=no");
   const std::regex line(
-      R"(^(astrocal|astrocal-server) (\d+\.\d+\.\d+) \(commit ([0-9a-f]{12}|unknown)(, dirty)?, )"
+      R"(^(astrocal|astrocal-server) (\d+\.\d+\.\d+) \(commit ([0-9a-f]{12,}|unknown)(, dirty)?, )"
       R"(built (\d{4}-\d{2}-\d{2})\)$)");
   std::string server_line;
   for (const std::string& program : {std::string(ASTROCAL_CLI), std::string(ASTROCAL_SERVER)}) {

@@ -47,10 +47,12 @@ entry() {
 }
 shown=$(ASTROCAL_ENTRY_DRY_RUN=1 entry astrocal-server --db "$url")
 echo "dry run: $shown"
-[[ "$shown" == "setpriv --reuid=$uid --regid=$gid --clear-groups "*" -- astrocal-server --db $url" ]] ||
+[[ "$shown" == "setpriv --reuid=$uid --regid=$gid --clear-groups --no-new-privs "*" -- astrocal-server --db $url" ]] ||
   fail "the dry run names another command: $shown"
 modes=$(stat -c '%a %U' "$work/run/pgpass")
 [[ "$modes" == "600 nobody" ]] || fail "the passfile is $modes, not 600 nobody"
+folder=$(stat -c '%a %U' "$work/run")
+[[ "$folder" == "755 root" ]] || fail "the passfile's folder is $folder, not 755 root"
 # libpq, as the server's user, with the copy: logged in.
 got=$(runuser -u nobody -- "$bin/psql" "$url" -w -Atc 'select 1' 2>&1) || true
 [[ "$got" == 1 ]] || fail "libpq did not log in with the entry point's passfile: $got"

@@ -24,7 +24,7 @@ check() {  # check DESCRIPTION COMMAND…
   cat "$work/cpack.log"
   exit 1
 }
-deb="$work/out/astrocal_${version}_amd64.deb"
+deb="$work/out/astrocal_${version}_$(dpkg --print-architecture).deb"
 if [[ ! -f "$deb" ]]; then
   echo "FAILED: cpack made no $deb:"
   ls -la "$work/out"
@@ -38,7 +38,8 @@ dpkg-deb -f "$deb" Package Version Architecture Depends Recommends
 
 shown=$("$root/usr/bin/astrocal-server" --version)
 echo "unpacked: $shown"
-check "astrocal-server --version names the version and the commit" grep -qE "^astrocal-server ${version} \(commit [0-9a-f]{12}|unknown" <<<"$shown"
+check "astrocal-server --version names the version and the commit" \
+  grep -qE "^astrocal-server ${version} \(commit ([0-9a-f]{12,}|unknown)(, dirty)?, built [0-9]{4}-[0-9]{2}-[0-9]{2}\)$" <<<"$shown"
 check "astrocal --version" grep -qE "^astrocal ${version} \(commit " <<<"$("$root/usr/bin/astrocal" --version)"
 depends=$(dpkg-deb -f "$deb" Depends)
 for p in libgrpc++1.51 libprotobuf32 liberfa1 libsqlite3-0 libpqxx-6.4 adduser; do  # Ceres is linked statically

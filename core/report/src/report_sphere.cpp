@@ -60,15 +60,16 @@ class LabelPlacer {
     static constexpr double kDirections[16][2] = {
         {1, -1}, {1, -0.5}, {1, 0},  {1, 0.5},   {1, 1},   {0.5, 1},   {0, 1},  {-0.5, 1},
         {-1, 1}, {-1, 0.5}, {-1, 0}, {-1, -0.5}, {-1, -1}, {-0.5, -1}, {0, -1}, {0.5, -1}};
-    Box best{};
+    Box best{x, y, x, y};  // a marker off the figure (not finite) keeps its label there too
     double best_cost = std::numeric_limits<double>::infinity();
     for (double gap : {2.0, 9.0, 18.0, 30.0}) {
       for (const auto& d : kDirections) {
         // The box's centre beside the marker, its nearest side `gap` beyond the marker's radius.
         const double cx = x + d[0] * (clear + gap + w / 2), cy = y + d[1] * (clear + gap + h / 2);
         const Box b{cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2};
-        double cost = gap;  // the nearer place wins a tie
-        for (const Box& t : taken_) cost += 10 * Overlap(b, t);
+        // Covering less wins first (any overlap costs more than the farthest place), then the nearer place.
+        double cost = gap;
+        for (const Box& t : taken_) cost += 1000 * Overlap(b, t);
         if (b.x0 < frame_.x0 || b.y0 < frame_.y0 || b.x1 > frame_.x1 || b.y1 > frame_.y1) cost += 1e6;
         if (cost < best_cost) best_cost = cost, best = b;
       }
