@@ -39,6 +39,13 @@ class ConsoleVerdicts : public ConsoleInChromium {
     }
     return id;
   }
+  // Opens a session's page and waits until its verdict card shows `verdict`.
+  void OpenSessionPage(const std::string& id, const std::string& verdict, const std::string& what) {
+    Eval("location.hash = " + Js("#/session/" + id));
+    WaitFor("document.querySelector('[data-field=verdict-card] [data-field=verdict]')?.dataset.verdict === " +
+                Js(verdict),
+            what);
+  }
   // Waits until the page's β or σ settling chart ("beta", "sigma") draws a point per epoch of `history`.
   void WaitForWholeSettling(const std::string& chart, const json& history, const std::string& what) {
     WaitFor("(document.querySelector('svg[data-field=" + chart +
@@ -147,11 +154,7 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   Screenshot("console-verdicts.png");
 
   // A finished session's page, opened after its end: the verdict as in the list, no plan, charts whole.
-  Eval("location.hash = " + Js("#/session/" + wide_id));
-  WaitFor(
-      "document.querySelector('[data-field=verdict-card] [data-field=verdict]')?.dataset.verdict === "
-      "'ACCEPTED_WIDENED'",
-      "the widened session's page");
+  OpenSessionPage(wide_id, "ACCEPTED_WIDENED", "the widened session's page");
   const json history = Get("/v1/sessions/" + wide_id + "/history");
   ASSERT_GE(EpochsOf(history), 3u) << history.dump().substr(0, 300);
   WaitForWholeSettling("sigma", history, "the σ settling of every estimate of the session");
@@ -162,11 +165,7 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   ExpectLaidOut("the widened session's page");
   // The adaptive session's page, after its end: accepted at its target, no plan card (nothing is left to
   // turn), the σ settling of every epoch of its history; the stored σ meets the target.
-  Eval("location.hash = " + Js("#/session/" + adaptive_id));
-  WaitFor(
-      "document.querySelector('[data-field=verdict-card] [data-field=verdict]')?.dataset.verdict === "
-      "'ACCEPTED'",
-      "the adaptive session's page");
+  OpenSessionPage(adaptive_id, "ACCEPTED", "the adaptive session's page");
   const json adaptive_history = Get("/v1/sessions/" + adaptive_id + "/history");
   ASSERT_GE(EpochsOf(adaptive_history), 3u);
   size_t planned = 0;
@@ -186,11 +185,7 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   WaitForWholeSettling("beta", silent_history, "the β settling of a session opened mid-way");
 
   // A cancelled session's page: its reason, and no advice to turn the unit.
-  Eval("location.hash = " + Js("#/session/" + cancel_id));
-  WaitFor(
-      "document.querySelector('[data-field=verdict-card] [data-field=verdict]')?.dataset.verdict === "
-      "'CANCELLED'",
-      "the cancelled session's page");
+  OpenSessionPage(cancel_id, "CANCELLED", "the cancelled session's page");
   EXPECT_EQ(Eval("document.querySelectorAll('#view [data-field=advice]').length"), 0);
 
   // A unit with no calibration yet: its failing session, linked.
