@@ -47,10 +47,14 @@ TEST(Version, BothProgramsNameTheCommitAndTheDateAndTheStoredCalibrationCarriesT
     std::smatch m;
     ASSERT_TRUE(std::regex_match(shown, m, line));
     EXPECT_EQ(m[2].str(), kVersion);
-    if (!commit.empty()) {  // built from this git checkout (the tests run beside their build)
-      EXPECT_EQ(m[3].str(), commit);
-      // Dirty when the tracked files differed at the build; a clean checkout (CI's) is never dirty.
-      if (changes.empty()) {
+    if (!commit.empty()) {  // built from this git checkout
+      // A commit of this repository, HEAD or one before it (a build not redone since a later commit).
+      const std::string named = m[3].str();
+      EXPECT_EQ(FirstLine("git -C " + source + " merge-base --is-ancestor " + named + " HEAD && echo yes"),
+                "yes")
+          << named << " is not HEAD (" << commit << ") nor one of its ancestors";
+      // Of HEAD itself from a clean checkout (CI's build): not dirty.
+      if (named == commit && changes.empty()) {
         EXPECT_FALSE(m[4].matched) << "a clean checkout is not dirty";
       }
     }
