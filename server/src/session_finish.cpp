@@ -124,7 +124,8 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   const std::string now = NowUtc();
   v1::Audit audit = s->audit;
   *audit.mutable_finished_by() = ActorOf(caller);
-  s->RecordEstimate(s->job->HistoryPoint(FinalEstimate(*cal, now), false));  // the stored one ends it (§17)
+  const LiveEstimate stored = FinalEstimate(*cal, now);
+  s->RecordEstimate(s->job->HistoryPoint(stored, false));  // the stored one ends the history (SPEC §17)
   CalibrationRecord record =
       MakeCalibrationRecord(*cal, id, now, config_.estimator_version, seconds, audit, HistoryJson(*s));
   if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
@@ -132,7 +133,7 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();
   final_progress.clear_paper_estimate();
-  ToProto(FinalEstimate(*cal, now), final_progress.mutable_estimate());
+  ToProto(stored, final_progress.mutable_estimate());
   final_progress.clear_estimate_failure();
   final_progress.clear_plan();
   final_progress.set_state(v1::CALIBRATED);
