@@ -6,6 +6,8 @@ option(ASTROCAL_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(ASTROCAL_BUILD_BENCHMARKS "Build the Google Benchmark programs" ON)
 option(ASTROCAL_WARNINGS_AS_ERRORS "Treat compiler warnings as errors" OFF)
 option(ASTROCAL_BUILD_FUZZERS "Build the libFuzzer targets of tests/fuzz (clang; every library under ASan + UBSan)" OFF)
+option(ASTROCAL_FUZZ_COVERAGE
+       "Build the libFuzzer targets beside the tests too, the edges' sources with coverage (clang; the asan preset)" OFF)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -35,10 +37,13 @@ find_package(SQLite3 REQUIRED)
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 pkg_check_modules(PQXX REQUIRED IMPORTED_TARGET libpqxx)  # PostgreSQL storage (issue 15)
 
-if(ASTROCAL_BUILD_FUZZERS)
+if(ASTROCAL_BUILD_FUZZERS OR ASTROCAL_FUZZ_COVERAGE)
   if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
-    message(FATAL_ERROR "ASTROCAL_BUILD_FUZZERS needs clang's libFuzzer: cmake --preset fuzz (clang++-14)")
+    message(FATAL_ERROR "ASTROCAL_BUILD_FUZZERS and ASTROCAL_FUZZ_COVERAGE need clang's libFuzzer: cmake --preset fuzz "
+                        "or asan (clang++-14)")
   endif()
+endif()
+if(ASTROCAL_BUILD_FUZZERS)
   # Every library a fuzz target links is instrumented for libFuzzer's coverage and checked by ASan and UBSan;
   # the targets themselves link libFuzzer (tests/fuzz/CMakeLists.txt). Instrumented, clang does not vectorise
   # the integrator's `omp simd` loops and says so (-Wpass-failed): that is the build, not the code.

@@ -55,3 +55,18 @@ function(astrocal_add_test)
   list(JOIN T_LABELS "-" labels)
   gtest_discover_tests(${T_NAME} DISCOVERY_TIMEOUT 60 PROPERTIES LABELS "${labels}")
 endfunction()
+
+# astrocal_fuzz_coverage(source…): with ASTROCAL_FUZZ_COVERAGE (the asan preset) these sources of the current
+# folder's targets carry libFuzzer's coverage (what -fsanitize=fuzzer-no-link turns on, written out so that a
+# precompiled header made without it is still usable), so that the libFuzzer targets are linked in the ASan tree
+# from its own libraries instead of a third build of them (issue 27). They are the edges a station's bytes cross
+# (the readers, the checks, the session layer's packet path), each compiled on its own, outside the unity batches;
+# the math behind them is not instrumented (its tests run faster under ASan without it). The preset fuzz instruments
+# every library, for long campaigns (deploy/fuzz.sh, ASTROCAL_FUZZ_PRESET=fuzz).
+function(astrocal_fuzz_coverage)
+  if(ASTROCAL_FUZZ_COVERAGE)
+    set_source_files_properties(${ARGN} PROPERTIES
+      COMPILE_OPTIONS "-fsanitize-coverage=inline-8bit-counters,indirect-calls,trace-cmp,pc-table"
+      SKIP_UNITY_BUILD_INCLUSION ON)
+  endif()
+endfunction()

@@ -23,6 +23,8 @@ add_library(astrocal_core
   src/stream_order.cpp
   src/verdict.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
+# The packet's and the header's checks, with libFuzzer's coverage in the asan preset (AstrocalHelpers.cmake).
+astrocal_fuzz_coverage(src/validation.cpp src/calibration.cpp src/stream_order.cpp src/utc.cpp)
 configure_file(version.h.in ${CMAKE_CURRENT_BINARY_DIR}/include/astrocal/core/version.h @ONLY)
 # What was built (astrocal/core/build_info.h): made again at every build, linked by the two programs only.
 set(ASTROCAL_BUILD_INFO_CPP ${CMAKE_CURRENT_BINARY_DIR}/build_info.cpp)

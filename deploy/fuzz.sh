@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# Fuzzes each target of tests/fuzz for SECONDS (default 30) under ASan + UBSan + LeakSanitizer: configures and
-# builds the preset fuzz (clang 14, build/fuzz), then runs the targets, one per core, each on a copy of its
-# corpus, so that the repository's corpus never gains inputs in CI. Exit 1 on any crash, leak, timeout or out-of-memory, with the
-# reproducer's path; `build/fuzz/tests/fuzz/TARGET REPRODUCER` replays it.
+# Fuzzes each target of tests/fuzz for SECONDS (default 30) under ASan + UBSan + LeakSanitizer, one per core, each on
+# a copy of its corpus, so that the repository's corpus never gains inputs in CI. The targets are built in the asan
+# preset's tree (build/asan, clang 14) from the libraries its tests use, the edges a station's bytes cross compiled
+# with libFuzzer's coverage (cmake/AstrocalHelpers.cmake, astrocal_fuzz_coverage); ASTROCAL_FUZZ_PRESET=fuzz builds
+# them in build/fuzz with every library instrumented instead, for a long campaign. Exit 1 on any crash, leak,
+# timeout or out-of-memory, with the reproducer's path; `build/PRESET/tests/fuzz/TARGET REPRODUCER` replays it.
 # Usage: deploy/fuzz.sh [SECONDS] [TARGET…]   (ASTROCAL_FUZZ_KEEP=DIR keeps the grown corpora and logs in DIR)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -14,8 +16,11 @@ targets=("$@")
 # Inputs up to a few times the largest seed; a session file of a few epochs and a few hundred samples fits.
 declare -A max_len=([fuzz_session_file]=65536 [fuzz_rest_json]=16384 [fuzz_ingest]=65536)
 
-cmake --preset fuzz >/dev/null
-cmake --build --preset fuzz -j "$(nproc)" --target "${targets[@]}"
+preset="${ASTROCAL_FUZZ_PRESET:-asan}"
+[[ "$preset" == asan || "$preset" == fuzz ]] || { echo "fuzz.sh: ASTROCAL_FUZZ_PRESET is asan or fuzz, not $preset" >&2; exit 2; }
+bin="build/$preset/tests/fuzz"
+cmake --preset "$preset" >/dev/null
+cmake --build --preset "$preset" -j "$(nproc)" --target "${targets[@]}"
 
 work="${ASTROCAL_FUZZ_KEEP:-$(mktemp -d -t astrocal-fuzz.XXXXXX)}"
 mkdir -p "$work"
@@ -28,7 +33,7 @@ fuzz_one() {
   local dict=()
   [[ -f tests/fuzz/$t.dict ]] && dict=(-dict="tests/fuzz/$t.dict")
   local rc=0
-  build/fuzz/tests/fuzz/"$t" "$corpus" "${dict[@]}" -max_total_time="$seconds" -max_len="${max_len[$t]:-65536}" \
+  "$bin/$t" "$corpus" "${dict[@]}" -max_total_time="$seconds" -max_len="${max_len[$t]:-65536}" \
     -rss_limit_mb=2048 -timeout=10 -print_final_stats=1 -artifact_prefix="$artifacts" \
     >"$work/$t/fuzz.log" 2>&1 || rc=$?
   echo "$rc" >"$work/$t/rc"
@@ -56,9 +61,9 @@ for t in "${targets[@]}"; do
     tail -60 "$work/$t/fuzz.log" >&2
     for a in "$artifacts"*; do
       [[ -e "$a" ]] || continue
-      kept="build/fuzz/findings/$t-$(basename "$a")"
-      mkdir -p build/fuzz/findings && cp "$a" "$kept"
-      echo "fuzz: $t FAILED: reproducer $kept (replay: build/fuzz/tests/fuzz/$t $kept)" >&2
+      kept="build/$preset/findings/$t-$(basename "$a")"
+      mkdir -p "build/$preset/findings" && cp "$a" "$kept"
+      echo "fuzz: $t FAILED: reproducer $kept (replay: $bin/$t $kept)" >&2
     done
   fi
 done

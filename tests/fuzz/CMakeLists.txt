@@ -1,6 +1,8 @@
 # Fuzz targets (issue 12, item 7): each a LLVMFuzzerTestOneInput over one edge where a station's bytes enter
 # astrocal — the session file reader, the REST request bodies, the ingest of a packet. Built two ways:
-#   ASTROCAL_BUILD_FUZZERS=ON (clang, preset fuzz): fuzz_<target>, the libFuzzer binaries deploy/fuzz.sh runs;
+#   ASTROCAL_BUILD_FUZZERS=ON (clang, preset fuzz: every library with coverage) or ASTROCAL_FUZZ_COVERAGE=ON (the
+#   asan preset: the edges' sources with coverage, the libraries its tests use): fuzz_<target>, the libFuzzer
+#   binaries deploy/fuzz.sh runs;
 #   ASTROCAL_BUILD_TESTS=ON (every other preset): fuzz_<target>_replay, the same target fed each file of its
 #   corpus once, as the CTest test fuzz_<target>_corpus — so every ctest run checks the regression inputs.
 set(ASTROCAL_FUZZ_TARGETS fuzz_session_file fuzz_rest_json fuzz_ingest)
@@ -23,7 +25,7 @@ set(fuzz_rest_json_LIBS astrocal_server_lib)
 set(fuzz_ingest_LIBS astrocal_server_lib)
 
 foreach(target IN LISTS ASTROCAL_FUZZ_TARGETS)
-  if(ASTROCAL_BUILD_FUZZERS)
+  if(ASTROCAL_BUILD_FUZZERS OR ASTROCAL_FUZZ_COVERAGE)
     add_executable(${target} ${target}.cpp)
     target_link_libraries(${target} PRIVATE ${${target}_LIBS} astrocal_fuzz_support)
     target_link_options(${target} PRIVATE -fsanitize=fuzzer)
