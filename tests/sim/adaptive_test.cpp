@@ -11,11 +11,13 @@
 #include "astrocal/core/so3.h"
 #include "astrocal/sim/catalog.h"
 #include "astrocal/sim/monte_carlo.h"
+#include "sanitizer.h"
 
 namespace astrocal::sim {
 namespace {
 
 using so3::kArcsecToRad;
+using testing::FullOrUnderSanitizer;
 
 void PrintSteps(const AdaptiveSession& r) {
   for (const AdaptiveStep& s : r.steps)
@@ -30,6 +32,7 @@ void PrintSteps(const AdaptiveSession& r) {
 TEST(Adaptive, ThePlannersPredictionIsWhatTheNextHoldMeasures) {
   SimulationOptions o;
   o.seed = 11;
+  o.imu.period_s = FullOrUnderSanitizer(0.005, 0.02);  // ROBUSTNESS.md: a 50 Hz IMU under a sanitizer
   AdaptiveOptions a;
   a.planner.target_sigma_rad = Vector3d::Constant(2.9 * kArcsecToRad);
   const Result<AdaptiveSession> r = SimulateAdaptive(o, a, BuiltInSky());
@@ -69,6 +72,7 @@ TEST(Adaptive, ThePlannersPredictionIsWhatTheNextHoldMeasures) {
 TEST(Adaptive, BelowTheStandsFloorThePlannerSaysSoAndStopsOnTheGain) {
   SimulationOptions o;
   o.seed = 12;
+  o.imu.period_s = FullOrUnderSanitizer(0.005, 0.02);  // ROBUSTNESS.md: a 50 Hz IMU under a sanitizer
   AdaptiveOptions a;
   a.planner.target_sigma_rad = Vector3d::Constant(1.0 * kArcsecToRad);
   a.max_minutes = 40.0;
