@@ -4,9 +4,12 @@
 // process and writes the session with the stand.
 #include <gtest/gtest.h>
 
+#include <cstdlib>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <thread>
 
+#include "astrocal/adapter/packets.h"
 #include "astrocal/format/session_file.h"
 #include "sanitizer.h"
 #include "server_process.h"
@@ -69,25 +72,40 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   ASSERT_TRUE(g.ok());
   EXPECT_NEAR(static_cast<double>(g->epochs.size()), static_cast<double>(f->epochs.size()), 4.0);
 
-  // The written session streamed again by `astrocal stream` (its header has the stand, no target: the gain
-  // alone stops it), watched piped: the watcher's lines carry the plan.
-  Station read_back{*f, {}, Vector3d::Zero()};
-  read_back.file.device.serial = f->device.serial;
+  // The written session streamed again (its header has the stand, no target: the gain alone stops it) while
+  // `astrocal watch` follows it piped: the watcher's lines carry the plan. The plan is the live estimate's
+  // (issue 24), made on the solve pool after new data, so it is published some time after the packets that
+  // brought the data (seconds on a loaded machine): the test sends half the packets, waits until the watcher
+  // has printed a plan, then sends the rest and finishes, so that nothing it checks depends on who is faster.
+  const std::vector<v1::IngestRequest> packets =
+      adapter::BuildPackets(f->device, f->epochs, f->imu, /*samples_per_packet=*/2000);
+  ASSERT_GE(packets.size(), 4u);
+  Station read_back{*f, packets, Vector3d::Zero()};
   auto stub = server.Stub();
-  OpenId(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*f)));
-  std::string watched;
+  const std::string id = OpenId(*stub, OpenRequest(read_back, cli::DefaultSessionKey(*f)));
+  const std::string lines = (TestTempDir() / "adaptive-watch.txt").string();
+  // The watcher's lines in a file as it prints them (it flushes each line), read while it runs.
   std::thread watcher([&] {
-    RunCli("watch --serial UNIT-LIVE --server " + server.grpc_address(), &watched, "timeout 600 ");
+    (void)std::system(("timeout 600 " + std::string(ASTROCAL_CLI) + " watch --serial UNIT-LIVE --server " +
+                       server.grpc_address() + " >" + lines + " 2>&1 </dev/null")
+                          .c_str());
   });
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  // Under a sanitizer the planner on the solve pool is ≈ 10 times slower: the stream is slower too (≈ 27 s).
-  const std::string rate = FullOrUnderSanitizer<std::string>(" --rate 200", " --rate 20");
-  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + rate, &out), 0) << out;
+  const auto read_lines = [&] {
+    std::ifstream in(lines);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  const auto printed = [&](const std::string& what) { return read_lines().find(what) != std::string::npos; };
+  int64_t acked = 0;
+  const size_t half = packets.size() / 2;
+  ASSERT_TRUE(SendPackets(*stub, id, packets, 0, half, &acked).ok());
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
+  while (!printed(" next_azimuth_deg=") && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  ASSERT_TRUE(SendPackets(*stub, id, packets, half, packets.size(), &acked).ok());
+  v1::Calibration calibrated;
+  ASSERT_TRUE(Finish(*stub, id, &calibrated).ok());
   watcher.join();
-  // The plan is the live estimate's (issue 24): made on the solve pool after new data, so the stream runs at
-  // 200x real time (≈ 2.7 s), not as fast as it can: a stream of 0.3 s may be finished and CALIBRATED before
-  // the pool's first estimate is published (then there is no plan to show); the lines carry whichever it
-  // says.
+  const std::string watched = read_lines();
   const std::string tail = watched.substr(watched.size() > 3000 ? watched.size() - 3000 : 0);
   EXPECT_NE(watched.find(" next_azimuth_deg="), std::string::npos) << tail;
   EXPECT_NE(watched.find("plan_enough="), std::string::npos) << tail;

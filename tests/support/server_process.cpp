@@ -3,6 +3,7 @@
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
 #include <netinet/in.h>
 #include <poll.h>
 #include <signal.h>
@@ -14,6 +15,8 @@
 
 #include <atomic>
 #include <condition_variable>
+#include <cstdio>
+#include <cstdlib>
 #include <deque>
 #include <fstream>
 #include <functional>
@@ -86,12 +89,28 @@ pid_t ForkOnLongLivedThread(std::function<void()> in_child) {
 }  // namespace
 
 fs::path TestTempDir() {
-  static const fs::path dir = [] {
-    fs::path d = fs::temp_directory_path() / ("astrocal_test_" + std::to_string(::getpid()));
-    fs::create_directories(d);
-    return d;
+  // A folder made new for this process (mkdtemp), never one an earlier process of the same pid left: a test
+  // that found another run's database there would open its sessions again (seen on a machine with thousands
+  // of old folders). Removed when the process ends with every test passed; kept for a look after a failure.
+  static const fs::path* const dir = [] {
+    std::string pattern =
+        (fs::temp_directory_path() / ("astrocal_test_" + std::to_string(::getpid()) + "_XXXXXX")).string();
+    if (::mkdtemp(pattern.data()) == nullptr) {
+      std::perror("astrocal tests: mkdtemp");
+      std::abort();
+    }
+    return new fs::path(pattern);  // never destroyed: the removal at exit reads it
   }();
-  return dir;
+  static const bool removed_at_exit = [] {
+    return std::atexit([] {
+             if (::testing::UnitTest::GetInstance()->Passed()) {
+               std::error_code ignored;
+               fs::remove_all(*dir, ignored);
+             }
+           }) == 0;
+  }();
+  (void)removed_at_exit;
+  return *dir;
 }
 
 int FreeLoopbackPort() {
