@@ -28,8 +28,8 @@ install(PROGRAMS ${PROJECT_SOURCE_DIR}/deploy/make-token.sh DESTINATION ${CMAKE_
 install(PROGRAMS ${PROJECT_SOURCE_DIR}/client/examples/station.py DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal/python
         COMPONENT client)
 if(TARGET astrocal_python_stubs)
-  install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/python/astrocal DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal/python
-          COMPONENT client FILES_MATCHING PATTERN "*.py")
+  install(DIRECTORY ${PROJECT_BINARY_DIR}/proto/python/astrocal ${PROJECT_BINARY_DIR}/proto/python/google
+          DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal/python COMPONENT client FILES_MATCHING PATTERN "*.py")
 endif()
 
 # Man pages from the programs' own --help and --version (help2man, a Debian package).

@@ -99,7 +99,7 @@ astrocal_add_test(NAME server_api_test PCH service LABELS server
 
 # The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
 astrocal_add_test(NAME rest_json_test PCH service LABELS server fast
-  SOURCES server/rest_json_test.cpp server/rest_cookie_test.cpp
+  SOURCES server/rest_json_test.cpp server/rest_cookie_test.cpp server/rest_routes_test.cpp
   LIBS astrocal_server_lib)
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.

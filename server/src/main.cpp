@@ -270,7 +270,13 @@ int main(int argc, char** argv) {
     return 1;
   }
   service.Attach(manager);
-  astrocal::server::InstallRoutes(http, manager, metrics, authenticator, body_budget);
+  if (astrocal::Status s =
+          astrocal::server::InstallRoutes(http, manager, metrics, authenticator, body_budget);
+      !s.ok()) {
+    spdlog::error("the REST routes cannot be served: {}", s.message());
+    rpc_server->Shutdown();
+    return 1;
+  }
   std::thread http_thread([&] { http.listen_after_bind(); });
   // Serving before the first line says so (and before a signal could find it not yet started, which stop()
   // would then miss).

@@ -1,6 +1,7 @@
 // The operator's console and what it reads beyond the JSON routes (issue 14):
 // - GET /                      the console page (server/web/console.html, built into the binary);
-// - GET /v1/sessions/{id}:watch  Server-Sent Events, one `data: <Progress JSON>` per change of the session,
+// - GET /v1/sessions/{id}:watch  (WatchSession's annotated route) Server-Sent Events, one `data: <Progress
+// JSON>` per change of the session,
 //                              the first at once, the last when it leaves OPEN (then the stream ends);
 // - GET /v1/sessions:watch     the same for every session the caller may see: at first each one's progress,
 //                              then each change; it lasts until the client goes or the server stops;
@@ -135,91 +136,93 @@ void SendReport(httplib::Response& res, const Result<v1::Calibration>& c) {
 
 }  // namespace
 
-void InstallConsoleRoutes(HttpServer& http, SessionManager& m, const Authenticator& auth) {
+ConsoleHandlers MakeConsoleHandlers(HttpServer& http, SessionManager& m, const Authenticator& auth) {
   auto slots = std::make_shared<StreamSlots>(m.config().limits.event_streams_allowed());
+  ConsoleHandlers out;
+
+  // WatchSession: GET /v1/sessions/{session_id}:watch, the route of its annotation.
+  out.watch_session = [&m, &http, slots](RpcCall& c) {
+    if (!AcceptsEventStream(c.req, c.res)) return;
+    const std::string id = static_cast<const v1::WatchSessionRequest&>(c.request).session_id();
+    // An unknown session, or one the caller may not see, is an error answer, not a stream.
+    if (auto first = m.Get(c.caller, id); !first.ok()) return SendError(c.res, first.status());
+    if (!slots->Take()) return RefuseStream(c.res, *slots);
+    auto seen = std::make_shared<uint64_t>(0);
+    StartEventStream(c.res, http, slots, [&m, who = c.stream_caller, id, seen](bool* last) -> std::string {
+      v1::Progress p;
+      auto current = who->Current();  // a revoked token's watch ends within kWaitSlice
+      if (!current.ok()) {
+        *last = true;
+        return ErrorEvent(current.status());
+      }
+      auto r = m.WaitForProgress(*current, id, seen.get(), kWaitSlice, &p);
+      if (!r.ok()) {
+        *last = true;
+        return ErrorEvent(r.status());
+      }
+      if (*r == SessionManager::WaitResult::kTimeout) return {};
+      *last = *r == SessionManager::WaitResult::kStopping || p.state() != v1::OPEN;
+      return Event(p);
+    });
+  };
 
   // The page holds no data (each read it makes asks for the caller), so it is served to anyone.
-  http.Get("/", [](const httplib::Request&, httplib::Response& res) {
-    res.set_header("Content-Security-Policy",
-                   "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; "
-                   "connect-src 'self'; img-src 'self' data: blob:; frame-src blob: data:; "
-                   "base-uri 'none'; form-action 'none'; frame-ancestors 'none'");
-    res.set_header("X-Content-Type-Options", "nosniff");
-    res.set_header("Cache-Control", "no-cache");
-    const std::string_view page = ConsolePage();
-    res.set_content(page.data(), page.size(), "text/html; charset=utf-8");
-  });
+  out.routes.push_back({BesideRoute("GET", "/"), [](const httplib::Request&, httplib::Response& res) {
+                          res.set_header(
+                              "Content-Security-Policy",
+                              "default-src 'none'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; "
+                              "connect-src 'self'; img-src 'self' data: blob:; frame-src blob: data:; "
+                              "base-uri 'none'; form-action 'none'; frame-ancestors 'none'");
+                          res.set_header("X-Content-Type-Options", "nosniff");
+                          res.set_header("Cache-Control", "no-cache");
+                          const std::string_view page = ConsolePage();
+                          res.set_content(page.data(), page.size(), "text/html; charset=utf-8");
+                        }});
 
-  http.Get(R"(/v1/sessions/([^/:]+):watch)",
-           [&m, &auth, &http, slots](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             std::shared_ptr<StreamCaller> who;
-             if (!Enter(auth, req, res, &caller, &who) || !AcceptsEventStream(req, res)) return;
-             const std::string id = req.matches[1];
-             // An unknown session, or one the caller may not see, is an error answer, not a stream.
-             if (auto first = m.Get(caller, id); !first.ok()) return SendError(res, first.status());
-             if (!slots->Take()) return RefuseStream(res, *slots);
-             auto seen = std::make_shared<uint64_t>(0);
-             StartEventStream(res, http, slots, [&m, who, id, seen](bool* last) -> std::string {
-               v1::Progress p;
-               auto current = who->Current();  // a revoked token's watch ends within kWaitSlice
-               if (!current.ok()) {
-                 *last = true;
-                 return ErrorEvent(current.status());
-               }
-               auto r = m.WaitForProgress(*current, id, seen.get(), kWaitSlice, &p);
-               if (!r.ok()) {
-                 *last = true;
-                 return ErrorEvent(r.status());
-               }
-               if (*r == SessionManager::WaitResult::kTimeout) return {};
-               *last = *r == SessionManager::WaitResult::kStopping || p.state() != v1::OPEN;
-               return Event(p);
-             });
-           });
+  out.routes.push_back(
+      {BesideRoute("GET", "/v1/sessions:watch"),
+       [&m, &auth, &http, slots](const httplib::Request& req, httplib::Response& res) {
+         Caller caller;
+         std::shared_ptr<StreamCaller> who;
+         if (!Enter(auth, req, res, &caller, &who) || !AcceptsEventStream(req, res)) return;
+         if (Status st = m.Check(caller, Action::kListSessions, nullptr, "watch of every session"); !st.ok())
+           return SendError(res, st);
+         if (!slots->Take()) return RefuseStream(res, *slots);
+         auto cursor = std::make_shared<SessionManager::WatchCursor>();
+         StartEventStream(res, http, slots, [&m, who, cursor](bool* last) -> std::string {
+           std::vector<v1::Progress> changed;
+           auto current = who->Current();
+           if (!current.ok()) {
+             *last = true;
+             return ErrorEvent(current.status());
+           }
+           auto r = m.WaitForAnyProgress(*current, cursor.get(), kWaitSlice, &changed);
+           if (!r.ok()) {
+             *last = true;
+             return ErrorEvent(r.status());
+           }
+           *last = *r == SessionManager::WaitResult::kStopping;
+           std::string events;
+           for (const v1::Progress& p : changed) events += Event(p);
+           return events;
+         });
+       }});
 
-  http.Get(
-      "/v1/sessions:watch", [&m, &auth, &http, slots](const httplib::Request& req, httplib::Response& res) {
-        Caller caller;
-        std::shared_ptr<StreamCaller> who;
-        if (!Enter(auth, req, res, &caller, &who) || !AcceptsEventStream(req, res)) return;
-        if (Status st = m.Check(caller, Action::kListSessions, nullptr, "watch of every session"); !st.ok())
-          return SendError(res, st);
-        if (!slots->Take()) return RefuseStream(res, *slots);
-        auto cursor = std::make_shared<SessionManager::WatchCursor>();
-        StartEventStream(res, http, slots, [&m, who, cursor](bool* last) -> std::string {
-          std::vector<v1::Progress> changed;
-          auto current = who->Current();
-          if (!current.ok()) {
-            *last = true;
-            return ErrorEvent(current.status());
-          }
-          auto r = m.WaitForAnyProgress(*current, cursor.get(), kWaitSlice, &changed);
-          if (!r.ok()) {
-            *last = true;
-            return ErrorEvent(r.status());
-          }
-          *last = *r == SessionManager::WaitResult::kStopping;
-          std::string events;
-          for (const v1::Progress& p : changed) events += Event(p);
-          return events;
-        });
-      });
-
-  http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+)/report)",
-           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             if (!EnterReport(auth, req, res, &caller)) return;
-             auto version = ParseVersion(req.matches[2]);
-             if (!version.ok()) return SendError(res, version.status());
-             SendReport(res, m.GetCalibration(caller, req.matches[1], *version));
-           });
-  http.Get(R"(/v1/calibrations/([^/]+)/report)",
-           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             if (EnterReport(auth, req, res, &caller))
-               SendReport(res, m.GetCalibration(caller, req.matches[1], 0));
-           });
+  out.routes.push_back({BesideRoute("GET", "/v1/calibrations/{serial}/versions/{version}/report"),
+                        [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+                          Caller caller;
+                          if (!EnterReport(auth, req, res, &caller)) return;
+                          auto version = ParseVersion(req.matches[2]);
+                          if (!version.ok()) return SendError(res, version.status());
+                          SendReport(res, m.GetCalibration(caller, req.matches[1], *version));
+                        }});
+  out.routes.push_back({BesideRoute("GET", "/v1/calibrations/{serial}/report"),
+                        [&m, &auth](const httplib::Request& req, httplib::Response& res) {
+                          Caller caller;
+                          if (EnterReport(auth, req, res, &caller))
+                            SendReport(res, m.GetCalibration(caller, req.matches[1], 0));
+                        }});
+  return out;
 }
 
 }  // namespace astrocal::server

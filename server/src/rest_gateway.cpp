@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 
 #include "rest_json.h"
+#include "rest_routes.h"
 #include "rest_support.h"
 #include "status_map.h"
 
@@ -122,59 +123,16 @@ void SendCalibration(httplib::Response& res, const Result<v1::Calibration>& r) {
   res.set_content(r->calibration_json(), "application/json");
 }
 
-// The routes, for 405 and for the message of 404. In a pattern, "{id}" matches one path segment without ':'
-// and "{serial}" or "{v}" one segment.
-struct Route {
-  const char* method;
-  const char* pattern;
-};
-constexpr Route kRoutes[] = {
-    {"POST", "/v1/sessions"},
-    {"GET", "/v1/sessions"},
-    {"POST", "/v1/sessions/{id}:ingest"},
-    {"POST", "/v1/sessions/{id}:finish"},
-    {"POST", "/v1/sessions/{id}:cancel"},
-    {"GET", "/v1/sessions/{id}"},
-    {"GET", "/v1/sessions/{id}/history"},
-    {"GET", "/v1/calibrations/{serial}"},
-    {"GET", "/v1/calibrations/{serial}/versions"},
-    {"GET", "/v1/calibrations/{serial}/versions/{v}"},
-    {"GET", "/v1/sessions/{id}:watch"},
-    {"GET", "/v1/sessions:watch"},
-    {"GET", "/v1/calibrations/{serial}/report"},
-    {"GET", "/v1/calibrations/{serial}/versions/{v}/report"},
-    {"GET", "/"},
-    {"GET", "/healthz"},
-    {"GET", "/metrics"},
-};
-
-bool Matches(std::string_view path, std::string_view pattern) {
-  size_t p = 0, q = 0;
-  while (q < pattern.size()) {
-    if (pattern[q] == '{') {
-      const size_t close = pattern.find('}', q);
-      const bool no_colon = pattern.substr(q, close - q + 1) == "{id}";
-      const size_t start = p;
-      while (p < path.size() && path[p] != '/' && !(no_colon && path[p] == ':')) ++p;
-      if (p == start) return false;
-      q = close + 1;
-    } else {
-      if (p >= path.size() || path[p] != pattern[q]) return false;
-      ++p;
-      ++q;
-    }
-  }
-  return p == path.size();
-}
-
 // The errors cpp-httplib answers itself (no route, a malformed request, a body too large, a URI too long)
-// get the same JSON body as the routes' own.
-httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::Response& res) {
+// get the same JSON body as the routes' own; a path of a route asked with another method is 405 with Allow.
+httplib::Server::HandlerResponse OnError(const std::vector<RestRoute>& routes, const httplib::Request& req,
+                                         httplib::Response& res) {
   if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;  // a route's own error
   if (res.status == 404) {
     std::string allow;
-    for (const Route& r : kRoutes)
-      if (Matches(req.path, r.pattern)) allow += (allow.empty() ? "" : ", ") + std::string(r.method);
+    for (const RestRoute& r : routes)
+      if (MatchesTemplate(req.path, r.path) && allow.find(r.method) == std::string::npos)
+        allow += (allow.empty() ? "" : ", ") + r.method;
     if (!allow.empty()) {
       res.set_header("Allow", allow);
       SendError(res, 405, "UNIMPLEMENTED",
@@ -183,8 +141,7 @@ httplib::Server::HandlerResponse OnError(const httplib::Request& req, httplib::R
       return httplib::Server::HandlerResponse::Handled;
     }
     std::string list;
-    for (const Route& r : kRoutes)
-      list += (list.empty() ? "" : ", ") + std::string(r.method) + " " + r.pattern;
+    for (const RestRoute& r : routes) list += (list.empty() ? "" : ", ") + r.method + " " + r.path;
     SendError(res, 404, "NOT_FOUND",
               fmt::format("no route {} {}; the routes are {}", Quoted(req.method, 16), Quoted(req.path, 128),
                           list));
@@ -292,60 +249,138 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
   return true;
 }
 
+// The request of a call, as the RPC's own message type.
 template <typename M>
-bool ParseForSession(const std::string& body, const std::string& path_id, httplib::Response& res,
-                     M* message) {
-  const Status st = ParseSessionRequestBody(body, path_id, message);
-  if (!st.ok()) SendError(res, st);
-  return st.ok();
-}
-
-bool ParseJson(const std::string& body, httplib::Response& res, google::protobuf::Message* message) {
-  const Status st = ParseRequestBody(body, message);
-  if (!st.ok()) SendError(res, st);
-  return st.ok();
-}
-
-// The query of GET /v1/sessions as a ListSessionsRequest; an unknown parameter or a bad value is refused
-// naming it.
-Result<v1::ListSessionsRequest> ListQueryOf(const httplib::Request& req) {
-  v1::ListSessionsRequest out;
-  for (const auto& [name, value] : req.params) {
-    if (req.params.count(name) > 1)
-      return InvalidArgument(fmt::format("the query parameter {} is given more than once", Quoted(name)));
-    if (name == "page_size") {
-      int n = 0;
-      const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), n);
-      if (ec != std::errc() || end != value.data() + value.size())
-        return InvalidArgument(fmt::format("page_size {} is not a whole number", Quoted(value)));
-      out.set_page_size(n);
-    } else if (name == "page_token") {
-      out.set_page_token(value);
-    } else if (name == "serial") {
-      out.set_serial(value);
-    } else if (name == "state") {
-      v1::SessionState state;
-      if (!v1::SessionState_Parse(value, &state) || state == v1::SESSION_STATE_UNSPECIFIED)
-        return InvalidArgument(fmt::format(
-            "state {} is not a session state (OPEN, CALIBRATED, CANCELLED, ABANDONED, NEEDS_REPAIR)",
-            Quoted(value)));
-      out.set_state(state);
-    } else {
-      return InvalidArgument(
-          fmt::format("{} is not a query parameter of GET /v1/sessions (page_size, page_token, "
-                      "state, serial)",
-                      Quoted(name)));
-    }
-  }
-  return out;
+const M& RequestOf(const RpcCall& c) {
+  return static_cast<const M&>(c.request);
 }
 
 }  // namespace
 
-void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth,
-                   BodyBudget& budget) {
+Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth,
+                     BodyBudget& budget) {
   const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);
-  http.set_error_handler(httplib::Server::HandlerWithResponse(OnError));
+  auto annotated = AnnotatedRoutes(CalibrationServiceDescriptor());
+  if (!annotated.ok()) return annotated.status();
+  ConsoleHandlers console = MakeConsoleHandlers(http, m, auth);
+
+  // What answers each RPC over REST, once its request is bound (BindRequest) and its caller found.
+  std::map<std::string, RpcHandler> rpcs = {
+      {"OpenSession",
+       [&m](RpcCall& c) { Send(c.res, m.Open(c.caller, RequestOf<v1::OpenSessionRequest>(c))); }},
+      {"Ingest", [&m](RpcCall& c) { Send(c.res, m.Ingest(c.caller, RequestOf<v1::IngestRequest>(c))); }},
+      {"FinishSession",
+       [&m](RpcCall& c) {
+         SendCalibration(c.res, m.Finish(c.caller, RequestOf<v1::FinishSessionRequest>(c).session_id()));
+       }},
+      {"CancelSession",
+       [&m](RpcCall& c) {
+         const auto& r = RequestOf<v1::CancelSessionRequest>(c);
+         Send(c.res, m.Cancel(c.caller, r.session_id(), r.reason()));
+       }},
+      {"GetSession",
+       [&m](RpcCall& c) { Send(c.res, m.Get(c.caller, RequestOf<v1::GetSessionRequest>(c).session_id())); }},
+      {"GetSessionHistory",
+       [&m](RpcCall& c) {
+         Send(c.res, m.History(c.caller, RequestOf<v1::GetSessionHistoryRequest>(c).session_id()));
+       }},
+      {"ListSessions",
+       [&m](RpcCall& c) { Send(c.res, m.List(c.caller, RequestOf<v1::ListSessionsRequest>(c))); }},
+      {"GetCalibration",
+       [&m](RpcCall& c) {
+         const auto& r = RequestOf<v1::GetCalibrationRequest>(c);
+         // A version in the path is a version number (1, 2, …); without one, the latest.
+         for (size_t i = 0; i < c.route.fields.size(); ++i)
+           if (c.route.fields[i] == "version")
+             if (auto v = ParseVersion(c.path_values[i]); !v.ok()) return SendError(c.res, v.status());
+         SendCalibration(c.res, m.GetCalibration(c.caller, r.serial(), r.version()));
+       }},
+      {"ListCalibrations",
+       [&m](RpcCall& c) {
+         Send(c.res, m.ListCalibrations(c.caller, RequestOf<v1::ListCalibrationsRequest>(c).serial()));
+       }},
+      {"WatchSession", console.watch_session},
+  };
+
+  // The routes beside the proto: /healthz (the gRPC health service's state: NOT_SERVING, 503, with the reason
+  // when the database cannot be written), /metrics, and the console's.
+  std::vector<BesideHandler> beside = {
+      {BesideRoute("GET", "/healthz"),
+       [&m](const httplib::Request&, httplib::Response& res) {
+         const StorageHealth h = m.Health();
+         nlohmann::json body = {{"status", h.writable ? "SERVING" : "NOT_SERVING"}};
+         if (!h.writable) body["reason"] = h.reason;
+         res.status = h.writable ? 200 : 503;
+         res.set_content(body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace),
+                         "application/json");
+       }},
+      {BesideRoute("GET", "/metrics"),
+       [&m, &auth, &metrics](const httplib::Request& req, httplib::Response& res) {
+         Caller caller;
+         if (!Enter(auth, req, res, &caller)) return;
+         if (Status st = m.Check(caller, Action::kReadMetrics, nullptr, "metrics"); !st.ok())
+           return SendError(res, st);
+         res.set_content(metrics.Render(), "text/plain; version=0.0.4");
+       }},
+  };
+  for (BesideHandler& b : console.routes) beside.push_back(std::move(b));
+
+  auto routes = std::make_shared<std::vector<RestRoute>>(*annotated);
+  for (const RestRoute& r : *annotated) {
+    const auto found = rpcs.find(r.rpc->name());
+    if (found == rpcs.end() || !found->second)
+      return Status(StatusCode::kInternal,
+                    fmt::format("the REST route {} {} of {} has no handler in astrocal-server", r.method,
+                                r.path, r.rpc->full_name()));
+    const RpcHandler handler = found->second;
+    const bool streaming = r.rpc->server_streaming();
+    // The request message, bound from the body (when the route has one), the path and the query.
+    const auto call = [&auth, r, handler, streaming](const httplib::Request& req, httplib::Response& res,
+                                                     const std::string* body) {
+      Caller caller;
+      std::shared_ptr<StreamCaller> who;
+      if (!Enter(auth, req, res, &caller, streaming ? &who : nullptr)) return;
+      std::unique_ptr<google::protobuf::Message> request(
+          google::protobuf::MessageFactory::generated_factory()->GetPrototype(r.rpc->input_type())->New());
+      if (body != nullptr)
+        if (Status st = ParseRequestBody(*body, request.get()); !st.ok()) return SendError(res, st);
+      std::vector<std::string> values(req.matches.begin() + 1, req.matches.end());
+      if (Status st = BindRequest(r, values, req.params, request.get()); !st.ok()) return SendError(res, st);
+      RpcCall c{req, res, r, values, caller, who, *request};
+      handler(c);
+    };
+    const std::string pattern = RoutePattern(r.path);
+    if (r.body == "*" && (r.method == "POST" || r.method == "PUT" || r.method == "PATCH")) {
+      const auto with_body = [call, limit, &budget](const httplib::Request& req, httplib::Response& res,
+                                                    const httplib::ContentReader& reader) {
+        std::string body;
+        BodyBudget::Share share;
+        if (ReadBody(req, res, reader, limit, budget, &share, &body)) call(req, res, &body);
+      };
+      if (r.method == "POST") http.Post(pattern, with_body);
+      if (r.method == "PUT") http.Put(pattern, with_body);
+      if (r.method == "PATCH") http.Patch(pattern, with_body);
+    } else if (r.body.empty() && (r.method == "GET" || r.method == "DELETE")) {
+      const auto without_body = [call](const httplib::Request& req, httplib::Response& res) {
+        call(req, res, nullptr);
+      };
+      if (r.method == "GET") http.Get(pattern, without_body);
+      if (r.method == "DELETE") http.Delete(pattern, without_body);
+    } else {
+      return Status(StatusCode::kInternal,
+                    fmt::format("the REST route {} {} of {}: {} with body {} is not served", r.method, r.path,
+                                r.rpc->full_name(), r.method, Quoted(r.body)));
+    }
+  }
+  for (BesideHandler& b : beside) {
+    if (b.route.method != "GET")
+      return Status(StatusCode::kInternal, "a route beside the proto is a GET: " + b.route.path);
+    http.Get(RoutePattern(b.route.path), std::move(b.handler));
+    routes->push_back(b.route);
+  }
+
+  http.set_error_handler(httplib::Server::HandlerWithResponse(
+      [routes](const httplib::Request& req, httplib::Response& res) { return OnError(*routes, req, res); }));
   http.set_exception_handler([](const httplib::Request& req, httplib::Response& res, std::exception_ptr ep) {
     std::string what = "an unknown exception";
     try {
@@ -358,101 +393,7 @@ void InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const 
               fmt::format("{} {} failed: {} (a bug of astrocal-server: please report it)",
                           Quoted(req.method, 16), Quoted(req.path, 128), Quoted(what, 200)));
   });
-
-  http.Post("/v1/sessions", [&m, &auth, &budget, limit](const httplib::Request& req, httplib::Response& res,
-                                                        const httplib::ContentReader& reader) {
-    std::string body;
-    BodyBudget::Share share;
-    v1::OpenSessionRequest r;
-    Caller caller;
-    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
-        ParseJson(body, res, &r))
-      Send(res, m.Open(caller, r));
-  });
-  http.Post(R"(/v1/sessions/([^/:]+):ingest)", [&m, &auth, &budget, limit](
-                                                   const httplib::Request& req, httplib::Response& res,
-                                                   const httplib::ContentReader& reader) {
-    std::string body;
-    BodyBudget::Share share;
-    v1::IngestRequest r;
-    Caller caller;
-    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
-        ParseForSession(body, req.matches[1], res, &r))
-      Send(res, m.Ingest(caller, r));
-  });
-  http.Post(R"(/v1/sessions/([^/:]+):finish)", [&m, &auth, &budget, limit](
-                                                   const httplib::Request& req, httplib::Response& res,
-                                                   const httplib::ContentReader& reader) {
-    std::string body;
-    BodyBudget::Share share;
-    v1::FinishSessionRequest r;
-    Caller caller;
-    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
-        ParseForSession(body, req.matches[1], res, &r))
-      SendCalibration(res, m.Finish(caller, r.session_id()));
-  });
-  http.Post(R"(/v1/sessions/([^/:]+):cancel)", [&m, &auth, &budget, limit](
-                                                   const httplib::Request& req, httplib::Response& res,
-                                                   const httplib::ContentReader& reader) {
-    std::string body;
-    BodyBudget::Share share;
-    v1::CancelSessionRequest r;
-    Caller caller;
-    if (Enter(auth, req, res, &caller) && ReadBody(req, res, reader, limit, budget, &share, &body) &&
-        ParseForSession(body, req.matches[1], res, &r))
-      Send(res, m.Cancel(caller, r.session_id(), r.reason()));
-  });
-  http.Get(R"(/v1/sessions/([^/:]+))", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-    Caller caller;
-    if (Enter(auth, req, res, &caller)) Send(res, m.Get(caller, req.matches[1]));
-  });
-  http.Get(R"(/v1/sessions/([^/:]+)/history)",
-           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             if (Enter(auth, req, res, &caller)) Send(res, m.History(caller, req.matches[1]));
-           });
-  // ?page_size=N&page_token=T&state=OPEN&serial=S, the fields of ListSessionsRequest.
-  http.Get("/v1/sessions", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-    Caller caller;
-    if (!Enter(auth, req, res, &caller)) return;
-    auto query = ListQueryOf(req);
-    if (!query.ok()) return SendError(res, query.status());
-    Send(res, m.List(caller, *query));
-  });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions/([^/]+))",
-           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             if (!Enter(auth, req, res, &caller)) return;
-             auto version = ParseVersion(req.matches[2]);
-             if (!version.ok()) return SendError(res, version.status());
-             SendCalibration(res, m.GetCalibration(caller, req.matches[1], *version));
-           });
-  http.Get(R"(/v1/calibrations/([^/]+)/versions)",
-           [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-             Caller caller;
-             if (Enter(auth, req, res, &caller)) Send(res, m.ListCalibrations(caller, req.matches[1]));
-           });
-  http.Get(R"(/v1/calibrations/([^/]+))", [&m, &auth](const httplib::Request& req, httplib::Response& res) {
-    Caller caller;
-    if (Enter(auth, req, res, &caller)) SendCalibration(res, m.GetCalibration(caller, req.matches[1], 0));
-  });
-  // The same as the gRPC health service: NOT_SERVING (503) with the reason when the database cannot be
-  // written.
-  http.Get("/healthz", [&m](const httplib::Request&, httplib::Response& res) {
-    const StorageHealth h = m.Health();
-    nlohmann::json body = {{"status", h.writable ? "SERVING" : "NOT_SERVING"}};
-    if (!h.writable) body["reason"] = h.reason;
-    res.status = h.writable ? 200 : 503;
-    res.set_content(body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace), "application/json");
-  });
-  http.Get("/metrics", [&m, &auth, &metrics](const httplib::Request& req, httplib::Response& res) {
-    Caller caller;
-    if (!Enter(auth, req, res, &caller)) return;
-    if (Status st = m.Check(caller, Action::kReadMetrics, nullptr, "metrics"); !st.ok())
-      return SendError(res, st);
-    res.set_content(metrics.Render(), "text/plain; version=0.0.4");
-  });
-  InstallConsoleRoutes(http, m, auth);
+  return Status::Ok();
 }
 
 }  // namespace astrocal::server

@@ -56,18 +56,4 @@ Status ParseRequestBody(std::string_view body, google::protobuf::Message* messag
   return Status::Ok();
 }
 
-template <typename M>
-Status ParseSessionRequestBody(std::string_view body, const std::string& path_id, M* message) {
-  if (Status st = ParseRequestBody(body, message); !st.ok()) return st;
-  if (!message->session_id().empty() && message->session_id() != path_id)
-    return InvalidArgument(fmt::format("session_id {} in the body is not the session of the path ({})",
-                                       Quoted(message->session_id()), Quoted(path_id)));
-  message->set_session_id(path_id);
-  return Status::Ok();
-}
-
-template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::IngestRequest*);
-template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::FinishSessionRequest*);
-template Status ParseSessionRequestBody(std::string_view, const std::string&, v1::CancelSessionRequest*);
-
 }  // namespace astrocal::server

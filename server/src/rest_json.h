@@ -19,9 +19,4 @@ size_t FirstInvalidUtf8(std::string_view text);
 // byte that is not UTF-8, or where the body is not the message and why ($.epochs[3].stars[0].b[1]: …).
 Status ParseRequestBody(std::string_view body, google::protobuf::Message* message);
 
-// ParseRequestBody, then: the session_id in the body, when given, must be `path_id` (INVALID_ARGUMENT naming
-// both); it is set to `path_id`. For the messages with a session_id field (ingest, finish, cancel).
-template <typename M>
-Status ParseSessionRequestBody(std::string_view body, const std::string& path_id, M* message);
-
 }  // namespace astrocal::server

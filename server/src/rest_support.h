@@ -4,12 +4,15 @@
 
 #include <google/protobuf/message.h>
 
+#include <functional>
+#include <memory>
 #include <string>
 #include <string_view>
 #include <vector>
 
 #include "auth.h"
 #include "http_server.h"
+#include "rest_routes.h"
 #include "session_manager.h"
 
 namespace astrocal::server {
@@ -39,8 +42,30 @@ std::string ToJson(const google::protobuf::Message& message);
 // A calibration version in a path ("1", "2", …).
 Result<int> ParseVersion(const std::string& text);
 
-// The operator's console at / and what it reads beyond the JSON routes (rest_console.cpp, issue 14): the
-// watches as Server-Sent Events and the calibration reports as HTML.
-void InstallConsoleRoutes(HttpServer& http, SessionManager& manager, const Authenticator& auth);
+// One REST call of an RPC (an annotated route, rest_routes.h): its caller found, its request bound from the
+// body, the path and the query.
+struct RpcCall {
+  const httplib::Request& req;
+  httplib::Response& res;
+  const RestRoute& route;
+  const std::vector<std::string>& path_values;  // in the order of route.fields
+  const Caller& caller;
+  std::shared_ptr<StreamCaller> stream_caller;  // a server-streaming RPC's: its token checked at each wake-up
+  const google::protobuf::Message& request;     // the RPC's request message
+};
+using RpcHandler = std::function<void(RpcCall&)>;
+// A route beside the proto and what answers it.
+struct BesideHandler {
+  RestRoute route;
+  httplib::Server::Handler handler;
+};
+
+// The operator's console (rest_console.cpp, issue 14): WatchSession over REST as Server-Sent Events, and the
+// routes beside the proto: the page at /, the watch of every session, the calibration reports as HTML.
+struct ConsoleHandlers {
+  RpcHandler watch_session;
+  std::vector<BesideHandler> routes;
+};
+ConsoleHandlers MakeConsoleHandlers(HttpServer& http, SessionManager& manager, const Authenticator& auth);
 
 }  // namespace astrocal::server

@@ -21,6 +21,7 @@
 #include "astrocal/v1/calibration.pb.h"
 #include "fuzz_session.h"
 #include "rest_json.h"
+#include "rest_routes.h"
 #include "status_map.h"
 
 namespace {
@@ -76,9 +77,23 @@ void ExpectProtobufAgrees(std::string_view body) {
     Fail("a body was read to other bytes than protobuf's: " + Quoted(body, 400));
 }
 
+// The route of an RPC with a body as the server serves it: its google.api.http annotation (rest_routes.h).
+const server::RestRoute& RouteOf(const std::string& rpc) {
+  static const std::vector<server::RestRoute> routes = [] {
+    auto r = server::AnnotatedRoutes(server::CalibrationServiceDescriptor());
+    if (!r.ok()) fuzz::Fail("fuzz_rest_json", "the annotated routes: " + r.status().message());
+    return *std::move(r);
+  }();
+  for (const server::RestRoute& r : routes)
+    if (r.rpc->name() == rpc && r.body == "*") return r;
+  fuzz::Fail("fuzz_rest_json", "no route with a body for " + rpc);
+}
+
+// The body of a session's route as the server reads it: the JSON, then the path's session id bound into it.
 template <typename M>
-bool ParseForSession(std::string_view body, M* message) {
-  const Status st = server::ParseSessionRequestBody(body, fuzz::kPathSessionId, message);
+bool ParseForSession(std::string_view body, const std::string& rpc, M* message) {
+  Status st = server::ParseRequestBody(body, message);
+  if (st.ok()) st = server::BindRequest(RouteOf(rpc), {fuzz::kPathSessionId}, {}, message);
   ExpectErrorBody(st);
   if (st.ok() && message->session_id() != fuzz::kPathSessionId)
     Fail("a body was taken for session " + Quoted(message->session_id()) + ", not the path's");
@@ -97,7 +112,7 @@ void OpenSession(std::string_view body) {
 
 void Ingest(std::string_view body) {
   v1::IngestRequest r;
-  if (!ParseForSession(body, &r)) return;
+  if (!ParseForSession(body, "Ingest", &r)) return;
   const DeviceDescription& device = fuzz::FuzzSession().file.device;
   for (int i = 0; i < r.epochs_size(); ++i) {
     const Result<EpochMeasurement> e =
@@ -133,13 +148,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     case 2: {
       ExpectProtobufAgrees<v1::FinishSessionRequest>(body);
       v1::FinishSessionRequest r;
-      ParseForSession(body, &r);
+      ParseForSession(body, "FinishSession", &r);
       break;
     }
     default: {
       ExpectProtobufAgrees<v1::CancelSessionRequest>(body);
       v1::CancelSessionRequest r;
-      ParseForSession(body, &r);
+      ParseForSession(body, "CancelSession", &r);
       break;
     }
   }

@@ -1,0 +1,282 @@
+#include "rest_routes.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <charconv>
+#include <set>
+
+#include "astrocal/v1/calibration.pb.h"
+#include "google/api/annotations.pb.h"
+
+namespace astrocal::server {
+
+namespace {
+
+using google::protobuf::FieldDescriptor;
+
+// The method and path of one rule; false when it has no pattern this server routes.
+bool PatternOf(const google::api::HttpRule& rule, std::string* method, std::string* path) {
+  switch (rule.pattern_case()) {
+    case google::api::HttpRule::kGet:
+      *method = "GET", *path = rule.get();
+      return true;
+    case google::api::HttpRule::kPost:
+      *method = "POST", *path = rule.post();
+      return true;
+    case google::api::HttpRule::kPut:
+      *method = "PUT", *path = rule.put();
+      return true;
+    case google::api::HttpRule::kPatch:
+      *method = "PATCH", *path = rule.patch();
+      return true;
+    case google::api::HttpRule::kDelete:
+      *method = "DELETE", *path = rule.delete_();
+      return true;
+    default:
+      return false;  // none, or a custom method
+  }
+}
+
+bool Bindable(const FieldDescriptor& f) {
+  if (f.is_repeated()) return false;
+  switch (f.cpp_type()) {
+    case FieldDescriptor::CPPTYPE_STRING:
+    case FieldDescriptor::CPPTYPE_INT32:
+    case FieldDescriptor::CPPTYPE_INT64:
+    case FieldDescriptor::CPPTYPE_UINT32:
+    case FieldDescriptor::CPPTYPE_UINT64:
+    case FieldDescriptor::CPPTYPE_ENUM:
+      return true;
+    default:
+      return false;
+  }
+}
+
+// A template's variables; INVALID_ARGUMENT for a sub-path or an unclosed brace.
+Result<std::vector<std::string>> TemplateFields(std::string_view path) {
+  std::vector<std::string> fields;
+  for (size_t open = path.find('{'); open != std::string_view::npos; open = path.find('{', open + 1)) {
+    const size_t close = path.find('}', open);
+    if (close == std::string_view::npos)
+      return InvalidArgument(fmt::format("the path {} has a '{{' without its '}}'", Quoted(path, 128)));
+    const std::string_view name = path.substr(open + 1, close - open - 1);
+    if (name.empty() || name.find_first_of("=*/{") != std::string_view::npos)
+      return InvalidArgument(
+          fmt::format("the path {} has the variable {}: only {{field}}, one segment, is routed",
+                      Quoted(path, 128), Quoted(name)));
+    fields.emplace_back(name);
+  }
+  return fields;
+}
+
+Result<RestRoute> RouteOf(const google::protobuf::MethodDescriptor& rpc, const google::api::HttpRule& rule) {
+  RestRoute route;
+  route.rpc = &rpc;
+  const auto refuse = [&](const std::string& what) {
+    return InvalidArgument(fmt::format("the REST rule of {}: {}", rpc.full_name(), what));
+  };
+  if (!PatternOf(rule, &route.method, &route.path)) return refuse("no GET, POST, PUT, PATCH or DELETE path");
+  if (route.path.empty() || route.path.front() != '/') return refuse("the path does not start with '/'");
+  if (rule.body() != "*" && !rule.body().empty())
+    return refuse(
+        fmt::format("the body is {}: only \"*\" (the request) or none is routed", Quoted(rule.body())));
+  route.body = rule.body();
+  auto fields = TemplateFields(route.path);
+  if (!fields.ok()) return refuse(fields.status().message());
+  route.fields = *std::move(fields);
+  for (const std::string& name : route.fields) {
+    const FieldDescriptor* f = rpc.input_type()->FindFieldByName(name);
+    if (f == nullptr || !Bindable(*f))
+      return refuse(fmt::format("{} of the path is not a string or integer field of {}", Quoted(name),
+                                rpc.input_type()->full_name()));
+  }
+  return route;
+}
+
+// The text of a path or query value into field `f` of `m`; INVALID_ARGUMENT naming `where` ("version in the
+// path", "the query parameter page_size").
+Status SetField(const FieldDescriptor& f, const std::string& value, const std::string& where,
+                google::protobuf::Message* m) {
+  const google::protobuf::Reflection* r = m->GetReflection();
+  const auto whole = [&](auto* n) {
+    const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), *n);
+    return ec == std::errc() && end == value.data() + value.size();
+  };
+  const auto not_whole = [&] {
+    return InvalidArgument(fmt::format("{} is {}: not a whole number", where, Quoted(value)));
+  };
+  switch (f.cpp_type()) {
+    case FieldDescriptor::CPPTYPE_STRING:
+      r->SetString(m, &f, value);
+      return Status::Ok();
+    case FieldDescriptor::CPPTYPE_INT32: {
+      int32_t n = 0;
+      if (!whole(&n)) return not_whole();
+      r->SetInt32(m, &f, n);
+      return Status::Ok();
+    }
+    case FieldDescriptor::CPPTYPE_INT64: {
+      int64_t n = 0;
+      if (!whole(&n)) return not_whole();
+      r->SetInt64(m, &f, n);
+      return Status::Ok();
+    }
+    case FieldDescriptor::CPPTYPE_UINT32: {
+      uint32_t n = 0;
+      if (!whole(&n)) return not_whole();
+      r->SetUInt32(m, &f, n);
+      return Status::Ok();
+    }
+    case FieldDescriptor::CPPTYPE_UINT64: {
+      uint64_t n = 0;
+      if (!whole(&n)) return not_whole();
+      r->SetUInt64(m, &f, n);
+      return Status::Ok();
+    }
+    case FieldDescriptor::CPPTYPE_ENUM: {
+      const google::protobuf::EnumValueDescriptor* e = f.enum_type()->FindValueByName(value);
+      if (e == nullptr || e->number() == 0) {
+        std::string names;
+        for (int i = 0; i < f.enum_type()->value_count(); ++i)
+          if (f.enum_type()->value(i)->number() != 0)
+            names += (names.empty() ? "" : ", ") + f.enum_type()->value(i)->name();
+        return InvalidArgument(fmt::format("{} is {}: not one of {}", where, Quoted(value), names));
+      }
+      r->SetEnum(m, &f, e);
+      return Status::Ok();
+    }
+    default:
+      return InvalidArgument(fmt::format("{} cannot be given in a URL", where));
+  }
+}
+
+// The field's value as text, to compare a body's with a path's.
+std::string TextOf(const FieldDescriptor& f, const google::protobuf::Message& m) {
+  const google::protobuf::Reflection* r = m.GetReflection();
+  switch (f.cpp_type()) {
+    case FieldDescriptor::CPPTYPE_STRING:
+      return r->GetString(m, &f);
+    case FieldDescriptor::CPPTYPE_INT32:
+      return std::to_string(r->GetInt32(m, &f));
+    case FieldDescriptor::CPPTYPE_INT64:
+      return std::to_string(r->GetInt64(m, &f));
+    case FieldDescriptor::CPPTYPE_UINT32:
+      return std::to_string(r->GetUInt32(m, &f));
+    case FieldDescriptor::CPPTYPE_UINT64:
+      return std::to_string(r->GetUInt64(m, &f));
+    case FieldDescriptor::CPPTYPE_ENUM:
+      return r->GetEnum(m, &f)->name();
+    default:
+      return "";
+  }
+}
+
+}  // namespace
+
+const google::protobuf::ServiceDescriptor& CalibrationServiceDescriptor() {
+  return *v1::OpenSessionRequest::descriptor()->file()->FindServiceByName("CalibrationService");
+}
+
+Result<std::vector<RestRoute>> AnnotatedRoutes(const google::protobuf::ServiceDescriptor& service) {
+  std::vector<RestRoute> routes;
+  std::set<std::pair<std::string, std::string>> seen;
+  for (int i = 0; i < service.method_count(); ++i) {
+    const google::protobuf::MethodDescriptor& rpc = *service.method(i);
+    if (!rpc.options().HasExtension(google::api::http)) continue;  // gRPC only
+    const google::api::HttpRule& rule = rpc.options().GetExtension(google::api::http);
+    std::vector<const google::api::HttpRule*> rules = {&rule};
+    for (const google::api::HttpRule& more : rule.additional_bindings()) rules.push_back(&more);
+    for (const google::api::HttpRule* r : rules) {
+      auto route = RouteOf(rpc, *r);
+      if (!route.ok()) return route.status();
+      if (!seen.emplace(route->method, RoutePattern(route->path)).second)
+        return InvalidArgument(fmt::format("the REST rule of {}: {} {} is another RPC's route too",
+                                           rpc.full_name(), route->method, route->path));
+      routes.push_back(*std::move(route));
+    }
+  }
+  return routes;
+}
+
+RestRoute BesideRoute(std::string method, std::string path) {
+  RestRoute route;
+  route.method = std::move(method);
+  route.path = std::move(path);
+  if (auto fields = TemplateFields(route.path); fields.ok()) route.fields = *std::move(fields);
+  return route;
+}
+
+std::string RoutePattern(std::string_view path_template) {
+  std::string out;
+  for (size_t i = 0; i < path_template.size(); ++i) {
+    const char c = path_template[i];
+    if (c == '{') {
+      out += "([^/:]+)";
+      i = path_template.find('}', i);
+      if (i == std::string_view::npos) break;
+    } else {
+      if (std::string_view(R"(\^$.|?*+()[]{})").find(c) != std::string_view::npos) out += '\\';
+      out += c;
+    }
+  }
+  return out;
+}
+
+bool MatchesTemplate(std::string_view path, std::string_view path_template) {
+  size_t p = 0, q = 0;
+  while (q < path_template.size()) {
+    if (path_template[q] == '{') {
+      const size_t close = path_template.find('}', q);
+      if (close == std::string_view::npos) return false;
+      const size_t start = p;
+      while (p < path.size() && path[p] != '/' && path[p] != ':') ++p;
+      if (p == start) return false;
+      q = close + 1;
+    } else {
+      if (p >= path.size() || path[p] != path_template[q]) return false;
+      ++p;
+      ++q;
+    }
+  }
+  return p == path.size();
+}
+
+Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_values,
+                   const std::multimap<std::string, std::string>& query, google::protobuf::Message* request) {
+  const google::protobuf::Descriptor* d = request->GetDescriptor();
+  for (size_t i = 0; i < route.fields.size() && i < path_values.size(); ++i) {
+    const FieldDescriptor* f = d->FindFieldByName(route.fields[i]);
+    if (f == nullptr)
+      return InvalidArgument(fmt::format("{} is not a field of {}", route.fields[i], d->name()));
+    const std::string body_value = TextOf(*f, *request);
+    const bool given = f->cpp_type() == FieldDescriptor::CPPTYPE_STRING
+                           ? !body_value.empty()
+                           : body_value != "0" && !body_value.empty();
+    if (Status st = SetField(*f, path_values[i], fmt::format("{} in the path", f->name()), request); !st.ok())
+      return st;
+    if (given && body_value != TextOf(*f, *request))
+      return InvalidArgument(fmt::format("{} {} in the body is not the one of the path ({})", f->name(),
+                                         Quoted(body_value), Quoted(path_values[i])));
+  }
+  if (!route.body.empty()) return Status::Ok();  // a route with a body takes no query parameters
+  std::string names;                             // for the message of an unknown parameter
+  for (int i = 0; i < d->field_count(); ++i) {
+    const FieldDescriptor* f = d->field(i);
+    const bool in_path = std::find(route.fields.begin(), route.fields.end(), f->name()) != route.fields.end();
+    if (!in_path && Bindable(*f)) names += (names.empty() ? "" : ", ") + f->name();
+  }
+  for (const auto& [name, value] : query) {
+    const std::string where = fmt::format("the query parameter {}", name);
+    if (query.count(name) > 1) return InvalidArgument(fmt::format("{} is given more than once", where));
+    const FieldDescriptor* f = d->FindFieldByName(name);
+    const bool in_path = std::find(route.fields.begin(), route.fields.end(), name) != route.fields.end();
+    if (f == nullptr || !Bindable(*f) || in_path)
+      return InvalidArgument(fmt::format("{} is not a query parameter of {} {} ({})", Quoted(name),
+                                         route.method, route.path, names.empty() ? "it takes none" : names));
+    if (Status st = SetField(*f, value, where, request); !st.ok()) return st;
+  }
+  return Status::Ok();
+}
+
+}  // namespace astrocal::server

@@ -1,0 +1,54 @@
+// The REST routes, declared once (issue 26): the service's are the google.api.http annotations on the RPCs of
+// proto/astrocal/v1/calibration.proto, read from the descriptors when the server starts; the console's, the
+// reports', /healthz and /metrics are declared beside them in the same form (rest_gateway.cpp,
+// rest_console.cpp). From that one list the HTTP server's handlers are registered, a wrong method is answered
+// 405 with Allow, and a 404 lists the routes.
+#pragma once
+
+#include <google/protobuf/descriptor.h>
+#include <google/protobuf/message.h>
+
+#include <map>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "astrocal/core/status.h"
+
+namespace astrocal::server {
+
+struct RestRoute {
+  std::string method;  // GET, POST, PUT, PATCH or DELETE
+  std::string path;    // a path template of google.api.http: "/v1/sessions/{session_id}:ingest"
+  // The RPC it answers; nullptr for a route beside the proto.
+  const google::protobuf::MethodDescriptor* rpc = nullptr;
+  std::string body;                 // the rule's body: "*" (the request message) or "" (none)
+  std::vector<std::string> fields;  // the template's variables, in order
+};
+
+// astrocal.v1.CalibrationService, as calibration.proto declares it.
+const google::protobuf::ServiceDescriptor& CalibrationServiceDescriptor();
+
+// The bindings of `service`'s google.api.http options (each rule, then its additional_bindings), in the
+// proto's order. INVALID_ARGUMENT naming the RPC for a rule this server cannot route: no pattern or a custom
+// one, a variable with a sub-path ({name=shelves/*}), a variable that is not a string or integer field of the
+// request, a body other than "*" or "".
+Result<std::vector<RestRoute>> AnnotatedRoutes(const google::protobuf::ServiceDescriptor& service);
+
+// A route beside the proto: a method and a template, its variables read from the template.
+RestRoute BesideRoute(std::string method, std::string path);
+
+// cpp-httplib's regular expression for a template: each {field} one path segment without ':' (the separator
+// of a custom verb such as ":ingest"; ids, serials and versions have none), the rest literal.
+std::string RoutePattern(std::string_view path_template);
+// Whether `path` matches the template as RoutePattern's expression would.
+bool MatchesTemplate(std::string_view path, std::string_view path_template);
+
+// The request of an annotated route: the body's fields (already parsed into `request`, for a route with a
+// body), then the path's values (in the order of route.fields: a value the body gives too must be the
+// path's), then, for a route without a body, the query's parameters (each a string, integer or enum field of
+// the request by its proto name, given once). INVALID_ARGUMENT naming the parameter and what is wrong.
+Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_values,
+                   const std::multimap<std::string, std::string>& query, google::protobuf::Message* request);
+
+}  // namespace astrocal::server
