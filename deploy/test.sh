@@ -35,6 +35,7 @@ slowest() {
 summary() {
   local rc=$?
   set +e +o pipefail  # the table never changes the exit code
+  stop_asan_build     # a failure before the build beside the tests ended: it ends with the script
   echo
   echo "== test.sh: where the time went ($(nproc) cores)$( ((rc)) && echo ", stopped by a failure (exit $rc)")"
   for p in "${phases[@]}"; do echo "  $p"; done
@@ -45,13 +46,40 @@ summary() {
 }
 trap summary EXIT
 
+# The sanitizer's build runs beside the release tests (at nice 10, so that the tests come first): the tests
+# wait on servers and deadlines a third of the time, and the build takes that time (docs/PERFORMANCE.md "The
+# CI's own time"); it also makes every run of the release suite one on a loaded machine. Its output is in
+# build/asan-build.log, shown on a failure.
+asan_build_pid=""
+start_asan_build() {
+  mkdir -p build
+  # A session of its own (setsid), so that a stop ends the whole build (its ninja and compilers).
+  setsid nice -n 10 deploy/build.sh asan >build/asan-build.log 2>&1 &
+  asan_build_pid=$!
+}
+finish_asan_build() {
+  local rc=0
+  wait "$asan_build_pid" || rc=$?
+  asan_build_pid=""
+  if ((rc)); then
+    tail -80 build/asan-build.log >&2
+    echo "test.sh: the asan build failed (exit $rc): build/asan-build.log" >&2
+    return "$rc"
+  fi
+  tail -1 build/asan-build.log
+}
+stop_asan_build() { [[ -z "$asan_build_pid" ]] || kill -- "-$asan_build_pid" 2>/dev/null || true; }
+
 phase "install-deps" deploy/install-deps.sh
 phase "check-sources" deploy/check-sources.sh
 phase "release build" deploy/build.sh release
-phase "release tests" suite release
 if [[ "${ASTROCAL_SKIP_ASAN:-0}" != "1" ]]; then
-  phase "asan build" deploy/build.sh asan
+  start_asan_build
+  phase "release tests (asan build beside)" suite release
+  phase "asan build, the rest of it" finish_asan_build
   phase "asan tests" suite asan
+else
+  phase "release tests" suite release
 fi
 if [[ "${ASTROCAL_TSAN:-0}" == "1" ]]; then
   phase "tsan build" deploy/build.sh tsan

@@ -289,10 +289,10 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
       {"GetCalibration",
        [&m](RpcCall& c) {
          const auto& r = RequestOf<v1::GetCalibrationRequest>(c);
-         // A version in the path is a version number (1, 2, …); without one, the latest.
-         for (size_t i = 0; i < c.route.fields.size(); ++i)
-           if (c.route.fields[i] == "version")
-             if (auto v = ParseVersion(c.path_values[i]); !v.ok()) return SendError(c.res, v.status());
+         // A version (in the path, or ?version=) is 1, 2, …; none (0), the latest.
+         if (r.version() != 0)
+           if (auto v = ParseVersion(std::to_string(r.version())); !v.ok())
+             return SendError(c.res, v.status());
          SendCalibration(c.res, m.GetCalibration(c.caller, r.serial(), r.version()));
        }},
       {"ListCalibrations",
@@ -333,30 +333,37 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
                     fmt::format("the REST route {} {} of {} has no handler in astrocal-server", r.method,
                                 r.path, r.rpc->full_name()));
     const RpcHandler handler = found->second;
-    const bool streaming = r.rpc->server_streaming();
-    // The request message, bound from the body (when the route has one), the path and the query.
-    const auto call = [&auth, r, handler, streaming](const httplib::Request& req, httplib::Response& res,
-                                                     const std::string* body) {
+    // A watch's caller is checked again at each wake-up (a revoked token ends it); an Ingest over REST is one
+    // body and one answer.
+    const bool streaming = r.rpc->server_streaming() && !r.rpc->client_streaming();
+    // The caller first (no body is read for an unknown one), then the body (when the route has one), the
+    // path's checks, the request bound from body, path and query, and the RPC's handler.
+    const auto call = [&auth, &budget, limit, r, handler, streaming](const httplib::Request& req,
+                                                                     httplib::Response& res,
+                                                                     const httplib::ContentReader* reader) {
       Caller caller;
       std::shared_ptr<StreamCaller> who;
       if (!Enter(auth, req, res, &caller, streaming ? &who : nullptr)) return;
       std::unique_ptr<google::protobuf::Message> request(
           google::protobuf::MessageFactory::generated_factory()->GetPrototype(r.rpc->input_type())->New());
-      if (body != nullptr)
-        if (Status st = ParseRequestBody(*body, request.get()); !st.ok()) return SendError(res, st);
-      std::vector<std::string> values(req.matches.begin() + 1, req.matches.end());
+      std::string body;
+      BodyBudget::Share share;  // the body's share of the budget, until the answer is made
+      if (reader != nullptr) {
+        if (!ReadBody(req, res, *reader, limit, budget, &share, &body)) return;
+        if (Status st = ParseRequestBody(body, request.get()); !st.ok()) return SendError(res, st);
+      }
+      const std::vector<std::string> values(req.matches.begin() + 1, req.matches.end());
+      for (size_t i = 0; i < r.fields.size() && i < values.size(); ++i)
+        if (r.fields[i] == "version")  // a calibration's version in a path: 1, 2, … (the report's words too)
+          if (auto v = ParseVersion(values[i]); !v.ok()) return SendError(res, v.status());
       if (Status st = BindRequest(r, values, req.params, request.get()); !st.ok()) return SendError(res, st);
       RpcCall c{req, res, r, values, caller, who, *request};
       handler(c);
     };
     const std::string pattern = RoutePattern(r.path);
     if (r.body == "*" && (r.method == "POST" || r.method == "PUT" || r.method == "PATCH")) {
-      const auto with_body = [call, limit, &budget](const httplib::Request& req, httplib::Response& res,
-                                                    const httplib::ContentReader& reader) {
-        std::string body;
-        BodyBudget::Share share;
-        if (ReadBody(req, res, reader, limit, budget, &share, &body)) call(req, res, &body);
-      };
+      const auto with_body = [call](const httplib::Request& req, httplib::Response& res,
+                                    const httplib::ContentReader& reader) { call(req, res, &reader); };
       if (r.method == "POST") http.Post(pattern, with_body);
       if (r.method == "PUT") http.Put(pattern, with_body);
       if (r.method == "PATCH") http.Patch(pattern, with_body);
@@ -373,6 +380,10 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
     }
   }
   for (BesideHandler& b : beside) {
+    for (const RestRoute& r : *routes)
+      if (r.method == b.route.method && RoutePattern(r.path) == RoutePattern(b.route.path))
+        return Status(StatusCode::kInternal, fmt::format("the route {} {} beside the proto is {} {} too",
+                                                         b.route.method, b.route.path, r.method, r.path));
     if (b.route.method != "GET")
       return Status(StatusCode::kInternal, "a route beside the proto is a GET: " + b.route.path);
     http.Get(RoutePattern(b.route.path), std::move(b.handler));

@@ -65,6 +65,9 @@ Result<std::vector<std::string>> TemplateFields(std::string_view path) {
       return InvalidArgument(
           fmt::format("the path {} has the variable {}: only {{field}}, one segment, is routed",
                       Quoted(path, 128), Quoted(name)));
+    if (std::find(fields.begin(), fields.end(), name) != fields.end())
+      return InvalidArgument(
+          fmt::format("the path {} has the variable {} twice", Quoted(path, 128), Quoted(name)));
     fields.emplace_back(name);
   }
   return fields;
@@ -82,6 +85,9 @@ Result<RestRoute> RouteOf(const google::protobuf::MethodDescriptor& rpc, const g
     return refuse(
         fmt::format("the body is {}: only \"*\" (the request) or none is routed", Quoted(rule.body())));
   route.body = rule.body();
+  if (!rule.response_body().empty())
+    return refuse(fmt::format("the response body is {}: only the whole response is served",
+                              Quoted(rule.response_body())));
   auto fields = TemplateFields(route.path);
   if (!fields.ok()) return refuse(fields.status().message());
   route.fields = *std::move(fields);
@@ -191,7 +197,7 @@ Result<std::vector<RestRoute>> AnnotatedRoutes(const google::protobuf::ServiceDe
       auto route = RouteOf(rpc, *r);
       if (!route.ok()) return route.status();
       if (!seen.emplace(route->method, RoutePattern(route->path)).second)
-        return InvalidArgument(fmt::format("the REST rule of {}: {} {} is another RPC's route too",
+        return InvalidArgument(fmt::format("the REST rule of {}: {} {} is a route of this service already",
                                            rpc.full_name(), route->method, route->path));
       routes.push_back(*std::move(route));
     }
@@ -249,14 +255,13 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
     const FieldDescriptor* f = d->FindFieldByName(route.fields[i]);
     if (f == nullptr)
       return InvalidArgument(fmt::format("{} is not a field of {}", route.fields[i], d->name()));
+    // What the body gave (proto3: a field is present when it is not its default), to agree with the path.
+    const bool given = request->GetReflection()->HasField(*request, f);
     const std::string body_value = TextOf(*f, *request);
-    const bool given = f->cpp_type() == FieldDescriptor::CPPTYPE_STRING
-                           ? !body_value.empty()
-                           : body_value != "0" && !body_value.empty();
     if (Status st = SetField(*f, path_values[i], fmt::format("{} in the path", f->name()), request); !st.ok())
       return st;
     if (given && body_value != TextOf(*f, *request))
-      return InvalidArgument(fmt::format("{} {} in the body is not the one of the path ({})", f->name(),
+      return InvalidArgument(fmt::format("{} {} in the body is not the path's ({})", f->name(),
                                          Quoted(body_value), Quoted(path_values[i])));
   }
   if (!route.body.empty()) return Status::Ok();  // a route with a body takes no query parameters

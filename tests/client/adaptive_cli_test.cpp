@@ -6,6 +6,7 @@
 
 #include <cstdlib>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -90,6 +91,26 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
                        server.grpc_address() + " >" + lines + " 2>&1 </dev/null")
                           .c_str());
   });
+  // On a failed assertion below, the session is cancelled (so that the watch ends) and the watcher joined.
+  struct JoinWatcher {
+    std::function<void()> stop;
+    std::thread& t;
+    ~JoinWatcher() {
+      if (t.joinable()) {
+        stop();
+        t.join();
+      }
+    }
+  } join_watcher{[&] {
+                   grpc::ClientContext ctx;
+                   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+                   v1::CancelSessionRequest req;
+                   req.set_session_id(id);
+                   req.set_reason("the test failed");
+                   v1::Progress p;
+                   (void)stub->CancelSession(&ctx, req, &p);
+                 },
+                 watcher};
   const auto read_lines = [&] {
     std::ifstream in(lines);
     return std::string(std::istreambuf_iterator<char>(in), {});
@@ -101,6 +122,8 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
   while (!printed(" next_azimuth_deg=") && std::chrono::steady_clock::now() < deadline)
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_TRUE(printed(" next_azimuth_deg="))
+      << "the watcher printed no plan within 300 s of half the packets";
   ASSERT_TRUE(SendPackets(*stub, id, packets, half, packets.size(), &acked).ok());
   v1::Calibration calibrated;
   ASSERT_TRUE(Finish(*stub, id, &calibrated).ok());

@@ -359,6 +359,16 @@ TEST_F(AuthServer, EveryRestRouteAllowsExactlyTheRoleTable) {
   EXPECT_EQ(wrong->status, 401);
   EXPECT_EQ(wrong->get_header_value("WWW-Authenticate"), "Bearer");
   EXPECT_NE(wrong->body.find("not known to this server"), std::string::npos) << wrong->body;
+  // The caller is found before anything of the body is looked at: a body that would be refused (not JSON:
+  // 415) is a 401 for a wrong token, on every route with a body.
+  for (const std::string& route :
+       {std::string("/v1/sessions"), "/v1/sessions/" + sb.session_id() + ":ingest",
+        "/v1/sessions/" + sb.session_id() + ":finish", "/v1/sessions/" + sb.session_id() + ":cancel"}) {
+    const auto not_json =
+        http.Post(route, {{"Authorization", "Bearer not-a-token"}}, std::string(4096, 'x'), "text/plain");
+    ASSERT_TRUE(not_json) << route;
+    EXPECT_EQ(not_json->status, 401) << route << ": " << not_json->body;
+  }
 }
 
 TEST_F(AuthServer, SighupReloadsTheTokensAndABrokenFileKeepsTheOnesInUse) {

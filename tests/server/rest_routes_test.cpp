@@ -155,8 +155,7 @@ TEST(RestRoutes, PathAndQueryAreBoundIntoTheRequestAndBadOnesAreRefusedNamingThe
   f.set_session_id("s-2");
   s = BindRequest(finish, {"s-1"}, {}, &f);
   EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
-  EXPECT_NE(s.message().find("session_id \"s-2\" in the body is not the one of the path (\"s-1\")"),
-            std::string::npos)
+  EXPECT_NE(s.message().find("session_id \"s-2\" in the body is not the path's (\"s-1\")"), std::string::npos)
       << s.message();
   // A route with a body takes its fields from the body, not the query.
   v1::FinishSessionRequest h;
@@ -212,6 +211,10 @@ TEST(RestRoutes, RulesTheServerCannotRouteAreRefusedNamingTheRpc) {
   refused(R"(post: "/v1/x" body: "name")", "only \"*\" (the request) or none is routed");
   refused(R"(custom {kind: "HEAD" path: "/v1/x"})", "no GET, POST, PUT, PATCH or DELETE path");
   refused(R"(get: "v1/x")", "does not start with '/'");
+  refused(R"(get: "/v1/{name}/{name}")", "has the variable \"name\" twice");
+  refused(R"(get: "/v1/x" response_body: "name")", "only the whole response is served");
+  refused(R"(get: "/v1/x" additional_bindings {get: "/v1/x"})",
+          "GET /v1/x is a route of this service already");
   refused(R"(get: "/v1/x" additional_bindings {get: "/v1/{name"})", "without its '}'");
   google::api::HttpRule fine;
   ASSERT_TRUE(google::protobuf::TextFormat::ParseFromString(R"(get: "/v1/{name}:look")", &fine));
