@@ -46,10 +46,10 @@ summary() {
 }
 trap summary EXIT
 
-# The sanitizer's build runs beside the release tests (at nice 10, so that the tests come first): the tests
-# wait on servers and deadlines a third of the time, and the build takes that time (docs/PERFORMANCE.md "The
-# CI's own time"); it also makes every run of the release suite one on a loaded machine. Its output is in
-# build/asan-build.log, shown on a failure.
+# The sanitizer's build runs beside the release tests (at nice 10, so that the tests come first), so that every
+# run of the release suite is one on a loaded machine: a test that depends on who is faster shows here, not on a
+# station's line. It saves no time measurable on 2 cores (docs/PERFORMANCE.md "The CI's own time"). Its output
+# is in build/asan-build.log, shown on a failure.
 asan_build_pid=""
 start_asan_build() {
   mkdir -p build
