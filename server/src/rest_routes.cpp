@@ -105,41 +105,28 @@ Result<RestRoute> RouteOf(const google::protobuf::MethodDescriptor& rpc, const g
 Status SetField(const FieldDescriptor& f, const std::string& value, const std::string& where,
                 google::protobuf::Message* m) {
   const google::protobuf::Reflection* r = m->GetReflection();
-  const auto whole = [&](auto* n) {
-    const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), *n);
-    return ec == std::errc() && end == value.data() + value.size();
+  // A whole number of the field's type (n's), set by Reflection's `set`; the refusal when the text is not
+  // one.
+  const auto set_whole = [&](auto n, auto set) {
+    const auto [end, ec] = std::from_chars(value.data(), value.data() + value.size(), n);
+    if (ec != std::errc() || end != value.data() + value.size())
+      return InvalidArgument(fmt::format("{} is {}: not a whole number", where, Quoted(value)));
+    (r->*set)(m, &f, n);
+    return Status::Ok();
   };
-  const auto not_whole = [&] {
-    return InvalidArgument(fmt::format("{} is {}: not a whole number", where, Quoted(value)));
-  };
+  using R = google::protobuf::Reflection;
   switch (f.cpp_type()) {
     case FieldDescriptor::CPPTYPE_STRING:
       r->SetString(m, &f, value);
       return Status::Ok();
-    case FieldDescriptor::CPPTYPE_INT32: {
-      int32_t n = 0;
-      if (!whole(&n)) return not_whole();
-      r->SetInt32(m, &f, n);
-      return Status::Ok();
-    }
-    case FieldDescriptor::CPPTYPE_INT64: {
-      int64_t n = 0;
-      if (!whole(&n)) return not_whole();
-      r->SetInt64(m, &f, n);
-      return Status::Ok();
-    }
-    case FieldDescriptor::CPPTYPE_UINT32: {
-      uint32_t n = 0;
-      if (!whole(&n)) return not_whole();
-      r->SetUInt32(m, &f, n);
-      return Status::Ok();
-    }
-    case FieldDescriptor::CPPTYPE_UINT64: {
-      uint64_t n = 0;
-      if (!whole(&n)) return not_whole();
-      r->SetUInt64(m, &f, n);
-      return Status::Ok();
-    }
+    case FieldDescriptor::CPPTYPE_INT32:
+      return set_whole(int32_t{0}, &R::SetInt32);
+    case FieldDescriptor::CPPTYPE_INT64:
+      return set_whole(int64_t{0}, &R::SetInt64);
+    case FieldDescriptor::CPPTYPE_UINT32:
+      return set_whole(uint32_t{0}, &R::SetUInt32);
+    case FieldDescriptor::CPPTYPE_UINT64:
+      return set_whole(uint64_t{0}, &R::SetUInt64);
     case FieldDescriptor::CPPTYPE_ENUM: {
       const google::protobuf::EnumValueDescriptor* e = f.enum_type()->FindValueByName(value);
       if (e == nullptr || e->number() == 0) {
@@ -265,20 +252,22 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
                                          Quoted(body_value), Quoted(path_values[i])));
   }
   if (!route.body.empty()) return Status::Ok();  // a route with a body takes no query parameters
-  std::string names;                             // for the message of an unknown parameter
-  for (int i = 0; i < d->field_count(); ++i) {
-    const FieldDescriptor* f = d->field(i);
-    const bool in_path = std::find(route.fields.begin(), route.fields.end(), f->name()) != route.fields.end();
-    if (!in_path && Bindable(*f)) names += (names.empty() ? "" : ", ") + f->name();
-  }
   for (const auto& [name, value] : query) {
     const std::string where = fmt::format("the query parameter {}", name);
     if (query.count(name) > 1) return InvalidArgument(fmt::format("{} is given more than once", where));
     const FieldDescriptor* f = d->FindFieldByName(name);
     const bool in_path = std::find(route.fields.begin(), route.fields.end(), name) != route.fields.end();
-    if (f == nullptr || !Bindable(*f) || in_path)
+    if (f == nullptr || !Bindable(*f) || in_path) {
+      std::string names;  // the ones it takes
+      for (int i = 0; i < d->field_count(); ++i) {
+        const FieldDescriptor* g = d->field(i);
+        if (Bindable(*g) &&
+            std::find(route.fields.begin(), route.fields.end(), g->name()) == route.fields.end())
+          names += (names.empty() ? "" : ", ") + g->name();
+      }
       return InvalidArgument(fmt::format("{} is not a query parameter of {} {} ({})", Quoted(name),
                                          route.method, route.path, names.empty() ? "it takes none" : names));
+    }
     if (Status st = SetField(*f, value, where, request); !st.ok()) return st;
   }
   return Status::Ok();
