@@ -6,11 +6,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 status=0
 mapfile -t sources < <(git ls-files '*.cpp' '*.h' 2>/dev/null || find . -name '*.cpp' -o -name '*.h' | grep -v '^./build/')
-unformatted=()
-for f in "${sources[@]}"; do
-  [[ -f "$f" ]] || continue
-  clang-format --dry-run -Werror "$f" >/dev/null 2>&1 || unformatted+=("$f")
-done
+# One clang-format per file, as many at once as cores; each prints its file's name when it is not formatted.
+mapfile -t unformatted < <(for f in "${sources[@]}"; do [[ -f "$f" ]] && printf '%s\0' "$f"; done |
+  xargs -0 -r -n 8 -P "$(nproc)" sh -c 'for f; do clang-format --dry-run -Werror "$f" >/dev/null 2>&1 || echo "$f"; done' sh)
 if ((${#unformatted[@]})); then
   echo "check-sources: not formatted by .clang-format (run: clang-format -i FILE): ${unformatted[*]}" >&2
   status=1

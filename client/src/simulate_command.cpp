@@ -41,6 +41,7 @@ struct SimArgs {
   double sigma_star_arcsec = 2.0;
   double sigma_alpha_arcsec = 1.5;
   double magnitude_limit = 6.8;
+  double imu_rate_hz = 200.0;  // 1 / T_IMU
   int outlier_epochs = 0;
   double outlier_arcsec = 30.0;
   std::vector<std::string> error_scale;  // GROUP=K, SPEC §15
@@ -70,6 +71,9 @@ struct SimArgs {
     cmd->add_option("--magnitude-limit", magnitude_limit, "faintest star the cameras see (V)")
         ->capture_default_str()
         ->check(CLI::Range(2.0, 8.0));
+    cmd->add_option("--imu-rate-hz", imu_rate_hz, "the IMU's sample rate (1 / T_IMU, SPEC §1)")
+        ->capture_default_str()
+        ->check(CLI::Range(10.0, 2000.0));
     cmd->add_option("--outlier-epochs", outlier_epochs,
                     "epochs with a time-sync fault: all their stars turned by --outlier-arcsec")
         ->capture_default_str()
@@ -130,6 +134,7 @@ struct SimArgs {
       if (i > 0) o.cameras[i].sigma_alpha_arcsec = sigma_alpha_arcsec;
       o.cameras[i].magnitude_limit = magnitude_limit;
     }
+    o.imu.period_s = 1.0 / imu_rate_hz;
     o.outlier_epochs = outlier_epochs;
     o.outlier_arcsec = outlier_arcsec;
     if (Status s = ApplyErrorScales(o); !s.ok()) return s;

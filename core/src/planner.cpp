@@ -138,10 +138,18 @@ CandidateInformation PredictCandidate(const SessionView& view, const StandGeomet
   std::vector<Vector3d> rho(static_cast<size_t>(k1 - k0 + 1));
   static const double x3[3] = {-0.7745966692414834, 0.0, 0.7745966692414834};
   static const double w3[3] = {5.0 / 9.0, 8.0 / 9.0, 5.0 / 9.0};
+  // Before the turn and after it the stand is still: the rate is one value there, evaluated once (most
+  // samples of a candidate are in its hold; StandMotion's angles at u ≤ 0 and at u ≥ 1 do not depend on t, so
+  // the sum below has the same bits as evaluating it at every node).
+  const Vector3d w_before = OmegaMf(g, m, m.t_turn_s - 1.0);
+  const Vector3d w_after = OmegaMf(g, m, m.t_turn_s + m.duration_s + 1.0);
   for (int64_t k = k0; k <= k1; ++k) {
     const double t1 = d.imu.SampleTime(k), mid = t1 - 0.5 * T;
+    const double u_first = (mid + 0.5 * T * x3[0] - m.t_turn_s) / m.duration_s;
+    const double u_last = (mid + 0.5 * T * x3[2] - m.t_turn_s) / m.duration_s;
+    const Vector3d* still = u_last <= 0 ? &w_before : u_first >= 1 ? &w_after : nullptr;
     Vector3d sum = Vector3d::Zero();
-    for (int i = 0; i < 3; ++i) sum += w3[i] * OmegaMf(g, m, mid + 0.5 * T * x3[i]);
+    for (int i = 0; i < 3; ++i) sum += w3[i] * (still ? *still : OmegaMf(g, m, mid + 0.5 * T * x3[i]));
     rho[static_cast<size_t>(k - k0)] = 0.5 * T * sum;
   }
   if (!integrator.AddSamples(k0, rho.data(), rho.size(), &intervals).ok() ||

@@ -29,12 +29,14 @@ using nlohmann::json;
 TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   // Under a sanitizer the planner is ≈ 10 times slower: a looser target stops after five plans of nine.
   const std::string target = FullOrUnderSanitizer<std::string>("3.2", "3.8");
+  // And a 50 Hz IMU there (a quarter of the samples: the same holds, plans and σ; ROBUSTNESS.md).
+  const std::string imu_rate = FullOrUnderSanitizer<std::string>("", " --imu-rate-hz 50");
   ServerProcess server({.db = (TestTempDir() / "adaptive-cli.db").string()});
   ASSERT_TRUE(server.ok());
   const std::string file = (TestTempDir() / "adaptive-live.jsonl").string();
   std::string out;
   ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec " +
-                       target + " --server " + server.grpc_address() + " -o " + file,
+                       target + imu_rate + " --server " + server.grpc_address() + " -o " + file,
                    &out, "timeout 600 "),
             0)
       << out;
@@ -65,7 +67,7 @@ TEST(AdaptiveCli, TheStationFollowsTheServersPlanAndFinishesAtTheTarget) {
   // Offline, the same command plans in process; the files have the same epochs as long as both plans agree.
   const std::string offline = (TestTempDir() / "adaptive-offline.jsonl").string();
   ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-LIVE --target-sigma-arcsec " +
-                       target + " -o " + offline,
+                       target + imu_rate + " -o " + offline,
                    &out),
             0)
       << out;

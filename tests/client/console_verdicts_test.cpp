@@ -12,6 +12,7 @@
 #include <thread>
 
 #include "console_fixture.h"
+#include "sanitizer.h"
 
 namespace astrocal::testing {
 namespace {
@@ -86,11 +87,11 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   Post("/v1/sessions/" + cancel_id + ":cancel", R"({"reason": "the stand's tilt axis jammed"})");
   // And an adaptive station that followed the server's plan to its target and finished.
   std::string out;
-  ASSERT_EQ(
-      RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-ADAPT --target-sigma-arcsec 4 --server " +
-                 server_->grpc_address() + " -o " + (dir_ / "adaptive.jsonl").string(),
-             &out, "timeout 600 "),
-      0)
+  ASSERT_EQ(RunCli("simulate --scenario adaptive --seed 41 --serial UNIT-ADAPT --target-sigma-arcsec 4" +
+                       FullOrUnderSanitizer<std::string>("", " --imu-rate-hz 50") + " --server " +
+                       server_->grpc_address() + " -o " + (dir_ / "adaptive.jsonl").string(),
+                   &out, "timeout 600 "),
+            0)
       << out;
   std::string adaptive_id;
   const json listed = Get("/v1/sessions");

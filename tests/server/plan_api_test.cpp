@@ -66,6 +66,7 @@ TEST(PlanApi, TheServerPlansTheNextHoldAndSaysEnoughAtTheTarget) {
   sim::SimulationOptions o;
   o.seed = 31;
   o.serial = "UNIT-ADAPTIVE";
+  o.imu.period_s = FullOrUnderSanitizer(0.005, 0.02);  // ROBUSTNESS.md: a 50 Hz IMU under a sanitizer
   sim::AdaptiveOptions a;
   // Under a sanitizer (the planner ≈ 10 times slower) a looser target: five plans of nine, the fourth still a
   // turn.

@@ -5,6 +5,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <fstream>
 #include <nlohmann/json.hpp>
 
@@ -106,6 +107,37 @@ TEST(Station, NoiselessImuMatchesTheExactRotationOverEveryInterval) {
     worst = std::max(worst, so3::AngleBetween(inc.A_imu, A_true));
   }
   EXPECT_LE(worst, 1e-9);  // includes the 12 intervals with a turn (≈ 30 s each)
+}
+
+// A sample inside a hold is integrated from one evaluation of the rate (Station::IntegratedRate's shortcut):
+// the same bits as the five-node Gauss–Legendre sum over the nodes, and a sample that straddles a turn's
+// start or end is not taken for a still one.
+TEST(Station, ASampleInAHoldHasTheBitsOfTheFullQuadrature) {
+  const auto station = Station::Create(SimulationOptions{});
+  ASSERT_TRUE(station.ok());
+  const StandSchedule& schedule = station->schedule();
+  static const double x[5] = {-0.9061798459386640, -0.5384693101056831, 0.0, 0.5384693101056831,
+                              0.9061798459386640};
+  static const double w[5] = {0.2369268850561891, 0.4786286704993665, 0.5688888888888889, 0.4786286704993665,
+                              0.2369268850561891};
+  int still = 0, moving = 0;
+  for (double t1 = 0.004; t1 < schedule.duration_s(); t1 += 0.7353) {
+    const double t0 = t1 - 0.005, half = 0.5 * (t1 - t0), mid = 0.5 * (t1 + t0);
+    const auto& kinks = schedule.kinks_s();
+    if (std::any_of(kinks.begin(), kinks.end(), [&](double k) { return k > t0 && k < t1; })) continue;
+    Vector3d full = Vector3d::Zero();
+    for (int i = 0; i < 5; ++i) full += half * w[i] * station->omega_mf(mid + half * x[i]);
+    const Vector3d shortcut = station->IntegratedRate(t0, t1);
+    for (int a = 0; a < 3; ++a) ASSERT_EQ(shortcut[a], full[a]) << "t1 = " << t1 << " axis " << a;
+    (schedule.StillThrough(t0, t1) ? still : moving) += 1;
+  }
+  EXPECT_GT(still, 1000);  // most of a session is holds
+  EXPECT_GT(moving, 100);  // and the turns were checked too
+  // The samples that straddle the start and the end of a turn: not still.
+  for (size_t i = 0; i + 1 < schedule.segments().size(); ++i) {
+    const double start = schedule.segment_starts_s()[i + 1];
+    EXPECT_FALSE(schedule.StillThrough(start - 0.003, start + 0.002)) << i;
+  }
 }
 
 TEST(Station, NoiselessStarsGiveTheTrueAttitudeThroughWahba) {

@@ -34,6 +34,14 @@ SyntheticStation::SyntheticStation(SyntheticOptions options) : options_(std::mov
   Matrix3d C_enu_to_gcrs;
   C_enu_to_gcrs << east, north, up0_gcrs_;
   C_mf0_to_gcrs_ = C_enu_to_gcrs * so3::Rz(-0.3) * so3::Rx(0.05);
+  // The stand's attitude after each whole turn, multiplied in the order Stand() multiplies (Profile(u ≥ 1) is
+  // 1): a sample then costs one Exp, not one per turn before it (the generator was 95 % of the tests that use
+  // it).
+  Matrix3d S = Matrix3d::Identity();
+  for (const Turn& turn : options_.turns) {
+    S = S * Exp(turn.axis_mf * turn.angle_rad * 1.0);
+    after_turn_.push_back(S);
+  }
 }
 
 namespace {
@@ -48,10 +56,13 @@ double ProfileRate(double u) {
 
 Matrix3d SyntheticStation::Stand(double t) const {
   Matrix3d S = Matrix3d::Identity();
-  for (const Turn& turn : options_.turns) {
+  bool all_done = true;  // every turn so far is over: S is the product kept for it, the same bits
+  for (size_t i = 0; i < options_.turns.size(); ++i) {
+    const Turn& turn = options_.turns[i];
     const double u = (t - turn.start_s) / turn.duration_s;
     if (u <= 0) break;
-    S = S * Exp(turn.axis_mf * turn.angle_rad * Profile(u));
+    all_done = all_done && u >= 1;
+    S = all_done ? after_turn_[i] : Matrix3d(S * Exp(turn.axis_mf * turn.angle_rad * Profile(u)));
   }
   return S;
 }

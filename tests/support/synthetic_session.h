@@ -59,6 +59,7 @@ class SyntheticStation {
   // Attitude of the stand part S(t) (MF at t → MF at 0) and the turn in progress.
   Matrix3d Stand(double t_s) const;
   SyntheticOptions options_;
+  std::vector<Matrix3d> after_turn_;  // S after turns 0..i, all of them over
   Matrix3d C_mf0_to_gcrs_;
   Vector3d earth_axis_gcrs_;
   Vector3d up0_gcrs_;

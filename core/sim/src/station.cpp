@@ -107,6 +107,16 @@ void StandSchedule::Angles(double t, double* az, double* tilt, double* az_rate, 
   }
 }
 
+bool StandSchedule::StillThrough(double t0, double t1) const {
+  // The segment of t0 found as Angles() finds it.
+  size_t i =
+      static_cast<size_t>(std::upper_bound(starts_s_.begin(), starts_s_.end(), t0) - starts_s_.begin());
+  i = i == 0 ? 0 : i - 1;
+  if (i >= segments_.size()) return true;
+  if (segments_[i].kind != StandSegment::Kind::kHold || t0 < starts_s_[i]) return false;
+  return i + 1 >= starts_s_.size() || t1 < starts_s_[i + 1];
+}
+
 Result<Scenario> ParseScenario(const std::string& name) {
   if (name == "paper") return Scenario::kPaper;
   if (name == "single-axis") return Scenario::kSingleAxis;
@@ -287,6 +297,14 @@ Vector3d Station::IntegratedRate(double t0, double t1) const {
     cuts[n++] = *it;
   cuts[n++] = t1;
   Vector3d sum = Vector3d::Zero();
+  if (n == 2 && schedule_.StillThrough(t0, t1)) {
+    // A sample inside a hold (most of a session): the rate is one value at every node, evaluated once; the
+    // sum is the same five terms, so the same bits as evaluating it five times.
+    const Vector3d w_still = omega_mf(t0);
+    const double half = 0.5 * (t1 - t0);
+    for (int i = 0; i < 5; ++i) sum += half * w[i] * w_still;
+    return sum;
+  }
   for (int p = 0; p + 1 < n; ++p) {
     const double half = 0.5 * (cuts[p + 1] - cuts[p]), mid = 0.5 * (cuts[p + 1] + cuts[p]);
     for (int i = 0; i < 5; ++i) sum += half * w[i] * omega_mf(mid + half * x[i]);

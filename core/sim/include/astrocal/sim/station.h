@@ -78,6 +78,9 @@ class StandSchedule {
               double* tilt_rate) const;
   // Times inside a turn where the rate's derivative jumps (a turn's start and end): quadrature splits there.
   const std::vector<double>& kinks_s() const { return kinks_s_; }
+  // Whether [t0, t1] lies in one hold (or after the last segment): the angles are those of t0 throughout and
+  // the rates zero, so that the body rate is one value there.
+  bool StillThrough(double t0_s, double t1_s) const;
   const std::vector<StandSegment>& segments() const { return segments_; }
   const std::vector<double>& segment_starts_s() const { return starts_s_; }
 
