@@ -94,12 +94,13 @@ astrocal_add_test(NAME hostile_clients_test PCH service LABELS server
 # The service's API end to end, by subject (real server processes on loopback).
 astrocal_add_test(NAME server_api_test PCH service LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
-          server/model_check_api_test.cpp server/plan_api_test.cpp
+          server/model_check_api_test.cpp server/plan_api_test.cpp server/metrics_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 
 # The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
 astrocal_add_test(NAME rest_json_test PCH service LABELS server fast
   SOURCES server/rest_json_test.cpp server/rest_cookie_test.cpp server/rest_routes_test.cpp
+          server/status_map_test.cpp
   LIBS astrocal_server_lib)
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.

@@ -20,7 +20,8 @@ const Status kStarting = Status(StatusCode::kUnavailable,
 
 class StatusMessageInterceptor final : public grpc::experimental::Interceptor {
  public:
-  explicit StatusMessageInterceptor(std::string method) : method_(std::move(method)) {}
+  StatusMessageInterceptor(std::string method, Metrics* metrics)
+      : method_(std::move(method)), metrics_(metrics) {}
   void Intercept(grpc::experimental::InterceptorBatchMethods* methods) override {
     if (methods->QueryInterceptionHookPoint(grpc::experimental::InterceptionHookPoints::PRE_SEND_STATUS)) {
       const grpc::Status st = methods->GetSendStatus();
@@ -38,19 +39,22 @@ class StatusMessageInterceptor final : public grpc::experimental::Interceptor {
                                    "UTF-8, or damaged bytes): nothing was done")
                 : grpc::Status(st.error_code(), "gRPC ended " + method_ + " without a message"));
       }
+      if (!st.ok() && metrics_ != nullptr)
+        metrics_->CountError(GrpcCodeName(methods->GetSendStatus().error_code()), "grpc");
     }
     methods->Proceed();
   }
 
  private:
   std::string method_;
+  Metrics* metrics_;
 };
 
 }  // namespace
 
 grpc::experimental::Interceptor* StatusMessageInterceptorFactory::CreateServerInterceptor(
     grpc::experimental::ServerRpcInfo* info) {
-  return new StatusMessageInterceptor(info->method() ? info->method() : "?");
+  return new StatusMessageInterceptor(info->method() ? info->method() : "?", metrics_);
 }
 
 Result<std::shared_ptr<grpc::ServerCredentials>> GrpcServerCredentials(const TlsSettings& tls) {

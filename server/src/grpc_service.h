@@ -87,9 +87,15 @@ Result<std::shared_ptr<grpc::ServerCredentials>> GrpcServerCredentials(const Tls
 // Replaces a status gRPC itself makes without a message (a request that is not a valid protobuf message, for
 // example a string field that is not UTF-8: INTERNAL with an empty message) by INVALID_ARGUMENT naming the
 // method and what is wrong. Every other status passes as it is.
+// And counts every call that ends with an error in `metrics` (astrocal_errors_total, transport "grpc"), by
+// the status it leaves with: refused opens, NOT_FOUND, UNAUTHENTICATED as much as a failed solve.
 class StatusMessageInterceptorFactory final : public grpc::experimental::ServerInterceptorFactoryInterface {
  public:
+  explicit StatusMessageInterceptorFactory(Metrics* metrics) : metrics_(metrics) {}
   grpc::experimental::Interceptor* CreateServerInterceptor(grpc::experimental::ServerRpcInfo* info) override;
+
+ private:
+  Metrics* metrics_;
 };
 
 }  // namespace astrocal::server

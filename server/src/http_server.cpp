@@ -392,6 +392,13 @@ HttpServer::HttpServer(const Limits& limits) : limits_(limits) {
     res.set_content(ErrorBody(framing), "application/json");
     return HandlerResponse::Handled;
   });
+  // cpp-httplib calls its logger after each response it wrote (a route's, an error handler's).
+  set_logger([this](const httplib::Request&, const httplib::Response& res) { CountAnswer(res.status); });
+}
+
+void HttpServer::CountAnswer(int status) const {
+  const std::string code = TakeErrorBodyCode();  // taken whatever the status: a watch's error event is 200
+  if (status >= 400 && on_error_) on_error_(code.empty() ? "UNKNOWN" : code);
 }
 
 HttpServer::~HttpServer() {
@@ -445,6 +452,7 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
              fmt::format("{} connections are open, the limit (limits.max_http_connections): try again in a "
                          "moment",
                          limits_.max_http_connections));
+    CountAnswer(503);
   } else {
     for (int count = kMaxRequestsPerConnection; count > 0 && !stopping_; --count) {
       if (!strm.WaitForRequest()) break;
@@ -453,11 +461,13 @@ bool HttpServer::process_and_close_socket(socket_t sock) {
       bool connection_closed = false;
       const bool ok = process_request(strm, count == 1 || stopping_, connection_closed, {});
       if (!ok || t_close_after_response) linger = true;
-      if (!ok && strm.expired() && strm.written() == 0)
+      if (!ok && strm.expired() && strm.written() == 0) {
         WriteRaw(strm, 408, "Request Timeout", "DEADLINE_EXCEEDED",
                  fmt::format("the request did not arrive within {:g} s (limits.http_request_timeout_s): send "
                              "it at once, not byte by byte",
                              limits_.http_request_timeout_s));
+        CountAnswer(408);
+      }
       if (!ok || connection_closed || t_close_after_response) break;
     }
   }

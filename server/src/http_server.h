@@ -13,6 +13,7 @@
 // clang-format on
 
 #include <atomic>
+#include <functional>
 #include <memory>
 
 typedef struct ssl_ctx_st SSL_CTX;
@@ -47,12 +48,22 @@ class HttpServer final : public httplib::Server {
   // max_body_bytes: else kResourceExhausted) and one Transfer-Encoding ("chunked"), never both. A request
   // that fails is answered 400 (413) and its connection closed, before its body is read.
   static Status CheckFraming(const httplib::Request& req, uint64_t max_body_bytes);
+  // Called once for every answer with an HTTP status of 400 or more, as it leaves, with the gRPC status name
+  // its body gives ("NOT_FOUND"): the routes' errors, cpp-httplib's own, the 408 and 503 written by hand (set
+  // before Bind; the metrics count them).
+  void OnErrorAnswered(std::function<void(const std::string& code)> counter) {
+    on_error_ = std::move(counter);
+  }
 
  private:
   // Overrides cpp-httplib's own connection loop (a private virtual of httplib::Server).
   bool process_and_close_socket(socket_t sock) override;
 
+  // One answer left with this HTTP status: counted when it is an error (on_error_).
+  void CountAnswer(int status) const;
+
   const Limits limits_;
+  std::function<void(const std::string& code)> on_error_;
   std::shared_ptr<SSL_CTX> tls_;
   std::atomic<int> active_{0};
   std::atomic<bool> stopping_{false};

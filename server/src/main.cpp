@@ -217,6 +217,9 @@ int main(int argc, char** argv) {
     return kExitBadStart;
   }
   astrocal::server::Metrics metrics;
+  metrics.SetBuildInfo(astrocal::kVersion, astrocal::BuildCommit(), astrocal::BuildDirty(),
+                       astrocal::BuildDate());
+  http.OnErrorAnswered([&metrics](const std::string& code) { metrics.CountError(code, "rest"); });
   astrocal::server::BodyBudget body_budget(settings.limits.max_inflight_body_bytes,
                                            &metrics.body_bytes_in_flight);
   astrocal::server::CalibrationServiceImpl service(authenticator, body_budget);
@@ -233,7 +236,7 @@ int main(int argc, char** argv) {
   builder.SetResourceQuota(quota);
   builder.RegisterService(&service);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
-  interceptors.push_back(std::make_unique<astrocal::server::StatusMessageInterceptorFactory>());
+  interceptors.push_back(std::make_unique<astrocal::server::StatusMessageInterceptorFactory>(&metrics));
   builder.experimental().SetInterceptorCreators(std::move(interceptors));
   std::unique_ptr<grpc::Server> rpc_server = builder.BuildAndStart();
   if (!rpc_server || grpc_port == 0) {

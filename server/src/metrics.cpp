@@ -1,6 +1,15 @@
 #include "metrics.h"
 
 #include <fmt/format.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <limits>
+#include <sstream>
+#include <vector>
 
 namespace astrocal::server {
 
@@ -22,9 +31,88 @@ std::string Histogram::Render(const std::string& name, const std::string& help) 
   return out;
 }
 
-void Metrics::CountError(const std::string& kind) {
+void Metrics::CountError(std::string_view code, std::string_view transport) {
   std::lock_guard<std::mutex> lock(errors_mutex_);
-  ++errors_[kind];
+  ++errors_[{std::string(code), std::string(transport)}];
+}
+
+void Metrics::SetBuildInfo(std::string version, std::string commit, bool dirty, std::string date) {
+  build_version_ = std::move(version);
+  build_commit_ = std::move(commit);
+  build_dirty_ = dirty;
+  build_date_ = std::move(date);
+}
+
+namespace {
+
+// A label value in the text format: backslash, double quote and line feed escaped.
+std::string LabelValue(const std::string& v) {
+  std::string out;
+  for (char c : v) {
+    if (c == '\\' || c == '"') out += '\\';
+    if (c == '\n') {
+      out += "\\n";
+      continue;
+    }
+    out += c;
+  }
+  return out;
+}
+
+}  // namespace
+
+std::string RenderProcessMetrics() {
+  std::string out;
+  const auto series = [&](const char* name, const char* type, const char* help, const std::string& value) {
+    out += fmt::format("# HELP {} {}\n# TYPE {} {}\n{} {}\n", name, help, name, type, name, value);
+  };
+  const long ticks = sysconf(_SC_CLK_TCK), page = sysconf(_SC_PAGESIZE);
+  // /proc/self/stat: the fields after the command's closing parenthesis (proc(5)): 3 state … 14 utime, 15
+  // stime, 20 num_threads, 22 starttime (clock ticks after boot), 23 vsize (bytes), 24 rss (pages).
+  std::ifstream stat_file("/proc/self/stat");
+  const std::string stat((std::istreambuf_iterator<char>(stat_file)), {});
+  const size_t close = stat.rfind(')');
+  if (close != std::string::npos && ticks > 0) {
+    std::istringstream fields(stat.substr(close + 2));
+    std::vector<std::string> f((std::istream_iterator<std::string>(fields)), {});
+    const auto field = [&](size_t n) { return n - 3 < f.size() ? std::stod(f[n - 3]) : -1.0; };
+    if (f.size() >= 22) {
+      series("process_cpu_seconds_total", "counter", "Total user and system CPU time spent in seconds.",
+             fmt::format("{}", (field(14) + field(15)) / static_cast<double>(ticks)));
+      series("process_virtual_memory_bytes", "gauge", "Virtual memory size in bytes.",
+             fmt::format("{:.0f}", field(23)));
+      series("process_resident_memory_bytes", "gauge", "Resident memory size in bytes.",
+             fmt::format("{:.0f}", field(24) * static_cast<double>(page)));
+      series("process_threads", "gauge", "Number of OS threads in the process.",
+             fmt::format("{:.0f}", field(20)));
+      // The start: boot time (/proc/stat btime) plus starttime.
+      std::ifstream proc_stat("/proc/stat");
+      std::string key;
+      double btime = -1.0;
+      while (proc_stat >> key) {
+        if (key == "btime") {
+          proc_stat >> btime;
+          break;
+        }
+        proc_stat.ignore(std::numeric_limits<std::streamsize>::max(), '\n');
+      }
+      if (btime > 0.0)
+        series("process_start_time_seconds", "gauge",
+               "Start time of the process since unix epoch in seconds.",
+               fmt::format("{}", btime + field(22) / static_cast<double>(ticks)));
+    }
+  }
+  std::error_code ec;
+  size_t fds = 0;
+  for (auto it = std::filesystem::directory_iterator("/proc/self/fd", ec);
+       !ec && it != std::filesystem::directory_iterator(); it.increment(ec))
+    ++fds;
+  if (!ec) series("process_open_fds", "gauge", "Number of open file descriptors.", std::to_string(fds));
+  rlimit limit{};
+  if (getrlimit(RLIMIT_NOFILE, &limit) == 0 && limit.rlim_cur != RLIM_INFINITY)
+    series("process_max_fds", "gauge", "Maximum number of open file descriptors.",
+           std::to_string(limit.rlim_cur));
+  return out;
 }
 
 std::string Metrics::Render() const {
@@ -52,10 +140,22 @@ std::string Metrics::Render() const {
   out += ack_latency_s.Render("astrocal_ack_latency_seconds",
                               "Time from a packet's arrival to its acknowledgement");
   out += solve_duration_s.Render("astrocal_solve_duration_seconds", "Duration of final solves");
-  std::lock_guard<std::mutex> lock(errors_mutex_);
-  out += "# HELP astrocal_errors_total Requests refused, by status\n# TYPE astrocal_errors_total counter\n";
-  for (const auto& [kind, n] : errors_)
-    out += fmt::format("astrocal_errors_total{{code=\"{}\"}} {}\n", kind, n);
+  out += fmt::format(
+      "# HELP astrocal_build_info What was built: its version, git commit and build date\n"
+      "# TYPE astrocal_build_info gauge\n"
+      "astrocal_build_info{{version=\"{}\",commit=\"{}\",dirty=\"{}\",built=\"{}\"}} 1\n",
+      LabelValue(build_version_), LabelValue(build_commit_), build_dirty_ ? "true" : "false",
+      LabelValue(build_date_));
+  {
+    std::lock_guard<std::mutex> lock(errors_mutex_);
+    out +=
+        "# HELP astrocal_errors_total Requests answered with an error, by gRPC status and transport\n"
+        "# TYPE astrocal_errors_total counter\n";
+    for (const auto& [key, n] : errors_)
+      out +=
+          fmt::format("astrocal_errors_total{{code=\"{}\",transport=\"{}\"}} {}\n", key.first, key.second, n);
+  }
+  out += RenderProcessMetrics();
   return out;
 }
 

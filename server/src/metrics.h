@@ -1,5 +1,7 @@
 // Prometheus text metrics (GET /metrics): active sessions, samples and epochs ingested, ack latency, solves
-// and their duration, errors by kind.
+// and their duration; every request refused, by its status code and transport, counted where the answer
+// leaves (the gRPC interceptor, the REST port's HTTP layer); what was built (astrocal_build_info); and the
+// process's own series (process_*, read from /proc/self as Prometheus's client libraries do).
 #pragma once
 
 #include <array>
@@ -7,6 +9,8 @@
 #include <map>
 #include <mutex>
 #include <string>
+#include <string_view>
+#include <utility>
 
 namespace astrocal::server {
 
@@ -36,12 +40,22 @@ struct Metrics {
   std::atomic<int64_t> model_inconsistent{0};  // … and found the header's error model contradicted (§15)
   Histogram ack_latency_s;
   Histogram solve_duration_s;
-  void CountError(const std::string& kind);
+  // One request answered with an error: its gRPC status name ("NOT_FOUND") and "grpc" or "rest".
+  void CountError(std::string_view code, std::string_view transport);
+  // The labels of astrocal_build_info (set once at start, before the first Render).
+  void SetBuildInfo(std::string version, std::string commit, bool dirty, std::string date);
   std::string Render() const;
 
  private:
   mutable std::mutex errors_mutex_;
-  std::map<std::string, uint64_t> errors_;
+  std::map<std::pair<std::string, std::string>, uint64_t> errors_;  // (code, transport)
+  std::string build_version_ = "unknown", build_commit_ = "unknown", build_date_ = "unknown";
+  bool build_dirty_ = false;
 };
+
+// The process's series (process_cpu_seconds_total, process_resident_memory_bytes,
+// process_virtual_memory_bytes, process_open_fds, process_max_fds, process_start_time_seconds,
+// process_threads) in Prometheus's text format, from /proc/self; what cannot be read is left out.
+std::string RenderProcessMetrics();
 
 }  // namespace astrocal::server

@@ -113,7 +113,6 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   const std::string& id = s->id();
   const auto answer = [&](const Result<v1::Calibration>& r) { EndFinish(*s, r, release); };
   if (!cal.ok()) {
-    metrics_.CountError(GrpcCodeName(cal.status().code()));
     spdlog::info("session {} ({}): finish refused, nothing stored: {}", id, s->record.serial,
                  cal.status().message());
     if (s->record.state != kStateOpen) ReleaseJob(*s);

@@ -27,9 +27,7 @@ void SessionManager::FillResponse(const IngestAck& ack, v1::IngestResponse* out)
 
 void SessionManager::IngestAsync(const Caller& caller, const v1::IngestRequest& p, Reply<IngestAck> reply) {
   // By value: it may run after this function has returned (the session looked up in the storage).
-  const auto refuse = [this, id = p.session_id(), sequence = p.sequence()](Status st,
-                                                                           const std::string& serial) {
-    metrics_.CountError(GrpcCodeName(st.code()));
+  const auto refuse = [id = p.session_id(), sequence = p.sequence()](Status st, const std::string& serial) {
     spdlog::warn("session {} ({}): packet {} refused: {}", Quoted(id), serial, sequence, st.ToString());
     return st;
   };
@@ -65,7 +63,6 @@ void SessionManager::IngestOnStrand(const std::shared_ptr<Session>& s, const Cal
   const auto started = Clock::now();
   const std::string& serial = s->record.serial;
   const auto refuse = [&](Status st) {
-    metrics_.CountError(GrpcCodeName(st.code()));
     spdlog::warn("session {} ({}): packet {} refused: {}", Quoted(p.session_id()), serial, p.sequence(),
                  st.ToString());
     reply(std::move(st));
@@ -166,7 +163,6 @@ void SessionManager::Committed(const std::shared_ptr<Session>& s, const Caller& 
                     : StorageFailure(stored, fmt::format("packet {} could not be stored", p.sequence()),
                                      "it is not acknowledged: send it again");
     if (HeldElsewhere(stored)) LetGo(*s, stored.message());
-    metrics_.CountError(GrpcCodeName(st.code()));
     spdlog::warn("session {} ({}): packet {} refused: {}", s->id(), serial, p.sequence(), st.ToString());
     reply(std::move(st));
     --in_flight_;

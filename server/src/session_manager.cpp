@@ -265,7 +265,6 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
           return st;
         // Through another server until now (a station that failed over): taken over once that server is gone.
         if (Status st = Hold(*s); !st.ok()) {
-          metrics_.CountError(GrpcCodeName(st.code()));
           return st;
         }
         if (s->record.state == kStateAbandoned || s->record.state == kStateNeedsRepair) {
@@ -273,7 +272,6 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
           // replayed).
           auto place = places_.Take(s->owner());
           if (!place.ok()) {
-            metrics_.CountError(GrpcCodeName(place.status().code()));
             return place.status();
           }
           const std::string was = s->record.state;
@@ -290,7 +288,6 @@ void SessionManager::OpenAsync(const Caller& caller, v1::OpenSessionRequest req,
           }
           if (!st.ok()) {
             ReleaseJob(*s);
-            metrics_.CountError(GrpcCodeName(st.code()));
             return st;  // the place goes back with `place`
           }
           s->Become(kStateOpen, "", std::move(place).value());
@@ -357,7 +354,6 @@ Result<v1::OpenSessionResponse> SessionManager::OpenBlocking(const Caller& calle
       if (!job.ok()) return job.status();
       auto place = places_.Take(caller.token);
       if (!place.ok()) {
-        metrics_.CountError(GrpcCodeName(place.status().code()));
         return place.status();
       }
       SessionRecord proposed;

@@ -98,7 +98,6 @@ Status SessionManager::Hold(Session& s) {
     auto taken_place = places_.Take(s.owner());  // a place among the open sessions, reserved
     if (!taken_place.ok()) {
       const Status& st = taken_place.status();
-      metrics_.CountError("RESOURCE_EXHAUSTED");
       (void)storage_.ReleaseSession(s.record.id);  // another server may take it
       return Status(StatusCode::kResourceExhausted,
                     fmt::format("session {} cannot be taken over here: {}", s.record.id, st.message()))

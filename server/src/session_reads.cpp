@@ -19,7 +19,6 @@ Status SessionManager::Check(const Caller& caller, Action action, const std::str
                              const std::string& what) {
   Status st = Permit(caller, action, owner);
   if (!st.ok()) {
-    metrics_.CountError(GrpcCodeName(st.code()));
     spdlog::warn("{}: denied: {}", what, st.message());
   }
   return st;

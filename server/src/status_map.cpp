@@ -1,7 +1,11 @@
 #include "status_map.h"
 
+#include <google/protobuf/util/json_util.h>
+
 #include <cmath>
+#include <iterator>
 #include <nlohmann/json.hpp>
+#include <utility>
 
 #include "google/rpc/error_details.pb.h"
 #include "google/rpc/status.pb.h"
@@ -20,11 +24,11 @@ grpc::Status Plain(const Status& s);
 
 }  // namespace
 
-grpc::Status ToGrpc(const Status& s) {
-  grpc::Status plain = Plain(s);
-  if (s.ok() || (s.reason().empty() && s.retry_after_s() <= 0.0)) return plain;
-  // The standard error model: google.rpc.Status in the trailer grpc-status-details-bin, with an ErrorInfo
-  // (the reason, domain astrocal.v1) and a RetryInfo (the hint), as gRPC clients of every language read them.
+namespace {
+
+// The standard error model: google.rpc.Status with an ErrorInfo (the reason, domain astrocal.v1) and a
+// RetryInfo (the hint), as gRPC clients of every language read them; the REST body carries the same details.
+google::rpc::Status RichStatus(const Status& s, const grpc::Status& plain) {
   google::rpc::Status detail;
   detail.set_code(static_cast<int>(plain.error_code()));
   detail.set_message(plain.error_message());
@@ -41,7 +45,16 @@ grpc::Status ToGrpc(const Status& s) {
     retry.mutable_retry_delay()->set_nanos(static_cast<int32_t>((s.retry_after_s() - whole) * 1e9));
     detail.add_details()->PackFrom(retry);
   }
-  return {plain.error_code(), plain.error_message(), detail.SerializeAsString()};
+  return detail;
+}
+
+}  // namespace
+
+grpc::Status ToGrpc(const Status& s) {
+  grpc::Status plain = Plain(s);
+  if (s.ok() || (s.reason().empty() && s.retry_after_s() <= 0.0)) return plain;
+  // In the trailer grpc-status-details-bin.
+  return {plain.error_code(), plain.error_message(), RichStatus(s, plain).SerializeAsString()};
 }
 
 namespace {
@@ -109,13 +122,49 @@ const char* GrpcCodeName(StatusCode code) {
   return code == StatusCode::kNotConverged ? "ABORTED" : StatusCodeName(code);
 }
 
-std::string ErrorBody(int, const std::string& code_name, const std::string& message) {
-  const nlohmann::json body = {{"error", {{"code", code_name}, {"message", message}}}};
+namespace {
+thread_local std::string t_error_body_code;
+}  // namespace
+
+std::string TakeErrorBodyCode() {
+  return std::exchange(t_error_body_code, std::string());
+}
+
+const char* GrpcCodeName(grpc::StatusCode code) {
+  static constexpr const char* kNames[] = {
+      "OK",        "CANCELLED",      "UNKNOWN",           "INVALID_ARGUMENT",   "DEADLINE_EXCEEDED",
+      "NOT_FOUND", "ALREADY_EXISTS", "PERMISSION_DENIED", "RESOURCE_EXHAUSTED", "FAILED_PRECONDITION",
+      "ABORTED",   "OUT_OF_RANGE",   "UNIMPLEMENTED",     "INTERNAL",           "UNAVAILABLE",
+      "DATA_LOSS", "UNAUTHENTICATED"};
+  const int i = static_cast<int>(code);
+  return i >= 0 && i < static_cast<int>(std::size(kNames)) ? kNames[i] : "UNKNOWN";
+}
+
+std::string ErrorBody(int http_status, const std::string& code_name, const std::string& message) {
+  t_error_body_code = code_name;
+  const nlohmann::json body = {{"error",
+                                {{"code", http_status},
+                                 {"status", code_name},
+                                 {"message", message},
+                                 {"details", nlohmann::json::array()}}}};
   return body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
 std::string ErrorBody(const Status& s) {
-  nlohmann::json error = {{"code", GrpcCodeName(s.code())}, {"message", MessageOf(s)}};
+  t_error_body_code = GrpcCodeName(s.code());
+  const grpc::Status plain = Plain(s);
+  nlohmann::json error = {{"code", HttpStatus(s.code())},
+                          {"status", GrpcCodeName(s.code())},
+                          {"message", MessageOf(s)},
+                          {"details", nlohmann::json::array()}};
+  if (!s.reason().empty() || s.retry_after_s() > 0.0) {
+    // The details as the Protobuf JSON mapping renders them ({"@type": "type.googleapis.com/…", …}), the same
+    // messages as gRPC's trailer.
+    std::string rich;
+    if (google::protobuf::util::MessageToJsonString(RichStatus(s, plain), &rich).ok())
+      error["details"] =
+          nlohmann::json::parse(rich, nullptr, false).value("details", nlohmann::json::array());
+  }
   if (!s.reason().empty()) error["reason"] = s.reason();
   if (s.retry_after_s() > 0.0) error["retry_after_s"] = s.retry_after_s();
   return nlohmann::json{{"error", error}}.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);

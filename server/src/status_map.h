@@ -23,8 +23,14 @@ grpc::Status ToGrpc(const Status& status);
 int HttpStatus(StatusCode code);
 // The gRPC name of a code ("INVALID_ARGUMENT"), for REST bodies and metrics.
 const char* GrpcCodeName(StatusCode code);
-// {"error": {"code": "<gRPC name>", "message": "…"}}, and "reason" and "retry_after_s" when the status has
-// them: always valid JSON (invalid UTF-8 in the message replaced).
+const char* GrpcCodeName(grpc::StatusCode code);
+// The gRPC name in the last error body this thread rendered (ErrorBody), taken (and forgotten): the REST port
+// counts each error answer by the code its body names, where the response leaves (http_server.cpp).
+std::string TakeErrorBodyCode();
+// The REST error body, Google's JSON error format (AIP-193): {"error": {"code": <HTTP status>, "status":
+// "<gRPC name>", "message": "…", "details": [google.rpc.ErrorInfo, google.rpc.RetryInfo as the Protobuf JSON
+// mapping has them]}}, and "reason" and "retry_after_s" beside them when the status has them: always valid
+// JSON (invalid UTF-8 in the message replaced).
 std::string ErrorBody(const Status& status);
 // The value of a Retry-After header for the status (whole seconds, rounded up), or "" without a hint.
 std::string RetryAfterHeader(const Status& status);

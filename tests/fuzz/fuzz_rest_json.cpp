@@ -2,10 +2,11 @@
 // parses), then what the server checks at its edge before a session sees it: an OpenSession's header through
 // the adapter (units, ranges, cameras), an ingest's epochs against the fuzz unit's cameras and its IMU batch.
 // The first byte chooses the route: 0 POST /v1/sessions, 1 …:ingest, 2 …:finish, 3 …:cancel (modulo 4).
-// Every refusal must render as the REST error body {"error": {"code", "message"}}, valid JSON. And the reader
-// against protobuf 3.21's own JsonStringToMessage (issue 23): a body the server takes, which then has no key
-// twice, protobuf takes too and reads to the same message (MessageDifferencer, NaN equal to NaN, and the same
-// bytes); so a body protobuf refuses, the server refuses. The empty body is the REST layer's own (defaults).
+// Every refusal must render as the REST error body {"error": {"code", "status", "message", "details"}}, valid
+// JSON. And the reader against protobuf 3.21's own JsonStringToMessage (issue 23): a body the server takes,
+// which then has no key twice, protobuf takes too and reads to the same message (MessageDifferencer, NaN
+// equal to NaN, and the same bytes); so a body protobuf refuses, the server refuses. The empty body is the
+// REST layer's own (defaults).
 #include <google/protobuf/io/coded_stream.h>
 #include <google/protobuf/io/zero_copy_stream_impl_lite.h>
 #include <google/protobuf/util/field_comparator.h>
@@ -37,8 +38,10 @@ void ExpectErrorBody(const Status& st) {
   if (st.ok()) return;
   const nlohmann::json body = nlohmann::json::parse(server::ErrorBody(st), nullptr, false);
   if (body.is_discarded() || !body.contains("error") || !body["error"]["message"].is_string() ||
-      body["error"]["code"] != server::GrpcCodeName(st.code()))
-    Fail("the error body of " + st.ToString() + " is not {\"error\": {\"code\", \"message\"}}");
+      body["error"]["status"] != server::GrpcCodeName(st.code()) ||
+      body["error"]["code"] != server::HttpStatus(st.code()) || !body["error"]["details"].is_array())
+    Fail("the error body of " + st.ToString() +
+         " is not {\"error\": {\"code\", \"status\", \"message\", \"details\"}}");
 }
 
 std::string DeterministicBytes(const google::protobuf::Message& m) {

@@ -575,7 +575,8 @@ TEST_F(AuthServer, ARevokedTokenIsRefusedOnTheNextPacketOfItsOpenStreamAndItsWat
   const json error = ErrorEventData(rest.text());
   ASSERT_TRUE(error.is_object()) << rest.text();
   EXPECT_EQ(error["error"].value("reason", ""), "TOKEN_REVOKED") << error.dump();
-  EXPECT_EQ(error["error"].value("code", ""), "UNAUTHENTICATED") << error.dump();
+  EXPECT_EQ(error["error"].value("status", ""), "UNAUTHENTICATED") << error.dump();
+  EXPECT_EQ(error["error"].value("code", 0), 401) << error.dump();
   EXPECT_EQ(rest.text().find("data: ", rest.text().find("event: error") + 20), std::string::npos)
       << "nothing after the error event: " << rest.text();
   RecordProperty("grpc_watch_ended_after_reload_ms", static_cast<int>(grpc_watch_s * 1000));
@@ -654,7 +655,15 @@ TEST_F(AuthQuota, OneTokenCannotOpenMoreThanItsQuotaAndCancellingGivesItsPlaceBa
   const json refusal = json::parse(rest->body, nullptr, false);
   ASSERT_TRUE(refusal.is_object()) << rest->body;
   EXPECT_EQ(refusal["error"].value("reason", ""), "OVERLOADED") << rest->body;
-  EXPECT_EQ(refusal["error"].value("code", ""), "RESOURCE_EXHAUSTED") << rest->body;
+  EXPECT_EQ(refusal["error"].value("status", ""), "RESOURCE_EXHAUSTED") << rest->body;
+  EXPECT_EQ(refusal["error"].value("code", 0), 413) << rest->body;
+  // The reason as google.rpc.ErrorInfo in the details, as gRPC's trailer has it.
+  ASSERT_TRUE(refusal["error"]["details"].is_array()) << rest->body;
+  bool info = false;
+  for (const json& d : refusal["error"]["details"])
+    info = info || (d.value("@type", "") == "type.googleapis.com/google.rpc.ErrorInfo" &&
+                    d.value("reason", "") == "OVERLOADED" && d.value("domain", "") == "astrocal.v1");
+  EXPECT_TRUE(info) << rest->body;
   EXPECT_NE(refusal["error"].value("message", "").find("limits.max_open_sessions_per_caller"),
             std::string::npos)
       << rest->body;

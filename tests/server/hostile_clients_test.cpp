@@ -83,11 +83,13 @@ class RawConnection {
   bool connected_ = false;
 };
 
-// {"error": {"code", "message"}} with the code named.
+// {"error": {"code": HTTP status, "status", "message", "details"}} with the status named.
 void ExpectErrorBody(const std::string& body, const std::string& code, const std::string& what) {
   const json j = json::parse(body, nullptr, false);
   ASSERT_TRUE(j.is_object() && j.contains("error")) << what << ": " << body.substr(0, 300);
-  EXPECT_EQ(j["error"].value("code", ""), code) << what << ": " << body.substr(0, 300);
+  EXPECT_EQ(j["error"].value("status", ""), code) << what << ": " << body.substr(0, 300);
+  EXPECT_TRUE(j["error"]["code"].is_number_integer()) << what << ": " << body.substr(0, 300);
+  EXPECT_TRUE(j["error"]["details"].is_array()) << what << ": " << body.substr(0, 300);
   EXPECT_FALSE(j["error"].value("message", "").empty()) << what;
 }
 

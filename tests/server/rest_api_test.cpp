@@ -83,7 +83,11 @@ TEST(RestApi, RestGivesTheSameCalibrationWithTheKeysOfSolveJson) {
   res = http.Post("/v1/sessions", "{\"header\": 5}", "application/json");
   ASSERT_TRUE(res);
   EXPECT_EQ(res->status, 400);
-  EXPECT_NE(res->body.find("INVALID_ARGUMENT"), std::string::npos);
+  const auto error = nlohmann::json::parse(res->body)["error"];
+  EXPECT_EQ(error["code"], 400) << res->body;  // Google's JSON error format: the HTTP status, the gRPC name
+  EXPECT_EQ(error["status"], "INVALID_ARGUMENT") << res->body;
+  EXPECT_NE(error.value("message", "").find("header"), std::string::npos) << res->body;
+  EXPECT_TRUE(error["details"].is_array()) << res->body;
 }
 
 }  // namespace

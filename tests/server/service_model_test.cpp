@@ -319,8 +319,10 @@ class Runner {
     if (r.code != 0) {
       if (body->is_object() && body->contains("error")) {
         r.message = (*body)["error"].value("message", "");
-        Check((*body)["error"].value("code", "") == CodeText(r.code),
-              fmt::format("HTTP {} with the error code {}", res->status, (*body)["error"].value("code", "")));
+        Check((*body)["error"].value("status", "") == CodeText(r.code) &&
+                  (*body)["error"].value("code", 0) == res->status,
+              fmt::format("HTTP {} with the error status {} and code {}", res->status,
+                          (*body)["error"].value("status", ""), (*body)["error"].dump()));
       } else {
         Check(false,
               fmt::format("HTTP {} without an error body: \"{}\"", res->status, res->body.substr(0, 200)));
