@@ -411,16 +411,37 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
   ASSERT_TRUE(server.ok()) << server.Log();
   const std::string address = "127.0.0.1:" + std::to_string(port);
   std::string out;
-  // Part of it with packets of 1000 samples (the station is stopped after 1.5 s), then the rest with 7000.
-  RunCli(fmt::format("stream {} --server {} --samples-per-packet 1000 --rate 200", path, address), &out,
-         "timeout -s KILL 1.5 ");
+  // Part of it with packets of 1000 samples at the station's pace (a packet each 5 s of samples), the station
+  // killed once the server has acknowledged a packet (waited for, not timed: a loaded machine may take
+  // seconds to start it), then the rest with 7000.
   auto stub = server.Stub();
-  grpc::ClientContext ctx;
+  const std::string pid_file = (TestTempDir() / "resume-size.pid").string();
+  std::thread first_station([&] {
+    std::string ignored;
+    RunCli(fmt::format("stream {} --server {} --samples-per-packet 1000 --rate 200", path, address), &ignored,
+           "sh -c 'echo $$ >" + pid_file + "; exec \"$0\" \"$@\"' ");
+  });
   v1::ListSessionsResponse list;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);  // a guard, not a time
+  while (std::chrono::steady_clock::now() < deadline) {
+    grpc::ClientContext ctx;
+    list.Clear();
+    if (stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok() && list.sessions_size() == 1 &&
+        list.sessions(0).last_acknowledged_sequence() >= 1)
+      break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  pid_t station_pid = 0;
+  std::ifstream(pid_file) >> station_pid;
+  ASSERT_GT(station_pid, 0);
+  kill(station_pid, SIGKILL);
+  first_station.join();
+  grpc::ClientContext ctx;
   ASSERT_TRUE(stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok());
   ASSERT_EQ(list.sessions_size(), 1);
   const int64_t first_part = list.sessions(0).last_acknowledged_sequence();
-  EXPECT_GT(first_part, 0) << out;
+  EXPECT_GE(first_part, 1);
+  ASSERT_LT(first_part, 20) << "the first station was to stop well before the end of its session";
   ASSERT_EQ(
       RunCli(fmt::format("stream {} --server {} --samples-per-packet 7000 --json", path, address), &out), 0)
       << out;

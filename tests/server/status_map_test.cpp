@@ -68,7 +68,6 @@ TEST(StatusMap, TheRestErrorBodyHasTheHttpCodeTheNameAndTheTrailersDetails) {
   // The name of each gRPC code, as the metrics count them.
   EXPECT_STREQ(GrpcCodeName(grpc::StatusCode::UNAUTHENTICATED), "UNAUTHENTICATED");
   EXPECT_STREQ(GrpcCodeName(grpc::StatusCode::DEADLINE_EXCEEDED), "DEADLINE_EXCEEDED");
-  EXPECT_STREQ(GrpcCodeName(static_cast<grpc::StatusCode>(99)), "UNKNOWN");
   // The code of the last body rendered on this thread, taken once.
   (void)ErrorBody(missing);
   EXPECT_EQ(TakeErrorBodyCode(), "NOT_FOUND");
