@@ -40,6 +40,25 @@ class ConsoleVerdicts : public ConsoleInChromium {
     }
     return id;
   }
+  // Opens a session over REST and sends its packets [0, to) in `parts`, after each part waiting (once the
+  // condition holds) until the live estimate is of every increment received (issue 24: it is, within a
+  // bounded time of the last packet), so that the session's history has a point per part however loaded the
+  // machine is.
+  std::string StreamInParts(const Station& s, const std::string& key, size_t to, int parts) {
+    std::string id;
+    for (int k = 1; k <= parts; ++k) {
+      id = Stream(s, key, to * static_cast<size_t>(k - 1) / static_cast<size_t>(parts),
+                  to * static_cast<size_t>(k) / static_cast<size_t>(parts), id);
+      for (int i = 0; i < 2400; ++i) {  // a guard of 120 s, not a time
+        const json p = Get("/v1/sessions/" + id);
+        if (!p["condition"].value("holds", false)) break;
+        if (p.contains("estimate") && p["estimate"].value("increments", -1) == p.value("increments_used", -2))
+          break;
+        std::this_thread::sleep_for(std::chrono::milliseconds(50));
+      }
+    }
+    return id;
+  }
   // Opens a session's page and waits until its verdict card shows `verdict`.
   void OpenSessionPage(const std::string& id, const std::string& verdict, const std::string& what) {
     Eval("location.hash = " + Js("#/session/" + id));
@@ -77,12 +96,12 @@ TEST_F(ConsoleVerdicts, EachVerdictIsShownTheSameWayInTheListAndOnItsPage) {
   const Station cancelled = MakeStation(sim::Scenario::kShort, 36, "UNIT-CANCEL", 5000);
   // Before the page opens: two finished units, a single-axis one that streamed all it has, a station that
   // went silent three quarters through, and a cancelled session.
-  const std::string wide_id = Stream(widened, "wide", 0, widened.packets.size());
+  const std::string wide_id = StreamInParts(widened, "wide", widened.packets.size(), 5);
   Post("/v1/sessions/" + wide_id + ":finish", "");
   const std::string good_id = Stream(good, "good", 0, good.packets.size());
   Post("/v1/sessions/" + good_id + ":finish", "");
   const std::string axis_id = Stream(one_axis, "one-axis", 0, one_axis.packets.size());
-  const std::string silent_id = Stream(silent, "silent", 0, 3 * silent.packets.size() / 4);
+  const std::string silent_id = StreamInParts(silent, "silent", 3 * silent.packets.size() / 4, 4);
   const std::string cancel_id = Stream(cancelled, "cancel", 0, 2);
   Post("/v1/sessions/" + cancel_id + ":cancel", R"({"reason": "the stand's tilt axis jammed"})");
   // And an adaptive station that followed the server's plan to its target and finished.
