@@ -59,8 +59,9 @@ std::string LabelValue(const std::string& v) {
   return out;
 }
 
-}  // namespace
-
+// The process's series (process_cpu_seconds_total, process_resident_memory_bytes,
+// process_virtual_memory_bytes, process_open_fds, process_max_fds, process_start_time_seconds,
+// process_threads) in Prometheus's text format, from /proc/self; what cannot be read is left out.
 std::string RenderProcessMetrics() {
   std::string out;
   const auto series = [&](const char* name, const char* type, const char* help, const std::string& value) {
@@ -85,17 +86,20 @@ std::string RenderProcessMetrics() {
              fmt::format("{:.0f}", field(24) * static_cast<double>(page)));
       series("process_threads", "gauge", "Number of OS threads in the process.",
              fmt::format("{:.0f}", field(20)));
-      // The start: boot time (/proc/stat btime) plus starttime.
-      std::ifstream proc_stat("/proc/stat");
-      std::string key;
-      double btime = -1.0;
-      while (proc_stat >> key) {
-        if (key == "btime") {
-          proc_stat >> btime;
-          break;
+      // The start: boot time (/proc/stat btime, read once) plus starttime.
+      static const double btime = [] {
+        std::ifstream proc_stat("/proc/stat");
+        std::string key;
+        double seconds = -1.0;
+        while (proc_stat >> key) {
+          if (key == "btime") {
+            proc_stat >> seconds;
+            break;
+          }
+          proc_stat.ignore(std::numeric_limits<std::streamsize>::max(), '\n');
         }
-        proc_stat.ignore(std::numeric_limits<std::streamsize>::max(), '\n');
-      }
+        return seconds;
+      }();
       if (btime > 0.0)
         series("process_start_time_seconds", "gauge",
                "Start time of the process since unix epoch in seconds.",
@@ -114,6 +118,8 @@ std::string RenderProcessMetrics() {
            std::to_string(limit.rlim_cur));
   return out;
 }
+
+}  // namespace
 
 std::string Metrics::Render() const {
   std::string out;

@@ -53,9 +53,4 @@ struct Metrics {
   bool build_dirty_ = false;
 };
 
-// The process's series (process_cpu_seconds_total, process_resident_memory_bytes,
-// process_virtual_memory_bytes, process_open_fds, process_max_fds, process_start_time_seconds,
-// process_threads) in Prometheus's text format, from /proc/self; what cannot be read is left out.
-std::string RenderProcessMetrics();
-
 }  // namespace astrocal::server

@@ -23,10 +23,10 @@ std::string ToJson(const google::protobuf::Message& message) {
   return out;
 }
 
-void SendError(httplib::Response& res, const Status& st) {
-  res.status = HttpStatus(st.code());
+void SendError(httplib::Response& res, const Status& st, int http_status) {
+  res.status = http_status > 0 ? http_status : HttpStatus(st.code());
   if (const std::string after = RetryAfterHeader(st); !after.empty()) res.set_header("Retry-After", after);
-  res.set_content(ErrorBody(st), "application/json");
+  res.set_content(ErrorBody(st, res.status), "application/json");
 }
 
 void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message) {
@@ -190,13 +190,14 @@ bool ReadBody(const httplib::Request& req, httplib::Response& res, const httplib
     return false;
   }
   const auto over_budget = [&] {
-    res.set_header("Retry-After", "1");
-    SendError(res, Status(StatusCode::kResourceExhausted,
-                          fmt::format("the server is reading {} MiB of request bodies already, its budget "
-                                      "(limits.max_inflight_body_bytes): send this request again in a moment",
-                                      budget.limit() >> 20))
-                       .WithReason(reason::kOverloaded, 1.0));
-    res.status = 503;  // a moment's refusal, not a body too large
+    // A moment's refusal, not a body too large: 503 (its Retry-After from the status's hint).
+    SendError(res,
+              Status(StatusCode::kResourceExhausted,
+                     fmt::format("the server is reading {} MiB of request bodies already, its budget "
+                                 "(limits.max_inflight_body_bytes): send this request again in a moment",
+                                 budget.limit() >> 20))
+                  .WithReason(reason::kOverloaded, 1.0),
+              503);
     return false;
   };
   *share = budget.Open();

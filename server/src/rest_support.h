@@ -35,7 +35,9 @@ bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib
 // and values trimmed, a value's double quotes taken off: RFC 6265 §5.4 and §4.1.1).
 std::vector<std::string> CookieValues(std::string_view header, std::string_view name);
 // {"error": {"code", "message"}} with the HTTP status of the code.
-void SendError(httplib::Response& res, const Status& st);
+// The answer's HTTP status is HttpStatus(st.code()), or http_status when given (the body's `code` says the
+// same).
+void SendError(httplib::Response& res, const Status& st, int http_status = 0);
 void SendError(httplib::Response& res, int http_status, const std::string& code, const std::string& message);
 // The Protobuf JSON mapping, proto field names kept, every field printed, on one line.
 std::string ToJson(const google::protobuf::Message& message);

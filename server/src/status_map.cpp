@@ -150,10 +150,9 @@ std::string ErrorBody(int http_status, const std::string& code_name, const std::
   return body.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-std::string ErrorBody(const Status& s) {
+std::string ErrorBody(const Status& s, int http_status) {
   t_error_body_code = GrpcCodeName(s.code());
-  const grpc::Status plain = Plain(s);
-  nlohmann::json error = {{"code", HttpStatus(s.code())},
+  nlohmann::json error = {{"code", http_status > 0 ? http_status : HttpStatus(s.code())},
                           {"status", GrpcCodeName(s.code())},
                           {"message", MessageOf(s)},
                           {"details", nlohmann::json::array()}};
@@ -161,7 +160,7 @@ std::string ErrorBody(const Status& s) {
     // The details as the Protobuf JSON mapping renders them ({"@type": "type.googleapis.com/…", …}), the same
     // messages as gRPC's trailer.
     std::string rich;
-    if (google::protobuf::util::MessageToJsonString(RichStatus(s, plain), &rich).ok())
+    if (google::protobuf::util::MessageToJsonString(RichStatus(s, Plain(s)), &rich).ok())
       error["details"] =
           nlohmann::json::parse(rich, nullptr, false).value("details", nlohmann::json::array());
   }

@@ -31,7 +31,9 @@ std::string TakeErrorBodyCode();
 // "<gRPC name>", "message": "…", "details": [google.rpc.ErrorInfo, google.rpc.RetryInfo as the Protobuf JSON
 // mapping has them]}}, and "reason" and "retry_after_s" beside them when the status has them: always valid
 // JSON (invalid UTF-8 in the message replaced).
-std::string ErrorBody(const Status& status);
+// http_status: the answer's, when it is not HttpStatus(status.code()) (a moment's refusal over the budget of
+// bodies is 503 with RESOURCE_EXHAUSTED), so that `code` is always the status line's.
+std::string ErrorBody(const Status& status, int http_status = 0);
 // The value of a Retry-After header for the status (whole seconds, rounded up), or "" without a hint.
 std::string RetryAfterHeader(const Status& status);
 std::string ErrorBody(int http_status, const std::string& code_name, const std::string& message);

@@ -419,7 +419,7 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
   std::thread first_station([&] {
     std::string ignored;
     RunCli(fmt::format("stream {} --server {} --samples-per-packet 1000 --rate 200", path, address), &ignored,
-           "sh -c 'echo $$ >" + pid_file + "; exec \"$0\" \"$@\"' ");
+           "timeout -s KILL 300 sh -c 'echo $$ >" + pid_file + "; exec \"$0\" \"$@\"' ");
   });
   v1::ListSessionsResponse list;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(120);  // a guard, not a time
@@ -433,9 +433,9 @@ TEST(HostileClients, StreamResumesByDataWithAnotherPacketSizeAndSaysWhatItWaitsF
   }
   pid_t station_pid = 0;
   std::ifstream(pid_file) >> station_pid;
-  ASSERT_GT(station_pid, 0);
-  kill(station_pid, SIGKILL);
-  first_station.join();
+  if (station_pid > 0) kill(station_pid, SIGKILL);
+  first_station.join();  // on every path (a joinable thread at the end of scope would abort the test program)
+  ASSERT_GT(station_pid, 0) << "the first station never started";
   grpc::ClientContext ctx;
   ASSERT_TRUE(stub->ListSessions(&ctx, v1::ListSessionsRequest(), &list).ok());
   ASSERT_EQ(list.sessions_size(), 1);
@@ -551,7 +551,13 @@ TEST(HostileClients, ABurstOfLargeBodiesStaysWithinItsBudgetAndTheMemoryComesBac
         std::lock_guard<std::mutex> lock(mutex);
         ++answers[r ? r->status : -1];
         if (r && r->status == 503) {
-          EXPECT_FALSE(r->get_header_value("Retry-After").empty());
+          EXPECT_EQ(r->get_header_value_count("Retry-After"), 1u);
+          EXPECT_EQ(r->get_header_value("Retry-After"), "1");
+          // The body's code is the status line's (Google's JSON error format), its name the refusal's.
+          const json e = json::parse(r->body, nullptr, false);
+          EXPECT_TRUE(e.is_object() && e["error"].value("code", 0) == 503 &&
+                      e["error"].value("status", "") == "RESOURCE_EXHAUSTED")
+              << r->body.substr(0, 300);
         }
       });
     for (auto& t : clients) t.join();
