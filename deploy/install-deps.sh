@@ -33,6 +33,20 @@ if [[ "${1:-}" == "--runtime-only" ]]; then
   packages=("${RUNTIME_PACKAGES[@]}")
 fi
 
+# The OpenAPI description's validator (tests/tools/validate_openapi.py): python3's openapi-spec-validator when
+# it has one (the CI image's does); else the npm package @seriousme/openapi-schema-validator (pinned), under
+# /usr/local/lib/astrocal-tools, with Debian's nodejs and npm. Only a build machine needs it.
+TOOLS_DIR=/usr/local/lib/astrocal-tools
+NODE_VALIDATOR="@seriousme/openapi-schema-validator@2.11.0"
+needs_node_validator() {
+  [[ "${1:-}" != "--runtime-only" ]] && ! python3 -c 'import openapi_spec_validator' 2>/dev/null &&
+    [[ ! -f "$TOOLS_DIR/node_modules/@seriousme/openapi-schema-validator/index.js" ]]
+}
+if needs_node_validator "${1:-}"; then
+  command -v node >/dev/null || packages+=(nodejs)
+  command -v npm >/dev/null || packages+=(npm)
+fi
+
 missing=()
 for p in "${packages[@]}"; do
   if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
@@ -40,18 +54,24 @@ for p in "${packages[@]}"; do
   fi
 done
 
-if [[ ${#missing[@]} -eq 0 ]]; then
+if [[ ${#missing[@]} -eq 0 ]] && ! needs_node_validator "${1:-}"; then
   echo "install-deps: all ${#packages[@]} packages are already installed"
   exit 0
 fi
 
 if [[ $(id -u) -ne 0 ]]; then
-  echo "install-deps: missing packages: ${missing[*]}" >&2
+  echo "install-deps: missing: ${missing[*]}${missing[*]:+ }$(needs_node_validator "${1:-}" && echo "$NODE_VALIDATOR (npm)")" >&2
   echo "install-deps: run this script as root (or with sudo) to install them" >&2
   exit 1
 fi
 
-echo "install-deps: installing ${missing[*]}"
-export DEBIAN_FRONTEND=noninteractive
-apt-get update -q
-apt-get install -y -q --no-install-recommends "${missing[@]}"
+if [[ ${#missing[@]} -gt 0 ]]; then
+  echo "install-deps: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q
+  apt-get install -y -q --no-install-recommends "${missing[@]}"
+fi
+if needs_node_validator "${1:-}"; then
+  echo "install-deps: installing $NODE_VALIDATOR under $TOOLS_DIR (the OpenAPI test's validator)"
+  npm install --no-audit --no-fund --prefix "$TOOLS_DIR" "$NODE_VALIDATOR"
+fi

@@ -33,9 +33,22 @@ add_custom_command(
           ${ASTROCAL_GOOGLEAPIS_PROTOS}
   DEPENDS ${ASTROCAL_GOOGLEAPIS_DEPENDS}
   COMMENT "Generating C++ from google/api and google/rpc")
-add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS})
+# calibration.proto with its comments (its source info), built into the library as bytes: the server's OpenAPI
+# description takes its descriptions from them (server/src/openapi.cpp).
+set(ASTROCAL_PROTO_COMMENTS ${ASTROCAL_PROTO_OUT}/calibration_with_comments.pb)
+set(ASTROCAL_PROTO_COMMENTS_CPP ${ASTROCAL_PROTO_OUT}/calibration_with_comments.cpp)
+add_custom_command(
+  OUTPUT ${ASTROCAL_PROTO_COMMENTS_CPP}
+  COMMAND protobuf::protoc --proto_path=${CMAKE_CURRENT_SOURCE_DIR} --proto_path=${ASTROCAL_GOOGLEAPIS_DIR}
+          --include_source_info --descriptor_set_out=${ASTROCAL_PROTO_COMMENTS} ${ASTROCAL_PROTO}
+  COMMAND ${CMAKE_COMMAND} -DIN=${ASTROCAL_PROTO_COMMENTS} -DOUT=${ASTROCAL_PROTO_COMMENTS_CPP}
+          -P ${PROJECT_SOURCE_DIR}/cmake/embed_descriptor.cmake
+  DEPENDS ${ASTROCAL_PROTO} ${PROJECT_SOURCE_DIR}/cmake/embed_descriptor.cmake
+  COMMENT "Embedding calibration.proto's comments")
+add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS} ${ASTROCAL_PROTO_COMMENTS_CPP})
 # protoc's sources each define file-local tables of the same names: never joined in a unity build.
-set_source_files_properties(${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+set_source_files_properties(${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS} ${ASTROCAL_PROTO_COMMENTS_CPP}
+                            PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
 add_library(astrocal::proto ALIAS astrocal_proto)
 target_include_directories(astrocal_proto SYSTEM PUBLIC ${ASTROCAL_PROTO_OUT})
 target_link_libraries(astrocal_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)

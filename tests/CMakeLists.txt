@@ -95,13 +95,18 @@ astrocal_add_test(NAME hostile_clients_test PCH service LABELS server
 astrocal_add_test(NAME server_api_test PCH service LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
           server/model_check_api_test.cpp server/plan_api_test.cpp server/metrics_test.cpp
+          server/openapi_api_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
+target_compile_definitions(server_api_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+                                                   ASTROCAL_OPENAPI_JSON="${PROJECT_BINARY_DIR}/openapi.json")
+add_dependencies(server_api_test astrocal_openapi)
 
 # The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
 astrocal_add_test(NAME rest_json_test PCH service LABELS server fast
   SOURCES server/rest_json_test.cpp server/rest_cookie_test.cpp server/rest_routes_test.cpp
-          server/status_map_test.cpp
+          server/status_map_test.cpp server/openapi_test.cpp
   LIBS astrocal_server_lib)
+target_compile_definitions(rest_json_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 # The console's routes (issue 14): the watches as Server-Sent Events, the reports, the page.
 astrocal_add_test(NAME console_routes_test PCH service LABELS server
@@ -154,3 +159,10 @@ add_test(NAME Package.AClusterNodesPassfileIsOneLibpqReads
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/package/cluster_entry_test.sh ${PROJECT_SOURCE_DIR})
 set_tests_properties(Package.AClusterNodesPassfileIsOneLibpqReads PROPERTIES LABELS server TIMEOUT 300
                      SKIP_RETURN_CODE 77)
+# The REST port's OpenAPI description (issue 26), the one the build wrote (server/CMakeLists.txt), against the
+# OpenAPI 3.0 schema with an independent validator (tests/tools/validate_openapi.py; deploy/install-deps.sh
+# provides one). Its content against the proto and a live server: tests/server/openapi_test.cpp and
+# openapi_api_test.cpp.
+add_test(NAME OpenApi.TheDescriptionIsValidOpenApi
+         COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/tools/validate_openapi.py ${PROJECT_BINARY_DIR}/openapi.json)
+set_tests_properties(OpenApi.TheDescriptionIsValidOpenApi PROPERTIES LABELS server TIMEOUT 300)

@@ -18,6 +18,7 @@
 #include <CLI/CLI.hpp>
 #include <cerrno>
 #include <condition_variable>
+#include <cstdio>
 #include <cstring>
 #include <iostream>
 #include <optional>
@@ -29,8 +30,10 @@
 #include "calibration_document.h"
 #include "config.h"
 #include "grpc_service.h"
+#include "openapi.h"
 #include "postgres_storage.h"
 #include "rest_gateway.h"
+#include "rest_routes.h"
 #include "session_manager.h"
 #include "sqlite_storage.h"
 
@@ -109,10 +112,25 @@ int main(int argc, char** argv) {
   app.add_flag("--insecure", insecure,
                "allow an address beyond loopback without TLS and tokens (anyone reaching it may write)");
   app.set_version_flag("--version", "astrocal-server " + astrocal::VersionLine());
+  bool openapi = false;
+  app.add_flag("--openapi", openapi,
+               "print the REST port's OpenAPI 3.0 description (what GET /openapi.json answers) and exit");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e) == 0 ? 0 : kExitBadStart;
+  }
+  if (openapi) {
+    auto routes = astrocal::server::ServedRoutes();
+    astrocal::Result<std::string> description = routes.status();
+    if (routes.ok()) description = astrocal::server::OpenApiJson(*routes);
+    if (!description.ok()) {
+      std::fprintf(stderr, "astrocal-server: %s\n", description.status().message().c_str());
+      return kExitBadStart;
+    }
+    std::fwrite(description->data(), 1, description->size(), stdout);
+    std::fputc('\n', stdout);
+    return 0;
   }
   spdlog::set_default_logger(spdlog::stderr_color_mt("astrocal"));
   spdlog::set_level(spdlog::level::from_str(log_level));

@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <nlohmann/json.hpp>
 
+#include "openapi.h"
 #include "rest_json.h"
 #include "rest_routes.h"
 #include "rest_support.h"
@@ -261,8 +262,11 @@ const M& RequestOf(const RpcCall& c) {
 Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, const Authenticator& auth,
                      BodyBudget& budget) {
   const size_t limit = static_cast<size_t>(m.config().limits.max_message_bytes);
-  auto annotated = AnnotatedRoutes(CalibrationServiceDescriptor());
-  if (!annotated.ok()) return annotated.status();
+  auto served = ServedRoutes();
+  if (!served.ok()) return served.status();
+  // The description of every route this port answers, made once: a route without one stops the start.
+  auto description = OpenApiJson(*served);
+  if (!description.ok()) return description.status();
   ConsoleHandlers console = MakeConsoleHandlers(http, m, auth);
 
   // What answers each RPC over REST, once its request is bound (BindRequest) and its caller found.
@@ -303,8 +307,8 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
       {"WatchSession", console.watch_session},
   };
 
-  // The routes beside the proto: /healthz (the gRPC health service's state: NOT_SERVING, 503, with the reason
-  // when the database cannot be written), /metrics, and the console's.
+  // The routes beside the proto (BesideRoutes, rest_routes.cpp): /healthz (the gRPC health service's state:
+  // NOT_SERVING, 503, with the reason when the database cannot be written), /metrics, and the console's.
   std::vector<BesideHandler> beside = {
       {BesideRoute("GET", "/healthz"),
        [&m](const httplib::Request&, httplib::Response& res) {
@@ -323,11 +327,19 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
            return SendError(res, st);
          res.set_content(metrics.Render(), "text/plain; version=0.0.4");
        }},
+      {BesideRoute("GET", "/openapi.json"),
+       [description = std::make_shared<const std::string>(*std::move(description))](const httplib::Request&,
+                                                                                    httplib::Response& res) {
+         res.set_header("Cache-Control", "no-cache");
+         res.set_content(*description, "application/json");
+       }},
   };
   for (BesideHandler& b : console.routes) beside.push_back(std::move(b));
 
-  auto routes = std::make_shared<std::vector<RestRoute>>(*annotated);
-  for (const RestRoute& r : *annotated) {
+  auto routes = std::make_shared<std::vector<RestRoute>>();
+  for (const RestRoute& r : *served) {
+    if (r.rpc == nullptr) continue;  // beside the proto: below
+    routes->push_back(r);
     const auto found = rpcs.find(r.rpc->name());
     if (found == rpcs.end() || !found->second)
       return Status(StatusCode::kInternal,
@@ -380,7 +392,20 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
                                 r.rpc->full_name(), r.method, Quoted(r.body)));
     }
   }
+  // Each route beside the proto declared (BesideRoutes) and answered, once.
+  for (const RestRoute& declared : BesideRoutes()) {
+    const auto n = std::count_if(beside.begin(), beside.end(), [&](const BesideHandler& b) {
+      return b.route.method == declared.method && b.route.path == declared.path;
+    });
+    if (n != 1)
+      return Status(StatusCode::kInternal, fmt::format("the route {} {} beside the proto has {} handlers",
+                                                       declared.method, declared.path, n));
+  }
   for (BesideHandler& b : beside) {
+    if (b.route.summary.empty())
+      return Status(StatusCode::kInternal, fmt::format("the route {} {} beside the proto is not declared in "
+                                                       "BesideRoutes (rest_routes.cpp)",
+                                                       b.route.method, b.route.path));
     for (const RestRoute& r : *routes)
       if (r.method == b.route.method && RoutePattern(r.path) == RoutePattern(b.route.path))
         return Status(StatusCode::kInternal, fmt::format("the route {} {} beside the proto is {} {} too",

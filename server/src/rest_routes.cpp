@@ -38,7 +38,9 @@ bool PatternOf(const google::api::HttpRule& rule, std::string* method, std::stri
   }
 }
 
-bool Bindable(const FieldDescriptor& f) {
+}  // namespace
+
+bool UrlBindable(const FieldDescriptor& f) {
   if (f.is_repeated()) return false;
   switch (f.cpp_type()) {
     case FieldDescriptor::CPPTYPE_STRING:
@@ -52,6 +54,8 @@ bool Bindable(const FieldDescriptor& f) {
       return false;
   }
 }
+
+namespace {
 
 // A template's variables; INVALID_ARGUMENT for a sub-path or an unclosed brace.
 Result<std::vector<std::string>> TemplateFields(std::string_view path) {
@@ -93,7 +97,7 @@ Result<RestRoute> RouteOf(const google::protobuf::MethodDescriptor& rpc, const g
   route.fields = *std::move(fields);
   for (const std::string& name : route.fields) {
     const FieldDescriptor* f = rpc.input_type()->FindFieldByName(name);
-    if (f == nullptr || !Bindable(*f))
+    if (f == nullptr || !UrlBindable(*f))
       return refuse(fmt::format("{} of the path is not a string or integer field of {}", Quoted(name),
                                 rpc.input_type()->full_name()));
   }
@@ -192,12 +196,75 @@ Result<std::vector<RestRoute>> AnnotatedRoutes(const google::protobuf::ServiceDe
   return routes;
 }
 
-RestRoute BesideRoute(std::string method, std::string path) {
+namespace {
+
+RestRoute Beside(std::string method, std::string path, std::string operation_id, std::string summary,
+                 std::string media_type, bool needs_caller, std::string answer_schema = "") {
   RestRoute route;
   route.method = std::move(method);
   route.path = std::move(path);
   if (auto fields = TemplateFields(route.path); fields.ok()) route.fields = *std::move(fields);
+  route.operation_id = std::move(operation_id);
+  route.summary = std::move(summary);
+  route.media_type = std::move(media_type);
+  route.needs_caller = needs_caller;
+  route.answer_schema = std::move(answer_schema);
   return route;
+}
+
+}  // namespace
+
+const std::vector<RestRoute>& BesideRoutes() {
+  static const std::vector<RestRoute> routes = {
+      Beside("GET", "/healthz", "Health",
+             "Whether the server can take sessions: SERVING, or NOT_SERVING (503) with the reason when its "
+             "database cannot be written (the gRPC health service's state).",
+             "application/json", false, "Health"),
+      Beside("GET", "/metrics", "Metrics",
+             "The server's metrics in Prometheus' text format (README \"Metrics\"); needs the read_metrics "
+             "permission.",
+             "text/plain", true),
+      Beside("GET", "/openapi.json", "OpenApi", "This description (OpenAPI 3.0), generated from the proto.",
+             "application/json", false),
+      Beside(
+          "GET", "/", "Console",
+          "The operator's console: one HTML page that watches the sessions and opens the reports (each read "
+          "it makes asks for the caller's token).",
+          "text/html", false),
+      Beside("GET", "/v1/sessions:watch", "WatchSessions",
+             "Every session's progress at each change, as Server-Sent Events (each event's data a Progress); "
+             "needs the list_sessions permission.",
+             "text/event-stream", true, "astrocal.v1.Progress"),
+      Beside("GET", "/v1/calibrations/{serial}/versions/{version}/report", "CalibrationVersionReport",
+             "The report of one stored version of a unit's calibration, as HTML (the token may come as the "
+             "astrocal_report_token cookie).",
+             "text/html", true),
+      Beside("GET", "/v1/calibrations/{serial}/report", "CalibrationReport",
+             "The report of a unit's latest calibration, as HTML (the token may come as the "
+             "astrocal_report_token cookie).",
+             "text/html", true),
+  };
+  return routes;
+}
+
+RestRoute BesideRoute(std::string method, std::string path) {
+  for (const RestRoute& r : BesideRoutes())
+    if (r.method == method && r.path == path) return r;
+  RestRoute undeclared;
+  undeclared.method = std::move(method);
+  undeclared.path = std::move(path);
+  return undeclared;
+}
+
+Result<std::vector<RestRoute>> ServedRoutes() {
+  auto routes = AnnotatedRoutes(CalibrationServiceDescriptor());
+  if (!routes.ok()) return routes.status();
+  for (RestRoute& r : *routes) {
+    if (r.rpc->output_type() == v1::Calibration::descriptor()) r.answer_schema = kCalibrationDocumentSchema;
+    if (r.rpc->server_streaming() && !r.rpc->client_streaming()) r.media_type = "text/event-stream";
+  }
+  for (const RestRoute& r : BesideRoutes()) routes->push_back(r);
+  return routes;
 }
 
 std::string RoutePattern(std::string_view path_template) {
@@ -257,11 +324,11 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
     if (query.count(name) > 1) return InvalidArgument(fmt::format("{} is given more than once", where));
     const FieldDescriptor* f = d->FindFieldByName(name);
     const bool in_path = std::find(route.fields.begin(), route.fields.end(), name) != route.fields.end();
-    if (f == nullptr || !Bindable(*f) || in_path) {
+    if (f == nullptr || !UrlBindable(*f) || in_path) {
       std::string names;  // the ones it takes
       for (int i = 0; i < d->field_count(); ++i) {
         const FieldDescriptor* g = d->field(i);
-        if (Bindable(*g) &&
+        if (UrlBindable(*g) &&
             std::find(route.fields.begin(), route.fields.end(), g->name()) == route.fields.end())
           names += (names.empty() ? "" : ", ") + g->name();
       }

@@ -24,6 +24,15 @@ struct RestRoute {
   const google::protobuf::MethodDescriptor* rpc = nullptr;
   std::string body;                 // the rule's body: "*" (the request message) or "" (none)
   std::vector<std::string> fields;  // the template's variables, in order
+  // What the answer is, for the OpenAPI description (openapi.h): its media type, and the name of its schema
+  // when it is not the RPC's response message ("" for an annotated route: the RPC's output type).
+  std::string media_type = "application/json";
+  std::string answer_schema;
+  // A route beside the proto: its one-line summary and operationId, and whether it takes a caller (an
+  // annotated route always does).
+  std::string summary;
+  std::string operation_id;
+  bool needs_caller = true;
 };
 
 // astrocal.v1.CalibrationService, as calibration.proto declares it.
@@ -35,8 +44,23 @@ const google::protobuf::ServiceDescriptor& CalibrationServiceDescriptor();
 // request, a body other than "*" or "".
 Result<std::vector<RestRoute>> AnnotatedRoutes(const google::protobuf::ServiceDescriptor& service);
 
-// A route beside the proto: a method and a template, its variables read from the template.
+// The routes beside the proto, declared here once (rest_routes.cpp): the console's page (/), /healthz,
+// /metrics, /openapi.json, the watch of every session and the calibration reports, each with its summary and
+// media type. Their handlers are in rest_gateway.cpp and rest_console.cpp, each found by BesideRoute.
+const std::vector<RestRoute>& BesideRoutes();
+// The route of BesideRoutes with this method and template; a route with an empty summary when there is none
+// (InstallRoutes refuses to start with it).
 RestRoute BesideRoute(std::string method, std::string path);
+// The name of the schema of the stored calibration document, the REST answer of FinishSession and
+// GetCalibration (the keys of `astrocal solve --json` plus serial, version, created_utc and session_id).
+inline constexpr const char* kCalibrationDocumentSchema = "CalibrationDocument";
+// Every route the REST port answers, in the order it registers them: the annotated routes (their answers
+// described: a calibration as its stored document, a server stream as Server-Sent Events), then
+// BesideRoutes().
+Result<std::vector<RestRoute>> ServedRoutes();
+// Whether a field can be given in a path or as a query parameter: a string, an integer or an enum, not
+// repeated.
+bool UrlBindable(const google::protobuf::FieldDescriptor& f);
 
 // cpp-httplib's regular expression for a template: each {field} one path segment without ':' (the separator
 // of a custom verb such as ":ingest"; ids, serials and versions have none), the rest literal.
