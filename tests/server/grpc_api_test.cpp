@@ -47,7 +47,7 @@ TEST(GrpcApi, StreamedPaperSessionEqualsTheOfflineSolve) {
   int64_t acked = 0;
   ASSERT_TRUE(SendPackets(*stub, id, s.packets, 0, s.packets.size(), &acked).ok());
   EXPECT_EQ(acked, static_cast<int64_t>(s.packets.size()));
-  const v1::Progress p = GetProgress(*stub, id);
+  const v1::Progress p = GetProgressWithLiveEstimate(*stub, id);
   EXPECT_EQ(p.samples(), s.file.sample_count());
   EXPECT_EQ(p.epochs(), 73);
   EXPECT_TRUE(p.condition().holds());

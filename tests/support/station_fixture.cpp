@@ -2,8 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cmath>
 #include <nlohmann/json.hpp>
+#include <thread>
 
 #include "astrocal/adapter/convert.h"
 #include "astrocal/adapter/packets.h"
@@ -67,6 +69,18 @@ v1::Progress GetProgress(v1::CalibrationService::Stub& stub, const std::string& 
   v1::Progress p;
   EXPECT_TRUE(stub.GetSession(&ctx, req, &p).ok());
   return p;
+}
+
+v1::Progress GetProgressWithLiveEstimate(v1::CalibrationService::Stub& stub, const std::string& id) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::minutes(2);
+  for (;;) {
+    v1::Progress p = GetProgress(stub, id);
+    const bool current = p.estimate().beta_deg_size() == 3 && p.increments_used() > 0 &&
+                         p.estimate().increments() == p.increments_used() &&
+                         p.paper_estimate().increments() == p.increments_used();
+    if (current || std::chrono::steady_clock::now() > until) return p;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
 }
 
 }  // namespace astrocal::testing

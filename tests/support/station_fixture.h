@@ -36,5 +36,10 @@ std::string OpenId(v1::CalibrationService::Stub& stub, const v1::OpenSessionRequ
 grpc::Status SendOne(v1::CalibrationService::Stub& stub, v1::IngestRequest p, const std::string& id);
 Vector3d BetaRadOf(const std::string& document);
 v1::Progress GetProgress(v1::CalibrationService::Stub& stub, const std::string& id);
+// The progress once its live estimate covers every increment received (the last packet's refresh runs after
+// its acknowledgement, off the session's strand: on a loaded machine a read just after the last ack can come
+// before it). Polls GetSession; after two minutes (a guard against a hang, not a measured time) the progress
+// as it is, for the test's own assertions to fail on.
+v1::Progress GetProgressWithLiveEstimate(v1::CalibrationService::Stub& stub, const std::string& id);
 
 }  // namespace astrocal::testing
