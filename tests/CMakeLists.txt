@@ -95,7 +95,7 @@ astrocal_add_test(NAME hostile_clients_test PCH service LABELS server
 astrocal_add_test(NAME server_api_test PCH service LABELS server
   SOURCES server/grpc_api_test.cpp server/rest_api_test.cpp server/resume_test.cpp
           server/model_check_api_test.cpp server/plan_api_test.cpp server/metrics_test.cpp
-          server/openapi_api_test.cpp
+          server/openapi_api_test.cpp server/reflection_test.cpp
   LIBS astrocal_server_test_support astrocal::sim PkgConfig::HTTPLIB)
 target_compile_definitions(server_api_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                                    ASTROCAL_OPENAPI_JSON="${PROJECT_BINARY_DIR}/openapi.json")

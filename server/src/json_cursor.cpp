@@ -268,12 +268,22 @@ bool Cursor::Fail(std::string_view what) {
   return FailWith(fmt::format("{}: {}", Path(), what));
 }
 
+bool Cursor::FailAtKey(std::string_view key, std::string_view what) {
+  if (!error_.empty()) return false;
+  Fail(what);
+  error_field_ += (error_field_.empty() ? "" : ".") + std::string(key);
+  return false;
+}
+
 bool Cursor::Syntax(std::string_view what) {
   return Fail(fmt::format("{} (byte {})", what, p_ - begin_));
 }
 
 bool Cursor::FailWith(std::string message) {
-  if (error_.empty()) error_ = std::move(message);
+  if (!error_.empty()) return false;
+  error_ = std::move(message);
+  const std::string path = Path();
+  error_field_ = path.substr(path.rfind("$.", 0) == 0 ? 2 : 1);
   return false;
 }
 

@@ -72,7 +72,12 @@ class Cursor {
   bool Fail(std::string_view what);    // "PATH: what", the first error only; false
   bool Syntax(std::string_view what);  // the same with "(byte N)"
   bool FailWith(std::string message);  // a message that says where in its own words
+  // Fail for a key of the object here that is wrong itself (not a field): its error_field is the key's.
+  bool FailAtKey(std::string_view key, std::string_view what);
   const std::string& error() const { return error_; }
+  // Where the first error was, as a field path of the request ("epochs[3].stars[0].b",
+  // google.rpc.BadRequest's form: the path without its "$."); "" for the body as a whole.
+  const std::string& error_field() const { return error_field_; }
 
  private:
   const char* const begin_;
@@ -80,6 +85,7 @@ class Cursor {
   const char* const end_;
   std::vector<Step> steps_;
   std::string error_;
+  std::string error_field_;
 };
 
 }  // namespace astrocal::server::json

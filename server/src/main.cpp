@@ -32,6 +32,7 @@
 #include "grpc_service.h"
 #include "openapi.h"
 #include "postgres_storage.h"
+#include "reflection_v1.h"
 #include "rest_gateway.h"
 #include "rest_routes.h"
 #include "session_manager.h"
@@ -253,6 +254,11 @@ int main(int argc, char** argv) {
   quota.Resize(static_cast<size_t>(settings.limits.max_inflight_body_bytes) * 2);
   builder.SetResourceQuota(quota);
   builder.RegisterService(&service);
+  // Reflection v1 beside the plugin's v1alpha (reflection_v1.h); the services as both list them.
+  astrocal::server::ReflectionV1Service reflection_v1(
+      {"astrocal.v1.CalibrationService", "grpc.health.v1.Health", "grpc.reflection.v1.ServerReflection",
+       "grpc.reflection.v1alpha.ServerReflection"});
+  builder.RegisterService(&reflection_v1);
   std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> interceptors;
   interceptors.push_back(std::make_unique<astrocal::server::StatusMessageInterceptorFactory>(&metrics));
   builder.experimental().SetInterceptorCreators(std::move(interceptors));

@@ -83,6 +83,7 @@ class Reader {
     return in_.AtEnd() || in_.Syntax("expected the end of the body after its object, found " + in_.Found());
   }
   const std::string& error() const { return in_.error(); }
+  const std::string& error_field() const { return in_.error_field(); }
 
  private:
   bool Enter() {
@@ -141,8 +142,9 @@ bool Reader::Object(pb::Message* m) {
     for (int k = 0; k < d->field_count() && f == nullptr; ++k)
       if (key == d->field(k)->name() || key == d->field(k)->json_name()) f = d->field(k);
     if (f == nullptr)
-      return in_.Fail(fmt::format("{} is not a field of {} (its fields: {})", Quoted(key), d->full_name(),
-                                  Names(d->field_count(), [d](int k) { return d->field(k); })));
+      return in_.FailAtKey(
+          key, fmt::format("{} is not a field of {} (its fields: {})", Quoted(key), d->full_name(),
+                           Names(d->field_count(), [d](int k) { return d->field(k); })));
     const std::string& name = key == f->name() ? f->name() : f->json_name();
     const size_t slot = base + static_cast<size_t>(f->index());
     if (seen_[slot] != nullptr)
@@ -422,7 +424,7 @@ Status ReadProtoJson(std::string_view json, google::protobuf::Message* message,
                      const ProtoJsonOptions& options) {
   message->Clear();
   Reader reader(json, options);
-  if (!reader.Document(message)) return InvalidArgument(reader.error());
+  if (!reader.Document(message)) return InvalidArgument(reader.error()).WithField(reader.error_field());
   return Status::Ok();
 }
 

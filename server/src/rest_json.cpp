@@ -52,7 +52,8 @@ Status ParseRequestBody(std::string_view body, google::protobuf::Message* messag
   if (body.empty()) return Status::Ok();  // every field at its default
   if (Status st = ReadProtoJson(body, message); !st.ok())
     return InvalidArgument("the request body is not a valid " + message->GetTypeName() +
-                           " in JSON: " + st.message());
+                           " in JSON: " + st.message())
+        .WithField(st.field());
   return Status::Ok();
 }
 

@@ -308,20 +308,23 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
   for (size_t i = 0; i < route.fields.size() && i < path_values.size(); ++i) {
     const FieldDescriptor* f = d->FindFieldByName(route.fields[i]);
     if (f == nullptr)
-      return InvalidArgument(fmt::format("{} is not a field of {}", route.fields[i], d->name()));
+      return InvalidArgument(fmt::format("{} is not a field of {}", route.fields[i], d->name()))
+          .WithField(route.fields[i]);
     // What the body gave (proto3: a field is present when it is not its default), to agree with the path.
     const bool given = request->GetReflection()->HasField(*request, f);
     const std::string body_value = TextOf(*f, *request);
     if (Status st = SetField(*f, path_values[i], fmt::format("{} in the path", f->name()), request); !st.ok())
-      return st;
+      return std::move(st).WithField(f->name());
     if (given && body_value != TextOf(*f, *request))
       return InvalidArgument(fmt::format("{} {} in the body is not the path's ({})", f->name(),
-                                         Quoted(body_value), Quoted(path_values[i])));
+                                         Quoted(body_value), Quoted(path_values[i])))
+          .WithField(f->name());
   }
   if (!route.body.empty()) return Status::Ok();  // a route with a body takes no query parameters
   for (const auto& [name, value] : query) {
     const std::string where = fmt::format("the query parameter {}", name);
-    if (query.count(name) > 1) return InvalidArgument(fmt::format("{} is given more than once", where));
+    if (query.count(name) > 1)
+      return InvalidArgument(fmt::format("{} is given more than once", where)).WithField(name);
     const FieldDescriptor* f = d->FindFieldByName(name);
     const bool in_path = std::find(route.fields.begin(), route.fields.end(), name) != route.fields.end();
     if (f == nullptr || !UrlBindable(*f) || in_path) {
@@ -333,9 +336,10 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
           names += (names.empty() ? "" : ", ") + g->name();
       }
       return InvalidArgument(fmt::format("{} is not a query parameter of {} {} ({})", Quoted(name),
-                                         route.method, route.path, names.empty() ? "it takes none" : names));
+                                         route.method, route.path, names.empty() ? "it takes none" : names))
+          .WithField(name);
     }
-    if (Status st = SetField(*f, value, where, request); !st.ok()) return st;
+    if (Status st = SetField(*f, value, where, request); !st.ok()) return std::move(st).WithField(name);
   }
   return Status::Ok();
 }

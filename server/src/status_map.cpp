@@ -27,7 +27,8 @@ grpc::Status Plain(const Status& s);
 namespace {
 
 // The standard error model: google.rpc.Status with an ErrorInfo (the reason, domain astrocal.v1) and a
-// RetryInfo (the hint), as gRPC clients of every language read them; the REST body carries the same details.
+// RetryInfo (the hint) and a BadRequest (the field that was wrong), as gRPC clients of every language read
+// them; the REST body carries the same details.
 google::rpc::Status RichStatus(const Status& s, const grpc::Status& plain) {
   google::rpc::Status detail;
   detail.set_code(static_cast<int>(plain.error_code()));
@@ -45,6 +46,13 @@ google::rpc::Status RichStatus(const Status& s, const grpc::Status& plain) {
     retry.mutable_retry_delay()->set_nanos(static_cast<int32_t>((s.retry_after_s() - whole) * 1e9));
     detail.add_details()->PackFrom(retry);
   }
+  if (!s.field().empty()) {
+    google::rpc::BadRequest bad;
+    google::rpc::BadRequest::FieldViolation* v = bad.add_field_violations();
+    v->set_field(s.field());
+    v->set_description(s.message());
+    detail.add_details()->PackFrom(bad);
+  }
   return detail;
 }
 
@@ -52,7 +60,7 @@ google::rpc::Status RichStatus(const Status& s, const grpc::Status& plain) {
 
 grpc::Status ToGrpc(const Status& s) {
   grpc::Status plain = Plain(s);
-  if (s.ok() || (s.reason().empty() && s.retry_after_s() <= 0.0)) return plain;
+  if (s.ok() || (s.reason().empty() && s.retry_after_s() <= 0.0 && s.field().empty())) return plain;
   // In the trailer grpc-status-details-bin.
   return {plain.error_code(), plain.error_message(), RichStatus(s, plain).SerializeAsString()};
 }
@@ -156,7 +164,7 @@ std::string ErrorBody(const Status& s, int http_status) {
                           {"status", GrpcCodeName(s.code())},
                           {"message", MessageOf(s)},
                           {"details", nlohmann::json::array()}};
-  if (!s.reason().empty() || s.retry_after_s() > 0.0) {
+  if (!s.reason().empty() || s.retry_after_s() > 0.0 || !s.field().empty()) {
     // The details as the Protobuf JSON mapping renders them ({"@type": "type.googleapis.com/…", …}), the same
     // messages as gRPC's trailer.
     std::string rich;

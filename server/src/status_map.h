@@ -17,7 +17,8 @@ inline constexpr const char* kErrorDomain = "astrocal.v1";
 // ABORTED, kNotFound → NOT_FOUND, kAlreadyExists → ALREADY_EXISTS, kResourceExhausted → RESOURCE_EXHAUSTED,
 // kUnavailable → UNAVAILABLE, kInternal → INTERNAL. A status without a message gets one. A status with a
 // reason or a retry hint carries them as google.rpc.Status details: an ErrorInfo {reason, domain
-// "astrocal.v1"} and a RetryInfo {retry_delay}.
+// "astrocal.v1"}, a RetryInfo {retry_delay} and, for a status with a field, a BadRequest {field_violations:
+// [{field, description: the message}]}.
 grpc::Status ToGrpc(const Status& status);
 // 200, 400, 412, 422, 404, 409, 413, 503, 500 in the same order.
 int HttpStatus(StatusCode code);

@@ -103,7 +103,9 @@ class Described {
     const json& responses = doc_["paths"][path_template][m]["responses"];
     const json& response =
         responses.contains(std::to_string(status)) ? responses[std::to_string(status)] : responses["default"];
-    const auto& [media, content] = *response["content"].items().begin();
+    const json& contents = response["content"];  // one media type to an answer
+    const std::string media = contents.begin().key();
+    const json& content = contents.begin().value();
     EXPECT_EQ(res->get_header_value("Content-Type").rfind(media, 0), 0u)
         << res->get_header_value("Content-Type") << " is not " << media;
     if (media == "application/json") CheckBody(content["schema"], res->body);
@@ -243,7 +245,15 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   // Errors have the Error schema.
   d.Answered("GET", "/v1/sessions/{session_id}", http.Get("/v1/sessions/s-nobody"), 404);
   d.Answered("GET", "/v1/sessions", http.Get("/v1/sessions?state=SLEEPING"), 400);
-  d.Answered("POST", "/v1/sessions", http.Post("/v1/sessions", R"({"header": 5})", "application/json"), 400);
+  res = http.Post("/v1/sessions", R"({"header": 5})", "application/json");
+  d.Answered("POST", "/v1/sessions", res, 400);
+  // A field's fault names the field (google.rpc.BadRequest), as a query's does.
+  EXPECT_EQ(json::parse(res->body)["error"]["details"][0]["fieldViolations"][0]["field"], "header")
+      << res->body;
+  res = http.Get("/v1/sessions?page_size=many");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(json::parse(res->body)["error"]["details"][0]["fieldViolations"][0]["field"], "page_size")
+      << res->body;
 
   // Every operation described was answered here.
   EXPECT_EQ(d.answered(), d.Operations());

@@ -859,3 +859,28 @@ TEST(RestJson, A16MbIngestBodyTakesTheMessageAndNoMoreInMemory) {
 
 }  // namespace
 }  // namespace astrocal::server
+
+namespace astrocal::server {
+namespace {
+
+// The field a body's fault is in (google.rpc.BadRequest's path: the JSON path without "$."), for the REST
+// error's field violation; none for a fault of the body as a whole.
+TEST(RestJsonField, ABodysFaultNamesItsFieldAsAPathIntoTheRequest) {
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {R"({"epochs": [{}, {}, {"t_s": "soon"}]})", "epochs[2].t_s"},
+      {R"({"epochs": [{"stars": [{"b": [1, 2, "x"]}]}]})", "epochs[0].stars[0].b[2]"},
+      {R"({"imu": {"first_k": 1.5}})", "imu.first_k"},
+      {R"({"colour": 1})", "colour"},
+      {R"([1, 2])", ""},
+      {R"({"sequence": 1} trailing)", ""},
+  };
+  for (const auto& [body, field] : cases) {
+    v1::IngestRequest request;
+    const Status st = ParseRequestBody(body, &request);
+    ASSERT_EQ(st.code(), StatusCode::kInvalidArgument) << body;
+    EXPECT_EQ(st.field(), field) << body << ": " << st.message();
+  }
+}
+
+}  // namespace
+}  // namespace astrocal::server

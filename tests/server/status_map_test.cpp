@@ -74,5 +74,26 @@ TEST(StatusMap, TheRestErrorBodyHasTheHttpCodeTheNameAndTheTrailersDetails) {
   EXPECT_EQ(TakeErrorBodyCode(), "");
 }
 
+// A fault of one field (a REST body's, a path's or a query's): google.rpc.BadRequest with its field path and
+// the message, in the trailer and in the REST body's details alike.
+TEST(StatusMap, AFieldsFaultIsABadRequestFieldViolationOnBothTransports) {
+  const Status bad =
+      InvalidArgument("$.epochs[2].t_s: expected a number, found \"soon\"").WithField("epochs[2].t_s");
+  const json e = json::parse(ErrorBody(bad))["error"];
+  EXPECT_EQ(e["code"], 400);
+  ASSERT_EQ(e["details"].size(), 1u) << e.dump();
+  EXPECT_EQ(e["details"][0], json::parse(R"({"@type": "type.googleapis.com/google.rpc.BadRequest",
+      "fieldViolations": [{"field": "epochs[2].t_s",
+                           "description": "$.epochs[2].t_s: expected a number, found \"soon\""}]})"));
+  google::rpc::Status trailer;
+  ASSERT_TRUE(trailer.ParseFromString(ToGrpc(bad).error_details()));
+  ASSERT_EQ(trailer.details_size(), 1);
+  google::rpc::BadRequest request;
+  ASSERT_TRUE(trailer.details(0).UnpackTo(&request));
+  ASSERT_EQ(request.field_violations_size(), 1);
+  EXPECT_EQ(request.field_violations(0).field(), "epochs[2].t_s");
+  EXPECT_EQ(request.field_violations(0).description(), bad.message());
+}
+
 }  // namespace
 }  // namespace astrocal::server

@@ -53,12 +53,21 @@ class [[nodiscard]] Status {
   }
   const std::string& reason() const { return reason_; }
   double retry_after_s() const { return retry_after_s_; }
+  // The field of the request that was wrong, as a path into it ("epochs[2].stars[0].sigma_rad", "page_size"),
+  // for an INVALID_ARGUMENT the transports carry as a google.rpc.BadRequest field violation. Empty when the
+  // fault is not one field's.
+  Status&& WithField(std::string field) && {
+    field_ = std::move(field);
+    return std::move(*this);
+  }
+  const std::string& field() const { return field_; }
 
  private:
   StatusCode code_ = StatusCode::kOk;
   std::string message_;
   std::string reason_;
   double retry_after_s_ = 0.0;
+  std::string field_;
 };
 
 inline Status InvalidArgument(std::string message) {
