@@ -23,6 +23,8 @@ install(FILES ${PROJECT_BINARY_DIR}/package/astrocal-server.service ${PROJECT_BI
 install(FILES ${PROJECT_SOURCE_DIR}/deploy/astrocal-server.json DESTINATION /etc COMPONENT server)
 install(PROGRAMS ${PROJECT_SOURCE_DIR}/deploy/make-token.sh DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal
         RENAME astrocal-make-token COMPONENT server)
+# The REST port's OpenAPI description (server/CMakeLists.txt's astrocal_openapi), for integrators offline.
+install(FILES ${PROJECT_BINARY_DIR}/openapi.json DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal COMPONENT server)
 
 # The Python station example and its stubs (proto/CMakeLists.txt's astrocal_python_stubs).
 install(PROGRAMS ${PROJECT_SOURCE_DIR}/client/examples/station.py DESTINATION ${CMAKE_INSTALL_DATADIR}/astrocal/python

@@ -63,4 +63,6 @@ check "its stubs import" env PYTHONPATH="$root/usr/share/astrocal/python" /usr/b
   "import astrocal.v1.calibration_pb2_grpc"
 check "the station example runs" /usr/bin/python3 "$root/usr/share/astrocal/python/station.py" --help
 check "make-token" test -x "$root/usr/share/astrocal/astrocal-make-token"
+check "the OpenAPI description is the one its server prints" bash -c '"$0" --openapi | cmp - "$1"' \
+  "$root/usr/bin/astrocal-server" "$root/usr/share/astrocal/openapi.json"
 exit "$failed"
