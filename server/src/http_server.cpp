@@ -401,6 +401,11 @@ void HttpServer::CountAnswer(int status) const {
   if (status >= 400 && on_error_) on_error_(code.empty() ? "UNKNOWN" : code);
 }
 
+void HttpServer::CountErrorEvent() const {
+  const std::string code = TakeErrorBodyCode();
+  if (!code.empty() && on_error_) on_error_(code);
+}
+
 HttpServer::~HttpServer() {
   Stop();
 }

@@ -54,6 +54,9 @@ class HttpServer final : public httplib::Server {
   void OnErrorAnswered(std::function<void(const std::string& code)> counter) {
     on_error_ = std::move(counter);
   }
+  // An event stream's last event was an error (a watch whose token was revoked, `event: error`): counted as
+  // an error answer by the code its body gave, though the stream's status is 200.
+  void CountErrorEvent() const;
 
  private:
   // Overrides cpp-httplib's own connection loop (a private virtual of httplib::Server).

@@ -93,6 +93,7 @@ void StartEventStream(httplib::Response& res, const HttpServer& http, std::share
       [&http, quiet_since, step](size_t, httplib::DataSink& sink) mutable {
         bool last = false;
         const std::string events = step(&last);
+        if (last && events.rfind("event: error", 0) == 0) http.CountErrorEvent();
         if (!events.empty()) {
           if (!Write(sink, events)) return false;
           *quiet_since = Clock::now();

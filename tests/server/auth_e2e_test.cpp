@@ -579,6 +579,15 @@ TEST_F(AuthServer, ARevokedTokenIsRefusedOnTheNextPacketOfItsOpenStreamAndItsWat
   EXPECT_EQ(error["error"].value("code", 0), 401) << error.dump();
   EXPECT_EQ(rest.text().find("data: ", rest.text().find("event: error") + 20), std::string::npos)
       << "nothing after the error event: " << rest.text();
+  // The REST watch's error event is an error answer the metrics count, though its stream's status is 200.
+  {
+    httplib::Client http = Rest();
+    const auto metrics = http.Get("/metrics", RestHeaders(kAdmin));
+    ASSERT_TRUE(metrics);
+    EXPECT_NE(metrics->body.find("astrocal_errors_total{code=\"UNAUTHENTICATED\",transport=\"rest\"} 1"),
+              std::string::npos)
+        << metrics->body.substr(metrics->body.find("astrocal_errors_total"), 600);
+  }
   RecordProperty("grpc_watch_ended_after_reload_ms", static_cast<int>(grpc_watch_s * 1000));
   RecordProperty("rest_watch_ended_after_reload_ms", static_cast<int>(rest_watch_s * 1000));
 
