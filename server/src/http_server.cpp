@@ -402,8 +402,7 @@ void HttpServer::CountAnswer(int status) const {
 }
 
 void HttpServer::CountErrorEvent() const {
-  const std::string code = TakeErrorBodyCode();
-  if (!code.empty() && on_error_) on_error_(code);
+  if (const std::string code = TakeErrorBodyCode(); !code.empty() && on_error_) on_error_(code);
 }
 
 HttpServer::~HttpServer() {
