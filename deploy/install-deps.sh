@@ -10,7 +10,7 @@ BUILD_PACKAGES=(
   libcli11-dev nlohmann-json3-dev libsimdjson-dev zlib1g-dev
   libspdlog-dev libfmt-dev
   libgrpc++-dev libprotobuf-dev protobuf-compiler protobuf-compiler-grpc golang-github-gogo-googleapis-dev
-  golang-google-grpc-dev
+  grpc-proto
   libsqlite3-dev libcpp-httplib-dev libssl-dev libpqxx-dev postgresql
   libgtest-dev libgmock-dev libbenchmark-dev clang-format
   clang-14 libclang-rt-14-dev
@@ -20,8 +20,8 @@ BUILD_PACKAGES=(
 )
 # help2man, dpkg-dev: the man pages and the .deb's dependencies (cmake/Packaging.cmake: help2man, dpkg-shlibdeps).
 # golang-github-gogo-googleapis-dev: the standard google/rpc/status.proto and error_details.proto (the typed
-# reasons of the service's errors), compiled to C++ at build time (nothing of Go is used); golang-google-grpc-dev:
-# gRPC's grpc/health/v1/health.proto and the reflection proto, likewise (proto/CMakeLists.txt).
+# reasons of the service's errors), compiled to C++ at build time (nothing of Go is used); grpc-proto: gRPC's own
+# grpc/health/v1/health.proto and grpc/reflection/v1/reflection.proto, likewise (proto/CMakeLists.txt).
 # openssl: deploy/make-token.sh (and make-test-ca.sh); curl: the container's health check over TLS;
 # postgresql: the PostgreSQL storage's tests start a cluster of their own (initdb, pg_ctl) as an unprivileged user.
 RUNTIME_PACKAGES=(
@@ -41,7 +41,7 @@ fi
 TOOLS_DIR=/usr/local/lib/astrocal-tools
 NODE_VALIDATOR="@seriousme/openapi-schema-validator@2.11.0"
 needs_node_validator() {
-  [[ "${1:-}" != "--runtime-only" ]] && ! python3 -c 'import openapi_spec_validator' 2>/dev/null &&
+  [[ "${1:-}" != "--runtime-only" ]] && ! python3 -c 'from openapi_spec_validator import validate' 2>/dev/null &&
     [[ ! -f "$TOOLS_DIR/node_modules/@seriousme/openapi-schema-validator/index.js" ]]
 }
 if needs_node_validator "${1:-}"; then

@@ -45,20 +45,12 @@ add_custom_command(
           -P ${PROJECT_SOURCE_DIR}/cmake/embed_descriptor.cmake
   DEPENDS ${ASTROCAL_PROTO} ${PROJECT_SOURCE_DIR}/cmake/embed_descriptor.cmake
   COMMENT "Embedding calibration.proto's comments")
-# gRPC's own protos, from Debian's golang-google-grpc-dev (deploy/install-deps.sh; nothing of Go is used):
-# grpc/health/v1/health.proto, compiled so that the health service's descriptor is in the server's pool (gRPC's
-# health service itself has none: server reflection could not describe it), and grpc.reflection.v1 (the server
-# answers reflection v1 beside gRPC's v1alpha: server/src/reflection_v1.cpp). Debian has only the v1alpha proto;
-# v1 is the same messages under the package grpc.reflection.v1 (as upstream's grpc/reflection/v1/reflection.proto
-# is), made from it here at build time.
-find_path(ASTROCAL_GRPC_PROTOS_DIR grpc/health/v1/health.proto
-          PATHS /usr/share/gocode/src/google.golang.org/grpc/debian/missing-sources/grpc/grpc-proto/master
-          NO_DEFAULT_PATH REQUIRED)
-find_file(ASTROCAL_REFLECTION_V1ALPHA_PROTO reflection.proto
-          PATHS /usr/share/gocode/src/google.golang.org/grpc/reflection/grpc_reflection_v1alpha NO_DEFAULT_PATH
+# gRPC's own protos, from Debian's grpc-proto (deploy/install-deps.sh): grpc/health/v1/health.proto, compiled so
+# that the health service's descriptor is in the server's pool (gRPC's health service itself has none: server
+# reflection could not describe it), and grpc/reflection/v1/reflection.proto (the server answers reflection v1
+# beside gRPC's v1alpha plugin, which is all Debian's gRPC 1.51 has: server/src/reflection_v1.cpp).
+find_path(ASTROCAL_GRPC_PROTO_DIR grpc/reflection/v1/reflection.proto PATHS /usr/share/grpc-proto NO_DEFAULT_PATH
           REQUIRED)
-set(ASTROCAL_GRPC_PROTOS_IN ${CMAKE_CURRENT_BINARY_DIR}/grpc_protos)
-file(MAKE_DIRECTORY ${ASTROCAL_GRPC_PROTOS_IN}/grpc/reflection/v1)
 set(ASTROCAL_GRPC_SRCS
   ${ASTROCAL_PROTO_OUT}/grpc/health/v1/health.pb.cc ${ASTROCAL_PROTO_OUT}/grpc/health/v1/health.pb.h
   ${ASTROCAL_PROTO_OUT}/grpc/reflection/v1/reflection.pb.cc ${ASTROCAL_PROTO_OUT}/grpc/reflection/v1/reflection.pb.h
@@ -66,15 +58,15 @@ set(ASTROCAL_GRPC_SRCS
   ${ASTROCAL_PROTO_OUT}/grpc/reflection/v1/reflection.grpc.pb.h)
 add_custom_command(
   OUTPUT ${ASTROCAL_GRPC_SRCS}
-  COMMAND sed -e "s/^package grpc.reflection.v1alpha/package grpc.reflection.v1/" -e "/^option go_package/d"
-          ${ASTROCAL_REFLECTION_V1ALPHA_PROTO} > ${ASTROCAL_GRPC_PROTOS_IN}/grpc/reflection/v1/reflection.proto
-  COMMAND protobuf::protoc --proto_path=${ASTROCAL_GRPC_PROTOS_DIR} --cpp_out=${ASTROCAL_PROTO_OUT}
+  COMMAND protobuf::protoc --proto_path=${ASTROCAL_GRPC_PROTO_DIR} --cpp_out=${ASTROCAL_PROTO_OUT}
           grpc/health/v1/health.proto
-  COMMAND protobuf::protoc --proto_path=${ASTROCAL_GRPC_PROTOS_IN} --cpp_out=${ASTROCAL_PROTO_OUT}
+  COMMAND protobuf::protoc --proto_path=${ASTROCAL_GRPC_PROTO_DIR} --cpp_out=${ASTROCAL_PROTO_OUT}
           --grpc_out=${ASTROCAL_PROTO_OUT} --plugin=protoc-gen-grpc=$<TARGET_FILE:gRPC::grpc_cpp_plugin>
           grpc/reflection/v1/reflection.proto
-  DEPENDS ${ASTROCAL_GRPC_PROTOS_DIR}/grpc/health/v1/health.proto ${ASTROCAL_REFLECTION_V1ALPHA_PROTO}
-  COMMENT "Generating C++ from grpc/health/v1 and grpc/reflection/v1")
+  DEPENDS ${ASTROCAL_GRPC_PROTO_DIR}/grpc/health/v1/health.proto
+          ${ASTROCAL_GRPC_PROTO_DIR}/grpc/reflection/v1/reflection.proto
+  COMMENT "Generating C++ from grpc/health/v1 and grpc/reflection/v1"
+  VERBATIM)
 set_source_files_properties(${ASTROCAL_GRPC_SRCS} PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
 add_library(astrocal_proto STATIC ${ASTROCAL_PROTO_SRCS} ${ASTROCAL_RPC_SRCS} ${ASTROCAL_PROTO_COMMENTS_CPP}
                                   ${ASTROCAL_GRPC_SRCS})

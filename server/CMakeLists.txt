@@ -35,9 +35,13 @@ astrocal_precompile_headers(astrocal-server REUSE_FROM astrocal_server_lib)
 install(TARGETS astrocal-server RUNTIME DESTINATION bin)
 # The REST port's OpenAPI description, written at each build from the program itself (what GET /openapi.json
 # answers): build/<preset>/openapi.json, checked by the OpenApi tests (tests/CMakeLists.txt).
+# In a sanitizer build the program is the instrumented one: its leak check is off here (the test preset sets the
+# sanitizers' options only for the tests), and a failed run leaves no half-written file behind.
 add_custom_command(
   OUTPUT ${PROJECT_BINARY_DIR}/openapi.json
-  COMMAND astrocal-server --openapi > ${PROJECT_BINARY_DIR}/openapi.json
+  COMMAND ${CMAKE_COMMAND} -E env ASAN_OPTIONS=detect_leaks=0 $<TARGET_FILE:astrocal-server> --openapi
+          > ${PROJECT_BINARY_DIR}/openapi.json.part
+  COMMAND ${CMAKE_COMMAND} -E rename ${PROJECT_BINARY_DIR}/openapi.json.part ${PROJECT_BINARY_DIR}/openapi.json
   DEPENDS astrocal-server
   COMMENT "Writing the REST port's OpenAPI description (astrocal-server --openapi)")
 add_custom_target(astrocal_openapi ALL DEPENDS ${PROJECT_BINARY_DIR}/openapi.json)

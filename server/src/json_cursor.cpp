@@ -271,7 +271,8 @@ bool Cursor::Fail(std::string_view what) {
 bool Cursor::FailAtKey(std::string_view key, std::string_view what) {
   if (!error_.empty()) return false;
   Fail(what);
-  error_field_ += (error_field_.empty() ? "" : ".") + std::string(key);
+  error_field_ +=
+      (error_field_.empty() ? "" : ".") + std::string(key.substr(0, 128));  // a client's key: bounded
   return false;
 }
 

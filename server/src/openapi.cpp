@@ -249,8 +249,9 @@ void AddBesideSchemas(Schemas& schemas) {
              {"details",
               {{"type", "array"},
                {"description",
-                "google.rpc.ErrorInfo (reason, domain astrocal.v1) and google.rpc.RetryInfo, as "
-                "the Protobuf JSON mapping renders them."},
+                "google.rpc.ErrorInfo (reason, domain astrocal.v1), google.rpc.RetryInfo and, for a "
+                "fault of one field of the request, google.rpc.BadRequest (fieldViolations: field, "
+                "description), as the Protobuf JSON mapping renders them."},
                {"items",
                 {{"type", "object"},
                  {"properties", {{"@type", {{"type", "string"}}}}},
@@ -281,8 +282,9 @@ void AddBesideSchemas(Schemas& schemas) {
       {{"type", "object"},
        {"description",
         "A stored calibration as its document: every key of `astrocal solve --json` (README \"The "
-        "calibration document\") plus serial, version, created_utc and session_id. The keys named here "
-        "are the ones a line reads first; the rest are listed in the README."},
+        "calibration document\") plus serial, version, created_utc, session_id, estimator_version and "
+        "artefacts (SPEC §11). The keys named here are the ones a line reads first; the rest are listed "
+        "in the README."},
        {"required", Json::array({"serial", "version", "beta_deg", "P_beta_rad2"})},
        {"properties",
         {{"serial", {{"type", "string"}, {"description", "The unit's serial."}}},
@@ -322,6 +324,7 @@ Result<Json> Operation(const RestRoute& r, Schemas& schemas, std::map<std::strin
         return Status(StatusCode::kInternal,
                       fmt::format("{} of {} is not a field of {}", name, r.path, request->full_name()));
       p["schema"] = schemas.Parameter(*f);
+      if (name == "version") p["schema"]["minimum"] = 1;  // a version in a path is 1, 2, … (rest_gateway.cpp)
       Describe(p, ProtoComments().Of(f->full_name()));
     } else {
       p["schema"] = name == "version" ? Json{{"type", "integer"}, {"minimum", 1}} : Json{{"type", "string"}};
@@ -341,7 +344,7 @@ Result<Json> Operation(const RestRoute& r, Schemas& schemas, std::map<std::strin
   if (!parameters.empty()) op["parameters"] = std::move(parameters);
   if (request != nullptr && r.body == "*")
     op["requestBody"] = {
-        {"required", true},
+        {"required", false},  // an empty body is the request message with every field at its default
         {"content", {{"application/json", {{"schema", {{"$ref", Ref(schemas.Message(*request))}}}}}}}};
 
   // The answer's schema: the route's own, else the RPC's response message; an event stream carries it in each
@@ -376,7 +379,10 @@ Result<Json> Operation(const RestRoute& r, Schemas& schemas, std::map<std::strin
   responses["default"] = {{"description", "An error (README \"Errors\")"},
                           {"content", {{"application/json", {{"schema", {{"$ref", Ref("Error")}}}}}}}};
   op["responses"] = std::move(responses);
-  op["security"] = r.needs_caller ? Json::array({{{"bearer", Json::array()}}}) : Json::array();
+  Json security = Json::array();
+  if (r.needs_caller) security.push_back({{"bearer", Json::array()}});
+  if (r.needs_caller && r.path.ends_with("/report")) security.push_back({{"reportCookie", Json::array()}});
+  op["security"] = std::move(security);
   return op;
 }
 
@@ -410,7 +416,10 @@ Result<std::string> OpenApiJson(const std::vector<RestRoute>& routes) {
         {"version", kVersion},
         {"description",
          "The calibration service of strapdown astro-inertial units: stations stream a session's star epochs "
-         "and IMU packets, the server solves it and stores each unit's calibration in versions.\n\n" +
+         "and IMU packets, the server solves it and stores each unit's calibration in versions. Bodies and "
+         "answers are the Protobuf JSON mapping with the proto's field names; the server also reads the "
+         "lowerCamelCase names, 64-bit integers as numbers and \"NaN\"/\"Infinity\", which the schemas, "
+         "describing what it writes, do not list.\n\n" +
              service}}},
       {"servers", Json::array({{{"url", "/"}}})},
       {"paths", std::move(paths)},
@@ -422,7 +431,14 @@ Result<std::string> OpenApiJson(const std::vector<RestRoute>& routes) {
             {"scheme", "bearer"},
             {"description",
              "A token of the server's auth.tokens (README \"Access\"); a server started without tokens takes "
-             "every caller, and one with a client CA may take the client certificate instead."}}}}}}},
+             "every caller, and one with a client CA may take the client certificate instead."}}},
+          {"reportCookie",
+           {{"type", "apiKey"},
+            {"in", "cookie"},
+            {"name", "astrocal_report_token"},
+            {"description",
+             "The report routes, and only they, take the token from this cookie when the request has no "
+             "Authorization header (the console sets it for the one report it links)."}}}}}}},
   };
   return doc.dump(2, ' ', false, Json::error_handler_t::replace);
 }

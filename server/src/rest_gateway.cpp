@@ -39,7 +39,8 @@ Result<int> ParseVersion(const std::string& text) {
   int version = 0;
   const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), version);
   if (ec != std::errc() || end != text.data() + text.size() || version < 1)
-    return InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)");
+    return InvalidArgument("version " + Quoted(text) + " is not a version number (1, 2, …)")
+        .WithField("version");
   return version;
 }
 

@@ -324,7 +324,7 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
   for (const auto& [name, value] : query) {
     const std::string where = fmt::format("the query parameter {}", name);
     if (query.count(name) > 1)
-      return InvalidArgument(fmt::format("{} is given more than once", where)).WithField(name);
+      return InvalidArgument(fmt::format("{} is given more than once", where)).WithField(name.substr(0, 128));
     const FieldDescriptor* f = d->FindFieldByName(name);
     const bool in_path = std::find(route.fields.begin(), route.fields.end(), name) != route.fields.end();
     if (f == nullptr || !UrlBindable(*f) || in_path) {
@@ -337,7 +337,7 @@ Status BindRequest(const RestRoute& route, const std::vector<std::string>& path_
       }
       return InvalidArgument(fmt::format("{} is not a query parameter of {} {} ({})", Quoted(name),
                                          route.method, route.path, names.empty() ? "it takes none" : names))
-          .WithField(name);
+          .WithField(name.substr(0, 128));  // a client's name: bounded
     }
     if (Status st = SetField(*f, value, where, request); !st.ok()) return std::move(st).WithField(name);
   }

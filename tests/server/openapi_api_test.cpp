@@ -98,11 +98,12 @@ class Described {
     ASSERT_EQ(res->status, status) << res->body.substr(0, 400);
     std::string m = method;
     std::transform(m.begin(), m.end(), m.begin(), [](unsigned char c) { return std::tolower(c); });
-    ASSERT_TRUE(doc_["paths"].contains(path_template)) << "not described";
-    ASSERT_TRUE(doc_["paths"][path_template].contains(m)) << "not described";
-    const json& responses = doc_["paths"][path_template][m]["responses"];
-    const json& response =
-        responses.contains(std::to_string(status)) ? responses[std::to_string(status)] : responses["default"];
+    const json& paths = doc_.at("paths");  // read only (at): nothing is added to the description
+    ASSERT_TRUE(paths.contains(path_template)) << "not described";
+    ASSERT_TRUE(paths.at(path_template).contains(m)) << "not described";
+    const json& responses = paths.at(path_template).at(m).at("responses");
+    const json& response = responses.contains(std::to_string(status)) ? responses.at(std::to_string(status))
+                                                                      : responses.at("default");
     const json& contents = response["content"];  // one media type to an answer
     const std::string media = contents.begin().key();
     const json& content = contents.begin().value();
@@ -116,9 +117,16 @@ class Described {
   // message each).
   void FirstEvent(const std::string& path_template, const std::string& data, const std::string& schema) {
     SCOPED_TRACE("GET " + path_template);
-    const std::string described =
-        doc_["paths"][path_template]["get"]["responses"]["200"]["content"]["text/event-stream"]["schema"]
-            .value("description", "");
+    const json& doc = doc_;  // read only: nothing is added to the description
+    const std::string described = doc.at("paths")
+                                      .at(path_template)
+                                      .at("get")
+                                      .at("responses")
+                                      .at("200")
+                                      .at("content")
+                                      .at("text/event-stream")
+                                      .at("schema")
+                                      .value("description", "");
     EXPECT_NE(described.find("each event's data is one " + schema), std::string::npos) << described;
     CheckBody(json{{"$ref", "#/components/schemas/" + schema}}, data);
     answered_.insert("GET " + path_template);
@@ -205,6 +213,7 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   const Station s = MakeStation(sim::Scenario::kPaper, 3, "UNIT-OAS", 20000);
   res = http.Post("/v1/sessions", JsonOf(OpenRequest(s, "oas-1")), "application/json");
   d.Answered("POST", "/v1/sessions", res);
+  ASSERT_TRUE(res && res->status == 200);
   const std::string id = json::parse(res->body)["session_id"];
   for (const v1::IngestRequest& p : s.packets)
     d.Answered("POST", "/v1/sessions/{session_id}:ingest",
@@ -213,6 +222,7 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   d.Answered("GET", "/v1/sessions/{session_id}/history", http.Get("/v1/sessions/" + id + "/history"));
   res = http.Get("/v1/sessions?state=OPEN&serial=UNIT-OAS&page_size=10");
   d.Answered("GET", "/v1/sessions", res);
+  ASSERT_TRUE(res && res->status == 200);
   EXPECT_EQ(json::parse(res->body)["sessions"][0]["session_id"], id);
   std::string type;
   const std::string one = FirstEventData(http, "/v1/sessions/" + id + ":watch", &type);
@@ -236,7 +246,7 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
 
   // A second session, cancelled.
   res = http.Post("/v1/sessions", JsonOf(OpenRequest(s, "oas-2")), "application/json");
-  ASSERT_TRUE(res);
+  ASSERT_TRUE(res && res->status == 200);
   const std::string second = json::parse(res->body)["session_id"];
   d.Answered("POST", "/v1/sessions/{session_id}:cancel",
              http.Post("/v1/sessions/" + second + ":cancel", R"({"reason": "the stand was bumped"})",
@@ -247,12 +257,17 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   d.Answered("GET", "/v1/sessions", http.Get("/v1/sessions?state=SLEEPING"), 400);
   res = http.Post("/v1/sessions", R"({"header": 5})", "application/json");
   d.Answered("POST", "/v1/sessions", res, 400);
+  ASSERT_TRUE(res && res->status == 400);
   // A field's fault names the field (google.rpc.BadRequest), as a query's does.
   EXPECT_EQ(json::parse(res->body)["error"]["details"][0]["fieldViolations"][0]["field"], "header")
       << res->body;
   res = http.Get("/v1/sessions?page_size=many");
-  ASSERT_TRUE(res);
+  ASSERT_TRUE(res && res->status == 400);
   EXPECT_EQ(json::parse(res->body)["error"]["details"][0]["fieldViolations"][0]["field"], "page_size")
+      << res->body;
+  res = http.Get("/v1/calibrations/UNIT-OAS/versions/0");  // a path's fault names its field too
+  ASSERT_TRUE(res && res->status == 400);
+  EXPECT_EQ(json::parse(res->body)["error"]["details"][0]["fieldViolations"][0]["field"], "version")
       << res->body;
 
   // Every operation described was answered here.

@@ -26,6 +26,7 @@ using nlohmann::json;
 json Description() {
   auto routes = ServedRoutes();
   EXPECT_TRUE(routes.ok()) << routes.status().message();
+  if (!routes.ok()) return json::object();
   auto text = OpenApiJson(*routes);
   EXPECT_TRUE(text.ok()) << text.status().message();
   return json::parse(text.ok() ? *text : std::string("{}"));
@@ -206,6 +207,13 @@ TEST(OpenApi, TheDescriptionsAreTheProtosComments) {
   EXPECT_EQ(doc["paths"]["/healthz"]["get"]["security"], json::array());
   EXPECT_EQ(doc["paths"]["/metrics"]["get"]["security"], json::parse(R"([{"bearer": []}])"));
   EXPECT_TRUE(doc["paths"]["/"]["get"]["responses"]["200"]["content"].contains("text/html"));
+  // A report takes the bearer token or its cookie; a version in a path is 1 or more.
+  EXPECT_EQ(doc["paths"]["/v1/calibrations/{serial}/report"]["get"]["security"],
+            json::parse(R"([{"bearer": []}, {"reportCookie": []}])"));
+  for (const json& p : doc["paths"]["/v1/calibrations/{serial}/versions/{version}"]["get"]["parameters"])
+    if (p["name"] == "version") {
+      EXPECT_EQ(p["schema"]["minimum"], 1);
+    }
 }
 
 TEST(OpenApi, ARouteWithoutADescriptionOrASchemaStopsTheStart) {
