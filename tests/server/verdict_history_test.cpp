@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <ctime>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -107,6 +108,7 @@ TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAfterARest
   const ScriptedSession s = MakeScriptedSession("VERDICT-4", "stalled", true, 24);
   const std::string id = Open(s, "stalled-4");
   ASSERT_EQ(Send(s, id, 0, 3).ToString(), "OK");
+  const auto acknowledged = std::chrono::steady_clock::now();
   manager_->WaitUntilIdle();
   uint64_t seen = 0;
   v1::Progress p;
@@ -125,8 +127,12 @@ TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAfterARest
   EXPECT_EQ(p.state(), v1::OPEN) << "stalled is a verdict, not a state";
   const std::string last_packet_utc = p.last_packet_utc();
   EXPECT_FALSE(last_packet_utc.empty());
-  // A restart while it is stalled: the session comes back OPEN and, still silent, stalled again; its last
-  // packet's time is the stored one's (at most a second later: when the packet's row was written).
+  // A restart while it is stalled, 3.5 s after the last packet: the session comes back OPEN and, still
+  // silent,
+  // stalled again; its last packet's time is the stored one's — when the packet's row was written, which is
+  // before its acknowledgement (a moment before on a loaded machine; both in whole seconds), not the
+  // restart's.
+  std::this_thread::sleep_until(acknowledged + std::chrono::milliseconds(3500));
   manager_ = nullptr;
   Start(limits);
   stalled = false;
@@ -137,8 +143,16 @@ TEST_F(SessionLayer, ASilentStationsSessionIsStalledItsWatchersAreToldAfterARest
   }
   ASSERT_TRUE(stalled) << p.verdict_reason();
   EXPECT_EQ(p.state(), v1::OPEN);
-  EXPECT_GE(p.last_packet_utc(), last_packet_utc);
-  EXPECT_FALSE(p.last_packet_utc().empty());
+  ASSERT_FALSE(p.last_packet_utc().empty());
+  const auto unix_s = [](const std::string& utc) {
+    std::tm tm{};
+    EXPECT_NE(strptime(utc.c_str(), "%Y-%m-%dT%H:%M:%SZ", &tm), nullptr) << utc;
+    return static_cast<int64_t>(timegm(&tm));
+  };
+  const int64_t stored_after_live_s = unix_s(p.last_packet_utc()) - unix_s(last_packet_utc);
+  EXPECT_LE(stored_after_live_s, 1) << p.last_packet_utc() << " vs " << last_packet_utc
+                                    << " (the restart's?)";
+  EXPECT_GE(stored_after_live_s, -2) << p.last_packet_utc() << " vs " << last_packet_utc;
   ASSERT_EQ(Send(s, id, 3, 4).ToString(), "OK");
   EXPECT_EQ(manager_->Get(kCaller, id)->verdict(), v1::Verdict::IN_PROGRESS);
 }
