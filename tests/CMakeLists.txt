@@ -64,8 +64,8 @@ astrocal_add_test(NAME storage_truth_test PCH service LABELS server
   LIBS astrocal_server_test_support PkgConfig::HTTPLIB SQLite::SQLite3)
 
 astrocal_add_test(NAME storage_test PCH service LABELS server fast
-  SOURCES server/storage_conformance_test.cpp
-  LIBS astrocal_server_lib astrocal_server_test_support)
+  SOURCES server/storage_conformance_test.cpp server/document_migration_test.cpp
+  LIBS astrocal_server_lib astrocal_server_test_support ZLIB::ZLIB)
 
 # When the ground moves under a running server (issue 23): files deleted or replaced, a full disk freed, damage,
 # a session to repair, many opens of one key, ten thousand sessions listed.
@@ -101,10 +101,11 @@ target_compile_definitions(server_api_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJEC
                                                    ASTROCAL_OPENAPI_JSON="${PROJECT_BINARY_DIR}/openapi.json")
 add_dependencies(server_api_test astrocal_openapi)
 
-# The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory.
+# The REST bodies' JSON (issue 23): the proto3 JSON reader against protobuf's own parser, and its memory; the
+# calibration's document, its one rendering and reader (issue 26).
 astrocal_add_test(NAME rest_json_test PCH service LABELS server fast
   SOURCES server/rest_json_test.cpp server/rest_cookie_test.cpp server/rest_routes_test.cpp
-          server/status_map_test.cpp server/openapi_test.cpp
+          server/status_map_test.cpp server/openapi_test.cpp server/document_json_test.cpp
   LIBS astrocal_server_lib)
 target_compile_definitions(rest_json_test PRIVATE ASTROCAL_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
@@ -166,3 +167,8 @@ set_tests_properties(Package.AClusterNodesPassfileIsOneLibpqReads PROPERTIES LAB
 add_test(NAME OpenApi.TheDescriptionIsValidOpenApi
          COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/tools/validate_openapi.py ${PROJECT_BINARY_DIR}/openapi.json)
 set_tests_properties(OpenApi.TheDescriptionIsValidOpenApi PROPERTIES LABELS server TIMEOUT 300)
+# The golden sessions' `solve --json` keep every key and number they had before the calibration's one schema
+# (issue 26): tests/data/solve_json/ against this build, by tests/tools/compare_solve_json.py.
+add_test(NAME Document.TheGoldenSolveOutputsKeepTheirKeysAndNumbers
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tools/golden_solve_test.sh $<TARGET_FILE:astrocal> ${PROJECT_SOURCE_DIR})
+set_tests_properties(Document.TheGoldenSolveOutputsKeepTheirKeysAndNumbers PROPERTIES LABELS cli TIMEOUT 300)

@@ -8,6 +8,8 @@
 #include <utility>
 #include <vector>
 
+#include "astrocal/adapter/document_json.h"
+
 namespace astrocal::cli {
 
 namespace {
@@ -68,7 +70,7 @@ std::string StoredByText(const nlohmann::json& document) {
 
 void PrintCalibration(const v1::Calibration& c, bool json) {
   if (json) {
-    std::cout << nlohmann::json::parse(c.calibration_json()).dump(2) << "\n";
+    std::cout << adapter::DocumentJson(c, 2) << "\n";  // the document, rendered from the message (issue 26)
     return;
   }
   std::cout << fmt::format("calibration {} version {} ({}, from session {}, {} {})\n", c.serial(),
@@ -77,7 +79,8 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   std::cout << "  verdict: " << VerdictText(c.verdict(), c.verdict_reason()) << "\n";
   if (c.has_acceptance()) std::cout << "  acceptance limits: " << AcceptanceText(c.acceptance()) << "\n";
   // Who stored it (issue 12), from the document: a calibration stored before has no "stored_by".
-  const nlohmann::json doc = nlohmann::json::parse(c.calibration_json(), nullptr, /*allow_exceptions=*/false);
+  const nlohmann::json doc =
+      nlohmann::json::parse(adapter::DocumentJson(c), nullptr, /*allow_exceptions=*/false);
   const std::string stored_by = StoredByText(doc);
   for (size_t at = 0; at < stored_by.size();) {
     const size_t end = stored_by.find('\n', at);
@@ -91,11 +94,14 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
         i < c.sigma_beta_total_arcsec_size()
             ? fmt::format("   σ total (SPEC §13) = {:.3f}″", c.sigma_beta_total_arcsec(i))
             : std::string());
-  if (c.paper_beta_deg_size() == 3 && c.paper_sigma_beta_total_arcsec_size() == 3)
+  const v1::SolvedEstimate& paper = c.paper();
+  if (paper.beta_deg_size() == 3 && paper.sigma_beta_total_arcsec_size() == 3)
     std::cout << fmt::format("  paper's estimate {:+.6f} {:+.6f} {:+.6f}°, σ total {:.3f} {:.3f} {:.3f}″\n",
-                             c.paper_beta_deg(0), c.paper_beta_deg(1), c.paper_beta_deg(2),
-                             c.paper_sigma_beta_total_arcsec(0), c.paper_sigma_beta_total_arcsec(1),
-                             c.paper_sigma_beta_total_arcsec(2));
+                             paper.beta_deg(0), paper.beta_deg(1), paper.beta_deg(2),
+                             paper.sigma_beta_total_arcsec(0), paper.sigma_beta_total_arcsec(1),
+                             paper.sigma_beta_total_arcsec(2));
+  else if (paper.has_error())
+    std::cout << "  paper's estimate: none (" << Printable(paper.error()) << ")\n";
   const double to_arcsec2 = std::pow(180.0 * 3600.0 / 3.14159265358979323846, 2);
   const auto matrix = [&](const char* name, const google::protobuf::RepeatedField<double>& m) {
     if (m.size() != 9) return;
@@ -136,9 +142,9 @@ std::string ModelCheckText(const v1::ModelCheck& m) {
                        t.failed() ? "  FAILS" : "");
   };
   for (const v1::ModelCheckTest& t : m.tests()) line(t, "  ");
-  if (m.type_sessions() > 0) {
-    out += fmt::format("  pooled with {} earlier unit(s) of its IMU type:\n", m.type_sessions());
-    for (const v1::ModelCheckTest& t : m.type_tests()) line(t, "    ");
+  if (m.imu_type().sessions() > 0) {
+    out += fmt::format("  pooled with {} earlier unit(s) of its IMU type:\n", m.imu_type().sessions());
+    for (const v1::ModelCheckTest& t : m.imu_type().tests()) line(t, "    ");
   }
   if (!m.advice().empty()) out += "  " + m.advice() + "\n";
   return out;

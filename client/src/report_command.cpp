@@ -5,10 +5,11 @@
 #include <iostream>
 
 #include "acceptance_options.h"
+#include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/document_json.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/utc.h"
-#include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
 #include "astrocal/report/report.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
@@ -36,14 +37,18 @@ struct ReportArgs {
 // condition, the increments, Fig. 2a, the increments' axes), and "error" instead of β.
 json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
                            const std::string& estimator) {
-  nlohmann::ordered_json d = {
-      {"serial", cal.device().serial},
-      {"estimator", estimator},
-      {"error", {{"code", StatusCodeName(why.code())}, {"message", why.message()}}},
-      {"condition", format::ConditionToJson(cal.condition())},
-      {"increments", format::IncrementsToJson(cal.increments(), cal.rejected(), cal.dropped_epochs())},
-      {"session_start_utc", FormatUtc(cal.device().t0_utc)},
-      {"imu_samples", cal.samples_integrated()}};
+  v1::Condition condition;
+  adapter::ToProto(cal.condition(), &condition);
+  v1::IncrementCounts counts;
+  adapter::ToProto(cal.increments(), cal.rejected(), cal.dropped_epochs(), &counts);
+  const auto vector = [](const Vector3d& v) { return json::array({v.x(), v.y(), v.z()}); };
+  nlohmann::ordered_json d = {{"serial", cal.device().serial},
+                              {"estimator", estimator},
+                              {"error", {{"code", StatusCodeName(why.code())}, {"message", why.message()}}},
+                              {"condition", adapter::RenderDocument(condition)},
+                              {"increments", adapter::RenderDocument(counts)},
+                              {"session_start_utc", FormatUtc(cal.device().t0_utc)},
+                              {"imu_samples", cal.samples_integrated()}};
   // Fig. 2a needs no β: the §9 checks before calibration of core, with any estimate (its other figures
   // are not used).
   const ValidationFigures v =
@@ -66,8 +71,8 @@ json FailedSessionDocument(const IncrementalCalibration& cal, const Status& why,
                           {"last_sample", i.last_sample},
                           {"phi_imu_rad", i.phi_imu_rad},
                           {"phi_avu_rad", i.phi_avu_rad},
-                          {"axis_mf", format::JsonVector(i.axis_mf)},
-                          {"axis_vf", format::JsonVector(i.axis_vf)}});
+                          {"axis_mf", vector(i.axis_mf)},
+                          {"axis_vf", vector(i.axis_vf)}});
   d["artefacts"] = {{"epochs", epochs}, {"increments", increments}};
   return json::parse(d.dump());
 }
@@ -104,9 +109,7 @@ int DocumentFromFile(const ReportArgs& args, const AcceptanceLimits& acceptance,
     *doc = FailedSessionDocument(*cal, result.status(), args.estimator);
     return ExitForSolveStatus(result.status().code());
   }
-  nlohmann::ordered_json d = format::CalibrationToJson(*result);
-  d["artefacts"] = format::CalibrationArtefactsToJson(*result);
-  *doc = json::parse(d.dump());
+  *doc = json::parse(adapter::DocumentJson(adapter::ToProto(*result, /*with_artefacts=*/true)));
   return kExitOk;
 }
 

@@ -8,12 +8,12 @@
 
 #include "acceptance_options.h"
 #include "astrocal/adapter/convert.h"
+#include "astrocal/adapter/document_json.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
-#include "astrocal/format/calibration_json.h"
 #include "astrocal/format/session_file.h"
 #include "calibration_text.h"
 #include "exit_codes.h"
@@ -222,16 +222,20 @@ int RunSolve(const SolveArgs& args) {
   if (args.json) {
     nlohmann::ordered_json out;
     if (result.ok()) {
-      out = format::CalibrationToJson(*result);
-      out["summary"]["time_s"] = solve_time_s;
+      v1::Calibration document = adapter::ToProto(*result);  // the document the service stores (issue 26)
+      document.mutable_summary()->set_time_s(solve_time_s);
+      out = adapter::RenderDocument(document);
     } else {
+      v1::Condition c;
+      adapter::ToProto(condition, &c);
+      v1::IncrementCounts increments;
+      adapter::ToProto(cal->increments(), cal->rejected(), cal->dropped_epochs(), &increments);
       out = {{"serial", file->device.serial},
              {"estimator", args.estimator},
              {"error",
               {{"code", StatusCodeName(result.status().code())}, {"message", result.status().message()}}},
-             {"condition", format::ConditionToJson(condition)},
-             {"increments",
-              format::IncrementsToJson(cal->increments(), cal->rejected(), cal->dropped_epochs())}};
+             {"condition", adapter::RenderDocument(c)},
+             {"increments", adapter::RenderDocument(increments)}};
     }
     if (file->truth && file->truth->beta_rad && result.ok()) {
       // An Euler-angle difference, not BetaErrorRad: the numbers of this key are a contract.

@@ -1,10 +1,9 @@
-// A stored calibration, one way (issue 13): the core's Calibration → its typed summary (adapter) and its body
-// (the JSON of session/, rendered once, without the header keys) → storage, which assigns the version → a
-// reader gets the summary back as v1::Calibration and the document composed as header keys + body, with no
-// JSON parse on any read.
+// A stored calibration, one schema (issue 26): the core's Calibration → its v1::Calibration
+// (adapter::ToProto, the artefacts, who stored it and the session's history included) → its bytes in storage,
+// which assigns the version → a reader gets the message back with the storage's columns set again, and its
+// document rendered from it (adapter/document_json.h): nothing is composed from two representations.
 #pragma once
 
-#include <nlohmann/json.hpp>
 #include <string>
 
 #include "astrocal/core/calibration.h"
@@ -14,25 +13,19 @@
 namespace astrocal::server {
 
 // The record to store for a calibration (its version is assigned by the storage). solve_time_s goes into
-// the document's summary.time_s; stored_by (who opened, fed and finished the session) into its "stored_by"
-// and the summary's.
-// history (GetSessionHistory's answer as JSON, without session_id), when not null, goes into "history".
+// its summary.time_s; stored_by (who opened, fed and finished the session) into stored_by; history
+// (GetSessionHistory's answer, without session_id), when it has estimates or a note, into history.
 CalibrationRecord MakeCalibrationRecord(const Calibration& calibration, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
                                         double solve_time_s, const v1::Audit& stored_by,
-                                        const nlohmann::ordered_json& history = nullptr);
+                                        const v1::SessionHistory& history = {});
 
-// {"opened_by": {"token", "certificate_subject"}, "fed_by": [...], "finished_by": {...}, "cancelled_by"}: the
-// actors that are set, certificate_subject only when there was one.
-nlohmann::ordered_json AuditToJson(const v1::Audit& audit);
-
-// The whole document: {"serial", "version", "created_utc", "session_id", "estimator_version", …body}.
-std::string ComposeDocument(const CalibrationRecord& record);
-
-// The stored calibration as the API answers it; calibration_json only when with_document.
+// The stored calibration as the API answers it; calibration_json (its document) only when with_document.
 Result<v1::Calibration> ToApi(const CalibrationRecord& record, bool with_document);
 
-// Schema 1 stored the whole document: its body (the header keys removed) and its summary (from its keys).
-Status ConvertSchema1Document(const std::string& document, std::string* body, std::string* summary);
+// A document stored by schemas 1–6 (the whole document of schema 1, the body without its header keys of
+// 2–6) → the serialized v1::Calibration of today (a storage::DocumentConverter). Keys since retired are
+// skipped (and logged); a document that is not a calibration is refused with the key at fault.
+Status ConvertStoredDocument(const std::string& document, std::string* calibration);
 
 }  // namespace astrocal::server

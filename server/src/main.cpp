@@ -280,9 +280,10 @@ int main(int argc, char** argv) {
     };
     if (astrocal::server::IsPostgresUrl(settings.db))
       return upcast(astrocal::server::PostgresStorage::Open(settings.db, settings.db_connections,
-                                                            settings.cluster_lease_s));
+                                                            settings.cluster_lease_s, nullptr,
+                                                            astrocal::server::ConvertStoredDocument));
     return upcast(
-        astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertSchema1Document));
+        astrocal::server::SqliteStorage::Open(settings.db, astrocal::server::ConvertStoredDocument));
   };
   auto storage = open_storage();
   if (!storage.ok()) {

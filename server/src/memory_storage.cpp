@@ -163,7 +163,6 @@ Result<std::vector<CalibrationRecord>> MemoryStorage::LatestCalibrationsOfImuTyp
     const CalibrationRecord& latest = calibrations_.at(*it).back();
     if (latest.imu_type != imu_type) continue;
     out.push_back(latest);
-    out.back().body.clear();
   }
   return out;
 }
@@ -171,11 +170,7 @@ Result<std::vector<CalibrationRecord>> MemoryStorage::LatestCalibrationsOfImuTyp
 Result<std::vector<CalibrationRecord>> MemoryStorage::ListCalibrations(const std::string& serial) {
   std::lock_guard<std::mutex> lock(mutex_);
   std::vector<CalibrationRecord> out;
-  if (auto it = calibrations_.find(serial); it != calibrations_.end())
-    for (CalibrationRecord r : it->second) {
-      r.body.clear();
-      out.push_back(std::move(r));
-    }
+  if (auto it = calibrations_.find(serial); it != calibrations_.end()) out = it->second;
   return out;
 }
 

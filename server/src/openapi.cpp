@@ -117,8 +117,10 @@ void Describe(Json& schema, const std::string& description) {
   if (!description.empty()) schema["description"] = description;
 }
 
-// The schemas of messages and enums, as the proto3 JSON mapping renders them, gathered from the routes'
-// types.
+// The schemas of messages and enums, as the proto3 JSON mapping renders them and, where a field's
+// `astrocal.v1.rendering` says so, as the calibration document renders them (adapter/document_json.h: the
+// REST answers of Calibration and ListCalibrations), gathered from the routes' types. The two renderings of a
+// message differ only where one may leave a key out that the other gives or give null: both fit its schema.
 class Schemas {
  public:
   // The name of a message's schema, added with every message and enum it holds.
@@ -131,6 +133,7 @@ class Schemas {
     Json properties = Json::object();
     for (int i = 0; i < d.field_count(); ++i) {
       const FieldDescriptor& f = *d.field(i);
+      if (f.options().GetExtension(v1::rendering).hidden()) continue;  // gRPC only
       properties[f.name()] = Field(f);
     }
     schema["properties"] = std::move(properties);
@@ -139,15 +142,35 @@ class Schemas {
     return name;
   }
 
-  // A field's schema: repeated as an array of its values.
+  // A field's schema: repeated as an array of its values; a document's matrix as 3 rows of 3, a list of
+  // them, or a list of [x, y, z].
   Json Field(const FieldDescriptor& f) {
+    const v1::Rendering& r = f.options().GetExtension(v1::rendering);
     Json value = Scalar(f);
+    if (r.int64_number()) value = {{"type", "integer"}, {"format", "int64"}};
+    if (r.zero_is_null()) value["nullable"] = true;
     std::string description = ProtoComments().Of(f.full_name());
     if (f.has_presence() && f.containing_oneof() != nullptr && f.real_containing_oneof() == nullptr)
       description += std::string(description.empty() ? "" : " ") + "Optional: absent when not given.";
-    Json schema = f.is_repeated() ? Json{{"type", "array"}, {"items", std::move(value)}} : std::move(value);
+    const auto array = [](Json items, int n) {
+      Json a = {{"type", "array"}, {"items", std::move(items)}};
+      if (n > 0) a["minItems"] = a["maxItems"] = n;
+      return a;
+    };
+    Json schema;
+    if (r.shape() == "3x3" || r.shape() == "3x3 list")
+      schema = array(array(value, 3), 3);
+    else if (r.shape() == "3 list")
+      schema = array(value, 3);
+    if (r.shape().find("list") != std::string::npos) schema = array(std::move(schema), 0);
+    if (schema.is_null()) schema = f.is_repeated() ? array(std::move(value), 0) : std::move(value);
     if (schema.contains("$ref"))
       schema = Json{{"allOf", Json::array({schema})}};  // 3.0: $ref has no siblings
+    // A document gives null for a message that is not set, and for an empty list that says so.
+    const bool null_when_absent = r.absent() == v1::Rendering::ABSENT_DEFAULT && !f.is_repeated() &&
+                                  f.cpp_type() == FieldDescriptor::CPPTYPE_MESSAGE;
+    if (null_when_absent || (f.is_repeated() && r.absent() == v1::Rendering::ABSENT_NULL))
+      schema["nullable"] = true;
     Describe(schema, description);
     return schema;
   }
@@ -270,35 +293,6 @@ void AddBesideSchemas(Schemas& schemas) {
                  {"reason",
                   {{"type", "string"},
                    {"description", "Why the database cannot be written (NOT_SERVING only)."}}}}}});
-  const Json matrix = {
-      {"type", "array"},
-      {"minItems", 3},
-      {"maxItems", 3},
-      {"items", {{"type", "array"}, {"minItems", 3}, {"maxItems", 3}, {"items", {{"type", "number"}}}}},
-      {"description", "3×3, row by row ([[row], [row], [row]]), rad²."}};
-  const Json triple = {{"type", "array"}, {"minItems", 3}, {"maxItems", 3}, {"items", {{"type", "number"}}}};
-  schemas.Add(
-      kCalibrationDocumentSchema,
-      {{"type", "object"},
-       {"description",
-        "A stored calibration as its document: every key of `astrocal solve --json` (README \"The "
-        "calibration document\") plus serial, version, created_utc, session_id, estimator_version and "
-        "artefacts (SPEC §11). The keys named here are the ones a line reads first; the rest are listed "
-        "in the README."},
-       {"required", Json::array({"serial", "version", "beta_deg", "P_beta_rad2"})},
-       {"properties",
-        {{"serial", {{"type", "string"}, {"description", "The unit's serial."}}},
-         {"version", {{"type", "integer"}, {"minimum", 1}}},
-         {"created_utc", {{"type", "string"}}},
-         {"session_id", {{"type", "string"}}},
-         {"estimator", {{"type", "string"}}},
-         {"beta_deg", triple},
-         {"sigma_beta_arcsec", triple},
-         {"sigma_beta_total_arcsec", triple},
-         {"P_beta_rad2", matrix},
-         {"P_beta_total_rad2", matrix},
-         {"P_clb_rad2", matrix}}},
-       {"additionalProperties", true}});
 }
 
 // A route's operation: its parameters, body and answers.

@@ -61,6 +61,9 @@ const char* const kMigrations[] = {
        CREATE INDEX sessions_by_state ON sessions(state, created_order);
        CREATE INDEX sessions_by_serial ON sessions(serial, created_order);
        CREATE INDEX sessions_by_owner ON sessions(owner, created_order);)",
+    // 5: a calibration as its v1::Calibration message (issue 26, the calibration's one schema), made in C++
+    // from its stored document by PostgresStorage::Open; the summary and body columns then go.
+    R"(ALTER TABLE calibrations ADD COLUMN calibration bytea NOT NULL DEFAULT '';)",
 };
 
 }  // namespace

@@ -74,7 +74,7 @@ PostgresStorage::~PostgresStorage() {
 
 Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
     const std::string& url, int connections, double lease_s,
-    std::function<std::string(const std::string& audit)> owner_of_audit) {
+    std::function<std::string(const std::string& audit)> owner_of_audit, DocumentConverter convert_document) {
   std::unique_ptr<PostgresStorage> s(new PostgresStorage(url));
   s->max_connections_ = std::max(1, connections);
   s->lease_s_ = lease_s;
@@ -98,6 +98,27 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
           if (!owner.empty())
             w.exec_params("UPDATE sessions SET owner = $1 WHERE id = $2", owner, row[0].as<std::string>());
         }
+      }
+      if (i == 4) {  // migration 5 (issue 26): each calibration as its message, made from its stored document
+        int converted = 0;
+        for (const pqxx::row& row : w.exec("SELECT serial, version, body FROM calibrations")) {
+          const std::string where =
+              fmt::format("calibration {} version {}", Quoted(row[0].as<std::string>()), row[1].as<int>());
+          if (!convert_document)
+            return Status(StatusCode::kInternal, where + ": no converter for the stored documents");
+          std::string message;
+          if (Status st = convert_document(row[2].as<std::string>(), &message); !st.ok())
+            return Status(StatusCode::kFailedPrecondition,
+                          fmt::format("the database {}: {} cannot be migrated, nothing changed: {}",
+                                      s->shown_url_, where, st.message()));
+          w.exec_params("UPDATE calibrations SET calibration = $1 WHERE serial = $2 AND version = $3",
+                        pqxx::binarystring(message), row[0].as<std::string>(), row[1].as<int>());
+          ++converted;
+        }
+        w.exec("ALTER TABLE calibrations DROP COLUMN summary, DROP COLUMN body");
+        if (converted > 0)
+          spdlog::info("database {}: {} calibration(s) converted to their messages", s->shown_url_,
+                       converted);
       }
     }
     if (v.empty())
@@ -252,9 +273,9 @@ Result<int> PostgresStorage::StoreCalibration(const CalibrationRecord& r, const 
     if (up.affected_rows() != 1) return NotHeld(w, r.session_id, node_);
     w.exec_params(
         "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
-        "summary, body, imu_type) VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9)",
+        "calibration, imu_type) VALUES ($1, $2, $3, $4, $5, $6, $7, $8)",
         r.serial, version, r.created_utc, r.session_id, r.estimator, r.estimator_version,
-        pqxx::binarystring(r.summary), r.body, r.imu_type);
+        pqxx::binarystring(r.calibration), r.imu_type);
     SetAudit(w, r.session_id, audit);
     w.commit();
     return version;
@@ -327,7 +348,7 @@ Status PostgresStorage::ForEachPacket(const std::string& id,
 Result<CalibrationRecord> PostgresStorage::GetCalibration(const std::string& serial, int version) {
   return Run("read calibration", false, [&](pqxx::connection& c) -> Result<CalibrationRecord> {
     pqxx::read_transaction r(c);
-    const std::string select = std::string("SELECT ") + kCalibrationColumns + ", body FROM calibrations ";
+    const std::string select = std::string("SELECT ") + kCalibrationColumns + " FROM calibrations ";
     const pqxx::result row =
         version > 0 ? r.exec_params(select + "WHERE serial = $1 AND version = $2", serial, version)
                     : r.exec_params(select + "WHERE serial = $1 ORDER BY version DESC LIMIT 1", serial);
@@ -335,20 +356,19 @@ Result<CalibrationRecord> PostgresStorage::GetCalibration(const std::string& ser
       return Status(StatusCode::kNotFound,
                     version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
                                 : "no calibration is stored for serial " + serial);
-    return ReadCalibration(row[0], true);
+    return ReadCalibration(row[0]);
   });
 }
 
 Result<CalibrationRecord> PostgresStorage::GetCalibrationOfSession(const std::string& id) {
   return Run("read calibration", false, [&](pqxx::connection& c) -> Result<CalibrationRecord> {
     pqxx::read_transaction r(c);
-    const pqxx::result row =
-        r.exec_params(std::string("SELECT ") + kCalibrationColumns +
-                          ", body FROM calibrations WHERE session_id = $1 ORDER BY version "
-                          "LIMIT 1",
-                      id);
+    const pqxx::result row = r.exec_params(std::string("SELECT ") + kCalibrationColumns +
+                                               " FROM calibrations WHERE session_id = $1 ORDER BY version "
+                                               "LIMIT 1",
+                                           id);
     if (row.empty()) return Status(StatusCode::kNotFound, "session " + id + " made no calibration");
-    return ReadCalibration(row[0], true);
+    return ReadCalibration(row[0]);
   });
 }
 
@@ -359,7 +379,7 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::ListCalibrations(const s
     for (const pqxx::row& row : r.exec_params(std::string("SELECT ") + kCalibrationColumns +
                                                   " FROM calibrations WHERE serial = $1 ORDER BY version",
                                               serial))
-      out.push_back(ReadCalibration(row, false));
+      out.push_back(ReadCalibration(row));
     return out;
   });
 }
@@ -379,7 +399,7 @@ Result<std::vector<CalibrationRecord>> PostgresStorage::LatestCalibrationsOfImuT
                      "MAX(version) FROM calibrations WHERE serial = c.serial) ORDER BY stored_order DESC "
                      "LIMIT $3",
                  imu_type, other_than_serial, limit))
-          out.push_back(ReadCalibration(row, false));
+          out.push_back(ReadCalibration(row));
         return out;
       });
 }

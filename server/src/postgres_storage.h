@@ -46,10 +46,12 @@ class PostgresStorage final : public Storage {
   // server lock. Errors name the URL without its password and say what to do.
   // lease_s: cluster.lease_s, how long this server's hold on its sessions lasts without a renewal.
   // owner_of_audit: the token that opened a session, from its stored audit trail (for the sessions stored
-  // before migration 4; see SqliteStorage::OwnerOfAudit).
+  // before migration 4; see SqliteStorage::OwnerOfAudit); convert_document: a stored document into its
+  // calibration's message (the calibrations stored before migration 5; see DocumentConverter).
   static Result<std::unique_ptr<PostgresStorage>> Open(
       const std::string& url, int connections = 4, double lease_s = 10.0,
-      std::function<std::string(const std::string& audit)> owner_of_audit = nullptr);
+      std::function<std::string(const std::string& audit)> owner_of_audit = nullptr,
+      DocumentConverter convert_document = nullptr);
   ~PostgresStorage() override;
   PostgresStorage(const PostgresStorage&) = delete;
   PostgresStorage& operator=(const PostgresStorage&) = delete;

@@ -73,7 +73,7 @@ constexpr const char* kSessionColumns =
     "id, session_key, serial, header, state, state_reason, last_sequence, last_sample_k, last_epoch_n, "
     "progress, created_utc, updated_utc, audit, owner, created_order";
 constexpr const char* kCalibrationColumns =
-    "serial, version, created_utc, session_id, estimator, estimator_version, summary";
+    "serial, version, created_utc, session_id, estimator, estimator_version, calibration, imu_type";
 
 inline std::string Bytes(const pqxx::field& f) {
   return f.is_null() ? std::string() : pqxx::binarystring(f).str();
@@ -109,7 +109,7 @@ inline SessionRecord ReadSession(const pqxx::row& r) {
   return s;
 }
 
-inline CalibrationRecord ReadCalibration(const pqxx::row& r, bool with_body) {
+inline CalibrationRecord ReadCalibration(const pqxx::row& r) {
   CalibrationRecord c;
   c.serial = r[0].as<std::string>();
   c.version = r[1].as<int>();
@@ -117,8 +117,8 @@ inline CalibrationRecord ReadCalibration(const pqxx::row& r, bool with_body) {
   c.session_id = r[3].as<std::string>();
   c.estimator = r[4].as<std::string>();
   c.estimator_version = r[5].as<std::string>();
-  c.summary = Bytes(r[6]);
-  if (with_body) c.body = r[7].as<std::string>();
+  c.calibration = Bytes(r[6]);
+  c.imu_type = r[7].as<std::string>();
   return c;
 }
 

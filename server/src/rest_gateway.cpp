@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <nlohmann/json.hpp>
 
+#include "astrocal/adapter/document_json.h"
 #include "openapi.h"
 #include "rest_json.h"
 #include "rest_routes.h"
@@ -112,17 +113,15 @@ bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib
 
 namespace {
 
+// The proto3 JSON mapping, or a calibration's document (AnsweredAsDocument: the keys of `astrocal solve
+// --json`, the header keys of a stored one, matrices 3×3), the one rendering the gRPC answer carries too.
 template <typename M>
 void Send(httplib::Response& res, const Result<M>& r) {
   if (!r.ok()) return SendError(res, r.status());
-  res.set_content(ToJson(*r), "application/json");
-}
-
-// A calibration is answered with its stored document: the keys of `astrocal solve --json` plus serial,
-// version, created_utc and session_id.
-void SendCalibration(httplib::Response& res, const Result<v1::Calibration>& r) {
-  if (!r.ok()) return SendError(res, r.status());
-  res.set_content(r->calibration_json(), "application/json");
+  if (!AnsweredAsDocument(*M::descriptor())) return res.set_content(ToJson(*r), "application/json");
+  if constexpr (std::is_same_v<M, v1::Calibration>)
+    if (!r->calibration_json().empty()) return res.set_content(r->calibration_json(), "application/json");
+  res.set_content(adapter::DocumentJson(*r), "application/json");
 }
 
 // The errors cpp-httplib answers itself (no route, a malformed request, a body too large, a URI too long)
@@ -277,7 +276,7 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
       {"Ingest", [&m](RpcCall& c) { Send(c.res, m.Ingest(c.caller, RequestOf<v1::IngestRequest>(c))); }},
       {"FinishSession",
        [&m](RpcCall& c) {
-         SendCalibration(c.res, m.Finish(c.caller, RequestOf<v1::FinishSessionRequest>(c).session_id()));
+         Send(c.res, m.Finish(c.caller, RequestOf<v1::FinishSessionRequest>(c).session_id()));
        }},
       {"CancelSession",
        [&m](RpcCall& c) {
@@ -299,7 +298,7 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
          if (r.version() != 0)
            if (auto v = ParseVersion(std::to_string(r.version())); !v.ok())
              return SendError(c.res, v.status());
-         SendCalibration(c.res, m.GetCalibration(c.caller, r.serial(), r.version()));
+         Send(c.res, m.GetCalibration(c.caller, r.serial(), r.version()));
        }},
       {"ListCalibrations",
        [&m](RpcCall& c) {

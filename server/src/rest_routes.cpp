@@ -256,11 +256,17 @@ RestRoute BesideRoute(std::string method, std::string path) {
   return undeclared;
 }
 
+bool AnsweredAsDocument(const google::protobuf::Descriptor& answer) {
+  if (&answer == v1::Calibration::descriptor()) return true;
+  for (int i = 0; i < answer.field_count(); ++i)
+    if (answer.field(i)->message_type() == v1::Calibration::descriptor()) return true;
+  return false;
+}
+
 Result<std::vector<RestRoute>> ServedRoutes() {
   auto routes = AnnotatedRoutes(CalibrationServiceDescriptor());
   if (!routes.ok()) return routes.status();
   for (RestRoute& r : *routes) {
-    if (r.rpc->output_type() == v1::Calibration::descriptor()) r.answer_schema = kCalibrationDocumentSchema;
     if (r.rpc->server_streaming() && !r.rpc->client_streaming()) r.media_type = "text/event-stream";
   }
   for (const RestRoute& r : BesideRoutes()) routes->push_back(r);

@@ -51,11 +51,11 @@ const std::vector<RestRoute>& BesideRoutes();
 // The route of BesideRoutes with this method and template; a route with an empty summary when there is none
 // (InstallRoutes refuses to start with it).
 RestRoute BesideRoute(std::string method, std::string path);
-// The name of the schema of the stored calibration document, the REST answer of FinishSession and
-// GetCalibration (the keys of `astrocal solve --json` plus serial, version, created_utc and session_id).
-inline constexpr const char* kCalibrationDocumentSchema = "CalibrationDocument";
+// Whether an RPC's answer is rendered as a calibration document (adapter/document_json.h) rather than by the
+// proto3 JSON mapping: a Calibration (FinishSession, GetCalibration) or a list of them (ListCalibrations).
+bool AnsweredAsDocument(const google::protobuf::Descriptor& answer);
 // Every route the REST port answers, in the order it registers them: the annotated routes (their answers
-// described: a calibration as its stored document, a server stream as Server-Sent Events), then
+// described: a server stream as Server-Sent Events), then
 // BesideRoutes().
 Result<std::vector<RestRoute>> ServedRoutes();
 // Whether a field can be given in a path or as a query parameter: a string, an integer or an enum, not

@@ -1,10 +1,7 @@
 // A session's estimates over its course (SPEC §17, issue 25; GetSessionHistory, GET
 // /v1/sessions/{id}/history): from memory while the server holds the session, else from its stored
-// calibration document's "history".
+// calibration's history.
 #include <fmt/format.h>
-#include <google/protobuf/util/json_util.h>
-
-#include <nlohmann/json.hpp>
 
 #include "session_manager.h"
 #include "session_support.h"
@@ -22,18 +19,6 @@ v1::SessionHistory SessionManager::HistoryOf(const Session& s) {
         "no estimate is kept for this session on this server: its condition has not held yet, it ended "
         "without a calibration before this server started, or another server holds it");
   return h;
-}
-
-nlohmann::ordered_json SessionManager::HistoryJson(const Session& s) {
-  v1::SessionHistory h = HistoryOf(s);
-  h.clear_session_id();
-  google::protobuf::util::JsonPrintOptions options;
-  options.preserve_proto_field_names = true;
-  std::string text;
-  if (!google::protobuf::util::MessageToJsonString(h, &text, options).ok()) return nullptr;
-  nlohmann::ordered_json j = nlohmann::ordered_json::parse(text, nullptr, false);
-  if (j.is_discarded()) return nullptr;  // not stored rather than stored damaged
-  return j;
 }
 
 void SessionManager::HistoryAsync(const Caller& caller, const std::string& id,
@@ -61,12 +46,11 @@ Result<v1::SessionHistory> SessionManager::StoredHistory(const std::string& id) 
   if (!stored.ok())
     return StorageFailure(stored.status(), "session " + id + " is calibrated but its calibration", "");
   v1::SessionHistory h;
-  const auto body = nlohmann::json::parse(stored->body, nullptr, false);
-  if (body.is_object() && body.contains("history") && body["history"].is_object()) {
-    google::protobuf::util::JsonParseOptions options;
-    options.ignore_unknown_fields = true;
-    if (!google::protobuf::util::JsonStringToMessage(body["history"].dump(), &h, options).ok())
-      h.set_note("the stored history could not be read (the database may be damaged)");
+  v1::Calibration c;
+  if (!c.ParseFromString(stored->calibration)) {
+    h.set_note("the stored history could not be read (the database may be damaged)");
+  } else if (c.has_history()) {
+    h = c.history();
   } else {
     h.set_note(fmt::format("calibrated before histories were kept (version {} of unit {})", stored->version,
                            stored->serial));

@@ -167,9 +167,8 @@ class SessionManager {
   void ExclusiveUntil(const std::shared_ptr<Session>& s, std::function<void(Release)> task);
 
   CalibrationOptions JobOptions() const;
-  // The history as answered, and as the calibration document stores it (without session_id).
+  // The history as answered (the calibration stores it without session_id).
   static v1::SessionHistory HistoryOf(const Session& s);
-  static nlohmann::ordered_json HistoryJson(const Session& s);
   // A CALIBRATED session's history from its stored calibration document (on the request pool).
   Result<v1::SessionHistory> StoredHistory(const std::string& session_id);
   Vector3d PlannerTarget(const std::string& stored_header) const;

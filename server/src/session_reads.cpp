@@ -288,7 +288,8 @@ std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDes
   }
   for (const CalibrationRecord& r : *latest) {
     v1::Calibration c;
-    if (!c.ParseFromString(r.summary) || !c.has_model_check() || c.model_check().imu_type() != ev.imu_type)
+    if (!c.ParseFromString(r.calibration) || !c.has_model_check() ||
+        c.model_check().imu_type().key() != ev.imu_type)
       continue;
     std::vector<ModelCheckTest> tests;
     for (const v1::ModelCheckTest& t : c.model_check().tests()) tests.push_back(adapter::FromProto(t));

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <tuple>
 #include <vector>
 
 #include "sqlite_storage.h"
@@ -106,6 +107,11 @@ const char* kMigrations[] = {
       DROP TABLE packets;
       ALTER TABLE packets_v6 RENAME TO packets;
     )SQL",
+    // 6 → 7 (issue 26): a calibration as its v1::Calibration message, the calibration's one schema, made in
+    // C++ from its stored body (ConvertCalibrationsToMessages); the summary and body columns then go.
+    R"SQL(
+      ALTER TABLE calibrations ADD COLUMN calibration BLOB NOT NULL DEFAULT x'';
+    )SQL",
 };
 
 // The tables and columns of schema kSchemaVersion, as the migrations above leave them.
@@ -119,8 +125,8 @@ const TableColumns kTables[] = {
       "state_reason", "last_sample_k", "last_epoch_n", "progress", "audit", "owner"}},
     {"packets", {"session_id", "sequence", "payload", "last_sample_k", "last_epoch_n", "stored_utc"}},
     {"calibrations",
-     {"serial", "version", "created_utc", "session_id", "estimator", "estimator_version", "summary", "body",
-      "imu_type"}},
+     {"serial", "version", "created_utc", "session_id", "estimator", "estimator_version", "imu_type",
+      "calibration"}},
     {"server_probe", {"id", "written_utc"}},
 };
 
@@ -196,8 +202,7 @@ Status SqliteStorage::CheckSchema() {
   return Status::Ok();
 }
 
-Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy,
-                              const OwnerOfAudit& owner_of_audit) {
+Status SqliteStorage::Migrate(const DocumentConverter& convert_document, const OwnerOfAudit& owner_of_audit) {
   int version = 0;
   {
     Statement st = writer_.Prepare("PRAGMA user_version");
@@ -214,7 +219,8 @@ Status SqliteStorage::Migrate(const LegacyDocumentConverter& convert_legacy,
   for (int v = version; v < kSchemaVersion; ++v) {
     if (Status st = Exec(writer_.db, "BEGIN IMMEDIATE"); !st.ok()) return st;
     Status st = Exec(writer_.db, kMigrations[v]);
-    if (st.ok() && v == 1) st = ConvertCalibrationsOfSchema1(convert_legacy);
+    if (st.ok() && v == 1) st = ConvertCalibrationsOfSchema1();
+    if (st.ok() && v == 6) st = ConvertCalibrationsToMessages(convert_document);
     if (st.ok() && v == 4) st = FillOwners(owner_of_audit);
     if (st.ok()) st = Exec(writer_.db, fmt::format("PRAGMA user_version={}", v + 1).c_str());
     if (st.ok()) st = Exec(writer_.db, "COMMIT");
@@ -250,37 +256,53 @@ Status SqliteStorage::FillOwners(const OwnerOfAudit& owner_of_audit) {
   return Status::Ok();
 }
 
-// Schema 1 stored the whole document; schema 2 its body and summary (made by the converter).
-Status SqliteStorage::ConvertCalibrationsOfSchema1(const LegacyDocumentConverter& convert) {
-  int converted = 0;
+// Schema 1 stored the whole document; schema 2 its body (here the whole document: its header keys are the
+// columns' again when it is read) and a summary that schema 7 no longer reads.
+Status SqliteStorage::ConvertCalibrationsOfSchema1() {
+  if (Status st =
+          Exec(writer_.db,
+               "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, "
+               "estimator_version, summary, body) SELECT serial, version, created_utc, session_id, "
+               "estimator, estimator_version, x'', document FROM calibrations_v1 ORDER BY serial, version");
+      !st.ok())
+    return st;
+  return Exec(writer_.db, "DROP TABLE calibrations_v1");
+}
+
+// Schema 7 stores each calibration as its message: made from the document of schemas 2–6 by the converter.
+Status SqliteStorage::ConvertCalibrationsToMessages(const DocumentConverter& convert) {
+  std::vector<std::tuple<std::string, int, std::string>> converted;
   {
-    Statement read = writer_.Prepare(
-        "SELECT serial, version, created_utc, session_id, estimator, estimator_version, document FROM "
-        "calibrations_v1 ORDER BY serial, version");
+    Statement read =
+        writer_.Prepare("SELECT serial, version, body FROM calibrations ORDER BY serial, version");
     if (!read) return SqlError(writer_.db, "prepare the migration");
     int rc;
     while ((rc = read.Step()) == SQLITE_ROW) {
-      const std::string where =
-          fmt::format("calibration {} version {}", read.ColumnText(0), read.ColumnInt(1));
-      if (!convert)
-        return Status(StatusCode::kInternal, where + ": no converter for the documents of schema 1");
-      std::string body, summary;
-      if (Status c = convert(read.ColumnText(6), &body, &summary); !c.ok())
-        return Status(StatusCode::kInternal, where + ": " + c.message());
-      Statement write = writer_.Prepare(
-          "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, estimator_version, "
-          "summary, body) VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
-      if (!write) return SqlError(writer_.db, "prepare the migration");
-      write.Text(1, read.ColumnText(0)).Int(2, read.ColumnInt(1)).Text(3, read.ColumnText(2));
-      write.Text(4, read.ColumnText(3)).Text(5, read.ColumnText(4)).Text(6, read.ColumnText(5));
-      write.Blob(7, summary).Text(8, body);
-      if (write.Step() != SQLITE_DONE) return SqlError(writer_.db, where);
-      ++converted;
+      const std::string serial = read.ColumnText(0);
+      const int version = static_cast<int>(read.ColumnInt(1));
+      const std::string where = fmt::format("calibration {} version {}", Quoted(serial), version);
+      if (!convert) return Status(StatusCode::kInternal, where + ": no converter for the stored documents");
+      std::string message;
+      if (Status c = convert(read.ColumnText(2), &message); !c.ok())
+        return Status(StatusCode::kFailedPrecondition, where + ": " + c.message());
+      converted.emplace_back(serial, version, std::move(message));
     }
-    if (rc != SQLITE_DONE) return SqlError(writer_.db, "read the calibrations of schema 1");
+    if (rc != SQLITE_DONE) return SqlError(writer_.db, "read the calibrations of schema 6");
   }
-  if (Status st = Exec(writer_.db, "DROP TABLE calibrations_v1"); !st.ok()) return st;
-  if (converted > 0) spdlog::info("database {}: {} calibration(s) converted to schema 2", path_, converted);
+  for (const auto& [serial, version, message] : converted) {
+    Statement write =
+        writer_.Prepare("UPDATE calibrations SET calibration = ? WHERE serial = ? AND version = ?");
+    if (!write) return SqlError(writer_.db, "prepare the migration");
+    write.Blob(1, message).Text(2, serial).Int(3, version);
+    if (write.Step() != SQLITE_DONE) return SqlError(writer_.db, "write a calibration's message");
+  }
+  if (Status st =
+          Exec(writer_.db,
+               "ALTER TABLE calibrations DROP COLUMN summary; ALTER TABLE calibrations DROP COLUMN body");
+      !st.ok())
+    return st;
+  if (!converted.empty())
+    spdlog::info("database {}: {} calibration(s) converted to their messages", path_, converted.size());
   return Status::Ok();
 }
 

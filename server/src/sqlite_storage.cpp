@@ -36,7 +36,7 @@ SessionRecord ReadSession(const Statement& st) {
   return r;
 }
 
-CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
+CalibrationRecord ReadCalibration(const Statement& st) {
   CalibrationRecord r;
   r.serial = st.ColumnText(0);
   r.version = static_cast<int>(st.ColumnInt(1));
@@ -44,8 +44,8 @@ CalibrationRecord ReadCalibration(const Statement& st, bool with_body) {
   r.session_id = st.ColumnText(3);
   r.estimator = st.ColumnText(4);
   r.estimator_version = st.ColumnText(5);
-  r.summary = st.ColumnText(6);
-  if (with_body) r.body = st.ColumnText(7);
+  r.calibration = st.ColumnText(6);
+  r.imu_type = st.ColumnText(7);
   return r;
 }
 
@@ -58,17 +58,17 @@ const char* kSessionColumns =
     "CASE WHEN h.sequence IS NULL THEN s.last_epoch_n ELSE h.last_epoch_n END, s.progress, s.audit, s.owner, "
     "s.rowid FROM sessions s LEFT JOIN packets h ON h.session_id = s.id AND h.sequence = "
     "(SELECT MAX(sequence) FROM packets WHERE session_id = s.id)";
-// Every row of a calibration query, without bodies.
+// Every row of a calibration query.
 Result<std::vector<CalibrationRecord>> ReadCalibrations(Statement& st, sqlite3* db, const char* what) {
   std::vector<CalibrationRecord> out;
   int rc;
-  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadCalibration(st, false));
+  while ((rc = st.Step()) == SQLITE_ROW) out.push_back(ReadCalibration(st));
   if (rc != SQLITE_DONE) return SqlError(db, what);
   return out;
 }
 
 const char* kCalibrationColumns =
-    "serial, version, created_utc, session_id, estimator, estimator_version, summary";
+    "serial, version, created_utc, session_id, estimator, estimator_version, calibration, imu_type";
 
 }  // namespace
 
@@ -76,7 +76,7 @@ const char* kCalibrationColumns =
 // ---------------------------------------------------------------------------------
 
 Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& path,
-                                                           LegacyDocumentConverter convert_legacy,
+                                                           DocumentConverter convert_document,
                                                            OwnerOfAudit owner_of_audit) {
   std::unique_ptr<SqliteStorage> s(new SqliteStorage(path));
   auto lock = DatabaseLock::Take(path);
@@ -84,7 +84,7 @@ Result<std::unique_ptr<SqliteStorage>> SqliteStorage::Open(const std::string& pa
   s->lock_ = std::move(lock).value();
   if (Status st = OpenConnection(path, false, &s->writer_.db); !st.ok()) return st;
   if (Status st = s->QuickCheck(); !st.ok()) return st;
-  if (Status st = s->Migrate(convert_legacy, owner_of_audit); !st.ok()) return st;
+  if (Status st = s->Migrate(convert_document, owner_of_audit); !st.ok()) return st;
   if (Status st = s->CheckSchema(); !st.ok()) return st;
   if (Status st =
           Exec(s->writer_.db, fmt::format("PRAGMA journal_size_limit={}", kJournalSizeLimitBytes).c_str());
@@ -247,7 +247,7 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
         {
           Statement ins = c.Prepare(
               "INSERT INTO calibrations (serial, version, created_utc, session_id, estimator, "
-              "estimator_version, summary, body, imu_type) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)");
+              "estimator_version, calibration, imu_type) VALUES (?, ?, ?, ?, ?, ?, ?, ?)");
           if (!ins) return SqlError(c.db, "prepare");
           ins.Text(1, r.serial)
               .Int(2, version)
@@ -255,9 +255,8 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
               .Text(4, r.session_id)
               .Text(5, r.estimator)
               .Text(6, r.estimator_version)
-              .Blob(7, r.summary)
-              .Text(8, r.body)
-              .Text(9, r.imu_type);
+              .Blob(7, r.calibration)
+              .Text(8, r.imu_type);
           if (ins.Step() != SQLITE_DONE) return SqlError(c.db, "insert calibration");
         }
         Statement up = c.Prepare(
@@ -268,7 +267,7 @@ Result<int> SqliteStorage::StoreCalibration(const CalibrationRecord& r, const st
         if (sqlite3_changes(c.db) != 1) return Status(StatusCode::kNotFound, "no session " + r.session_id);
         return SetAudit(c, r.session_id, audit);
       },
-      static_cast<int64_t>(r.body.size() + r.summary.size() + progress.size()));
+      static_cast<int64_t>(r.calibration.size() + progress.size()));
   if (!s.ok()) return s;
   return version;
 }
@@ -339,14 +338,14 @@ Status SqliteStorage::ForEachPacket(const std::string& id,
 Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& serial, int version) {
   Reader reader(*this);
   const std::string sql = std::string("SELECT ") + kCalibrationColumns +
-                          ", body FROM calibrations WHERE serial = ? " +
+                          " FROM calibrations WHERE serial = ? " +
                           (version > 0 ? "AND version = ?" : "ORDER BY version DESC LIMIT 1");
   Statement st = reader->Prepare(sql);
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, serial);
   if (version > 0) st.Int(2, version);
   const int rc = st.Step();
-  if (rc == SQLITE_ROW) return ReadCalibration(st, true);
+  if (rc == SQLITE_ROW) return ReadCalibration(st);
   if (rc != SQLITE_DONE) return SqlError(reader->db, "read calibration");
   return Status(StatusCode::kNotFound,
                 version > 0 ? "no calibration " + serial + " version " + std::to_string(version)
@@ -356,11 +355,11 @@ Result<CalibrationRecord> SqliteStorage::GetCalibration(const std::string& seria
 Result<CalibrationRecord> SqliteStorage::GetCalibrationOfSession(const std::string& id) {
   Reader reader(*this);
   Statement st = reader->Prepare(std::string("SELECT ") + kCalibrationColumns +
-                                 ", body FROM calibrations WHERE session_id = ? ORDER BY version LIMIT 1");
+                                 " FROM calibrations WHERE session_id = ? ORDER BY version LIMIT 1");
   if (!st) return SqlError(reader->db, "prepare");
   st.Text(1, id);
   const int rc = st.Step();
-  if (rc == SQLITE_ROW) return ReadCalibration(st, true);
+  if (rc == SQLITE_ROW) return ReadCalibration(st);
   if (rc != SQLITE_DONE) return SqlError(reader->db, "read calibration");
   return Status(StatusCode::kNotFound, "session " + id + " made no calibration");
 }

@@ -46,10 +46,6 @@ namespace astrocal::server {
 
 class SqliteStorage final : public Storage {
  public:
-  // Converts a calibration document stored by schema 1 (the whole document, header keys included) into the
-  // body and summary of schema 2. Given by the layer that knows the document (the storage stores bytes).
-  using LegacyDocumentConverter =
-      std::function<Status(const std::string& document, std::string* body, std::string* summary)>;
   // The token that opened a session, from its stored audit trail (for the sessions stored before schema 5,
   // whose owner column is filled once by the migration); given by the layer that knows the audit.
   using OwnerOfAudit = std::function<std::string(const std::string& audit)>;
@@ -57,7 +53,7 @@ class SqliteStorage final : public Storage {
   // Takes the database's lock, opens (creating and migrating when needed) and starts the writer.
   // kUnavailable when another process holds the database (the message names its pid).
   static Result<std::unique_ptr<SqliteStorage>> Open(const std::string& path,
-                                                     LegacyDocumentConverter convert_legacy = nullptr,
+                                                     DocumentConverter convert_document = nullptr,
                                                      OwnerOfAudit owner_of_audit = nullptr);
   ~SqliteStorage() override;
 
@@ -87,7 +83,7 @@ class SqliteStorage final : public Storage {
                                                                      int limit) override;
   StorageHealth Health() const override;
 
-  static constexpr int kSchemaVersion = 6;
+  static constexpr int kSchemaVersion = 7;
   static constexpr int kReaders = 4;
   static constexpr int kCheckpointPages = 1000;                  // ≈ 4 MiB of 4 KiB pages
   static constexpr int64_t kJournalSizeLimitBytes = 64ll << 20;  // what a reset WAL is truncated to
@@ -138,8 +134,9 @@ class SqliteStorage final : public Storage {
   Status QuickCheck();
   // Every table and column of kSchemaVersion is there (after the migrations).
   Status CheckSchema();
-  Status Migrate(const LegacyDocumentConverter& convert_legacy, const OwnerOfAudit& owner_of_audit);
-  Status ConvertCalibrationsOfSchema1(const LegacyDocumentConverter& convert);
+  Status Migrate(const DocumentConverter& convert_document, const OwnerOfAudit& owner_of_audit);
+  Status ConvertCalibrationsOfSchema1();
+  Status ConvertCalibrationsToMessages(const DocumentConverter& convert);
   Status FillOwners(const OwnerOfAudit& owner_of_audit);
   // Runs on the writer thread; returns after COMMIT.
   Status Write(std::function<Status(Connection&)> apply, int64_t bytes = 0);

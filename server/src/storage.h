@@ -64,13 +64,18 @@ struct CalibrationRecord {
   std::string session_id;
   std::string estimator;
   std::string estimator_version;
-  std::string
-      summary;  // serialized v1::Calibration: β, σ, P_β, P_clb … (the header fields and the document not set)
-  std::string body;  // the document's JSON object without its header keys, rendered once (session/)
+  // The serialized v1::Calibration (issue 26: the calibration's one schema, its document rendered from it),
+  // without the fields above (the storage's columns: ToApi sets them again on reading).
+  std::string calibration;
   // The header's declared gyro model (the model check's ImuTypeKey): calibrations of other units with the
   // same key are pooled by the next unit's model check (SPEC §15 "Units of one type"). Empty: not pooled.
   std::string imu_type;
 };
+
+// A calibration document an earlier schema stored (the whole document, or its body without the header keys)
+// → the serialized v1::Calibration of today's schema. Given to the storage by the layer that knows the
+// document (calibration_document.h: ConvertStoredDocument); the storage stores bytes.
+using DocumentConverter = std::function<Status(const std::string& document, std::string* calibration)>;
 
 // The words that begin a HELD_ELSEWHERE message, for people.
 inline constexpr const char* kHeldElsewhere = "the session is held by another astrocal-server";

@@ -100,6 +100,111 @@ TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_EQ(RunCli("stream " + file + " --server 127.0.0.1:1 --retries 0 --connect-timeout-s 0.5", &out), 4);
 }
 
+// The shape of a document: its keys, and for each value its kind, an array's length and its items' shapes
+// (numbers, strings and their values left out).
+nlohmann::json ShapeOf(const nlohmann::json& j) {
+  if (j.is_object()) {
+    nlohmann::json out = nlohmann::json::object();
+    for (const auto& [key, value] : j.items()) out[key] = ShapeOf(value);
+    return out;
+  }
+  if (j.is_array()) {
+    nlohmann::json out = nlohmann::json::array();
+    for (const auto& value : j) out.push_back(ShapeOf(value));
+    return out;
+  }
+  return j.is_null() ? "null" : j.is_boolean() ? "boolean" : j.is_number() ? "number" : "string";
+}
+
+// Where two documents first differ ("" when they do not): a key only one has, or a value.
+std::string FirstDifference(const nlohmann::json& a, const nlohmann::json& b, const std::string& path = "$") {
+  if (a.is_object() && b.is_object()) {
+    for (const auto& [key, value] : a.items()) {
+      if (!b.contains(key)) return path + "." + key + " only in the first";
+      if (std::string d = FirstDifference(value, b[key], path + "." + key); !d.empty()) return d;
+    }
+    for (const auto& [key, value] : b.items())
+      if (!a.contains(key)) return path + "." + key + " only in the second";
+    return "";
+  }
+  if (a.is_array() && b.is_array()) {
+    if (a.size() != b.size())
+      return path + ": " + std::to_string(a.size()) + " and " + std::to_string(b.size()) + " items";
+    for (size_t i = 0; i < a.size(); ++i)
+      if (std::string d = FirstDifference(a[i], b[i], path + "[" + std::to_string(i) + "]"); !d.empty())
+        return d;
+    return "";
+  }
+  return a == b ? "" : path + ": " + a.dump().substr(0, 80) + " and " + b.dump().substr(0, 80);
+}
+
+// Issue 26: one calibration, one schema. `solve --json` of a file, the stored calibration over REST (the
+// finish and its repeat, the latest, its version, the versions list) and `get --json` have the same keys and
+// the same shapes (a matrix 3 rows of 3 everywhere); the stored one adds only who stored it, the artefacts
+// and the history, which an offline solve does not have.
+TEST(ServerCommands, OneCalibrationHasTheSameKeysAndShapesInEveryAnswer) {
+  ServerProcess server({.db = (TestTempDir() / "one-schema.db").string()});
+  ASSERT_TRUE(server.ok());
+  const Station s = MakeStation(sim::Scenario::kPaper, 11, "UNIT-ONE");
+  const std::string file = (TestTempDir() / "one-schema.jsonl.gz").string();
+  ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
+  std::string out;
+  ASSERT_EQ(RunCli("solve " + file + " --json", &out), 0) << out;
+  const nlohmann::json solved = nlohmann::json::parse(out.substr(out.find('{')));
+  ASSERT_EQ(RunCli("stream " + file + " --server " + server.grpc_address() + " --json", &out), 0) << out;
+  const nlohmann::json streamed = nlohmann::json::parse(out.substr(out.find('{')));
+  ASSERT_EQ(RunCli("get UNIT-ONE --json --server " + server.grpc_address(), &out), 0) << out;
+  const nlohmann::json got = nlohmann::json::parse(out.substr(out.find('{')));
+
+  httplib::Client http("127.0.0.1", server.http_port());
+  http.set_read_timeout(30, 0);
+  const auto body = [&](const std::string& path, bool post = false) {
+    auto res = post ? http.Post(path, "", "application/json") : http.Get(path);
+    EXPECT_TRUE(res && res->status == 200) << path << ": " << (res ? res->body : "no answer");
+    return res ? nlohmann::json::parse(res->body, nullptr, false) : nlohmann::json();
+  };
+  const nlohmann::json latest = body("/v1/calibrations/UNIT-ONE");
+  const nlohmann::json version = body("/v1/calibrations/UNIT-ONE/versions/1");
+  const nlohmann::json list = body("/v1/calibrations/UNIT-ONE/versions");
+  const std::string session_id = latest.value("session_id", "");
+  const nlohmann::json finished = body("/v1/sessions/" + session_id + ":finish", true);  // a repeat
+  ASSERT_EQ(list["calibrations"].size(), 1u);
+
+  const nlohmann::json shape = ShapeOf(latest);
+  EXPECT_EQ(FirstDifference(ShapeOf(version), shape), "");
+  EXPECT_EQ(FirstDifference(ShapeOf(list["calibrations"][0]), shape), "");
+  EXPECT_EQ(FirstDifference(ShapeOf(finished), shape), "");
+  EXPECT_EQ(FirstDifference(ShapeOf(streamed), shape), "");
+  EXPECT_EQ(FirstDifference(ShapeOf(got), shape), "");
+  EXPECT_EQ(FirstDifference(version, latest), "");  // the same numbers too
+  EXPECT_EQ(FirstDifference(list["calibrations"][0], latest), "");
+  EXPECT_EQ(FirstDifference(finished, latest), "");
+  EXPECT_EQ(FirstDifference(got, latest), "");
+  // The offline solve: the same keys and shapes but for what only a stored calibration has, and the truth's
+  // error that only a simulated file has (a key of solve --json since issue 6).
+  nlohmann::json stored_only = shape;
+  for (const char* key : {"stored_by", "artefacts", "history"}) {
+    EXPECT_TRUE(stored_only.contains(key)) << key;
+    stored_only.erase(key);
+  }
+  nlohmann::json offline = ShapeOf(solved);
+  EXPECT_TRUE(offline.contains("truth_error_arcsec"));
+  offline.erase("truth_error_arcsec");
+  EXPECT_EQ(FirstDifference(offline, stored_only), "");
+  // Matrices are 3 rows of 3 in every one of them, vectors 3 numbers.
+  for (const nlohmann::json* doc : {&solved, &latest, &list["calibrations"][0]}) {
+    ASSERT_EQ((*doc)["P_beta_rad2"].size(), 3u);
+    EXPECT_EQ((*doc)["P_beta_rad2"][2].size(), 3u);
+    EXPECT_EQ((*doc)["beta_deg"].size(), 3u);
+    EXPECT_EQ((*doc)["schema_version"], 3);
+  }
+  EXPECT_EQ(latest["version"], 1);
+  EXPECT_EQ(solved["version"], 0);  // not stored
+  // The stored β is the file's, solved offline, to the batch's tolerance (the file passes decimal text).
+  for (int i = 0; i < 3; ++i)
+    EXPECT_NEAR(latest["beta_deg"][i].get<double>(), solved["beta_deg"][i].get<double>(), 1e-8);
+}
+
 TEST(ServerCommands, WatchCommandPrintsOneLinePerEventWhenPiped) {
   ServerProcess server({.db = (TestTempDir() / "watchcli.db").string()});
   ASSERT_TRUE(server.ok());

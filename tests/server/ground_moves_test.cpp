@@ -474,7 +474,8 @@ TEST(GroundMoves, ADamagedCalibrationBodyIsAnsweredWithAClearError) {
     v1::Calibration cal;
     ASSERT_TRUE(Finish(*stub, id, &cal).ok());
   }
-  Exec(db, "UPDATE calibrations SET body = '{\"beta_deg\": [1, 2,' WHERE serial = 'UNIT-BODY'");
+  // Bytes that are not a v1::Calibration (a field 7 of wire type 7, which does not exist).
+  Exec(db, "UPDATE calibrations SET calibration = x'3f0102' WHERE serial = 'UNIT-BODY'");
   ServerProcess server({.db = db});
   ASSERT_TRUE(server.ok());
   httplib::Client http("127.0.0.1", server.http_port());
@@ -483,16 +484,20 @@ TEST(GroundMoves, ADamagedCalibrationBodyIsAnsweredWithAClearError) {
   EXPECT_EQ(r->status, 500);
   const json j = json::parse(r->body, nullptr, false);
   ASSERT_TRUE(j.is_object()) << r->body;
-  EXPECT_NE(j["error"].value("message", "").find("is damaged"), std::string::npos) << r->body;
+  EXPECT_NE(j["error"].value("message", "").find("the database may be damaged"), std::string::npos)
+      << r->body;
+  EXPECT_NE(j["error"].value("message", "").find("\"UNIT-BODY\" version 1"), std::string::npos) << r->body;
   v1::Calibration cal;
   EXPECT_EQ(GetCalibration(*server.Stub(), "UNIT-BODY", 0, &cal).error_code(), grpc::StatusCode::INTERNAL);
-  // Its numbers are still listed.
+  // The versions list says the same of it, rather than leave it out.
   grpc::ClientContext ctx;
   v1::ListCalibrationsRequest req;
   req.set_serial("UNIT-BODY");
   v1::ListCalibrationsResponse versions;
-  ASSERT_TRUE(server.Stub()->ListCalibrations(&ctx, req, &versions).ok());
-  EXPECT_EQ(versions.calibrations_size(), 1);
+  const grpc::Status listed = server.Stub()->ListCalibrations(&ctx, req, &versions);
+  EXPECT_EQ(listed.error_code(), grpc::StatusCode::INTERNAL);
+  EXPECT_NE(listed.error_message().find("\"UNIT-BODY\" version 1"), std::string::npos)
+      << listed.error_message();
 }
 
 TEST(GroundMoves, ADamagedDatabaseOrAWrongSchemaIsRefusedAtStart) {

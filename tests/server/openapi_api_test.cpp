@@ -39,6 +39,7 @@ std::string ReadFile(const std::string& path) {
 void Check(const json& doc, const json& schema, const json& value, const std::string& where,
            std::vector<std::string>* errors) {
   const auto fail = [&](const std::string& what) { errors->push_back(where + ": " + what); };
+  if (value.is_null() && schema.value("nullable", false)) return;  // OpenAPI 3.0's null
   if (schema.contains("$ref")) {
     const std::string ref = schema["$ref"];
     const std::string name = ref.substr(std::string("#/components/schemas/").size());

@@ -105,10 +105,33 @@ TEST(OpenApi, EveryAnnotatedRpcIsAnOperationWithItsParametersAndBody) {
       EXPECT_EQ(op["security"], json::parse(R"([{"bearer": []}])"));
     }
   }
-  // The REST answers of a calibration are its stored document; a watch is an event stream.
+  // The REST answers of a calibration are its document, described from the proto's rendering options
+  // (issue 26): the message's own schema, with matrices as 3 rows of 3 numbers; a watch is an event stream.
   EXPECT_EQ(doc["paths"]["/v1/calibrations/{serial}"]["get"]["responses"]["200"]["content"]
                ["application/json"]["schema"]["$ref"],
-            "#/components/schemas/CalibrationDocument");
+            "#/components/schemas/astrocal.v1.Calibration");
+  const json& calibration = doc["components"]["schemas"]["astrocal.v1.Calibration"]["properties"];
+  const json row = {{"type", "array"},
+                    {"items", {{"type", "number"}, {"format", "double"}}},
+                    {"minItems", 3},
+                    {"maxItems", 3}};
+  const json& p_beta = calibration["P_beta_rad2"];
+  EXPECT_EQ(p_beta["type"], "array");
+  EXPECT_EQ(p_beta["minItems"], 3);
+  EXPECT_EQ(p_beta["maxItems"], 3);
+  EXPECT_EQ(p_beta["items"], row) << p_beta.dump();
+  EXPECT_EQ(calibration["P_mfa_rad2"]["items"]["items"], row);    // a list of matrices
+  EXPECT_EQ(calibration["beta_deg"]["items"]["type"], "number");  // a vector stays flat
+  EXPECT_EQ(calibration["paper"]["nullable"], true);              // null when it was not made
+  EXPECT_FALSE(calibration["model_check"].contains("nullable"));  // left out when there is none
+  EXPECT_EQ(calibration["imu_samples"]["type"], "integer");       // a count, as a number
+  EXPECT_FALSE(calibration.contains("calibration_json"));         // gRPC's copy of the document only
+  EXPECT_EQ(doc["components"]["schemas"]["astrocal.v1.Acceptance"]["properties"]["sigma_total_arcsec"]
+               ["items"]["nullable"],
+            true);  // null: no limit for that angle
+  EXPECT_EQ(doc["paths"]["/v1/calibrations/{serial}/versions"]["get"]["responses"]["200"]["content"]
+               ["application/json"]["schema"]["$ref"],
+            "#/components/schemas/astrocal.v1.ListCalibrationsResponse");
   EXPECT_TRUE(doc["paths"]["/v1/sessions/{session_id}:watch"]["get"]["responses"]["200"]["content"].contains(
       "text/event-stream"));
   // And no operation that is neither an annotation nor a route beside the proto.

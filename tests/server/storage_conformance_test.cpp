@@ -79,8 +79,7 @@ class StorageConformance : public ::testing::TestWithParam<Backend> {
     r.session_id = session;
     r.estimator = "batch";
     r.estimator_version = "test";
-    r.summary = "summary of " + session;
-    r.body = R"({"made_by":")" + session + "\"}";
+    r.calibration = std::string("calibration of \0", 16) + session;  // bytes: a NUL inside them too
     return r;
   }
 };
@@ -182,8 +181,7 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
       ASSERT_TRUE(latest.ok()) << latest.status().message();
       EXPECT_EQ(latest->version, version);
       EXPECT_EQ(latest->session_id, session);
-      EXPECT_EQ(latest->body, R"({"made_by":")" + session + "\"}");
-      EXPECT_EQ(latest->summary, "summary of " + session);
+      EXPECT_EQ(latest->calibration, std::string("calibration of \0", 16) + session);
       auto list = storage->ListCalibrations("UNIT");
       ASSERT_TRUE(list.ok());
       EXPECT_EQ(list->size(), static_cast<size_t>(version));
@@ -228,7 +226,7 @@ TEST_P(StorageConformance, UnitsOfAnImuTypeAreTheLatestOfEachOtherSerialNewestFi
       auto latest = storage->GetCalibration(c.serial, 0);
       ASSERT_TRUE(latest.ok());
       EXPECT_EQ(c.version, latest->version) << c.serial;
-      EXPECT_EQ(c.summary, latest->summary);
+      EXPECT_EQ(c.calibration, latest->calibration);
     }
     EXPECT_EQ(serials, want) << "after store " << n << ", " << asked << " other than " << other;
   }
@@ -299,19 +297,17 @@ TEST_P(StorageConformance, SessionsPacketsAndVersionsBehaveAsDocumented) {
   std::sort(versions.begin(), versions.end());
   for (int i = 0; i < n; ++i) EXPECT_EQ(versions[static_cast<size_t>(i)], i + 1);
   EXPECT_EQ(storage->GetCalibration("U2", 0)->version, n);
-  // A session's own calibration, and the list without bodies.
+  // A session's own calibration, and the list with every calibration whole.
   auto own = storage->GetCalibrationOfSession("s-3");
   ASSERT_TRUE(own.ok());
   EXPECT_EQ(own->session_id, "s-3");
-  EXPECT_EQ(own->body, R"({"made_by":"s-3"})");
+  EXPECT_EQ(own->calibration, std::string("calibration of \0", 16) + "s-3");
   EXPECT_EQ(storage->GetSession("s-3")->state, kStateCalibrated);
   EXPECT_EQ(storage->GetCalibrationOfSession("s-a").status().code(), StatusCode::kNotFound);
   const auto listed = storage->ListCalibrations("U2");
   ASSERT_TRUE(listed.ok());
-  for (const CalibrationRecord& r : *listed) {
-    EXPECT_TRUE(r.body.empty());
-    EXPECT_EQ(r.summary, "summary of " + r.session_id);
-  }
+  for (const CalibrationRecord& r : *listed)
+    EXPECT_EQ(r.calibration, std::string("calibration of \0", 16) + r.session_id);
   EXPECT_TRUE(storage->ListCalibrations("U1")->empty());  // per serial
   EXPECT_TRUE(storage->Health().writable);
 }
@@ -588,20 +584,21 @@ TEST(SqliteStorage, ADatabaseOfSchemaOneIsMigratedWithItsCalibrations) {
       PRAGMA user_version=1;)SQL";
   ASSERT_EQ(sqlite3_exec(raw, v1, nullptr, nullptr, nullptr), SQLITE_OK) << sqlite3_errmsg(raw);
   sqlite3_close(raw);
-  // The converter stands for the service's (calibration_document.cpp): it keeps the body, checks the input.
-  auto storage =
-      SqliteStorage::Open(db.string(), [](const std::string& doc, std::string* body, std::string* summary) {
-        EXPECT_NE(doc.find("\"beta_deg\":[1.5,2.5,3.5]"), std::string::npos);
-        *body = R"({"estimator":"batch"})";
-        *summary = "converted";
-        return Status::Ok();
-      });
+  // The converter stands for the service's (calibration_document.cpp): the document of schema 1 reaches it
+  // whole (through schema 2's body), once, and its message is what is stored.
+  int converted = 0;
+  auto storage = SqliteStorage::Open(db.string(), [&](const std::string& doc, std::string* message) {
+    EXPECT_NE(doc.find("\"beta_deg\":[1.5,2.5,3.5]"), std::string::npos);
+    ++converted;
+    *message = "converted";
+    return Status::Ok();
+  });
   ASSERT_TRUE(storage.ok()) << storage.status().message();
+  EXPECT_EQ(converted, 1);
   auto cal = (*storage)->GetCalibration("OLD-1", 1);
   ASSERT_TRUE(cal.ok()) << cal.status().message();
   EXPECT_EQ(cal->session_id, "s-old");
-  EXPECT_EQ(cal->summary, "converted");
-  EXPECT_EQ(cal->body, R"({"estimator":"batch"})");
+  EXPECT_EQ(cal->calibration, "converted");
   auto session = (*storage)->GetSession("s-old");
   ASSERT_TRUE(session.ok());
   EXPECT_EQ(session->last_sequence, 3);

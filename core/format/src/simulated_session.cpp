@@ -3,9 +3,18 @@
 #include <nlohmann/json.hpp>
 
 #include "astrocal/core/so3.h"
-#include "astrocal/format/calibration_json.h"
 
 namespace astrocal::format {
+
+namespace {
+// The truth record's [x, y, z] and [[row], [row], [row]].
+nlohmann::ordered_json JsonVector(const Vector3d& v) {
+  return nlohmann::ordered_json::array({v.x(), v.y(), v.z()});
+}
+nlohmann::ordered_json JsonMatrix(const Matrix3d& m) {
+  return nlohmann::ordered_json::array({JsonVector(m.row(0)), JsonVector(m.row(1)), JsonVector(m.row(2))});
+}
+}  // namespace
 
 SessionFile ToSessionFile(const sim::SimulatedSession& s, const sim::SimulationOptions& o) {
   using ordered = nlohmann::ordered_json;  // the truth record keeps its keys in order

@@ -1,8 +1,11 @@
 #include "astrocal/adapter/convert.h"
 
+#include <algorithm>
 #include <cmath>
 
+#include "astrocal/adapter/document_json.h"
 #include "astrocal/core/covariance.h"
+#include "astrocal/core/estimators.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/core/utc.h"
 
@@ -205,11 +208,16 @@ void AppendToProto(int64_t first_k, const Vector3d* rho, size_t count, v1::ImuBa
 
 void ToProto(const ConditionReport& c, v1::Condition* out) {
   out->set_holds(c.holds);
+  out->set_discrete_holds(c.discrete_holds);
+  out->set_rank_holds(c.rank_holds);
   out->set_min_eigenvalue(c.min_eigenvalue);
   out->set_min_eigenvalue_ratio(c.min_eigenvalue_ratio);
   SetVec3(c.eigenvalues, out->mutable_eigenvalues());
   SetVec3(c.worst_axis_mf, out->mutable_worst_axis_mf());
   SetVec3(c.worst_axis_vf, out->mutable_worst_axis_vf());
+  out->set_increments(c.increments);
+  out->set_significant_increments(c.significant_increments);
+  out->set_largest_bundle_separation_deg(c.largest_bundle_separation_rad * kRadToDeg);
   out->clear_bundles();
   for (const AxisBundle& b : c.bundles) {
     v1::AxisBundle* pb = out->add_bundles();
@@ -217,6 +225,7 @@ void ToProto(const ConditionReport& c, v1::Condition* out) {
     SetVec3(b.axis_mf, pb->mutable_axis_mf());
     pb->set_increments(b.increments);
     pb->set_total_angle_deg(b.total_angle_rad * kRadToDeg);
+    pb->set_largest_angle_deg(b.largest_angle_rad * kRadToDeg);
   }
   out->set_advice(c.advice);
   out->clear_predicted_sigma_vf_arcsec();
@@ -224,45 +233,191 @@ void ToProto(const ConditionReport& c, v1::Condition* out) {
     SetVec3(c.predicted_sigma_vf_rad * kRadToArcsec, out->mutable_predicted_sigma_vf_arcsec());
 }
 
-v1::Calibration ToProto(const Calibration& cal) {
+namespace {
+
+using Doubles = google::protobuf::RepeatedField<double>;
+
+void Add3(const Vector3d& v, Doubles* out) {
+  for (int i = 0; i < 3; ++i) out->Add(v[i]);
+}
+void Add9(const Matrix3d& m, Doubles* out) {  // row by row
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) out->Add(m(r, k));
+}
+
+void EstimateToProto(const BetaEstimate& e, v1::SolvedEstimate* out) {
+  out->set_estimator(e.estimator);
+  Add3(e.beta_rad * kRadToDeg, out->mutable_beta_deg());
+  Add3(SigmaOf(e.P_beta_rad2) * kRadToArcsec, out->mutable_sigma_beta_arcsec());
+  Add3(SigmaOf(e.P_beta_total_rad2) * kRadToArcsec, out->mutable_sigma_beta_total_arcsec());
+  Add9(e.P_beta_rad2, out->mutable_p_beta_rad2());
+  Add9(e.P_beta_total_rad2, out->mutable_p_beta_total_rad2());
+  out->set_termination(TerminationName(e.summary.termination));
+  out->set_iterations(e.summary.iterations);
+}
+
+void ModelCheckToProto(const ModelCheck& m, v1::ModelCheck* out) {
+  out->set_consistent(m.consistent);
+  out->set_level(m.level);
+  for (const ModelCheckTest& t : m.tests) ToProto(t, out->add_tests());
+  out->set_advice(m.advice);
+  out->set_widened(m.widened);
+  Add3(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec, out->mutable_sigma_beta_total_declared_arcsec());
+  Add9(m.declared_P_beta_total_rad2, out->mutable_p_beta_total_declared_rad2());
+  v1::ImuTypeCheck* type = out->mutable_imu_type();
+  type->set_key(m.imu_type);
+  type->set_sessions(m.type_sessions);
+  for (const ModelCheckTest& t : m.type_tests) ToProto(t, type->add_tests());
+}
+
+void ValidationToProto(const Calibration& cal, v1::Validation* out) {
+  const ValidationFigures& v = cal.validation;
+  for (const IncrementCheck& c : v.before_calibration) {
+    v1::IncrementCheck* pc = out->add_before_calibration();
+    pc->set_to_epoch(c.to_epoch_n);
+    pc->set_t_s(c.t_s);
+    pc->set_phi_difference_arcsec(c.phi_difference_rad * kRadToArcsec);
+    pc->set_sigma_sum_arcsec(c.sigma_sum_rad * kRadToArcsec);
+  }
+  out->set_increments_beyond_3sigma_before(v.increments_beyond_3sigma_before);
+  Add3(v.residual_mean_rad * kRadToArcsec, out->mutable_residual_mean_arcsec());
+  Add3(v.residual_rms_rad * kRadToArcsec, out->mutable_residual_rms_arcsec());
+  const BetaEstimate& e = cal.estimate;
+  for (size_t n = 0; n < e.residuals_rad.size(); ++n) {
+    v1::IncrementResidual* r = out->add_residuals();
+    r->set_to_epoch(cal.increments[n].to_epoch_n);
+    Add3(e.residuals_rad[n] * kRadToArcsec, r->mutable_f_arcsec());
+  }
+  for (const DeadReckoningPoint& p : v.dead_reckoning) {
+    v1::DeadReckoningPoint* pd = out->add_dead_reckoning();
+    pd->set_epoch(p.epoch_n);
+    pd->set_t_s(p.t_s);
+    Add3(p.theta_difference_rad * kRadToArcsec, pd->mutable_theta_difference_arcsec());
+    Add3(p.sigma_rad * kRadToArcsec, pd->mutable_sigma_arcsec());
+  }
+  Add3(v.fraction_inside_3sigma, out->mutable_dead_reckoning_fraction_inside_3sigma());
+  out->set_dead_reckoning_fraction_inside_3sigma_all(v.fraction_inside_3sigma_all);
+}
+
+void ArtefactsToProto(const Calibration& cal, v1::Artefacts* out) {
+  for (size_t n = 0; n < cal.epochs.size(); ++n) {
+    const EpochAttitude& e = cal.epochs[n];
+    v1::EpochArtefact* pe = out->add_epochs();
+    pe->set_n(e.n);
+    pe->set_t_s(e.t_s);
+    pe->set_stars(e.star_count);
+    pe->set_vertical(VerticalSourceName(e.vertical));
+    Add9(e.C_vf_to_gcrs, pe->mutable_c_vf_gcrs());
+    Add9(e.P_avu_rad2, pe->mutable_p_avu_rad2());
+    Add9(cal.P_mfa_rad2[n], pe->mutable_p_mfa_rad2());
+  }
+  const BetaEstimate& est = cal.estimate;
+  for (size_t n = 0; n < cal.increments.size(); ++n) {
+    const Increment& i = cal.increments[n];
+    v1::IncrementArtefact* pi = out->add_increments();
+    pi->set_from_epoch(i.from_epoch_n);
+    pi->set_to_epoch(i.to_epoch_n);
+    pi->set_first_sample(i.first_sample);
+    pi->set_last_sample(i.last_sample);
+    Add9(i.A_imu, pi->mutable_a_imu());
+    Add9(i.E_imu_rad2, pi->mutable_e_imu_rad2());
+    Add9(i.A_avu, pi->mutable_a_avu());
+    Add9(i.P_eps_avu_rad2, pi->mutable_p_eps_avu_rad2());
+    pi->set_phi_imu_rad(i.phi_imu_rad);
+    pi->set_phi_avu_rad(i.phi_avu_rad);
+    Add3(i.axis_mf, pi->mutable_axis_mf());
+    Add3(i.axis_vf, pi->mutable_axis_vf());
+    Add3(est.residuals_rad[n], pi->mutable_f_rad());
+    pi->set_outlier(std::find(est.outliers.begin(), est.outliers.end(), static_cast<int>(n)) !=
+                    est.outliers.end());
+  }
+}
+
+}  // namespace
+
+void ToProto(std::span<const Increment> used, std::span<const RejectedIncrement> rejected,
+             std::span<const DroppedEpoch> dropped, v1::IncrementCounts* out) {
+  out->set_used(static_cast<int32_t>(used.size()));
+  out->set_rejected(static_cast<int32_t>(rejected.size()));
+  for (const RejectedIncrement& r : rejected) {
+    v1::RejectedIncrement* pr = out->add_rejected_list();
+    pr->set_from_epoch(r.from_epoch_n);
+    pr->set_to_epoch(r.to_epoch_n);
+    pr->set_reason(r.reason);
+  }
+  for (const DroppedEpoch& d : dropped) {
+    v1::DroppedEpoch* pd = out->add_dropped_epochs();
+    pd->set_epoch(d.n);
+    pd->set_t_s(d.t_s);
+    pd->set_reason(d.reason);
+  }
+}
+
+v1::Calibration ToProto(const Calibration& cal, bool with_artefacts) {
   v1::Calibration c;
   const BetaEstimate& e = cal.estimate;
-  const auto add3 = [](const Vector3d& v, google::protobuf::RepeatedField<double>* out) {
-    for (int i = 0; i < 3; ++i) out->Add(v[i]);
-  };
-  const auto add9 = [](const Matrix3d& m, google::protobuf::RepeatedField<double>* out) {
-    for (int r = 0; r < 3; ++r)
-      for (int k = 0; k < 3; ++k) out->Add(m(r, k));
-  };
+  c.set_schema_version(kDocumentSchemaVersion);
+  c.set_serial(cal.serial);
   c.set_estimator(e.estimator);
-  add3(e.beta_rad * kRadToDeg, c.mutable_beta_deg());
-  add3(SigmaOf(e.P_beta_rad2) * kRadToArcsec, c.mutable_sigma_beta_arcsec());
-  add9(e.P_beta_rad2, c.mutable_p_beta_rad2());
-  add9(cal.P_clb_rad2, c.mutable_p_clb_rad2());
-  add3(SigmaOf(e.P_beta_total_rad2) * kRadToArcsec, c.mutable_sigma_beta_total_arcsec());
-  add9(e.P_beta_total_rad2, c.mutable_p_beta_total_rad2());
+  Add3(e.beta_rad * kRadToDeg, c.mutable_beta_deg());
+  Add3(e.beta_rad, c.mutable_beta_rad());
+  Add3(SigmaOf(e.P_beta_rad2) * kRadToArcsec, c.mutable_sigma_beta_arcsec());
+  Add9(e.P_beta_rad2, c.mutable_p_beta_rad2());
+  Add3(SigmaOf(e.P_beta_total_rad2) * kRadToArcsec, c.mutable_sigma_beta_total_arcsec());
+  Add9(e.P_beta_total_rad2, c.mutable_p_beta_total_rad2());
+  v1::Systematics* sys = c.mutable_systematics();
+  Add9(e.P_beta_camera_rad2, sys->mutable_p_beta_camera_rad2());
+  Add9(e.P_beta_gyro_rad2, sys->mutable_p_beta_gyro_rad2());
+  Add3(SigmaOf(e.P_beta_camera_rad2) * kRadToArcsec, sys->mutable_sigma_beta_camera_arcsec());
+  Add3(SigmaOf(e.P_beta_gyro_rad2) * kRadToArcsec, sys->mutable_sigma_beta_gyro_arcsec());
+  if (e.gyro_constants.size() == 12)
+    for (int i = 0; i < 12; ++i) sys->add_gyro_constants(e.gyro_constants[i]);
+  for (const Vector3d& a : e.camera_errors_rad) Add3(a * kRadToArcsec, sys->mutable_camera_errors_arcsec());
+  for (int n : e.outliers) {
+    const auto k = static_cast<size_t>(n);
+    v1::Outlier* o = c.add_outliers();
+    o->set_from_epoch(cal.increments[k].from_epoch_n);
+    o->set_to_epoch(cal.increments[k].to_epoch_n);
+    Add3(e.residuals_rad[k] * kRadToArcsec, o->mutable_f_arcsec());
+  }
   if (cal.paper) {
-    add3(cal.paper->beta_rad * kRadToDeg, c.mutable_paper_beta_deg());
-    add3(SigmaOf(cal.paper->P_beta_total_rad2) * kRadToArcsec, c.mutable_paper_sigma_beta_total_arcsec());
+    EstimateToProto(*cal.paper, c.mutable_paper());
+  } else if (!cal.paper_status.empty()) {
+    c.mutable_paper()->set_estimator(EstimatorKindName(EstimatorKind::kPaper));
+    c.mutable_paper()->set_error(cal.paper_status);
   }
-  if (e.model_check) {
-    const ModelCheck& m = *e.model_check;
-    v1::ModelCheck* out = c.mutable_model_check();
-    out->set_consistent(m.consistent);
-    out->set_level(m.level);
-    out->set_advice(m.advice);
-    out->set_widened(m.widened);
-    add3(SigmaOf(m.declared_P_beta_total_rad2) * kRadToArcsec,
-         out->mutable_sigma_beta_total_declared_arcsec());
-    for (const ModelCheckTest& t : m.tests) ToProto(t, out->add_tests());
-    out->set_imu_type(m.imu_type);
-    out->set_type_sessions(m.type_sessions);
-    for (const ModelCheckTest& t : m.type_tests) ToProto(t, out->add_type_tests());
+  if (cal.cramer_rao) {
+    v1::CramerRaoBound* crb = c.mutable_cramer_rao();
+    Add3(cal.cramer_rao->sigma_unknown_rad() * kRadToArcsec, crb->mutable_sigma_unknown_systematics_arcsec());
+    Add3(cal.cramer_rao->sigma_known_rad() * kRadToArcsec, crb->mutable_sigma_known_systematics_arcsec());
+    Add9(cal.cramer_rao->P_beta_unknown_rad2, crb->mutable_p_beta_unknown_rad2());
+    Add9(cal.cramer_rao->P_beta_known_rad2, crb->mutable_p_beta_known_rad2());
   }
+  Add9(cal.P_clb_rad2, c.mutable_p_clb_rad2());
+  Add9(e.C_vf_to_mf, c.mutable_c_vf_mf());
+  Add3(e.residual_sigma_rad * kRadToArcsec, c.mutable_residual_sigma_arcsec());
+  for (const Matrix3d& P : cal.P_mfa_rad2) Add9(P, c.mutable_p_mfa_rad2());
+  ToProto(cal.condition, c.mutable_condition());
+  if (cal.condition.rank_holds)
+    Add3(PredictedBetaSigmaRad(cal.condition, e.beta_rad) * kRadToArcsec,
+         c.mutable_condition()->mutable_predicted_sigma_beta_arcsec());
+  ToProto(cal.increments, cal.rejected, cal.dropped_epochs, c.mutable_increments());
+  v1::SolveSummary* summary = c.mutable_summary();
+  summary->set_termination(TerminationName(e.summary.termination));
+  summary->set_iterations(e.summary.iterations);
+  for (double x : e.summary.cost_per_iteration) summary->add_cost_per_iteration_rad2(x);
+  summary->set_last_step_rad(e.summary.last_step_rad);
+  summary->set_message(e.summary.message);
+  ValidationToProto(cal, c.mutable_validation());
+  if (e.model_check) ModelCheckToProto(*e.model_check, c.mutable_model_check());
+  c.set_session_start_utc(cal.session_start_utc);
+  c.set_imu_samples(cal.imu_samples);
   c.set_verdict(ToProto(cal.verdict.verdict));
   c.set_verdict_reason(cal.verdict.reason);
-  add3(cal.acceptance.sigma_total_rad * kRadToArcsec, c.mutable_acceptance()->mutable_sigma_total_arcsec());
+  Add3(cal.acceptance.sigma_total_rad.cwiseMax(0.0) * kRadToArcsec,
+       c.mutable_acceptance()->mutable_sigma_total_arcsec());
   c.mutable_acceptance()->set_allow_widened(cal.acceptance.allow_widened);
+  if (with_artefacts) ArtefactsToProto(cal, c.mutable_artefacts());
   return c;
 }
 
@@ -279,8 +434,10 @@ void ToProto(const ModelCheckTest& t, v1::ModelCheckTest* out) {
   out->set_scale_upper(t.scale_upper);
   out->set_failed(t.failed);
   out->set_applied_scale(t.applied_scale);
-  out->set_sum_r(t.sum_r);
-  out->set_sum_r2(t.sum_r2);
+  if (!IsResidualGroup(t.group)) {  // what pooling adds: the prior groups' sums
+    out->set_sum_r(t.sum_r);
+    out->set_sum_r2(t.sum_r2);
+  }
 }
 
 ModelCheckTest FromProto(const v1::ModelCheckTest& t) {

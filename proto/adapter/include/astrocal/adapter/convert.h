@@ -2,6 +2,7 @@
 // the wire validate as they go: every error names the field and the index, like the session file's reader.
 #pragma once
 
+#include <span>
 #include <string>
 
 #include "astrocal/core/calibration.h"
@@ -24,9 +25,14 @@ void AppendToProto(int64_t first_k, const Vector3d* rho, size_t count, v1::ImuBa
 
 void ToProto(const ConditionReport& condition, v1::Condition* out);
 
-// The typed summary of a calibration (β, σ, P_β, P_clb, the totals, the paper's estimate, the estimator);
-// the header fields (serial, version, created, session) and the document are the server's to fill.
-v1::Calibration ToProto(const Calibration& calibration);
+// The whole calibration (SPEC §11), the one conversion behind every document of it (document_json.h): the
+// header fields a stored one has (version, created_utc, session_id, estimator_version, stored_by, history)
+// are the server's to fill; the per-epoch and per-increment artefacts only with_artefacts (the server stores
+// them; `solve --json` leaves them out).
+v1::Calibration ToProto(const Calibration& calibration, bool with_artefacts = false);
+// The increments of a session: counts, the rejected ones and the dropped epochs.
+void ToProto(std::span<const Increment> used, std::span<const RejectedIncrement> rejected,
+             std::span<const DroppedEpoch> dropped, v1::IncrementCounts* out);
 // SPEC §17: the proto's number of a verdict.
 v1::Verdict::Value ToProto(Verdict verdict);
 
