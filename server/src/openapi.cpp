@@ -166,11 +166,13 @@ class Schemas {
     if (schema.is_null()) schema = f.is_repeated() ? array(std::move(value), 0) : std::move(value);
     if (schema.contains("$ref"))
       schema = Json{{"allOf", Json::array({schema})}};  // 3.0: $ref has no siblings
-    // A document gives null for a message that is not set, and for an empty list that says so.
+    // A document gives null for a message that is not set, for an empty list that says so, and for a matrix
+    // that is not there (a calibration stored before it was kept).
     const bool null_when_absent = r.absent() == v1::Rendering::ABSENT_DEFAULT && !f.is_repeated() &&
                                   f.cpp_type() == FieldDescriptor::CPPTYPE_MESSAGE;
-    if (null_when_absent || (f.is_repeated() && r.absent() == v1::Rendering::ABSENT_NULL))
-      schema["nullable"] = true;
+    const bool null_when_empty =
+        f.is_repeated() && (r.absent() == v1::Rendering::ABSENT_NULL || r.shape() == "3x3");
+    if (null_when_absent || null_when_empty) schema["nullable"] = true;
     Describe(schema, description);
     return schema;
   }
@@ -367,15 +369,15 @@ Result<Json> Operation(const RestRoute& r, Schemas& schemas, std::map<std::strin
     body = {{"type", "string"}};
   }
   Json responses = {{"200", {{"description", "OK"}, {"content", {{r.media_type, {{"schema", body}}}}}}}};
-  if (r.path == "/healthz")
-    responses["503"] = {{"description", "The database cannot be written"},
-                        {"content", {{"application/json", {{"schema", {{"$ref", Ref("Health")}}}}}}}};
+  for (const auto& [status, meaning] : r.other_answers)
+    responses[std::to_string(status)] = {{"description", meaning},
+                                         {"content", {{r.media_type, {{"schema", body}}}}}};
   responses["default"] = {{"description", "An error (README \"Errors\")"},
                           {"content", {{"application/json", {{"schema", {{"$ref", Ref("Error")}}}}}}}};
   op["responses"] = std::move(responses);
   Json security = Json::array();
   if (r.needs_caller) security.push_back({{"bearer", Json::array()}});
-  if (r.needs_caller && r.path.ends_with("/report")) security.push_back({{"reportCookie", Json::array()}});
+  if (r.takes_report_cookie) security.push_back({{"reportCookie", Json::array()}});
   op["security"] = std::move(security);
   return op;
 }
@@ -429,7 +431,7 @@ Result<std::string> OpenApiJson(const std::vector<RestRoute>& routes) {
           {"reportCookie",
            {{"type", "apiKey"},
             {"in", "cookie"},
-            {"name", "astrocal_report_token"},
+            {"name", kReportTokenCookie},
             {"description",
              "The report routes, and only they, take the token from this cookie when the request has no "
              "Authorization header (the console sets it for the one report it links)."}}}}}}},

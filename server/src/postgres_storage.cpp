@@ -100,19 +100,24 @@ Result<std::unique_ptr<PostgresStorage>> PostgresStorage::Open(
         }
       }
       if (i == 4) {  // migration 5 (issue 26): each calibration as its message, made from its stored document
+        // One calibration at a time: only the keys are held.
         int converted = 0;
-        for (const pqxx::row& row : w.exec("SELECT serial, version, body FROM calibrations")) {
-          const std::string where =
-              fmt::format("calibration {} version {}", Quoted(row[0].as<std::string>()), row[1].as<int>());
+        for (const pqxx::row& key :
+             w.exec("SELECT serial, version FROM calibrations ORDER BY serial, version")) {
+          const std::string serial = key[0].as<std::string>();
+          const int version = key[1].as<int>();
+          const std::string where = fmt::format("calibration {} version {}", Quoted(serial), version);
           if (!convert_document)
             return Status(StatusCode::kInternal, where + ": no converter for the stored documents");
+          const pqxx::result body = w.exec_params(
+              "SELECT body FROM calibrations WHERE serial = $1 AND version = $2", serial, version);
           std::string message;
-          if (Status st = convert_document(row[2].as<std::string>(), &message); !st.ok())
+          if (Status st = convert_document(body[0][0].as<std::string>(), &message); !st.ok())
             return Status(StatusCode::kFailedPrecondition,
                           fmt::format("the database {}: {} cannot be migrated, nothing changed: {}",
                                       s->shown_url_, where, st.message()));
           w.exec_params("UPDATE calibrations SET calibration = $1 WHERE serial = $2 AND version = $3",
-                        pqxx::binarystring(message), row[0].as<std::string>(), row[1].as<int>());
+                        pqxx::binarystring(message), serial, version);
           ++converted;
         }
         w.exec("ALTER TABLE calibrations DROP COLUMN summary, DROP COLUMN body");

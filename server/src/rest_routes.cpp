@@ -212,14 +212,27 @@ RestRoute Beside(std::string method, std::string path, std::string operation_id,
   return route;
 }
 
+RestRoute AlsoAnswering(RestRoute route, int status, std::string meaning) {
+  route.other_answers.emplace_back(status, std::move(meaning));
+  return route;
+}
+
+RestRoute TakingTheReportCookie(RestRoute route) {
+  route.takes_report_cookie = true;
+  return route;
+}
+
 }  // namespace
 
 const std::vector<RestRoute>& BesideRoutes() {
   static const std::vector<RestRoute> routes = {
-      Beside("GET", "/healthz", "Health",
-             "Whether the server can take sessions: SERVING, or NOT_SERVING (503) with the reason when its "
-             "database cannot be written (the gRPC health service's state).",
-             "application/json", false, "Health"),
+      AlsoAnswering(
+          Beside(
+              "GET", "/healthz", "Health",
+              "Whether the server can take sessions: SERVING, or NOT_SERVING (503) with the reason when its "
+              "database cannot be written (the gRPC health service's state).",
+              "application/json", false, "Health"),
+          503, "The database cannot be written"),
       Beside("GET", "/metrics", "Metrics",
              "The server's metrics in Prometheus' text format (README \"Metrics\"); needs the read_metrics "
              "permission.",
@@ -235,14 +248,15 @@ const std::vector<RestRoute>& BesideRoutes() {
              "Every session's progress at each change, as Server-Sent Events (each event's data a Progress); "
              "needs the list_sessions permission.",
              "text/event-stream", true, "astrocal.v1.Progress"),
-      Beside("GET", "/v1/calibrations/{serial}/versions/{version}/report", "CalibrationVersionReport",
-             "The report of one stored version of a unit's calibration, as HTML (the token may come as the "
-             "astrocal_report_token cookie).",
-             "text/html", true),
-      Beside("GET", "/v1/calibrations/{serial}/report", "CalibrationReport",
-             "The report of a unit's latest calibration, as HTML (the token may come as the "
-             "astrocal_report_token cookie).",
-             "text/html", true),
+      TakingTheReportCookie(Beside("GET", "/v1/calibrations/{serial}/versions/{version}/report",
+                                   "CalibrationVersionReport",
+                                   "The report of one stored version of a unit's calibration, as HTML (the "
+                                   "token may come as the astrocal_report_token cookie).",
+                                   "text/html", true)),
+      TakingTheReportCookie(Beside("GET", "/v1/calibrations/{serial}/report", "CalibrationReport",
+                                   "The report of a unit's latest calibration, as HTML (the token may come "
+                                   "as the astrocal_report_token cookie).",
+                                   "text/html", true)),
   };
   return routes;
 }

@@ -11,11 +11,18 @@
 #include <map>
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "astrocal/core/status.h"
 
 namespace astrocal::server {
+
+// The cookie a report route (and only it: RestRoute::takes_report_cookie) takes a token from when the
+// request has no Authorization header: a report opened by its route in a new tab goes without the console's
+// header. The console sets it for the one report it links, for ten minutes (Path= the report's route,
+// Max-Age=600, SameSite=Strict); the report is read-only, so a cookie can do no more than read it.
+inline constexpr char kReportTokenCookie[] = "astrocal_report_token";
 
 struct RestRoute {
   std::string method;  // GET, POST, PUT, PATCH or DELETE
@@ -33,6 +40,9 @@ struct RestRoute {
   std::string summary;
   std::string operation_id;
   bool needs_caller = true;
+  // Answers beside 200 and the errors, with the same schema: /healthz's 503 (NOT_SERVING).
+  std::vector<std::pair<int, std::string>> other_answers;  // {HTTP status, what it means}
+  bool takes_report_cookie = false;  // the token may come as the report cookie (rest_support.h)
 };
 
 // astrocal.v1.CalibrationService, as calibration.proto declares it.

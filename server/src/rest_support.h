@@ -22,11 +22,6 @@ namespace astrocal::server {
 // A watch also gets the caller as it is checked again at every wake-up (stream_caller).
 bool Enter(const Authenticator& auth, const httplib::Request& req, httplib::Response& res, Caller* caller,
            std::shared_ptr<StreamCaller>* stream_caller = nullptr);
-// The cookie a report route (and only it) takes a token from when the request has no Authorization header:
-// a report opened by its route in a new tab goes without the console's header. The console sets it
-// for the one report it links, for ten minutes (Path= the report's route, Max-Age=600, SameSite=Strict); the
-// report is read-only, so a cookie can do no more than read it.
-inline constexpr char kReportTokenCookie[] = "astrocal_report_token";
 // Enter for a report route: the Authorization header, else the first value of kReportTokenCookie that names a
 // caller.
 bool EnterReport(const Authenticator& auth, const httplib::Request& req, httplib::Response& res,

@@ -127,7 +127,8 @@ Result<SessionJob::PreparedPacket> SessionJob::PrepareData(const v1::IngestReque
   auto prepared = calibration_.Prepare(out.epochs_, out.imu_.first_k, out.imu_.rho_rad, &failed);
   if (!prepared.ok())
     return InvalidArgument((failed >= 0 ? fmt::format("epochs[{}]: ", failed) : std::string("imu: ")) +
-                           prepared.status().message());
+                           prepared.status().message())
+        .WithField(failed >= 0 ? fmt::format("epochs[{}]", failed) : std::string("imu"));
   out.prepared_ = std::move(prepared).value();
   out.digest_ = digest;
   out.last_epoch_n_ = out.epochs_.empty() ? last_epoch_n_ : std::optional<int64_t>(out.epochs_.back().n);

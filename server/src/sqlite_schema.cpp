@@ -4,7 +4,6 @@
 
 #include <algorithm>
 #include <chrono>
-#include <tuple>
 #include <vector>
 
 #include "sqlite_storage.h"
@@ -269,27 +268,32 @@ Status SqliteStorage::ConvertCalibrationsOfSchema1() {
   return Exec(writer_.db, "DROP TABLE calibrations_v1");
 }
 
-// Schema 7 stores each calibration as its message: made from the document of schemas 2–6 by the converter.
+// Schema 7 stores each calibration as its message: made from the document of schemas 2–6 by the converter,
+// one calibration at a time (only the keys are held: a line's thousands of calibrations are never all in
+// memory).
 Status SqliteStorage::ConvertCalibrationsToMessages(const DocumentConverter& convert) {
-  std::vector<std::tuple<std::string, int, std::string>> converted;
+  std::vector<std::pair<std::string, int>> keys;
   {
-    Statement read =
-        writer_.Prepare("SELECT serial, version, body FROM calibrations ORDER BY serial, version");
+    Statement read = writer_.Prepare("SELECT serial, version FROM calibrations ORDER BY serial, version");
     if (!read) return SqlError(writer_.db, "prepare the migration");
     int rc;
-    while ((rc = read.Step()) == SQLITE_ROW) {
-      const std::string serial = read.ColumnText(0);
-      const int version = static_cast<int>(read.ColumnInt(1));
-      const std::string where = fmt::format("calibration {} version {}", Quoted(serial), version);
-      if (!convert) return Status(StatusCode::kInternal, where + ": no converter for the stored documents");
-      std::string message;
-      if (Status c = convert(read.ColumnText(2), &message); !c.ok())
-        return Status(StatusCode::kFailedPrecondition, where + ": " + c.message());
-      converted.emplace_back(serial, version, std::move(message));
-    }
+    while ((rc = read.Step()) == SQLITE_ROW)
+      keys.emplace_back(read.ColumnText(0), static_cast<int>(read.ColumnInt(1)));
     if (rc != SQLITE_DONE) return SqlError(writer_.db, "read the calibrations of schema 6");
   }
-  for (const auto& [serial, version, message] : converted) {
+  for (const auto& [serial, version] : keys) {
+    const std::string where = fmt::format("calibration {} version {}", Quoted(serial), version);
+    if (!convert) return Status(StatusCode::kInternal, where + ": no converter for the stored documents");
+    std::string body, message;
+    {
+      Statement read = writer_.Prepare("SELECT body FROM calibrations WHERE serial = ? AND version = ?");
+      if (!read) return SqlError(writer_.db, "prepare the migration");
+      read.Text(1, serial).Int(2, version);
+      if (read.Step() != SQLITE_ROW) return SqlError(writer_.db, where);
+      body = read.ColumnText(0);
+    }
+    if (Status c = convert(body, &message); !c.ok())
+      return Status(StatusCode::kFailedPrecondition, where + ": " + c.message());
     Statement write =
         writer_.Prepare("UPDATE calibrations SET calibration = ? WHERE serial = ? AND version = ?");
     if (!write) return SqlError(writer_.db, "prepare the migration");
@@ -301,8 +305,8 @@ Status SqliteStorage::ConvertCalibrationsToMessages(const DocumentConverter& con
                "ALTER TABLE calibrations DROP COLUMN summary; ALTER TABLE calibrations DROP COLUMN body");
       !st.ok())
     return st;
-  if (!converted.empty())
-    spdlog::info("database {}: {} calibration(s) converted to their messages", path_, converted.size());
+  if (!keys.empty())
+    spdlog::info("database {}: {} calibration(s) converted to their messages", path_, keys.size());
   return Status::Ok();
 }
 

@@ -197,6 +197,9 @@ TEST(Report, TheReportHasThePapersFiguresAndRendersInChromium) {
   EXPECT_NE(ReadAll(html).find("server " + server.grpc_address() + " · serial UNIT-REPORT · version 1"),
             std::string::npos);
   EXPECT_NE(ReadAll(offline_html).find("file " + fs::absolute(file).string()), std::string::npos);
+  // Offline, the document's header keys are empty (version 0): the report does not show them.
+  for (const char* stored : {"· version", "· stored", "· session", "stored by"})
+    EXPECT_EQ(ReadAll(offline_html).find(stored), std::string::npos) << stored;
   // The same data, the same header row by row offline and served (issue 25), but for who wrote it, when and
   // from where; the sign-off block in both.
   const auto rows = [](const std::string& page) {

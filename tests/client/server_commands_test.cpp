@@ -172,12 +172,18 @@ TEST(ServerCommands, OneCalibrationHasTheSameKeysAndShapesInEveryAnswer) {
 
   const nlohmann::json shape = ShapeOf(latest);
   EXPECT_EQ(FirstDifference(ShapeOf(version), shape), "");
-  EXPECT_EQ(FirstDifference(ShapeOf(list["calibrations"][0]), shape), "");
+  // The versions list leaves out the per-epoch parts (GetCalibration has them), and only them.
+  nlohmann::json listed = latest;
+  for (const char* key : {"artefacts", "history"}) {
+    EXPECT_TRUE(listed.contains(key)) << key;
+    listed.erase(key);
+  }
+  EXPECT_EQ(FirstDifference(ShapeOf(list["calibrations"][0]), ShapeOf(listed)), "");
   EXPECT_EQ(FirstDifference(ShapeOf(finished), shape), "");
   EXPECT_EQ(FirstDifference(ShapeOf(streamed), shape), "");
   EXPECT_EQ(FirstDifference(ShapeOf(got), shape), "");
   EXPECT_EQ(FirstDifference(version, latest), "");  // the same numbers too
-  EXPECT_EQ(FirstDifference(list["calibrations"][0], latest), "");
+  EXPECT_EQ(FirstDifference(list["calibrations"][0], listed), "");
   EXPECT_EQ(FirstDifference(finished, latest), "");
   EXPECT_EQ(FirstDifference(got, latest), "");
   // The offline solve: the same keys and shapes but for what only a stored calibration has, and the truth's

@@ -6,6 +6,8 @@
 #include <google/protobuf/util/message_differencer.h>
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <limits>
 #include <nlohmann/json.hpp>
 
 #include "astrocal/adapter/convert.h"
@@ -135,6 +137,38 @@ TEST(Document, EveryFieldOfEveryKindIsItsDocumentReadBack) {
   ExpectIdentity(c);
   // And every field at its default (an empty calibration): the nulls and the left-out keys read back too.
   ExpectIdentity(v1::Calibration());
+  // A matrix that is not there is null; shaped fields of a wrong count are rendered flat, and read back.
+  EXPECT_TRUE(nlohmann::json::parse(adapter::DocumentJson(v1::Calibration()))["P_beta_rad2"].is_null());
+  v1::Calibration odd;
+  for (int i = 0; i < 18; ++i) odd.add_p_beta_rad2(i + 0.5);  // two matrices in a field of one
+  for (int i = 0; i < 4; ++i) odd.add_c_vf_mf(i);
+  for (int i = 0; i < 10; ++i) odd.add_p_mfa_rad2(i);  // not a whole number of matrices
+  for (int i = 0; i < 4; ++i) odd.mutable_systematics()->add_camera_errors_arcsec(i);
+  ExpectIdentity(odd);
+  EXPECT_EQ(nlohmann::json::parse(adapter::DocumentJson(odd))["P_beta_rad2"].size(), 18u);
+}
+
+TEST(Document, NumbersThatAreNotFiniteAreNullAndTheMappingsWordsAreRead) {
+  v1::Calibration c;
+  c.add_beta_deg(std::numeric_limits<double>::quiet_NaN());
+  c.add_beta_deg(std::numeric_limits<double>::infinity());
+  const nlohmann::json doc = nlohmann::json::parse(adapter::DocumentJson(c));
+  EXPECT_TRUE(doc["beta_deg"][0].is_null());
+  EXPECT_TRUE(doc["beta_deg"][1].is_null());
+  v1::Calibration back;
+  ASSERT_TRUE(adapter::ReadDocument(doc, &back).ok());
+  EXPECT_TRUE(std::isnan(back.beta_deg(0)));  // not finite: read back as NaN (README)
+  // A history stored by an earlier server in the proto3 JSON mapping writes them as words.
+  ASSERT_TRUE(adapter::ReadDocument(std::string_view(R"({"history": {"estimates": [{"beta_deg":
+                                        ["NaN", "Infinity", "-Infinity"]}]}})"),
+                                    &back)
+                  .ok());
+  EXPECT_TRUE(std::isnan(back.history().estimates(0).beta_deg(0)));
+  EXPECT_EQ(back.history().estimates(0).beta_deg(1), std::numeric_limits<double>::infinity());
+  EXPECT_EQ(back.history().estimates(0).beta_deg(2), -std::numeric_limits<double>::infinity());
+  EXPECT_FALSE(adapter::ReadDocument(std::string_view(R"({"beta_deg": ["one"]})"), &back).ok());
+  EXPECT_EQ(adapter::ReadDocument(std::string_view(R"({"version": -1e10})"), &back).message(),
+            "$.version: the number is out of range");
 }
 
 TEST(Document, MatricesAreThreeRowsOfTheCoresNumbersAndAbsentPartsAreNullOrLeftOut) {

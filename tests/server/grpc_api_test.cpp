@@ -11,6 +11,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <filesystem>
@@ -23,6 +24,8 @@
 #include "astrocal/adapter/packets.h"
 #include "astrocal/core/calibration.h"
 #include "astrocal/v1/calibration.grpc.pb.h"
+#include "google/rpc/error_details.pb.h"
+#include "google/rpc/status.pb.h"
 #include "sanitizer.h"
 #include "server_process.h"
 #include "service_client.h"
@@ -318,6 +321,66 @@ TEST(GrpcApi, EightUnitsAtOnce) {
                   .maxCoeff(),
               1e-12)
         << "unit " << u;
+}
+
+// The field a station got wrong, over gRPC too (issue 26, item 5): a packet's or a header's fault is a
+// google.rpc.BadRequest field violation with its path into the request, the same over REST.
+std::string ViolatedField(const std::string& details) {
+  google::rpc::Status status;
+  if (!status.ParseFromString(details)) return "(no details)";
+  for (const auto& any : status.details()) {
+    google::rpc::BadRequest bad;
+    if (any.UnpackTo(&bad) && bad.field_violations_size() == 1) return bad.field_violations(0).field();
+  }
+  return "(no BadRequest)";
+}
+
+TEST(GrpcApi, AFieldsFaultNamesTheFieldInABadRequestOverBothTransports) {
+  ServerProcess server({.db = (TestTempDir() / "fields.db").string()});
+  ASSERT_TRUE(server.ok());
+  auto stub = server.Stub();
+  const Station s = MakeStation(sim::Scenario::kPaper, 5, "UNIT-FIELDS");
+  v1::OpenSessionRequest no_site = OpenRequest(s, "fields-0");
+  no_site.mutable_header()->clear_site();
+  {
+    grpc::ClientContext ctx;
+    v1::OpenSessionResponse r;
+    const grpc::Status st = stub->OpenSession(&ctx, no_site, &r);
+    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_EQ(ViolatedField(st.error_details()), "header.site") << st.error_message();
+  }
+  const std::string id = OpenId(*stub, OpenRequest(s, "fields-1"));
+  ASSERT_GT(s.packets.size(), 1u);
+  // The first packet with an epoch (the first ones may hold samples only), sent first: its sequence is 1.
+  auto with_epoch = std::find_if(s.packets.begin(), s.packets.end(),
+                                 [](const v1::IngestRequest& p) { return p.epochs_size() > 0; });
+  ASSERT_NE(with_epoch, s.packets.end());
+  v1::IngestRequest bad = *with_epoch;
+  bad.set_sequence(1);
+  ASSERT_GT(bad.epochs(0).stars_size(), 1);
+  bad.mutable_epochs(0)->mutable_stars(1)->mutable_b()->RemoveLast();  // 2 numbers for a unit vector
+  const grpc::Status st = SendOne(*stub, bad, id);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_EQ(ViolatedField(st.error_details()), "epochs[0].stars[1].b") << st.error_message();
+  v1::IngestRequest odd = s.packets.front();
+  odd.mutable_imu()->add_rho_rad(0.0);  // not 3 numbers a sample
+  EXPECT_EQ(ViolatedField(SendOne(*stub, odd, id).error_details()), "imu.rho_rad");
+  // The same packet over REST: the same field in the body's details.
+  httplib::Client http("127.0.0.1", server.http_port());
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  bad.set_session_id(id);
+  std::string body;
+  ASSERT_TRUE(google::protobuf::util::MessageToJsonString(bad, &body, options).ok());
+  auto res = http.Post("/v1/sessions/" + id + ":ingest", body, "application/json");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 400) << res->body;
+  const auto error = nlohmann::json::parse(res->body)["error"];
+  bool named = false;
+  for (const auto& d : error["details"])
+    if (d["@type"] == "type.googleapis.com/google.rpc.BadRequest")
+      named = d["fieldViolations"][0]["field"] == "epochs[0].stars[1].b";
+  EXPECT_TRUE(named) << res->body;
 }
 
 }  // namespace

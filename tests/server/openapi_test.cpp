@@ -117,6 +117,7 @@ TEST(OpenApi, EveryAnnotatedRpcIsAnOperationWithItsParametersAndBody) {
                     {"maxItems", 3}};
   const json& p_beta = calibration["P_beta_rad2"];
   EXPECT_EQ(p_beta["type"], "array");
+  EXPECT_EQ(p_beta["nullable"], true);  // a matrix a calibration stored before it was kept has not
   EXPECT_EQ(p_beta["minItems"], 3);
   EXPECT_EQ(p_beta["maxItems"], 3);
   EXPECT_EQ(p_beta["items"], row) << p_beta.dump();

@@ -17,7 +17,7 @@ SKIP = {("summary", "time_s"), ("summary", "message"), ("paper", "summary")}
 # are allowed after; a key that is gone, or a value that changed, is a difference.
 
 
-def compare(a, b, path, rtol, problems, worst, added, atol=0.0):
+def compare(a, b, path, rtol, problems, worst, added, atol=0.0, keys_only=False):
     if len(path) >= 2 and tuple(path[-2:]) in SKIP:
         return
     if isinstance(a, dict) and isinstance(b, dict):
@@ -26,12 +26,16 @@ def compare(a, b, path, rtol, problems, worst, added, atol=0.0):
         if set(b) - set(a):
             added.update("/".join(path + [k]) for k in set(b) - set(a))
         for k in set(a) & set(b):
-            compare(a[k], b[k], path + [k], rtol, problems, worst, added, atol)
+            compare(a[k], b[k], path + [k], rtol, problems, worst, added, atol, keys_only)
     elif isinstance(a, list) and isinstance(b, list):
+        if keys_only and tuple(path[-2:]) == ("summary", "cost_per_iteration_rad2"):
+            return  # its length is the iteration count, a number
         if len(a) != len(b):
             problems.append(f"{'/'.join(path)}: {len(a)} items before, {len(b)} after")
         for i, (x, y) in enumerate(zip(a, b)):
-            compare(x, y, path + [str(i)], rtol, problems, worst, added, atol)
+            compare(x, y, path + [str(i)], rtol, problems, worst, added, atol, keys_only)
+    elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool) and keys_only:
+        pass  # the shape only: a number is a number
     elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
         scale = max(abs(a), abs(b))
         diff = abs(a - b)
@@ -57,10 +61,12 @@ def main():
     p.add_argument("after")
     p.add_argument("--rtol", type=float, default=1e-12)
     p.add_argument("--atol", type=float, default=0.0, help="differences below this are equal whatever rtol says")
+    p.add_argument("--keys-only", action="store_true",
+                   help="compare the keys, the lists' lengths and the strings, not the numbers")
     args = p.parse_args()
     a, b = load(args.before), load(args.after)
     problems, worst, added = [], [0.0, ""], set()
-    compare(a, b, [], args.rtol, problems, worst, added, args.atol)
+    compare(a, b, [], args.rtol, problems, worst, added, args.atol, args.keys_only)
     for line in problems[:40]:
         print(line)
     # Keys added inside lists are counted once per path without the index.

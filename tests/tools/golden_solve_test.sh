@@ -3,10 +3,14 @@
 # calibration's one schema (issue 26): tests/data/solve_json/ holds the outputs of the build before it (b398a14),
 # compared key for key by compare_solve_json.py (keys may only be added). The comparison is shown to fail first,
 # on a copy with one number changed and one key taken out.
-#   golden_solve_test.sh ASTROCAL SOURCE_DIR
+#   golden_solve_test.sh ASTROCAL SOURCE_DIR [--keys-only]
+# Bit for bit, as on the build that made them; --keys-only (a sanitizer build, whose other optimisation moves
+# the batch estimator's iterations: its last step, residuals of 1e-5″ in their sixth digit) compares the keys,
+# the lists' lengths and the strings.
 set -euo pipefail
 astrocal=$1
 src=$2
+mode=${3:-}
 compare="python3 $src/tests/tools/compare_solve_json.py"
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
@@ -31,8 +35,7 @@ for expected in "$src"/tests/data/solve_json/*.json.gz; do
   estimator=${name##*.}
   "$astrocal" solve "$src/tests/data/golden/$session.jsonl.gz" --json --estimator "$estimator" \
     > "$work/$name.json" 2> "$work/$name.err" || true   # single-axis exits 2 with its error document
-  # Bit for bit on this build; a sanitizer build's other optimisation may move the last digits.
-  if ! $compare "$expected" "$work/$name.json" --rtol 1e-9 --atol 1e-12; then
+  if ! $compare "$expected" "$work/$name.json" --rtol 0 $mode; then
     echo "$name: the output differs from tests/data/solve_json/$name.json.gz"; status=1
   fi
 done

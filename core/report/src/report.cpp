@@ -148,17 +148,20 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
   const json& v = Get(c, "validation");
   std::string h = "<table class=\"head\">";
   std::string made = fmt::format("astrocal {} (this report)", kVersion);
-  if (const json& ev = Get(c, "estimator_version"); ev.is_string())
-    made += "; the calibration was stored by " + Escape(ev.get<std::string>());
+  // A stored calibration's header keys; a calibration solved offline has them empty (version 0).
+  const auto text = [&](const char* key) {
+    const json& j = Get(c, key);
+    return j.is_string() ? j.get<std::string>() : std::string();
+  };
+  if (const std::string ev = text("estimator_version"); !ev.empty())
+    made += "; the calibration was stored by " + Escape(ev);
   h += Row("made by", made);
   h += Row("written (UTC)", Escape(ctx.generated_utc));
   std::string source = Escape(ctx.source);
-  if (const json& ver = Get(c, "version"); ver.is_number())
-    source += fmt::format(" · serial {} · version {}", Escape(c.value("serial", "")), ver.get<int>());
-  if (const json& at = Get(c, "created_utc"); at.is_string())
-    source += " · stored " + Escape(at.get<std::string>());
-  if (const json& id = Get(c, "session_id"); id.is_string())
-    source += " · session " + Escape(id.get<std::string>());
+  if (const json& ver = Get(c, "version"); ver.is_number_integer() && ver.get<int64_t>() > 0)
+    source += fmt::format(" · serial {} · version {}", Escape(c.value("serial", "")), ver.get<int64_t>());
+  if (const std::string at = text("created_utc"); !at.empty()) source += " · stored " + Escape(at);
+  if (const std::string id = text("session_id"); !id.empty()) source += " · session " + Escape(id);
   h += Row("source", source);
   h += Row("unit serial", Escape(c.value("serial", "")));
   if (const json& t0 = Get(c, "session_start_utc"); t0.is_string())

@@ -49,8 +49,9 @@ json RepeatedDoubles(const Message& m, const FieldDescriptor* f, const v1::Rende
   std::vector<double> v(static_cast<size_t>(n));
   for (int i = 0; i < n; ++i) v[static_cast<size_t>(i)] = re->GetRepeatedDouble(m, f, i);
   const Shape shape = ShapeOf(r);
+  if (shape.group > 0 && !shape.list && n == 0) return nullptr;  // a matrix that is not there
   json out = json::array();
-  if (shape.group > 0 && n % shape.group == 0) {
+  if (shape.group > 0 && (shape.list ? n % shape.group == 0 : n == shape.group)) {
     for (int i = 0; i < n; i += shape.group) {
       json one = shape.matrix ? Matrix(&v[static_cast<size_t>(i)])
                               : json::array({Number(v[static_cast<size_t>(i)], false),
@@ -152,6 +153,9 @@ struct Reader {
     if (v.is_number_float()) {
       const double d = v.get<double>();
       if (std::floor(d) != d || std::fabs(d) > 9.007199254740992e15) return Fail(path, "not a whole number");
+      if (d < static_cast<double>(std::numeric_limits<T>::min()) ||
+          d > static_cast<double>(std::numeric_limits<T>::max()))
+        return Fail(path, "the number is out of range");
       *out = static_cast<T>(d);
       return Status::Ok();
     }
@@ -171,6 +175,14 @@ struct Reader {
     if (v.is_null()) {
       *out = r.zero_is_null() ? 0.0 : std::numeric_limits<double>::quiet_NaN();
       return Status::Ok();
+    }
+    if (v.is_string()) {  // the proto3 JSON mapping's words (a history stored by an earlier server)
+      const std::string& word = v.get_ref<const std::string&>();
+      const double inf = std::numeric_limits<double>::infinity();
+      if (word == "NaN" || word == "Infinity" || word == "-Infinity") {
+        *out = word == "NaN" ? std::numeric_limits<double>::quiet_NaN() : word == "Infinity" ? inf : -inf;
+        return Status::Ok();
+      }
     }
     if (!v.is_number()) return Fail(path, "a number is expected");
     *out = v.get<double>();
@@ -262,6 +274,11 @@ struct Reader {
       return Status::Ok();
     };
     if (!v.is_array()) return Fail(path, "an array is expected");
+    if (shape.list && !v.empty() && !v[0].is_array()) {  // a wrong count, rendered flat
+      for (size_t i = 0; i < v.size(); ++i)
+        if (Status s = Value(v[i], fmt::format("{}[{}]", path, i), m, f); !s.ok()) return s;
+      return Status::Ok();
+    }
     if (!shape.list) {
       // A flat array of 9 (a document older than the shapes, or a wrong count the renderer left flat).
       if (v.size() != 3 || !v[0].is_array()) {
