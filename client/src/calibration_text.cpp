@@ -78,6 +78,9 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
                            c.estimator_version());
   std::cout << "  verdict: " << VerdictText(c.verdict(), c.verdict_reason()) << "\n";
   if (c.has_acceptance()) std::cout << "  acceptance limits: " << AcceptanceText(c.acceptance()) << "\n";
+  if (c.has_version_change())  // SPEC §18: against the unit's version before
+    std::cout << "  " << (c.version_change().shifted() ? "SHIFTED: " : "")
+              << Printable(c.version_change().advice()) << "\n";
   // Who stored it (issue 12), from the document: a calibration stored before has no "stored_by".
   const nlohmann::json doc =
       nlohmann::json::parse(adapter::DocumentJson(c), nullptr, /*allow_exceptions=*/false);

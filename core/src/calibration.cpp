@@ -297,6 +297,7 @@ Result<Calibration> IncrementalCalibration::Solve(const EstimatorOptions& option
   cal.validation = ComputeValidation(epochs_, increments_, cal.estimate, cal.P_clb_rad2);
   cal.session_start_utc = FormatUtc(device_.t0_utc);
   cal.imu_samples = samples_;
+  cal.unit_type = device_.unit_type;
   cal.acceptance = options_.acceptance;
   cal.verdict = JudgeCalibration(cal.estimate, options_.acceptance);  // SPEC §17
   return cal;

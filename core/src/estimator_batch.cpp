@@ -396,7 +396,7 @@ Result<BetaEstimate> EstimateBatch(const SessionView& view, const EstimatorOptio
   BetaEstimate out = std::move(first).value();
   const DeviceDescription& d = *view.device;
   ModelCheck check = RunModelCheck(input, mo, d);
-  check.imu_type = ImuTypeKey(d.imu);  // the key under which this session's evidence is pooled (SPEC §15)
+  check.imu_type = ImuTypeKey(d);  // the key under which this session's evidence is pooled (SPEC §15)
   check.declared_C_vf_to_mf = out.C_vf_to_mf;
   check.declared_P_beta_total_rad2 = out.P_beta_total_rad2;
   if (input.priors.empty() && input.residuals.empty())

@@ -223,6 +223,10 @@ std::string ImuTypeKey(const ImuSpec& imu) {
   return os.str();
 }
 
+std::string ImuTypeKey(const DeviceDescription& device) {
+  return device.unit_type.empty() ? ImuTypeKey(device.imu) : "unit_type " + device.unit_type;
+}
+
 void ImuTypeEvidence::Add(const std::vector<ModelCheckTest>& tests) {
   bool any = false;
   for (const ModelCheckTest& t : tests) {

@@ -183,6 +183,13 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
   if (!serial_ok)
     return InvalidArgument("header: \"serial\" must be 1 to " + std::to_string(kMaxSerialLength) +
                            " characters of A-Z, a-z, 0-9, '.', '_' and '-'; got " + Quoted(d.serial));
+  // A unit type is a name for people and a key of the model check's pool: printable, without control
+  // characters (UTF-8 is taken as it is).
+  if (d.unit_type.size() > kMaxUnitTypeLength ||
+      std::any_of(d.unit_type.begin(), d.unit_type.end(),
+                  [](char c) { return static_cast<unsigned char>(c) < 0x20 || c == 0x7f; }))
+    return InvalidArgument("header: \"unit_type\" must be at most " + std::to_string(kMaxUnitTypeLength) +
+                           " bytes without control characters; got " + Quoted(d.unit_type));
   if (Status s = ValidateImu(d.imu, v); !s.ok()) return s;
   const double a = v.angle_scale;
   if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))

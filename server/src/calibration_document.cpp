@@ -26,7 +26,8 @@ void ClearColumns(v1::Calibration* c) {
 CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::string& session_id,
                                         const std::string& created_utc, const std::string& estimator_version,
                                         double solve_time_s, const v1::Audit& stored_by,
-                                        const v1::SessionHistory& history) {
+                                        const v1::SessionHistory& history,
+                                        const std::optional<v1::VersionChange>& version_change) {
   v1::Calibration c = adapter::ToProto(cal, /*with_artefacts=*/true);
   c.mutable_summary()->set_time_s(solve_time_s);
   *c.mutable_stored_by() = stored_by;
@@ -34,6 +35,7 @@ CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::strin
     *c.mutable_history() = history;
     c.mutable_history()->clear_session_id();
   }
+  if (version_change) *c.mutable_version_change() = *version_change;
   CalibrationRecord r;
   r.serial = cal.serial;
   r.created_utc = created_utc;

@@ -4,6 +4,7 @@
 // document rendered from it (adapter/document_json.h): nothing is composed from two representations.
 #pragma once
 
+#include <optional>
 #include <string>
 
 #include "astrocal/core/calibration.h"
@@ -14,11 +15,13 @@ namespace astrocal::server {
 
 // The record to store for a calibration (its version is assigned by the storage). solve_time_s goes into
 // its summary.time_s; stored_by (who opened, fed and finished the session) into stored_by; history
-// (GetSessionHistory's answer, without session_id), when it has estimates or a note, into history.
-CalibrationRecord MakeCalibrationRecord(const Calibration& calibration, const std::string& session_id,
-                                        const std::string& created_utc, const std::string& estimator_version,
-                                        double solve_time_s, const v1::Audit& stored_by,
-                                        const v1::SessionHistory& history = {});
+// (GetSessionHistory's answer, without session_id), when it has estimates or a note, into history; the
+// comparison with the unit's version before, when there is one, into version_change.
+CalibrationRecord MakeCalibrationRecord(
+    const Calibration& calibration, const std::string& session_id, const std::string& created_utc,
+    const std::string& estimator_version, double solve_time_s, const v1::Audit& stored_by,
+    const v1::SessionHistory& history = {},
+    const std::optional<v1::VersionChange>& version_change = std::nullopt);
 
 // The stored calibration as the API answers it; calibration_json (its document) only when with_document.
 Result<v1::Calibration> ToApi(const CalibrationRecord& record, bool with_document);

@@ -125,8 +125,8 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   *audit.mutable_finished_by() = ActorOf(caller);
   const LiveEstimate stored = FinalEstimate(*cal, now);
   s->RecordEstimate(s->job->HistoryPoint(stored, false));  // the stored one ends the history (SPEC §17)
-  CalibrationRecord record =
-      MakeCalibrationRecord(*cal, id, now, config_.estimator_version, seconds, audit, HistoryOf(*s));
+  CalibrationRecord record = MakeCalibrationRecord(*cal, id, now, config_.estimator_version, seconds, audit,
+                                                   HistoryOf(*s), VersionChangeOf(*cal));
   if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);

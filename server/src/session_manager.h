@@ -172,6 +172,9 @@ class SessionManager {
   // A CALIBRATED session's history from its stored calibration document (on the request pool).
   Result<v1::SessionHistory> StoredHistory(const std::string& session_id);
   Vector3d PlannerTarget(const std::string& stored_header) const;
+  // SPEC §18: the calibration against its unit's latest stored version (none for a unit's first, or when that
+  // cannot be read: logged).
+  std::optional<v1::VersionChange> VersionChangeOf(const Calibration& calibration);
   std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
                                                    const std::string& serial);
   Status RebuildJob(Session& s);

@@ -5,6 +5,7 @@
 #include <spdlog/spdlog.h>
 
 #include <cstdlib>
+#include <limits>
 
 #include "astrocal/adapter/convert.h"
 #include "calibration_document.h"
@@ -262,6 +263,10 @@ void SessionManager::ListCalibrationsAsync(const Caller& caller, const std::stri
       for (const CalibrationRecord& r : *list) {
         auto c = ToApi(r, false);
         if (!c.ok()) return c.status();
+        // Each whole but for its per-epoch parts, which GetCalibration answers: a unit's versions stay a few
+        // kilobytes each, however long its sessions were.
+        c->clear_artefacts();
+        c->clear_history();
         *out.add_calibrations() = std::move(c).value();
       }
       return out;
@@ -271,13 +276,42 @@ void SessionManager::ListCalibrationsAsync(const Caller& caller, const std::stri
   });
 }
 
+std::optional<v1::VersionChange> SessionManager::VersionChangeOf(const Calibration& cal) {
+  auto latest = storage_.GetCalibration(cal.serial, 0);
+  if (!latest.ok()) {
+    if (latest.status().code() != StatusCode::kNotFound)
+      spdlog::warn(
+          "unit {}: its latest calibration could not be read ({}); this one is stored without the "
+          "comparison with it",
+          cal.serial, latest.status().message());
+    return std::nullopt;
+  }
+  auto previous = ToApi(*latest, false);
+  if (!previous.ok()) {
+    spdlog::warn("unit {}: {}; this calibration is stored without the comparison with it", cal.serial,
+                 previous.status().message());
+    return std::nullopt;
+  }
+  Vector3d beta_rad = Vector3d::Constant(std::numeric_limits<double>::quiet_NaN());
+  for (int i = 0; i < 3 && previous->beta_deg_size() == 3; ++i)
+    beta_rad[i] = previous->beta_deg(i) * so3::kDegToRad;
+  Matrix3d P = Matrix3d::Zero();  // a version stored before σ_total was kept: not judged (version_change.h)
+  for (int i = 0; i < 9 && previous->p_beta_total_rad2_size() == 9; ++i)
+    P(i / 3, i % 3) = previous->p_beta_total_rad2(i);
+  v1::VersionChange out;
+  adapter::ToProto(CompareVersions(previous->version(), previous->created_utc(), beta_rad, P,
+                                   cal.estimate.beta_rad, cal.estimate.P_beta_total_rad2),
+                   &out);
+  return out;
+}
+
 // SPEC §15 "Units of one type" (session_manager.h).
 std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDescription& device,
                                                                  const std::string& serial) {
   const int history = config_.model_check_imu_type_history;
   if (history <= 0) return std::nullopt;
   ImuTypeEvidence ev;
-  ev.imu_type = ImuTypeKey(device.imu);
+  ev.imu_type = ImuTypeKey(device);
   auto latest = storage_.LatestCalibrationsOfImuType(ev.imu_type, serial, history);
   if (!latest.ok()) {
     spdlog::warn(

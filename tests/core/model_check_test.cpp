@@ -235,6 +235,17 @@ TEST(ModelCheckImuType, TheTypeIsTheDeclaredGyroModel) {
   EXPECT_EQ(ImuTypeKey(a), ImuTypeKey(b));
   b.sigma_misalignment_rad *= 2.0;
   EXPECT_NE(ImuTypeKey(a), ImuTypeKey(b));
+  // A unit type that is named is the key, whatever the datasheet (issue 28); unnamed, the datasheet.
+  DeviceDescription named_a, named_b, unnamed;
+  named_a.imu = a;
+  named_b.imu = b;
+  unnamed.imu = a;
+  named_a.unit_type = named_b.unit_type = "SNS-4 rev B";
+  EXPECT_EQ(ImuTypeKey(named_a), ImuTypeKey(named_b));
+  EXPECT_EQ(ImuTypeKey(named_a), "unit_type SNS-4 rev B");
+  EXPECT_EQ(ImuTypeKey(unnamed), ImuTypeKey(a));
+  named_b.unit_type = "SNS-4 rev C";
+  EXPECT_NE(ImuTypeKey(named_a), ImuTypeKey(named_b));
   // Only the gyro prior groups are pooled.
   ImuTypeEvidence ev;
   ev.Add({{kGroupGyroBias, 4.0, 2.0}, {kGroupStarResiduals, 100.0, 90.0}, {"camera_2", 3.0, 3.0}});

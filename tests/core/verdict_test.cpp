@@ -4,7 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+
 #include "astrocal/core/so3.h"
+#include "astrocal/core/version_change.h"
 
 namespace astrocal {
 namespace {
@@ -96,6 +99,62 @@ TEST(Verdict, LimitsAreCheckedWhenSet) {
   limits = {};
   limits.allow_widened = false;
   EXPECT_TRUE(limits.any());
+}
+
+}  // namespace
+}  // namespace astrocal
+
+namespace astrocal {
+namespace {
+
+// SPEC §18 (issue 28): a version against the one before, against a direct computation: the Mahalanobis
+// distance by Cramer's rule and χ²₃'s survival in closed form, erfc(√(x/2)) + √(2x/π) e^(−x/2).
+TEST(VersionChange, TheDistanceAndItsProbabilityAreTheDirectComputations) {
+  const double arcsec = so3::kArcsecToRad;
+  const Vector3d before(0.3, -0.2, 0.5);
+  Matrix3d P1, P2;
+  P1 << 9, 2, 1, 2, 4, 0.5, 1, 0.5, 16;
+  P2 << 4, -1, 0, -1, 9, 1, 0, 1, 4;
+  P1 *= arcsec * arcsec;
+  P2 *= arcsec * arcsec;
+  // A move small in Euler angles: the difference is then the angles' difference to first order.
+  const Vector3d moved = before + Vector3d(6, -4, 2) * arcsec;
+  const VersionChange c = CompareVersions(2, "2026-12-20T10:00:00Z", before, P1, moved, P2);
+  const Vector3d d = c.delta_rad;
+  EXPECT_NEAR(d[0] / arcsec, 6.0, 0.01);
+  EXPECT_NEAR(d[1] / arcsec, -4.0, 0.01);
+  EXPECT_NEAR(d[2] / arcsec, 2.0, 0.01);
+  const Matrix3d P = P1 + P2;
+  const double det = P.determinant();
+  Matrix3d adj;  // the adjugate, entry by entry
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) {
+      const int r1 = (k + 1) % 3, r2 = (k + 2) % 3, c1 = (r + 1) % 3, c2 = (r + 2) % 3;
+      adj(r, k) = P(r1, c1) * P(r2, c2) - P(r1, c2) * P(r2, c1);
+    }
+  const double d2 = d.dot((adj / det) * d);
+  EXPECT_NEAR(c.distance_sigma, std::sqrt(d2), 1e-9 * std::sqrt(d2));
+  const double survival = std::erfc(std::sqrt(d2 / 2)) + std::sqrt(2 * d2 / so3::kPi) * std::exp(-d2 / 2);
+  EXPECT_NEAR(c.p_value, survival, 1e-9);
+  EXPECT_NEAR(c.sigma_rad[0], std::sqrt(13.0) * arcsec, 1e-12 * arcsec);
+  EXPECT_EQ(c.from_version, 2);
+  EXPECT_FALSE(c.shifted);  // ≈ 1.5σ
+  EXPECT_NE(c.advice.find("within the two calibrations' σ"), std::string::npos) << c.advice;
+  EXPECT_NE(c.advice.find("since version 2 of 2026-12-20T10:00:00Z"), std::string::npos) << c.advice;
+  // Across the 0.1 % level: χ²₃ = 16.27 is its quantile.
+  const Matrix3d I = Matrix3d::Identity() * 0.5 * arcsec * arcsec;  // P1 + P2 = 1 arcsec² per angle
+  const double at = std::sqrt(16.2662);
+  EXPECT_FALSE(CompareVersions(1, "", before, I, before + Vector3d(at - 0.02, 0, 0) * arcsec, I).shifted);
+  const VersionChange slipped =
+      CompareVersions(1, "", before, I, before + Vector3d(0, 0, at + 0.02) * arcsec, I);
+  EXPECT_TRUE(slipped.shifted);
+  EXPECT_NE(slipped.advice.find("in γ"), std::string::npos) << slipped.advice;
+  EXPECT_NE(slipped.advice.find("check the star unit's mounting"), std::string::npos) << slipped.advice;
+  // An earlier version without σ_total is not judged.
+  const VersionChange unjudged = CompareVersions(1, "", before, Matrix3d::Zero(), moved, Matrix3d::Zero());
+  EXPECT_FALSE(unjudged.shifted);
+  EXPECT_TRUE(std::isnan(unjudged.distance_sigma));
+  EXPECT_NE(unjudged.advice.find("not judged"), std::string::npos) << unjudged.advice;
 }
 
 }  // namespace

@@ -149,6 +149,32 @@ std::string Replace(std::string s, const std::string& from, const std::string& t
   return s.replace(p, from.size(), to);
 }
 
+// Issue 28: the unit's type as the line names it, an optional header key; kept through a round trip, and a
+// bad one named.
+TEST(SessionFile, TheUnitTypeIsKeptAndABadOneIsNamed) {
+  SessionFile s = SmallSession();
+  s.device.unit_type = "SNS-4 rev B — «Север»";  // UTF-8 as it is
+  const auto back = ParseSession(FormatSession(s));
+  ASSERT_TRUE(back.ok()) << back.status().message();
+  EXPECT_EQ(back->device.unit_type, s.device.unit_type);
+  s.device.unit_type.clear();
+  const std::string unnamed = FormatSession(s);
+  EXPECT_EQ(unnamed.find("unit_type"), std::string::npos);  // not written when not named
+  EXPECT_TRUE(ParseSession(unnamed)->device.unit_type.empty());
+  const std::string end = "{\"type\":\"end\"}";
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"unit_type\":7,"), end}),
+      "header: \"unit_type\" must be a string");
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"unit_type\":\"a\\tb\","),
+           end}),
+      "header: \"unit_type\" must be at most 64 bytes without control characters");
+  ExpectError(Doc({Replace(kHeader, "\"serial\":\"HX-0001\",",
+                           "\"serial\":\"HX-0001\",\"unit_type\":\"" + std::string(65, 'x') + "\","),
+                   end}),
+              "\"unit_type\" must be at most 64 bytes");
+}
+
 TEST(SessionFile, MinimalSessionParses) {
   const auto r = ParseSession(Doc({kHeader, kImu, kEpoch1, "{\"type\":\"end\"}"}));
   ASSERT_TRUE(r.ok()) << r.status().message();

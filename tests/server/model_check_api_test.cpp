@@ -188,5 +188,45 @@ TEST(ModelCheckApi, UnitsOfOneImuTypeArePooledFromStorageAndTheirDatasheetIsFoun
   expect_pooled("TYPE-5", {"TYPE-1", "TYPE-4", "TYPE-3"});
 }
 
+// Issue 28, item 1: a unit type that is named is the pool's key. Three units of one datasheet: two named
+// "SNS-4 rev B" pool with each other, one named "SNS-4 rev C" pools with neither, and an unnamed unit of the
+// same datasheet is a type of its own (the declared numbers).
+TEST(ModelCheckApi, ANamedUnitTypeIsThePoolsKeyWhateverTheDatasheetSays) {
+  const std::string db = (TestTempDir() / "unit-type.db").string();
+  const std::string config = (TestTempDir() / "unit-type.json").string();
+  { std::ofstream(config) << R"({"model_check": {"imu_type_history": 5}})"; }
+  ServerProcess server({.db = db, .config = config});
+  ASSERT_TRUE(server.ok());
+  httplib::Client http("127.0.0.1", server.http_port());
+  http.set_read_timeout(60, 0);
+  std::map<std::string, json> docs;
+  const auto calibrate = [&](const std::string& serial, uint64_t seed, const std::string& unit_type) {
+    Station s = MakeStation(sim::Scenario::kShort, seed, serial, 50000);
+    s.file.device.unit_type = unit_type;
+    Stream(http, s, "key-" + serial);
+    docs[serial] = json::parse(http.Get("/v1/calibrations/" + serial)->body);
+  };
+  calibrate("B-1", 51, "SNS-4 rev B");
+  calibrate("C-1", 52, "SNS-4 rev C");
+  calibrate("B-2", 53, "SNS-4 rev B");
+  calibrate("N-1", 54, "");
+  EXPECT_EQ(docs["B-1"]["unit_type"], "SNS-4 rev B");  // stored with the calibration
+  EXPECT_EQ(docs["N-1"]["unit_type"], "");
+  EXPECT_EQ(docs["B-2"]["model_check"]["imu_type"]["key"], "unit_type SNS-4 rev B");
+  EXPECT_EQ(docs["B-2"]["model_check"]["imu_type"]["sessions"], 1);  // B-1 only, not C-1
+  EXPECT_EQ(docs["C-1"]["model_check"]["imu_type"]["sessions"], 0);
+  EXPECT_EQ(docs["N-1"]["model_check"]["imu_type"]["sessions"], 0);  // the same datasheet, unnamed
+  EXPECT_EQ(docs["N-1"]["model_check"]["imu_type"]["key"].get<std::string>().rfind(
+                "imu sigma_misalignment_rad=", 0),
+            0u);
+  // A name with a control character is refused where it is given.
+  Station bad = MakeStation(sim::Scenario::kShort, 55, "BAD-1", 50000);
+  bad.file.device.unit_type = "rev\nB";
+  auto res = http.Post("/v1/sessions", ProtoJson(OpenRequest(bad, "key-bad")), "application/json");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 400) << res->body;
+  EXPECT_NE(res->body.find("unit_type"), std::string::npos) << res->body;
+}
+
 }  // namespace
 }  // namespace astrocal::testing

@@ -134,6 +134,11 @@ Status ParseHeader(object obj, DeviceDescription* d) {
   if (version != 1) return h.Error("version", fmt::format("is {}; this reader knows version 1", version));
   ASTROCAL_RETURN_IF_ERROR(h.String("serial", &serial));
   d->serial = std::string(serial);
+  if (h.Has("unit_type")) {  // optional (issue 28)
+    std::string_view unit_type;
+    ASTROCAL_RETURN_IF_ERROR(h.String("unit_type", &unit_type));
+    d->unit_type = std::string(unit_type);
+  }
   ASTROCAL_RETURN_IF_ERROR(h.String("t0_utc", &t0));
   Result<UtcInstant> utc = ParseUtc(t0);
   if (!utc.ok()) return h.Error("t0_utc", "is not valid: " + utc.status().message());

@@ -53,10 +53,12 @@ void AppendHeader(std::string& out, const DeviceDescription& d) {
   const double arcsec2 = kArcsecToRad * kArcsecToRad;
   fmt::format_to(
       std::back_inserter(out),
-      "{{\"type\":\"header\",\"format\":\"astrocal-session\",\"version\":1,\"serial\":{},\"t0_utc\":\"{}\","
+      "{{\"type\":\"header\",\"format\":\"astrocal-session\",\"version\":1,\"serial\":{},{}\"t0_utc\":\"{}\","
       "\"site\":{{\"latitude_deg\":{},\"longitude_deg\":{},\"height_m\":{}",
-      JsonString(d.serial), FormatUtc(d.t0_utc), d.site.latitude_rad * kRadToDeg,
-      d.site.longitude_rad * kRadToDeg, d.site.height_m);
+      JsonString(d.serial),
+      d.unit_type.empty() ? std::string() : "\"unit_type\":" + JsonString(d.unit_type) + ",",
+      FormatUtc(d.t0_utc), d.site.latitude_rad * kRadToDeg, d.site.longitude_rad * kRadToDeg,
+      d.site.height_m);
   if (d.site.refractive_index)
     fmt::format_to(std::back_inserter(out), ",\"refractive_index\":{}", *d.site.refractive_index);
   fmt::format_to(std::back_inserter(out),

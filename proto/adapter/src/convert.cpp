@@ -18,12 +18,16 @@ using so3::kRadToDeg;
 
 namespace {
 
+// `field` names it for people ("epochs[2] (epoch 7).stars[0].b"); `path` is its path in the request
+// ("epochs[2].stars[0].b", the BadRequest field), the same when not given.
 template <typename Repeated>
-Status Vec3(const Repeated& values, const std::string& field, Vector3d* out) {
+Status Vec3(const Repeated& values, const std::string& field, Vector3d* out, std::string path = "") {
+  if (path.empty()) path = field;
   if (values.size() != 3)
-    return InvalidArgument(field + " must have 3 numbers, got " + std::to_string(values.size()));
+    return InvalidArgument(field + " must have 3 numbers, got " + std::to_string(values.size()))
+        .WithField(path);
   for (int i = 0; i < 3; ++i) (*out)[i] = values[i];
-  if (!out->allFinite()) return InvalidArgument(field + " is not finite");
+  if (!out->allFinite()) return InvalidArgument(field + " is not finite").WithField(path);
   return Status::Ok();
 }
 
@@ -42,14 +46,15 @@ bool Finite(double x) {
 Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
   DeviceDescription d;
   d.serial = h.serial();
+  d.unit_type = h.unit_type();
   auto t0 = ParseUtc(h.t0_utc());
-  if (!t0.ok()) return InvalidArgument("header.t0_utc: " + t0.status().message());
+  if (!t0.ok()) return InvalidArgument("header.t0_utc: " + t0.status().message()).WithField("header.t0_utc");
   d.t0_utc = *t0;
-  if (!h.has_site()) return InvalidArgument("header.site is missing");
-  if (!h.has_imu()) return InvalidArgument("header.imu is missing");
+  if (!h.has_site()) return InvalidArgument("header.site is missing").WithField("header.site");
+  if (!h.has_imu()) return InvalidArgument("header.imu is missing").WithField("header.imu");
   const v1::Site& s = h.site();
   if (!Finite(s.latitude_rad()) || !Finite(s.longitude_rad()) || !Finite(s.height_m()))
-    return InvalidArgument("header.site: a value is not finite");
+    return InvalidArgument("header.site: a value is not finite").WithField("header.site");
   d.site.latitude_rad = s.latitude_rad();
   d.site.longitude_rad = s.longitude_rad();
   d.site.height_m = s.height_m();
@@ -68,7 +73,8 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
     cam.id = c.id();
     if (Status st = Vec3(c.alpha_rad(), where + ".alpha_rad", &cam.alpha_rad); !st.ok()) return st;
     if (c.alpha_cov_rad2_size() != 9)
-      return InvalidArgument(where + ".alpha_cov_rad2 must have 9 numbers (3×3 row by row)");
+      return InvalidArgument(where + ".alpha_cov_rad2 must have 9 numbers (3×3 row by row)")
+          .WithField(where + ".alpha_cov_rad2");
     for (int k = 0; k < 9; ++k) cam.P_alpha_rad2(k / 3, k % 3) = c.alpha_cov_rad2(k);
     cam.sigma_star_rad = c.sigma_star_rad();
     d.cameras.push_back(cam);
@@ -79,7 +85,8 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
     if (ps.tilt_limits_rad_size() != 0) {
       if (ps.tilt_limits_rad_size() != 2)
         return InvalidArgument("header.stand.tilt_limits_rad must have 2 numbers [lowest, highest], got " +
-                               std::to_string(ps.tilt_limits_rad_size()));
+                               std::to_string(ps.tilt_limits_rad_size()))
+            .WithField("header.stand.tilt_limits_rad");
       stand.tilt_min_rad = ps.tilt_limits_rad(0);
       stand.tilt_max_rad = ps.tilt_limits_rad(1);
     }
@@ -96,6 +103,7 @@ Result<DeviceDescription> FromProto(const v1::SessionHeader& h) {
 v1::SessionHeader ToProto(const DeviceDescription& d) {
   v1::SessionHeader h;
   h.set_serial(d.serial);
+  h.set_unit_type(d.unit_type);
   h.set_t0_utc(FormatUtc(d.t0_utc));
   h.mutable_site()->set_latitude_rad(d.site.latitude_rad);
   h.mutable_site()->set_longitude_rad(d.site.longitude_rad);
@@ -134,32 +142,36 @@ Result<EpochMeasurement> FromProto(const v1::Epoch& pe, const DeviceDescription&
   const std::string at = where + " (epoch " + std::to_string(e.n) + ")";
   if (pe.enu_rad_size() != 0) {
     Vector3d enu;
-    if (Status s = Vec3(pe.enu_rad(), at + ".enu_rad", &enu); !s.ok()) return s;
+    if (Status s = Vec3(pe.enu_rad(), at + ".enu_rad", &enu, where + ".enu_rad"); !s.ok()) return s;
     e.enu_rad = enu;
   }
   if (pe.stand_rad_size() != 0) {
     if (pe.stand_rad_size() != 2)
       return InvalidArgument(at + ".stand_rad must have 2 numbers [azimuth, tilt], got " +
-                             std::to_string(pe.stand_rad_size()));
+                             std::to_string(pe.stand_rad_size()))
+          .WithField(where + ".stand_rad");
     e.stand_rad = Eigen::Vector2d(pe.stand_rad(0), pe.stand_rad(1));
   }
   for (int j = 0; j < pe.stars_size(); ++j) {
     const v1::Star& ps = pe.stars(j);
     const std::string sw = at + ".stars[" + std::to_string(j) + "]";
+    const std::string sw_path = where + ".stars[" + std::to_string(j) + "]";
     StarObservation s;
     s.camera_index = -1;
     for (size_t c = 0; c < d.cameras.size(); ++c)
       if (d.cameras[c].id == ps.camera()) s.camera_index = static_cast<int>(c);
     if (s.camera_index < 0)
       return InvalidArgument(sw + ".camera: " + std::to_string(ps.camera()) +
-                             " is not a camera of the header");
-    if (Status st = Vec3(ps.b(), sw + ".b", &s.b_cf); !st.ok()) return st;
-    if (Status st = Vec3(ps.r(), sw + ".r", &s.r_gcrs); !st.ok()) return st;
+                             " is not a camera of the header")
+          .WithField(sw_path + ".camera");
+    if (Status st = Vec3(ps.b(), sw + ".b", &s.b_cf, sw_path + ".b"); !st.ok()) return st;
+    if (Status st = Vec3(ps.r(), sw + ".r", &s.r_gcrs, sw_path + ".r"); !st.ok()) return st;
     s.sigma_rad = ps.has_sigma_rad() ? ps.sigma_rad() : d.cameras[s.camera_index].sigma_star_rad;
     s.hip = ps.hip();
     e.stars.push_back(s);
   }
-  if (Status st = ValidateEpoch(d, e); !st.ok()) return InvalidArgument(where + ": " + st.message());
+  if (Status st = ValidateEpoch(d, e); !st.ok())
+    return InvalidArgument(where + ": " + st.message()).WithField(where);
   return e;
 }
 
@@ -188,10 +200,12 @@ Result<ImuBlock> FromProto(const v1::ImuBatch& batch) {
   b.first_k = batch.first_k();
   if (batch.rho_rad_size() % 3 != 0)
     return InvalidArgument("imu.rho_rad has " + std::to_string(batch.rho_rad_size()) +
-                           " numbers: it must hold 3 per sample");
-  if (b.first_k < 0) return InvalidArgument("imu.first_k must not be negative");
+                           " numbers: it must hold 3 per sample")
+        .WithField("imu.rho_rad");
+  if (b.first_k < 0) return InvalidArgument("imu.first_k must not be negative").WithField("imu.first_k");
   if (b.first_k > (int64_t{1} << 50))
-    return InvalidArgument("imu.first_k is too large to be a sample index (above 2^50)");
+    return InvalidArgument("imu.first_k is too large to be a sample index (above 2^50)")
+        .WithField("imu.first_k");
   b.rho_rad.resize(static_cast<size_t>(batch.rho_rad_size() / 3));
   for (size_t i = 0; i < b.rho_rad.size(); ++i) {
     const int o = static_cast<int>(3 * i);
@@ -358,6 +372,7 @@ v1::Calibration ToProto(const Calibration& cal, bool with_artefacts) {
   const BetaEstimate& e = cal.estimate;
   c.set_schema_version(kDocumentSchemaVersion);
   c.set_serial(cal.serial);
+  c.set_unit_type(cal.unit_type);
   c.set_estimator(e.estimator);
   Add3(e.beta_rad * kRadToDeg, c.mutable_beta_deg());
   Add3(e.beta_rad, c.mutable_beta_rad());
@@ -419,6 +434,17 @@ v1::Calibration ToProto(const Calibration& cal, bool with_artefacts) {
   c.mutable_acceptance()->set_allow_widened(cal.acceptance.allow_widened);
   if (with_artefacts) ArtefactsToProto(cal, c.mutable_artefacts());
   return c;
+}
+
+void ToProto(const VersionChange& c, v1::VersionChange* out) {
+  out->set_from_version(c.from_version);
+  out->set_from_created_utc(c.from_created_utc);
+  SetVec3(c.delta_rad * kRadToArcsec, out->mutable_delta_arcsec());
+  SetVec3(c.sigma_rad * kRadToArcsec, out->mutable_sigma_arcsec());
+  out->set_distance_sigma(c.distance_sigma);
+  out->set_p_value(c.p_value);
+  out->set_shifted(c.shifted);
+  out->set_advice(c.advice);
 }
 
 v1::Verdict::Value ToProto(Verdict verdict) {

@@ -47,6 +47,7 @@ struct CalibrationOptions {
 // no unit has, or that the math cannot carry, are refused at the edge with the field named.
 inline constexpr size_t kMaxSerialLength = 64;
 inline constexpr size_t kMaxCameras = 16;
+inline constexpr size_t kMaxUnitTypeLength = 64;  // bytes of DeviceDescription::unit_type
 // One star's σ, the camera's sigma_star_rad and a star's own sigma_rad. Below 2e-8 rad (0.004″) no star unit
 // measures, and such a star outweighs the other stars of its epoch beyond what double precision carries:
 // Wahba's B = Σ σ⁻² r bᵀ (§5.3) then rounds away the other stars' say about the rotation about that star's
@@ -149,6 +150,7 @@ struct ValidationFigures {
 // Everything SPEC §11 asks a stored calibration to hold.
 struct Calibration {
   std::string serial;
+  std::string unit_type;                     // the header's (DeviceDescription::unit_type)
   BetaEstimate estimate;                     // of the chosen estimator (CalibrationOptions::estimator.kind)
   std::optional<BetaEstimate> paper;         // the paper's (§7.2–§7.3), always computed beside it
   std::string paper_status;                  // why the paper's estimate is missing, when it is

@@ -66,6 +66,9 @@ struct ImuTypeEvidence {
 // The IMU type of a header: its declared gyro error model (σ_φG, σ_kG, σ_bG, σ_wG and T_IMU, 6 digits), so
 // that units declared alike are pooled (e.g. "imu sigma_misalignment_rad=1.45444e-05 …").
 std::string ImuTypeKey(const ImuSpec& imu);
+// The key a session's evidence is pooled under (SPEC §15 "Units of one type"): its unit type when the header
+// names one ("unit_type SNS-4 rev B"), else the declared gyro model (ImuTypeKey of its IMU).
+std::string ImuTypeKey(const DeviceDescription& device);
 // gyro_misalignment, gyro_scale_factor, gyro_bias: the groups pooled over an IMU type.
 bool IsImuTypeGroup(const std::string& group);
 

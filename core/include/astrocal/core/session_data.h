@@ -59,6 +59,9 @@ struct StandSpec {
 
 struct DeviceDescription {
   std::string serial;
+  // The unit's type as the line names it ("SNS-4 rev B"; issue 28), "" when not named: the model check pools
+  // the units of one named type (SPEC §15), else of one declared gyro model.
+  std::string unit_type;
   UtcInstant t0_utc;
   Site site;
   ImuSpec imu;

@@ -6,6 +6,7 @@
 #include <string>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/version_change.h"
 #include "astrocal/v1/calibration.pb.h"
 
 namespace astrocal::adapter {
@@ -33,6 +34,8 @@ v1::Calibration ToProto(const Calibration& calibration, bool with_artefacts = fa
 // The increments of a session: counts, the rejected ones and the dropped epochs.
 void ToProto(std::span<const Increment> used, std::span<const RejectedIncrement> rejected,
              std::span<const DroppedEpoch> dropped, v1::IncrementCounts* out);
+// SPEC §18: a version against the unit's one before.
+void ToProto(const VersionChange& change, v1::VersionChange* out);
 // SPEC §17: the proto's number of a verdict.
 v1::Verdict::Value ToProto(Verdict verdict);
 
