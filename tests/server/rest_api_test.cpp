@@ -152,6 +152,10 @@ TEST(RestApi, ANewVersionIsComparedWithTheUnitsLastAndAMountThatSlippedIsFlagged
   EXPECT_NE(change["advice"].get<std::string>().find("check the star unit's mounting"), std::string::npos);
   std::printf("again: %s\nslipped: %s\n", same["advice"].get<std::string>().c_str(),
               change["advice"].get<std::string>().c_str());
+  // The report says so beside the verdict.
+  const std::string report = http.Get("/v1/calibrations/UNIT-AGAIN/report")->body;
+  EXPECT_NE(report.find("<th>since the unit's last (§18)"), std::string::npos);
+  EXPECT_NE(report.find("SHIFTED</span> β moved by"), std::string::npos);
   // The same in the versions list, and none for the first.
   const auto list =
       nlohmann::json::parse(http.Get("/v1/calibrations/UNIT-AGAIN/versions")->body)["calibrations"];

@@ -187,6 +187,11 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
   if (const json& verdict = Get(c, "verdict"); verdict.is_string())
     h += Row("verdict (§17)", VerdictHtml(verdict.get<std::string>(), c.value("verdict_reason", "")));
   if (const json& a = Get(c, "acceptance"); a.is_object()) h += Row("acceptance limits", AcceptanceHtml(a));
+  if (const json& change = Get(c, "version_change"); change.is_object())  // SPEC §18
+    h += Row("since the unit's last (§18)",
+             (change.value("shifted", false) ? "<span class=\"status fail\">SHIFTED</span> "
+                                             : "<span class=\"status ok\">within σ</span> ") +
+                 Escape(change.value("advice", "")));
   if (const json& m = Get(c, "model_check"); m.is_object())
     h += Row("model check (§15)",
              m.value("consistent", true)
