@@ -263,8 +263,8 @@ void SessionManager::ListCalibrationsAsync(const Caller& caller, const std::stri
       for (const CalibrationRecord& r : *list) {
         auto c = ToApi(r, false);
         if (!c.ok()) return c.status();
-        // Each whole but for its per-epoch parts, which GetCalibration answers: a unit's versions stay a few
-        // kilobytes each, however long its sessions were.
+        // Each whole but for its per-epoch artefacts and history, which GetCalibration answers (for the
+        // golden `paper` session ≈ 55 KB of JSON a version instead of ≈ 195 KB).
         c->clear_artefacts();
         c->clear_history();
         *out.add_calibrations() = std::move(c).value();
