@@ -31,10 +31,15 @@ Status Vec3(const Repeated& values, const std::string& field, Vector3d* out, std
   return Status::Ok();
 }
 
+// A vector appended to a repeated field (a list of them: Add3 again), or set as its only value (SetVec3).
+template <typename Repeated>
+void Add3(const Vector3d& v, Repeated* out) {
+  for (int i = 0; i < 3; ++i) out->Add(v[i]);
+}
 template <typename Repeated>
 void SetVec3(const Vector3d& v, Repeated* out) {
   out->Clear();
-  for (int i = 0; i < 3; ++i) out->Add(v[i]);
+  Add3(v, out);
 }
 
 bool Finite(double x) {
@@ -251,9 +256,6 @@ namespace {
 
 using Doubles = google::protobuf::RepeatedField<double>;
 
-void Add3(const Vector3d& v, Doubles* out) {
-  for (int i = 0; i < 3; ++i) out->Add(v[i]);
-}
 void Add9(const Matrix3d& m, Doubles* out) {  // row by row
   for (int r = 0; r < 3; ++r)
     for (int k = 0; k < 3; ++k) out->Add(m(r, k));

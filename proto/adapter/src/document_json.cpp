@@ -189,7 +189,18 @@ struct Reader {
     return Status::Ok();
   }
 
-  // One value into the field: `index` < 0 sets a singular field, else adds to the repeated one.
+  // A whole number of type T into the field (added when it is repeated, else set).
+  template <typename T>
+  Status Whole(const nlohmann::json& v, const std::string& path, Message* m, const FieldDescriptor* f,
+               void (Reflection::*add)(Message*, const FieldDescriptor*, T) const,
+               void (Reflection::*set)(Message*, const FieldDescriptor*, T) const) const {
+    T x{};
+    if (Status s = Integer(v, path, &x); !s.ok()) return s;
+    (m->GetReflection()->*(f->is_repeated() ? add : set))(m, f, x);
+    return Status::Ok();
+  }
+
+  // One value into the field: added to a repeated one, else set.
   Status Value(const nlohmann::json& v, const std::string& path, Message* m, const FieldDescriptor* f) const {
     const Reflection* re = m->GetReflection();
     const v1::Rendering& r = RenderingOf(f);
@@ -205,30 +216,14 @@ struct Reader {
           rep ? re->AddDouble(m, f, x) : re->SetDouble(m, f, x);
         return Status::Ok();
       }
-      case FieldDescriptor::CPPTYPE_INT32: {
-        int32_t x = 0;
-        if (Status s = Integer(v, path, &x); !s.ok()) return s;
-        rep ? re->AddInt32(m, f, x) : re->SetInt32(m, f, x);
-        return Status::Ok();
-      }
-      case FieldDescriptor::CPPTYPE_UINT32: {
-        uint32_t x = 0;
-        if (Status s = Integer(v, path, &x); !s.ok()) return s;
-        rep ? re->AddUInt32(m, f, x) : re->SetUInt32(m, f, x);
-        return Status::Ok();
-      }
-      case FieldDescriptor::CPPTYPE_INT64: {
-        int64_t x = 0;
-        if (Status s = Integer(v, path, &x); !s.ok()) return s;
-        rep ? re->AddInt64(m, f, x) : re->SetInt64(m, f, x);
-        return Status::Ok();
-      }
-      case FieldDescriptor::CPPTYPE_UINT64: {
-        uint64_t x = 0;
-        if (Status s = Integer(v, path, &x); !s.ok()) return s;
-        rep ? re->AddUInt64(m, f, x) : re->SetUInt64(m, f, x);
-        return Status::Ok();
-      }
+      case FieldDescriptor::CPPTYPE_INT32:
+        return Whole<int32_t>(v, path, m, f, &Reflection::AddInt32, &Reflection::SetInt32);
+      case FieldDescriptor::CPPTYPE_UINT32:
+        return Whole<uint32_t>(v, path, m, f, &Reflection::AddUInt32, &Reflection::SetUInt32);
+      case FieldDescriptor::CPPTYPE_INT64:
+        return Whole<int64_t>(v, path, m, f, &Reflection::AddInt64, &Reflection::SetInt64);
+      case FieldDescriptor::CPPTYPE_UINT64:
+        return Whole<uint64_t>(v, path, m, f, &Reflection::AddUInt64, &Reflection::SetUInt64);
       case FieldDescriptor::CPPTYPE_BOOL:
         if (!v.is_boolean()) return Fail(path, "true or false is expected");
         rep ? re->AddBool(m, f, v.get<bool>()) : re->SetBool(m, f, v.get<bool>());
