@@ -81,6 +81,9 @@ void PrintCalibration(const v1::Calibration& c, bool json) {
   if (c.has_version_change())  // SPEC §18: against the unit's version before
     std::cout << "  " << (c.version_change().shifted() ? "SHIFTED: " : "")
               << Printable(c.version_change().advice()) << "\n";
+  if (c.has_type_check())  // SPEC §19: against the other units of its type
+    std::cout << "  " << (c.type_check().outside() ? "OUTSIDE ITS TYPE: " : "type: ")
+              << Printable(c.type_check().advice()) << "\n";
   // Who stored it (issue 12), from the document: a calibration stored before has no "stored_by".
   const nlohmann::json doc =
       nlohmann::json::parse(adapter::DocumentJson(c), nullptr, /*allow_exceptions=*/false);

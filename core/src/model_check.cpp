@@ -132,6 +132,43 @@ double ChiSquareSurvival(double k, double x) {
   return UpperGammaRegularized(0.5 * k, 0.5 * x);
 }
 
+namespace {
+// The regularised incomplete beta I_x(a, b) by its continued fraction (modified Lentz), on the side of x
+// where it converges fast (x < (a + 1)/(a + b + 2), else 1 − I_{1−x}(b, a)).
+double BetaContinuedFraction(double a, double b, double x) {
+  constexpr double kTiny = 1e-300;
+  double c = 1.0, d = 1.0 - (a + b) * x / (a + 1.0);
+  d = 1.0 / (std::abs(d) < kTiny ? kTiny : d);
+  double h = d;
+  for (int m = 1; m <= 10000; ++m) {
+    for (int half = 0; half < 2; ++half) {
+      const double num = half == 0 ? m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m))
+                                   : -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0));
+      d = 1.0 + num * d;
+      d = 1.0 / (std::abs(d) < kTiny ? kTiny : d);
+      c = 1.0 + num / c;
+      if (std::abs(c) < kTiny) c = kTiny;
+      h *= d * c;
+      if (half == 1 && std::abs(d * c - 1.0) < 1e-15) return h;
+    }
+  }
+  return h;
+}
+double IncompleteBetaRegularized(double a, double b, double x) {
+  if (!(x > 0.0)) return 0.0;
+  if (!(x < 1.0)) return 1.0;
+  const double front =
+      std::exp(std::lgamma(a + b) - std::lgamma(a) - std::lgamma(b) + a * std::log(x) + b * std::log1p(-x));
+  if (x < (a + 1.0) / (a + b + 2.0)) return front * BetaContinuedFraction(a, b, x) / a;
+  return 1.0 - front * BetaContinuedFraction(b, a, 1.0 - x) / b;
+}
+}  // namespace
+
+double FisherSurvival(double d1, double d2, double x) {
+  if (!(x > 0.0)) return 1.0;
+  return IncompleteBetaRegularized(0.5 * d2, 0.5 * d1, d2 / (d2 + d1 * x));
+}
+
 double ChiSquareQuantileExact(double k, double p) {
   if (!(p > 0.0)) return 0.0;
   double lo = 0.0, hi = std::max(1.0, 2.0 * k);

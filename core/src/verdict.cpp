@@ -2,21 +2,19 @@
 #include "astrocal/core/verdict.h"
 
 #include <cmath>
-#include <cstdio>
 
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
+#include "words.h"
 
 namespace astrocal {
 
 namespace {
 
-constexpr const char* kAngleNames[3] = {"ψ", "ϑ", "γ"};
+using words::kAngleNames;
 
 std::string Arcsec(double rad, int digits) {
-  char buffer[64];
-  std::snprintf(buffer, sizeof buffer, "%.*f″", digits, rad * so3::kRadToArcsec);
-  return buffer;
+  return words::Printf("%.*f″", digits, rad * so3::kRadToArcsec);
 }
 
 }  // namespace

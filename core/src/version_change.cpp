@@ -1,22 +1,16 @@
 #include "astrocal/core/version_change.h"
 
 #include <cmath>
-#include <cstdio>
 #include <limits>
 
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/model_check.h"
+#include "words.h"
 
 namespace astrocal {
 
-namespace {
-// printf's words for the line's text (the core has no fmt).
-std::string Format(const char* format, double a, double b = 0.0, double c = 0.0) {
-  char buffer[128];
-  std::snprintf(buffer, sizeof buffer, format, a, b, c);
-  return buffer;
-}
-}  // namespace
+using words::kAngleNames;
+using words::Printf;
 
 VersionChange CompareVersions(int from_version, const std::string& from_created_utc,
                               const Vector3d& from_beta_rad, const Matrix3d& from_P_total_rad2,
@@ -35,7 +29,7 @@ VersionChange CompareVersions(int from_version, const std::string& from_created_
     c.distance_sigma = std::numeric_limits<double>::quiet_NaN();
     c.p_value = std::numeric_limits<double>::quiet_NaN();
     c.advice = "β differs from " + since + " by " +
-               Format("%+.1f″, %+.1f″, %+.1f″", delta_arcsec[0], delta_arcsec[1], delta_arcsec[2]) +
+               Printf("%+.1f″, %+.1f″, %+.1f″", delta_arcsec[0], delta_arcsec[1], delta_arcsec[2]) +
                " (ψ, ϑ, γ); not judged: the two have no σ_total to compare it with";
     return c;
   }
@@ -44,16 +38,15 @@ VersionChange CompareVersions(int from_version, const std::string& from_created_
   c.p_value = ChiSquareSurvival(3.0, std::max(d2, 0.0));
   c.shifted = c.p_value < false_alarm;
   // The angle that moved most against its own σ names the move.
-  const char* names[3] = {"ψ", "ϑ", "γ"};
   int worst = 0;
   for (int i = 1; i < 3; ++i)
     if (std::abs(c.delta_rad[i]) / c.sigma_rad[i] > std::abs(c.delta_rad[worst]) / c.sigma_rad[worst])
       worst = i;
-  const std::string move = Format("moved by %+.1f″ in ", delta_arcsec[worst]) + names[worst] +
-                           Format(" (%.1fσ of that angle; %.1fσ in all)",
+  const std::string move = Printf("moved by %+.1f″ in ", delta_arcsec[worst]) + kAngleNames[worst] +
+                           Printf(" (%.1fσ of that angle; %.1fσ in all)",
                                   std::abs(c.delta_rad[worst]) / c.sigma_rad[worst], c.distance_sigma);
   c.advice = c.shifted ? "β " + move + " since " + since +
-                             ": more than the two calibrations' σ allow (p = " + Format("%.2g", c.p_value) +
+                             ": more than the two calibrations' σ allow (p = " + Printf("%.2g", c.p_value) +
                              "); the mount may have slipped or the star unit been refitted: check the star "
                              "unit's mounting before this calibration is used"
                        : "β " + move + " since " + since + ": within the two calibrations' σ";

@@ -1,7 +1,11 @@
 #include "calibration_document.h"
 
 #include <fmt/format.h>
+#include <google/protobuf/io/coded_stream.h>
+#include <google/protobuf/wire_format_lite.h>
 #include <spdlog/spdlog.h>
+
+#include <limits>
 
 #include "astrocal/adapter/convert.h"
 #include "astrocal/adapter/document_json.h"
@@ -27,7 +31,8 @@ CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::strin
                                         const std::string& created_utc, const std::string& estimator_version,
                                         double solve_time_s, const v1::Audit& stored_by,
                                         const v1::SessionHistory& history,
-                                        const std::optional<v1::VersionChange>& version_change) {
+                                        const std::optional<v1::VersionChange>& version_change,
+                                        const std::optional<v1::TypeCheck>& type_check) {
   v1::Calibration c = adapter::ToProto(cal, /*with_artefacts=*/true);
   c.mutable_summary()->set_time_s(solve_time_s);
   *c.mutable_stored_by() = stored_by;
@@ -36,6 +41,7 @@ CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::strin
     c.mutable_history()->clear_session_id();
   }
   if (version_change) *c.mutable_version_change() = *version_change;
+  if (type_check) *c.mutable_type_check() = *type_check;
   CalibrationRecord r;
   r.serial = cal.serial;
   r.created_utc = created_utc;
@@ -45,6 +51,50 @@ CalibrationRecord MakeCalibrationRecord(const Calibration& cal, const std::strin
   ClearColumns(&c);
   r.calibration = c.SerializeAsString();
   return r;
+}
+
+Result<StoredBeta> ReadStoredBeta(const std::string& calibration) {
+  using google::protobuf::internal::WireFormatLite;
+  if (calibration.size() > static_cast<size_t>(std::numeric_limits<int>::max()))
+    return Status(StatusCode::kInternal, "a stored calibration's message is larger than 2 GiB");
+  google::protobuf::io::CodedInputStream in(reinterpret_cast<const uint8_t*>(calibration.data()),
+                                            static_cast<int>(calibration.size()));
+  StoredBeta out;
+  const auto unreadable = [] {
+    return Status(
+        StatusCode::kInternal,
+        "a stored calibration's message is unreadable (the database may be damaged; restore it from a "
+        "backup)");
+  };
+  while (const uint32_t tag = in.ReadTag()) {
+    const int field = WireFormatLite::GetTagFieldNumber(tag);
+    std::vector<double>* into = field == v1::Calibration::kBetaDegFieldNumber ? &out.beta_deg
+                                : field == v1::Calibration::kPBetaTotalRad2FieldNumber
+                                    ? &out.P_beta_total_rad2
+                                    : nullptr;
+    if (into == nullptr) {
+      if (!WireFormatLite::SkipField(&in, tag)) return unreadable();
+      continue;
+    }
+    const auto wire = WireFormatLite::GetTagWireType(tag);
+    if (wire == WireFormatLite::WIRETYPE_LENGTH_DELIMITED) {  // packed (proto3's way)
+      uint32_t bytes = 0;
+      if (!in.ReadVarint32(&bytes) || bytes % 8 != 0) return unreadable();
+      for (uint32_t k = 0; k < bytes / 8; ++k) {
+        uint64_t bits = 0;
+        if (!in.ReadLittleEndian64(&bits)) return unreadable();
+        into->push_back(WireFormatLite::DecodeDouble(bits));
+      }
+    } else if (wire == WireFormatLite::WIRETYPE_FIXED64) {  // one by one
+      uint64_t bits = 0;
+      if (!in.ReadLittleEndian64(&bits)) return unreadable();
+      into->push_back(WireFormatLite::DecodeDouble(bits));
+    } else {
+      return unreadable();
+    }
+  }
+  if (!in.ConsumedEntireMessage()) return unreadable();
+  return out;
 }
 
 Result<v1::Calibration> ToApi(const CalibrationRecord& r, bool with_document) {

@@ -17,11 +17,22 @@ namespace astrocal::server {
 // its summary.time_s; stored_by (who opened, fed and finished the session) into stored_by; history
 // (GetSessionHistory's answer, without session_id), when it has estimates or a note, into history; the
 // comparison with the unit's version before, when there is one, into version_change.
-CalibrationRecord MakeCalibrationRecord(
-    const Calibration& calibration, const std::string& session_id, const std::string& created_utc,
-    const std::string& estimator_version, double solve_time_s, const v1::Audit& stored_by,
-    const v1::SessionHistory& history = {},
-    const std::optional<v1::VersionChange>& version_change = std::nullopt);
+CalibrationRecord MakeCalibrationRecord(const Calibration& calibration, const std::string& session_id,
+                                        const std::string& created_utc, const std::string& estimator_version,
+                                        double solve_time_s, const v1::Audit& stored_by,
+                                        const v1::SessionHistory& history = {},
+                                        const std::optional<v1::VersionChange>& version_change = std::nullopt,
+                                        const std::optional<v1::TypeCheck>& type_check = std::nullopt);
+
+// The β (degrees) and P_β,total (rad², 9 numbers row by row) of a stored calibration's bytes, read without
+// the rest of the message (its artefacts are most of its ≈ 65 KB): what the type check (SPEC §19) needs of
+// each other unit. P is empty for a calibration stored before σ_total was kept; an unreadable message is an
+// error.
+struct StoredBeta {
+  std::vector<double> beta_deg;
+  std::vector<double> P_beta_total_rad2;
+};
+Result<StoredBeta> ReadStoredBeta(const std::string& calibration);
 
 // The stored calibration as the API answers it; calibration_json (its document) only when with_document.
 Result<v1::Calibration> ToApi(const CalibrationRecord& record, bool with_document);

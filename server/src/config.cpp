@@ -188,6 +188,33 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             return InvalidArgument(path + ": unknown key " + key + " (imu_type_history)");
           }
         }
+      } else if (key == "line") {  // SPEC §19: each unit against its type
+        if (!it->is_object()) return InvalidArgument(path + ": \"line\" must be an object");
+        for (auto m = it->begin(); m != it->end(); ++m) {
+          key = "line." + m.key();
+          if (m.key() == "type_history" || m.key() == "type_min_units") {
+            // SPEC §19: the degrees-of-freedom share is measured from 10 units; a finish reads up to 1 000
+            // other units' calibrations (≈ 65 KB each).
+            const bool history = m.key() == "type_history";
+            const double n = m->is_number() ? m->get<double>() : -1.0;
+            if (!(n >= (history ? 0 : 10) && n <= 1000 && n == std::floor(n)))
+              return InvalidArgument(path + ": \"" + key + "\" must be a whole number from " +
+                                     (history ? "0 to 1000 (0: no type check)" : "10 to 1000") + ", got " +
+                                     m->dump());
+            (m.key() == "type_history" ? c.line_type_history : c.line_type_min_units) = static_cast<int>(n);
+          } else if (m.key() == "type_false_alarm") {
+            const double p = m->is_number() ? m->get<double>() : -1.0;
+            if (!(p > 0.0 && p < 0.5))
+              return InvalidArgument(path + ": \"" + key +
+                                     "\" must be a probability above 0 and below 0.5 (0.001: one unit in a "
+                                     "thousand mounted as its type's is called outside), got " +
+                                     m->dump());
+            c.line_type_false_alarm = p;
+          } else if (m.key().rfind('_', 0) != 0) {
+            return InvalidArgument(path + ": unknown key " + key +
+                                   " (type_history, type_min_units, type_false_alarm)");
+          }
+        }
       } else if (key == "acceptance") {
         if (!it->is_object()) return InvalidArgument(path + ": \"acceptance\" must be an object");
         for (auto a = it->begin(); a != it->end(); ++a) {

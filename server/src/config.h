@@ -68,6 +68,13 @@ struct ServerConfig {
   // other units declaring the same gyro model are pooled by each finish's model check; 0 (the default): each
   // unit alone, so that a stored calibration is bit for bit `astrocal solve` of its session's file.
   int model_check_imu_type_history = 0;
+  // line.type_history, line.type_min_units, line.type_false_alarm (SPEC §19 "Each unit against its type"):
+  // each finish compares the unit's β with the latest calibrations of up to type_history other units of its
+  // type (0: no type check); with fewer than type_min_units of them it is not judged; "outside" at the
+  // false-alarm level type_false_alarm.
+  int line_type_history = 200;
+  int line_type_min_units = 10;
+  double line_type_false_alarm = 1e-3;
   // acceptance.sigma_total_arcsec and acceptance.allow_widened (SPEC §17): what a calibration must meet to be
   // ACCEPTED; one outside them is stored all the same, marked OUTSIDE_LIMITS with the limit it passed.
   AcceptanceLimits acceptance;

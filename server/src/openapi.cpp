@@ -148,7 +148,7 @@ class Schemas {
     const v1::Rendering& r = f.options().GetExtension(v1::rendering);
     Json value = Scalar(f);
     if (r.int64_number()) value = {{"type", "integer"}, {"format", "int64"}};
-    if (r.zero_is_null()) value["nullable"] = true;
+    if (r.zero_is_null() || r.nullable()) value["nullable"] = true;
     std::string description = ProtoComments().Of(f.full_name());
     if (f.has_presence() && f.containing_oneof() != nullptr && f.real_containing_oneof() == nullptr)
       description += std::string(description.empty() ? "" : " ") + "Optional: absent when not given.";

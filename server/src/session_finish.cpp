@@ -94,22 +94,37 @@ void SessionManager::FinishExclusive(const std::shared_ptr<Session>& s, const Ca
     if (Status st = RebuildJob(*s); !st.ok()) return answer(st);
   }
   Publish(*s);  // Progress.solving: the session is being solved
-  auto evidence = ImuTypeEvidenceOf(s->job->calibration().device(), s->record.serial);
-  // The solve on the solve pool; the job is the strand's, which stays held, so nothing changes it meanwhile.
-  solves_.Post([this, s, caller, evidence = std::move(evidence), release = std::move(release)]() mutable {
+  const DeviceDescription& device = s->job->calibration().device();
+  auto evidence = ImuTypeEvidenceOf(device, s->record.serial);
+  auto type = TypeUnitsOf(device, s->record.serial);
+  // The solve (and the type's robust statistics) on the solve pool; the job is the strand's, which stays
+  // held, so nothing changes it meanwhile.
+  solves_.Post([this, s, caller, evidence = std::move(evidence), type = std::move(type),
+                release = std::move(release)]() mutable {
     if (before_final_solve_) before_final_solve_(s->id());
     const auto t0 = Clock::now();
     Result<Calibration> cal = s->job->Solve(std::move(evidence));
-    const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();  // the solve's alone
+    std::optional<v1::TypeCheck> type_check;
+    if (type && cal.ok()) {  // SPEC §19
+      type_check.emplace();
+      adapter::ToProto(
+          CheckAgainstType(
+              type->unit_type, type->units, cal->estimate.beta_rad, cal->estimate.P_beta_total_rad2,
+              {.false_alarm = config_.line_type_false_alarm, .min_units = config_.line_type_min_units}),
+          &*type_check);
+    }
     // Its storage on the request pool.
-    requests_.Post([this, s, caller, cal = std::move(cal), seconds, release = std::move(release)]() mutable {
-      StoreSolved(s, caller, std::move(cal), seconds, std::move(release));
+    requests_.Post([this, s, caller, cal = std::move(cal), type_check = std::move(type_check), seconds,
+                    release = std::move(release)]() mutable {
+      StoreSolved(s, caller, std::move(cal), std::move(type_check), seconds, std::move(release));
     });
   });
 }
 
 void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller,
-                                 Result<Calibration> cal, double seconds, Release release) {
+                                 Result<Calibration> cal, std::optional<v1::TypeCheck> type_check,
+                                 double seconds, Release release) {
   const std::string& id = s->id();
   const auto answer = [&](const Result<v1::Calibration>& r) { EndFinish(*s, r, release); };
   if (!cal.ok()) {
@@ -126,8 +141,9 @@ void SessionManager::StoreSolved(const std::shared_ptr<Session>& s, const Caller
   const LiveEstimate stored = FinalEstimate(*cal, now);
   s->RecordEstimate(s->job->HistoryPoint(stored, false));  // the stored one ends the history (SPEC §17)
   CalibrationRecord record = MakeCalibrationRecord(*cal, id, now, config_.estimator_version, seconds, audit,
-                                                   HistoryOf(*s), VersionChangeOf(*cal));
-  if (cal->estimate.model_check) record.imu_type = cal->estimate.model_check->imu_type;
+                                                   HistoryOf(*s), VersionChangeOf(*cal), type_check);
+  // The key of the unit's type (SPEC §15, §19), whether or not a model check ran.
+  record.imu_type = ImuTypeKey(s->job->calibration().device());
   v1::Progress final_progress;
   s->job->FillProgress(&final_progress);
   final_progress.clear_estimate();

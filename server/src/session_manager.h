@@ -27,6 +27,7 @@
 #include <string>
 #include <thread>
 
+#include "astrocal/core/type_check.h"
 #include "astrocal/v1/calibration.pb.h"
 #include "auth.h"
 #include "config.h"
@@ -177,6 +178,13 @@ class SessionManager {
   std::optional<v1::VersionChange> VersionChangeOf(const Calibration& calibration);
   std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
                                                    const std::string& serial);
+  // SPEC §19: the β and P_β,total of the latest calibrations of the other units of the unit's type (none when
+  // line.type_history is 0, or when they cannot be read: logged), for the solve pool's CheckAgainstType.
+  struct TypeUnits {
+    std::string unit_type;  // the header's ("": none named, nothing to compare with)
+    std::vector<TypeUnit> units;
+  };
+  std::optional<TypeUnits> TypeUnitsOf(const DeviceDescription& device, const std::string& serial);
   Status RebuildJob(Session& s);
   void FillProgress(const Session& s, v1::Progress* p) const;
   v1::Progress ProgressOf(const Session& s) const;
@@ -208,7 +216,7 @@ class SessionManager {
   void RequestRefresh(const std::shared_ptr<Session>& s);
   void FinishExclusive(const std::shared_ptr<Session>& s, const Caller& caller, Release release);
   void StoreSolved(const std::shared_ptr<Session>& s, const Caller& caller, Result<Calibration> cal,
-                   double seconds, Release release);
+                   std::optional<v1::TypeCheck> type_check, double seconds, Release release);
   // A finish ends: the session published as no longer solving, every finish waiting for it answered, its
   // strand released.
   void EndFinish(Session& s, const Result<v1::Calibration>& answer, const Release& release);

@@ -333,4 +333,40 @@ std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDes
   return ev;
 }
 
+// SPEC §19 "Each unit against its type" (session_manager.h).
+std::optional<SessionManager::TypeUnits> SessionManager::TypeUnitsOf(const DeviceDescription& device,
+                                                                     const std::string& serial) {
+  const int history = config_.line_type_history;
+  if (history <= 0) return std::nullopt;
+  // A type is the header's unit_type: units that name none are not pooled by their IMU datasheet (§15's key),
+  // which says nothing of how their star units are mounted.
+  if (device.unit_type.empty()) return TypeUnits{};
+  const std::string key = ImuTypeKey(device);
+  auto latest = storage_.LatestCalibrationsOfImuType(key, serial, history);
+  if (!latest.ok()) {
+    spdlog::warn(
+        "unit {}: the other units of its type could not be read ({}); it is stored without the comparison "
+        "with its type",
+        serial, latest.status().message());
+    return std::nullopt;
+  }
+  TypeUnits type{device.unit_type, {}};
+  for (const CalibrationRecord& r : *latest) {
+    auto stored = ReadStoredBeta(r.calibration);
+    if (!stored.ok() || stored->beta_deg.size() != 3) {
+      spdlog::warn("unit {}: the calibration of unit {} version {} is left out of its type's ({})", serial,
+                   r.serial, r.version, stored.ok() ? "it has no β" : stored.status().message());
+      continue;
+    }
+    TypeUnit u;
+    for (int i = 0; i < 3; ++i) u.beta_rad[i] = stored->beta_deg[i] * so3::kDegToRad;
+    if (stored->P_beta_total_rad2.size() == 9)
+      for (int i = 0; i < 9; ++i) u.P_total_rad2(i / 3, i % 3) = stored->P_beta_total_rad2[i];
+    else
+      u.P_total_rad2.setConstant(std::numeric_limits<double>::quiet_NaN());  // kept before §13: no σ
+    type.units.push_back(u);
+  }
+  return type;
+}
+
 }  // namespace astrocal::server

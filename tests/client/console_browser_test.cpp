@@ -134,6 +134,13 @@ TEST_F(ConsoleInChromium, ASessionStreamedWhileThePageIsOpenShowsUpHoldsAndIsSto
   } else {
     EXPECT_TRUE(check.is_null()) << check;
   }
+  // The unit against its type (SPEC §19), a verdict of its own: the session names no unit type, so the unit
+  // is not judged, and the page says so in the document's words.
+  ASSERT_TRUE(first["type_check"].is_object()) << first.dump().substr(0, 300);
+  EXPECT_EQ(Eval("document.querySelector('[data-field=type-verdict]')?.textContent ?? null"), "not judged");
+  EXPECT_EQ(Eval("document.querySelector('[data-field=type-check]')?.dataset.outside ?? null"), "false");
+  EXPECT_EQ(Eval("document.querySelector('[data-field=type-advice]')?.textContent ?? null"),
+            first["type_check"]["advice"]);
   for (const char* m : {"P_beta_total", "P_beta", "P_clb"})
     EXPECT_EQ(Eval(std::string("document.querySelectorAll('table[data-field=") + m + "] td').length"), 9)
         << m;

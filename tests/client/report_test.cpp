@@ -218,6 +218,10 @@ TEST(Report, TheReportHasThePapersFiguresAndRendersInChromium) {
     EXPECT_EQ(served.erase(differs), 1u) << differs;
     EXPECT_EQ(offline.erase(differs), 1u) << differs;
   }
+  // The line's memory (SPEC §19) is the server's: offline there is no line to compare with.
+  EXPECT_NE(served["against its type (§19)"].find("not judged"), std::string::npos);
+  EXPECT_EQ(served.erase("against its type (§19)"), 1u);
+  EXPECT_EQ(offline.count("against its type (§19)"), 0u);
   EXPECT_EQ(served, offline);
   for (const char* key : {"session start (UTC)", "IMU samples", "verdict (§17)", "acceptance limits"})
     EXPECT_TRUE(served.count(key)) << key;

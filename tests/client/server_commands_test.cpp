@@ -85,6 +85,8 @@ TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
   EXPECT_NE(out.find("σ total (SPEC §13)"), std::string::npos) << out;
   EXPECT_NE(out.find("paper's estimate"), std::string::npos) << out;
+  // SPEC §19: the unit against its type, here a unit whose header names none.
+  EXPECT_NE(out.find("type: not judged: the session's header names no unit_type"), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
   const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
   const std::string single_file = (TestTempDir() / "single.jsonl").string();
@@ -196,6 +198,11 @@ TEST(ServerCommands, OneCalibrationHasTheSameKeysAndShapesInEveryAnswer) {
   nlohmann::json offline = ShapeOf(solved);
   EXPECT_TRUE(offline.contains("truth_error_arcsec"));
   offline.erase("truth_error_arcsec");
+  // The line's memory (SPEC §19) is the server's: offline the key is there, null.
+  EXPECT_TRUE(solved.contains("type_check") && solved["type_check"].is_null());
+  EXPECT_TRUE(latest["type_check"].is_object());
+  offline.erase("type_check");
+  stored_only.erase("type_check");
   EXPECT_EQ(FirstDifference(offline, stored_only), "");
   // Matrices are 3 rows of 3 in every one of them, vectors 3 numbers.
   for (const nlohmann::json* doc : {&solved, &latest, &list["calibrations"][0]}) {

@@ -15,6 +15,7 @@
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/so3.h"
 #include "astrocal/format/session_file.h"
+#include "calibration_document.h"
 
 namespace astrocal {
 namespace {
@@ -251,6 +252,35 @@ TEST(Document, TheReaderSaysWhereADocumentIsNotACalibration) {
   EXPECT_EQ(c.paper().beta_deg_size(), 3);
   EXPECT_EQ(c.p_beta_rad2_size(), 9);  // a flat matrix of an older document is read too
   EXPECT_EQ(c.p_beta_rad2(5), 6.0);
+}
+
+// SPEC §19: the type check reads β and P_β,total of each other unit's stored bytes without the rest of the
+// message: the same numbers as the whole message parsed, for the server's message and one with every field
+// of every kind; a message cut short or damaged is an error, never numbers.
+TEST(Document, TheBetaOfAStoredCalibrationIsReadWithoutTheRestAsTheWholeMessageHasIt) {
+  const auto expect_same = [](const v1::Calibration& c) {
+    auto got = server::ReadStoredBeta(c.SerializeAsString());
+    ASSERT_TRUE(got.ok()) << got.status().message();
+    EXPECT_EQ(got->beta_deg, std::vector<double>(c.beta_deg().begin(), c.beta_deg().end()));
+    EXPECT_EQ(got->P_beta_total_rad2,
+              std::vector<double>(c.p_beta_total_rad2().begin(), c.p_beta_total_rad2().end()));
+  };
+  const v1::Calibration stored = StoredMessage();
+  ASSERT_EQ(stored.beta_deg_size(), 3);
+  ASSERT_EQ(stored.p_beta_total_rad2_size(), 9);
+  ASSERT_TRUE(stored.has_artefacts());
+  expect_same(stored);
+  v1::Calibration every;
+  int counter = 0;
+  Fill(&every, 0, &counter);
+  expect_same(every);
+  v1::Calibration without;  // kept before σ_total was (§13): β only
+  without.add_beta_deg(1.0), without.add_beta_deg(2.0), without.add_beta_deg(3.0);
+  expect_same(without);
+  const std::string bytes = stored.SerializeAsString();
+  EXPECT_FALSE(server::ReadStoredBeta(bytes.substr(0, bytes.size() / 2)).ok());
+  EXPECT_FALSE(server::ReadStoredBeta(std::string("\x3a\x05\x01", 3)).ok());  // field 7, 5 bytes: not doubles
+  EXPECT_FALSE(server::ReadStoredBeta(std::string("\xff\xff\xff", 3)).ok());
 }
 
 }  // namespace

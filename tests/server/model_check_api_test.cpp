@@ -1,6 +1,7 @@
 // The model check of SPEC §15 through the service (issue 17): a unit whose cameras' errors are 20× what its
 // header declares is flagged in the stored calibration (document and proto), the metrics and the report; a
 // unit as declared is not.
+#include <fmt/format.h>
 #include <google/protobuf/util/json_util.h>
 #include <gtest/gtest.h>
 
@@ -226,6 +227,98 @@ TEST(ModelCheckApi, ANamedUnitTypeIsThePoolsKeyWhateverTheDatasheetSays) {
   ASSERT_TRUE(res);
   EXPECT_EQ(res->status, 400) << res->body;
   EXPECT_NE(res->body.find("unit_type"), std::string::npos) << res->body;
+}
+
+}  // namespace
+}  // namespace astrocal::testing
+
+namespace astrocal::testing {
+namespace {
+
+// Issue 28, item 2 (SPEC §19): each unit against its type, through the service. Ten units of "SNS-4 rev B"
+// are stored; an eleventh as they are is within its type, a twelfth whose star unit is mounted 0.05° off (its
+// gyro packets turned by 180″ about y, as a star unit turned the other way would be) is outside it, in the
+// document, the proto, and the report; a unit of another type has no units to be judged against, and one
+// whose header names no type is not judged at all.
+TEST(TypeCheckApi, AUnitMountedWrongIsOutsideItsTypeAndOneMountedAsTheOthersIsNot) {
+  const std::string config = (TestTempDir() / "type-check.json").string();
+  { std::ofstream(config) << R"({"line": {"type_history": 50, "type_min_units": 10}})"; }
+  ServerProcess server({.db = (TestTempDir() / "type-check.db").string(), .config = config});
+  ASSERT_TRUE(server.ok());
+  httplib::Client http("127.0.0.1", server.http_port());
+  http.set_read_timeout(60, 0);
+  const auto calibrate = [&](const std::string& serial, uint64_t seed, const std::string& unit_type,
+                             double turn_arcsec = 0.0) {
+    Station s = MakeStation(sim::Scenario::kShort, seed, serial, 50000);
+    s.file.device.unit_type = unit_type;
+    const Matrix3d turn = so3::Exp(Vector3d(0, turn_arcsec * so3::kArcsecToRad, 0));
+    for (v1::IngestRequest& p : s.packets)
+      for (int k = 0; k + 2 < p.imu().rho_rad_size(); k += 3) {
+        const Vector3d rho =
+            turn * Vector3d(p.imu().rho_rad(k), p.imu().rho_rad(k + 1), p.imu().rho_rad(k + 2));
+        for (int c = 0; c < 3; ++c) p.mutable_imu()->set_rho_rad(k + c, rho[c]);
+      }
+    Stream(http, s, "key-" + serial);
+    return json::parse(http.Get("/v1/calibrations/" + serial)->body);
+  };
+  const json first = calibrate("B-01", 81, "SNS-4 rev B");
+  ASSERT_TRUE(first["type_check"].is_object()) << first.dump().substr(0, 400);
+  EXPECT_EQ(first["type_check"]["units"], 0);
+  EXPECT_TRUE(first["type_check"]["distance_sigma"].is_null());  // not judged
+  EXPECT_TRUE(first["type_check"]["beta_mean_deg"].empty());     // no type to have a mean
+  EXPECT_FALSE(first["type_check"]["outside"].get<bool>());
+  std::vector<json> type;
+  for (int i = 2; i <= 10; ++i) type.push_back(calibrate(fmt::format("B-{:02}", i), 80 + i, "SNS-4 rev B"));
+  EXPECT_EQ(type.back()["type_check"]["units"], 9);  // nine before it: not judged yet
+  EXPECT_TRUE(type.back()["type_check"]["distance_sigma"].is_null());
+  const json good = calibrate("B-11", 91, "SNS-4 rev B");
+  const json& g = good["type_check"];
+  EXPECT_EQ(g["unit_type"], "SNS-4 rev B");
+  EXPECT_EQ(g["units"], 10);
+  EXPECT_EQ(g["min_units"], 10);
+  EXPECT_FALSE(g["outside"].get<bool>()) << g.dump();
+  ASSERT_TRUE(g["distance_sigma"].is_number()) << g.dump();
+  // The type's mean is among the ten units' β (a robust mean: within their range).
+  type.insert(type.begin(), first);
+  for (int i = 0; i < 3; ++i) {
+    double lo = 1e9, hi = -1e9;
+    for (const json& d : type)
+      lo = std::min(lo, d["beta_deg"][i].get<double>()), hi = std::max(hi, d["beta_deg"][i].get<double>());
+    EXPECT_GE(g["beta_mean_deg"][i].get<double>(), lo - 1e-9) << i;
+    EXPECT_LE(g["beta_mean_deg"][i].get<double>(), hi + 1e-9) << i;
+    EXPECT_NEAR(g["delta_arcsec"][i].get<double>(),
+                (good["beta_deg"][i].get<double>() - g["beta_mean_deg"][i].get<double>()) * 3600.0, 1e-6);
+  }
+  const json bad = calibrate("B-12", 92, "SNS-4 rev B", 180.0);
+  const json& b = bad["type_check"];
+  EXPECT_TRUE(b["outside"].get<bool>()) << b.dump();
+  EXPECT_GT(b["distance_sigma"].get<double>(), 4.03);
+  EXPECT_LT(b["p_value"].get<double>(), 1e-3);
+  double moved = 0;
+  for (int i = 0; i < 3; ++i) moved += std::pow(b["delta_arcsec"][i].get<double>(), 2);
+  EXPECT_NEAR(std::sqrt(moved), 180.0, 30.0) << b.dump();
+  EXPECT_NE(b["advice"].get<std::string>().find("check the star unit's mounting"), std::string::npos);
+  std::printf("good: %s\nbad:  %s\n", g["advice"].get<std::string>().c_str(),
+              b["advice"].get<std::string>().c_str());
+  // The proto carries the same (gRPC), and the report says so beside the verdict.
+  grpc::ClientContext ctx;
+  v1::GetCalibrationRequest req;
+  req.set_serial("B-12");
+  v1::Calibration api;
+  ASSERT_TRUE(server.Stub()->GetCalibration(&ctx, req, &api).ok());
+  EXPECT_TRUE(api.type_check().outside());
+  EXPECT_EQ(api.type_check().units(), 11);
+  EXPECT_EQ(api.type_check().advice(), b["advice"]);
+  const std::string report = http.Get("/v1/calibrations/B-12/report")->body;
+  EXPECT_NE(report.find("OUTSIDE ITS TYPE"), std::string::npos);
+  // Another type: nothing to be judged against; a unit of the same datasheet that names no type: not judged.
+  const json other = calibrate("C-01", 93, "SNS-4 rev C");
+  EXPECT_EQ(other["type_check"]["units"], 0);
+  EXPECT_EQ(other["type_check"]["unit_type"], "SNS-4 rev C");
+  const json unnamed = calibrate("N-01", 94, "");
+  EXPECT_EQ(unnamed["type_check"]["units"], 0);
+  EXPECT_FALSE(unnamed["type_check"]["outside"].get<bool>());
+  EXPECT_NE(unnamed["type_check"]["advice"].get<std::string>().find("names no unit_type"), std::string::npos);
 }
 
 }  // namespace

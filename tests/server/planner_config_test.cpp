@@ -66,6 +66,37 @@ TEST(ModelCheckConfig, TheImuTypeHistoryIsAWholeNumberFromZeroAndBadOnesAreNamed
   EXPECT_EQ(example->model_check_imu_type_history, 20);
 }
 
+// Issue 28, SPEC §19: line.type_history, line.type_min_units, line.type_false_alarm, checked and named.
+TEST(LineConfig, TheTypeCheckKeysAreCheckedAndBadOnesAreNamed) {
+  EXPECT_EQ(ServerConfig{}.line_type_history, 200);
+  EXPECT_EQ(ServerConfig{}.line_type_min_units, 10);
+  EXPECT_EQ(ServerConfig{}.line_type_false_alarm, 1e-3);
+  Result<ServerConfig> r =
+      Read(R"({"line": {"type_history": 0, "type_min_units": 25, "type_false_alarm": 0.01, "_note": "x"}})");
+  ASSERT_TRUE(r.ok()) << r.status().message();
+  EXPECT_EQ(r->line_type_history, 0);
+  EXPECT_EQ(r->line_type_min_units, 25);
+  EXPECT_EQ(r->line_type_false_alarm, 0.01);
+  for (const auto& [text, fragment] : std::vector<std::pair<std::string, std::string>>{
+           {R"({"line": {"type_history": 1001}})",
+            "\"line.type_history\" must be a whole number from 0 to 1000"},
+           {R"({"line": {"type_history": "200"}})", "got \"200\""},
+           {R"({"line": {"type_min_units": 9}})",
+            "\"line.type_min_units\" must be a whole number from 10 to 1000"},
+           {R"({"line": {"type_false_alarm": 0}})", "must be a probability above 0 and below 0.5"},
+           {R"({"line": {"type_false_alarm": 0.5}})", "got 0.5"},
+           {R"({"line": {"history": 3}})", "unknown key line.history"},
+           {R"({"line": 3})", "\"line\" must be an object"}}) {
+    Result<ServerConfig> bad = Read(text);
+    ASSERT_FALSE(bad.ok()) << text;
+    EXPECT_NE(bad.status().message().find(fragment), std::string::npos) << bad.status().message();
+  }
+  Result<ServerConfig> example =
+      ReadConfigFile(ASTROCAL_SOURCE_DIR "/deploy/astrocal-server.json", ServerConfig{});
+  ASSERT_TRUE(example.ok()) << example.status().message();
+  EXPECT_EQ(example->line_type_history, 200);
+}
+
 // Issue 25, SPEC §17: acceptance.sigma_total_arcsec (one number or three), acceptance.allow_widened, and the
 // verdicts' limits.stalled_after_s and limits.condition_due_increments, checked and named.
 TEST(AcceptanceConfig, TheLimitsAreOneNumberOrThreeAndBadOnesAreNamed) {

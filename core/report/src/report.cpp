@@ -192,6 +192,12 @@ std::string Header(const json& c, const ReportContext& ctx, const SessionFigures
              (change.value("shifted", false) ? "<span class=\"status fail\">SHIFTED</span> "
                                              : "<span class=\"status ok\">within σ</span> ") +
                  Escape(change.value("advice", "")));
+  if (const json& type = Get(c, "type_check"); type.is_object())  // SPEC §19
+    h += Row("against its type (§19)",
+             (type.value("outside", false)         ? "<span class=\"status fail\">OUTSIDE ITS TYPE</span> "
+              : type["distance_sigma"].is_number() ? "<span class=\"status ok\">within its type</span> "
+                                                   : "<span class=\"status\">not judged</span> ") +
+                 Escape(type.value("advice", "")));
   if (const json& m = Get(c, "model_check"); m.is_object())
     h += Row("model check (§15)",
              m.value("consistent", true)

@@ -449,6 +449,28 @@ void ToProto(const VersionChange& c, v1::VersionChange* out) {
   out->set_advice(c.advice);
 }
 
+void ToProto(const TypeCheck& c, v1::TypeCheck* out) {
+  out->set_unit_type(c.unit_type);
+  out->set_units(c.units);
+  // A vector not computed (no other unit of the type) is left empty; a number not computed is NaN (null).
+  const auto set = [](const Vector3d& v, google::protobuf::RepeatedField<double>* into) {
+    if (v.allFinite()) SetVec3(v, into);
+  };
+  set(c.beta_mean_rad * kRadToDeg, out->mutable_beta_mean_deg());
+  set(c.beta_spread_rad * kRadToArcsec, out->mutable_beta_spread_arcsec());
+  out->set_distance_sigma(c.distance_sigma);
+  out->set_outside(c.outside);
+  out->set_advice(c.advice);
+  out->set_units_inlying(c.units_inlying);
+  set(c.mounting_spread_rad * kRadToArcsec, out->mutable_mounting_spread_arcsec());
+  set(c.delta_rad * kRadToArcsec, out->mutable_delta_arcsec());
+  set(c.sigma_rad * kRadToArcsec, out->mutable_sigma_arcsec());
+  out->set_p_value(c.p_value);
+  constexpr const char* kAxes[3] = {"ψ", "ϑ", "γ"};
+  out->set_axis(c.axis >= 0 && c.axis < 3 ? kAxes[c.axis] : "");
+  out->set_min_units(c.min_units);
+}
+
 v1::Verdict::Value ToProto(Verdict verdict) {
   return static_cast<v1::Verdict::Value>(static_cast<int>(verdict));  // the same numbers (verdict.h)
 }

@@ -145,5 +145,8 @@ double AppliedScale(const ModelCheck& check, const std::string& group);
 double ChiSquareCdf(double k, double x);
 double ChiSquareSurvival(double k, double x);
 double ChiSquareQuantileExact(double k, double p);
+// Fisher's F distribution with d1 and d2 degrees of freedom: P(F ≥ x) (the regularised incomplete beta
+// I_{d2/(d2 + d1 x)}(d2/2, d1/2), by its continued fraction).
+double FisherSurvival(double d1, double d2, double x);
 
 }  // namespace astrocal

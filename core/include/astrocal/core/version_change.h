@@ -5,7 +5,7 @@
 
 #include <string>
 
-#include "astrocal/core/so3.h"
+#include "astrocal/core/covariance.h"
 
 namespace astrocal {
 

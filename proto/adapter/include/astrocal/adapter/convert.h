@@ -6,6 +6,7 @@
 #include <string>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/type_check.h"
 #include "astrocal/core/version_change.h"
 #include "astrocal/v1/calibration.pb.h"
 
@@ -36,6 +37,7 @@ void ToProto(std::span<const Increment> used, std::span<const RejectedIncrement>
              std::span<const DroppedEpoch> dropped, v1::IncrementCounts* out);
 // SPEC §18: a version against the unit's one before.
 void ToProto(const VersionChange& change, v1::VersionChange* out);
+void ToProto(const TypeCheck& check, v1::TypeCheck* out);
 // SPEC §17: the proto's number of a verdict.
 v1::Verdict::Value ToProto(Verdict verdict);
 
