@@ -23,7 +23,8 @@ add_library(astrocal_core
   src/stream_order.cpp
   src/verdict.cpp
   src/version_change.cpp
-  src/type_check.cpp)
+  src/type_check.cpp
+  src/control_chart.cpp)
 add_library(astrocal::core ALIAS astrocal_core)
 # The packet's and the header's checks, with libFuzzer's coverage in the asan preset (AstrocalHelpers.cmake).
 astrocal_fuzz_coverage(src/validation.cpp src/calibration.cpp src/stream_order.cpp src/utc.cpp)

@@ -23,6 +23,7 @@ astrocal_add_test(NAME core_test PCH core LABELS core fast
   SOURCES core/so3_test.cpp core/gyro_test.cpp core/star_attitude_test.cpp core/condition_test.cpp
           core/estimator_test.cpp core/estimators_test.cpp core/calibration_test.cpp
           core/model_check_test.cpp core/validation_test.cpp core/verdict_test.cpp core/type_check_test.cpp
+          core/control_chart_test.cpp
   LIBS astrocal::core astrocal_test_support)
 
 astrocal_add_test(NAME format_test PCH core LABELS format fast

@@ -1,0 +1,81 @@
+// SPEC §20 [beyond]: control charts of a unit type.
+#include "astrocal/core/control_chart.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace astrocal {
+
+namespace {
+constexpr double kD2 = 1.128;  // E of the range of two normal points over σ
+constexpr double kD4 = 3.267;  // the moving range's upper limit over MR̄ (for ranges of two)
+constexpr double kNoValue = std::numeric_limits<double>::quiet_NaN();
+}  // namespace
+
+const char* ChartRuleName(ChartRule rule) {
+  switch (rule) {
+    case ChartRule::kBeyond3Sigma:
+      return "beyond_3_sigma";
+    case ChartRule::kTwoOfThree2Sigma:
+      return "two_of_three_beyond_2_sigma";
+    case ChartRule::kFourOfFive1Sigma:
+      return "four_of_five_beyond_1_sigma";
+    case ChartRule::kEightOnOneSide:
+      return "eight_on_one_side";
+  }
+  return "unknown";
+}
+
+IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int baseline) {
+  IndividualsChart c;
+  c.values = values;
+  const int n = static_cast<int>(values.size());
+  c.moving_ranges.assign(n, kNoValue);
+  for (int i = 1; i < n; ++i) c.moving_ranges[i] = std::abs(values[i] - values[i - 1]);
+  c.baseline = baseline <= 0 || baseline > n ? n : baseline;
+  if (c.baseline < 2) {
+    c.center = c.baseline == 1 ? values[0] : kNoValue;
+    c.sigma = c.lower = c.upper = c.mr_center = c.mr_upper = kNoValue;
+    return c;
+  }
+  double sum = 0.0, mr = 0.0;
+  for (int i = 0; i < c.baseline; ++i) sum += values[i];
+  for (int i = 1; i < c.baseline; ++i) mr += c.moving_ranges[i];
+  c.center = sum / c.baseline;
+  c.mr_center = mr / (c.baseline - 1);
+  c.mr_upper = kD4 * c.mr_center;
+  c.sigma = c.mr_center / kD2;
+  c.lower = c.center - 3.0 * c.sigma;
+  c.upper = c.center + 3.0 * c.sigma;
+  // §20.2: z_i = (x_i − center)/σ; each rule over the window that ends at point i, on one side for 2–4.
+  std::vector<double> z(n);
+  for (int i = 0; i < n; ++i) z[i] = c.sigma > 0.0 ? (values[i] - c.center) / c.sigma : 0.0;
+  const auto beyond = [&](int from, int to, double k, int side) {  // points in [from, to] beyond k on a side
+    int count = 0;
+    for (int j = std::max(from, 0); j <= to; ++j) count += side * z[j] > k;
+    return count;
+  };
+  RuleFiring rules[4] = {{ChartRule::kBeyond3Sigma},
+                         {ChartRule::kTwoOfThree2Sigma},
+                         {ChartRule::kFourOfFive1Sigma},
+                         {ChartRule::kEightOnOneSide}};
+  for (int i = 0; i < n && c.sigma > 0.0; ++i) {
+    bool hit[4] = {std::abs(z[i]) > 3.0, false, false, false};
+    for (int side : {-1, 1}) {
+      // The point itself must be one of the pattern's (so each firing is dated by the point completing it).
+      hit[1] |= side * z[i] > 2.0 && i >= 2 && beyond(i - 2, i, 2.0, side) >= 2;
+      hit[2] |= side * z[i] > 1.0 && i >= 4 && beyond(i - 4, i, 1.0, side) >= 4;
+      hit[3] |= i >= 7 && beyond(i - 7, i, 0.0, side) == 8;
+    }
+    for (int r = 0; r < 4; ++r)
+      if (hit[r]) {
+        if (rules[r].count++ == 0) rules[r].first = i;
+      }
+  }
+  for (const RuleFiring& r : rules)
+    if (r.count > 0) c.fired.push_back(r);
+  return c;
+}
+
+}  // namespace astrocal
