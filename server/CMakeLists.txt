@@ -13,7 +13,7 @@ add_custom_command(
 set_source_files_properties(${ASTROCAL_CONSOLE_CPP} PROPERTIES COMPILE_OPTIONS "-Wno-overlength-strings")
 add_library(astrocal_server_lib STATIC
   src/config.cpp src/status_map.cpp src/storage.cpp src/sqlite_support.cpp src/sqlite_files.cpp src/sqlite_schema.cpp src/sqlite_connections.cpp src/sqlite_storage.cpp src/sqlite_writer.cpp src/sqlite_health.cpp src/memory_storage.cpp
-  src/calibration_document.cpp src/session_job.cpp src/strand.cpp src/session.cpp src/session_manager.cpp src/session_ingest.cpp src/session_finish.cpp src/session_reads.cpp src/session_recovery.cpp src/session_ownership.cpp src/session_verdict.cpp src/session_history.cpp src/metrics.cpp
+  src/calibration_document.cpp src/session_job.cpp src/strand.cpp src/session.cpp src/session_manager.cpp src/session_ingest.cpp src/session_finish.cpp src/session_reads.cpp src/type_statistics.cpp src/session_recovery.cpp src/session_ownership.cpp src/session_verdict.cpp src/session_history.cpp src/metrics.cpp
   src/grpc_service.cpp src/reflection_v1.cpp src/http_server.cpp src/rest_gateway.cpp src/rest_routes.cpp src/openapi.cpp src/rest_json.cpp src/proto_json.cpp src/json_cursor.cpp src/rest_console.cpp src/auth.cpp src/postgres_storage.cpp src/postgres_writer.cpp src/postgres_schema.cpp src/postgres_nodes.cpp
   ${ASTROCAL_CONSOLE_CPP})
 # The REST bodies' reader and the packet's path through the session layer, fuzzed (AstrocalHelpers.cmake).

@@ -25,6 +25,7 @@ int main(int argc, char** argv) {
   astrocal::cli::AddMonteCarloCommand(app, exit_code);
   astrocal::cli::AddStreamCommand(app, exit_code);
   astrocal::cli::AddGetCommand(app, exit_code);
+  astrocal::cli::AddTypeCommand(app, exit_code);
   astrocal::cli::AddWatchCommand(app, exit_code);
   astrocal::cli::AddListCommand(app, exit_code);
   astrocal::cli::AddReportCommand(app, exit_code);

@@ -313,6 +313,14 @@ TypeStatistics EstimateType(const std::string& unit_type, const std::vector<Type
   return t;
 }
 
+Vector3d TypeMeanRad(const TypeStatistics& t) {
+  return Wrapped(t.reference_rad + t.scatter.mean);  // in (−π, π] as β is given (SPEC §1)
+}
+
+Vector3d OffsetFromTypeMeanRad(const TypeStatistics& t, const Vector3d& beta_rad) {
+  return Wrapped(Wrapped(beta_rad - t.reference_rad) - t.scatter.mean);
+}
+
 TypeCheck CheckAgainstType(const std::string& unit_type, const std::vector<TypeUnit>& others,
                            const Vector3d& beta_rad, const Matrix3d& P_total_rad2,
                            const TypeCheckOptions& options) {
@@ -345,12 +353,10 @@ TypeCheck CheckAgainstType(const TypeStatistics& type_statistics, const Vector3d
   }
   const RobustScatter& scatter = t.scatter;
   c.units_inlying = scatter.inliers;
-  c.beta_mean_rad = t.reference_rad + scatter.mean;
-  for (int i = 0; i < kDim; ++i)  // in (−π, π] as β is given (SPEC §1)
-    c.beta_mean_rad[i] = std::remainder(c.beta_mean_rad[i], 2.0 * so3::kPi);
+  c.beta_mean_rad = TypeMeanRad(t);
   c.beta_spread_rad = SigmaOf(scatter.covariance);
   c.mounting_spread_rad = SigmaOf(t.mounting_rad2);
-  c.delta_rad = Wrapped(Wrapped(beta_rad - t.reference_rad) - scatter.mean);
+  c.delta_rad = OffsetFromTypeMeanRad(t, beta_rad);
   const Matrix3d C = t.mounting_rad2 + P_total_rad2 + scatter.covariance / std::max(scatter.inliers, 1);
   c.sigma_rad = SigmaOf(C);
   const Vector3d delta_arcsec = c.delta_rad * so3::kRadToArcsec;

@@ -202,6 +202,12 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
                                      (history ? "0 to 1000 (0: no type check)" : "10 to 1000") + ", got " +
                                      m->dump());
             (m.key() == "type_history" ? c.line_type_history : c.line_type_min_units) = static_cast<int>(n);
+          } else if (m.key() == "chart_units") {
+            const double n = m->is_number() ? m->get<double>() : -1.0;
+            if (!(n >= 2 && n <= 10000 && n == std::floor(n)))
+              return InvalidArgument(path + ": \"" + key + "\" must be a whole number from 2 to 10000, got " +
+                                     m->dump());
+            c.line_chart_units = static_cast<int>(n);
           } else if (m.key() == "type_false_alarm") {
             const double p = m->is_number() ? m->get<double>() : -1.0;
             if (!(p > 0.0 && p < 0.5))
@@ -212,7 +218,7 @@ Result<ServerConfig> ReadConfigFile(const std::string& path, ServerConfig c) {
             c.line_type_false_alarm = p;
           } else if (m.key().rfind('_', 0) != 0) {
             return InvalidArgument(path + ": unknown key " + key +
-                                   " (type_history, type_min_units, type_false_alarm)");
+                                   " (type_history, type_min_units, type_false_alarm, chart_units)");
           }
         }
       } else if (key == "acceptance") {

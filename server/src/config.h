@@ -75,6 +75,8 @@ struct ServerConfig {
   int line_type_history = 200;
   int line_type_min_units = 10;
   double line_type_false_alarm = 1e-3;
+  // line.chart_units (SPEC §20): GetTypeStatistics charts the latest calibrations of up to this many units.
+  int line_chart_units = 500;
   // acceptance.sigma_total_arcsec and acceptance.allow_widened (SPEC §17): what a calibration must meet to be
   // ACCEPTED; one outside them is stored all the same, marked OUTSIDE_LIMITS with the limit it passed.
   AcceptanceLimits acceptance;

@@ -181,6 +181,14 @@ grpc::ServerUnaryReactor* CalibrationServiceImpl::GetCalibration(grpc::CallbackS
   });
 }
 
+grpc::ServerUnaryReactor* CalibrationServiceImpl::GetTypeStatistics(grpc::CallbackServerContext* ctx,
+                                                                    const v1::GetTypeStatisticsRequest* req,
+                                                                    v1::TypeStatistics* out) {
+  return Unary(ctx, out, [req](SessionManager& m, const Caller& caller, auto reply) {
+    m.TypeStatisticsAsync(caller, *req, std::move(reply));
+  });
+}
+
 grpc::ServerUnaryReactor* CalibrationServiceImpl::ListCalibrations(grpc::CallbackServerContext* ctx,
                                                                    const v1::ListCalibrationsRequest* req,
                                                                    v1::ListCalibrationsResponse* out) {

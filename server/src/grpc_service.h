@@ -50,6 +50,9 @@ class CalibrationServiceImpl final : public v1::CalibrationService::CallbackServ
   grpc::ServerUnaryReactor* GetSessionHistory(grpc::CallbackServerContext*,
                                               const v1::GetSessionHistoryRequest*,
                                               v1::SessionHistory*) override;
+  grpc::ServerUnaryReactor* GetTypeStatistics(grpc::CallbackServerContext*,
+                                              const v1::GetTypeStatisticsRequest*,
+                                              v1::TypeStatistics*) override;
   grpc::ServerUnaryReactor* GetCalibration(grpc::CallbackServerContext*, const v1::GetCalibrationRequest*,
                                            v1::Calibration*) override;
   grpc::ServerUnaryReactor* ListCalibrations(grpc::CallbackServerContext*, const v1::ListCalibrationsRequest*,

@@ -304,6 +304,10 @@ Status InstallRoutes(HttpServer& http, SessionManager& m, Metrics& metrics, cons
        [&m](RpcCall& c) {
          Send(c.res, m.ListCalibrations(c.caller, RequestOf<v1::ListCalibrationsRequest>(c).serial()));
        }},
+      {"GetTypeStatistics",
+       [&m](RpcCall& c) {
+         Send(c.res, m.GetTypeStatistics(c.caller, RequestOf<v1::GetTypeStatisticsRequest>(c)));
+       }},
       {"WatchSession", console.watch_session},
   };
 

@@ -234,6 +234,10 @@ Result<v1::ListCalibrationsResponse> SessionManager::ListCalibrations(const Call
   return Wait<v1::ListCalibrationsResponse>(
       [&](auto reply) { ListCalibrationsAsync(caller, serial, std::move(reply)); });
 }
+Result<v1::TypeStatistics> SessionManager::GetTypeStatistics(const Caller& caller,
+                                                             const v1::GetTypeStatisticsRequest& req) {
+  return Wait<v1::TypeStatistics>([&](auto reply) { TypeStatisticsAsync(caller, req, std::move(reply)); });
+}
 
 // --- OpenSession
 // --------------------------------------------------------------------------------------------

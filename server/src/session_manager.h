@@ -93,6 +93,10 @@ class SessionManager {
   Result<v1::ListSessionsResponse> List(const Caller& caller, const v1::ListSessionsRequest& request = {});
   Result<v1::Calibration> GetCalibration(const Caller& caller, const std::string& serial, int version);
   Result<v1::ListCalibrationsResponse> ListCalibrations(const Caller& caller, const std::string& serial);
+  // SPEC §19–§20: a unit type's robust mean and spread and its control charts (type_statistics.cpp).
+  void TypeStatisticsAsync(const Caller& caller, const v1::GetTypeStatisticsRequest& req,
+                           Reply<v1::TypeStatistics> reply);
+  Result<v1::TypeStatistics> GetTypeStatistics(const Caller& caller, const v1::GetTypeStatisticsRequest& req);
 
   // A watch of one session (gRPC's WatchSession): the listener gets the session's progress now and at every
   // change, then `last` when the session leaves OPEN or the server stops. The token ends it (Unwatch).

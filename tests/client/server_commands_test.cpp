@@ -68,7 +68,8 @@ void WaitUntilAcknowledged(const ServerProcess& node) {
 TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   ServerProcess server({.db = (TestTempDir() / "cli.db").string()});
   ASSERT_TRUE(server.ok());
-  const Station s = MakeStation(sim::Scenario::kPaper, 9, "UNIT-CLI");
+  Station s = MakeStation(sim::Scenario::kPaper, 9, "UNIT-CLI");
+  s.file.device.unit_type = "CLI type";  // (the type's statistics below)
   const std::string file = (TestTempDir() / "cli.jsonl.gz").string();
   ASSERT_TRUE(format::WriteSessionFile(s.file, file).ok());
   std::string out;
@@ -85,9 +86,19 @@ TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_NE(out.find("UNIT-CLI version 1"), std::string::npos) << out;
   EXPECT_NE(out.find("σ total (SPEC §13)"), std::string::npos) << out;
   EXPECT_NE(out.find("paper's estimate"), std::string::npos) << out;
-  // SPEC §19: the unit against its type, here a unit whose header names none.
-  EXPECT_NE(out.find("type: not judged: the session's header names no unit_type"), std::string::npos) << out;
+  // SPEC §19: the unit against its type, here the type's first unit.
+  EXPECT_NE(out.find("type: not judged: no other unit of type “CLI type”"), std::string::npos) << out;
   EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
+  // SPEC §20: the type's statistics (one unit: no chart yet), as text and as JSON; a type nobody named is 3.
+  ASSERT_EQ(RunCli("type 'CLI type' --server " + server.grpc_address(), &out), 0) << out;
+  EXPECT_NE(out.find("unit type CLI type: 1 units"), std::string::npos) << out;
+  EXPECT_NE(out.find("no control chart: one unit only"), std::string::npos) << out;
+  ASSERT_EQ(RunCli("type 'CLI type' --json --server " + server.grpc_address(), &out), 0) << out;
+  const auto stats = nlohmann::json::parse(out.substr(out.find('{')));
+  EXPECT_EQ(stats["serials"], nlohmann::json::array({"UNIT-CLI"}));
+  EXPECT_NEAR(stats["beta_mean_deg"][0].get<double>(), doc["beta_deg"][0].get<double>(), 1e-9);
+  EXPECT_EQ(RunCli("type 'SNS-9' --server " + server.grpc_address(), &out), 3) << out;
+  EXPECT_EQ(RunCli("type 'CLI type' --baseline 1 --server " + server.grpc_address(), &out), 3) << out;
   const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
   const std::string single_file = (TestTempDir() / "single.jsonl").string();
   ASSERT_TRUE(format::WriteSessionFile(single.file, single_file).ok());

@@ -319,6 +319,47 @@ TEST(TypeCheckApi, AUnitMountedWrongIsOutsideItsTypeAndOneMountedAsTheOthersIsNo
   EXPECT_EQ(unnamed["type_check"]["units"], 0);
   EXPECT_FALSE(unnamed["type_check"]["outside"].get<bool>());
   EXPECT_NE(unnamed["type_check"]["advice"].get<std::string>().find("names no unit_type"), std::string::npos);
+
+  // Issue 28, item 4 (SPEC §20): the type's statistics, over REST and gRPC alike. Its 12 units in stored
+  // order; the charts' values are β less the type's mean (the document's numbers); the unit mounted wrong,
+  // the last, is beyond 3σ of the γ chart whose limits are from the first 11.
+  auto res = http.Get("/v1/types/SNS-4%20rev%20B/statistics?baseline=11");
+  ASSERT_TRUE(res && res->status == 200) << (res ? res->body : "no answer");
+  const json stats = json::parse(res->body);
+  EXPECT_EQ(stats["unit_type"], "SNS-4 rev B");
+  EXPECT_EQ(stats["units"], 12);
+  ASSERT_EQ(stats["serials"].size(), 12u);
+  EXPECT_EQ(stats["serials"][0], "B-01");
+  EXPECT_EQ(stats["serials"][11], "B-12");
+  ASSERT_EQ(stats["charts"].size(), 4u);
+  const json& gamma = stats["charts"][2];
+  EXPECT_EQ(gamma["series"], "beta_gamma_arcsec");
+  EXPECT_EQ(gamma["baseline"], 11);
+  ASSERT_EQ(gamma["values"].size(), 12u);
+  EXPECT_EQ(gamma["moving_ranges"].size(), 11u);
+  EXPECT_NEAR(gamma["values"][11].get<double>(),
+              (bad["beta_deg"][2].get<double>() - stats["beta_mean_deg"][2].get<double>()) * 3600.0, 1e-6);
+  ASSERT_FALSE(gamma["fired"].empty()) << gamma.dump();
+  EXPECT_EQ(gamma["fired"][0]["rule"], "beyond_3_sigma");
+  EXPECT_EQ(gamma["fired"][0]["first_index"], 11);
+  EXPECT_EQ(gamma["fired"][0]["first_serial"], "B-12");
+  EXPECT_EQ(stats["charts"][3]["series"], "sigma_total_arcsec");
+  grpc::ClientContext stats_ctx;
+  v1::GetTypeStatisticsRequest stats_req;
+  stats_req.set_unit_type("SNS-4 rev B");
+  stats_req.set_baseline(11);
+  v1::TypeStatistics over_grpc;
+  ASSERT_TRUE(server.Stub()->GetTypeStatistics(&stats_ctx, stats_req, &over_grpc).ok());
+  EXPECT_EQ(over_grpc.units(), 12);
+  EXPECT_EQ(over_grpc.charts(2).values(11), gamma["values"][11].get<double>());
+  // A type nobody named: NOT_FOUND; a baseline of one unit: a bad request naming it.
+  res = http.Get("/v1/types/SNS-9/statistics");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 404) << res->body;
+  res = http.Get("/v1/types/SNS-4%20rev%20B/statistics?baseline=1");
+  ASSERT_TRUE(res);
+  EXPECT_EQ(res->status, 400) << res->body;
+  EXPECT_NE(res->body.find("baseline"), std::string::npos) << res->body;
 }
 
 }  // namespace

@@ -211,7 +211,8 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   d.Answered("GET", "/healthz", http.Get("/healthz"));
 
   // A station's session over REST: open, every packet, its progress, its history, the list, the watches.
-  const Station s = MakeStation(sim::Scenario::kPaper, 3, "UNIT-OAS", 20000);
+  Station s = MakeStation(sim::Scenario::kPaper, 3, "UNIT-OAS", 20000);
+  s.file.device.unit_type = "OAS type";  // (its type's statistics below)
   res = http.Post("/v1/sessions", JsonOf(OpenRequest(s, "oas-1")), "application/json");
   d.Answered("POST", "/v1/sessions", res);
   ASSERT_TRUE(res && res->status == 200);
@@ -240,6 +241,7 @@ TEST(OpenApiApi, EveryDescribedRouteIsAnsweredAsDescribedAndNoOther) {
   d.Answered("GET", "/v1/calibrations/{serial}/versions/{version}",
              http.Get("/v1/calibrations/UNIT-OAS/versions/1"));
   d.Answered("GET", "/v1/calibrations/{serial}/versions", http.Get("/v1/calibrations/UNIT-OAS/versions"));
+  d.Answered("GET", "/v1/types/{unit_type}/statistics", http.Get("/v1/types/OAS%20type/statistics"));
   d.Answered("GET", "/v1/calibrations/{serial}/report", http.Get("/v1/calibrations/UNIT-OAS/report"));
   d.Answered("GET", "/v1/calibrations/{serial}/versions/{version}/report",
              http.Get("/v1/calibrations/UNIT-OAS/versions/1/report"));

@@ -40,6 +40,7 @@ TEST(RestRoutes, TheAnnotationsGiveTheRoutesTheReadmeDocuments) {
       {"GET", "/v1/calibrations/{serial}/versions/{version}", "GetCalibration", false},
       {"GET", "/v1/calibrations/{serial}/versions", "ListCalibrations", false},
       {"GET", "/v1/sessions", "ListSessions", false},
+      {"GET", "/v1/types/{unit_type}/statistics", "GetTypeStatistics", false},
   };
   std::set<std::tuple<std::string, std::string, std::string, bool>> got;
   for (const RestRoute& r : *routes) {

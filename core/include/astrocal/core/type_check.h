@@ -80,6 +80,9 @@ struct TypeStatistics {
   Matrix3d mounting_rad2 = Matrix3d::Zero();    // max(S − P_sessions, 0): the units' own scatter
 };
 TypeStatistics EstimateType(const std::string& unit_type, const std::vector<TypeUnit>& others);
+// The type's robust mean β (each angle in (−π, π]), and a β less it (each angle's difference wrapped).
+Vector3d TypeMeanRad(const TypeStatistics& type);
+Vector3d OffsetFromTypeMeanRad(const TypeStatistics& type, const Vector3d& beta_rad);
 TypeCheck CheckAgainstType(const TypeStatistics& type, const Vector3d& beta_rad, const Matrix3d& P_total_rad2,
                            const TypeCheckOptions& options = {});
 // SPEC §19.2: the unit's β against the robust distribution of the others', with its own P_β,total.

@@ -1,0 +1,93 @@
+// `astrocal type UNIT_TYPE`: a unit type's statistics (SPEC §19–§20, issue 28 item 4) from astrocal-server.
+#include <fmt/format.h>
+#include <google/protobuf/util/json_util.h>
+#include <grpcpp/grpcpp.h>
+
+#include <iostream>
+#include <memory>
+
+#include "astrocal/v1/calibration.grpc.pb.h"
+#include "exit_codes.h"
+#include "grpc_client.h"
+#include "server_commands.h"
+
+namespace astrocal::cli {
+
+namespace {
+
+struct TypeArgs {
+  std::string unit_type;
+  ConnectionOptions connection;
+  int baseline = 0;
+  bool json = false;
+};
+
+void PrintTypeStatistics(const v1::TypeStatistics& t) {
+  std::cout << fmt::format("unit type {}: {} units ({} in the robust estimate of SPEC §19)\n", t.unit_type(),
+                           t.units(), t.units_inlying());
+  if (t.beta_mean_deg_size() == 3 && t.beta_spread_arcsec_size() == 3)
+    std::cout << fmt::format(
+        "  the type's β (ψ, ϑ, γ): {:.7f}, {:.7f}, {:.7f}°, spread {:.1f}, {:.1f}, {:.1f}″\n",
+        t.beta_mean_deg(0), t.beta_mean_deg(1), t.beta_mean_deg(2), t.beta_spread_arcsec(0),
+        t.beta_spread_arcsec(1), t.beta_spread_arcsec(2));
+  if (t.charts_size() == 0) {
+    std::cout << "  no control chart: one unit only\n";
+    return;
+  }
+  std::cout << fmt::format("  control charts (SPEC §20), limits from the first {} units:\n",
+                           t.charts(0).baseline());
+  std::cout << fmt::format("  {:<20} {:>9} {:>8} {:>20}  {}\n", "chart", "centre", "σ", "limits",
+                           "rules fired");
+  for (const v1::ControlChart& c : t.charts()) {
+    std::string rules;
+    for (const v1::RuleFiring& r : c.fired())
+      rules += fmt::format("{}{} from unit {} ({}), {}×", rules.empty() ? "" : "; ", r.rule(),
+                           r.first_index() + 1, r.first_serial(), r.count());
+    std::cout << fmt::format("  {:<20} {:>+9.2f} {:>8.2f} {:>9.2f} … {:<+8.2f}  {}\n", c.series(), c.center(),
+                             c.sigma(), c.lower(), c.upper(), rules.empty() ? "in control" : rules);
+  }
+}
+
+int RunType(const TypeArgs& args) {
+  int code = kExitOk;
+  auto connection = ServerConnection::Create("type", args.connection, &code);
+  if (!connection) return code;
+  auto channel = connection->ConnectOrSay();
+  if (!channel) return kExitServerUnreachable;
+  auto stub = v1::CalibrationService::NewStub(channel);
+  v1::GetTypeStatisticsRequest req;
+  req.set_unit_type(args.unit_type);
+  req.set_baseline(args.baseline);
+  v1::TypeStatistics out;
+  const grpc::Status st = stub->GetTypeStatistics(connection->NewContext().get(), req, &out);
+  if (!st.ok()) return connection->Fail("read the unit type's statistics", st);
+  if (args.json) {
+    google::protobuf::util::JsonPrintOptions options;
+    options.preserve_proto_field_names = true;
+    options.always_print_primitive_fields = true;
+    options.add_whitespace = true;
+    std::string text;
+    if (!google::protobuf::util::MessageToJsonString(out, &text, options).ok()) return kExitFailure;
+    std::cout << text;
+  } else {
+    PrintTypeStatistics(out);
+  }
+  return kExitOk;
+}
+
+}  // namespace
+
+void AddTypeCommand(CLI::App& app, int& exit_code) {
+  auto args = std::make_shared<TypeArgs>();
+  CLI::App* cmd = app.add_subcommand(
+      "type",
+      "A unit type's statistics: its β and spread, control charts and the rules they broke (SPEC §20)");
+  cmd->add_option("UNIT_TYPE", args->unit_type, "the unit type, as session headers name it")->required();
+  AddConnectionOptions(cmd, &args->connection);
+  cmd->add_option("--baseline", args->baseline, "control limits from the first N units (default: 50, or all)")
+      ->check(CLI::Range(2, 100000));
+  cmd->add_flag("--json", args->json, "print the statistics as JSON (the proto's JSON mapping)");
+  cmd->callback([args, &exit_code] { exit_code = RunType(*args); });
+}
+
+}  // namespace astrocal::cli

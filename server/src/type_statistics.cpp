@@ -1,0 +1,128 @@
+// A unit type's statistics (SPEC §19–§20, issue 28 item 4): GetTypeStatistics, on the request pool.
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+
+#include "astrocal/core/control_chart.h"
+#include "calibration_document.h"
+#include "session_manager.h"
+#include "session_support.h"
+
+namespace astrocal::server {
+
+namespace {
+
+constexpr int kDefaultBaseline = 50;  // SPEC §20.1: the limits from the first 50 units (all, if fewer)
+
+void Fill(const std::string& series, const std::vector<double>& values, int baseline,
+          const std::vector<std::string>& serials, v1::ControlChart* out) {
+  const IndividualsChart c = MakeIndividualsChart(values, baseline);
+  out->set_series(series);
+  for (double v : c.values) out->add_values(v);
+  for (size_t i = 1; i < c.moving_ranges.size(); ++i) out->add_moving_ranges(c.moving_ranges[i]);
+  out->set_baseline(c.baseline);
+  out->set_center(c.center);
+  out->set_sigma(c.sigma);
+  out->set_lower(c.lower);
+  out->set_upper(c.upper);
+  out->set_mr_center(c.mr_center);
+  out->set_mr_upper(c.mr_upper);
+  for (const RuleFiring& r : c.fired) {
+    v1::RuleFiring* f = out->add_fired();
+    f->set_rule(ChartRuleName(r.rule));
+    f->set_first_index(r.first);
+    f->set_first_serial(serials[static_cast<size_t>(r.first)]);
+    f->set_count(r.count);
+  }
+}
+
+}  // namespace
+
+void SessionManager::TypeStatisticsAsync(const Caller& caller, const v1::GetTypeStatisticsRequest& req,
+                                         Reply<v1::TypeStatistics> reply) {
+  const std::string& name = req.unit_type();
+  if (Status st =
+          Check(caller, Action::kReadCalibrations, nullptr, "statistics of unit type " + Quoted(name));
+      !st.ok())
+    return reply(st);
+  if (name.empty() || name.size() > kMaxUnitTypeLength || std::any_of(name.begin(), name.end(), [](char c) {
+        return static_cast<unsigned char>(c) < 0x20 || c == 0x7f;
+      }))
+    return reply(
+        InvalidArgument(fmt::format("unit_type: {} is not a unit type (1 to {} bytes without control "
+                                    "characters, as session headers name it)",
+                                    Quoted(name, 80), kMaxUnitTypeLength)));
+  if (req.baseline() < 0 || req.baseline() == 1)
+    return reply(InvalidArgument(fmt::format(
+        "baseline = {}: the control limits need at least 2 units (0: the first {}, or all if fewer)",
+        req.baseline(), kDefaultBaseline)));
+  ++in_flight_;
+  requests_.Post([this, name, baseline = req.baseline(), reply = std::move(reply)] {
+    const auto answer = [&]() -> Result<v1::TypeStatistics> {
+      // Each unit's latest calibration, newest first (the pool of SPEC §15 and §19), then in stored order.
+      auto latest = storage_.LatestCalibrationsOfImuType("unit_type " + name, "", config_.line_chart_units);
+      if (!latest.ok())
+        return StorageFailure(latest.status(), "the calibrations of unit type " + Quoted(name), "");
+      std::reverse(latest->begin(), latest->end());
+      v1::TypeStatistics out;
+      out.set_unit_type(name);
+      std::vector<TypeUnit> units;
+      std::vector<std::string> serials;
+      bool every_sigma = true;
+      for (const CalibrationRecord& r : *latest) {
+        auto stored = ReadStoredBeta(r.calibration);
+        if (!stored.ok() || stored->beta_deg.size() != 3) {
+          spdlog::warn("unit type {}: unit {} version {} is left out of its statistics ({})", name, r.serial,
+                       r.version, stored.ok() ? "it has no β" : stored.status().message());
+          continue;
+        }
+        TypeUnit u;
+        for (int i = 0; i < 3; ++i) u.beta_rad[i] = stored->beta_deg[i] * so3::kDegToRad;
+        every_sigma &= stored->P_beta_total_rad2.size() == 9;
+        for (size_t i = 0; i < 9 && every_sigma; ++i)
+          u.P_total_rad2(i / 3, i % 3) = stored->P_beta_total_rad2[i];
+        units.push_back(u);
+        serials.push_back(r.serial);
+        out.add_serials(r.serial);
+        out.add_versions(r.version);
+        out.add_created_utc(r.created_utc);
+      }
+      if (units.empty())
+        return Status(
+            StatusCode::kNotFound,
+            fmt::format("no calibration of unit type {} is stored (a type is the unit_type session headers "
+                        "name)",
+                        Quoted(name)));
+      const TypeStatistics type = EstimateType(name, units);
+      out.set_units(type.units);
+      out.set_units_inlying(type.scatter.inliers);
+      const Vector3d mean_deg = TypeMeanRad(type) * so3::kRadToDeg;
+      const Vector3d spread_arcsec = SigmaOf(type.scatter.covariance) * so3::kRadToArcsec;
+      for (int i = 0; i < 3; ++i) {
+        out.add_beta_mean_deg(mean_deg[i]);
+        out.add_beta_spread_arcsec(spread_arcsec[i]);
+      }
+      if (units.size() < 2) return out;  // no chart of one unit
+      const int limits_from = baseline > 0 ? baseline : kDefaultBaseline;
+      constexpr const char* kSeries[3] = {"beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"};
+      for (int axis = 0; axis < 3; ++axis) {
+        std::vector<double> values;
+        for (const TypeUnit& u : units)
+          values.push_back(OffsetFromTypeMeanRad(type, u.beta_rad)[axis] * so3::kRadToArcsec);
+        Fill(kSeries[axis], values, limits_from, serials, out.add_charts());
+      }
+      if (every_sigma) {  // (calibrations stored before σ_total was kept have none: no σ chart)
+        std::vector<double> values;
+        for (const TypeUnit& u : units)
+          values.push_back(std::sqrt(std::max(u.P_total_rad2.trace(), 0.0)) * so3::kRadToArcsec);
+        Fill("sigma_total_arcsec", values, limits_from, serials, out.add_charts());
+      }
+      return out;
+    };
+    reply(answer());
+    --in_flight_;
+  });
+}
+
+}  // namespace astrocal::server
