@@ -325,5 +325,64 @@ TEST_F(ConsoleInChromium, WithTokensThePageAsksForOneAndThenShowsTheSessions) {
   ExpectNoProblems();
 }
 
+// Issue 28, items 2 and 4 (SPEC §19–§20): a unit type's page. Eleven units of one type, the twelfth with its
+// star unit 0.05° off (180″ turned into its gyro data): the unit's version card says it is outside its type
+// and links the type's page; that page draws the four control charts, a point per unit, and rings the twelfth
+// on the γ chart as beyond 3σ, named in the rules' list.
+TEST_F(ConsoleInChromium, AUnitTypesPageDrawsItsChartsAndRingsTheUnitMountedWrong) {
+  StartServer({}, R"({"limits": {"estimate_refresh_s": 0}, "line": {"type_min_units": 10}})");
+  for (int i = 1; i <= 12; ++i) {
+    Station s =
+        MakeStation(sim::Scenario::kShort, 100 + static_cast<uint64_t>(i), fmt::format("T-{:02}", i), 50000);
+    s.file.device.unit_type = "SNS-4 rev B";
+    const Matrix3d turn = so3::Exp(Vector3d(0, i == 12 ? 180.0 * so3::kArcsecToRad : 0.0, 0));
+    const std::string id =
+        json::parse(Post("/v1/sessions", ProtoJson(OpenRequest(s, fmt::format("t-{}", i)))))
+            .value("session_id", "");
+    for (v1::IngestRequest p : s.packets) {
+      for (int k = 0; k + 2 < p.imu().rho_rad_size(); k += 3) {
+        const Vector3d rho =
+            turn * Vector3d(p.imu().rho_rad(k), p.imu().rho_rad(k + 1), p.imu().rho_rad(k + 2));
+        for (int c = 0; c < 3; ++c) p.mutable_imu()->set_rho_rad(k + c, rho[c]);
+      }
+      p.set_session_id(id);
+      Post("/v1/sessions/" + id + ":ingest", ProtoJson(p));
+    }
+    Post("/v1/sessions/" + id + ":finish", "");
+  }
+  const json stats = Get("/v1/types/SNS-4%20rev%20B/statistics?baseline=11");
+  ASSERT_EQ(stats["units"], 12);
+  OpenPage("#/unit/T-12");
+  WaitFor("document.querySelector('[data-field=type-verdict]')?.textContent === 'outside its type'",
+          "the twelfth unit outside its type");
+  EXPECT_EQ(Eval("document.querySelector('[data-field=type-check]').dataset.outside"), "true");
+  Eval("document.querySelector('[data-field=type-link]').click()");
+  WaitFor("document.querySelectorAll('svg[data-field=control-chart]').length === 4",
+          "the type's four charts");
+  EXPECT_EQ(Eval("location.hash"), "#/type/SNS-4%20rev%20B");
+  EXPECT_EQ(Eval("document.querySelector('[data-field=type-units]').textContent.split(' ')[0]"), "12");
+  for (const char* series :
+       {"beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec", "sigma_total_arcsec"})
+    EXPECT_EQ(Eval(std::string("document.querySelectorAll('svg[data-series=") + series +
+                   "] circle[data-point]').length"),
+              12)
+        << series;
+  // The γ chart: its limits from the first 50 (here all 12) units; the unit mounted wrong is far out of them
+  // all the same, and the page rings the first firing of each rule the server found, as the statistics say.
+  const json gamma = Get("/v1/types/SNS-4%20rev%20B/statistics")["charts"][2];
+  ASSERT_EQ(gamma["series"], "beta_gamma_arcsec");
+  ASSERT_FALSE(gamma["fired"].empty()) << gamma.dump();
+  EXPECT_EQ(gamma["fired"][0]["first_serial"], "T-12");
+  EXPECT_EQ(
+      Eval("document.querySelectorAll('svg[data-series=beta_gamma_arcsec] [data-field=rule-mark]').length"),
+      gamma["fired"].size());
+  EXPECT_EQ(
+      Eval("document.querySelectorAll('[data-chart=beta_gamma_arcsec] [data-field=rules-fired] li').length"),
+      gamma["fired"].size());
+  ExpectLaidOut("the type's page");
+  Screenshot("console-type.png");
+  ExpectNoProblems();
+}
+
 }  // namespace
 }  // namespace astrocal::testing
