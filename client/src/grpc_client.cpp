@@ -1,6 +1,7 @@
 #include "grpc_client.h"
 
 #include <fmt/format.h>
+#include <google/protobuf/util/json_util.h>
 #include <grpc/support/log.h>
 #include <grpcpp/generic/generic_stub.h>
 
@@ -329,20 +330,54 @@ int ExitFor(const grpc::Status& s) {
   }
 }
 
-int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,
-                     int version, v1::Calibration* out) {
+namespace {
+// One unary call to the server: connect (or say why not), call, and the exit code of its status.
+template <typename Call>
+int CallOnce(const std::string& command, const ConnectionOptions& options, const std::string& what,
+             Call call) {
   int code = kExitOk;
   auto connection = ServerConnection::Create(command, options, &code);
   if (!connection) return code;
   auto channel = connection->ConnectOrSay();
   if (!channel) return kExitServerUnreachable;
   auto stub = v1::CalibrationService::NewStub(channel);
+  const grpc::Status st = call(*stub, connection->NewContext().get());
+  if (!st.ok()) return connection->Fail(what, st);
+  return kExitOk;
+}
+}  // namespace
+
+int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,
+                     int version, v1::Calibration* out) {
   v1::GetCalibrationRequest req;
   req.set_serial(serial);
   req.set_version(version);
-  const grpc::Status st = stub->GetCalibration(connection->NewContext().get(), req, out);
-  if (!st.ok()) return connection->Fail("read calibrations", st);
-  return kExitOk;
+  return CallOnce(command, options, "read calibrations",
+                  [&](v1::CalibrationService::Stub& stub, grpc::ClientContext* ctx) {
+                    return stub.GetCalibration(ctx, req, out);
+                  });
+}
+
+int FetchTypeStatistics(const std::string& command, const ConnectionOptions& options,
+                        const std::string& unit_type, int baseline, v1::TypeStatistics* out) {
+  v1::GetTypeStatisticsRequest req;
+  req.set_unit_type(unit_type);
+  req.set_baseline(baseline);
+  return CallOnce(command, options, "read the unit type's statistics",
+                  [&](v1::CalibrationService::Stub& stub, grpc::ClientContext* ctx) {
+                    return stub.GetTypeStatistics(ctx, req, out);
+                  });
+}
+
+std::string TypeStatisticsJson(const v1::TypeStatistics& statistics) {
+  google::protobuf::util::JsonPrintOptions options;
+  options.preserve_proto_field_names = true;
+  options.always_print_primitive_fields = true;
+  options.add_whitespace = true;
+  std::string text;
+  (void)google::protobuf::util::MessageToJsonString(statistics, &text,
+                                                    options);  // a message of ours: it prints
+  return text;
 }
 
 }  // namespace astrocal::cli

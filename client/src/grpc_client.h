@@ -92,6 +92,11 @@ double RetryAfterOf(const grpc::Status& status);
 // "astrocal <command>: <why>" on standard error and returns the exit code; kExitOk otherwise.
 int FetchCalibration(const std::string& command, const ConnectionOptions& options, const std::string& serial,
                      int version, v1::Calibration* out);
+// Fetches a unit type's statistics (SPEC §20; baseline 0: the server's default), likewise.
+int FetchTypeStatistics(const std::string& command, const ConnectionOptions& options,
+                        const std::string& unit_type, int baseline, v1::TypeStatistics* out);
+// Its JSON (the proto's mapping, field names as in the proto, every field).
+std::string TypeStatisticsJson(const v1::TypeStatistics& statistics);
 
 // Whether this process made a gRPC channel. gRPC's threads may still run a connection attempt (a TLS
 // handshake, in OpenSSL) when the command is done; the process then ends without running exit handlers

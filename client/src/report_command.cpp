@@ -31,6 +31,8 @@ struct ReportArgs {
   int version = 0;
   std::string estimator = EstimatorKindName(kDefaultEstimator);
   AcceptanceArgs acceptance;  // SPEC §17, for a session file
+  std::string unit_type;      // --type: a unit type's report (SPEC §20) instead of a unit's
+  int baseline = 0;
 };
 
 // The document of a session that gave no calibration: the keys of the stored document that need no β (the
@@ -113,7 +115,36 @@ int DocumentFromFile(const ReportArgs& args, const AcceptanceLimits& acceptance,
   return kExitOk;
 }
 
+// `astrocal report --type UNIT_TYPE --server …`: the unit type's statistics and control charts.
+int RunTypeReport(const ReportArgs& args) {
+  if (args.connection.server.empty() || !args.source.empty()) {
+    std::cerr
+        << "astrocal report: --type reports a unit type stored on a server: give --server and no SOURCE\n";
+    return kExitBadInput;
+  }
+  v1::TypeStatistics statistics;
+  if (int code = FetchTypeStatistics("report", args.connection, args.unit_type, args.baseline, &statistics);
+      code != kExitOk)
+    return code;
+  ReportContext ctx;
+  ctx.source = "server " + args.connection.server;
+  std::ofstream out(args.output, std::ios::binary);
+  out << RenderTypeReportHtml(json::parse(TypeStatisticsJson(statistics)), ctx);
+  if (!out) {
+    std::cerr << "astrocal report: cannot write " << args.output << "\n";
+    return kExitFailure;
+  }
+  std::cout << "unit type report written to " << std::filesystem::absolute(args.output).string() << "\n";
+  return kExitOk;
+}
+
 int RunReport(const ReportArgs& args) {
+  if (!args.unit_type.empty()) return RunTypeReport(args);
+  if (args.source.empty()) {
+    std::cerr
+        << "astrocal report: give a SOURCE (a session file, or a unit serial with --server), or --type\n";
+    return kExitBadInput;
+  }
   json doc;
   ReportContext ctx;
   int code = kExitOk;
@@ -153,8 +184,11 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
   auto args = std::make_shared<ReportArgs>();
   CLI::App* cmd =
       app.add_subcommand("report", "Write an HTML report with the paper's figures (one self-contained page)");
-  cmd->add_option("SOURCE", args->source, "session file (solved offline), or a unit serial with --server")
-      ->required();
+  cmd->add_option("SOURCE", args->source, "session file (solved offline), or a unit serial with --server");
+  cmd->add_option("--type", args->unit_type,
+                  "a unit type's report instead (with --server, no SOURCE): its control charts, SPEC §20");
+  cmd->add_option("--baseline", args->baseline, "with --type: control limits from the first N units")
+      ->check(CLI::Range(2, 100000));
   AddConnectionOptions(cmd, &args->connection);
   cmd->add_option("--version", args->version, "calibration version (default: the latest)");
   cmd->add_option("--estimator", args->estimator,

@@ -1,7 +1,5 @@
 // `astrocal type UNIT_TYPE`: a unit type's statistics (SPEC §19–§20, issue 28 item 4) from astrocal-server.
 #include <fmt/format.h>
-#include <google/protobuf/util/json_util.h>
-#include <grpcpp/grpcpp.h>
 
 #include <iostream>
 #include <memory>
@@ -49,29 +47,14 @@ void PrintTypeStatistics(const v1::TypeStatistics& t) {
 }
 
 int RunType(const TypeArgs& args) {
-  int code = kExitOk;
-  auto connection = ServerConnection::Create("type", args.connection, &code);
-  if (!connection) return code;
-  auto channel = connection->ConnectOrSay();
-  if (!channel) return kExitServerUnreachable;
-  auto stub = v1::CalibrationService::NewStub(channel);
-  v1::GetTypeStatisticsRequest req;
-  req.set_unit_type(args.unit_type);
-  req.set_baseline(args.baseline);
   v1::TypeStatistics out;
-  const grpc::Status st = stub->GetTypeStatistics(connection->NewContext().get(), req, &out);
-  if (!st.ok()) return connection->Fail("read the unit type's statistics", st);
-  if (args.json) {
-    google::protobuf::util::JsonPrintOptions options;
-    options.preserve_proto_field_names = true;
-    options.always_print_primitive_fields = true;
-    options.add_whitespace = true;
-    std::string text;
-    if (!google::protobuf::util::MessageToJsonString(out, &text, options).ok()) return kExitFailure;
-    std::cout << text;
-  } else {
+  if (int code = FetchTypeStatistics("type", args.connection, args.unit_type, args.baseline, &out);
+      code != kExitOk)
+    return code;
+  if (args.json)
+    std::cout << TypeStatisticsJson(out);
+  else
     PrintTypeStatistics(out);
-  }
   return kExitOk;
 }
 

@@ -2,7 +2,7 @@
 # CSS) made from a calibration document. Used by `astrocal report` and by the server's report route, so the
 # page a station's operator sees in the console is the page the command line writes.
 add_library(astrocal_report src/report.cpp src/report_figures.cpp src/report_sphere.cpp src/report_svg.cpp
-            src/report_ticks.cpp)
+            src/report_ticks.cpp src/type_report.cpp)
 add_library(astrocal::report ALIAS astrocal_report)
 target_include_directories(astrocal_report PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
                            PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)

@@ -382,6 +382,27 @@ TEST_F(ConsoleInChromium, AUnitTypesPageDrawsItsChartsAndRingsTheUnitMountedWron
   ExpectLaidOut("the type's page");
   Screenshot("console-type.png");
   ExpectNoProblems();
+  // The type's report (astrocal report --type): a figure per chart, a point per unit in each, the rules'
+  // tables.
+  const std::string html_path = (dir_ / "type-report.html").string();
+  std::string out;
+  ASSERT_EQ(
+      RunCli("report --type 'SNS-4 rev B' --server " + server_->grpc_address() + " -o " + html_path, &out), 0)
+      << out;
+  std::ifstream in(html_path);
+  const std::string html((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const auto count = [&](const std::string& what) {
+    size_t n = 0;
+    for (size_t at = html.find(what); at != std::string::npos; at = html.find(what, at + 1)) ++n;
+    return n;
+  };
+  EXPECT_EQ(count("<figure>"), 4u);
+  EXPECT_EQ(count("<circle class=\"datum\""), 4u * 12u);
+  EXPECT_NE(html.find("Unit type report — SNS-4 rev B"), std::string::npos);
+  const size_t table = html.find("data-chart=\"beta_gamma_arcsec\"");
+  ASSERT_NE(table, std::string::npos);
+  EXPECT_NE(html.find("<td>T-12</td>", table), std::string::npos);
+  EXPECT_EQ(RunCli("report --type 'SNS-4 rev B' -o " + html_path, &out), 3) << "no --server: " << out;
 }
 
 }  // namespace

@@ -20,7 +20,9 @@ using nlohmann::json;
 constexpr double kRad2ToArcsec2 =
     (180.0 * 3600.0 / 3.14159265358979323846) * (180.0 * 3600.0 / 3.14159265358979323846);
 
-const char* kStyle =
+}  // namespace
+
+const char* const kReportStyle =
     "body{font-family:system-ui,sans-serif;margin:20px 28px;color:#222;line-height:1.4}"
     "h1{font-size:24px;margin:0 0 6px}h2{font-size:18px;margin:26px 0 8px;border-bottom:1px solid #ddd}"
     "table{border-collapse:collapse;margin:6px 0}td,th{border:1px solid #ccc;padding:3px "
@@ -43,6 +45,8 @@ const char* kStyle =
     ".perp{fill:none;stroke:#000;stroke-width:1.3;stroke-dasharray:7 "
     "4}.note{color:#555}ul.reasons{margin:4px 0;font-size:14px}"
     "@media print{body{margin:0}figure{break-inside:avoid}}";
+
+namespace {
 
 const json& Get(const json& c, const char* key) {
   static const json null;
@@ -370,7 +374,7 @@ std::string RenderReportHtml(const json& c, const ReportContext& context) {
       "<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
       "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"
       "<title>astrocal calibration report " +
-      serial + "</title><style>" + kStyle + "</style></head><body>";
+      serial + "</title><style>" + kReportStyle + "</style></head><body>";
   html += fmt::format("<h1>Calibration report — unit {}</h1>", serial);
   if (calibrated) {
     html += "<p><span class=\"status ok\">calibrated</span></p>";

@@ -27,6 +27,14 @@ struct ReportContext {
 std::string RenderReportHtml(const nlohmann::json& calibration, const ReportContext& context);
 std::string RenderReportHtml(const nlohmann::json& calibration);  // context from the document alone
 
+// A unit type's report (SPEC §20, issue 28): its units, robust β and spread, and a figure per control chart
+// with its limits and the rules that fired, from the JSON of GetTypeStatistics (the proto's JSON mapping with
+// its field names).
+std::string RenderTypeReportHtml(const nlohmann::json& statistics, const ReportContext& context);
+
+// The reports' one style sheet.
+extern const char* const kReportStyle;
+
 // The current time in UTC, "YYYY-MM-DDTHH:MM:SSZ".
 std::string UtcNow();
 
