@@ -138,8 +138,22 @@ int RunTypeReport(const ReportArgs& args) {
   return kExitOk;
 }
 
-int RunReport(const ReportArgs& args) {
-  if (!args.unit_type.empty()) return RunTypeReport(args);
+int RunReport(const ReportArgs& args, bool type_given, bool baseline_given, bool version_given) {
+  if (type_given && args.unit_type.empty()) {
+    std::cerr << "astrocal report: --type is empty: name the unit type as session headers name it\n";
+    return kExitBadInput;
+  }
+  if (type_given && version_given) {
+    std::cerr
+        << "astrocal report: --version is a unit's calibration version, not a unit type's: leave it out "
+           "with --type\n";
+    return kExitBadInput;
+  }
+  if (baseline_given && !type_given) {
+    std::cerr << "astrocal report: --baseline is for a unit type's report: give --type too\n";
+    return kExitBadInput;
+  }
+  if (type_given) return RunTypeReport(args);
   if (args.source.empty()) {
     std::cerr
         << "astrocal report: give a SOURCE (a session file, or a unit serial with --server), or --type\n";
@@ -185,12 +199,15 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
   CLI::App* cmd =
       app.add_subcommand("report", "Write an HTML report with the paper's figures (one self-contained page)");
   cmd->add_option("SOURCE", args->source, "session file (solved offline), or a unit serial with --server");
-  cmd->add_option("--type", args->unit_type,
-                  "a unit type's report instead (with --server, no SOURCE): its control charts, SPEC §20");
-  cmd->add_option("--baseline", args->baseline, "with --type: control limits from the first N units")
-      ->check(CLI::Range(2, 100000));
+  CLI::Option* type = cmd->add_option(
+      "--type", args->unit_type,
+      "a unit type's report instead (with --server, no SOURCE): its control charts, SPEC §20");
+  CLI::Option* baseline =
+      cmd->add_option("--baseline", args->baseline, "with --type: control limits from the first N units")
+          ->check(CLI::Range(2, 100000));
   AddConnectionOptions(cmd, &args->connection);
-  cmd->add_option("--version", args->version, "calibration version (default: the latest)");
+  CLI::Option* version =
+      cmd->add_option("--version", args->version, "calibration version (default: the latest)");
   cmd->add_option("--estimator", args->estimator,
                   "estimator of an offline solve (a FILE): paper, weighted, robust or batch")
       ->capture_default_str()
@@ -200,7 +217,9 @@ void AddReportCommand(CLI::App& app, int& exit_code) {
   cmd->footer(
       "A FILE whose session gives no calibration still gets its report (the condition, the missing axis, the "
       "advice, no β), with the exit code of `astrocal solve`: 2 when the two-distinct-axes condition fails.");
-  cmd->callback([args, &exit_code] { exit_code = RunReport(*args); });
+  cmd->callback([args, &exit_code, type, baseline, version] {
+    exit_code = RunReport(*args, type->count() > 0, baseline->count() > 0, version->count() > 0);
+  });
 }
 
 }  // namespace astrocal::cli

@@ -21,8 +21,8 @@ struct TypeArgs {
 };
 
 void PrintTypeStatistics(const v1::TypeStatistics& t) {
-  std::cout << fmt::format("unit type {}: {} units ({} in the robust estimate of SPEC §19)\n", t.unit_type(),
-                           t.units(), t.units_inlying());
+  std::cout << fmt::format("unit type {}: {} unit{} ({} in the robust estimate of SPEC §19)\n", t.unit_type(),
+                           t.units(), t.units() == 1 ? "" : "s", t.units_inlying());
   if (t.beta_mean_deg_size() == 3 && t.beta_spread_arcsec_size() == 3)
     std::cout << fmt::format(
         "  the type's β (ψ, ϑ, γ): {:.7f}, {:.7f}, {:.7f}°, spread {:.1f}, {:.1f}, {:.1f}″\n",

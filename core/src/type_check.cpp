@@ -404,7 +404,9 @@ TypeCheck CheckAgainstType(const TypeStatistics& type_statistics, const Vector3d
                              "): " + furthest + " (p = " + Printf("%.2g", c.p_value) +
                              "); check the star unit's mounting before this calibration is used"
                        : "β is within its type's (" + type + of_units +
-                             Printf("): %.1fσ from the type's mean, ", c.distance_sigma) + furthest;
+                             Printf("): %.1fσ from the type's mean (p = %.2g", c.distance_sigma, c.p_value) +
+                             (t.units < 50 ? ", the type's spread estimated from few units" : "") + "), " +
+                             furthest;
   return c;
 }
 

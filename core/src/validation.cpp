@@ -173,6 +173,23 @@ Status ValidateAlphaCov(const Matrix3d& P, const std::string& where, const Field
 
 }  // namespace
 
+Status ValidateUnitType(const std::string& unit_type, const std::string& where) {
+  const bool control = std::any_of(unit_type.begin(), unit_type.end(),
+                                   [](char c) { return static_cast<unsigned char>(c) < 0x20 || c == 0x7f; });
+  if (unit_type.size() > kMaxUnitTypeLength || control)
+    return InvalidArgument(where + " must be at most " + std::to_string(kMaxUnitTypeLength) +
+                           " bytes without control characters; got " + Quoted(unit_type));
+  if (unit_type.find('/') != std::string::npos)
+    return InvalidArgument(where +
+                           " must not contain '/' (it names the type's page, /v1/types/{unit_type}); got " +
+                           Quoted(unit_type));
+  if (!unit_type.empty() && (unit_type.front() == ' ' || unit_type.back() == ' '))
+    return InvalidArgument(where +
+                           " must not start or end with a space (it would be a type of its own); got " +
+                           Quoted(unit_type));
+  return Status::Ok();
+}
+
 Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
   // A serial names the unit in paths (REST), file names and logs: letters, digits, '.', '_', '-'.
   const bool serial_ok =
@@ -183,13 +200,10 @@ Status ValidateDevice(const DeviceDescription& d, const FieldVocabulary& v) {
   if (!serial_ok)
     return InvalidArgument("header: \"serial\" must be 1 to " + std::to_string(kMaxSerialLength) +
                            " characters of A-Z, a-z, 0-9, '.', '_' and '-'; got " + Quoted(d.serial));
-  // A unit type is a name for people and a key of the model check's pool: printable, without control
-  // characters (UTF-8 is taken as it is).
-  if (d.unit_type.size() > kMaxUnitTypeLength ||
-      std::any_of(d.unit_type.begin(), d.unit_type.end(),
-                  [](char c) { return static_cast<unsigned char>(c) < 0x20 || c == 0x7f; }))
-    return InvalidArgument("header: \"unit_type\" must be at most " + std::to_string(kMaxUnitTypeLength) +
-                           " bytes without control characters; got " + Quoted(d.unit_type));
+  // A unit type is a name for people, a key of the model check's pool and a path segment of
+  // /v1/types/{unit_type}: printable, without control characters or '/', not starting or ending with a space
+  // (which would make a second type that looks like the first). UTF-8 is taken as it is.
+  if (Status st = ValidateUnitType(d.unit_type, "header: \"unit_type\""); !st.ok()) return st;
   if (Status s = ValidateImu(d.imu, v); !s.ok()) return s;
   const double a = v.angle_scale;
   if (!(std::isfinite(d.site.latitude_rad) && std::abs(d.site.latitude_rad) <= 0.5 * so3::kPi))

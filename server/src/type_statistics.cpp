@@ -4,6 +4,7 @@
 
 #include <algorithm>
 
+#include "astrocal/core/calibration.h"
 #include "astrocal/core/control_chart.h"
 #include "calibration_document.h"
 #include "session_manager.h"
@@ -46,13 +47,9 @@ void SessionManager::TypeStatisticsAsync(const Caller& caller, const v1::GetType
           Check(caller, Action::kReadCalibrations, nullptr, "statistics of unit type " + Quoted(name));
       !st.ok())
     return reply(st);
-  if (name.empty() || name.size() > kMaxUnitTypeLength || std::any_of(name.begin(), name.end(), [](char c) {
-        return static_cast<unsigned char>(c) < 0x20 || c == 0x7f;
-      }))
-    return reply(
-        InvalidArgument(fmt::format("unit_type: {} is not a unit type (1 to {} bytes without control "
-                                    "characters, as session headers name it)",
-                                    Quoted(name, 80), kMaxUnitTypeLength)));
+  if (name.empty())
+    return reply(InvalidArgument("unit_type is empty: name the type as session headers name it"));
+  if (Status st = ValidateUnitType(name, "unit_type"); !st.ok()) return reply(st);
   if (req.baseline() < 0 || req.baseline() == 1)
     return reply(InvalidArgument(fmt::format(
         "baseline = {}: the control limits need at least 2 units (0: the first {}, or all if fewer)",

@@ -91,7 +91,7 @@ TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_EQ(RunCli("get UNIT-NONE --server " + server.grpc_address(), &out), 3);
   // SPEC §20: the type's statistics (one unit: no chart yet), as text and as JSON; a type nobody named is 3.
   ASSERT_EQ(RunCli("type 'CLI type' --server " + server.grpc_address(), &out), 0) << out;
-  EXPECT_NE(out.find("unit type CLI type: 1 units"), std::string::npos) << out;
+  EXPECT_NE(out.find("unit type CLI type: 1 unit ("), std::string::npos) << out;
   EXPECT_NE(out.find("no control chart: one unit only"), std::string::npos) << out;
   ASSERT_EQ(RunCli("type 'CLI type' --json --server " + server.grpc_address(), &out), 0) << out;
   const auto stats = nlohmann::json::parse(out.substr(out.find('{')));
@@ -99,6 +99,11 @@ TEST(ServerCommands, TheCommandLineStreamsAndFetchesWithItsExitCodes) {
   EXPECT_NEAR(stats["beta_mean_deg"][0].get<double>(), doc["beta_deg"][0].get<double>(), 1e-9);
   EXPECT_EQ(RunCli("type 'SNS-9' --server " + server.grpc_address(), &out), 3) << out;
   EXPECT_EQ(RunCli("type 'CLI type' --baseline 1 --server " + server.grpc_address(), &out), 3) << out;
+  EXPECT_EQ(RunCli("type 'SNS/4' --server " + server.grpc_address(), &out), 3) << out;
+  EXPECT_NE(out.find("must not contain '/'"), std::string::npos) << out;
+  EXPECT_EQ(RunCli("report --baseline 5 UNIT-CLI --server " + server.grpc_address(), &out), 3) << out;
+  EXPECT_EQ(RunCli("report --type '' --server " + server.grpc_address(), &out), 3) << out;
+  EXPECT_NE(out.find("--type is empty"), std::string::npos) << out;
   const Station single = MakeStation(sim::Scenario::kSingleAxis, 9, "UNIT-CLI-1AX");
   const std::string single_file = (TestTempDir() / "single.jsonl").string();
   ASSERT_TRUE(format::WriteSessionFile(single.file, single_file).ok());

@@ -173,6 +173,16 @@ TEST(SessionFile, TheUnitTypeIsKeptAndABadOneIsNamed) {
                            "\"serial\":\"HX-0001\",\"unit_type\":\"" + std::string(65, 'x') + "\","),
                    end}),
               "\"unit_type\" must be at most 64 bytes");
+  // '/' would not be a path segment of /v1/types/{unit_type}; a space at an end, a second type that looks
+  // like the first.
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"unit_type\":\"SNS/4\","),
+           end}),
+      "header: \"unit_type\" must not contain '/'");
+  ExpectError(
+      Doc({Replace(kHeader, "\"serial\":\"HX-0001\",", "\"serial\":\"HX-0001\",\"unit_type\":\" SNS-4\","),
+           end}),
+      "header: \"unit_type\" must not start or end with a space");
 }
 
 TEST(SessionFile, MinimalSessionParses) {

@@ -85,6 +85,7 @@ TEST(LineConfig, TheTypeCheckKeysAreCheckedAndBadOnesAreNamed) {
             "\"line.type_min_units\" must be a whole number from 10 to 1000"},
            {R"({"line": {"type_false_alarm": 0}})", "must be a probability above 0 and below 0.5"},
            {R"({"line": {"type_false_alarm": 0.5}})", "got 0.5"},
+           {R"({"line": {"chart_units": 1}})", "\"line.chart_units\" must be a whole number from 2 to 10000"},
            {R"({"line": {"history": 3}})", "unknown key line.history"},
            {R"({"line": 3})", "\"line\" must be an object"}}) {
     Result<ServerConfig> bad = Read(text);
@@ -95,6 +96,7 @@ TEST(LineConfig, TheTypeCheckKeysAreCheckedAndBadOnesAreNamed) {
       ReadConfigFile(ASTROCAL_SOURCE_DIR "/deploy/astrocal-server.json", ServerConfig{});
   ASSERT_TRUE(example.ok()) << example.status().message();
   EXPECT_EQ(example->line_type_history, 200);
+  EXPECT_EQ(example->line_chart_units, 500);
 }
 
 // Issue 25, SPEC §17: acceptance.sigma_total_arcsec (one number or three), acceptance.allow_widened, and the

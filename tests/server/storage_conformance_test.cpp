@@ -196,7 +196,8 @@ TEST_P(StorageConformance, ReadsOfAnyKindNeverHideALaterStore) {
 }
 
 TEST_P(StorageConformance, UnitsOfAnImuTypeAreTheLatestOfEachOtherSerialNewestFirst) {
-  // Random stores over 5 serials and 2 types (a serial may change type), checked after each against a model:
+  // Random stores over 5 serials and 2 types (a serial may change type), checked after each against a model
+  // (every fifth leaving no serial out, as a type's statistics ask):
   // the stores in order; per serial its latest; the answer: serials whose latest has the type, newest first.
   auto storage = Make();
   ASSERT_TRUE(storage);
@@ -211,7 +212,9 @@ TEST_P(StorageConformance, UnitsOfAnImuTypeAreTheLatestOfEachOtherSerialNewestFi
     r.imu_type = type;
     ASSERT_TRUE(storage->StoreCalibration(r, "final progress").ok());
     stores.emplace_back(serial, type);
-    const std::string asked = rng() % 2 ? "type A" : "type B", other = fmt::format("U{}", rng() % 6);
+    // other "" (no serial left out) is what a type's statistics ask (SPEC §20): every unit of the type.
+    const std::string asked = rng() % 2 ? "type A" : "type B",
+                      other = n % 5 == 0 ? std::string() : fmt::format("U{}", rng() % 6);
     const int limit = 1 + static_cast<int>(rng() % 4);
     std::vector<std::string> want;
     std::set<std::string> seen;

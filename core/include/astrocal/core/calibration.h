@@ -108,6 +108,9 @@ extern const FieldVocabulary kSessionFileFields;  // SPEC §12's names (latitude
 // again. A device: the serial [A-Za-z0-9._-]{1,64}, 1 to 16 cameras with distinct ids, finite values in the
 // ranges above; a message names the field, its value and the range.
 Status ValidateDevice(const DeviceDescription& device, const FieldVocabulary& fields = kServiceFields);
+// A unit type's name (SPEC §12, §19): at most kMaxUnitTypeLength bytes, no control characters, no '/', no
+// space at either end; "" (not named) passes. `where` names it in the error ("header: \"unit_type\"").
+Status ValidateUnitType(const std::string& unit_type, const std::string& where);
 // One epoch against its device: finite values, unit vectors (|b| within 1e-6 of 1), known cameras, each σ in
 // [kMinSigmaStarRad, kMaxSigmaStarRad). Messages read "epoch 14: star 3: \"b\" is not a unit vector
 // (|b| = 0.71)"; stars are counted from 0 as in the record's array.
