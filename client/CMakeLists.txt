@@ -1,6 +1,6 @@
 # The `astrocal` command line (CLI11). Its commands live in a library so tests can use the same adapters.
 find_package(OpenSSL REQUIRED)  # to read and check the TLS files of --ca, --cert and --key (tls_files.cpp)
-add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp src/adaptive_command.cpp
+add_library(astrocal_cli_lib STATIC src/solve_command.cpp src/simulate_command.cpp src/sim_args.cpp src/line_command.cpp src/adaptive_command.cpp
             src/server_commands.cpp src/type_command.cpp src/session_key.cpp src/grpc_client.cpp src/watch_command.cpp
             src/report_command.cpp src/calibration_text.cpp src/tls_files.cpp src/acceptance_options.cpp)
 target_include_directories(astrocal_cli_lib PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/src)

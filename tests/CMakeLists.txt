@@ -37,7 +37,7 @@ target_compile_definitions(cli_test PRIVATE ASTROCAL_CLI="$<TARGET_FILE:astrocal
 add_dependencies(cli_test astrocal)
 
 astrocal_add_test(NAME sim_test PCH core LABELS sim
-  SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp sim/adaptive_test.cpp
+  SOURCES sim/station_test.cpp sim/accuracy_test.cpp sim/model_check_test.cpp sim/adaptive_test.cpp sim/line_test.cpp
   LIBS astrocal::sim astrocal::format astrocal_test_support)
 
 

@@ -23,6 +23,7 @@ int main(int argc, char** argv) {
   astrocal::cli::AddSolveCommand(app, exit_code);
   astrocal::cli::AddSimulateCommand(app, exit_code);
   astrocal::cli::AddMonteCarloCommand(app, exit_code);
+  astrocal::cli::AddLineCommand(app, exit_code);
   astrocal::cli::AddStreamCommand(app, exit_code);
   astrocal::cli::AddGetCommand(app, exit_code);
   astrocal::cli::AddTypeCommand(app, exit_code);

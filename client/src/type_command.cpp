@@ -44,6 +44,16 @@ void PrintTypeStatistics(const v1::TypeStatistics& t) {
     std::cout << fmt::format("  {:<20} {:>+9.2f} {:>8.2f} {:>9.2f} … {:<+8.2f}  {}\n", c.series(), c.center(),
                              c.sigma(), c.lower(), c.upper(), rules.empty() ? "in control" : rules);
   }
+  // §20.1: units of the baseline left out of its limits (outside their type against the others, or beyond
+  // the first limits).
+  for (const v1::ControlChart& c : t.charts()) {
+    if (c.baseline_excluded_size() == 0) continue;
+    std::string left;
+    for (int i : c.baseline_excluded())
+      left += fmt::format("{}{}", left.empty() ? "" : ", ",
+                          i < t.serials_size() ? t.serials(i) : std::to_string(i + 1));
+    std::cout << fmt::format("  {}: left out of its limits: {}\n", c.series(), left);
+  }
 }
 
 int RunType(const TypeArgs& args) {

@@ -9,7 +9,7 @@ add_custom_command(
   COMMENT "Embedding the Hipparcos catalogue")
 set_source_files_properties(${ASTROCAL_CATALOG_CPP} PROPERTIES COMPILE_OPTIONS "-Wno-overlength-strings")
 
-add_library(astrocal_sim src/catalog.cpp src/station.cpp src/monte_carlo.cpp src/adaptive.cpp ${ASTROCAL_CATALOG_CPP})
+add_library(astrocal_sim src/catalog.cpp src/station.cpp src/monte_carlo.cpp src/adaptive.cpp src/line.cpp ${ASTROCAL_CATALOG_CPP})
 add_library(astrocal::sim ALIAS astrocal_sim)
 target_include_directories(astrocal_sim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_link_libraries(astrocal_sim PUBLIC astrocal::core Threads::Threads PRIVATE PkgConfig::ERFA)

@@ -27,7 +27,8 @@ const char* ChartRuleName(ChartRule rule) {
   return "unknown";
 }
 
-IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int baseline) {
+IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int baseline,
+                                      const std::vector<int>& leave_out) {
   IndividualsChart c;
   c.values = values;
   const int n = static_cast<int>(values.size());
@@ -39,13 +40,42 @@ IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int bas
     c.sigma = c.lower = c.upper = c.mr_center = c.mr_upper = kNoValue;
     return c;
   }
-  double sum = 0.0, mr = 0.0;
-  for (int i = 0; i < c.baseline; ++i) sum += values[i];
-  for (int i = 1; i < c.baseline; ++i) mr += c.moving_ranges[i];
-  c.center = sum / c.baseline;
-  c.mr_center = mr / (c.baseline - 1);
+  // §20.1: the limits from the baseline's points, revised: a point beyond them is left out (with the moving
+  // ranges it is in) and the limits made again, until none is; so that a unit mounted wrong among the first
+  // does not widen the limits that are to show the others.
+  std::vector<bool> kept(static_cast<size_t>(c.baseline), true);
+  for (int i : leave_out)
+    if (i >= 0 && i < c.baseline) kept[i] = false;
+  for (;;) {
+    double sum = 0.0, mr = 0.0;
+    int points = 0, ranges = 0;
+    for (int i = 0; i < c.baseline; ++i) {
+      if (!kept[i]) continue;
+      sum += values[i], ++points;
+      if (i > 0 && kept[i - 1]) mr += c.moving_ranges[i], ++ranges;
+    }
+    if (ranges == 0) {  // (left out so many that no two neighbours are left: the limits from all)
+      if (std::find(kept.begin(), kept.end(), false) == kept.end()) break;
+      kept.assign(kept.size(), true);
+      continue;
+    }
+    const double center = sum / points, mr_center = mr / ranges, sigma = mr_center / kD2;
+    c.center = center;
+    c.mr_center = mr_center;
+    c.sigma = sigma;
+    // Which would be left out; stop when none, or when leaving them out leaves no moving range.
+    std::vector<bool> next = kept;
+    bool removed = false;
+    for (int i = 0; i < c.baseline; ++i)
+      if (kept[i] && std::abs(values[i] - center) > 3.0 * sigma) next[i] = false, removed = true;
+    int next_ranges = 0;
+    for (int i = 1; i < c.baseline; ++i) next_ranges += next[i] && next[i - 1];
+    if (!removed || next_ranges == 0) break;
+    kept = std::move(next);
+  }
+  for (int i = 0; i < c.baseline; ++i)
+    if (!kept[i]) c.baseline_excluded.push_back(i);
   c.mr_upper = kD4 * c.mr_center;
-  c.sigma = c.mr_center / kD2;
   c.lower = c.center - 3.0 * c.sigma;
   c.upper = c.center + 3.0 * c.sigma;
   // §20.2: z_i = (x_i − center)/σ; each rule over the window that ends at point i, on one side for 2–4.
@@ -56,10 +86,10 @@ IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int bas
     for (int j = std::max(from, 0); j <= to; ++j) count += side * z[j] > k;
     return count;
   };
-  RuleFiring rules[4] = {{ChartRule::kBeyond3Sigma},
-                         {ChartRule::kTwoOfThree2Sigma},
-                         {ChartRule::kFourOfFive1Sigma},
-                         {ChartRule::kEightOnOneSide}};
+  RuleFiring rules[4];
+  rules[1].rule = ChartRule::kTwoOfThree2Sigma;
+  rules[2].rule = ChartRule::kFourOfFive1Sigma;
+  rules[3].rule = ChartRule::kEightOnOneSide;
   for (int i = 0; i < n && c.sigma > 0.0; ++i) {
     bool hit[4] = {std::abs(z[i]) > 3.0, false, false, false};
     for (int side : {-1, 1}) {
@@ -71,6 +101,7 @@ IndividualsChart MakeIndividualsChart(const std::vector<double>& values, int bas
     for (int r = 0; r < 4; ++r)
       if (hit[r]) {
         if (rules[r].count++ == 0) rules[r].first = i;
+        rules[r].points.push_back(i);
       }
   }
   for (const RuleFiring& r : rules)

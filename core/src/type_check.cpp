@@ -11,6 +11,7 @@
 #include <utility>
 
 #include "astrocal/core/model_check.h"
+#include "astrocal/core/so3.h"
 #include "words.h"
 
 namespace astrocal {
@@ -408,6 +409,44 @@ TypeCheck CheckAgainstType(const TypeStatistics& type_statistics, const Vector3d
                              (t.units < 50 ? ", the type's spread estimated from few units" : "") + "), " +
                              furthest;
   return c;
+}
+
+std::vector<TypeChart> MakeTypeCharts(const TypeStatistics& type, const std::vector<TypeUnit>& units,
+                                      int baseline, const TypeCheckOptions& options) {
+  std::vector<TypeChart> charts;
+  if (units.size() < 2) return charts;  // no chart of one unit
+  // §20.1: a unit of the baseline the check of §19.2 puts outside its type against the baseline's other units
+  // (a unit mounted wrong among the first, which each angle's chart alone may hold within limits it widens)
+  // is left out of it.
+  const int b =
+      baseline <= 0 || baseline > static_cast<int>(units.size()) ? static_cast<int>(units.size()) : baseline;
+  std::vector<int> leave_out;
+  for (int i = 0; i < b && b - 1 >= options.min_units; ++i) {
+    std::vector<TypeUnit> others(units.begin(), units.begin() + b);
+    others.erase(others.begin() + i);
+    const TypeUnit& u = units[static_cast<size_t>(i)];
+    if (CheckAgainstType(type.unit_type.empty() ? "baseline" : type.unit_type, others, u.beta_rad,
+                         u.P_total_rad2, options)
+            .outside)
+      leave_out.push_back(i);
+  }
+  constexpr const char* kSeries[3] = {"beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"};
+  for (int axis = 0; axis < 3; ++axis) {
+    std::vector<double> values;
+    values.reserve(units.size());
+    for (const TypeUnit& u : units)
+      values.push_back(OffsetFromTypeMeanRad(type, u.beta_rad)[axis] * so3::kRadToArcsec);
+    charts.push_back({kSeries[axis], MakeIndividualsChart(values, baseline, leave_out)});
+  }
+  // (calibrations stored before σ_total was kept have none: then no σ chart)
+  if (std::all_of(units.begin(), units.end(), [](const TypeUnit& u) { return u.P_total_rad2.allFinite(); })) {
+    std::vector<double> values;
+    values.reserve(units.size());
+    for (const TypeUnit& u : units)
+      values.push_back(std::sqrt(std::max(u.P_total_rad2.trace(), 0.0)) * so3::kRadToArcsec);
+    charts.push_back({"sigma_total_arcsec", MakeIndividualsChart(values, baseline, leave_out)});
+  }
+  return charts;
 }
 
 }  // namespace astrocal

@@ -97,6 +97,20 @@ Result<StoredBeta> ReadStoredBeta(const std::string& calibration) {
   return out;
 }
 
+Result<TypeUnit> ReadTypeUnit(const std::string& calibration) {
+  Result<StoredBeta> stored = ReadStoredBeta(calibration);
+  if (!stored.ok()) return stored.status();
+  if (stored->beta_deg.size() != 3)
+    return InvalidArgument(fmt::format("it has no β ({} angles stored)", stored->beta_deg.size()));
+  TypeUnit u;
+  for (int i = 0; i < 3; ++i) u.beta_rad[i] = stored->beta_deg[i] * so3::kDegToRad;
+  if (stored->P_beta_total_rad2.size() == 9)
+    for (int i = 0; i < 9; ++i) u.P_total_rad2(i / 3, i % 3) = stored->P_beta_total_rad2[i];
+  else
+    u.P_total_rad2.setConstant(std::numeric_limits<double>::quiet_NaN());  // kept before §13: no σ
+  return u;
+}
+
 Result<v1::Calibration> ToApi(const CalibrationRecord& r, bool with_document) {
   v1::Calibration c;
   if (!c.ParseFromString(r.calibration))

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "astrocal/core/calibration.h"
+#include "astrocal/core/type_check.h"
 #include "astrocal/v1/calibration.pb.h"
 #include "storage.h"
 
@@ -33,6 +34,9 @@ struct StoredBeta {
   std::vector<double> P_beta_total_rad2;
 };
 Result<StoredBeta> ReadStoredBeta(const std::string& calibration);
+// The same as one unit of its type (SPEC §19): β in radians, P_β,total NaN when none was kept; a calibration
+// without a β (three angles) is an error that says so.
+Result<TypeUnit> ReadTypeUnit(const std::string& calibration);
 
 // The stored calibration as the API answers it; calibration_json (its document) only when with_document.
 Result<v1::Calibration> ToApi(const CalibrationRecord& record, bool with_document);

@@ -352,19 +352,13 @@ std::optional<SessionManager::TypeUnits> SessionManager::TypeUnitsOf(const Devic
   }
   TypeUnits type{device.unit_type, {}};
   for (const CalibrationRecord& r : *latest) {
-    auto stored = ReadStoredBeta(r.calibration);
-    if (!stored.ok() || stored->beta_deg.size() != 3) {
+    auto unit = ReadTypeUnit(r.calibration);
+    if (!unit.ok()) {
       spdlog::warn("unit {}: the calibration of unit {} version {} is left out of its type's ({})", serial,
-                   r.serial, r.version, stored.ok() ? "it has no β" : stored.status().message());
+                   r.serial, r.version, unit.status().message());
       continue;
     }
-    TypeUnit u;
-    for (int i = 0; i < 3; ++i) u.beta_rad[i] = stored->beta_deg[i] * so3::kDegToRad;
-    if (stored->P_beta_total_rad2.size() == 9)
-      for (int i = 0; i < 9; ++i) u.P_total_rad2(i / 3, i % 3) = stored->P_beta_total_rad2[i];
-    else
-      u.P_total_rad2.setConstant(std::numeric_limits<double>::quiet_NaN());  // kept before §13: no σ
-    type.units.push_back(u);
+    type.units.push_back(*unit);
   }
   return type;
 }

@@ -5,7 +5,7 @@
 #include <algorithm>
 
 #include "astrocal/core/calibration.h"
-#include "astrocal/core/control_chart.h"
+#include "astrocal/core/type_check.h"
 #include "calibration_document.h"
 #include "session_manager.h"
 #include "session_support.h"
@@ -16,9 +16,8 @@ namespace {
 
 constexpr int kDefaultBaseline = 50;  // SPEC §20.1: the limits from the first 50 units (all, if fewer)
 
-void Fill(const std::string& series, const std::vector<double>& values, int baseline,
-          const std::vector<std::string>& serials, v1::ControlChart* out) {
-  const IndividualsChart c = MakeIndividualsChart(values, baseline);
+void Fill(const std::string& series, const IndividualsChart& c, const std::vector<std::string>& serials,
+          v1::ControlChart* out) {
   out->set_series(series);
   for (double v : c.values) out->add_values(v);
   for (size_t i = 1; i < c.moving_ranges.size(); ++i) out->add_moving_ranges(c.moving_ranges[i]);
@@ -29,6 +28,7 @@ void Fill(const std::string& series, const std::vector<double>& values, int base
   out->set_upper(c.upper);
   out->set_mr_center(c.mr_center);
   out->set_mr_upper(c.mr_upper);
+  for (int i : c.baseline_excluded) out->add_baseline_excluded(i);
   for (const RuleFiring& r : c.fired) {
     v1::RuleFiring* f = out->add_fired();
     f->set_rule(ChartRuleName(r.rule));
@@ -66,20 +66,14 @@ void SessionManager::TypeStatisticsAsync(const Caller& caller, const v1::GetType
       out.set_unit_type(name);
       std::vector<TypeUnit> units;
       std::vector<std::string> serials;
-      bool every_sigma = true;
       for (const CalibrationRecord& r : *latest) {
-        auto stored = ReadStoredBeta(r.calibration);
-        if (!stored.ok() || stored->beta_deg.size() != 3) {
+        auto unit = ReadTypeUnit(r.calibration);
+        if (!unit.ok()) {
           spdlog::warn("unit type {}: unit {} version {} is left out of its statistics ({})", name, r.serial,
-                       r.version, stored.ok() ? "it has no β" : stored.status().message());
+                       r.version, unit.status().message());
           continue;
         }
-        TypeUnit u;
-        for (int i = 0; i < 3; ++i) u.beta_rad[i] = stored->beta_deg[i] * so3::kDegToRad;
-        every_sigma &= stored->P_beta_total_rad2.size() == 9;
-        for (size_t i = 0; i < 9 && every_sigma; ++i)
-          u.P_total_rad2(i / 3, i % 3) = stored->P_beta_total_rad2[i];
-        units.push_back(u);
+        units.push_back(*unit);
         serials.push_back(r.serial);
         out.add_serials(r.serial);
         out.add_versions(r.version);
@@ -100,21 +94,12 @@ void SessionManager::TypeStatisticsAsync(const Caller& caller, const v1::GetType
         out.add_beta_mean_deg(mean_deg[i]);
         out.add_beta_spread_arcsec(spread_arcsec[i]);
       }
-      if (units.size() < 2) return out;  // no chart of one unit
-      const int limits_from = baseline > 0 ? baseline : kDefaultBaseline;
-      constexpr const char* kSeries[3] = {"beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"};
-      for (int axis = 0; axis < 3; ++axis) {
-        std::vector<double> values;
-        for (const TypeUnit& u : units)
-          values.push_back(OffsetFromTypeMeanRad(type, u.beta_rad)[axis] * so3::kRadToArcsec);
-        Fill(kSeries[axis], values, limits_from, serials, out.add_charts());
-      }
-      if (every_sigma) {  // (calibrations stored before σ_total was kept have none: no σ chart)
-        std::vector<double> values;
-        for (const TypeUnit& u : units)
-          values.push_back(std::sqrt(std::max(u.P_total_rad2.trace(), 0.0)) * so3::kRadToArcsec);
-        Fill("sigma_total_arcsec", values, limits_from, serials, out.add_charts());
-      }
+      TypeCheckOptions check;
+      check.min_units = config_.line_type_min_units;
+      check.false_alarm = config_.line_type_false_alarm;
+      for (const TypeChart& c :
+           MakeTypeCharts(type, units, baseline > 0 ? baseline : kDefaultBaseline, check))
+        Fill(c.series, c.chart, serials, out.add_charts());
       return out;
     };
     reply(answer());

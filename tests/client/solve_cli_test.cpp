@@ -317,5 +317,64 @@ TEST(MonteCarloCli, ReportsErrorStatisticsAsJson) {
   EXPECT_EQ(Astrocal("montecarlo --runs 2 --scenario static").exit_code, 2);
 }
 
+// `astrocal line` (SPEC §20.3): a small line's JSON keys and counts, the slips it flags, and its refusals.
+TEST(LineCli, ASmallLineReportsItsChecksChartsAndReCalibrationsAsJson) {
+  const CliRun r = Astrocal(
+      "line --scenario short --units 24 --wrong-units 2 --shift-after 16 --recalibrations 4 --slipped 2 "
+      "--slip-arcsec 60 --baseline 12 --seed 5 --json");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["units"], 24);
+  EXPECT_EQ(j["solved"], 24);
+  EXPECT_EQ(j["type_check"]["judged"], 14);  // units 11–24: each has 10 or more before it
+  EXPECT_EQ(j["type_check"]["wrong"], 2);
+  EXPECT_EQ(j["type_check"]["good"], 12);
+  EXPECT_EQ(j["type_check"]["good_before_shift"].get<int>() + j["type_check"]["good_after_shift"].get<int>(),
+            12);
+  EXPECT_NEAR(j["wrong_arcsec"].get<double>(), 180.0, 1e-9);
+  ASSERT_EQ(j["per_unit"].size(), 24u);
+  EXPECT_EQ(j["per_unit"][0]["serial"], "LINE-0001");
+  EXPECT_EQ(j["per_unit"][0]["judged"], false);
+  EXPECT_EQ(j["per_unit"][16]["shifted"], true);
+  EXPECT_EQ(j["per_unit"][15]["shifted"], false);
+  ASSERT_EQ(j["charts"]["rules"].size(), 16u);
+  EXPECT_EQ(j["charts"]["rules"][0]["series"], "beta_psi_arcsec");
+  EXPECT_EQ(j["charts"]["rules"][0]["moved"], true);
+  EXPECT_EQ(j["charts"]["rules"][4]["moved"], false);
+  ASSERT_EQ(j["charts"]["series"].size(), 4u);
+  EXPECT_EQ(j["charts"]["series"][0]["values"].size(), 24u);
+  // 60″ slips against σ of a difference ≈ 5″ per angle: both flagged, and what they moved by is the slip.
+  EXPECT_EQ(j["recalibrations"]["slipped"], 2);
+  EXPECT_EQ(j["recalibrations"]["slipped_flagged"], 2);
+  for (const auto& c : j["recalibrations"]["units"]) {
+    if (!c["slipped"].get<bool>()) continue;
+    for (int a = 0; a < 3; ++a)
+      EXPECT_NEAR(c["delta_arcsec"][a].get<double>(), c["true_slip_arcsec"][a].get<double>(), 25.0);
+  }
+  // Two lines: summed, with each rule's run lengths per line.
+  const CliRun two = Astrocal(
+      "line --scenario short --units 24 --wrong-units 0 --shift-after 16 --shift-arcsec 80 0 0 "
+      "--recalibrations 0 "
+      "--slipped 0 --baseline 12 --lines 2 --json");
+  ASSERT_EQ(two.exit_code, 0) << two.err;
+  const auto k = nlohmann::json::parse(two.out);
+  EXPECT_EQ(k["lines"], 2);
+  EXPECT_EQ(k["solved"], 48);
+  EXPECT_EQ(k["charts"]["rules"][0]["units_to_see_shift"].size(), 2u);
+  // An 80″ change (4σ of the type): the ψ chart's one-beyond-3σ sees it in both lines.
+  EXPECT_EQ(k["charts"]["rules"][0]["never"], 0);
+  // Refusals: exit 3, naming the option.
+  const CliRun adaptive = Astrocal("line --scenario adaptive");
+  EXPECT_EQ(adaptive.exit_code, 3);
+  EXPECT_NE(adaptive.err.find("adaptive"), std::string::npos);
+  const CliRun slipped = Astrocal("line --recalibrations 2 --slipped 5");
+  EXPECT_EQ(slipped.exit_code, 3);
+  EXPECT_NE(slipped.err.find("--slipped 5"), std::string::npos) << slipped.err;
+  // No unit solved (the static stand never turns): exit 2.
+  EXPECT_EQ(
+      Astrocal("line --scenario static --units 3 --wrong-units 0 --recalibrations 0 --slipped 0").exit_code,
+      2);
+}
+
 }  // namespace
 }  // namespace astrocal

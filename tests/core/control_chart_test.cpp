@@ -53,6 +53,28 @@ TEST(ControlChart, TheLimitsAreTheIndividualsChartsFormulas) {
   EXPECT_TRUE(one.fired.empty());
 }
 
+// A unit mounted wrong among the baseline's (point 5 at 40 instead of −1): the first limits (centre 41/20,
+// MR̄ = (17 × 2 + 2 × 39)/19) have it beyond 3σ; it is left out with its two moving ranges and the limits made
+// again from the other 19 points and 17 ranges: centre 1/19, MR̄ = 2, the calm points' σ. It still fires.
+TEST(ControlChart, APointBeyondTheBaselinesLimitsIsLeftOutOfThem) {
+  std::vector<double> x = Calm();
+  x[5] = 40.0;
+  const IndividualsChart c = MakeIndividualsChart(x, 20);
+  EXPECT_EQ(c.baseline_excluded, (std::vector<int>{5}));
+  EXPECT_NEAR(c.center, 1.0 / 19.0, 1e-15);
+  EXPECT_NEAR(c.mr_center, 2.0, 1e-15);
+  EXPECT_NEAR(c.sigma, kSigma, 1e-12);
+  ASSERT_NE(Fired(c, ChartRule::kBeyond3Sigma), nullptr);
+  EXPECT_EQ(Fired(c, ChartRule::kBeyond3Sigma)->points, (std::vector<int>{5}));
+  // None beyond: nothing left out (the calm points), and the limits as their formulas.
+  EXPECT_TRUE(MakeIndividualsChart(Calm()).baseline_excluded.empty());
+  // Two wrong units, the second found only once the first is left out (40 widens the first limits past 12).
+  x[12] = 12.0;
+  const IndividualsChart two = MakeIndividualsChart(x, 20);
+  EXPECT_EQ(two.baseline_excluded, (std::vector<int>{5, 12}));
+  EXPECT_NEAR(two.mr_center, 2.0, 1e-15);
+}
+
 TEST(ControlChart, EachRuleFiresWhereItsPatternIsCompleteAndNotOneShortOfIt) {
   // Rule 1: one point beyond 3σ (index 20 + 2).
   const IndividualsChart r1 = With({0.5, -0.5, 3.2, 0.1});
@@ -78,6 +100,7 @@ TEST(ControlChart, EachRuleFiresWhereItsPatternIsCompleteAndNotOneShortOfIt) {
   ASSERT_NE(Fired(r4, ChartRule::kEightOnOneSide), nullptr);
   EXPECT_EQ(Fired(r4, ChartRule::kEightOnOneSide)->first, 27);
   EXPECT_EQ(Fired(r4, ChartRule::kEightOnOneSide)->count, 2);  // the ninth completes another eight
+  EXPECT_EQ(Fired(r4, ChartRule::kEightOnOneSide)->points, (std::vector<int>{27, 28}));
   EXPECT_EQ(r4.fired.size(), 1u);
   EXPECT_EQ(Fired(With({0.4, 0.2, 0.9, 0.1, 0.3, 0.6, 0.2, -0.5, 0.3}), ChartRule::kEightOnOneSide), nullptr);
   EXPECT_STREQ(ChartRuleName(ChartRule::kFourOfFive1Sigma), "four_of_five_beyond_1_sigma");

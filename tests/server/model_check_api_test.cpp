@@ -352,6 +352,17 @@ TEST(TypeCheckApi, AUnitMountedWrongIsOutsideItsTypeAndOneMountedAsTheOthersIsNo
   ASSERT_TRUE(server.Stub()->GetTypeStatistics(&stats_ctx, stats_req, &over_grpc).ok());
   EXPECT_EQ(over_grpc.units(), 12);
   EXPECT_EQ(over_grpc.charts(2).values(11), gamma["values"][11].get<double>());
+  // The limits from all 12: the unit mounted wrong is among them, and left out of them (SPEC §20.1) — it is
+  // outside its type against the 11 others — while the chart still rings it.
+  EXPECT_TRUE(gamma["baseline_excluded"].empty()) << gamma.dump();
+  res = http.Get("/v1/types/SNS-4%20rev%20B/statistics?baseline=12");
+  ASSERT_TRUE(res);
+  ASSERT_EQ(res->status, 200) << res->body;
+  const json all12 = json::parse(res->body)["charts"][2];
+  EXPECT_EQ(all12["baseline_excluded"], json::array({11})) << all12.dump();
+  EXPECT_NEAR(all12["sigma"].get<double>(), gamma["sigma"].get<double>(), 1e-9);  // the same 11 units' limits
+  ASSERT_FALSE(all12["fired"].empty());
+  EXPECT_EQ(all12["fired"][0]["first_index"], 11);
   // A type nobody named: NOT_FOUND; a baseline of one unit: a bad request naming it.
   res = http.Get("/v1/types/SNS-9/statistics");
   ASSERT_TRUE(res);

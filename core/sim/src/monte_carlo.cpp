@@ -13,6 +13,7 @@
 #include "astrocal/core/covariance.h"
 #include "astrocal/core/estimator.h"
 #include "astrocal/core/estimators.h"
+#include "internal.h"
 
 namespace astrocal::sim {
 
@@ -50,19 +51,11 @@ double Nees(const Vector3d& e, const Matrix3d& P) {
 
 Result<Vector3d> FixedScheduleSigmaTotal(const SimulationOptions& o, const SkyIndex& sky,
                                          const CalibrationOptions& calibration) {
-  Result<Station> station = Station::Create(o);
-  if (!station.ok()) return station.status();
-  Result<SimulatedSession> s = station->Simulate(sky);
-  if (!s.ok()) return s.status();
-  Result<IncrementalCalibration> cal = IncrementalCalibration::Create(s->device, calibration);
+  CalibrationOptions c = calibration;
+  c.estimator.kind = kDefaultEstimator;
+  Result<Calibration> cal = SimulateAndSolve(o, sky, c);
   if (!cal.ok()) return cal.status();
-  if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return st;
-  EstimatorOptions eo = calibration.estimator;
-  eo.kind = kDefaultEstimator;
-  eo.model_check.imu_type_evidence.reset();  // the target is the unit's alone, in both passes
-  Result<BetaEstimate> est = Estimate(SessionView{&cal->device(), cal->epochs(), cal->increments()}, eo);
-  if (!est.ok()) return est.status();
-  return SigmaOf(est->P_beta_total_rad2);
+  return SigmaOf(cal->estimate.P_beta_total_rad2);
 }
 
 void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run& run) {
@@ -146,15 +139,6 @@ void SolveRun(const MonteCarloOptions& options, const SkyIndex& sky, int r, Run&
   }
 }
 
-double Quantile(std::vector<double> v, double p) {
-  if (v.empty()) return std::nan("");
-  std::sort(v.begin(), v.end());
-  const double pos = p * static_cast<double>(v.size() - 1);
-  const size_t i = static_cast<size_t>(std::floor(pos));
-  const double f = pos - static_cast<double>(i);
-  return i + 1 < v.size() ? v[i] * (1.0 - f) + v[i + 1] * f : v[i];
-}
-
 AdaptiveStatistics Summarize(const MonteCarloOptions& options, const std::vector<Run>& runs) {
   AdaptiveStatistics a;
   size_t k_default = options.estimators.size();
@@ -190,24 +174,29 @@ AdaptiveStatistics Summarize(const MonteCarloOptions& options, const std::vector
 
 }  // namespace
 
+Result<Calibration> SimulateAndSolve(const SimulationOptions& o, const SkyIndex& sky,
+                                     const CalibrationOptions& calibration) {
+  Result<Station> station = Station::Create(o);
+  if (!station.ok()) return station.status();
+  Result<SimulatedSession> s = station->Simulate(sky);
+  if (!s.ok()) return s.status();
+  Result<IncrementalCalibration> cal = IncrementalCalibration::Create(s->device, calibration);
+  if (!cal.ok()) return cal.status();
+  if (Status st = ReplaySession(s->epochs, s->imu, *cal); !st.ok()) return st;
+  EstimatorOptions eo = calibration.estimator;
+  eo.model_check.imu_type_evidence.reset();  // the unit's alone
+  return cal->Solve(eo);
+}
+
 MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex& sky) {
   const auto start = std::chrono::steady_clock::now();
   std::vector<Run> runs(static_cast<size_t>(std::max(options.runs, 0)));
-  std::atomic<int> next{0}, done{0};
-  const auto worker = [&] {
-    for (int r = next++; r < options.runs; r = next++) {
-      SolveRun(options, sky, r, runs[static_cast<size_t>(r)]);
-      const int finished = ++done;
-      if (options.progress) options.progress(finished);
-    }
-  };
-  const auto run_all = [&](const std::function<void()>& work) {
-    std::vector<std::thread> pool;
-    for (int t = 1; t < std::max(options.threads, 1); ++t) pool.emplace_back(work);
-    work();
-    for (std::thread& t : pool) t.join();
-  };
-  run_all(worker);
+  std::atomic<int> done{0};
+  ForEachIndex(options.runs, options.threads, [&](int r) {
+    SolveRun(options, sky, r, runs[static_cast<size_t>(r)]);
+    const int finished = ++done;
+    if (options.progress) options.progress(finished);
+  });
   // Units of one IMU type in run order: the batch of run r again, its check pooled with the header-model
   // tests of runs r − W … r − 1 (which the first pass gave; they do not depend on the pooling).
   const auto batch = std::find(options.estimators.begin(), options.estimators.end(), EstimatorKind::kBatch);
@@ -216,23 +205,19 @@ MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex&
     std::vector<std::optional<std::vector<ModelCheckTest>>> header_tests(runs.size());
     for (size_t r = 0; r < runs.size(); ++r)
       if (runs[r].estimates[k].checked) header_tests[r] = runs[r].estimates[k].tests;
-    next = 0;
-    const auto pooled = [&] {
-      for (int r = next++; r < options.runs; r = next++) {
-        ImuTypeEvidence ev;
-        ev.imu_type = "simulated";
-        for (int q = std::max(0, r - options.imu_type_history); q < r; ++q)
-          if (const auto& tests = header_tests[static_cast<size_t>(q)]) ev.Add(*tests);
-        if (ev.sessions == 0) continue;
-        MonteCarloOptions o = options;
-        o.estimators = {EstimatorKind::kBatch};
-        o.calibration.estimator.model_check.imu_type_evidence = std::move(ev);
-        Run again;
-        SolveRun(o, sky, r, again);
-        runs[static_cast<size_t>(r)].estimates[k] = std::move(again.estimates[0]);
-      }
-    };
-    run_all(pooled);
+    ForEachIndex(options.runs, options.threads, [&](int r) {
+      ImuTypeEvidence ev;
+      ev.imu_type = "simulated";
+      for (int q = std::max(0, r - options.imu_type_history); q < r; ++q)
+        if (const auto& tests = header_tests[static_cast<size_t>(q)]) ev.Add(*tests);
+      if (ev.sessions == 0) return;
+      MonteCarloOptions o = options;
+      o.estimators = {EstimatorKind::kBatch};
+      o.calibration.estimator.model_check.imu_type_evidence = std::move(ev);
+      Run again;
+      SolveRun(o, sky, r, again);
+      runs[static_cast<size_t>(r)].estimates[k] = std::move(again.estimates[0]);
+    });
   }
 
   MonteCarloReport report;

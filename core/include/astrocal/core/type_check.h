@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "astrocal/core/control_chart.h"
 #include "astrocal/core/covariance.h"
 
 namespace astrocal {
@@ -89,5 +90,16 @@ TypeCheck CheckAgainstType(const TypeStatistics& type, const Vector3d& beta_rad,
 TypeCheck CheckAgainstType(const std::string& unit_type, const std::vector<TypeUnit>& others,
                            const Vector3d& beta_rad, const Matrix3d& P_total_rad2,
                            const TypeCheckOptions& options = {});
+
+// SPEC §20.1: the control charts of a type's units in stored order: each β angle's offset from the type's
+// robust mean, in arcseconds ("beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"), and, when every
+// unit has one, √(tr P_β,total) ("sigma_total_arcsec"); limits from the first `baseline` units, less those
+// the check of §19.2 (with `options`) puts outside the baseline's others.
+struct TypeChart {
+  std::string series;
+  IndividualsChart chart;
+};
+std::vector<TypeChart> MakeTypeCharts(const TypeStatistics& type, const std::vector<TypeUnit>& units,
+                                      int baseline, const TypeCheckOptions& options = {});
 
 }  // namespace astrocal

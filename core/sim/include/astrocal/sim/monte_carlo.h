@@ -89,4 +89,9 @@ struct MonteCarloReport {
 
 MonteCarloReport RunMonteCarlo(const MonteCarloOptions& options, const SkyIndex& sky);
 
+// One session of the station `o`, solved as the service solves it at its finish (the estimator of
+// `calibration`, the unit's model check alone, not pooled with its IMU type's), or why it gave no β.
+Result<Calibration> SimulateAndSolve(const SimulationOptions& o, const SkyIndex& sky,
+                                     const CalibrationOptions& calibration);
+
 }  // namespace astrocal::sim
