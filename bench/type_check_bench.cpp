@@ -18,17 +18,35 @@
 namespace astrocal::server {
 namespace {
 
-void BM_TypeStatistics(benchmark::State& state) {
+// n units of a type mounted with 15″ per angle, each calibrated with 3″.
+std::vector<TypeUnit> TypeUnits(int n) {
   std::mt19937_64 rng(3);
   std::normal_distribution<double> z;
-  std::vector<TypeUnit> units(static_cast<size_t>(state.range(0)));
+  std::vector<TypeUnit> units(static_cast<size_t>(n));
   for (TypeUnit& u : units) {
     u.beta_rad = Vector3d(0.5, -0.1, 0.2) + Vector3d(z(rng), z(rng), z(rng)) * 15 * so3::kArcsecToRad;
     u.P_total_rad2 = Matrix3d::Identity() * std::pow(3 * so3::kArcsecToRad, 2);
   }
+  return units;
+}
+
+void BM_TypeStatistics(benchmark::State& state) {
+  const std::vector<TypeUnit> units = TypeUnits(static_cast<int>(state.range(0)));
   for (auto _ : state) benchmark::DoNotOptimize(EstimateType("T", units));
 }
 BENCHMARK(BM_TypeStatistics)->Arg(10)->Arg(20)->Arg(50)->Arg(200)->Arg(1000)->Unit(benchmark::kMillisecond);
+
+// GetTypeStatistics' work after its read (SPEC §20): the type's statistics over every unit charted (the
+// default line.chart_units is 500), then its four charts with limits from the first `baseline` units, each
+// baseline unit checked against the others (§20.1).
+void BM_TypeCharts(benchmark::State& state) {
+  const std::vector<TypeUnit> units = TypeUnits(500);
+  for (auto _ : state) {
+    const TypeStatistics type = EstimateType("T", units);
+    benchmark::DoNotOptimize(MakeTypeCharts(type, units, static_cast<int>(state.range(0))));
+  }
+}
+BENCHMARK(BM_TypeCharts)->Arg(10)->Arg(50)->Arg(200)->Unit(benchmark::kMillisecond);
 
 // The golden paper session's stored message, artefacts and all.
 const std::string& StoredPaperCalibration() {

@@ -40,6 +40,7 @@ struct LineArgs {
   double type_false_alarm = TypeCheckOptions{}.false_alarm;
   int baseline = 50;
   double version_false_alarm = 1e-3;
+  bool recalibrations_given = false, slipped_given = false;  // else at most the line's units
   int lines = 1;
   int threads = 0;
   bool json = false;
@@ -89,14 +90,32 @@ nlohmann::ordered_json LineJsonHead(const LineArgs& args, const sim::LineOptions
 
 // What the checks found, in words; `wrong` and `slipped` name the units of one line (empty for many).
 void PrintTypeChecks(const LineArgs& args, const sim::LineCounts& n, const std::string& wrong) {
+  const bool shift = args.shift_after > 0 && args.shift_after < args.units;
   std::cout << fmt::format(
       "\neach unit against its type at its finish (SPEC §19; the {} units before it at most; false alarm "
       "{:g}): "
-      "{} judged\n  mounted {:.3f}° off: {} of {} flagged{}{}\n  mounted as their type's: {} of {} flagged "
-      "({}): {} of {} before the fixture change, {} of {} after it\n",
-      args.type_history, args.type_false_alarm, n.judged, args.wrong_deg, n.wrong_flagged, n.wrong,
-      wrong.empty() ? "" : ": ", wrong, n.good_flagged, n.good, Percent(n.good_flagged, n.good),
-      n.good_flagged_before_shift, n.good_before_shift, n.good_flagged_after_shift, n.good_after_shift);
+      "{} judged (the first {} have too few others)\n  mounted {:.3f}° off: {} of {} flagged{}{}\n  mounted "
+      "as "
+      "their type's: {} of {} flagged ({}){}\n",
+      args.type_history, args.type_false_alarm, n.judged, args.type_min_units, args.wrong_deg,
+      n.wrong_flagged, n.wrong, wrong.empty() ? "" : ": ", wrong, n.good_flagged, n.good,
+      Percent(n.good_flagged, n.good),
+      shift ? fmt::format(": {} of {} before the fixture change, {} of {} after it",
+                          n.good_flagged_before_shift, n.good_before_shift, n.good_flagged_after_shift,
+                          n.good_after_shift)
+            : std::string());
+}
+// The charts' heading: their limits' baseline (as used: at most the units charted) and the change.
+void PrintChartsHeading(const LineArgs& args, int baseline) {
+  if (args.shift_after > 0 && args.shift_after < args.units)
+    std::cout << fmt::format(
+        "\ncontrol charts (SPEC §20; limits from the first {} units); the fixture change after unit {} (β + "
+        "{:.1f} "
+        "{:.1f} {:.1f}″):\n",
+        baseline, args.shift_after, args.shift_arcsec[0], args.shift_arcsec[1], args.shift_arcsec[2]);
+  else
+    std::cout << fmt::format(
+        "\ncontrol charts (SPEC §20; limits from the first {} units); no fixture change:\n", baseline);
 }
 void PrintRecalibrations(const LineArgs& args, const sim::LineCounts& n, const std::string& slipped) {
   std::cout << fmt::format(
@@ -187,34 +206,35 @@ void PrintLine(const LineArgs& args, const sim::LineOptions& o, const sim::LineR
   std::string wrong;
   for (const sim::LineUnit& u : r.units)
     if (u.wrong && u.solved)
-      wrong += fmt::format("{}{} {:.1f}σ{}", wrong.empty() ? "" : ", ", u.serial, u.check.distance_sigma,
-                           u.check.outside ? "" : " (not flagged)");
+      wrong += fmt::format("{}{} {:.1f}σ, p {:.2g}{}", wrong.empty() ? "" : ", ", u.serial,
+                           u.check.distance_sigma, u.check.p_value, u.check.outside ? "" : " (not flagged)");
   PrintTypeChecks(args, r.counts, wrong);
-  if (args.shift_after > 0 && args.shift_after < args.units)
-    std::cout << fmt::format(
-        "\ncontrol charts (SPEC §20; limits from the first {} units); the fixture change after unit {} "
-        "(β + {:.1f} {:.1f} {:.1f}″):\n",
-        args.baseline, args.shift_after, args.shift_arcsec[0], args.shift_arcsec[1], args.shift_arcsec[2]);
-  else
-    std::cout << fmt::format(
-        "\ncontrol charts (SPEC §20; limits from the first {} units); no fixture change:\n", args.baseline);
-  std::cout << "  chart                rule                          false signals before   units to see the "
-               "change\n";
+  PrintChartsHeading(args, r.charts.empty() ? 0 : r.charts[0].chart.baseline);
+  const bool shift = args.shift_after > 0 && args.shift_after < args.units;
+  std::cout
+      << (shift ? "  chart                rule                          false signals before   units to see "
+                  "the "
+                  "change\n"
+                : "  chart                rule                          firings (at units mounted as their "
+                  "type's: false signals)\n");
   for (const sim::LineRuleFigures& f : r.rules)
     std::cout << fmt::format(
         "  {:<20} {:<30} {:>6}                 {}{}\n", f.series, ChartRuleName(f.rule),
         f.false_signals_before,
-        f.units_to_see_shift < 0
+        !shift ? std::string()
+        : f.units_to_see_shift < 0
             ? std::string("never")
             : fmt::format("{} ({})", f.units_to_see_shift,
                           r.units[static_cast<size_t>(f.first_unit_seeing_shift)].serial),
-        f.moved || f.units_to_see_shift < 0 ? "" : "  (a chart the change does not move: a false signal)");
+        !shift || f.moved || f.units_to_see_shift < 0
+            ? ""
+            : "  (a chart the change does not move: a false signal)");
   std::string slipped;
   for (const sim::LineRecalibration& c : r.recalibrations)
     if (c.slipped && c.solved)
-      slipped += fmt::format("{}{} {:.1f}σ{}", slipped.empty() ? "" : ", ",
+      slipped += fmt::format("{}{} {:.1f}σ, p {:.2g}{}", slipped.empty() ? "" : ", ",
                              r.units[static_cast<size_t>(c.unit)].serial, c.change.distance_sigma,
-                             c.change.shifted ? "" : " (not flagged)");
+                             c.change.p_value, c.change.shifted ? "" : " (not flagged)");
   PrintRecalibrations(args, r.counts, slipped);
 }
 
@@ -223,25 +243,31 @@ std::string Quantiles(const sim::LineRunLengths& l) {
   return fmt::format("{:.0f} ({:.0f}–{:.0f})", l.median, l.p10, l.p90);
 }
 
-void PrintLines(const LineArgs& args, const sim::LineOptions& o, const sim::LinesSummary& s) {
+void PrintLines(const LineArgs& args, const sim::LineOptions& o, const sim::LinesSummary& s, int baseline) {
   std::cout << fmt::format(
       "{} lines of {} units of one type (`{}` sessions, seeds {}…), mounting σ {:.1f}″ per angle; {} of {} "
       "solved, {:.0f} s of solving\n",
       s.lines, args.units, args.sim.scenario, o.base.seed, args.mounting_arcsec, s.solved, s.units,
       s.elapsed_s);
   PrintTypeChecks(args, s.counts, "");
-  std::cout << fmt::format(
-      "\ncontrol charts (SPEC §20; limits from the first {} units); the fixture change after unit {} (β + "
-      "{:.1f} "
-      "{:.1f} {:.1f}″):\n  chart                rule                          false signals per 100 units "
-      "before   units to see the change: median (10 %–90 %), lines that never did\n",
-      args.baseline, args.shift_after, args.shift_arcsec[0], args.shift_arcsec[1], args.shift_arcsec[2]);
+  PrintChartsHeading(args, baseline);
+  const bool shift = args.shift_after > 0 && args.shift_after < args.units;
+  std::cout
+      << (shift ? "  chart                rule                          false signals per 100 units before   "
+                  "units to see the change: median (10 %–90 %), lines that never did\n"
+                : "  chart                rule                          false signals per 100 units\n");
+  const auto per100 = [](int k, int n) { return n > 0 ? 100.0 * k / n : 0.0; };
   for (const sim::LineRunLengths& l : s.rules)
     std::cout << fmt::format(
         "  {:<20} {:<30} {:>8.2f}                          {}{}\n", l.series, ChartRuleName(l.rule),
-        l.units_before > 0 ? 100.0 * l.false_signals_before / l.units_before : 0.0,
-        l.moved ? Quantiles(l) : std::string("– (the change does not move this chart)"),
-        l.moved && l.never > 0 ? fmt::format(", never in {} of {}", l.never, s.lines) : "");
+        per100(l.false_signals_before, l.units_before),
+        !shift    ? std::string()
+        : l.moved ? Quantiles(l)
+                  : fmt::format("– (a chart the change does not move: {:.2f} per 100 units after it)",
+                                per100(l.signals_after, l.units_after)),
+        l.moved && shift && l.never > 0 && std::isfinite(l.median)
+            ? fmt::format(", never in {} of {}", l.never, s.lines)
+            : "");
   PrintRecalibrations(args, s.counts, "");
 }
 
@@ -255,6 +281,8 @@ nlohmann::ordered_json LinesJson(const LineArgs& args, const sim::LineOptions& o
                      {"moved", l.moved},
                      {"false_signals_before", l.false_signals_before},
                      {"units_before", l.units_before},
+                     {"signals_after", l.signals_after},
+                     {"units_after", l.units_after},
                      {"units_to_see_shift", l.units_to_see_shift},
                      {"median", number(l.median)},
                      {"p10", number(l.p10)},
@@ -265,7 +293,11 @@ nlohmann::ordered_json LinesJson(const LineArgs& args, const sim::LineOptions& o
   return out;
 }
 
-int RunLine(const LineArgs& args) {
+int RunLine(const LineArgs& given) {
+  LineArgs args = given;
+  // Not given: at most the line's units (a trial line of 20 units needs no more options).
+  if (!args.recalibrations_given) args.recalibrations = std::min(args.recalibrations, args.units);
+  if (!args.slipped_given) args.slipped = std::min(args.slipped, args.recalibrations);
   auto base = args.sim.Options();
   if (!base.ok()) {
     std::cerr << "astrocal line: " << base.status().message() << "\n";
@@ -281,9 +313,13 @@ int RunLine(const LineArgs& args) {
     std::cerr << "astrocal line: " << why << "\n";
     return kExitBadInput;
   };
-  if (args.wrong_units > args.units)
+  if (args.wrong_units > std::max(args.units - args.type_min_units, 0))
     return refuse(
-        fmt::format("--wrong-units {} is more than the line's --units {}", args.wrong_units, args.units));
+        fmt::format("--wrong-units {}: the units mounted wrong are among those judged, units {}–{} of the "
+                    "line (the first "
+                    "--type-min-units {} have too few others before them); at most {}",
+                    args.wrong_units, args.type_min_units + 1, args.units, args.type_min_units,
+                    std::max(args.units - args.type_min_units, 0)));
   if (args.recalibrations > args.units)
     return refuse(
         fmt::format("--recalibrations {} is more than the line's --units {} (each unit is calibrated "
@@ -351,7 +387,8 @@ int RunLine(const LineArgs& args) {
   if (args.json)
     std::cout << LinesJson(args, o, summary).dump(2) << "\n";
   else
-    PrintLines(args, o, summary);
+    PrintLines(args, o, summary,
+               reports.front().charts.empty() ? 0 : reports.front().charts.front().chart.baseline);
   return summary.solved > 0 ? kExitOk : kExitConditionFailed;
 }
 
@@ -424,7 +461,13 @@ void AddLineCommand(CLI::App& app, int& exit_code) {
   cmd->add_option("--threads", args->threads, "worker threads (default: all cores)")
       ->check(CLI::Range(0, 256));
   cmd->add_flag("--json", args->json, "print one JSON object (with a row per unit and per re-calibration)");
-  cmd->callback([args, &exit_code] { exit_code = RunLine(*args); });
+  // (the units' serials are the line's own, LINE-0001 …)
+  cmd->remove_option(cmd->get_option("--serial"));
+  cmd->callback([args, cmd, &exit_code] {
+    args->recalibrations_given = cmd->count("--recalibrations") > 0;
+    args->slipped_given = cmd->count("--slipped") > 0;
+    exit_code = RunLine(*args);
+  });
 }
 
 }  // namespace astrocal::cli

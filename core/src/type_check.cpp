@@ -415,20 +415,21 @@ std::vector<TypeChart> MakeTypeCharts(const TypeStatistics& type, const std::vec
                                       int baseline, const TypeCheckOptions& options) {
   std::vector<TypeChart> charts;
   if (units.size() < 2) return charts;  // no chart of one unit
-  // §20.1: a unit of the baseline the check of §19.2 puts outside its type against the baseline's other units
-  // (a unit mounted wrong among the first, which each angle's chart alone may hold within limits it widens)
-  // is left out of it.
+  // §20.1: a unit of the baseline the check of §19.2 puts outside the type the baseline's units make (a unit
+  // mounted wrong among the first, which each angle's chart alone may hold within limits it widens) is left
+  // out of it. The baseline's robust estimate leaves such a unit out of itself, so it is judged as a new unit
+  // would be; one estimate serves every unit of the baseline.
   const int b =
       baseline <= 0 || baseline > static_cast<int>(units.size()) ? static_cast<int>(units.size()) : baseline;
   std::vector<int> leave_out;
-  for (int i = 0; i < b && b - 1 >= options.min_units; ++i) {
-    std::vector<TypeUnit> others(units.begin(), units.begin() + b);
-    others.erase(others.begin() + i);
-    const TypeUnit& u = units[static_cast<size_t>(i)];
-    if (CheckAgainstType(type.unit_type.empty() ? "baseline" : type.unit_type, others, u.beta_rad,
-                         u.P_total_rad2, options)
-            .outside)
-      leave_out.push_back(i);
+  if (b >= options.min_units) {
+    const std::vector<TypeUnit> first(units.begin(), units.begin() + b);
+    const TypeStatistics base = EstimateType(type.unit_type.empty() ? "baseline" : type.unit_type, first);
+    for (int i = 0; i < b; ++i)
+      if (CheckAgainstType(base, first[static_cast<size_t>(i)].beta_rad,
+                           first[static_cast<size_t>(i)].P_total_rad2, options)
+              .outside)
+        leave_out.push_back(i);
   }
   constexpr const char* kSeries[3] = {"beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"};
   for (int axis = 0; axis < 3; ++axis) {

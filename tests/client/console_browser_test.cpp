@@ -379,6 +379,17 @@ TEST_F(ConsoleInChromium, AUnitTypesPageDrawsItsChartsAndRingsTheUnitMountedWron
   EXPECT_EQ(
       Eval("document.querySelectorAll('[data-chart=beta_gamma_arcsec] [data-field=rules-fired] li').length"),
       gamma["fired"].size());
+  // The unit mounted wrong is left out of the limits it is among (SPEC §20.1): drawn hollow, named under it.
+  ASSERT_FALSE(gamma["baseline_excluded"].empty()) << gamma.dump();
+  EXPECT_EQ(gamma["baseline_excluded"].back(), 11);
+  EXPECT_EQ(Eval("document.querySelectorAll('svg[data-series=beta_gamma_arcsec] "
+                 "circle[data-field=baseline-excluded]').length"),
+            gamma["baseline_excluded"].size());
+  EXPECT_NE(Eval("document.querySelector('[data-chart=beta_gamma_arcsec] "
+                 "[data-field=baseline-excluded-list]').textContent")
+                .get<std::string>()
+                .find("T-12"),
+            std::string::npos);
   ExpectLaidOut("the type's page");
   Screenshot("console-type.png");
   ExpectNoProblems();

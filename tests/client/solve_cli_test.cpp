@@ -318,7 +318,7 @@ TEST(MonteCarloCli, ReportsErrorStatisticsAsJson) {
 }
 
 // `astrocal line` (SPEC §20.3): a small line's JSON keys and counts, the slips it flags, and its refusals.
-TEST(LineCli, ASmallLineReportsItsChecksChartsAndReCalibrationsAsJson) {
+TEST(LineCliSim, ASmallLineReportsItsChecksChartsAndReCalibrationsAsJson) {
   const CliRun r = Astrocal(
       "line --scenario short --units 24 --wrong-units 2 --shift-after 16 --recalibrations 4 --slipped 2 "
       "--slip-arcsec 60 --baseline 12 --seed 5 --json");
@@ -363,10 +363,16 @@ TEST(LineCli, ASmallLineReportsItsChecksChartsAndReCalibrationsAsJson) {
   EXPECT_EQ(k["charts"]["rules"][0]["units_to_see_shift"].size(), 2u);
   // An 80″ change (4σ of the type): the ψ chart's one-beyond-3σ sees it in both lines.
   EXPECT_EQ(k["charts"]["rules"][0]["never"], 0);
-  // Refusals: exit 3, naming the option.
+}
+
+// Its refusals (exit 3, naming the option) and a line where no unit is solved (exit 2).
+TEST(LineCli, BadOptionsAreRefusedNamingThemAndALineWithoutASolutionIsExitTwo) {
   const CliRun adaptive = Astrocal("line --scenario adaptive");
   EXPECT_EQ(adaptive.exit_code, 3);
   EXPECT_NE(adaptive.err.find("adaptive"), std::string::npos);
+  const CliRun wrong = Astrocal("line --units 12 --wrong-units 3");
+  EXPECT_EQ(wrong.exit_code, 3);
+  EXPECT_NE(wrong.err.find("at most 2"), std::string::npos) << wrong.err;
   const CliRun slipped = Astrocal("line --recalibrations 2 --slipped 5");
   EXPECT_EQ(slipped.exit_code, 3);
   EXPECT_NE(slipped.err.find("--slipped 5"), std::string::npos) << slipped.err;

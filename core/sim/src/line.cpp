@@ -40,7 +40,10 @@ void ReadAgainstShift(const RuleFiring& fired, const std::vector<int>& chart_uni
     if (units[static_cast<size_t>(unit)].wrong) continue;
     if (shift_from < 0 || unit < shift_from) {
       ++out.false_signals_before;
-    } else if (out.first_unit_seeing_shift < 0) {
+      continue;
+    }
+    ++out.signals_after;
+    if (out.first_unit_seeing_shift < 0) {
       out.first_unit_seeing_shift = unit;
       out.units_to_see_shift = unit - shift_from + 1;
     }
@@ -211,9 +214,12 @@ LinesSummary SummarizeLines(const std::vector<LineReport>& lines, int shift_from
     for (const LineUnit& u : r.units) s.solved += u.solved;
     s.counts += r.counts;
     s.elapsed_s += r.elapsed_s;
-    int before = 0;  // the chart's points before the change at units mounted as their type's
-    for (int unit : r.chart_units)
-      before += !r.units[static_cast<size_t>(unit)].wrong && (shift_from < 0 || unit < shift_from);
+    int before = 0,
+        after = 0;  // the chart's points before (after) the change at units mounted as their type's
+    for (int unit : r.chart_units) {
+      if (r.units[static_cast<size_t>(unit)].wrong) continue;
+      (shift_from < 0 || unit < shift_from ? before : after)++;
+    }
     for (size_t k = 0; k < r.rules.size(); ++k) {
       if (s.rules.size() <= k) {
         s.rules.emplace_back();
@@ -225,6 +231,8 @@ LinesSummary SummarizeLines(const std::vector<LineReport>& lines, int shift_from
       l.units_to_see_shift.push_back(r.rules[k].units_to_see_shift);
       l.false_signals_before += r.rules[k].false_signals_before;
       l.units_before += before;
+      l.signals_after += r.rules[k].signals_after;
+      l.units_after += after;
     }
   }
   for (LineRunLengths& l : s.rules) {

@@ -94,7 +94,7 @@ TypeCheck CheckAgainstType(const std::string& unit_type, const std::vector<TypeU
 // SPEC §20.1: the control charts of a type's units in stored order: each β angle's offset from the type's
 // robust mean, in arcseconds ("beta_psi_arcsec", "beta_theta_arcsec", "beta_gamma_arcsec"), and, when every
 // unit has one, √(tr P_β,total) ("sigma_total_arcsec"); limits from the first `baseline` units, less those
-// the check of §19.2 (with `options`) puts outside the baseline's others.
+// the check of §19.2 (with `options`) puts outside the type the baseline's units make.
 struct TypeChart {
   std::string series;
   IndividualsChart chart;

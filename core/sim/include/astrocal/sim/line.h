@@ -78,6 +78,7 @@ struct LineRuleFigures {
                        // the change are false signals too
   // Firings before the change at units mounted as their type's: false signals of the line's own scatter.
   int false_signals_before = 0;
+  int signals_after = 0;  // firings from the change on at such units (on a chart it does not move: false too)
   // The first firing from the change on at a unit not mounted wrong: units calibrated since the change, that
   // unit included (1: the first unit after the change); -1: never.
   int units_to_see_shift = -1;
@@ -119,9 +120,10 @@ struct LineRunLengths {
   std::string series;
   ChartRule rule = ChartRule::kBeyond3Sigma;
   bool moved = false;
-  std::vector<int> units_to_see_shift;  // per line, −1: never
-  int false_signals_before = 0;         // over every line
-  int units_before = 0;                 // the units mounted as their type's before the change, every line
+  std::vector<int> units_to_see_shift;     // per line, −1: never
+  int false_signals_before = 0;            // over every line
+  int units_before = 0;                    // the units mounted as their type's before the change, every line
+  int signals_after = 0, units_after = 0;  // the same from the change on
   double median = 0.0, p10 = 0.0, p90 = 0.0;  // of the lines that saw it (NaN: none did)
   int never = 0;
 };
