@@ -95,8 +95,9 @@ void SessionManager::FinishExclusive(const std::shared_ptr<Session>& s, const Ca
   }
   Publish(*s);  // Progress.solving: the session is being solved
   const DeviceDescription& device = s->job->calibration().device();
-  auto evidence = ImuTypeEvidenceOf(device, s->record.serial);
-  auto type = TypeUnitsOf(device, s->record.serial);
+  const auto others = OtherUnitsOfType(device, s->record.serial);  // one read for both
+  auto evidence = ImuTypeEvidenceOf(device, s->record.serial, others);
+  auto type = TypeUnitsOf(device, s->record.serial, others);
   // The solve (and the type's robust statistics) on the solve pool; the job is the strand's, which stays
   // held, so nothing changes it meanwhile.
   solves_.Post([this, s, caller, evidence = std::move(evidence), type = std::move(type),

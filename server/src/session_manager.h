@@ -180,15 +180,23 @@ class SessionManager {
   // SPEC §18: the calibration against its unit's latest stored version (none for a unit's first, or when that
   // cannot be read: logged).
   std::optional<v1::VersionChange> VersionChangeOf(const Calibration& calibration);
-  std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device,
-                                                   const std::string& serial);
-  // SPEC §19: the β and P_β,total of the latest calibrations of the other units of the unit's type (none when
-  // line.type_history is 0, or when they cannot be read: logged), for the solve pool's CheckAgainstType.
+  // The latest calibrations of the other units of the unit's type (ImuTypeKey), newest first, read once for
+  // both of a finish's uses below: as many as the larger of model_check.imu_type_history and, when the header
+  // names its unit_type, line.type_history (none when neither wants any).
+  Result<std::vector<CalibrationRecord>> OtherUnitsOfType(const DeviceDescription& device,
+                                                          const std::string& serial);
+  // SPEC §15 "Units of one type": the gyro tests of the first model_check.imu_type_history of them (none when
+  // it is 0, or when they could not be read: logged).
+  std::optional<ImuTypeEvidence> ImuTypeEvidenceOf(const DeviceDescription& device, const std::string& serial,
+                                                   const Result<std::vector<CalibrationRecord>>& others);
+  // SPEC §19: the β and P_β,total of the first line.type_history of them (none when it is 0, or when they
+  // could not be read: logged), for the solve pool's CheckAgainstType.
   struct TypeUnits {
     std::string unit_type;  // the header's ("": none named, nothing to compare with)
     std::vector<TypeUnit> units;
   };
-  std::optional<TypeUnits> TypeUnitsOf(const DeviceDescription& device, const std::string& serial);
+  std::optional<TypeUnits> TypeUnitsOf(const DeviceDescription& device, const std::string& serial,
+                                       const Result<std::vector<CalibrationRecord>>& others);
   Status RebuildJob(Session& s);
   void FillProgress(const Session& s, v1::Progress* p) const;
   v1::Progress ProgressOf(const Session& s) const;

@@ -305,14 +305,23 @@ std::optional<v1::VersionChange> SessionManager::VersionChangeOf(const Calibrati
   return out;
 }
 
+// session_manager.h.
+Result<std::vector<CalibrationRecord>> SessionManager::OtherUnitsOfType(const DeviceDescription& device,
+                                                                        const std::string& serial) {
+  const int history = std::max(config_.model_check_imu_type_history,
+                               device.unit_type.empty() ? 0 : config_.line_type_history);
+  if (history <= 0) return std::vector<CalibrationRecord>{};
+  return storage_.LatestCalibrationsOfImuType(ImuTypeKey(device), serial, history);
+}
+
 // SPEC §15 "Units of one type" (session_manager.h).
-std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDescription& device,
-                                                                 const std::string& serial) {
+std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(
+    const DeviceDescription& device, const std::string& serial,
+    const Result<std::vector<CalibrationRecord>>& latest) {
   const int history = config_.model_check_imu_type_history;
   if (history <= 0) return std::nullopt;
   ImuTypeEvidence ev;
   ev.imu_type = ImuTypeKey(device);
-  auto latest = storage_.LatestCalibrationsOfImuType(ev.imu_type, serial, history);
   if (!latest.ok()) {
     spdlog::warn(
         "unit {}: the earlier units of its IMU type could not be read ({}); its model check uses its own "
@@ -320,7 +329,9 @@ std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDes
         serial, latest.status().message());
     return std::nullopt;
   }
-  for (const CalibrationRecord& r : *latest) {
+  const size_t n = std::min(latest->size(), static_cast<size_t>(history));
+  for (size_t i = 0; i < n; ++i) {
+    const CalibrationRecord& r = (*latest)[i];
     v1::Calibration c;
     if (!c.ParseFromString(r.calibration) || !c.has_model_check() ||
         c.model_check().imu_type().key() != ev.imu_type)
@@ -334,15 +345,14 @@ std::optional<ImuTypeEvidence> SessionManager::ImuTypeEvidenceOf(const DeviceDes
 }
 
 // SPEC §19 "Each unit against its type" (session_manager.h).
-std::optional<SessionManager::TypeUnits> SessionManager::TypeUnitsOf(const DeviceDescription& device,
-                                                                     const std::string& serial) {
+std::optional<SessionManager::TypeUnits> SessionManager::TypeUnitsOf(
+    const DeviceDescription& device, const std::string& serial,
+    const Result<std::vector<CalibrationRecord>>& latest) {
   const int history = config_.line_type_history;
   if (history <= 0) return std::nullopt;
   // A type is the header's unit_type: units that name none are not pooled by their IMU datasheet (§15's key),
   // which says nothing of how their star units are mounted.
   if (device.unit_type.empty()) return TypeUnits{};
-  const std::string key = ImuTypeKey(device);
-  auto latest = storage_.LatestCalibrationsOfImuType(key, serial, history);
   if (!latest.ok()) {
     spdlog::warn(
         "unit {}: the other units of its type could not be read ({}); it is stored without the comparison "
@@ -351,7 +361,9 @@ std::optional<SessionManager::TypeUnits> SessionManager::TypeUnitsOf(const Devic
     return std::nullopt;
   }
   TypeUnits type{device.unit_type, {}};
-  for (const CalibrationRecord& r : *latest) {
+  const size_t n = std::min(latest->size(), static_cast<size_t>(history));
+  for (size_t i = 0; i < n; ++i) {
+    const CalibrationRecord& r = (*latest)[i];
     auto unit = ReadTypeUnit(r.calibration);
     if (!unit.ok()) {
       spdlog::warn("unit {}: the calibration of unit {} version {} is left out of its type's ({})", serial,

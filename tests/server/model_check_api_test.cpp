@@ -191,11 +191,12 @@ TEST(ModelCheckApi, UnitsOfOneImuTypeArePooledFromStorageAndTheirDatasheetIsFoun
 
 // Issue 28, item 1: a unit type that is named is the pool's key. Three units of one datasheet: two named
 // "SNS-4 rev B" pool with each other, one named "SNS-4 rev C" pools with neither, and an unnamed unit of the
-// same datasheet is a type of its own (the declared numbers).
+// same datasheet is a type of its own (the declared numbers). A third "rev B" unit: one read of the others
+// serves both checks, each its own history (the model check's 1, the type check's 200).
 TEST(ModelCheckApi, ANamedUnitTypeIsThePoolsKeyWhateverTheDatasheetSays) {
   const std::string db = (TestTempDir() / "unit-type.db").string();
   const std::string config = (TestTempDir() / "unit-type.json").string();
-  { std::ofstream(config) << R"({"model_check": {"imu_type_history": 5}})"; }
+  { std::ofstream(config) << R"({"model_check": {"imu_type_history": 1}})"; }
   ServerProcess server({.db = db, .config = config});
   ASSERT_TRUE(server.ok());
   httplib::Client http("127.0.0.1", server.http_port());
@@ -211,7 +212,10 @@ TEST(ModelCheckApi, ANamedUnitTypeIsThePoolsKeyWhateverTheDatasheetSays) {
   calibrate("C-1", 52, "SNS-4 rev C");
   calibrate("B-2", 53, "SNS-4 rev B");
   calibrate("N-1", 54, "");
-  EXPECT_EQ(docs["B-1"]["unit_type"], "SNS-4 rev B");  // stored with the calibration
+  calibrate("B-3", 55, "SNS-4 rev B");
+  EXPECT_EQ(docs["B-3"]["model_check"]["imu_type"]["sessions"], 1);  // B-2, the latest: its history is 1
+  EXPECT_EQ(docs["B-3"]["type_check"]["units"], 2);                  // B-1 and B-2 (line.type_history 200)
+  EXPECT_EQ(docs["B-1"]["unit_type"], "SNS-4 rev B");                // stored with the calibration
   EXPECT_EQ(docs["N-1"]["unit_type"], "");
   EXPECT_EQ(docs["B-2"]["model_check"]["imu_type"]["key"], "unit_type SNS-4 rev B");
   EXPECT_EQ(docs["B-2"]["model_check"]["imu_type"]["sessions"], 1);  // B-1 only, not C-1
