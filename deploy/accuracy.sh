@@ -11,6 +11,13 @@ out=docs/ACCURACY.md
 machine="$(nproc) × $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//'), $(free -g | awk '/Mem:/ {print $2}') GiB, $(. /etc/os-release && echo "$PRETTY_NAME")"
 commit="$(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
 
+# The sections measured by hand (4b–4d: the tests' and `astrocal line`'s lines; 5: the adaptive station's runs),
+# kept from the file as it is, from the line that starts with $1 up to the one that starts with $2 (or the end).
+keep() {
+  [[ -f "$out" ]] || return 0
+  awk -v from="$1" -v to="$2" 'index($0, from) == 1 { on = 1 } to != "" && index($0, to) == 1 { on = 0 } on' "$out"
+}
+
 scenario() {  # title, description, montecarlo arguments…
   local title="$1" description="$2"
   shift 2
@@ -77,6 +84,7 @@ MC
       --model-check-row 2>/dev/null
   done
   echo
+  keep "### 4b." "## Reading the tables against issue 6's goals"
   cat <<'FOOT'
 ## Reading the tables against issue 6's goals
 
@@ -105,6 +113,8 @@ MC
   other way round; understated star noise shows in the gyro rows too): the advice names every group that
   failed.
 FOOT
+  echo
+  keep "## 5." ""
 } >"$out.tmp"
 mv "$out.tmp" "$out"
 echo "wrote $out"
