@@ -317,7 +317,7 @@ TEST(MonteCarloCli, ReportsErrorStatisticsAsJson) {
   EXPECT_EQ(Astrocal("montecarlo --runs 2 --scenario static").exit_code, 2);
 }
 
-// `astrocal line` (SPEC §20.3): a small line's JSON keys and counts, the slips it flags, and its refusals.
+// `astrocal line` (SPEC §20.3): a small line's JSON keys and counts, and the slips it flags.
 TEST(LineCliSim, ASmallLineReportsItsChecksChartsAndReCalibrationsAsJson) {
   const CliRun r = Astrocal(
       "line --scenario short --units 24 --wrong-units 2 --shift-after 16 --recalibrations 4 --slipped 2 "
